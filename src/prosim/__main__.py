@@ -1,0 +1,5 @@
+import sys
+
+from prosim.cli import main
+
+sys.exit(main())
