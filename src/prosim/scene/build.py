@@ -123,6 +123,10 @@ def make_scene(
         size_arr = np.asarray(size, dtype=np.float64)
         if size_arr.ndim == 2:
             size_arr = np.broadcast_to(size_arr[:, None, :], (a, t, 3))
+        if not 0 <= int(sdc_index) < a:
+            raise SceneValidationError(f"sdc_index {sdc_index} outside [0, {a})", field="sdc_index")
+        if not 0 <= int(current_index) < t:
+            raise SceneValidationError(f"current_index {current_index} outside [0, {t})", field="current_index")
         if origin is None:
             if valid_arr[sdc_index, current_index]:
                 origin = pos[sdc_index, current_index]
