@@ -1,0 +1,54 @@
+"""Configuration of :func:`prosim.batch.collate`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from prosim.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """How scenes are cut into padded model tensors.
+
+    Attributes:
+        max_agents: ``A``, agents kept per scene (SDC, tracks_to_predict and prompted agents always,
+            then the nearest to the SDC at ``current_index``).
+        history_steps: steps up to and including ``current_index`` (11 = 1.1 s at 10 Hz).
+        future_steps: steps after ``current_index`` (80 = 8 s at 10 Hz). ``T = history + future``.
+        segment_points: ``P``, points per map segment.
+        segment_spacing: metres between consecutive resampled map points (the last point of a
+            feature is kept exactly, so the final gap of a feature may be shorter).
+        max_segments: ``S``, map segments kept per scene (nearest to the SDC).
+        max_sketch_points: ``Ns``, route-sketch points per agent (longer sketches are resampled).
+        max_actions: ``Na``, action tags per agent (extra tags raise an error).
+    """
+
+    max_agents: int = 128
+    history_steps: int = 11
+    future_steps: int = 80
+    segment_points: int = 20
+    segment_spacing: float = 1.0
+    max_segments: int = 1536
+    max_sketch_points: int = 16
+    max_actions: int = 8
+
+    def __post_init__(self) -> None:
+        for name in ("max_agents", "history_steps", "segment_points", "max_segments",
+                     "max_sketch_points", "max_actions"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ConfigError(f"expected a positive integer, got {value!r}", field=f"BatchConfig.{name}")
+        if not isinstance(self.future_steps, int) or self.future_steps < 0:
+            raise ConfigError(f"expected an integer >= 0, got {self.future_steps!r}",
+                              field="BatchConfig.future_steps")
+        if self.segment_points < 2:
+            raise ConfigError("expected at least 2 points per segment", field="BatchConfig.segment_points")
+        if not (self.segment_spacing > 0 and self.segment_spacing < float("inf")):
+            raise ConfigError(f"expected a positive number of metres, got {self.segment_spacing!r}",
+                              field="BatchConfig.segment_spacing")
+
+    @property
+    def num_steps(self) -> int:
+        """``T`` = ``history_steps + future_steps``."""
+        return self.history_steps + self.future_steps

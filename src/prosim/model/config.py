@@ -1,0 +1,151 @@
+"""Configuration of the ProSim model (paper Section 4, Appendix A).
+
+``ModelConfig()`` is the paper-sized model: D = 128, 6 encoder layers, 8 heads, K = 32 nearest
+tokens, re-plan every k = 10 steps over T = 80 future steps at 10 Hz.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Mapping
+
+from prosim.errors import ConfigError
+
+
+class PromptAggregation(str, Enum):
+    """How an agent's prompt embeddings are pooled into one vector (the paper's phi')."""
+
+    MAX = "max"
+    MEAN = "mean"
+    ATTENTION = "attention"
+
+
+class HeadKind(str, Enum):
+    """The Policy's stochastic output head.
+
+    ``GAUSSIAN``: independent Gaussian per step delta (reparameterised, differentiable samples).
+    ``MIXTURE``: a mixture of ``mixture_modes`` Gaussian k-step plans; the mode is drawn from the
+    (temperature-scaled) categorical, then a Gaussian sample around that mode's mean.
+    """
+
+    GAUSSIAN = "gaussian"
+    MIXTURE = "mixture"
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Hyper-parameters of :class:`prosim.model.ProSimModel`.
+
+    Attributes:
+        hidden_dim: token width D.
+        encoder_layers: position-aware self-attention layers of the scene Encoder (L).
+        generator_layers: MHSA'/MHCA' layer pairs of the policy-token Generator.
+        policy_layers: position-aware cross-attention layers of the Policy.
+        heads: attention heads (``hidden_dim`` must be divisible by it).
+        knn: K, neighbours each token / query attends to (clipped to the number of tokens).
+        ffn_mult: feed-forward width as a multiple of D.
+        pe_frequencies: Fourier frequencies per axis of the relative-pose encoding.
+        pe_scale: metres; the lowest Fourier frequency has period ``2*pi*pe_scale``.
+        history_steps: W, steps of agent history each agent token encodes (input history and the
+            window re-encoded at every re-plan).
+        replan_every: k, steps predicted per Policy call.
+        future_steps: T, steps of a full rollout (80 = 8 s at 10 Hz).
+        dt: seconds per step.
+        num_agent_types: size of the agent-type embedding (AgentType values are 1..4).
+        num_map_types: size of the map-token-type embedding (``prosim.batch.MapTokenType`` values).
+        num_action_types: size of the action-tag embedding (ActionType ids).
+        aggregation: prompt aggregation (max / mean / attention).
+        head: stochastic head kind.
+        mixture_modes: modes of the mixture head.
+        temperature: default sampling temperature (0 = the mean / most likely mode, deterministic).
+        min_log_std: lower clamp of predicted log standard deviations.
+        kinematic: project vehicle plans onto a kinematic bicycle model (off, as in the paper).
+        max_steer: radians, steering limit of the bicycle projection.
+        wheelbase_ratio: wheelbase as a fraction of the vehicle length.
+        text: keyword options for ``prosim.model.text.TextConditioner`` (JSON-able); None builds no
+            text module (a batch with text then raises :class:`ConfigError`).
+    """
+
+    hidden_dim: int = 128
+    encoder_layers: int = 6
+    generator_layers: int = 2
+    policy_layers: int = 2
+    heads: int = 8
+    knn: int = 32
+    ffn_mult: int = 2
+    pe_frequencies: int = 8
+    pe_scale: float = 1.0
+    history_steps: int = 11
+    replan_every: int = 10
+    future_steps: int = 80
+    dt: float = 0.1
+    num_agent_types: int = 8
+    num_map_types: int = 32
+    num_action_types: int = 16
+    aggregation: PromptAggregation = PromptAggregation.MAX
+    head: HeadKind = HeadKind.GAUSSIAN
+    mixture_modes: int = 6
+    temperature: float = 1.0
+    min_log_std: float = -7.0
+    kinematic: bool = False
+    max_steer: float = 0.6
+    wheelbase_ratio: float = 0.6
+    text: Mapping[str, Any] | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.aggregation, PromptAggregation):
+            object.__setattr__(self, "aggregation", _enum(PromptAggregation, self.aggregation, "aggregation"))
+        if not isinstance(self.head, HeadKind):
+            object.__setattr__(self, "head", _enum(HeadKind, self.head, "head"))
+        for name in ("hidden_dim", "heads", "knn", "history_steps", "replan_every", "future_steps",
+                     "ffn_mult", "pe_frequencies", "mixture_modes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ConfigError(f"expected a positive integer, got {value!r}", field=name)
+        for name in ("encoder_layers", "generator_layers", "policy_layers"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 0:
+                raise ConfigError(f"expected a non-negative integer, got {value!r}", field=name)
+        if self.hidden_dim % self.heads:
+            raise ConfigError(f"hidden_dim {self.hidden_dim} is not divisible by heads {self.heads}",
+                              field="hidden_dim")
+        if self.future_steps % self.replan_every:
+            raise ConfigError(f"future_steps {self.future_steps} is not a multiple of replan_every "
+                              f"{self.replan_every}", field="future_steps")
+        if self.dt <= 0 or self.temperature < 0:
+            raise ConfigError("dt must be > 0 and temperature >= 0", field="dt/temperature")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict (enums as their string values)."""
+        out = dataclasses.asdict(self)
+        out["aggregation"] = self.aggregation.value
+        out["head"] = self.head.value
+        out["text"] = None if self.text is None else dict(self.text)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "ModelConfig":
+        """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(f"unknown model config keys {unknown}; expected a subset of {sorted(names)}",
+                              field=unknown[0])
+        return cls(**dict(data))
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @property
+    def head_dim(self) -> int:
+        return self.hidden_dim // self.heads
+
+
+def _enum(kind: type[Enum], value: Any, name: str) -> Any:
+    try:
+        return kind(value)
+    except ValueError:
+        raise ConfigError(f"expected one of {[e.value for e in kind]}, got {value!r}", field=name) from None
