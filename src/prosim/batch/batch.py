@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
-
 import torch
 
 from prosim.errors import SceneValidationError
@@ -178,6 +176,3 @@ class SceneBatch:
         return (f"SceneBatch(B={self.batch_size}, A={self.num_agents}, T={self.num_steps}, "
                 f"S={self.num_segments}, P={int(self.map_points.shape[2])}, device={self.device})")
 
-
-def _as_dict(batch: SceneBatch) -> dict[str, Any]:  # pragma: no cover - debugging helper
-    return {k: tuple(v.shape) for k, v in batch.tensors().items()}

@@ -22,6 +22,8 @@ class BatchConfig:
         max_segments: ``S``, map segments kept per scene (nearest to the SDC).
         max_sketch_points: ``Ns``, route-sketch points per agent (longer sketches are resampled).
         max_actions: ``Na``, action tags per agent (extra tags raise an error).
+        fixed_size: pad ``A`` to ``max_agents`` and ``S`` to ``max_segments`` exactly (static shapes,
+            e.g. for ``torch.compile``); by default they are the largest counts in the batch.
     """
 
     max_agents: int = 128
@@ -32,6 +34,7 @@ class BatchConfig:
     max_segments: int = 1536
     max_sketch_points: int = 16
     max_actions: int = 8
+    fixed_size: bool = False
 
     def __post_init__(self) -> None:
         for name in ("max_agents", "history_steps", "segment_points", "max_segments",

@@ -1,0 +1,56 @@
+"""K-nearest-neighbour search and neighbour gathering in plain torch (CPU and CUDA, no extensions)."""
+
+from __future__ import annotations
+
+import torch
+
+#: query rows per chunk are chosen so one distance block holds at most this many elements
+_MAX_BLOCK = 1 << 24
+
+
+@torch.no_grad()
+def knn(query_pos: torch.Tensor, key_pos: torch.Tensor, key_mask: torch.Tensor,
+        k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices of the ``k`` nearest valid keys of every query (Euclidean, metres).
+
+    Args:
+        query_pos: ``[B, Q, 2]`` query positions (any common frame).
+        key_pos: ``[B, N, 2]`` key positions, same frame.
+        key_mask: ``[B, N]`` bool, True for real keys.
+        k: neighbours wanted; clipped to ``N``.
+
+    Returns:
+        ``idx [B, Q, K]`` (int64 indices into N, nearest first) and ``valid [B, Q, K]`` (bool; False
+        where fewer than K valid keys exist). Self-matches are included. No gradient flows.
+    """
+    bsz, nq, _ = query_pos.shape
+    n = key_pos.shape[1]
+    k = min(k, n)
+    # centre on the keys' mean: better conditioned squared distances, translation independent
+    count = key_mask.sum(1, keepdim=True).clamp_min(1).to(key_pos.dtype)
+    centre = (key_pos * key_mask.unsqueeze(-1)).sum(1, keepdim=True) / count.unsqueeze(-1)
+    kp = key_pos - centre
+    qp = query_pos - centre
+    k2 = (kp * kp).sum(-1)  # [B, N]
+    k2 = k2.masked_fill(~key_mask, float("inf"))
+    rows = max(1, _MAX_BLOCK // max(1, bsz * n))
+    idx_parts, dist_parts = [], []
+    for start in range(0, nq, rows):
+        q = qp[:, start:start + rows]
+        d = torch.baddbmm(k2.unsqueeze(1), q, kp.transpose(1, 2), alpha=-2.0)  # |k|^2 - 2 q.k
+        dist, idx = torch.topk(d, k, dim=-1, largest=False, sorted=True)
+        idx_parts.append(idx)
+        dist_parts.append(dist)
+    idx = torch.cat(idx_parts, 1) if len(idx_parts) > 1 else idx_parts[0]
+    dist = torch.cat(dist_parts, 1) if len(dist_parts) > 1 else dist_parts[0]
+    valid = torch.isfinite(dist)
+    return idx, valid
+
+
+def gather_tokens(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Gather per-query neighbours: ``x [B, N, C]``, ``idx [B, Q, K]`` -> ``[B, Q, K, C]``."""
+    bsz, n, c = x.shape
+    _, q, k = idx.shape
+    offset = (torch.arange(bsz, device=idx.device) * n).view(bsz, 1, 1)
+    flat = (idx + offset).reshape(-1)
+    return x.reshape(bsz * n, c).index_select(0, flat).view(bsz, q, k, c)
