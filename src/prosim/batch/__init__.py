@@ -9,15 +9,39 @@
 """
 
 from prosim.batch.batch import SceneBatch
-from prosim.batch.collate import ACTION_TAGS, collate, prompted_agents, scene_segments, select_agents, window_steps
+from prosim.batch.build import (
+    ACTION_TAGS,
+    collate,
+    prompted_agents,
+    scene_segments,
+    select_agents,
+    window_steps,
+)
 from prosim.batch.config import BatchConfig
 from prosim.batch.mapseg import MapSegments, nearest_segments, segment_map
 from prosim.batch.tokens import NUM_MAP_TOKEN_TYPES, MapTokenType, is_lane_token, map_token_types
 from prosim.scene.frames import polyline_pose, relative_pose, rotate, to_global, to_local, wrap
 
 __all__ = [
-    "ACTION_TAGS", "BatchConfig", "MapSegments", "MapTokenType", "NUM_MAP_TOKEN_TYPES", "SceneBatch",
-    "collate", "is_lane_token", "map_token_types", "nearest_segments", "polyline_pose", "prompted_agents",
-    "relative_pose", "rotate", "scene_segments", "segment_map", "select_agents", "to_global", "to_local",
-    "window_steps", "wrap",
+    "ACTION_TAGS",
+    "NUM_MAP_TOKEN_TYPES",
+    "BatchConfig",
+    "MapSegments",
+    "MapTokenType",
+    "SceneBatch",
+    "collate",
+    "is_lane_token",
+    "map_token_types",
+    "nearest_segments",
+    "polyline_pose",
+    "prompted_agents",
+    "relative_pose",
+    "rotate",
+    "scene_segments",
+    "segment_map",
+    "select_agents",
+    "to_global",
+    "to_local",
+    "window_steps",
+    "wrap",
 ]

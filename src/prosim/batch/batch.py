@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+
 import torch
 
 from prosim.errors import SceneValidationError
@@ -112,12 +113,12 @@ class SceneBatch:
                 if isinstance(getattr(self, f.name), torch.Tensor)}
 
     # ---------------------------------------------------------------- methods
-    def to(self, device: torch.device | str, non_blocking: bool = False) -> "SceneBatch":
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> SceneBatch:
         """A copy with every tensor on ``device`` (lists are shared)."""
         moved = {k: v.to(device, non_blocking=non_blocking) for k, v in self.tensors().items()}
         return dataclasses.replace(self, **moved)
 
-    def pin_memory(self) -> "SceneBatch":
+    def pin_memory(self) -> SceneBatch:
         """A copy with every tensor in pinned memory (for ``DataLoader(pin_memory=True)``)."""
         return dataclasses.replace(self, **{k: v.pin_memory() for k, v in self.tensors().items()})
 

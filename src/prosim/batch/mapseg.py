@@ -52,7 +52,7 @@ class MapSegments:
     def num_segments(self) -> int:
         return int(self.points.shape[0])
 
-    def take(self, index: np.ndarray) -> "MapSegments":
+    def take(self, index: np.ndarray) -> MapSegments:
         return MapSegments(self.points[index], self.point_mask[index], self.feature_index[index],
                            self.segment_index[index], self.token_type[index])
 

@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import BinaryIO, Iterable, Iterator
+from typing import BinaryIO
 
 import crc32c as _crc32c
 import numpy as np
@@ -31,8 +32,16 @@ import numpy as np
 from prosim.errors import FormatError
 from prosim.utils.atomic import atomic_write
 
-__all__ = ["TFRecordFile", "iter_records", "write_tfrecord", "encode_record", "masked_crc32c",
-           "HEADER_BYTES", "FOOTER_BYTES"]
+__all__ = [
+    "FOOTER_BYTES",
+    "HEADER_BYTES",
+    "TFRecordFile",
+    "encode_record",
+    "iter_records",
+    "masked_crc32c",
+    "read_first_record",
+    "write_tfrecord",
+]
 
 #: Bytes before a record's payload: the uint64 length and its uint32 masked CRC.
 HEADER_BYTES = 12
@@ -125,6 +134,37 @@ def _iter_handle(path: Path, handle: BinaryIO, verify: bool) -> Iterator[bytes]:
         yield payload
         offset += HEADER_BYTES + length + FOOTER_BYTES
         record += 1
+
+
+def read_first_record(path: str | os.PathLike[str], max_bytes: int | None = None) -> bytes | None:
+    """The first payload of a TFRecord file (both CRCs checked), or None for an empty file.
+
+    Reads only that record, for cheap format sniffing. ``max_bytes`` refuses (with a FormatError) a
+    first record longer than that, so sniffing an arbitrary large file never allocates much.
+    """
+    p = Path(path)
+    try:
+        handle = open(p, "rb")
+    except OSError as err:
+        raise FormatError(f"cannot open: {err.strerror}", path=p) from None
+    with handle:
+        header = handle.read(HEADER_BYTES)
+        if not header:
+            return None
+        if len(header) < HEADER_BYTES:
+            raise FormatError(f"truncated record header at byte 0: {len(header)} of {HEADER_BYTES} bytes",
+                              path=p, record=0)
+        length = _check_header(p, 0, 0, header)
+        if max_bytes is not None and length > max_bytes:
+            raise FormatError(f"first record is {length} bytes, more than {max_bytes}", path=p, record=0)
+        size = os.fstat(handle.fileno()).st_size
+        if HEADER_BYTES + length + FOOTER_BYTES > size:
+            raise FormatError(f"truncated payload: record needs {length + FOOTER_BYTES} bytes after its header "
+                              f"at byte 0, the file has {size - HEADER_BYTES}", path=p, record=0)
+        payload = handle.read(length)
+        footer = handle.read(FOOTER_BYTES)
+        _check_payload(p, 0, payload, footer)
+        return payload
 
 
 class TFRecordFile:
@@ -239,7 +279,7 @@ class TFRecordFile:
         self._fd = None
         self._pid = None
 
-    def __enter__(self) -> "TFRecordFile":
+    def __enter__(self) -> TFRecordFile:
         return self
 
     def __exit__(self, *exc: object) -> None:

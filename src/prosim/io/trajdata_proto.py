@@ -104,25 +104,27 @@ Polyline: Any = _CLASSES["Polyline"]
 RoadLane: Any = _CLASSES["RoadLane"]
 
 
-def decode_polyline(polyline: Any, origin: np.ndarray) -> np.ndarray:
-    """``[n, 3]`` float64 points (metres, the map's world frame) of a ``Polyline``.
+def decode_polyline_mm(polyline: Any) -> np.ndarray:
+    """``[n, 3]`` int64 point offsets in millimetres from the map's ``shifted_origin``.
 
-    ``dx_mm``/``dy_mm``/``dz_mm`` are millimetre deltas (the first from the map's
-    ``shifted_origin``); a missing ``dz_mm`` means z = 0 relative to the origin.
+    ``dx_mm``/``dy_mm``/``dz_mm`` are deltas (the first from the origin), so this is their cumulative
+    sum; a missing ``dz_mm`` means z = 0. Raises ``ValueError`` if the lengths disagree.
     """
-    dx = np.asarray(polyline.dx_mm, dtype=np.int64)
-    dy = np.asarray(polyline.dy_mm, dtype=np.int64)
-    dz = np.asarray(polyline.dz_mm, dtype=np.int64)
-    n = dx.shape[0]
-    if dy.shape[0] != n:
-        raise ValueError(f"polyline has {n} dx_mm but {dy.shape[0]} dy_mm values")
-    if dz.shape[0] not in (0, n):
-        raise ValueError(f"polyline has {n} dx_mm but {dz.shape[0]} dz_mm values")
-    out = np.zeros((n, 3), dtype=np.float64)
-    out[:, 0] = np.cumsum(dx)
-    out[:, 1] = np.cumsum(dy)
-    if dz.shape[0]:
-        out[:, 2] = np.cumsum(dz)
-    out *= 1e-3
-    out += np.asarray(origin, dtype=np.float64).reshape(1, 3)
-    return out
+    dx, dy, dz = polyline.dx_mm, polyline.dy_mm, polyline.dz_mm
+    n = len(dx)
+    if len(dy) != n:
+        raise ValueError(f"polyline has {n} dx_mm but {len(dy)} dy_mm values")
+    if len(dz) == n:
+        deltas = np.array((dx, dy, dz), dtype=np.int64)
+    elif len(dz) == 0:
+        deltas = np.zeros((3, n), np.int64)
+        deltas[:2] = np.array((dx, dy), dtype=np.int64)
+    else:
+        raise ValueError(f"polyline has {n} dx_mm but {len(dz)} dz_mm values")
+    return np.cumsum(deltas, axis=1).T
+
+
+def decode_polyline(polyline: Any, origin: np.ndarray) -> np.ndarray:
+    """``[n, 3]`` float64 points (metres, the map's world frame) of a ``Polyline``:
+    ``origin`` (the map's ``shifted_origin``) plus the cumulative millimetre deltas."""
+    return decode_polyline_mm(polyline) * 1e-3 + np.asarray(origin, dtype=np.float64).reshape(1, 3)

@@ -28,16 +28,27 @@ Use :func:`parse_scenario`, :func:`parse_example`, :func:`parse_submission` (or
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError, Message
 
 from prosim.errors import FormatError
 
-__all__ = ["POOL", "message_class", "parse_scenario", "parse_example", "parse_submission",
-           "read_submission", "Scenario", "Example", "SimAgentsChallengeSubmission", "WOMD_PACKAGE"]
+__all__ = [
+    "POOL",
+    "WOMD_PACKAGE",
+    "Example",
+    "Scenario",
+    "SimAgentsChallengeSubmission",
+    "message_class",
+    "parse_example",
+    "parse_scenario",
+    "parse_submission",
+    "read_submission",
+]
 
 WOMD_PACKAGE = "waymo.open_dataset"
 _FDP = descriptor_pb2.FieldDescriptorProto
@@ -358,9 +369,66 @@ _EXAMPLE = _file("tensorflow/core/example/example.proto", _TF, "proto3",
     ]),
 ])
 
+# --- prosim's wire views (internal) -----------------------------------------------------------------
+# Wire-compatible views of Scenario used by the fast loader: the same field numbers, but the repeated
+# ObjectState / MapPoint submessages are read as raw ``bytes`` (a length-delimited submessage and a
+# bytes field share one wire encoding) so that :mod:`prosim.io.womd` decodes them with numpy, and
+# enum fields are read as int32 so that out-of-range values are seen instead of hidden in unknown
+# fields. Fields the loader does not need (lidar, camera tokens, lane boundaries) are skipped.
+WIRE_PACKAGE = "prosim.womd_wire"
+_WIRE = _file("prosim/womd_wire.proto", WIRE_PACKAGE, "proto2", [], [
+    ("ScenarioHeader", [("optional", "string", "scenario_id", 5)]),
+    ("Track", [
+        ("optional", "int32", "id", 1),
+        ("optional", "int32", "object_type", 2),
+        ("repeated", "bytes", "states", 3),
+    ]),
+    ("LaneState", [
+        ("optional", "int64", "lane", 1),
+        ("optional", "int32", "state", 2),
+        ("optional", "bytes", "stop_point", 3),
+    ]),
+    ("DynamicMapState", [("repeated", "msg:LaneState", "lane_states", 1)]),
+    ("RequiredPrediction", [("optional", "int32", "track_index", 1)]),
+    ("LaneNeighbor", [("optional", "int64", "feature_id", 1)]),
+    ("Lane", [
+        ("optional", "double", "speed_limit_mph", 1),
+        ("optional", "int32", "type", 2),
+        ("repeated", "bytes", "polyline", 8),
+        ("repeated", "int64", "entry_lanes", 9, "packed"),
+        ("repeated", "int64", "exit_lanes", 10, "packed"),
+        ("repeated", "msg:LaneNeighbor", "left_neighbors", 11),
+        ("repeated", "msg:LaneNeighbor", "right_neighbors", 12),
+    ]),
+    ("Line", [("optional", "int32", "type", 1), ("repeated", "bytes", "polyline", 2)]),
+    ("StopSign", [("repeated", "int64", "lane", 1), ("optional", "bytes", "position", 2)]),
+    ("Polygon", [("repeated", "bytes", "polygon", 1)]),
+    ("MapFeature", [
+        ("optional", "int64", "id", 1),
+        ("optional", "msg:Lane", "lane", 3, "oneof:feature_data"),
+        ("optional", "msg:Line", "road_line", 4, "oneof:feature_data"),
+        ("optional", "msg:Line", "road_edge", 5, "oneof:feature_data"),
+        ("optional", "msg:StopSign", "stop_sign", 7, "oneof:feature_data"),
+        ("optional", "msg:Polygon", "crosswalk", 8, "oneof:feature_data"),
+        ("optional", "msg:Polygon", "speed_bump", 9, "oneof:feature_data"),
+        ("optional", "msg:Polygon", "driveway", 10, "oneof:feature_data"),
+    ]),
+    ("Scenario", [
+        ("optional", "string", "scenario_id", 5),
+        ("repeated", "double", "timestamps_seconds", 1),
+        ("optional", "int32", "current_time_index", 10),
+        ("repeated", "msg:Track", "tracks", 2),
+        ("repeated", "msg:DynamicMapState", "dynamic_map_states", 7),
+        ("repeated", "msg:MapFeature", "map_features", 8),
+        ("optional", "int32", "sdc_track_index", 6),
+        ("repeated", "int32", "objects_of_interest", 4),
+        ("repeated", "msg:RequiredPrediction", "tracks_to_predict", 11),
+    ]),
+])
+
 #: The private descriptor pool holding every message above.
 POOL = descriptor_pool.DescriptorPool()
-for _fd in (_DATASET, _MAP, _LIDAR, _CAMERA, _SCENARIO, _SUBMISSION, _FEATURE, _EXAMPLE):
+for _fd in (_DATASET, _MAP, _LIDAR, _CAMERA, _SCENARIO, _SUBMISSION, _FEATURE, _EXAMPLE, _WIRE):
     POOL.Add(_fd)
 
 _CLASSES: dict[str, type[Message]] = {}
@@ -388,6 +456,10 @@ ScenarioRollouts = message_class("waymo.open_dataset.ScenarioRollouts")
 JointScene = message_class("waymo.open_dataset.JointScene")
 SimulatedTrajectory = message_class("waymo.open_dataset.SimulatedTrajectory")
 Example = message_class("tensorflow.Example")
+MapPoint = message_class("waymo.open_dataset.MapPoint")
+#: Internal wire views (see ``_WIRE``): Scenario with ObjectState / MapPoint as raw bytes.
+ScenarioWire = message_class(f"{WIRE_PACKAGE}.Scenario")
+ScenarioHeader = message_class(f"{WIRE_PACKAGE}.ScenarioHeader")
 
 
 def _parse(cls: type[Message], data: bytes, what: str, path: str | os.PathLike[str] | None,

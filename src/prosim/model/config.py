@@ -48,6 +48,8 @@ class ModelConfig:
         knn: K, neighbours each token / query attends to (clipped to the number of tokens).
         ffn_mult: feed-forward width as a multiple of D.
         pe_frequencies: Fourier frequencies per axis of the relative-pose encoding.
+        pe_dim: width of the relative-pose encoding's hidden layer (the PE MLP's output layer is
+            folded into the attention weights, see :class:`prosim.model.attention.RelPoseEncoder`).
         pe_scale: metres; the lowest Fourier frequency has period ``2*pi*pe_scale``.
         history_steps: W, steps of agent history each agent token encodes (input history and the
             window re-encoded at every re-plan).
@@ -77,6 +79,7 @@ class ModelConfig:
     knn: int = 32
     ffn_mult: int = 2
     pe_frequencies: int = 8
+    pe_dim: int = 64
     pe_scale: float = 1.0
     history_steps: int = 11
     replan_every: int = 10
@@ -101,7 +104,7 @@ class ModelConfig:
         if not isinstance(self.head, HeadKind):
             object.__setattr__(self, "head", _enum(HeadKind, self.head, "head"))
         for name in ("hidden_dim", "heads", "knn", "history_steps", "replan_every", "future_steps",
-                     "ffn_mult", "pe_frequencies", "mixture_modes"):
+                     "ffn_mult", "pe_frequencies", "pe_dim", "mixture_modes"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"expected a positive integer, got {value!r}", field=name)

@@ -25,8 +25,22 @@ from prosim.prompts.schema import (
 )
 
 __all__ = [
-    "AGENT_REF_PATTERN", "DEFAULT_HORIZON_S", "MIN_SKETCH_EXTENT_M", "SCHEMA_VERSION", "ActionTag",
-    "ActionType", "AgentPrompts", "GoalPoint", "InteractionTag", "InteractionType", "RouteSketch",
-    "ScenePrompts", "agent_ref", "resolve_agent_ref", "load_prompts", "save_prompts", "prompts_to_dict",
+    "AGENT_REF_PATTERN",
+    "DEFAULT_HORIZON_S",
+    "MIN_SKETCH_EXTENT_M",
+    "SCHEMA_VERSION",
+    "ActionTag",
+    "ActionType",
+    "AgentPrompts",
+    "GoalPoint",
+    "InteractionTag",
+    "InteractionType",
+    "RouteSketch",
+    "ScenePrompts",
+    "agent_ref",
+    "load_prompts",
     "prompts_from_dict",
+    "prompts_to_dict",
+    "resolve_agent_ref",
+    "save_prompts",
 ]

@@ -21,7 +21,9 @@ def _kind(path: Path) -> str:
         return "json"
     if suffix in YAML_SUFFIXES:
         return "yaml"
-    raise PromptValidationError(f"unknown prompt file suffix {suffix!r}; expected .json, .yaml or .yml", path=path)
+    raise PromptValidationError(
+        f"unknown prompt file suffix {suffix!r}; expected .json, .yaml or .yml", path=path
+    )
 
 
 def prompts_to_dict(prompts: ScenePrompts) -> dict[str, Any]:
@@ -58,17 +60,14 @@ def load_prompts(path: str | os.PathLike[str]) -> ScenePrompts:
         text = p.read_text(encoding="utf-8")
     except OSError as err:
         raise PromptValidationError(f"cannot read prompt file: {err.strerror}", path=p) from None
-    try:
-        if kind == "json":
-            data = json.loads(text)
-        else:
-            import yaml
+    import yaml
 
-            data = yaml.safe_load(text)
-    except (json.JSONDecodeError, ValueError) as err:
-        raise PromptValidationError(f"not valid {kind.upper()}: {' '.join(str(err).split())}", path=p) from None
-    except Exception as err:  # yaml.YAMLError
-        raise PromptValidationError(f"not valid {kind.upper()}: {' '.join(str(err).split())}", path=p) from None
+    try:
+        data = json.loads(text) if kind == "json" else yaml.safe_load(text)
+    except (ValueError, yaml.YAMLError) as err:
+        raise PromptValidationError(
+            f"not valid {kind.upper()}: {' '.join(str(err).split())}", path=p
+        ) from None
     try:
         return prompts_from_dict(data)
     except PromptValidationError as err:

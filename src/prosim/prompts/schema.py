@@ -20,10 +20,19 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Iterator
 from enum import Enum
-from typing import TYPE_CHECKING, Any, ClassVar, Iterator
+from typing import TYPE_CHECKING, Any, ClassVar
 
-from pydantic import AliasChoices, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AliasChoices,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from prosim.errors import PromptValidationError
 
@@ -65,10 +74,17 @@ class ActionType(str, Enum):
 
 
 _ACTION_GROUP = {
-    ActionType.ACCELERATE: "speed", ActionType.DECELERATE: "speed", ActionType.KEEP_SPEED: "speed",
-    ActionType.STOPPING: "speed", ActionType.PARKED: "speed",
-    ActionType.LEFT_TURN: "turn", ActionType.RIGHT_TURN: "turn", ActionType.STRAIGHT: "turn",
-    ActionType.LEFT_LANE_CHANGE: "lane", ActionType.RIGHT_LANE_CHANGE: "lane", ActionType.KEEP_LANE: "lane",
+    ActionType.ACCELERATE: "speed",
+    ActionType.DECELERATE: "speed",
+    ActionType.KEEP_SPEED: "speed",
+    ActionType.STOPPING: "speed",
+    ActionType.PARKED: "speed",
+    ActionType.LEFT_TURN: "turn",
+    ActionType.RIGHT_TURN: "turn",
+    ActionType.STRAIGHT: "turn",
+    ActionType.LEFT_LANE_CHANGE: "lane",
+    ActionType.RIGHT_LANE_CHANGE: "lane",
+    ActionType.KEEP_LANE: "lane",
 }
 
 
@@ -90,7 +106,7 @@ class InteractionType(str, Enum):
     YIELDING = "Yielding"
 
     @classmethod
-    def _missing_(cls, value: object) -> "InteractionType | None":
+    def _missing_(cls, value: object) -> InteractionType | None:
         if isinstance(value, str) and value in ("Overtaking", "ByPassingLeft", "ByPassingRight"):
             return cls.BYPASSING
         return None
@@ -122,7 +138,7 @@ def _convert(err: ValidationError, prefix: str = "") -> PromptValidationError:
         ctx = first.get("ctx") or {}
         msg = f"unknown tag {first.get('input')!r}; expected {ctx.get('expected', 'a known tag')}"
     elif msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+        msg = msg[len("Value error, ") :]
     elif "input" in first and first.get("type") not in ("missing",):
         msg = f"{msg} (got {first['input']!r})"
     return PromptValidationError(msg, field=field or None)
@@ -138,8 +154,10 @@ class _Model(BaseModel):
         if args:
             names = self._positional or tuple(type(self).model_fields)
             if len(args) > len(names):
-                raise PromptValidationError(f"{type(self).__name__} takes at most {len(names)} positional "
-                                            f"arguments ({', '.join(names)}), got {len(args)}")
+                raise PromptValidationError(
+                    f"{type(self).__name__} takes at most {len(names)} positional "
+                    f"arguments ({', '.join(names)}), got {len(args)}"
+                )
             for name, value in zip(names, args):
                 if name in data:
                     raise PromptValidationError(f"{type(self).__name__} got {name!r} twice", field=name)
@@ -206,8 +224,10 @@ class RouteSketch(_Model):
             _finite(p[1], "sketch coordinate")
         extent = math.hypot(max(xs) - min(xs), max(ys) - min(ys))
         if extent < MIN_SKETCH_EXTENT_M:
-            raise ValueError(f"route sketch is degenerate: all {len(v)} points lie within {extent:.3g} m; "
-                             f"expected an extent of at least {MIN_SKETCH_EXTENT_M} m")
+            raise ValueError(
+                f"route sketch is degenerate: all {len(v)} points lie within {extent:.3g} m; "
+                f"expected an extent of at least {MIN_SKETCH_EXTENT_M} m"
+            )
         return v
 
     def as_array(self) -> Any:
@@ -229,10 +249,12 @@ class _Interval(_Model):
         return v
 
     @model_validator(mode="after")
-    def _order(self) -> "_Interval":
+    def _order(self) -> _Interval:
         if self.t_end < self.t_start:  # type: ignore[attr-defined]
-            raise PromptValidationError(f"t_end {self.t_end} s is before t_start {self.t_start} s",  # type: ignore[attr-defined]
-                                        field="t_end")
+            raise PromptValidationError(
+                f"t_end {self.t_end} s is before t_start {self.t_start} s",  # type: ignore[attr-defined]
+                field="t_end",
+            )
         return self
 
     @property
@@ -308,12 +330,14 @@ class ScenePrompts(_Model):
         return v
 
     @model_validator(mode="after")
-    def _unique(self) -> "ScenePrompts":
+    def _unique(self) -> ScenePrompts:
         seen: set[str] = set()
         for a in self.agents:
             if a.agent in seen:
-                raise PromptValidationError(f"agent {a.agent!r} appears twice; expected one entry per agent",
-                                            field=f"agents[{[x.agent for x in self.agents].index(a.agent, len(seen))}].agent")
+                raise PromptValidationError(
+                    f"agent {a.agent!r} appears twice; expected one entry per agent",
+                    field=f"agents[{[x.agent for x in self.agents].index(a.agent, len(seen))}].agent",
+                )
             seen.add(a.agent)
         return self
 
@@ -344,32 +368,44 @@ class ScenePrompts(_Model):
         return [s.strip() for s in self.text.splitlines() if s.strip()]
 
     # --------------------------------------------------------------- validation
-    def validate_for(self, scene: "Scene", horizon: float = DEFAULT_HORIZON_S) -> "ScenePrompts":
+    def validate_for(self, scene: Scene, horizon: float = DEFAULT_HORIZON_S) -> ScenePrompts:
         """Check these prompts against ``scene``: known agents, times within ``horizon`` seconds,
         text references to existing agents. Returns ``self``; raises :class:`PromptValidationError`
         naming the field (``agents[1].goal.t`` ...)."""
         ids = set(scene.agents.ids)
         limit = float(horizon) + TIME_TOLERANCE_S
-        if self.scenario_id is not None and scene.scenario_id is not None and self.scenario_id != scene.scenario_id:
-            raise PromptValidationError(f"prompts are for scenario {self.scenario_id!r}, scene is "
-                                        f"{scene.scenario_id!r}", field="scenario_id")
+        if (
+            self.scenario_id is not None
+            and scene.scenario_id is not None
+            and self.scenario_id != scene.scenario_id
+        ):
+            raise PromptValidationError(
+                f"prompts are for scenario {self.scenario_id!r}, scene is {scene.scenario_id!r}",
+                field="scenario_id",
+            )
 
         def unknown(agent: str, field: str) -> PromptValidationError:
-            return PromptValidationError(f"unknown agent {agent!r}; the scene has {len(ids)} agents "
-                                         f"(ids such as {list(scene.agents.ids[:3])})", field=field)
+            return PromptValidationError(
+                f"unknown agent {agent!r}; the scene has {len(ids)} agents "
+                f"(ids such as {list(scene.agents.ids[:3])})",
+                field=field,
+            )
 
         def check_interval(t0: float, t1: float, field: str) -> None:
             for name, v in (("t_start", t0), ("t_end", t1)):
                 if v > limit:
-                    raise PromptValidationError(f"time {v} s is outside the horizon [0, {horizon}] s",
-                                                field=f"{field}.{name}")
+                    raise PromptValidationError(
+                        f"time {v} s is outside the horizon [0, {horizon}] s", field=f"{field}.{name}"
+                    )
 
         for i, a in enumerate(self.agents):
             if a.agent not in ids:
                 raise unknown(a.agent, f"agents[{i}].agent")
             if a.goal is not None and a.goal.t > limit:
-                raise PromptValidationError(f"goal time {a.goal.t} s is outside the horizon (0, {horizon}] s",
-                                            field=f"agents[{i}].goal.t")
+                raise PromptValidationError(
+                    f"goal time {a.goal.t} s is outside the horizon (0, {horizon}] s",
+                    field=f"agents[{i}].goal.t",
+                )
             for j, tag in enumerate(a.actions):
                 check_interval(tag.t_start, tag.t_end, f"agents[{i}].actions[{j}]")
         for k, it in enumerate(self.interactions):
@@ -380,9 +416,11 @@ class ScenePrompts(_Model):
         if self.text:
             for m in AGENT_REF_PATTERN.finditer(self.text):
                 if m.group(1) is not None and int(m.group(1)) >= scene.num_agents:
-                    raise PromptValidationError(f"text refers to {m.group(0)} but the scene has "
-                                                f"{scene.num_agents} agents (<A0>..<A{scene.num_agents - 1}>)",
-                                                field="text")
+                    raise PromptValidationError(
+                        f"text refers to {m.group(0)} but the scene has "
+                        f"{scene.num_agents} agents (<A0>..<A{scene.num_agents - 1}>)",
+                        field="text",
+                    )
         return self
 
 
@@ -391,15 +429,18 @@ def agent_ref(index: int, sdc_index: int | None = None) -> str:
     return "<ego>" if sdc_index is not None and index == sdc_index else f"<A{index}>"
 
 
-def resolve_agent_ref(ref: str, scene: "Scene") -> str:
+def resolve_agent_ref(ref: str, scene: Scene) -> str:
     """Scene agent id of a text reference ``<A{i}>`` / ``<A_{i}>`` / ``<ego>``."""
     m = AGENT_REF_PATTERN.fullmatch(ref.strip())
     if not m:
-        raise PromptValidationError(f"{ref!r} is not an agent reference; expected <A{{i}}> or <ego>", field="text")
+        raise PromptValidationError(
+            f"{ref!r} is not an agent reference; expected <A{{i}}> or <ego>", field="text"
+        )
     if m.group(2):
         return scene.sdc_id
     i = int(m.group(1))
     if i >= scene.num_agents:
-        raise PromptValidationError(f"{ref} refers to agent index {i}; the scene has {scene.num_agents}",
-                                    field="text")
+        raise PromptValidationError(
+            f"{ref} refers to agent index {i}; the scene has {scene.num_agents}", field="text"
+        )
     return scene.agents.ids[i]

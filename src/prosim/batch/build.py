@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import re
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -29,7 +30,7 @@ from prosim.batch.batch import SceneBatch
 from prosim.batch.config import BatchConfig
 from prosim.batch.mapseg import MapSegments, nearest_segments, segment_map
 from prosim.batch.tokens import is_lane_token
-from prosim.errors import ConfigError, PromptValidationError
+from prosim.errors import ConfigError, PromptValidationError, SceneValidationError
 from prosim.scene.scene import RoadMap, Scene
 
 #: action tag vocabulary: ``SceneBatch.action`` holds an index into this tuple
@@ -40,7 +41,7 @@ ACTION_TAGS: tuple[str, ...] = (
 _ACTION_ID = {t.lower(): i for i, t in enumerate(ACTION_TAGS)}
 _TEXT_REF = re.compile(r"<A_?(\d+)>|<ego>")
 
-_SEGMENT_CACHE: "weakref.WeakKeyDictionary[RoadMap, dict[tuple[int, float], MapSegments]]" = (
+_SEGMENT_CACHE: weakref.WeakKeyDictionary[RoadMap, dict[tuple[int, float], MapSegments]] = (
     weakref.WeakKeyDictionary())
 
 
@@ -150,7 +151,7 @@ def prompted_agents(scene: Scene, prompts: Any) -> list[int]:
 def _agent_index(scene: Scene, agent: Any, field: str) -> int:
     try:
         return scene.agents.index_of(str(agent))
-    except Exception:
+    except SceneValidationError:
         raise PromptValidationError(f"unknown agent id {agent!r}; not in scene {scene.scenario_id!r}",
                                     field=field) from None
 

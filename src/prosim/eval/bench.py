@@ -1,0 +1,249 @@
+"""Rollout-latency benchmark of the ProSim model (paper Appendix D, Tables A2-A4).
+
+Every cell times a full closed-loop rollout of ``future_steps`` (80 = 8 s) for a batch of scenes:
+Encoder + Generator once, then the Policy every k steps. One warm-up run, then the median of
+``repeats`` (>= 5) timed runs. Scenes are synthetic tensors of realistic size
+(:func:`prosim.model.synthetic.synthetic_batch`) unless a real scene is given for the target row.
+
+Tables:
+    ``batch_size``: batch 1/4/8/16 x 64 agents x {unconditional, prompts, prompts+text} at 50 %.
+    ``num_agents``: batch 1 x agents 16/32/64/128 x the three conditions at 50 %.
+    ``prompt_quantity``: batch 1 x 64 agents x prompt fraction 25-100 % x {prompts, prompts+text}.
+    ``target``: batch 1, unconditional, the real demo scene (``data``) or ~60 agents / ~1500 segments.
+"""
+
+from __future__ import annotations
+
+import logging
+import platform
+import resource
+import statistics
+import sys
+import time
+from dataclasses import dataclass, replace
+from enum import Enum
+from typing import Any, Callable
+
+import torch
+
+from prosim.errors import ConfigError
+from prosim.model import ModelConfig, ProSimModel
+from prosim.model.synthetic import synthetic_batch
+
+log = logging.getLogger(__name__)
+
+#: performance targets of the issue (CPU, 2 cores)
+TARGET_LATENCY_S = 0.6
+TARGET_AGENT_GROWTH = 2.0
+TARGET_BATCH16_RATIO = 1.0 / 3.0
+
+
+class Condition(str, Enum):
+    UNCONDITIONAL = "unconditional"
+    PROMPTS = "prompts"
+    PROMPTS_TEXT = "prompts+text"
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    """What to run.
+
+    Attributes:
+        device: ``"cpu"`` or ``"cuda"``.
+        quick: a reduced grid on a smaller map (CI smoke run, well under a minute on CPU).
+        repeats: timed runs per cell (median reported; at least 5).
+        warmup: untimed runs per cell first.
+        threads: torch intra-op threads on CPU (the issue's 2-core machine: 2).
+        segments: map segments of the synthetic scenes.
+        data: a scene spec for :func:`prosim.io.load_scene` (e.g. ``DIR#3``) for the target row.
+        lm_path: the text module's LM (``TextConfig.lm_path``); None = SmolLM2-135M, quick default
+            ``builtin:tiny``.
+        text: include the with-text condition.
+        flops: count FLOPs per rollout (one extra run per cell with ``torch.utils.flop_counter``).
+        seed: scene and sampling seed.
+    """
+
+    device: str = "cpu"
+    quick: bool = False
+    repeats: int = 5
+    warmup: int = 1
+    threads: int = 2
+    segments: int = 1536
+    data: str | None = None
+    lm_path: str | None = None
+    text: bool = True
+    flops: bool = True
+    seed: int = 0
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _peak_memory_mb(device: torch.device) -> float:
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # process peak RSS (Linux: KiB)
+    return kb / 1024.0 if sys.platform != "darwin" else kb / 2**20
+
+
+def count_flops(fn: Callable[[], Any]) -> int:
+    """FLOPs of one call of ``fn`` (matmul/conv/attention ops, as counted by FlopCounterMode)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return int(counter.get_total_flops())
+
+
+def time_rollout(model: ProSimModel, batch: Any, settings: BenchSettings, device: torch.device) -> dict[str, Any]:
+    """Warm-up, then ``repeats`` timed rollouts; returns the cell's measurements."""
+    gen = torch.Generator(device=device).manual_seed(settings.seed)
+
+    def run() -> None:
+        model.rollout(batch, 1, gen)
+
+    with torch.inference_mode():
+        for _ in range(settings.warmup):
+            run()
+        _sync(device)
+        if device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(device)
+        times = []
+        for _ in range(settings.repeats):
+            _sync(device)
+            t0 = time.perf_counter()
+            run()
+            _sync(device)
+            times.append(time.perf_counter() - t0)
+        flops = count_flops(run) if settings.flops else None
+    b = int(batch.agent_pos.shape[0])
+    med = statistics.median(times)
+    return {"latency_s": round(med, 5), "per_scene_s": round(med / b, 5),
+            "runs_s": [round(t, 5) for t in times], "flops": flops,
+            "peak_memory_mb": round(_peak_memory_mb(device), 1)}
+
+
+def _batch(b: int, a: int, s: int, cond: Condition, frac: float, seed: int, device: torch.device) -> Any:
+    frac = 0.0 if cond is Condition.UNCONDITIONAL else frac
+    batch = synthetic_batch(b, a, s, prompt_fraction=frac, text=cond is Condition.PROMPTS_TEXT, seed=seed)
+    return batch.to(device)
+
+
+def _real_batch(spec: str, device: torch.device) -> tuple[Any, dict[str, Any]]:
+    from prosim.batch import collate
+    from prosim.io.registry import load_scene
+
+    scene = load_scene(spec)
+    batch = collate([scene]).to(device)
+    h = 11
+    info = {"scene": spec, "agents": int((batch.agent_mask & batch.agent_valid[:, :, h - 1]).sum()),
+            "agent_slots": int(batch.agent_pos.shape[1]), "segments": int(batch.map_mask.sum())}
+    return batch, info
+
+
+def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig | None = None) -> dict[str, Any]:
+    """Run the grid and return one JSON-able dict (see the module docstring)."""
+    if settings.repeats < 5:
+        raise ConfigError(f"repeats must be at least 5, got {settings.repeats}", field="repeats")
+    device = torch.device(settings.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda was requested but CUDA is not available", field="device")
+    if device.type == "cpu":
+        torch.set_num_threads(settings.threads)
+    quick = settings.quick
+    lm_path = settings.lm_path if settings.lm_path is not None else ("builtin:tiny" if quick else None)
+    base = config or ModelConfig()
+    text_error = None
+    cfg = base
+    if settings.text:
+        text_opts = {"lm_path": lm_path, "max_agents": 128}
+        cfg = replace(base, text=text_opts)
+    torch.manual_seed(settings.seed)
+    try:
+        model = ProSimModel(cfg)
+    except Exception as err:  # the text module's LM may be unavailable: run the rest without it
+        if not settings.text:
+            raise
+        text_error = f"{type(err).__name__}: {err}"
+        log.warning("text module unavailable (%s); skipping the with-text condition", text_error)
+        torch.manual_seed(settings.seed)
+        model = ProSimModel(base)
+        cfg = base
+    model = model.to(device).eval()
+    conds = [Condition.UNCONDITIONAL, Condition.PROMPTS]
+    if settings.text and text_error is None:
+        conds.append(Condition.PROMPTS_TEXT)
+    segs = 256 if quick else settings.segments
+    if quick:
+        batches, agents, fracs, mid_agents = (1, 4), (16, 64), (0.5, 1.0), 32
+    else:
+        batches, agents, fracs, mid_agents = (1, 4, 8, 16), (16, 32, 64, 128), (0.25, 0.5, 0.75, 1.0), 64
+
+    def cell(b: int, a: int, cond: Condition, frac: float) -> dict[str, Any]:
+        batch = _batch(b, a, segs, cond, frac, settings.seed, device)
+        t0 = time.perf_counter()
+        res = time_rollout(model, batch, settings, device)
+        row = {"batch": b, "agents": a, "segments": segs, "condition": cond.value,
+               "prompt_fraction": 0.0 if cond is Condition.UNCONDITIONAL else frac, **res}
+        log.info("%s (%.1fs)", row, time.perf_counter() - t0)
+        return row
+
+    started = time.perf_counter()
+    tables: dict[str, list[dict[str, Any]]] = {"batch_size": [], "num_agents": [], "prompt_quantity": []}
+    for b in batches:
+        for cond in conds:
+            tables["batch_size"].append(cell(b, mid_agents, cond, 0.5))
+    for a in agents:
+        for cond in conds:
+            tables["num_agents"].append(cell(1, a, cond, 0.5))
+    for frac in fracs:
+        for cond in conds[1:]:
+            tables["prompt_quantity"].append(cell(1, mid_agents, cond, frac))
+
+    # the target row: real scene or a synthetic one of the same size
+    if settings.data:
+        tb, info = _real_batch(settings.data, device)
+    else:
+        tb = _batch(1, 60, 256 if quick else 1500, Condition.UNCONDITIONAL, 0.0, settings.seed, device)
+        info = {"scene": "synthetic", "agents": 60, "agent_slots": 60, "segments": int(tb.map_mask.sum())}
+    target = {**info, "batch": 1, "condition": "unconditional", **time_rollout(model, tb, settings, device),
+              "target_s": TARGET_LATENCY_S}
+    target["meets_target"] = target["latency_s"] <= TARGET_LATENCY_S
+
+    def lat(table: str, **match: Any) -> float | None:
+        for r in tables[table]:
+            if all(r[k] == v for k, v in match.items()):
+                return r["latency_s"]
+        return None
+
+    unc = Condition.UNCONDITIONAL.value
+    a_lo, a_hi = lat("num_agents", agents=agents[0], condition=unc), lat("num_agents", agents=agents[-1], condition=unc)
+    b_lo = lat("batch_size", batch=batches[0], condition=unc)
+    b_hi = lat("batch_size", batch=batches[-1], condition=unc)
+    growth = (a_hi / a_lo) if a_lo and a_hi else None
+    ratio = (b_hi / batches[-1] / b_lo) if b_lo and b_hi else None
+    checks = {
+        f"agents_{agents[0]}_to_{agents[-1]}_growth": round(growth, 3) if growth else None,
+        "agents_growth_target": TARGET_AGENT_GROWTH,
+        f"batch{batches[-1]}_per_scene_over_batch1": round(ratio, 3) if ratio else None,
+        "batch_ratio_target": round(TARGET_BATCH16_RATIO, 3),
+    }
+    return {
+        "benchmark": "prosim rollout latency (8 s rollout, Tables A2-A4 layout)",
+        "device": _device_name(device), "torch": torch.__version__, "python": platform.python_version(),
+        "threads": torch.get_num_threads() if device.type == "cpu" else None,
+        "quick": quick, "repeats": settings.repeats, "warmup": settings.warmup,
+        "config": cfg.to_dict(), "parameters": model.num_parameters(),
+        "text_error": text_error, "target": target, "tables": tables, "checks": checks,
+        "elapsed_s": round(time.perf_counter() - started, 1),
+        "caveat": ("CPU numbers come from a machine shared with other jobs; medians of "
+                   f"{settings.repeats} runs, peak memory is the process peak RSS on CPU"),
+    }
+
+
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return f"cpu ({platform.processor() or platform.machine()})"

@@ -1,0 +1,182 @@
+"""WOSAC submission files (``SimAgentsChallengeSubmission`` binproto) <-> arrays aligned with a scene.
+
+A submission holds, per scenario, ``M`` joint scenes (rollouts); each has one ``SimulatedTrajectory`` per
+sim agent with 80 future ``center_x/y/z`` and ``heading`` in the dataset's **global (source) frame**.
+prosim scenes are recentred (``scene = source - frame.origin``), so :func:`align_to_scene` subtracts the
+origin and orders the agents like :func:`prosim.eval.realism.sim_agent_indices`.
+
+Proto classes come from :mod:`prosim.io.womd_proto` (built at runtime, no TensorFlow).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from prosim.errors import FormatError
+from prosim.eval.realism import (
+    N_FUTURE_STEPS,
+    RealismConfig,
+    RealismResult,
+    check_simulated,
+    prepare_tracks,
+    score_scene,
+    sim_agent_indices,
+)
+from prosim.scene import Scene
+from prosim.utils.atomic import atomic_write_bytes
+
+
+@dataclass(frozen=True)
+class ScenarioSubmission:
+    """One scenario's rollouts from a submission.
+
+    Attributes:
+        scenario_id: the scenario id.
+        object_ids: ``A`` agent ids (as strings, the order of the first joint scene).
+        trajectories: ``[M, A, F, 4]`` float64 (x, y, z, heading), **source frame**, metres / radians.
+    """
+
+    scenario_id: str
+    object_ids: tuple[str, ...]
+    trajectories: np.ndarray
+
+    @property
+    def num_rollouts(self) -> int:
+        return int(self.trajectories.shape[0])
+
+
+def _rollouts_to_array(sr: object, path: str, num_steps: int) -> ScenarioSubmission:
+    sid = str(sr.scenario_id)  # type: ignore[attr-defined]
+    scenes = list(sr.joint_scenes)  # type: ignore[attr-defined]
+    if not scenes:
+        raise FormatError(f"scenario {sid} has no joint_scenes (rollouts)", path=path, field="joint_scenes")
+    ids0 = [str(t.object_id) for t in scenes[0].simulated_trajectories]
+    if len(set(ids0)) != len(ids0):
+        dup = next(i for k, i in enumerate(ids0) if ids0.index(i) != k)
+        raise FormatError(f"scenario {sid} rollout 0 has object {dup} twice", path=path,
+                          field="simulated_trajectories.object_id")
+    order0 = {i: k for k, i in enumerate(ids0)}
+    out = np.empty((len(scenes), len(ids0), num_steps, 4), dtype=np.float64)
+    for m, js in enumerate(scenes):
+        trajs = list(js.simulated_trajectories)
+        ids = [str(t.object_id) for t in trajs]
+        if sorted(ids) != sorted(ids0):
+            missing = sorted(set(ids0) - set(ids))[:5]
+            extra = sorted(set(ids) - set(ids0))[:5]
+            raise FormatError(f"scenario {sid} rollout {m} has different agents than rollout 0 "
+                              f"(missing {missing}, extra {extra})", path=path,
+                              field=f"joint_scenes[{m}].simulated_trajectories")
+        for t, oid in zip(trajs, ids):
+            cols = (t.center_x, t.center_y, t.center_z, t.heading)
+            lens = [len(c) for c in cols]
+            if any(n != num_steps for n in lens):
+                raise FormatError(f"scenario {sid} rollout {m} object {oid} has {lens} steps for "
+                                  f"(center_x, center_y, center_z, heading); expected {num_steps} each",
+                                  path=path, field=f"joint_scenes[{m}].simulated_trajectories")
+            out[m, order0[oid]] = np.stack([np.asarray(c, dtype=np.float64) for c in cols], axis=-1)
+    if not np.isfinite(out).all():
+        m, a, s, c = np.argwhere(~np.isfinite(out))[0]
+        raise FormatError(f"scenario {sid} rollout {m} object {ids0[a]} step {s} has a non-finite "
+                          f"{('center_x', 'center_y', 'center_z', 'heading')[c]}", path=path)
+    return ScenarioSubmission(sid, tuple(ids0), out)
+
+
+def read_submission(path: str | os.PathLike[str], num_steps: int = N_FUTURE_STEPS
+                    ) -> dict[str, ScenarioSubmission]:
+    """Read a ``SimAgentsChallengeSubmission`` binproto into arrays, keyed by scenario id.
+
+    Raises :class:`FormatError` (naming the file, scenario, rollout and object) for a file that does not
+    decode, rollouts with differing agents, or trajectories that are not ``num_steps`` long.
+    """
+    from prosim.io.womd_proto import read_submission as read_proto
+
+    p = str(path)
+    msg = read_proto(p)
+    out: dict[str, ScenarioSubmission] = {}
+    for k, sr in enumerate(msg.scenario_rollouts):
+        if not sr.scenario_id:
+            raise FormatError(f"scenario_rollouts[{k}] has no scenario_id", path=p, field="scenario_id")
+        if sr.scenario_id in out:
+            raise FormatError(f"scenario {sr.scenario_id} appears twice", path=p, field="scenario_rollouts")
+        out[sr.scenario_id] = _rollouts_to_array(sr, p, num_steps)
+    return out
+
+
+def align_to_scene(sub: ScenarioSubmission, scene: Scene, where: str | None = None) -> np.ndarray:
+    """``[M, A_sim, F, 4]`` scene-frame trajectories in the scene's sim-agent order.
+
+    Raises :class:`prosim.eval.realism.RolloutMismatchError` when the scenario id or the agent set does
+    not match (e.g. an agent valid at the current step is missing, or an unknown id is present).
+    """
+    from prosim.eval.realism import RolloutMismatchError
+
+    if scene.scenario_id is not None and sub.scenario_id != scene.scenario_id:
+        raise RolloutMismatchError(f"submission scenario {sub.scenario_id} does not match scene "
+                                   f"{scene.scenario_id}", path=where, field="scenario_id")
+    traj = sub.trajectories.copy()
+    traj[..., :3] -= np.asarray(scene.frame.origin, dtype=np.float64)
+    return check_simulated(prepare_tracks(scene), traj, sub.object_ids, where)
+
+
+def score_submission(path: str | os.PathLike[str], scenes: Sequence[Scene],
+                     config: RealismConfig | None = None) -> list[RealismResult]:
+    """Score every scene of ``scenes`` against its rollouts in the submission file at ``path``.
+
+    A scene whose scenario id is not in the submission is an error (naming it).
+    """
+    subs = read_submission(path)
+    results = []
+    for scene in scenes:
+        if scene.scenario_id not in subs:
+            raise FormatError(f"no rollouts for scenario {scene.scenario_id} (the submission has "
+                              f"{sorted(subs)[:5]})", path=str(path), field="scenario_rollouts")
+        sim = align_to_scene(subs[scene.scenario_id], scene, where=str(path))
+        results.append(score_scene(scene, sim, config, where=str(path)))
+    return results
+
+
+def write_submission(path: str | os.PathLike[str], scenes: Sequence[Scene], rollouts: Sequence[np.ndarray], *,
+                     account_name: str = "", method_name: str = "prosim", description: str = "",
+                     authors: Sequence[str] = (), affiliation: str = "") -> Path:
+    """Write scene-frame rollouts ``[M, A_sim, F, 4]`` (sim-agent order) as a WOSAC binproto (atomic).
+
+    Coordinates are converted back to the source frame (``+ frame.origin``).
+    """
+    from prosim.io.womd_proto import SimAgentsChallengeSubmission
+
+    msg = SimAgentsChallengeSubmission()
+    msg.submission_type = 1  # SIM_AGENTS_SUBMISSION
+    msg.account_name = account_name
+    msg.unique_method_name = method_name
+    msg.description = description
+    msg.authors.extend(list(authors))
+    msg.affiliation = affiliation
+    for scene, roll in zip(scenes, rollouts, strict=True):
+        tracks = prepare_tracks(scene)
+        sim = check_simulated(tracks, roll)
+        src = sim.copy()
+        src[..., :3] += np.asarray(scene.frame.origin, dtype=np.float64)
+        sr = msg.scenario_rollouts.add()
+        sr.scenario_id = scene.scenario_id or ""
+        ids = [scene.agents.ids[i] for i in sim_agent_indices(scene)]
+        for m in range(src.shape[0]):
+            js = sr.joint_scenes.add()
+            for a, oid in enumerate(ids):
+                t = js.simulated_trajectories.add()
+                try:
+                    t.object_id = int(oid)
+                except ValueError:
+                    raise FormatError(f"agent id {oid!r} is not an integer; WOSAC object ids are int32",
+                                      field="object_id") from None
+                t.center_x.extend(src[m, a, :, 0].tolist())
+                t.center_y.extend(src[m, a, :, 1].tolist())
+                t.center_z.extend(src[m, a, :, 2].tolist())
+                t.heading.extend(src[m, a, :, 3].tolist())
+    out = Path(path)
+    atomic_write_bytes(out, msg.SerializeToString())
+    return out

@@ -1,0 +1,191 @@
+"""The Policy (paper Section 4.3): dynamic observation update and prompt-conditioned action prediction.
+
+At every re-plan each agent's recent simulated history is re-encoded in its own current frame (the
+agent-token encoder of the Encoder, weights shared), the policy token ``pi_i`` (plus an encoding of
+the elapsed time) cross-attends to the K nearest of {map tokens F_m (reused, their keys/values
+cached), fresh agent tokens F_a,t} with position-aware attention, and an MLP head predicts a
+distribution over the next k per-step deltas (dx, dy, dheading) in the agent's frame, which are
+accumulated into scene-frame states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from prosim.model.attention import PositionAwareBlock, RelPoseEncoder, relative_pose
+from prosim.model.config import HeadKind, ModelConfig
+from prosim.model.knn import knn
+from prosim.model.prompt_encoders import fourier
+from prosim.scene import frames
+from prosim.scene.types import AgentType
+
+
+@dataclass
+class PolicyState:
+    """What the Policy observes at a re-plan (rows ``b*M + m``), scene frame.
+
+    Attributes:
+        position: ``[B*M, A, W, 2]`` metres, the last W simulated/logged steps (last = now).
+        heading: ``[B*M, A, W]`` radians.
+        valid: ``[B*M, A, W]`` bool.
+        velocity: ``[B*M, A, W, 2]`` m/s, or None for finite differences of ``position``.
+        step: future steps already simulated (0 at the first plan).
+    """
+
+    position: torch.Tensor
+    heading: torch.Tensor
+    valid: torch.Tensor
+    velocity: torch.Tensor | None = None
+    step: int = 0
+
+
+@dataclass
+class PolicyOutput:
+    """One Policy call.
+
+    Attributes:
+        trajectory: ``[B', A, k, 3]`` next k (x, y, heading) in the scene frame (non-driven agents hold
+            their current pose).
+        delta: ``[B', A, k, 3]`` sampled per-step deltas in the agent's frame at the re-plan.
+        mean, log_std: ``[B', A, k, 3]`` (Gaussian) or ``[B', A, modes, k, 3]`` (mixture).
+        mode_logits: ``[B', A, modes]`` (mixture) or None; mode: ``[B', A]`` chosen mode or None.
+    """
+
+    trajectory: torch.Tensor
+    delta: torch.Tensor
+    mean: torch.Tensor
+    log_std: torch.Tensor
+    mode_logits: torch.Tensor | None = None
+    mode: torch.Tensor | None = None
+
+
+def finite_difference_velocity(position: torch.Tensor, dt: float) -> torch.Tensor:
+    """``[..., W, 2]`` -> ``[..., W, 2]`` m/s (backward differences; the first step copies the second)."""
+    if position.shape[-2] < 2:
+        return torch.zeros_like(position)
+    d = (position[..., 1:, :] - position[..., :-1, :]) / dt
+    return torch.cat([d[..., :1, :], d], -2)
+
+
+def bicycle_projection(p0: torch.Tensor, h0: torch.Tensor, traj: torch.Tensor, length: torch.Tensor,
+                       apply: torch.Tensor, max_steer: float, wheelbase_ratio: float) -> torch.Tensor:
+    """Project planned states onto a kinematic bicycle model.
+
+    Per step, the progress ``s`` along the current heading is kept and the heading change is clipped
+    to ``|s| * tan(max_steer) / wheelbase``; the position moves ``s`` along the mid-step heading.
+
+    Args:
+        p0 ``[B, A, 2]``, h0 ``[B, A]``: start pose; traj ``[B, A, k, 3]`` planned (x, y, heading);
+        length ``[B, A]`` metres; apply ``[B, A]`` bool (vehicles).
+    Returns:
+        ``[B, A, k, 3]``, equal to ``traj`` where ``apply`` is False.
+    """
+    wheelbase = (length * wheelbase_ratio).clamp_min(0.5)
+    limit_per_m = torch.tan(torch.as_tensor(max_steer, dtype=traj.dtype)) / wheelbase
+    p, h = p0, h0
+    out = []
+    for t in range(traj.shape[-2]):
+        d = traj[..., t, :2] - p
+        s = d[..., 0] * torch.cos(h) + d[..., 1] * torch.sin(h)
+        lim = s.abs() * limit_per_m
+        dh = torch.maximum(torch.minimum(frames.wrap(traj[..., t, 2] - h), lim), -lim)
+        mid = h + 0.5 * dh
+        p = p + torch.stack([s * torch.cos(mid), s * torch.sin(mid)], -1)
+        h = h + dh
+        out.append(torch.cat([p, h.unsqueeze(-1)], -1))
+    proj = torch.stack(out, -2)
+    return torch.where(apply[..., None, None], proj, traj)
+
+
+class Policy(nn.Module):
+    """Cross-attention layers + stochastic head. The agent-token encoder is passed in (shared)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.hidden_dim
+        self.cfg = cfg
+        self.pe = RelPoseEncoder(cfg.pe_dim, cfg.pe_frequencies, cfg.pe_scale)
+        self.time_mlp = nn.Sequential(nn.Linear(9, d), nn.ReLU(), nn.Linear(d, d))
+        self.layers = nn.ModuleList(PositionAwareBlock(d, cfg.heads, cfg.ffn_mult, cross=True, pe_dim=cfg.pe_dim)
+                                    for _ in range(cfg.policy_layers))
+        k = cfg.replan_every
+        self.modes = cfg.mixture_modes if cfg.head is HeadKind.MIXTURE else 1
+        out = self.modes * k * 6 + (self.modes if cfg.head is HeadKind.MIXTURE else 0)
+        self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 2 * d), nn.ReLU(), nn.Linear(2 * d, out))
+        with torch.no_grad():  # start near "stand still" with small spread
+            self.head[-1].weight.mul_(0.1)
+            self.head[-1].bias.zero_()
+
+    def map_kv(self, map_feat: torch.Tensor) -> list[torch.Tensor]:
+        """Per-layer keys/values of the (static) map tokens, computed once per rollout."""
+        return [layer.kv(map_feat) for layer in self.layers]
+
+    def forward(self, pi: torch.Tensor, step: int, pos: torch.Tensor, heading: torch.Tensor,
+                driven: torch.Tensor, agent_feat: torch.Tensor, agent_pos: torch.Tensor,
+                agent_heading: torch.Tensor, agent_ok: torch.Tensor,
+                map_pos: torch.Tensor, map_heading: torch.Tensor, map_mask: torch.Tensor,
+                map_kv: list[torch.Tensor], agent_type: torch.Tensor,
+                agent_length: torch.Tensor, temperature: float,
+                generator: torch.Generator | None) -> PolicyOutput:
+        """One re-plan for all agents of all rows at once.
+
+        Args:
+            pi: ``[B', A, D]`` policy tokens. step: future steps simulated so far.
+            pos ``[B', A, 2]``, heading ``[B', A]``: current poses (queries; non-driven agents hold them).
+            driven: ``[B', A]`` agents the model drives. agent_feat ``[B', A, D]``, agent_pos
+                ``[B', A, 2]``, agent_heading ``[B', A]``, agent_ok ``[B', A]``: the re-encoded agent
+                tokens F_a,t and their poses (last valid step; equal to ``pos`` for driven agents).
+            map_pos/map_heading/map_mask: ``[B', S, ...]`` map token poses; map_kv from :meth:`map_kv`.
+            agent_type ``[B', A]``, agent_length ``[B', A]`` m: for the kinematic projection.
+        """
+        cfg = self.cfg
+        b, a, d = pi.shape
+        k = cfg.replan_every
+        t = torch.full((1, 1, 1), step * cfg.dt / 8.0, dtype=pi.dtype, device=pi.device)
+        x = pi + self.time_mlp(fourier(t, 4, 2.0))
+        if self.layers:
+            tpos = torch.cat([map_pos, agent_pos], 1)
+            thead = torch.cat([map_heading, agent_heading], 1)
+            tmask = torch.cat([map_mask, agent_ok], 1)
+            idx, valid = knn(pos, tpos, tmask, cfg.knn)
+            pe = self.pe(relative_pose(pos, heading, tpos, thead, idx))
+            for layer, mkv in zip(self.layers, map_kv):
+                x = layer(x, idx, valid, pe, kv=torch.cat([mkv, layer.kv(agent_feat)], 1))
+        raw = self.head(x)
+        mode_logits = mode = None
+        if self.modes > 1:
+            mode_logits = raw[..., : self.modes]
+            params = raw[..., self.modes:].view(b, a, self.modes, k, 6)
+        else:
+            params = raw.view(b, a, k, 6)
+        mean = params[..., :3]
+        log_std = params[..., 3:].clamp(cfg.min_log_std, 4.0)
+        if self.modes > 1:
+            if temperature > 0:
+                u = torch.rand(mode_logits.shape, generator=generator, device=pi.device, dtype=pi.dtype)
+                gumbel = -torch.log(-torch.log(u.clamp(1e-12, 1 - 1e-7)))
+                mode = (mode_logits.detach() / temperature + gumbel).argmax(-1)
+            else:
+                mode = mode_logits.detach().argmax(-1)
+            sel = mode[..., None, None, None].expand(b, a, 1, k, 3)
+            mu = torch.take_along_dim(mean, sel, dim=2)[:, :, 0]
+            ls = torch.take_along_dim(log_std, sel, dim=2)[:, :, 0]
+        else:
+            mu, ls = mean, log_std
+        if temperature > 0:
+            eps = torch.randn(mu.shape, generator=generator, device=pi.device, dtype=pi.dtype)
+            delta = mu + temperature * torch.exp(ls) * eps
+        else:
+            delta = mu
+        delta = delta * driven[..., None, None]
+        # accumulate per-step deltas in the frame of the re-plan pose
+        local = torch.cumsum(delta, dim=-2)
+        xy = frames.to_global(local[..., :2], pos.unsqueeze(-2), heading.unsqueeze(-1))
+        traj = torch.cat([xy, frames.wrap(heading.unsqueeze(-1) + local[..., 2]).unsqueeze(-1)], -1)
+        if cfg.kinematic:
+            traj = bicycle_projection(pos, heading, traj, agent_length, driven & (agent_type == int(AgentType.VEHICLE)),
+                                      cfg.max_steer, cfg.wheelbase_ratio)
+        return PolicyOutput(traj, delta, mean, log_std, mode_logits, mode)

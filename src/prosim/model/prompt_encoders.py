@@ -1,0 +1,141 @@
+"""Agent-centric prompt encoders and aggregation (paper Section 4.2, "Multimodal Agent-centric Prompting").
+
+Every prompt is expressed in its agent's frame (the agent's pose at the current step), so the
+prompt embeddings are invariant to the scene's global frame. Each modality has its own encoder
+``Enc_omega`` giving a D-dimensional vector; an agent's prompts are pooled by max, mean or a learned
+attention pooling into ``q_rho'`` (zero for an agent without prompts).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from prosim.model.config import ModelConfig, PromptAggregation
+from prosim.model.encoder import POS_SCALE, PointNet, masked_max
+from prosim.scene import frames
+
+
+def fourier(x: torch.Tensor, frequencies: int, max_period: float) -> torch.Tensor:
+    """``[..., C]`` -> ``[..., C * (2F + 1)]``: the value plus sin/cos at periods up to ``max_period``."""
+    periods = max_period / (2.0 ** torch.arange(frequencies, device=x.device, dtype=x.dtype))
+    arg = x.unsqueeze(-1) * (2 * math.pi / periods)
+    return torch.cat([x.unsqueeze(-1), torch.sin(arg), torch.cos(arg)], -1).flatten(-2)
+
+
+def _mlp(in_dim: int, dim: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(in_dim, dim), nn.ReLU(), nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, dim))
+
+
+class GoalEncoder(nn.Module):
+    """Goal point (x, y, t): local ``xy [B, A, 2]`` metres, ``t [B, A]`` s -> ``[B, A, D]``."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.mlp = _mlp(3 * 9, dim)
+
+    def forward(self, xy_local: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([xy_local / POS_SCALE, (t / 8.0).unsqueeze(-1)], -1)
+        return self.mlp(fourier(x, 4, 16.0))
+
+
+class SketchEncoder(nn.Module):
+    """Route sketch: variable-length point set ``[B, A, N, 2]`` (local, metres) + mask -> ``[B, A, D]``.
+
+    PointNet over (x, y, direction to the next point, normalised index).
+    """
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.pointnet = PointNet(5, dim)
+
+    def forward(self, pts_local: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        n = pts_local.shape[-2]
+        nxt = torch.cat([pts_local[..., 1:, :] - pts_local[..., :-1, :], torch.zeros_like(pts_local[..., :1, :])], -2)
+        nxt = nxt * torch.cat([mask[..., 1:] & mask[..., :-1], torch.zeros_like(mask[..., :1])], -1).unsqueeze(-1)
+        order = torch.arange(n, device=pts_local.device, dtype=pts_local.dtype) / max(1, n - 1)
+        x = torch.cat([pts_local / POS_SCALE, nxt / POS_SCALE, order.expand(mask.shape).unsqueeze(-1)], -1)
+        return self.pointnet(x, mask)
+
+
+class ActionEncoder(nn.Module):
+    """Action tag: type embedding + interval encoding. ``tag [B, A, Na]`` long, ``interval [B, A, Na, 2]`` s."""
+
+    def __init__(self, dim: int, num_types: int) -> None:
+        super().__init__()
+        self.num_types = num_types
+        self.emb = nn.Embedding(num_types, dim)
+        self.interval = _mlp(2 * 9, dim)
+
+    def forward(self, tag: torch.Tensor, interval: torch.Tensor) -> torch.Tensor:
+        return self.emb(tag.clamp(0, self.num_types - 1)) + self.interval(fourier(interval / 8.0, 4, 2.0))
+
+
+class PromptAggregator(nn.Module):
+    """phi': pool a prompt set ``[B, A, P, D]`` with mask ``[B, A, P]`` -> ``[B, A, D]`` (0 if empty)."""
+
+    def __init__(self, dim: int, kind: PromptAggregation) -> None:
+        super().__init__()
+        self.kind = kind
+        if kind is PromptAggregation.ATTENTION:
+            self.score = nn.Sequential(nn.Linear(dim, dim), nn.Tanh(), nn.Linear(dim, 1))
+            self.value = nn.Linear(dim, dim)
+
+    def forward(self, e: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        if self.kind is PromptAggregation.MAX:
+            return masked_max(e, mask, dim=-2)
+        m = mask.unsqueeze(-1).to(e.dtype)
+        if self.kind is PromptAggregation.MEAN:
+            return (e * m).sum(-2) / m.sum(-2).clamp_min(1.0)
+        logits = self.score(e).squeeze(-1).masked_fill(~mask, torch.finfo(e.dtype).min)
+        w = torch.softmax(logits, -1) * mask.to(e.dtype)
+        return (w.unsqueeze(-1) * self.value(e)).sum(-2)
+
+
+class PromptEncoder(nn.Module):
+    """All agent-centric prompt encoders + aggregation.
+
+    ``forward`` takes scene-frame prompts and each agent's current pose and returns
+    ``(q_rho' [B, A, D], has_prompt [B, A])``.
+    """
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.hidden_dim
+        self.goal = GoalEncoder(d)
+        self.sketch = SketchEncoder(d)
+        self.action = ActionEncoder(d, cfg.num_action_types)
+        self.aggregate = PromptAggregator(d, cfg.aggregation)
+
+    def forward(self, agent_pos: torch.Tensor, agent_heading: torch.Tensor, *,
+                goal: torch.Tensor | None = None, goal_mask: torch.Tensor | None = None,
+                sketch: torch.Tensor | None = None, sketch_mask: torch.Tensor | None = None,
+                action: torch.Tensor | None = None, action_time: torch.Tensor | None = None,
+                action_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Args (all scene frame; any modality may be None):
+            agent_pos ``[B, A, 2]``, agent_heading ``[B, A]``: the agents' current poses.
+            goal ``[B, A, 3]`` (x m, y m, t s) + goal_mask ``[B, A]``.
+            sketch ``[B, A, Ns, 2]`` m + sketch_mask ``[B, A, Ns]``.
+            action ``[B, A, Na]`` ids, action_time ``[B, A, Na, 2]`` (start, end) s + action_mask.
+        """
+        embs, masks = [], []
+        p, h = agent_pos, agent_heading
+        if goal is not None and goal_mask is not None:
+            xy = frames.to_local(goal[..., :2], p, h)
+            embs.append(self.goal(xy, goal[..., 2]).unsqueeze(-2))
+            masks.append(goal_mask.unsqueeze(-1))
+        if sketch is not None and sketch_mask is not None and sketch.shape[-2] > 0:
+            pts = frames.to_local(sketch, p.unsqueeze(-2), h.unsqueeze(-1))
+            embs.append(self.sketch(pts, sketch_mask).unsqueeze(-2))
+            masks.append(sketch_mask.any(-1, keepdim=True))
+        if action is not None and action_mask is not None and action.shape[-1] > 0:
+            embs.append(self.action(action.long(), action_time))
+            masks.append(action_mask)
+        if not embs:
+            zeros = agent_pos.new_zeros(*agent_pos.shape[:-1], self.goal.mlp[-1].out_features)
+            return zeros, torch.zeros(agent_pos.shape[:-1], dtype=torch.bool, device=agent_pos.device)
+        e = torch.cat(embs, -2)
+        mask = torch.cat(masks, -1).bool()
+        return self.aggregate(e, mask), mask.any(-1)

@@ -1,0 +1,252 @@
+"""``ProSimModel``: Encoder + policy-token Generator + Policy, and the differentiable closed loop.
+
+The heavy Encoder and Generator run once per scene (:meth:`ProSimModel.prepare`); the light Policy
+runs every k steps for all agents of all scenes and rollouts in one batch (:meth:`ProSimModel.plan`).
+Rows of a prepared context are ``b * M + m`` for scene b and rollout m.
+
+Rule for agents that are not valid at the current step (the last history step): the model does not
+drive them (``ctx.controlled`` is False, their rollout is invalid), and a goal / sketch / action
+prompt on such an agent raises :class:`prosim.errors.PromptValidationError` (prompts on padding slots,
+``agent_mask`` False, are ignored).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from prosim.errors import FormatError, PromptValidationError
+from prosim.model.config import ModelConfig
+from prosim.model.encoder import SceneEncoder, SceneTokens
+from prosim.model.generator import PolicyTokenGenerator
+from prosim.model.policy import Policy, PolicyOutput, PolicyState, finite_difference_velocity
+from prosim.utils.atomic import atomic_write_bytes
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RolloutContext:
+    """Everything the Policy needs that does not change during a rollout (rows ``b*M + m``).
+
+    Attributes:
+        tokens: scene tokens, repeated per rollout. pi: ``[B*M, A, D]`` policy tokens.
+        controlled: ``[B*M, A]`` agents the model drives. agent_static ``[B*M, A, D]``,
+        agent_type ``[B*M, A]``, agent_size ``[B*M, A, 3]``. map_kv: cached per-layer map keys/values.
+        generator: the sampling generator (None = torch's default). temperature: sampling temperature.
+        batch_size, num_rollouts: B and M.
+    """
+
+    tokens: SceneTokens
+    pi: torch.Tensor
+    controlled: torch.Tensor
+    agent_static: torch.Tensor
+    agent_type: torch.Tensor
+    agent_size: torch.Tensor
+    map_kv: list[torch.Tensor]
+    generator: torch.Generator | None
+    temperature: float
+    batch_size: int
+    num_rollouts: int
+    initial: PolicyState | None = field(default=None, repr=False)
+
+
+@dataclass
+class ModelRollout:
+    """A differentiable rollout (torch). position ``[B, M, A, T, 2]`` m, heading ``[B, M, A, T]`` rad,
+    valid ``[B, M, A, T]``, scene frame, over the T future steps; outputs: every PolicyOutput."""
+
+    position: torch.Tensor
+    heading: torch.Tensor
+    valid: torch.Tensor
+    outputs: list[PolicyOutput] = field(default_factory=list, repr=False)
+
+
+def history_steps_of(batch: Any, default: int) -> int:
+    """Number of history steps in a batch's time window (``batch.history_steps`` or its config's)."""
+    for obj in (batch, getattr(batch, "config", None)):
+        h = getattr(obj, "history_steps", None)
+        if isinstance(h, int):
+            return h
+    return default
+
+
+class ProSimModel(nn.Module):
+    """The ProSim model. See :mod:`prosim.model` and docs/CONTRACTS.md ("sim/ and model/").
+
+    ``batch`` is a ``prosim.batch.SceneBatch`` (or any object with its fields): ``agent_pos
+    [B,A,T,2]``, ``agent_heading``, ``agent_vel``, ``agent_valid``, ``agent_size``, ``agent_type``,
+    ``agent_mask``, ``map_points [B,S,P,2]``, ``map_point_mask``, ``map_type``, ``map_mask`` and the
+    optional prompt fields ``goal``/``goal_mask``, ``sketch``/``sketch_mask``,
+    ``action``/``action_time``/``action_mask``, ``text``/``text_agent_slots``.
+    """
+
+    def __init__(self, config: ModelConfig | None = None, text_module: nn.Module | None = None) -> None:
+        """``text_module``: a prebuilt ``TextConditioner`` (e.g. around a tiny LM in tests); default:
+        built from ``config.text`` when that is set."""
+        super().__init__()
+        self.config = config = config or ModelConfig()
+        self.encoder = SceneEncoder(config)
+        self.generator = PolicyTokenGenerator(config, text_module)
+        self.policy = Policy(config)
+
+    # ----------------------------------------------------------------------------------- pieces
+    def _history(self, batch: Any) -> tuple[torch.Tensor, ...]:
+        h = history_steps_of(batch, self.config.history_steps)
+        lo = max(0, h - self.config.history_steps)
+        sl = slice(lo, h)
+        return (batch.agent_pos[:, :, sl], batch.agent_heading[:, :, sl], batch.agent_vel[:, :, sl],
+                batch.agent_valid[:, :, sl].bool())
+
+    def _static(self, batch: Any) -> torch.Tensor:
+        return self.encoder.agent_encoder.static(batch.agent_type.long(), batch.agent_size)
+
+    def controlled_mask(self, batch: Any) -> torch.Tensor:
+        """``[B, A]`` agents the model drives: present and valid at the current step."""
+        h = history_steps_of(batch, self.config.history_steps)
+        return batch.agent_mask.bool() & batch.agent_valid[:, :, h - 1].bool()
+
+    def encode(self, batch: Any) -> SceneTokens:
+        """Run the Encoder once: ``SceneTokens`` (map ``[B,S,D]``, agents ``[B,A,D]``)."""
+        pos, head, vel, valid = self._history(batch)
+        return self.encoder(batch.map_points, batch.map_point_mask.bool(), batch.map_type.long(),
+                            batch.map_mask.bool(), pos, head, vel, valid, batch.agent_mask.bool(),
+                            self._static(batch))
+
+    def generate(self, batch: Any, scene_tokens: SceneTokens) -> torch.Tensor:
+        """Policy tokens ``pi [B, A, D]`` (zero rows for agents that are not driven)."""
+        driven = self.controlled_mask(batch)
+        pos, head = scene_tokens.agent_pos, scene_tokens.agent_heading
+        gen = self.generator
+        q_a = gen.queries(self._static(batch), scene_tokens, pos, head, driven)
+        prompt, has_prompt = gen.prompts(
+            pos, head,
+            goal=getattr(batch, "goal", None), goal_mask=_bool(getattr(batch, "goal_mask", None)),
+            sketch=getattr(batch, "sketch", None), sketch_mask=_bool(getattr(batch, "sketch_mask", None)),
+            action=getattr(batch, "action", None), action_time=getattr(batch, "action_time", None),
+            action_mask=_bool(getattr(batch, "action_mask", None)))
+        bad = has_prompt & ~driven & batch.agent_mask.bool()  # prompts on padding slots are ignored
+        if bool(bad.any()):  # once per scene, outside the rollout loop
+            b, a = (int(v) for v in bad.nonzero()[0])
+            raise PromptValidationError(
+                f"scene {b} agent slot {a} has a prompt but is not valid at the current step "
+                "(only agents valid at the current step are simulated)", field=f"prompts[{b}][{a}]")
+        q_rho = q_a + prompt * driven.unsqueeze(-1)
+        texts = getattr(batch, "text", None)
+        q_l = gen.text_condition(q_rho, texts, driven, getattr(batch, "sdc_slot", None))
+        return (q_rho + q_l) * driven.unsqueeze(-1)
+
+    # ----------------------------------------------------------------------- RolloutPolicy API
+    def prepare(self, batch: Any, num_rollouts: int = 1, generator: torch.Generator | None = None,
+                temperature: float | None = None) -> RolloutContext:
+        """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``)."""
+        m = int(num_rollouts)
+        tokens = self.encode(batch)
+        pi = self.generate(batch, tokens)
+        rep = (lambda x: x.repeat_interleave(m, 0)) if m > 1 else (lambda x: x)
+        tokens_m = tokens.repeat(m)
+        pos, head, vel, valid = self._history(batch)
+        initial = PolicyState(rep(pos), rep(head), rep(valid), rep(vel), 0)
+        return RolloutContext(
+            tokens=tokens_m, pi=rep(pi), controlled=rep(self.controlled_mask(batch)),
+            agent_static=rep(self._static(batch)), agent_type=rep(batch.agent_type.long()),
+            agent_size=rep(batch.agent_size), map_kv=self.policy.map_kv(tokens_m.map_feat),
+            generator=generator,
+            temperature=self.config.temperature if temperature is None else float(temperature),
+            batch_size=int(batch.agent_pos.shape[0]), num_rollouts=m, initial=initial)
+
+    def policy_step(self, ctx: RolloutContext, state: Any) -> PolicyOutput:
+        """One re-plan: dynamic observation update + next-k prediction for all rows and agents."""
+        w = self.config.history_steps
+        pos, head, valid = state.position[:, :, -w:], state.heading[:, :, -w:], state.valid[:, :, -w:].bool()
+        vel = state.velocity
+        vel = finite_difference_velocity(pos, self.config.dt) if vel is None else vel[:, :, -w:]
+        valid = valid & ctx.tokens.agent_mask.unsqueeze(-1)
+        feat, apos, ahead, ok = self.encoder.agent_encoder(pos, head, vel, valid, ctx.agent_static)
+        tk = ctx.tokens
+        return self.policy(ctx.pi, int(getattr(state, "step", 0)), pos[:, :, -1], head[:, :, -1], ctx.controlled,
+                           feat, apos, ahead, ok,
+                           tk.map_pos, tk.map_heading, tk.map_mask, ctx.map_kv, ctx.agent_type,
+                           ctx.agent_size[..., 0], ctx.temperature, ctx.generator)
+
+    def plan(self, ctx: RolloutContext, state: Any) -> torch.Tensor:
+        """Next k (x, y, heading) ``[B*M, A, k, 3]`` in the scene frame."""
+        return self.policy_step(ctx, state).trajectory
+
+    def rollout(self, batch: Any, num_rollouts: int = 1, generator: torch.Generator | None = None,
+                temperature: float | None = None) -> ModelRollout:
+        """Full closed loop over ``config.future_steps`` in chunks of k (differentiable)."""
+        cfg = self.config
+        ctx = self.prepare(batch, num_rollouts, generator, temperature)
+        assert ctx.initial is not None
+        st = ctx.initial
+        pos, head, vel, valid = st.position, st.heading, st.velocity, st.valid
+        driven = ctx.controlled
+        k = cfg.replan_every
+        w = cfg.history_steps
+        out_pos, out_head, outputs = [], [], []
+        for step in range(0, cfg.future_steps, k):
+            out = self.policy_step(ctx, PolicyState(pos, head, valid, vel, step))
+            traj = out.trajectory
+            outputs.append(out)
+            out_pos.append(traj[..., :2])
+            out_head.append(traj[..., 2])
+            new_vel = finite_difference_velocity(torch.cat([pos[:, :, -1:], traj[..., :2]], 2), cfg.dt)[:, :, 1:]
+            new_valid = driven.unsqueeze(-1).expand(-1, -1, k)
+            pos = torch.cat([pos, traj[..., :2]], 2)[:, :, -w:]
+            head = torch.cat([head, traj[..., 2]], 2)[:, :, -w:]
+            vel = torch.cat([vel, new_vel], 2)[:, :, -w:]
+            valid = torch.cat([valid, new_valid], 2)[:, :, -w:]
+        b, m = ctx.batch_size, ctx.num_rollouts
+        position = torch.cat(out_pos, 2)
+        a, t = position.shape[1], position.shape[2]
+        return ModelRollout(position.view(b, m, a, t, 2), torch.cat(out_head, 2).view(b, m, a, t),
+                            driven.view(b, m, a, 1).expand(b, m, a, t), outputs)
+
+    # ------------------------------------------------------------------------------ persistence
+    def save(self, path: str | Path) -> None:
+        """Write weights (safetensors) with the config as JSON metadata, atomically."""
+        from safetensors.torch import save
+
+        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
+        atomic_write_bytes(path, save(tensors, metadata={"prosim_model_config": self.config.to_json()}))
+
+    @classmethod
+    def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> "ProSimModel":
+        """Inverse of :meth:`save`. Raises :class:`FormatError` for a file that is not a ProSim checkpoint."""
+        from safetensors import safe_open
+
+        try:
+            with safe_open(str(path), framework="pt", device="cpu") as f:
+                meta = f.metadata() or {}
+                tensors = {k: f.get_tensor(k) for k in f.keys()}
+        except (OSError, ValueError, RuntimeError, Exception) as err:  # safetensors raises its own types
+            raise FormatError(f"cannot read safetensors checkpoint: {err}", path=path) from None
+        if "prosim_model_config" not in meta:
+            raise FormatError("not a ProSim checkpoint: metadata key prosim_model_config is missing", path=path)
+        model = cls(ModelConfig.from_dict(json.loads(meta["prosim_model_config"])))
+        missing, unexpected = model.load_state_dict(tensors, strict=False)
+        if missing or unexpected:
+            raise FormatError(f"checkpoint does not match the model: missing {missing[:3]}, "
+                              f"unexpected {unexpected[:3]}", path=path)
+        return model.to(map_location)
+
+    def num_parameters(self) -> dict[str, int]:
+        """Parameter counts per component."""
+        parts = {"encoder": self.encoder, "generator": self.generator, "policy": self.policy}
+        out = {k: sum(p.numel() for p in v.parameters()) for k, v in parts.items()}
+        if self.generator.text is not None:
+            out["text"] = sum(p.numel() for p in self.generator.text.parameters())
+            out["generator"] -= out["text"]
+        out["total"] = sum(p.numel() for p in self.parameters())
+        return out
+
+
+def _bool(x: torch.Tensor | None) -> torch.Tensor | None:
+    return None if x is None else x.bool()
