@@ -363,15 +363,19 @@ def _signed_distance_chunk(p: torch.Tensor, seg: RoadEdgeSegments, z_stretch: fl
     return sign * d2
 
 
+def _spread_bits(v: torch.Tensor) -> torch.Tensor:
+    """Insert a zero bit between each of the low 16 bits of ``v`` (int64)."""
+    v = (v | (v << 8)) & 0x00FF00FF
+    v = (v | (v << 4)) & 0x0F0F0F0F
+    v = (v | (v << 2)) & 0x33333333
+    return (v | (v << 1)) & 0x55555555
+
+
 def _morton_order(xy: torch.Tensor, cell: float = 0.5) -> torch.Tensor:
     """Permutation sorting points ``[K, 2]`` along a Z-order curve (``cell`` metres), for compact chunks."""
     with torch.no_grad():
-        q = torch.floor((xy - xy.amin(0)) / cell).to(torch.int64).clamp(0, (1 << 20) - 1)
-        code = torch.zeros(q.shape[0], dtype=torch.int64, device=xy.device)
-        for bit in range(20):
-            code |= ((q[:, 0] >> bit) & 1) << (2 * bit)
-            code |= ((q[:, 1] >> bit) & 1) << (2 * bit + 1)
-        return torch.argsort(code)
+        q = torch.floor((xy - xy.amin(0)) / cell).to(torch.int64).clamp(0, (1 << 16) - 1)
+        return torch.argsort(_spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << 1))
 
 
 def signed_distance_to_polylines(

@@ -57,7 +57,7 @@ def test_convert_progress_bar_on_stderr(capsys, tmp_path: Path, src: Path) -> No
     assert "convert" in err and "5/5" in err
 
 
-@pytest.mark.parametrize("case", ["unknown_format", "missing", "bad_out", "other_plan", "bad_force"])
+@pytest.mark.parametrize("case", ["unknown_format", "missing", "bad_out", "unwritable", "other_plan", "bad_force"])
 def test_convert_errors_exit_2_one_line(capsys, tmp_path: Path, src: Path, case: str) -> None:
     out = tmp_path / "out"
     if case == "unknown_format":
@@ -69,6 +69,9 @@ def test_convert_errors_exit_2_one_line(capsys, tmp_path: Path, src: Path, case:
     elif case == "bad_out":
         (tmp_path / "file").write_text("x")
         args = [str(src), "--out", str(tmp_path / "file")]
+    elif case == "unwritable":  # an OSError (here: a file where a directory must go) is one line too
+        (tmp_path / "file").write_text("x")
+        args = [str(src), "--out", str(tmp_path / "file" / "sub")]
     elif case == "other_plan":
         assert main(["convert", str(src), "--out", str(out), "--no-progress"]) == 0
         args = [str(src), "--out", str(out), "--shard-size", "1"]

@@ -183,6 +183,7 @@ def test_index_seeks_past_payloads(tmp_path: Path) -> None:
         os.unlink(path)
 
 
+@pytest.mark.data
 def test_real_womd_file_random_equals_sequential(womd_dir: Path, tmp_path: Path) -> None:
     payloads = [next(iter_records(womd_dir / name)) for name in
                 ("motion_data_one_scenario.tfrecord", "womd_scenario_input.tfrecord")]
@@ -193,3 +194,12 @@ def test_real_womd_file_random_equals_sequential(womd_dir: Path, tmp_path: Path)
     order = np.random.default_rng(1).permutation(len(f))
     assert [f.read(int(i)) for i in order] == [sequential[int(i)] for i in order]
     assert sequential == payloads * 3
+
+
+def test_gzip_compressed_file_is_named(tmp_path: Path) -> None:
+    import gzip
+
+    path = tmp_path / "x.tfrecord"
+    path.write_bytes(gzip.compress(b"".join(encode_record(p) for p in PAYLOADS)))
+    with pytest.raises(FormatError, match="record 0: the file is gzip-compressed"):
+        TFRecordFile(path)

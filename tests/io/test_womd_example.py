@@ -19,6 +19,8 @@ from prosim.io.tfrecord import iter_records, write_tfrecord
 from prosim.io.womd_example import WomdExampleReader, example_to_scene, is_womd_example
 from prosim.scene import MapFeatureKind, wrap_angle
 
+pytestmark = pytest.mark.data  # every test reads the shipped WOMD records
+
 NAME = "motion_data_one_example.tfrecord"
 
 

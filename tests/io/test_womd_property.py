@@ -16,6 +16,8 @@ from prosim.io import womd_proto as wp
 from prosim.io.tfrecord import encode_record, iter_records
 from prosim.scene import Scene
 
+pytestmark = pytest.mark.data  # every test reads the shipped WOMD records
+
 SOURCES = (("motion_data_one_scenario.tfrecord", "womd"), ("womd_scenario_input.tfrecord", "womd"),
            ("motion_data_one_example.tfrecord", "womd_example"))
 

@@ -93,6 +93,7 @@ def _unknown_anywhere(msg) -> list[str]:
     return found
 
 
+@pytest.mark.data
 @pytest.mark.parametrize("name", ["motion_data_one_scenario.tfrecord", "womd_scenario_input.tfrecord"])
 def test_schema_covers_real_scenarios(womd_dir: Path, name: str) -> None:
     payload = next(iter_records(womd_dir / name))
@@ -105,6 +106,7 @@ def test_schema_covers_real_scenarios(womd_dir: Path, name: str) -> None:
     assert wp.ObjectState.FromString(wire.tracks[0].states[0]) == msg.tracks[0].states[0]
 
 
+@pytest.mark.data
 def test_schema_covers_real_example(womd_dir: Path) -> None:
     payload = next(iter_records(womd_dir / "motion_data_one_example.tfrecord"))
     ex = wp.parse_example(payload)
@@ -112,6 +114,7 @@ def test_schema_covers_real_example(womd_dir: Path) -> None:
     assert len(ex.features.feature["roadgraph_samples/xyz"].float_list.value) == 60000
 
 
+@pytest.mark.data
 def test_submission(womd_dir: Path) -> None:
     sub = wp.read_submission(womd_dir / "sim_agents_test_submission.binproto")
     assert _unknown_anywhere(sub) == []

@@ -7,6 +7,7 @@ no code with prosim's schema or loader), plus the literal numbers of the two shi
 from __future__ import annotations
 
 import math
+import pickle
 import struct
 from collections import Counter
 from pathlib import Path
@@ -20,6 +21,8 @@ from prosim.io import womd_proto as wp
 from prosim.io.tfrecord import iter_records, write_tfrecord
 from prosim.io.womd import MPH_TO_MPS, WomdScenarioReader, scenario_to_scene
 from prosim.scene import AgentType, MapFeatureKind, MapRelation, Scene, wrap_angle
+
+pytestmark = pytest.mark.data  # every test reads the shipped WOMD records
 
 FILES = ("motion_data_one_scenario.tfrecord", "womd_scenario_input.tfrecord")
 
@@ -302,6 +305,8 @@ def test_random_access_equals_sequential(payloads: dict[str, bytes], tmp_path: P
     assert reader.find("ee519cf571686d19").source.record == 1
     assert load_scene(f"{path}#ee519cf571686d19").scenario_id == "ee519cf571686d19"
     assert reader.offsets.tolist()[0] == 0
+    clone = pickle.loads(pickle.dumps(reader))  # e.g. handed to DataLoader workers
+    assert np.array_equal(clone.load(1).agents.position, in_order[1].agents.position)
 
 
 def test_detects_scenario_file_without_tfrecord_name(payloads: dict[str, bytes], tmp_path: Path) -> None:

@@ -92,7 +92,7 @@ def test_replay_scores_high_and_constant_velocity_clearly_lower(labeled) -> None
         if steps < 80 or scene.num_agents < 5:
             continue
         ag = scene.agents
-        fut = slice(c + 1, c + 1 + steps)
+        fut = slice(c + 1, None)  # the whole logged future, beyond the 8 s horizon where the log has it
         rep = score_rollout(scene, p, ag.position[:, fut, :2], ag.heading[:, fut], ag.valid[:, fut])
         t = np.arange(1, steps + 1) * scene.dt
         cv_pos = ag.position[:, c, None, :2] + ag.velocity[:, c, None, :] * t[None, :, None]

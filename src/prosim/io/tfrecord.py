@@ -82,6 +82,9 @@ def _check_header(path: Path, record: int, offset: int, header: bytes) -> int:
     """Validate a 12-byte header; return the payload length."""
     length, crc = _HEADER.unpack(header)
     if masked_crc32c(header[:8]) != crc:
+        if offset == 0 and header[:2] == b"\x1f\x8b":
+            raise FormatError("the file is gzip-compressed; decompress it first (e.g. gunzip -c FILE > "
+                              "FILE.tfrecord): compressed TFRecords are not read", path=path, record=record)
         raise FormatError(f"length CRC mismatch in the record header at byte {offset} "
                           f"(corrupt file or not a TFRecord)", path=path, record=record)
     return length

@@ -119,6 +119,8 @@ class _FixedMessage:
         key = bytes(tags) + bytes(tag_pos)
         cached = self._layouts.get(key)
         if cached is None:
+            if len(self._layouts) >= 64:  # corrupt inputs can show many layouts: keep the cache small
+                self._layouts.clear()
             dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": len(blob)})
             cached = (dtype, np.array(tag_pos, np.int64), np.array(tags, np.uint8), np.array(varints, np.int64))
             self._layouts[key] = cached

@@ -27,15 +27,22 @@ Use :func:`parse_scenario`, :func:`parse_example`, :func:`parse_submission` (or
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.internal import api_implementation
 from google.protobuf.message import DecodeError, Message
 
 from prosim.errors import FormatError
+
+log = logging.getLogger(__name__)
+if api_implementation.Type() == "python":  # pragma: no cover - depends on the installed protobuf
+    log.warning("protobuf uses its pure-Python backend; WOMD parsing will be many times slower. "
+                "Install a protobuf wheel with the upb backend (protobuf>=4.21 on a supported platform).")
 
 __all__ = [
     "POOL",

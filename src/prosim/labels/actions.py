@@ -11,13 +11,17 @@ Pipeline (every step ``k`` of the label window, ``k = 0`` the current step):
 3. Turning (moving steps): **LeftTurn** / **RightTurn** where the yaw rate exceeds
    ``turn_rate_radps``, kept only if the interval's heading change reaches ``turn_min_angle_rad``
    (the agent moves from one lane to another, i.e. through a junction, or there is no map) or
-   ``turn_min_angle_same_lane_rad`` (it stays on one lane: a curving road); **Straight** elsewhere.
+   ``turn_min_angle_same_lane_rad`` (it stays on one lane: a curving road) over a path of at least
+   ``turn_min_distance_m``; **Straight** elsewhere.
 4. Lanes (moving vehicles and cyclists on a map): the assigned lane over time
    (:mod:`prosim.labels.lanes`); a switch to a LEFT/RIGHT_NEIGHBOR lane (or, without such an edge, a
-   jump of the centreline offset of at least ``lane_change_min_jump_m``) is a lane-change event, and
-   the interval is the stretch of lateral motion toward the new lane (``lateral_speed_mps``) around it,
-   padded by ``lane_change_pad_s``: **LeftLaneChange** / **RightLaneChange**. Switches between a lane
-   and its successor/predecessor are not lane changes. **KeepLane** elsewhere on a lane.
+   jump of the centreline offset of at least ``lane_change_min_jump_m``), after holding the old lane
+   for ``lane_change_min_hold_s``, is a lane-change event. The interval is the stretch of lateral
+   motion toward the new lane (speed across the lanes above ``lateral_speed_mps``, from the
+   centreline offset) around it, padded by ``lane_change_pad_s``, kept if it moves the agent across
+   by ``lane_change_min_shift_m`` and turns it by at most ``lane_change_max_yaw_rad``:
+   **LeftLaneChange** / **RightLaneChange**. Switches between a lane and its successor/predecessor
+   are not lane changes, nor is a lane change during a turn. **KeepLane** elsewhere on a lane.
 5. Smoothing of every tag: merge gaps of at most ``merge_gap_s``, drop intervals shorter than
    ``min_duration_s``.
 6. Conflicts, by priority within a group (speed: Stopping > Parked > Accelerate > Decelerate >
@@ -184,6 +188,16 @@ def label_actions(
         no_edge = ~is_left & ~is_right & ~succ
         is_left |= no_edge & (jump <= -th.lane_change_min_jump_m)
         is_right |= no_edge & (jump >= th.lane_change_min_jump_m)
+        # the agent must have held the lane it leaves (not arrive there from off the lanes)
+        raw = lanes.lane
+        k = np.arange(w)[None, :]
+        brk = np.ones(shape, bool)
+        brk[:, 1:] = raw[:, 1:] != raw[:, :-1]
+        held = k - np.maximum.accumulate(np.where(brk, k, 0), axis=1) + 1
+        kp = np.maximum(ki - 1, 0)
+        steady = (ki > 0) & (raw[ai, kp] == src) & (held[ai, kp] >= th.steps(th.lane_change_min_hold_s, dt))
+        is_left &= steady
+        is_right &= steady
         left_ev[ai[is_left], ki[is_left]] = True
         right_ev[ai[is_right], ki[is_right]] = True
     # lateral position across the lanes: the centreline offset, integrated over steps on one lane (the

@@ -192,10 +192,11 @@ def label_rollout(
     pos, head, val, present = _track_arrays(scene, position, heading, valid, ids)
     w = min(horizon_steps(scene, config.horizon_s), position.shape[1] + 1)
     li = lane_index if lane_index is not None else LaneIndex.build(scene.map, config.thresholds)
+    end = scene.current_index + w  # as for the ground truth: nothing after the horizon
     labels = label_tracks(
-        pos,
-        head,
-        val,
+        pos[:, :end],
+        head[:, :end],
+        val[:, :end],
         scene.dt,
         start=scene.current_index,
         steps=w,

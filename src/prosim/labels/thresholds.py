@@ -40,6 +40,8 @@ class TagThresholds:
         lateral_speed_mps: speed across the lane (toward the new lane) that counts as changing lanes (m/s).
         lane_change_min_jump_m: without a LEFT/RIGHT_NEIGHBOR edge, a change of assigned lane is a lane
             change only if the offset from the centreline jumps by at least this much (m).
+        lane_change_min_hold_s: the agent must have been on the lane it leaves for at least this long
+            just before the switch (s).
         lane_change_min_shift_m: a lane change interval must move the agent at least this far across
             the lane direction, toward the new lane (m).
         lane_change_max_yaw_rad: largest net heading change over a lane-change interval; more is a
@@ -86,6 +88,7 @@ class TagThresholds:
     lane_point_spacing_m: float = 1.0
     lateral_speed_mps: float = 0.25
     lane_change_min_jump_m: float = 1.5
+    lane_change_min_hold_s: float = 1.0
     lane_change_min_shift_m: float = 2.0
     lane_change_max_yaw_rad: float = 0.3
     lane_change_pad_s: float = 0.5

@@ -8,8 +8,12 @@ SUMO (or any real data) installed. ``scripts/make_embedded_scenes.sh`` regenerat
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from prosim.errors import ProsimError
+
+if TYPE_CHECKING:
+    from prosim.io.cache import NativeDataset
 
 
 def embedded_scenes_dir() -> Path:
@@ -17,7 +21,7 @@ def embedded_scenes_dir() -> Path:
     return Path(__file__).resolve().parents[1] / "assets" / "scenes"
 
 
-def embedded_scenes():  # type: ignore[no-untyped-def]
+def embedded_scenes() -> "NativeDataset":
     """A :class:`prosim.io.cache.NativeDataset` over the embedded scenes (no SUMO needed)."""
     from prosim.io.cache import NativeDataset
 

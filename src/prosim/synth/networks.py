@@ -89,7 +89,11 @@ _COMMON_NETCONVERT = [
 
 
 def _features(rng: np.random.Generator, speed: float) -> tuple[list[str], bool, bool]:
-    """netconvert options for sidewalks / crosswalks / bike lanes; returns (options, peds, bikes)."""
+    """netconvert options for sidewalks, crosswalks and (half of the time) bike lanes.
+
+    Returns (options, pedestrian demand, bicycle demand); cyclists ride on bike lanes where there
+    are some and on the road otherwise, so both demands are always on for these networks.
+    """
     opts = ["--sidewalks.guess", "true", "--sidewalks.guess.max-speed", "20",
             "--crossings.guess", "true", "--crossings.guess.speed-threshold", "20", "--walkingareas", "true",
             "--default.sidewalk-width", f"{rng.uniform(2.0, 3.0):.2f}",
@@ -289,9 +293,6 @@ def _netgenerate(kind: NetworkKind, rng: np.random.Generator, work: Path, net_fi
                  "--rand.min-distance", "90", "--rand.max-distance", "200", "--rand.min-angle", "60",
                  "--random-lanenumber"]
     feats, peds, bikes = _features(rng, speed)
-    if jtype != "traffic_light":
-        # SUMO guesses signals at busy nodes anyway; keep the drawn type.
-        pass
     run_program([*args, *common, *feats, "-o", net_file.name], work, "netgenerate")
     import sumolib  # type: ignore[import-not-found]
 

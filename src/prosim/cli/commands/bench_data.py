@@ -63,6 +63,14 @@ def _timed_passes(fn: Any, num_scenes: int, repeats: int, min_time: float) -> di
             "calls_per_pass": k}
 
 
+def _loadavg() -> list[float] | None:
+    """1/5/15-minute load averages (None where the OS has none): benchmark numbers need the context."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
+
+
 def bench(data_root: Path, repeats: int = 5, min_time: float = 0.2, collate: bool = True) -> dict[str, Any]:
     """Run the benchmark; returns ``{"formats": {fmt: {...}}, "collate": {...}, "machine": {...}}``."""
     if not data_root.is_dir():
@@ -108,7 +116,7 @@ def bench(data_root: Path, repeats: int = 5, min_time: float = 0.2, collate: boo
             all_cached.extend(ds.load(i) for i in range(len(ds)))
         report: dict[str, Any] = {"data_root": str(data_root), "repeats": repeats, "formats": results,
                                   "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                                              "platform": platform.platform()}}
+                                              "platform": platform.platform(), "load_average": _loadavg()}}
         if collate and all_cached:
             from prosim.batch import build
             from prosim.batch import collate as collate_fn
@@ -126,7 +134,9 @@ def bench(data_root: Path, repeats: int = 5, min_time: float = 0.2, collate: boo
 
 
 def _table(report: dict[str, Any]) -> str:
-    lines = [f"data root: {report['data_root']}  (median of {report['repeats']} timed passes after a warm-up)",
+    load = report["machine"].get("load_average")
+    lines = [f"data root: {report['data_root']}  (median of {report['repeats']} timed passes after a warm-up; "
+             f"{report['machine']['cpus']} CPUs, load average {load[0] if load else 'n/a'})",
              f"{'FORMAT':<14}{'SCENES':>7}{'PARSE scenes/s':>16}{'CACHE scenes/s':>16}{'SPEEDUP':>9}{'MB/scene':>10}"]
     for fmt, r in report["formats"].items():
         lines.append(f"{fmt:<14}{r['num_scenes']:>7}{r['parse']['scenes_per_s']:>16.1f}"

@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 
+from prosim.errors import ProsimError
 from prosim.io.cache import DEFAULT_SHARD_SIZE, ErrorPolicy, NativeDataset, convert
 
 log = logging.getLogger(__name__)
@@ -36,8 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = convert(args.sources, args.out, workers=args.workers, progress=not args.no_progress,
-                  format=args.format, shard_size=args.shard_size, on_error=args.on_error)
+    try:
+        out = convert(args.sources, args.out, workers=args.workers, progress=not args.no_progress,
+                      format=args.format, shard_size=args.shard_size, on_error=args.on_error)
+    except OSError as err:  # unwritable --out, full disk, unreadable source: one line, exit 2
+        raise ProsimError(f"{err.strerror or err}", path=err.filename) from err
     ds = NativeDataset(out, verify=False)
     skipped = len(ds.manifest.get("skipped", []))
     note = f", skipped {skipped} (see manifest.json)" if skipped else ""

@@ -9,6 +9,7 @@ import sys
 from collections.abc import Iterator
 from typing import Any
 
+from prosim.errors import ProsimError
 from prosim.io.cache import NativeDataset, expand_sources
 from prosim.io.registry import open_source
 
@@ -68,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
+    except OSError as err:  # an unreadable file: one line, exit 2
+        raise ProsimError(f"{err.strerror or err}", path=err.filename) from err
 
 
 def _run(args: argparse.Namespace, out: Any) -> int:

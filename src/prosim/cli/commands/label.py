@@ -31,12 +31,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "dataset", metavar="DATASET", help="scene source: native cache dir or any supported file/dir"
     )
-    parser.add_argument("--out", "-o", metavar="DIR", help="output directory (required unless --bench)")
+    parser.add_argument("--out", "-o", metavar="DIR", help="output directory, required unless --bench")
     parser.add_argument(
         "--workers", "-j", type=int, default=1, metavar="N", help="processes (0 = one per CPU)"
     )
     parser.add_argument(
-        "--format", "-f", default=None, metavar="F", help="force this reader (default: detect)"
+        "--format", "-f", default=None, metavar="F", help="force this reader (None: detect it)"
     )
     parser.add_argument(
         "--shard-size", type=int, default=DEFAULT_SHARD_SIZE, metavar="K", help="scenes per shard"
@@ -56,7 +56,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="base URL of the OpenAI-compatible server (POST URL/v1/chat/completions)",
     )
     parser.add_argument("--llm-model", default="local", metavar="NAME", help="model name sent to the server")
-    parser.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N scenes")
+    parser.add_argument(
+        "--limit", type=int, default=None, metavar="N", help="only the first N scenes (None: all)"
+    )
     parser.add_argument(
         "--bench",
         action="store_true",

@@ -49,6 +49,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="print behaviour statistics of the scenes in DIR (any readable source) and exit")
     p.add_argument("--limit", type=int, default=None, help="with --stats: only the first N scenes")
     p.add_argument("--json", action="store_true", help="with --stats: print JSON")
+    p.add_argument("--check", action="store_true",
+                   help="with --stats: exit 1 unless every behaviour is present, fewer than 1%% of vehicle "
+                        "agent-steps overlap another vehicle by > 0.5 m^2, and no vehicle heading changes by "
+                        "more than 0.35 rad in one step")
     p.set_defaults(func=run)
 
 
@@ -60,6 +64,17 @@ def _stats(args: argparse.Namespace) -> int:
     n = len(reader) if args.limit is None else min(len(reader), max(0, args.limit))
     stats = corpus_stats(reader.load(i) for i in range(n))
     print(json.dumps(stats.as_dict(), indent=2) if args.json else format_stats(stats))
+    if args.check:
+        problems = [f"missing {m}" for m in stats.missing_behaviours()]
+        if stats.overlap_rate >= 0.01:
+            problems.append(f"overlap rate {100 * stats.overlap_rate:.2f}% >= 1%")
+        if stats.max_vehicle_heading_step > 0.35:
+            problems.append(f"vehicle heading step {stats.max_vehicle_heading_step:.3f} rad > 0.35")
+        if problems:
+            log.error("corpus check failed: %s", "; ".join(problems))
+            print("check failed: " + "; ".join(problems))
+            return 1
+        print("check passed")
     return 0
 
 
