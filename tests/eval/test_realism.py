@@ -290,7 +290,8 @@ def test_2025_traffic_light_violation() -> None:
     stopped[:] = np.concatenate([tracks.position[:, CI], tracks.heading[:, CI, None]], -1)[None, :, None]
     res = R.score_scene(sc, stopped, cfg)
     assert res.rates["traffic_light_violation"] == 0.0
-    assert res.likelihoods["traffic_light_violation"] < 0.01
+    two_mismatches = (2 * math.log(0.001 / (M + 0.002)) + 2 * math.log((M + 0.001) / (M + 0.002))) / 4
+    assert res.likelihoods["traffic_light_violation"] == pytest.approx(math.exp(two_mismatches))
     assert "traffic_light_violation" not in R.score_scene(sc, stopped).likelihoods  # not in 2024
 
 
