@@ -24,8 +24,8 @@ Conventions
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -264,18 +264,18 @@ class RoadEdgeSegments:
         return int(self.start.shape[0])
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
-           ) -> "RoadEdgeSegments":
+           ) -> RoadEdgeSegments:
         def mv(t: torch.Tensor) -> torch.Tensor:
             return t.to(device=device, dtype=dtype) if t.is_floating_point() else t.to(device=device)
         return RoadEdgeSegments(**{k: mv(getattr(self, k)) for k in self.__dataclass_fields__})
 
-    def select(self, rows: torch.Tensor) -> "RoadEdgeSegments":
+    def select(self, rows: torch.Tensor) -> RoadEdgeSegments:
         """The subset of segments ``rows`` (indices or a bool mask), neighbour data carried along."""
         return RoadEdgeSegments(**{k: getattr(self, k)[rows] for k in self.__dataclass_fields__})
 
     @classmethod
     def from_polylines(cls, polylines: Sequence[np.ndarray], *, wosac_padding_quirk: bool = True,
-                       dtype: torch.dtype = torch.float32) -> "RoadEdgeSegments":
+                       dtype: torch.dtype = torch.float32) -> RoadEdgeSegments:
         """Flatten polylines ``[n_i, 2|3]`` (road on the left) into segments.
 
         Sign rules (WOSAC ``map_metric_features._compute_signed_distance_to_polylines``): a point whose
@@ -336,30 +336,92 @@ class RoadEdgeSegments:
         return cls(start, end, ps, pe, ns, ne, has_prev, has_next, convex_prev, convex_next, polyline)
 
 
-def _signed_distance_chunk(p: torch.Tensor, seg: RoadEdgeSegments, z_stretch: float) -> torch.Tensor:
-    """Exact WOSAC signed distance of points ``p`` ``[K, 3]`` to ``seg`` (all candidates): ``[K]``."""
-    a, b = seg.start[None], seg.end[None]                           # [1, S, 3]
-    ap = p[:, None, :] - a                                          # [K, S, 3]
-    ab = (b - a).expand_as(ap)
-    denom = _dot2(ab, ab)
-    t = torch.where(denom > 0, _dot2(ap, ab) / torch.where(denom > 0, denom, torch.ones_like(denom)),
-                    torch.zeros_like(denom))
-    n = torch.sign(_cross2(ap, ab))
-    off = ap - ab * torch.clamp(t, 0.0, 1.0)[..., None]
+def _nearest_segments(p: torch.Tensor, seg: RoadEdgeSegments, z_stretch: float, chunk: int, prune: bool,
+                      max_pairs: int) -> torch.Tensor:
+    """Index ``[K]`` of each point's nearest segment by the z-stretched 3-D point-segment distance.
+
+    Points are grouped in chunks of ``chunk`` consecutive points; chunks are processed in blocks, each a
+    dense ``[chunks, chunk, kept segments]`` computation (few large ops rather than many small ones).
+    With ``prune``, a segment is kept for a chunk only if its 2-D distance to the chunk's bounding box is
+    at most an upper bound on every chunk point's nearest distance (exact: skipped segments can never be
+    the nearest). No gradient.
+    """
+    k_pts, n_seg = p.shape[0], seg.num_segments
+    n_chunks = -(-k_pts // chunk)
+    pad = n_chunks * chunk - k_pts
+    pts = torch.cat([p, p[-1:].expand(pad, 3)]) if pad else p
+    pts = pts.reshape(n_chunks, chunk, 3)
+    a3, b3 = seg.start, seg.end
+    ab3 = b3 - a3
     stretch = torch.tensor([1.0, 1.0, z_stretch], dtype=p.dtype, device=p.device)
-    d3 = ((off * stretch) ** 2).sum(-1)
-    best = d3.argmin(-1)                                            # [K]
-    rows = torch.arange(p.shape[0], device=p.device)
-    off_b = off[rows, best]
-    d2 = _safe_norm(off_b[:, :2])
-    t_b, n_b = t[rows, best], n[rows, best]
+    seg_lo = torch.minimum(a3[:, :2], b3[:, :2])
+    seg_hi = torch.maximum(a3[:, :2], b3[:, :2])
+    den = _dot2(ab3, ab3)
+    den_safe = torch.where(den > 0, den, torch.ones_like(den))
+    # 1) which segments each chunk must consider
+    if prune:
+        keep = torch.empty(n_chunks, n_seg, dtype=torch.bool, device=p.device)
+        for c0 in range(0, n_chunks, 64):
+            bp = pts[c0:c0 + 64]                                              # [C, chunk, 3]
+            lo, hi = bp[..., :2].amin(1), bp[..., :2].amax(1)                 # [C, 2]
+            zlo, zhi = bp[..., 2].amin(1), bp[..., 2].amax(1)                 # [C]
+            corners = torch.stack([lo, torch.stack([lo[:, 0], hi[:, 1]], -1), hi,
+                                   torch.stack([hi[:, 0], lo[:, 1]], -1)], 1)  # [C, 4, 2]
+            dxy2 = ((corners[:, :, None, :] - a3[None, None, :, :2]) ** 2).sum(-1).amax(1)   # [C, S]
+            dz = torch.maximum((zhi[:, None] - a3[None, :, 2]).abs(), (zlo[:, None] - a3[None, :, 2]).abs())
+            upper2 = (dxy2 + (z_stretch * dz) ** 2).amin(1)                   # [C]
+            gap = torch.clamp_min(torch.maximum(seg_lo[None] - hi[:, None], lo[:, None] - seg_hi[None]), 0.0)
+            keep[c0:c0 + 64] = (gap ** 2).sum(-1) <= upper2[:, None] * (1 + 1e-5) + 1e-6
+        counts = keep.sum(1)
+    else:
+        counts = torch.full((n_chunks,), n_seg, dtype=torch.long, device=p.device)
+    # 2) dense [chunks, chunk, K] blocks over chunks of similar K, within the pair budget
+    by_count = torch.argsort(counts)
+    counts_sorted = counts[by_count].tolist()
+    best = torch.empty(n_chunks, chunk, dtype=torch.long, device=p.device)
+    g0 = 0
+    while g0 < n_chunks:
+        g1 = g0 + 1
+        while g1 < n_chunks and (g1 + 1 - g0) * chunk * counts_sorted[g1] <= max_pairs:
+            g1 += 1
+        rows = by_count[g0:g1]
+        kmax = max(1, counts_sorted[g1 - 1])
+        if prune:
+            # kept segment ids in ascending order (ties resolve to the lowest id, like a global argmin)
+            kidx = torch.argsort((~keep[rows]).to(torch.int8), dim=1, stable=True)[:, :kmax]
+            kval = torch.arange(kmax, device=p.device)[None] < counts[rows][:, None]
+        else:
+            kidx = torch.arange(n_seg, device=p.device)[None].expand(len(rows), n_seg)
+            kval = torch.ones_like(kidx, dtype=torch.bool)
+        bp = pts[rows]                                                        # [C, chunk, 3]
+        a, ab = a3[kidx][:, None], ab3[kidx][:, None]                        # [C, 1, K, 3]
+        ap = bp[:, :, None, :] - a                                            # [C, chunk, K, 3]
+        t = torch.where(den[kidx][:, None] > 0, _dot2(ap, ab) / den_safe[kidx][:, None], torch.zeros(()))
+        off = (ap - ab * torch.clamp(t, 0.0, 1.0)[..., None]) * stretch
+        d3 = (off * off).sum(-1)
+        d3 = torch.where(kval[:, None, :], d3, torch.full((), math.inf, dtype=d3.dtype))
+        best[rows] = torch.gather(kidx, 1, d3.argmin(-1))
+        g0 = g1
+    return best.reshape(-1)[:k_pts]
+
+
+def _signed_distance_to(p: torch.Tensor, seg: RoadEdgeSegments, best: torch.Tensor) -> torch.Tensor:
+    """WOSAC signed 2-D distance ``[K]`` of points ``p`` ``[K, 3]`` to their chosen segments ``best``."""
+    a, b = seg.start[best, :2], seg.end[best, :2]
     p2 = p[:, :2]
-    n_prev = torch.sign(_cross2(p2 - seg.prev_start[best], seg.prev_end[best] - seg.prev_start[best]))
-    n_next = torch.sign(_cross2(p2 - seg.next_start[best], seg.next_end[best] - seg.next_start[best]))
-    before = torch.where(seg.convex_prev[best], torch.maximum(n_b, n_prev), torch.minimum(n_b, n_prev))
-    after = torch.where(seg.convex_next[best], torch.maximum(n_b, n_next), torch.minimum(n_b, n_next))
-    sign = torch.where((t_b < 0) & seg.has_prev[best], before,
-                       torch.where((t_b > 1) & seg.has_next[best], after, n_b))
+    ap, ab = p2 - a, b - a
+    den = _dot2(ab, ab)
+    t = torch.where(den > 0, _dot2(ap, ab) / torch.where(den > 0, den, torch.ones_like(den)), torch.zeros_like(den))
+    n = torch.sign(_cross2(ap, ab))
+    d2 = _safe_norm(ap - ab * torch.clamp(t, 0.0, 1.0)[..., None])
+    ps, pe = seg.prev_start[best], seg.prev_end[best]
+    ns, ne = seg.next_start[best], seg.next_end[best]
+    n_prev = torch.sign(_cross2(p2 - ps, pe - ps))
+    n_next = torch.sign(_cross2(p2 - ns, ne - ns))
+    before = torch.where(seg.convex_prev[best], torch.maximum(n, n_prev), torch.minimum(n, n_prev))
+    after = torch.where(seg.convex_next[best], torch.maximum(n, n_next), torch.minimum(n, n_next))
+    sign = torch.where((t < 0) & seg.has_prev[best], before,
+                       torch.where((t > 1) & seg.has_next[best], after, n))
     return sign * d2
 
 
@@ -386,6 +448,7 @@ def signed_distance_to_polylines(
     inside_positive: bool = False,
     chunk: int = 128,
     prune: bool = True,
+    max_pairs: int = 4_000_000,
 ) -> torch.Tensor:
     """Signed 2-D distance of points to road-edge polylines (WOSAC rules), batched and chunked.
 
@@ -403,8 +466,9 @@ def signed_distance_to_polylines(
         z_stretch: vertical weight in the nearest-segment search.
         inside_positive: False (default, WOSAC): > 0 off-road (right of the edge), < 0 on the road.
             True (training losses): on the road > 0; the exact negation.
-        chunk: points per chunk (memory is ``chunk x kept segments``).
+        chunk: points per chunk (the pruning granularity).
         prune: skip segments that cannot be the nearest (exact; disable to brute-force).
+        max_pairs: bound on the (point, segment) pairs evaluated at once (memory ~ 40 bytes each).
 
     Returns:
         ``[...]`` signed distances in metres; ``+FAR_DISTANCE`` (WOSAC sign) when there are no segments.
@@ -421,29 +485,9 @@ def signed_distance_to_polylines(
     order = _morton_order(flat[:, :2]) if prune else None
     if order is not None:
         flat = flat[order]
-    seg_lo = torch.minimum(segments.start[:, :2], segments.end[:, :2])
-    seg_hi = torch.maximum(segments.start[:, :2], segments.end[:, :2])
-    pieces = []
-    for i in range(0, flat.shape[0], chunk):
-        p = flat[i:i + chunk]
-        seg = segments
-        if prune and segments.num_segments > 64:
-            with torch.no_grad():
-                lo, hi = p[:, :2].amin(0), p[:, :2].amax(0)
-                zlo, zhi = p[:, 2].amin(), p[:, 2].amax()
-                # upper bound on every point's nearest distance: the farthest chunk-box corner to a
-                # segment start (xy), combined with the worst vertical offset (stretched)
-                corners = torch.stack([lo, torch.stack([lo[0], hi[1]]), hi, torch.stack([hi[0], lo[1]])])
-                a2 = segments.start[:, :2]
-                dxy = torch.linalg.vector_norm(corners[:, None, :] - a2[None], dim=-1).amax(0)
-                dz = torch.maximum((zhi - segments.start[:, 2]).abs(), (zlo - segments.start[:, 2]).abs())
-                upper = torch.sqrt(dxy ** 2 + (z_stretch * dz) ** 2).amin()
-                gap = torch.clamp_min(torch.maximum(seg_lo - hi, lo - seg_hi), 0.0)
-                lower = torch.linalg.vector_norm(gap, dim=-1)
-                keep = (lower <= upper * (1 + 1e-6) + 1e-6).nonzero().squeeze(-1)
-            seg = segments.select(keep)
-        pieces.append(_signed_distance_chunk(p, seg, z_stretch))
-    out = torch.cat(pieces)
+    with torch.no_grad():
+        best = _nearest_segments(flat.detach(), segments, z_stretch, chunk, prune, max_pairs)
+    out = _signed_distance_to(flat, segments, best)
     if order is not None:
         out = torch.empty_like(out).index_put((order,), out)
     return (-out if inside_positive else out).reshape(shape)

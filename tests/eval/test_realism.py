@@ -68,8 +68,8 @@ def synthetic_scene(with_signal: bool = False, seed: int = 0):
     kw = {}
     if with_signal:
         stop, _ = _arc(np.array([60.0]), -2.0)
-        kw = dict(signal_lane_ids=np.array([3]), signal_states=np.full((1, T), int(SignalState.STOP), np.int8),
-                  signal_stop_points=np.concatenate([stop, [[0.0]]], 1) + ORIGIN)
+        kw = {"signal_lane_ids": np.array([3]), "signal_states": np.full((1, T), int(SignalState.STOP), np.int8),
+                  "signal_stop_points": np.concatenate([stop, [[0.0]]], 1) + ORIGIN}
     return make_scene(
         scenario_id="synthetic", agent_ids=[str(100 + i) for i in range(a)],
         agent_types=np.full(a, int(AgentType.VEHICLE)), position=pos, heading=head, velocity=vel, size=size,
@@ -360,16 +360,40 @@ def test_sample_submission_scores(womd_dir: Path, womd_scene) -> None:
 
 @pytest.mark.data
 def test_log_replay_tops_constant_velocity_on_womd(womd_scene) -> None:
-    log = R.score_scene(womd_scene, R.log_replay_rollouts(womd_scene))
-    cv = R.score_scene(womd_scene, constant_velocity(womd_scene))
+    # 8 rollouts keep this fast; with 32 the oracle scores 0.8070 (kinematic 0.625), see the README
+    log = R.score_scene(womd_scene, R.log_replay_rollouts(womd_scene, M))
+    cv = R.score_scene(womd_scene, constant_velocity(womd_scene, M))
     # Waymo's metrics_test: "The log scenario contains one colliding object over a total 4 objects."
     assert log.rates["collision"] == 0.25 and log.rates["offroad"] == 0.0
     assert log.ade == 0.0
     for name, v in log.likelihoods.items():
         assert v >= cv.likelihoods[name] - 1e-9, name
-    assert log.metametric == pytest.approx(0.8070, abs=2e-3)
-    assert log.buckets["kinematic"] == pytest.approx(0.625, abs=5e-3)  # the oracle is not 1 (spec §6)
     assert log.metametric > cv.metametric + 0.3
-    # holding the last pose at log gaps creates ghost obstacles and collisions (spec §6)
-    hold = R.score_scene(womd_scene, R.log_replay_rollouts(womd_scene, invalid="hold"))
+    assert log.buckets["kinematic"] > cv.buckets["kinematic"] + 0.3
+    assert 0.55 < log.buckets["kinematic"] < 0.75  # the oracle is not 1 (spec section 6)
+    # holding the last pose at log gaps creates ghost obstacles and collisions (spec section 6)
+    hold = R.score_scene(womd_scene, R.log_replay_rollouts(womd_scene, M, invalid="hold"))
     assert hold.rates["collision"] > log.rates["collision"]
+    assert hold.likelihoods["collision_indication"] < 0.5 < log.likelihoods["collision_indication"]
+
+
+def test_simulated_from_simulator_arrays(scene) -> None:
+    lr = R.log_replay_rollouts(scene, 2)
+    ids = R.prepare_tracks(scene).agent_ids
+    # slots in another order, plus a padding slot
+    order = [3, 1, 0, 2, 5, 4]
+    xy = np.concatenate([lr[:, order, :, :2], np.zeros((2, 1, 80, 2))], 1)
+    h = np.concatenate([lr[:, order, :, 3], np.zeros((2, 1, 80))], 1)
+    z = np.concatenate([lr[:, order, :, 2], np.zeros((2, 1, 80))], 1)
+    slots = [ids[i] for i in order] + [""]
+    np.testing.assert_allclose(R.simulated_from_arrays(scene, slots, xy, h, z), lr)
+    valid = np.ones(h.shape, bool)
+    valid[:, 0, 50:] = False                       # slot 0 = agent ids[3] vanishes after step 50
+    far = R.simulated_from_arrays(scene, slots, xy, h, z, valid)
+    np.testing.assert_allclose(far[:, 3, 50:, :3], np.broadcast_to(-np.asarray(scene.frame.origin), (2, 30, 3)))
+    held = R.simulated_from_arrays(scene, slots, xy, h, z, valid, invalid="hold")
+    np.testing.assert_allclose(held[:, 3, 50:], np.broadcast_to(lr[:, 3, 49:50], (2, 30, 4)))
+    with pytest.raises(R.RolloutMismatchError, match=r"not in the rollout: \['104'\]"):
+        R.simulated_from_arrays(scene, slots[:5] + ["", ""], xy, h, z)
+    filled = R.simulated_from_arrays(scene, slots[:5] + ["", ""], xy, h, z, missing="log")
+    np.testing.assert_allclose(filled, lr)

@@ -206,6 +206,7 @@ def test_writer_resume_is_identical(tmp_path: Path) -> None:
     # resume by adding everything again ...
     again = CacheWriter(crashed, shard_size=3)
     assert again.num_stored == 6
+    assert again.stored_scenario_ids == [s.scenario_id for s in scenes[:6]]
     for s in scenes:
         again.add(s)
     again.close()

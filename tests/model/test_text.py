@@ -9,7 +9,13 @@ import pytest
 import torch
 
 from prosim.errors import ConfigError, PromptValidationError
-from prosim.model.lm_loading import TINY_LM, find_smollm2_gguf, load_causal_lm, make_tiny_lm, resolve_lm_source
+from prosim.model.lm_loading import (
+    TINY_LM,
+    find_smollm2_gguf,
+    load_causal_lm,
+    make_tiny_lm,
+    resolve_lm_source,
+)
 from prosim.model.text import PaddingSide, TextConditioner, TextConfig
 
 D = 16
@@ -99,6 +105,25 @@ def test_lora_settings():
     assert lora_a and all(p.shape[0] == 4 for p in lora_a)
     assert tc.lm.peft_config["default"].lora_alpha == 8.0
     assert TextConfig().lora_r == 16 and TextConfig().lora_alpha == 0.1
+
+
+def test_state_dict_holds_only_trainable_weights():
+    tc = _module(seed=1)
+    sd = tc.state_dict()
+    assert sd and all(("lora_" in k) or k.startswith("adaptor_") for k in sd)
+    q, mask, texts = _batch()
+    with torch.no_grad():
+        for name, p in tc.named_parameters():
+            if p.requires_grad:
+                p.add_(0.01)
+    want = tc(q, mask, texts)
+    fresh = _module(seed=2)
+    wrapper = torch.nn.ModuleDict({"text": fresh})
+    result = wrapper.load_state_dict({f"text.{k}": v for k, v in tc.state_dict().items()}, strict=True)
+    assert not result.missing_keys and not result.unexpected_keys
+    torch.testing.assert_close(fresh(q, mask, texts), want)
+    full = _module(save_frozen_lm=True).state_dict()
+    assert any("embed_tokens" in k for k in full)
 
 
 def test_bad_references_and_inputs():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -66,8 +66,8 @@ def straight_lane_scene(cars: list[tuple[float, float, float]], lane_length: flo
         mb.add(fid, MapFeatureKind.ROAD_EDGE, np.stack([xs, np.full_like(xs, y)], 1) + off, subtype=1)
     kwargs = {}
     if signal is not None:
-        kwargs = dict(signal_lane_ids=np.array([101]), signal_states=np.array([signal], np.int8),
-                      signal_stop_points=np.array([[stop_x + off[0], off[1], 5.0]]))
+        kwargs = {"signal_lane_ids": np.array([101]), "signal_states": np.array([signal], np.int8),
+                  "signal_stop_points": np.array([[stop_x + off[0], off[1], 5.0]])}
     return make_scene(scenario_id=scenario_id, agent_ids=[str(10 + i) for i in range(n)],
                       agent_types=np.full(n, int(AgentType.VEHICLE)), position=pos, heading=heading, velocity=vel,
                       size=size, valid=valid, current_index=CURRENT, sdc_index=0,

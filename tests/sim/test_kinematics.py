@@ -37,19 +37,20 @@ def test_inverse_recovers_controls_numpy_and_torch():
     x, y, h = rng.normal(size=n), rng.normal(size=n), rng.uniform(-3, 3, n)
     v, a, s = rng.uniform(2, 20, n), rng.uniform(-3, 3, n), rng.uniform(-0.4, 0.4, n)
     wb = np.full(n, 2.8)
-    x1, y1, h1, v1 = bicycle_step(x, y, h, v, a, s, 0.1, wb)
-    a_hat, s_hat = bicycle_inverse(x, y, h, v, x1, y1, h1, 0.1, wb)
+    x1, y1, h1, _ = bicycle_step(x, y, h, v, a, s, 0.1, wb)
+    v_hat, s_hat = bicycle_inverse(x, y, h, x1, y1, h1, 0.1, wb)
     np.testing.assert_allclose(s_hat, s, atol=1e-6)
+    np.testing.assert_allclose(v_hat, v, rtol=1e-9)
     tx = [torch.tensor(z) for z in (x, y, h, v, a, s, wb)]
     out = bicycle_step(*tx[:6], 0.1, tx[6], BicycleLimits())
     assert all(isinstance(o, torch.Tensor) for o in out)
     np.testing.assert_allclose(out[0].numpy(), x1, atol=1e-9)
-    _, s_t = bicycle_inverse(tx[0], tx[1], tx[2], tx[3], out[0], out[1], out[2], 0.1, tx[6])
+    _, s_t = bicycle_inverse(tx[0], tx[1], tx[2], out[0], out[1], out[2], 0.1, tx[6])
     np.testing.assert_allclose(s_t.numpy(), s, atol=1e-6)
 
 
 def test_limits_clip_and_validate():
-    x, y, h, v = bicycle_step(0.0, 0.0, 0.0, 39.9, 50.0, 2.0, 0.1, 2.7, BicycleLimits())
+    _, _, h, v = bicycle_step(0.0, 0.0, 0.0, 39.9, 50.0, 2.0, 0.1, 2.7, BicycleLimits())
     assert v == pytest.approx(40.0)
     ref = bicycle_step(0.0, 0.0, 0.0, 39.9, 4.0, 0.6, 0.1, 2.7)
     assert h == pytest.approx(ref[2])

@@ -7,8 +7,7 @@ import pytest
 import torch
 
 from prosim.errors import ConfigError, ProsimError, SceneValidationError
-from prosim.sim import (IDM, ConstantVelocity, Controller, LogGap, LogReplay, SimConfig, SimState,
-                        Simulator)
+from prosim.sim import IDM, ConstantVelocity, Controller, LogGap, LogReplay, SimConfig, SimState, Simulator
 
 H = 11
 
@@ -23,7 +22,7 @@ def test_log_replay_reproduces_the_log_exactly(make_straight):
     scene = make_straight([(0, 0, 10), (30, 0, 8), (-20, 0, 12)])
     ro = Simulator(LogReplay()).rollout([scene], num_rollouts=3, seed=5)
     assert ro.position.shape == (1, 3, 3, 80, 2)
-    gt, gv = _gt(scene)
+    gt, _ = _gt(scene)
     slots = ro.agent_index[0]
     np.testing.assert_array_equal(ro.position[0, :, :, :, :], np.broadcast_to(gt[slots], ro.position.shape[1:]))
     np.testing.assert_array_equal(ro.heading[0, 0], scene.agents.heading[slots, 11:91])

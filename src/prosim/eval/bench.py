@@ -50,7 +50,8 @@ class BenchSettings:
 
     Attributes:
         device: ``"cpu"`` or ``"cuda"``.
-        quick: a reduced grid on a smaller map (CI smoke run, well under a minute on CPU).
+        quick: a reduced grid (2 points per axis, unconditional and the richest condition) on a
+            128-segment map (CI smoke run, well under a minute on an idle 2-core CPU).
         repeats: timed runs per cell (median reported; at least 5).
         warmup: untimed runs per cell first.
         threads: torch intra-op threads on CPU (the issue's 2-core machine: 2).
@@ -175,9 +176,10 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
     conds = [Condition.UNCONDITIONAL, Condition.PROMPTS]
     if settings.text and text_error is None:
         conds.append(Condition.PROMPTS_TEXT)
-    segs = 256 if quick else settings.segments
-    if quick:
+    segs = 128 if quick else settings.segments
+    if quick:  # two points per axis, two conditions: a smoke run, not the table
         batches, agents, fracs, mid_agents = (1, 4), (16, 64), (0.5, 1.0), 32
+        conds = [conds[0], conds[-1]]
     else:
         batches, agents, fracs, mid_agents = (1, 4, 8, 16), (16, 32, 64, 128), (0.25, 0.5, 0.75, 1.0), 64
 
@@ -199,14 +201,15 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
         for cond in conds:
             tables["num_agents"].append(cell(1, a, cond, 0.5))
     for frac in fracs:
-        for cond in conds[1:]:
-            tables["prompt_quantity"].append(cell(1, mid_agents, cond, frac))
+        for cond in conds:
+            if cond is not Condition.UNCONDITIONAL:
+                tables["prompt_quantity"].append(cell(1, mid_agents, cond, frac))
 
     # the target row: real scene or a synthetic one of the same size
     if settings.data:
         tb, info = _real_batch(settings.data, device)
     else:
-        tb = _batch(1, 60, 256 if quick else 1500, Condition.UNCONDITIONAL, 0.0, settings.seed, device)
+        tb = _batch(1, 60, segs if quick else 1500, Condition.UNCONDITIONAL, 0.0, settings.seed, device)
         info = {"scene": "synthetic", "agents": 60, "agent_slots": 60, "segments": int(tb.map_mask.sum())}
     target = {**info, "batch": 1, "condition": "unconditional", **time_rollout(model, tb, settings, device),
               "target_s": TARGET_LATENCY_S}

@@ -30,9 +30,10 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from enum import Enum
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -163,7 +164,7 @@ class RealismConfig:
     distance_cutoff_m: float | None = 40.0
 
     @classmethod
-    def for_challenge(cls, challenge: Challenge | str) -> "RealismConfig":
+    def for_challenge(cls, challenge: Challenge | str) -> RealismConfig:
         ch = Challenge(challenge)
         if ch is Challenge.WOSAC_2025:
             return cls(ch, WOSAC_2025_FEATURES, ttc_vehicles_only=True)
@@ -227,7 +228,7 @@ def prepare_tracks(scene: Scene) -> SceneTracks:
         raise ProsimError(f"scene has no future steps after current_index {ci}", field="current_index")
     sim_index = sim_agent_indices(scene)
     ag = scene.agents
-    wanted = set(int(i) for i in scene.tracks_to_predict) | {scene.sdc_index}
+    wanted = {int(i) for i in scene.tracks_to_predict} | {scene.sdc_index}
     eval_slots = np.array([k for k, i in enumerate(sim_index) if int(i) in wanted], dtype=np.int64)
     if eval_slots.size == 0:
         raise ProsimError("no evaluated agent (SDC or tracks_to_predict) is valid at the current step",
@@ -433,7 +434,7 @@ def compute_features(tracks: SceneTracks, position: np.ndarray, heading: np.ndar
 
     # interactive features on the future steps (history is the log for every sample)
     pos_f, head_f, size_f, valid_f = position[:, :, fut], heading[:, :, fut], size[:, :, fut], valid[:, :, fut]
-    tp = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)  # noqa: E731
+    tp = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)
     with torch.no_grad():
         dist = distance_to_nearest_object(tp(pos_f), tp(head_f), tp(size_f), torch.as_tensor(valid_f), e,
                                           config.distance_cutoff_m).double().numpy()
@@ -769,3 +770,88 @@ def lift_to_xyzh(scene: Scene, xy_heading: np.ndarray, agent_index: np.ndarray |
     z = scene.agents.position[idx, scene.current_index, 2].astype(np.float64)
     zz = np.broadcast_to(z[None, :, None, None], arr.shape[:3] + (1,))
     return np.concatenate([arr[..., :2], zz, arr[..., 2:3]], axis=-1)
+
+
+class MissingAgents(str, Enum):
+    """What :func:`simulated_from_arrays` does with sim agents absent from a rollout."""
+
+    ERROR = "error"    #: raise :class:`RolloutMismatchError` naming them
+    LOG = "log"        #: replay their log (as :func:`log_replay_rollouts`; they are obstacles only)
+
+
+def simulated_from_arrays(scene: Scene, agent_ids: Sequence[str], position: np.ndarray, heading: np.ndarray,
+                          z: np.ndarray | None = None, valid: np.ndarray | None = None, *,
+                          invalid: InvalidFill | str = InvalidFill.SOURCE_ZERO,
+                          missing: MissingAgents | str = MissingAgents.ERROR) -> np.ndarray:
+    """Build the metric's ``[M, A_sim, F, 4]`` input from a simulator's per-slot arrays.
+
+    Args:
+        scene: the logged scene.
+        agent_ids: ``[A]`` id of each slot ("" or ids not in the scene's sim agents are ignored).
+        position: ``[M, A, F, 2]`` scene-frame xy; heading ``[M, A, F]``; z ``[M, A, F]`` (default: each
+            agent's logged z at ``current_index``, held); valid ``[M, A, F]`` (default all valid).
+        invalid: where steps the rollout marks invalid are put. WOSAC requires every sim step to be
+            present; SOURCE_ZERO (default) puts them at the source-frame origin, far from the scene,
+            as the canonical log replay does; HOLD keeps the last valid pose (the current step's log
+            pose if none).
+        missing: what to do with sim agents that no slot carries (e.g. dropped by ``max_agents``).
+    """
+    fill, miss = InvalidFill(invalid), MissingAgents(missing)
+    pos = np.asarray(position, dtype=np.float64)
+    head = np.asarray(heading, dtype=np.float64)
+    m, a, f = head.shape
+    if pos.shape != (m, a, f, 2) or len(agent_ids) != a:
+        raise RolloutMismatchError(f"position {list(pos.shape)}, heading {list(head.shape)} and {len(agent_ids)} "
+                                   "agent ids disagree; expected [M, A, F, 2], [M, A, F] and A ids",
+                                   field="simulated")
+    idx = sim_agent_indices(scene)
+    ci = scene.current_index
+    ids = [scene.agents.ids[i] for i in idx]
+    slot_of = {str(k): s for s, k in enumerate(agent_ids) if str(k)}
+    absent = [k for k in ids if k not in slot_of]
+    if absent and miss is MissingAgents.ERROR:
+        raise RolloutMismatchError(f"{len(absent)} of scenario {scene.scenario_id}'s {len(ids)} sim agents are not "
+                                   f"in the rollout: {absent[:5]}{'...' if len(absent) > 5 else ''}",
+                                   field="agent_ids")
+    out = log_replay_rollouts(scene, m, InvalidFill.SOURCE_ZERO)
+    if out.shape[2] != f:
+        raise RolloutMismatchError(f"rollout has {f} future steps; scenario {scene.scenario_id} has {out.shape[2]}",
+                                   field="simulated")
+    vz = np.broadcast_to(scene.agents.position[idx, ci, 2].astype(np.float64)[None, :, None], (m, len(idx), f))
+    zz = None if z is None else np.asarray(z, dtype=np.float64)
+    ok = np.ones((m, a, f), bool) if valid is None else np.asarray(valid, dtype=bool)
+    far = -np.asarray(scene.frame.origin, dtype=np.float64)
+    for k, agent in enumerate(ids):
+        s = slot_of.get(agent)
+        if s is None:
+            continue
+        xyz = np.concatenate([pos[:, s], (vz[:, k] if zz is None else zz[:, s])[..., None]], -1)
+        h = head[:, s].copy()
+        v = ok[:, s]
+        if not v.all():
+            if fill is InvalidFill.SOURCE_ZERO:
+                xyz = np.where(v[..., None], xyz, far)
+                h = np.where(v, h, 0.0)
+            else:
+                t = np.arange(f)
+                last = np.maximum.accumulate(np.where(v, t[None], -1), axis=1)          # [M, F]
+                start = np.concatenate([scene.agents.position[idx[k], ci].astype(np.float64),
+                                        [float(scene.agents.heading[idx[k], ci])]])
+                full = np.concatenate([xyz, h[..., None]], -1)
+                held = np.take_along_axis(full, np.maximum(last, 0)[..., None], axis=1)
+                held = np.where((last >= 0)[..., None], held, start)
+                xyz, h = held[..., :3], held[..., 3]
+        out[:, k, :, :3] = xyz
+        out[:, k, :, 3] = h
+    return out
+
+
+def simulated_from_rollout(scene: Scene, rollout: Any, b: int, **kwargs: Any) -> np.ndarray:
+    """:func:`simulated_from_arrays` for scene ``b`` of a :class:`prosim.sim.Rollout` (duck-typed).
+
+    Uses ``rollout.position[b]``, ``heading[b]``, ``z[b]``, ``valid[b]``, ``agent_ids[b]`` and
+    ``agent_mask[b]`` (padding slots are ignored).
+    """
+    ids = [str(i) if bool(mk) else "" for i, mk in zip(rollout.agent_ids[b], rollout.agent_mask[b])]
+    return simulated_from_arrays(scene, ids, rollout.position[b], rollout.heading[b], rollout.z[b],
+                                 rollout.valid[b], **kwargs)

@@ -11,9 +11,9 @@ Proto classes come from :mod:`prosim.io.womd_proto` (built at runtime, no Tensor
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 

@@ -354,6 +354,11 @@ class CacheWriter:
         """Scenes already in complete shards when the writer was opened (a resumed run skips these)."""
         return len(self._stored_ids)
 
+    @property
+    def stored_scenario_ids(self) -> list[str | None]:
+        """Scenario ids of the :attr:`num_stored` stored scenes, in dataset order."""
+        return list(self._stored_ids)
+
     def __len__(self) -> int:
         """Scenes in the dataset so far (stored plus added)."""
         return max(self._added, self.num_stored)

@@ -28,9 +28,10 @@ from __future__ import annotations
 
 import logging
 import re
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from enum import Enum
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -73,6 +74,9 @@ class TextConfig:
         max_text_tokens: texts longer than this (in tokens, before the agent tokens) are truncated,
             with a warning.
         gradient_checkpointing: trade compute for memory in the LM's backward pass (large LMs).
+        save_frozen_lm: include the frozen LM weights in ``state_dict()``. By default they are left
+            out (they are re-read from ``lm_path`` when the module is built), so a checkpoint holds
+            only the LoRA weights and the adaptors, and loading one does not report them missing.
     """
 
     lm_path: str | None = None
@@ -87,6 +91,7 @@ class TextConfig:
     lm_dtype: str = "float32"
     max_text_tokens: int = 256
     gradient_checkpointing: bool = False
+    save_frozen_lm: bool = False
 
     def __post_init__(self) -> None:
         for name in ("policy_dim", "max_agents", "lora_r", "max_text_tokens"):
@@ -98,6 +103,15 @@ class TextConfig:
 
 def _mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Linear(d_hidden, d_out))
+
+
+def _drop_frozen(module: "TextConditioner", state_dict: dict, prefix: str, local_metadata: Any) -> None:
+    for key in [k for k in state_dict if k.startswith(prefix) and k[len(prefix):] in module._frozen]:
+        del state_dict[key]
+
+
+def _forgive_frozen(module: "TextConditioner", incompatible: Any) -> None:
+    incompatible.missing_keys[:] = [k for k in incompatible.missing_keys if not module._is_frozen_key(k)]
 
 
 def agent_token(i: int) -> str:
@@ -155,6 +169,13 @@ class TextConditioner(nn.Module):
         width = config.adaptor_hidden or hidden
         self.adaptor_in = _mlp(config.policy_dim, width, hidden)
         self.adaptor_out = _mlp(hidden, width, config.policy_dim)
+        self._frozen = frozenset(n for n, p in self.named_parameters() if not p.requires_grad)
+        if not config.save_frozen_lm:
+            self._register_state_dict_hook(_drop_frozen)
+            self.register_load_state_dict_post_hook(_forgive_frozen)
+
+    def _is_frozen_key(self, key: str) -> bool:
+        return any(key == f or key.endswith("." + f) for f in self._frozen)
 
     # ------------------------------------------------------------------ tokenization
     def _normalise(self, text: str) -> str:

@@ -17,5 +17,18 @@ from prosim.sim.rollout import FORMAT_VERSION, Rollout
 from prosim.sim.simulator import RolloutPolicy, Simulator
 from prosim.sim.state import SimState
 
-__all__ = ["ConstantVelocity", "Controller", "FORMAT_VERSION", "IDM", "IDMConfig", "LogGap", "LogReplay",
-           "Rollout", "RolloutPolicy", "RouteChoice", "SimConfig", "SimState", "Simulator"]
+__all__ = [
+           "FORMAT_VERSION",
+           "IDM",
+           "ConstantVelocity",
+           "Controller",
+           "IDMConfig",
+           "LogGap",
+           "LogReplay",
+           "Rollout",
+           "RolloutPolicy",
+           "RouteChoice",
+           "SimConfig",
+           "SimState",
+           "Simulator",
+]

@@ -24,7 +24,7 @@ class Controller(IntEnum):
     EXTERNAL = 2
 
     @classmethod
-    def parse(cls, value: "Controller | str | int") -> "Controller":
+    def parse(cls, value: Controller | str | int) -> Controller:
         if isinstance(value, Controller):
             return value
         if isinstance(value, str):

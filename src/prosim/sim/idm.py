@@ -33,9 +33,10 @@ planned steps):
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -284,7 +285,7 @@ class IDM:
         lj, wj = pick(length), pick(width)
         # --- path window ahead of each agent
         ds = cfg.path_spacing
-        stride = max(1, int(round(cfg.window_spacing / ds)))
+        stride = max(1, round(cfg.window_spacing / ds))
         n_win = max(2, int(cfg.lookahead / (ds * stride)))
         p = ctx.path.shape[2]
         i0 = (ctx.s / ds).floor().long()

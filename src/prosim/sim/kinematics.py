@@ -9,7 +9,7 @@ Controls: longitudinal acceleration (m/s^2) and front-wheel steering angle (rad)
     h' = h + (v / l_r) sin(beta) dt    v' = max(v + a dt, 0)          (forward driving only)
 
 The env uses :func:`bicycle_step` to move the AV under test; :func:`bicycle_inverse` recovers the
-controls that best explain two consecutive poses (for projecting free-form plans onto the model).
+speed and steering that explain two consecutive poses (for projecting free-form plans onto the model).
 """
 
 from __future__ import annotations
@@ -82,22 +82,21 @@ def bicycle_step(x: Array, y: Array, heading: Array, speed: Array, accel: Array,
     return nx, ny, nh, nv
 
 
-def bicycle_inverse(x0: Array, y0: Array, h0: Array, v0: Array, x1: Array, y1: Array, h1: Array, dt: float,
+def bicycle_inverse(x0: Array, y0: Array, h0: Array, x1: Array, y1: Array, h1: Array, dt: float,
                     wheelbase: Array) -> tuple[Array, Array]:
-    """Controls ``(accel, steer)`` that move the bicycle from pose 0 (with speed ``v0``) towards pose 1.
+    """The ``(speed, steer)`` with which :func:`bicycle_step` moves pose 0 to pose 1 in one step.
 
-    Speed after the step is taken as the travelled distance / dt; steering from the heading change
-    (exact for the model when the motion is feasible).
+    ``speed`` (m/s) is the travelled distance / dt (the speed *during* the step, i.e. the ``speed``
+    argument of :func:`bicycle_step`); ``steer`` (rad) follows from the heading change (exact when the
+    motion is feasible for the model). Accelerations are differences of consecutive speeds / dt.
     """
     lib = _lib(x0)
-    dist = lib.sqrt((x1 - x0) ** 2 + (y1 - y0) ** 2)
-    v1 = dist / dt
-    accel = (v1 - v0) / dt
+    speed = lib.sqrt((x1 - x0) ** 2 + (y1 - y0) ** 2) / dt
     dh = h1 - h0
     dh = np.pi - (lib.remainder(np.pi - dh, 2 * np.pi) if lib is torch else np.mod(np.pi - dh, 2 * np.pi))
     lr = wheelbase / 2.0
-    v_eff = lib.maximum(v0, 1e-3) if lib is np else v0.clamp_min(1e-3)
+    v_eff = lib.maximum(speed, 1e-3) if lib is np else speed.clamp_min(1e-3)
     sin_beta = lib.clip(dh * lr / (v_eff * dt), -0.999, 0.999)
     beta = lib.arcsin(sin_beta) if lib is np else torch.asin(sin_beta)
     steer = lib.arctan(2.0 * lib.tan(beta)) if lib is np else torch.atan(2.0 * torch.tan(beta))
-    return accel, steer
+    return speed, steer

@@ -57,7 +57,7 @@ class LaneGraph:
         return int(self.feature.shape[0])
 
     @classmethod
-    def build(cls, road_map: RoadMap, spacing: float = 1.0, join_radius: float = 1.0) -> "LaneGraph":
+    def build(cls, road_map: RoadMap, spacing: float = 1.0, join_radius: float = 1.0) -> LaneGraph:
         lanes = [int(i) for i in road_map.indices_of(MapFeatureKind.LANE)
                  if road_map.point_offsets[i + 1] - road_map.point_offsets[i] >= 2]
         pts_list, tan_list, arc_list, lengths = [], [], [], []

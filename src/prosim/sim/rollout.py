@@ -37,9 +37,9 @@ from __future__ import annotations
 
 import os
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -198,7 +198,7 @@ class Rollout:
         return target
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "Rollout":
+    def load(cls, path: str | os.PathLike[str]) -> Rollout:
         """Read and validate a file written by :meth:`save`.
 
         Raises:

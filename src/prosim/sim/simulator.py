@@ -19,7 +19,8 @@ Use :meth:`Simulator.rollout` for whole rollouts as numpy (:class:`~prosim.sim.R
 from __future__ import annotations
 
 import logging
-from typing import Any, Callable, Mapping, Protocol, Sequence, runtime_checkable
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -79,12 +80,12 @@ class Simulator:
         config: :class:`SimConfig`.
     """
 
-    def __init__(self, policy: RolloutPolicy, config: SimConfig = SimConfig()) -> None:
+    def __init__(self, policy: RolloutPolicy, config: SimConfig | None = None) -> None:
         if not (hasattr(policy, "prepare") and hasattr(policy, "plan")):
             raise ConfigError(f"{type(policy).__name__} is not a rollout policy: it needs prepare() and plan()",
                               field="policy")
         self.policy = policy
-        self.config = config
+        self.config = config or SimConfig()
 
     # ------------------------------------------------------------------ setup
     def collate(self, scenes: Sequence[Scene], prompts: Sequence[Any] | None = None) -> SceneBatch:
@@ -183,7 +184,9 @@ class Simulator:
         state = SimState(batch=batch, scenes=None if scenes is None else list(scenes), num_rollouts=m,
                          history_steps=h, future_steps=t, replan_every=cfg.replan_every, dt=cfg.dt, controller=ctrl, alive=alive,
                          log_pose=log_pose, log_valid=log_valid, ctx=ctx, generator=generator, seed=int(seed),
-                         differentiable=self._differentiable())
+                         differentiable=self._differentiable(),
+                         any_log=bool((ctrl == Controller.LOG).any()),
+                         any_external=bool((ctrl == Controller.EXTERNAL).any()))
         return state
 
     def _differentiable(self) -> bool:
@@ -207,6 +210,47 @@ class Simulator:
         raise ConfigError(f"external poses have shape {list(x.shape)}; expected [{r}, {a}, 3] (rows b*M+m, agent "
                           f"slots), or [{r}, 3] / [3] when each row has one external agent", field="external")
 
+    def _replan(self, state: SimState) -> None:
+        out = self.policy.plan(state.ctx, state)
+        poses, pvalid = out if isinstance(out, tuple) else (out, None)
+        ctrl = state.controller
+        k = self.config.replan_every
+        if poses.dim() != 4 or poses.shape[:2] != ctrl.shape or poses.shape[-1] != 3:
+            raise ConfigError(f"{type(self.policy).__name__}.plan returned shape {list(poses.shape)}; expected "
+                              f"[{ctrl.shape[0]}, {ctrl.shape[1]}, k, 3]", field="policy.plan")
+        if poses.shape[2] < min(k, state.future_steps - state.step):
+            raise ConfigError(f"{type(self.policy).__name__}.plan returned {poses.shape[2]} steps; the simulator "
+                              f"re-plans every {k}", field="policy.plan")
+        # agents that are not simulated hold their current pose (their steps are invalid anyway)
+        now = state.current_pose()[:, :, None, :]
+        poses = torch.where(state.alive[:, :, None, None], poses, now.expand_as(poses))
+        state.plan = torch.cat([poses[..., :2], wrap(poses[..., 2:3])], -1)
+        alive = state.alive[:, :, None]
+        state.plan_valid = alive.expand(poses.shape[:3]) if pvalid is None else pvalid.bool() & alive
+        state.plan_step = state.step
+
+    def _advance(self, state: SimState, n: int, external: ExternalPoses | None) -> None:
+        """Apply the next ``n`` steps of the current plan (n = 1 with external agents)."""
+        j = state.step - state.plan_step
+        assert state.plan is not None and state.plan_valid is not None
+        pose = state.plan[:, :, j:j + n]
+        valid = state.plan_valid[:, :, j:j + n]
+        ctrl = state.controller
+        if state.any_log:
+            is_log = (ctrl == Controller.LOG)[:, :, None]
+            lpose, lvalid = state.log_chunk(state.step, n, hold=self.config.log_gap is LogGap.HOLD)
+            pose = torch.where(is_log[..., None], lpose, pose)
+            valid = torch.where(is_log, lvalid, valid)
+        if state.any_external:
+            if external is None:
+                raise ConfigError("some agents are EXTERNAL but no external poses were given", field="external")
+            is_ext = ctrl == Controller.EXTERNAL
+            ext = self._external(state, external, is_ext)
+            ext = torch.cat([ext[..., :2], wrap(ext[..., 2:3])], -1)
+            pose = torch.where(is_ext[:, :, None, None], ext[:, :, None], pose)
+            valid = torch.where(is_ext[:, :, None], state.alive[:, :, None], valid)
+        state.append(pose, valid)
+
     def step(self, state: SimState, external: ExternalPoses | None = None) -> SimState:
         """Advance every agent by one step (``dt``); re-plans the policy every ``replan_every`` steps.
 
@@ -218,50 +262,26 @@ class Simulator:
         """
         if state.done:
             raise ConfigError(f"the rollout is finished ({state.future_steps} steps); call reset()", field="step")
-        k = self.config.replan_every
-        t = state.step
-        ctrl = state.controller
-        is_pol, is_log, is_ext = (ctrl == Controller.POLICY), (ctrl == Controller.LOG), (ctrl == Controller.EXTERNAL)
-        if t % k == 0 or state.plan is None:
-            out = self.policy.plan(state.ctx, state)
-            poses, pvalid = out if isinstance(out, tuple) else (out, None)
-            if poses.dim() != 4 or poses.shape[:2] != ctrl.shape or poses.shape[-1] != 3 or poses.shape[2] < 1:
-                raise ConfigError(f"{type(self.policy).__name__}.plan returned shape {list(poses.shape)}; expected "
-                                  f"[{ctrl.shape[0]}, {ctrl.shape[1]}, k, 3]", field="policy.plan")
-            state.plan = poses
-            state.plan_valid = pvalid
-            state.plan_step = t
-        assert state.plan is not None
-        j = t - state.plan_step
-        if j >= state.plan.shape[2]:
-            raise ConfigError(f"{type(self.policy).__name__}.plan returned {state.plan.shape[2]} steps; the simulator "
-                              f"re-plans every {k}", field="policy.plan")
-        prev = state.current_pose()
-        pose = state.plan[:, :, j]
-        valid = state.alive.clone() if state.plan_valid is None else state.plan_valid[:, :, j] & state.alive
-        if bool(is_log.any()):
-            lpose, lvalid = state.log_chunk(t, 1, hold=self.config.log_gap is LogGap.HOLD)
-            pose = torch.where(is_log[..., None], lpose[:, :, 0], pose)
-            valid = torch.where(is_log, lvalid[:, :, 0], valid)
-        if bool(is_ext.any()):
-            if external is None:
-                raise ConfigError("some agents are EXTERNAL but no external poses were given", field="external")
-            ext = self._external(state, external, is_ext)
-            pose = torch.where(is_ext[..., None], ext, pose)
-            valid = torch.where(is_ext, state.alive, valid)
-        # agents that are not simulated (or invalid at this step) hold their previous pose internally
-        pose = torch.where(valid[..., None], pose, prev.detach() if not prev.requires_grad else prev)
-        pose = torch.cat([pose[..., :2], wrap(pose[..., 2:3])], -1)
-        state.append(pose, valid)
+        if state.plan is None or state.step - state.plan_step >= self.config.replan_every:
+            self._replan(state)
+        self._advance(state, 1, external)
         return state
 
     def run(self, state: SimState, external: ExternalCallback | None = None) -> SimState:
-        """Step ``state`` to the end; ``external(state)`` gives the external poses before each step."""
-        need_ext = bool((state.controller == Controller.EXTERNAL).any())
-        if need_ext and external is None:
+        """Step ``state`` to the end; ``external(state)`` gives the external poses before each step.
+
+        Without external agents whole plan chunks are applied at once (same result as stepping)."""
+        if state.any_external and external is None:
             raise ConfigError("some agents are EXTERNAL but no external callback was given", field="external")
+        k = self.config.replan_every
         while not state.done:
-            self.step(state, external(state) if need_ext and external is not None else None)
+            if state.any_external:
+                self.step(state, external(state))  # type: ignore[misc]
+                continue
+            if state.plan is None or state.step - state.plan_step >= k:
+                self._replan(state)
+            n = min(k - (state.step - state.plan_step), state.future_steps - state.step)
+            self._advance(state, n, None)
         return state
 
     # ------------------------------------------------------------------ whole rollouts

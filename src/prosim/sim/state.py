@@ -58,11 +58,13 @@ class SimState:
     step: int = 0
     seed: int = 0
     differentiable: bool = False
+    any_log: bool = False
+    any_external: bool = False
     plan: Tensor | None = None
     plan_valid: Tensor | None = None
     plan_step: int = 0
     _buf: dict[str, Tensor] = field(default_factory=dict, repr=False)  # preallocated [R, A, H+T, ...]
-    _lists: dict[str, list[Tensor]] | None = field(default=None, repr=False)  # autograd mode: per step
+    _lists: dict[str, list[Tensor]] | None = field(default=None, repr=False)  # autograd mode: chunks
     _cache: dict[str, Tensor] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -82,23 +84,28 @@ class SimState:
             self._lists = {"pose": [], "valid": [], "vel": []}
 
     def append(self, pose: Tensor, valid: Tensor) -> None:
-        """Record the next step: ``pose [B*M, A, 3]`` and ``valid [B*M, A]`` (called by the Simulator)."""
+        """Record the next ``n`` steps: ``pose [B*M, A, n, 3]``, ``valid [B*M, A, n]`` (by the Simulator).
+
+        Velocities are backward finite differences, 0 where either step is invalid."""
+        n = pose.shape[2]
         prev_pose, prev_valid = self.current_pose(), self.current_valid()
-        ok = (valid & prev_valid)[..., None]
-        vel = torch.where(ok, (pose[..., :2] - prev_pose[..., :2]) / self.dt, torch.zeros_like(pose[..., :2]))
+        seq = torch.cat([prev_pose[:, :, None, :2], pose[..., :2]], 2)
+        ok = torch.cat([prev_valid[:, :, None], valid], 2)
+        ok = (ok[:, :, 1:] & ok[:, :, :-1]).unsqueeze(-1)
+        vel = (seq[:, :, 1:] - seq[:, :, :-1]) * (ok.to(seq.dtype) / self.dt)
         if self._lists is None and pose.requires_grad:
             self._lists = {"pose": [], "valid": [], "vel": []}
         i = self.history_steps + self.step
         if self._lists is None:
-            self._buf["pose"][:, :, i] = pose
-            self._buf["valid"][:, :, i] = valid
-            self._buf["vel"][:, :, i] = vel
+            self._buf["pose"][:, :, i:i + n] = pose
+            self._buf["valid"][:, :, i:i + n] = valid
+            self._buf["vel"][:, :, i:i + n] = vel
         else:  # keep autograd history: no in-place writes into tensors the policy has read
             self._lists["pose"].append(pose)
             self._lists["valid"].append(valid)
             self._lists["vel"].append(vel)
             self._cache.clear()
-        self.step += 1
+        self.step += n
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -129,8 +136,8 @@ class SimState:
             return self._buf[key][:, :, :n]
         if key not in self._cache:
             lists = self._lists[key]
-            first = n - len(lists)
-            parts = [self._buf[key][:, :, :first]] + [x.unsqueeze(2) for x in lists]
+            first = n - sum(x.shape[2] for x in lists)
+            parts = [self._buf[key][:, :, :first]] + list(lists)
             self._cache[key] = torch.cat(parts, 2)
         return self._cache[key]
 
@@ -163,19 +170,19 @@ class SimState:
     def current_pose(self) -> Tensor:
         """``[B*M, A, 3]`` the latest (x, y, heading)."""
         if self._lists is not None and self._lists["pose"]:
-            return self._lists["pose"][-1]
+            return self._lists["pose"][-1][:, :, -1]
         return self._buf["pose"][:, :, self.history_steps + self.step - 1]
 
     def current_valid(self) -> Tensor:
         """``[B*M, A]`` bool, validity at the latest step."""
         if self._lists is not None and self._lists["valid"]:
-            return self._lists["valid"][-1]
+            return self._lists["valid"][-1][:, :, -1]
         return self._buf["valid"][:, :, self.history_steps + self.step - 1]
 
     def current_velocity(self) -> Tensor:
         """``[B*M, A, 2]`` m/s at the latest step (logged at step 0, finite differences after)."""
         if self._lists is not None and self._lists["vel"]:
-            return self._lists["vel"][-1]
+            return self._lists["vel"][-1][:, :, -1]
         return self._buf["vel"][:, :, self.history_steps + self.step - 1]
 
     def log_chunk(self, start: int, k: int, hold: bool) -> tuple[Tensor, Tensor]:

@@ -229,7 +229,8 @@ class SceneRenderer:
         for row, (color, text) in enumerate(self.marks.captions[:8]):
             short = text if len(text) < 110 else text[:107] + "..."
             self.fig.text(0.03, (0.22 * (n_captions - row - 1) + 0.08) / height, short, color=color, fontsize=8)
-        self.title = self.ax.set_title(title or "", fontsize=9)
+        self.label = title or ""
+        self.title = self.ax.set_title(self.label, fontsize=9)
         self._boxes = PolyCollection([], zorder=5, linewidths=0.6)
         self.ax.add_collection(self._boxes)
         self._signals = self.ax.scatter([], [], s=14, zorder=4, marker="s")
@@ -333,7 +334,8 @@ class SceneRenderer:
                     self._labels.append(self.ax.text(p[0] + 1.5, p[1] + 1.5, name, fontsize=7, zorder=8,
                                                      color=self.agent_colors[i] if i != self.scene.sdc_index else SDC_COLOR))
         t = (step - traj.current_index) * self.scene.dt
-        self.title.set_text(f"{self.scene.scenario_id or ''}  t = {t:+.1f} s")
+        prefix = f"{self.label}\n" if self.label else ""
+        self.title.set_text(f"{prefix}{self.scene.scenario_id or ''}  t = {t:+.1f} s")
         return self.fig
 
     def to_rgb(self, step: int) -> np.ndarray:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import subprocess
 import sys
 
 from prosim.utils.atomic import atomic_write_text
@@ -38,10 +40,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-text", action="store_true", help="skip the prompts+text condition")
     parser.add_argument("--no-flops", action="store_true", help="skip FLOP counting")
     parser.add_argument("--seed", type=int, default=0, help="scene and sampling seed")
+    parser.add_argument("--spin", action="store_true",
+                        help="keep OpenMP's default busy-waiting (by default the CPU benchmark re-runs itself "
+                             "with OMP_WAIT_POLICY=PASSIVE, which avoids 10x slow-downs on a shared machine)")
     parser.set_defaults(func=run)
 
 
+def _forward_argv(args: argparse.Namespace) -> list[str]:
+    out = ["bench", "--device", args.device, "--repeats", str(args.repeats), "--warmup", str(args.warmup),
+           "--threads", str(args.threads), "--segments", str(args.segments), "--seed", str(args.seed)]
+    for flag, on in (("--quick", args.quick), ("--json", args.json), ("--no-text", args.no_text),
+                     ("--no-flops", args.no_flops)):
+        if on:
+            out.append(flag)
+    for flag, value in (("--out", args.out), ("--data", args.data), ("--lm", args.lm)):
+        if value is not None:
+            out += [flag, value]
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.device == "cpu" and not args.spin and "OMP_WAIT_POLICY" not in os.environ:
+        # OpenMP reads its wait policy when torch loads, so it has to be set for a fresh process.
+        env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
+        return subprocess.run([sys.executable, "-m", "prosim", *_forward_argv(args)], env=env).returncode
+
     from prosim.eval.bench import BenchSettings, run_benchmark
 
     logging.getLogger("prosim.eval.bench").setLevel(logging.INFO if not args.json else logging.WARNING)

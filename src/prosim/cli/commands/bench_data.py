@@ -34,13 +34,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "gpudrive_json, av2), measure scenes/s for parsing the scenes from their source files (opening "
             "each source and loading every scene) and for loading the same scenes from a native cache "
             "built in a temporary directory. Each measurement does one warm-up pass, then --repeats timed "
-            "passes, and reports the median. Also measures prosim.batch.collate throughput."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+            "passes, and reports the median. Also measures prosim.batch.collate throughput."))
     parser.add_argument("--data", default=None, metavar="DIR",
                         help="data root (default: $PROSIM_TEST_DATA or ../shared/data)")
-    parser.add_argument("--repeats", type=int, default=5, metavar="N", help="timed passes per measurement")
+    parser.add_argument("--repeats", type=int, default=5, metavar="N", help="timed passes per measurement (default: 5)")
     parser.add_argument("--min-time", type=float, default=0.2, metavar="S",
-                        help="each timed pass repeats the scene list until it lasts at least S seconds")
+                        help="each timed pass repeats the scene list until it lasts at least S seconds "
+                             "(default: 0.2)")
     parser.add_argument("--no-collate", action="store_true", help="skip the collate measurement")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
     parser.set_defaults(func=run)
@@ -135,8 +135,9 @@ def bench(data_root: Path, repeats: int = 5, min_time: float = 0.2, collate: boo
 
 def _table(report: dict[str, Any]) -> str:
     load = report["machine"].get("load_average")
-    lines = [f"data root: {report['data_root']}  (median of {report['repeats']} timed passes after a warm-up; "
-             f"{report['machine']['cpus']} CPUs, load average {load[0] if load else 'n/a'})",
+    title = (f"data root: {report['data_root']}  (median of {report['repeats']} timed passes after a warm-up; "
+             f"{report['machine']['cpus']} CPUs, load average {load[0] if load else 'n/a'})")
+    lines = [title,
              f"{'FORMAT':<14}{'SCENES':>7}{'PARSE scenes/s':>16}{'CACHE scenes/s':>16}{'SPEEDUP':>9}{'MB/scene':>10}"]
     for fmt, r in report["formats"].items():
         lines.append(f"{fmt:<14}{r['num_scenes']:>7}{r['parse']['scenes_per_s']:>16.1f}"

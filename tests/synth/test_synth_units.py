@@ -105,3 +105,13 @@ def test_cli_rejects_missing_arguments(capsys: pytest.CaptureFixture[str]) -> No
 
 def test_agent_types_are_womd_values() -> None:
     assert int(AgentType.VEHICLE) == 1 and int(AgentType.PEDESTRIAN) == 2 and int(AgentType.CYCLIST) == 3
+
+
+def test_importing_synth_does_not_import_sumo() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, prosim.synth, prosim.synth.stats, prosim.synth.embedded; "
+            "print(any(m in sys.modules for m in ('libsumo', 'sumolib', 'sumo', 'traci')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

@@ -63,3 +63,26 @@ def test_signals_and_stop_signs_are_present(scenes) -> None:  # type: ignore[no-
     assert any(s.map.counts_by_kind()["crosswalk"] > 0 for s in scenes)
     lanes_typed = {int(t) for s in scenes for t in s.map.subtypes[s.map.kinds == MapFeatureKind.LANE]}
     assert 2 in lanes_typed  # surface street
+
+
+def test_parked_cars_stand_on_the_kerbside_lane(scenes) -> None:  # type: ignore[no-untyped-def]
+    from prosim.scene import LaneType
+
+    checked = 0
+    for s in scenes:
+        ids = np.array([i.startswith("parked_") for i in s.agents.ids])
+        if not ids.any():
+            continue
+        m = s.map
+        lanes = m.indices_of(MapFeatureKind.LANE)
+        drive = np.concatenate([m.polyline(int(f))[:, :2] for f in lanes if m.subtypes[f] != LaneType.BIKE_LANE])
+        bikes = [m.polyline(int(f))[:, :2] for f in lanes if m.subtypes[f] == LaneType.BIKE_LANE]
+        pos = s.agents.position[ids, s.current_index, :2]
+        assert (np.linalg.norm(s.agents.velocity[ids], axis=-1) < 0.05).all()
+        d_drive = np.linalg.norm(pos[:, None] - drive[None], axis=-1).min(axis=1)
+        assert ((d_drive > 2.0) & (d_drive < 4.0)).all()  # beside the rightmost travel lane
+        if bikes:
+            d_bike = np.linalg.norm(pos[:, None] - np.concatenate(bikes)[None], axis=-1).min(axis=1)
+            assert (d_bike > 1.2).all()  # not on the bike lane
+        checked += int(ids.sum())
+    assert checked > 0

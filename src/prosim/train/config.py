@@ -1,0 +1,215 @@
+"""``TrainConfig``: every setting of a ``prosim train`` run, as frozen dataclasses loaded from YAML.
+
+Load with :func:`load_train_config` (``prosim.config.load_config`` underneath): a packaged config name
+(``base``, ``stage1``, ``lm_pretrain``, ``stage2``, ``smoke``, ``default_model``, ``womd_multigpu``) or a
+YAML path, each a small override on ``base.yaml`` through ``base:``, plus dotted ``key=value``
+overrides. Unknown or misspelt keys and wrongly typed values raise :class:`prosim.errors.ConfigError`
+naming the key path and the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Sequence
+
+from prosim.batch.config import BatchConfig
+from prosim.config import load_config
+from prosim.errors import ConfigError
+from prosim.model.config import ModelConfig
+
+
+class Stage(str, Enum):
+    """Training stage (paper Section 6.1).
+
+    ``STAGE1``: unconditional closed-loop training (no prompts). ``LM_PRETRAIN``: text prompts only; an
+    MLP head predicts each agent's goal from its policy token (MSE) and only the LM's LoRA, the text
+    adaptors and that head train. ``STAGE2``: every prompt type, each prompt dropped with probability
+    ``data.prompt_mask_ratio``.
+    """
+
+    STAGE1 = "stage1"
+    LM_PRETRAIN = "lm_pretrain"
+    STAGE2 = "stage2"
+
+
+class Precision(str, Enum):
+    """Lightning precision: ``32-true`` (CPU default), ``bf16-mixed`` (GPU), ``16-mixed``."""
+
+    FP32 = "32-true"
+    BF16_MIXED = "bf16-mixed"
+    FP16_MIXED = "16-mixed"
+
+
+class PromptSource(str, Enum):
+    """Where prompts come from: ``labels`` = the files of ``prosim label`` (``data.labels``);
+    ``on_the_fly`` = labelled from the ground truth when a scene is loaded (seed ``data.label_seed``)."""
+
+    LABELS = "labels"
+    ON_THE_FLY = "on_the_fly"
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Data settings.
+
+    Attributes:
+        cache: native cache directory (``prosim convert`` / ``prosim synth``), or any source prosim reads.
+        labels: ``prosim label`` output directory (needed for prompted stages with ``prompts: labels``).
+        prompts: :class:`PromptSource`.
+        label_seed: seed of on-the-fly labelling.
+        holdout: the last ``holdout`` scenes of ``cache`` are held out (never trained on; evaluation).
+        limit: use at most this many training scenes (0 = all).
+        batch_size: scenes per batch per process.
+        num_workers: DataLoader worker processes (0 = the main process).
+        prompt_mask_ratio: probability of dropping each goal / sketch / action prompt of each agent and
+            each scene's text (stage 2; paper: 0.5).
+        text_prob: probability that a scene of a batch keeps its text (before masking); text makes a step
+            much costlier (the LM runs), so on CPUs this can be lowered.
+        text_sentences: sentences of a scene's text kept per sample (a random subset; 0 = all).
+        batch: :class:`prosim.batch.BatchConfig` fields (agents, map segments, window).
+    """
+
+    cache: str = ""
+    labels: str | None = None
+    prompts: PromptSource = PromptSource.LABELS
+    label_seed: int = 0
+    holdout: int = 0
+    limit: int = 0
+    batch_size: int = 4
+    num_workers: int = 0
+    prompt_mask_ratio: float = 0.5
+    text_prob: float = 1.0
+    text_sentences: int = 0
+    batch: BatchConfig = field(default_factory=lambda: BatchConfig(max_agents=32, max_segments=512))
+
+    def __post_init__(self) -> None:
+        for name in ("prompt_mask_ratio", "text_prob"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"expected a probability in [0, 1], got {v!r}", field=f"data.{name}")
+        for name in ("holdout", "limit", "num_workers", "text_sentences"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"expected an integer >= 0, got {getattr(self, name)!r}", field=f"data.{name}")
+        if self.batch_size < 1:
+            raise ConfigError(f"expected a positive integer, got {self.batch_size!r}", field="data.batch_size")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (paper: lambda1 = 50 collision, lambda2 = 5 offroad) and options.
+
+    Attributes:
+        collision, offroad: weights. huber_delta: metres. collision_cutoff: metres (spatial cut-off).
+        offroad_vehicles_only: apply the offroad loss to vehicles only (pedestrians and cyclists walk and
+            ride outside the road edges).
+        offroad_gt_onroad_only: apply it only to agents whose logged box is on the road at the current
+            step (parked cars in lots are not pushed onto the road).
+        goal_head_weight: weight of the goal-prediction MSE (LM pretraining), goal in units of 10 m.
+    """
+
+    collision: float = 50.0
+    offroad: float = 5.0
+    huber_delta: float = 1.0
+    collision_cutoff: float = 1.0
+    offroad_vehicles_only: bool = True
+    offroad_gt_onroad_only: bool = True
+    goal_head_weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """AdamW with linear warm-up then cosine annealing (paper: lr 1e-3, 2,500 warm-up steps; 1e-4 in
+    stage 2).
+
+    Attributes:
+        lr: peak learning rate. weight_decay: AdamW decay. warmup_steps: linear warm-up from
+        ``warmup_start_factor * lr``. min_lr_factor: the cosine ends at ``min_lr_factor * lr`` after
+        ``trainer.max_steps``. betas: AdamW betas. grad_clip: gradient-norm clipping (0 = off).
+    """
+
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    warmup_steps: int = 2500
+    warmup_start_factor: float = 0.01
+    min_lr_factor: float = 0.01
+    betas: tuple[float, float] = (0.9, 0.999)
+    grad_clip: float = 1.0
+
+
+@dataclass(frozen=True)
+class TrainerConfig:
+    """Lightning trainer settings.
+
+    Attributes:
+        max_steps: optimiser steps of this stage. accelerator: ``cpu`` / ``gpu`` / ``auto``. devices:
+        processes per node (or ``"auto"``). num_nodes: nodes. strategy: ``auto`` / ``ddp`` / ...
+        process_group_backend: ``gloo`` (CPU) / ``nccl`` (GPU) / None = Lightning's choice.
+        precision: :class:`Precision` (``bf16-mixed`` on GPUs). log_every_n_steps, checkpoint_every_n_steps.
+        progress_bar: show the Lightning progress bar. seed: global seed (data order, masking, init).
+        out_dir: run directory (checkpoints, CSV and TensorBoard logs, exported model).
+        resume: continue from ``out_dir/checkpoints/last.ckpt`` when it exists.
+        init_from: start from these exported model weights (``model.safetensors`` of an earlier stage).
+        train_temperature: sampling temperature of the closed-loop rollout during training (0 = the
+            policy mean, deterministic BPTT).
+        deterministic: ask torch for deterministic algorithms.
+    """
+
+    max_steps: int = 1000
+    accelerator: str = "auto"
+    devices: Any = 1
+    num_nodes: int = 1
+    strategy: str = "auto"
+    process_group_backend: str | None = None
+    precision: Precision = Precision.FP32
+    log_every_n_steps: int = 10
+    checkpoint_every_n_steps: int = 100
+    progress_bar: bool = True
+    seed: int = 0
+    out_dir: str = "runs/prosim"
+    resume: bool = True
+    init_from: str | None = None
+    train_temperature: float = 0.0
+    deterministic: bool = False
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A whole training run. ``model`` holds :class:`prosim.model.ModelConfig` fields (validated)."""
+
+    stage: Stage = Stage.STAGE1
+    model: dict[str, Any] = field(default_factory=dict)
+    data: DataConfig = field(default_factory=DataConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+    def __post_init__(self) -> None:
+        self.model_config()  # validate the model keys now, not at the first step
+
+    def model_config(self) -> ModelConfig:
+        """The :class:`ModelConfig` (unknown keys raise :class:`ConfigError` naming ``model.<key>``)."""
+        try:
+            return ModelConfig.from_dict(dict(self.model))
+        except ConfigError as err:
+            raise ConfigError(err.message, field=f"model.{err.field}" if err.field else "model") from None
+        except TypeError as err:
+            raise ConfigError(str(err), field="model") from None
+
+
+def load_train_config(path: str | None, overrides: Sequence[str] = ()) -> TrainConfig:
+    """A :class:`TrainConfig` from a packaged name or YAML path plus ``key=value`` overrides."""
+    return load_config(TrainConfig, path, overrides)
+
+
+def config_dict(config: TrainConfig) -> dict[str, Any]:
+    """Plain dict (enums by value), JSON-able, e.g. for the run directory's ``config.json``."""
+    from prosim.config import to_dict
+
+    return to_dict(config)
+
+
+def replace(config: TrainConfig, **sections: Any) -> TrainConfig:
+    """``dataclasses.replace`` for the top level (sections are dataclasses)."""
+    return dataclasses.replace(config, **sections)

@@ -1,0 +1,180 @@
+"""Training losses of ProSim (paper Section 4.4, Appendix A.3): imitation, collision and offroad.
+
+All losses are batched over scenes, rollouts, agents and steps, masked by validity, and differentiable
+in the simulated poses. Shapes use ``B`` scenes (or scene x rollout rows), ``A`` agent slots and ``T``
+future steps; positions are metres in the scene frame, headings radians.
+
+* :func:`imitation_loss`: Huber (smooth-L1) between simulated and logged positions, averaged over every
+  valid (row, agent, step) (paper ``L_IL``).
+* :func:`collision_loss`: for each pair of agents at each step the signed distance of their oriented
+  boxes (:func:`prosim.geometry.box_signed_distance`, the distance from the origin to the Minkowski
+  difference ``A + (-B)``; > 0 apart, < 0 overlapping), penalising only the negative part. Pairs farther
+  apart than a spatial cut-off are skipped before any box work
+  (:func:`prosim.geometry.pairwise_box_signed_distance`), so the cost is ``O(#near pairs)`` in practice.
+* :func:`offroad_loss`: the signed distance of each box corner to densely sampled road edges, inside the
+  road positive (:func:`prosim.geometry.signed_distance_to_polylines` with ``inside_positive=True``),
+  penalising the negative part.
+* :func:`total_loss`: ``L = L_IL + lambda_collision * L_col + lambda_offroad * L_off`` (paper weights
+  ``lambda1 = 50``, ``lambda2 = 5``, both configurable through :class:`LossWeights`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from prosim.geometry import (
+    FAR_DISTANCE,
+    RoadEdgeSegments,
+    box_corners,
+    box_signed_distance,
+    pairwise_box_signed_distance,
+    signed_distance_to_polylines,
+)
+from prosim.scene.scene import Scene
+from prosim.scene.types import MapFeatureKind
+
+__all__ = [
+    "LossWeights", "LossTerms", "box_signed_distance", "imitation_loss", "collision_loss", "offroad_loss",
+    "total_loss", "road_edges_of_scene",
+]
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Loss weights and options.
+
+    Attributes:
+        collision: lambda1, weight of the collision loss (paper: 50).
+        offroad: lambda2, weight of the offroad loss (paper: 5).
+        huber_delta: metres, the Huber loss's transition point.
+        collision_cutoff: metres; box pairs whose distance is certainly above this are skipped.
+        collision_margin: metres; pairs closer than this are penalised too (0 = only overlaps).
+    """
+
+    collision: float = 50.0
+    offroad: float = 5.0
+    huber_delta: float = 1.0
+    collision_cutoff: float = 1.0
+    collision_margin: float = 0.0
+
+
+@dataclass
+class LossTerms:
+    """The loss terms of one batch (scalars). ``total`` is the weighted sum that is optimised."""
+
+    total: torch.Tensor
+    imitation: torch.Tensor
+    collision: torch.Tensor
+    offroad: torch.Tensor
+
+
+def imitation_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, delta: float = 1.0) -> torch.Tensor:
+    """Huber loss between rollout and ground truth over every valid agent and step.
+
+    Args:
+        pred: ``[..., T, 2]`` simulated positions (metres, scene frame), e.g. ``[B, A, T, 2]``.
+        gt: ``[..., T, 2]`` logged positions, same shape.
+        valid: ``[..., T]`` bool, True where both the log and the rollout have the agent.
+        delta: the Huber transition point (metres).
+
+    Returns:
+        Scalar: the per-coordinate Huber loss summed over x, y and averaged over valid entries
+        (0 with a gradient path when nothing is valid).
+    """
+    h = F.huber_loss(pred, gt, reduction="none", delta=delta).sum(-1)
+    m = valid.to(h.dtype)
+    return (h * m).sum() / m.sum().clamp_min(1.0)
+
+
+def collision_loss(position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor, valid: torch.Tensor,
+                   cutoff: float = 1.0, margin: float = 0.0) -> torch.Tensor:
+    """Penalty on overlapping agent boxes, per pair per step.
+
+    Args:
+        position: ``[B, A, T, 2]`` box centres (metres, scene frame).
+        heading: ``[B, A, T]`` radians.
+        size: ``[B, A, 2+]`` (length, width, ...) metres.
+        valid: ``[B, A, T]`` bool; invalid boxes take part in no pair.
+        cutoff: metres; pairs certainly farther apart than ``max(cutoff, margin)`` are skipped (no box work).
+        margin: metres; ``relu(margin - d)`` is penalised (0 = only overlaps, ``relu(-d)``).
+
+    Returns:
+        Scalar: ``sum over unordered pairs and steps of relu(margin - d)`` divided by the number of valid
+        agent-steps (metres). Exactly 0 when no two valid boxes overlap (with ``margin = 0``).
+    """
+    b, a, t = heading.shape
+    center = position.permute(0, 2, 1, 3)                      # [B, T, A, 2]
+    head = heading.permute(0, 2, 1)
+    ok = valid.permute(0, 2, 1).bool()
+    length = size[..., 0].unsqueeze(1).expand(b, t, a)
+    width = size[..., 1].unsqueeze(1).expand(b, t, a)
+    sd = pairwise_box_signed_distance(center, head, length, width, ok, cutoff=max(cutoff, margin))
+    pen = torch.where(sd < FAR_DISTANCE * 0.5, F.relu(margin - sd), torch.zeros_like(sd))
+    # each unordered pair appears twice (i, j) and (j, i)
+    return 0.5 * pen.sum() / ok.sum().clamp_min(1).to(pen.dtype)
+
+
+def road_edges_of_scene(scene: Scene, dtype: torch.dtype = torch.float32) -> RoadEdgeSegments:
+    """The road edges of ``scene`` (scene frame, metres, road on the left) as segments for
+    :func:`offroad_loss`. The polylines are used at their source resolution (WOMD road edges are
+    sampled every ~0.5 m); no resampling is needed for the exact point-to-segment distance."""
+    m = scene.map
+    kinds = np.asarray(m.kinds)
+    off = np.asarray(m.point_offsets)
+    pts = np.asarray(m.points)
+    lines = [pts[off[i]:off[i + 1], :2] for i in np.flatnonzero(kinds == int(MapFeatureKind.ROAD_EDGE))]
+    return RoadEdgeSegments.from_polylines(lines, wosac_padding_quirk=False, dtype=dtype)
+
+
+def corner_road_distance(position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor,
+                         edges: RoadEdgeSegments) -> torch.Tensor:
+    """Signed distance (inside the road positive, metres) of the 4 box corners of one scene's agents.
+
+    Args:
+        position: ``[A, T, 2]``; heading ``[A, T]``; size ``[A, 2+]``; edges: the scene's road edges.
+
+    Returns:
+        ``[A, T, 4]`` metres; ``+FAR_DISTANCE`` (inside) when the scene has no road edges.
+    """
+    a, t = heading.shape
+    corners = box_corners(position, heading, size[:, None, 0].expand(a, t), size[:, None, 1].expand(a, t))
+    return signed_distance_to_polylines(corners, edges.to(position.device, position.dtype), inside_positive=True)
+
+
+def offroad_loss(position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor, valid: torch.Tensor,
+                 edges: Sequence[RoadEdgeSegments | None]) -> torch.Tensor:
+    """Penalty on box corners outside the road.
+
+    Args:
+        position: ``[B, A, T, 2]`` (metres, scene frame); heading ``[B, A, T]``; size ``[B, A, 2+]``.
+        valid: ``[B, A, T]`` bool, the agent-steps that are penalised (e.g. driven vehicles).
+        edges: ``B`` road-edge sets (one per row; None or empty = no offroad term for that row).
+
+    Returns:
+        Scalar: ``sum relu(-d)`` over the 4 corners of every valid agent-step, divided by the number of
+        valid agent-steps (metres). 0 when every valid corner is on the road.
+    """
+    total = position.new_zeros(())
+    count = valid.sum().clamp_min(1).to(position.dtype)
+    for i, seg in enumerate(edges):  # one scene at a time: each has its own road edges
+        if seg is None or seg.num_segments == 0:
+            continue
+        rows = valid[i].any(-1).nonzero().squeeze(-1)
+        if rows.numel() == 0:
+            continue
+        d = corner_road_distance(position[i, rows], heading[i, rows], size[i, rows], seg)   # [a, T, 4]
+        pen = F.relu(-d).sum(-1) * valid[i, rows].to(d.dtype)
+        total = total + pen.sum()
+    return total / count
+
+
+def total_loss(imitation: torch.Tensor, collision: torch.Tensor, offroad: torch.Tensor,
+               weights: LossWeights = LossWeights()) -> LossTerms:
+    """``L_IL + lambda1 * L_col + lambda2 * L_off`` and its terms."""
+    return LossTerms(imitation + weights.collision * collision + weights.offroad * offroad,
+                     imitation, collision, offroad)

@@ -1,0 +1,276 @@
+"""The Lightning training module: closed-loop BPTT through the full rollout, the staged schedule.
+
+Per training step (paper Section 4.4 / Appendix A.3):
+
+1. Prompts are prepared for the stage (:func:`prepare_prompts`): stage 1 has none; LM pretraining keeps
+   only the text; stage 2 drops each goal / sketch / action prompt of each agent and each scene's text
+   with probability ``data.prompt_mask_ratio`` (seeded by ``trainer.seed``, the global step and the rank,
+   so a resumed run draws the same masks).
+2. ``ProSimModel.rollout``: the Encoder and Generator run once, the Policy every ``replan_every`` steps
+   (8 re-plans of 10 steps for the paper's 8 s), and the loss back-propagates through the whole loop.
+3. ``L = L_IL + lambda1 L_col + lambda2 L_off`` (:mod:`prosim.train.losses`).
+
+LM pretraining runs no rollout: a :class:`GoalHead` MLP predicts each prompted agent's goal (its frame,
+in units of 10 m) from its policy token (MSE), and only the LM's LoRA, the text adaptors and that head
+train.
+
+Checkpoints hold only tensors and plain Python values (they load with ``torch.load(weights_only=True)``)
+and omit the frozen language-model weights (re-read from the LM package when the model is built).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from prosim.errors import FormatError
+from prosim.model import ProSimModel
+from prosim.scene import frames
+from prosim.scene.types import AgentType
+from prosim.train.config import Stage, TrainConfig, config_dict
+from prosim.train.data import TrainBatch
+from prosim.train.losses import LossTerms, LossWeights, collision_loss, corner_road_distance, imitation_loss, offroad_loss, total_loss
+
+log = logging.getLogger(__name__)
+
+GOAL_SCALE_M = 10.0
+
+
+def frozen_lm_key(key: str) -> bool:
+    """True for state-dict keys of the frozen base LM (not LoRA, not the adaptors): never checkpointed."""
+    return ".text.lm." in f".{key}" and "lora_" not in key
+
+
+class GoalHead(nn.Module):
+    """MLP: policy token ``[..., D]`` -> goal ``[..., 2]`` (agent frame, units of 10 m)."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 2))
+
+    def forward(self, pi: torch.Tensor) -> torch.Tensor:
+        return self.net(pi)
+
+
+def load_model_weights(model: ProSimModel, path: str) -> None:
+    """Load exported weights (safetensors, see :func:`prosim.train.export.export_model`) into ``model``.
+
+    Frozen LM weights may be absent from the file (they come from the LM package); any other missing or
+    unexpected key raises :class:`FormatError`.
+    """
+    from safetensors.torch import load_file
+
+    try:
+        tensors = load_file(path)
+    except Exception as err:  # safetensors raises its own error types
+        raise FormatError(f"cannot read safetensors weights: {err}", path=path) from None
+    missing, unexpected = model.load_state_dict(tensors, strict=False)
+    missing = [k for k in missing if not frozen_lm_key(k)]
+    if missing or unexpected:
+        raise FormatError(f"weights do not match the model config: missing {missing[:3]}, unexpected "
+                          f"{unexpected[:3]}", path=path)
+
+
+def prepare_prompts(batch: Any, stage: Stage, ratio: float, text_prob: float, text_sentences: int,
+                    seed: int, step: int, rank: int = 0) -> Any:
+    """The batch with the stage's prompts (masks edited in place on a shallow copy).
+
+    Stage 1: every prompt mask False, no text. LM pretraining: text only (kept for every scene, a random
+    subset of ``text_sentences`` sentences). Stage 2: each goal / sketch / action of each agent and each
+    scene's text dropped with probability ``ratio``; text kept with probability ``text_prob`` first.
+    Deterministic in ``(seed, step, rank)``.
+    """
+    import dataclasses
+
+    g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(step) * 97 + int(rank))
+    rng = np.random.default_rng([int(seed), int(step), int(rank)])
+    b = dataclasses.replace(batch)
+    if stage is Stage.STAGE1 or stage is Stage.LM_PRETRAIN:
+        b.goal_mask = torch.zeros_like(batch.goal_mask)
+        b.sketch_mask = torch.zeros_like(batch.sketch_mask)
+        b.action_mask = torch.zeros_like(batch.action_mask)
+    if stage is Stage.STAGE1:
+        b.text = [None] * len(batch.text)
+        return b
+    texts = []
+    for t in batch.text:
+        if stage is Stage.STAGE2 and (rng.random() >= text_prob or rng.random() < ratio):
+            texts.append(None)
+            continue
+        texts.append(_subsample(t, text_sentences, rng))
+    b.text = texts
+    if stage is Stage.STAGE2:
+        dev = batch.goal_mask.device
+
+        def keep(shape: torch.Size) -> torch.Tensor:
+            return (torch.rand(shape, generator=g) >= ratio).to(dev)
+
+        ba = batch.goal_mask.shape
+        b.goal_mask = batch.goal_mask & keep(ba)
+        b.sketch_mask = batch.sketch_mask & keep(ba).unsqueeze(-1)
+        b.action_mask = batch.action_mask & keep(batch.action_mask.shape)
+    return b
+
+
+def _subsample(text: str | None, k: int, rng: np.random.Generator) -> str | None:
+    if not text:
+        return None
+    lines = [s for s in text.split("\n") if s.strip()]
+    if k and len(lines) > k:
+        pick = np.sort(rng.choice(len(lines), size=k, replace=False))
+        lines = [lines[i] for i in pick]
+    return "\n".join(lines) or None
+
+
+def lr_factor(step: int, warmup: int, total: int, start: float, floor: float) -> float:
+    """Linear warm-up from ``start`` to 1 over ``warmup`` steps, then cosine to ``floor`` at ``total``."""
+    if warmup > 0 and step < warmup:
+        return start + (1.0 - start) * step / warmup
+    span = max(1, total - warmup)
+    progress = min(1.0, (step - warmup) / span)
+    return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def _lightning_module() -> type:
+    import lightning.pytorch as pl
+
+    class ProSimLightningModule(pl.LightningModule):
+        """ProSim closed-loop training (see the module docstring). ``config``: a :class:`TrainConfig`."""
+
+        def __init__(self, config: TrainConfig) -> None:
+            super().__init__()
+            self.config = config
+            self.save_hyperparameters({"config": config_dict(config)})
+            self.model = ProSimModel(config.model_config())
+            self.strict_loading = False  # frozen LM weights are not in checkpoints
+            self.weights = LossWeights(config.loss.collision, config.loss.offroad, config.loss.huber_delta,
+                                       config.loss.collision_cutoff)
+            self.goal_head: GoalHead | None = None
+            if config.trainer.init_from:
+                load_model_weights(self.model, config.trainer.init_from)
+            if config.stage is Stage.LM_PRETRAIN:
+                if self.model.generator.text is None:
+                    raise FormatError("LM pretraining needs a model with a text module (set model.text)",
+                                      field="model.text")
+                self.goal_head = GoalHead(self.model.config.hidden_dim)
+                text_params = list(self.model.generator.text.trainable_parameters())  # LoRA + adaptors
+                for p in self.model.parameters():
+                    p.requires_grad_(False)
+                for p in text_params:
+                    p.requires_grad_(True)
+
+        # ------------------------------------------------------------------ steps
+        def _prompted(self, batch: Any) -> Any:
+            c = self.config
+            return prepare_prompts(batch, c.stage, c.data.prompt_mask_ratio, c.data.text_prob,
+                                   c.data.text_sentences, c.trainer.seed, int(self.global_step), int(self.global_rank))
+
+        def rollout_losses(self, tb: TrainBatch, batch: Any) -> LossTerms:
+            """Closed-loop rollout of ``batch`` and the three losses against its log."""
+            cfg = self.model.config
+            ro = self.model.rollout(batch, 1, temperature=self.config.trainer.train_temperature)
+            hist = batch.agent_pos.shape[2] - cfg.future_steps
+            pos, head, valid = ro.position[:, 0], ro.heading[:, 0], ro.valid[:, 0]
+            gt = batch.agent_pos[:, :, hist:hist + cfg.future_steps]
+            gt_valid = batch.agent_valid[:, :, hist:hist + cfg.future_steps].bool()
+            il = imitation_loss(pos, gt, valid & gt_valid, self.config.loss.huber_delta)
+            col = collision_loss(pos, head, batch.agent_size, valid, self.config.loss.collision_cutoff)
+            off_mask = valid
+            if self.config.loss.offroad_vehicles_only:
+                off_mask = off_mask & (batch.agent_type == int(AgentType.VEHICLE)).unsqueeze(-1)
+            if self.config.loss.offroad_gt_onroad_only:
+                off_mask = off_mask & gt_onroad(batch, tb.edges, hist - 1).unsqueeze(-1)
+            off = offroad_loss(pos, head, batch.agent_size, off_mask, tb.edges)
+            return total_loss(il, col, off, self.weights)
+
+        def goal_loss(self, batch: Any, goal: torch.Tensor, goal_mask: torch.Tensor) -> torch.Tensor:
+            """LM pretraining: MSE of the goal head's prediction from the policy tokens of ``batch`` (text
+            prompts only) against the goal labels ``goal [B, A, 3]`` / ``goal_mask [B, A]``."""
+            assert self.goal_head is not None
+            tokens = self.model.encode(batch)
+            pi = self.model.generate(batch, tokens)
+            hist = self.model.config.history_steps
+            now_pos = batch.agent_pos[:, :, hist - 1]
+            now_head = batch.agent_heading[:, :, hist - 1]
+            target = frames.to_local(goal[..., :2], now_pos, now_head) / GOAL_SCALE_M
+            has_text = torch.tensor([t is not None for t in batch.text], device=pi.device)
+            m = (goal_mask.bool() & self.model.controlled_mask(batch) & has_text[:, None]).to(pi.dtype)
+            err = ((self.goal_head(pi) - target) ** 2).sum(-1)
+            return (err * m).sum() / m.sum().clamp_min(1.0)
+
+        def training_step(self, tb: TrainBatch, batch_idx: int) -> torch.Tensor:
+            raw = tb.batch
+            batch = self._prompted(raw)
+            bs = raw.batch_size
+            if self.config.stage is Stage.LM_PRETRAIN:  # targets: the full goal labels of the log
+                loss = self.config.loss.goal_head_weight * self.goal_loss(batch, raw.goal, raw.goal_mask)
+                self.log("train/goal_mse", loss.detach(), prog_bar=True, batch_size=bs)
+                self.log("train/loss", loss.detach(), batch_size=bs)
+                return loss
+            terms = self.rollout_losses(tb, batch)
+            self.log("train/loss", terms.total.detach(), prog_bar=True, batch_size=bs)
+            self.log("train/imitation", terms.imitation.detach(), prog_bar=True, batch_size=bs)
+            self.log("train/collision", terms.collision.detach(), batch_size=bs)
+            self.log("train/offroad", terms.offroad.detach(), batch_size=bs)
+            self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], batch_size=bs)
+            return terms.total
+
+        def transfer_batch_to_device(self, batch: Any, device: torch.device, dataloader_idx: int) -> Any:
+            return batch.to(device) if isinstance(batch, TrainBatch) else super().transfer_batch_to_device(
+                batch, device, dataloader_idx)
+
+        # ------------------------------------------------------------------ optimiser
+        def configure_optimizers(self) -> Any:
+            o = self.config.optim
+            params = [p for p in self.parameters() if p.requires_grad]
+            opt = torch.optim.AdamW(params, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
+            total = self.config.trainer.max_steps
+            sched = torch.optim.lr_scheduler.LambdaLR(
+                opt, lambda s: lr_factor(s, o.warmup_steps, total, o.warmup_start_factor, o.min_lr_factor))
+            return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
+
+        # ------------------------------------------------------------------ checkpoints
+        def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+            sd = checkpoint.get("state_dict", {})
+            for k in [k for k in sd if frozen_lm_key(k)]:
+                del sd[k]
+
+        def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+            own = set(self.state_dict())
+            sd = checkpoint.get("state_dict", {})
+            missing = [k for k in own - set(sd) if not frozen_lm_key(k)]
+            unexpected = [k for k in set(sd) - own]
+            if missing or unexpected:
+                raise FormatError(f"checkpoint does not match this run's model: missing {sorted(missing)[:3]}, "
+                                  f"unexpected {sorted(unexpected)[:3]}", field="state_dict")
+
+    return ProSimLightningModule
+
+
+@torch.no_grad()
+def gt_onroad(batch: Any, edges: list[Any], step: int) -> torch.Tensor:
+    """``[B, A]`` bool: the logged box at window step ``step`` has every corner on the road."""
+    b, a = batch.agent_mask.shape
+    out = torch.zeros(b, a, dtype=torch.bool, device=batch.agent_mask.device)
+    for i, seg in enumerate(edges):
+        if seg is None or seg.num_segments == 0:
+            continue
+        ok = batch.agent_valid[i, :, step].bool() & batch.agent_mask[i].bool()
+        rows = ok.nonzero().squeeze(-1)
+        if rows.numel() == 0:
+            continue
+        d = corner_road_distance(batch.agent_pos[i, rows, step:step + 1], batch.agent_heading[i, rows, step:step + 1],
+                                 batch.agent_size[i, rows], seg)
+        out[i, rows] = (d >= 0).all(-1).all(-1)
+    return out
+
+
+def __getattr__(name: str) -> Any:
+    if name == "ProSimLightningModule":
+        return _lightning_module()
+    raise AttributeError(name)

@@ -1,0 +1,130 @@
+"""``prosim train`` driver: Lightning Trainer (DDP, precision, checkpoints, logs) + model export.
+
+Run directory (``trainer.out_dir``)::
+
+    config.json                 the resolved TrainConfig
+    checkpoints/last.ckpt       latest checkpoint (also every ``checkpoint_every_n_steps``); resumed
+    csv/ ... metrics.csv        CSV log          tb/ ...   TensorBoard log
+    model.safetensors           exported weights (trainable + buffers, no frozen LM weights)
+    model_config.json           the ModelConfig as JSON
+
+Checkpoints are read back with ``torch.load(weights_only=True)`` (Lightning's loader with
+``weights_only=True``); they hold only tensors and plain values.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from prosim.train.config import Precision, TrainConfig, config_dict
+from prosim.utils.atomic import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a run produced: the run directory, exported model, final global step and wall time (s)."""
+
+    out_dir: Path
+    model_path: Path
+    global_step: int
+    wall_s: float
+    resumed_from: Path | None
+
+
+def last_checkpoint(out_dir: str | Path) -> Path | None:
+    """``out_dir/checkpoints/last.ckpt`` if it exists."""
+    p = Path(out_dir) / "checkpoints" / "last.ckpt"
+    return p if p.is_file() else None
+
+
+def export_model(model: Any, out_dir: str | Path) -> Path:
+    """Write ``model.safetensors`` (weights without the frozen LM, config in the metadata) and
+    ``model_config.json``, atomically; returns the weights path. Read with
+    :func:`prosim.model.ProSimModel.load`."""
+    from safetensors.torch import save
+
+    from prosim.train.module import frozen_lm_key
+    from prosim.utils.atomic import atomic_write_bytes
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items() if not frozen_lm_key(k)}
+    path = out / "model.safetensors"
+    atomic_write_bytes(path, save(tensors, metadata={"prosim_model_config": model.config.to_json()}))
+    atomic_write_text(out / "model_config.json", json.dumps(model.config.to_dict(), indent=2, sort_keys=True) + "\n")
+    return path
+
+
+def build_trainer(config: TrainConfig, max_steps: int | None = None) -> Any:
+    """The Lightning ``Trainer`` of a config (callbacks, loggers, strategy, precision)."""
+    import lightning.pytorch as pl
+    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+    t = config.trainer
+    out = Path(t.out_dir)
+    strategy: Any = t.strategy
+    if t.strategy.startswith("ddp") and t.process_group_backend:
+        from lightning.pytorch.strategies import DDPStrategy
+
+        strategy = DDPStrategy(process_group_backend=t.process_group_backend,
+                               start_method="spawn" if t.strategy == "ddp_spawn" else "popen")
+    ckpt = ModelCheckpoint(dirpath=out / "checkpoints", save_last=True, save_top_k=0,
+                           every_n_train_steps=max(1, t.checkpoint_every_n_steps))
+    loggers = [CSVLogger(out, name="csv", version=0)]
+    try:
+        loggers.append(TensorBoardLogger(out, name="tb", version=0, default_hp_metric=False))
+    except ModuleNotFoundError:  # tensorboard missing: CSV only
+        log.warning("tensorboard is not installed; logging to CSV only")
+    return pl.Trainer(
+        max_steps=t.max_steps if max_steps is None else max_steps, max_epochs=-1,
+        accelerator=t.accelerator, devices=t.devices, num_nodes=t.num_nodes, strategy=strategy,
+        precision=Precision(t.precision).value, gradient_clip_val=config.optim.grad_clip or None,
+        log_every_n_steps=t.log_every_n_steps, callbacks=[ckpt, LearningRateMonitor("step")],
+        logger=loggers, enable_progress_bar=t.progress_bar, enable_model_summary=False,
+        default_root_dir=out, deterministic=t.deterministic, num_sanity_val_steps=0,
+        use_distributed_sampler=True)
+
+
+def train(config: TrainConfig, max_steps: int | None = None) -> TrainResult:
+    """Run (or resume) a training stage and export the model. ``max_steps`` overrides the trainer's
+    stopping step (the schedule still spans ``trainer.max_steps``), e.g. to stop a run early."""
+    import lightning.pytorch as pl
+
+    from prosim.train.data import ProSimDataModule
+    from prosim.train.module import ProSimLightningModule
+
+    t0 = time.time()
+    t = config.trainer
+    out = Path(t.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pl.seed_everything(t.seed, workers=True, verbose=False)
+    resume = last_checkpoint(out) if t.resume else None
+    if resume is None or not (out / "config.json").exists():
+        atomic_write_text(out / "config.json", json.dumps(config_dict(config), indent=2) + "\n")
+    module = ProSimLightningModule(config)
+    data = ProSimDataModule(config.data, config.stage, t.seed)
+    trainer = build_trainer(config, max_steps)
+    if resume is not None:
+        log.info("resuming from %s", resume)
+    trainer.fit(module, datamodule=data, ckpt_path=str(resume) if resume else None, weights_only=True)
+    path = out / "model.safetensors"
+    if trainer.is_global_zero:
+        path = export_model(module.model, out)
+    wall = time.time() - t0
+    log.info("stage %s: %d steps in %.1f s; model %s", config.stage.value, trainer.global_step, wall, path)
+    return TrainResult(out, path, int(trainer.global_step), wall, resume)
+
+
+def load_checkpoint_state(path: str | Path) -> dict[str, Any]:
+    """A Lightning checkpoint read safely (``torch.load(weights_only=True)``)."""
+    return torch.load(str(path), map_location="cpu", weights_only=True)
