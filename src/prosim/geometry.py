@@ -396,10 +396,10 @@ def _nearest_segments(p: torch.Tensor, seg: RoadEdgeSegments, z_stretch: float, 
         bp = pts[rows]                                                        # [C, chunk, 3]
         a, ab = a3[kidx][:, None], ab3[kidx][:, None]                        # [C, 1, K, 3]
         ap = bp[:, :, None, :] - a                                            # [C, chunk, K, 3]
-        t = torch.where(den[kidx][:, None] > 0, _dot2(ap, ab) / den_safe[kidx][:, None], torch.zeros(()))
+        t = torch.where(den[kidx][:, None] > 0, _dot2(ap, ab) / den_safe[kidx][:, None], 0.0)
         off = (ap - ab * torch.clamp(t, 0.0, 1.0)[..., None]) * stretch
         d3 = (off * off).sum(-1)
-        d3 = torch.where(kval[:, None, :], d3, torch.full((), math.inf, dtype=d3.dtype))
+        d3 = torch.where(kval[:, None, :], d3, math.inf)
         best[rows] = torch.gather(kidx, 1, d3.argmin(-1))
         g0 = g1
     return best.reshape(-1)[:k_pts]

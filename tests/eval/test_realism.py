@@ -383,8 +383,8 @@ def test_simulated_from_simulator_arrays(scene) -> None:
     # slots in another order, plus a padding slot
     order = [3, 1, 0, 2, 5, 4]
     xy = np.concatenate([lr[:, order, :, :2], np.zeros((2, 1, 80, 2))], 1)
-    h = np.concatenate([lr[:, order, :, 3], np.zeros((2, 1, 80))], 1)
-    z = np.concatenate([lr[:, order, :, 2], np.zeros((2, 1, 80))], 1)
+    h = np.concatenate([lr[..., 3][:, order], np.zeros((2, 1, 80))], 1)
+    z = np.concatenate([lr[..., 2][:, order], np.zeros((2, 1, 80))], 1)
     slots = [ids[i] for i in order] + [""]
     np.testing.assert_allclose(R.simulated_from_arrays(scene, slots, xy, h, z), lr)
     valid = np.ones(h.shape, bool)

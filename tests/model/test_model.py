@@ -253,3 +253,16 @@ def test_paper_sized_defaults() -> None:
     assert (cfg.hidden_dim, cfg.encoder_layers, cfg.heads, cfg.knn, cfg.replan_every, cfg.future_steps) == \
         (128, 6, 8, 32, 10, 80)
     assert cfg.kinematic is False
+
+
+def test_cpu_encoder_chunking_matches_one_pass(monkeypatch) -> None:
+    import prosim.model.encoder as enc
+
+    m = model()
+    b = synthetic_batch(3, 5, 30, segment_points=6, seed=4)
+    with torch.no_grad():
+        full = m.encode(b)
+        monkeypatch.setattr(enc, "CPU_CHUNK_PAIRS", 1)  # one scene per chunk
+        chunked = m.encode(b)
+    for k, v in full.__dict__.items():
+        assert torch.allclose(v.float(), getattr(chunked, k).float(), atol=1e-5), k

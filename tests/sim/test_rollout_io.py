@@ -29,7 +29,7 @@ def test_round_trip(tmp_path, rollout):
     path = ro.save(tmp_path / "sub" / "r.npz")
     back = Rollout.load(path)
     for name in ("position", "heading", "velocity", "z", "valid", "agent_ids", "agent_index", "agent_type",
-                 "agent_size", "agent_mask", "controller", "sdc_slot", "scenario_ids", "origin", "current_index"):
+                 "agent_size", "agent_mask", "simulated", "controller", "sdc_slot", "scenario_ids", "origin", "current_index"):
         np.testing.assert_array_equal(getattr(back, name), getattr(ro, name), err_msg=name)
     assert back.dt == ro.dt and back.seed == 11
     assert back.position.dtype == np.float32 and back.valid.dtype == np.bool_
@@ -77,7 +77,7 @@ def test_wrong_content(tmp_path, rollout):
 def test_check_scenes_mismatch(rollout, make_straight):
     scene, ro = rollout
     other = make_straight([(0, 0, 10), (30, 0, 8), (60, 0, 8)])
-    with pytest.raises(FormatError, match="3 agents valid at the current step but the rollout has 2"):
+    with pytest.raises(FormatError, match="3 agents valid at the current step but the rollout simulates 2"):
         ro.check_scenes([other, other])
     with pytest.raises(FormatError, match="rollout has 2 scenes"):
         ro.check_scenes([scene])

@@ -50,6 +50,13 @@ def test_log_gaps_follow_the_documented_rule(make_straight):
     held = Simulator(LogReplay(), SimConfig(log_gap=LogGap.HOLD)).rollout([scene])
     assert held.valid.all()
     np.testing.assert_allclose(held.position[0, 0, s1, f], np.repeat(held.position[0, 0, s1, 38:39], 3, 0))
+    # the same rules when log replay runs through plan() (POLICY controller) instead of the LOG controller
+    planned = Simulator(LogReplay()).rollout([scene], controllers={"10": "policy", "11": "policy"})
+    np.testing.assert_array_equal(planned.valid, ro.valid)
+    np.testing.assert_array_equal(planned.position, ro.position)
+    planned_hold = Simulator(LogReplay(log_gap="hold")).rollout([scene], controllers={"11": "policy"})
+    np.testing.assert_array_equal(planned_hold.position, held.position)
+    assert planned_hold.valid.all()
 
 
 def test_agent_invalid_at_current_step_is_not_simulated(make_straight):
@@ -60,6 +67,8 @@ def test_agent_invalid_at_current_step_is_not_simulated(make_straight):
         assert slot.size == 1, "the agent still has a batch slot (it is valid in the history)"
         assert not ro.valid[0, :, slot[0]].any()
         assert (ro.position[0, :, slot[0]] == 0).all()
+        assert not ro.simulated[0, slot[0]] and ro.simulated[0].sum() == 2
+        assert "12" not in ro.scene_agent_ids(0)
 
 
 def test_constant_velocity_extrapolates(make_straight):

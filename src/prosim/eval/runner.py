@@ -96,7 +96,7 @@ class ConditionSet(str, Enum):
     """Which prompt conditions the controllability evaluation rolls out at the main ratio.
 
     ALL: all 15 non-empty subsets of {goal, sketch, action, text} (covers Table 1 and Table A1).
-    PAPER: only the 11 conditions of Table 1 and Table A1.
+    PAPER: only the 12 conditions of Table 1 and Table A1.
     TABLE1: only the 6 conditions of Table 1 (fastest).
     """
 
@@ -343,7 +343,11 @@ class PromptPool:
         return int(math.ceil(float(ratio) * len(self.order[kind]) - 1e-9))
 
     def sample(self, condition: str | Sequence[PromptType], ratio: float) -> ScenePrompts:
-        """The prompts of ``condition``'s types at ``ratio`` (nested across ratios; no interactions)."""
+        """The prompts of ``condition``'s types at ``ratio`` (nested across ratios; no interactions).
+
+        Every labelled agent is listed (with empty prompts where nothing of its own was kept), so an empty
+        condition gives the unconditional rollout with the same agent slots as the prompted ones.
+        """
         types = parse_condition(condition) if isinstance(condition, str) else frozenset(condition)
         keep = {k: set(self.order[k][: self.count(k, ratio)].tolist()) if k in types else set() for k in _TYPE_ORDER}
         kept_actions: dict[int, list[int]] = {}
@@ -355,8 +359,9 @@ class PromptPool:
             goal = ap.goal if i in keep[PromptType.GOAL] else None
             sketch = ap.sketch if i in keep[PromptType.SKETCH] else None
             acts = tuple(ap.actions[j] for j in sorted(kept_actions.get(i, [])))
-            if goal is not None or sketch is not None or acts:
-                agents.append(AgentPrompts(agent=ap.agent, goal=goal, sketch=sketch, actions=acts))
+            # every labelled agent keeps an (possibly empty) entry: the collated agent slots, and so the
+            # random draws per slot, are then the same for every condition (common random numbers)
+            agents.append(AgentPrompts(agent=ap.agent, goal=goal, sketch=sketch, actions=acts))
         lines = [self.sentences[n] for n in sorted(keep[PromptType.TEXT])]
         return ScenePrompts(scenario_id=self.full.scenario_id, agents=tuple(agents), interactions=(),
                             text="\n".join(lines) if lines else None)
@@ -625,7 +630,7 @@ def _controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConf
         batch = [scenes[i] for i in chunk]
         sim = _simulator(spec.policy, batch, config)
         for r, c in jobs:
-            prompts = None if r is None else [pools[i].sample(c, r) for i in chunk]
+            prompts = [pools[i].sample((), main) if r is None else pools[i].sample(c, r) for i in chunk]
             t0 = time.perf_counter()
             # common random numbers: every condition of a chunk uses the same seed
             ro = sim.rollout(batch, prompts, num_rollouts=config.control_rollouts, seed=chunk_seed + ci)

@@ -121,6 +121,9 @@ class ModelConfig:
         if self.dt <= 0 or self.temperature < 0:
             raise ConfigError("dt must be > 0 and temperature >= 0", field="dt/temperature")
 
+    def __hash__(self) -> int:  # ``text`` is a dict: hash the JSON form
+        return hash(self.to_json())
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (enums as their string values)."""
         out = dataclasses.asdict(self)

@@ -21,6 +21,9 @@ from prosim.scene import frames
 #: metres; local coordinates are divided by this before the point MLPs
 POS_SCALE = 10.0
 
+#: on CPU, the Encoder runs over chunks of scenes with at most this many (token, neighbour) pairs
+CPU_CHUNK_PAIRS = 1 << 16
+
 
 def masked_max(x: torch.Tensor, mask: torch.Tensor, dim: int = -2) -> torch.Tensor:
     """Max over the set axis of ``x [..., N, C]`` where ``mask [..., N]``; 0 where nothing is valid."""
@@ -170,7 +173,26 @@ class SceneEncoder(nn.Module):
                 agent_vel: torch.Tensor, agent_valid: torch.Tensor, agent_mask: torch.Tensor,
                 agent_static: torch.Tensor) -> SceneTokens:
         """Shapes: map ``[B,S,P,2]``/``[B,S,P]``/``[B,S]``/``[B,S]``; agent history window
-        ``[B,A,W,2]``/``[B,A,W]``/``[B,A,W,2]``/``[B,A,W]``, ``agent_mask [B,A]``, static ``[B,A,D]``."""
+        ``[B,A,W,2]``/``[B,A,W]``/``[B,A,W,2]``/``[B,A,W]``, ``agent_mask [B,A]``, static ``[B,A,D]``.
+
+        On CPU the batch is processed in chunks of scenes of at most :data:`CPU_CHUNK_PAIRS` token
+        pairs: the per-pair temporaries then stay small (cache- and allocator-friendly; large fresh
+        allocations cost page faults). Results are identical to one pass.
+        """
+        args = (map_points, map_point_mask, map_type, map_mask, agent_pos, agent_heading, agent_vel,
+                agent_valid, agent_mask, agent_static)
+        b = map_points.shape[0]
+        pairs = (map_points.shape[1] + agent_pos.shape[1]) * self.cfg.knn
+        chunk = max(1, CPU_CHUNK_PAIRS // max(1, pairs))
+        if map_points.device.type != "cpu" or b <= chunk:
+            return self._forward(*args)
+        parts = [self._forward(*(x[i:i + chunk] for x in args)) for i in range(0, b, chunk)]
+        return SceneTokens(**{k: torch.cat([getattr(t, k) for t in parts], 0) for k in parts[0].__dict__})
+
+    def _forward(self, map_points: torch.Tensor, map_point_mask: torch.Tensor, map_type: torch.Tensor,
+                 map_mask: torch.Tensor, agent_pos: torch.Tensor, agent_heading: torch.Tensor,
+                 agent_vel: torch.Tensor, agent_valid: torch.Tensor, agent_mask: torch.Tensor,
+                 agent_static: torch.Tensor) -> SceneTokens:
         mfeat, mpos, mhead, mmask = self.map_encoder(map_points, map_point_mask, map_type, map_mask)
         valid = agent_valid & agent_mask.unsqueeze(-1)
         afeat, apos, ahead, amask = self.agent_encoder(agent_pos, agent_heading, agent_vel, valid, agent_static)

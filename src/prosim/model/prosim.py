@@ -232,6 +232,8 @@ class ProSimModel(nn.Module):
             raise FormatError("not a ProSim checkpoint: metadata key prosim_model_config is missing", path=path)
         model = cls(ModelConfig.from_dict(json.loads(meta["prosim_model_config"])))
         missing, unexpected = model.load_state_dict(tensors, strict=False)
+        # the text module saves only its trainable part (LoRA + adaptors); the frozen LM comes from lm_path
+        missing = [k for k in missing if not k.startswith("generator.text.")]
         if missing or unexpected:
             raise FormatError(f"checkpoint does not match the model: missing {missing[:3]}, "
                               f"unexpected {unexpected[:3]}", path=path)

@@ -77,6 +77,8 @@ class TextConfig:
         save_frozen_lm: include the frozen LM weights in ``state_dict()``. By default they are left
             out (they are re-read from ``lm_path`` when the module is built), so a checkpoint holds
             only the LoRA weights and the adaptors, and loading one does not report them missing.
+        lm_layers: keep only the first ``lm_layers`` decoder layers of the LM (None = all): a
+            CPU-sized text module (the shipped default model uses the first layers of SmolLM2-135M).
     """
 
     lm_path: str | None = None
@@ -92,6 +94,7 @@ class TextConfig:
     max_text_tokens: int = 256
     gradient_checkpointing: bool = False
     save_frozen_lm: bool = False
+    lm_layers: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("policy_dim", "max_agents", "lora_r", "max_text_tokens"):
@@ -112,6 +115,19 @@ def _drop_frozen(module: "TextConditioner", state_dict: dict, prefix: str, local
 
 def _forgive_frozen(module: "TextConditioner", incompatible: Any) -> None:
     incompatible.missing_keys[:] = [k for k in incompatible.missing_keys if not module._is_frozen_key(k)]
+
+
+def _truncate_layers(model: Any, n: int) -> None:
+    """Keep the first ``n`` decoder layers of a Hugging Face causal LM (Llama-style ``model.model.layers``)."""
+    decoder = getattr(model, "model", None)
+    layers = getattr(decoder, "layers", None)
+    if layers is None or not 1 <= n <= len(layers):
+        have = "no decoder layers" if layers is None else f"{len(layers)} layers"
+        raise ConfigError(f"lm_layers={n} but the LM has {have}", field="lm_layers")
+    decoder.layers = layers[:n]
+    model.config.num_hidden_layers = n
+    if hasattr(model.config, "layer_types") and model.config.layer_types is not None:
+        model.config.layer_types = list(model.config.layer_types)[:n]
 
 
 def agent_token(i: int) -> str:
@@ -154,6 +170,8 @@ class TextConditioner(nn.Module):
         self._ego_slot_code = config.max_agents
         self._pad_id = int(tokenizer.pad_token_id)
 
+        if config.lm_layers is not None:
+            _truncate_layers(model, int(config.lm_layers))
         for p in model.parameters():
             p.requires_grad_(False)
         lora = LoraConfig(r=config.lora_r, lora_alpha=config.lora_alpha, lora_dropout=config.lora_dropout,
@@ -161,18 +179,25 @@ class TextConditioner(nn.Module):
         self.lm = get_peft_model(model, lora)
         if config.gradient_checkpointing:
             self.lm.gradient_checkpointing_enable()
-        self._embed = self.lm.get_input_embeddings()
-        # the decoder stack without the vocabulary head (e.g. LlamaModel): we only need hidden states
-        self._decoder = self.lm.get_base_model().base_model
         hidden = int(self._embed.embedding_dim)
         self.lm_hidden = hidden
         width = config.adaptor_hidden or hidden
         self.adaptor_in = _mlp(config.policy_dim, width, hidden)
         self.adaptor_out = _mlp(hidden, width, config.policy_dim)
-        self._frozen = frozenset(n for n, p in self.named_parameters() if not p.requires_grad)
+        self._frozen = frozenset(k for k, v in self.state_dict(keep_vars=True).items()
+                                 if not (isinstance(v, nn.Parameter) and v.requires_grad))
         if not config.save_frozen_lm:
             self._register_state_dict_hook(_drop_frozen)
             self.register_load_state_dict_post_hook(_forgive_frozen)
+
+    @property
+    def _embed(self) -> nn.Embedding:
+        return self.lm.get_input_embeddings()
+
+    @property
+    def _decoder(self) -> nn.Module:
+        """The decoder stack without the vocabulary head (e.g. ``LlamaModel``): only hidden states are used."""
+        return self.lm.get_base_model().base_model
 
     def _is_frozen_key(self, key: str) -> bool:
         return any(key == f or key.endswith("." + f) for f in self._frozen)

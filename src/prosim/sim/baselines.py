@@ -41,7 +41,7 @@ class LogReplay:
 
     def plan(self, ctx: None, state: SimState) -> tuple[Tensor, Tensor]:
         """The next ``k`` logged poses ``[B*M, A, k, 3]`` with their validity ``[B*M, A, k]``."""
-        hold = self.log_gap is LogGap.HOLD
+        hold = state.log_gap_hold if self.log_gap is None else self.log_gap is LogGap.HOLD
         return state.log_chunk(state.step, state.replan_every, hold=hold)
 
 

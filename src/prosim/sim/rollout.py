@@ -17,6 +17,8 @@ key                 shape               dtype    meaning
 ``agent_type``      ``[B, A]``          int8     :class:`prosim.scene.AgentType` (0 padding)
 ``agent_size``      ``[B, A, 3]``       float32  length, width, height (m)
 ``agent_mask``      ``[B, A]``          bool     real agent slots
+``simulated``       ``[B, A]``          bool     slots valid at the current step (the sim agents;
+                                                 optional: derived as "valid at some step")
 ``controller``      ``[B, A]``          int8     :class:`prosim.sim.Controller` of each slot
 ``sdc_slot``        ``[B]``             int64    slot of the SDC
 ``scenario_ids``    ``[B]``             str      ("" where the source has none)
@@ -51,12 +53,12 @@ FORMAT_NAME = "prosim.rollout"
 FORMAT_VERSION = 1
 
 _PER_STEP = ("position", "heading", "velocity", "z", "valid")
-_PER_SLOT = ("agent_ids", "agent_index", "agent_type", "agent_size", "agent_mask", "controller")
+_PER_SLOT = ("agent_ids", "agent_index", "agent_type", "agent_size", "agent_mask", "simulated", "controller")
 _PER_SCENE = ("sdc_slot", "scenario_ids", "origin", "current_index")
 _DTYPES = {
     "position": np.float32, "heading": np.float32, "velocity": np.float32, "z": np.float32,
     "valid": np.bool_, "agent_index": np.int64, "agent_type": np.int8, "agent_size": np.float32,
-    "agent_mask": np.bool_, "controller": np.int8, "sdc_slot": np.int64, "origin": np.float64,
+    "agent_mask": np.bool_, "simulated": np.bool_, "controller": np.int8, "sdc_slot": np.int64, "origin": np.float64,
     "current_index": np.int64,
 }
 
@@ -86,8 +88,12 @@ class Rollout:
     current_index: np.ndarray
     dt: float
     seed: int = 0
+    simulated: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        if self.simulated is None:  # not given: the slots that are valid somewhere
+            object.__setattr__(self, "simulated", np.asarray(self.agent_mask, bool)
+                               & np.asarray(self.valid, bool).any(axis=(1, 3)))
         self.check()
 
     # ------------------------------------------------------------------ sizes
@@ -114,9 +120,8 @@ class Rollout:
         return np.where(self.valid[..., None], out, 0.0)
 
     def scene_agent_ids(self, b: int) -> list[str]:
-        """Ids of the agents of scene ``b`` valid at some step of some rollout, in slot order."""
-        alive = self.valid[b].any((0, 2))
-        return [str(self.agent_ids[b, a]) for a in np.flatnonzero(alive & self.agent_mask[b])]
+        """Ids of the simulated agents of scene ``b`` (valid at the current step), in slot order."""
+        return [str(self.agent_ids[b, a]) for a in np.flatnonzero(self.simulated[b])]
 
     # ------------------------------------------------------------------ validation
     def check(self, path: str | os.PathLike[str] | None = None) -> None:
@@ -128,7 +133,7 @@ class Rollout:
         want = {
             "heading": (b, m, a, t), "velocity": (b, m, a, t, 2), "z": (b, m, a, t), "valid": (b, m, a, t),
             "agent_ids": (b, a), "agent_index": (b, a), "agent_type": (b, a), "agent_size": (b, a, 3),
-            "agent_mask": (b, a), "controller": (b, a), "sdc_slot": (b,), "scenario_ids": (b,),
+            "agent_mask": (b, a), "simulated": (b, a), "controller": (b, a), "sdc_slot": (b,), "scenario_ids": (b,),
             "origin": (b, 3), "current_index": (b,),
         }
         for name, shape in want.items():
@@ -151,8 +156,11 @@ class Rollout:
                 idx = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
                 raise FormatError(f"non-finite value at {list(idx)}; expected finite numbers", path=path,
                                   field=name)
-        if (self.valid & ~self.agent_mask[:, None, :, None]).any():
-            raise FormatError("valid steps on a padding agent slot", path=path, field="valid")
+        if (self.valid & ~self.simulated[:, None, :, None]).any():
+            raise FormatError("valid steps on a slot that is not simulated (padding, or invalid at the current "
+                              "step)", path=path, field="valid")
+        if (self.simulated & ~self.agent_mask).any():
+            raise FormatError("a padding slot is marked simulated", path=path, field="simulated")
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise FormatError(f"dt {self.dt} must be a positive number of seconds", path=path, field="dt")
 
@@ -170,17 +178,18 @@ class Rollout:
                 raise FormatError(f"scene {b} is {scene.scenario_id!r} but the rollout is for {sid!r}",
                                   field=f"scenario_ids[{b}]")
             ids = [str(i) for i, ok in zip(self.agent_ids[b], self.agent_mask[b]) if ok]
+            sim_ids = set(self.scene_agent_ids(b))
             unknown = [i for i in ids if i not in scene.agents.ids]
             if unknown:
                 raise FormatError(f"scene {b} ({scene.scenario_id}) has no agent {unknown[0]!r}; agent ids "
                                   "do not match", field=f"agent_ids[{b}]")
             if require_all:
                 live = [scene.agents.ids[i] for i in np.flatnonzero(scene.agents.valid[:, scene.current_index])]
-                missing = sorted(set(live) - set(ids))
+                missing = sorted(set(live) - sim_ids)
                 if missing:
                     raise FormatError(f"scene {b} ({scene.scenario_id}) has {len(live)} agents valid at the "
-                                      f"current step but the rollout has {len(ids)} (missing {missing[0]!r})",
-                                      field=f"agent_ids[{b}]")
+                                      f"current step but the rollout simulates {len(sim_ids)} (missing "
+                                      f"{missing[0]!r})", field=f"agent_ids[{b}]")
 
     # ------------------------------------------------------------------ I/O
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -220,10 +229,13 @@ class Rollout:
         if version != FORMAT_VERSION:
             raise FormatError(f"rollout format version {version}; this prosim reads version {FORMAT_VERSION}",
                               path=p, field="format_version")
-        missing = [k for k in _PER_STEP + _PER_SLOT + _PER_SCENE + ("dt",) if k not in arrays]
+        missing = [k for k in _PER_STEP + _PER_SLOT + _PER_SCENE + ("dt",) if k not in arrays and k != "simulated"]
         if missing:
             raise FormatError(f"missing field (has {sorted(arrays)})", path=p, field=missing[0])
-        fields = {k: arrays[k] for k in _PER_STEP + _PER_SLOT + _PER_SCENE}
+        fields = {k: arrays[k] for k in _PER_STEP + _PER_SLOT + _PER_SCENE if k in arrays}
+        if "simulated" not in fields:
+            fields["simulated"] = np.asarray(fields["agent_mask"]).astype(bool) & \
+                np.asarray(fields["valid"]).astype(bool).any(axis=(1, 3))
         for name in ("agent_ids", "scenario_ids"):
             if fields[name].dtype.kind != "U":
                 raise FormatError(f"expected strings, got {fields[name].dtype}", path=p, field=name)

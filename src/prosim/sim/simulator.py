@@ -186,7 +186,8 @@ class Simulator:
                          log_pose=log_pose, log_valid=log_valid, ctx=ctx, generator=generator, seed=int(seed),
                          differentiable=self._differentiable(),
                          any_log=bool((ctrl == Controller.LOG).any()),
-                         any_external=bool((ctrl == Controller.EXTERNAL).any()))
+                         any_external=bool((ctrl == Controller.EXTERNAL).any()),
+                         log_gap_hold=cfg.log_gap is LogGap.HOLD)
         return state
 
     def _differentiable(self) -> bool:
@@ -238,7 +239,7 @@ class Simulator:
         ctrl = state.controller
         if state.any_log:
             is_log = (ctrl == Controller.LOG)[:, :, None]
-            lpose, lvalid = state.log_chunk(state.step, n, hold=self.config.log_gap is LogGap.HOLD)
+            lpose, lvalid = state.log_chunk(state.step, n, hold=state.log_gap_hold)
             pose = torch.where(is_log[..., None], lpose, pose)
             valid = torch.where(is_log, lvalid, valid)
         if state.any_external:
@@ -345,6 +346,7 @@ class Simulator:
             agent_ids=ids.astype(str), agent_index=index.astype(np.int64),
             agent_type=batch.agent_type.cpu().numpy().astype(np.int8),
             agent_size=batch.agent_size.cpu().numpy().astype(np.float32), agent_mask=mask.astype(bool),
+            simulated=state.alive.view(b, m, a)[:, 0].cpu().numpy().astype(bool),
             controller=state.controller.view(b, m, a)[:, 0].cpu().numpy().astype(np.int8),
             sdc_slot=batch.sdc_slot.cpu().numpy().astype(np.int64),
             scenario_ids=np.array(["" if s is None else str(s) for s in batch.scenario_ids]),

@@ -17,7 +17,9 @@ class SimState:
     """A closed-loop rollout in progress: rows ``r = b * M + m`` (scene ``b``, rollout ``m``), scene frame.
 
     ``H`` = ``history_steps``; window step ``H - 1`` is the scene's current step; ``step`` future steps
-    have been simulated so far. The trajectory buffers grow by one step per :meth:`Simulator.step`.
+    have been simulated so far. The trajectories (:attr:`position`, :attr:`heading`, :attr:`valid`,
+:attr:`velocity`) cover the history and the steps simulated so far; the Simulator appends one step per
+:meth:`Simulator.step` (or a whole plan chunk at a time in :meth:`Simulator.run`).
 
     Attributes:
         batch: the collated :class:`~prosim.batch.SceneBatch` (on the simulation device).
@@ -36,6 +38,8 @@ class SimState:
         log_valid: ``[B*M, A, H + T]`` bool, the log's own validity.
         ctx: the policy context returned by ``policy.prepare``.
         generator: the torch generator of this rollout (seeded with ``seed``).
+        any_log / any_external: whether any slot has the LOG / EXTERNAL controller.
+        log_gap_hold: ``SimConfig.log_gap`` is HOLD (log gaps stay valid at the held pose).
         differentiable: keep the autograd graph through every step (steps are kept as a list and
             concatenated on access instead of written into preallocated buffers).
         plan / plan_valid / plan_step: the current plan ``[B*M, A, k, 3]``, its validity ``[B*M, A, k]``
@@ -60,6 +64,7 @@ class SimState:
     differentiable: bool = False
     any_log: bool = False
     any_external: bool = False
+    log_gap_hold: bool = False
     plan: Tensor | None = None
     plan_valid: Tensor | None = None
     plan_step: int = 0

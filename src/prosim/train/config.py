@@ -143,7 +143,9 @@ class TrainerConfig:
     """Lightning trainer settings.
 
     Attributes:
-        max_steps: optimiser steps of this stage. accelerator: ``cpu`` / ``gpu`` / ``auto``. devices:
+        max_steps: optimiser steps of this stage (the cosine schedule spans them).
+        max_time: wall-clock limit ``"DD:HH:MM:SS"`` (None = none); a run stopped by it is resumable.
+        accelerator: ``cpu`` / ``gpu`` / ``auto``. devices:
         processes per node (or ``"auto"``). num_nodes: nodes. strategy: ``auto`` / ``ddp`` / ...
         process_group_backend: ``gloo`` (CPU) / ``nccl`` (GPU) / None = Lightning's choice.
         precision: :class:`Precision` (``bf16-mixed`` on GPUs). log_every_n_steps, checkpoint_every_n_steps.
@@ -157,6 +159,7 @@ class TrainerConfig:
     """
 
     max_steps: int = 1000
+    max_time: str | None = None
     accelerator: str = "auto"
     devices: Any = 1
     num_nodes: int = 1

@@ -78,7 +78,7 @@ def load_model_weights(model: ProSimModel, path: str) -> None:
 
 def prepare_prompts(batch: Any, stage: Stage, ratio: float, text_prob: float, text_sentences: int,
                     seed: int, step: int, rank: int = 0) -> Any:
-    """The batch with the stage's prompts (masks edited in place on a shallow copy).
+    """A copy of ``batch`` with the stage's prompts.
 
     Stage 1: every prompt mask False, no text. LM pretraining: text only (kept for every scene, a random
     subset of ``text_sentences`` sentences). Stage 2: each goal / sketch / action of each agent and each
@@ -89,21 +89,21 @@ def prepare_prompts(batch: Any, stage: Stage, ratio: float, text_prob: float, te
 
     g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(step) * 97 + int(rank))
     rng = np.random.default_rng([int(seed), int(step), int(rank)])
-    b = dataclasses.replace(batch)
+    upd: dict[str, Any] = {}
     if stage is Stage.STAGE1 or stage is Stage.LM_PRETRAIN:
-        b.goal_mask = torch.zeros_like(batch.goal_mask)
-        b.sketch_mask = torch.zeros_like(batch.sketch_mask)
-        b.action_mask = torch.zeros_like(batch.action_mask)
+        upd["goal_mask"] = torch.zeros_like(batch.goal_mask)
+        upd["sketch_mask"] = torch.zeros_like(batch.sketch_mask)
+        upd["action_mask"] = torch.zeros_like(batch.action_mask)
     if stage is Stage.STAGE1:
-        b.text = [None] * len(batch.text)
-        return b
+        upd["text"] = [None] * len(batch.text)
+        return dataclasses.replace(batch, **upd)
     texts = []
     for t in batch.text:
         if stage is Stage.STAGE2 and (rng.random() >= text_prob or rng.random() < ratio):
             texts.append(None)
             continue
         texts.append(_subsample(t, text_sentences, rng))
-    b.text = texts
+    upd["text"] = texts
     if stage is Stage.STAGE2:
         dev = batch.goal_mask.device
 
@@ -111,10 +111,10 @@ def prepare_prompts(batch: Any, stage: Stage, ratio: float, text_prob: float, te
             return (torch.rand(shape, generator=g) >= ratio).to(dev)
 
         ba = batch.goal_mask.shape
-        b.goal_mask = batch.goal_mask & keep(ba)
-        b.sketch_mask = batch.sketch_mask & keep(ba).unsqueeze(-1)
-        b.action_mask = batch.action_mask & keep(batch.action_mask.shape)
-    return b
+        upd["goal_mask"] = batch.goal_mask & keep(ba)
+        upd["sketch_mask"] = batch.sketch_mask & keep(ba).unsqueeze(-1)
+        upd["action_mask"] = batch.action_mask & keep(batch.action_mask.shape)
+    return dataclasses.replace(batch, **upd)
 
 
 def _subsample(text: str | None, k: int, rng: np.random.Generator) -> str | None:

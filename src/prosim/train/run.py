@@ -86,7 +86,7 @@ def build_trainer(config: TrainConfig, max_steps: int | None = None) -> Any:
     except ModuleNotFoundError:  # tensorboard missing: CSV only
         log.warning("tensorboard is not installed; logging to CSV only")
     return pl.Trainer(
-        max_steps=t.max_steps if max_steps is None else max_steps, max_epochs=-1,
+        max_steps=t.max_steps if max_steps is None else max_steps, max_epochs=-1, max_time=t.max_time,
         accelerator=t.accelerator, devices=t.devices, num_nodes=t.num_nodes, strategy=strategy,
         precision=Precision(t.precision).value, gradient_clip_val=config.optim.grad_clip or None,
         log_every_n_steps=t.log_every_n_steps, callbacks=[ckpt, LearningRateMonitor("step")],

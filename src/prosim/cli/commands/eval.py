@@ -1,0 +1,200 @@
+"""``prosim eval``: realism (WOSAC-style), controllability (paper Table 1 / A1, prompt quantity) and runtime."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from prosim.errors import ConfigError, ProsimError
+
+log = logging.getLogger(__name__)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "eval",
+        help="evaluate a model or baseline: realism, controllability, runtime",
+        description=(
+            "Evaluate one or more policies on DATASET and write JSON + Markdown tables and PNG plots into --out. "
+            "Realism: M unconditional rollouts per scene scored with the WOSAC 2024 meta-metric (composite, "
+            "kinematic, interactive, map-based, every feature, minADE; paper Table 2). Controllability: prompts "
+            "labelled from the ground truth (seeded), sampled at the prompt ratio (50%% by default), rolled out "
+            "for each prompt type, every Table A1 combination and all types together; ADE and %% Gain over the "
+            "unconditional rollout of the same policy (paper Table 1, Table A1), the 25/50/75/100%% ablation "
+            "when several ratios are given, and prompt-following pass rates. Runtime: rollout throughput. "
+            "Baselines ignore prompts, so their %% Gain is 0."
+        ),
+        epilog=(
+            "examples:\n"
+            "  prosim eval --model log-replay --model const-velocity --model idm --data womd/*.tfrecord "
+            "--rollouts 32 --out runs/baselines\n"
+            "  prosim eval --model ckpt.safetensors --data cache/ --prompts 25,50,75,100 --out runs/model --json\n"
+            "  prosim eval --rollout-file rollouts.npz --data cache/ --out runs/file"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--model", "-m", action="append", default=[], metavar="CKPT|NAME",
+                        help="policy to evaluate: a checkpoint (.safetensors), 'prosim' (the shipped checkpoint), "
+                             "log-replay, const-velocity or idm; repeat or comma-separate for several")
+    parser.add_argument("--data", "-d", nargs="+", required=True, metavar="DATASET",
+                        help="scene sources (native cache dir, WOMD tfrecord, trajdata cache, ...; a directory no "
+                             "reader recognises is expanded to its readable files)")
+    parser.add_argument("--format", "-f", default=None, metavar="F", help="force this reader (default: detect)")
+    parser.add_argument("--out", "-o", required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--prompts", default="50", metavar="PCT[,PCT...]",
+                        help="prompt sampling ratio(s) in percent (default 50); several, e.g. 25,50,75,100, add "
+                             "the prompt-quantity ablation (tables use 50%% if listed, else the smallest)")
+    parser.add_argument("--rollouts", "-M", type=int, default=32, metavar="M",
+                        help="rollouts per scene for realism (default 32, as in WOSAC)")
+    parser.add_argument("--control-rollouts", type=int, default=1, metavar="K",
+                        help="rollouts per scene and prompt condition for controllability (default 1)")
+    parser.add_argument("--conditions", choices=["all", "paper", "table1"], default="all",
+                        help="prompt conditions at the main ratio: all 15 combinations, the 12 of Table 1 + A1, or "
+                             "the 6 of Table 1 (default all)")
+    parser.add_argument("--max-scenes", type=int, default=None, metavar="N", help="only the first N scenes")
+    parser.add_argument("--batch-size", "-b", type=int, default=4, metavar="B",
+                        help="scenes per Simulator call (default 4)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of labels, prompt sampling and rollouts (default 0)")
+    parser.add_argument("--realism", action=argparse.BooleanOptionalAction, default=True,
+                        help="run the realism evaluation (default on)")
+    parser.add_argument("--controllability", action=argparse.BooleanOptionalAction, default=True,
+                        help="run the controllability evaluation (default on)")
+    parser.add_argument("--challenge", choices=["2024", "2025"], default="2024",
+                        help="WOSAC config of the realism metric (default 2024, the paper's)")
+    parser.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda, cuda:1)")
+    parser.add_argument("--rollout-file", action="append", default=[], metavar="NPZ",
+                        help="also score precomputed rollouts (prosim.sim.Rollout .npz) of DATASET scenes "
+                             "(realism only)")
+    parser.add_argument("--submission", action="append", default=[], metavar="BINPROTO",
+                        help="also score a WOSAC SimAgentsChallengeSubmission file against DATASET (realism only)")
+    parser.add_argument("--label", default=None, metavar="TEXT",
+                        help="how the data is named in the tables (default: the reader names, e.g. womd)")
+    parser.add_argument("--json", action="store_true",
+                        help="also print the summary as one JSON object on stdout (and nothing else)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def _models(values: list[str]) -> list[str]:
+    out = []
+    for v in values:
+        out += [p.strip() for p in v.split(",") if p.strip()]
+    return out
+
+
+def _data_label(paths: list[str], fmt: str | None) -> str:
+    from prosim.eval.runner import expand_sources
+    from prosim.io.registry import detect_format
+
+    names = []
+    for p in expand_sources(paths, fmt):
+        names.append(fmt or detect_format(p))
+    return "+".join(sorted(set(names)))
+
+
+def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> dict[str, Any]:
+    from prosim.eval import wosac_io
+    from prosim.eval.realism import RealismConfig, aggregate_results
+    from prosim.eval.runner import PolicyEvaluation, _config_dict
+
+    subs = wosac_io.read_submission(path)
+    matched = [s for s in scenes if s.scenario_id in subs]
+    if not matched:
+        raise ProsimError(f"none of the submission's scenarios {sorted(subs)[:5]} is in the dataset", path=path,
+                          field="scenario_rollouts")
+    rconf = RealismConfig.for_challenge(config.challenge)
+    results = wosac_io.score_submission(path, matched, rconf)
+    summary = aggregate_results(results, rconf)
+    summary["num_rollouts"] = int(results[0].num_rollouts)
+    summary["skipped_scenes"] = []
+    per = []
+    for r in results:
+        d = r.to_dict()
+        d.pop("per_object_log_likelihood", None)
+        d["scene"] = r.scenario_id
+        per.append(d)
+    ev = PolicyEvaluation(f"submission-{Path(path).stem}", path, label, len(matched), _config_dict(config),
+                          realism=summary, realism_scenes=per,
+                          notes=[f"WOSAC submission file scored on {len(matched)} of its {len(subs)} scenarios"])
+    ev.runtime = {"device": None, "batch_size": None, "total": None}
+    return ev.to_dict()
+
+
+def run(args: argparse.Namespace) -> int:
+    from prosim.eval.plots import write_plots
+    from prosim.eval.report import realism_rows, write_outputs
+    from prosim.eval.runner import (
+        EvalConfig,
+        build_prompt_pools,
+        evaluate,
+        evaluate_rollout_file,
+        load_scenes,
+        parse_ratios,
+        resolve_policy,
+    )
+
+    models = _models(args.model)
+    if not models and not args.rollout_file and not args.submission:
+        raise ConfigError("nothing to evaluate: pass --model (a checkpoint, prosim, log-replay, const-velocity or "
+                          "idm), --rollout-file or --submission", field="--model")
+    if not args.realism and not args.controllability:
+        raise ConfigError("both --no-realism and --no-controllability: nothing to evaluate", field="--realism")
+    config = EvalConfig(rollouts=args.rollouts, control_rollouts=args.control_rollouts,
+                        prompt_ratios=parse_ratios(args.prompts), conditions=args.conditions,
+                        batch_size=args.batch_size, seed=args.seed, realism=args.realism,
+                        controllability=args.controllability, challenge=args.challenge, device=args.device,
+                        progress=not args.no_progress)
+    out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
+    specs = [resolve_policy(m, args.device) for m in models]  # fail fast on a bad --model
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"two models have the same name {names}; rename a checkpoint", field="--model")
+    scenes = load_scenes(args.data, args.max_scenes, args.format)
+    label = args.label or _data_label(args.data, args.format)
+    log.info("evaluating %s on %d scenes (%s)", names, len(scenes), label)
+
+    evals: dict[str, dict[str, Any]] = {}
+    pools = build_prompt_pools(scenes, config.seed) if (config.controllability and specs) else None
+    for spec in specs:
+        evals[spec.name] = evaluate(spec, scenes, config, label, pools).to_dict()
+    for path in args.rollout_file:
+        ev = evaluate_rollout_file(path, scenes, config, label).to_dict()
+        evals[ev["name"]] = ev
+    for path in args.submission:
+        ev = _submission_eval(path, scenes, config, label)
+        evals[ev["name"]] = ev
+
+    per_scene = {name: ev.pop("realism_scenes") for name, ev in evals.items()}
+    summary: dict[str, Any] = {
+        "prosim_eval": 1,
+        "data": [str(p) for p in args.data],
+        "data_label": label,
+        "num_scenes": len(scenes),
+        "config": evals[next(iter(evals))]["config"],
+        "models": evals,
+        "realism_table": realism_rows(evals),
+    }
+    paths = write_outputs(out_dir, summary, per_scene)
+    paths.update(write_plots(out_dir, summary))
+    if args.json:
+        text = Path(paths["summary_json"]).read_text()
+        sys.stdout.write(json.dumps(json.loads(text), separators=(",", ":")) + "\n")
+    else:
+        from prosim.eval.report import realism_markdown
+
+        if summary["realism_table"]:
+            sys.stdout.write(realism_markdown(summary["realism_table"]) + "\n")
+        for name, ev in evals.items():
+            ctrl = ev.get("controllability")
+            if ctrl:
+                gains = {r["condition"]: r["gain_percent"] for r in ctrl["table1"]}
+                shown = ", ".join(f"{k} {'–' if v is None else f'{v:.1f}%'}" for k, v in gains.items())
+                sys.stdout.write(f"{name}: ADE uncond {ctrl['ade'].get('none', float('nan')):.3f} m; % Gain {shown}\n")
+        sys.stdout.write(f"wrote {len(paths)} files to {out_dir}\n")
+    return 0

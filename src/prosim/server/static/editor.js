@@ -1,0 +1,357 @@
+// The prompt editor: select agents, click goals, drag sketches, add tags, type text, run, play, export.
+"use strict";
+
+const MAX_SKETCH = 16;
+const state = {
+  info: null, sceneIndex: 0, scene: null, mode: "select", selected: null, step: 0,
+  prompts: {},        // agent index -> {goal: {x, y, t}, sketch: [[x, y], ...], actions: [{tag, t_start, t_end}]}
+  text: "", rollout: null, traj: null, playing: null, drag: null, lastPrompts: null,
+};
+const $ = (id) => document.getElementById(id);
+const canvas = $("map");
+const view = new MapView(canvas, { onDraw: drawOverlay });
+
+function colorOf(i) {
+  const keys = promptedAgents();
+  const k = keys.indexOf(i);
+  return k < 0 ? UNPROMPTED : PROMPT_COLORS[k % PROMPT_COLORS.length];
+}
+
+function textAgents() {
+  const out = new Set();
+  const re = /<A_?(\d+)>|<ego>/g;
+  let m;
+  while ((m = re.exec(state.text)) !== null) out.add(m[1] === undefined ? state.scene.sdc_index : Number(m[1]));
+  return out;
+}
+
+function promptedAgents() {
+  const s = new Set(Object.keys(state.prompts).map(Number).filter((i) => hasPrompt(state.prompts[i])));
+  if (state.scene) textAgents().forEach((i) => s.add(i));
+  return [...s].sort((a, b) => a - b);
+}
+
+function hasPrompt(p) { return p && (p.goal || (p.sketch && p.sketch.length) || (p.actions && p.actions.length)); }
+
+function buildPrompts() {
+  const agents = [];
+  for (const i of Object.keys(state.prompts).map(Number).sort((a, b) => a - b)) {
+    const p = state.prompts[i];
+    if (!hasPrompt(p)) continue;
+    const a = { agent: state.scene.agents.ids[i] };
+    if (p.goal) a.goal = p.goal;
+    if (p.sketch && p.sketch.length) a.sketch = { points: p.sketch };
+    if (p.actions && p.actions.length) a.actions = p.actions;
+    agents.push(a);
+  }
+  return { version: "1.0", scenario_id: state.scene.scenario_id, agents, interactions: [], text: state.text.trim() || null };
+}
+
+function timeline() { return state.traj || state.scene.agents; }
+
+function drawOverlay(ctx, v) {
+  if (!state.scene) return;
+  const sc = state.scene;
+  if (state.drag && state.drag.kind === "sketch") {
+    for (const q of state.drag.points) {
+      const [x, y] = v.toScreen(q[0], q[1]);
+      ctx.fillStyle = "#555"; ctx.fillRect(x - 1.5, y - 1.5, 3, 3);
+    }
+  }
+  const traj = timeline();
+  const lo = Math.max(0, state.step - 30);
+  for (const a of agentsAt(traj, state.step)) {  // trails
+    const pts = [];
+    for (let t = lo; t <= state.step; t++) if (traj.valid[a.i][t]) pts.push(traj.position[a.i][t]);
+    if (pts.length > 1) v.polyline(pts, colorOf(a.i), 1);
+  }
+  const prompted = new Set(promptedAgents());
+  for (const a of agentsAt(traj, state.step)) {
+    const [len, wid] = sc.agents.size[a.i];
+    const sel = a.i === state.selected;
+    v.box(a.x, a.y, a.h, len, wid, colorOf(a.i), sel ? "#000" : (a.i === sc.sdc_index ? "#000" : "#303030"), sel ? 3 : 1);
+  }
+  // prompts on top of the boxes: goal crosses, sketch dots
+  for (const i of Object.keys(state.prompts).map(Number)) {
+    const p = state.prompts[i], col = colorOf(i);
+    if (p.sketch) for (const q of p.sketch) {
+      const [x, y] = v.toScreen(q[0], q[1]);
+      ctx.fillStyle = col; ctx.beginPath(); ctx.arc(x, y, 3, 0, 2 * Math.PI); ctx.fill();
+    }
+    if (p.goal) {
+      const [x, y] = v.toScreen(p.goal.x, p.goal.y);
+      ctx.beginPath();
+      ctx.moveTo(x - 7, y - 7); ctx.lineTo(x + 7, y + 7); ctx.moveTo(x + 7, y - 7); ctx.lineTo(x - 7, y + 7);
+      ctx.strokeStyle = "#fff"; ctx.lineWidth = 6; ctx.stroke();  // halo, visible over a box of the same colour
+      ctx.strokeStyle = col; ctx.lineWidth = 3; ctx.stroke();
+    }
+  }
+  for (const a of agentsAt(traj, state.step)) {
+    const sel = a.i === state.selected;
+    if (prompted.has(a.i) || sel || a.i === sc.sdc_index || v.scale > 6) {
+      const [x, y] = v.toScreen(a.x, a.y);
+      ctx.fillStyle = "#111"; ctx.font = "11px sans-serif";
+      ctx.fillText(a.i === sc.sdc_index ? `ego (A_${a.i})` : `A_${a.i}`, x + 6, y - 6);
+    }
+  }
+}
+
+function redraw() {
+  view.draw();
+  const t = (state.step - state.scene.current_index) * state.scene.dt;
+  $("time-label").textContent = `t = ${t >= 0 ? "+" : ""}${t.toFixed(1)} s`;
+  $("timeline").value = state.step;
+}
+
+function renderPromptList() {
+  const ul = $("prompt-list");
+  ul.innerHTML = "";
+  for (const i of Object.keys(state.prompts).map(Number).sort((a, b) => a - b)) {
+    const p = state.prompts[i];
+    if (!hasPrompt(p)) continue;
+    const li = document.createElement("li");
+    li.style.color = colorOf(i);
+    const parts = [];
+    if (p.goal) parts.push(`goal (${p.goal.x.toFixed(1)}, ${p.goal.y.toFixed(1)}) @ ${p.goal.t}s`);
+    if (p.sketch && p.sketch.length) parts.push(`sketch ${p.sketch.length} pts`);
+    (p.actions || []).forEach((a) => parts.push(`${a.tag} ${a.t_start}-${a.t_end}s`));
+    li.textContent = `A_${i} (${state.scene.agents.ids[i]}): ${parts.join("; ")}`;
+    ul.appendChild(li);
+  }
+  if (state.text.trim()) { const li = document.createElement("li"); li.textContent = `text: ${state.text.trim()}`; ul.appendChild(li); }
+}
+
+function setStatus(msg, err) { const s = $("status"); s.textContent = msg; s.className = err ? "err" : "muted"; }
+
+function selectAgent(i) { state.selected = i; $("selected").textContent = i === null ? "none" : `A_${i} (${state.scene.agents.ids[i]})`; redraw(); }
+
+function agentAtScreen(sx, sy) {
+  const [wx, wy] = view.toWorld(sx, sy);
+  let best = null, bestD = Math.max(2.5, 8 / view.scale);
+  for (const a of agentsAt(timeline(), state.step)) {
+    const d = Math.hypot(a.x - wx, a.y - wy);
+    if (d < bestD) { best = a.i; bestD = d; }
+  }
+  return best;
+}
+
+function resample(points, n) {  // evenly spaced along the drawn path, at most n points
+  if (points.length <= 1) return points;
+  const cum = [0];
+  for (let k = 1; k < points.length; k++) cum.push(cum[k - 1] + Math.hypot(points[k][0] - points[k - 1][0], points[k][1] - points[k - 1][1]));
+  const total = cum[cum.length - 1];
+  const count = Math.min(n, Math.max(2, Math.round(total / 2)));
+  const out = [];
+  for (let j = 0; j < count; j++) {
+    const s = total * j / (count - 1);
+    let k = 1; while (k < cum.length - 1 && cum[k] < s) k++;
+    const f = cum[k] === cum[k - 1] ? 0 : (s - cum[k - 1]) / (cum[k] - cum[k - 1]);
+    out.push([+(points[k - 1][0] + f * (points[k][0] - points[k - 1][0])).toFixed(2), +(points[k - 1][1] + f * (points[k][1] - points[k - 1][1])).toFixed(2)]);
+  }
+  return out;
+}
+
+function promptOf(i) { if (!state.prompts[i]) state.prompts[i] = { actions: [] }; return state.prompts[i]; }
+
+// ------------------------------------------------------------------ mouse
+canvas.addEventListener("contextmenu", (e) => e.preventDefault());
+canvas.addEventListener("mousedown", (e) => {
+  const pan = e.button === 2 || e.button === 1 || e.shiftKey;
+  if (pan) { state.drag = { kind: "pan", x: e.offsetX, y: e.offsetY }; return; }
+  if (state.mode === "sketch" && state.selected !== null) {
+    state.drag = { kind: "sketch", points: [view.toWorld(e.offsetX, e.offsetY)] };
+  } else {
+    state.drag = { kind: "click", x: e.offsetX, y: e.offsetY, x0: e.offsetX, y0: e.offsetY, moved: false };
+  }
+});
+canvas.addEventListener("mousemove", (e) => {
+  const d = state.drag;
+  if (!d) return;
+  if (d.kind === "pan" || (d.kind === "click" && state.mode === "select")) {
+    if (d.kind === "click" && Math.hypot(e.offsetX - d.x0, e.offsetY - d.y0) < 4) return;
+    view.pan(e.offsetX - d.x, e.offsetY - d.y); d.x = e.offsetX; d.y = e.offsetY; d.moved = true;
+  } else if (d.kind === "sketch") {
+    d.points.push(view.toWorld(e.offsetX, e.offsetY)); redraw();
+  }
+});
+window.addEventListener("mouseup", (e) => {
+  const d = state.drag;
+  state.drag = null;
+  if (!d || !state.scene) return;
+  if (d.kind === "sketch") {
+    if (d.points.length >= 2) {
+      promptOf(state.selected).sketch = resample(d.points, MAX_SKETCH);
+      renderPromptList();
+    }
+    redraw();
+  } else if (d.kind === "click" && !d.moved && e.target === canvas) {
+    if (state.mode === "goal") {
+      if (state.selected === null) { setStatus("select an agent first", true); return; }
+      const [x, y] = view.toWorld(e.offsetX, e.offsetY);
+      promptOf(state.selected).goal = { x: +x.toFixed(2), y: +y.toFixed(2), t: Number($("goal-t").value) };
+      renderPromptList(); redraw();
+    } else {
+      selectAgent(agentAtScreen(e.offsetX, e.offsetY));
+    }
+  }
+});
+
+document.querySelectorAll("button.mode").forEach((b) => b.addEventListener("click", () => {
+  state.mode = b.dataset.mode;
+  document.querySelectorAll("button.mode").forEach((x) => x.classList.toggle("active", x === b));
+}));
+
+$("clear-agent").addEventListener("click", () => { if (state.selected !== null) { delete state.prompts[state.selected]; renderPromptList(); redraw(); } });
+
+$("add-tag").addEventListener("click", () => {
+  if (state.selected === null) { setStatus("select an agent first", true); return; }
+  const t0 = Number($("tag-start").value), t1 = Number($("tag-end").value);
+  if (!(t1 >= t0)) { setStatus("the tag's end must not be before its start", true); return; }
+  promptOf(state.selected).actions.push({ tag: $("tag-type").value, t_start: t0, t_end: t1 });
+  renderPromptList(); redraw();
+});
+
+// ------------------------------------------------------------------ text with <A_i> autocomplete
+const ta = $("text"), ac = $("autocomplete");
+let acItems = [], acActive = 0;
+function acQuery() {
+  const upto = ta.value.slice(0, ta.selectionStart);
+  const m = /<(A_?\d*|e|eg|ego)?$/.exec(upto);
+  return m ? { start: upto.length - m[0].length, typed: m[0] } : null;
+}
+function acUpdate() {
+  state.text = ta.value;
+  const q = acQuery();
+  if (!q || !state.scene) { ac.hidden = true; renderPromptList(); redraw(); return; }
+  const sc = state.scene, ci = sc.current_index;
+  const items = [{ token: "<ego>", label: `<ego>  SDC (${sc.agents.ids[sc.sdc_index]})` }];
+  for (let i = 0; i < sc.agents.ids.length; i++) {
+    if (!sc.agents.valid[i][ci]) continue;
+    items.push({ token: `<A_${i}>`, label: `<A_${i}>  ${sc.agents.types[i]} ${sc.agents.ids[i]}` });
+  }
+  const typed = q.typed.replace("_", "");
+  acItems = items.filter((it) => it.token.replace("_", "").startsWith(typed)).slice(0, 50);
+  acActive = 0;
+  ac.innerHTML = "";
+  acItems.forEach((it, k) => {
+    const li = document.createElement("li"); li.textContent = it.label; li.dataset.token = it.token;
+    if (k === 0) li.classList.add("active");
+    li.addEventListener("mousedown", (e) => { e.preventDefault(); acInsert(it.token); });
+    ac.appendChild(li);
+  });
+  ac.hidden = acItems.length === 0;
+  renderPromptList(); redraw();
+}
+function acInsert(token) {
+  const q = acQuery();
+  if (!q) return;
+  const before = ta.value.slice(0, q.start), after = ta.value.slice(ta.selectionStart);
+  ta.value = before + token + after;
+  const pos = before.length + token.length;
+  ta.setSelectionRange(pos, pos);
+  ac.hidden = true;
+  state.text = ta.value; renderPromptList(); redraw();
+}
+ta.addEventListener("input", acUpdate);
+ta.addEventListener("keydown", (e) => {
+  if (ac.hidden || !acItems.length) return;
+  if (e.key === "ArrowDown" || e.key === "ArrowUp") {
+    e.preventDefault();
+    acActive = (acActive + (e.key === "ArrowDown" ? 1 : acItems.length - 1)) % acItems.length;
+    [...ac.children].forEach((li, k) => li.classList.toggle("active", k === acActive));
+  } else if (e.key === "Enter" || e.key === "Tab") {
+    e.preventDefault(); acInsert(acItems[acActive].token);
+  } else if (e.key === "Escape") { ac.hidden = true; }
+});
+ta.addEventListener("blur", () => { ac.hidden = true; });
+
+// ------------------------------------------------------------------ run, timeline, export
+$("run").addEventListener("click", async () => {
+  const prompts = buildPrompts();
+  const body = { prompts: prompts.agents.length || prompts.text ? prompts : null, seed: Number($("seed").value) || 0, num_rollouts: 1 };
+  setStatus("running closed-loop rollout ...");
+  $("run").disabled = true;
+  try {
+    const r = await postJSON(`/api/scenes/${state.sceneIndex}/rollout`, body);
+    state.rollout = r; state.lastPrompts = body.prompts;
+    // full timeline: log up to the current step, then the simulated future (rollout 0)
+    const sc = state.scene, ci = sc.current_index, T = r.position[0][0].length;
+    const A = sc.agents.ids.length;
+    const traj = { position: [], heading: [], valid: [] };
+    for (let i = 0; i < A; i++) {
+      traj.position.push(sc.agents.position[i].slice(0, ci + 1).concat(Array.from({ length: T }, (_, t) => sc.agents.position[i][Math.min(ci + 1 + t, sc.num_steps - 1)])));
+      traj.heading.push(sc.agents.heading[i].slice(0, ci + 1).concat(Array.from({ length: T }, (_, t) => sc.agents.heading[i][Math.min(ci + 1 + t, sc.num_steps - 1)])));
+      traj.valid.push(sc.agents.valid[i].slice(0, ci + 1).concat(Array.from({ length: T }, (_, t) => ci + 1 + t < sc.num_steps && sc.agents.valid[i][ci + 1 + t])));
+    }
+    r.agent_index.forEach((ai, slot) => {
+      if (ai < 0) return;
+      for (let t = 0; t < T; t++) {
+        traj.position[ai][ci + 1 + t] = r.position[0][slot][t];
+        traj.heading[ai][ci + 1 + t] = r.heading[0][slot][t];
+        traj.valid[ai][ci + 1 + t] = r.valid[0][slot][t];
+      }
+    });
+    state.traj = traj;
+    $("timeline").max = ci + T;
+    state.step = ci;
+    $("play").disabled = false;
+    const link = $("export-video");
+    link.href = r.video_url; link.classList.remove("disabled");
+    setStatus(`rollout ready in ${r.seconds.toFixed(1)} s (${r.policy})`);
+    document.body.dataset.rollout = r.rollout_id;
+    redraw();
+  } catch (err) {
+    setStatus(err.message, true);
+  } finally {
+    $("run").disabled = false;
+  }
+});
+
+$("timeline").addEventListener("input", (e) => { state.step = Number(e.target.value); redraw(); });
+$("play").addEventListener("click", () => {
+  if (state.playing) { clearInterval(state.playing); state.playing = null; $("play").innerHTML = "&#9654; play"; return; }
+  if (state.step >= Number($("timeline").max)) state.step = state.scene.current_index;
+  $("play").innerHTML = "&#10074;&#10074; pause";
+  state.playing = setInterval(() => {
+    if (state.step >= Number($("timeline").max)) { clearInterval(state.playing); state.playing = null; $("play").innerHTML = "&#9654; play"; return; }
+    state.step += 1; redraw();
+  }, 1000 * state.scene.dt);
+});
+
+$("export-prompts").addEventListener("click", () => {
+  const blob = new Blob([JSON.stringify(buildPrompts(), null, 2)], { type: "application/json" });
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(blob); a.download = `prompts-${state.scene.scenario_id}.json`; a.click();
+  URL.revokeObjectURL(a.href);
+});
+
+async function loadScene(i) {
+  state.sceneIndex = i; state.prompts = {}; state.selected = null; state.rollout = null; state.traj = null; state.text = "";
+  ta.value = "";
+  $("export-video").classList.add("disabled");
+  $("play").disabled = true;
+  setStatus("loading scene ...");
+  state.scene = await api(`/api/scenes/${i}`);
+  state.step = state.scene.current_index;
+  $("timeline").max = state.scene.num_steps - 1;
+  view.setScene(state.scene);
+  selectAgent(null); renderPromptList(); redraw();
+  setStatus(`${state.scene.scenario_id}: ${state.scene.agents.ids.length} agents`);
+  document.body.dataset.scene = String(i);
+}
+
+async function init() {
+  state.info = await api("/api/info");
+  $("policy").textContent = `policy: ${state.info.policy}`;
+  for (const t of state.info.action_tags) { const o = document.createElement("option"); o.value = o.textContent = t; $("tag-type").appendChild(o); }
+  const scenes = await api("/api/scenes?limit=1000");
+  for (const s of scenes) { const o = document.createElement("option"); o.value = s.index; o.textContent = `${s.index}: ${s.scenario_id}`; $("scene-select").appendChild(o); }
+  $("scene-select").addEventListener("change", (e) => loadScene(Number(e.target.value)));
+  const start = Number(new URLSearchParams(location.search).get("scene") || 0);
+  $("scene-select").value = String(start);
+  await loadScene(start);
+  document.body.dataset.ready = "1";
+}
+
+window.prosimEditor = { state, view, buildPrompts, selectAgent, loadScene };
+init().catch((err) => setStatus(err.message, true));

@@ -1,0 +1,80 @@
+"""``prosim simulate``: the rollout file round-trips; bad prompts and agents are one-line errors (exit 2)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import prosim.api as ps
+from prosim.cli import main
+from prosim.prompts import save_prompts
+from prosim.sim import IDM, Rollout, Simulator
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return ps.load_scene("embedded#13")
+
+
+def test_simulate_roundtrip_matches_python_api(tmp_path, capsys, scene):
+    out, video = tmp_path / "r.npz", tmp_path / "r.mp4"
+    prompts = ps.prompts(scene, goals={"veh_17": (-24.0, 11.0, 4.0)}, actions={1: [("KeepSpeed", 0.0, 3.0)]})
+    save_prompts(prompts, tmp_path / "p.json")
+    assert main(["simulate", "--scene", "embedded#13", "--prompts", str(tmp_path / "p.json"), "--model", "idm",
+                 "--rollouts", "2", "--seed", "5", "--out", str(out), "--video", str(video)]) == 0
+    assert str(out) in capsys.readouterr().out
+    r = Rollout.load(out)
+    assert r.position.shape[:2] == (1, 2) and r.num_steps == 80 and r.seed == 5
+    assert str(r.scenario_ids[0]) == scene.scenario_id
+    r.check_scenes([scene])
+    direct = Simulator(IDM()).rollout([scene], [prompts], num_rollouts=2, seed=5)
+    np.testing.assert_array_equal(r.position, direct.position)
+    np.testing.assert_array_equal(r.valid, direct.valid)
+    assert video.stat().st_size > 10_000
+    r.save(tmp_path / "again.npz")                                   # and saves back identically
+    again = Rollout.load(tmp_path / "again.npz")
+    for k in ("position", "heading", "velocity", "valid", "agent_ids", "controller"):
+        np.testing.assert_array_equal(getattr(again, k), getattr(r, k))
+
+
+@pytest.mark.parametrize("edit,field", [
+    (lambda d: d["agents"][0].update(agent="ghost"), "agents[0].agent"),
+    (lambda d: d["agents"][0]["goal"].update(t=12.0), "agents[0].goal.t"),
+    (lambda d: d["agents"][0].update(actions=[{"tag": "Moonwalk", "t_start": 0, "t_end": 1}]), "agents[0].actions[0].tag"),
+    (lambda d: d.update(text="<A_500> stops."), "text"),
+])
+def test_simulate_bad_prompt_is_one_line_error(tmp_path, capsys, scene, edit, field):
+    d = {"version": "1.0", "agents": [{"agent": "veh_17", "goal": {"x": 1.0, "y": 2.0, "t": 4.0}}]}
+    edit(d)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(d))
+    code = main(["simulate", "--scene", "embedded#13", "--prompts", str(path), "--model", "idm",
+                 "--out", str(tmp_path / "r.npz")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0, err
+    assert f"field {field}" in err and str(path) in err
+    assert not (tmp_path / "r.npz").exists()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--model", "nonsense"], "field model"),
+    (["--rollouts", "0"], "field rollouts"),
+    (["--out", "r.txt"], "field out"),
+    (["--scene", "embedded#99"], "out of range"),
+])
+def test_simulate_bad_arguments(tmp_path, capsys, args, needle):
+    base = {"--scene": "embedded#13", "--model": "idm", "--out": str(tmp_path / "r.npz")}
+    for k, v in zip(args[::2], args[1::2]):
+        base[k] = v
+    code = main(["simulate", *[x for kv in base.items() for x in kv]])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and needle in err and err.count("\n") == 0, err
+
+
+def test_simulate_untrained_model_is_labelled(tmp_path, capsys):
+    assert main(["simulate", "--scene", "embedded#7", "--model", "untrained", "--steps", "20",
+                 "--out", str(tmp_path / "u.npz")]) == 0
+    assert "UNTRAINED" in capsys.readouterr().out
+    assert Rollout.load(tmp_path / "u.npz").num_steps == 20

@@ -1,0 +1,270 @@
+"""The evaluation pipeline (prosim.eval.runner): prompt sampling, rollout -> WOSAC arrays, consistency checks,
+controllability with baselines and a small model, determinism, runtime fields, precomputed rollout files."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from prosim.errors import ConfigError, FormatError
+from prosim.eval import realism as R
+from prosim.eval.runner import (
+    ConditionSet,
+    EvalConfig,
+    PolicySpec,
+    build_prompt_pools,
+    check_rollout_for_scenes,
+    evaluate,
+    evaluate_rollout_file,
+    parse_ratios,
+    resolve_policy,
+    rollout_to_wosac,
+)
+from prosim.eval.realism import RolloutMismatchError
+from prosim.scene import AgentType, LaneType, MapBuilder, MapFeatureKind, SceneSource, make_scene
+from prosim.sim import ConstantVelocity, LogReplay, Rollout, Simulator
+
+T, CI, DT = 91, 10, 0.1
+ORIGIN = np.array([500.0, -300.0, 4.0])
+
+
+def road_scene(seed: int = 0, n: int = 6, gap_agent: int | None = None, scenario_id: str = "road"):
+    """A straight 2-lane road along +x (lanes at y = -1.75 / +1.75, edges at +-3.5 m) with ``n`` vehicles.
+
+    Speeds vary smoothly per agent; agent 0 is the SDC, agents 1..2 are tracks_to_predict; agent
+    ``gap_agent`` (if given) has a log gap at future steps 30..39. Source frame offset by ORIGIN.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * DT
+    pos = np.zeros((n, T, 3))
+    head = np.zeros((n, T))
+    for i in range(n):
+        v = 6.0 + 1.2 * i + rng.uniform(0.5, 1.5) * np.sin(rng.uniform(0.2, 0.5) * 2 * np.pi * t)
+        x = -40.0 + 12.0 * i + np.concatenate([[0.0], np.cumsum(v[:-1] * DT)])
+        pos[i, :, 0] = x
+        pos[i, :, 1] = -1.75 if i % 2 == 0 else 1.75
+    pos += ORIGIN
+    vel = np.gradient(pos[..., :2], DT, axis=1)
+    valid = np.ones((n, T), bool)
+    if gap_agent is not None:
+        valid[gap_agent, CI + 30:CI + 40] = False
+    size = np.broadcast_to(np.array([4.5, 2.0, 1.6]), (n, 3))
+    mb = MapBuilder()
+    xs = np.arange(-100.0, 400.0, 2.0)
+    z = np.zeros_like(xs)
+    for fid, y in ((1, -1.75), (2, 1.75)):
+        mb.add(fid, MapFeatureKind.LANE, np.stack([xs, np.full_like(xs, y), z], 1) + ORIGIN,
+               subtype=int(LaneType.SURFACE_STREET), speed_limit=15.0)
+    mb.add(3, MapFeatureKind.ROAD_EDGE, np.stack([xs, np.full_like(xs, -3.5), z], 1) + ORIGIN, subtype=1)
+    mb.add(4, MapFeatureKind.ROAD_EDGE, (np.stack([xs, np.full_like(xs, 3.5), z], 1) + ORIGIN)[::-1], subtype=1)
+    return make_scene(
+        scenario_id=scenario_id, agent_ids=[str(10 + i) for i in range(n)],
+        agent_types=np.full(n, int(AgentType.VEHICLE)), position=pos, heading=head, velocity=vel, size=size,
+        valid=valid, current_index=CI, sdc_index=0, source=SceneSource("test", scenario_id), frame_name="test",
+        map_builder=mb, tracks_to_predict=[1, 2])
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return [road_scene(0, scenario_id="road-a"), road_scene(1, n=5, gap_agent=3, scenario_id="road-b")]
+
+
+@pytest.fixture(scope="module")
+def pools(scenes):
+    return build_prompt_pools(scenes, seed=0)
+
+
+# -- prompt sampling ----------------------------------------------------------------------------------
+
+
+def test_prompt_sampling_is_nested_seeded_and_keeps_every_agent(scenes, pools) -> None:
+    pool = pools[0]
+    full = pool.full
+    assert len(pool.order["goal"]) > 0 and len(pool.order["action"]) > 0 and len(pool.sentences) > 0
+
+    def kept(p, kind):
+        if kind == "goal":
+            return {a.agent for a in p.agents if a.goal is not None}
+        if kind == "sketch":
+            return {a.agent for a in p.agents if a.sketch is not None}
+        if kind == "action":
+            return {(a.agent, x.tag, x.t_start) for a in p.agents for x in a.actions}
+        return set(p.sentences()) if p.text else set()
+
+    prev: dict[str, set] = {}
+    for ratio in (0.25, 0.5, 0.75, 1.0):
+        p = pool.sample("goal+sketch+action+text", ratio)
+        assert [a.agent for a in p.agents] == [a.agent for a in full.agents]  # every labelled agent listed
+        assert p.interactions == ()
+        for kind in ("goal", "sketch", "action", "text"):
+            got = kept(p, kind)
+            assert len(got) == math.ceil(ratio * len(pool.order[kind]) - 1e-9), (kind, ratio)
+            assert prev.get(kind, set()) <= got  # 25 % ⊂ 50 % ⊂ 75 % ⊂ 100 %
+            prev[kind] = got
+    # at 100 % everything labelled is given
+    assert kept(pool.sample("goal", 1.0), "goal") == kept(full, "goal")
+    # a condition only carries its own types; the empty condition carries nothing
+    g = pool.sample("goal", 0.5)
+    assert not kept(g, "sketch") and not kept(g, "action") and g.text is None
+    none = pool.sample((), 0.5)
+    assert all(a.goal is None and a.sketch is None and not a.actions for a in none.agents) and none.text is None
+    # deterministic per seed, and the seed matters
+    again = build_prompt_pools(scenes, seed=0)[0]
+    other = build_prompt_pools(scenes, seed=7)[0]
+    assert again.sample("goal+action", 0.5) == pool.sample("goal+action", 0.5)
+    assert any(not np.array_equal(other.order[k], pool.order[k]) for k in pool.order)
+
+
+def test_parse_ratios_and_config_errors() -> None:
+    assert parse_ratios("25,50,75,100") == (0.25, 0.5, 0.75, 1.0)
+    assert parse_ratios(["50%"]) == (0.5,)
+    assert parse_ratios("0.5") == (0.5,)
+    for bad in ("abc", "0", "150", ""):
+        with pytest.raises(ConfigError, match="--prompts"):
+            parse_ratios(bad)
+    assert EvalConfig(prompt_ratios=(1.0, 0.25)).main_ratio == 0.25
+    assert EvalConfig(prompt_ratios=(1.0, 0.5, 0.25)).main_ratio == 0.5
+    with pytest.raises(ConfigError, match="rollouts"):
+        EvalConfig(rollouts=0)
+    with pytest.raises(ConfigError, match="outside"):
+        EvalConfig(prompt_ratios=(1.5,))
+    assert len(ConditionSet.ALL.conditions()) == 15
+    assert len(ConditionSet.PAPER.conditions()) == 12 and len(ConditionSet.TABLE1.conditions()) == 6
+    with pytest.raises(ConfigError, match="neither a baseline"):
+        resolve_policy("no-such-model")
+
+
+# -- rollouts -> realism arrays, consistency checks ---------------------------------------------------
+
+
+def test_log_replay_rollout_scores_exactly_like_the_oracle(scenes) -> None:
+    scene = scenes[1]  # has a log gap
+    ro = Simulator(LogReplay()).rollout([scene], num_rollouts=2)
+    sim = rollout_to_wosac(ro, 0, scene)
+    oracle = R.log_replay_rollouts(scene, 2)
+    assert sim.shape == oracle.shape == (2, 5, T - CI - 1, 4)
+    np.testing.assert_allclose(sim, oracle, atol=1e-4)  # gaps carry the source-frame origin, heading 0
+    a, b = R.score_scene(scene, sim), R.score_scene(scene, oracle)
+    for k in a.likelihoods:
+        assert a.likelihoods[k] == pytest.approx(b.likelihoods[k], abs=1e-6)
+
+
+def test_agent_mismatch_and_corrupt_files_are_clear_one_line_errors(scenes, tmp_path: Path) -> None:
+    scene = scenes[0]
+    ro = Simulator(ConstantVelocity()).rollout([scene], num_rollouts=1)
+    check_rollout_for_scenes(ro, [scene])
+    # a rollout of the 5-agent scene does not fit the 6-agent scene
+    other = Simulator(ConstantVelocity()).rollout([scenes[1]], num_rollouts=1)
+    with pytest.raises(FormatError) as err:
+        check_rollout_for_scenes(other, [scene.replace(scenario_id=scenes[1].scenario_id)], where="x.npz")
+    assert "x.npz" in str(err.value) and "\n" not in str(err.value)
+    # a rollout that lacks one agent valid at the current step (its slot masked out)
+    arrays = {k: np.array(getattr(ro, k)) for k in ("position", "heading", "velocity", "z", "valid", "agent_ids",
+                                                    "agent_index", "agent_type", "agent_size", "agent_mask",
+                                                    "controller", "sdc_slot", "scenario_ids", "origin",
+                                                    "current_index")}
+    slot = int(np.flatnonzero(arrays["agent_index"][0] == 4)[0])
+    arrays["agent_mask"][0, slot] = False
+    arrays["valid"][0, :, slot] = False
+    arrays["agent_ids"][0, slot] = ""
+    short = Rollout(**arrays, dt=ro.dt, seed=ro.seed)
+    with pytest.raises(RolloutMismatchError, match="lacks 1 of them") as err2:
+        rollout_to_wosac(short, 0, scene, where="short.npz")
+    assert "short.npz" in str(err2.value) and "'14'" in str(err2.value)
+    with pytest.raises(FormatError, match="missing '14'"):
+        check_rollout_for_scenes(short, [scene])
+    # corrupt files
+    bad = tmp_path / "corrupt.npz"
+    bad.write_bytes(b"PK\x03\x04 definitely not a zip")
+    with pytest.raises(FormatError, match="corrupt.npz") as err3:
+        Rollout.load(bad)
+    assert "\n" not in str(err3.value)
+    path = short.save(tmp_path / "short.npz")
+    with pytest.raises(FormatError, match="short.npz"):
+        evaluate_rollout_file(path, [scene], EvalConfig(progress=False))
+
+
+def test_rollout_file_realism_matches_the_direct_evaluation(scenes, tmp_path: Path) -> None:
+    cfg = EvalConfig(rollouts=2, controllability=False, progress=False, batch_size=2)
+    spec = resolve_policy("const-velocity")
+    direct = evaluate(spec, scenes, cfg, "synthetic")
+    from prosim.eval.runner import _simulator
+
+    ro = _simulator(ConstantVelocity(), scenes, cfg).rollout(scenes, num_rollouts=2)
+    path = ro.save(tmp_path / "cv.npz")
+    # scenes are matched by scenario id, in any dataset order
+    ev = evaluate_rollout_file(path, scenes[::-1], cfg, "synthetic")
+    assert ev.realism["metametric"] == pytest.approx(direct.realism["metametric"], abs=1e-9)
+    assert ev.realism["num_rollouts"] == 2 and ev.controllability is None
+    with pytest.raises(FormatError, match="not in the dataset"):
+        evaluate_rollout_file(path, [scenes[0]], cfg)
+
+
+# -- controllability ----------------------------------------------------------------------------------
+
+
+def test_baseline_controllability_is_zero_gain_and_runtime_is_reported(scenes, pools) -> None:
+    cfg = EvalConfig(rollouts=2, prompt_ratios=(0.5, 1.0), conditions="table1", progress=False, batch_size=2)
+    ev = evaluate(resolve_policy("const-velocity"), scenes, cfg, "synthetic", pools)
+    c = ev.controllability
+    assert c is not None and c["data_ratio"] == 0.5
+    base = c["ade"]["none"]
+    assert base > 0.1  # constant velocity drifts from the varying-speed log
+    for row in c["table1"]:
+        assert row["ade"] == pytest.approx(base, abs=1e-12) and row["gain_percent"] == pytest.approx(0.0, abs=1e-9)
+    assert row["paper_gain_percent"] == pytest.approx(69.71)
+    assert [r["gain_percent"] for r in c["table_a1"] if r["condition"] == "goal+sketch"] == [None]  # not run
+    assert set(c["prompt_quantity"]) == {"goal", "sketch", "action", "text", "goal+sketch+action",
+                                         "goal+sketch+action+text"}
+    assert set(c["prompt_quantity"]["goal"]) == {"50%", "100%"}
+    follow = c["prompt_following"]
+    assert {"none", "goal", "sketch", "action", "text", "goal+sketch+action+text"} <= set(follow)
+    assert follow["goal"]["goal"]["n"] == sum(p.count("goal", 0.5) for p in pools)
+    assert 0.0 <= follow["none"]["all"]["pass_rate"] <= 1.0
+    assert any("ignores prompts" in n for n in ev.notes)
+    rt = ev.runtime
+    for part in ("realism", "controllability", "total"):
+        assert rt[part]["seconds"] > 0 and rt[part]["agent_steps_per_s"] > 0 and rt[part]["scenes_per_s"] > 0
+    assert rt["realism"]["scene_rollouts"] == 2 * len(scenes)
+    assert rt["realism"]["calls"] == 1  # both scenes in one Simulator call
+    # log replay: ADE 0, % Gain undefined (reported as null, with a note)
+    lr = evaluate(resolve_policy("log-replay"), scenes, cfg, "synthetic", pools)
+    assert lr.controllability["ade"]["none"] == 0.0
+    assert all(r["gain_percent"] is None for r in lr.controllability["table1"])
+    assert lr.realism["metametric"] > ev.realism["metametric"]
+
+
+def _small_model(tmp_path: Path) -> Path:
+    from prosim.model import ModelConfig, ProSimModel
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8,
+                      pe_dim=16, pe_frequencies=4)
+    path = tmp_path / "tiny.safetensors"
+    ProSimModel(cfg).save(path)
+    return path
+
+
+def test_model_checkpoint_controllability_runs_prompted_and_is_deterministic(scenes, pools, tmp_path: Path) -> None:
+    ckpt = _small_model(tmp_path)
+    spec = resolve_policy(str(ckpt))
+    assert isinstance(spec, PolicySpec) and spec.uses_prompts and not spec.supports_text and spec.name == "tiny"
+    cfg = EvalConfig(rollouts=2, prompt_ratios=(0.5,), conditions="table1", progress=False, realism=False,
+                     batch_size=2, seed=3)
+    ev = evaluate(spec, scenes[:1], cfg, "synthetic", pools[:1])
+    c = ev.controllability
+    assert ev.realism is None
+    # text conditions are not evaluated for a model without a text module
+    assert set(c["ade"]) == {"none", "goal", "sketch", "action", "goal+sketch+action"}
+    assert any("no text module" in n for n in ev.notes)
+    goal = next(r for r in c["table1"] if r["condition"] == "goal")
+    assert goal["ade"] is not None and math.isfinite(goal["gain_percent"])
+    assert next(r for r in c["table1"] if r["condition"] == "text")["ade"] is None
+    # the prompts reach the model: the goal-prompted rollout differs from the unconditional one
+    assert c["ade"]["goal"] != c["ade"]["none"]
+    again = evaluate(resolve_policy(str(ckpt)), scenes[:1], cfg, "synthetic", pools[:1])
+    assert again.controllability["ade"] == c["ade"]

@@ -1,0 +1,169 @@
+"""End-to-end: Playwright drives Debian's chromium (headless) through the editor and the QA page.
+
+Needs ``pip install playwright`` and ``apt-get install chromium`` (``.ci/run`` installs it); never
+``playwright install``. Set ``PROSIM_UPDATE_SCREENSHOTS=1`` to refresh ``docs/images/editor.png`` and
+``docs/images/qa.png``.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sqlite3
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+SCENE = 13
+AGENT = "veh_17"
+DOCS_IMAGES = Path(__file__).resolve().parents[2] / "docs" / "images"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    import uvicorn
+
+    from prosim.server import ServerConfig, create_app
+
+    db = tmp_path_factory.mktemp("qa") / "qa.sqlite"
+    port = _free_port()
+    srv = uvicorn.Server(uvicorn.Config(create_app(ServerConfig(qa_db=db)), host="127.0.0.1", port=port,
+                                        log_level="warning"))
+    thread = threading.Thread(target=srv.run, daemon=True)
+    thread.start()
+    deadline = time.time() + 30
+    while not srv.started:
+        if time.time() > deadline or not thread.is_alive():
+            pytest.fail("uvicorn did not start")
+        time.sleep(0.05)
+    yield f"http://127.0.0.1:{port}", db
+    srv.should_exit = True
+    thread.join(10)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not os.path.exists(CHROMIUM):
+        msg = f"{CHROMIUM} not found (apt-get install chromium)"
+        if os.environ.get("CI"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        yield b
+        b.close()
+
+
+def _screen(page, x: float, y: float) -> tuple[float, float]:
+    """Page coordinates of scene-frame point (x, y) on the editor canvas."""
+    sx, sy = page.evaluate("([x, y]) => window.prosimEditor.view.toScreen(x, y)", [x, y])
+    box = page.locator("#map").bounding_box()
+    assert 0 <= sx <= box["width"] and 0 <= sy <= box["height"], f"point ({x}, {y}) is off the canvas"
+    return box["x"] + sx, box["y"] + sy
+
+
+def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
+    url, db = server
+    page = browser.new_page(viewport={"width": 1200, "height": 760})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{url}/?scene={SCENE}")
+    page.wait_for_selector("body[data-ready='1']", timeout=30_000)
+    scene = page.evaluate("window.prosimEditor.state.scene")
+    i = scene["agents"]["ids"].index(AGENT)
+    ci = scene["current_index"]
+    start = np.asarray(scene["agents"]["position"][i][ci])
+
+    # select the agent by clicking its box
+    page.mouse.click(*_screen(page, *start))
+    assert page.evaluate("window.prosimEditor.state.selected") == i
+    assert AGENT in page.inner_text("#selected")
+
+    # goal: a click at the agent's logged position 4 s ahead, reached at t = 4 s
+    goal = np.asarray(scene["agents"]["position"][i][ci + 40])
+    page.click("#mode-goal")
+    page.fill("#goal-t", "4")
+    page.mouse.click(*_screen(page, *goal))
+    g = page.evaluate(f"window.prosimEditor.state.prompts[{i}].goal")
+    assert g["t"] == 4 and np.hypot(g["x"] - goal[0], g["y"] - goal[1]) < 1.0
+
+    # sketch: drag from the agent to the goal
+    page.click("#mode-sketch")
+    path = [start + (goal - start) * f for f in np.linspace(0, 1, 12)]
+    page.mouse.move(*_screen(page, *path[0]))
+    page.mouse.down()
+    for q in path[1:]:
+        page.mouse.move(*_screen(page, *q), steps=3)
+    page.mouse.up()
+    sketch = np.asarray(page.evaluate(f"window.prosimEditor.state.prompts[{i}].sketch"))
+    assert 2 <= len(sketch) <= 16 and np.linalg.norm(sketch[-1] - goal) < 1.5
+
+    # an action tag with a time range, and text via the <A_i> autocomplete
+    page.select_option("#tag-type", "KeepSpeed")
+    page.fill("#tag-start", "0")
+    page.fill("#tag-end", "3")
+    page.click("#add-tag")
+    page.click("#text")
+    page.keyboard.type(f"<A_{i}")
+    page.wait_for_selector("#autocomplete:not([hidden])")
+    assert f"<A_{i}>" in page.inner_text("#autocomplete")
+    page.keyboard.press("Enter")
+    page.keyboard.type(" keeps its lane.")
+    assert page.input_value("#text") == f"<A_{i}> keeps its lane."
+    prompts = page.evaluate("window.prosimEditor.buildPrompts()")
+    assert prompts["agents"][0]["actions"] == [{"tag": "KeepSpeed", "t_start": 0, "t_end": 3}]
+
+    # run the closed-loop rollout
+    page.click("#run")
+    page.wait_for_selector("body[data-rollout]", timeout=60_000)
+    r = page.evaluate("window.prosimEditor.state.rollout")
+    slot = r["agent_index"].index(i)
+    pos = np.asarray(r["position"][0][slot])                       # [T, 2]
+    assert len(pos) == 80
+    d0, d_goal = np.linalg.norm(start - goal), np.linalg.norm(pos[39] - goal)
+    assert d_goal < 0.5 * d0, (d0, d_goal)                         # moved toward its goal
+    assert "rollout ready" in page.inner_text("#status")
+    # scrub the timeline to +4 s and check the drawn step
+    page.evaluate("(v) => { const t = document.getElementById('timeline'); t.value = v;"
+                  " t.dispatchEvent(new Event('input')); }", ci + 40)
+    assert page.inner_text("#time-label") == "t = +4.0 s"
+    video = page.get_attribute("#export-video", "href")
+    assert video.endswith("/video.mp4")
+    shot = tmp_path / "editor.png"
+    page.locator("main").screenshot(path=str(shot))
+    assert shot.stat().st_size > 10_000
+    if os.environ.get("PROSIM_UPDATE_SCREENSHOTS"):
+        DOCS_IMAGES.mkdir(parents=True, exist_ok=True)
+        page.locator("main").screenshot(path=str(DOCS_IMAGES / "editor.png"))
+
+    # the QA page: record one verdict and read it back from SQLite
+    page.goto(f"{url}/qa?scene={SCENE}")
+    page.wait_for_selector("body[data-ready='1']", timeout=30_000)
+    first = page.locator("#tags tbody tr").first
+    first.click()
+    agent, tag = (page.evaluate(f"window.prosimQA.qa.tags[0].{k}") for k in ("agent", "tag"))
+    first.locator("button[data-verdict='Wrong Time']").click()
+    page.wait_for_selector("#tags tbody tr >> nth=0 >> button.chosen", timeout=10_000)
+    with sqlite3.connect(db) as con:
+        rows = con.execute("SELECT agent, tag, verdict FROM verdicts").fetchall()
+    assert (agent, tag, "Wrong Time") in rows
+    assert tag in page.inner_text("#stats")
+    if os.environ.get("PROSIM_UPDATE_SCREENSHOTS"):
+        page.locator("main").screenshot(path=str(DOCS_IMAGES / "qa.png"))
+    assert not errors, errors
+    page.close()

@@ -1,0 +1,67 @@
+"""The few-lines Python API (the snippet in docs/USAGE.md), run for real."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import prosim.api as ps
+from prosim.errors import ConfigError, PromptValidationError
+
+
+def test_usage_snippet(tmp_path):
+    scene = ps.load_scene("embedded#13")
+    i = scene.agents.index_of("veh_17")
+    goal = scene.agents.position[i, scene.current_index + 40, :2]
+    prompts = ps.prompts(scene, goals={"A1": (*goal, 4.0)}, actions={"veh_17": [("KeepSpeed", 0, 3)]},
+                         sketches={1: [(-0.3, -4.5), (-12.0, 3.0), (-24.0, 11.0)]}, text="<A_1> keeps its lane.")
+    sim = ps.simulator("idm")
+    rollout = sim.rollout([scene], [prompts], num_rollouts=2, seed=0)
+    assert rollout.position.shape[:2] == (1, 2)
+    slot = int(np.flatnonzero(rollout.agent_index[0] == i)[0])
+    start = scene.agents.position[i, scene.current_index, :2]
+    assert np.linalg.norm(rollout.position[0, 0, slot, 39] - goal) < np.linalg.norm(start - goal)
+    video = ps.render(scene, rollout, prompts, tmp_path / "out.mp4")
+    strip = ps.render(scene, rollout, prompts, tmp_path / "out.png")
+    assert video.stat().st_size > 10_000 and strip.stat().st_size > 10_000
+    traj = ps.trajectories(scene, rollout)
+    np.testing.assert_allclose(traj.position[i, scene.current_index + 1:], rollout.position[0, 0, slot])
+
+
+def test_agent_names_and_errors():
+    scene = ps.load_scene("embedded#13")
+    assert ps.agent_index(scene, "A3") == ps.agent_index(scene, "<A_3>") == ps.agent_index(scene, 3) == 3
+    assert ps.agent_index(scene, "ego") == scene.sdc_index
+    assert ps.agent_index(scene, scene.agents.ids[5]) == 5
+    with pytest.raises(PromptValidationError, match="out of range"):
+        ps.agent_index(scene, 10_000)
+    with pytest.raises(PromptValidationError, match="unknown agent"):
+        ps.agent_index(scene, "nobody")
+    with pytest.raises(PromptValidationError, match="goal"):
+        ps.prompts(scene, goals={1: (1.0,)})
+    with pytest.raises(PromptValidationError, match="tag"):
+        ps.prompts(scene, actions={1: [("Teleport", 0, 1)]})
+
+
+def test_policies(monkeypatch, tmp_path):
+    for name in ("idm", "const-velocity", "log-replay", "cv", "log"):
+        policy, info = ps.load_policy(name)
+        assert not info.follows_prompts and "baseline" in info.label
+    monkeypatch.setenv(ps.MODEL_ENV, str(tmp_path / "missing.safetensors"))
+    with pytest.raises(ConfigError, match="PROSIM_MODEL"):
+        ps.load_policy("default")
+    monkeypatch.delenv(ps.MODEL_ENV)
+    model, info = ps.load_policy("untrained", seed=1)
+    assert "UNTRAINED" in info.label and info.follows_prompts
+    ckpt = tmp_path / "m.safetensors"
+    model.save(ckpt)
+    monkeypatch.setenv(ps.MODEL_ENV, str(ckpt))
+    loaded, info = ps.load_policy("default")
+    assert info.kind == "checkpoint" and info.path == ckpt
+    scene = ps.load_scene("embedded#7")
+    sim = ps.simulator(str(ckpt), future_steps=10)
+    r = sim.rollout([scene], [ps.prompts(scene, text="<A_1> slows down.")], seed=0) if info.supports_text else \
+        sim.rollout([scene], [ps.usable_prompts(ps.prompts(scene, text="<A_1> slows down."), info)], seed=0)
+    assert r.num_steps == 10
+    with pytest.raises(ConfigError, match="neither a checkpoint"):
+        ps.load_policy("no/such/file.safetensors")
