@@ -2,30 +2,55 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import prosim.api as ps
-from prosim.errors import ConfigError, PromptValidationError
+from prosim.errors import ConfigError, PromptValidationError, ProsimError
+from prosim.sim import Rollout
 
 
-def test_usage_snippet(tmp_path):
-    scene = ps.load_scene("embedded#13")
-    i = scene.agents.index_of("veh_17")
-    goal = scene.agents.position[i, scene.current_index + 40, :2]
-    prompts = ps.prompts(scene, goals={"A1": (*goal, 4.0)}, actions={"veh_17": [("KeepSpeed", 0, 3)]},
-                         sketches={1: [(-0.3, -4.5), (-12.0, 3.0), (-24.0, 11.0)]}, text="<A_1> keeps its lane.")
-    sim = ps.simulator("idm")
-    rollout = sim.rollout([scene], [prompts], num_rollouts=2, seed=0)
+DOC = Path(__file__).resolve().parents[1] / "docs" / "USAGE.md"
+
+
+def _doc_snippet() -> str:
+    text = DOC.read_text()
+    block = text.split("<!-- api-snippet", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+    if ps.default_checkpoint() is None:  # no trained checkpoint installed yet: run the snippet on IDM
+        block = block.replace('ps.simulator("default")', 'ps.simulator("idm")')
+    return block
+
+
+def test_usage_snippet_runs(tmp_path, monkeypatch):
+    """The Python snippet of docs/USAGE.md, executed verbatim (in a temp dir)."""
+    monkeypatch.chdir(tmp_path)
+    ns: dict = {}
+    exec(compile(_doc_snippet(), str(DOC), "exec"), ns)  # noqa: S102 - our own documentation
+    scene, rollout, prompts = ns["scene"], ns["rollout"], ns["prompts"]
     assert rollout.position.shape[:2] == (1, 2)
+    assert (tmp_path / "out.mp4").stat().st_size > 10_000
+    assert Rollout.load(tmp_path / "out.npz").num_rollouts == 2
+    i = scene.agents.index_of("veh_17")
+    assert [p.agent for p in prompts.agents] == ["veh_17"] and prompts.text == "<A_1> keeps its lane."
+    goal = np.array([-24.0, 11.0])
     slot = int(np.flatnonzero(rollout.agent_index[0] == i)[0])
     start = scene.agents.position[i, scene.current_index, :2]
-    assert np.linalg.norm(rollout.position[0, 0, slot, 39] - goal) < np.linalg.norm(start - goal)
-    video = ps.render(scene, rollout, prompts, tmp_path / "out.mp4")
-    strip = ps.render(scene, rollout, prompts, tmp_path / "out.png")
-    assert video.stat().st_size > 10_000 and strip.stat().st_size > 10_000
+    assert np.linalg.norm(rollout.position[0, 0, slot, 39] - goal) < 0.5 * np.linalg.norm(start - goal)
     traj = ps.trajectories(scene, rollout)
     np.testing.assert_allclose(traj.position[i, scene.current_index + 1:], rollout.position[0, 0, slot])
+
+
+def test_render_formats(tmp_path):
+    scene = ps.load_scene("embedded#7")
+    rollout = ps.simulator("const-velocity", future_steps=10).rollout([scene], None, num_rollouts=2, seed=0)
+    small = {"figsize": (3.0, 3.0), "dpi": 60}
+    gif = ps.render(scene, rollout, None, tmp_path / "out.gif", m=1, **small)
+    strip = ps.render(scene, rollout, None, tmp_path / "out.png", **small)
+    assert gif.stat().st_size > 2_000 and strip.stat().st_size > 2_000
+    with pytest.raises(ProsimError, match="suffix"):
+        ps.render(scene, rollout, None, tmp_path / "out.avi")
 
 
 def test_agent_names_and_errors():

@@ -433,7 +433,7 @@ def _spread_bits(v: torch.Tensor) -> torch.Tensor:
     return (v | (v << 1)) & 0x55555555
 
 
-def _morton_order(xy: torch.Tensor, cell: float = 0.5) -> torch.Tensor:
+def morton_order(xy: torch.Tensor, cell: float = 0.5) -> torch.Tensor:
     """Permutation sorting points ``[K, 2]`` along a Z-order curve (``cell`` metres), for compact chunks."""
     with torch.no_grad():
         q = torch.floor((xy - xy.amin(0)) / cell).to(torch.int64).clamp(0, (1 << 16) - 1)
@@ -482,7 +482,7 @@ def signed_distance_to_polylines(
         out = torch.full((flat.shape[0],), FAR_DISTANCE, dtype=points.dtype, device=points.device)
         out = out + 0 * flat.sum(-1)
         return (-out if inside_positive else out).reshape(shape)
-    order = _morton_order(flat[:, :2]) if prune else None
+    order = morton_order(flat[:, :2]) if prune else None
     if order is not None:
         flat = flat[order]
     with torch.no_grad():

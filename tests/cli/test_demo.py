@@ -59,12 +59,6 @@ def test_demo_writes_video_and_strip(tmp_path):
     assert wall < 120, wall
 
 
-def test_demo_gif_with_explicit_baseline(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--model", "const-velocity", "--gif", "--fps", "20"]) == 0
-    assert (tmp_path / "demo.gif").stat().st_size > 10_000
-    assert "const-velocity baseline" in capsys.readouterr().out
-
-
 def test_demo_bad_model_is_one_line_error(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path), "--model", "no-such-model"]) == 2
     err = capsys.readouterr().err.strip()

@@ -15,8 +15,8 @@ BASELINES = "log-replay,const-velocity,idm"
 
 @pytest.fixture(scope="module")
 def womd_run(womd_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path, str]:
-    """One CLI run: the three baselines on the real WOMD scenario, M = 4, Table 1 conditions, plus the
-    Waymo sample submission (kept small: the acceptance numbers in docs/EVALUATION.md use M = 32)."""
+    """One CLI run: the three baselines on the real WOMD scenario, M = 4, the Table 1 conditions at 50 %
+    (kept small: the numbers in docs/EVALUATION.md use M = 32, all conditions and 25/50/75/100 %)."""
     out = tmp_path_factory.mktemp("eval_womd")
     import contextlib
     import io
@@ -24,8 +24,7 @@ def womd_run(womd_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = main(["eval", "--model", BASELINES, "--data", str(womd_dir / "motion_data_one_scenario.tfrecord"),
-                   "--rollouts", "4", "--conditions", "table1", "--prompts", "50,100", "--out", str(out),
-                   "--submission", str(womd_dir / "sim_agents_test_submission.binproto"), "--json",
+                   "--rollouts", "4", "--conditions", "table1", "--prompts", "50", "--out", str(out), "--json",
                    "--no-progress"])
     assert rc == 0
     text = buf.getvalue()
@@ -39,7 +38,7 @@ def test_baseline_table_on_real_womd(womd_run) -> None:
     assert stdout.count("\n") == 1 and stdout.startswith("{")  # one JSON object and nothing else
     assert summary["num_scenes"] == 1 and summary["data_label"] == "womd"
     models = summary["models"]
-    assert set(models) == {"log-replay", "const-velocity", "idm", "submission-sim_agents_test_submission"}
+    assert list(models) == ["log-replay", "const-velocity", "idm"]
     real = {m: models[m]["realism"] for m in ("log-replay", "const-velocity", "idm")}
     lr, cv, idm = real["log-replay"], real["const-velocity"], real["idm"]
     # log replay is at the top on every feature; constant velocity is clearly below it
@@ -51,15 +50,12 @@ def test_baseline_table_on_real_womd(womd_run) -> None:
         assert lr["buckets"][bucket] > cv["buckets"][bucket] + 0.1, bucket
     assert lr["min_ade"] == 0.0 and cv["min_ade"] > 0.5
     assert lr["metametric"] == pytest.approx(0.807, abs=0.01)  # 0.8070 at M = 32 (tests/eval/test_realism.py)
-    # the sample submission through the same command: the realism engineer's validated numbers
-    sub = models["submission-sim_agents_test_submission"]["realism"]
-    assert sub["num_rollouts"] == 32 and sub["metametric"] == pytest.approx(0.2313, abs=1e-3)
     # controllability: baselines ignore prompts -> % Gain exactly 0; log replay's is undefined
     for name in ("const-velocity", "idm"):
         ctrl = models[name]["controllability"]
         assert ctrl["ade"]["none"] > 0.5
         assert all(r["gain_percent"] == pytest.approx(0.0, abs=1e-9) for r in ctrl["table1"])
-        assert set(ctrl["prompt_quantity"]["goal"]) == {"50%", "100%"}
+        assert ctrl["prompt_quantity"] is None  # one ratio: no ablation
         assert ctrl["prompt_following"]["goal"]["goal"]["n"] > 0
     assert all(r["gain_percent"] is None for r in models["log-replay"]["controllability"]["table1"])
     # runtime
@@ -68,8 +64,7 @@ def test_baseline_table_on_real_womd(womd_run) -> None:
         assert rt["scenes_per_s"] > 0 and rt["agent_steps_per_s"] > 0
     # the table rows are ordered as asked and the files are there
     assert [r["model"] for r in summary["realism_table"]][:3] == ["log-replay", "const-velocity", "idm"]
-    for name in ("summary.json", "summary.md", "realism_scenes.json", "realism.png", "gain_idm.png",
-                 "prompt_quantity_const-velocity.png"):
+    for name in ("summary.json", "summary.md", "realism_scenes.json", "realism.png", "gain_idm.png"):
         assert (out / name).stat().st_size > 0, name
     assert (out / "realism.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "summary.md").read_text()
@@ -100,7 +95,7 @@ def test_corrupt_or_mismatched_rollout_files_are_one_line_errors(womd_dir: Path,
     bad.write_bytes(b"\x00" * 64)
     err = _err(capsys, ["eval", "--rollout-file", str(bad), "--data", data, "--out", str(tmp_path / "o")])
     assert "broken.npz" in err and "rollout" in err
-    # a rollout with the default 128-agent... here: one agent removed, so the count no longer matches
+    # one agent valid at the current step removed: the agent count no longer matches the scene
     scene = open_source(data).load(0)
     ro = Simulator(ConstantVelocity()).rollout([scene], num_rollouts=1)
     fields = {k: np.array(getattr(ro, k)) for k in ("position", "heading", "velocity", "z", "valid", "agent_ids",

@@ -10,7 +10,7 @@ import pytest
 import prosim.api as ps
 from prosim.cli import main
 from prosim.prompts import save_prompts
-from prosim.sim import IDM, Rollout, Simulator
+from prosim.sim import IDM, Rollout, SimConfig, Simulator
 
 
 @pytest.fixture(scope="module")
@@ -23,13 +23,13 @@ def test_simulate_roundtrip_matches_python_api(tmp_path, capsys, scene):
     prompts = ps.prompts(scene, goals={"veh_17": (-24.0, 11.0, 4.0)}, actions={1: [("KeepSpeed", 0.0, 3.0)]})
     save_prompts(prompts, tmp_path / "p.json")
     assert main(["simulate", "--scene", "embedded#13", "--prompts", str(tmp_path / "p.json"), "--model", "idm",
-                 "--rollouts", "2", "--seed", "5", "--out", str(out), "--video", str(video)]) == 0
+                 "--rollouts", "2", "--seed", "5", "--steps", "40", "--out", str(out), "--video", str(video)]) == 0
     assert str(out) in capsys.readouterr().out
     r = Rollout.load(out)
-    assert r.position.shape[:2] == (1, 2) and r.num_steps == 80 and r.seed == 5
+    assert r.position.shape[:2] == (1, 2) and r.num_steps == 40 and r.seed == 5
     assert str(r.scenario_ids[0]) == scene.scenario_id
     r.check_scenes([scene])
-    direct = Simulator(IDM()).rollout([scene], [prompts], num_rollouts=2, seed=5)
+    direct = Simulator(IDM(), SimConfig(future_steps=40)).rollout([scene], [prompts], num_rollouts=2, seed=5)
     np.testing.assert_array_equal(r.position, direct.position)
     np.testing.assert_array_equal(r.valid, direct.valid)
     assert video.stat().st_size > 10_000

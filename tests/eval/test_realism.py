@@ -397,3 +397,15 @@ def test_simulated_from_simulator_arrays(scene) -> None:
         R.simulated_from_arrays(scene, slots[:5] + ["", ""], xy, h, z)
     filled = R.simulated_from_arrays(scene, slots[:5] + ["", ""], xy, h, z, missing="log")
     np.testing.assert_allclose(filled, lr)
+
+
+def test_nearest_lane_plus_quirk_pruning_matches_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-100, 100, (400, 2))
+    b = a + rng.normal(0, 3, (400, 2))
+    xy = rng.uniform(-110, 110, (700, 2))
+    ap = xy[:, None] - a[None]
+    ab = b - a
+    t = np.clip((ap * ab).sum(-1) / (ab ** 2).sum(-1), 0, 1)
+    brute = np.argmin(np.linalg.norm(ap + t[..., None] * ab, axis=-1), axis=1)
+    np.testing.assert_array_equal(R._nearest_segment_plus_quirk(xy, a, b), brute)

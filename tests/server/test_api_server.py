@@ -112,3 +112,17 @@ def test_qa_verdicts_roundtrip_and_stats(client):
     assert r.status_code == 400 and "t_end" in r.json()["detail"]
     r = client.post("/api/qa/verdicts", json={**bad, "verdict": "Correct", "tag": "Jump"})
     assert r.status_code == 400 and "tag" in r.json()["detail"]
+
+
+def test_data_option_and_serve_cli(tmp_path, capsys):
+    from prosim.cli import main
+    from prosim.synth.embedded import embedded_scenes_dir
+
+    app = create_app(ServerConfig(data=str(embedded_scenes_dir()), model="const-velocity", qa_db=tmp_path / "q.sqlite"))
+    with TestClient(app) as c:
+        info = c.get("/api/info").json()
+        assert info["source"] == str(embedded_scenes_dir()) and "const-velocity" in info["policy"]
+        assert c.post("/api/scenes/7/rollout", json={}).status_code == 200
+    assert main(["serve", "--port", "0"]) == 2
+    assert "field port" in capsys.readouterr().err
+    assert main(["serve", "--model", "nonsense", "--qa-db", str(tmp_path / "x.sqlite")]) == 2

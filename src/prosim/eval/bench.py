@@ -5,6 +5,10 @@ Encoder + Generator once, then the Policy every k steps. One warm-up run, then t
 ``repeats`` (>= 5) timed runs. Scenes are synthetic tensors of realistic size
 (:func:`prosim.model.synthetic.synthetic_batch`) unless a real scene is given for the target row.
 
+Each cell reports the median wall-clock latency (``latency_s``, ``per_scene_s = latency_s / B``),
+all timed runs, the median process CPU time (``cpu_s``: all threads together; on a shared machine it
+is less sensitive to other jobs than wall time), FLOPs of one rollout and the peak memory.
+
 Tables:
     ``batch_size``: batch 1/4/8/16 x 64 agents x {unconditional, prompts, prompts+text} at 50 %.
     ``num_agents``: batch 1 x agents 16/32/64/128 x the three conditions at 50 %.
@@ -112,18 +116,19 @@ def time_rollout(model: ProSimModel, batch: Any, settings: BenchSettings, device
         _sync(device)
         if device.type == "cuda":
             torch.cuda.reset_peak_memory_stats(device)
-        times = []
+        times, cpu = [], []
         for _ in range(settings.repeats):
             _sync(device)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             run()
             _sync(device)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
         flops = count_flops(run) if settings.flops else None
     b = int(batch.agent_pos.shape[0])
     med = statistics.median(times)
     return {"latency_s": round(med, 5), "per_scene_s": round(med / b, 5),
-            "runs_s": [round(t, 5) for t in times], "flops": flops,
+            "runs_s": [round(t, 5) for t in times], "cpu_s": round(statistics.median(cpu), 5), "flops": flops,
             "peak_memory_mb": round(_peak_memory_mb(device), 1)}
 
 

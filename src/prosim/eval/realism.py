@@ -44,6 +44,7 @@ from prosim.geometry import (
     Z_STRETCH,
     RoadEdgeSegments,
     box_corners,
+    morton_order,
     pairwise_box_signed_distance,
     signed_distance_to_polylines,
 )
@@ -434,7 +435,10 @@ def compute_features(tracks: SceneTracks, position: np.ndarray, heading: np.ndar
 
     # interactive features on the future steps (history is the log for every sample)
     pos_f, head_f, size_f, valid_f = position[:, :, fut], heading[:, :, fut], size[:, :, fut], valid[:, :, fut]
-    tp = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)
+
+    def tp(a: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)
+
     with torch.no_grad():
         dist = distance_to_nearest_object(tp(pos_f), tp(head_f), tp(size_f), torch.as_tensor(valid_f), e,
                                           config.distance_cutoff_m).double().numpy()
@@ -453,6 +457,39 @@ def compute_features(tracks: SceneTracks, position: np.ndarray, heading: np.ndar
     err = np.linalg.norm(position[:, e] - tracks.position[None, e], axis=-1)
     ade = (err * lv).sum(-1) / np.maximum(lv.sum(-1), 1)
     return Features(series, per_step, ade)
+
+
+def _nearest_segment_plus_quirk(xy: np.ndarray, a: np.ndarray, b: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Index ``[N]`` of the segment minimising the challenge's ``|(p - a) + clip(t)(b - a)|`` per point.
+
+    That value is the distance from ``p`` to the point ``a - clip(t)(b - a)`` of the segment mirrored
+    through ``a`` (``[a, 2a - b]``), which gives exact pruning bounds per chunk of Z-ordered points: a
+    lower bound from the mirrored segment's bounding box, an upper bound ``|c - a| + |b - a|`` from the
+    farthest chunk-box corner ``c``. Ties resolve to the lowest index, like a global argmin.
+    """
+    p = torch.as_tensor(xy, dtype=torch.float64)
+    ta, tb = torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)
+    ab = tb - ta
+    den = (ab * ab).sum(-1)
+    den_safe = torch.where(den > 0, den, torch.ones_like(den))
+    seg_len = torch.sqrt(den)
+    mirror = 2 * ta - tb
+    m_lo, m_hi = torch.minimum(ta, mirror), torch.maximum(ta, mirror)
+    order = morton_order(p)
+    out = torch.empty(p.shape[0], dtype=torch.long)
+    for i in range(0, p.shape[0], chunk):
+        rows = order[i:i + chunk]
+        q = p[rows]
+        lo, hi = q.amin(0), q.amax(0)
+        corners = torch.stack([lo, torch.stack([lo[0], hi[1]]), hi, torch.stack([hi[0], lo[1]])])
+        upper = (torch.linalg.vector_norm(corners[:, None] - ta[None], dim=-1).amax(0) + seg_len).amin()
+        gap = torch.clamp_min(torch.maximum(m_lo - hi, lo - m_hi), 0.0)
+        keep = (torch.linalg.vector_norm(gap, dim=-1) <= upper * (1 + 1e-9) + 1e-9).nonzero().squeeze(-1)
+        ap = q[:, None] - ta[keep][None]
+        t = torch.clamp(torch.where(den[keep] > 0, (ap * ab[keep]).sum(-1) / den_safe[keep], 0.0), 0.0, 1.0)
+        quirk = torch.linalg.vector_norm(ap + t[..., None] * ab[keep], dim=-1)
+        out[rows] = keep[quirk.argmin(-1)]
+    return out.numpy()
 
 
 def traffic_light_violation(tracks: SceneTracks, position: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -483,15 +520,7 @@ def traffic_light_violation(tracks: SceneTracks, position: np.ndarray, valid: np
         return out
     a, b, lane_of = np.concatenate(seg_a), np.concatenate(seg_b), np.concatenate(seg_lane)
     xy = position[..., :2].reshape(-1, 2)
-    nearest = np.empty(xy.shape[0], dtype=np.int64)
-    ab = b - a
-    den = np.maximum((ab ** 2).sum(-1), 1e-12)
-    for i in range(0, xy.shape[0], 4096):
-        ap = xy[i:i + 4096, None, :] - a[None]
-        t = np.clip((ap * ab).sum(-1) / den, 0.0, 1.0)
-        quirk = np.linalg.norm(ap + t[..., None] * ab, axis=-1)       # the challenge's "+" formula
-        nearest[i:i + 4096] = lane_of[np.argmin(quirk, axis=1)]
-    nearest = nearest.reshape(s_, e_, t_)
+    nearest = lane_of[_nearest_segment_plus_quirk(xy, a, b)].reshape(s_, e_, t_)
     red = (sig.states == int(SignalState.STOP)) | (sig.states == int(SignalState.ARROW_STOP))  # [L, T]
     for k in range(sig.num_lanes):
         li = int(sig.lane_index[k])
@@ -684,7 +713,7 @@ def score_scene(scene: Scene, simulated: np.ndarray, config: RealismConfig | Non
             ll = histogram_log_likelihood(ind[0], ind[1:], spec)            # [E]
             likelihoods[spec.name] = float(np.exp(ll.mean()))
             per_object[spec.name] = ll.tolist()
-            key = spec.name.replace("_indication", "").replace("traffic_light_violation", "traffic_light_violation")
+            key = spec.name.removesuffix("_indication")  # collision, offroad, traffic_light_violation
             rates[key] = float(ind[1:].mean())
             log_rates[key] = float(ind[0].mean())
     ade_sim = feats.ade[1:]                                                 # [M, E]

@@ -223,6 +223,7 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
     from fastapi import FastAPI, HTTPException, Query
     from fastapi.responses import FileResponse, JSONResponse, Response
     from fastapi.staticfiles import StaticFiles
+    from starlette.concurrency import run_in_threadpool
 
     import prosim.api as ps
     from prosim.prompts import ActionType, prompts_from_dict, prompts_to_dict
@@ -338,9 +339,12 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
                                              f"is {config.max_sketch_points}")
             prompts = prompts_from_dict(raw).validate_for(scene, horizon=sim.config.future_steps * sim.config.dt)
         t0 = time.perf_counter()
-        with sim_lock:
-            rollout = sim.rollout([scene], None if prompts is None else [ps.usable_prompts(prompts, info)],
-                                  num_rollouts=m, seed=seed)
+        def _run() -> Any:
+            with sim_lock:  # one rollout at a time; off the event loop so pages stay responsive
+                return sim.rollout([scene], None if prompts is None else [ps.usable_prompts(prompts, info)],
+                                   num_rollouts=m, seed=seed)
+
+        rollout = await run_in_threadpool(_run)
         took = time.perf_counter() - t0
         rid = uuid.uuid4().hex[:12]
         rollouts[rid] = (index, prompts, rollout)

@@ -19,14 +19,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Time full 8 s (80-step) closed-loop rollouts of the paper-sized ProSim model (D=128, 6 encoder "
             "layers, 8 heads, K=32, k=10; untrained weights: latency does not depend on them) over batch "
             "size 1/4/8/16 x agents 16/32/64/128 x {unconditional, prompts, prompts+text} x prompt "
-            "quantity 25-100%%, plus a target row (batch 1, unconditional, ~60 agents and ~1500 map "
+            "quantity 25-100%, plus a target row (batch 1, unconditional, ~60 agents and ~1500 map "
             "segments, or the real scene given with --data). Each cell: one warm-up run, then the median "
             "of --repeats runs. Also reports parameter counts, FLOPs per rollout and peak memory."),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to run")
     parser.add_argument("--quick", action="store_true",
-                        help="reduced grid on a 256-segment map with a tiny random LM (CI smoke run, < 1 min)")
+                        help="reduced grid on a 128-segment map with a tiny random LM (CI smoke run, < 1 min)")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object on stdout")
+    parser.add_argument("--markdown", action="store_true", help="print Markdown tables (as in the README)")
     parser.add_argument("--out", default=None, metavar="FILE", help="also write the JSON to FILE (atomically)")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per cell (>= 5; median reported)")
     parser.add_argument("--warmup", type=int, default=1, help="untimed runs per cell before timing")
@@ -49,7 +50,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _forward_argv(args: argparse.Namespace) -> list[str]:
     out = ["bench", "--device", args.device, "--repeats", str(args.repeats), "--warmup", str(args.warmup),
            "--threads", str(args.threads), "--segments", str(args.segments), "--seed", str(args.seed)]
-    for flag, on in (("--quick", args.quick), ("--json", args.json), ("--no-text", args.no_text),
+    for flag, on in (("--quick", args.quick), ("--json", args.json), ("--markdown", args.markdown),
+                     ("--no-text", args.no_text),
                      ("--no-flops", args.no_flops)):
         if on:
             out.append(flag)
@@ -77,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         atomic_write_text(args.out, text + "\n")
     if args.json:
         sys.stdout.write(text + "\n")
+    elif args.markdown:
+        sys.stdout.write(markdown(result))
     else:
         sys.stdout.write(_table(result))
     return 0
@@ -95,3 +99,40 @@ def _table(result: dict) -> str:
                          f"{r['latency_s']:>9.3f} {r['per_scene_s']:>11.3f} {gf:>6}")
     lines.append(f"\nchecks: {result['checks']}")
     return "\n".join(lines) + "\n"
+
+
+def markdown(result: dict) -> str:
+    """Markdown tables of a benchmark result (Tables A2-A4 layout: latency in seconds per rollout)."""
+    t = result["target"]
+    out = [f"Device: {result['device']}, threads: {result['threads']}, torch {result['torch']}; "
+           f"parameters: {result['parameters']}.", "",
+           f"Target row ({t['scene']}, {t['agents']} agents, {t['segments']} map segments, batch 1, "
+           f"unconditional): **{t['latency_s']:.3f} s** per 8 s rollout (median; CPU time "
+           f"{t.get('cpu_s', float('nan')):.3f} s; target {t['target_s']} s).", ""]
+    titles = {"batch_size": "Batch size (agents {agents}, 50 % prompts)",
+              "num_agents": "Agents per scene (batch 1, 50 % prompts)",
+              "prompt_quantity": "Prompt quantity (batch 1, {agents} agents)"}
+    for name, rows in result["tables"].items():
+        key = "batch" if name == "batch_size" else "agents" if name == "num_agents" else "prompt_fraction"
+        conds = list(dict.fromkeys(r["condition"] for r in rows))
+        keys = list(dict.fromkeys(r[key] for r in rows))
+        out.append("**" + titles[name].format(agents=rows[0]["agents"]) + "** - seconds per rollout "
+                   "(per scene in brackets)" * (name == "batch_size"))
+        out.append("")
+        out.append(f"| {key} | " + " | ".join(conds) + " |")
+        out.append("|---" * (len(conds) + 1) + "|")
+        for k in keys:
+            cells = []
+            for c in conds:
+                r = next((r for r in rows if r[key] == k and r["condition"] == c), None)
+                if r is None:
+                    cells.append("-")
+                elif name == "batch_size":
+                    cells.append(f"{r['latency_s']:.3f} ({r['per_scene_s']:.3f})")
+                else:
+                    cells.append(f"{r['latency_s']:.3f}")
+            label = f"{k:.0%}" if key == "prompt_fraction" else str(k)
+            out.append(f"| {label} | " + " | ".join(cells) + " |")
+        out.append("")
+    out.append(f"Checks: {result['checks']}")
+    return "\n".join(out) + "\n"
