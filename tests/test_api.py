@@ -11,7 +11,6 @@ import prosim.api as ps
 from prosim.errors import ConfigError, PromptValidationError, ProsimError
 from prosim.sim import Rollout
 
-
 DOC = Path(__file__).resolve().parents[1] / "docs" / "USAGE.md"
 
 
@@ -70,7 +69,7 @@ def test_agent_names_and_errors():
 
 def test_policies(monkeypatch, tmp_path):
     for name in ("idm", "const-velocity", "log-replay", "cv", "log"):
-        policy, info = ps.load_policy(name)
+        _, info = ps.load_policy(name)
         assert not info.follows_prompts and "baseline" in info.label
     monkeypatch.setenv(ps.MODEL_ENV, str(tmp_path / "missing.safetensors"))
     with pytest.raises(ConfigError, match="PROSIM_MODEL"):
@@ -81,7 +80,7 @@ def test_policies(monkeypatch, tmp_path):
     ckpt = tmp_path / "m.safetensors"
     model.save(ckpt)
     monkeypatch.setenv(ps.MODEL_ENV, str(ckpt))
-    loaded, info = ps.load_policy("default")
+    _, info = ps.load_policy("default")
     assert info.kind == "checkpoint" and info.path == ckpt
     scene = ps.load_scene("embedded#7")
     sim = ps.simulator(str(ckpt), future_steps=10)

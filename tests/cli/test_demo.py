@@ -34,7 +34,7 @@ def test_demo_writes_video_and_strip(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "PROSIM_MODEL"}
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "prosim.cli", "demo", "--out", str(tmp_path / "out")],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300, check=False)
     wall = time.perf_counter() - t0
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "out"

@@ -100,7 +100,7 @@ def test_collision_and_offroad_reported(scene):
     env.reset(seed=0)
     collided, offroad = False, False
     for _ in range(40):  # drive backwards into the follower, then sideways off the road
-        _, _, term, trunc, info = env.step(np.array([-1.0, 0.0, 0.0], np.float32))
+        _, _, _, _, info = env.step(np.array([-1.0, 0.0, 0.0], np.float32))
         collided |= info["collision"]
         if collided:
             assert FOLLOWER in info["collided_with"] or info["collided_with"]

@@ -103,7 +103,7 @@ def test_qa_verdicts_roundtrip_and_stats(client):
     assert (tags[1][0], tags[1][1]["tag"], "Wrong Time") in rows
     stats = client.get("/api/qa/stats").json()
     assert stats["total"] >= 3
-    for tag, d in stats["per_tag"].items():
+    for d in stats["per_tag"].values():
         assert d["accuracy"] == pytest.approx(d["correct"] / d["n"])
     bad = {"scenario_id": sid, "agent": "a", "tag": "Accelerate", "t_start": 0, "t_end": 1, "verdict": "Maybe"}
     r = client.post("/api/qa/verdicts", json=bad)

@@ -2,13 +2,14 @@
 # corpus on 2 CPU cores. scripts/train_default.sh runs its three stages with stage overrides.
 base: base.yaml
 model: {hidden_dim: 64, encoder_layers: 2, generator_layers: 1, policy_layers: 1, heads: 4, knn: 16,
-        pe_dim: 32, pe_frequencies: 6, text: {lora_r: 16, max_agents: 24, max_text_tokens: 64}}
+        pe_dim: 32, pe_frequencies: 6, text: {lora_r: 16, max_agents: 16, max_text_tokens: 48, lm_layers: 4}}
+loss: {offroad_stride: 5}
 data:
   holdout: 48
   batch_size: 4
   num_workers: 0
   text_sentences: 2
-  batch: {max_agents: 24, max_segments: 384}
+  batch: {max_agents: 16, max_segments: 256}
 optim: {lr: 1.0e-3, warmup_steps: 50}
 trainer:
   accelerator: cpu

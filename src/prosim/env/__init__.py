@@ -11,4 +11,4 @@ from prosim.env.av_env import AGENT_FEATURES, EGO_FEATURES, ActionMode, EnvConfi
 if "prosim/AV-v0" not in _gym.registry:
     _gym.register(id="prosim/AV-v0", entry_point="prosim.env.av_env:ProsimAVEnv", max_episode_steps=80)
 
-__all__ = ["AGENT_FEATURES", "ActionMode", "EGO_FEATURES", "EnvConfig", "ProsimAVEnv", "make_env"]
+__all__ = ["AGENT_FEATURES", "EGO_FEATURES", "ActionMode", "EnvConfig", "ProsimAVEnv", "make_env"]

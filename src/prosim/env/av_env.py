@@ -46,9 +46,10 @@ agents (their sampling draws only from a torch generator seeded from ``s``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Sequence
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -169,7 +170,7 @@ class ProsimAVEnv(gym.Env):
     Observation, action, reward and ``info`` are documented in the module docstring.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenes: Scene | Sequence[Scene] | str, prompts: Any | Sequence[Any] | None = None,
                  config: EnvConfig = EnvConfig(), policy: Any | None = None, render_mode: str | None = None) -> None:
@@ -400,4 +401,4 @@ def make_env(scene: str | Scene = "embedded#13", **config: Any) -> ProsimAVEnv:
     return ProsimAVEnv(scene, config=EnvConfig(**config))
 
 
-__all__ = ["AGENT_FEATURES", "ActionMode", "EGO_FEATURES", "EnvConfig", "ProsimAVEnv", "make_env"]
+__all__ = ["AGENT_FEATURES", "EGO_FEATURES", "ActionMode", "EnvConfig", "ProsimAVEnv", "make_env"]

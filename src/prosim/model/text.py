@@ -108,12 +108,12 @@ def _mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Linear(d_hidden, d_out))
 
 
-def _drop_frozen(module: "TextConditioner", state_dict: dict, prefix: str, local_metadata: Any) -> None:
+def _drop_frozen(module: TextConditioner, state_dict: dict, prefix: str, local_metadata: Any) -> None:
     for key in [k for k in state_dict if k.startswith(prefix) and k[len(prefix):] in module._frozen]:
         del state_dict[key]
 
 
-def _forgive_frozen(module: "TextConditioner", incompatible: Any) -> None:
+def _forgive_frozen(module: TextConditioner, incompatible: Any) -> None:
     incompatible.missing_keys[:] = [k for k in incompatible.missing_keys if not module._is_frozen_key(k)]
 
 

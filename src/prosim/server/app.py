@@ -199,8 +199,8 @@ class _Scenes:
         if fn is not None:
             try:
                 return str(fn(i))
-            except Exception:  # noqa: BLE001 - readers without ids
-                pass
+            except Exception as err:  # noqa: BLE001 - readers without ids fall back to the index
+                log.debug("no scenario id for scene %d: %s", i, err)
         return str(i)
 
     def get(self, i: int) -> Scene:

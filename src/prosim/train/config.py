@@ -107,6 +107,8 @@ class LossConfig:
         offroad_gt_onroad_only: apply it only to agents whose logged box is on the road at the current
             step (parked cars in lots are not pushed onto the road).
         goal_head_weight: weight of the goal-prediction MSE (LM pretraining), goal in units of 10 m.
+        offroad_stride: evaluate the offroad loss every ``offroad_stride``-th rollout step (1 = every
+            step; larger values cut its cost on CPUs).
     """
 
     collision: float = 50.0
@@ -116,6 +118,7 @@ class LossConfig:
     offroad_vehicles_only: bool = True
     offroad_gt_onroad_only: bool = True
     goal_head_weight: float = 1.0
+    offroad_stride: int = 1
 
 
 @dataclass(frozen=True)

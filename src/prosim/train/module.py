@@ -60,8 +60,9 @@ class GoalHead(nn.Module):
 def load_model_weights(model: ProSimModel, path: str) -> None:
     """Load exported weights (safetensors, see :func:`prosim.train.export.export_model`) into ``model``.
 
-    Frozen LM weights may be absent from the file (they come from the LM package); any other missing or
-    unexpected key raises :class:`FormatError`.
+    Frozen LM weights may be absent from the file (they come from the LM package), and so may the whole
+    text module when the file has none (stage-1 weights loaded into a text-enabled model: the text
+    module starts fresh); any other missing or unexpected key raises :class:`FormatError`.
     """
     from safetensors.torch import load_file
 
@@ -70,7 +71,8 @@ def load_model_weights(model: ProSimModel, path: str) -> None:
     except Exception as err:  # safetensors raises its own error types
         raise FormatError(f"cannot read safetensors weights: {err}", path=path) from None
     missing, unexpected = model.load_state_dict(tensors, strict=False)
-    missing = [k for k in missing if not frozen_lm_key(k)]
+    fresh_text = not any(k.startswith("generator.text.") for k in tensors)  # e.g. stage-1 weights
+    missing = [k for k in missing if not frozen_lm_key(k) and not (fresh_text and k.startswith("generator.text."))]
     if missing or unexpected:
         raise FormatError(f"weights do not match the model config: missing {missing[:3]}, unexpected "
                           f"{unexpected[:3]}", path=path)
@@ -185,7 +187,9 @@ def _lightning_module() -> type:
                 off_mask = off_mask & (batch.agent_type == int(AgentType.VEHICLE)).unsqueeze(-1)
             if self.config.loss.offroad_gt_onroad_only:
                 off_mask = off_mask & gt_onroad(batch, tb.edges, hist - 1).unsqueeze(-1)
-            off = offroad_loss(pos, head, batch.agent_size, off_mask, tb.edges)
+            k = max(1, self.config.loss.offroad_stride)
+            off = offroad_loss(pos[:, :, k - 1::k], head[:, :, k - 1::k], batch.agent_size,
+                               off_mask[:, :, k - 1::k], tb.edges)
             return total_loss(il, col, off, self.weights)
 
         def goal_loss(self, batch: Any, goal: torch.Tensor, goal_mask: torch.Tensor) -> torch.Tensor:
