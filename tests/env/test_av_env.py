@@ -99,11 +99,11 @@ def test_collision_and_offroad_reported(scene):
     env = ProsimAVEnv(scene, config=EnvConfig(action=ActionMode.POSE, episode_steps=40))
     env.reset(seed=0)
     collided, offroad = False, False
-    for _ in range(40):  # drive backwards into the follower, then sideways off the road
+    for _ in range(40):  # drive backwards into the follower
         _, _, _, _, info = env.step(np.array([-1.0, 0.0, 0.0], np.float32))
         collided |= info["collision"]
         if collided:
-            assert FOLLOWER in info["collided_with"] or info["collided_with"]
+            assert info["collided_with"] == [FOLLOWER]
             break
     assert collided
     env.reset(seed=0)

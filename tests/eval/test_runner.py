@@ -68,6 +68,16 @@ def road_scene(seed: int = 0, n: int = 6, gap_agent: int | None = None, scenario
         map_builder=mb, tracks_to_predict=[1, 2])
 
 
+@pytest.mark.data
+def test_a_directory_of_mixed_files_expands_to_its_scene_sources(womd_dir: Path) -> None:
+    from prosim.eval.runner import expand_sources, load_scenes
+
+    found = expand_sources([womd_dir])
+    assert sorted(p.name for p in found) == ["motion_data_one_example.tfrecord", "motion_data_one_scenario.tfrecord",
+                                             "womd_scenario_input.tfrecord"]  # not the .binproto / licence
+    assert len(load_scenes([womd_dir], max_scenes=2)) == 2
+
+
 @pytest.fixture(scope="module")
 def scenes():
     return [road_scene(0, scenario_id="road-a"), road_scene(1, n=5, gap_agent=3, scenario_id="road-b")]
@@ -235,6 +245,8 @@ def test_baseline_controllability_is_zero_gain_and_runtime_is_reported(scenes, p
     lr = evaluate(resolve_policy("log-replay"), scenes, cfg, "synthetic", pools)
     assert lr.controllability["ade"]["none"] == 0.0
     assert all(r["gain_percent"] is None for r in lr.controllability["table1"])
+    assert any("undefined" in n for n in lr.notes) and not any("ignores prompts" in n for n in lr.notes)
+    assert lr.controllability["prompt_following"]["none"]["all"]["pass_rate"] > 0.9  # the log follows its labels
     assert lr.realism["metametric"] > ev.realism["metametric"]
 
 

@@ -104,7 +104,7 @@ def test_lora_settings():
     lora_a = [p for n, p in tc.named_parameters() if "lora_A" in n]
     assert lora_a and all(p.shape[0] == 4 for p in lora_a)
     assert tc.lm.peft_config["default"].lora_alpha == 8.0
-    assert TextConfig().lora_r == 16 and TextConfig().lora_alpha == 0.1
+    assert TextConfig().lora_r == 16 and TextConfig().lora_alpha == 16.0
 
 
 def test_state_dict_holds_only_trainable_weights():

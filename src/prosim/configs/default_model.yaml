@@ -13,6 +13,7 @@ data:
 optim: {lr: 1.0e-3, warmup_steps: 50}
 trainer:
   accelerator: cpu
+  num_threads: 1
   max_steps: 1000
   log_every_n_steps: 5
   checkpoint_every_n_steps: 25

@@ -12,6 +12,7 @@ optim: {lr: 1.0e-3, warmup_steps: 2}
 trainer:
   max_steps: 4
   accelerator: cpu
+  num_threads: 1
   log_every_n_steps: 1
   checkpoint_every_n_steps: 2
   progress_bar: false

@@ -614,7 +614,7 @@ def _controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConf
     if not spec.supports_text:
         dropped = [c for c in conds if PromptType.TEXT.value in c.split("+")]
         conds = [c for c in conds if c not in dropped]
-        notes.append(f"{spec.name} has no text module: text conditions not evaluated ({', '.join(dropped)})")
+        notes.append(f"the model has no text module: text conditions not evaluated ({', '.join(dropped)})")
     # work list: (ratio or None for the unconditional rollout, condition key)
     jobs: list[tuple[float | None, str]] = [(None, UNCONDITIONAL)] + [(main, c) for c in conds]
     for r in config.prompt_ratios:
@@ -663,16 +663,16 @@ def _controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConf
         by_ratio = {r: a.result() for r, a in acc_ratio.items()}
         report["prompt_quantity"] = prompt_quantity_table(by_ratio) if len(by_ratio) > 1 else None
     else:
-        notes.append(f"{spec.name}: the unconditional ADE is {base!r} m (the policy reproduces the log), "
-                     "so % Gain is undefined")
+        notes.append(f"the unconditional ADE is {base!r} m (the policy reproduces the log), so % Gain is "
+                     "undefined and every prompt labelled from the log is followed")
         report["table1"] = _rows_without_gain(ades, TABLE1)
         report["table_a1"] = _rows_without_gain(ades, TABLE_A1)
         report["all_combinations"] = []
         report["prompt_quantity"] = None
     report["prompt_following"] = {k: _finish_scores(v) for k, v in follow.items()}
-    if not spec.uses_prompts:
-        notes.append(f"{spec.name} ignores prompts: its prompted rollouts equal the unconditional one, so "
-                     "% Gain is ~0 and pass rates measure how often the log's prompts hold by chance")
+    elif not spec.uses_prompts:
+        notes.append("ignores prompts: its prompted rollouts equal the unconditional one (same seed), so % Gain "
+                     "is 0 and the pass rates measure how often the log's prompts hold without being asked")
     return report
 
 

@@ -64,8 +64,11 @@ class TextConfig:
         max_agents: number of agent reference tokens ``<A0>`` ... ``<A{max_agents-1}>``; must cover
             the batch's agent slots.
         lora_r: LoRA rank (paper: 16).
-        lora_alpha: LoRA alpha (paper: 0.1, i.e. a LoRA scale of alpha / r).
-        lora_dropout: dropout on the LoRA input.
+        lora_alpha: LoRA alpha; the LoRA update is scaled by ``alpha / r``. The paper writes
+            "R = 16, alpha = 0.1"; read literally as peft's ``lora_alpha`` that is a scale of 0.006,
+            which leaves the adapters almost untrainable, so we use alpha = r (scale 1) by default.
+        lora_dropout: dropout on the LoRA input (0 by default, so train-mode forwards stay
+            deterministic; the paper's 0.1 may have meant this).
         lora_targets: names of the LM's linear modules that get LoRA adapters (Llama naming).
         adaptor_hidden: hidden width of both MLP adaptors; None = the LM's hidden size.
         padding_side: where text sequences are padded.
@@ -85,7 +88,7 @@ class TextConfig:
     policy_dim: int = 128
     max_agents: int = 128
     lora_r: int = 16
-    lora_alpha: float = 0.1
+    lora_alpha: float = 16.0
     lora_dropout: float = 0.0
     lora_targets: tuple[str, ...] = ("q_proj", "k_proj", "v_proj", "o_proj")
     adaptor_hidden: int | None = None

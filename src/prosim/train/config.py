@@ -159,6 +159,8 @@ class TrainerConfig:
         train_temperature: sampling temperature of the closed-loop rollout during training (0 = the
             policy mean, deterministic BPTT).
         deterministic: ask torch for deterministic algorithms.
+        num_threads: torch intra-op CPU threads per process (None = torch's default). On a shared CPU
+            1 avoids OpenMP busy-waiting.
     """
 
     max_steps: int = 1000
@@ -178,6 +180,7 @@ class TrainerConfig:
     init_from: str | None = None
     train_temperature: float = 0.0
     deterministic: bool = False
+    num_threads: int | None = None
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,8 @@ def train(config: TrainConfig, max_steps: int | None = None) -> TrainResult:
     out = Path(t.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pl.seed_everything(t.seed, workers=True, verbose=False)
+    if t.num_threads:
+        torch.set_num_threads(int(t.num_threads))
     resume = last_checkpoint(out) if t.resume else None
     if resume is None or not (out / "config.json").exists():
         atomic_write_text(out / "config.json", json.dumps(config_dict(config), indent=2) + "\n")
