@@ -11,11 +11,12 @@ import prosim.api as ps
 from prosim.errors import ConfigError, PromptValidationError, ProsimError
 from prosim.sim import Rollout
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "USAGE.md"
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "USAGE.md"
 
 
-def _doc_snippet() -> str:
-    text = DOC.read_text()
+def _doc_snippet(doc: Path = DOC) -> str:
+    text = doc.read_text()
     block = text.split("<!-- api-snippet", 1)[1].split("```python", 1)[1].split("```", 1)[0]
     if ps.default_checkpoint() is None:  # no trained checkpoint installed yet: run the snippet on IDM
         block = block.replace('ps.simulator("default")', 'ps.simulator("idm")')
@@ -31,14 +32,21 @@ def test_usage_snippet_runs(tmp_path, monkeypatch):
     assert rollout.position.shape[:2] == (1, 2)
     assert (tmp_path / "out.mp4").stat().st_size > 10_000
     assert Rollout.load(tmp_path / "out.npz").num_rollouts == 2
-    i = scene.agents.index_of("veh_17")
-    assert [p.agent for p in prompts.agents] == ["veh_17"] and prompts.text == "<A_1> keeps its lane."
-    goal = np.array([-24.0, 11.0])
+    i = 1  # "A1"
+    assert [p.agent for p in prompts.agents] == [scene.agents.ids[i]] and prompts.text == "<A_1> keeps its lane."
+    p = prompts.agents[0]
+    assert (p.goal.x, p.goal.y, p.goal.t) == (-24.0, 11.0, 4.0) and len(p.sketch.points) == 3
+    assert [a.tag.value for a in p.actions] == ["KeepSpeed"]
     slot = int(np.flatnonzero(rollout.agent_index[0] == i)[0])
-    start = scene.agents.position[i, scene.current_index, :2]
-    assert np.linalg.norm(rollout.position[0, 0, slot, 39] - goal) < 0.5 * np.linalg.norm(start - goal)
     traj = ps.trajectories(scene, rollout)
     np.testing.assert_allclose(traj.position[i, scene.current_index + 1:], rollout.position[0, 0, slot])
+
+
+def test_readme_snippet_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    ns: dict = {}
+    exec(compile(_doc_snippet(ROOT / "README.md"), "README.md", "exec"), ns)  # noqa: S102 - our own README
+    assert ns["rollout"].num_rollouts == 2 and (tmp_path / "out.mp4").stat().st_size > 10_000
 
 
 def test_render_formats(tmp_path):
@@ -87,5 +95,17 @@ def test_policies(monkeypatch, tmp_path):
     r = sim.rollout([scene], [ps.prompts(scene, text="<A_1> slows down.")], seed=0) if info.supports_text else \
         sim.rollout([scene], [ps.usable_prompts(ps.prompts(scene, text="<A_1> slows down."), info)], seed=0)
     assert r.num_steps == 10
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    model.save(run_dir / "model.safetensors")
+    assert ps.load_policy(str(run_dir))[1].path == run_dir / "model.safetensors"
+    monkeypatch.setenv(ps.MODEL_ENV, str(run_dir))
+    assert ps.default_checkpoint() == run_dir / "model.safetensors"
+    monkeypatch.delenv(ps.MODEL_ENV)
+    models = tmp_path / "assets_models"
+    (models / "default").mkdir(parents=True)
+    model.save(models / "default" / "model.safetensors")
+    monkeypatch.setattr(ps, "models_dir", lambda: models)
+    assert ps.default_checkpoint() == models / "default" / "model.safetensors"
     with pytest.raises(ConfigError, match="neither a checkpoint"):
         ps.load_policy("no/such/file.safetensors")

@@ -16,7 +16,8 @@ and :mod:`prosim.viz.render`; the CLI commands (``demo``, ``simulate``, ``serve`
 env use the same helpers, so the shell, Python and the browser behave identically.
 
 Policies (:func:`load_policy`): ``"default"`` (the packaged checkpoint, see
-:func:`default_checkpoint`), a ``.safetensors`` checkpoint path, ``"untrained"`` (a freshly
+:func:`default_checkpoint`), a ``.safetensors`` checkpoint path (or a training run directory with
+``model.safetensors``), ``"untrained"`` (a freshly
 initialised model, for smoke tests only), or a baseline: ``"log-replay"``, ``"const-velocity"``,
 ``"idm"``.
 """
@@ -163,20 +164,33 @@ def models_dir() -> Path:
 def default_checkpoint() -> Path | None:
     """The checkpoint used for ``"default"``, or None when none is installed.
 
-    Order: ``$PROSIM_MODEL``; ``prosim/assets/models/default.safetensors``; the only (or the
-    alphabetically first) ``*.safetensors`` in ``prosim/assets/models/``.
+    Order: ``$PROSIM_MODEL`` (a file, or a training run directory holding ``model.safetensors``);
+    ``prosim/assets/models/default.safetensors``; ``prosim/assets/models/default/model.safetensors``
+    (where ``scripts/train_default.sh`` ships it); the alphabetically first ``*.safetensors`` anywhere
+    under ``prosim/assets/models/``.
     """
     env = os.environ.get(MODEL_ENV)
     if env:
-        p = Path(env).expanduser()
-        if not p.is_file():
-            raise ConfigError(f"{MODEL_ENV} names {p}, which is not a file", field=MODEL_ENV)
+        p = _checkpoint_file(Path(env).expanduser())
+        if p is None:
+            raise ConfigError(f"{MODEL_ENV} names {env}, which is neither a checkpoint file nor a directory with "
+                              "model.safetensors", field=MODEL_ENV)
         return p
     d = models_dir()
-    if (d / "default.safetensors").is_file():
-        return d / "default.safetensors"
-    found = sorted(d.glob("*.safetensors")) if d.is_dir() else []
+    for candidate in (d / "default.safetensors", d / "default" / "model.safetensors"):
+        if candidate.is_file():
+            return candidate
+    found = sorted(d.rglob("*.safetensors")) if d.is_dir() else []
     return found[0] if found else None
+
+
+def _checkpoint_file(path: Path) -> Path | None:
+    """``path`` itself if it is a file, ``path/model.safetensors`` for a run directory, else None."""
+    if path.is_file():
+        return path
+    if path.is_dir() and (path / "model.safetensors").is_file():
+        return path / "model.safetensors"
+    return None
 
 
 def load_policy(spec: str | os.PathLike[str] = "default", device: str = "cpu",
@@ -214,10 +228,11 @@ def load_policy(spec: str | os.PathLike[str] = "default", device: str = "cpu",
             raise ConfigError(f"no default checkpoint is installed (looked in {models_dir()} and ${MODEL_ENV}); "
                               "pass --model CKPT or a baseline (idm, const-velocity, log-replay)", field="model")
     else:
-        path = Path(text).expanduser()
-        if not path.is_file():
-            raise ConfigError(f"model {text!r} is neither a checkpoint file nor one of default, untrained, "
-                              f"{', '.join(b.value for b in Baseline)}", field="model")
+        found = _checkpoint_file(Path(text).expanduser())
+        if found is None:
+            raise ConfigError(f"model {text!r} is neither a checkpoint file (or a directory with model.safetensors) "
+                              f"nor one of default, untrained, {', '.join(b.value for b in Baseline)}", field="model")
+        path = found
     model = ProSimModel.load(path, map_location=device).eval()
     has_text = getattr(model.generator, "text", None) is not None
     return model, PolicyInfo(text, "checkpoint", path, f"ProSim {path.name}", True, has_text)

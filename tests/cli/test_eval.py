@@ -113,6 +113,15 @@ def test_corrupt_or_mismatched_rollout_files_are_one_line_errors(womd_dir: Path,
     assert not (tmp_path / "o" / "summary.json").exists()
 
 
+@pytest.mark.data
+def test_a_submission_for_other_scenarios_is_a_one_line_error(womd_dir: Path, tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    sub = womd_dir / "sim_agents_test_submission.binproto"  # scenario 637f20cafde22ff8 only
+    err = _err(capsys, ["eval", "--submission", str(sub), "--data", str(womd_dir / "womd_scenario_input.tfrecord"),
+                        "--out", str(tmp_path / "o"), "--no-controllability"])
+    assert "sim_agents_test_submission.binproto" in err and "637f20cafde22ff8" in err
+
+
 def test_bad_arguments_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     err = _err(capsys, ["eval", "--model", "nonsense", "--data", str(tmp_path), "--out", str(tmp_path / "o")])
     assert "nonsense" in err and "--model" in err

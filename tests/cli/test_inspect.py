@@ -143,6 +143,38 @@ def test_inspect_synthetic_cache_table_and_json(capsys, tmp_path: Path) -> None:
     assert lines[1].split()[:3] == ["-", "synthetic", "2"] and "INCOMPLETE: no signals" in lines[1]
 
 
+def test_inspect_table_left_aligns_text_columns_whatever_they_look_like(capsys, tmp_path: Path) -> None:
+    import numpy as np
+
+    from prosim.io.cache import CacheWriter
+    from prosim.scene import MapBuilder, MapFeatureKind, SceneSource, make_scene
+
+    # a hex id that starts with a digit, next to a longer id; a numeric SDC id next to a longer one
+    want = [("1c365f15b70ebdbf", ["7", "b"], "7"), ("scene-with-a-longer-id-0", ["a", "ego"], "ego")]
+    with CacheWriter(tmp_path / "c") as w:
+        for sid, ids, sdc in want:
+            mb = MapBuilder()
+            mb.add(1, MapFeatureKind.LANE, np.array([[0.0, 0.0], [10.0, 0.0]]))
+            w.add(make_scene(scenario_id=sid, agent_ids=ids, agent_types=np.array([1, 2]),
+                             position=np.zeros((2, 5, 2)), heading=np.zeros((2, 5)),
+                             velocity=np.zeros((2, 5, 2)), size=np.ones((2, 3)), valid=np.ones((2, 5), bool),
+                             current_index=2, sdc_index=ids.index(sdc), source=SceneSource("synthetic", "mem"),
+                             frame_name="x", map_builder=mb))
+    assert main(["inspect", str(tmp_path / "c")]) == 0
+    header, *rows, total = capsys.readouterr().out.splitlines()
+    assert total == "2 scenes" and len(rows) == 2
+    for line, (sid, _, sdc) in zip(rows, want):
+        # text columns start where their header starts ...
+        assert line.startswith(sid + " ")
+        assert line[header.index("FORMAT"):].startswith("synthetic ")
+        assert line[header.index("SDC"):].startswith(sdc + " ")
+        # ... numbers end where their header ends
+        end = header.index("AGENTS") + len("AGENTS")
+        assert line[:end].endswith(" 2") and line[end] == " "
+        end = header.index("LANE") + len("LANE")
+        assert line[:end].endswith(" 1") and line[end] == " "
+
+
 def test_inspect_errors_exit_2_with_one_line(capsys, tmp_path: Path) -> None:
     bad = tmp_path / "notes.txt"
     bad.write_text("hello")

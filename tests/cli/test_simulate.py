@@ -9,6 +9,7 @@ import pytest
 
 import prosim.api as ps
 from prosim.cli import main
+from prosim.cli.commands.demo import pick_agents
 from prosim.prompts import save_prompts
 from prosim.sim import IDM, Rollout, SimConfig, Simulator
 
@@ -20,7 +21,9 @@ def scene():
 
 def test_simulate_roundtrip_matches_python_api(tmp_path, capsys, scene):
     out, video = tmp_path / "r.npz", tmp_path / "r.mp4"
-    prompts = ps.prompts(scene, goals={"veh_17": (-24.0, 11.0, 4.0)}, actions={1: [("KeepSpeed", 0.0, 3.0)]})
+    i = pick_agents(scene)[0]
+    goal = scene.agents.position[i, scene.current_index + 40, :2]
+    prompts = ps.prompts(scene, goals={scene.agents.ids[i]: (*goal, 4.0)}, actions={i: [("KeepSpeed", 0.0, 3.0)]})
     save_prompts(prompts, tmp_path / "p.json")
     assert main(["simulate", "--scene", "embedded#13", "--prompts", str(tmp_path / "p.json"), "--model", "idm",
                  "--rollouts", "2", "--seed", "5", "--steps", "40", "--out", str(out), "--video", str(video)]) == 0
@@ -46,7 +49,7 @@ def test_simulate_roundtrip_matches_python_api(tmp_path, capsys, scene):
     (lambda d: d.update(text="<A_500> stops."), "text"),
 ])
 def test_simulate_bad_prompt_is_one_line_error(tmp_path, capsys, scene, edit, field):
-    d = {"version": "1.0", "agents": [{"agent": "veh_17", "goal": {"x": 1.0, "y": 2.0, "t": 4.0}}]}
+    d = {"version": "1.0", "agents": [{"agent": scene.agents.ids[pick_agents(scene)[0]], "goal": {"x": 1.0, "y": 2.0, "t": 4.0}}]}
     edit(d)
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(d))
@@ -78,3 +81,23 @@ def test_simulate_untrained_model_is_labelled(tmp_path, capsys):
                  "--out", str(tmp_path / "u.npz")]) == 0
     assert "UNTRAINED" in capsys.readouterr().out
     assert Rollout.load(tmp_path / "u.npz").num_steps == 20
+
+
+def test_simulate_real_womd_by_scenario_id_log_replay(tmp_path, capsys, womd_dir):
+    """A real WOMD Scenario addressed as PATH#scenario_id; log replay reproduces the logged future."""
+    from prosim.io import open_source
+
+    path = womd_dir / "motion_data_one_scenario.tfrecord"
+    scene = open_source(path).load(0)
+    out = tmp_path / "womd.npz"
+    assert main(["simulate", "--scene", f"{path}#{scene.scenario_id}", "--model", "log-replay", "--out", str(out)]) == 0
+    r = Rollout.load(out)
+    assert str(r.scenario_ids[0]) == scene.scenario_id
+    r.check_scenes([scene])
+    ci = scene.current_index
+    idx = r.agent_index[0]
+    live = (idx >= 0) & scene.agents.valid[np.maximum(idx, 0), ci]
+    log_pos = scene.agents.position[idx[live]][:, ci + 1: ci + 81, :2]
+    log_ok = scene.agents.valid[idx[live]][:, ci + 1: ci + 81]
+    np.testing.assert_array_equal(r.valid[0, 0, live], log_ok)
+    np.testing.assert_allclose(r.position[0, 0, live][log_ok], log_pos[log_ok], atol=1e-4)

@@ -10,16 +10,50 @@ from gymnasium.utils.env_checker import check_env
 import prosim.api as ps
 from prosim.env import ActionMode, EnvConfig, ProsimAVEnv
 from prosim.errors import ConfigError
+from prosim.scene import AgentType
+from prosim.synth.embedded import embedded_scenes
 
-# embedded#13 (a SUMO T-junction): the labeler finds veh_31 following the SDC (veh_23) for the whole 8 s.
-FOLLOWER = "veh_31"
+
+def find_follower(scene, max_gap: float = 30.0) -> int | None:
+    """The nearest moving vehicle right behind the SDC in its lane (ego frame: -gap < x < 0, |y| < 1.5 m,
+    heading within 0.3 rad), at the current step; None if there is none."""
+    ci, ag, s = scene.current_index, scene.agents, scene.sdc_index
+    d = ag.position[:, ci, :2] - ag.position[s, ci, :2]
+    h = ag.heading[s, ci]
+    x = d[:, 0] * np.cos(h) + d[:, 1] * np.sin(h)
+    y = -d[:, 0] * np.sin(h) + d[:, 1] * np.cos(h)
+    dh = np.abs((ag.heading[:, ci] - h + np.pi) % (2 * np.pi) - np.pi)
+    moving = np.linalg.norm(ag.velocity[:, ci, :2], axis=-1) > 1.0
+    ok = ag.valid[:, ci] & (x < 0) & (x > -max_gap) & (np.abs(y) < 1.5) & (dh < 0.3) & moving
+    ok &= ag.types == int(AgentType.VEHICLE)
+    ok[s] = False
+    cand = np.flatnonzero(ok)
+    return int(cand[np.argmax(x[cand])]) if len(cand) else None
 
 
 @pytest.fixture(scope="module")
-def scene():
-    return ps.load_scene("embedded#13")
+def case():
+    """An embedded scene where a vehicle follows the SDC (embedded#13, a T-junction, when it has one)."""
+    n = len(embedded_scenes())
+    for i in [13, *range(n)]:
+        scene = ps.load_scene(f"embedded#{i}")
+        f = find_follower(scene)
+        if f is not None:
+            return scene, scene.agents.ids[f]
+    pytest.fail("no embedded scene has a vehicle following the SDC")
 
 
+@pytest.fixture(scope="module")
+def scene(case):
+    return case[0]
+
+
+@pytest.fixture(scope="module")
+def follower(case):
+    return case[1]
+
+
+@pytest.mark.filterwarnings("ignore:.*(infinity|symmetric and normalized).*:UserWarning")
 @pytest.mark.parametrize("mode", [ActionMode.BICYCLE, ActionMode.POSE])
 def test_check_env(scene, mode):
     env = ProsimAVEnv(scene, config=EnvConfig(action=mode, episode_steps=15))
@@ -51,11 +85,11 @@ def _travel(rollout, slot: int) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=-1).sum())
 
 
-def test_follower_reacts_to_braking_ego(scene):
+def test_follower_reacts_to_braking_ego(scene, follower):
     normal, info_n, _ = _episode(scene, 0.0)
     braking, info_b, _ = _episode(scene, -8.0)
     ids = list(normal.agent_ids[0])
-    f, sdc = ids.index(FOLLOWER), int(normal.sdc_slot[0])
+    f, sdc = ids.index(follower), int(normal.sdc_slot[0])
     assert _travel(braking, sdc) < 0.2 * _travel(normal, sdc)       # the ego really stopped
     assert not np.allclose(normal.position[0, 0, f], braking.position[0, 0, f], atol=0.5)
     assert _travel(braking, f) < _travel(normal, f) - 3.0            # the follower slowed down for it
@@ -72,7 +106,7 @@ def test_reset_is_deterministic(scene):
     assert rew_a == rew_b and infos_a[-1] == infos_b[-1]
 
 
-def test_observation_is_ego_frame(scene):
+def test_observation_is_ego_frame(scene, follower):
     env = ProsimAVEnv(scene, config=EnvConfig(episode_steps=3))
     obs, _ = env.reset(seed=0)
     n = int(obs["agents_mask"].sum())
@@ -84,7 +118,7 @@ def test_observation_is_ego_frame(scene):
     sdc = int(st.batch.sdc_slot[0])
     pose = st.current_pose()[0].numpy()
     # the follower sits behind the ego: negative x in the ego frame, small |y|
-    slot = int(np.flatnonzero(st.batch.agent_index[0].numpy() == scene.agents.index_of(FOLLOWER))[0])
+    slot = int(np.flatnonzero(st.batch.agent_index[0].numpy() == scene.agents.index_of(follower))[0])
     c, s = np.cos(pose[sdc, 2]), np.sin(pose[sdc, 2])
     dx, dy = pose[slot, :2] - pose[sdc, :2]
     local = np.array([dx * c + dy * s, -dx * s + dy * c])
@@ -95,7 +129,7 @@ def test_observation_is_ego_frame(scene):
     assert obs["ego"][0] > 0                                          # moving at the start
 
 
-def test_collision_and_offroad_reported(scene):
+def test_collision_and_offroad_reported(scene, follower):
     env = ProsimAVEnv(scene, config=EnvConfig(action=ActionMode.POSE, episode_steps=40))
     env.reset(seed=0)
     collided, offroad = False, False
@@ -103,7 +137,7 @@ def test_collision_and_offroad_reported(scene):
         _, _, _, _, info = env.step(np.array([-1.0, 0.0, 0.0], np.float32))
         collided |= info["collision"]
         if collided:
-            assert info["collided_with"] == [FOLLOWER]
+            assert info["collided_with"] == [follower]
             break
     assert collided
     env.reset(seed=0)
@@ -124,7 +158,7 @@ def test_bad_action_and_config(scene):
         EnvConfig(episode_steps=0)
 
 
-def test_prompts_reach_the_policy(scene):
+def test_prompts_reach_the_policy(scene, follower):
     """With a model policy, a goal prompt for another agent changes that agent's plan (closed loop)."""
     import torch
 
@@ -132,7 +166,7 @@ def test_prompts_reach_the_policy(scene):
 
     torch.manual_seed(0)
     model = ProSimModel(ModelConfig(hidden_dim=32, encoder_layers=1, replan_every=5)).eval()
-    i = scene.agents.index_of(FOLLOWER)
+    i = scene.agents.index_of(follower)
     p = ps.prompts(scene, goals={i: (scene.agents.position[i, 10, 0] + 30.0, scene.agents.position[i, 10, 1], 3.0)})
     out = []
     for prompts in (None, p):
@@ -142,3 +176,12 @@ def test_prompts_reach_the_policy(scene):
             env.step(np.array([0.0, 0.0], np.float32))
         out.append(env.rollout().position[0, 0])
     assert not np.allclose(out[0], out[1])
+
+
+def test_render_rgb_array(scene):
+    env = ProsimAVEnv(scene, config=EnvConfig(episode_steps=3), render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.array([0.0, 0.0], np.float32))
+    img = env.render()
+    assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8 and img.std() > 5
+    assert ProsimAVEnv(scene, config=EnvConfig(episode_steps=3)).render() is None

@@ -3,6 +3,7 @@ controllability with baselines and a small model, determinism, runtime fields, p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import torch
 
 from prosim.errors import ConfigError, FormatError
 from prosim.eval import realism as R
+from prosim.eval.realism import RolloutMismatchError
 from prosim.eval.runner import (
     ConditionSet,
     EvalConfig,
@@ -24,7 +26,6 @@ from prosim.eval.runner import (
     resolve_policy,
     rollout_to_wosac,
 )
-from prosim.eval.realism import RolloutMismatchError
 from prosim.scene import AgentType, LaneType, MapBuilder, MapFeatureKind, SceneSource, make_scene
 from prosim.sim import ConstantVelocity, LogReplay, Rollout, Simulator
 
@@ -76,6 +77,11 @@ def test_a_directory_of_mixed_files_expands_to_its_scene_sources(womd_dir: Path)
     assert sorted(p.name for p in found) == ["motion_data_one_example.tfrecord", "motion_data_one_scenario.tfrecord",
                                              "womd_scenario_input.tfrecord"]  # not the .binproto / licence
     assert len(load_scenes([womd_dir], max_scenes=2)) == 2
+    every = [s.scenario_id for s in load_scenes([womd_dir])]
+    assert [s.scenario_id for s in load_scenes([womd_dir], held_out=2)] == every[1:]  # the last two
+    assert [s.scenario_id for s in load_scenes([womd_dir], held_out=2, max_scenes=1)] == every[1:2]
+    with pytest.raises(ConfigError, match="--held-out"):
+        load_scenes([womd_dir], held_out=4)
 
 
 @pytest.fixture(scope="module")
@@ -212,6 +218,9 @@ def test_rollout_file_realism_matches_the_direct_evaluation(scenes, tmp_path: Pa
     assert ev.realism["num_rollouts"] == 2 and ev.controllability is None
     with pytest.raises(FormatError, match="not in the dataset"):
         evaluate_rollout_file(path, [scenes[0]], cfg)
+    # scoring in worker processes gives the same numbers
+    par = evaluate(spec, scenes, dataclasses.replace(cfg, workers=2), "synthetic")
+    assert par.realism == direct.realism and par.realism_scenes == direct.realism_scenes
 
 
 # -- controllability ----------------------------------------------------------------------------------
@@ -280,3 +289,13 @@ def test_model_checkpoint_controllability_runs_prompted_and_is_deterministic(sce
     assert c["ade"]["goal"] != c["ade"]["none"]
     again = evaluate(resolve_policy(str(ckpt)), scenes[:1], cfg, "synthetic", pools[:1])
     assert again.controllability["ade"] == c["ade"]
+
+
+def test_prosim_resolves_the_shipped_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    ckpt = _small_model(tmp_path)
+    monkeypatch.setenv("PROSIM_MODEL", str(ckpt))  # the override prosim.api.default_checkpoint honours
+    spec = resolve_policy("prosim")
+    assert spec.source == str(ckpt) and spec.uses_prompts
+    monkeypatch.setenv("PROSIM_MODEL", str(tmp_path / "gone.safetensors"))
+    with pytest.raises(ConfigError, match="PROSIM_MODEL"):
+        resolve_policy("default")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from collections import Counter
 from pathlib import Path
 
@@ -104,17 +103,9 @@ def test_centerline_is_derived_from_boundaries() -> None:
     np.testing.assert_allclose(c, [[0, 1, 0.5], [5, 1, 0.5], [10, 1, 0.5]])
 
 
-def _copy(sdir: Path, tmp: Path) -> Path:
-    dst = tmp / sdir.name
-    shutil.copytree(sdir, dst)
-    for p in dst.iterdir():
-        p.chmod(0o644)
-    return dst
-
-
-def test_derived_centerline_when_absent(sdir: Path, tmp_path: Path,
+def test_derived_centerline_when_absent(sdir: Path, tmp_path: Path, writable_copy,
                                         scene) -> None:  # type: ignore[no-untyped-def]
-    dst = _copy(sdir, tmp_path)
+    dst = writable_copy(sdir, tmp_path / sdir.name)
     mf = next(dst.glob("log_map_archive_*.json"))
     m = json.loads(mf.read_text())
     for ls in m["lane_segments"].values():
@@ -126,8 +117,8 @@ def test_derived_centerline_when_absent(sdir: Path, tmp_path: Path,
     assert s2.map.polyline(lane).shape[0] >= 2
 
 
-def test_missing_map_and_nan_and_truncation_are_errors(sdir: Path, tmp_path: Path) -> None:
-    dst = _copy(sdir, tmp_path)
+def test_missing_map_and_nan_and_truncation_are_errors(sdir: Path, tmp_path: Path, writable_copy) -> None:
+    dst = writable_copy(sdir, tmp_path / sdir.name)
     parquet = next(dst.glob("scenario_*.parquet"))
     table = pq.read_table(parquet)
     x = table["position_x"].to_numpy().copy()
@@ -151,29 +142,18 @@ def test_missing_map_and_nan_and_truncation_are_errors(sdir: Path, tmp_path: Pat
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from prosim.scene import Scene  # noqa: E402
-
 
 @settings(max_examples=30, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_truncated_or_mutated_inputs_give_a_scene_or_a_clean_error(
-        data, sdir: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
-    dst = _copy(sdir, tmp_path_factory.mktemp("fuzz"))
+        data, sdir: Path, tmp_path_factory: pytest.TempPathFactory, writable_copy, corrupt,
+        scene_or_clean_error) -> None:
+    dst = writable_copy(sdir, tmp_path_factory.mktemp("fuzz") / sdir.name)
     parquet = next(dst.glob("scenario_*.parquet"))
     mapfile = next(dst.glob("log_map_archive_*.json"))
     if data.draw(st.booleans(), label="parquet"):
-        raw = parquet.read_bytes()
-        parquet.write_bytes(raw[: data.draw(st.integers(0, len(raw) - 1), label="cut")])
+        parquet.write_bytes(corrupt.truncate(data, parquet.read_bytes()))
     else:
-        blob = bytearray(mapfile.read_bytes())
-        for _ in range(data.draw(st.integers(1, 8), label="n")):
-            i = data.draw(st.integers(0, len(blob) - 1), label="at")
-            blob[i] = data.draw(st.sampled_from(b'0123456789-.eE,:[]{}"xyzN '), label="byte")
-        mapfile.write_bytes(bytes(blob))
-    try:
-        scene = open_source(dst).load(0)
-    except ProsimError as err:
-        assert "\n" not in str(err)
-    else:
-        assert isinstance(scene, Scene) and not scene.incomplete
+        mapfile.write_bytes(corrupt.mutate(data, mapfile.read_bytes(), b'0123456789-.eE,:[]{}"xyzN '))
+    scene_or_clean_error(lambda: open_source(dst).load(0))

@@ -132,28 +132,14 @@ def test_traffic_light_states_are_read(jdir: Path, tmp_path: Path) -> None:
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from prosim.errors import ProsimError  # noqa: E402
-from prosim.scene import Scene  # noqa: E402
-
 
 @settings(max_examples=40, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
-def test_truncated_or_mutated_json_gives_a_scene_or_a_clean_error(data, jdir: Path, tmp_path: Path) -> None:
+def test_truncated_or_mutated_json_gives_a_scene_or_a_clean_error(data, jdir: Path, tmp_path: Path, corrupt,
+                                                                  scene_or_clean_error) -> None:
     raw = (jdir / "tfrecord-00002-of-01000_407.json").read_bytes()
-    if data.draw(st.booleans(), label="truncate"):
-        blob = raw[: data.draw(st.integers(0, len(raw) - 1), label="cut")]
-    else:
-        blob = bytearray(raw)
-        for _ in range(data.draw(st.integers(1, 8), label="n")):
-            i = data.draw(st.integers(0, len(raw) - 1), label="at")
-            blob[i] = data.draw(st.sampled_from(b'0123456789-.eE,:[]{}"aN '), label="byte")
-        blob = bytes(blob)
+    truncate = data.draw(st.booleans(), label="truncate")
     p = tmp_path / "fuzz.json"
-    p.write_bytes(blob)
-    try:
-        scene = GPUDriveReader(p).load(0)
-    except ProsimError as err:
-        assert "\n" not in str(err)
-    else:
-        assert isinstance(scene, Scene) and not scene.incomplete
+    p.write_bytes(corrupt.truncate(data, raw) if truncate else corrupt.mutate(data, raw, b'0123456789-.eE,:[]{}"aN '))
+    scene_or_clean_error(lambda: GPUDriveReader(p).load(0))

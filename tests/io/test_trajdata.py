@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -19,46 +18,12 @@ from prosim.scene import AgentType, MapFeatureKind, MapRelation, SignalState
 NUM_SCENES = 16
 
 
-def _varint(buf: bytes, i: int) -> tuple[int, int]:
-    out = shift = 0
-    while True:
-        b = buf[i]
-        i += 1
-        out |= (b & 0x7F) << shift
-        shift += 7
-        if b < 0x80:
-            return out, i
-
-
-def _fields(buf: bytes) -> list[tuple[int, bytes | int]]:
-    """Top-level (field number, value) pairs of a protobuf message (a minimal wire-format walker)."""
-    out, i = [], 0
-    while i < len(buf):
-        key, i = _varint(buf, i)
-        num, wire = key >> 3, key & 7
-        if wire == 0:
-            val, i = _varint(buf, i)
-        elif wire == 1:
-            val, i = buf[i:i + 8], i + 8
-        elif wire == 5:
-            val, i = buf[i:i + 4], i + 4
-        elif wire == 2:
-            n, i = _varint(buf, i)
-            val, i = buf[i:i + n], i + n
-        else:
-            raise ValueError(wire)
-        out.append((num, val))
-    return out
-
-
-def _raw_map_counts(pb: Path) -> dict[str, int]:
+def _raw_map_counts(wire, pb: Path) -> dict[str, int]:
     """Lanes / crosswalks in a VectorizedMap, counted from the wire format (field 2 = elements;
-    element field 2 = road_lane, 4 = ped_crosswalk)."""
+    element field 2 = road_lane, 4 = ped_crosswalk; ``wire``: the walker fixture)."""
     counts = {"lane": 0, "crosswalk": 0}
-    for num, el in _fields(pb.read_bytes()):
-        if num != 2:
-            continue
-        kinds = {n for n, _ in _fields(el)}  # type: ignore[arg-type]
+    for el in wire.fields(pb.read_bytes(), 2):
+        kinds = {n for n, _, _ in wire.walk(el)}
         counts["lane"] += 2 in kinds
         counts["crosswalk"] += 4 in kinds
     return counts
@@ -95,7 +60,7 @@ def test_detects_root_env_scene_dir_and_feather(demo_cache_dir: Path, env_dir: P
 
 @pytest.mark.parametrize("k", range(NUM_SCENES))
 def test_counts_match_raw_feather_and_map(k: int, env_dir: Path, reader: TrajdataCacheReader,
-                                          scenes: list) -> None:
+                                          scenes: list, wire) -> None:
     scene = scenes[k]
     name = reader.scene_name(k).split("/")[-1]
     sdir = env_dir / name
@@ -120,7 +85,7 @@ def test_counts_match_raw_feather_and_map(k: int, env_dir: Path, reader: Trajdat
         np.testing.assert_allclose(dh, 0.0, atol=1e-5)
     assert (np.abs(scene.agents.heading) <= np.pi + 1e-6).all()
     # map: lanes and crosswalks against the raw wire format
-    raw = _raw_map_counts(env_dir / "maps" / f"waymo_train_{name.split('_')[1]}.pb")
+    raw = _raw_map_counts(wire, env_dir / "maps" / f"waymo_train_{name.split('_')[1]}.pb")
     counts = scene.map.counts_by_kind()
     assert counts["lane"] == raw["lane"] and counts["crosswalk"] == raw["crosswalk"]
     assert counts["road_edge"] > 0 and counts["road_line"] > 0  # from the lane boundaries
@@ -172,19 +137,20 @@ def test_find_by_scene_name(reader: TrajdataCacheReader) -> None:
         reader.find("scene_999")
 
 
-def _copy_scene(env_dir: Path, tmp: Path, scene: str = "scene_0") -> Path:
-    env = tmp / "waymo_train"
-    shutil.copytree(env_dir / scene, env / scene)
-    (env / "maps").mkdir()
-    shutil.copy(env_dir / "maps" / f"waymo_train_{scene.split('_')[1]}.pb", env / "maps")
-    shutil.copy(env_dir / "scenes_list.dill", env)
-    for p in env.rglob("*"):
-        p.chmod(0o644 if p.is_file() else 0o755)
-    return env
+@pytest.fixture(scope="session")
+def copy_scene(writable_copy):
+    """``copy_scene(env_dir, tmp, scene="scene_0")``: a writable one-scene environment under ``tmp``."""
+    def copy(env_dir: Path, tmp: Path, scene: str = "scene_0") -> Path:
+        env = tmp / "waymo_train"
+        map_name = f"waymo_train_{scene.split('_')[1]}.pb"
+        for rel in (scene, f"maps/{map_name}", "scenes_list.dill"):
+            writable_copy(env_dir / rel, env / rel)
+        return env
+    return copy
 
 
-def test_nan_coordinate_is_a_one_line_error_naming_the_file(env_dir: Path, tmp_path: Path) -> None:
-    env = _copy_scene(env_dir, tmp_path)
+def test_nan_coordinate_is_a_one_line_error_naming_the_file(env_dir: Path, tmp_path: Path, copy_scene) -> None:
+    env = copy_scene(env_dir, tmp_path)
     f = env / "scene_0" / "agent_data_dt0.10.feather"
     t = feather.read_table(f)
     x = t["x"].to_numpy().copy()
@@ -196,8 +162,8 @@ def test_nan_coordinate_is_a_one_line_error_naming_the_file(env_dir: Path, tmp_p
     assert str(f) in msg and "non-finite x" in msg and "\n" not in msg
 
 
-def test_missing_map_file_is_an_error(env_dir: Path, tmp_path: Path) -> None:
-    env = _copy_scene(env_dir, tmp_path)
+def test_missing_map_file_is_an_error(env_dir: Path, tmp_path: Path, copy_scene) -> None:
+    env = copy_scene(env_dir, tmp_path)
     (env / "maps" / "waymo_train_0.pb").unlink()
     with pytest.raises(FormatError) as info:
         open_source(env).load(0)
@@ -206,8 +172,8 @@ def test_missing_map_file_is_an_error(env_dir: Path, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("victim", ["scene_0/agent_data_dt0.10.feather", "maps/waymo_train_0.pb",
                                     "scene_0/scene_metadata_dt0.10.dill"])
-def test_truncated_files_are_errors(victim: str, env_dir: Path, tmp_path: Path) -> None:
-    env = _copy_scene(env_dir, tmp_path)
+def test_truncated_files_are_errors(victim: str, env_dir: Path, tmp_path: Path, copy_scene) -> None:
+    env = copy_scene(env_dir, tmp_path)
     f = env / victim
     data = f.read_bytes()
     f.write_bytes(data[: len(data) // 3])
@@ -216,8 +182,8 @@ def test_truncated_files_are_errors(victim: str, env_dir: Path, tmp_path: Path) 
     assert str(f) in str(info.value) and "\n" not in str(info.value)
 
 
-def test_unsafe_metadata_pickle_is_refused(env_dir: Path, tmp_path: Path) -> None:
-    env = _copy_scene(env_dir, tmp_path)
+def test_unsafe_metadata_pickle_is_refused(env_dir: Path, tmp_path: Path, copy_scene) -> None:
+    env = copy_scene(env_dir, tmp_path)
     (env / "scene_0" / "scene_metadata_dt0.10.dill").write_bytes(b"cposix\nsystem\n(Vtrue\ntR.")
     with pytest.raises(ProsimError) as info:
         open_source(env).load(0)
@@ -227,12 +193,10 @@ def test_unsafe_metadata_pickle_is_refused(env_dir: Path, tmp_path: Path) -> Non
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from prosim.scene import Scene  # noqa: E402
-
 
 @pytest.fixture(scope="module")
-def fuzz_env(env_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _copy_scene(env_dir, tmp_path_factory.mktemp("fuzz"), "scene_11")
+def fuzz_env(env_dir: Path, tmp_path_factory: pytest.TempPathFactory, copy_scene) -> Path:
+    return copy_scene(env_dir, tmp_path_factory.mktemp("fuzz"), "scene_11")
 
 
 _FUZZ_TARGETS = ["maps/waymo_train_11.pb", "scene_11/scene_metadata_dt0.10.dill",
@@ -242,25 +206,15 @@ _FUZZ_TARGETS = ["maps/waymo_train_11.pb", "scene_11/scene_metadata_dt0.10.dill"
 @settings(max_examples=40, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
-def test_truncated_or_mutated_files_give_a_scene_or_a_clean_error(data, fuzz_env: Path) -> None:
+def test_truncated_or_mutated_files_give_a_scene_or_a_clean_error(data, fuzz_env: Path, corrupt,
+                                                                  scene_or_clean_error) -> None:
     target = fuzz_env / data.draw(st.sampled_from(_FUZZ_TARGETS), label="file")
     original = target.read_bytes()
     # Arrow buffers are only truncated (random bytes inside IPC buffers are not a supported input);
     # protobuf and pickle bytes are also mutated.
     mutate = target.suffix != ".feather" and data.draw(st.booleans(), label="mutate")
-    if mutate:
-        blob = bytearray(original)
-        for _ in range(data.draw(st.integers(1, 8), label="n")):
-            blob[data.draw(st.integers(0, len(blob) - 1), label="at")] = data.draw(st.integers(0, 255))
-        blob = bytes(blob)
-    else:
-        blob = original[: data.draw(st.integers(0, len(original) - 1), label="cut")]
-    target.write_bytes(blob)
+    target.write_bytes(corrupt.mutate(data, original) if mutate else corrupt.truncate(data, original))
     try:
-        scene = open_source(fuzz_env).load(0)
-    except ProsimError as err:
-        assert "\n" not in str(err)
-    else:
-        assert isinstance(scene, Scene) and not scene.incomplete
+        scene_or_clean_error(lambda: open_source(fuzz_env).load(0))
     finally:
         target.write_bytes(original)

@@ -1,7 +1,7 @@
 """WOMD tf.Example motion loader.
 
-Expected numbers come from the raw feature arrays, decoded here by an independent wire walker (no
-prosim schema or loader code).
+Expected numbers come from the raw feature arrays, decoded by the independent wire walker of
+tests/io/conftest.py (the ``wire`` fixture: no prosim schema or loader code).
 """
 
 from __future__ import annotations
@@ -24,62 +24,28 @@ pytestmark = pytest.mark.data  # every test reads the shipped WOMD records
 NAME = "motion_data_one_example.tfrecord"
 
 
-def _varint(buf: bytes, pos: int) -> tuple[int, int]:
-    result = shift = 0
-    while True:
-        b = buf[pos]
-        pos += 1
-        result |= (b & 0x7F) << shift
-        if b < 0x80:
-            return result, pos
-        shift += 7
-
-
-def _walk(buf: bytes):
-    pos = 0
-    while pos < len(buf):
-        tag, pos = _varint(buf, pos)
-        field, wire = tag >> 3, tag & 7
-        if wire == 0:
-            val, pos = _varint(buf, pos)
-        elif wire == 1:
-            val, pos = buf[pos:pos + 8], pos + 8
-        elif wire == 2:
-            n, pos = _varint(buf, pos)
-            val, pos = buf[pos:pos + n], pos + n
-        elif wire == 5:
-            val, pos = buf[pos:pos + 4], pos + 4
-        else:
-            raise ValueError(wire)
-        yield field, wire, val
-
-
-def raw_features(payload: bytes) -> dict[str, np.ndarray | list[bytes]]:
-    """tf.Example -> {key: values}, decoded straight from the wire."""
+def raw_features(wire, payload: bytes) -> dict[str, np.ndarray | list[bytes]]:
+    """tf.Example -> {key: values}, decoded straight from the wire (``wire``: the walker fixture)."""
+    walk = wire.walk
     out: dict = {}
-    for f1, _, features in _walk(payload):
+    for f1, _, features in walk(payload):
         assert f1 == 1
-        for f2, _, entry in _walk(features):
+        for f2, _, entry in walk(features):
             key, value = None, b""
-            for f3, _, v in _walk(entry):
+            for f3, _, v in walk(entry):
                 if f3 == 1:
                     key = v.decode()
                 else:
                     value = v
-            for kind, _, lst in _walk(value):
-                vals = [v for f, _, v in _walk(lst) if f == 1] if kind == 1 else None
+            for kind, _, lst in walk(value):
                 if kind == 1:
-                    out[key] = vals
+                    out[key] = [v for f, _, v in walk(lst) if f == 1]
                 elif kind == 2:
-                    packed = b"".join(v for f, w, v in _walk(lst) if w == 2)
+                    packed = b"".join(v for f, w, v in walk(lst) if w == 2)
                     out[key] = np.array(struct.unpack(f"<{len(packed) // 4}f", packed), np.float64)
                 else:
-                    nums, data = [], b"".join(v for f, w, v in _walk(lst) if w == 2)
-                    pos = 0
-                    while pos < len(data):
-                        n, pos = _varint(data, pos)
-                        nums.append(n - (1 << 64) if n >= 1 << 63 else n)
-                    out[key] = np.array(nums, np.int64)
+                    data = b"".join(v for f, w, v in walk(lst) if w == 2)
+                    out[key] = np.array(wire.packed_varints(data), np.int64)
     return out
 
 
@@ -89,8 +55,8 @@ def example_path(womd_dir: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def raw(example_path: Path) -> dict:
-    return raw_features(next(iter_records(example_path)))
+def raw(example_path: Path, wire) -> dict:
+    return raw_features(wire, next(iter_records(example_path)))
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,8 @@
 """WOMD Scenario TFRecord loader.
 
-Expected counts come from an independent protobuf wire-format walker written in this file (it shares
-no code with prosim's schema or loader), plus the literal numbers of the two shipped records.
+Expected counts come from an independent protobuf wire-format walker (the ``wire`` fixture of
+tests/io/conftest.py: it shares no code with prosim's schema or loader), plus the literal numbers of
+the two shipped records.
 """
 
 from __future__ import annotations
@@ -26,62 +27,13 @@ pytestmark = pytest.mark.data  # every test reads the shipped WOMD records
 
 FILES = ("motion_data_one_scenario.tfrecord", "womd_scenario_input.tfrecord")
 
-# --- an independent wire-format walker -------------------------------------------------------------
-
-
-def _varint(buf: bytes, pos: int) -> tuple[int, int]:
-    result = shift = 0
-    while True:
-        b = buf[pos]
-        pos += 1
-        result |= (b & 0x7F) << shift
-        if b < 0x80:
-            return result, pos
-        shift += 7
-
-
-def walk(buf: bytes) -> list[tuple[int, int, object]]:
-    """``[(field number, wire type, value)]`` of one serialised message (value: int or bytes)."""
-    out, pos = [], 0
-    while pos < len(buf):
-        tag, pos = _varint(buf, pos)
-        field, wire = tag >> 3, tag & 7
-        if wire == 0:
-            val, pos = _varint(buf, pos)
-        elif wire == 1:
-            val, pos = buf[pos:pos + 8], pos + 8
-        elif wire == 2:
-            n, pos = _varint(buf, pos)
-            val, pos = buf[pos:pos + n], pos + n
-        elif wire == 5:
-            val, pos = buf[pos:pos + 4], pos + 4
-        else:
-            raise ValueError(f"wire type {wire}")
-        out.append((field, wire, val))
-    return out
-
-
-def fields(buf: bytes, number: int) -> list:
-    return [v for f, _, v in walk(buf) if f == number]
-
-
-def last_int(buf: bytes, number: int, default: int = 0) -> int:
-    vals = fields(buf, number)
-    v = vals[-1] if vals else default
-    return v - (1 << 64) if v >= 1 << 63 else v
-
-
-def double(buf: bytes, number: int) -> float:
-    vals = fields(buf, number)
-    return struct.unpack("<d", vals[-1])[0] if vals else 0.0
-
-
 _KIND_FIELDS = {3: "lane", 4: "road_line", 5: "road_edge", 7: "stop_sign", 8: "crosswalk", 9: "speed_bump",
                 10: "driveway"}
 
 
-def raw_facts(payload: bytes) -> dict:
-    """What a correct loader must report, read straight off the wire."""
+def raw_facts(wire, payload: bytes) -> dict:
+    """What a correct loader must report, read straight off the wire (``wire``: the walker fixture)."""
+    fields, last_int, double, walk = wire.fields, wire.last_int, wire.double, wire.walk
     tracks = fields(payload, 2)
     ts = b"".join(fields(payload, 1))
     types = Counter()
@@ -136,9 +88,9 @@ def payloads(womd_dir: Path) -> dict[str, bytes]:
 # --- counts --------------------------------------------------------------------------------------
 
 
-def test_counts_match_independent_wire_walk(womd_file: Path) -> None:
+def test_counts_match_independent_wire_walk(womd_file: Path, wire) -> None:
     payload = next(iter_records(womd_file))
-    facts = raw_facts(payload)
+    facts = raw_facts(wire, payload)
     assert detect_format(womd_file) == "womd"
     reader = open_source(womd_file)
     assert isinstance(reader, WomdScenarioReader) and len(reader) == 1

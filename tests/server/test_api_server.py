@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+import prosim.api as ps
+from prosim.cli.commands.demo import pick_agents
 from prosim.server import ServerConfig, create_app
+
+# a moving vehicle near the SDC of embedded#13, valid until the end (veh_17 in the shipped scenes)
+AGENT = ps.load_scene("embedded#13").agents.ids[pick_agents(ps.load_scene("embedded#13"))[0]]
 
 
 @pytest.fixture(scope="module")
@@ -37,10 +42,10 @@ def test_info_and_scenes(client):
 
 def test_rollout_with_prompts_and_video(client):
     s = client.get("/api/scenes/13").json()
-    i = s["agents"]["ids"].index("veh_17")
+    i = s["agents"]["ids"].index(AGENT)
     ci = s["current_index"]
     x, y = s["agents"]["position"][i][-1]
-    prompts = {"agents": [{"agent": "veh_17", "goal": {"x": x, "y": y, "t": 8.0},
+    prompts = {"agents": [{"agent": AGENT, "goal": {"x": x, "y": y, "t": 8.0},
                            "actions": [{"tag": "Accelerate", "t_start": 0.0, "t_end": 3.0}]}],
                "text": f"<A_{i}> speeds up."}
     r = client.post("/api/scenes/13/rollout", json={"prompts": prompts, "seed": 1})
@@ -56,14 +61,14 @@ def test_rollout_with_prompts_and_video(client):
     v = client.get(body["video_url"])
     assert v.status_code == 200 and v.headers["content-type"] == "video/mp4" and len(v.content) > 10_000
     p = client.get(body["prompts_url"]).json()
-    assert p["agents"][0]["agent"] == "veh_17" and p["text"] == f"<A_{i}> speeds up."
+    assert p["agents"][0]["agent"] == AGENT and p["text"] == f"<A_{i}> speeds up."
 
 
 @pytest.mark.parametrize("payload,status,needle", [
     ({"prompts": {"agents": [{"agent": "nobody", "goal": {"x": 0, "y": 0, "t": 8}}]}}, 400, "agents[0].agent"),
-    ({"prompts": {"agents": [{"agent": "veh_17", "goal": {"x": 0, "y": 0, "t": 99}}]}}, 400, "goal.t"),
-    ({"prompts": {"agents": [{"agent": "veh_17", "actions": [{"tag": "Fly", "t_start": 0, "t_end": 1}]}]}}, 400, "tag"),
-    ({"prompts": {"agents": [{"agent": "veh_17", "sketch": {"points": [[i, i] for i in range(40)]}}]}}, 400,
+    ({"prompts": {"agents": [{"agent": AGENT, "goal": {"x": 0, "y": 0, "t": 99}}]}}, 400, "goal.t"),
+    ({"prompts": {"agents": [{"agent": AGENT, "actions": [{"tag": "Fly", "t_start": 0, "t_end": 1}]}]}}, 400, "tag"),
+    ({"prompts": {"agents": [{"agent": AGENT, "sketch": {"points": [[i, i] for i in range(40)]}}]}}, 400,
      "sketch.points"),
     ({"prompts": {"text": "<A_999> stops."}}, 400, "999"),
     ({"seed": -1}, 400, "seed"),
@@ -126,3 +131,10 @@ def test_data_option_and_serve_cli(tmp_path, capsys):
     assert main(["serve", "--port", "0"]) == 2
     assert "field port" in capsys.readouterr().err
     assert main(["serve", "--model", "nonsense", "--qa-db", str(tmp_path / "x.sqlite")]) == 2
+
+
+def test_serve_binds_to_localhost_by_default():
+    from prosim.cli import build_parser
+
+    args = build_parser().parse_args(["serve"])
+    assert args.host == "127.0.0.1" and args.port == 8000 and args.data is None

@@ -23,8 +23,26 @@ CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 SCENE = 13
-AGENT = "veh_17"
 DOCS_IMAGES = Path(__file__).resolve().parents[2] / "docs" / "images"
+
+
+def _agent() -> str:
+    """A moving vehicle near the SDC of the test scene, valid until the end (veh_17 in the shipped scenes)."""
+    import prosim.api as ps
+    from prosim.cli.commands.demo import pick_agents
+
+    scene = ps.load_scene(f"embedded#{SCENE}")
+    return scene.agents.ids[pick_agents(scene)[0]]
+
+
+def _save_small(png: bytes, path: Path) -> None:
+    """Write a screenshot for the docs as a 128-colour palette PNG (a third of the size)."""
+    import io
+
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.open(io.BytesIO(png)).convert("RGB").quantize(128).save(path, optimize=True)
 
 
 def _free_port() -> int:
@@ -85,14 +103,15 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     page.goto(f"{url}/?scene={SCENE}")
     page.wait_for_selector("body[data-ready='1']", timeout=30_000)
     scene = page.evaluate("window.prosimEditor.state.scene")
-    i = scene["agents"]["ids"].index(AGENT)
+    agent = _agent()
+    i = scene["agents"]["ids"].index(agent)
     ci = scene["current_index"]
     start = np.asarray(scene["agents"]["position"][i][ci])
 
     # select the agent by clicking its box
     page.mouse.click(*_screen(page, *start))
     assert page.evaluate("window.prosimEditor.state.selected") == i
-    assert AGENT in page.inner_text("#selected")
+    assert agent in page.inner_text("#selected")
 
     # goal: a click at the agent's logged position 4 s ahead, reached at t = 4 s
     goal = np.asarray(scene["agents"]["position"][i][ci + 40])
@@ -144,18 +163,35 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     assert page.inner_text("#time-label") == "t = +4.0 s"
     video = page.get_attribute("#export-video", "href")
     assert video.endswith("/video.mp4")
+    # pan and zoom: the wheel zooms in around the cursor, a right-drag pans
+    box = page.locator("#map").bounding_box()
+    mid = (box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    scale0 = page.evaluate("window.prosimEditor.view.scale")
+    page.mouse.move(*mid)
+    page.mouse.wheel(0, -300)
+    page.wait_for_function(f"window.prosimEditor.view.scale > {scale0 * 1.2}")
+    cx0 = page.evaluate("window.prosimEditor.view.cx")
+    page.mouse.down(button="right")
+    page.mouse.move(mid[0] + 100, mid[1], steps=5)
+    page.mouse.up(button="right")
+    scale1 = page.evaluate("window.prosimEditor.view.scale")
+    assert page.evaluate("window.prosimEditor.view.cx") == pytest.approx(cx0 - 100 / scale1, abs=1e-3)
+    page.mouse.wheel(0, 300)
+    page.evaluate(f"(() => {{ const v = window.prosimEditor.view; v.cx = {cx0}; v.draw(); }})()")
     shot = tmp_path / "editor.png"
     page.locator("main").screenshot(path=str(shot))
     assert shot.stat().st_size > 10_000
     if os.environ.get("PROSIM_UPDATE_SCREENSHOTS"):
-        DOCS_IMAGES.mkdir(parents=True, exist_ok=True)
-        page.locator("main").screenshot(path=str(DOCS_IMAGES / "editor.png"))
+        _save_small(page.locator("main").screenshot(), DOCS_IMAGES / "editor.png")
 
     # the QA page: record one verdict and read it back from SQLite
     page.goto(f"{url}/qa?scene={SCENE}")
     page.wait_for_selector("body[data-ready='1']", timeout=30_000)
     first = page.locator("#tags tbody tr").first
+    step0 = page.evaluate("window.prosimQA.qa.step")
     first.click()
+    page.wait_for_function(f"window.prosimQA.qa.step > {step0 - 5} + 3")          # the tag is playing
+    assert page.inner_text("#current-tag").startswith(page.evaluate("window.prosimQA.qa.tags[0].agent"))
     agent, tag = (page.evaluate(f"window.prosimQA.qa.tags[0].{k}") for k in ("agent", "tag"))
     first.locator("button[data-verdict='Wrong Time']").click()
     page.wait_for_selector("#tags tbody tr >> nth=0 >> button.chosen", timeout=10_000)
@@ -164,6 +200,6 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     assert (agent, tag, "Wrong Time") in rows
     assert tag in page.inner_text("#stats")
     if os.environ.get("PROSIM_UPDATE_SCREENSHOTS"):
-        page.locator("main").screenshot(path=str(DOCS_IMAGES / "qa.png"))
+        _save_small(page.locator("main").screenshot(), DOCS_IMAGES / "qa.png")
     assert not errors, errors
     page.close()

@@ -15,8 +15,9 @@ Output files (all written atomically into the output directory):
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from prosim.eval.controllability import (
     TableRow,
@@ -124,7 +125,7 @@ def runtime_markdown(models: Mapping[str, Mapping[str, Any]]) -> str:
 
 def controllability_markdown(name: str, ctrl: Mapping[str, Any], data: str) -> str:
     """Table 1, Table A1, all combinations, prompt quantity and pass rates of one model."""
-    pct = int(round(ctrl["data_ratio"] * 100))
+    pct = round(ctrl["data_ratio"] * 100)
     label = f"{name}, {data}, {pct}% of prompts, {ctrl['control_rollouts']} rollout(s)"
     parts = [table_markdown([TableRow(**r) for r in ctrl["table1"]], f"Table 1: realism and controllability ({label})"),
              table_markdown([TableRow(**r) for r in ctrl["table_a1"]], f"Table A1: prompt combinations ({label})")]

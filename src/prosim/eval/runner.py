@@ -42,22 +42,23 @@ import math
 import os
 import time
 import zlib
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from itertools import combinations
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from prosim.errors import ConfigError, FormatError, ProsimError, UnknownFormatError
 from prosim.eval.controllability import (
-    ADEAccumulator,
     PROMPT_RATIOS,
     TABLE1,
     TABLE_A1,
     UNCONDITIONAL,
+    ADEAccumulator,
     PromptType,
     TableRow,
     all_combinations_table,
@@ -129,13 +130,15 @@ class EvalConfig:
         prompt_ratios: prompt sampling ratios in (0, 1]; the tables use :attr:`main_ratio`, every ratio
             enters the prompt-quantity ablation (paper: 0.25, 0.5, 0.75, 1.0).
         conditions: the prompt conditions rolled out at the main ratio (:class:`ConditionSet`).
-        batch_size: rows (scenes, or scene x condition) per ``Simulator.rollout`` call.
+        batch_size: scenes per ``Simulator.rollout`` call (each with its ``M`` rollouts).
         seed: base seed of labels, prompt sampling and rollouts.
         realism / controllability: which parts to run.
         challenge: WOSAC config of the realism metric (2024 = the paper's Table 2).
         device: torch device of the rollouts (``"cpu"``, ``"cuda"``).
         progress: show a tqdm bar on stderr.
         max_agents: minimum agent cap of the collate config (raised per chunk to the largest scene).
+        workers: processes that score realism in parallel with the rollouts (0 = in this process);
+            results do not depend on it.
     """
 
     rollouts: int = 32
@@ -150,18 +153,21 @@ class EvalConfig:
     device: str = "cpu"
     progress: bool = True
     max_agents: int = 128
+    workers: int = 0
 
     def __post_init__(self) -> None:
         for name in ("rollouts", "control_rollouts", "batch_size", "max_agents"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"expected a positive integer, got {v!r}", field=f"EvalConfig.{name}")
+        if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 0:
+            raise ConfigError(f"expected an integer >= 0, got {self.workers!r}", field="EvalConfig.workers")
         if not self.prompt_ratios:
             raise ConfigError("at least one prompt ratio is needed", field="EvalConfig.prompt_ratios")
         for r in self.prompt_ratios:
             if not (isinstance(r, (int, float)) and 0.0 < float(r) <= 1.0):
                 raise ConfigError(f"prompt ratio {r!r} is outside (0, 1]", field="EvalConfig.prompt_ratios")
-        object.__setattr__(self, "prompt_ratios", tuple(sorted(set(float(r) for r in self.prompt_ratios))))
+        object.__setattr__(self, "prompt_ratios", tuple(sorted({float(r) for r in self.prompt_ratios})))
         object.__setattr__(self, "conditions", ConditionSet(self.conditions))
         object.__setattr__(self, "challenge", Challenge(self.challenge))
 
@@ -181,7 +187,8 @@ class PolicySpec:
     """A policy to evaluate.
 
     Attributes:
-        name: report name (``log-replay``, ``const-velocity``, ``idm`` or the checkpoint's stem).
+        name: report name (``log-replay``, ``const-velocity``, ``idm`` or the checkpoint's stem, with its
+            directory prepended for generic stems such as ``model``).
         policy: the :class:`prosim.sim.RolloutPolicy`.
         uses_prompts: False for baselines (they ignore prompts; their % Gain is ~0 by construction).
         supports_text: False when text prompts cannot be given (a model without a text module); text
@@ -196,11 +203,16 @@ class PolicySpec:
     source: str
 
 
+#: checkpoint file stems too generic to name a model in the tables (the parent directory is prepended)
+_GENERIC_STEMS = frozenset({"model", "checkpoint", "last", "best", "final", "weights"})
+
+
 def default_checkpoint() -> Path | None:
-    """The shipped checkpoint (``prosim/assets/models/*.safetensors``, the newest by name) or None."""
-    root = Path(__file__).resolve().parent.parent / "assets" / "models"
-    found = sorted(root.glob("*.safetensors")) if root.is_dir() else []
-    return found[-1] if found else None
+    """The shipped checkpoint, as ``prosim.api.default_checkpoint`` finds it (``$PROSIM_MODEL``, then
+    ``prosim/assets/models/default.safetensors``, then the first ``*.safetensors`` there), or None."""
+    from prosim.api import default_checkpoint as find
+
+    return find()
 
 
 def resolve_policy(spec: str, device: str = "cpu") -> PolicySpec:
@@ -226,7 +238,8 @@ def resolve_policy(spec: str, device: str = "cpu") -> PolicySpec:
     if low in ("prosim", "default"):
         found = default_checkpoint()
         if found is None:
-            raise ConfigError("no shipped checkpoint in prosim/assets/models/; pass a checkpoint path or a "
+            raise ConfigError("no shipped checkpoint in prosim/assets/models/ (and $PROSIM_MODEL is unset); pass "
+                              "a checkpoint path or a "
                               f"baseline ({', '.join(b.value for b in Baseline)})", field="--model")
         path = found
     elif not path.exists():
@@ -237,7 +250,10 @@ def resolve_policy(spec: str, device: str = "cpu") -> PolicySpec:
     model = ProSimModel.load(path, map_location=device)
     model.eval()
     has_text = getattr(model.generator, "text", None) is not None
-    return PolicySpec(path.stem, model, uses_prompts=True, supports_text=has_text, source=str(path))
+    name = path.stem
+    if name.lower() in _GENERIC_STEMS and path.resolve().parent.name:
+        name = f"{path.resolve().parent.name}-{name}"  # runs/s1/model.safetensors -> "s1-model"
+    return PolicySpec(name, model, uses_prompts=True, supports_text=has_text, source=str(path))
 
 
 def expand_sources(paths: Sequence[str | os.PathLike[str]], format: str | None = None) -> list[Path]:
@@ -274,21 +290,36 @@ def expand_sources(paths: Sequence[str | os.PathLike[str]], format: str | None =
 
 
 def load_scenes(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None = None,
-                format: str | None = None) -> list[Scene]:
-    """The first ``max_scenes`` scenes (all if None) of every source in ``paths`` (see :func:`expand_sources`)."""
+                format: str | None = None, held_out: int | None = None) -> list[Scene]:
+    """Scenes of every source in ``paths`` (see :func:`expand_sources`), in order.
+
+    Args:
+        max_scenes: keep only the first ``max_scenes`` (after the ``held_out`` selection); None = all.
+        held_out: keep only the last ``held_out`` scenes of the concatenated sources, the split that
+            ``prosim train`` holds out with ``data.holdout`` (``prosim.train.data.split_indices``).
+    """
     from prosim.io.registry import open_source
 
     if not paths:
         raise ConfigError("no dataset given", field="--data")
     if max_scenes is not None and max_scenes < 1:
         raise ConfigError(f"--max-scenes must be >= 1, got {max_scenes}", field="--max-scenes")
+    readers = [open_source(p, format) for p in expand_sources(paths, format)]
+    total = sum(len(r) for r in readers)
+    start = 0
+    if held_out is not None:
+        if not 1 <= held_out <= total:
+            raise ConfigError(f"--held-out {held_out} must be between 1 and the dataset's {total} scenes",
+                              field="--held-out")
+        start = total - held_out
+    stop = total if max_scenes is None else min(total, start + max_scenes)
     scenes: list[Scene] = []
-    for p in expand_sources(paths, format):
-        reader = open_source(p, format)
-        for i in range(len(reader)):
-            if max_scenes is not None and len(scenes) >= max_scenes:
-                return scenes
+    offset = 0
+    for reader in readers:
+        n = len(reader)
+        for i in range(max(0, start - offset), min(n, stop - offset)):
             scenes.append(reader.load(i))
+        offset += n
     if not scenes:
         raise ProsimError("the dataset holds no scenes", path=", ".join(str(p) for p in paths), field="--data")
     return scenes
@@ -325,7 +356,7 @@ class PromptPool:
     order: Mapping[PromptType, np.ndarray]
 
     @classmethod
-    def build(cls, full: ScenePrompts, rng: np.random.Generator) -> "PromptPool":
+    def build(cls, full: ScenePrompts, rng: np.random.Generator) -> PromptPool:
         goals = [i for i, a in enumerate(full.agents) if a.goal is not None]
         sketches = [i for i, a in enumerate(full.agents) if a.sketch is not None]
         actions = tuple((i, j) for i, a in enumerate(full.agents) for j in range(len(a.actions)))
@@ -340,7 +371,7 @@ class PromptPool:
 
     def count(self, kind: PromptType, ratio: float) -> int:
         """``ceil(ratio * n)`` candidates of ``kind`` are kept (``n`` = all of them)."""
-        return int(math.ceil(float(ratio) * len(self.order[kind]) - 1e-9))
+        return math.ceil(float(ratio) * len(self.order[kind]) - 1e-9)
 
     def sample(self, condition: str | Sequence[PromptType], ratio: float) -> ScenePrompts:
         """The prompts of ``condition``'s types at ``ratio`` (nested across ratios; no interactions).
@@ -531,35 +562,57 @@ class PolicyEvaluation:
         return dataclasses.asdict(self)
 
 
+def _score_worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one process per core: no oversubscription
+
+
 def _realism(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, seed_counter: list[int],
              tput: Throughput, progress: _Progress, notes: list[str]) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
     rconf = RealismConfig.for_challenge(config.challenge)
-    results: list[RealismResult] = []
-    per_scene: list[dict[str, Any]] = []
+    pending: list[tuple[str, Any]] = []  # (scene name, RealismResult or Future), in scene order
     skipped: list[str] = []
-    for chunk in _chunks(len(scenes), config.batch_size):
-        batch = [scenes[i] for i in chunk]
-        sim = _simulator(spec.policy, batch, config)
-        t0 = time.perf_counter()
-        ro = sim.rollout(batch, None, num_rollouts=config.rollouts, seed=config.seed + seed_counter[0])
-        tput.add(time.perf_counter() - t0, ro)
-        seed_counter[0] += 1
-        for b, i in enumerate(chunk):
-            scene = scenes[i]
-            name = scene_name(scene, i)
-            try:
-                prepare_tracks(scene)
-            except ProsimError as err:
-                skipped.append(name)
-                log.warning("realism: skipping %s (%s)", name, err)
-                continue
-            res = score_scene(scene, rollout_to_wosac(ro, b, scene), rconf)
-            results.append(res)
-            d = res.to_dict()
-            d.pop("per_object_log_likelihood", None)
-            d["scene"] = name
-            per_scene.append(d)
-        progress.update()
+    pool = None
+    if config.workers > 0:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(config.workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_score_worker_init)
+    try:
+        for chunk in _chunks(len(scenes), config.batch_size):
+            batch = [scenes[i] for i in chunk]
+            sim = _simulator(spec.policy, batch, config)
+            t0 = time.perf_counter()
+            ro = sim.rollout(batch, None, num_rollouts=config.rollouts, seed=config.seed + seed_counter[0])
+            tput.add(time.perf_counter() - t0, ro)
+            seed_counter[0] += 1
+            for b, i in enumerate(chunk):
+                scene = scenes[i]
+                name = scene_name(scene, i)
+                try:
+                    prepare_tracks(scene)
+                except ProsimError as err:
+                    skipped.append(name)
+                    log.warning("realism: skipping %s (%s)", name, err)
+                    continue
+                arr = rollout_to_wosac(ro, b, scene)
+                if pool is None:
+                    pending.append((name, score_scene(scene, arr, rconf)))
+                else:  # scoring overlaps the next chunk's rollout
+                    pending.append((name, pool.submit(score_scene, scene, arr, rconf)))
+            progress.update()
+        results: list[RealismResult] = [r if pool is None else r.result() for _, r in pending]
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    per_scene: list[dict[str, Any]] = []
+    for (name, _), res in zip(pending, results):
+        d = res.to_dict()
+        d.pop("per_object_log_likelihood", None)
+        d["scene"] = name
+        per_scene.append(d)
     if skipped:
         notes.append(f"realism skipped {len(skipped)} scene(s) without an evaluated agent (SDC or "
                      f"tracks_to_predict valid at the current step): {skipped[:5]}")
@@ -662,17 +715,18 @@ def _controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConf
         report["all_combinations"] = [dataclasses.asdict(x) for x in all_combinations_table(ades)]
         by_ratio = {r: a.result() for r, a in acc_ratio.items()}
         report["prompt_quantity"] = prompt_quantity_table(by_ratio) if len(by_ratio) > 1 else None
+        if not spec.uses_prompts:
+            notes.append("ignores prompts: its prompted rollouts equal the unconditional one (same seed), so "
+                         "% Gain is 0 and the pass rates measure how often the log's prompts hold without "
+                         "being asked")
     else:
-        notes.append(f"the unconditional ADE is {base!r} m (the policy reproduces the log), so % Gain is "
-                     "undefined and every prompt labelled from the log is followed")
+        notes.append(f"the unconditional ADE is {base!r} m (0 = the policy reproduces the log), so % Gain is "
+                     "undefined")
         report["table1"] = _rows_without_gain(ades, TABLE1)
         report["table_a1"] = _rows_without_gain(ades, TABLE_A1)
         report["all_combinations"] = []
         report["prompt_quantity"] = None
     report["prompt_following"] = {k: _finish_scores(v) for k, v in follow.items()}
-    elif not spec.uses_prompts:
-        notes.append("ignores prompts: its prompted rollouts equal the unconditional one (same seed), so % Gain "
-                     "is 0 and the pass rates measure how often the log's prompts hold without being asked")
     return report
 
 
@@ -807,7 +861,25 @@ def parse_ratios(text: str | Sequence[str]) -> tuple[float, ...]:
     return tuple(out)
 
 
-__all__ = ["Baseline", "ConditionSet", "EvalConfig", "PROMPT_RATIOS", "PolicyEvaluation", "PolicySpec",
-           "PromptPool", "QUANTITY_CONDITIONS", "Throughput", "build_prompt_pools", "check_rollout_for_scenes",
-           "default_checkpoint", "evaluate", "evaluate_rollout_file", "expand_sources", "load_scenes",
-           "parse_ratios", "resolve_policy", "rollout_to_wosac", "scene_name"]
+__all__ = [
+    "PROMPT_RATIOS",
+    "QUANTITY_CONDITIONS",
+    "Baseline",
+    "ConditionSet",
+    "EvalConfig",
+    "PolicyEvaluation",
+    "PolicySpec",
+    "PromptPool",
+    "Throughput",
+    "build_prompt_pools",
+    "check_rollout_for_scenes",
+    "default_checkpoint",
+    "evaluate",
+    "evaluate_rollout_file",
+    "expand_sources",
+    "load_scenes",
+    "parse_ratios",
+    "resolve_policy",
+    "rollout_to_wosac",
+    "scene_name",
+]

@@ -30,16 +30,16 @@ Translation:
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 from typing import Any, ClassVar, Mapping
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
-from prosim.errors import FormatError, ProsimError
+from prosim.errors import FormatError
+from prosim.io._common import close_ring, dataset_dirs, malformed_input, read_json
+from prosim.io._tables import MAX_STEPS, ArrowFile, TrackRows, encode_strings, read_table
 from prosim.io.registry import SceneReader, register
 from prosim.scene import (
     AgentType,
@@ -60,7 +60,6 @@ NUM_STEPS = 110
 CURRENT_INDEX = 49
 DT = 0.1
 AV_ID = "AV"
-_MAX_STEPS = 100_000
 _COLUMNS = ("track_id", "object_type", "object_category", "timestep", "position_x", "position_y", "heading",
             "velocity_x", "velocity_y")
 _TYPES = {"vehicle": AgentType.VEHICLE, "bus": AgentType.VEHICLE, "pedestrian": AgentType.PEDESTRIAN,
@@ -123,19 +122,15 @@ class AV2Reader(SceneReader):
         path = Path(path)
         if path.is_file():
             return path.name.startswith("scenario_") and path.suffix == ".parquet"
-        if _is_scenario_dir(path):
-            return True
-        return path.is_dir() and any(_is_scenario_dir(q) for q in path.iterdir())
+        return any(dataset_dirs(path, _is_scenario_dir))
 
     def __init__(self, path: Path) -> None:
         super().__init__(path)
         p = Path(path)
         if p.is_file():
             self._files = [p]
-        elif _is_scenario_dir(p):
-            self._files = [_scenario_files(p)[0]]
         elif p.is_dir():
-            self._files = [_scenario_files(q)[0] for q in sorted(p.iterdir()) if _is_scenario_dir(q)]
+            self._files = [_scenario_files(q)[0] for q in dataset_dirs(p, _is_scenario_dir)]
             if not self._files:
                 raise FormatError("no AV2 scenario directories (scenario_*.parquet)", path=p)
         else:
@@ -150,46 +145,13 @@ class AV2Reader(SceneReader):
     def load(self, index: int) -> Scene:
         parquet = self._files[index]
         map_path = _map_file(parquet)
-        try:
-            table = pq.read_table(parquet)
-            table.validate(full=True)
-        except (pa.ArrowException, OSError, ValueError) as err:
-            raise FormatError(f"not a readable Parquet file (truncated?): {' '.join(str(err).split())}",
-                              path=parquet) from None
-        missing = [c for c in _COLUMNS if c not in table.column_names]
-        if missing:
-            raise FormatError(f"missing columns {missing}; expected AV2 scenario columns", path=parquet)
-        try:
-            with open(map_path, "rb") as handle:
-                static_map = json.loads(handle.read())
-        except json.JSONDecodeError as err:
-            raise FormatError(f"map is not valid JSON (truncated?): {err.msg} at line {err.lineno}",
-                              path=map_path) from None
-        except (OSError, UnicodeDecodeError) as err:
-            raise FormatError(f"cannot read map JSON: {err}", path=map_path) from None
-        try:
+        table = read_table(parquet, ArrowFile.PARQUET, _COLUMNS)
+        static_map = read_json(map_path, "map")
+        with malformed_input(map_path, "not an AV2 map archive"):
             builder = _map(static_map, map_path)
-        except ProsimError as err:
-            raise err.with_context(path=map_path) from None
-        except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as err:
-            raise FormatError(f"not an AV2 map archive ({type(err).__name__}: {err})",
-                              path=map_path) from None
-        try:
-            return _scene(table, parquet, builder)
-        except ProsimError as err:
-            raise err.with_context(path=parquet) from None
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError,
-                pa.ArrowException) as err:
-            raise FormatError(f"malformed AV2 scenario ({type(err).__name__}: {' '.join(str(err).split())})",
-                              path=parquet) from None
-
-
-def _strings(table: pa.Table, name: str) -> tuple[list[str], np.ndarray]:
-    arr = table.column(name).combine_chunks()
-    if not pa.types.is_dictionary(arr.type):
-        arr = arr.cast(pa.string()).dictionary_encode()
-    values = [str(v) for v in arr.dictionary.to_pylist()]
-    return values, arr.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+        with malformed_input(parquet, "malformed AV2 scenario", also=(pa.ArrowException,)):
+            scene = _scene(table, parquet, builder)
+        return scene
 
 
 def _first(table: pa.Table, name: str) -> str | None:
@@ -202,13 +164,13 @@ def _first(table: pa.Table, name: str) -> str | None:
 def _scene(table: pa.Table, path: Path, builder: MapBuilder) -> Scene:
     if table.num_rows == 0:
         raise FormatError("scenario has no rows", path=path)
-    track_vals, track_codes = _strings(table, "track_id")
-    type_vals, type_codes = _strings(table, "object_type")
+    track_vals, track_codes = encode_strings(table.column("track_id"), "track_id", path)
+    type_vals, type_codes = encode_strings(table.column("object_type"), "object_type", path)
     ts = table.column("timestep").to_numpy().astype(np.int64)
     declared = 0
     if "num_timestamps" in table.column_names:
         declared = int(table.column("num_timestamps")[0].as_py() or 0)
-    num_steps = min(max(NUM_STEPS, declared), _MAX_STEPS)
+    num_steps = min(max(NUM_STEPS, declared), MAX_STEPS)
     bad = (ts < 0) | (ts >= num_steps)
     if bad.any():
         raise FormatError(f"timestep {int(ts[bad][0])} outside [0, {num_steps}) (num_timestamps)", path=path)
@@ -223,30 +185,15 @@ def _scene(table: pa.Table, path: Path, builder: MapBuilder) -> Scene:
     slot = slot_of[track_codes]
     a = present.size
     ids = [track_vals[c] for c in present]
-    key = slot * num_steps + ts
-    if np.unique(key).size != key.size:
-        dup = int(np.flatnonzero(np.bincount(key) > 1)[0])
-        raise FormatError(f"duplicate rows for track {ids[dup // num_steps]!r} at timestep {dup % num_steps}",
-                          path=path)
-    cols = {}
-    for name in ("position_x", "position_y", "heading", "velocity_x", "velocity_y"):
-        arr = table.column(name).to_numpy().astype(np.float64)
-        bad = ~np.isfinite(arr)
-        if bad.any():
-            r = int(np.flatnonzero(bad)[0])
-            raise FormatError(f"non-finite {name} {arr[r]!r} for track {track_vals[track_codes[r]]!r} at "
-                              f"timestep {int(ts[r])} (row {r}); expected finite numbers", path=path)
-        cols[name] = arr
-    valid = np.zeros((a, num_steps), bool)
-    valid[slot, ts] = True
-    pos = np.zeros((a, num_steps, 3))
-    pos[slot, ts, 0] = cols["position_x"]
-    pos[slot, ts, 1] = cols["position_y"]
-    head = np.zeros((a, num_steps))
-    head[slot, ts] = cols["heading"]
-    vel = np.zeros((a, num_steps, 2))
-    vel[slot, ts, 0] = cols["velocity_x"]
-    vel[slot, ts, 1] = cols["velocity_y"]
+    rows = TrackRows(slot, ts, ids, num_steps, path, track_label="track", track_column="track_id",
+                     step_column="timestep")
+    rows.check_unique()
+    cols = {name: rows.column(table, name)
+            for name in ("position_x", "position_y", "heading", "velocity_x", "velocity_y")}
+    valid = rows.valid()
+    pos = rows.dense(cols["position_x"], cols["position_y"], channels=3)
+    head = rows.dense(cols["heading"])
+    vel = rows.dense(cols["velocity_x"], cols["velocity_y"])
     type_of_track = np.zeros(a, np.int64)
     type_of_track[slot] = type_codes
     names = [type_vals[c].lower() for c in type_of_track]
@@ -346,8 +293,6 @@ def _map(m: Mapping[str, Any], path: Path) -> MapBuilder:
         e2 = _pts(xing["edge2"], f"pedestrian_crossings[{key}].edge2", path)
         b.add(int(xing.get("id", key)), MapFeatureKind.CROSSWALK, np.concatenate([e1, e2[::-1]], axis=0))
     for key, area in (m.get("drivable_areas") or {}).items():
-        ring = _pts(area["area_boundary"], f"drivable_areas[{key}].area_boundary", path)
-        if ring.shape[0] > 1 and not np.array_equal(ring[0], ring[-1]):
-            ring = np.concatenate([ring, ring[:1]], axis=0)
+        ring = close_ring(_pts(area["area_boundary"], f"drivable_areas[{key}].area_boundary", path))
         b.add(int(area.get("id", key)), MapFeatureKind.ROAD_EDGE, ring, subtype=int(RoadEdgeType.BOUNDARY))
     return b

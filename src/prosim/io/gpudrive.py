@@ -31,7 +31,6 @@ Translation:
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from pathlib import Path
@@ -39,7 +38,8 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from prosim.errors import FormatError, ProsimError
+from prosim.errors import FormatError
+from prosim.io._common import drop_closing_point, malformed_input, read_json
 from prosim.io.registry import SceneReader, register
 from prosim.scene import (
     AgentType,
@@ -121,21 +121,10 @@ class GPUDriveReader(SceneReader):
 
     def load(self, index: int) -> Scene:
         path = self._files[index]
-        try:
-            with open(path, "rb") as handle:
-                data = json.loads(handle.read())
-        except json.JSONDecodeError as err:
-            raise FormatError(f"not valid JSON (truncated?): {err.msg} at line {err.lineno} "
-                              f"column {err.colno}",
-                              path=path) from None
-        except (OSError, UnicodeDecodeError) as err:
-            raise FormatError(f"cannot read JSON: {err}", path=path) from None
-        try:
-            return _to_scene(data, path)
-        except ProsimError as err:
-            raise err.with_context(path=path) from None
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as err:
-            raise FormatError(f"not a GPUDrive scenario ({type(err).__name__}: {err})", path=path) from None
+        data = read_json(path)
+        with malformed_input(path, "not a GPUDrive scenario"):
+            scene = _to_scene(data, path)
+        return scene
 
 
 def _xyz(points: list[Any], what: str, path: Path) -> np.ndarray:
@@ -242,8 +231,8 @@ def _map(roads: list[Any], path: Path) -> MapBuilder:
             continue
         if not np.isfinite(pts).all():
             raise FormatError("non-finite road coordinates", path=path, field=f"roads[{i}].geometry")
-        if kind in _POLYGONS and pts.shape[0] > 1 and np.array_equal(pts[0], pts[-1]):
-            pts = pts[:-1]
+        if kind in _POLYGONS:
+            pts = drop_closing_point(pts)
         if kind == MapFeatureKind.STOP_SIGN:
             pts = pts[:1]
         sub = 0

@@ -36,7 +36,6 @@ in the directory is read) or a directory of such dataset directories.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 import re
@@ -45,7 +44,8 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from prosim.errors import FormatError, ProsimError
+from prosim.errors import FormatError
+from prosim.io._common import dataset_dirs, malformed_input, stable_id
 from prosim.io.registry import SceneReader, register
 from prosim.io.safe_pickle import restricted_load
 from prosim.scene import (
@@ -93,7 +93,7 @@ def feature_id(raw: Any) -> int:
     text = str(raw)
     if re.fullmatch(r"-?\d{1,18}", text):
         return int(text)
-    return int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "little") >> 2
+    return stable_id(text)
 
 
 def _is_scenario_pkl(path: Path) -> bool:
@@ -129,9 +129,7 @@ class ScenarioNetReader(SceneReader):
         path = Path(path)
         if path.is_file():
             return _is_scenario_pkl(path)
-        if _is_dataset_dir(path):
-            return True
-        return path.is_dir() and any(_is_dataset_dir(p) for p in path.iterdir())
+        return any(dataset_dirs(path, _is_dataset_dir))
 
     def __init__(self, path: Path) -> None:
         super().__init__(path)
@@ -142,10 +140,8 @@ class ScenarioNetReader(SceneReader):
                 raise FormatError("this is a ScenarioNet index; pass its directory or a scenario .pkl",
                                   path=p)
             self._files = [p]
-        elif _is_dataset_dir(p):
-            self._files = self._dataset_files(p, self._ids)
         elif p.is_dir():
-            subs = sorted(q for q in p.iterdir() if _is_dataset_dir(q))
+            subs = list(dataset_dirs(p, _is_dataset_dir))
             if not subs:
                 raise FormatError("not a ScenarioNet dataset: no scenario .pkl files", path=p)
             self._files = [f for q in subs for f in self._dataset_files(q, self._ids)]
@@ -208,13 +204,9 @@ class ScenarioNetReader(SceneReader):
     def load(self, index: int) -> Scene:
         path = self._files[index]
         data = restricted_load(path)
-        try:
-            return _to_scene(data, path, index)
-        except ProsimError as err:
-            raise err.with_context(path=path) from None
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as err:
-            raise FormatError(f"not a ScenarioNet ScenarioDescription ({type(err).__name__}: {err})",
-                              path=path) from None
+        with malformed_input(path, "not a ScenarioNet ScenarioDescription"):
+            scene = _to_scene(data, path, index)
+        return scene
 
 
 def _arr(x: Any, dtype: Any = np.float64) -> np.ndarray:

@@ -107,12 +107,16 @@ def iter_records(path: str | os.PathLike[str], verify: bool = True) -> Iterator[
         FormatError: truncated header or payload, or a CRC mismatch (names file and record).
     """
     p = Path(path)
-    try:
-        handle = open(p, "rb")
-    except OSError as err:
-        raise FormatError(f"cannot open: {err.strerror}", path=p) from None
-    with handle:
+    with _open(p) as handle:
         yield from _iter_handle(p, handle, verify)
+
+
+def _open(path: Path) -> BinaryIO:
+    """``path`` opened for binary reading; a :class:`FormatError` naming it if that fails."""
+    try:
+        return open(path, "rb")  # the caller's `with` closes it
+    except OSError as err:
+        raise FormatError(f"cannot open: {err.strerror}", path=path) from None
 
 
 def _iter_handle(path: Path, handle: BinaryIO, verify: bool) -> Iterator[bytes]:
@@ -146,11 +150,7 @@ def read_first_record(path: str | os.PathLike[str], max_bytes: int | None = None
     first record longer than that, so sniffing an arbitrary large file never allocates much.
     """
     p = Path(path)
-    try:
-        handle = open(p, "rb")
-    except OSError as err:
-        raise FormatError(f"cannot open: {err.strerror}", path=p) from None
-    with handle:
+    with _open(p) as handle:
         header = handle.read(HEADER_BYTES)
         if not header:
             return None
@@ -197,11 +197,7 @@ class TFRecordFile:
     def _scan(self) -> tuple[np.ndarray, np.ndarray]:
         offsets: list[int] = []
         lengths: list[int] = []
-        try:
-            handle = open(self.path, "rb")
-        except OSError as err:
-            raise FormatError(f"cannot open: {err.strerror}", path=self.path) from None
-        with handle:
+        with _open(self.path) as handle:
             size = os.fstat(handle.fileno()).st_size
             offset = 0
             while offset < size:

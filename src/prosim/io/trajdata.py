@@ -48,7 +48,6 @@ How the cache is translated (it is lossy, so some fields are derived):
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import re
 from dataclasses import dataclass
@@ -57,10 +56,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.feather as feather
 
 from prosim.errors import FormatError, ProsimError
 from prosim.io import trajdata_proto
+from prosim.io._common import close_ring, dataset_dirs, drop_closing_point, malformed_input, stable_id
+from prosim.io._tables import MAX_STEPS, ArrowFile, TrackRows, encode_strings, read_table
 from prosim.io.registry import SceneReader, register
 from prosim.io.safe_pickle import TrajdataAgentType, restricted_load
 from prosim.scene import (
@@ -92,7 +92,6 @@ _TLS = {0: SignalState.UNKNOWN, 1: SignalState.GO, 2: SignalState.STOP}
 _AGENT_COLUMNS = ("agent_id", "scene_ts", "x", "y", "z", "vx", "vy", "heading", "length", "width", "height")
 CURRENT_INDEX = 10
 EGO_NAME = "ego"
-_MAX_STEPS = 100_000  # sanity bound on scene_ts when the metadata has no length
 
 
 def feature_id(map_id: str) -> int:
@@ -100,8 +99,7 @@ def feature_id(map_id: str) -> int:
     m = _ID_RE.match(map_id)
     if m:
         return int(m.group(1)) * 1000 + int(m.group(2) or 0)
-    digest = hashlib.blake2b(map_id.encode(), digest_size=8).digest()
-    return int.from_bytes(digest, "little") >> 2
+    return stable_id(map_id)
 
 
 def _is_scene_dir(path: Path) -> bool:
@@ -146,9 +144,7 @@ class TrajdataCacheReader(SceneReader):
             return bool(_AGENT_RE.match(path.name)) and _is_env_dir(path.parent.parent)
         if _is_scene_dir(path):
             return _is_env_dir(path.parent)
-        if _is_env_dir(path):
-            return True
-        return path.is_dir() and any(_is_env_dir(p) for p in path.iterdir() if p.is_dir())
+        return any(dataset_dirs(path, _is_env_dir))
 
     def __init__(self, path: Path) -> None:
         super().__init__(path)
@@ -164,11 +160,8 @@ class TrajdataCacheReader(SceneReader):
         elif _is_scene_dir(p):
             entries = [_SceneEntry(p.parent, p, p.name)]
             self._dt_tag = None
-        elif _is_env_dir(p):
-            entries = self._env_entries(p)
-            self._dt_tag = None
         else:
-            envs = sorted(q for q in p.iterdir() if _is_env_dir(q)) if p.is_dir() else []
+            envs = list(dataset_dirs(p, _is_env_dir))
             if not envs:
                 raise FormatError("not a trajdata cache: no environment directory with scenes_list.dill "
                                   "or scene_*/agent_data_dt*.feather", path=p)
@@ -231,15 +224,9 @@ class TrajdataCacheReader(SceneReader):
     def load(self, index: int) -> Scene:
         """Parse scene ``index``; any malformed input raises a :class:`ProsimError` naming the file."""
         e = self._entries[index]
-        try:
-            return self._load(index, e)
-        except ProsimError as err:
-            raise err.with_context(path=e.scene_dir) from None
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError,
-                pa.ArrowException) as err:
-            what = " ".join(str(err).split())
-            raise FormatError(f"malformed trajdata scene ({type(err).__name__}: {what})",
-                              path=e.scene_dir) from None
+        with malformed_input(e.scene_dir, "malformed trajdata scene", also=(pa.ArrowException,)):
+            scene = self._load(index, e)
+        return scene
 
     def _load(self, index: int, e: _SceneEntry) -> Scene:
         agent_file = self._dt_file(e.scene_dir, "agent_data", ".feather")
@@ -251,8 +238,8 @@ class TrajdataCacheReader(SceneReader):
         meta = restricted_load(meta_file)
         dt = float(getattr(meta, "dt", None) or float(dt_tag))
         num_steps = int(getattr(meta, "length_timesteps", 0) or 0)
-        if not 0 <= num_steps <= _MAX_STEPS:
-            raise FormatError(f"length_timesteps {num_steps} outside [0, {_MAX_STEPS}]", path=meta_file)
+        if not 0 <= num_steps <= MAX_STEPS:
+            raise FormatError(f"length_timesteps {num_steps} outside [0, {MAX_STEPS}]", path=meta_file)
         location = getattr(meta, "location", None)
         if not location:
             location = f"{e.env_dir.name}_{int(getattr(meta, 'raw_data_idx', index))}"
@@ -260,7 +247,7 @@ class TrajdataCacheReader(SceneReader):
         if not map_file.is_file():
             raise FormatError(f"missing map file for location {location!r}", path=map_file)
 
-        table = _read_feather(agent_file, _AGENT_COLUMNS)
+        table = read_table(agent_file, ArrowFile.FEATHER, _AGENT_COLUMNS)
         source = SceneSource(self.name, str(e.scene_dir), None)
         agents = self._agents(table, meta, agent_file, num_steps)
         builder, first_piece = _read_map(map_file)
@@ -289,13 +276,13 @@ class TrajdataCacheReader(SceneReader):
         )
 
     def _agents(self, table: pa.Table, meta: Any, path: Path, num_steps: int) -> dict[str, Any]:
-        uniq, inverse, raw_ids = _encode_strings(table.column("agent_id"))
+        uniq, inverse = encode_strings(table.column("agent_id"), "agent_id", path)
         ts = table.column("scene_ts").to_numpy().astype(np.int64, copy=False)
         if ts.size and ts.min() < 0:
             raise FormatError(f"negative scene_ts {int(ts.min())}", path=path)
         if ts.size == 0:
             raise FormatError("scene has no agent rows", path=path)
-        limit = num_steps if num_steps > 0 else _MAX_STEPS
+        limit = num_steps if num_steps > 0 else MAX_STEPS
         if int(ts.max()) >= limit:
             raise FormatError(f"scene_ts {int(ts.max())} outside [0, {limit}) (the scene length)", path=path)
         num_steps = max(num_steps, int(ts.max()) + 1)
@@ -320,31 +307,15 @@ class TrajdataCacheReader(SceneReader):
         order += extra
         slot_of = {n: i for i, n in enumerate(order)}
         slot = np.array([slot_of[n] for n in uniq], dtype=np.int64)[inverse]
-        a = len(order)
-        key = slot * num_steps + ts
-        if np.unique(key).size != key.size:
-            dup = int(np.flatnonzero(np.bincount(key) > 1)[0])
-            raise FormatError(f"duplicate rows for agent {order[dup // num_steps]!r} at scene_ts "
-                              f"{dup % num_steps}; expected one row per (agent_id, scene_ts)", path=path)
-        cols = {}
-        for name in _AGENT_COLUMNS[2:]:
-            arr = table.column(name).to_numpy().astype(np.float64, copy=False)
-            bad = ~np.isfinite(arr)
-            if bad.any():
-                r = int(np.flatnonzero(bad)[0])
-                raise FormatError(f"non-finite {name} {arr[r]!r} for agent {raw_ids(r)!r} at scene_ts "
-                                  f"{int(ts[r])} (row {r}); expected finite numbers", path=path)
-            cols[name] = arr
-        valid = np.zeros((a, num_steps), bool)
-        valid[slot, ts] = True
-        position = np.zeros((a, num_steps, 3))
-        position[slot, ts] = np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
-        velocity = np.zeros((a, num_steps, 2))
-        velocity[slot, ts] = np.stack([cols["vx"], cols["vy"]], axis=1)
-        heading = np.zeros((a, num_steps))
-        heading[slot, ts] = cols["heading"]
-        size = np.zeros((a, num_steps, 3))
-        size[slot, ts] = np.stack([cols["length"], cols["width"], cols["height"]], axis=1)
+        rows = TrackRows(slot, ts, order, num_steps, path, track_label="agent", track_column="agent_id",
+                         step_column="scene_ts")
+        rows.check_unique()
+        cols = {name: rows.column(table, name) for name in _AGENT_COLUMNS[2:]}
+        valid = rows.valid()
+        position = rows.dense(cols["x"], cols["y"], cols["z"])
+        velocity = rows.dense(cols["vx"], cols["vy"])
+        heading = rows.dense(cols["heading"])
+        size = rows.dense(cols["length"], cols["width"], cols["height"])
         if EGO_NAME in slot_of:
             sdc = slot_of[EGO_NAME]
         else:
@@ -355,40 +326,6 @@ class TrajdataCacheReader(SceneReader):
             "position": position, "velocity": velocity, "heading": heading, "size": size, "valid": valid,
             "sdc": sdc, "num_steps": num_steps,
         }
-
-
-def _encode_strings(column: pa.ChunkedArray) -> tuple[list[str], np.ndarray, Any]:
-    """Unique values (as str), ``[N]`` int64 codes, and a row -> value getter (no pandas)."""
-    arr = column.combine_chunks()
-    if not pa.types.is_dictionary(arr.type):
-        if not (pa.types.is_string(arr.type) or pa.types.is_large_string(arr.type)):
-            arr = arr.cast(pa.string())
-        arr = arr.dictionary_encode()
-    if arr.null_count:
-        raise ValueError("null ids")
-    values = [str(v) for v in arr.dictionary.to_pylist()]
-    codes = arr.indices.to_numpy().astype(np.int64, copy=False)
-    # merge duplicates in the dictionary (possible for pre-encoded columns)
-    uniq = sorted(set(values))
-    pos = {v: i for i, v in enumerate(uniq)}
-    remap = np.array([pos[v] for v in values], np.int64)
-    return uniq, remap[codes] if codes.size else codes, lambda r: values[int(codes[r])]
-
-
-def _read_feather(path: Path, columns: tuple[str, ...]) -> pa.Table:
-    try:
-        table = feather.read_table(path, memory_map=False)
-        table.validate(full=True)  # corrupt buffers must fail here, not crash later
-    except FileNotFoundError:
-        raise FormatError("missing file", path=path) from None
-    except (pa.ArrowException, OSError, ValueError) as err:
-        raise FormatError(f"not a readable Arrow/Feather file (truncated?): {' '.join(str(err).split())}",
-                          path=path) from None
-    names = set(table.column_names)
-    missing = [c for c in columns if c not in names]
-    if missing:
-        raise FormatError(f"missing columns {missing}; expected {list(columns)}", path=path)
-    return table
 
 
 def _read_map(path: Path) -> tuple[MapBuilder, dict[str, tuple[int, np.ndarray]]]:
@@ -459,17 +396,14 @@ def _read_map(path: Path) -> tuple[MapBuilder, dict[str, tuple[int, np.ndarray]]
                 boundaries.append((fid, decode(lane.right_boundary, f"element {i} ({eid}) right boundary"),
                                    True, len(lane.adjacent_lanes_right) == 0))
         elif kind == "ped_crosswalk":
-            pts = metres(decode(el.ped_crosswalk.polygon, f"element {i} ({eid}) crosswalk"))
-            if pts.shape[0] > 1 and np.array_equal(pts[0], pts[-1]):
-                pts = pts[:-1]
+            pts = drop_closing_point(metres(decode(el.ped_crosswalk.polygon, f"element {i} ({eid}) crosswalk")))
             if pts.shape[0]:
                 builder.add(fid_of(el.id), MapFeatureKind.CROSSWALK, pts)
         elif kind == "road_area":
             pts = metres(decode(el.road_area.exterior_polygon, f"element {i} ({eid}) road area"))
             if pts.shape[0] > 1:
-                if not np.array_equal(pts[0], pts[-1]):
-                    pts = np.concatenate([pts, pts[:1]], axis=0)
-                builder.add(fid_of(el.id), MapFeatureKind.ROAD_EDGE, pts, subtype=int(RoadEdgeType.BOUNDARY))
+                builder.add(fid_of(el.id), MapFeatureKind.ROAD_EDGE, close_ring(pts),
+                            subtype=int(RoadEdgeType.BOUNDARY))
     seen: dict[bytes, int] = {}
     for lane_fid, mm, is_right, no_neighbour in boundaries:
         key = mm.tobytes()
@@ -489,13 +423,10 @@ def _read_map(path: Path) -> tuple[MapBuilder, dict[str, tuple[int, np.ndarray]]
 def _read_signals(path: Path, num_steps: int, first_piece: dict[str, tuple[int, np.ndarray]]
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """``[L]`` lane feature ids, ``[L, T]`` WOMD states, ``[L, 3]`` stop points (source frame)."""
-    table = _read_feather(path, ("lane_id", "scene_ts", "status"))
+    table = read_table(path, ArrowFile.FEATHER, ("lane_id", "scene_ts", "status"))
     if table.num_rows == 0:
         return None
-    try:
-        lanes, inverse, _ = _encode_strings(table.column("lane_id"))
-    except ValueError:
-        raise FormatError("null lane_id; expected a lane id in every row", path=path) from None
+    lanes, inverse = encode_strings(table.column("lane_id"), "lane_id", path)
     ts = table.column("scene_ts").to_numpy().astype(np.int64, copy=False)
     status = table.column("status").to_numpy().astype(np.int64, copy=False)
     keep = (ts >= 0) & (ts < num_steps)

@@ -52,8 +52,9 @@ from google.protobuf.message import DecodeError
 
 from prosim.errors import FormatError, ProsimError
 from prosim.io import womd_proto
-from prosim.io.registry import SceneReader, register
-from prosim.io.tfrecord import TFRecordFile, read_first_record
+from prosim.io._common import TFRecordSceneReader, drop_closing_point
+from prosim.io.registry import register
+from prosim.io.tfrecord import read_first_record
 from prosim.scene import MapBuilder, Scene, SceneSource, make_scene
 from prosim.scene.types import AgentType, MapFeatureKind, MapRelation, SignalState
 
@@ -344,8 +345,8 @@ def _map(wire: Any, where: _Where) -> tuple[MapBuilder, list[str]]:
                     f"{MAX_COORDINATE:g} m", "map_features")
     for f, (fid, kind, subtype, speed, _) in enumerate(entries):
         pts = points[offsets[f]:offsets[f + 1]]
-        if polygons[f] and pts.shape[0] > 1 and (pts[0] == pts[-1]).all():
-            pts = pts[:-1]
+        if polygons[f]:
+            pts = drop_closing_point(pts)
         builder.add(fid, kind, pts, subtype=subtype, speed_limit=speed)
     for src, dst, rel in edges:
         builder.connect(src, dst, rel)
@@ -481,7 +482,7 @@ def _looks_like_scenario(payload: bytes) -> bool:
 
 
 @register
-class WomdScenarioReader(SceneReader):
+class WomdScenarioReader(TFRecordSceneReader):
     """WOMD Scenario TFRecords: random access by record index (see the module docstring).
 
     Detection: a file named like a TFRecord (``.tfrecord``, ``.tfrecords``, ``-00000-of-00150``
@@ -496,7 +497,6 @@ class WomdScenarioReader(SceneReader):
 
     def __init__(self, path: Path) -> None:
         super().__init__(path)
-        self._file = TFRecordFile(self.path)
         self._ids: dict[int, str | None] = {}
 
     @classmethod
@@ -518,13 +518,6 @@ class WomdScenarioReader(SceneReader):
             return False
         return first is not None and _looks_like_scenario(first)
 
-    def __len__(self) -> int:
-        return len(self._file)
-
-    def payload(self, index: int) -> bytes:
-        """The serialised Scenario of record ``index`` (CRC-checked)."""
-        return self._file.read(index)
-
     def proto(self, index: int) -> Any:
         """Record ``index`` as a full ``waymo.open_dataset.Scenario`` message (every field)."""
         return womd_proto.parse_scenario(self.payload(index), self.path, index)
@@ -543,12 +536,4 @@ class WomdScenarioReader(SceneReader):
     def load(self, index: int) -> Scene:
         """Record ``index`` as a :class:`Scene` (raises :class:`FormatError` naming the record)."""
         return scenario_to_scene(self.payload(index), path=self.path, record=index, format_name=self.name)
-
-    @property
-    def offsets(self) -> np.ndarray:
-        """``[N]`` int64 byte offset of each record's header in the file."""
-        return self._file.offsets
-
-    def __repr__(self) -> str:
-        return f"WomdScenarioReader({str(self.path)!r}, records={len(self)})"
 

@@ -39,8 +39,9 @@ from google.protobuf.message import DecodeError
 
 from prosim.errors import FormatError, ProsimError
 from prosim.io import womd_proto
-from prosim.io.registry import SceneReader, register
-from prosim.io.tfrecord import TFRecordFile, read_first_record
+from prosim.io._common import TFRecordSceneReader, drop_closing_point
+from prosim.io.registry import register
+from prosim.io.tfrecord import read_first_record
 from prosim.io.womd import FRAME_NAME, MAX_COORDINATE, is_tfrecord_name
 from prosim.scene import MapBuilder, Scene, SceneSource, make_scene
 from prosim.scene.types import AgentType, MapFeatureKind, SignalState
@@ -219,8 +220,8 @@ def _roadgraph(feats: _Features) -> tuple[MapBuilder, list[str]]:
         poly = pts[offsets[g]:offsets[g + 1]]
         if kind == MapFeatureKind.STOP_SIGN:
             poly = poly[:1]
-        elif kind in _POLYGONS and poly.shape[0] > 1 and (poly[0] == poly[-1]).all():
-            poly = poly[:-1]
+        elif kind in _POLYGONS:
+            poly = drop_closing_point(poly)
         if fid in used_ids:
             raise feats.error(f"roadgraph id {fid} has samples of two type codes; expected one per id",
                               "roadgraph_samples/type")
@@ -230,6 +231,13 @@ def _roadgraph(feats: _Features) -> tuple[MapBuilder, list[str]]:
         incomplete.append("skipped roadgraph polylines of unknown type code(s) "
                           + ", ".join(f"{c} (x{k})" for c, k in sorted(unknown.items())))
     return builder, incomplete
+
+
+def _scenario_id(features: Any) -> str | None:
+    """``scenario/id`` of an Example's feature map (first value, UTF-8), or None where absent."""
+    if "scenario/id" not in features or not features["scenario/id"].bytes_list.value:
+        return None
+    return features["scenario/id"].bytes_list.value[0].decode("utf-8", errors="replace")
 
 
 def example_to_scene(payload: bytes, *, path: str | os.PathLike[str] | None = None,
@@ -302,13 +310,8 @@ def example_to_scene(payload: bytes, *, path: str | os.PathLike[str] | None = No
     builder, incomplete = _roadgraph(feats)
     signals = _signals(feats, steps)
     lane_ids, states, stops = signals if signals is not None else (None, None, None)
-    scenario_id = None
-    if feats.has("scenario/id"):
-        raw = list(feats.map["scenario/id"].bytes_list.value)
-        if raw:
-            scenario_id = raw[0].decode("utf-8", errors="replace")
     return make_scene(
-        scenario_id=scenario_id,
+        scenario_id=_scenario_id(feats.map),
         agent_ids=[str(i) for i in ids.tolist()],
         agent_types=_AGENT_TYPE[raw_types.astype(np.int64)],
         position=position, heading=heading, velocity=velocity, size=size, valid=valid,
@@ -323,7 +326,7 @@ def example_to_scene(payload: bytes, *, path: str | os.PathLike[str] | None = No
 
 
 @register
-class WomdExampleReader(SceneReader):
+class WomdExampleReader(TFRecordSceneReader):
     """WOMD tf.Example motion TFRecords (see the module docstring).
 
     Detection: a TFRecord-named file whose first record is a tf.Example with the WOMD motion features.
@@ -332,10 +335,6 @@ class WomdExampleReader(SceneReader):
     name = "womd_example"
     suffixes = (".tfrecord", ".tfrecords")
     priority = 35
-
-    def __init__(self, path: Path) -> None:
-        super().__init__(path)
-        self._file = TFRecordFile(self.path)
 
     @classmethod
     def detect(cls, path: Path) -> bool:
@@ -348,22 +347,8 @@ class WomdExampleReader(SceneReader):
             return False
         return first is not None and is_womd_example(first)
 
-    def __len__(self) -> int:
-        return len(self._file)
-
-    def payload(self, index: int) -> bytes:
-        """The serialised tf.Example of record ``index`` (CRC-checked)."""
-        return self._file.read(index)
-
     def scenario_id(self, index: int) -> str | None:
-        example = womd_proto.parse_example(self.payload(index), self.path, index)
-        feature = example.features.feature
-        if "scenario/id" not in feature or not feature["scenario/id"].bytes_list.value:
-            return None
-        return feature["scenario/id"].bytes_list.value[0].decode("utf-8", errors="replace")
+        return _scenario_id(womd_proto.parse_example(self.payload(index), self.path, index).features.feature)
 
     def load(self, index: int) -> Scene:
         return example_to_scene(self.payload(index), path=self.path, record=index, format_name=self.name)
-
-    def __repr__(self) -> str:
-        return f"WomdExampleReader({str(self.path)!r}, records={len(self)})"

@@ -31,13 +31,15 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrainResult:
-    """What a run produced: the run directory, exported model, final global step and wall time (s)."""
+    """What a run produced: the run directory, exported model, final global step, wall time (s), the
+    checkpoint it resumed from and the global step its first optimiser step had."""
 
     out_dir: Path
     model_path: Path
     global_step: int
     wall_s: float
     resumed_from: Path | None
+    start_step: int = 0
 
 
 def last_checkpoint(out_dir: str | Path) -> Path | None:
@@ -116,6 +118,8 @@ def train(config: TrainConfig, max_steps: int | None = None) -> TrainResult:
     module = ProSimLightningModule(config)
     data = ProSimDataModule(config.data, config.stage, t.seed)
     trainer = build_trainer(config, max_steps)
+    start = _StartStep()
+    trainer.callbacks.append(start)
     if resume is not None:
         log.info("resuming from %s", resume)
     trainer.fit(module, datamodule=data, ckpt_path=str(resume) if resume else None, weights_only=True)
@@ -124,7 +128,27 @@ def train(config: TrainConfig, max_steps: int | None = None) -> TrainResult:
         path = export_model(module.model, out)
     wall = time.time() - t0
     log.info("stage %s: %d steps in %.1f s; model %s", config.stage.value, trainer.global_step, wall, path)
-    return TrainResult(out, path, int(trainer.global_step), wall, resume)
+    return TrainResult(out, path, int(trainer.global_step), wall, resume, start.step)
+
+
+def _start_step_callback() -> Any:
+    import lightning.pytorch as pl
+
+    class StartStep(pl.Callback):
+        """Records the global step at the first training batch (after a resume: the restored step)."""
+
+        def __init__(self) -> None:
+            self.step = -1
+
+        def on_train_batch_start(self, trainer: Any, *args: Any) -> None:
+            if self.step < 0:
+                self.step = int(trainer.global_step)
+
+    return StartStep
+
+
+def _StartStep() -> Any:  # noqa: N802 - a factory standing in for the lazily defined class
+    return _start_step_callback()()
 
 
 def load_checkpoint_state(path: str | Path) -> dict[str, Any]:

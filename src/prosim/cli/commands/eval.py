@@ -56,8 +56,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="prompt conditions at the main ratio: all 15 combinations, the 12 of Table 1 + A1, or "
                              "the 6 of Table 1 (default all)")
     parser.add_argument("--max-scenes", type=int, default=None, metavar="N", help="only the first N scenes")
+    parser.add_argument("--held-out", type=int, default=None, metavar="N",
+                        help="only the last N scenes (the split `prosim train` holds out with data.holdout = N)")
     parser.add_argument("--batch-size", "-b", type=int, default=4, metavar="B",
                         help="scenes per Simulator call (default 4)")
+    parser.add_argument("--workers", "-j", type=int, default=0, metavar="N",
+                        help="processes scoring realism in parallel with the rollouts (default 0: in-process)")
     parser.add_argument("--seed", type=int, default=0, help="seed of labels, prompt sampling and rollouts (default 0)")
     parser.add_argument("--realism", action=argparse.BooleanOptionalAction, default=True,
                         help="run the realism evaluation (default on)")
@@ -147,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
                         prompt_ratios=parse_ratios(args.prompts), conditions=args.conditions,
                         batch_size=args.batch_size, seed=args.seed, realism=args.realism,
                         controllability=args.controllability, challenge=args.challenge, device=args.device,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, workers=args.workers)
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
@@ -155,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ConfigError(f"two models have the same name {names}; rename a checkpoint", field="--model")
-    scenes = load_scenes(args.data, args.max_scenes, args.format)
+    scenes = load_scenes(args.data, args.max_scenes, args.format, held_out=args.held_out)
     label = args.label or _data_label(args.data, args.format)
     log.info("evaluating %s on %d scenes (%s)", names, len(scenes), label)
 

@@ -60,6 +60,18 @@ def _row(rec: dict[str, Any]) -> list[str]:
 
 HEADER = (["SCENARIO_ID", "FORMAT", "AGENTS"] + [h for _, h in _TYPE_COLUMNS] + ["STEPS", "DT", "CUR", "SDC"]
           + [h for _, h in _MAP_COLUMNS] + ["SIGNALS", "SOURCE"])
+#: Columns of text (ids, names): left-aligned whatever their values look like (a hex scenario id such as
+#: ``1c365f15b70ebdbf`` or a numeric SDC id is still an id). Every other column is a number, right-aligned.
+TEXT_COLUMNS = frozenset({"SCENARIO_ID", "FORMAT", "SDC", "SOURCE"})
+
+
+def format_table(rows: list[list[str]]) -> list[str]:
+    """The readable table: :data:`HEADER` then ``rows``, columns two spaces apart; text columns
+    (:data:`TEXT_COLUMNS`) left-aligned, numbers right-aligned, the last column (SOURCE) unpadded."""
+    widths = [max(len(r[c]) for r in [HEADER] + rows) for c in range(len(HEADER) - 1)]
+    left = [h in TEXT_COLUMNS for h in HEADER]
+    return ["  ".join(v.ljust(w) if is_text else v.rjust(w) for v, w, is_text in zip(r, widths, left))
+            + "  " + r[-1] for r in [HEADER] + rows]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -80,9 +92,7 @@ def _run(args: argparse.Namespace, out: Any) -> int:
             out.flush()
         return 0
     rows = [_row(rec) for rec in scene_records(args.paths, args.format)]
-    widths = [max(len(r[c]) for r in [HEADER] + rows) for c in range(len(HEADER) - 1)]
-    for r in [HEADER] + rows:
-        out.write("  ".join(v.rjust(w) if v[:1].isdigit() else v.ljust(w) for v, w in zip(r, widths))
-                  + "  " + r[-1] + "\n")
+    for line in format_table(rows):
+        out.write(line + "\n")
     out.write(f"{len(rows)} scene{'s' if len(rows) != 1 else ''}\n")
     return 0

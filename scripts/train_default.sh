@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Reproduce the shipped default model (docs/MODEL_CARD.md) on a CPU machine:
+#   SUMO corpus -> labels -> stage 1 -> LM pretraining -> stage 2 -> evaluation -> copy into the package.
+# Usage: scripts/train_default.sh [WORK_DIR]   (default: runs/default_model). Every step resumes if rerun.
+set -euo pipefail
+W="${1:-runs/default_model}"
+N_SCENES="${N_SCENES:-448}"
+mkdir -p "$W"
+prosim synth --n "$N_SCENES" --out "$W/sumo_cache" --seed 6 --workers 2 --no-progress
+prosim label "$W/sumo_cache" --out "$W/labels" --workers 1 --seed 0 --no-progress
+common=(data.cache="$W/sumo_cache" data.labels="$W/labels")
+prosim train --config default_model stage=stage1 model.text=null "${common[@]}" \
+    trainer.out_dir="$W/s1" trainer.max_steps=400 trainer.max_time=00:00:26:00
+prosim train --config default_model stage=lm_pretrain "${common[@]}" \
+    trainer.init_from="$W/s1/model.safetensors" trainer.out_dir="$W/lm" \
+    trainer.max_steps="${LM_STEPS:-120}" trainer.max_time=00:00:10:00 optim.warmup_steps=10
+prosim train --config default_model stage=stage2 "${common[@]}" \
+    trainer.init_from="$W/lm/model.safetensors" trainer.out_dir="$W/s2" \
+    trainer.max_steps="${S2_STEPS:-900}" trainer.max_time=00:00:30:00 optim.lr=5e-4 optim.warmup_steps=20
+python -m prosim.train.evaluate --model "$W/s2/model.safetensors" --data "$W/sumo_cache" \
+    --labels "$W/labels" --holdout 48 --label "held-out SUMO (48 scenes)" --out "$W/eval_sumo"
+python -m prosim.train.evaluate --model "$W/s2/model.safetensors" --data /work/shared/data/womd \
+    --label "WOMD (zero-shot)" --out "$W/eval_womd" || true
+echo "copy $W/s2/model.safetensors and model_config.json to src/prosim/assets/models/default/ to ship it"

@@ -1,0 +1,119 @@
+"""Helpers shared by the scene-format adapters: source layouts, JSON files, located errors, ids,
+polygon rings, and the base of the one-scene-per-TFRecord-record readers."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from prosim.errors import FormatError, ProsimError
+from prosim.io.registry import SceneReader
+from prosim.io.tfrecord import TFRecordFile
+
+__all__ = ["MALFORMED", "TFRecordSceneReader", "close_ring", "dataset_dirs", "drop_closing_point",
+           "malformed_input", "read_json", "stable_id"]
+
+#: Exceptions that malformed (but safely parsed) input raises inside a converter.
+MALFORMED: tuple[type[Exception], ...] = (KeyError, TypeError, ValueError, IndexError, AttributeError,
+                                          OverflowError)
+
+
+def dataset_dirs(path: Path, is_dataset: Callable[[Path], bool]) -> Iterator[Path]:
+    """The dataset directories a source path names, lazily: ``path`` itself when ``is_dataset(path)``,
+    else (``path`` a directory) its subdirectories that are datasets, in name order; none otherwise.
+
+    This is the "one dataset directory, or a directory of them" layout of AV2, ScenarioNet and
+    trajdata sources; ``any(dataset_dirs(p, ...))`` is a cheap detection test.
+    """
+    if is_dataset(path):
+        yield path
+    elif path.is_dir():
+        for sub in sorted(path.iterdir()):
+            if is_dataset(sub):
+                yield sub
+
+
+@contextmanager
+def malformed_input(path: Path, what: str, also: tuple[type[BaseException], ...] = ()) -> Iterator[None]:
+    """Make every error escaping the block one line naming ``path``.
+
+    A :class:`ProsimError` without a file gets ``path``; an exception of :data:`MALFORMED` (or
+    ``also``) becomes ``FormatError("<what> (<ExceptionType>: <message>)")``, e.g. ``what`` =
+    ``"not a GPUDrive scenario"``. Anything else (a bug) propagates unchanged.
+    """
+    try:
+        yield
+    except ProsimError as err:
+        raise err.with_context(path=path) from None
+    except MALFORMED + also as err:
+        raise FormatError(f"{what} ({type(err).__name__}: {err})", path=path) from None
+
+
+def read_json(path: Path, what: str | None = None) -> Any:
+    """The parsed JSON document in ``path``.
+
+    Raises:
+        FormatError: unreadable file, or invalid JSON (with the line and column of the problem);
+            ``what`` (e.g. ``"map"``) names the document in the message.
+    """
+    try:
+        with open(path, "rb") as handle:
+            return json.loads(handle.read())
+    except json.JSONDecodeError as err:
+        subject = f"{what} is not" if what else "not"
+        raise FormatError(f"{subject} valid JSON (truncated?): {err.msg} at line {err.lineno} column {err.colno}",
+                          path=path) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise FormatError(f"cannot read {what + ' ' if what else ''}JSON: {err}", path=path) from None
+
+
+def stable_id(text: str) -> int:
+    """A stable non-negative 62-bit int64 id of ``text`` (BLAKE2b, 8 bytes little-endian, >> 2), for
+    source ids that are not numbers."""
+    return int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "little") >> 2
+
+
+def drop_closing_point(points: np.ndarray) -> np.ndarray:
+    """``points`` ``[n, D]`` without its last point when that repeats the first (polygons are stored
+    open); unchanged otherwise."""
+    if points.shape[0] > 1 and np.array_equal(points[0], points[-1]):
+        return points[:-1]
+    return points
+
+
+def close_ring(points: np.ndarray) -> np.ndarray:
+    """``points`` ``[n, D]`` with the first point appended when the last differs (a closed ring);
+    unchanged otherwise (also for fewer than two points)."""
+    if points.shape[0] > 1 and not np.array_equal(points[0], points[-1]):
+        return np.concatenate([points, points[:1]], axis=0)
+    return points
+
+
+class TFRecordSceneReader(SceneReader):
+    """Base of the readers of TFRecord files holding one serialised scene per record (WOMD Scenario,
+    WOMD tf.Example): opening indexes the record headers only; subclasses convert :meth:`payload`."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path)
+        self._file = TFRecordFile(self.path)
+
+    def __len__(self) -> int:
+        return len(self._file)
+
+    def payload(self, index: int) -> bytes:
+        """The serialised message of record ``index`` (CRC-checked)."""
+        return self._file.read(index)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """``[N]`` int64 byte offset of each record's header in the file."""
+        return self._file.offsets
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.path)!r}, records={len(self)})"

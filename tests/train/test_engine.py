@@ -1,0 +1,162 @@
+"""Closed-loop training engine: BPTT, the schedule's prompt handling, loss falling, resume, DDP."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from prosim.synth.embedded import embedded_scenes_dir
+from prosim.train.config import PromptSource, Stage, load_train_config
+from prosim.train.data import Collator, SceneDataset
+from prosim.train.module import lr_factor, prepare_prompts
+
+EMBEDDED = str(embedded_scenes_dir())
+TINY_TEXT = "model.text={lm_path: 'builtin:tiny', max_agents: 12}"
+
+
+@pytest.fixture(scope="module")
+def prompted_batch():
+    """Two embedded scenes, labelled on the fly (seed 0), collated like training does."""
+    cfg = load_train_config("smoke")
+    ds = SceneDataset(EMBEDDED, [0, 1], PromptSource.ON_THE_FLY, label_seed=0)
+    return Collator(cfg.data.batch)([ds[0], ds[1]])
+
+
+def test_lr_schedule_warmup_then_cosine() -> None:
+    f = [lr_factor(s, 10, 110, 0.01, 0.0) for s in range(111)]
+    assert f[0] == pytest.approx(0.01) and f[10] == pytest.approx(1.0)
+    assert all(a < b for a, b in zip(f[:10], f[1:11]))
+    assert all(a >= b for a, b in zip(f[10:], f[11:]))
+    assert f[60] == pytest.approx(0.5) and f[110] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_prepare_prompts_per_stage(prompted_batch) -> None:
+    b = prompted_batch.batch
+    assert b.goal_mask.sum() > 10 and b.text[0]
+    s1 = prepare_prompts(b, Stage.STAGE1, 0.5, 1.0, 0, seed=0, step=0)
+    assert not s1.goal_mask.any() and not s1.sketch_mask.any() and not s1.action_mask.any()
+    assert all(t is None for t in s1.text)
+    lm = prepare_prompts(b, Stage.LM_PRETRAIN, 0.5, 1.0, 2, seed=0, step=0)
+    assert not lm.goal_mask.any() and all(t and t.count("\n") <= 1 for t in lm.text)
+    kept = []
+    for step in range(20):
+        s2 = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=step)
+        assert (s2.goal_mask <= b.goal_mask).all()
+        kept.append(s2.goal_mask.sum().item() / b.goal_mask.sum().item())
+    assert 0.35 < sum(kept) / len(kept) < 0.65
+    again = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=3)
+    ref = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=3)
+    assert torch.equal(again.goal_mask, ref.goal_mask) and again.text == ref.text
+
+
+def test_short_closed_loop_run_loss_falls_with_bptt(prompted_batch) -> None:
+    """BPTT through the full 8 x 10-step rollout on two scenes: the imitation loss falls (40 Adam steps);
+    the encoder gets gradients through the re-plans."""
+    from prosim.train.module import ProSimLightningModule
+
+    cfg = load_train_config("smoke", ["stage=stage1"])
+    torch.manual_seed(0)
+    module = ProSimLightningModule(cfg)
+    batch = prepare_prompts(prompted_batch.batch, Stage.STAGE1, 0.5, 1.0, 0, 0, 0)
+    ro = module.model.rollout(batch, 1, temperature=0.0)
+    assert len(ro.outputs) == 8 and ro.position.shape[3] == 80
+    opt = torch.optim.Adam(module.parameters(), lr=3e-3)
+    losses, totals = [], []
+    for i in range(40):
+        terms = module.rollout_losses(prompted_batch, batch)
+        opt.zero_grad()
+        terms.imitation.backward()
+        if i == 0:
+            enc = [p.grad for p in module.model.encoder.parameters() if p.grad is not None]
+            assert enc and any(g.abs().sum() > 0 for g in enc)
+        opt.step()
+        losses.append(terms.imitation.item())
+        totals.append(terms.total.item())
+    assert all(math.isfinite(x) for x in losses + totals)
+    first, last = sum(losses[:5]) / 5, sum(losses[-5:]) / 5
+    assert last < 0.85 * first, losses
+
+
+def test_lm_pretraining_trains_only_lora_adaptors_and_goal_head(prompted_batch) -> None:
+    from prosim.train.module import ProSimLightningModule
+
+    cfg = load_train_config("smoke", ["stage=lm_pretrain", TINY_TEXT])
+    module = ProSimLightningModule(cfg)
+    trainable = {n for n, p in module.named_parameters() if p.requires_grad}
+    assert trainable and all("lora_" in n or "adaptor_" in n or n.startswith("goal_head.") for n in trainable)
+    assert any(n.startswith("goal_head.") for n in trainable) and any("lora_" in n for n in trainable)
+    b = prepare_prompts(prompted_batch.batch, Stage.LM_PRETRAIN, 0.5, 1.0, 2, 0, 0)
+    loss = module.goal_loss(b, prompted_batch.batch.goal, prompted_batch.batch.goal_mask)
+    loss.backward()
+    assert loss.item() > 0
+    grads = {n for n, p in module.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
+    assert grads and grads <= trainable and any("adaptor_in" in n for n in grads)
+
+
+def test_stage2_step_with_all_prompt_types(prompted_batch) -> None:
+    from prosim.train.module import ProSimLightningModule
+
+    cfg = load_train_config("smoke", ["stage=stage2", TINY_TEXT])
+    module = ProSimLightningModule(cfg)
+    b = prepare_prompts(prompted_batch.batch, Stage.STAGE2, 0.0, 1.0, 2, 0, 0)
+    assert b.goal_mask.any() and b.sketch_mask.any() and b.action_mask.any() and any(b.text)
+    terms = module.rollout_losses(prompted_batch, b)
+    terms.total.backward()
+    text = module.model.generator.text
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in text.adaptor_out.parameters())
+
+
+def _smoke(tmp_path: Path, *extra: str):
+    return load_train_config("smoke", [f"data.cache={EMBEDDED}", f"trainer.out_dir={tmp_path / 'run'}",
+                                       "data.holdout=2", *extra])
+
+
+@pytest.mark.slow
+def test_resume_continues_schedule_at_same_step(tmp_path: Path) -> None:
+    from prosim.train.run import last_checkpoint, load_checkpoint_state, train
+
+    cfg = _smoke(tmp_path, "trainer.max_steps=4", "trainer.checkpoint_every_n_steps=2")
+    first = train(cfg, max_steps=2)                       # interrupted after step 2 (checkpointed)
+    assert first.global_step == 2 and first.start_step == 0
+    ck = load_checkpoint_state(last_checkpoint(cfg.trainer.out_dir))   # torch.load(weights_only=True)
+    assert ck["global_step"] == 2
+    second = train(cfg)                                    # rerun the same command: resumes
+    assert second.resumed_from is not None and second.start_step == 2 and second.global_step == 4
+    ck = load_checkpoint_state(last_checkpoint(cfg.trainer.out_dir))
+    assert ck["global_step"] == 4
+    o = cfg.optim
+    expected = o.lr * lr_factor(4, o.warmup_steps, 4, o.warmup_start_factor, o.min_lr_factor)
+    assert ck["optimizer_states"][0]["param_groups"][0]["lr"] == pytest.approx(expected)
+    assert ck["lr_schedulers"][0]["last_epoch"] == 4
+    # the exported model is safetensors + JSON config, and loads
+    from prosim.model import ProSimModel
+
+    model = ProSimModel.load(second.model_path)
+    assert json.loads((second.out_dir / "model_config.json").read_text())["hidden_dim"] == model.config.hidden_dim
+    # the CSV and TensorBoard logs exist
+    assert (second.out_dir / "csv" / "version_0" / "metrics.csv").is_file()
+    assert any((second.out_dir / "tb").rglob("events.*"))
+
+
+@pytest.mark.slow
+@pytest.mark.distributed
+def test_ddp_two_cpu_processes_gloo(tmp_path: Path) -> None:
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "prosim", "train", "--config", "smoke", f"data.cache={EMBEDDED}",
+           f"trainer.out_dir={out}", "trainer.devices=2", "trainer.strategy=ddp",
+           "trainer.process_group_backend=gloo", "trainer.accelerator=cpu", "trainer.max_steps=2",
+           "data.holdout=2"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["global_step"] == 2
+    assert "world_size: 2" in proc.stderr or "Initializing distributed: GLOBAL_RANK: 1" in proc.stderr
+    assert (out / "model.safetensors").is_file()

@@ -1,0 +1,55 @@
+"""TrainConfig: packaged configs load, overrides apply, unknown keys are errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from prosim.errors import ConfigError
+from prosim.train.config import Precision, Stage, TrainConfig, load_train_config
+
+PACKAGED = ["base", "stage1", "lm_pretrain", "stage2", "smoke", "default_model", "womd_multigpu"]
+
+
+@pytest.mark.parametrize("name", PACKAGED)
+def test_packaged_configs_load(name: str) -> None:
+    cfg = load_train_config(name)
+    assert isinstance(cfg, TrainConfig)
+    cfg.model_config()
+
+
+def test_schedule_values_follow_the_paper() -> None:
+    base = load_train_config("base")
+    assert base.loss.collision == 50.0 and base.loss.offroad == 5.0
+    assert base.optim.lr == pytest.approx(1e-3) and base.optim.warmup_steps == 2500
+    assert base.model_config().replan_every == 10 and base.model_config().future_steps == 80
+    s2 = load_train_config("stage2")
+    assert s2.stage is Stage.STAGE2 and s2.optim.lr == pytest.approx(1e-4)
+    assert s2.data.prompt_mask_ratio == 0.5 and s2.model["text"]["lora_r"] == 16
+    assert load_train_config("lm_pretrain").stage is Stage.LM_PRETRAIN
+    multi = load_train_config("womd_multigpu")
+    assert multi.trainer.precision is Precision.BF16_MIXED and multi.trainer.strategy == "ddp"
+
+
+def test_overrides_and_strict_keys(tmp_path) -> None:
+    cfg = load_train_config("smoke", ["optim.lr=3e-4", "trainer.max_steps=7", "stage=stage2"])
+    assert cfg.optim.lr == pytest.approx(3e-4) and cfg.trainer.max_steps == 7 and cfg.stage is Stage.STAGE2
+    with pytest.raises(ConfigError, match="trainer.max_stepz"):
+        load_train_config("smoke", ["trainer.max_stepz=3"])
+    with pytest.raises(ConfigError, match="model.hiden_dim"):
+        load_train_config("smoke", ["model.hiden_dim=3"])
+    with pytest.raises(ConfigError, match="data.prompt_mask_ratio"):
+        load_train_config("smoke", ["data.prompt_mask_ratio=1.5"])
+    with pytest.raises(ConfigError, match="stage"):
+        load_train_config("smoke", ["stage=stage3"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: smoke.yaml\noptim:\n  lrr: 0.1\n")
+    with pytest.raises(ConfigError) as err:
+        load_train_config(str(bad))
+    assert "optim.lrr" in str(err.value) and "bad.yaml" in str(err.value)
+
+
+def test_cli_rejects_unknown_key(capsys) -> None:
+    from prosim.cli import main
+
+    assert main(["train", "--config", "smoke", "loss.colision=3"]) == 2
+    assert "loss.colision" in capsys.readouterr().err
