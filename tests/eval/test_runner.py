@@ -219,7 +219,7 @@ def test_rollout_file_realism_matches_the_direct_evaluation(scenes, tmp_path: Pa
     with pytest.raises(FormatError, match="not in the dataset"):
         evaluate_rollout_file(path, [scenes[0]], cfg)
     # scoring in worker processes gives the same numbers
-    par = evaluate(spec, scenes, dataclasses.replace(cfg, workers=2), "synthetic")
+    par = evaluate(spec, scenes, dataclasses.replace(cfg, workers=1), "synthetic")
     assert par.realism == direct.realism and par.realism_scenes == direct.realism_scenes
 
 

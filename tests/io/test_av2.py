@@ -139,6 +139,19 @@ def test_missing_map_and_nan_and_truncation_are_errors(sdir: Path, tmp_path: Pat
     assert "log_map_archive_" in str(info.value) and "missing" in str(info.value)
 
 
+def test_duplicate_row_names_the_file_track_and_timestep(sdir: Path, tmp_path: Path, writable_copy) -> None:
+    dst = writable_copy(sdir, tmp_path / sdir.name)
+    parquet = next(dst.glob("scenario_*.parquet"))
+    table = pq.read_table(parquet)
+    k = table["track_id"].to_pylist().index("AV") + 3
+    t = table["timestep"][k].as_py()
+    pq.write_table(pa.concat_tables([table, table.slice(k, 1)]), parquet)
+    with pytest.raises(FormatError) as info:
+        open_source(dst).load(0)
+    assert str(info.value) == (f"{parquet}: duplicate rows for track 'AV' at timestep {t}; expected one row "
+                               "per (track_id, timestep)")
+
+
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 

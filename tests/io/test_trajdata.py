@@ -162,6 +162,17 @@ def test_nan_coordinate_is_a_one_line_error_naming_the_file(env_dir: Path, tmp_p
     assert str(f) in msg and "non-finite x" in msg and "\n" not in msg
 
 
+def test_duplicate_row_names_the_file_agent_and_step(env_dir: Path, tmp_path: Path, copy_scene) -> None:
+    env = copy_scene(env_dir, tmp_path)
+    f = env / "scene_0" / "agent_data_dt0.10.feather"
+    t = feather.read_table(f)
+    feather.write_feather(pa.concat_tables([t.slice(7, 1), t]), f)
+    with pytest.raises(FormatError) as info:
+        open_source(env).load(0)
+    assert str(info.value) == (f"{f}: duplicate rows for agent {t['agent_id'][7].as_py()!r} at scene_ts "
+                               f"{t['scene_ts'][7].as_py()}; expected one row per (agent_id, scene_ts)")
+
+
 def test_missing_map_file_is_an_error(env_dir: Path, tmp_path: Path, copy_scene) -> None:
     env = copy_scene(env_dir, tmp_path)
     (env / "maps" / "waymo_train_0.pb").unlink()

@@ -141,7 +141,7 @@ def test_resume_continues_schedule_at_same_step(tmp_path: Path) -> None:
     model = ProSimModel.load(second.model_path)
     assert json.loads((second.out_dir / "model_config.json").read_text())["hidden_dim"] == model.config.hidden_dim
     # the CSV and TensorBoard logs exist
-    assert (second.out_dir / "csv" / "version_0" / "metrics.csv").is_file()
+    assert len(list((second.out_dir / "csv").glob("version_*/metrics.csv"))) == 2
     assert any((second.out_dir / "tb").rglob("events.*"))
 
 

@@ -22,6 +22,7 @@ data:
   batch:
     max_agents: 64
     max_segments: 1024
+    max_actions: 16
 loss:
   collision: 50.0
   offroad: 5.0

@@ -9,7 +9,7 @@ data:
   batch_size: 4
   num_workers: 0
   text_sentences: 2
-  batch: {max_agents: 16, max_segments: 256}
+  batch: {max_agents: 16, max_segments: 256, max_actions: 16}
 optim: {lr: 1.0e-3, warmup_steps: 50}
 trainer:
   accelerator: cpu

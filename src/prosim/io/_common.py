@@ -17,7 +17,7 @@ from prosim.io.registry import SceneReader
 from prosim.io.tfrecord import TFRecordFile
 
 __all__ = ["MALFORMED", "TFRecordSceneReader", "close_ring", "dataset_dirs", "drop_closing_point",
-           "malformed_input", "read_json", "stable_id"]
+           "first_appearance", "malformed_input", "read_json", "stable_id"]
 
 #: Exceptions that malformed (but safely parsed) input raises inside a converter.
 MALFORMED: tuple[type[Exception], ...] = (KeyError, TypeError, ValueError, IndexError, AttributeError,
@@ -77,6 +77,25 @@ def stable_id(text: str) -> int:
     """A stable non-negative 62-bit int64 id of ``text`` (BLAKE2b, 8 bytes little-endian, >> 2), for
     source ids that are not numbers."""
     return int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "little") >> 2
+
+
+def first_appearance(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Group ``keys`` by value, groups numbered in order of first appearance (vectorised).
+
+    Args:
+        keys: ``[N]`` values, or ``[N, K]`` rows (a row is one key).
+
+    Returns:
+        ``values`` ``[G]`` (or ``[G, K]``): the distinct keys, in order of first appearance;
+        ``first`` ``[G]``: index in ``keys`` of each group's first occurrence (ascending);
+        ``group`` ``[N]``: group number of each key, so ``values[group]`` equals ``keys``.
+    """
+    axis = 0 if keys.ndim == 2 else None
+    uniq, first, inverse = np.unique(keys, axis=axis, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty(order.size, np.int64)
+    rank[order] = np.arange(order.size)
+    return uniq[order], first[order], rank[inverse.reshape(-1)]
 
 
 def drop_closing_point(points: np.ndarray) -> np.ndarray:

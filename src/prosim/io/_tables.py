@@ -139,7 +139,7 @@ class TrackRows:
         if bad.any():
             r = int(np.flatnonzero(bad)[0])
             raise FormatError(
-                f"non-finite {name} {arr[r]!r} for {self.track_label} {self.ids[int(self.slot[r])]!r} at "
+                f"non-finite {name} {float(arr[r])} for {self.track_label} {self.ids[int(self.slot[r])]!r} at "
                 f"{self.step_column} {int(self.step[r])} (row {r}); expected finite numbers", path=self.path)
         return arr
 

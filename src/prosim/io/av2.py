@@ -38,7 +38,7 @@ import numpy as np
 import pyarrow as pa
 
 from prosim.errors import FormatError
-from prosim.io._common import close_ring, dataset_dirs, malformed_input, read_json
+from prosim.io._common import close_ring, dataset_dirs, first_appearance, malformed_input, read_json
 from prosim.io._tables import MAX_STEPS, ArrowFile, TrackRows, encode_strings, read_table
 from prosim.io.registry import SceneReader, register
 from prosim.scene import (
@@ -174,15 +174,7 @@ def _scene(table: pa.Table, path: Path, builder: MapBuilder) -> Scene:
     bad = (ts < 0) | (ts >= num_steps)
     if bad.any():
         raise FormatError(f"timestep {int(ts[bad][0])} outside [0, {num_steps}) (num_timestamps)", path=path)
-    # tracks in order of first appearance
-    order = np.unique(track_codes, return_index=True)
-    first_row = np.full(len(track_vals), np.iinfo(np.int64).max)
-    first_row[order[0]] = order[1]
-    present = np.flatnonzero(first_row < np.iinfo(np.int64).max)
-    present = present[np.argsort(first_row[present], kind="stable")]
-    slot_of = np.full(len(track_vals), -1, np.int64)
-    slot_of[present] = np.arange(present.size)
-    slot = slot_of[track_codes]
+    present, _, slot = first_appearance(track_codes)  # tracks in order of first appearance
     a = present.size
     ids = [track_vals[c] for c in present]
     rows = TrackRows(slot, ts, ids, num_steps, path, track_label="track", track_column="track_id",

@@ -52,7 +52,7 @@ from google.protobuf.message import DecodeError
 
 from prosim.errors import FormatError, ProsimError
 from prosim.io import womd_proto
-from prosim.io._common import TFRecordSceneReader, drop_closing_point
+from prosim.io._common import TFRecordSceneReader, drop_closing_point, first_appearance
 from prosim.io.registry import register
 from prosim.io.tfrecord import read_first_record
 from prosim.scene import MapBuilder, Scene, SceneSource, make_scene
@@ -373,26 +373,22 @@ def _signals(wire: Any, num_steps: int, where: _Where) -> tuple[np.ndarray, np.n
         i = int(bad[0])
         raise where(f"step {step_of[i]}: lane {lanes[i]} has signal state {state[i]}, expected 0..8",
                     f"dynamic_map_states[{step_of[i]}].lane_states")
-    uniq, first, inverse = np.unique(lanes, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")  # lanes in order of first appearance
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    row = rank[inverse.reshape(-1)]
-    states = np.zeros((uniq.size, num_steps), np.int8)
+    lane_ids, _, row = first_appearance(lanes)  # lanes in order of first appearance
+    states = np.zeros((lane_ids.size, num_steps), np.int8)
     states[row, step_of] = state
-    stops = np.zeros((uniq.size, 3), np.float64)
+    stops = np.zeros((lane_ids.size, 3), np.float64)
     with_stop = np.flatnonzero(has_stop)
     if with_stop.size:
         rows, pick = np.unique(row[with_stop], return_index=True)  # each lane's first stop point
         blobs = [flat[i].stop_point for i in with_stop[pick].tolist()]
         stops[rows] = _decode_points(blobs, where, lambda i: (
-            f"lane {uniq[order[rows[i]]]} stop point", "dynamic_map_states.stop_point"))
+            f"lane {lane_ids[rows[i]]} stop point", "dynamic_map_states.stop_point"))
     ok = (np.isfinite(stops) & (np.abs(stops) <= MAX_COORDINATE)).all(axis=1)
     if not ok.all():
         r = int(np.flatnonzero(~ok)[0])
-        raise where(f"lane {uniq[order[r]]}: non-finite or out-of-range signal stop point {stops[r].tolist()}",
+        raise where(f"lane {lane_ids[r]}: non-finite or out-of-range signal stop point {stops[r].tolist()}",
                     "dynamic_map_states.stop_point")
-    return uniq[order], states, stops
+    return lane_ids, states, stops
 
 
 def _dt(timestamps: np.ndarray, where: _Where) -> float:

@@ -39,7 +39,7 @@ from google.protobuf.message import DecodeError
 
 from prosim.errors import FormatError, ProsimError
 from prosim.io import womd_proto
-from prosim.io._common import TFRecordSceneReader, drop_closing_point
+from prosim.io._common import TFRecordSceneReader, drop_closing_point, first_appearance
 from prosim.io.registry import register
 from prosim.io.tfrecord import read_first_record
 from prosim.io.womd import FRAME_NAME, MAX_COORDINATE, is_tfrecord_name
@@ -166,17 +166,13 @@ def _signals(feats: _Features, steps: dict[str, int]) -> tuple[np.ndarray, np.nd
     # time-major order of observations, so "first appearance" and "first stop point" follow time
     tt, ss = np.nonzero(valid.T)
     lane = ids[ss, tt]
-    lanes, first, row = np.unique(lane, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")  # lanes in order of first appearance
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    row = rank[row.reshape(-1)]
+    lanes, first, row = first_appearance(lane)  # lanes in order of first appearance
     states = np.zeros((lanes.size, valid.shape[1]), np.int8)
     states[row, tt] = state[ss, tt]
-    stops = xyz[ss[first[order]], tt[first[order]]]
+    stops = xyz[ss[first], tt[first]]
     if not (np.isfinite(stops) & (np.abs(stops) <= MAX_COORDINATE)).all():
         raise feats.error("non-finite or out-of-range traffic-light stop point", f"{prefix}/*/x")
-    return lanes[order], states, stops
+    return lanes, states, stops
 
 
 def _roadgraph(feats: _Features) -> tuple[MapBuilder, list[str]]:
@@ -198,16 +194,12 @@ def _roadgraph(feats: _Features) -> tuple[MapBuilder, list[str]]:
         raise feats.error(f"sample {int(bad[0])} (id {int(rid[bad[0]])}): non-finite or out-of-range point "
                           f"{xyz[bad[0]].tolist()}", "roadgraph_samples/xyz")
     key = np.stack([rid[sel], rtype[sel]], axis=1)
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    rank = np.empty(first.size, np.int64)
-    rank[np.argsort(first, kind="stable")] = np.arange(first.size)
-    group = rank[inverse]                      # [S] polyline number, by first appearance
+    _, first, group = first_appearance(key)    # [S] polyline number, by first appearance
     order = np.argsort(group, kind="stable")   # samples grouped, sample order kept inside a group
     counts = np.bincount(group, minlength=first.size)
     offsets = np.concatenate([[0], np.cumsum(counts)])
     pts = xyz[sel[order]]
-    heads = sel[np.sort(first)]                # first sample of each polyline, in polyline order
+    heads = sel[first]                         # first sample of each polyline, in polyline order
     unknown: dict[int, int] = {}
     used_ids: set[int] = set()
     for g in range(first.size):

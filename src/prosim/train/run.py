@@ -4,7 +4,7 @@ Run directory (``trainer.out_dir``)::
 
     config.json                 the resolved TrainConfig
     checkpoints/last.ckpt       latest checkpoint (also every ``checkpoint_every_n_steps``); resumed
-    csv/ ... metrics.csv        CSV log          tb/ ...   TensorBoard log
+    csv/version_N/metrics.csv   CSV log (one version per run or resumed part); tb/version_N: TensorBoard
     model.safetensors           exported weights (trainable + buffers, no frozen LM weights)
     model_config.json           the ModelConfig as JSON
 
@@ -82,9 +82,10 @@ def build_trainer(config: TrainConfig, max_steps: int | None = None) -> Any:
                                start_method="spawn" if t.strategy == "ddp_spawn" else "popen")
     ckpt = ModelCheckpoint(dirpath=out / "checkpoints", save_last=True, save_top_k=0,
                            every_n_train_steps=max(1, t.checkpoint_every_n_steps))
-    loggers = [CSVLogger(out, name="csv", version=0)]
+    # a new version_N per (resumed) run part, so earlier parts' logs are never overwritten
+    loggers = [CSVLogger(out, name="csv")]
     try:
-        loggers.append(TensorBoardLogger(out, name="tb", version=0, default_hp_metric=False))
+        loggers.append(TensorBoardLogger(out, name="tb", default_hp_metric=False))
     except ModuleNotFoundError:  # tensorboard missing: CSV only
         log.warning("tensorboard is not installed; logging to CSV only")
     return pl.Trainer(

@@ -116,8 +116,8 @@ def markdown(result: dict) -> str:
         key = "batch" if name == "batch_size" else "agents" if name == "num_agents" else "prompt_fraction"
         conds = list(dict.fromkeys(r["condition"] for r in rows))
         keys = list(dict.fromkeys(r[key] for r in rows))
-        out.append("**" + titles[name].format(agents=rows[0]["agents"]) + "** - seconds per rollout "
-                   "(per scene in brackets)" * (name == "batch_size"))
+        note = " (per scene in brackets)" if name == "batch_size" else ""
+        out.append("**" + titles[name].format(agents=rows[0]["agents"]) + "**: seconds per rollout" + note)
         out.append("")
         out.append(f"| {key} | " + " | ".join(conds) + " |")
         out.append("|---" * (len(conds) + 1) + "|")
