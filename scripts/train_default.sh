@@ -13,10 +13,10 @@ prosim train --config default_model stage=stage1 model.text=null "${common[@]}" 
     trainer.out_dir="$W/s1" trainer.max_steps=400 trainer.max_time=00:00:26:00
 prosim train --config default_model stage=lm_pretrain "${common[@]}" \
     trainer.init_from="$W/s1/model.safetensors" trainer.out_dir="$W/lm" \
-    trainer.max_steps="${LM_STEPS:-120}" trainer.max_time=00:00:10:00 optim.warmup_steps=10
+    trainer.max_steps="${LM_STEPS:-150}" trainer.max_time=00:00:08:00 optim.warmup_steps=10
 prosim train --config default_model stage=stage2 "${common[@]}" \
     trainer.init_from="$W/lm/model.safetensors" trainer.out_dir="$W/s2" \
-    trainer.max_steps="${S2_STEPS:-900}" trainer.max_time=00:00:30:00 optim.lr=5e-4 optim.warmup_steps=20
+    trainer.max_steps="${S2_STEPS:-1200}" trainer.max_time=00:00:31:00 optim.lr=5e-4 optim.warmup_steps=20
 python -m prosim.train.evaluate --model "$W/s2/model.safetensors" --data "$W/sumo_cache" \
     --labels "$W/labels" --holdout 48 --label "held-out SUMO (48 scenes)" --out "$W/eval_sumo"
 python -m prosim.train.evaluate --model "$W/s2/model.safetensors" --data /work/shared/data/womd \

@@ -12,7 +12,17 @@ import pytest
 from pyarrow import feather
 
 from prosim.errors import FormatError, ProsimError
-from prosim.io._common import close_ring, dataset_dirs, drop_closing_point, malformed_input, read_json, stable_id
+from prosim.io._common import (
+    close_ring,
+    dataset_dirs,
+    drop_closing_point,
+    first_appearance,
+    malformed_input,
+    read_json,
+    stable_id,
+    stack_signals,
+    xyz_points,
+)
 from prosim.io._tables import ArrowFile, TrackRows, encode_strings, read_table
 
 P = Path("/data/scene.parquet")
@@ -69,7 +79,7 @@ def test_encode_strings_merges_repeated_dictionary_values_and_refuses_nulls() ->
     assert values == ["12", "7"] and codes.tolist() == [1, 0, 1]
     with pytest.raises(FormatError) as info:
         encode_strings(pa.array(["a", "b", None]), "lane_id", P)
-    assert str(info.value) == f"{P}: null lane_id at row 2; expected a lane_id in every row"
+    assert str(info.value) == f"{P}: null lane_id at row 2; expected a value in every row"
 
 
 @pytest.mark.parametrize("kind", list(ArrowFile))
@@ -124,24 +134,21 @@ def test_read_json_errors_name_the_file_line_and_column(tmp_path: Path) -> None:
 
 
 def test_malformed_input_locates_errors_and_lets_bugs_through() -> None:
-    with pytest.raises(FormatError) as info:
-        with malformed_input(P, "not a thing"):
-            {}["lanes"]
+    with pytest.raises(FormatError) as info, malformed_input(P, "not a thing"):
+        {}["lanes"]
     assert str(info.value) == f"{P}: not a thing (KeyError: 'lanes')"
-    with pytest.raises(ProsimError) as info:
-        with malformed_input(P, "not a thing"):
-            raise ProsimError("bad value", field="x")
+    with pytest.raises(ProsimError) as info, malformed_input(P, "not a thing"):
+        raise ProsimError("bad value", field="x")
     assert str(info.value) == f"{P}, field x: bad value"
-    with pytest.raises(FormatError) as info:  # an error that already names a file keeps it
-        with malformed_input(P, "not a thing"):
-            raise FormatError("bad", path="/other")
+    # an error that already names a file keeps it
+    with pytest.raises(FormatError) as info, malformed_input(P, "not a thing"):
+        raise FormatError("bad", path="/other")
     assert str(info.value) == "/other: bad"
-    with pytest.raises(FormatError, match=r"not a thing \(ArithmeticError: x\)"):
-        with malformed_input(P, "not a thing", also=(ArithmeticError,)):
-            raise ArithmeticError("x")
-    with pytest.raises(RuntimeError):
-        with malformed_input(P, "not a thing"):
-            raise RuntimeError("a bug, not bad input")
+    with (pytest.raises(FormatError, match=r"not a thing \(ArithmeticError: x\)"),
+          malformed_input(P, "not a thing", also=(ArithmeticError,))):
+        raise ArithmeticError("x")
+    with pytest.raises(RuntimeError), malformed_input(P, "not a thing"):
+        raise RuntimeError("a bug, not bad input")
 
 
 def test_rings_and_ids() -> None:
@@ -153,3 +160,32 @@ def test_rings_and_ids() -> None:
     assert close_ring(square).shape == (4, 2) and close_ring(square[:1]).shape == (1, 2)
     assert stable_id("lane-abc") == stable_id("lane-abc") != stable_id("lane-abd")
     assert 0 <= stable_id("lane-abc") < 1 << 62
+
+
+def test_first_appearance_numbers_groups_in_order_of_first_occurrence() -> None:
+    values, first, group = first_appearance(np.array([30, 10, 30, 20, 10, 30]))
+    assert values.tolist() == [30, 10, 20] and first.tolist() == [0, 1, 3]
+    assert group.tolist() == [0, 1, 0, 2, 1, 0]
+    rows = np.array([[5, 1], [2, 2], [5, 1], [5, 2]])  # a row is one key
+    values, first, group = first_appearance(rows)
+    assert values.tolist() == [[5, 1], [2, 2], [5, 2]] and first.tolist() == [0, 1, 3]
+    assert group.tolist() == [0, 1, 0, 2] and (values[group] == rows).all()
+    values, first, group = first_appearance(np.zeros(0, np.int64))
+    assert values.size == first.size == group.size == 0
+
+
+def test_xyz_points_and_signal_stacking() -> None:
+    pts = xyz_points([{"x": 1, "y": 2}, {"x": 3.5, "y": 4, "z": -1}], "roads[0].geometry", P)
+    assert pts.dtype == np.float64 and pts.tolist() == [[1.0, 2.0, 0.0], [3.5, 4.0, -1.0]]
+    assert xyz_points([], "roads[0].geometry", P).shape == (0, 3)
+    for bad in ([{"x": 1}], [{"x": "east", "y": 0}], [[1, 2]], 7):
+        with pytest.raises(FormatError) as info:
+            xyz_points(bad, "objects[3].position", P)
+        assert str(info.value) == f"{P}, field objects[3].position: expected a list of {{x, y[, z]}} points"
+    lanes, states, stops = stack_signals([], [], [], 5)
+    assert (lanes.shape, lanes.dtype, states.shape, states.dtype, stops.shape) == ((0,), np.int64, (0, 5), np.int8,
+                                                                                   (0, 3))
+    lanes, states, stops = stack_signals([4, 9], [np.ones(5, np.int8), np.zeros(5, np.int8)],
+                                         [np.zeros(3), np.ones(3)], 5)
+    assert lanes.tolist() == [4, 9] and states.shape == (2, 5) and states.dtype == np.int8
+    assert stops.tolist() == [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]

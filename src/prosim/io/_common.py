@@ -17,7 +17,7 @@ from prosim.io.registry import SceneReader
 from prosim.io.tfrecord import TFRecordFile
 
 __all__ = ["MALFORMED", "TFRecordSceneReader", "close_ring", "dataset_dirs", "drop_closing_point",
-           "first_appearance", "malformed_input", "read_json", "stable_id"]
+           "first_appearance", "malformed_input", "read_json", "stable_id", "stack_signals", "xyz_points"]
 
 #: Exceptions that malformed (but safely parsed) input raises inside a converter.
 MALFORMED: tuple[type[Exception], ...] = (KeyError, TypeError, ValueError, IndexError, AttributeError,
@@ -71,6 +71,29 @@ def read_json(path: Path, what: str | None = None) -> Any:
                           path=path) from None
     except (OSError, UnicodeDecodeError) as err:
         raise FormatError(f"cannot read {what + ' ' if what else ''}JSON: {err}", path=path) from None
+
+
+def xyz_points(points: Any, field: str, path: Path) -> np.ndarray:
+    """``[n, 3]`` float64 from a JSON list of ``{"x", "y", "z"?}`` objects (z = 0 where absent).
+
+    Raises:
+        FormatError: not such a list (names ``path`` and ``field``). Values are not checked for
+            finiteness: callers decide (e.g. sentinels at invalid steps).
+    """
+    try:
+        return np.array([[p["x"], p["y"], p.get("z", 0.0)] for p in points], dtype=np.float64).reshape(-1, 3)
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise FormatError("expected a list of {x, y[, z]} points", path=path, field=field) from None
+
+
+def stack_signals(lane_ids: list[int], rows: list[np.ndarray], stops: list[np.ndarray], num_steps: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-lane signal lists as the scene's arrays: ``[L]`` int64 lane ids, ``[L, T]`` int8 states
+    (``rows``, each ``[T]``), ``[L, 3]`` float64 stop points; ``L = 0`` gives empty arrays of those
+    shapes."""
+    if not lane_ids:
+        return np.zeros(0, np.int64), np.zeros((0, num_steps), np.int8), np.zeros((0, 3))
+    return np.array(lane_ids, np.int64), np.stack(rows), np.stack(stops)
 
 
 def stable_id(text: str) -> int:

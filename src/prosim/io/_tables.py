@@ -82,7 +82,7 @@ def encode_strings(column: pa.ChunkedArray | pa.Array, name: str, path: Path) ->
         arr = arr.dictionary_encode()
     if arr.null_count:
         row = int(np.flatnonzero(~arr.is_valid().to_numpy(zero_copy_only=False))[0])
-        raise FormatError(f"null {name} at row {row}; expected a {name} in every row", path=path)
+        raise FormatError(f"null {name} at row {row}; expected a value in every row", path=path)
     values = [str(v) for v in arr.dictionary.to_pylist()]
     codes = arr.indices.to_numpy(zero_copy_only=False).astype(np.int64, copy=False)
     uniq = sorted(set(values))

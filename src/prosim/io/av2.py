@@ -38,7 +38,14 @@ import numpy as np
 import pyarrow as pa
 
 from prosim.errors import FormatError
-from prosim.io._common import close_ring, dataset_dirs, first_appearance, malformed_input, read_json
+from prosim.io._common import (
+    close_ring,
+    dataset_dirs,
+    first_appearance,
+    malformed_input,
+    read_json,
+    xyz_points,
+)
 from prosim.io._tables import MAX_STEPS, ArrowFile, TrackRows, encode_strings, read_table
 from prosim.io.registry import SceneReader, register
 from prosim.scene import (
@@ -211,10 +218,7 @@ def _scene(table: pa.Table, path: Path, builder: MapBuilder) -> Scene:
 
 
 def _pts(points: Any, where: str, path: Path) -> np.ndarray:
-    try:
-        out = np.array([[p["x"], p["y"], p.get("z", 0.0)] for p in points], dtype=np.float64).reshape(-1, 3)
-    except (KeyError, TypeError, ValueError):
-        raise FormatError("expected a list of {x, y, z} points", path=path, field=where) from None
+    out = xyz_points(points, where, path)
     if not np.isfinite(out).all():
         raise FormatError("non-finite coordinates", path=path, field=where)
     return out

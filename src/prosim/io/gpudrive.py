@@ -39,7 +39,7 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from prosim.errors import FormatError
-from prosim.io._common import drop_closing_point, malformed_input, read_json
+from prosim.io._common import drop_closing_point, malformed_input, read_json, stack_signals, xyz_points
 from prosim.io.registry import SceneReader, register
 from prosim.scene import (
     AgentType,
@@ -74,6 +74,11 @@ _SIGNALS.update({"green": SignalState.GO, "yellow": SignalState.CAUTION, "red": 
                  "none": SignalState.UNKNOWN})
 
 
+def _is_scenario_json(path: Path) -> bool:
+    """A ``.json`` file that starts like a GPUDrive scenario (AV2 ``log_map_archive_*.json`` maps are not)."""
+    return not path.name.startswith("log_map_archive_") and _looks_like_gpudrive(path)
+
+
 def _looks_like_gpudrive(path: Path) -> bool:
     try:
         with open(path, "rb") as handle:
@@ -96,18 +101,14 @@ class GPUDriveReader(SceneReader):
     def detect(cls, path: Path) -> bool:
         path = Path(path)
         if path.is_file():
-            return path.suffix == ".json" and not path.name.startswith("log_map_archive_") \
-                and _looks_like_gpudrive(path)
-        return path.is_dir() and any(
-            _looks_like_gpudrive(p) for p in sorted(path.glob("*.json"))[:8]
-            if not p.name.startswith("log_map_archive_"))
+            return path.suffix == ".json" and _is_scenario_json(path)
+        return path.is_dir() and any(_is_scenario_json(p) for p in sorted(path.glob("*.json"))[:8])
 
     def __init__(self, path: Path) -> None:
         super().__init__(path)
         p = Path(path)
         if p.is_dir():
-            self._files = [q for q in sorted(p.glob("*.json"))
-                           if not q.name.startswith("log_map_archive_") and _looks_like_gpudrive(q)]
+            self._files = [q for q in sorted(p.glob("*.json")) if _is_scenario_json(q)]
         elif p.is_file():
             self._files = [p]
         else:
@@ -125,19 +126,6 @@ class GPUDriveReader(SceneReader):
         with malformed_input(path, "not a GPUDrive scenario"):
             scene = _to_scene(data, path)
         return scene
-
-
-def _xyz(points: list[Any], what: str, path: Path) -> np.ndarray:
-    """``[n, 3]`` from a list of {"x", "y", "z"?} dicts."""
-    n = len(points)
-    out = np.zeros((n, 3))
-    try:
-        out[:, 0] = [p["x"] for p in points]
-        out[:, 1] = [p["y"] for p in points]
-        out[:, 2] = [p.get("z", 0.0) for p in points]
-    except (KeyError, TypeError):
-        raise FormatError("expected a list of {x, y[, z]} points", path=path, field=what) from None
-    return out
 
 
 def _to_scene(d: Any, path: Path) -> Scene:
@@ -160,8 +148,8 @@ def _to_scene(d: Any, path: Path) -> Scene:
         if not (len(o["heading"]) == len(o["valid"]) == len(o["velocity"]) == n):
             raise FormatError(f"object {i}: position/velocity/heading/valid lengths differ", path=path,
                               field=f"objects[{i}]")
-        pos[i, :n] = _xyz(o["position"], f"objects[{i}].position", path)
-        vel[i, :n] = _xyz(o["velocity"], f"objects[{i}].velocity", path)[:, :2]
+        pos[i, :n] = xyz_points(o["position"], f"objects[{i}].position", path)
+        vel[i, :n] = xyz_points(o["velocity"], f"objects[{i}].velocity", path)[:, :2]
         head[i, :n] = np.asarray(o["heading"], dtype=np.float64)
         valid[i, :n] = np.asarray(o["valid"], dtype=bool)
         size[i] = (float(o.get("length", 0.0)), float(o.get("width", 0.0)),
@@ -226,7 +214,7 @@ def _map(roads: list[Any], path: Path) -> MapBuilder:
         if kind is None:
             log.debug("%s: road %d of type %r skipped", path, i, r.get("type"))
             continue
-        pts = _xyz(r.get("geometry") or [], f"roads[{i}].geometry", path)
+        pts = xyz_points(r.get("geometry") or [], f"roads[{i}].geometry", path)
         if pts.shape[0] == 0:
             continue
         if not np.isfinite(pts).all():
@@ -281,6 +269,4 @@ def _signals(tl: Any, t: int, path: Path) -> tuple[np.ndarray, np.ndarray, np.nd
             raise FormatError(f"lane id {key!r} is not an integer", path=path, field="tl_states") from None
         rows.append(row)
         stops.append(sp)
-    if not lane_ids:
-        return np.zeros(0, np.int64), np.zeros((0, t), np.int8), np.zeros((0, 3))
-    return np.array(lane_ids, np.int64), np.stack(rows), np.stack(stops)
+    return stack_signals(lane_ids, rows, stops, t)

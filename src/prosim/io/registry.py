@@ -16,7 +16,10 @@ opens a path (a file or a directory) and gives random access to the scenes in it
         def __len__(self) -> int: ...
         def load(self, index: int) -> Scene: ... # parse one scene
 
-Adapters raise :class:`prosim.errors.ProsimError` subclasses naming the file and record.
+Adapters raise :class:`prosim.errors.ProsimError` subclasses naming the file and record. Helpers the
+adapters share live in :mod:`prosim.io._common` (dataset-directory layouts, JSON files, located
+errors, ids, polygon rings, the TFRecord reader base) and :mod:`prosim.io._tables` (long Arrow tables
+of (track, step) rows -> dense ``[A, T]`` arrays).
 """
 
 from __future__ import annotations

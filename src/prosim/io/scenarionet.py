@@ -45,7 +45,7 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from prosim.errors import FormatError
-from prosim.io._common import dataset_dirs, malformed_input, stable_id
+from prosim.io._common import dataset_dirs, malformed_input, stable_id, stack_signals
 from prosim.io.registry import SceneReader, register
 from prosim.io.safe_pickle import restricted_load
 from prosim.scene import (
@@ -108,6 +108,14 @@ def _is_scenario_pkl(path: Path) -> bool:
         return False
 
 
+def _load_dict(path: Path, expected: str) -> Mapping[Any, Any]:
+    """The dict pickled in dataset index file ``path`` (``expected`` describes it for the error)."""
+    value = restricted_load(path)
+    if not isinstance(value, Mapping):
+        raise FormatError(f"expected a dict {expected}", path=path)
+    return value
+
+
 def _is_dataset_dir(path: Path) -> bool:
     if not path.is_dir():
         return False
@@ -156,16 +164,12 @@ class ScenarioNetReader(SceneReader):
         names: list[str] = []
         mapping: dict[str, str] = {}
         if mapping_file.is_file():
-            m = restricted_load(mapping_file)
-            if not isinstance(m, Mapping):
-                raise FormatError("expected a dict {scenario file: relative directory}", path=mapping_file)
+            m = _load_dict(mapping_file, "{scenario file: relative directory}")
             mapping = {str(k): str(v) for k, v in m.items()}
             names = list(mapping)
         ids: dict[str, str] = {}
         if summary.is_file():
-            s = restricted_load(summary)
-            if not isinstance(s, Mapping):
-                raise FormatError("expected a dict {scenario file: metadata}", path=summary)
+            s = _load_dict(summary, "{scenario file: metadata}")
             names = [str(k) for k in s]
             for k, v in s.items():
                 sid = v.get("scenario_id") or v.get("id") if isinstance(v, Mapping) else None
@@ -402,9 +406,7 @@ def _signals(dyn: Mapping[Any, Any], t: int, path: Path) -> tuple[np.ndarray, np
                               field=f"dynamic_map_states[{key!r}].stop_point")
         rows.append(row)
         stops.append(sp)
-    if not lane_ids:
-        return np.zeros(0, np.int64), np.zeros((0, t), np.int8), np.zeros((0, 3))
-    return np.array(lane_ids, np.int64), np.stack(rows), np.stack(stops)
+    return stack_signals(lane_ids, rows, stops, t)
 
 
 def scenario_files(path: str | os.PathLike[str]) -> list[Path]:

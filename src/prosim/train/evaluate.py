@@ -6,7 +6,9 @@ companion of ``prosim train``; ``prosim eval`` drives :mod:`prosim.eval.controll
 Protocol (paper Section 5.2 / Appendix B.4, with 50 % of prompts):
 
 * Scenes: the held-out scenes of a cache (the last ``--holdout`` scenes, the same split as training), or
-  every scene of ``SOURCE`` (``--holdout 0``), e.g. the real WOMD files (zero-shot).
+  every scene of each ``SOURCE`` (``--holdout 0``), e.g. the real WOMD files (zero-shot).
+* Batching: at most 16 agents per scene (SDC, tracks_to_predict, then nearest; as the default model was
+  trained) and the 256 nearest map segments.
 * Prompts: the ``prosim label`` files (``--labels``) or labelled from the ground truth with ``--seed``.
   Agents and prompts are restricted exactly as in training (:class:`prosim.train.data.Collator`).
 * Per scene a random ``--ratio`` (0.5) of its prompted agents is drawn (seeded by ``--seed`` and the
@@ -109,49 +111,64 @@ def condition_batch(batch: Any, condition: str, subset: torch.Tensor, text_sente
 
 
 @torch.no_grad()
-def evaluate(model: ProSimModel, source: str, labels: str | None = None, holdout: int = 0,
+def evaluate(model: ProSimModel, source: str | Sequence[str], labels: str | None = None, holdout: int = 0,
              ratio: float = 0.5, seed: int = 0, batch_size: int = 4, text_sentences: int = 2,
              batch_config: BatchConfig | None = None, limit: int = 0,
              conditions: Sequence[str] = CONDITIONS) -> dict[str, Any]:
-    """ADE per condition over the evaluation scenes, plus the report of
-    :func:`prosim.eval.controllability.controllability_report` (``report["table1"]`` etc.)."""
+    """ADE per condition over the evaluation scenes of one or more sources (pooled), plus the report of
+    :func:`prosim.eval.controllability.controllability_report` (``report["table1"]`` etc.).
+
+    ``holdout`` applies per source (its last ``holdout`` scenes; 0 = all); ``limit`` caps the scenes per
+    source. ``labels`` (one ``prosim label`` directory) only with a single source.
+    """
     from prosim.io.registry import open_source
 
-    n = len(open_source(source))
-    indices = split_indices(n, holdout)[1] if holdout else list(range(n))
-    if limit:
-        indices = indices[:limit]
-    ds = SceneDataset(source, indices, PromptSource.LABELS if labels else PromptSource.ON_THE_FLY, labels, seed)
+    sources = [source] if isinstance(source, (str, Path)) else list(source)
+    if labels and len(sources) != 1:
+        from prosim.errors import ConfigError
+
+        raise ConfigError("--labels goes with exactly one --data source", field="labels")
     text_ok = model.generator.text is not None
-    bc = batch_config or BatchConfig(max_agents=int(model.generator.text.config.max_agents) if text_ok else 32,
-                                     max_segments=256)
+    bc = batch_config or BatchConfig(max_agents=16, max_segments=256, max_actions=16)
     collate = Collator(bc)
     acc = ADEAccumulator()
-    h, t_f = model.config.history_steps, model.config.future_steps
+    t_f = model.config.future_steps
     t0 = time.time()
-    for lo in range(0, len(ds), batch_size):
-        tb = collate([ds[i] for i in range(lo, min(len(ds), lo + batch_size))])
-        batch = tb.batch
-        hist = batch.agent_pos.shape[2] - t_f
-        gt = batch.agent_pos[:, :, hist:hist + t_f].numpy()
-        gt_valid = batch.agent_valid[:, :, hist:hist + t_f].numpy()
-        subset = agent_subset(batch, ratio, seed)
-        for cond in conditions:
-            if "text" in cond and not text_ok:
-                continue
-            ro = model.rollout(condition_batch(batch, cond, subset, text_sentences), 1, temperature=0.0)
-            acc.add(cond, ro.position[:, 0].numpy(), gt, gt_valid, ro.valid[:, 0].numpy())
-        log.info("evaluated %d/%d scenes (%.0f s)", min(len(ds), lo + batch_size), len(ds), time.time() - t0)
+    total = 0
+    for src in sources:
+        n = len(open_source(str(src)))
+        indices = split_indices(n, holdout)[1] if holdout else list(range(n))
+        if limit:
+            indices = indices[:limit]
+        ds = SceneDataset(str(src), indices, PromptSource.LABELS if labels else PromptSource.ON_THE_FLY, labels,
+                          seed)
+        for lo in range(0, len(ds), batch_size):
+            tb = collate([ds[i] for i in range(lo, min(len(ds), lo + batch_size))])
+            batch = tb.batch
+            hist = batch.agent_pos.shape[2] - t_f
+            gt = batch.agent_pos[:, :, hist:hist + t_f].numpy()
+            gt_valid = batch.agent_valid[:, :, hist:hist + t_f].numpy()
+            subset = agent_subset(batch, ratio, seed)
+            for cond in conditions:
+                if "text" in cond and not text_ok:
+                    continue
+                ro = model.rollout(condition_batch(batch, cond, subset, text_sentences), 1, temperature=0.0)
+                acc.add(cond, ro.position[:, 0].numpy(), gt, gt_valid, ro.valid[:, 0].numpy())
+            log.info("%s: evaluated %d/%d scenes (%.0f s)", src, min(len(ds), lo + batch_size), len(ds),
+                     time.time() - t0)
+        total += len(ds)
     ades = acc.result()
-    return {"num_scenes": len(ds), "ratio": ratio, "seed": seed, "wall_s": time.time() - t0,
-            **controllability_report(ades, data_label=str(source))}
+    label = ", ".join(str(s) for s in sources)
+    return {"num_scenes": total, "ratio": ratio, "seed": seed, "wall_s": time.time() - t0,
+            **controllability_report(ades, data_label=label)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m prosim.train.evaluate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", required=True, help="exported model.safetensors")
-    p.add_argument("--data", required=True, help="scene source (native cache or any format prosim reads)")
+    p.add_argument("--data", required=True, nargs="+",
+                   help="scene source(s) (native cache or any format prosim reads); scenes are pooled")
     p.add_argument("--labels", default=None, help="prosim label output (default: label on the fly)")
     p.add_argument("--holdout", type=int, default=0, help="evaluate the last N scenes (0 = all scenes)")
     p.add_argument("--ratio", type=float, default=0.5, help="share of prompted agents (paper: 0.5)")
