@@ -145,5 +145,6 @@ def test_help_lists_the_options(capsys: pytest.CaptureFixture[str]) -> None:
     assert ex.value.code == 0
     text = capsys.readouterr().out
     for opt in ("--model", "--data", "--prompts", "--rollouts", "--max-scenes", "--out", "--json", "--seed",
-                "--no-realism", "--no-controllability", "--rollout-file", "log-replay", "const-velocity", "idm"):
+                "--no-realism", "--no-controllability", "--rollout-file", "--held-out", "--workers", "log-replay",
+                "const-velocity", "idm"):
         assert opt in text, opt

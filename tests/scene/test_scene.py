@@ -103,3 +103,10 @@ def test_wrap_angle_range(angle):
     w = float(wrap_angle(np.array(angle)))
     assert -np.pi < w <= np.pi
     assert np.isclose(np.cos(w), np.cos(angle)) and np.isclose(np.sin(w), np.sin(angle))
+
+
+def test_coordinates_beyond_float32_precision_are_refused():
+    pos = np.zeros((3, 91, 3))
+    pos[2, 5, 1] = 1e39  # overflows float32
+    with pytest.raises(SceneValidationError, match=r"agents.position\[2, 5, 1\].*expected \|value\|"):
+        _scene(position=pos)

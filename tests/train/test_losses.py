@@ -144,6 +144,9 @@ def _shapely_overlaps(pos, head, size, valid):
         keys = list(polys)
         for x in range(len(keys)):
             for y in range(x + 1, len(keys)):
+                gap = float(torch.linalg.vector_norm(pos[0, keys[x], s] - pos[0, keys[y], s]))
+                if gap > float(size[0, keys[x], :2].sum() + size[0, keys[y], :2].sum()):
+                    continue  # too far apart to touch
                 if polys[keys[x]].intersection(polys[keys[y]]).area > 1e-6:
                     out.add((keys[x], s))
                     out.add((keys[y], s))

@@ -16,6 +16,22 @@ from prosim.scene.scene import Agents, RoadMap, Scene, SceneFrame, SceneSource, 
 from prosim.scene.types import MapFeatureKind, MapRelation
 
 
+#: Scene-frame coordinates beyond this (metres from the SDC) are not a driving scene; they also lose
+#: sub-metre precision in float32.
+MAX_SCENE_EXTENT_M = 1.0e7
+
+
+def _check_float32_range(values: np.ndarray, name: str) -> None:
+    """Refuse coordinates that float32 cannot hold meaningfully (instead of overflowing to inf)."""
+    finite = np.isfinite(values)
+    big = finite & (np.abs(values) > MAX_SCENE_EXTENT_M)
+    if big.any():
+        idx = tuple(int(i) for i in np.argwhere(big)[0])
+        raise SceneValidationError(
+            f"coordinate {values[idx]:.6g} m from the scene origin; expected |value| <= {MAX_SCENE_EXTENT_M:g} m",
+            field=f"{name}[{', '.join(map(str, idx))}]")
+
+
 class MapBuilder:
     """Accumulates map features in source coordinates, then produces a :class:`RoadMap`.
 
@@ -54,6 +70,7 @@ class MapBuilder:
         offsets = np.zeros(f + 1, np.int64)
         np.cumsum(counts, out=offsets[1:])
         points = (np.concatenate(self._points, axis=0) - origin) if f else np.zeros((0, 3))
+        _check_float32_range(points, "map.points")
         index = {fid: i for i, fid in enumerate(self._ids)}
         edges, rels = [], []
         for s, d, r in self._edges:
@@ -137,6 +154,7 @@ def make_scene(
         origin = np.asarray(origin, dtype=np.float64).reshape(3)
         m = valid_arr[..., None]
         pos_local = np.where(m, pos - origin, 0.0)
+        _check_float32_range(pos_local, "agents.position")
         head = np.where(valid_arr, np.asarray(heading, dtype=np.float64), 0.0)
         vel = np.where(m, np.asarray(velocity, dtype=np.float64), 0.0)
         size_arr = np.where(m, size_arr, 0.0)
