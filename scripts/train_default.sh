@@ -19,6 +19,11 @@ prosim train --config default_model stage=stage2 "${common[@]}" \
     trainer.max_steps="${S2_STEPS:-1200}" trainer.max_time=00:00:31:00 optim.lr=5e-4 optim.warmup_steps=20
 python -m prosim.train.evaluate --model "$W/s2/model.safetensors" --data "$W/sumo_cache" \
     --labels "$W/labels" --holdout 48 --label "held-out SUMO (48 scenes)" --out "$W/eval_sumo"
-python -m prosim.train.evaluate --model "$W/s2/model.safetensors" --data /work/shared/data/womd \
-    --label "WOMD (zero-shot)" --out "$W/eval_womd" || true
-echo "copy $W/s2/model.safetensors and model_config.json to src/prosim/assets/models/default/ to ship it"
+WOMD="${WOMD_DIR:-../shared/data/womd}"
+python -m prosim.train.evaluate --model "$W/s2/model.safetensors" \
+    --data "$WOMD/motion_data_one_scenario.tfrecord" "$WOMD/womd_scenario_input.tfrecord" \
+    "$WOMD/motion_data_one_example.tfrecord" --label "WOMD (zero-shot, 3 scenes)" --out "$W/eval_womd" || true
+if [ "${SHIP:-0}" = 1 ]; then   # ship it: the checkpoint prosim demo / simulate use by default
+    mkdir -p src/prosim/assets/models/default
+    cp "$W/s2/model.safetensors" "$W/s2/model_config.json" src/prosim/assets/models/default/
+fi

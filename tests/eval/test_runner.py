@@ -82,6 +82,12 @@ def test_a_directory_of_mixed_files_expands_to_its_scene_sources(womd_dir: Path)
     assert [s.scenario_id for s in load_scenes([womd_dir], held_out=2, max_scenes=1)] == every[1:2]
     with pytest.raises(ConfigError, match="--held-out"):
         load_scenes([womd_dir], held_out=4)
+    # scenes load lazily and only a few stay in memory
+    lazy = load_scenes([womd_dir], cache_size=1)
+    assert len(lazy) == 3 and lazy[-1].scenario_id == every[-1] and len(lazy._cache) == 1
+    assert [s.scenario_id for s in lazy[1:]] == every[1:] and len(lazy._cache) == 1
+    with pytest.raises(IndexError):
+        lazy[3]
 
 
 @pytest.fixture(scope="module")
@@ -299,3 +305,11 @@ def test_prosim_resolves_the_shipped_checkpoint(tmp_path: Path, monkeypatch: pyt
     monkeypatch.setenv("PROSIM_MODEL", str(tmp_path / "gone.safetensors"))
     with pytest.raises(ConfigError, match="PROSIM_MODEL"):
         resolve_policy("default")
+
+
+def test_a_stochastic_baseline_is_reproducible_for_a_fixed_seed(scenes) -> None:
+    cfg = EvalConfig(rollouts=2, controllability=False, progress=False, batch_size=2, seed=5)
+    a = evaluate(resolve_policy("idm"), scenes, cfg, "synthetic")
+    b = evaluate(resolve_policy("idm"), scenes, cfg, "synthetic")
+    assert a.realism == b.realism and a.realism_scenes == b.realism_scenes
+    assert a.config["seed"] == 5 and a.runtime["realism"]["scene_rollouts"] == 4

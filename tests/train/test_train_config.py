@@ -53,3 +53,11 @@ def test_cli_rejects_unknown_key(capsys) -> None:
 
     assert main(["train", "--config", "smoke", "loss.colision=3"]) == 2
     assert "loss.colision" in capsys.readouterr().err
+
+
+def test_cli_train_without_data_is_a_one_line_error(capsys, tmp_path) -> None:
+    from prosim.cli import main
+
+    assert main(["train", "--config", "smoke", f"trainer.out_dir={tmp_path}"]) == 2
+    err = capsys.readouterr().err
+    assert "data.cache" in err and len(err.strip().splitlines()) == 1

@@ -23,9 +23,10 @@ everything the paper reports for a model or a baseline on a set of scenes:
   simulated agent-steps/s.
 
 Batching: up to ``batch_size`` scenes are stacked into one ``Simulator.rollout`` call, each with ``M``
-rollouts (rows ``b*M + m``). The agent cap of the collate config is raised to the largest scene of the chunk
-so that every agent valid at the current step is simulated (WOSAC scores all of them as obstacles) and every
-prompt condition sees the same agent set.
+rollouts (rows ``b*M + m``). Every rollout names all agents valid at the current step in its prompts (empty
+prompts where none is given, :func:`listed_prompts`), so collation keeps them like ``tracks_to_predict`` and
+the agent cap is raised only when a scene has more of them than ``max_agents``: every agent WOSAC needs is
+simulated (it scores them all as obstacles), and every prompt condition sees the same agent slots.
 
 Determinism and variance: realism chunk ``j`` uses the torch seed ``seed + j``; controllability chunk ``j``
 uses ``seed + n_realism_chunks + j`` for *every* condition (common random numbers: the unconditional and the
@@ -136,7 +137,8 @@ class EvalConfig:
         challenge: WOSAC config of the realism metric (2024 = the paper's Table 2).
         device: torch device of the rollouts (``"cpu"``, ``"cuda"``).
         progress: show a tqdm bar on stderr.
-        max_agents: minimum agent cap of the collate config (raised per chunk to the largest scene).
+        max_agents: agent cap of the collate config (lowered to a text module's agent tokens, raised per
+            chunk to the largest number of agents valid at the current step).
         workers: processes that score realism in parallel with the rollouts (0 = in this process);
             results do not depend on it.
     """
@@ -289,14 +291,48 @@ def expand_sources(paths: Sequence[str | os.PathLike[str]], format: str | None =
     return out
 
 
+class SceneList(Sequence[Scene]):
+    """The selected scenes of one or more readers, loaded on access (a few kept in an LRU cache).
+
+    An evaluation touches each scene a few times (realism, then controllability, per policy), so a large
+    dataset is never held in memory at once; ``cache_size`` should be at least the batch size.
+    """
+
+    def __init__(self, entries: Sequence[tuple[Any, int]], cache_size: int = 16) -> None:
+        self._entries = list(entries)
+        self._cache: dict[int, Scene] = {}
+        self._cache_size = max(1, int(cache_size))
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __getitem__(self, index: Any) -> Any:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        i = int(index)
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(index)
+        scene = self._cache.pop(i, None)
+        if scene is None:
+            reader, k = self._entries[i]
+            scene = reader.load(k)
+        self._cache[i] = scene  # most recently used last
+        while len(self._cache) > self._cache_size:
+            self._cache.pop(next(iter(self._cache)))
+        return scene
+
+
 def load_scenes(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None = None,
-                format: str | None = None, held_out: int | None = None) -> list[Scene]:
-    """Scenes of every source in ``paths`` (see :func:`expand_sources`), in order.
+                format: str | None = None, held_out: int | None = None, cache_size: int = 16) -> SceneList:
+    """Scenes of every source in ``paths`` (see :func:`expand_sources`), in order, loaded lazily.
 
     Args:
         max_scenes: keep only the first ``max_scenes`` (after the ``held_out`` selection); None = all.
         held_out: keep only the last ``held_out`` scenes of the concatenated sources, the split that
             ``prosim train`` holds out with ``data.holdout`` (``prosim.train.data.split_indices``).
+        cache_size: scenes kept in memory (see :class:`SceneList`).
     """
     from prosim.io.registry import open_source
 
@@ -313,16 +349,15 @@ def load_scenes(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None 
                               field="--held-out")
         start = total - held_out
     stop = total if max_scenes is None else min(total, start + max_scenes)
-    scenes: list[Scene] = []
+    entries: list[tuple[Any, int]] = []
     offset = 0
     for reader in readers:
         n = len(reader)
-        for i in range(max(0, start - offset), min(n, stop - offset)):
-            scenes.append(reader.load(i))
+        entries += [(reader, i) for i in range(max(0, start - offset), min(n, stop - offset))]
         offset += n
-    if not scenes:
+    if not entries:
         raise ProsimError("the dataset holds no scenes", path=", ".join(str(p) for p in paths), field="--data")
-    return scenes
+    return SceneList(entries, cache_size)
 
 
 def scene_name(scene: Scene, index: int) -> str:
@@ -354,9 +389,12 @@ class PromptPool:
     actions: tuple[tuple[int, int], ...]
     sentences: tuple[str, ...]
     order: Mapping[PromptType, np.ndarray]
+    listed: tuple[str, ...] = ()
 
     @classmethod
-    def build(cls, full: ScenePrompts, rng: np.random.Generator) -> PromptPool:
+    def build(cls, full: ScenePrompts, rng: np.random.Generator, listed: Sequence[str] = ()) -> PromptPool:
+        """``listed``: agent ids that every sample names (with empty prompts where nothing is kept), e.g. the
+        scene's agents valid at the current step (see :func:`listed_prompts`)."""
         goals = [i for i, a in enumerate(full.agents) if a.goal is not None]
         sketches = [i for i, a in enumerate(full.agents) if a.sketch is not None]
         actions = tuple((i, j) for i, a in enumerate(full.agents) for j in range(len(a.actions)))
@@ -367,7 +405,7 @@ class PromptPool:
             PromptType.ACTION: rng.permutation(len(actions)),
             PromptType.TEXT: rng.permutation(len(sentences)),
         }
-        return cls(full, actions, sentences, order)
+        return cls(full, actions, sentences, order, tuple(str(a) for a in listed))
 
     def count(self, kind: PromptType, ratio: float) -> int:
         """``ceil(ratio * n)`` candidates of ``kind`` are kept (``n`` = all of them)."""
@@ -376,8 +414,9 @@ class PromptPool:
     def sample(self, condition: str | Sequence[PromptType], ratio: float) -> ScenePrompts:
         """The prompts of ``condition``'s types at ``ratio`` (nested across ratios; no interactions).
 
-        Every labelled agent is listed (with empty prompts where nothing of its own was kept), so an empty
-        condition gives the unconditional rollout with the same agent slots as the prompted ones.
+        Every labelled agent and every agent of :attr:`listed` is named (with empty prompts where nothing of
+        its own was kept), so an empty condition gives the unconditional rollout with the same agent slots as
+        the prompted ones.
         """
         types = parse_condition(condition) if isinstance(condition, str) else frozenset(condition)
         keep = {k: set(self.order[k][: self.count(k, ratio)].tolist()) if k in types else set() for k in _TYPE_ORDER}
@@ -390,9 +429,11 @@ class PromptPool:
             goal = ap.goal if i in keep[PromptType.GOAL] else None
             sketch = ap.sketch if i in keep[PromptType.SKETCH] else None
             acts = tuple(ap.actions[j] for j in sorted(kept_actions.get(i, [])))
-            # every labelled agent keeps an (possibly empty) entry: the collated agent slots, and so the
-            # random draws per slot, are then the same for every condition (common random numbers)
+            # every labelled (and listed) agent keeps an (possibly empty) entry: the collated agent slots, and
+            # so the random draws per slot, are then the same for every condition (common random numbers)
             agents.append(AgentPrompts(agent=ap.agent, goal=goal, sketch=sketch, actions=acts))
+        named = {a.agent for a in agents}
+        agents += [AgentPrompts(agent=a) for a in self.listed if a not in named]
         lines = [self.sentences[n] for n in sorted(keep[PromptType.TEXT])]
         return ScenePrompts(scenario_id=self.full.scenario_id, agents=tuple(agents), interactions=(),
                             text="\n".join(lines) if lines else None)
@@ -408,8 +449,20 @@ def build_prompt_pools(scenes: Sequence[Scene], seed: int) -> list[PromptPool]:
     pools = []
     for i, scene in enumerate(scenes):
         full = label_scene(scene, LabelConfig(seed=int(seed)))
-        pools.append(PromptPool.build(full, np.random.default_rng(_scene_seed(seed, scene, i))))
+        live = [scene.agents.ids[k] for k in sim_agent_indices(scene)]
+        pools.append(PromptPool.build(full, np.random.default_rng(_scene_seed(seed, scene, i)), live))
     return pools
+
+
+def listed_prompts(scene: Scene) -> ScenePrompts:
+    """Empty prompts that name every agent valid at the current step.
+
+    Collation keeps named agents like ``tracks_to_predict`` (before the nearest others), so with these the
+    unconditional rollout simulates every agent WOSAC needs even when the agent cap is below the scene's
+    agent count (e.g. a text module with 128 agent tokens on a 257-agent WOMD scene).
+    """
+    live = [scene.agents.ids[k] for k in sim_agent_indices(scene)]
+    return ScenePrompts(scenario_id=scene.scenario_id, agents=tuple(AgentPrompts(agent=a) for a in live))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -511,11 +564,40 @@ def _gt_future(scene: Scene, index: np.ndarray, t: int) -> tuple[np.ndarray, np.
     return pos, val
 
 
+def _agent_token_limit(policy: Any) -> int | None:
+    """Agent slots a policy can take at most (a text module's agent tokens), None = unlimited."""
+    text = getattr(getattr(policy, "generator", None), "text", None)
+    limit = getattr(getattr(text, "config", None), "max_agents", None)
+    return int(limit) if limit is not None else None
+
+
+def _required_agents(scene: Scene) -> int:
+    """Slots collation must keep: the SDC, ``tracks_to_predict`` and every agent valid at the current step."""
+    need = {int(i) for i in sim_agent_indices(scene)} | {int(scene.sdc_index)}
+    need |= {int(i) for i in scene.tracks_to_predict}
+    return len(need)
+
+
 def _simulator(policy: Any, scenes: Sequence[Scene], config: EvalConfig) -> Any:
+    """A Simulator whose agent cap keeps every simulated agent (with :func:`listed_prompts` naming them).
+
+    The cap is ``config.max_agents`` (or the policy's agent-token limit, if lower), raised to the number of
+    required agents of the largest scene; a scene needing more than the policy's limit is a ConfigError.
+    """
     from prosim.batch import BatchConfig
     from prosim.sim import SimConfig, Simulator
 
-    cap = max([config.max_agents] + [s.num_agents for s in scenes])
+    limit = _agent_token_limit(policy)
+    base = config.max_agents if limit is None else min(config.max_agents, limit)
+    need = 0
+    for i, s in enumerate(scenes):
+        n = _required_agents(s)
+        if limit is not None and n > limit:
+            raise ConfigError(f"scene {scene_name(s, i)} has {n} agents to simulate (valid at the current step, "
+                              f"SDC, tracks_to_predict) but the model's text module has {limit} agent tokens",
+                              field="max_agents")
+        need = max(need, n)
+    cap = max(base, need)
     return Simulator(policy, SimConfig(device=config.device, batch=BatchConfig(max_agents=cap)))
 
 
@@ -585,7 +667,8 @@ def _realism(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, seed
             batch = [scenes[i] for i in chunk]
             sim = _simulator(spec.policy, batch, config)
             t0 = time.perf_counter()
-            ro = sim.rollout(batch, None, num_rollouts=config.rollouts, seed=config.seed + seed_counter[0])
+            ro = sim.rollout(batch, [listed_prompts(x) for x in batch], num_rollouts=config.rollouts,
+                             seed=config.seed + seed_counter[0])
             tput.add(time.perf_counter() - t0, ro)
             seed_counter[0] += 1
             for b, i in enumerate(chunk):
@@ -797,11 +880,15 @@ def evaluate_rollout_file(path: str | os.PathLike[str], scenes: Sequence[Scene],
     ro = Rollout.load(p)
     ids = [str(s) for s in ro.scenario_ids]
     if all(ids):
-        by_id = {s.scenario_id: s for s in scenes if s.scenario_id}
+        wanted = set(ids)
+        by_id: dict[str, Scene] = {}
+        for s in scenes:  # keeps only the rollout's scenes
+            if s.scenario_id in wanted and s.scenario_id not in by_id:
+                by_id[s.scenario_id] = s
         lost = [s for s in ids if s not in by_id]
         if lost:
             raise FormatError(f"the rollout is for scenario {lost[0]!r}, which is not in the dataset "
-                              f"({len(by_id)} scenes with ids)", path=p, field="scenario_ids")
+                              f"({len(scenes)} scenes)", path=p, field="scenario_ids")
         matched = [by_id[s] for s in ids]
     else:
         if ro.num_scenes > len(scenes):

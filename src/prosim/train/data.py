@@ -160,6 +160,9 @@ def make_dataset(data: DataConfig, stage: Stage, held_out: bool = False) -> Scen
     """The training (or held-out) dataset of a config."""
     from prosim.io.registry import open_source
 
+    if not data.cache:
+        raise ConfigError("no training data: set data.cache=DIR (a native cache from `prosim convert` or "
+                          "`prosim synth`)", field="data.cache")
     n = len(open_source(data.cache))
     train, hold = split_indices(n, data.holdout, data.limit)
     prompts = None if stage is Stage.STAGE1 else data.prompts

@@ -16,8 +16,10 @@ Protocol (paper Section 5.2 / Appendix B.4, with 50 % of prompts):
   text = the sentences of the scene text whose agent references all lie in that subset (at most
   ``--text-sentences`` of them, as in training).
 * Rollouts are deterministic (temperature 0): unconditional, each prompt type alone, all without text, all
-  types. ADE (metres) is pooled over every driven agent with a logged position at each of the 80 future
-  steps; % Gain = (ADE_uncond - ADE_prompted) / ADE_uncond x 100.
+  types. ADE (metres) is pooled over the drawn agents (``--score prompted``, the default: the agents that
+  receive prompts, the same agents in every condition including the unconditional one) or every driven
+  agent (``--score all``), at each of the 80 future steps where the log has them;
+  % Gain = (ADE_uncond - ADE_prompted) / ADE_uncond x 100.
 """
 
 from __future__ import annotations
@@ -114,13 +116,19 @@ def condition_batch(batch: Any, condition: str, subset: torch.Tensor, text_sente
 def evaluate(model: ProSimModel, source: str | Sequence[str], labels: str | None = None, holdout: int = 0,
              ratio: float = 0.5, seed: int = 0, batch_size: int = 4, text_sentences: int = 2,
              batch_config: BatchConfig | None = None, limit: int = 0,
-             conditions: Sequence[str] = CONDITIONS) -> dict[str, Any]:
+             conditions: Sequence[str] = CONDITIONS, score: str = "prompted") -> dict[str, Any]:
     """ADE per condition over the evaluation scenes of one or more sources (pooled), plus the report of
     :func:`prosim.eval.controllability.controllability_report` (``report["table1"]`` etc.).
 
     ``holdout`` applies per source (its last ``holdout`` scenes; 0 = all); ``limit`` caps the scenes per
-    source. ``labels`` (one ``prosim label`` directory) only with a single source.
+    source. ``labels`` (one ``prosim label`` directory) only with a single source. ``score``:
+    ``"prompted"`` scores the drawn agents (those that receive prompts; the same agents for every
+    condition, the unconditional rollout included), ``"all"`` every driven agent.
     """
+    if score not in ("prompted", "all"):
+        from prosim.errors import ConfigError
+
+        raise ConfigError(f"score must be 'prompted' or 'all', got {score!r}", field="score")
     from prosim.io.registry import open_source
 
     sources = [source] if isinstance(source, (str, Path)) else list(source)
@@ -149,17 +157,18 @@ def evaluate(model: ProSimModel, source: str | Sequence[str], labels: str | None
             gt = batch.agent_pos[:, :, hist:hist + t_f].numpy()
             gt_valid = batch.agent_valid[:, :, hist:hist + t_f].numpy()
             subset = agent_subset(batch, ratio, seed)
+            scored = subset.numpy()[:, :, None] if score == "prompted" else True
             for cond in conditions:
                 if "text" in cond and not text_ok:
                     continue
                 ro = model.rollout(condition_batch(batch, cond, subset, text_sentences), 1, temperature=0.0)
-                acc.add(cond, ro.position[:, 0].numpy(), gt, gt_valid, ro.valid[:, 0].numpy())
+                acc.add(cond, ro.position[:, 0].numpy(), gt, gt_valid & scored, ro.valid[:, 0].numpy())
             log.info("%s: evaluated %d/%d scenes (%.0f s)", src, min(len(ds), lo + batch_size), len(ds),
                      time.time() - t0)
         total += len(ds)
     ades = acc.result()
     label = ", ".join(str(s) for s in sources)
-    return {"num_scenes": total, "ratio": ratio, "seed": seed, "wall_s": time.time() - t0,
+    return {"num_scenes": total, "ratio": ratio, "seed": seed, "score": score, "wall_s": time.time() - t0,
             **controllability_report(ades, data_label=label)}
 
 
@@ -175,7 +184,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--text-sentences", type=int, default=2)
-    p.add_argument("--limit", type=int, default=0, help="at most N scenes (0 = all)")
+    p.add_argument("--limit", type=int, default=0, help="at most N scenes per source (0 = all)")
+    p.add_argument("--score", choices=["prompted", "all"], default="prompted",
+                   help="agents scored: the prompted subset (default) or every driven agent")
     p.add_argument("--label", default=None, help="name of the data in the report")
     p.add_argument("--out", default=None, help="write OUT.json and OUT.md")
     args = p.parse_args(argv)
@@ -185,7 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         model = load_trained_model(args.model)
         rep = evaluate(model, args.data, args.labels, args.holdout, args.ratio, args.seed, args.batch_size,
-                       args.text_sentences, limit=args.limit)
+                       args.text_sentences, limit=args.limit, score=args.score)
     except ProsimError as err:
         print(f"prosim.train.evaluate: error: {err}", file=sys.stderr)
         return 2

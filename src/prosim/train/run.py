@@ -106,8 +106,13 @@ def train(config: TrainConfig, max_steps: int | None = None) -> TrainResult:
     from prosim.train.data import ProSimDataModule
     from prosim.train.module import ProSimLightningModule
 
+    from prosim.errors import ConfigError
+
     t0 = time.time()
     t = config.trainer
+    if not config.data.cache:
+        raise ConfigError("no training data: set data.cache=DIR (a native cache from `prosim convert` or "
+                          "`prosim synth`)", field="data.cache")
     out = Path(t.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pl.seed_everything(t.seed, workers=True, verbose=False)
@@ -155,3 +160,27 @@ def _StartStep() -> Any:  # noqa: N802 - a factory standing in for the lazily de
 def load_checkpoint_state(path: str | Path) -> dict[str, Any]:
     """A Lightning checkpoint read safely (``torch.load(weights_only=True)``)."""
     return torch.load(str(path), map_location="cpu", weights_only=True)
+
+
+def export_checkpoint(ckpt_path: str | Path, out_dir: str | Path) -> Path:
+    """Export the model of a Lightning checkpoint (e.g. ``last.ckpt`` of a run still training) to
+    ``out_dir/model.safetensors`` + ``model_config.json``. Read with ``torch.load(weights_only=True)``."""
+    from prosim.config import from_dict
+    from prosim.errors import FormatError
+    from prosim.model import ProSimModel
+    from prosim.train.config import TrainConfig
+    from prosim.train.module import frozen_lm_key
+
+    ck = load_checkpoint_state(ckpt_path)
+    try:
+        config = from_dict(TrainConfig, ck["hyper_parameters"]["config"], source=str(ckpt_path))
+    except KeyError:
+        raise FormatError("not a prosim training checkpoint (no hyper_parameters.config)", path=ckpt_path) from None
+    model = ProSimModel(config.model_config())
+    sd = {k[len("model."):]: v for k, v in ck["state_dict"].items() if k.startswith("model.")}
+    missing, unexpected = model.load_state_dict(sd, strict=False)
+    missing = [k for k in missing if not frozen_lm_key(k)]
+    if missing or unexpected:
+        raise FormatError(f"checkpoint does not match its config: missing {missing[:3]}, unexpected {unexpected[:3]}",
+                          path=ckpt_path)
+    return export_model(model, out_dir)

@@ -19,14 +19,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "eval",
         help="evaluate a model or baseline: realism, controllability, runtime",
         description=(
-            "Evaluate one or more policies on DATASET and write JSON + Markdown tables and PNG plots into --out. "
-            "Realism: M unconditional rollouts per scene scored with the WOSAC 2024 meta-metric (composite, "
-            "kinematic, interactive, map-based, every feature, minADE; paper Table 2). Controllability: prompts "
-            "labelled from the ground truth (seeded), sampled at the prompt ratio (50%% by default), rolled out "
-            "for each prompt type, every Table A1 combination and all types together; ADE and %% Gain over the "
-            "unconditional rollout of the same policy (paper Table 1, Table A1), the 25/50/75/100%% ablation "
-            "when several ratios are given, and prompt-following pass rates. Runtime: rollout throughput. "
-            "Baselines ignore prompts, so their %% Gain is 0."
+            "Evaluate one or more policies on DATASET; write JSON + Markdown tables and PNG plots into --out.\n\n"
+            "realism          M unconditional rollouts per scene, WOSAC 2024 meta-metric: composite, kinematic,\n"
+            "                 interactive, map-based, every feature, minADE (paper Table 2)\n"
+            "controllability  prompts labelled from the ground truth (seeded) and sampled at the prompt ratio\n"
+            "                 (50% by default); a rollout per prompt type, every Table A1 combination and all\n"
+            "                 types together; ADE and % Gain over the policy's unconditional rollout (Table 1,\n"
+            "                 Table A1), the 25/50/75/100% ablation when several ratios are given, and\n"
+            "                 prompt-following pass rates (baselines ignore prompts: % Gain 0)\n"
+            "runtime          rollout throughput: scenes/s, scene-rollouts/s, agent-steps/s"
         ),
         epilog=(
             "examples:\n"
@@ -159,7 +160,8 @@ def run(args: argparse.Namespace) -> int:
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ConfigError(f"two models have the same name {names}; rename a checkpoint", field="--model")
-    scenes = load_scenes(args.data, args.max_scenes, args.format, held_out=args.held_out)
+    scenes = load_scenes(args.data, args.max_scenes, args.format, held_out=args.held_out,
+                         cache_size=max(16, 2 * args.batch_size))
     label = args.label or _data_label(args.data, args.format)
     log.info("evaluating %s on %d scenes (%s)", names, len(scenes), label)
 
