@@ -2,7 +2,7 @@
 # corpus on 2 CPU cores. scripts/train_default.sh runs its three stages with stage overrides.
 base: base.yaml
 model: {hidden_dim: 64, encoder_layers: 2, generator_layers: 1, policy_layers: 1, heads: 4, knn: 16, temperature: 0.0,
-        pe_dim: 32, pe_frequencies: 6, text: {lora_r: 16, max_agents: 128, max_text_tokens: 48, lm_layers: 4}}
+        pe_dim: 32, pe_frequencies: 6, text: {lora_r: 16, lora_alpha: 16.0, max_agents: 128, max_text_tokens: 48, lm_layers: 4}}
 loss: {offroad_stride: 5}
 data:
   holdout: 48
