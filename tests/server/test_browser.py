@@ -35,6 +35,16 @@ def _agent() -> str:
     return scene.agents.ids[pick_agents(scene)[0]]
 
 
+def _unprompted_distance_to(goal: np.ndarray, index: int, current_index: int) -> float:
+    """Distance to ``goal`` at +8 s of the same agent in an unprompted rollout of the server's policy."""
+    import prosim.api as ps
+
+    scene = ps.load_scene(f"embedded#{SCENE}")
+    rollout = ps.simulator("default").rollout([scene], None, num_rollouts=1, seed=0)
+    slot = list(rollout.agent_index[0]).index(index)
+    return float(np.linalg.norm(rollout.position[0, 0, slot, 79] - goal))
+
+
 def _save_small(png: bytes, path: Path) -> None:
     """Write a screenshot for the docs as a 128-colour palette PNG (a third of the size)."""
     import io
@@ -113,13 +123,14 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     assert page.evaluate("window.prosimEditor.state.selected") == i
     assert agent in page.inner_text("#selected")
 
-    # goal: a click at the agent's logged position 4 s ahead, reached at t = 4 s
-    goal = np.asarray(scene["agents"]["position"][i][ci + 40])
+    # goal: a click at the agent's logged position 8 s ahead, reached at t = 8 s (the labeler's
+    # convention: a goal is the last future position and its time)
+    goal = np.asarray(scene["agents"]["position"][i][ci + 80])
     page.click("#mode-goal")
-    page.fill("#goal-t", "4")
+    page.fill("#goal-t", "8")
     page.mouse.click(*_screen(page, *goal))
     g = page.evaluate(f"window.prosimEditor.state.prompts[{i}].goal")
-    assert g["t"] == 4 and np.hypot(g["x"] - goal[0], g["y"] - goal[1]) < 1.0
+    assert g["t"] == 8 and np.hypot(g["x"] - goal[0], g["y"] - goal[1]) < 1.0
 
     # sketch: drag from the agent to the goal
     page.click("#mode-sketch")
@@ -154,8 +165,10 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     slot = r["agent_index"].index(i)
     pos = np.asarray(r["position"][0][slot])                       # [T, 2]
     assert len(pos) == 80
-    d0, d_goal = np.linalg.norm(start - goal), np.linalg.norm(pos[39] - goal)
-    assert d_goal < 0.5 * d0, (d0, d_goal)                         # moved toward its goal
+    d0, d_goal = np.linalg.norm(start - goal), np.linalg.norm(pos[79] - goal)
+    d_free = _unprompted_distance_to(goal, i, ci)
+    assert d_goal < d0, (d0, d_goal)                               # moved toward its goal
+    assert d_goal < d_free - 1.0, (d_goal, d_free)                 # closer than without prompts
     assert "rollout ready" in page.inner_text("#status")
     # scrub the timeline to +4 s and check the drawn step
     page.evaluate("(v) => { const t = document.getElementById('timeline'); t.value = v;"
