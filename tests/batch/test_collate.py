@@ -300,3 +300,24 @@ def test_dataloader_over_native_cache(tmp_path, synth) -> None:
     direct = collate([ds[i] for i in range(4)])
     for name, tensor in direct.tensors().items():
         assert torch.equal(tensor, batches[0].tensors()[name]), name
+
+
+def test_agents_valid_at_the_current_step_fill_the_cap_first():
+    import numpy as np
+
+    from prosim.batch import BatchConfig, collate
+    from prosim.scene import AgentType, SceneSource, make_scene
+
+    t, a = 91, 6
+    pos = np.zeros((a, t, 2))
+    pos[:, :, 0] = np.arange(a)[:, None] * 5.0  # agent k is 5k m from the SDC
+    valid = np.ones((a, t), bool)
+    valid[1, 8:13] = False  # nearest agent, but absent at the current step (10)
+    scene = make_scene(scenario_id="tiers", agent_ids=[f"a{k}" for k in range(a)],
+                       agent_types=np.full(a, AgentType.VEHICLE), position=pos, heading=np.zeros((a, t)),
+                       velocity=np.zeros((a, t, 2)), size=np.tile([4.0, 2.0, 1.5], (a, 1)), valid=valid,
+                       current_index=10, sdc_index=0, source=SceneSource("test", "memory"), frame_name="t")
+    batch = collate([scene], config=BatchConfig(max_agents=3))
+    assert batch.agent_index[0].tolist() == [0, 2, 3]
+    batch = collate([scene], config=BatchConfig(max_agents=6))
+    assert batch.agent_index[0].tolist() == [0, 2, 3, 4, 5, 1]

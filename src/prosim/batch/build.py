@@ -5,8 +5,10 @@ Per scene (see :class:`SceneBatch` for the tensors and the frame):
 1. **Time window**: ``T = history_steps + future_steps`` steps, window step ``history_steps - 1``
    is ``current_index``; steps outside the source are invalid.
 2. **Agents**: the SDC (slot 0), then the tracks_to_predict and every agent a prompt names, then the
-   rest by distance to the SDC at ``current_index`` (each agent at its valid step nearest to
-   ``current_index`` inside the window), ties broken by agent index; at most ``max_agents``.
+   agents valid at ``current_index`` (the ones a policy can drive), then those valid only elsewhere
+   in the window; within each tier by distance to the SDC at ``current_index`` (each agent at its
+   valid step nearest to ``current_index`` inside the window), ties broken by agent index; at most
+   ``max_agents``.
    Agents without a valid step in the window are dropped unless they are required.
 3. **Map**: :func:`prosim.batch.mapseg.segment_map`, then the ``max_segments`` segments nearest to
    the SDC, kept in map order; per lane segment the signal state of its lane at every window step.
@@ -73,12 +75,14 @@ def select_agents(scene: Scene, config: BatchConfig, required: Sequence[int] = (
     sdc = scene.sdc_index
     sdc_xy = pos[sdc] if any_valid[sdc] else np.zeros(2)
     dist = np.where(any_valid, np.linalg.norm(pos - sdc_xy, axis=1), np.inf)
-    priority = np.full(a, 2, np.int64)
+    # tiers: SDC; tracks_to_predict and prompted agents; agents valid at the current step (the ones
+    # a policy can drive); agents valid only elsewhere in the window (log context). Then by distance.
+    priority = np.where(valid[:, ref], 2, 3).astype(np.int64)
     priority[np.asarray(scene.tracks_to_predict, np.int64)] = 1
     if len(required):
         priority[np.asarray(list(required), np.int64)] = 1
     priority[sdc] = 0
-    keep = (priority < 2) | any_valid
+    keep = (priority < 3) | any_valid
     order = np.lexsort((np.arange(a), dist, priority))
     order = order[keep[order]]
     n_required = int((priority < 2).sum())
