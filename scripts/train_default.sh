@@ -17,10 +17,10 @@ prosim train --config default_model stage=lm_pretrain "${common[@]}" \
 prosim train --config default_model stage=stage2 "${common[@]}" \
     trainer.init_from="$W/lm/model.safetensors" trainer.out_dir="$W/s2" \
     trainer.max_steps="${S2_STEPS:-1200}" trainer.max_time=00:00:31:00 optim.lr=5e-4 optim.warmup_steps=20
-python -m prosim.train.evaluate --model "$W/s2/model.safetensors" --data "$W/sumo_cache" \
-    --labels "$W/labels" --holdout 48 --label "held-out SUMO (48 scenes)" --out "$W/eval_sumo"
+prosim eval --model "$W/s2/model.safetensors" --data "$W/sumo_cache" --held-out 48 --conditions table1 \
+    --no-realism --label "held-out SUMO (48 scenes)" --out "$W/eval_sumo"
 WOMD="${WOMD_DIR:-../shared/data/womd}"
-python -m prosim.train.evaluate --model "$W/s2/model.safetensors" \
+prosim eval --model "$W/s2/model.safetensors" --conditions table1 --no-realism \
     --data "$WOMD/motion_data_one_scenario.tfrecord" "$WOMD/womd_scenario_input.tfrecord" \
     "$WOMD/motion_data_one_example.tfrecord" --label "WOMD (zero-shot, 3 scenes)" --out "$W/eval_womd" || true
 if [ "${SHIP:-0}" = 1 ]; then   # ship it: the checkpoint prosim demo / simulate use by default

@@ -6,8 +6,8 @@
 * :mod:`prosim.train.data`: the dataset / DataModule over a native cache plus ``prosim label`` files.
 * :mod:`prosim.train.module`: the LightningModule (BPTT through the full rollout, the staged schedule).
 * :mod:`prosim.train.run`: the ``prosim train`` driver (Trainer, DDP, checkpoints, logs, export).
-* :mod:`prosim.train.evaluate`: Table 1 controllability of a trained model
-  (``python -m prosim.train.evaluate``).
+
+Evaluate a trained model with ``prosim eval --model OUT/model.safetensors`` (:mod:`prosim.eval.runner`).
 
 Lightning is imported only when the module / DataModule / driver is used.
 """
