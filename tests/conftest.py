@@ -36,3 +36,17 @@ def womd_dir(data_root: Path) -> Path:
 @pytest.fixture(scope="session")
 def demo_cache_dir(data_root: Path) -> Path:
     return _require(data_root / "prosim_demo" / "trajdata_cache")
+
+
+@pytest.fixture
+def single_torch_thread():
+    """Run a test with one torch thread: tiny tensors, and OpenMP busy-waiting with 2 threads on a
+    shared 2-core machine can make them an order of magnitude slower."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

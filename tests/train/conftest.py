@@ -1,18 +1,8 @@
-"""Training tests run single-threaded (tiny tensors; OpenMP busy-waiting hurts on shared cores)."""
-
-from __future__ import annotations
-
-from typing import Iterator
+"""Training tests run single-threaded (see ``single_torch_thread`` in tests/conftest.py)."""
 
 import pytest
-import torch
 
 
 @pytest.fixture(autouse=True)
-def _single_thread() -> Iterator[None]:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
+def _single_thread(single_torch_thread):
+    yield
