@@ -4,6 +4,17 @@
 
 const PROMPT_COLORS = ["#1f77b4", "#d62728", "#9467bd", "#ff7f0e", "#e377c2", "#17becf", "#8c564b", "#bcbd22"];
 const UNPROMPTED = "#2ca02c";
+const $ = (id) => document.getElementById(id);
+
+/** Fill the #scene-select picker, load the scene named by ?scene= (default 0) and reload on change. */
+async function initScenePicker(loadScene) {
+  const scenes = await api("/api/scenes?limit=1000");
+  for (const s of scenes) { const o = document.createElement("option"); o.value = s.index; o.textContent = `${s.index}: ${s.scenario_id}`; $("scene-select").appendChild(o); }
+  $("scene-select").addEventListener("change", (e) => loadScene(Number(e.target.value)));
+  const start = Number(new URLSearchParams(location.search).get("scene") || 0);
+  $("scene-select").value = String(start);
+  await loadScene(start);
+}
 
 async function api(path, options) {
   const res = await fetch(path, options);

@@ -7,7 +7,6 @@ const state = {
   prompts: {},        // agent index -> {goal: {x, y, t}, sketch: [[x, y], ...], actions: [{tag, t_start, t_end}]}
   text: "", rollout: null, traj: null, playing: null, drag: null, lastPrompts: null,
 };
-const $ = (id) => document.getElementById(id);
 const canvas = $("map");
 const view = new MapView(canvas, { onDraw: drawOverlay });
 
@@ -344,12 +343,7 @@ async function init() {
   state.info = await api("/api/info");
   $("policy").textContent = `policy: ${state.info.policy}`;
   for (const t of state.info.action_tags) { const o = document.createElement("option"); o.value = o.textContent = t; $("tag-type").appendChild(o); }
-  const scenes = await api("/api/scenes?limit=1000");
-  for (const s of scenes) { const o = document.createElement("option"); o.value = s.index; o.textContent = `${s.index}: ${s.scenario_id}`; $("scene-select").appendChild(o); }
-  $("scene-select").addEventListener("change", (e) => loadScene(Number(e.target.value)));
-  const start = Number(new URLSearchParams(location.search).get("scene") || 0);
-  $("scene-select").value = String(start);
-  await loadScene(start);
+  await initScenePicker(loadScene);
   document.body.dataset.ready = "1";
 }
 

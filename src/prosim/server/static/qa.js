@@ -2,7 +2,6 @@
 "use strict";
 
 const qa = { info: null, sceneIndex: 0, scene: null, tags: [], current: -1, step: 0, playing: null, verdicts: {} };
-const $ = (id) => document.getElementById(id);
 const view = new MapView($("map"), { onDraw: drawOverlay });
 
 function tagStep(t) { return qa.scene.current_index + Math.round(t / qa.scene.dt); }
@@ -134,12 +133,7 @@ window.addEventListener("mouseup", () => { panFrom = null; });
 
 async function init() {
   qa.info = await api("/api/info");
-  const scenes = await api("/api/scenes?limit=1000");
-  for (const s of scenes) { const o = document.createElement("option"); o.value = s.index; o.textContent = `${s.index}: ${s.scenario_id}`; $("scene-select").appendChild(o); }
-  $("scene-select").addEventListener("change", (e) => loadScene(Number(e.target.value)));
-  const start = Number(new URLSearchParams(location.search).get("scene") || 0);
-  $("scene-select").value = String(start);
-  await loadScene(start);
+  await initScenePicker(loadScene);
 }
 window.prosimQA = { qa, playTag, record };
 init().catch((err) => setStatus(err.message, true));
