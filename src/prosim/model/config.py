@@ -23,6 +23,19 @@ class PromptAggregation(str, Enum):
     ATTENTION = "attention"
 
 
+class MotionPrior(str, Enum):
+    """What the Policy's head predicts a residual on, in the agent's frame at each re-plan.
+
+    ``NONE``: the head's deltas are the motion (it starts at "stand still").
+    ``CONST_VELOCITY``: the head's deltas are added to the constant-velocity extrapolation of the agent's
+    current velocity (``v * dt`` per step, heading unchanged), so an untrained head drives like the
+    constant-velocity baseline and a parked agent (v = 0) stays put.
+    """
+
+    NONE = "none"
+    CONST_VELOCITY = "const_velocity"
+
+
 class HeadKind(str, Enum):
     """The Policy's stochastic output head.
 
@@ -53,7 +66,11 @@ class ModelConfig:
         pe_scale: metres; the lowest Fourier frequency has period ``2*pi*pe_scale``.
         history_steps: W, steps of agent history each agent token encodes (input history and the
             window re-encoded at every re-plan).
-        replan_every: k, steps predicted per Policy call.
+        replan_every: k, steps executed per Policy call.
+        plan_horizon: steps each Policy call *predicts* (0 = ``replan_every``); only the first
+            ``replan_every`` are executed. A longer horizon (e.g. the whole 80 steps) makes every re-plan
+            commit to a complete plan (slow down for the light, finish the turn), which is what
+            teacher-forced training can supervise; the closed loop re-plans every k steps as before.
         future_steps: T, steps of a full rollout (80 = 8 s at 10 Hz).
         dt: seconds per step.
         num_agent_types: size of the agent-type embedding (AgentType values are 1..4).
@@ -63,6 +80,13 @@ class ModelConfig:
         head: stochastic head kind.
         mixture_modes: modes of the mixture head.
         temperature: default sampling temperature (0 = the mean / most likely mode, deterministic).
+        within_mode_noise: mixture head only: add ``temperature * std`` Gaussian noise around the sampled
+            mode's mean. Off by default: per-step noise accumulates into jerky motion, and the diversity
+            of a rollout comes from sampling the mode at every re-plan.
+        motion_prior: :class:`MotionPrior` the head's deltas are a residual on.
+        replan_prompts: re-encode goal, sketch and action prompts at every re-plan relative to the agent's
+            then-current pose and the time left (the Policy otherwise knows its prompts only through the
+            policy token, encoded once in the frame of the current step).
         min_log_std: lower clamp of predicted log standard deviations.
         kinematic: project vehicle plans onto a kinematic bicycle model (off, as in the paper).
         max_steer: radians, steering limit of the bicycle projection.
@@ -83,6 +107,7 @@ class ModelConfig:
     pe_scale: float = 1.0
     history_steps: int = 11
     replan_every: int = 10
+    plan_horizon: int = 0
     future_steps: int = 80
     dt: float = 0.1
     num_agent_types: int = 8
@@ -92,6 +117,9 @@ class ModelConfig:
     head: HeadKind = HeadKind.GAUSSIAN
     mixture_modes: int = 6
     temperature: float = 1.0
+    within_mode_noise: bool = False
+    motion_prior: MotionPrior = MotionPrior.CONST_VELOCITY
+    replan_prompts: bool = True
     min_log_std: float = -7.0
     kinematic: bool = False
     max_steer: float = 0.6
@@ -103,6 +131,8 @@ class ModelConfig:
             object.__setattr__(self, "aggregation", _enum(PromptAggregation, self.aggregation, "aggregation"))
         if not isinstance(self.head, HeadKind):
             object.__setattr__(self, "head", _enum(HeadKind, self.head, "head"))
+        if not isinstance(self.motion_prior, MotionPrior):
+            object.__setattr__(self, "motion_prior", _enum(MotionPrior, self.motion_prior, "motion_prior"))
         for name in ("hidden_dim", "heads", "knn", "history_steps", "replan_every", "future_steps",
                      "ffn_mult", "pe_frequencies", "pe_dim", "mixture_modes"):
             value = getattr(self, name)
@@ -112,6 +142,9 @@ class ModelConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 0:
                 raise ConfigError(f"expected a non-negative integer, got {value!r}", field=name)
+        if not isinstance(self.plan_horizon, int) or (self.plan_horizon and self.plan_horizon < self.replan_every):
+            raise ConfigError(f"expected 0 or an integer >= replan_every {self.replan_every}, got {self.plan_horizon!r}",
+                              field="plan_horizon")
         if self.hidden_dim % self.heads:
             raise ConfigError(f"hidden_dim {self.hidden_dim} is not divisible by heads {self.heads}",
                               field="hidden_dim")
@@ -129,6 +162,7 @@ class ModelConfig:
         out = dataclasses.asdict(self)
         out["aggregation"] = self.aggregation.value
         out["head"] = self.head.value
+        out["motion_prior"] = self.motion_prior.value
         out["text"] = None if self.text is None else dict(self.text)
         return out
 
@@ -144,6 +178,11 @@ class ModelConfig:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
+
+    @property
+    def horizon(self) -> int:
+        """Steps predicted per Policy call (``plan_horizon`` or ``replan_every``)."""
+        return self.plan_horizon or self.replan_every
 
     @property
     def head_dim(self) -> int:

@@ -16,9 +16,9 @@ import torch
 from torch import nn
 
 from prosim.model.attention import PositionAwareBlock, RelPoseEncoder, relative_pose
-from prosim.model.config import HeadKind, ModelConfig
+from prosim.model.config import HeadKind, ModelConfig, MotionPrior
 from prosim.model.knn import knn
-from prosim.model.prompt_encoders import fourier
+from prosim.model.prompt_encoders import PromptTensors, ReplanPromptEncoder, fourier
 from prosim.scene import frames
 from prosim.scene.types import AgentType
 
@@ -32,14 +32,15 @@ class PolicyState:
         heading: ``[B*M, A, W]`` radians.
         valid: ``[B*M, A, W]`` bool.
         velocity: ``[B*M, A, W, 2]`` m/s, or None for finite differences of ``position``.
-        step: future steps already simulated (0 at the first plan).
+        step: future steps already simulated (0 at the first plan): an int for every row, or ``[B*M]``
+            long per row (teacher-forced training batches several re-plan windows as rows).
     """
 
     position: torch.Tensor
     heading: torch.Tensor
     valid: torch.Tensor
     velocity: torch.Tensor | None = None
-    step: int = 0
+    step: int | torch.Tensor = 0
 
 
 @dataclass
@@ -50,7 +51,9 @@ class PolicyOutput:
         trajectory: ``[B', A, k, 3]`` next k (x, y, heading) in the scene frame (non-driven agents hold
             their current pose).
         delta: ``[B', A, k, 3]`` sampled per-step deltas in the agent's frame at the re-plan.
-        mean, log_std: ``[B', A, k, 3]`` (Gaussian) or ``[B', A, modes, k, 3]`` (mixture).
+        mean, log_std: ``[B', A, H, 3]`` (Gaussian) or ``[B', A, modes, H, 3]`` (mixture): per-step deltas
+            over the whole plan horizon H (``ModelConfig.horizon``) in the agent's frame, the motion prior
+            included.
         mode_logits: ``[B', A, modes]`` (mixture) or None; mode: ``[B', A]`` chosen mode or None.
     """
 
@@ -109,9 +112,10 @@ class Policy(nn.Module):
         self.cfg = cfg
         self.pe = RelPoseEncoder(cfg.pe_dim, cfg.pe_frequencies, cfg.pe_scale)
         self.time_mlp = nn.Sequential(nn.Linear(9, d), nn.ReLU(), nn.Linear(d, d))
+        self.replan_prompts = ReplanPromptEncoder(cfg) if cfg.replan_prompts else None
         self.layers = nn.ModuleList(PositionAwareBlock(d, cfg.heads, cfg.ffn_mult, cross=True, pe_dim=cfg.pe_dim)
                                     for _ in range(cfg.policy_layers))
-        k = cfg.replan_every
+        k = cfg.horizon
         self.modes = cfg.mixture_modes if cfg.head is HeadKind.MIXTURE else 1
         out = self.modes * k * 6 + (self.modes if cfg.head is HeadKind.MIXTURE else 0)
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 2 * d), nn.ReLU(), nn.Linear(2 * d, out))
@@ -123,29 +127,33 @@ class Policy(nn.Module):
         """Per-layer keys/values of the (static) map tokens, computed once per rollout."""
         return [layer.kv(map_feat) for layer in self.layers]
 
-    def forward(self, pi: torch.Tensor, step: int, pos: torch.Tensor, heading: torch.Tensor,
-                driven: torch.Tensor, agent_feat: torch.Tensor, agent_pos: torch.Tensor,
+    def forward(self, pi: torch.Tensor, step: int | torch.Tensor, pos: torch.Tensor, heading: torch.Tensor,
+                velocity: torch.Tensor, driven: torch.Tensor, agent_feat: torch.Tensor, agent_pos: torch.Tensor,
                 agent_heading: torch.Tensor, agent_ok: torch.Tensor,
                 map_pos: torch.Tensor, map_heading: torch.Tensor, map_mask: torch.Tensor,
                 map_kv: list[torch.Tensor], agent_type: torch.Tensor,
                 agent_length: torch.Tensor, temperature: float,
-                generator: torch.Generator | None) -> PolicyOutput:
+                generator: torch.Generator | None, prompts: PromptTensors | None = None) -> PolicyOutput:
         """One re-plan for all agents of all rows at once.
 
         Args:
-            pi: ``[B', A, D]`` policy tokens. step: future steps simulated so far.
+            pi: ``[B', A, D]`` policy tokens. step: future steps simulated so far (int, or ``[B']`` per row).
             pos ``[B', A, 2]``, heading ``[B', A]``: current poses (queries; non-driven agents hold them).
+            velocity: ``[B', A, 2]`` m/s, current velocities (scene frame), for the motion prior.
             driven: ``[B', A]`` agents the model drives. agent_feat ``[B', A, D]``, agent_pos
                 ``[B', A, 2]``, agent_heading ``[B', A]``, agent_ok ``[B', A]``: the re-encoded agent
                 tokens F_a,t and their poses (last valid step; equal to ``pos`` for driven agents).
             map_pos/map_heading/map_mask: ``[B', S, ...]`` map token poses; map_kv from :meth:`map_kv`.
             agent_type ``[B', A]``, agent_length ``[B', A]`` m: for the kinematic projection.
+            prompts: scene-frame prompt tensors (rows aligned with ``pi``) for the re-plan prompt encoding.
         """
         cfg = self.cfg
         b, a, d = pi.shape
-        k = cfg.replan_every
-        t = torch.full((1, 1, 1), step * cfg.dt / 8.0, dtype=pi.dtype, device=pi.device)
-        x = pi + self.time_mlp(fourier(t, 4, 2.0))
+        k = cfg.horizon
+        elapsed = torch.as_tensor(step, dtype=pi.dtype, device=pi.device).expand(b) * cfg.dt
+        x = pi + self.time_mlp(fourier((elapsed / 8.0).view(b, 1, 1), 4, 2.0))
+        if self.replan_prompts is not None and prompts is not None and not prompts.empty:
+            x = x + self.replan_prompts(pos, heading, elapsed, prompts) * driven.unsqueeze(-1)
         if self.layers:
             tpos = torch.cat([map_pos, agent_pos], 1)
             thead = torch.cat([map_heading, agent_heading], 1)
@@ -162,6 +170,10 @@ class Policy(nn.Module):
         else:
             params = raw.view(b, a, k, 6)
         mean = params[..., :3]
+        if cfg.motion_prior is MotionPrior.CONST_VELOCITY:
+            v_local = frames.rotate(velocity, -heading) * cfg.dt  # [B', A, 2] metres per step
+            prior = torch.cat([v_local, torch.zeros_like(v_local[..., :1])], -1)
+            mean = mean + (prior.unsqueeze(-2).unsqueeze(-2) if self.modes > 1 else prior.unsqueeze(-2))
         log_std = params[..., 3:].clamp(cfg.min_log_std, 4.0)
         if self.modes > 1:
             if temperature > 0:
@@ -175,12 +187,12 @@ class Policy(nn.Module):
             ls = torch.take_along_dim(log_std, sel, dim=2)[:, :, 0]
         else:
             mu, ls = mean, log_std
-        if temperature > 0:
+        if temperature > 0 and (self.modes == 1 or cfg.within_mode_noise):
             eps = torch.randn(mu.shape, generator=generator, device=pi.device, dtype=pi.dtype)
             delta = mu + temperature * torch.exp(ls) * eps
         else:
             delta = mu
-        delta = delta * driven[..., None, None]
+        delta = delta[..., : cfg.replan_every, :] * driven[..., None, None]
         # accumulate per-step deltas in the frame of the re-plan pose
         local = torch.cumsum(delta, dim=-2)
         xy = frames.to_global(local[..., :2], pos.unsqueeze(-2), heading.unsqueeze(-1))

@@ -9,6 +9,7 @@ attention pooling into ``q_rho'`` (zero for an agent without prompts).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import nn
@@ -139,3 +140,86 @@ class PromptEncoder(nn.Module):
         e = torch.cat(embs, -2)
         mask = torch.cat(masks, -1).bool()
         return self.aggregate(e, mask), mask.any(-1)
+
+
+class ReplanPromptEncoder(nn.Module):
+    """Spatial and timed prompts re-encoded at a re-plan, relative to the agent's then-current pose.
+
+    The policy token carries the prompts as seen from the pose at the current step; after a few re-plans
+    the agent has moved and time has passed, so the Policy also gets, at every re-plan, the goal and the
+    sketch in the agent's *current* frame and the goal / action times *left* (``t - elapsed``). Its own
+    weights (not shared with :class:`PromptEncoder`), the same aggregation.
+    """
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.hidden_dim
+        self.goal = GoalEncoder(d)
+        self.sketch = SketchEncoder(d)
+        self.action = ActionEncoder(d, cfg.num_action_types)
+        self.aggregate = PromptAggregator(d, cfg.aggregation)
+
+    def forward(self, pos: torch.Tensor, heading: torch.Tensor, elapsed: torch.Tensor, prompts: "PromptTensors") -> torch.Tensor:
+        """Args:
+            pos ``[B', A, 2]`` m, heading ``[B', A]`` rad: current poses (scene frame).
+            elapsed: ``[B']`` seconds since the current step.
+            prompts: the scene-frame prompt tensors, rows aligned with ``pos``.
+        Returns:
+            ``[B', A, D]`` (0 for agents without prompts).
+        """
+        embs, masks = [], []
+        left = elapsed.view(-1, 1)
+        if prompts.goal is not None:
+            xy = frames.to_local(prompts.goal[..., :2], pos, heading)
+            embs.append(self.goal(xy, prompts.goal[..., 2] - left).unsqueeze(-2))
+            masks.append(prompts.goal_mask.unsqueeze(-1))
+        if prompts.sketch is not None:
+            pts = frames.to_local(prompts.sketch, pos.unsqueeze(-2), heading.unsqueeze(-1))
+            embs.append(self.sketch(pts, prompts.sketch_mask).unsqueeze(-2))
+            masks.append(prompts.sketch_mask.any(-1, keepdim=True))
+        if prompts.action is not None:
+            embs.append(self.action(prompts.action, prompts.action_time - left.view(-1, 1, 1, 1)))
+            masks.append(prompts.action_mask)
+        if not embs:
+            return pos.new_zeros(*pos.shape[:-1], self.goal.mlp[-1].out_features)
+        return self.aggregate(torch.cat(embs, -2), torch.cat(masks, -1))
+
+
+class PromptTensors:
+    """The scene-frame prompt tensors a rollout carries (rows ``b*M + m``); a missing modality is None.
+
+    Attributes:
+        goal ``[B', A, 3]`` (x m, y m, t s) with goal_mask ``[B', A]``; sketch ``[B', A, Ns, 2]`` m with
+        sketch_mask ``[B', A, Ns]``; action ``[B', A, Na]`` ids with action_time ``[B', A, Na, 2]`` s and
+        action_mask ``[B', A, Na]``.
+    """
+
+    __slots__ = ("goal", "goal_mask", "sketch", "sketch_mask", "action", "action_time", "action_mask")
+
+    def __init__(self, goal: torch.Tensor | None = None, goal_mask: torch.Tensor | None = None,
+                 sketch: torch.Tensor | None = None, sketch_mask: torch.Tensor | None = None,
+                 action: torch.Tensor | None = None, action_time: torch.Tensor | None = None,
+                 action_mask: torch.Tensor | None = None) -> None:
+        has_goal = goal is not None and goal_mask is not None and bool(goal_mask.any())
+        has_sketch = sketch is not None and sketch_mask is not None and sketch.shape[-2] > 0 and bool(sketch_mask.any())
+        has_action = (action is not None and action_mask is not None and action_time is not None
+                      and action.shape[-1] > 0 and bool(action_mask.any()))
+        self.goal = goal if has_goal else None
+        self.goal_mask = goal_mask.bool() if has_goal and goal_mask is not None else None
+        self.sketch = sketch if has_sketch else None
+        self.sketch_mask = sketch_mask.bool() if has_sketch and sketch_mask is not None else None
+        self.action = action.long() if has_action and action is not None else None
+        self.action_time = action_time if has_action else None
+        self.action_mask = action_mask.bool() if has_action and action_mask is not None else None
+
+    @property
+    def empty(self) -> bool:
+        return self.goal is None and self.sketch is None and self.action is None
+
+    def map(self, fn: Any) -> "PromptTensors":
+        """A copy with ``fn`` applied to every present tensor (e.g. repeat per rollout)."""
+        out = PromptTensors.__new__(PromptTensors)
+        for name in self.__slots__:
+            v = getattr(self, name)
+            setattr(out, name, None if v is None else fn(v))
+        return out

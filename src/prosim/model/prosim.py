@@ -26,6 +26,7 @@ from prosim.model.config import ModelConfig
 from prosim.model.encoder import SceneEncoder, SceneTokens
 from prosim.model.generator import PolicyTokenGenerator
 from prosim.model.policy import Policy, PolicyOutput, PolicyState, finite_difference_velocity
+from prosim.model.prompt_encoders import PromptTensors
 from prosim.utils.atomic import atomic_write_bytes
 
 log = logging.getLogger(__name__)
@@ -40,7 +41,8 @@ class RolloutContext:
         controlled: ``[B*M, A]`` agents the model drives. agent_static ``[B*M, A, D]``,
         agent_type ``[B*M, A]``, agent_size ``[B*M, A, 3]``. map_kv: cached per-layer map keys/values.
         generator: the sampling generator (None = torch's default). temperature: sampling temperature.
-        batch_size, num_rollouts: B and M.
+        batch_size, num_rollouts: B and M. prompts: the scene-frame prompt tensors (rows ``b*M + m``) the
+        Policy re-encodes at every re-plan.
     """
 
     tokens: SceneTokens
@@ -55,6 +57,7 @@ class RolloutContext:
     batch_size: int
     num_rollouts: int
     initial: PolicyState | None = field(default=None, repr=False)
+    prompts: PromptTensors | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -153,13 +156,22 @@ class ProSimModel(nn.Module):
         tokens_m = tokens.repeat(m)
         pos, head, vel, valid = self._history(batch)
         initial = PolicyState(rep(pos), rep(head), rep(valid), rep(vel), 0)
+        prompts = self.prompt_tensors(batch).map(rep)
         return RolloutContext(
             tokens=tokens_m, pi=rep(pi), controlled=rep(self.controlled_mask(batch)),
             agent_static=rep(self._static(batch)), agent_type=rep(batch.agent_type.long()),
             agent_size=rep(batch.agent_size), map_kv=self.policy.map_kv(tokens_m.map_feat),
             generator=generator,
             temperature=self.config.temperature if temperature is None else float(temperature),
-            batch_size=int(batch.agent_pos.shape[0]), num_rollouts=m, initial=initial)
+            batch_size=int(batch.agent_pos.shape[0]), num_rollouts=m, initial=initial, prompts=prompts)
+
+    @staticmethod
+    def prompt_tensors(batch: Any) -> PromptTensors:
+        """The batch's goal / sketch / action prompt tensors (scene frame), None where absent."""
+        return PromptTensors(getattr(batch, "goal", None), getattr(batch, "goal_mask", None),
+                             getattr(batch, "sketch", None), getattr(batch, "sketch_mask", None),
+                             getattr(batch, "action", None), getattr(batch, "action_time", None),
+                             getattr(batch, "action_mask", None))
 
     def policy_step(self, ctx: RolloutContext, state: Any) -> PolicyOutput:
         """One re-plan: dynamic observation update + next-k prediction for all rows and agents."""
@@ -170,10 +182,12 @@ class ProSimModel(nn.Module):
         valid = valid & ctx.tokens.agent_mask.unsqueeze(-1)
         feat, apos, ahead, ok = self.encoder.agent_encoder(pos, head, vel, valid, ctx.agent_static)
         tk = ctx.tokens
-        return self.policy(ctx.pi, int(getattr(state, "step", 0)), pos[:, :, -1], head[:, :, -1], ctx.controlled,
-                           feat, apos, ahead, ok,
+        step = getattr(state, "step", 0)
+        step = step if isinstance(step, torch.Tensor) else int(step)
+        return self.policy(ctx.pi, step, pos[:, :, -1], head[:, :, -1], vel[:, :, -1] * valid[:, :, -1:],
+                           ctx.controlled, feat, apos, ahead, ok,
                            tk.map_pos, tk.map_heading, tk.map_mask, ctx.map_kv, ctx.agent_type,
-                           ctx.agent_size[..., 0], ctx.temperature, ctx.generator)
+                           ctx.agent_size[..., 0], ctx.temperature, ctx.generator, ctx.prompts)
 
     def plan(self, ctx: RolloutContext, state: Any) -> torch.Tensor:
         """Next k (x, y, heading) ``[B*M, A, k, 3]`` in the scene frame."""

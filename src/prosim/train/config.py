@@ -34,6 +34,22 @@ class Stage(str, Enum):
     STAGE2 = "stage2"
 
 
+class RolloutMode(str, Enum):
+    """How a training step rolls the Policy out against the log.
+
+    ``CLOSED_LOOP``: the differentiable closed loop (paper Section 4.4): one rollout of all re-plans,
+    back-propagating through every one of them, with the imitation, collision and offroad losses.
+    ``TEACHER_FORCED``: every re-plan window (8 of 10 steps for 8 s) starts from the *logged* history and
+    is predicted independently, all windows batched as rows (no BPTT through the loop). Far more
+    supervision per CPU-second; trains the mixture head by winner-takes-all (a Laplace likelihood on the
+    best mode's positions, a heading loss, cross-entropy on the mode logits). Closed-loop fine-tuning
+    afterwards corrects the covariate shift (as SMART / CAT-K do).
+    """
+
+    CLOSED_LOOP = "closed_loop"
+    TEACHER_FORCED = "teacher_forced"
+
+
 class Precision(str, Enum):
     """Lightning precision: ``32-true`` (CPU default), ``bf16-mixed`` (GPU), ``16-mixed``."""
 
@@ -109,6 +125,9 @@ class LossConfig:
         goal_head_weight: weight of the goal-prediction MSE (LM pretraining), goal in units of 10 m.
         offroad_stride: evaluate the offroad loss every ``offroad_stride``-th rollout step (1 = every
             step; larger values cut its cost on CPUs).
+        heading_weight: teacher-forced only: weight of the Huber loss on the heading (radians).
+        mode_weight: teacher-forced only: weight of the cross-entropy on the mixture head's mode logits.
+        min_scale: metres, teacher-forced only: floor of the Laplace scale of the position likelihood.
     """
 
     collision: float = 50.0
@@ -119,6 +138,9 @@ class LossConfig:
     offroad_gt_onroad_only: bool = True
     goal_head_weight: float = 1.0
     offroad_stride: int = 1
+    heading_weight: float = 1.0
+    mode_weight: float = 1.0
+    min_scale: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -158,6 +180,7 @@ class TrainerConfig:
         init_from: start from these exported model weights (``model.safetensors`` of an earlier stage).
         train_temperature: sampling temperature of the closed-loop rollout during training (0 = the
             policy mean, deterministic BPTT).
+        rollout: :class:`RolloutMode` of a training step (closed loop, or teacher-forced windows).
         deterministic: ask torch for deterministic algorithms.
         num_threads: torch intra-op CPU threads per process (None = torch's default). On a shared CPU
             1 avoids OpenMP busy-waiting.
@@ -179,6 +202,7 @@ class TrainerConfig:
     resume: bool = True
     init_from: str | None = None
     train_temperature: float = 0.0
+    rollout: RolloutMode = RolloutMode.CLOSED_LOOP
     deterministic: bool = False
     num_threads: int | None = None
 

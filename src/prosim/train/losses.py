@@ -40,7 +40,7 @@ from prosim.scene.types import MapFeatureKind
 
 __all__ = [
     "LossWeights", "LossTerms", "box_signed_distance", "imitation_loss", "collision_loss", "offroad_loss",
-    "total_loss", "road_edges_of_scene",
+    "total_loss", "road_edges_of_scene", "WindowLoss", "window_loss",
 ]
 
 
@@ -89,6 +89,70 @@ def imitation_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, de
     h = F.huber_loss(pred, gt, reduction="none", delta=delta).sum(-1)
     m = valid.to(h.dtype)
     return (h * m).sum() / m.sum().clamp_min(1.0)
+
+
+@dataclass
+class WindowLoss:
+    """Teacher-forced losses of a batch of re-plan windows (scalars). ``total`` is optimised."""
+
+    total: torch.Tensor
+    position_nll: torch.Tensor
+    heading: torch.Tensor
+    mode_ce: torch.Tensor
+    ade: torch.Tensor
+
+
+def window_loss(mean: torch.Tensor, log_std: torch.Tensor, mode_logits: torch.Tensor | None,
+                target_xy: torch.Tensor, target_heading: torch.Tensor, valid: torch.Tensor,
+                heading_weight: float = 1.0, mode_weight: float = 1.0, min_scale: float = 0.05,
+                huber_delta: float = 1.0) -> WindowLoss:
+    """Winner-takes-all likelihood of k-step plans against logged windows, in the re-plan frame.
+
+    Args:
+        mean, log_std: ``[N, A, M, k, 3]`` per-step (dx, dy, dheading) deltas in the agent's frame at the
+            window start (M modes; the Gaussian head has M = 1 and may be given as ``[N, A, k, 3]``).
+        mode_logits: ``[N, A, M]`` or None (one mode).
+        target_xy: ``[N, A, k, 2]`` logged positions in that frame (metres); target_heading ``[N, A, k]``
+            logged heading minus the start heading (radians, wrapped).
+        valid: ``[N, A, k]`` bool, the log valid at the step and the agent driven from a valid start.
+        min_scale: metres, floor of the Laplace scale ``exp(log_std)`` (a parked agent's error is ~0).
+    Returns:
+        :class:`WindowLoss`: a Huber loss on the best mode's cumulative positions (best = smallest mean
+        displacement over the valid steps) plus the Laplace negative log-likelihood of its (detached) error
+        under the predicted scales, a Huber loss on its heading, the
+        cross-entropy of the mode logits against the best mode, and the best mode's ADE (metres, a metric).
+    """
+    if mean.dim() == 4:
+        mean, log_std = mean.unsqueeze(2), log_std.unsqueeze(2)
+    plan = torch.cumsum(mean, dim=-2)                               # [N, A, M, k, 3]
+    m = valid.to(mean.dtype)
+    steps = m.sum(-1).clamp_min(1.0)                                # [N, A]
+    dist = torch.linalg.vector_norm(plan[..., :2] - target_xy.unsqueeze(2), dim=-1)   # [N, A, M, k]
+    mode_ade = (dist * m.unsqueeze(2)).sum(-1) / steps.unsqueeze(-1)                   # [N, A, M]
+    best = mode_ade.detach().argmin(-1)                             # [N, A]
+    sel = best[..., None, None, None].expand(*best.shape, 1, *plan.shape[-2:])
+    best_plan = torch.take_along_dim(plan, sel, dim=2)[:, :, 0]     # [N, A, k, 3]
+    best_ls = torch.take_along_dim(log_std, sel, dim=2)[:, :, 0]
+    err = best_plan[..., :2] - target_xy
+    # the plan is fitted scale-free (Huber); the Laplace scale is fitted to the detached error, so that
+    # near-exact agents (parked: error ~0, scale at its floor) do not swamp the gradient of the plan
+    fit = F.huber_loss(err, torch.zeros_like(err), reduction="none", delta=huber_delta).sum(-1)
+    scale = torch.exp(best_ls[..., :2]).clamp_min(min_scale)
+    nll = fit + (err.detach().abs() / scale + torch.log(scale)).sum(-1)  # [N, A, k]
+    dh = torch.atan2(torch.sin(best_plan[..., 2] - target_heading), torch.cos(best_plan[..., 2] - target_heading))
+    head = F.huber_loss(dh, torch.zeros_like(dh), reduction="none", delta=huber_delta)
+    denom = m.sum().clamp_min(1.0)
+    position_nll = (nll * m).sum() / denom
+    heading = (head * m).sum() / denom
+    agent_ok = (m.sum(-1) > 0).to(mean.dtype)
+    if mode_logits is not None and mode_logits.shape[-1] > 1:
+        ce = F.cross_entropy(mode_logits.flatten(0, 1), best.flatten(), reduction="none").view(best.shape)
+        mode_ce = (ce * agent_ok).sum() / agent_ok.sum().clamp_min(1.0)
+    else:
+        mode_ce = mean.new_zeros(())
+    ade = (torch.take_along_dim(mode_ade, best.unsqueeze(-1), -1)[..., 0] * agent_ok).sum() / agent_ok.sum().clamp_min(1.0)
+    total = position_nll + heading_weight * heading + mode_weight * mode_ce
+    return WindowLoss(total, position_nll, heading, mode_ce, ade.detach())
 
 
 def collision_loss(position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor, valid: torch.Tensor,

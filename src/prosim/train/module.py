@@ -32,9 +32,20 @@ from prosim.errors import FormatError
 from prosim.model import ProSimModel
 from prosim.scene import frames
 from prosim.scene.types import AgentType
-from prosim.train.config import Stage, TrainConfig, config_dict
+from prosim.model.policy import PolicyState, finite_difference_velocity
+from prosim.train.config import RolloutMode, Stage, TrainConfig, config_dict
 from prosim.train.data import TrainBatch
-from prosim.train.losses import LossTerms, LossWeights, collision_loss, corner_road_distance, imitation_loss, offroad_loss, total_loss
+from prosim.train.losses import (
+    LossTerms,
+    LossWeights,
+    WindowLoss,
+    collision_loss,
+    corner_road_distance,
+    imitation_loss,
+    offroad_loss,
+    total_loss,
+    window_loss,
+)
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +140,57 @@ def _subsample(text: str | None, k: int, rng: np.random.Generator) -> str | None
     return "\n".join(lines) or None
 
 
+def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int) -> tuple[Any, PolicyState, dict[str, torch.Tensor]]:
+    """The rollout context and logged policy states of every re-plan window of ``batch``, batched as rows.
+
+    Window ``j`` (``0 <= j < T / k``) starts after ``j * k`` future steps: its state is the logged history
+    of the W steps up to that step, its target the next H logged steps (H = ``ModelConfig.horizon``;
+    steps past the end of the log are invalid). Rows are ``b * J + j``.
+
+    Returns:
+        ``(ctx, state, target)``: ``target`` holds ``xy [B*J, A, H, 2]`` and ``heading [B*J, A, H]`` in the
+        frame of each window's start pose and ``valid [B*J, A, k]`` (log valid at the step and at the window
+        start, agent driven).
+    """
+    cfg = model.config
+    k, w, t_future, horizon = cfg.replan_every, cfg.history_steps, cfg.future_steps, cfg.horizon
+    n_win = t_future // k
+    if history_steps < w:
+        raise FormatError(f"teacher forcing needs {w} history steps, the batch has {history_steps}",
+                          field="batch.history_steps")
+    ctx = model.prepare(batch, n_win, temperature=0.0)
+    dev = batch.agent_pos.device
+    starts = history_steps + k * torch.arange(n_win, device=dev)                     # first future step
+    hist_idx = starts[:, None] - w + torch.arange(w, device=dev)[None]              # [J, W]
+    last = batch.agent_pos.shape[2] - 1
+    fut_raw = starts[:, None] + torch.arange(horizon, device=dev)[None]             # [J, H]
+    fut_idx = fut_raw.clamp_max(last)
+    b, a = batch.agent_mask.shape
+
+    def rows(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:                   # [B, A, T, ...] -> [B*J, A, n, ...]
+        g = x[:, :, idx]                                                            # [B, A, J, n, ...]
+        return g.transpose(1, 2).reshape(b * n_win, a, *g.shape[3:])
+
+    # velocities as the closed loop sees them: logged up to the current step, then finite differences
+    # of the positions (ProSimModel.rollout and the Simulator difference the simulated positions)
+    fd = finite_difference_velocity(batch.agent_pos, cfg.dt)
+    vel_all = torch.cat([batch.agent_vel[:, :, :history_steps], fd[:, :, history_steps:]], 2)
+    pos, head = rows(batch.agent_pos, hist_idx), rows(batch.agent_heading, hist_idx)
+    vel, valid = rows(vel_all, hist_idx), rows(batch.agent_valid.bool(), hist_idx)
+    step = (k * torch.arange(n_win, device=dev)).repeat(b)
+    state = PolicyState(pos, head, valid, vel, step)
+    gt_xy, gt_head = rows(batch.agent_pos, fut_idx), rows(batch.agent_heading, fut_idx)
+    gt_valid = rows(batch.agent_valid.bool(), fut_idx) & (fut_raw <= last).repeat(b, 1)[:, None, :]
+    p0, h0 = pos[:, :, -1], head[:, :, -1]
+    start_ok = valid[:, :, -1] & ctx.controlled
+    target = {
+        "xy": frames.to_local(gt_xy, p0.unsqueeze(-2), h0.unsqueeze(-1)),
+        "heading": frames.wrap(gt_head - h0.unsqueeze(-1)),
+        "valid": gt_valid & start_ok.unsqueeze(-1),
+    }
+    return ctx, state, target
+
+
 def lr_factor(step: int, warmup: int, total: int, start: float, floor: float) -> float:
     """Linear warm-up from ``start`` to 1 over ``warmup`` steps, then cosine to ``floor`` at ``total``."""
     if warmup > 0 and step < warmup:
@@ -192,6 +254,16 @@ def _lightning_module() -> type:
                                off_mask[:, :, k - 1::k], tb.edges)
             return total_loss(il, col, off, self.weights)
 
+        def teacher_forced_losses(self, batch: Any) -> WindowLoss:
+            """Every re-plan window of ``batch`` from its logged history (:func:`teacher_forced_windows`)."""
+            cfg = self.model.config
+            hist = batch.agent_pos.shape[2] - cfg.future_steps
+            ctx, state, target = teacher_forced_windows(self.model, batch, hist)
+            out = self.model.policy_step(ctx, state)
+            c = self.config.loss
+            return window_loss(out.mean, out.log_std, out.mode_logits, target["xy"], target["heading"],
+                               target["valid"], c.heading_weight, c.mode_weight, c.min_scale, c.huber_delta)
+
         def goal_loss(self, batch: Any, goal: torch.Tensor, goal_mask: torch.Tensor) -> torch.Tensor:
             """LM pretraining: MSE of the goal head's prediction from the policy tokens of ``batch`` (text
             prompts only) against the goal labels ``goal [B, A, 3]`` / ``goal_mask [B, A]``."""
@@ -216,6 +288,15 @@ def _lightning_module() -> type:
                 self.log("train/goal_mse", loss.detach(), prog_bar=True, batch_size=bs)
                 self.log("train/loss", loss.detach(), batch_size=bs)
                 return loss
+            if self.config.trainer.rollout is RolloutMode.TEACHER_FORCED:
+                wl = self.teacher_forced_losses(batch)
+                self.log("train/loss", wl.total.detach(), prog_bar=True, batch_size=bs)
+                self.log("train/position_nll", wl.position_nll.detach(), batch_size=bs)
+                self.log("train/heading", wl.heading.detach(), batch_size=bs)
+                self.log("train/mode_ce", wl.mode_ce.detach(), batch_size=bs)
+                self.log("train/window_ade", wl.ade, prog_bar=True, batch_size=bs)
+                self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], batch_size=bs)
+                return wl.total
             terms = self.rollout_losses(tb, batch)
             self.log("train/loss", terms.total.detach(), prog_bar=True, batch_size=bs)
             self.log("train/imitation", terms.imitation.detach(), prog_bar=True, batch_size=bs)
