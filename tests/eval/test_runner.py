@@ -214,9 +214,9 @@ def test_rollout_file_realism_matches_the_direct_evaluation(scenes, tmp_path: Pa
     cfg = EvalConfig(rollouts=2, controllability=False, progress=False, batch_size=2)
     spec = resolve_policy("const-velocity")
     direct = evaluate(spec, scenes, cfg, "synthetic")
-    from prosim.eval.runner import _simulator
+    from prosim.eval.rollouts import make_simulator
 
-    ro = _simulator(ConstantVelocity(), scenes, cfg).rollout(scenes, num_rollouts=2)
+    ro = make_simulator(ConstantVelocity(), scenes, cfg).rollout(scenes, num_rollouts=2)
     path = ro.save(tmp_path / "cv.npz")
     # scenes are matched by scenario id, in any dataset order
     ev = evaluate_rollout_file(path, scenes[::-1], cfg, "synthetic")

@@ -92,7 +92,7 @@ def _models(values: list[str]) -> list[str]:
 
 
 def _data_label(paths: list[str], fmt: str | None) -> str:
-    from prosim.eval.runner import expand_sources
+    from prosim.eval.scenes import expand_sources
     from prosim.io.registry import detect_format
 
     names = []
@@ -104,7 +104,8 @@ def _data_label(paths: list[str], fmt: str | None) -> str:
 def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> dict[str, Any]:
     from prosim.eval import wosac_io
     from prosim.eval.realism import RealismConfig, aggregate_results
-    from prosim.eval.runner import PolicyEvaluation, _config_dict
+    from prosim.eval.config import config_dict
+    from prosim.eval.rollouts import PolicyEvaluation
 
     subs = wosac_io.read_submission(path)
     matched = [s for s in scenes if s.scenario_id in subs]
@@ -122,7 +123,7 @@ def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> d
         d.pop("per_object_log_likelihood", None)
         d["scene"] = r.scenario_id
         per.append(d)
-    ev = PolicyEvaluation(f"submission-{Path(path).stem}", path, label, len(matched), _config_dict(config),
+    ev = PolicyEvaluation(f"submission-{Path(path).stem}", path, label, len(matched), config_dict(config),
                           realism=summary, realism_scenes=per,
                           notes=[f"WOSAC submission file scored on {len(matched)} of its {len(subs)} scenarios"])
     ev.runtime = {"device": None, "batch_size": None, "total": None}

@@ -1,0 +1,118 @@
+"""Scene loading of ``prosim eval --data``: source expansion and a lazily loaded, LRU-cached scene list."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from prosim.errors import ConfigError, ProsimError, UnknownFormatError
+from prosim.scene import Scene
+
+
+def expand_sources(paths: Sequence[str | os.PathLike[str]], format: str | None = None) -> list[Path]:
+    """Dataset paths to open: each path as is, or, for a directory no reader recognises, its readable children.
+
+    Raises :class:`UnknownFormatError` naming the path when nothing in it is a scene source.
+    """
+    from prosim.io.registry import detect_format
+
+    out: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if format is not None or not p.is_dir():
+            out.append(p)
+            continue
+        try:
+            detect_format(p)
+            out.append(p)
+            continue
+        except UnknownFormatError as err:
+            children = []
+            for c in sorted(p.iterdir()):
+                if c.name.startswith("."):
+                    continue
+                try:
+                    detect_format(c)
+                    children.append(c)
+                except UnknownFormatError:
+                    continue
+            if not children:
+                raise err from None
+            out.extend(children)
+    return out
+
+
+class SceneList(Sequence[Scene]):
+    """The selected scenes of one or more readers, loaded on access (a few kept in an LRU cache).
+
+    An evaluation touches each scene a few times (realism, then controllability, per policy), so a large
+    dataset is never held in memory at once; ``cache_size`` should be at least the batch size.
+    """
+
+    def __init__(self, entries: Sequence[tuple[Any, int]], cache_size: int = 16) -> None:
+        self._entries = list(entries)
+        self._cache: dict[int, Scene] = {}
+        self._cache_size = max(1, int(cache_size))
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __getitem__(self, index: Any) -> Any:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        i = int(index)
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(index)
+        scene = self._cache.pop(i, None)
+        if scene is None:
+            reader, k = self._entries[i]
+            scene = reader.load(k)
+        self._cache[i] = scene  # most recently used last
+        while len(self._cache) > self._cache_size:
+            self._cache.pop(next(iter(self._cache)))
+        return scene
+
+
+def load_scenes(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None = None,
+                format: str | None = None, held_out: int | None = None, cache_size: int = 16) -> SceneList:
+    """Scenes of every source in ``paths`` (see :func:`expand_sources`), in order, loaded lazily.
+
+    Args:
+        max_scenes: keep only the first ``max_scenes`` (after the ``held_out`` selection); None = all.
+        held_out: keep only the last ``held_out`` scenes of the concatenated sources, the split that
+            ``prosim train`` holds out with ``data.holdout`` (``prosim.train.data.split_indices``).
+        cache_size: scenes kept in memory (see :class:`SceneList`).
+    """
+    from prosim.io.registry import open_source
+
+    if not paths:
+        raise ConfigError("no dataset given", field="--data")
+    if max_scenes is not None and max_scenes < 1:
+        raise ConfigError(f"--max-scenes must be >= 1, got {max_scenes}", field="--max-scenes")
+    readers = [open_source(p, format) for p in expand_sources(paths, format)]
+    total = sum(len(r) for r in readers)
+    start = 0
+    if held_out is not None:
+        if not 1 <= held_out <= total:
+            raise ConfigError(f"--held-out {held_out} must be between 1 and the dataset's {total} scenes",
+                              field="--held-out")
+        start = total - held_out
+    stop = total if max_scenes is None else min(total, start + max_scenes)
+    entries: list[tuple[Any, int]] = []
+    offset = 0
+    for reader in readers:
+        n = len(reader)
+        entries += [(reader, i) for i in range(max(0, start - offset), min(n, stop - offset))]
+        offset += n
+    if not entries:
+        raise ProsimError("the dataset holds no scenes", path=", ".join(str(p) for p in paths), field="--data")
+    return SceneList(entries, cache_size)
+
+
+def scene_name(scene: Scene, index: int) -> str:
+    """The scenario id, or ``scene<index>`` when the source has none."""
+    return scene.scenario_id if scene.scenario_id else f"scene{index}"
