@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import prosim.api as ps
+from prosim import policies
 from prosim.errors import ConfigError, PromptValidationError, ProsimError
 from prosim.sim import Rollout
 
@@ -105,7 +106,7 @@ def test_policies(monkeypatch, tmp_path):
     models = tmp_path / "assets_models"
     (models / "default").mkdir(parents=True)
     model.save(models / "default" / "model.safetensors")
-    monkeypatch.setattr(ps, "models_dir", lambda: models)
+    monkeypatch.setattr(policies, "models_dir", lambda: models)  # where the registry looks
     assert ps.default_checkpoint() == models / "default" / "model.safetensors"
-    with pytest.raises(ConfigError, match="neither a checkpoint"):
+    with pytest.raises(ConfigError, match="nor a checkpoint file"):
         ps.load_policy("no/such/file.safetensors")

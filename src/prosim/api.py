@@ -15,11 +15,10 @@ Everything here is a thin layer over :mod:`prosim.io`, :mod:`prosim.prompts`, :m
 and :mod:`prosim.viz.render`; the CLI commands (``demo``, ``simulate``, ``serve``) and the Gymnasium
 env use the same helpers, so the shell, Python and the browser behave identically.
 
-Policies (:func:`load_policy`): ``"default"`` (the packaged checkpoint, see
-:func:`default_checkpoint`), a ``.safetensors`` checkpoint path (or a training run directory with
-``model.safetensors``), ``"untrained"`` (a freshly
-initialised model, for smoke tests only), or a baseline: ``"log-replay"``, ``"const-velocity"``,
-``"idm"``.
+Policies (:func:`load_policy`) come from the one registry, :mod:`prosim.policies`: ``"default"`` /
+``"prosim"`` (the packaged checkpoint, see :func:`default_checkpoint`), a ``.safetensors`` checkpoint path
+(or a training run directory with ``model.safetensors``), ``"untrained"`` (a freshly initialised model, for
+smoke tests only), or a baseline: ``"log-replay"``, ``"const-velocity"``, ``"idm"``.
 """
 
 from __future__ import annotations
@@ -28,52 +27,23 @@ import logging
 import os
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from prosim.errors import ConfigError, PromptValidationError, ProsimError
+from prosim import policies as registry
+from prosim.errors import PromptValidationError, ProsimError
+from prosim.policies import MODEL_ENV, Baseline, PolicyInfo, default_checkpoint, models_dir
 from prosim.scene import Scene
+
+__all__ = ["EMBEDDED", "MODEL_ENV", "Baseline", "PolicyInfo", "agent_index", "default_checkpoint", "load_policy",
+           "load_scene", "models_dir", "prompts", "render", "simulator", "trajectories", "usable_prompts"]
 
 log = logging.getLogger(__name__)
 
-#: Environment variable naming a checkpoint to use as ``"default"`` (overrides the packaged one).
-MODEL_ENV = "PROSIM_MODEL"
 EMBEDDED = "embedded"
 _AGENT_KEY = re.compile(r"^(?:<)?A_?(\d+)(?:>)?$")
-
-
-class Baseline(str, Enum):
-    """Rule-based policies selectable by name wherever a model is accepted."""
-
-    LOG_REPLAY = "log-replay"
-    CONST_VELOCITY = "const-velocity"
-    IDM = "idm"
-
-
-@dataclass(frozen=True)
-class PolicyInfo:
-    """What :func:`load_policy` resolved.
-
-    Attributes:
-        spec: the spec as given.
-        kind: ``"checkpoint"``, ``"untrained"`` or a :class:`Baseline` value.
-        path: the checkpoint file (checkpoints only).
-        label: a human-readable description, shown in titles and logs (it says plainly when the
-            policy is untrained or a baseline that ignores prompts).
-        follows_prompts: whether the policy reads prompts at all (baselines do not).
-        supports_text: whether text prompts can be given (model with a text module).
-    """
-
-    spec: str
-    kind: str
-    path: Path | None
-    label: str
-    follows_prompts: bool
-    supports_text: bool
 
 
 # ---------------------------------------------------------------------------------------- scenes
@@ -156,86 +126,16 @@ def prompts(scene: Scene, goals: Mapping[str | int, Sequence[float]] | None = No
 
 
 # ---------------------------------------------------------------------------------------- policies
-def models_dir() -> Path:
-    """``prosim/assets/models/`` inside the installed package (where the default checkpoint lives)."""
-    return Path(__file__).resolve().parent / "assets" / "models"
-
-
-def default_checkpoint() -> Path | None:
-    """The checkpoint used for ``"default"``, or None when none is installed.
-
-    Order: ``$PROSIM_MODEL`` (a file, or a training run directory holding ``model.safetensors``);
-    ``prosim/assets/models/default.safetensors``; ``prosim/assets/models/default/model.safetensors``
-    (where ``scripts/train_default.sh`` ships it); the alphabetically first ``*.safetensors`` anywhere
-    under ``prosim/assets/models/``.
-    """
-    env = os.environ.get(MODEL_ENV)
-    if env:
-        p = _checkpoint_file(Path(env).expanduser())
-        if p is None:
-            raise ConfigError(f"{MODEL_ENV} names {env}, which is neither a checkpoint file nor a directory with "
-                              "model.safetensors", field=MODEL_ENV)
-        return p
-    d = models_dir()
-    for candidate in (d / "default.safetensors", d / "default" / "model.safetensors"):
-        if candidate.is_file():
-            return candidate
-    found = sorted(d.rglob("*.safetensors")) if d.is_dir() else []
-    return found[0] if found else None
-
-
-def _checkpoint_file(path: Path) -> Path | None:
-    """``path`` itself if it is a file, ``path/model.safetensors`` for a run directory, else None."""
-    if path.is_file():
-        return path
-    if path.is_dir() and (path / "model.safetensors").is_file():
-        return path / "model.safetensors"
-    return None
-
-
 def load_policy(spec: str | os.PathLike[str] = "default", device: str = "cpu",
                 seed: int = 0) -> tuple[Any, PolicyInfo]:
-    """Resolve a policy spec (see the module docstring) to ``(policy, PolicyInfo)``.
+    """Resolve a policy spec to ``(policy, PolicyInfo)`` through the one registry
+    (:func:`prosim.policies.load_policy`; the names are listed there).
 
-    ``"default"`` without an installed checkpoint raises :class:`ConfigError` (callers such as
-    ``prosim demo`` decide on a clearly labelled fallback). ``seed`` seeds the initial weights of
+    ``"default"`` / ``"prosim"`` without an installed checkpoint raises :class:`ConfigError` (callers such
+    as ``prosim demo`` decide on a clearly labelled fallback). ``seed`` seeds the initial weights of
     ``"untrained"``.
     """
-    from prosim.sim import IDM, ConstantVelocity, LogReplay
-
-    text = str(spec).strip()
-    low = text.lower().replace("_", "-")
-    aliases = {"log": Baseline.LOG_REPLAY, "logreplay": Baseline.LOG_REPLAY, "constant-velocity": Baseline.CONST_VELOCITY,
-               "cv": Baseline.CONST_VELOCITY}
-    base = aliases.get(low)
-    if base is None and low in {b.value for b in Baseline}:
-        base = Baseline(low)
-    if base is not None:
-        policy = {Baseline.LOG_REPLAY: LogReplay, Baseline.CONST_VELOCITY: ConstantVelocity, Baseline.IDM: IDM}[base]()
-        return policy, PolicyInfo(text, base.value, None, f"{base.value} baseline (ignores prompts)", False, False)
-    import torch
-
-    from prosim.model import ModelConfig, ProSimModel
-
-    if low == "untrained":
-        torch.manual_seed(int(seed))
-        model = ProSimModel(ModelConfig(hidden_dim=64, encoder_layers=2)).eval().to(device)
-        return model, PolicyInfo(text, "untrained", None, "UNTRAINED ProSim model (random weights, smoke test only)",
-                                 True, False)
-    if low == "default":
-        path = default_checkpoint()
-        if path is None:
-            raise ConfigError(f"no default checkpoint is installed (looked in {models_dir()} and ${MODEL_ENV}); "
-                              "pass --model CKPT or a baseline (idm, const-velocity, log-replay)", field="model")
-    else:
-        found = _checkpoint_file(Path(text).expanduser())
-        if found is None:
-            raise ConfigError(f"model {text!r} is neither a checkpoint file (or a directory with model.safetensors) "
-                              f"nor one of default, untrained, {', '.join(b.value for b in Baseline)}", field="model")
-        path = found
-    model = ProSimModel.load(path, map_location=device).eval()
-    has_text = getattr(model.generator, "text", None) is not None
-    return model, PolicyInfo(text, "checkpoint", path, f"ProSim {path.name}", True, has_text)
+    return registry.load_policy(spec, device=device, seed=seed)
 
 
 def simulator(spec: str | os.PathLike[str] = "default", device: str = "cpu", **sim_fields: Any) -> Any:

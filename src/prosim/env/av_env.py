@@ -78,8 +78,9 @@ class EnvConfig:
     """Settings of :class:`ProsimAVEnv`.
 
     Attributes:
-        policy: who drives the other agents: a checkpoint path, ``"default"``, or a baseline name
-            (``"idm"``, ``"const-velocity"``, ``"log-replay"``); see :func:`prosim.api.load_policy`.
+        policy: who drives the other agents: any spec of the policy registry (:mod:`prosim.policies`): a
+            checkpoint path or run directory, ``"default"`` / ``"prosim"``, ``"untrained"``, or a baseline
+            name (``"idm"``, ``"const-velocity"``, ``"log-replay"``).
             Ignored when a policy object is passed to the env.
         action: :class:`ActionMode`.
         episode_steps: steps per episode (at most 80 at 10 Hz with the default SimConfig).
@@ -192,9 +193,12 @@ class ProsimAVEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise ConfigError(f"unknown render mode {render_mode!r}; expected rgb_array", field="render_mode")
         self.render_mode = render_mode
+        #: what ``config.policy`` resolved to (:class:`prosim.policies.PolicyInfo`); None for a policy object
+        self.policy_info: Any | None = None
         if policy is None:
             policy, info = ps.load_policy(config.policy, device=config.device)
             self.prompts = [ps.usable_prompts(p, info) for p in self.prompts]
+            self.policy_info = info
         steps = config.episode_steps
         if steps > 80:
             raise ConfigError(f"episode_steps {steps} exceeds the 80-step model horizon", field="EnvConfig.episode_steps")

@@ -83,7 +83,7 @@ def run_controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalC
 
     main = config.main_ratio
     conds = config.conditions.conditions()
-    if not spec.supports_text:
+    if spec.uses_prompts and not spec.supports_text:  # baselines ignore every prompt type alike
         dropped = [c for c in conds if PromptType.TEXT.value in c.split("+")]
         conds = [c for c in conds if c not in dropped]
         notes.append(f"the model has no text module: text conditions not evaluated ({', '.join(dropped)})")

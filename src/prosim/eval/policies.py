@@ -1,22 +1,13 @@
-"""Policy lookup of ``prosim eval --model``: baselines by name, the shipped checkpoint, checkpoint files."""
+"""Policy lookup of ``prosim eval --model``, through the one registry (:mod:`prosim.policies`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from prosim.errors import ConfigError
-
-
-class Baseline(str, Enum):
-    """Non-learned policies selectable by name (``--model``)."""
-
-    LOG_REPLAY = "log-replay"
-    CONST_VELOCITY = "const-velocity"
-    IDM = "idm"
-
+from prosim.policies import Baseline, load_policy
+from prosim.policies import default_checkpoint as _default_checkpoint
 
 
 @dataclass
@@ -24,13 +15,14 @@ class PolicySpec:
     """A policy to evaluate.
 
     Attributes:
-        name: report name (``log-replay``, ``const-velocity``, ``idm`` or the checkpoint's stem, with its
+        name: report name (:attr:`prosim.policies.PolicyInfo.name`: ``log-replay``, ``const-velocity``,
+            ``idm``, ``prosim`` for the shipped checkpoint, ``untrained``, or the checkpoint's stem with its
             directory prepended for generic stems such as ``model``).
         policy: the :class:`prosim.sim.RolloutPolicy`.
         uses_prompts: False for baselines (they ignore prompts; their % Gain is ~0 by construction).
-        supports_text: False when text prompts cannot be given (a model without a text module); text
-            conditions are then reported as not evaluated.
-        source: what ``--model`` said (a name or a checkpoint path).
+        supports_text: whether the policy reads text prompts (False for baselines and for a model without a
+            text module; for the latter, text conditions are reported as not evaluated).
+        source: what ``--model`` said for a baseline or ``untrained``, else the checkpoint file.
     """
 
     name: str
@@ -40,54 +32,21 @@ class PolicySpec:
     source: str
 
 
-#: checkpoint file stems too generic to name a model in the tables (the parent directory is prepended)
-_GENERIC_STEMS = frozenset({"model", "checkpoint", "last", "best", "final", "weights"})
-
-
 def default_checkpoint() -> Path | None:
-    """The shipped checkpoint, as ``prosim.api.default_checkpoint`` finds it (``$PROSIM_MODEL``, then
-    ``prosim/assets/models/default.safetensors``, then the first ``*.safetensors`` there), or None."""
-    from prosim.api import default_checkpoint as find
-
-    return find()
+    """The shipped checkpoint (:func:`prosim.policies.default_checkpoint`), or None."""
+    return _default_checkpoint()
 
 
-def resolve_policy(spec: str, device: str = "cpu") -> PolicySpec:
-    """A :class:`PolicySpec` from a baseline name, ``prosim`` / ``default`` (the shipped checkpoint) or a path.
+def resolve_policy(spec: str, device: str = "cpu", seed: int = 0) -> PolicySpec:
+    """A :class:`PolicySpec` for any name or path the registry accepts (:func:`prosim.policies.load_policy`).
 
     Raises :class:`ConfigError` (unknown name, no shipped checkpoint) or :class:`FormatError` (a file that
     is not a ProSim checkpoint).
     """
-    from prosim.sim import IDM, ConstantVelocity, LogReplay
+    policy, info = load_policy(spec, device=device, seed=seed, field="--model")
+    source = info.spec if info.path is None else str(info.path)
+    return PolicySpec(info.name, policy, uses_prompts=info.follows_prompts, supports_text=info.supports_text,
+                      source=source)
 
-    text = str(spec).strip()
-    low = text.lower().replace("_", "-")
-    aliases = {"log": Baseline.LOG_REPLAY, "logreplay": Baseline.LOG_REPLAY, "constvel": Baseline.CONST_VELOCITY,
-               "const-vel": Baseline.CONST_VELOCITY, "constant-velocity": Baseline.CONST_VELOCITY}
-    base = aliases.get(low)
-    if base is None and low in {b.value for b in Baseline}:
-        base = Baseline(low)
-    if base is not None:
-        policy = {Baseline.LOG_REPLAY: LogReplay, Baseline.CONST_VELOCITY: ConstantVelocity,
-                  Baseline.IDM: IDM}[base]()
-        return PolicySpec(base.value, policy, uses_prompts=False, supports_text=True, source=text)
-    path = Path(text)
-    if low in ("prosim", "default"):
-        found = default_checkpoint()
-        if found is None:
-            raise ConfigError("no shipped checkpoint in prosim/assets/models/ (and $PROSIM_MODEL is unset); pass "
-                              "a checkpoint path or a "
-                              f"baseline ({', '.join(b.value for b in Baseline)})", field="--model")
-        path = found
-    elif not path.exists():
-        raise ConfigError(f"{text!r} is neither a baseline ({', '.join(b.value for b in Baseline)}), 'prosim' "
-                          "(the shipped checkpoint) nor an existing checkpoint file", field="--model")
-    from prosim.model import ProSimModel
 
-    model = ProSimModel.load(path, map_location=device)
-    model.eval()
-    has_text = getattr(model.generator, "text", None) is not None
-    name = path.stem
-    if name.lower() in _GENERIC_STEMS and path.resolve().parent.name:
-        name = f"{path.resolve().parent.name}-{name}"  # runs/s1/model.safetensors -> "s1-model"
-    return PolicySpec(name, model, uses_prompts=True, supports_text=has_text, source=str(path))
+__all__ = ["Baseline", "PolicySpec", "default_checkpoint", "resolve_policy"]

@@ -56,7 +56,12 @@ from prosim.eval.config import (
 from prosim.eval.control_pass import run_controllability
 from prosim.eval.controllability import PROMPT_RATIOS
 from prosim.eval.policies import Baseline, PolicySpec, default_checkpoint, resolve_policy
-from prosim.eval.realism_pass import check_rollout_for_scenes, evaluate_rollout_file, rollout_to_wosac, run_realism
+from prosim.eval.realism_pass import (
+    check_rollout_for_scenes,
+    evaluate_rollout_file,
+    rollout_to_wosac,
+    run_realism,
+)
 from prosim.eval.rollouts import PolicyEvaluation, Progress, Throughput, make_simulator
 from prosim.eval.sampling import PromptPool, build_prompt_pools, listed_prompts
 from prosim.eval.scenes import SceneList, expand_sources, load_scenes, scene_name

@@ -30,6 +30,7 @@ against the scene (unknown agents, bad times, too many sketch points: 400 naming
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import sqlite3
@@ -226,6 +227,7 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
     from starlette.concurrency import run_in_threadpool
 
     import prosim.api as ps
+    from prosim.policies import is_shipped
     from prosim.prompts import ActionType, prompts_from_dict, prompts_to_dict
     from prosim.sim import SimConfig, Simulator
 
@@ -233,12 +235,12 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
     try:
         policy, info = ps.load_policy(config.model, device=config.device)
     except ConfigError:
-        if config.model != "default":
+        if not is_shipped(config.model):
             raise
         log.warning("no trained checkpoint installed: the editor uses the IDM baseline (prompts are not followed)")
         policy, info = ps.load_policy("idm")
-        info = ps.PolicyInfo("default", info.kind, None, "IDM baseline (no trained checkpoint installed: prompts "
-                             "are validated and drawn but not followed)", False, False)
+        info = dataclasses.replace(info, spec=config.model, label="IDM baseline (no trained checkpoint installed: "
+                                   "prompts are validated and drawn but not followed)")
     sim = Simulator(policy, SimConfig(device=config.device))
     sim_lock = threading.Lock()
     qa = QAStore(config.qa_db)
@@ -246,6 +248,7 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
 
     app = FastAPI(title="prosim editor", docs_url="/api/docs", openapi_url="/api/openapi.json")
     app.state.config = config
+    app.state.policy_info = info  # what --model resolved to (prosim.policies.PolicyInfo)
     app.state.qa = qa
 
     @app.exception_handler(ProsimError)

@@ -15,6 +15,7 @@ No arguments, no data, no network. What it does:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import time
 from pathlib import Path
@@ -109,6 +110,7 @@ def demo_prompts(scene: Scene, seed: int = 0) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     import prosim.api as ps
+    from prosim.policies import is_shipped
     from prosim.prompts import save_prompts
     from prosim.sim import SimConfig, Simulator
 
@@ -120,13 +122,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         policy, info = ps.load_policy(args.model, seed=args.seed)
     except ConfigError:
-        if args.model != "default":
+        if not is_shipped(args.model):
             raise
         log.warning("no trained checkpoint is installed: falling back to the IDM baseline, which does NOT follow "
                     "prompts (they are drawn only). Install one in %s or set $%s.", ps.models_dir(), ps.MODEL_ENV)
         policy, info = ps.load_policy("idm")
-        info = ps.PolicyInfo("default", info.kind, None, "IDM baseline: no trained checkpoint installed, prompts "
-                             "drawn but not followed", False, False)
+        info = dataclasses.replace(info, spec=args.model, label="IDM baseline: no trained checkpoint installed, "
+                                   "prompts drawn but not followed")
     sim = Simulator(policy, SimConfig())
     rollout = sim.rollout([scene], [ps.usable_prompts(prompts, info)], num_rollouts=1, seed=args.seed)
     t_sim = time.perf_counter() - t0

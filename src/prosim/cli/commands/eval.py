@@ -39,8 +39,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--model", "-m", action="append", default=[], metavar="CKPT|NAME",
-                        help="policy to evaluate: a checkpoint (.safetensors), 'prosim' (the shipped checkpoint), "
-                             "log-replay, const-velocity or idm; repeat or comma-separate for several")
+                        help="policy to evaluate: a checkpoint (.safetensors or a run dir), 'prosim' / 'default' (the "
+                             "shipped checkpoint), untrained, log-replay, const-velocity or idm; repeat or "
+                             "comma-separate for several")
     parser.add_argument("--data", "-d", nargs="+", required=True, metavar="DATASET",
                         help="scene sources (native cache dir, WOMD tfrecord, trajdata cache, ...; a directory no "
                              "reader recognises is expanded to its readable files)")
@@ -103,8 +104,8 @@ def _data_label(paths: list[str], fmt: str | None) -> str:
 
 def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> dict[str, Any]:
     from prosim.eval import wosac_io
-    from prosim.eval.realism import RealismConfig, aggregate_results
     from prosim.eval.config import config_dict
+    from prosim.eval.realism import RealismConfig, aggregate_results
     from prosim.eval.rollouts import PolicyEvaluation
 
     subs = wosac_io.read_submission(path)

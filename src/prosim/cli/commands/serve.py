@@ -21,7 +21,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--data", default=None,
                         help="scene source: a native cache dir, WOMD TFRecord, ... (default: the embedded scenes)")
     parser.add_argument("--model", default="default",
-                        help="checkpoint or baseline for rollouts (default: the packaged checkpoint, else IDM)")
+                        help="policy for rollouts, any name `prosim simulate --model` accepts (default: the packaged "
+                             "checkpoint, else IDM)")
     parser.add_argument("--qa-db", type=Path, default=Path("prosim_qa.sqlite"),
                         help="SQLite file for QA verdicts (default ./prosim_qa.sqlite)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")

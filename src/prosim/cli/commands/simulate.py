@@ -32,8 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="PATH[#scenario_id|#index] in any format prosim reads, or embedded[#i]")
     parser.add_argument("--prompts", type=Path, default=None, help="prompts file (.json/.yaml, prosim.prompts schema)")
     parser.add_argument("--model", default="default",
-                        help="checkpoint (.safetensors or a run dir), default (the packaged checkpoint), untrained, or a "
-                             "baseline: log-replay, const-velocity, idm (default: default)")
+                        help="checkpoint (.safetensors or a run dir), default / prosim (the packaged checkpoint), "
+                             "untrained, or a baseline: log-replay, const-velocity, idm (default: default)")
     parser.add_argument("--rollouts", type=int, default=1, help="rollouts M per scene (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="rollout seed (default 0)")
     parser.add_argument("--steps", type=int, default=80, help="future steps to simulate (default 80 = 8 s)")
