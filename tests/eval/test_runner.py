@@ -24,7 +24,6 @@ from prosim.eval.runner import (
     evaluate_rollout_file,
     parse_ratios,
     resolve_policy,
-    rollout_to_wosac,
 )
 from prosim.scene import AgentType, LaneType, MapBuilder, MapFeatureKind, SceneSource, make_scene
 from prosim.sim import ConstantVelocity, LogReplay, Rollout, Simulator
@@ -74,7 +73,7 @@ def test_a_directory_of_mixed_files_expands_to_its_scene_sources(womd_dir: Path)
     from prosim.eval.runner import expand_sources, load_scenes
 
     found = expand_sources([womd_dir])
-    assert sorted(p.name for p in found) == ["motion_data_one_example.tfrecord", "motion_data_one_scenario.tfrecord",
+    assert sorted(p.name for p, _ in found) == ["motion_data_one_example.tfrecord", "motion_data_one_scenario.tfrecord",
                                              "womd_scenario_input.tfrecord"]  # not the .binproto / licence
     assert len(load_scenes([womd_dir], max_scenes=2)) == 2
     every = [s.scenario_id for s in load_scenes([womd_dir])]
@@ -166,7 +165,7 @@ def test_parse_ratios_and_config_errors() -> None:
 def test_log_replay_rollout_scores_exactly_like_the_oracle(scenes) -> None:
     scene = scenes[1]  # has a log gap
     ro = Simulator(LogReplay()).rollout([scene], num_rollouts=2)
-    sim = rollout_to_wosac(ro, 0, scene)
+    sim = R.simulated_from_rollout(scene, ro, 0)
     oracle = R.log_replay_rollouts(scene, 2)
     assert sim.shape == oracle.shape == (2, 5, T - CI - 1, 4)
     np.testing.assert_allclose(sim, oracle, atol=1e-4)  # gaps carry the source-frame origin, heading 0
@@ -195,7 +194,7 @@ def test_agent_mismatch_and_corrupt_files_are_clear_one_line_errors(scenes, tmp_
     arrays["agent_ids"][0, slot] = ""
     short = Rollout(**arrays, dt=ro.dt, seed=ro.seed)
     with pytest.raises(RolloutMismatchError, match="lacks 1 of them") as err2:
-        rollout_to_wosac(short, 0, scene, where="short.npz")
+        R.simulated_from_rollout(scene, short, 0, where="short.npz")
     assert "short.npz" in str(err2.value) and "'14'" in str(err2.value)
     with pytest.raises(FormatError, match="missing '14'"):
         check_rollout_for_scenes(short, [scene])

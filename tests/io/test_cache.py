@@ -356,6 +356,24 @@ def test_expand_sources_scans_directories(tmp_path: Path, source_cache: Path) ->
         cache_mod.expand_sources([tmp_path / "README.txt"])
 
 
+def test_convert_and_eval_see_the_same_scenes_of_a_nested_directory(tmp_path: Path) -> None:
+    """Sources two levels down are found by both ``prosim convert DIR`` and ``prosim eval --data DIR``."""
+    from prosim.eval.scenes import load_scenes
+
+    outer = tmp_path / "outer"
+    for name, seeds in (("a", range(3)), ("b", range(3, 5))):
+        with CacheWriter(outer / "level1" / name, shard_size=2) as w:
+            for i in seeds:
+                w.add(synthetic(i))
+    (outer / "notes.txt").write_text("not a scene")
+    found = cache_mod.expand_sources([outer])
+    assert found == [(outer / "level1" / "a", "prosim"), (outer / "level1" / "b", "prosim")]
+    converted = NativeDataset(convert([outer], tmp_path / "converted", progress=False))
+    evaluated = load_scenes([outer])
+    assert [s.scenario_id for s in evaluated] == [converted.load(i).scenario_id for i in range(len(converted))]
+    assert len(evaluated) == 5
+
+
 def test_agent_type_enum_survives(tmp_path: Path) -> None:
     s = synthetic(1)
     back = decode_scene(encode_scene(s))

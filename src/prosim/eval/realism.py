@@ -875,12 +875,49 @@ def simulated_from_arrays(scene: Scene, agent_ids: Sequence[str], position: np.n
     return out
 
 
-def simulated_from_rollout(scene: Scene, rollout: Any, b: int, **kwargs: Any) -> np.ndarray:
-    """:func:`simulated_from_arrays` for scene ``b`` of a :class:`prosim.sim.Rollout` (duck-typed).
+def simulated_from_rollout(scene: Scene, rollout: Any, b: int, where: str | None = None, *,
+                           invalid: InvalidFill | str = InvalidFill.SOURCE_ZERO,
+                           missing: MissingAgents | str = MissingAgents.ERROR) -> np.ndarray:
+    """Scene ``b`` of a :class:`prosim.sim.Rollout` as the metric's ``[M, A_sim, F, 4]`` (x, y, z, heading),
+    scene frame: the one Rollout -> WOSAC adapter (``prosim eval`` and rollout files use it).
 
-    Uses ``rollout.position[b]``, ``heading[b]``, ``z[b]``, ``valid[b]``, ``agent_ids[b]`` and
-    ``agent_mask[b]`` (padding slots are ignored).
+    Slots map to scene agents through ``rollout.agent_index[b]`` (padding: ``agent_mask`` False or index
+    -1); a slot's own ``agent_ids`` entry, where given, must name the same agent. Rows follow
+    :func:`sim_agent_indices`; ``F`` = the scene's future length (a longer rollout is cut, a shorter one
+    raises). Invalid steps and absent agents are handled as in :func:`simulated_from_arrays` (default: the
+    source-frame origin with heading 0, exactly like :func:`log_replay_rollouts`, the canonical oracle; a
+    missing sim agent raises). Every mismatch is a :class:`RolloutMismatchError` naming ``where``, the
+    scenario and the agent.
     """
-    ids = [str(i) if bool(mk) else "" for i, mk in zip(rollout.agent_ids[b], rollout.agent_mask[b])]
-    return simulated_from_arrays(scene, ids, rollout.position[b], rollout.heading[b], rollout.z[b],
-                                 rollout.valid[b], **kwargs)
+    miss = MissingAgents(missing)
+    sim_idx = sim_agent_indices(scene)
+    index = np.asarray(rollout.agent_index[b])
+    mask = np.asarray(rollout.agent_mask[b])
+    slot_of = {int(i): k for k, i in enumerate(index) if mask[k] and i >= 0}
+    sid = scene.scenario_id or f"scene{b}"
+    lacking = [scene.agents.ids[int(i)] for i in sim_idx if int(i) not in slot_of]
+    if lacking and miss is MissingAgents.ERROR:
+        raise RolloutMismatchError(
+            f"scenario {sid} has {len(sim_idx)} agents valid at the current step but the rollout has "
+            f"{len(slot_of)} agents and lacks {len(lacking)} of them (first {lacking[0]!r})", path=where,
+            field=f"agent_ids[{b}]")
+    ids = np.asarray(rollout.agent_ids[b])
+    slot_ids = [""] * len(index)
+    for i, k in slot_of.items():
+        if str(ids[k]) and str(ids[k]) != scene.agents.ids[i]:
+            raise RolloutMismatchError(
+                f"scenario {sid}: slot {k} is agent {str(ids[k])!r} but agent_index points at "
+                f"{scene.agents.ids[i]!r}", path=where, field=f"agent_ids[{b}]")
+        slot_ids[k] = scene.agents.ids[i]
+    f = scene.num_steps - scene.current_index - 1
+    t = int(rollout.num_steps)
+    if t < f:
+        raise RolloutMismatchError(
+            f"scenario {sid} has {f} future steps but the rollout covers {t}; realism needs the whole future",
+            path=where, field="position")
+    try:
+        return simulated_from_arrays(scene, slot_ids, np.asarray(rollout.position[b])[:, :, :f],
+                                     np.asarray(rollout.heading[b])[:, :, :f], np.asarray(rollout.z[b])[:, :, :f],
+                                     np.asarray(rollout.valid[b])[:, :, :f], invalid=invalid, missing=miss)
+    except RolloutMismatchError as err:
+        raise err.with_context(path=where) from None

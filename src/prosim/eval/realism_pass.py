@@ -12,19 +12,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from prosim.errors import FormatError, ProsimError
 from prosim.eval.config import EvalConfig, config_dict
 from prosim.eval.policies import PolicySpec
 from prosim.eval.realism import (
     RealismConfig,
     RealismResult,
-    RolloutMismatchError,
     aggregate_results,
     prepare_tracks,
     score_scene,
-    sim_agent_indices,
+    simulated_from_rollout,
 )
 from prosim.eval.rollouts import PolicyEvaluation, Progress, Throughput, chunks, make_simulator
 from prosim.eval.sampling import listed_prompts
@@ -32,48 +29,6 @@ from prosim.eval.scenes import scene_name
 from prosim.scene import Scene
 
 log = logging.getLogger(__name__)
-
-
-def rollout_to_wosac(rollout: Any, b: int, scene: Scene, where: str | None = None) -> np.ndarray:
-    """Scene ``b`` of a :class:`prosim.sim.Rollout` as WOSAC ``[M, A_sim, F, 4]`` (x, y, z, heading), scene frame.
-
-    Rows follow :func:`prosim.eval.realism.sim_agent_indices` (agents valid at the current step). Steps the
-    rollout marks invalid (log replay at log gaps) get the WOMD proto's invalid state, the source-frame origin
-    with heading 0, exactly like :func:`prosim.eval.realism.log_replay_rollouts` (the canonical oracle).
-    ``F`` = the scene's future length; a rollout that is shorter, or that lacks a sim agent, raises
-    :class:`prosim.eval.realism.RolloutMismatchError` naming the scenario and the agent.
-    """
-    sim_idx = sim_agent_indices(scene)
-    index = np.asarray(rollout.agent_index[b])
-    mask = np.asarray(rollout.agent_mask[b])
-    slot_of = {int(i): k for k, i in enumerate(index) if mask[k] and i >= 0}
-    sid = scene_name(scene, b)
-    missing = [scene.agents.ids[int(i)] for i in sim_idx if int(i) not in slot_of]
-    if missing:
-        raise RolloutMismatchError(
-            f"scenario {sid} has {len(sim_idx)} agents valid at the current step but the rollout has "
-            f"{len(slot_of)} agents and lacks {len(missing)} of them (first {missing[0]!r})", path=where,
-            field=f"agent_ids[{b}]")
-    ids = np.asarray(rollout.agent_ids[b])
-    for i in sim_idx:
-        k = slot_of[int(i)]
-        if str(ids[k]) and str(ids[k]) != scene.agents.ids[int(i)]:
-            raise RolloutMismatchError(
-                f"scenario {sid}: slot {k} is agent {str(ids[k])!r} but agent_index points at "
-                f"{scene.agents.ids[int(i)]!r}", path=where, field=f"agent_ids[{b}]")
-    f = scene.num_steps - scene.current_index - 1
-    t = int(rollout.num_steps)
-    if t < f:
-        raise RolloutMismatchError(
-            f"scenario {sid} has {f} future steps but the rollout covers {t}; realism needs the whole future",
-            path=where, field="position")
-    slots = np.array([slot_of[int(i)] for i in sim_idx], dtype=np.int64)
-    valid = np.asarray(rollout.valid[b])[:, slots, :f]
-    xyz = np.concatenate([np.asarray(rollout.position[b])[:, slots, :f],
-                          np.asarray(rollout.z[b])[:, slots, :f, None]], -1).astype(np.float64)
-    xyz = np.where(valid[..., None], xyz, -np.asarray(scene.frame.origin, dtype=np.float64))
-    head = np.where(valid, np.asarray(rollout.heading[b])[:, slots, :f].astype(np.float64), 0.0)
-    return np.concatenate([xyz, head[..., None]], -1)
 
 
 def check_rollout_for_scenes(rollout: Any, scenes: Sequence[Scene], where: str | None = None) -> None:
@@ -87,7 +42,7 @@ def check_rollout_for_scenes(rollout: Any, scenes: Sequence[Scene], where: str |
     except FormatError as err:
         raise err.with_context(path=where) from None
     for b, scene in enumerate(scenes):
-        rollout_to_wosac(rollout, b, scene, where)
+        simulated_from_rollout(scene, rollout, b, where)
 
 
 
@@ -127,7 +82,7 @@ def run_realism(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, s
                     skipped.append(name)
                     log.warning("realism: skipping %s (%s)", name, err)
                     continue
-                arr = rollout_to_wosac(ro, b, scene)
+                arr = simulated_from_rollout(scene, ro, b)
                 if pool is None:
                     pending.append((name, score_scene(scene, arr, rconf)))
                 else:  # scoring overlaps the next chunk's rollout
@@ -189,7 +144,7 @@ def evaluate_rollout_file(path: str | os.PathLike[str], scenes: Sequence[Scene],
     rconf = RealismConfig.for_challenge(config.challenge)
     results, per_scene = [], []
     for b, scene in enumerate(matched):
-        res = score_scene(scene, rollout_to_wosac(ro, b, scene, str(p)), rconf, where=str(p))
+        res = score_scene(scene, simulated_from_rollout(scene, ro, b, str(p)), rconf, where=str(p))
         results.append(res)
         d = res.to_dict()
         d.pop("per_object_log_likelihood", None)

@@ -59,12 +59,12 @@ from prosim.eval.policies import Baseline, PolicySpec, default_checkpoint, resol
 from prosim.eval.realism_pass import (
     check_rollout_for_scenes,
     evaluate_rollout_file,
-    rollout_to_wosac,
     run_realism,
 )
 from prosim.eval.rollouts import PolicyEvaluation, Progress, Throughput, make_simulator
 from prosim.eval.sampling import PromptPool, build_prompt_pools, listed_prompts
-from prosim.eval.scenes import SceneList, expand_sources, load_scenes, scene_name
+from prosim.eval.scenes import SceneList, load_scenes, scene_name
+from prosim.io.registry import expand_sources
 from prosim.scene import Scene
 
 # private names of the single-module runner, kept for callers that used them
@@ -133,6 +133,5 @@ __all__ = [
     "load_scenes",
     "parse_ratios",
     "resolve_policy",
-    "rollout_to_wosac",
     "scene_name",
 ]

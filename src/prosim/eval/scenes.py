@@ -1,47 +1,13 @@
-"""Scene loading of ``prosim eval --data``: source expansion and a lazily loaded, LRU-cached scene list."""
+"""Scene loading of ``prosim eval --data``: a lazily loaded, LRU-cached list of the scenes of its sources."""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
-from prosim.errors import ConfigError, ProsimError, UnknownFormatError
+from prosim.errors import ConfigError, ProsimError
 from prosim.scene import Scene
-
-
-def expand_sources(paths: Sequence[str | os.PathLike[str]], format: str | None = None) -> list[Path]:
-    """Dataset paths to open: each path as is, or, for a directory no reader recognises, its readable children.
-
-    Raises :class:`UnknownFormatError` naming the path when nothing in it is a scene source.
-    """
-    from prosim.io.registry import detect_format
-
-    out: list[Path] = []
-    for raw in paths:
-        p = Path(raw)
-        if format is not None or not p.is_dir():
-            out.append(p)
-            continue
-        try:
-            detect_format(p)
-            out.append(p)
-            continue
-        except UnknownFormatError as err:
-            children = []
-            for c in sorted(p.iterdir()):
-                if c.name.startswith("."):
-                    continue
-                try:
-                    detect_format(c)
-                    children.append(c)
-                except UnknownFormatError:
-                    continue
-            if not children:
-                raise err from None
-            out.extend(children)
-    return out
 
 
 class SceneList(Sequence[Scene]):
@@ -79,7 +45,7 @@ class SceneList(Sequence[Scene]):
 
 def load_scenes(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None = None,
                 format: str | None = None, held_out: int | None = None, cache_size: int = 16) -> SceneList:
-    """Scenes of every source in ``paths`` (see :func:`expand_sources`), in order, loaded lazily.
+    """Scenes of every source in ``paths`` (expanded by :func:`prosim.io.expand_sources`), in order, loaded lazily.
 
     Args:
         max_scenes: keep only the first ``max_scenes`` (after the ``held_out`` selection); None = all.
@@ -87,13 +53,13 @@ def load_scenes(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None 
             ``prosim train`` holds out with ``data.holdout`` (``prosim.train.data.split_indices``).
         cache_size: scenes kept in memory (see :class:`SceneList`).
     """
-    from prosim.io.registry import open_source
+    from prosim.io.registry import expand_sources, open_source
 
     if not paths:
         raise ConfigError("no dataset given", field="--data")
     if max_scenes is not None and max_scenes < 1:
         raise ConfigError(f"--max-scenes must be >= 1, got {max_scenes}", field="--max-scenes")
-    readers = [open_source(p, format) for p in expand_sources(paths, format)]
+    readers = [open_source(p, fmt) for p, fmt in expand_sources(paths, format)]
     total = sum(len(r) for r in readers)
     start = 0
     if held_out is not None:

@@ -8,6 +8,7 @@ from prosim.io.registry import (
     SceneReader,
     adapters,
     detect_format,
+    expand_sources,
     iter_scenes,
     load_scene,
     open_source,
@@ -15,5 +16,5 @@ from prosim.io.registry import (
     split_fragment,
 )
 
-__all__ = ["SceneReader", "adapters", "detect_format", "iter_scenes", "load_scene", "open_source",
+__all__ = ["SceneReader", "adapters", "detect_format", "expand_sources", "iter_scenes", "load_scene", "open_source",
            "register", "split_fragment"]

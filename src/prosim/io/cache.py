@@ -36,7 +36,7 @@ import mmap
 import multiprocessing
 import os
 import struct
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
@@ -46,7 +46,7 @@ import crc32c
 import numpy as np
 
 from prosim.errors import FormatError, ProsimError
-from prosim.io.registry import SceneReader, detect_format, open_source, register
+from prosim.io.registry import SceneReader, expand_sources, open_source, register
 from prosim.scene import Agents, RoadMap, Scene, SceneFrame, SceneSource, SignalStates
 from prosim.utils.atomic import atomic_write, atomic_write_bytes, atomic_write_text
 
@@ -422,45 +422,6 @@ class CacheWriter:
 
 
 # --------------------------------------------------------------------------- convert
-def expand_sources(sources: Iterable[str | os.PathLike[str]], format: str | None = None) -> list[tuple[Path, str]]:
-    """``(path, format)`` of every scene source: a path a reader recognises as is, or else, for a
-    directory, every file or subdirectory under it that one recognises (sorted; others ignored).
-
-    Raises :class:`prosim.errors.UnknownFormatError` for a path with nothing recognisable."""
-    out: list[tuple[Path, str]] = []
-    for src in sources:
-        path = Path(src)
-        if format is not None:
-            if not path.exists():
-                raise ProsimError("no such file or directory", path=path)
-            out.append((path, format))
-            continue
-        try:
-            out.append((path, detect_format(path)))
-            continue
-        except ProsimError:
-            if not path.is_dir():
-                raise
-        found = _scan_dir(path)
-        if not found:
-            detect_format(path)  # raises the unknown-format error naming the directory
-        out.extend(found)
-    return out
-
-
-def _scan_dir(path: Path) -> list[tuple[Path, str]]:
-    found: list[tuple[Path, str]] = []
-    for child in sorted(path.iterdir()):
-        if child.name.startswith("."):
-            continue
-        try:
-            found.append((child, detect_format(child)))
-        except ProsimError:
-            if child.is_dir():
-                found.extend(_scan_dir(child))
-    return found
-
-
 _WORKER_READERS: dict[tuple[str, str], SceneReader] = {}
 
 
@@ -499,7 +460,7 @@ def convert(
 
     Args:
         sources: files or directories in any registered format (directories no reader recognises
-            are searched for recognisable entries, see :func:`expand_sources`).
+            are searched for recognisable entries, see :func:`prosim.io.expand_sources`).
         out_dir: the dataset directory (created; a directory from an interrupted run is resumed).
         workers: parallel parsing processes (1 = in this process, 0 = one per CPU).
         progress: show a tqdm progress bar on stderr.

@@ -25,13 +25,14 @@ of (track, step) rows -> dense ``[A, T]`` arrays).
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import ClassVar, Iterator, Sequence
+from typing import ClassVar
 
 from prosim.errors import ProsimError, UnknownFormatError
 from prosim.scene import Scene
 
-_ADAPTERS: dict[str, type["SceneReader"]] = {}
+_ADAPTERS: dict[str, type[SceneReader]] = {}
 _LOADED_BUILTINS = False
 
 
@@ -126,6 +127,48 @@ def open_source(path: str | os.PathLike[str], format: str | None = None) -> Scen
     if name not in table:
         raise UnknownFormatError(f"unknown format {name!r}; expected one of {sorted(table)}", path=path)
     return table[name](Path(path))
+
+
+def expand_sources(sources: Iterable[str | os.PathLike[str]], format: str | None = None) -> list[tuple[Path, str]]:
+    """``(path, format)`` of every scene source: a path a reader recognises as is, or else, for a
+    directory, every file or subdirectory under it that one recognises, searched recursively (sorted;
+    hidden entries and others ignored). The one expansion behind ``prosim convert``, ``inspect``,
+    ``eval --data`` and the data benchmark, so they all see the same scenes.
+
+    With ``format`` given, each path is taken as is (it must exist). Raises
+    :class:`prosim.errors.UnknownFormatError` for a path with nothing recognisable."""
+    out: list[tuple[Path, str]] = []
+    for src in sources:
+        path = Path(src)
+        if format is not None:
+            if not path.exists():
+                raise ProsimError("no such file or directory", path=path)
+            out.append((path, format))
+            continue
+        try:
+            out.append((path, detect_format(path)))
+            continue
+        except ProsimError:
+            if not path.is_dir():
+                raise
+        found = _scan_dir(path)
+        if not found:
+            detect_format(path)  # raises the unknown-format error naming the directory
+        out.extend(found)
+    return out
+
+
+def _scan_dir(path: Path) -> list[tuple[Path, str]]:
+    found: list[tuple[Path, str]] = []
+    for child in sorted(path.iterdir()):
+        if child.name.startswith("."):
+            continue
+        try:
+            found.append((child, detect_format(child)))
+        except ProsimError:
+            if child.is_dir():
+                found.extend(_scan_dir(child))
+    return found
 
 
 def split_fragment(spec: str | os.PathLike[str]) -> tuple[Path, str | None]:

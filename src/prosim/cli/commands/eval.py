@@ -93,13 +93,9 @@ def _models(values: list[str]) -> list[str]:
 
 
 def _data_label(paths: list[str], fmt: str | None) -> str:
-    from prosim.eval.scenes import expand_sources
-    from prosim.io.registry import detect_format
+    from prosim.io.registry import expand_sources
 
-    names = []
-    for p in expand_sources(paths, fmt):
-        names.append(fmt or detect_format(p))
-    return "+".join(sorted(set(names)))
+    return "+".join(sorted({name for _, name in expand_sources(paths, fmt)}))
 
 
 def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> dict[str, Any]:
