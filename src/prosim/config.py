@@ -23,8 +23,9 @@ import enum
 import os
 import types
 import typing
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence, TypeVar
+from typing import Any, TypeVar
 
 import yaml
 
@@ -47,6 +48,9 @@ def _coerce(value: Any, tp: Any, key: str, source: str | None) -> Any:
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
+        others = [a for a in args if a is not type(None)]
+        if len(others) == 1:  # ``X | None``: X's own error names the nested key
+            return _coerce(value, others[0], key, source)
         errors = []
         for arg in args:
             if arg is type(None):
@@ -80,7 +84,7 @@ def _coerce(value: Any, tp: Any, key: str, source: str | None) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(args) != len(value):
                 raise ConfigError(f"expected {len(args)} items, got {len(value)}", path=source, field=key)
-            return tuple(_coerce(v, a, f"{key}[{i}]", source) for i, (v, a) in enumerate(zip(value, args)))
+            return tuple(_coerce(v, a, f"{key}[{i}]", source) for i, (v, a) in enumerate(zip(value, args, strict=True)))
         item = args[0] if args else Any
         out = [_coerce(v, item, f"{key}[{i}]", source) for i, v in enumerate(value)]
         return tuple(out) if origin is tuple else out
@@ -128,6 +132,30 @@ def from_dict(cls: type[T], data: Mapping[str, Any], source: str | None = None, 
         return cls(**kwargs)
     except TypeError as err:
         raise ConfigError(str(err), path=source, field=prefix or None) from None
+    except ConfigError as err:  # a __post_init__ check: name the dotted key and the file
+        raise ConfigError(err.message, path=err.path or source, field=_dotted(cls, prefix, err.field)) from None
+
+
+def _dotted(cls: type, prefix: str, name: str | None) -> str | None:
+    """``name`` as raised by ``cls.__post_init__`` (bare, or ``Cls.name``) as the dotted key under ``prefix``."""
+    if not prefix:
+        return name
+    if name is None:
+        return prefix
+    name = name.removeprefix(f"{cls.__name__}.")
+    return name if name == prefix or name.startswith(f"{prefix}.") else f"{prefix}.{name}"
+
+
+def check_ints(config: Any, names: Iterable[str], minimum: int = 1, prefix: str | None = None) -> None:
+    """The shared range check of config ``__post_init__``s: each field in ``names`` must be an ``int`` (not a
+    bool) ``>= minimum``, else :class:`ConfigError` naming ``prefix.name`` (``prefix`` defaults to the
+    config's class name; ``""`` names the bare field)."""
+    owner = type(config).__name__ if prefix is None else prefix
+    for name in names:
+        value = getattr(config, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            want = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+            raise ConfigError(f"expected {want}, got {value!r}", field=f"{owner}.{name}" if owner else name)
 
 
 def to_dict(config: Any) -> dict[str, Any]:

@@ -24,7 +24,7 @@ def test_schedule_values_follow_the_paper() -> None:
     assert base.model_config().replan_every == 10 and base.model_config().future_steps == 80
     s2 = load_train_config("stage2")
     assert s2.stage is Stage.STAGE2 and s2.optim.lr == pytest.approx(1e-4)
-    assert s2.data.prompt_mask_ratio == 0.5 and s2.model["text"]["lora_r"] == 16
+    assert s2.data.prompt_mask_ratio == 0.5 and s2.model.text is not None and s2.model.text.lora_r == 16
     assert load_train_config("lm_pretrain").stage is Stage.LM_PRETRAIN
     multi = load_train_config("womd_multigpu")
     assert multi.trainer.precision is Precision.BF16_MIXED and multi.trainer.strategy == "ddp"
@@ -61,3 +61,27 @@ def test_cli_train_without_data_is_a_one_line_error(capsys, tmp_path) -> None:
     assert main(["train", "--config", "smoke", f"trainer.out_dir={tmp_path}"]) == 2
     err = capsys.readouterr().err
     assert "data.cache" in err and len(err.strip().splitlines()) == 1
+
+
+def test_model_section_is_a_typed_model_config_with_a_nested_text_config(tmp_path) -> None:
+    from prosim.model import ModelConfig
+    from prosim.model.text_config import TextConfig
+
+    cfg = load_train_config("stage2", ["model.hidden_dim=64", "model.heads=4"])
+    assert isinstance(cfg.model, ModelConfig) and isinstance(cfg.model.text, TextConfig)
+    assert cfg.model.text.policy_dim == 64  # filled in from hidden_dim
+    assert hash(cfg.model) == hash(load_train_config("stage2", ["model.hidden_dim=64", "model.heads=4"]).model)
+    # unknown keys and wrong types anywhere below model are errors naming the dotted key and the file
+    cases = {"model.text.lora_rr=3": "model.text.lora_rr", "model.text.lora_r=abc": "model.text.lora_r",
+             "model.text.lora_r=0": "model.text.lora_r", "model.hidden_dim=1.5": "model.hidden_dim",
+             "model.heads=0": "model.heads", "model.text.padding_side=top": "model.text.padding_side",
+             "model.text.policy_dim=32": "model.text.policy_dim", "model.aggregation=median": "model.aggregation"}
+    for override, key in cases.items():
+        with pytest.raises(ConfigError) as err:
+            load_train_config("stage2", [override])
+        assert f"field {key}" in str(err.value) and "stage2.yaml" in str(err.value), (override, str(err.value))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: smoke.yaml\nmodel:\n  text: {lora_r: 16, lm_layer: 2}\n")
+    with pytest.raises(ConfigError, match="model.text.lm_layer") as err2:
+        load_train_config(str(bad))
+    assert "bad.yaml" in str(err2.value)

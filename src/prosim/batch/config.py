@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from prosim.config import check_ints
 from prosim.errors import ConfigError
 
 
@@ -37,14 +38,9 @@ class BatchConfig:
     fixed_size: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("max_agents", "history_steps", "segment_points", "max_segments",
-                     "max_sketch_points", "max_actions"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ConfigError(f"expected a positive integer, got {value!r}", field=f"BatchConfig.{name}")
-        if not isinstance(self.future_steps, int) or self.future_steps < 0:
-            raise ConfigError(f"expected an integer >= 0, got {self.future_steps!r}",
-                              field="BatchConfig.future_steps")
+        check_ints(self, ("max_agents", "history_steps", "segment_points", "max_segments", "max_sketch_points",
+                          "max_actions"))
+        check_ints(self, ("future_steps",), minimum=0)
         if self.segment_points < 2:
             raise ConfigError("expected at least 2 points per segment", field="BatchConfig.segment_points")
         if not (self.segment_spacing > 0 and self.segment_spacing < float("inf")):

@@ -57,6 +57,7 @@ import torch
 from gymnasium import spaces
 
 from prosim.batch import BatchConfig
+from prosim.config import check_ints
 from prosim.errors import ConfigError
 from prosim.scene import MapFeatureKind, Scene
 from prosim.sim import Controller, SimConfig, Simulator
@@ -119,10 +120,7 @@ class EnvConfig:
         except ValueError:
             raise ConfigError(f"unknown action mode {self.action!r}; expected one of "
                               f"{[m.value for m in ActionMode]}", field="EnvConfig.action") from None
-        for name in ("episode_steps", "replan_every", "max_agents", "max_map_segments"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ConfigError(f"expected a positive integer, got {v!r}", field=f"EnvConfig.{name}")
+        check_ints(self, ("episode_steps", "replan_every", "max_agents", "max_map_segments"))
         for name in ("obs_radius", "offroad_distance", "goal_radius"):
             if not float(getattr(self, name)) > 0:
                 raise ConfigError(f"expected a positive number, got {getattr(self, name)!r}", field=f"EnvConfig.{name}")

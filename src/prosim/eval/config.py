@@ -12,6 +12,7 @@ from enum import Enum
 from itertools import combinations
 from typing import Any
 
+from prosim.config import check_ints
 from prosim.errors import ConfigError
 from prosim.eval.controllability import TABLE1, TABLE_A1, PromptType, condition_key
 from prosim.eval.realism import Challenge
@@ -84,12 +85,8 @@ class EvalConfig:
     workers: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("rollouts", "control_rollouts", "batch_size", "max_agents"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ConfigError(f"expected a positive integer, got {v!r}", field=f"EvalConfig.{name}")
-        if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 0:
-            raise ConfigError(f"expected an integer >= 0, got {self.workers!r}", field="EvalConfig.workers")
+        check_ints(self, ("rollouts", "control_rollouts", "batch_size", "max_agents"))
+        check_ints(self, ("workers",), minimum=0)
         if not self.prompt_ratios:
             raise ConfigError("at least one prompt ratio is needed", field="EvalConfig.prompt_ratios")
         for r in self.prompt_ratios:

@@ -10,9 +10,12 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Mapping
+from typing import Any
+from collections.abc import Mapping
 
+from prosim.config import check_ints, from_dict, to_dict
 from prosim.errors import ConfigError
+from prosim.model.text_config import TextConfig
 
 
 class PromptAggregation(str, Enum):
@@ -67,8 +70,9 @@ class ModelConfig:
         kinematic: project vehicle plans onto a kinematic bicycle model (off, as in the paper).
         max_steer: radians, steering limit of the bicycle projection.
         wheelbase_ratio: wheelbase as a fraction of the vehicle length.
-        text: keyword options for ``prosim.model.text.TextConditioner`` (JSON-able); None builds no
-            text module (a batch with text then raises :class:`ConfigError`).
+        text: the text module's :class:`prosim.model.text_config.TextConfig` (a mapping of its fields is
+            accepted and checked like a config file; its ``policy_dim`` is this ``hidden_dim``); None builds
+            no text module (a batch with text then raises :class:`ConfigError`).
     """
 
     hidden_dim: int = 128
@@ -96,22 +100,17 @@ class ModelConfig:
     kinematic: bool = False
     max_steer: float = 0.6
     wheelbase_ratio: float = 0.6
-    text: Mapping[str, Any] | None = field(default=None)
+    text: TextConfig | None = field(default=None)
 
     def __post_init__(self) -> None:
         if not isinstance(self.aggregation, PromptAggregation):
             object.__setattr__(self, "aggregation", _enum(PromptAggregation, self.aggregation, "aggregation"))
         if not isinstance(self.head, HeadKind):
             object.__setattr__(self, "head", _enum(HeadKind, self.head, "head"))
-        for name in ("hidden_dim", "heads", "knn", "history_steps", "replan_every", "future_steps",
-                     "ffn_mult", "pe_frequencies", "pe_dim", "mixture_modes"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ConfigError(f"expected a positive integer, got {value!r}", field=name)
-        for name in ("encoder_layers", "generator_layers", "policy_layers"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 0:
-                raise ConfigError(f"expected a non-negative integer, got {value!r}", field=name)
+        check_ints(self, ("hidden_dim", "heads", "knn", "history_steps", "replan_every", "future_steps",
+                          "ffn_mult", "pe_frequencies", "pe_dim", "mixture_modes"), prefix="")
+        check_ints(self, ("encoder_layers", "generator_layers", "policy_layers"), minimum=0, prefix="")
+        object.__setattr__(self, "text", _text_config(self.text, self.hidden_dim))
         if self.hidden_dim % self.heads:
             raise ConfigError(f"hidden_dim {self.hidden_dim} is not divisible by heads {self.heads}",
                               field="hidden_dim")
@@ -121,26 +120,19 @@ class ModelConfig:
         if self.dt <= 0 or self.temperature < 0:
             raise ConfigError("dt must be > 0 and temperature >= 0", field="dt/temperature")
 
-    def __hash__(self) -> int:  # ``text`` is a dict: hash the JSON form
-        return hash(self.to_json())
-
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (enums as their string values)."""
         out = dataclasses.asdict(self)
         out["aggregation"] = self.aggregation.value
         out["head"] = self.head.value
-        out["text"] = None if self.text is None else dict(self.text)
+        out["text"] = None if self.text is None else to_dict(self.text)
         return out
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "ModelConfig":
-        """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(f"unknown model config keys {unknown}; expected a subset of {sorted(names)}",
-                              field=unknown[0])
-        return cls(**dict(data))
+    def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_dict`, through the strict loader (:func:`prosim.config.from_dict`): unknown
+        keys and wrong types raise :class:`ConfigError` naming the dotted key (``text.lora_r``)."""
+        return from_dict(cls, data)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -155,3 +147,21 @@ def _enum(kind: type[Enum], value: Any, name: str) -> Any:
         return kind(value)
     except ValueError:
         raise ConfigError(f"expected one of {[e.value for e in kind]}, got {value!r}", field=name) from None
+
+
+def _text_config(text: TextConfig | Mapping[str, Any] | None, hidden_dim: int) -> TextConfig | None:
+    """``text`` as a :class:`TextConfig` (a mapping goes through the strict loader) whose ``policy_dim`` is
+    ``hidden_dim`` (filled in when unset; another value is a :class:`ConfigError`)."""
+    if text is None:
+        return None
+    if not isinstance(text, TextConfig):
+        if not isinstance(text, Mapping):
+            raise ConfigError(f"expected a mapping of TextConfig fields or None, got {type(text).__name__}",
+                              field="text")
+        text = from_dict(TextConfig, text, prefix="text")
+    if text.policy_dim is None:
+        return dataclasses.replace(text, policy_dim=hidden_dim)
+    if text.policy_dim != hidden_dim:
+        raise ConfigError(f"the text module's policy_dim {text.policy_dim} must equal hidden_dim {hidden_dim}",
+                          field="text.policy_dim")
+    return text

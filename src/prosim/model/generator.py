@@ -39,8 +39,7 @@ class PolicyTokenGenerator(nn.Module):
         self.text: nn.Module | None = text_module
         if text_module is None and cfg.text is not None:  # lazy: transformers/peft only when used
             module = importlib.import_module("prosim.model.text")
-            options = {"policy_dim": d, **dict(cfg.text)}
-            self.text = module.TextConditioner(module.TextConfig(**options))
+            self.text = module.TextConditioner(cfg.text)  # its policy_dim is cfg.hidden_dim
 
     def queries(self, static: torch.Tensor, tokens: SceneTokens, pos: torch.Tensor, heading: torch.Tensor,
                 mask: torch.Tensor) -> torch.Tensor:

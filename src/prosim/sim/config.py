@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from enum import Enum, IntEnum
 
 from prosim.batch import BatchConfig
+from prosim.config import check_ints
 from prosim.errors import ConfigError
 
 
@@ -81,10 +82,7 @@ class SimConfig:
     batch: BatchConfig = field(default_factory=BatchConfig)
 
     def __post_init__(self) -> None:
-        for name in ("future_steps", "replan_every", "history_steps"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ConfigError(f"expected a positive integer, got {value!r}", field=f"SimConfig.{name}")
+        check_ints(self, ("future_steps", "replan_every", "history_steps"))
         if not (isinstance(self.dt, (int, float)) and 0 < float(self.dt) < float("inf")):
             raise ConfigError(f"expected a positive number of seconds, got {self.dt!r}", field="SimConfig.dt")
         try:

@@ -12,10 +12,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Sequence
+from typing import Any
+from collections.abc import Sequence
 
 from prosim.batch.config import BatchConfig
-from prosim.config import load_config
+from prosim.config import check_ints, load_config
 from prosim.errors import ConfigError
 from prosim.model.config import ModelConfig
 
@@ -89,11 +90,8 @@ class DataConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"expected a probability in [0, 1], got {v!r}", field=f"data.{name}")
-        for name in ("holdout", "limit", "num_workers", "text_sentences"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"expected an integer >= 0, got {getattr(self, name)!r}", field=f"data.{name}")
-        if self.batch_size < 1:
-            raise ConfigError(f"expected a positive integer, got {self.batch_size!r}", field="data.batch_size")
+        check_ints(self, ("holdout", "limit", "num_workers", "text_sentences"), minimum=0, prefix="data")
+        check_ints(self, ("batch_size",), prefix="data")
 
 
 @dataclass(frozen=True)
@@ -185,26 +183,19 @@ class TrainerConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """A whole training run. ``model`` holds :class:`prosim.model.ModelConfig` fields (validated)."""
+    """A whole training run. ``model`` is the :class:`prosim.model.ModelConfig`, loaded by the same strict
+    loader as every other section (``model.text`` is a nested :class:`prosim.model.text_config.TextConfig`)."""
 
     stage: Stage = Stage.STAGE1
-    model: dict[str, Any] = field(default_factory=dict)
+    model: ModelConfig = field(default_factory=ModelConfig)
     data: DataConfig = field(default_factory=DataConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
-    def __post_init__(self) -> None:
-        self.model_config()  # validate the model keys now, not at the first step
-
     def model_config(self) -> ModelConfig:
-        """The :class:`ModelConfig` (unknown keys raise :class:`ConfigError` naming ``model.<key>``)."""
-        try:
-            return ModelConfig.from_dict(dict(self.model))
-        except ConfigError as err:
-            raise ConfigError(err.message, field=f"model.{err.field}" if err.field else "model") from None
-        except TypeError as err:
-            raise ConfigError(str(err), field="model") from None
+        """:attr:`model` (kept for callers written when it was a mapping)."""
+        return self.model
 
 
 def load_train_config(path: str | None, overrides: Sequence[str] = ()) -> TrainConfig:
