@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -10,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from prosim.errors import ConfigError, FormatError, PromptValidationError
-from prosim.model import HeadKind, ModelConfig, PolicyState, ProSimModel, PromptAggregation
+from prosim.model import HeadKind, ModelConfig, PolicyState, PromptAggregation, ProSimModel
 from prosim.model.synthetic import synthetic_batch
 
 SMALL = dict(hidden_dim=32, heads=4, encoder_layers=2, generator_layers=1, policy_layers=1, knn=8,
@@ -89,17 +90,15 @@ def _transform(batch, theta: float, tx: float, ty: float):
     c, s = math.cos(theta), math.sin(theta)
     rot = torch.tensor([[c, -s], [s, c]], dtype=torch.float64)
     shift = torch.tensor([tx, ty], dtype=torch.float64)
-    tb = batch.to()
 
     def pts(x):
         return x @ rot.T + shift
 
-    tb.agent_pos = pts(batch.agent_pos)
-    tb.agent_vel = batch.agent_vel @ rot.T
-    tb.agent_heading = batch.agent_heading + theta
-    tb.map_points = pts(batch.map_points)
-    tb.goal = torch.cat([pts(batch.goal[..., :2]), batch.goal[..., 2:]], -1)
-    tb.sketch = pts(batch.sketch)
+    tb = dataclasses.replace(batch, agent_pos=pts(batch.agent_pos), agent_vel=batch.agent_vel @ rot.T,
+                             agent_heading=batch.agent_heading + theta, map_points=pts(batch.map_points),
+                             goal=torch.cat([pts(batch.goal[..., :2]), batch.goal[..., 2:]], -1),
+                             sketch=pts(batch.sketch))
+    tb.validate(float_dtype=batch.agent_pos.dtype)
     return tb, rot, shift
 
 
@@ -185,8 +184,7 @@ def test_text_requires_text_module() -> None:
     b = synthetic_batch(1, 4, 20, segment_points=6, text=True)
     with pytest.raises(ConfigError, match="text module"):
         m.rollout(b, 1, gen(0))
-    b.text = [None]
-    m.rollout(b, 1, gen(0))  # no text -> the LM is skipped
+    m.rollout(dataclasses.replace(b, text=[None], text_agent_slots=[[]]), 1, gen(0))  # no text: the LM is skipped
 
 
 def test_text_module_is_added_to_policy_tokens() -> None:
@@ -208,11 +206,10 @@ def test_text_module_is_added_to_policy_tokens() -> None:
     torch.manual_seed(0)
     m = ProSimModel(small(), text_module=FakeText()).eval()
     b = synthetic_batch(2, 4, 20, segment_points=6, text=True)
-    b.text = ["<A1> stops.", None]
+    b = dataclasses.replace(b, text=["<A1> stops.", None], text_agent_slots=[[1], []])
     with torch.no_grad():
         pi = m.generate(b, m.encode(b))
-        b2 = b.to()
-        b2.text = [None, None]
+        b2 = dataclasses.replace(b, text=[None, None], text_agent_slots=[[], []])
         pi0 = m.generate(b2, m.encode(b2))
     assert len(calls) == 1  # the LM runs only for a batch with text
     assert torch.allclose(pi[0] - pi0[0], torch.ones_like(pi[0]))

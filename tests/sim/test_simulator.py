@@ -224,3 +224,36 @@ def test_simulate_keeps_autograd_graph(make_straight):
     final.sum().backward()
     # x_T = x_0 + speed * T * dt for each of 2 agents x 2 rollouts -> d/d speed = 4 * 8.0
     assert policy.speed.grad is not None and policy.speed.grad.item() == pytest.approx(32.0, rel=1e-4)
+
+
+def test_a_time_window_that_disagrees_with_the_policy_is_a_config_error(make_straight):
+    from prosim.batch import BatchConfig, collate
+    from prosim.model import ModelConfig, ProSimModel
+
+    torch.manual_seed(0)
+    model = ProSimModel(ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1,
+                                    knn=8, pe_dim=16, pe_frequencies=4)).eval()
+    assert model.window.history_steps == H and model.window.replan_every == 10
+    # a simulator whose history is 5 steps would hand the model a future step as "now"
+    with pytest.raises(ConfigError) as err:
+        Simulator(model, SimConfig(history_steps=5))
+    msg = str(err.value)
+    assert "history_steps 5" in msg and f"has {H}" in msg and "SimConfig" in msg and "ProSimModel" in msg
+    with pytest.raises(ConfigError, match=r"dt 0\.2 s but the policy \(ProSimModel\) has 0\.1 s"):
+        Simulator(model, SimConfig(dt=0.2))
+    with pytest.raises(ConfigError, match="re-plans every 20 steps but the policy .* plans only 10"):
+        Simulator(model, SimConfig(replan_every=20, future_steps=40))
+    # a shorter horizon and more frequent re-planning use a prefix of each plan: allowed
+    scene = make_straight([(0, 0, 10), (30, 0, 8)])
+    ro = Simulator(model, SimConfig(future_steps=20, replan_every=5)).rollout([scene])
+    assert ro.num_steps == 20
+    # baselines have no window of their own and run with any
+    assert Simulator(ConstantVelocity(), SimConfig(history_steps=5)).rollout([scene]).num_steps == 80
+    # a batch cut with another window meets the model: the same error, from the model
+    short = collate([scene], config=BatchConfig(history_steps=5))
+    assert short.window.history_steps == 5
+    with pytest.raises(ConfigError, match=f"the batch has history_steps 5 but the model has {H}"):
+        model.prepare(short)
+    # and a batch handed to the simulator must be cut with its window
+    with pytest.raises(ConfigError, match="the batch has history_steps 5 but the SimConfig has 11"):
+        Simulator(ConstantVelocity()).reset(None, batch=short)

@@ -2,6 +2,7 @@
 
 * :func:`collate` ``(scenes, prompts=None, config=BatchConfig()) -> SceneBatch``.
 * :class:`BatchConfig`, :class:`SceneBatch`, :class:`MapTokenType`, :data:`ACTION_TAGS`.
+* :class:`TimeWindow`: history / future / dt / re-plan interval, carried by every batch.
 * :func:`segment_map` splits map polylines into fixed-length resampled segments.
 * The coordinate utilities of :mod:`prosim.scene.frames` (scene <-> agent-local <-> polyline-local)
   are re-exported here for labels, model and metrics: :func:`wrap`, :func:`rotate`,
@@ -20,6 +21,7 @@ from prosim.batch.build import (
 from prosim.batch.config import BatchConfig
 from prosim.batch.mapseg import MapSegments, nearest_segments, segment_map
 from prosim.batch.tokens import NUM_MAP_TOKEN_TYPES, MapTokenType, is_lane_token, map_token_types
+from prosim.batch.window import TimeWindow
 from prosim.scene.frames import polyline_pose, relative_pose, rotate, to_global, to_local, wrap
 
 __all__ = [
@@ -29,6 +31,7 @@ __all__ = [
     "MapSegments",
     "MapTokenType",
     "SceneBatch",
+    "TimeWindow",
     "collate",
     "is_lane_token",
     "map_token_types",

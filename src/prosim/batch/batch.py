@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from prosim.batch.window import TimeWindow
 from prosim.errors import SceneValidationError
 
 
@@ -48,6 +49,8 @@ class SceneBatch:
     Scene-level:
         scenario_ids: ``B`` ids (or None). origin ``[B, 3]`` float64 scene-frame origin in the source
         frame. dt ``[B]`` float32 seconds per step. source_step ``[B, T]`` int64.
+        window: the :class:`prosim.batch.TimeWindow` the batch was cut with (``T = window.num_steps``,
+        window step ``window.history_steps - 1`` is the current step, ``window.dt`` = every scene's dt).
     """
 
     agent_pos: torch.Tensor
@@ -76,6 +79,7 @@ class SceneBatch:
     origin: torch.Tensor
     dt: torch.Tensor
     source_step: torch.Tensor
+    window: TimeWindow
     scenario_ids: list[str | None] = field(default_factory=list)
     text: list[str | None] = field(default_factory=list)
     text_agent_slots: list[list[int]] = field(default_factory=list)
@@ -118,12 +122,21 @@ class SceneBatch:
         moved = {k: v.to(device, non_blocking=non_blocking) for k, v in self.tensors().items()}
         return dataclasses.replace(self, **moved)
 
+    def to_dtype(self, dtype: torch.dtype) -> SceneBatch:
+        """A copy with the float32 fields cast to ``dtype`` (``origin`` stays float64), e.g. float64 checks."""
+        cast = {k: v.to(dtype) for k, v in self.tensors().items() if v.dtype == torch.float32}
+        return dataclasses.replace(self, **cast)
+
     def pin_memory(self) -> SceneBatch:
         """A copy with every tensor in pinned memory (for ``DataLoader(pin_memory=True)``)."""
         return dataclasses.replace(self, **{k: v.pin_memory() for k, v in self.tensors().items()})
 
-    def validate(self) -> None:
-        """Check shapes, dtypes and padding invariants; raises :class:`SceneValidationError`."""
+    def validate(self, float_dtype: torch.dtype = torch.float32) -> None:
+        """Check shapes, dtypes, the time window and padding invariants; raises :class:`SceneValidationError`.
+
+        ``float_dtype``: the dtype expected of the float32 fields (``torch.float64`` for a batch cast with
+        :meth:`to_dtype`; ``origin`` stays float64).
+        """
         b, a, t = (int(s) for s in self.agent_pos.shape[:3])
         s, p = (int(x) for x in self.map_points.shape[1:3])
         ns, na = int(self.sketch.shape[2]), int(self.action.shape[2])
@@ -143,10 +156,19 @@ class SceneBatch:
             "dt": ((b,), torch.float32), "source_step": ((b, t), torch.int64),
         }
         for name, (shape, dtype) in spec.items():
+            if dtype is torch.float32:
+                dtype = float_dtype
             value = getattr(self, name)
             if tuple(value.shape) != shape or value.dtype != dtype:
                 raise SceneValidationError(
                     f"expected {list(shape)} {dtype}, got {list(value.shape)} {value.dtype}", field=name)
+        if t != self.window.num_steps:
+            raise SceneValidationError(f"the window has {t} steps but batch.window says {self.window.num_steps} "
+                                       f"(history {self.window.history_steps} + future {self.window.future_steps})",
+                                       field="window")
+        if b and bool((self.dt.double() - float(self.window.dt)).abs().gt(1e-6).any()):
+            raise SceneValidationError(f"dt {self.dt.tolist()} disagrees with batch.window.dt {self.window.dt}",
+                                       field="dt")
         for name in ("scenario_ids", "text", "text_agent_slots"):
             if len(getattr(self, name)) != b:
                 raise SceneValidationError(f"expected {b} entries, got {len(getattr(self, name))}", field=name)

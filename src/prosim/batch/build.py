@@ -242,6 +242,10 @@ def collate(scenes: Sequence[Scene], prompts: Sequence[Any] | None = None,
     if prompts is not None and len(prompts) != b:
         raise ConfigError(f"got {len(prompts)} prompts for {b} scenes", field="prompts")
     per_prompt = list(prompts) if prompts is not None else [None] * b
+    for i, scene in enumerate(scenes[1:], 1):  # one batch, one time window
+        if abs(float(scene.dt) - float(scenes[0].dt)) > 1e-6:
+            raise SceneValidationError(f"scene {i} ({scene.scenario_id}) has dt {scene.dt} s but scene 0 has "
+                                       f"{scenes[0].dt} s; a batch has one time step", field="dt")
     t = config.num_steps
     p = config.segment_points
 
@@ -334,5 +338,6 @@ def collate(scenes: Sequence[Scene], prompts: Sequence[Any] | None = None,
         goal=t_(goal), goal_mask=t_(goal_mask), sketch=t_(sketch), sketch_mask=t_(sketch_mask),
         action=t_(action), action_time=t_(action_time), action_mask=t_(action_mask),
         origin=t_(origin), dt=t_(dt), source_step=t_(source_step),
+        window=config.window(float(scenes[0].dt)),
         scenario_ids=[s.scenario_id for s in scenes], text=texts, text_agent_slots=text_slots,
     )

@@ -32,7 +32,6 @@ import torch
 
 from prosim.errors import ConfigError
 from prosim.model import ModelConfig, ProSimModel
-from prosim.model.prosim import history_steps_of
 from prosim.model.synthetic import synthetic_batch
 
 log = logging.getLogger(__name__)
@@ -144,7 +143,7 @@ def _real_batch(spec: str, device: torch.device) -> tuple[Any, dict[str, Any]]:
 
     scene = load_scene(spec)
     batch = collate([scene]).to(device)
-    h = history_steps_of(batch, ModelConfig().history_steps)
+    h = batch.window.history_steps
     info = {"scene": spec, "agents": int((batch.agent_mask & batch.agent_valid[:, :, h - 1]).sum()),
             "agent_slots": int(batch.agent_pos.shape[1]), "segments": int(batch.map_mask.sum())}
     return batch, info

@@ -13,6 +13,7 @@ from enum import Enum
 from typing import Any
 from collections.abc import Mapping
 
+from prosim.batch.window import TimeWindow
 from prosim.config import check_ints, from_dict, to_dict
 from prosim.errors import ConfigError
 from prosim.model.text_config import TextConfig
@@ -136,6 +137,11 @@ class ModelConfig:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
+
+    @property
+    def window(self) -> TimeWindow:
+        """The model's :class:`prosim.batch.TimeWindow` (history, future, dt, re-plan interval)."""
+        return TimeWindow(self.history_steps, self.future_steps, self.dt, self.replan_every)
 
     @property
     def head_dim(self) -> int:

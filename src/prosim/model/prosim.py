@@ -21,6 +21,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from prosim.batch import SceneBatch, TimeWindow
 from prosim.errors import FormatError, PromptValidationError
 from prosim.model.config import ModelConfig
 from prosim.model.encoder import SceneEncoder, SceneTokens
@@ -68,23 +69,18 @@ class ModelRollout:
     outputs: list[PolicyOutput] = field(default_factory=list, repr=False)
 
 
-def history_steps_of(batch: Any, default: int) -> int:
-    """Number of history steps in a batch's time window (``batch.history_steps`` or its config's)."""
-    for obj in (batch, getattr(batch, "config", None)):
-        h = getattr(obj, "history_steps", None)
-        if isinstance(h, int):
-            return h
-    return default
+def history_steps_of(batch: SceneBatch, window: TimeWindow) -> int:
+    """History steps of ``batch.window``, after checking it against the model's ``window`` (a different
+    history length or dt is a :class:`prosim.errors.ConfigError` naming both values)."""
+    batch.window.check_against(window, "the batch", "the model")
+    return batch.window.history_steps
 
 
 class ProSimModel(nn.Module):
     """The ProSim model. See :mod:`prosim.model` and docs/CONTRACTS.md ("sim/ and model/").
 
-    ``batch`` is a ``prosim.batch.SceneBatch`` (or any object with its fields): ``agent_pos
-    [B,A,T,2]``, ``agent_heading``, ``agent_vel``, ``agent_valid``, ``agent_size``, ``agent_type``,
-    ``agent_mask``, ``map_points [B,S,P,2]``, ``map_point_mask``, ``map_type``, ``map_mask`` and the
-    optional prompt fields ``goal``/``goal_mask``, ``sketch``/``sketch_mask``,
-    ``action``/``action_time``/``action_mask``, ``text``/``text_agent_slots``.
+    ``batch`` is a :class:`prosim.batch.SceneBatch` (from ``collate`` or
+    :func:`prosim.model.synthetic.synthetic_batch`); its ``window`` must match :attr:`window`.
     """
 
     def __init__(self, config: ModelConfig | None = None, text_module: nn.Module | None = None) -> None:
@@ -97,29 +93,34 @@ class ProSimModel(nn.Module):
         self.policy = Policy(config)
 
     # ----------------------------------------------------------------------------------- pieces
-    def _history(self, batch: Any) -> tuple[torch.Tensor, ...]:
-        h = history_steps_of(batch, self.config.history_steps)
+    @property
+    def window(self) -> TimeWindow:
+        """The time window the model was built for (:attr:`ModelConfig.window`); the Simulator checks it."""
+        return self.config.window
+
+    def _history(self, batch: SceneBatch) -> tuple[torch.Tensor, ...]:
+        h = history_steps_of(batch, self.config.window)
         lo = max(0, h - self.config.history_steps)
         sl = slice(lo, h)
         return (batch.agent_pos[:, :, sl], batch.agent_heading[:, :, sl], batch.agent_vel[:, :, sl],
                 batch.agent_valid[:, :, sl].bool())
 
-    def _static(self, batch: Any) -> torch.Tensor:
+    def _static(self, batch: SceneBatch) -> torch.Tensor:
         return self.encoder.agent_encoder.static(batch.agent_type.long(), batch.agent_size)
 
-    def controlled_mask(self, batch: Any) -> torch.Tensor:
+    def controlled_mask(self, batch: SceneBatch) -> torch.Tensor:
         """``[B, A]`` agents the model drives: present and valid at the current step."""
-        h = history_steps_of(batch, self.config.history_steps)
+        h = history_steps_of(batch, self.config.window)
         return batch.agent_mask.bool() & batch.agent_valid[:, :, h - 1].bool()
 
-    def encode(self, batch: Any) -> SceneTokens:
+    def encode(self, batch: SceneBatch) -> SceneTokens:
         """Run the Encoder once: ``SceneTokens`` (map ``[B,S,D]``, agents ``[B,A,D]``)."""
         pos, head, vel, valid = self._history(batch)
         return self.encoder(batch.map_points, batch.map_point_mask.bool(), batch.map_type.long(),
                             batch.map_mask.bool(), pos, head, vel, valid, batch.agent_mask.bool(),
                             self._static(batch))
 
-    def generate(self, batch: Any, scene_tokens: SceneTokens) -> torch.Tensor:
+    def generate(self, batch: SceneBatch, scene_tokens: SceneTokens) -> torch.Tensor:
         """Policy tokens ``pi [B, A, D]`` (zero rows for agents that are not driven)."""
         driven = self.controlled_mask(batch)
         pos, head = scene_tokens.agent_pos, scene_tokens.agent_heading
@@ -127,10 +128,9 @@ class ProSimModel(nn.Module):
         q_a = gen.queries(self._static(batch), scene_tokens, pos, head, driven)
         prompt, has_prompt = gen.prompts(
             pos, head,
-            goal=getattr(batch, "goal", None), goal_mask=_bool(getattr(batch, "goal_mask", None)),
-            sketch=getattr(batch, "sketch", None), sketch_mask=_bool(getattr(batch, "sketch_mask", None)),
-            action=getattr(batch, "action", None), action_time=getattr(batch, "action_time", None),
-            action_mask=_bool(getattr(batch, "action_mask", None)))
+            goal=batch.goal, goal_mask=batch.goal_mask.bool(), sketch=batch.sketch,
+            sketch_mask=batch.sketch_mask.bool(), action=batch.action, action_time=batch.action_time,
+            action_mask=batch.action_mask.bool())
         bad = has_prompt & ~driven & batch.agent_mask.bool()  # prompts on padding slots are ignored
         if bool(bad.any()):  # once per scene, outside the rollout loop
             b, a = (int(v) for v in bad.nonzero()[0])
@@ -138,12 +138,11 @@ class ProSimModel(nn.Module):
                 f"scene {b} agent slot {a} has a prompt but is not valid at the current step "
                 "(only agents valid at the current step are simulated)", field=f"prompts[{b}][{a}]")
         q_rho = q_a + prompt * driven.unsqueeze(-1)
-        texts = getattr(batch, "text", None)
-        q_l = gen.text_condition(q_rho, texts, driven, getattr(batch, "sdc_slot", None))
+        q_l = gen.text_condition(q_rho, batch.text, driven, batch.sdc_slot)
         return (q_rho + q_l) * driven.unsqueeze(-1)
 
     # ----------------------------------------------------------------------- RolloutPolicy API
-    def prepare(self, batch: Any, num_rollouts: int = 1, generator: torch.Generator | None = None,
+    def prepare(self, batch: SceneBatch, num_rollouts: int = 1, generator: torch.Generator | None = None,
                 temperature: float | None = None) -> RolloutContext:
         """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``)."""
         m = int(num_rollouts)
@@ -179,7 +178,7 @@ class ProSimModel(nn.Module):
         """Next k (x, y, heading) ``[B*M, A, k, 3]`` in the scene frame."""
         return self.policy_step(ctx, state).trajectory
 
-    def rollout(self, batch: Any, num_rollouts: int = 1, generator: torch.Generator | None = None,
+    def rollout(self, batch: SceneBatch, num_rollouts: int = 1, generator: torch.Generator | None = None,
                 temperature: float | None = None) -> ModelRollout:
         """Full closed loop over ``config.future_steps`` in chunks of k (differentiable)."""
         cfg = self.config
@@ -249,6 +248,3 @@ class ProSimModel(nn.Module):
         out["total"] = sum(p.numel() for p in self.parameters())
         return out
 
-
-def _bool(x: torch.Tensor | None) -> torch.Tensor | None:
-    return None if x is None else x.bool()

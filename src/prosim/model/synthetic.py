@@ -1,4 +1,4 @@
-"""Synthetic tensor scenes with realistic sizes, in the ``prosim.batch.SceneBatch`` layout.
+"""Synthetic tensor scenes with realistic sizes, as real (validated) :class:`prosim.batch.SceneBatch` es.
 
 For tests and ``prosim bench`` (no data needed). Roads are a grid of straight lanes; agents drive
 along them at plausible speeds; prompts (goals, sketches, action tags) are drawn for a chosen
@@ -8,61 +8,26 @@ fraction of the agents. Deterministic for a seed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
 
 import torch
 
+from prosim.batch import SceneBatch, TimeWindow
 from prosim.scene.types import AgentType
-
-
-@dataclass
-class TensorBatch:
-    """The tensor fields of ``prosim.batch.SceneBatch`` (see docs/CONTRACTS.md, "batch/")."""
-
-    agent_pos: torch.Tensor
-    agent_heading: torch.Tensor
-    agent_vel: torch.Tensor
-    agent_valid: torch.Tensor
-    agent_size: torch.Tensor
-    agent_type: torch.Tensor
-    agent_mask: torch.Tensor
-    map_points: torch.Tensor
-    map_point_mask: torch.Tensor
-    map_type: torch.Tensor
-    map_mask: torch.Tensor
-    goal: torch.Tensor | None = None
-    goal_mask: torch.Tensor | None = None
-    sketch: torch.Tensor | None = None
-    sketch_mask: torch.Tensor | None = None
-    action: torch.Tensor | None = None
-    action_time: torch.Tensor | None = None
-    action_mask: torch.Tensor | None = None
-    text: list[str | None] | None = None
-    text_agent_slots: object = None
-    history_steps: int = 11
-    extra: dict = field(default_factory=dict)
-
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "TensorBatch":
-        """Copy with tensors moved to ``device``; floating tensors cast to ``dtype`` if given."""
-        out = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, torch.Tensor):
-                v = v.to(device=device, dtype=dtype if (dtype is not None and v.is_floating_point()) else None)
-            out[f.name] = v
-        return TensorBatch(**out)
 
 
 def synthetic_batch(batch_size: int = 1, num_agents: int = 32, num_segments: int = 256,
                     segment_points: int = 20, history_steps: int = 11, future_steps: int = 80,
                     prompt_fraction: float = 0.0, text: bool = False, sketch_points: int = 16,
-                    max_actions: int = 2, seed: int = 0, dtype: torch.dtype = torch.float32) -> TensorBatch:
-    """A random scene batch.
+                    max_actions: int = 2, seed: int = 0, dtype: torch.dtype = torch.float32,
+                    dt: float = 0.1, replan_every: int = 10) -> SceneBatch:
+    """A random scene batch, checked with :meth:`SceneBatch.validate` (``float_dtype=dtype``).
 
     Args:
         batch_size: B scenes; num_agents: A (all valid); num_segments: S map polylines of
             ``segment_points`` vertices at 1 m spacing; prompt_fraction: fraction of agents given all
             three prompt kinds (goal, sketch, action tags); text: add a scene text referencing agents.
+        history_steps / future_steps / dt / replan_every: the batch's :class:`prosim.batch.TimeWindow`.
+        dtype: of the float fields (``torch.float64`` for precision checks; ``origin`` is float64 always).
     """
     g = torch.Generator().manual_seed(seed)
     b, a, s, p = batch_size, num_agents, num_segments, segment_points
@@ -88,7 +53,7 @@ def synthetic_batch(batch_size: int = 1, num_agents: int = 32, num_segments: int
     agent_type[:, 1::5] = int(AgentType.PEDESTRIAN)
     agent_type[:, 2::7] = int(AgentType.CYCLIST)
     speed = torch.where(agent_type == int(AgentType.PEDESTRIAN), speed / 10, speed)
-    tt = (torch.arange(t_all, dtype=torch.float64) - (history_steps - 1)) * 0.1
+    tt = (torch.arange(t_all, dtype=torch.float64) - (history_steps - 1)) * dt
     vel = torch.stack([torch.cos(head), torch.sin(head)], -1) * speed[..., None]
     agent_pos = pos0[:, :, None] + vel[:, :, None] * tt[None, None, :, None]
     agent_heading = head[:, :, None].expand(b, a, t_all).clone()
@@ -98,26 +63,47 @@ def synthetic_batch(batch_size: int = 1, num_agents: int = 32, num_segments: int
     size = torch.tensor([4.5, 2.0, 1.6]).expand(b, a, 3).clone()
     size[agent_type == int(AgentType.PEDESTRIAN)] = torch.tensor([0.6, 0.6, 1.8])
     size[agent_type == int(AgentType.CYCLIST)] = torch.tensor([1.8, 0.7, 1.6])
-    batch = TensorBatch(
-        agent_pos=agent_pos.to(dtype), agent_heading=agent_heading.to(dtype), agent_vel=agent_vel.to(dtype),
-        agent_valid=agent_valid, agent_size=size.to(dtype), agent_type=agent_type,
-        agent_mask=torch.ones(b, a, dtype=torch.bool), map_points=pts.to(dtype), map_point_mask=point_mask,
-        map_type=map_type, map_mask=torch.ones(b, s, dtype=torch.bool), history_steps=history_steps)
+    f32 = {"dtype": dtype}
+    ns, na = sketch_points, max_actions
+    goal = torch.zeros(b, a, 3, **f32)
+    goal_mask = torch.zeros(b, a, dtype=torch.bool)
+    sketch = torch.zeros(b, a, ns, 2, **f32)
+    sketch_mask = torch.zeros(b, a, ns, dtype=torch.bool)
+    action = torch.zeros(b, a, na, dtype=torch.int64)
+    action_time = torch.zeros(b, a, na, 2, **f32)
+    action_mask = torch.zeros(b, a, na, dtype=torch.bool)
     if prompt_fraction > 0:
         prompted = torch.rand(b, a, generator=g) < prompt_fraction
         cur = agent_pos[:, :, history_steps - 1]
         goal_t = 1.0 + torch.rand(b, a, generator=g) * 7.0
         goal_xy = cur + vel * goal_t[..., None]
-        batch.goal = torch.cat([goal_xy, goal_t[..., None]], -1).to(dtype)
-        batch.goal_mask = prompted.clone()
-        ts = torch.linspace(0.5, 8.0, sketch_points, dtype=torch.float64)
-        batch.sketch = (cur[:, :, None] + vel[:, :, None] * ts[None, None, :, None]).to(dtype)
-        batch.sketch_mask = prompted[..., None] & (torch.arange(sketch_points) < sketch_points // 2 + 1)
-        batch.action = torch.randint(0, 11, (b, a, max_actions), generator=g)
-        start = torch.rand(b, a, max_actions, generator=g) * 4.0
-        batch.action_time = torch.stack([start, start + 4.0], -1).to(dtype)
-        batch.action_mask = prompted[..., None].expand(b, a, max_actions).clone()
+        goal = torch.cat([goal_xy, goal_t[..., None]], -1).to(dtype)
+        goal_mask = prompted.clone()
+        ts = torch.linspace(0.5, 8.0, ns, dtype=torch.float64)
+        sketch = (cur[:, :, None] + vel[:, :, None] * ts[None, None, :, None]).to(dtype)
+        sketch_mask = prompted[..., None] & (torch.arange(ns) < ns // 2 + 1)
+        action = torch.randint(0, 11, (b, a, na), generator=g)
+        start = torch.rand(b, a, na, generator=g) * 4.0
+        action_time = torch.stack([start, start + 4.0], -1).to(dtype)
+        action_mask = prompted[..., None].expand(b, a, na).clone()
+    texts: list[str | None] = [None] * b
+    slots: list[list[int]] = [[] for _ in range(b)]
     if text:
-        batch.text = [f"<A{1 % a}> slows down while <A0> keeps its lane." for _ in range(b)]
-        batch.text_agent_slots = [[(1 % a), 0] for _ in range(b)]
+        texts = [f"<A{1 % a}> slows down while <A0> keeps its lane." for _ in range(b)]
+        slots = [[1 % a, 0] for _ in range(b)]
+    batch = SceneBatch(
+        agent_pos=agent_pos.to(dtype), agent_heading=agent_heading.to(dtype), agent_vel=agent_vel.to(dtype),
+        agent_valid=agent_valid, agent_size=size.to(dtype), agent_type=agent_type,
+        agent_mask=torch.ones(b, a, dtype=torch.bool), agent_index=torch.arange(a).expand(b, a).clone(),
+        agent_predict=torch.zeros(b, a, dtype=torch.bool), sdc_slot=torch.zeros(b, dtype=torch.int64),
+        map_points=pts.to(dtype), map_point_mask=point_mask, map_type=map_type,
+        map_mask=torch.ones(b, s, dtype=torch.bool), map_feature_index=torch.arange(s).expand(b, s).clone(),
+        map_signal=torch.zeros(b, s, t_all, dtype=torch.int8),
+        goal=goal, goal_mask=goal_mask, sketch=sketch, sketch_mask=sketch_mask, action=action,
+        action_time=action_time, action_mask=action_mask,
+        origin=torch.zeros(b, 3, dtype=torch.float64), dt=torch.full((b,), dt, dtype=dtype),
+        source_step=torch.arange(t_all).expand(b, t_all).clone(),
+        window=TimeWindow(history_steps, future_steps, dt, replan_every),
+        scenario_ids=[f"synthetic-{seed}-{i}" for i in range(b)], text=texts, text_agent_slots=slots)
+    batch.validate(float_dtype=dtype)
     return batch

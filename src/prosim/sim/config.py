@@ -6,7 +6,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
 
-from prosim.batch import BatchConfig
+from prosim.batch import BatchConfig, TimeWindow
 from prosim.config import check_ints
 from prosim.errors import ConfigError
 
@@ -70,7 +70,7 @@ class SimConfig:
             already live there.
         log_gap: :class:`LogGap` rule for log-replayed agents at unobserved log steps.
         batch: how scenes are collated (:class:`prosim.batch.BatchConfig`: agent and map limits); its
-            ``history_steps`` and ``future_steps`` are replaced by the two fields above.
+            ``history_steps``, ``future_steps`` and ``replan_every`` are replaced by the fields above.
     """
 
     future_steps: int = 80
@@ -91,6 +91,12 @@ class SimConfig:
             raise ConfigError(f"unknown log gap rule {self.log_gap!r}; expected one of "
                               f"{[g.value for g in LogGap]}", field="SimConfig.log_gap") from None
 
+    @property
+    def window(self) -> TimeWindow:
+        """This config's :class:`prosim.batch.TimeWindow` (checked against the policy's by the Simulator)."""
+        return TimeWindow(self.history_steps, self.future_steps, self.dt, self.replan_every)
+
     def batch_config(self) -> BatchConfig:
-        """The collate config with this config's history and future lengths."""
-        return dataclasses.replace(self.batch, history_steps=self.history_steps, future_steps=self.future_steps)
+        """The collate config with this config's history and future lengths and re-plan interval."""
+        return dataclasses.replace(self.batch, history_steps=self.history_steps, future_steps=self.future_steps,
+                                   replan_every=self.replan_every)

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from prosim.batch import SceneBatch, collate
+from prosim.batch import SceneBatch, TimeWindow, collate
 from prosim.errors import ConfigError, SceneValidationError
 from prosim.scene import Scene
 from prosim.scene.frames import wrap
@@ -86,6 +86,10 @@ class Simulator:
                               field="policy")
         self.policy = policy
         self.config = config or SimConfig()
+        window = getattr(policy, "window", None)  # a policy with a time window of its own (the model)
+        if isinstance(window, TimeWindow):
+            self.config.window.check_against(window, "the SimConfig", f"the policy ({type(policy).__name__})",
+                                             replan=True)
 
     # ------------------------------------------------------------------ setup
     def collate(self, scenes: Sequence[Scene], prompts: Sequence[Any] | None = None) -> SceneBatch:
@@ -161,9 +165,7 @@ class Simulator:
         else:
             batch = batch.to(cfg.device)
         h, t = cfg.history_steps, cfg.future_steps
-        if batch.agent_pos.shape[2] != h + t:
-            raise ConfigError(f"batch window has {batch.agent_pos.shape[2]} steps; the simulator needs history "
-                              f"{h} + future {t}", field="batch")
+        batch.window.check_against(cfg.window, "the batch", "the SimConfig", future=True)
         if scenes is not None and len(scenes) != batch.agent_pos.shape[0]:
             raise ConfigError(f"got {len(scenes)} scenes for a batch of {batch.agent_pos.shape[0]}", field="scenes")
         device = batch.agent_pos.device

@@ -176,7 +176,8 @@ def _lightning_module() -> type:
             """Closed-loop rollout of ``batch`` and the three losses against its log."""
             cfg = self.model.config
             ro = self.model.rollout(batch, 1, temperature=self.config.trainer.train_temperature)
-            hist = batch.agent_pos.shape[2] - cfg.future_steps
+            batch.window.check_against(cfg.window, "the training batch", "the model", future=True)
+            hist = batch.window.history_steps
             pos, head, valid = ro.position[:, 0], ro.heading[:, 0], ro.valid[:, 0]
             gt = batch.agent_pos[:, :, hist:hist + cfg.future_steps]
             gt_valid = batch.agent_valid[:, :, hist:hist + cfg.future_steps].bool()
@@ -198,7 +199,7 @@ def _lightning_module() -> type:
             assert self.goal_head is not None
             tokens = self.model.encode(batch)
             pi = self.model.generate(batch, tokens)
-            hist = self.model.config.history_steps
+            hist = batch.window.history_steps  # checked against the model's by generate()
             now_pos = batch.agent_pos[:, :, hist - 1]
             now_head = batch.agent_heading[:, :, hist - 1]
             target = frames.to_local(goal[..., :2], now_pos, now_head) / GOAL_SCALE_M
