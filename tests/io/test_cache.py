@@ -145,7 +145,7 @@ def test_record_round_trip_synthetic() -> None:
     for i in range(5):
         s = synthetic(i)
         data = encode_scene(s)
-        assert len(data) % 64 == 0 or True
+        assert len(data) % 64 == 0  # the header and every array are padded to 64-byte boundaries
         back = decode_scene(data)
         assert_same_scene(s, back)
         np.testing.assert_array_equal(back.agents.position, s.agents.position)  # bit exact

@@ -6,9 +6,19 @@ import numpy as np
 import pytest
 
 from prosim.errors import ProsimError
-from prosim.scene import (AgentType, LaneType, MapBuilder, MapFeatureKind, RoadEdgeType, RoadLineType,
-                          SceneSource, SignalState, make_scene)
+from prosim.scene import (
+    AgentType,
+    LaneType,
+    MapBuilder,
+    MapFeatureKind,
+    RoadEdgeType,
+    RoadLineType,
+    SceneSource,
+    SignalState,
+    make_scene,
+)
 from prosim.viz import SceneRenderer, Trajectories, box_corners, render_frame, write_strip, write_video
+from prosim.viz.render import PROMPT_COLORS, UNPROMPTED_COLOR
 
 
 def _road_scene():
@@ -63,8 +73,9 @@ def test_prompted_agent_gets_its_own_colour():
     renderer = SceneRenderer(scene, prompts=prompts)
     try:
         colors = renderer.agent_colors
-        assert colors[0] == colors[0] and colors[1] != "#2ca02c" and colors[2] != "#2ca02c"
-        assert colors[1] != colors[2]
+        # the unprompted ego keeps the plain colour; the goal's agent and the text's agent get their own
+        assert colors[0] == UNPROMPTED_COLOR
+        assert colors[1] == PROMPT_COLORS[0] and colors[2] == PROMPT_COLORS[1]
         assert len(renderer.marks.captions) == 1 and renderer.marks.goals[1].tolist() == [30.0, -1.75]
         a = renderer.to_rgb(10)
         b = renderer.to_rgb(90)

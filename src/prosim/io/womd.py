@@ -501,13 +501,11 @@ class WomdScenarioReader(TFRecordSceneReader):
         if not path.is_file():
             return False
         if is_tfrecord_name(path):
-            from prosim.io.womd_example import is_womd_example
-
             try:
                 first = read_first_record(path)
             except ProsimError:
                 return True  # broken framing: claim it so that opening reports where
-            return first is None or not is_womd_example(first)
+            return first is None or not womd_proto.is_womd_example(first)
         try:
             first = read_first_record(path, max_bytes=256 << 20)
         except ProsimError:

@@ -35,7 +35,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from google.protobuf.message import DecodeError
 
 from prosim.errors import FormatError, ProsimError
 from prosim.io import womd_proto
@@ -43,6 +42,7 @@ from prosim.io._common import TFRecordSceneReader, drop_closing_point, first_app
 from prosim.io.registry import register
 from prosim.io.tfrecord import read_first_record
 from prosim.io.womd import FRAME_NAME, MAX_COORDINATE, is_tfrecord_name
+from prosim.io.womd_proto import WOMD_EXAMPLE_MARKER_KEYS, is_womd_example
 from prosim.scene import MapBuilder, Scene, SceneSource, make_scene
 from prosim.scene.types import AgentType, MapFeatureKind, SignalState
 
@@ -63,17 +63,7 @@ ROADGRAPH_TYPES: dict[int, tuple[MapFeatureKind, int]] = {
     20: (MapFeatureKind.DRIVEWAY, 0),
 }
 _POLYGONS = (MapFeatureKind.CROSSWALK, MapFeatureKind.SPEED_BUMP, MapFeatureKind.DRIVEWAY)
-_MARKER_KEYS = ("roadgraph_samples/xyz", "state/id")
-
-
-def is_womd_example(payload: bytes) -> bool:
-    """True if ``payload`` is a tf.Example with the WOMD motion features (cheap sniff)."""
-    try:
-        example = womd_proto.Example.FromString(payload)
-    except (DecodeError, ValueError, RuntimeError):
-        return False
-    features = example.features.feature
-    return all(key in features for key in _MARKER_KEYS)
+_MARKER_KEYS = WOMD_EXAMPLE_MARKER_KEYS
 
 
 class _Features:

@@ -46,10 +46,12 @@ if api_implementation.Type() == "python":  # pragma: no cover - depends on the i
 
 __all__ = [
     "POOL",
+    "WOMD_EXAMPLE_MARKER_KEYS",
     "WOMD_PACKAGE",
     "Example",
     "Scenario",
     "SimAgentsChallengeSubmission",
+    "is_womd_example",
     "message_class",
     "parse_example",
     "parse_scenario",
@@ -508,3 +510,19 @@ def read_submission(path: str | os.PathLike[str]) -> Any:
     if not msg.scenario_rollouts:
         raise FormatError("SimAgentsChallengeSubmission has no scenario_rollouts", path=p)
     return msg
+
+
+#: features every WOMD tf.Example motion record has (what :func:`is_womd_example` sniffs for)
+WOMD_EXAMPLE_MARKER_KEYS = ("roadgraph_samples/xyz", "state/id")
+
+
+def is_womd_example(payload: bytes) -> bool:
+    """True if ``payload`` is a tf.Example with the WOMD motion features (cheap sniff). Here, below both
+    readers, so that :mod:`prosim.io.womd` can tell the two record kinds apart without importing
+    :mod:`prosim.io.womd_example` (which imports it)."""
+    try:
+        example = Example.FromString(payload)
+    except (DecodeError, ValueError, RuntimeError):
+        return False
+    features = example.features.feature
+    return all(key in features for key in WOMD_EXAMPLE_MARKER_KEYS)
