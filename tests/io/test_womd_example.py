@@ -30,7 +30,7 @@ def raw_features(wire, payload: bytes) -> dict[str, np.ndarray | list[bytes]]:
     out: dict = {}
     for f1, _, features in walk(payload):
         assert f1 == 1
-        for f2, _, entry in walk(features):
+        for _f2, _, entry in walk(features):
             key, value = None, b""
             for f3, _, v in walk(entry):
                 if f3 == 1:

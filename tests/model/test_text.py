@@ -113,7 +113,7 @@ def test_state_dict_holds_only_trainable_weights():
     assert sd and all(("lora_" in k) or k.startswith("adaptor_") for k in sd)
     q, mask, texts = _batch()
     with torch.no_grad():
-        for name, p in tc.named_parameters():
+        for p in tc.parameters():
             if p.requires_grad:
                 p.add_(0.01)
     want = tc(q, mask, texts)

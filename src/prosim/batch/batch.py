@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
@@ -119,17 +120,18 @@ class SceneBatch:
     # ---------------------------------------------------------------- methods
     def to(self, device: torch.device | str, non_blocking: bool = False) -> SceneBatch:
         """A copy with every tensor on ``device`` (lists are shared)."""
-        moved = {k: v.to(device, non_blocking=non_blocking) for k, v in self.tensors().items()}
+        moved: dict[str, Any] = {k: v.to(device, non_blocking=non_blocking) for k, v in self.tensors().items()}
         return dataclasses.replace(self, **moved)
 
     def to_dtype(self, dtype: torch.dtype) -> SceneBatch:
         """A copy with the float32 fields cast to ``dtype`` (``origin`` stays float64), e.g. float64 checks."""
-        cast = {k: v.to(dtype) for k, v in self.tensors().items() if v.dtype == torch.float32}
+        cast: dict[str, Any] = {k: v.to(dtype) for k, v in self.tensors().items() if v.dtype == torch.float32}
         return dataclasses.replace(self, **cast)
 
     def pin_memory(self) -> SceneBatch:
         """A copy with every tensor in pinned memory (for ``DataLoader(pin_memory=True)``)."""
-        return dataclasses.replace(self, **{k: v.pin_memory() for k, v in self.tensors().items()})
+        pinned: dict[str, Any] = {k: v.pin_memory() for k, v in self.tensors().items()}
+        return dataclasses.replace(self, **pinned)
 
     def validate(self, float_dtype: torch.dtype = torch.float32) -> None:
         """Check shapes, dtypes, the time window and padding invariants; raises :class:`SceneValidationError`.

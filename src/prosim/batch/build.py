@@ -59,7 +59,7 @@ def _nearest_valid_step(valid: np.ndarray, ref: int) -> tuple[np.ndarray, np.nda
     t = valid.shape[1]
     cost = np.abs(np.arange(t) - ref) * 2 + (np.arange(t) > ref)
     cost = np.where(valid, cost[None, :], np.iinfo(np.int64).max)
-    return cost.argmin(axis=1), valid.any(axis=1)
+    return cost.argmin(axis=1), np.asarray(valid.any(axis=1))
 
 
 def select_agents(scene: Scene, config: BatchConfig, required: Sequence[int] = ()) -> np.ndarray:

@@ -328,7 +328,7 @@ def _map(features: Mapping[Any, Any], path: Path, dataset: str) -> MapBuilder:
         fid = feature_id(fid_raw)
         where = f"map_features[{fid_raw!r}]"
 
-        def pts(key: str, use_z: bool = True) -> np.ndarray:
+        def pts(key: str, use_z: bool = True, feat: Mapping[Any, Any] = feat, where: str = where) -> np.ndarray:
             p = _arr(feat[key])
             if p.ndim != 2 or p.shape[1] < 2:
                 raise FormatError(f"{key} has shape {list(p.shape)}, expected [n, 2|3]", path=path,

@@ -42,6 +42,7 @@ def relative_pose(pos_q: torch.Tensor, head_q: torch.Tensor, pos_k: torch.Tensor
 
 
 class RelPoseEncoder(nn.Module):
+    omega: torch.Tensor  # buffer
     """PE(r): Fourier features of (x, y) at geometric wavelengths plus (cos dh, sin dh), then an MLP.
 
     ``forward`` returns the MLP's hidden layer ``h = ReLU(Fourier(r) W_1 + b_1)`` ``[..., D_pe]``: the
@@ -78,6 +79,7 @@ class RelPE:
 
 
 class PositionAwareAttention(nn.Module):
+    head_block: torch.Tensor  # buffer
     """MHSA'/MHCA' over the K nearest tokens.
 
     ``logit_ij = q_i . (f_j W_k1) + (W_k2 q_i) . h_ij``; ``out_i = sum_j a_ij (f_j W_v + b_v)

@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 import importlib
-from typing import Sequence
+from typing import Sequence, cast
 
 import torch
 from torch import nn
@@ -61,7 +61,7 @@ class PolicyTokenGenerator(nn.Module):
         pe_c = self.pe(relative_pose(pos, heading, tpos, thead, idx_c))
         for sa, ca in zip(self.self_layers, self.cross_layers):
             q = sa(q, idx_s, val_s, pe_s)
-            q = ca(q, idx_c, val_c, pe_c, kv=ca.kv(tfeat))
+            q = ca(q, idx_c, val_c, pe_c, kv=cast(PositionAwareBlock, ca).kv(tfeat))
         return q * mask.unsqueeze(-1)
 
     def text_condition(self, q_rho: torch.Tensor, texts: Sequence[str | None] | None, mask: torch.Tensor,

@@ -27,6 +27,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -185,7 +186,7 @@ def _load_gguf(source: LMSource, dtype: torch.dtype, root: Path | None) -> tuple
 
 
 def make_tiny_lm(hidden_size: int = 32, num_layers: int = 2, num_heads: int = 2, seed: int = 0,
-                 words: tuple[str, ...] = TINY_VOCAB) -> tuple[Any, Any]:
+                 words: Sequence[str] = TINY_VOCAB) -> tuple[Any, Any]:
     """A randomly initialised tiny Llama and a word-level tokenizer built in code (no files, no network).
 
     Args:

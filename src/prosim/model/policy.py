@@ -11,6 +11,7 @@ accumulated into scene-frame states.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 from torch import nn
@@ -116,12 +117,13 @@ class Policy(nn.Module):
         out = self.modes * k * 6 + (self.modes if cfg.head is HeadKind.MIXTURE else 0)
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 2 * d), nn.ReLU(), nn.Linear(2 * d, out))
         with torch.no_grad():  # start near "stand still" with small spread
-            self.head[-1].weight.mul_(0.1)
-            self.head[-1].bias.zero_()
+            last = cast(nn.Linear, self.head[-1])
+            last.weight.mul_(0.1)
+            last.bias.zero_()
 
     def map_kv(self, map_feat: torch.Tensor) -> list[torch.Tensor]:
         """Per-layer keys/values of the (static) map tokens, computed once per rollout."""
-        return [layer.kv(map_feat) for layer in self.layers]
+        return [cast(PositionAwareBlock, layer).kv(map_feat) for layer in self.layers]
 
     def forward(self, pi: torch.Tensor, step: int, pos: torch.Tensor, heading: torch.Tensor,
                 driven: torch.Tensor, agent_feat: torch.Tensor, agent_pos: torch.Tensor,
@@ -153,7 +155,7 @@ class Policy(nn.Module):
             idx, valid = knn(pos, tpos, tmask, cfg.knn)
             pe = self.pe(relative_pose(pos, heading, tpos, thead, idx))
             for layer, mkv in zip(self.layers, map_kv):
-                x = layer(x, idx, valid, pe, kv=torch.cat([mkv, layer.kv(agent_feat)], 1))
+                x = layer(x, idx, valid, pe, kv=torch.cat([mkv, cast(PositionAwareBlock, layer).kv(agent_feat)], 1))
         raw = self.head(x)
         mode_logits = mode = None
         if self.modes > 1:
@@ -164,6 +166,7 @@ class Policy(nn.Module):
         mean = params[..., :3]
         log_std = params[..., 3:].clamp(cfg.min_log_std, 4.0)
         if self.modes > 1:
+            assert mode_logits is not None
             if temperature > 0:
                 u = torch.rand(mode_logits.shape, generator=generator, device=pi.device, dtype=pi.dtype)
                 gumbel = -torch.log(-torch.log(u.clamp(1e-12, 1 - 1e-7)))

@@ -9,6 +9,7 @@ attention pooling into ``q_rho'`` (zero for an agent without prompts).
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -134,7 +135,7 @@ class PromptEncoder(nn.Module):
             embs.append(self.action(action.long(), action_time))
             masks.append(action_mask)
         if not embs:
-            zeros = agent_pos.new_zeros(*agent_pos.shape[:-1], self.goal.mlp[-1].out_features)
+            zeros = agent_pos.new_zeros(*agent_pos.shape[:-1], cast(nn.Linear, self.goal.mlp[-1]).out_features)
             return zeros, torch.zeros(agent_pos.shape[:-1], dtype=torch.bool, device=agent_pos.device)
         e = torch.cat(embs, -2)
         mask = torch.cat(masks, -1).bool()

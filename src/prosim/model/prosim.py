@@ -186,6 +186,7 @@ class ProSimModel(nn.Module):
         assert ctx.initial is not None
         st = ctx.initial
         pos, head, vel, valid = st.position, st.heading, st.velocity, st.valid
+        assert vel is not None  # prepare() fills in the history velocity
         driven = ctx.controlled
         k = cfg.replan_every
         w = cfg.history_steps

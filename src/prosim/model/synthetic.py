@@ -63,14 +63,13 @@ def synthetic_batch(batch_size: int = 1, num_agents: int = 32, num_segments: int
     size = torch.tensor([4.5, 2.0, 1.6]).expand(b, a, 3).clone()
     size[agent_type == int(AgentType.PEDESTRIAN)] = torch.tensor([0.6, 0.6, 1.8])
     size[agent_type == int(AgentType.CYCLIST)] = torch.tensor([1.8, 0.7, 1.6])
-    f32 = {"dtype": dtype}
     ns, na = sketch_points, max_actions
-    goal = torch.zeros(b, a, 3, **f32)
+    goal = torch.zeros(b, a, 3, dtype=dtype)
     goal_mask = torch.zeros(b, a, dtype=torch.bool)
-    sketch = torch.zeros(b, a, ns, 2, **f32)
+    sketch = torch.zeros(b, a, ns, 2, dtype=dtype)
     sketch_mask = torch.zeros(b, a, ns, dtype=torch.bool)
     action = torch.zeros(b, a, na, dtype=torch.int64)
-    action_time = torch.zeros(b, a, na, 2, **f32)
+    action_time = torch.zeros(b, a, na, 2, dtype=dtype)
     action_mask = torch.zeros(b, a, na, dtype=torch.bool)
     if prompt_fraction > 0:
         prompted = torch.rand(b, a, generator=g) < prompt_fraction

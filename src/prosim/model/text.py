@@ -61,7 +61,7 @@ def _truncate_layers(model: Any, n: int) -> None:
     """Keep the first ``n`` decoder layers of a Hugging Face causal LM (Llama-style ``model.model.layers``)."""
     decoder = getattr(model, "model", None)
     layers = getattr(decoder, "layers", None)
-    if layers is None or not 1 <= n <= len(layers):
+    if decoder is None or layers is None or not 1 <= n <= len(layers):
         have = "no decoder layers" if layers is None else f"{len(layers)} layers"
         raise ConfigError(f"lm_layers={n} but the LM has {have}", field="lm_layers")
     decoder.layers = layers[:n]
@@ -76,6 +76,7 @@ def agent_token(i: int) -> str:
 
 
 class TextConditioner(nn.Module):
+    _slot_of_id: torch.Tensor  # buffer
     """The LM text module: ``forward(q_rho, agent_mask, texts) -> q_L``.
 
     Args:
@@ -211,19 +212,19 @@ class TextConditioner(nn.Module):
         seq = o + a
         left = self.config.padding_side is PaddingSide.LEFT
         # text ids in a padded [n, O] block, then the A agent positions, then padding to O + A
-        ids = torch.full((n, o), self._pad_id, dtype=torch.long)
+        block = torch.full((n, o), self._pad_id, dtype=torch.long)
         for r, t in enumerate(toks):
-            ids[r, : len(t)] = torch.tensor(t, dtype=torch.long)
-        ids = ids.to(device)
+            block[r, : len(t)] = torch.tensor(t, dtype=torch.long)
+        ids_t = block.to(device)
         text_valid = torch.arange(o, device=device)[None, :] < lengths[:, None]        # [n, O]
         amask = agent_mask[row_idx]                                                      # [n, A]
 
         t_a = self.adaptor_in(q_rho[row_idx].float())                                   # [n, A, H]
-        slot = torch.where(ids < self._slot_of_id.numel(), ids, 0)
-        slot = torch.where(ids < self._slot_of_id.numel(), self._slot_of_id[slot], -1)  # [n, O]
+        slot = torch.where(ids_t < self._slot_of_id.numel(), ids_t, 0)
+        slot = torch.where(ids_t < self._slot_of_id.numel(), self._slot_of_id[slot], -1)  # [n, O]
         slot = torch.where(slot == self._ego_slot_code, sdc[row_idx][:, None], slot)
         is_ref = (slot >= 0) & text_valid
-        safe_ids = torch.where(is_ref | ~text_valid, self._pad_id, ids)
+        safe_ids = torch.where(is_ref | ~text_valid, self._pad_id, ids_t)
         emb = self._embed(safe_ids)                                                      # [n, O, H]
         ref = torch.gather(t_a, 1, slot.clamp_min(0)[..., None].expand(-1, -1, t_a.shape[-1]))
         text_emb = torch.where(is_ref[..., None], ref.to(emb.dtype), emb)

@@ -97,16 +97,15 @@ def polyline_pose(points: Array, mask: Array) -> tuple[Array, Array]:
         p1 = torch.take_along_dim(points, last[..., None, None].expand(*last.shape, 1, 2), dim=-2)[..., 0, :]
         d = p1 - p0
         return centre, torch.atan2(d[..., 1], d[..., 0])
-    points = np.asarray(points)
-    mask = np.asarray(mask, dtype=bool)
-    m = mask[..., None].astype(points.dtype)
-    count = np.maximum(m.sum(-2), 1.0)
-    centre = (points * m).sum(-2) / count
-    n = mask.shape[-1]
-    idx = np.broadcast_to(np.arange(n), mask.shape)
-    first = np.minimum(np.where(mask, idx, n).min(-1), n - 1)
-    last = np.maximum(np.where(mask, idx, -1).max(-1), 0)
-    p0 = np.take_along_axis(points, first[..., None, None], axis=-2)[..., 0, :]
-    p1 = np.take_along_axis(points, last[..., None, None], axis=-2)[..., 0, :]
-    d = p1 - p0
-    return centre, np.arctan2(d[..., 1], d[..., 0])
+    pts = np.asarray(points)
+    ok = np.asarray(mask, dtype=bool)
+    w = ok[..., None].astype(pts.dtype)
+    mid = (pts * w).sum(-2) / np.maximum(w.sum(-2), 1.0)
+    n = ok.shape[-1]
+    cols = np.broadcast_to(np.arange(n), ok.shape)
+    lo = np.minimum(np.where(ok, cols, n).min(-1), n - 1)
+    hi = np.maximum(np.where(ok, cols, -1).max(-1), 0)
+    q0 = np.take_along_axis(pts, lo[..., None, None], axis=-2)[..., 0, :]
+    q1 = np.take_along_axis(pts, hi[..., None, None], axis=-2)[..., 0, :]
+    dq = q1 - q0
+    return mid, np.arctan2(dq[..., 1], dq[..., 0])

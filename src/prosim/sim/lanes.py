@@ -272,10 +272,10 @@ def build_paths(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, straight
         offset = np.repeat(pos, m, 0)[on_r] - p0                                        # [r_on, 2]
         w = np.clip(1.0 - sigma / max(blend, 1e-6), 0.0, 1.0)
         pts[on_r] = p + offset[:, None, :] * w[None, :, None]
-        d = np.diff(pts[on_r], axis=1)
-        hh = np.arctan2(d[..., 1], d[..., 0])
+        step = np.diff(pts[on_r], axis=1)
+        hh = np.arctan2(step[..., 1], step[..., 0])
         hd[on_r] = np.concatenate([hh, hh[:, -1:]], 1)
-        hd[on_r] = np.where(np.linalg.norm(np.concatenate([d, d[:, -1:]], 1), axis=-1) > 1e-6, hd[on_r], h)
+        hd[on_r] = np.where(np.linalg.norm(np.concatenate([step, step[:, -1:]], 1), axis=-1) > 1e-6, hd[on_r], h)
     off = ~on_r
     if off.any():
         sh = np.repeat(straight_heading, m)[off]

@@ -42,6 +42,7 @@ import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -121,7 +122,9 @@ class Rollout:
 
     def scene_agent_ids(self, b: int) -> list[str]:
         """Ids of the simulated agents of scene ``b`` (valid at the current step), in slot order."""
-        return [str(self.agent_ids[b, a]) for a in np.flatnonzero(self.simulated[b])]
+        simulated = self.simulated
+        assert simulated is not None  # set by __post_init__
+        return [str(self.agent_ids[b, a]) for a in np.flatnonzero(simulated[b])]
 
     # ------------------------------------------------------------------ validation
     def check(self, path: str | os.PathLike[str] | None = None) -> None:
@@ -156,10 +159,12 @@ class Rollout:
                 idx = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
                 raise FormatError(f"non-finite value at {list(idx)}; expected finite numbers", path=path,
                                   field=name)
-        if (self.valid & ~self.simulated[:, None, :, None]).any():
+        simulated = self.simulated
+        assert simulated is not None  # set by __post_init__
+        if (self.valid & ~simulated[:, None, :, None]).any():
             raise FormatError("valid steps on a slot that is not simulated (padding, or invalid at the current "
                               "step)", path=path, field="valid")
-        if (self.simulated & ~self.agent_mask).any():
+        if (simulated & ~self.agent_mask).any():
             raise FormatError("a padding slot is marked simulated", path=path, field="simulated")
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise FormatError(f"dt {self.dt} must be a positive number of seconds", path=path, field="dt")
@@ -195,7 +200,7 @@ class Rollout:
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the ``.npz`` file (format in the module docstring) atomically; returns the path."""
         target = Path(path)
-        arrays: dict[str, np.ndarray] = {
+        arrays: dict[str, Any] = {
             "format": np.array(FORMAT_NAME), "format_version": np.array(FORMAT_VERSION, np.int64),
             "dt": np.array(self.dt, np.float64), "seed": np.array(self.seed, np.int64),
         }

@@ -137,8 +137,8 @@ class Simulator:
                                           f"{int((index[i] >= 0).sum())} simulated agent slots (raise "
                                           "SimConfig.batch.max_agents)", field=f"controllers[{i}]")
                     out[i, int(slot[0])] = int(ctrl)
-        ctrl = torch.as_tensor(out, device=batch.agent_pos.device)
-        return ctrl.repeat_interleave(m, 0) if m > 1 else ctrl
+        per_slot = torch.as_tensor(out, device=batch.agent_pos.device)
+        return per_slot.repeat_interleave(m, 0) if m > 1 else per_slot
 
     def reset(self, scenes: Sequence[Scene] | None, prompts: Sequence[Any] | None = None, num_rollouts: int = 1,
               seed: int = 0, controllers: ControllerSpec = None, batch: SceneBatch | None = None) -> SimState:

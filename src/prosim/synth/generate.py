@@ -197,7 +197,7 @@ def synthesize_to_cache(n: int, out_dir: str | os.PathLike[str], config: SynthCo
         bar = tqdm(total=n, initial=min(resumed, n), unit="scene", desc="synth")
     try:
         if len(writer) < n:
-            for job, scenes in iter_jobs(config, first_job, workers):
+            for _job, scenes in iter_jobs(config, first_job, workers):
                 jobs += 1
                 for scene in scenes:
                     if scene.scenario_id in stored:
