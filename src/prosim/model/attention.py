@@ -59,7 +59,7 @@ class RelPoseEncoder(nn.Module):
         self.linear = nn.Linear(4 * frequencies + 2, dim)
         self.dim = dim
 
-    def forward(self, rel: torch.Tensor) -> "RelPE":
+    def forward(self, rel: torch.Tensor) -> RelPE:
         """``rel [B, Q, K, 3]`` -> :class:`RelPE` with ``h [B*Q, K, D_pe]``."""
         xy = (rel[..., :2].unsqueeze(-1) * self.omega.to(rel.dtype)).flatten(-2)
         feats = torch.cat([torch.sin(xy), torch.cos(xy), torch.cos(rel[..., 2:3]), torch.sin(rel[..., 2:3])], -1)

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
-from collections.abc import Mapping
 
 from prosim.batch.window import TimeWindow
 from prosim.config import check_ints, from_dict, to_dict
