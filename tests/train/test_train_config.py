@@ -85,3 +85,12 @@ def test_model_section_is_a_typed_model_config_with_a_nested_text_config(tmp_pat
     with pytest.raises(ConfigError, match="model.text.lm_layer") as err2:
         load_train_config(str(bad))
     assert "bad.yaml" in str(err2.value)
+
+
+def test_the_batch_window_must_match_the_model_window() -> None:
+    with pytest.raises(ConfigError) as err:
+        load_train_config("smoke", ["model.history_steps=5"])
+    msg = str(err.value)
+    assert "data.batch.history_steps" in msg and "history_steps 11" in msg and "has 5" in msg
+    cfg = load_train_config("smoke", ["model.history_steps=5", "data.batch.history_steps=5"])
+    assert cfg.model.window.history_steps == cfg.data.batch.history_steps == 5

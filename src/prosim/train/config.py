@@ -10,10 +10,10 @@ naming the key path and the file.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
-from collections.abc import Sequence
 
 from prosim.batch.config import BatchConfig
 from prosim.config import check_ints, load_config
@@ -192,6 +192,14 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+    def __post_init__(self) -> None:
+        # fail fast: the batches must be cut with the model's window (the trainer checks each batch too)
+        try:
+            self.data.batch.window(self.model.dt).check_against(self.model.window, "data.batch", "model",
+                                                                future=True)
+        except ConfigError as err:
+            raise ConfigError(err.message, field=f"data.batch.{err.field}") from None
 
     def model_config(self) -> ModelConfig:
         """:attr:`model` (kept for callers written when it was a mapping)."""
