@@ -39,8 +39,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--model", "-m", action="append", default=[], metavar="CKPT|NAME",
-                        help="policy to evaluate: a checkpoint (.safetensors), 'prosim' (the shipped checkpoint), "
-                             "log-replay, const-velocity or idm; repeat or comma-separate for several")
+                        help="policy to evaluate: a checkpoint (.safetensors or a run dir), 'prosim' / 'default' (the "
+                             "shipped checkpoint), untrained, log-replay, const-velocity or idm; repeat or "
+                             "comma-separate for several")
     parser.add_argument("--data", "-d", nargs="+", required=True, metavar="DATASET",
                         help="scene sources (native cache dir, WOMD tfrecord, trajdata cache, ...; a directory no "
                              "reader recognises is expanded to its readable files)")
@@ -92,19 +93,16 @@ def _models(values: list[str]) -> list[str]:
 
 
 def _data_label(paths: list[str], fmt: str | None) -> str:
-    from prosim.eval.runner import expand_sources
-    from prosim.io.registry import detect_format
+    from prosim.io.registry import expand_sources
 
-    names = []
-    for p in expand_sources(paths, fmt):
-        names.append(fmt or detect_format(p))
-    return "+".join(sorted(set(names)))
+    return "+".join(sorted({name for _, name in expand_sources(paths, fmt)}))
 
 
 def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> dict[str, Any]:
     from prosim.eval import wosac_io
+    from prosim.eval.config import config_dict
     from prosim.eval.realism import RealismConfig, aggregate_results
-    from prosim.eval.runner import PolicyEvaluation, _config_dict
+    from prosim.eval.rollouts import PolicyEvaluation
 
     subs = wosac_io.read_submission(path)
     matched = [s for s in scenes if s.scenario_id in subs]
@@ -122,7 +120,7 @@ def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> d
         d.pop("per_object_log_likelihood", None)
         d["scene"] = r.scenario_id
         per.append(d)
-    ev = PolicyEvaluation(f"submission-{Path(path).stem}", path, label, len(matched), _config_dict(config),
+    ev = PolicyEvaluation(f"submission-{Path(path).stem}", path, label, len(matched), config_dict(config),
                           realism=summary, realism_scenes=per,
                           notes=[f"WOSAC submission file scored on {len(matched)} of its {len(subs)} scenarios"])
     ev.runtime = {"device": None, "batch_size": None, "total": None}
