@@ -45,10 +45,14 @@ class RolloutMode(str, Enum):
     supervision per CPU-second; trains the mixture head by winner-takes-all (a Laplace likelihood on the
     best mode's positions, a heading loss, cross-entropy on the mode logits). Closed-loop fine-tuning
     afterwards corrects the covariate shift (as SMART / CAT-K do).
+    ``SELF_FORCED``: the same windows and losses, but each window after the first starts from the model's
+    own detached closed-loop rollout (at ``trainer.train_temperature``) and is supervised towards the
+    logged future: closed-loop fine-tuning at teacher-forcing cost (no BPTT).
     """
 
     CLOSED_LOOP = "closed_loop"
     TEACHER_FORCED = "teacher_forced"
+    SELF_FORCED = "self_forced"
 
 
 class Precision(str, Enum):

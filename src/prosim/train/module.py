@@ -140,12 +140,17 @@ def _subsample(text: str | None, k: int, rng: np.random.Generator) -> str | None
     return "\n".join(lines) or None
 
 
-def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int) -> tuple[Any, PolicyState, dict[str, torch.Tensor]]:
-    """The rollout context and logged policy states of every re-plan window of ``batch``, batched as rows.
+def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int,
+                           start_from: Any | None = None) -> tuple[Any, PolicyState, dict[str, torch.Tensor]]:
+    """The rollout context and policy states of every re-plan window of ``batch``, batched as rows.
 
-    Window ``j`` (``0 <= j < T / k``) starts after ``j * k`` future steps: its state is the logged history
-    of the W steps up to that step, its target the next H logged steps (H = ``ModelConfig.horizon``;
-    steps past the end of the log are invalid). Rows are ``b * J + j``.
+    Window ``j`` (``0 <= j < T / k``) starts after ``j * k`` future steps: its state is the history of the
+    W steps up to that step, its target the next H logged steps (H = ``ModelConfig.horizon``; steps past
+    the end of the log are invalid). Rows are ``b * J + j``. The history is the log's, or, with
+    ``start_from`` (a detached :class:`prosim.model.prosim.ModelRollout` of the same batch, M = 1), the
+    model's own closed-loop states after the current step: each window then learns to steer from where
+    the model actually drove back to the log (closed-loop supervision without back-propagation through
+    the loop, as in CAT-K).
 
     Returns:
         ``(ctx, state, target)``: ``target`` holds ``xy [B*J, A, H, 2]`` and ``heading [B*J, A, H]`` in the
@@ -173,10 +178,17 @@ def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int) -
 
     # velocities as the closed loop sees them: logged up to the current step, then finite differences
     # of the positions (ProSimModel.rollout and the Simulator difference the simulated positions)
-    fd = finite_difference_velocity(batch.agent_pos, cfg.dt)
-    vel_all = torch.cat([batch.agent_vel[:, :, :history_steps], fd[:, :, history_steps:]], 2)
-    pos, head = rows(batch.agent_pos, hist_idx), rows(batch.agent_heading, hist_idx)
-    vel, valid = rows(vel_all, hist_idx), rows(batch.agent_valid.bool(), hist_idx)
+    h = history_steps
+    pos_all, head_all, valid_all = batch.agent_pos, batch.agent_heading, batch.agent_valid.bool()
+    if start_from is not None:
+        t = start_from.position.shape[3]
+        pos_all = torch.cat([pos_all[:, :, :h], start_from.position[:, 0].detach(), pos_all[:, :, h + t:]], 2)
+        head_all = torch.cat([head_all[:, :, :h], start_from.heading[:, 0].detach(), head_all[:, :, h + t:]], 2)
+        valid_all = torch.cat([valid_all[:, :, :h], start_from.valid[:, 0].bool(), valid_all[:, :, h + t:]], 2)
+    fd = finite_difference_velocity(pos_all, cfg.dt)
+    vel_all = torch.cat([batch.agent_vel[:, :, :h], fd[:, :, h:]], 2)
+    pos, head = rows(pos_all, hist_idx), rows(head_all, hist_idx)
+    vel, valid = rows(vel_all, hist_idx), rows(valid_all, hist_idx)
     step = (k * torch.arange(n_win, device=dev)).repeat(b)
     state = PolicyState(pos, head, valid, vel, step)
     gt_xy, gt_head = rows(batch.agent_pos, fut_idx), rows(batch.agent_heading, fut_idx)
@@ -259,7 +271,14 @@ def _lightning_module() -> type:
             """Every re-plan window of ``batch`` from its logged history (:func:`teacher_forced_windows`)."""
             cfg = self.model.config
             hist = batch.agent_pos.shape[2] - cfg.future_steps
-            ctx, state, target = teacher_forced_windows(self.model, batch, hist)
+            start_from = None
+            if self.config.trainer.rollout is RolloutMode.SELF_FORCED:
+                g = torch.Generator(device=batch.agent_pos.device).manual_seed(
+                    int(self.config.trainer.seed) * 1_000_003 + int(self.global_step))
+                with torch.no_grad():
+                    start_from = self.model.rollout(batch, 1, generator=g,
+                                                    temperature=self.config.trainer.train_temperature)
+            ctx, state, target = teacher_forced_windows(self.model, batch, hist, start_from)
             out = self.model.policy_step(ctx, state)
             c = self.config.loss
             return window_loss(out.mean, out.log_std, out.mode_logits, target["xy"], target["heading"],
@@ -289,7 +308,7 @@ def _lightning_module() -> type:
                 self.log("train/goal_mse", loss.detach(), prog_bar=True, batch_size=bs)
                 self.log("train/loss", loss.detach(), batch_size=bs)
                 return loss
-            if self.config.trainer.rollout is RolloutMode.TEACHER_FORCED:
+            if self.config.trainer.rollout in (RolloutMode.TEACHER_FORCED, RolloutMode.SELF_FORCED):
                 wl = self.teacher_forced_losses(batch)
                 self.log("train/loss", wl.total.detach(), prog_bar=True, batch_size=bs)
                 self.log("train/position_nll", wl.position_nll.detach(), batch_size=bs)
