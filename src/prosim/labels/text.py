@@ -8,16 +8,31 @@ Sentences (paper Appendix B.3) are of three kinds:
 * ``interaction``: a relation between two agents (follow, drive parallel, merge, overtake, yield);
 * ``scene``: scene properties (agent counts, how many are parked, how busy the scene is).
 
-Agents are written ``<A{i}>`` (index in ``scene.agents``) or ``<ego>`` (the SDC). Every time is stated
-in seconds after the current step, with one decimal, never beyond the label horizon. The grammar
-(:func:`parse_sentence`) inverts every template: it returns the tags (with agent ids and times) or
-the scene properties a sentence states.
+Agents are written ``<A{i}>`` (index in ``scene.agents``) or ``<ego>`` (the SDC). Every time is a
+number of seconds after the current step (one decimal, or spoken for whole and half seconds:
+"two and a half seconds"), or counted back from the end of the label window ("for the last 2.0
+seconds"), never beyond the label horizon.
+
+Wording variety (all seeded by the caller's generator, so a seed gives the same text):
+
+* sentence families: imperative with a lead ("Let / Have / Make <A1> ...", "Instruct / Tell / Get
+  <A1> to ..."), third person ("<A1> slows down ..."), modal ("<A1> needs to / has to / must ...");
+* word orders: the time after the verb phrase or in front ("From 2.0 s to 5.0 s, <A1> ...");
+* synonyms: several verb phrases per tag (:data:`ACTION_PHRASES`, :data:`INTERACTION_PHRASES`),
+  optional type nouns ("the cyclist <A3>"), "both" / "all" for groups;
+* time phrases: about seven wordings per kind of interval (:func:`time_phrase`);
+* transitions joined by ", then", "and then", ", after which it" or ", and after that".
+
+The grammar (:func:`parse_sentence`) inverts every template: it returns the tags (with agent ids and
+times) or the scene properties a sentence states. :func:`describe_prompts` words a given structured
+prompt (every action and interaction tag once) in the same templates.
 """
 
 from __future__ import annotations
 
 import itertools
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,69 +50,122 @@ from prosim.scene import AgentType, Scene
 _A = ActionType
 #: Verb phrases per action: (imperative / plural form, third-person singular form).
 ACTION_PHRASES: dict[ActionType, tuple[tuple[str, str], ...]] = {
-    _A.ACCELERATE: (("accelerate", "accelerates"), ("speed up", "speeds up"), ("gain speed", "gains speed")),
+    _A.ACCELERATE: (
+        ("accelerate", "accelerates"),
+        ("speed up", "speeds up"),
+        ("gain speed", "gains speed"),
+        ("increase its speed", "increases its speed"),
+        ("go faster", "goes faster"),
+    ),
     _A.DECELERATE: (
         ("decelerate", "decelerates"),
         ("slow down", "slows down"),
         ("reduce its speed", "reduces its speed"),
+        ("lower its speed", "lowers its speed"),
+        ("get slower", "gets slower"),
     ),
     _A.KEEP_SPEED: (
         ("keep a steady speed", "keeps a steady speed"),
         ("maintain its speed", "maintains its speed"),
         ("hold a constant speed", "holds a constant speed"),
+        ("keep the same speed", "keeps the same speed"),
+        ("hold its current speed", "holds its current speed"),
     ),
     _A.STOPPING: (
         ("come to a stop", "comes to a stop"),
         ("stop", "stops"),
         ("stay stopped", "stays stopped"),
+        ("brake to a standstill", "brakes to a standstill"),
+        ("pull up and wait", "pulls up and waits"),
     ),
     _A.PARKED: (
         ("stay parked", "stays parked"),
         ("remain stationary", "remains stationary"),
         ("stand still", "stands still"),
+        ("remain parked", "remains parked"),
+        ("stay motionless", "stays motionless"),
     ),
-    _A.LEFT_TURN: (("turn left", "turns left"), ("make a left turn", "makes a left turn")),
-    _A.RIGHT_TURN: (("turn right", "turns right"), ("make a right turn", "makes a right turn")),
+    _A.LEFT_TURN: (
+        ("turn left", "turns left"),
+        ("make a left turn", "makes a left turn"),
+        ("take a left turn", "takes a left turn"),
+        ("turn to the left", "turns to the left"),
+    ),
+    _A.RIGHT_TURN: (
+        ("turn right", "turns right"),
+        ("make a right turn", "makes a right turn"),
+        ("take a right turn", "takes a right turn"),
+        ("turn to the right", "turns to the right"),
+    ),
     _A.STRAIGHT: (
         ("drive straight", "drives straight"),
         ("go straight", "goes straight"),
         ("keep moving straight", "keeps moving straight"),
+        ("continue straight ahead", "continues straight ahead"),
+        ("head straight on", "heads straight on"),
     ),
     _A.LEFT_LANE_CHANGE: (
         ("change to the left lane", "changes to the left lane"),
         ("move into the left lane", "moves into the left lane"),
         ("do a left lane change", "does a left lane change"),
+        ("switch to the lane on its left", "switches to the lane on its left"),
     ),
     _A.RIGHT_LANE_CHANGE: (
         ("change to the right lane", "changes to the right lane"),
         ("move into the right lane", "moves into the right lane"),
         ("do a right lane change", "does a right lane change"),
+        ("switch to the lane on its right", "switches to the lane on its right"),
     ),
-    _A.KEEP_LANE: (("keep its lane", "keeps its lane"), ("stay in its lane", "stays in its lane")),
+    _A.KEEP_LANE: (
+        ("keep its lane", "keeps its lane"),
+        ("stay in its lane", "stays in its lane"),
+        ("remain in its lane", "remains in its lane"),
+        ("not change lanes", "does not change lanes"),
+    ),
 }
 _I = InteractionType
-#: Interaction phrases: (imperative, third person), with {a} and {b} the agents.
+#: Interaction phrases: (imperative, third person), with {b} the second agent.
 INTERACTION_PHRASES: dict[InteractionType, tuple[tuple[str, str], ...]] = {
-    _I.FOLLOWING: (("follow {b}", "follows {b}"), ("drive behind {b}", "drives behind {b}")),
+    _I.FOLLOWING: (
+        ("follow {b}", "follows {b}"),
+        ("drive behind {b}", "drives behind {b}"),
+        ("queue behind {b}", "queues behind {b}"),
+    ),
     _I.PARALLEL_DRIVING: (
         ("drive parallel to {b} on its left", "drives parallel to {b} on its left"),
         ("drive alongside {b} on the left side", "drives alongside {b} on the left side"),
+        ("drive side by side with {b}, staying on its left", "drives side by side with {b}, staying on its left"),
     ),
     _I.MERGING: (
         ("merge into the lane of {b} ahead of it", "merges into the lane of {b} ahead of it"),
         ("cut in ahead of {b}", "cuts in ahead of {b}"),
+        ("merge in front of {b}", "merges in front of {b}"),
     ),
-    _I.BYPASSING: (("overtake {b}", "overtakes {b}"), ("pass {b}", "passes {b}")),
-    _I.YIELDING: (("yield to {b}", "yields to {b}"), ("wait for {b} to cross", "waits for {b} to cross")),
+    _I.BYPASSING: (
+        ("overtake {b}", "overtakes {b}"),
+        ("pass {b}", "passes {b}"),
+        ("drive past {b}", "drives past {b}"),
+    ),
+    _I.YIELDING: (
+        ("yield to {b}", "yields to {b}"),
+        ("wait for {b} to cross", "waits for {b} to cross"),
+        ("give {b} the right of way", "gives {b} the right of way"),
+    ),
 }
+#: Imperative leads followed by the bare verb ("Let <A1> stop") or by "to" ("Ask <A1> to stop").
 LEADS = ("Let", "Have", "Make")
-LEADS_TO = ("Instruct", "Command", "Direct", "Ask")
+LEADS_TO = ("Instruct", "Command", "Direct", "Ask", "Tell", "Get")
+#: Modal verbs after the subject: (singular, plural).
+MODALS = (("needs to", "need to"), ("has to", "have to"), ("must", "must"))
 TYPE_NOUNS = {
     int(AgentType.VEHICLE): ("vehicle", "car"),
-    int(AgentType.PEDESTRIAN): ("pedestrian",),
-    int(AgentType.CYCLIST): ("cyclist",),
+    int(AgentType.PEDESTRIAN): ("pedestrian", "person on foot"),
+    int(AgentType.CYCLIST): ("cyclist", "bicyclist"),
     int(AgentType.OTHER): ("agent",),
 }
+#: Nouns for the SDC (``<ego>``).
+EGO_NOUNS = ("autonomous vehicle", "AV")
+_ALL_NOUNS = sorted({n for ns in TYPE_NOUNS.values() for n in ns} | set(EGO_NOUNS), key=len, reverse=True)
 
 
 @dataclass(frozen=True)
@@ -134,74 +202,149 @@ class Sentence:
 
 
 # ------------------------------------------------------------------------------------------ times
+_WORD_NUMBERS = {"one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7, "eight": 8}
+_NUMBER_WORDS = {v: k for k, v in _WORD_NUMBERS.items()}
+
+
 def _num(x: float) -> str:
     return f"{x:.1f}"
+
+
+def _spoken(x: float) -> str | None:
+    """``x`` seconds in words when it is a whole or half second in [1.5, 8] (not 1: "one seconds")."""
+    twice = round(2 * x)
+    if abs(2 * x - twice) > 1e-6 or not 3 <= twice <= 16:
+        return None
+    whole, half = divmod(twice, 2)
+    return _NUMBER_WORDS[whole] + (" and a half" if half else "")
+
+
+def _unspoken(text: str) -> float:
+    """Inverse of :func:`_spoken` (digits pass through)."""
+    t = text.lower()
+    if t[0].isdigit():
+        return float(t)
+    half = t.endswith(" and a half")
+    return _WORD_NUMBERS[t.removesuffix(" and a half")] + 0.5 * half
 
 
 def time_phrase(t0: float, t1: float, horizon: float, rng: np.random.Generator) -> str:
     """A phrase for the interval ``[t0, t1]`` seconds (``horizon`` = the label horizon)."""
     start, end = t0 <= 1e-6, t1 >= horizon - 1e-6
+
+    def sec(x: float) -> str:  # a number followed by "seconds": digits, or words half of the time
+        words = _spoken(x)
+        return words if words is not None and rng.random() < 0.5 else _num(x)
+
     if start and end:
-        opts = ["throughout the scenario", f"for the whole {_num(horizon)} seconds", "from start to finish"]
+        opts = [
+            "throughout the scenario",
+            f"for the whole {_num(horizon)} seconds",
+            "from start to finish",
+            "for the entire scenario",
+            "during the whole scene",
+        ]
     elif start:
         opts = [
-            f"for the first {_num(t1)} seconds",
+            f"for the first {sec(t1)} seconds",
             f"until {_num(t1)} s",
             f"from the start until {_num(t1)} s",
+            f"in the first {sec(t1)} seconds",
+            f"during the first {_num(t1)} s",
+            f"up to {_num(t1)} s",
+            f"for the next {sec(t1)} seconds",
         ]
     elif end:
-        opts = [f"from {_num(t0)} s until the end", f"after {_num(t0)} seconds", f"starting at {_num(t0)} s"]
+        opts = [
+            f"from {_num(t0)} s until the end",
+            f"after {sec(t0)} seconds",
+            f"starting at {_num(t0)} s",
+            f"from {_num(t0)} s onwards",
+            f"once {sec(t0)} seconds have elapsed",
+            f"for the last {sec(horizon - t0)} seconds",
+        ]
     else:
-        opts = [f"from {_num(t0)} s to {_num(t1)} s", f"between {_num(t0)} and {_num(t1)} seconds"]
+        opts = [
+            f"from {_num(t0)} s to {_num(t1)} s",
+            f"between {_num(t0)} and {_num(t1)} seconds",
+            f"in the window from {_num(t0)} s to {_num(t1)} s",
+            f"starting at {_num(t0)} s and ending at {_num(t1)} s",
+            f"from second {_num(t0)} to second {_num(t1)}",
+        ]
     return opts[int(rng.integers(len(opts)))]
 
 
 _F = r"(\d+(?:\.\d+)?)"
-_TIME_PATTERNS: tuple[tuple[re.Pattern[str], str], ...] = tuple(
-    (re.compile(r"\s*,?\s+" + p + r"$"), k)
-    for p, k in (
-        (r"throughout the scenario", "all"),
-        (r"for the whole " + _F + r" seconds", "first"),
-        (r"from start to finish", "all"),
-        (r"for the first " + _F + r" seconds", "first"),
-        (r"from the start until " + _F + r" s", "first"),
-        (r"until " + _F + r" s", "first"),
-        (r"from " + _F + r" s until the end", "last"),
-        (r"after " + _F + r" seconds", "last"),
-        (r"starting at " + _F + r" s", "last"),
-        (r"from " + _F + r" s to " + _F + r" s", "both"),
-        (r"between " + _F + r" and " + _F + r" seconds", "both"),
-    )
+#: a number of seconds in digits or words ("two", "three and a half")
+_W = r"(\d+(?:\.\d+)?|(?:one|two|three|four|five|six|seven|eight)(?: and a half)?)"
+#: (pattern, kind): "all" = whole window, "first" = [0, g0], "last" = [g0, H], "tail" = [H - g0, H],
+#: "both" = [g0, g1]. Longer patterns before the ones they end with.
+_TIME_TABLE: tuple[tuple[str, str], ...] = (
+    (r"throughout the scenario", "all"),
+    (r"for the whole " + _F + r" seconds", "first"),
+    (r"from start to finish", "all"),
+    (r"for the entire scenario", "all"),
+    (r"during the whole scene", "all"),
+    (r"for the first " + _W + r" seconds", "first"),
+    (r"from the start until " + _F + r" s", "first"),
+    (r"until " + _F + r" s", "first"),
+    (r"in the first " + _W + r" seconds", "first"),
+    (r"during the first " + _F + r" s", "first"),
+    (r"up to " + _F + r" s", "first"),
+    (r"for the next " + _W + r" seconds", "first"),
+    (r"from " + _F + r" s until the end", "last"),
+    (r"after " + _W + r" seconds", "last"),
+    (r"starting at " + _F + r" s and ending at " + _F + r" s", "both"),
+    (r"starting at " + _F + r" s", "last"),
+    (r"from " + _F + r" s onwards", "last"),
+    (r"once " + _W + r" seconds have elapsed", "last"),
+    (r"for the last " + _W + r" seconds", "tail"),
+    (r"in the window from " + _F + r" s to " + _F + r" s", "both"),
+    (r"from " + _F + r" s to " + _F + r" s", "both"),
+    (r"between " + _F + r" and " + _F + r" seconds", "both"),
+    (r"from second " + _F + r" to second " + _F, "both"),
 )
+_TIME_PATTERNS: tuple[tuple[re.Pattern[str], str], ...] = tuple(
+    (re.compile(r"\s*,?\s+" + p + r"$", re.IGNORECASE), k) for p, k in _TIME_TABLE
+)
+#: the same phrases in front of the sentence, followed by a comma ("From 2.0 s to 5.0 s, ...")
+_LEAD_TIME_PATTERNS: tuple[tuple[re.Pattern[str], str], ...] = tuple(
+    (re.compile(r"^" + p + r",\s+", re.IGNORECASE), k) for p, k in _TIME_TABLE
+)
+
+
+def _interval(match: re.Match[str], kind: str, horizon: float) -> tuple[float, float]:
+    g = [_unspoken(x) for x in match.groups()]
+    if kind == "all":
+        return (0.0, horizon)
+    if kind == "first":
+        return (0.0, g[0])
+    if kind == "last":
+        return (g[0], horizon)
+    if kind == "tail":
+        return (round(horizon - g[0], 6), horizon)
+    return (g[0], g[1])
 
 
 def _split_time(clause: str, horizon: float) -> tuple[str, tuple[float, float]] | None:
     for pat, kind in _TIME_PATTERNS:
         m = pat.search(clause)
         if m:
-            g = [float(x) for x in m.groups()]
-            if kind == "all":
-                interval = (0.0, horizon)
-            elif kind == "first":
-                interval = (0.0, g[0])
-            elif kind == "last":
-                interval = (g[0], horizon)
-            else:
-                interval = (g[0], g[1])
-            return clause[: m.start()].strip(), interval
+            return clause[: m.start()].strip(), _interval(m, kind, horizon)
+    return None
+
+
+def _lead_time(sentence: str, horizon: float) -> tuple[str, tuple[float, float]] | None:
+    for pat, kind in _LEAD_TIME_PATTERNS:
+        m = pat.match(sentence)
+        if m:
+            return sentence[m.end() :].strip(), _interval(m, kind, horizon)
     return None
 
 
 # ------------------------------------------------------------------------------------------ refs
 def _ref_list(refs: list[str]) -> str:
     return refs[0] if len(refs) == 1 else ", ".join(refs[:-1]) + " and " + refs[-1]
-
-
-def _noun(scene: Scene, idx: int, rng: np.random.Generator) -> str:
-    if rng.random() < 0.7:
-        return ""
-    nouns = TYPE_NOUNS.get(int(scene.agents.types[idx]), ("agent",))
-    return nouns[int(rng.integers(len(nouns)))] + " "
 
 
 def _plural(phrase: str) -> str:
@@ -217,6 +360,11 @@ for _t, _forms in ACTION_PHRASES.items():
     for _base, _third in _forms:
         _PHRASE_TO_ACTION[_normal(_base)] = _t
         _PHRASE_TO_ACTION[_normal(_third)] = _t
+
+_REF = r"<(?:A_?\d+|ego)>"
+_LEAD_RE = "|".join(LEADS + LEADS_TO)
+_NOUN_RE = r"(?:(?:the\s+)?(?:" + "|".join(re.escape(n) for n in _ALL_NOUNS) + r")\s+)"
+_MODAL_RE = r"(?:" + "|".join(sorted({re.escape(m) for pair in MODALS for m in pair}, key=len, reverse=True)) + r")"
 _INTERACTION_RES: list[tuple[re.Pattern[str], InteractionType]] = []
 for _t, _forms in INTERACTION_PHRASES.items():
     for _pair in _forms:
@@ -225,24 +373,18 @@ for _t, _forms in INTERACTION_PHRASES.items():
             _INTERACTION_RES.append(
                 (
                     re.compile(
-                        r"^(?:(?:Let|Have|Make)\s+)?(?:the\s+)?(?:\w+\s+)?(<[^>]+>)\s+(?:to\s+)?"
-                        + body
-                        + r"$",
+                        rf"^(?:(?:{_LEAD_RE})\s+)?{_NOUN_RE}?(<[^>]+>)\s+(?:to\s+|{_MODAL_RE}\s+)?" + body + r"$",
                         re.IGNORECASE,
                     ),
                     _t,
                 )
             )
-
-_REF = r"<(?:A_?\d+|ego)>"
 _SUBJECT = re.compile(
-    r"^(?:(Let|Have|Make|Instruct|Command|Direct|Ask)\s+)?((?:(?:the\s+)?(?:vehicle|car|pedestrian|cyclist|agent)\s+)?"
-    + _REF
-    + r"(?:\s*(?:,|and)\s*(?:(?:the\s+)?(?:vehicle|car|pedestrian|cyclist|agent)\s+)?"
-    + _REF
-    + r")*)\s+(?:to\s+)?(.*)$",
+    rf"^(?:({_LEAD_RE})\s+)?({_NOUN_RE}?{_REF}(?:\s*(?:,|and)\s*{_NOUN_RE}?{_REF})*)"
+    rf"\s+(?:to\s+|{_MODAL_RE}\s+)?(?:(?:both|all)\s+)?(.*)$",
     re.IGNORECASE,
 )
+_TRANSITION_SPLIT = re.compile(r",\s*then\s+|\s+and then\s+|,\s*after which it\s+|,\s*and after that\s+")
 
 
 def _resolve_refs(text: str, scene: Scene) -> list[str] | None:
@@ -332,63 +474,109 @@ def _parse_scene(text: str) -> Sentence | None:
 
 
 # ------------------------------------------------------------------------------------------ generator
-def generate_text(
-    scene: Scene,
-    prompts: ScenePrompts,
-    rng: np.random.Generator,
-    *,
-    horizon: float = 8.0,
-    num_sentences: int = 20,
-) -> list[Sentence]:
-    """About ``num_sentences`` sentences describing ``prompts`` (tags of ``scene``), seeded by ``rng``.
+class _Writer:
+    """Words tags of ``scene`` as sentences, drawing every choice from ``rng``."""
 
-    Mixes scene properties, interactions, temporal transitions, combined and shared actions and
-    single actions, preferring rarer tags; every sentence names only agents of ``scene``.
-    """
-    index = {aid: i for i, aid in enumerate(scene.agents.ids)}
-    sdc = scene.sdc_index
+    def __init__(self, scene: Scene, rng: np.random.Generator, horizon: float) -> None:
+        self.scene, self.rng, self.horizon = scene, rng, horizon
+        self.index = {aid: i for i, aid in enumerate(scene.agents.ids)}
+        self.sdc = scene.sdc_index
 
-    def ref(aid: str) -> str:
-        return agent_ref(index[aid], sdc)
+    def pick(self, options: tuple[Any, ...] | list[Any]) -> Any:
+        return options[int(self.rng.integers(len(options)))]
 
-    def pick(options: tuple[Any, ...]) -> Any:
-        return options[int(rng.integers(len(options)))]
+    def ref(self, aid: str) -> str:
+        return agent_ref(self.index[aid], self.sdc)
 
-    def subject(aids: list[str], third: bool) -> str:
-        refs = [(_noun(scene, index[a], rng) if len(aids) == 1 else "") + ref(a) for a in aids]
-        if third:
-            return _ref_list(refs)
-        if rng.random() < 0.5:
-            return f"{pick(LEADS)} {_ref_list(refs)}"
-        return f"{pick(LEADS_TO)} {_ref_list(refs)} to"
+    def noun(self, aid: str) -> str:
+        if self.rng.random() < 0.7:
+            return ""
+        i = self.index[aid]
+        nouns = EGO_NOUNS if self.sdc is not None and i == self.sdc else TYPE_NOUNS.get(
+            int(self.scene.agents.types[i]), ("agent",))
+        return "the " + self.pick(nouns) + " "
 
-    def vp(tag: ActionType, third: bool, plural: bool = False) -> str:
-        base, third_form = pick(ACTION_PHRASES[tag])
-        return _plural(base) if plural else (third_form if third else base)
+    def time(self, t0: float, t1: float) -> str:
+        return time_phrase(t0, t1, self.horizon, self.rng)
 
-    out: list[Sentence] = []
-    scene_sents = _scene_sentences(scene, prompts, horizon)
-    rng.shuffle(scene_sents)  # type: ignore[arg-type]
-    out.extend(scene_sents[:2])
+    def subject(self, aids: list[str]) -> tuple[str, str]:
+        """``(subject, form)``: form ``"base"`` (imperative or modal: bare verb) or ``"third"``."""
+        single = len(aids) == 1
+        refs = _ref_list([(self.noun(a) if single else "") + self.ref(a) for a in aids])
+        u = self.rng.random()
+        if u < 0.3:
+            return f"{self.pick(LEADS)} {refs}", "base"
+        if u < 0.55:
+            return f"{self.pick(LEADS_TO)} {refs} to", "base"
+        if u < 0.7:
+            return f"{refs} {self.pick(MODALS)[0 if single else 1]}", "base"
+        if not single:
+            return f"{refs} {'both' if len(aids) == 2 else 'all'}", "plural"
+        return refs, "third"
 
-    inter = list(prompts.interactions)
-    order = rng.permutation(len(inter)) if inter else []
-    for k in list(order)[:4]:
-        it = inter[int(k)]
-        third = bool(rng.random() < 0.5)
+    def vp(self, tag: ActionType, form: str) -> str:
+        base, third = self.pick(ACTION_PHRASES[tag])
+        if form == "third":
+            return third
+        return _plural(base) if form == "plural" else base
+
+    def finish(self, body: str, time: str | None, kind: str, tags: tuple[ParsedTag, ...]) -> Sentence:
+        """``body`` + ``time`` behind it, or the time in front (a quarter of the time)."""
+        if time is not None and self.rng.random() < 0.25:
+            text = f"{time[0].upper()}{time[1:]}, {body[0].lower()}{body[1:]}."
+        else:
+            text = f"{body} {time}." if time is not None else f"{body}."
+            text = text[0].upper() + text[1:]
+        return Sentence(text, kind, tags)
+
+    # ---- sentence kinds
+    def single(self, agent: str, t: Any) -> Sentence:
+        subj, form = self.subject([agent])
+        return self.finish(f"{subj} {self.vp(t.tag, form)}", self.time(t.t_start, t.t_end), "action",
+                           (ParsedTag(t.tag.value, (agent,), t.t_start, t.t_end),))
+
+    def combo(self, agent: str, x: Any, y: Any) -> Sentence:
+        subj, form = self.subject([agent])
+        return self.finish(f"{subj} {self.vp(x.tag, form)} and {self.vp(y.tag, form)}",
+                           self.time(x.t_start, x.t_end), "action",
+                           (ParsedTag(x.tag.value, (agent,), x.t_start, x.t_end),
+                            ParsedTag(y.tag.value, (agent,), y.t_start, y.t_end)))
+
+    def transition(self, agent: str, x: Any, y: Any) -> Sentence:
+        subj, form = self.subject([agent])
+        if form == "third":
+            join = self.pick((" and then ", ", then ", ", after which it "))
+        else:
+            join = self.pick((", then ", " and then ", ", and after that "))
+        text = (f"{subj} {self.vp(x.tag, form)} {self.time(x.t_start, x.t_end)}"
+                f"{join}{self.vp(y.tag, form)} {self.time(y.t_start, y.t_end)}.")
+        return Sentence(text[0].upper() + text[1:], "action",
+                        (ParsedTag(x.tag.value, (agent,), x.t_start, x.t_end),
+                         ParsedTag(y.tag.value, (agent,), y.t_start, y.t_end)))
+
+    def group(self, tag: ActionType, t0: float, t1: float, agents: list[str]) -> Sentence:
+        subj, _ = self.subject(agents)
+        return self.finish(f"{subj} {self.vp(tag, 'plural')}",
+                           self.time(t0, t1), "action",
+                           tuple(ParsedTag(tag.value, (a,), t0, t1) for a in agents))
+
+    def interaction(self, it: Any) -> Sentence:
         a, b = it.agents
-        form = pick(INTERACTION_PHRASES[it.tag])[1 if third else 0]
-        lead = "" if third else f"{pick(LEADS)} "
-        text = f"{lead}{ref(a)} {form.format(b=ref(b))} {time_phrase(it.t_start, it.t_end, horizon, rng)}."
-        out.append(
-            Sentence(
-                text[0].upper() + text[1:],
-                "interaction",
-                (ParsedTag(it.tag.value, (a, b), it.t_start, it.t_end),),
-            )
-        )
+        u = self.rng.random()
+        pair = self.pick(INTERACTION_PHRASES[it.tag])
+        if u < 0.4:
+            body = f"{self.ref(a)} {pair[1].format(b=self.ref(b))}"
+        elif u < 0.6:
+            body = f"{self.pick(LEADS)} {self.ref(a)} {pair[0].format(b=self.ref(b))}"
+        elif u < 0.8:
+            body = f"{self.pick(LEADS_TO)} {self.ref(a)} to {pair[0].format(b=self.ref(b))}"
+        else:
+            body = f"{self.ref(a)} {self.pick(MODALS)[0]} {pair[0].format(b=self.ref(b))}"
+        return self.finish(body, self.time(it.t_start, it.t_end), "interaction",
+                           (ParsedTag(it.tag.value, (a, b), it.t_start, it.t_end),))
 
-    # per-agent facts
+
+def _agent_facts(prompts: ScenePrompts) -> tuple[list[Any], list[Any], list[Any], dict[tuple[str, float, float], list[str]]]:
     singles: list[tuple[str, Any]] = []
     transitions: list[tuple[str, Any, Any]] = []
     combos: list[tuple[str, Any, Any]] = []
@@ -410,60 +598,45 @@ def generate_text(
                     and abs(x.t_end - y.t_end) < 1e-6
                 ):
                     combos.append((ap.agent, x, y))
+    return singles, transitions, combos, shared
+
+
+def generate_text(
+    scene: Scene,
+    prompts: ScenePrompts,
+    rng: np.random.Generator,
+    *,
+    horizon: float = 8.0,
+    num_sentences: int = 20,
+) -> list[Sentence]:
+    """About ``num_sentences`` sentences describing ``prompts`` (tags of ``scene``), seeded by ``rng``.
+
+    Mixes scene properties, interactions, temporal transitions, combined and shared actions and
+    single actions, preferring rarer tags; every sentence names only agents of ``scene``.
+    """
+    w = _Writer(scene, rng, horizon)
+    out: list[Sentence] = []
+    scene_sents = _scene_sentences(scene, prompts, horizon)
+    rng.shuffle(scene_sents)  # type: ignore[arg-type]
+    out.extend(scene_sents[:2])
+
+    inter = list(prompts.interactions)
+    order = rng.permutation(len(inter)) if inter else []
+    for k in list(order)[:4]:
+        out.append(w.interaction(inter[int(k)]))
+
+    singles, transitions, combos, shared = _agent_facts(prompts)
     groups = [(k, v) for k, v in shared.items() if len(v) >= 2]
 
-    def emit_transition(agent: str, x: Any, y: Any) -> Sentence:
-        third = bool(rng.random() < 0.5)
-        join = " and then " if third else ", then "
-        text = (
-            f"{subject([agent], third)} {vp(x.tag, third)} {time_phrase(x.t_start, x.t_end, horizon, rng)}"
-            f"{join}{vp(y.tag, third)} {time_phrase(y.t_start, y.t_end, horizon, rng)}."
-        )
-        return Sentence(
-            text[0].upper() + text[1:],
-            "action",
-            (
-                ParsedTag(x.tag.value, (agent,), x.t_start, x.t_end),
-                ParsedTag(y.tag.value, (agent,), y.t_start, y.t_end),
-            ),
-        )
-
-    def emit_combo(agent: str, x: Any, y: Any) -> Sentence:
-        third = bool(rng.random() < 0.5)
-        text = f"{subject([agent], third)} {vp(x.tag, third)} and {vp(y.tag, third)} {time_phrase(x.t_start, x.t_end, horizon, rng)}."
-        return Sentence(
-            text[0].upper() + text[1:],
-            "action",
-            (
-                ParsedTag(x.tag.value, (agent,), x.t_start, x.t_end),
-                ParsedTag(y.tag.value, (agent,), y.t_start, y.t_end),
-            ),
-        )
-
     def emit_group(key: tuple[str, float, float], agents: list[str]) -> Sentence:
-        agents = agents[:5]
-        tag = ActionType(key[0])
-        text = f"{subject(agents, False)} {vp(tag, False, plural=True)} {time_phrase(key[1], key[2], horizon, rng)}."
-        return Sentence(
-            text[0].upper() + text[1:],
-            "action",
-            tuple(ParsedTag(tag.value, (a,), key[1], key[2]) for a in agents),
-        )
+        return w.group(ActionType(key[0]), key[1], key[2], agents[:5])
 
-    def emit_single(agent: str, t: Any) -> Sentence:
-        third = bool(rng.random() < 0.5)
-        text = (
-            f"{subject([agent], third)} {vp(t.tag, third)} {time_phrase(t.t_start, t.t_end, horizon, rng)}."
-        )
-        return Sentence(
-            text[0].upper() + text[1:], "action", (ParsedTag(t.tag.value, (agent,), t.t_start, t.t_end),)
-        )
-
-    for facts, emit, quota in (
-        (transitions, emit_transition, 4),
-        (combos, emit_combo, 3),
+    plan: tuple[tuple[list[Any], Callable[..., Sentence], int], ...] = (
+        (transitions, w.transition, 4),
+        (combos, w.combo, 3),
         (groups, emit_group, 3),
-    ):
+    )
+    for facts, emit, quota in plan:
         if facts and len(out) < num_sentences:
             for k in rng.permutation(len(facts))[:quota]:
                 if len(out) >= num_sentences:
@@ -473,11 +646,61 @@ def generate_text(
         freq: dict[str, int] = {}
         for _, t in singles:
             freq[t.tag.value] = freq.get(t.tag.value, 0) + 1
-        w = np.array([1.0 / freq[t.tag.value] for _, t in singles])
+        weights = np.array([1.0 / freq[t.tag.value] for _, t in singles])
         k = min(num_sentences - len(out), len(singles))
-        for i in rng.choice(len(singles), size=k, replace=False, p=w / w.sum()):
-            out.append(emit_single(*singles[int(i)]))
+        for i in rng.choice(len(singles), size=k, replace=False, p=weights / weights.sum()):
+            out.append(w.single(*singles[int(i)]))
     return [out[int(i)] for i in rng.permutation(len(out))]
+
+
+def describe_prompts(
+    scene: Scene, prompts: ScenePrompts, rng: np.random.Generator, *, horizon: float = 8.0
+) -> list[Sentence]:
+    """Template sentences that state every action and interaction tag of ``prompts`` exactly once.
+
+    Tags shared by several agents (same tag and interval) become one group sentence (at most 5
+    agents each); an agent's tags with the same interval pair into a combined sentence, consecutive
+    tags of one group into a transition, the rest are single sentences. Goals and sketches are not
+    worded. The parsed tags of the result (:func:`parse_sentence`) are exactly the prompt's tags.
+    """
+    w = _Writer(scene, rng, horizon)
+    out: list[Sentence] = []
+    used: set[tuple[str, int]] = set()  # (agent, position in its action list)
+    pos = {(ap.agent, id(t)): j for ap in prompts.agents for j, t in enumerate(ap.actions)}
+    shared: dict[tuple[str, float, float], list[tuple[str, Any]]] = {}
+    for ap in prompts.agents:
+        for t in ap.actions:
+            shared.setdefault((t.tag.value, t.t_start, t.t_end), []).append((ap.agent, t))
+    for (tag, t0, t1), members in shared.items():
+        agents = list(dict.fromkeys(a for a, _ in members))
+        if len(agents) < 2:
+            continue
+        for k in range(0, len(agents), 5):
+            chunk = agents[k : k + 5]
+            if len(chunk) == 1:
+                continue
+            out.append(w.group(ActionType(tag), t0, t1, chunk))
+            for a, t in members:
+                if a in chunk:
+                    used.add((a, pos[(a, id(t))]))
+    for ap in prompts.agents:
+        rest = [t for j, t in enumerate(ap.actions) if (ap.agent, j) not in used]
+        rest.sort(key=lambda t: (t.t_start, t.tag.value))
+        while rest:
+            x = rest.pop(0)
+            same = next((y for y in rest if y.tag.group != x.tag.group
+                         and abs(y.t_start - x.t_start) < 1e-6 and abs(y.t_end - x.t_end) < 1e-6), None)
+            nxt = next((y for y in rest if y.tag.group == x.tag.group), None)
+            if same is not None:
+                rest.remove(same)
+                out.append(w.combo(ap.agent, x, same))
+            elif nxt is not None:
+                rest.remove(nxt)
+                out.append(w.transition(ap.agent, x, nxt))
+            else:
+                out.append(w.single(ap.agent, x))
+    out.extend(w.interaction(it) for it in prompts.interactions)
+    return out
 
 
 # ------------------------------------------------------------------------------------------ parser
@@ -502,22 +725,7 @@ def _match_vp(phrase: str) -> list[ActionType] | None:
     return None
 
 
-def parse_sentence(text: str, scene: Scene, horizon: float = 8.0) -> Sentence | None:
-    """The tags (or scene properties) a sentence states, or None if the grammar does not cover it.
-
-    Agents are resolved against ``scene`` (``<A{i}>`` = ``scene.agents.ids[i]``, ``<ego>`` = SDC).
-    """
-    s = clean_sentence(text).rstrip(".").strip()
-    if not s:
-        return None
-    scene_s = _parse_scene(s)
-    if scene_s is not None:
-        return Sentence(text, "scene", properties=scene_s.properties)
-    split = _split_time(s, horizon)
-    if split is None:
-        return None
-    # interactions: "<a> follows <b> TIME"
-    body, interval = split
+def _parse_interaction(body: str, interval: tuple[float, float], text: str, scene: Scene) -> Sentence | None:
     for pat, tag in _INTERACTION_RES:
         m = pat.match(body)
         if m:
@@ -525,17 +733,50 @@ def parse_sentence(text: str, scene: Scene, horizon: float = 8.0) -> Sentence | 
             if refs is None or len(refs) != 2:
                 return None
             return Sentence(text, "interaction", (ParsedTag(tag.value, (refs[0], refs[1]), *interval),))
-    # actions, maybe a transition "X TIME, then Y TIME" / "X TIME and then Y TIME"
+    return None
+
+
+def parse_sentence(text: str, scene: Scene, horizon: float = 8.0) -> Sentence | None:
+    """The tags (or scene properties) a sentence states, or None if the grammar does not cover it.
+
+    Agents are resolved against ``scene`` (``<A{i}>`` = ``scene.agents.ids[i]``, ``<ego>`` = SDC).
+    Covers every template of :func:`generate_text`: the time behind each verb phrase or once in
+    front of the sentence, transitions ("X TIME, then Y TIME"), combined tags ("X and Y TIME") and
+    several agents sharing a tag.
+    """
+    s = clean_sentence(text).rstrip(".").strip()
+    if not s:
+        return None
+    scene_s = _parse_scene(s)
+    if scene_s is not None:
+        return Sentence(text, "scene", properties=scene_s.properties)
+    lead = _lead_time(s, horizon)
+    if lead is not None:  # "TIME, <a> ...": one clause, no time behind it
+        body, interval = lead
+        inter = _parse_interaction(body, interval, text, scene)
+        if inter is not None:
+            return inter
+        m = _SUBJECT.match(body)
+        refs = _resolve_refs(m.group(2), scene) if m else None
+        acts = _match_vp(m.group(3)) if m else None
+        if not refs or acts is None:
+            return None
+        return Sentence(text, "action", tuple(ParsedTag(a.value, (r,), *interval) for r in refs for a in acts))
+    split = _split_time(s, horizon)
+    if split is None:
+        return None
+    body, interval = split
+    inter = _parse_interaction(body, interval, text, scene)
+    if inter is not None:
+        return inter
     m = _SUBJECT.match(s)
     if not m:
         return None
     refs = _resolve_refs(m.group(2), scene)
     if not refs:
         return None
-    rest = m.group(3)
-    clauses = re.split(r",\s*then\s+|\s+and then\s+", rest)
     tags: list[ParsedTag] = []
-    for clause in clauses:
+    for clause in _TRANSITION_SPLIT.split(m.group(3)):
         sp = _split_time(clause, horizon)
         if sp is None:
             return None
