@@ -1550,9 +1550,8 @@ entries:
     interactions: []
 - id: fw081
   scene: embedded#2
-  text: Behind <A5>, <A7> is slowing down for most of the scene, from 1.2 to 6.7 seconds.
+  text: For most of the scene, from 1.2 to 6.7 seconds, <A7> keeps slowing down.
   features:
-  - multi-agent
   - word-order
   prompt:
     scenario_id: sumo-s2024-j000002-merge-w0
