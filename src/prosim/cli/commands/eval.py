@@ -34,7 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "  prosim eval --model log-replay --model const-velocity --model idm --data womd/*.tfrecord "
             "--rollouts 32 --out runs/baselines\n"
             "  prosim eval --model ckpt.safetensors --data cache/ --prompts 25,50,75,100 --out runs/model --json\n"
-            "  prosim eval --rollout-file rollouts.npz --data cache/ --out runs/file"
+            "  prosim eval --rollout-file rollouts.npz --data cache/ --out runs/file\n"
+            "  prosim eval --model prosim --text-set tests/data/free_wording.yaml --out runs/text"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -42,9 +43,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="policy to evaluate: a checkpoint (.safetensors or a run dir), 'prosim' / 'default' (the "
                              "shipped checkpoint), untrained, log-replay, const-velocity or idm; repeat or "
                              "comma-separate for several")
-    parser.add_argument("--data", "-d", nargs="+", required=True, metavar="DATASET",
+    parser.add_argument("--data", "-d", nargs="+", default=[], metavar="DATASET",
                         help="scene sources (native cache dir, WOMD tfrecord, trajdata cache, ...; a directory no "
-                             "reader recognises is expanded to its readable files)")
+                             "reader recognises is expanded to its readable files); needed unless --text-set")
+    parser.add_argument("--text-set", default=None, metavar="YAML",
+                        help="also score text following on a wording-robustness set (e.g. tests/data/free_wording.yaml): "
+                             "each free sentence, the template wording of the same prompt, and no text; writes "
+                             "text_set.json / text_set.md")
+    parser.add_argument("--text-data", default=None, metavar="DIR",
+                        help="data root the --text-set scenes are relative to (default $PROSIM_TEST_DATA or "
+                             "../shared/data)")
     parser.add_argument("--format", "-f", default=None, metavar="F", help="force this reader (default: detect)")
     parser.add_argument("--out", "-o", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--prompts", default="50", metavar="PCT[,PCT...]",
@@ -145,6 +153,10 @@ def run(args: argparse.Namespace) -> int:
     )
 
     models = _models(args.model)
+    if not args.data and not args.text_set:
+        raise ConfigError("nothing to evaluate on: pass --data DATASET and/or --text-set YAML", field="--data")
+    if not args.data:
+        return _text_set_only(args, models)
     if not models and not args.rollout_file and not args.submission:
         raise ConfigError("nothing to evaluate: pass --model (a checkpoint, prosim, log-replay, const-velocity or "
                           "idm), --rollout-file or --submission", field="--model")
@@ -178,6 +190,16 @@ def run(args: argparse.Namespace) -> int:
         ev = _submission_eval(path, scenes, config, label)
         evals[ev["name"]] = ev
 
+    if pools is not None:
+        from prosim.eval.text_tokens import text_token_stats, token_line
+
+        for spec in specs:
+            stats = text_token_stats(spec.policy, pools, config.prompt_ratios)
+            if stats is not None and evals[spec.name].get("controllability"):
+                evals[spec.name]["controllability"]["text_tokens"] = stats
+                log.info("%s", token_line(spec.name, stats))
+    text_set = _text_set(args, specs, out_dir) if args.text_set else None
+
     per_scene = {name: ev.pop("realism_scenes") for name, ev in evals.items()}
     summary: dict[str, Any] = {
         "prosim_eval": 1,
@@ -188,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
         "models": evals,
         "realism_table": realism_rows(evals),
     }
+    if text_set is not None:
+        summary["text_set"] = text_set
     paths = write_outputs(out_dir, summary, per_scene)
     paths.update(write_plots(out_dir, summary))
     if args.json:
@@ -204,5 +228,59 @@ def run(args: argparse.Namespace) -> int:
                 gains = {r["condition"]: r["gain_percent"] for r in ctrl["table1"]}
                 shown = ", ".join(f"{k} {'–' if v is None else f'{v:.1f}%'}" for k, v in gains.items())
                 sys.stdout.write(f"{name}: ADE uncond {ctrl['ade'].get('none', float('nan')):.3f} m; % Gain {shown}\n")
+                if ctrl.get("text_tokens"):
+                    from prosim.eval.text_tokens import token_line
+
+                    sys.stdout.write(token_line(name, ctrl["text_tokens"]) + "\n")
+        if text_set is not None:
+            sys.stdout.write(_text_set_lines(text_set))
         sys.stdout.write(f"wrote {len(paths)} files to {out_dir}\n")
+    return 0
+
+
+def _text_set(args: argparse.Namespace, specs: list[Any], out_dir: Path) -> dict[str, Any]:
+    """Run the text-set evaluation of every policy; write text_set.json / text_set.md; return the summaries."""
+    from prosim.eval.text_set import TextSetConfig, evaluate_text_set, load_text_set, text_set_markdown
+    from prosim.utils.atomic import atomic_write_text
+    from prosim.utils.data import test_data_root
+
+    entries = load_text_set(args.text_set)
+    root = Path(args.text_data) if args.text_data else test_data_root()
+    cfg = TextSetConfig(seed=args.seed, device=args.device, batch_size=max(1, 2 * args.batch_size))
+    reports = {}
+    for spec in specs:
+        log.info("text set %s: %d sentences with %s", args.text_set, len(entries), spec.name)
+        reports[spec.name] = evaluate_text_set(spec.policy, entries, root, cfg, name=spec.name)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    doc = {"text_set": str(args.text_set), "models": reports}
+    atomic_write_text(out_dir / "text_set.json", json.dumps(doc, indent=1, default=float) + "\n")
+    atomic_write_text(out_dir / "text_set.md", "\n".join(text_set_markdown(r) for r in reports.values()))
+    return {name: {k: v for k, v in r.items() if k != "entries"} for name, r in reports.items()}
+
+
+def _text_set_lines(summaries: dict[str, Any]) -> str:
+    lines = []
+    for name, r in summaries.items():
+        cells = ", ".join(f"{c} {100 * s['pass_rate']:.1f} %" for c, s in r["summary"].items())
+        lines.append(f"{name}: text set ({r['num_entries']} sentences, {r['skipped_entries']} skipped) passed: {cells}")
+    return "".join(x + "\n" for x in lines)
+
+
+def _text_set_only(args: argparse.Namespace, models: list[str]) -> int:
+    from prosim.eval.runner import resolve_policy
+
+    if not models:
+        raise ConfigError("--text-set needs a --model to roll out", field="--model")
+    if args.rollout_file or args.submission:
+        raise ConfigError("--rollout-file and --submission need --data", field="--data")
+    out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
+    specs = [resolve_policy(m, args.device) for m in models]
+    summaries = _text_set(args, specs, out_dir)
+    if args.json:
+        sys.stdout.write(json.dumps({"prosim_eval": 1, "text_set": summaries}, separators=(",", ":"),
+                                    default=float) + "\n")
+    else:
+        sys.stdout.write(_text_set_lines(summaries) + f"wrote text_set.json and text_set.md to {out_dir}\n")
     return 0
