@@ -21,13 +21,15 @@ text (``<A{i}>`` = ``scene.agents[i]``, ``<ego>`` = the SDC) and the other way r
 * ``free``: the entry's sentence;
 * ``template``: :func:`prosim.labels.text.describe_prompts`, the labeler's template wording of the same
   structured prompt (seeded by ``seed`` and the entry id);
-* ``unconditional``: no text (once per scene), the reference a policy reaches without being told;
+* ``unconditional``: no text, the reference a policy reaches without being told;
 
 and scores each rollout against the entry's structured prompt with :func:`prosim.labels.score_rollout`.
 An entry *passes* when every tag of its prompt passes (the rule the text prompts of ``score_rollout`` use);
 the tag-level pass rate and the mean score are reported too, overall and per feature. Every rollout names
-all agents valid at the current step (empty prompts), so the three conditions see the same agent slots, and
-all rollouts of a scene use the same seed. It also reports how many tokens each text is for the model's text
+all agents valid at the current step (empty prompts), so the three conditions see the same agent slots;
+the three conditions of a chunk of entries are three ``Simulator.rollout`` calls with the same seed and
+the entry in the same row (common random numbers: a policy that ignores text scores identically in all
+three). It also reports how many tokens each text is for the model's text
 module (and how many were cut off by its ``max_text_tokens``) and whether the sentence grammar
 (:func:`prosim.labels.parse_sentence`) reads the free sentence back to the same tags.
 """
@@ -88,7 +90,7 @@ class TextSetConfig:
     Attributes:
         seed: rollout seed (all rollouts of a scene use it) and seed of the template wording.
         device: torch device of the rollouts.
-        batch_size: rollouts (entry x condition rows of one scene) per ``Simulator.rollout`` call.
+        batch_size: entries of one scene per ``Simulator.rollout`` call (one call per condition).
         horizon_s: label / score window in seconds.
         max_agents: agent cap of the collate config (lowered to a text module's agent tokens, raised to a
             scene's number of agents valid at the current step).
@@ -332,36 +334,35 @@ def evaluate_text_set(policy: Any, entries: Sequence[TextSetEntry], data_root: s
             check_entry(e, scene, horizon)
         live = [scene.agents.ids[k] for k in sim_agent_indices(scene)]
         base = tuple(AgentPrompts(agent=a) for a in live)
-        rows: list[tuple[TextSetEntry | None, str, str | None]] = [(None, "unconditional", None)]
-        for e in group:
-            rows += [(e, "free", e.text), (e, "template", template_text(e, scene, config.seed, horizon))]
+        texts = {e.id: {"free": e.text, "template": template_text(e, scene, config.seed, horizon),
+                        "unconditional": None} for e in group}
         sim = _simulator(policy, scene, config)
         lane_index = LaneIndex.build(scene.map, ScoreConfig().thresholds)
-        per: dict[str, dict[str, Any]] = {e.id: {"id": e.id, "scene": spec, "features": list(e.features)}
-                                          for e in group}
-        uncond: Any = None
-        for start in range(0, len(rows), config.batch_size):
-            chunk = rows[start: start + config.batch_size]
-            prompts = [ScenePrompts(scenario_id=scene.scenario_id, agents=base, text=t) for _, _, t in chunk]
-            t1 = time.perf_counter()
-            ro = sim.rollout([scene] * len(chunk), prompts, num_rollouts=1, seed=config.seed)
-            t_roll += time.perf_counter() - t1
-            for b, (e, cond, text) in enumerate(chunk):
-                if e is None:
-                    uncond = (ro, b)
-                    continue
-                res = _score(scene, e, ro, b, lane_index, horizon)
-                tokens = _token_count(module, text or "")
-                res.update(text=text, tokens=tokens,
-                           truncated=bool(tokens is not None and max_tokens is not None and tokens > max_tokens))
-                if cond == "template":
-                    res["grammar_reads"] = _same_tags(text or "", e, scene, horizon)
-                per[e.id][cond] = res
-        assert uncond is not None
-        for e in group:
-            per[e.id]["unconditional"] = _score(scene, e, uncond[0], uncond[1], lane_index, horizon)
-            per[e.id]["grammar_reads_free"] = _same_tags(e.text, e, scene, horizon)
-            results.append(per[e.id])
+        for start in range(0, len(group), config.batch_size):
+            chunk = group[start: start + config.batch_size]
+            per: dict[str, dict[str, Any]] = {e.id: {"id": e.id, "scene": spec, "features": list(e.features)}
+                                              for e in chunk}
+            # one call per condition with the same seed: entry k is row k of each, so its three rollouts draw
+            # the same noise (common random numbers) and differ only by the text
+            for cond in CONDITIONS:
+                prompts = [ScenePrompts(scenario_id=scene.scenario_id, agents=base, text=texts[e.id][cond])
+                           for e in chunk]
+                t1 = time.perf_counter()
+                ro = sim.rollout([scene] * len(chunk), prompts, num_rollouts=1, seed=config.seed)
+                t_roll += time.perf_counter() - t1
+                for b, e in enumerate(chunk):
+                    res = _score(scene, e, ro, b, lane_index, horizon)
+                    text = texts[e.id][cond]
+                    if text is not None:
+                        tokens = _token_count(module, text)
+                        res.update(text=text, tokens=tokens,
+                                   truncated=bool(tokens is not None and max_tokens is not None and tokens > max_tokens))
+                    if cond == "template":
+                        res["grammar_reads"] = _same_tags(text or "", e, scene, horizon)
+                    per[e.id][cond] = res
+            for e in chunk:
+                per[e.id]["grammar_reads_free"] = _same_tags(e.text, e, scene, horizon)
+                results.append(per[e.id])
     if missing:
         notes.append(f"skipped {skipped} entries whose data is missing under {data_root}: {sorted(set(missing))[:5]}")
     bad_template = [r["id"] for r in results if not r["template"].get("grammar_reads", True)]
