@@ -35,14 +35,22 @@ import torch
 
 
 def _median_ms(fn: Callable[[], Any], reps: int, warmup: int = 1) -> float:
+    return _interleaved({"x": fn}, reps, warmup)["x"]
+
+
+def _interleaved(fns: dict[str, Callable[[], Any]], reps: int, warmup: int = 1) -> dict[str, float]:
+    """Median wall time (ms) of each function, run in rounds (one call of each per round) so that a shared
+    machine's changing load hits every variant alike."""
     for _ in range(warmup):
-        fn()
-    times = []
+        for fn in fns.values():
+            fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1000.0 * statistics.median(times)
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    return {k: 1000.0 * statistics.median(v) for k, v in times.items()}
 
 
 def _scene_text(spec: str) -> tuple[Any, Any, str]:
@@ -81,8 +89,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--layers", default="4,8,30")
+    ap.add_argument("--layers", default="4,8,30", help="comma-separated layer counts ('' = none)")
     ap.add_argument("--scene", default="embedded#13")
+    ap.add_argument("--tokens", type=int, default=0,
+                    help="keep only the first sentences, up to about this many text tokens (default: all)")
     ap.add_argument("--agents", type=int, default=0, help="agent slots A (default: the scene's agents valid now)")
     ap.add_argument("--train", action="store_true", help="also time forward + backward (LoRA training)")
     ap.add_argument("--rollout", action="store_true", help="also time the shipped model's rollouts")
@@ -101,11 +111,23 @@ def main() -> None:
     order = [sdc] + [i for i in live if i != sdc]
     slots = {i: k for k, i in enumerate(order[:a])}
     lines = [ln for ln in text.splitlines() if all(int(m) in slots for m in re.findall(r"<A_?(\d+)>", ln))]
+    if args.tokens:
+        from transformers import AutoTokenizer
+
+        from prosim.model.lm_loading import find_smollm2_gguf, gguf_cache_dir
+
+        tok = AutoTokenizer.from_pretrained(gguf_cache_dir(find_smollm2_gguf()), local_files_only=True)
+        keep: list[str] = []
+        for ln in lines:
+            if keep and len(tok("\n".join([*keep, ln]))["input_ids"]) > args.tokens:
+                break
+            keep.append(ln)
+        lines = keep
     slot_text = _slot_text(scene, "\n".join(lines), slots)
     rows, named = _sentence_rows(slot_text, a)
     out: dict[str, Any] = {"scene": args.scene, "threads": args.threads, "reps": args.reps, "agents": a,
                            "sentences": len(lines), "sentence_rows": len(rows), "torch": torch.__version__}
-    for n_layers in [int(x) for x in args.layers.split(",")]:
+    for n_layers in [int(x) for x in args.layers.split(",") if x.strip()]:
         model, tok = load_causal_lm(None)
         cfg = TextConfig(policy_dim=64, max_agents=max(128, a), max_text_tokens=2048, lm_layers=n_layers)
         tc = TextConditioner(cfg, model=model, tokenizer=tok).eval()
@@ -123,17 +145,15 @@ def main() -> None:
                                "sentence_tokens_mean": statistics.mean(sent_tok), "sentence_tokens_max": max(sent_tok),
                                "sentence_tokens_sum": sum(sent_tok)}
         with torch.no_grad():
-            res["long_ms"] = _median_ms(lambda: tc(q, mask, [slot_text]), args.reps)
-            res["sentence_ms"] = _median_ms(lambda: tc(qs, ms, rows), args.reps)
             # late fusion with a cached prefix: text KV once, then the A agent tokens
             dec = tc._decoder
             ids = torch.tensor([tc.tokenize(slot_text)])
+            ids = torch.where(ids >= tc._embed.num_embeddings, tc._pad_id, ids)  # refs: no embedding row (timing only)
             emb = tc._embed(ids)
 
             def prefix() -> Any:
                 return dec(inputs_embeds=emb, use_cache=True).past_key_values
 
-            res["prefix_build_ms"] = _median_ms(prefix, args.reps)
             past = prefix()
             t_a = tc.adaptor_in(q)
             pos = torch.arange(n_tok, n_tok + a)[None]
@@ -144,7 +164,9 @@ def main() -> None:
                 pk = copy.deepcopy(past)  # the cache grows in place; each re-plan starts from the text prefix
                 return dec(inputs_embeds=t_a, past_key_values=pk, position_ids=pos, use_cache=True).last_hidden_state
 
-            res["prefix_cached_agents_ms"] = _median_ms(agents_only, args.reps)
+            got = _interleaved({"long_ms": lambda: tc(q, mask, [slot_text]), "sentence_ms": lambda: tc(qs, ms, rows),
+                                "prefix_build_ms": prefix, "prefix_cached_agents_ms": agents_only}, args.reps)
+            res.update(got)
         if args.train:
             tc.train()
             params = tc.trainable_parameters()
@@ -157,13 +179,13 @@ def main() -> None:
                         p.grad = None
                 return run
 
-            res["long_train_ms"] = _median_ms(step(lambda: tc(q, mask, [slot_text])), max(2, args.reps // 2))
-            res["sentence_train_ms"] = _median_ms(step(lambda: tc(qs, ms, rows)), max(2, args.reps // 2))
+            res.update(_interleaved({"long_train_ms": step(lambda: tc(q, mask, [slot_text])),
+                                     "sentence_train_ms": step(lambda: tc(qs, ms, rows))}, max(2, args.reps // 2)))
         out[f"layers_{n_layers}"] = res
         print(json.dumps({f"layers_{n_layers}": res}), flush=True)
         del tc, model
     if args.rollout:
-        out["rollout"] = _rollouts(scene, prompts, args.reps)
+        out["rollout"] = _rollouts(scene, "\n".join(lines), args.reps)
         print(json.dumps({"rollout": out["rollout"]}), flush=True)
     text_out = json.dumps(out, indent=1)
     print(text_out)
@@ -173,23 +195,22 @@ def main() -> None:
         atomic_write_text(args.json, text_out + "\n")
 
 
-def _rollouts(scene: Any, prompts: Any, reps: int) -> dict[str, float]:
+def _rollouts(scene: Any, text: str, reps: int) -> dict[str, float]:
     """Shipped model, one 8 s rollout: no text, the whole labelled text once, and text at every re-plan."""
     from prosim.api import load_policy
     from prosim.eval.realism import sim_agent_indices
     from prosim.prompts import AgentPrompts, ScenePrompts
     from prosim.sim import Simulator
 
-    policy = load_policy("default")
-    model = getattr(policy, "policy", policy)
+    model, _ = load_policy("default")
     text_mod = model.generator.text
     text_mod.config = dataclasses.replace(text_mod.config, max_text_tokens=2048)
     live = tuple(AgentPrompts(agent=scene.agents.ids[k]) for k in sim_agent_indices(scene))
     none = ScenePrompts(scenario_id=scene.scenario_id, agents=live)
-    full = none.model_copy(update={"text": prompts.text})
+    full = none.model_copy(update={"text": text})
     sim = Simulator(model)
-    res = {"no_text_ms": _median_ms(lambda: sim.rollout([scene], [none], seed=0), reps),
-           "text_once_ms": _median_ms(lambda: sim.rollout([scene], [full], seed=0), reps)}
+    res = _interleaved({"no_text_ms": lambda: sim.rollout([scene], [none], seed=0),
+                        "text_once_ms": lambda: sim.rollout([scene], [full], seed=0)}, reps)
     replans = -(-int(sim.config.future_steps) // int(sim.config.replan_every))
     # derived, not timed: the text module's share of a rollout, paid at every re-plan instead of once
     res["replans"] = replans

@@ -156,3 +156,95 @@ def test_llm_user_message_lists_agents_by_type() -> None:
     assert "Vehicle Agents:" in msg and "Pedestrian Agents:" in msg and "Cyclist Agents:" in msg
     assert "<ego>" in msg and "<A4>" in msg
     assert filter_sentences('1. "<A4> stands still."\n2. "<A9> runs."', sc, 8.0) == ["<A4> stands still."]
+
+
+# ------------------------------------------------------------------------------------------ wording variety
+def _embedded_labelled(n: int = 6):
+    from prosim.synth.embedded import embedded_scenes
+
+    ds = embedded_scenes()
+    out = []
+    for i in range(n):
+        sc = ds.load(i)
+        out.append((sc, label_scene(sc, LabelConfig(text=TextMode.NONE))))
+    return out
+
+
+_FAMILIES = {
+    "lead": re.compile(r"^(Let|Have|Make) "),
+    "lead-to": re.compile(r"^(Instruct|Command|Direct|Ask|Tell|Get) .* to "),
+    "modal": re.compile(r"> (needs to|need to|has to|have to|must) "),
+    "third-person": re.compile(r"^(The \w+ )?<[^>]+> [a-z]+s "),
+    "time-in-front": re.compile(r"^(From|Between|For|Until|Up|In|During|After|Starting|Once|Throughout)\b[^<]*, "),
+    "number-words": re.compile(r"\b(two|three|four|five|six|seven|eight)( and a half)? seconds"),
+    "from-the-end": re.compile(r"for the last [\d.a-z ]+ seconds"),
+    "group": re.compile(r"<[^>]+>(, <[^>]+>)* and <[^>]+> (both|all) "),
+    "transition": re.compile(r", then |and then |, after which it |, and after that "),
+}
+
+
+def test_labeler_wording_is_varied_and_parses_back_completely() -> None:
+    """Every generated sentence of 6 embedded scenes x 10 seeds parses back to its tags (100 %), every
+    template family occurs, and the text is far from a few fixed templates."""
+    total = 0
+    texts: set[str] = set()
+    seen = {k: 0 for k in _FAMILIES}
+    verbs: set[str] = set()
+    for sc, p in _embedded_labelled():
+        for seed in range(10):
+            for s in generate_text(sc, p, scene_rng(sc, seed), horizon=8.0, num_sentences=20):
+                total += 1
+                texts.add(s.text)
+                q = parse_sentence(s.text, sc, 8.0)
+                assert q is not None and q.same_content(s), s.text
+                for k, pat in _FAMILIES.items():
+                    seen[k] += bool(pat.search(s.text))
+                verbs.add(re.sub(r"<[^>]+>|\d+\.\d|[A-Z]\w*", "", s.text)[:25])
+    assert total >= 1000
+    assert len(texts) / total > 0.9  # almost every sentence is worded differently
+    assert all(n >= 10 for n in seen.values()), seen
+    assert len(verbs) > 300
+
+
+def test_labeler_text_is_seeded() -> None:
+    sc, _ = _embedded_labelled(1)[0]
+    a = label_scene(sc, LabelConfig(seed=3)).text
+    assert a == label_scene(sc, LabelConfig(seed=3)).text
+    assert a != label_scene(sc, LabelConfig(seed=4)).text
+
+
+def test_describe_prompts_states_every_tag_once() -> None:
+    from prosim.labels.text import describe_prompts
+
+    for sc, p in _embedded_labelled(4):
+        for seed in range(3):
+            sents = describe_prompts(sc, p, np.random.default_rng(seed), horizon=8.0)
+            got = sorted(t.key() for s in sents for t in parse_sentence(s.text, sc, 8.0).tags)
+            want = sorted([(t.tag.value, (a.agent,), round(t.t_start, 1), round(t.t_end, 1))
+                           for a in p.agents for t in a.actions]
+                          + [(i.tag.value, tuple(i.agents), round(i.t_start, 1), round(i.t_end, 1))
+                             for i in p.interactions])
+            assert got == want
+
+
+def test_new_grammar_examples() -> None:
+    sc = _scene()
+    cases = {
+        "From 1.0 s to 4.5 s, <A1> needs to speed up.": [("Accelerate", ("101",), 1.0, 4.5)],
+        "For the last two and a half seconds, tell the car <A2> to take a left turn.": [
+            ("LeftTurn", ("102",), 5.5, 8.0)],
+        "<A1> and <A2> both remain parked once three seconds have elapsed.": [
+            ("Parked", ("101",), 3.0, 8.0), ("Parked", ("102",), 3.0, 8.0)],
+        "The bicyclist <A_3> switches to the lane on its left in the window from 3.2 s to 5.8 s, after which "
+        "it remains in its lane from 5.9 s onwards.": [
+            ("LeftLaneChange", ("103",), 3.2, 5.8), ("KeepLane", ("103",), 5.9, 8.0)],
+        "Get <A5> to give <A2> the right of way from second 2.0 to second 4.0.": [
+            ("Yielding", ("105", "102"), 2.0, 4.0)],
+        "During the whole scene, <A1> has to queue behind <ego>.": [("Following", ("101", "100"), 0.0, 8.0)],
+    }
+    for text, want in cases.items():
+        q = parse_sentence(text, sc)
+        assert q is not None, text
+        assert sorted(t.key() for t in q.tags) == sorted(want), text
+    assert parse_sentence("For the last ten seconds, <A1> stops.", sc) is None
+    assert parse_sentence("<A1> kind of drifts around for the first 2.0 seconds.", sc) is None

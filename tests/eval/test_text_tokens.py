@@ -1,0 +1,36 @@
+"""Tokens read per scene (prosim.eval.text_tokens): what `prosim eval` reports so truncation is visible."""
+
+from __future__ import annotations
+
+import pytest
+
+from prosim.eval.runner import build_prompt_pools
+from prosim.eval.text_tokens import text_token_stats, token_line
+from prosim.synth.embedded import embedded_scenes
+
+
+@pytest.mark.slow
+def test_token_counts_and_truncation_per_ratio(single_torch_thread) -> None:
+    pytest.importorskip("peft")
+    from prosim.model import ModelConfig, ProSimModel
+    from prosim.sim import IDM
+
+    scenes = [embedded_scenes().load(i) for i in (0, 2)]
+    pools = build_prompt_pools(scenes, seed=0)
+    assert text_token_stats(IDM(), pools, (0.5,)) is None  # no text module: nothing to report
+    model = ProSimModel(ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1,
+                                    knn=8, text={"lm_path": "builtin:tiny", "max_agents": 64,
+                                                 "max_text_tokens": 64}))
+    stats = text_token_stats(model, pools, (0.25, 0.5, 1.0))
+    assert stats["max_text_tokens"] == 64
+    text = model.generator.text
+    for r, key in ((0.25, "25"), (0.5, "50"), (1.0, "100")):
+        counts = [len(text.tokenize(p.sample(("text",), r).text)) for p in pools]
+        s = stats[key]
+        assert s["scenes"] == 2 and s["tokens_max"] == max(counts)
+        assert s["truncated_scenes"] == sum(c > 64 for c in counts)
+        assert s["read_mean"] == pytest.approx(sum(min(c, 64) for c in counts) / 2)
+    # more sentences, more tokens: 100 % of the labelled text does not fit 64 tokens
+    assert stats["25"]["tokens_mean"] < stats["50"]["tokens_mean"] < stats["100"]["tokens_mean"]
+    assert stats["100"]["truncated_scenes"] == 2
+    assert "100 %" in token_line("m", stats) and "2/2 truncated" in token_line("m", stats)
