@@ -15,6 +15,8 @@ What is timed (``torch.no_grad()`` unless marked *train*, which runs forward + b
 * ``prefix_cached``: late fusion with a cached text prefix: the text's key/value cache is computed once
   (agent references as ordinary tokens), then only the ``A`` agent tokens run, attending to it; the cost
   a re-plan or a new rollout pays when the text is unchanged.
+* ``*_train_ms``: forward + backward (LoRA and adaptors) of the same; for ``prefix_cached`` the
+  text prefix stays a constant (frozen LM, no LoRA on text positions), so it is cacheable across steps.
 * ``rollout``: the shipped model's full 8 s closed-loop rollout of the scene, without text and with the
   whole labelled text (text runs once per scene, in ``prepare``); re-running the text module at every
   re-plan (no caching between re-plans) is derived from the two: no_text + re-plans x (text - no_text).
@@ -79,10 +81,109 @@ def _sentence_rows(text: str, num_slots: int) -> tuple[list[str], list[list[int]
         if not found:  # a scene sentence: it conditions nobody in this design
             continue
         local = {s: k for k, s in enumerate(found)}
-        rows.append(re.sub(r"<A(\d+)>", lambda m: f"<A{local[int(m.group(1))]}>", line).replace("<ego>", f"<A{local[0]}>"
-                    if 0 in local else "<ego>"))
+        rows.append(
+            re.sub(r"<A(\d+)>", lambda m, loc=local: f"<A{loc[int(m.group(1))]}>", line).replace(  # type: ignore[misc]
+                "<ego>", f"<A{local[0]}>" if 0 in local else "<ego>"
+            )
+        )
         named.append(found)
     return rows, named
+
+
+def _bench_layers(
+    n_layers: int, slot_text: str, rows: list[str], named: list[list[int]], a: int, reps: int, train: bool
+) -> dict[str, Any]:
+    """Every timing of one layer count (see the module doc)."""
+    from prosim.model.lm_loading import load_causal_lm
+    from prosim.model.text import TextConditioner, TextConfig
+
+    model, tok = load_causal_lm(None)
+    cfg = TextConfig(policy_dim=64, max_agents=max(128, a), max_text_tokens=2048, lm_layers=n_layers)
+    tc = TextConditioner(cfg, model=model, tokenizer=tok).eval()
+    q = torch.randn(1, a, 64)
+    mask = torch.ones(1, a, dtype=torch.bool)
+    n_tok = len(tc.tokenize(slot_text))
+    sent_tok = [len(tc.tokenize(r)) for r in rows]
+    k = max(len(x) for x in named)
+    qs = torch.zeros(len(rows), k, 64)
+    ms = torch.zeros(len(rows), k, dtype=torch.bool)
+    for r, sl in enumerate(named):
+        qs[r, : len(sl)] = q[0, sl]
+        ms[r, : len(sl)] = True
+    res: dict[str, Any] = {
+        "text_tokens": n_tok,
+        "long_seq_len": n_tok + a,
+        "sentence_tokens_mean": statistics.mean(sent_tok),
+        "sentence_tokens_max": max(sent_tok),
+        "sentence_tokens_sum": sum(sent_tok),
+    }
+    with torch.no_grad():
+        # late fusion with a cached prefix: text KV once, then the A agent tokens
+        dec = tc._decoder
+        ids = torch.tensor([tc.tokenize(slot_text)])
+        ids = torch.where(
+            ids >= tc._embed.num_embeddings, tc._pad_id, ids
+        )  # refs: no embedding row (timing only)
+        emb = tc._embed(ids)
+
+        def prefix() -> Any:
+            return dec(inputs_embeds=emb, use_cache=True).past_key_values
+
+        past = prefix()
+        t_a = tc.adaptor_in(q)
+        pos = torch.arange(n_tok, n_tok + a)[None]
+
+        def agents_only() -> Any:
+            import copy
+
+            pk = copy.deepcopy(past)  # the cache grows in place; each re-plan starts from the text prefix
+            return dec(
+                inputs_embeds=t_a, past_key_values=pk, position_ids=pos, use_cache=True
+            ).last_hidden_state
+
+        got = _interleaved(
+            {
+                "long_ms": lambda: tc(q, mask, [slot_text]),
+                "sentence_ms": lambda: tc(qs, ms, rows),
+                "prefix_build_ms": prefix,
+                "prefix_cached_agents_ms": agents_only,
+            },
+            reps,
+        )
+        res.update(got)
+    if train:
+        tc.train()
+        params = tc.trainable_parameters()
+
+        def step(fn: Callable[[], torch.Tensor]) -> Callable[[], None]:
+            def run() -> None:
+                loss = fn().square().mean()
+                loss.backward()
+                for p in params:
+                    p.grad = None
+
+            return run
+
+        def agents_train() -> torch.Tensor:  # cached frozen text prefix; LoRA + adaptors train on the agents
+            import copy
+
+            pk = copy.deepcopy(past)
+            h = dec(
+                inputs_embeds=tc.adaptor_in(q), past_key_values=pk, position_ids=pos, use_cache=True
+            ).last_hidden_state
+            return tc.adaptor_out(h)
+
+        res.update(
+            _interleaved(
+                {
+                    "long_train_ms": step(lambda: tc(q, mask, [slot_text])),
+                    "sentence_train_ms": step(lambda: tc(qs, ms, rows)),
+                    "prefix_cached_agents_train_ms": step(agents_train),
+                },
+                max(2, reps // 2),
+            )
+        )
+    return res
 
 
 def main() -> None:
@@ -91,9 +192,15 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--layers", default="4,8,30", help="comma-separated layer counts ('' = none)")
     ap.add_argument("--scene", default="embedded#13")
-    ap.add_argument("--tokens", type=int, default=0,
-                    help="keep only the first sentences, up to about this many text tokens (default: all)")
-    ap.add_argument("--agents", type=int, default=0, help="agent slots A (default: the scene's agents valid now)")
+    ap.add_argument(
+        "--tokens",
+        type=int,
+        default=0,
+        help="keep only the first sentences, up to about this many text tokens (default: all)",
+    )
+    ap.add_argument(
+        "--agents", type=int, default=0, help="agent slots A (default: the scene's agents valid now)"
+    )
     ap.add_argument("--train", action="store_true", help="also time forward + backward (LoRA training)")
     ap.add_argument("--rollout", action="store_true", help="also time the shipped model's rollouts")
     ap.add_argument("--json", default=None)
@@ -101,10 +208,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
-    from prosim.model.lm_loading import load_causal_lm
-    from prosim.model.text import TextConditioner, TextConfig
-
-    scene, prompts, text = _scene_text(args.scene)
+    scene, _, text = _scene_text(args.scene)
     live = [i for i in range(scene.num_agents) if bool(scene.agents.valid[i, scene.current_index])]
     a = args.agents or len(live)
     sdc = int(scene.sdc_index)
@@ -125,65 +229,19 @@ def main() -> None:
         lines = keep
     slot_text = _slot_text(scene, "\n".join(lines), slots)
     rows, named = _sentence_rows(slot_text, a)
-    out: dict[str, Any] = {"scene": args.scene, "threads": args.threads, "reps": args.reps, "agents": a,
-                           "sentences": len(lines), "sentence_rows": len(rows), "torch": torch.__version__}
+    out: dict[str, Any] = {
+        "scene": args.scene,
+        "threads": args.threads,
+        "reps": args.reps,
+        "agents": a,
+        "sentences": len(lines),
+        "sentence_rows": len(rows),
+        "torch": torch.__version__,
+    }
     for n_layers in [int(x) for x in args.layers.split(",") if x.strip()]:
-        model, tok = load_causal_lm(None)
-        cfg = TextConfig(policy_dim=64, max_agents=max(128, a), max_text_tokens=2048, lm_layers=n_layers)
-        tc = TextConditioner(cfg, model=model, tokenizer=tok).eval()
-        q = torch.randn(1, a, 64)
-        mask = torch.ones(1, a, dtype=torch.bool)
-        n_tok = len(tc.tokenize(slot_text))
-        sent_tok = [len(tc.tokenize(r)) for r in rows]
-        k = max(len(x) for x in named)
-        qs = torch.zeros(len(rows), k, 64)
-        ms = torch.zeros(len(rows), k, dtype=torch.bool)
-        for r, sl in enumerate(named):
-            qs[r, : len(sl)] = q[0, sl]
-            ms[r, : len(sl)] = True
-        res: dict[str, Any] = {"text_tokens": n_tok, "long_seq_len": n_tok + a,
-                               "sentence_tokens_mean": statistics.mean(sent_tok), "sentence_tokens_max": max(sent_tok),
-                               "sentence_tokens_sum": sum(sent_tok)}
-        with torch.no_grad():
-            # late fusion with a cached prefix: text KV once, then the A agent tokens
-            dec = tc._decoder
-            ids = torch.tensor([tc.tokenize(slot_text)])
-            ids = torch.where(ids >= tc._embed.num_embeddings, tc._pad_id, ids)  # refs: no embedding row (timing only)
-            emb = tc._embed(ids)
-
-            def prefix() -> Any:
-                return dec(inputs_embeds=emb, use_cache=True).past_key_values
-
-            past = prefix()
-            t_a = tc.adaptor_in(q)
-            pos = torch.arange(n_tok, n_tok + a)[None]
-
-            def agents_only() -> Any:
-                import copy
-
-                pk = copy.deepcopy(past)  # the cache grows in place; each re-plan starts from the text prefix
-                return dec(inputs_embeds=t_a, past_key_values=pk, position_ids=pos, use_cache=True).last_hidden_state
-
-            got = _interleaved({"long_ms": lambda: tc(q, mask, [slot_text]), "sentence_ms": lambda: tc(qs, ms, rows),
-                                "prefix_build_ms": prefix, "prefix_cached_agents_ms": agents_only}, args.reps)
-            res.update(got)
-        if args.train:
-            tc.train()
-            params = tc.trainable_parameters()
-
-            def step(fn: Callable[[], torch.Tensor]) -> Callable[[], None]:
-                def run() -> None:
-                    loss = fn().square().mean()
-                    loss.backward()
-                    for p in params:
-                        p.grad = None
-                return run
-
-            res.update(_interleaved({"long_train_ms": step(lambda: tc(q, mask, [slot_text])),
-                                     "sentence_train_ms": step(lambda: tc(qs, ms, rows))}, max(2, args.reps // 2)))
+        res = _bench_layers(n_layers, slot_text, rows, named, a, args.reps, args.train)
         out[f"layers_{n_layers}"] = res
         print(json.dumps({f"layers_{n_layers}": res}), flush=True)
-        del tc, model
     if args.rollout:
         out["rollout"] = _rollouts(scene, "\n".join(lines), args.reps)
         print(json.dumps({"rollout": out["rollout"]}), flush=True)
@@ -209,12 +267,19 @@ def _rollouts(scene: Any, text: str, reps: int) -> dict[str, float]:
     none = ScenePrompts(scenario_id=scene.scenario_id, agents=live)
     full = none.model_copy(update={"text": text})
     sim = Simulator(model)
-    res = _interleaved({"no_text_ms": lambda: sim.rollout([scene], [none], seed=0),
-                        "text_once_ms": lambda: sim.rollout([scene], [full], seed=0)}, reps)
+    res = _interleaved(
+        {
+            "no_text_ms": lambda: sim.rollout([scene], [none], seed=0),
+            "text_once_ms": lambda: sim.rollout([scene], [full], seed=0),
+        },
+        reps,
+    )
     replans = -(-int(sim.config.future_steps) // int(sim.config.replan_every))
     # derived, not timed: the text module's share of a rollout, paid at every re-plan instead of once
     res["replans"] = replans
-    res["text_every_replan_ms_derived"] = res["no_text_ms"] + replans * (res["text_once_ms"] - res["no_text_ms"])
+    res["text_every_replan_ms_derived"] = res["no_text_ms"] + replans * (
+        res["text_once_ms"] - res["no_text_ms"]
+    )
     return res
 
 

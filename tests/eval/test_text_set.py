@@ -57,15 +57,27 @@ def test_free_set_is_large_varied_and_on_real_and_embedded_scenes(entries) -> No
     assert len({e.id for e in entries}) == len(entries)
     assert len({e.text for e in entries}) == len(entries)
     feats = collections.Counter(f for e in entries for f in e.features)
-    for f, n in {"synonym": 30, "relative-time": 30, "multi-agent": 30, "ego": 15, "word-order": 10,
-                 "interaction": 15}.items():
+    for f, n in {
+        "synonym": 30,
+        "relative-time": 30,
+        "multi-agent": 30,
+        "ego": 15,
+        "word-order": 10,
+        "interaction": 15,
+    }.items():
         assert feats[f] >= n, (f, feats[f])
     assert len({e.scene for e in _real(entries)}) >= 5 and len(_real(entries)) >= 50
     assert len({e.scene for e in _embedded(entries)}) >= 3 and len(_embedded(entries)) >= 30
     # references: <ego> and both <A3> / <A_3> spellings appear; relative times are in words, not numbers only
     assert sum("<ego>" in e.text for e in entries) >= 15
     assert any(re.search(r"<A_\d+>", e.text) for e in entries)
-    assert sum(bool(re.search(r"couple|roughly|about|almost|shortly|right away|at once", e.text)) for e in entries) >= 20
+    assert (
+        sum(
+            bool(re.search(r"couple|roughly|about|almost|shortly|right away|at once", e.text))
+            for e in entries
+        )
+        >= 20
+    )
 
 
 def _check_against_ground_truth(entries, scenes) -> None:
@@ -75,8 +87,13 @@ def _check_against_ground_truth(entries, scenes) -> None:
         cur = scene.current_index
         w = horizon_steps(scene, 8.0) - 1
         sl = slice(cur + 1, cur + 1 + w)
-        rep = score_rollout(scene, e.prompt, scene.agents.position[:, sl, :2], scene.agents.heading[:, sl],
-                            scene.agents.valid[:, sl])
+        rep = score_rollout(
+            scene,
+            e.prompt,
+            scene.agents.position[:, sl, :2],
+            scene.agents.heading[:, sl],
+            scene.agents.valid[:, sl],
+        )
         # every tag is scored and the logged behaviour follows it: the pairing is plausible for its scene
         assert len(rep.scores) == e.num_tags and rep.skipped == 0, e.id
         assert all(s.passed for s in rep.scores), (e.id, [(s.tag, round(s.value, 2)) for s in rep.scores])
@@ -90,7 +107,9 @@ def test_free_set_fits_the_embedded_scenes(entries) -> None:
 @pytest.mark.data
 def test_free_set_fits_the_real_scenes(entries, data_root: Path) -> None:
     sub = _real(entries)
-    missing = sorted({str(scene_path(e.scene, data_root)) for e in sub if not scene_path(e.scene, data_root).exists()})
+    missing = sorted(
+        {str(scene_path(e.scene, data_root)) for e in sub if not scene_path(e.scene, data_root).exists()}
+    )
     assert not missing, f"text-set scenes missing under {data_root}: {missing}"
     _check_against_ground_truth(sub, _scenes(sub, data_root))
 
@@ -107,7 +126,7 @@ def test_no_free_sentence_is_generated_by_the_labeler(entries) -> None:
     scenes = _scenes(sub, ".")
     free = {_norm(e.text) for e in entries}
     seen = 0
-    for spec, scene in scenes.items():
+    for scene in scenes.values():
         for seed in range(20):
             p = label_scene(scene, LabelConfig(seed=seed))
             for line in p.sentences():
@@ -144,11 +163,20 @@ def test_template_text_states_exactly_the_prompt(entries) -> None:
     for e in sub:
         text = template_text(e, scenes[e.scene], seed=0, horizon=8.0)
         assert text == template_text(e, scenes[e.scene], seed=0, horizon=8.0)  # seeded
-        got = sorted(t.key() for line in text.splitlines() for t in parse_sentence(line, scenes[e.scene]).tags)
-        want = sorted([(t.tag.value, (a.agent,), round(t.t_start, 1), round(t.t_end, 1))
-                       for a in e.prompt.agents for t in a.actions]
-                      + [(i.tag.value, tuple(i.agents), round(i.t_start, 1), round(i.t_end, 1))
-                         for i in e.prompt.interactions])
+        got = sorted(
+            t.key() for line in text.splitlines() for t in parse_sentence(line, scenes[e.scene]).tags
+        )
+        want = sorted(
+            [
+                (t.tag.value, (a.agent,), round(t.t_start, 1), round(t.t_end, 1))
+                for a in e.prompt.agents
+                for t in a.actions
+            ]
+            + [
+                (i.tag.value, tuple(i.agents), round(i.t_start, 1), round(i.t_end, 1))
+                for i in e.prompt.interactions
+            ]
+        )
         assert got == want, e.id
 
 
@@ -160,8 +188,14 @@ def _write(tmp_path: Path, doc) -> Path:
 
 
 def _entry(**kw):
-    e = {"id": "x1", "scene": "embedded#2", "text": "<A3> keeps its speed.",
-         "prompt": {"agents": [{"agent": "flow2.19", "actions": [{"tag": "KeepSpeed", "t_start": 0.0, "t_end": 8.0}]}]}}
+    e = {
+        "id": "x1",
+        "scene": "embedded#2",
+        "text": "<A3> keeps its speed.",
+        "prompt": {
+            "agents": [{"agent": "flow2.19", "actions": [{"tag": "KeepSpeed", "t_start": 0.0, "t_end": 8.0}]}]
+        },
+    }
     e.update(kw)
     return e
 
@@ -172,8 +206,20 @@ def test_bad_text_sets_name_the_entry_and_field(tmp_path: Path) -> None:
         ({"entries": {}}, "list `entries`"),
         ({"entries": [{"id": "a"}]}, "missing `scene`"),
         ({"entries": [_entry(), _entry()]}, "appears twice"),
-        ({"entries": [_entry(prompt={"agents": [{"agent": "flow2.19", "actions": [{"tag": "Fly", "t_start": 0,
-                                                                               "t_end": 1}]}]})]}, "unknown tag"),
+        (
+            {
+                "entries": [
+                    _entry(
+                        prompt={
+                            "agents": [
+                                {"agent": "flow2.19", "actions": [{"tag": "Fly", "t_start": 0, "t_end": 1}]}
+                            ]
+                        }
+                    )
+                ]
+            },
+            "unknown tag",
+        ),
         ({"entries": [_entry(prompt={"agents": []})]}, "no action or interaction tag"),
         ({"version": 2, "entries": [_entry()]}, "version"),
     ]
@@ -182,22 +228,55 @@ def test_bad_text_sets_name_the_entry_and_field(tmp_path: Path) -> None:
             load_text_set(_write(tmp_path, doc))
         assert want in str(info.value) and "set.yaml" in str(info.value), (want, str(info.value))
     with pytest.raises(FormatError, match=r"entries\[0\]\.prompt\.agents\[0\]\.actions\[0\]\.tag"):
-        load_text_set(_write(tmp_path, {"entries": [_entry(prompt={"agents": [{"agent": "a", "actions": [
-            {"tag": "Fly", "t_start": 0, "t_end": 1}]}]})]}))
+        load_text_set(
+            _write(
+                tmp_path,
+                {
+                    "entries": [
+                        _entry(
+                            prompt={
+                                "agents": [
+                                    {"agent": "a", "actions": [{"tag": "Fly", "t_start": 0, "t_end": 1}]}
+                                ]
+                            }
+                        )
+                    ]
+                },
+            )
+        )
 
 
 def test_check_entry_rejects_mismatched_agents(tmp_path: Path) -> None:
     scene = load_entry_scene("embedded#2", ".")
     ok = load_text_set(_write(tmp_path, {"entries": [_entry()]}))[0]
     check_entry(ok, scene)
-    for text, want in (("<A3> keeps its speed behind <A4>.", "names agents"),
-                       ("Everyone keeps their speed.", "does not name"),
-                       ("<A99> keeps its speed.", "has 14 agents")):
+    for text, want in (
+        ("<A3> keeps its speed behind <A4>.", "names agents"),
+        ("Everyone keeps their speed.", "does not name"),
+        ("<A99> keeps its speed.", "has 14 agents"),
+    ):
         bad = load_text_set(_write(tmp_path, {"entries": [_entry(text=text)]}))[0]
         with pytest.raises(PromptValidationError, match=want):
             check_entry(bad, scene)
-    wrong = load_text_set(_write(tmp_path, {"entries": [_entry(prompt={"agents": [
-        {"agent": "nobody", "actions": [{"tag": "KeepSpeed", "t_start": 0, "t_end": 8}]}]})]}))[0]
+    wrong = load_text_set(
+        _write(
+            tmp_path,
+            {
+                "entries": [
+                    _entry(
+                        prompt={
+                            "agents": [
+                                {
+                                    "agent": "nobody",
+                                    "actions": [{"tag": "KeepSpeed", "t_start": 0, "t_end": 8}],
+                                }
+                            ]
+                        }
+                    )
+                ]
+            },
+        )
+    )[0]
     with pytest.raises(PromptValidationError, match="x1: unknown agent 'nobody'"):
         check_entry(wrong, scene)
 
@@ -242,9 +321,17 @@ def test_text_model_reads_free_and_template_text(entries, single_torch_thread) -
     from prosim.model import ModelConfig, ProSimModel
 
     torch.manual_seed(0)
-    model = ProSimModel(ModelConfig(hidden_dim=32, encoder_layers=1, generator_layers=1, policy_layers=1, heads=4,
-                                    knn=8, text={"lm_path": "builtin:tiny", "max_agents": 64,
-                                                 "max_text_tokens": 24})).eval()
+    model = ProSimModel(
+        ModelConfig(
+            hidden_dim=32,
+            encoder_layers=1,
+            generator_layers=1,
+            policy_layers=1,
+            heads=4,
+            knn=8,
+            text={"lm_path": "builtin:tiny", "max_agents": 64, "max_text_tokens": 24},
+        )
+    ).eval()
     sub = _small(entries, 3)
     rep = evaluate_text_set(model, sub, ".", TextSetConfig(batch_size=4))
     again = evaluate_text_set(model, sub, ".", TextSetConfig(batch_size=4))
@@ -262,19 +349,40 @@ def test_cli_text_set_only(entries, tmp_path: Path) -> None:
     doc["entries"] = [e for e in doc["entries"] if e["scene"] == "embedded#13"][:3]
     small = _write(tmp_path, doc)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "prosim", "eval", "--model", "idm", "--text-set", str(small), "--out", str(out),
-           "--json"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    cmd = [
+        sys.executable,
+        "-m",
+        "prosim",
+        "eval",
+        "--model",
+        "idm",
+        "--text-set",
+        str(small),
+        "--out",
+        str(out),
+        "--json",
+    ]
+    r = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)["text_set"]["idm"]
     assert summary["num_entries"] == 3 and set(summary["summary"]) == set(CONDITIONS)
     full = json.loads((out / "text_set.json").read_text())
     assert len(full["models"]["idm"]["entries"]) == 3
     assert "Text following" in (out / "text_set.md").read_text()
-    r = subprocess.run([sys.executable, "-m", "prosim", "eval", "--model", "idm", "--out", str(out)],
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [sys.executable, "-m", "prosim", "eval", "--model", "idm", "--out", str(out)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 2 and "--text-set" in r.stderr and "Traceback" not in r.stderr
     bad = _write(tmp_path, {"entries": [_entry(text="<A99> keeps its speed.")]})
-    r = subprocess.run([sys.executable, "-m", "prosim", "eval", "--model", "idm", "--text-set", str(bad), "--out",
-                        str(out)], capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [sys.executable, "-m", "prosim", "eval", "--model", "idm", "--text-set", str(bad), "--out", str(out)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 2 and "x1" in r.stderr and "Traceback" not in r.stderr

@@ -18,9 +18,17 @@ def test_token_counts_and_truncation_per_ratio(single_torch_thread) -> None:
     scenes = [embedded_scenes().load(i) for i in (0, 2)]
     pools = build_prompt_pools(scenes, seed=0)
     assert text_token_stats(IDM(), pools, (0.5,)) is None  # no text module: nothing to report
-    model = ProSimModel(ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1,
-                                    knn=8, text={"lm_path": "builtin:tiny", "max_agents": 64,
-                                                 "max_text_tokens": 64}))
+    model = ProSimModel(
+        ModelConfig(
+            hidden_dim=32,
+            heads=4,
+            encoder_layers=1,
+            generator_layers=1,
+            policy_layers=1,
+            knn=8,
+            text={"lm_path": "builtin:tiny", "max_agents": 64, "max_text_tokens": 64},
+        )
+    )
     stats = text_token_stats(model, pools, (0.25, 0.5, 1.0))
     assert stats["max_text_tokens"] == 64
     text = model.generator.text

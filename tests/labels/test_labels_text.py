@@ -175,7 +175,9 @@ _FAMILIES = {
     "lead-to": re.compile(r"^(Instruct|Command|Direct|Ask|Tell|Get) .* to "),
     "modal": re.compile(r"> (needs to|need to|has to|have to|must) "),
     "third-person": re.compile(r"^(The \w+ )?<[^>]+> [a-z]+s "),
-    "time-in-front": re.compile(r"^(From|Between|For|Until|Up|In|During|After|Starting|Once|Throughout)\b[^<]*, "),
+    "time-in-front": re.compile(
+        r"^(From|Between|For|Until|Up|In|During|After|Starting|Once|Throughout)\b[^<]*, "
+    ),
     "number-words": re.compile(r"\b(two|three|four|five|six|seven|eight)( and a half)? seconds"),
     "from-the-end": re.compile(r"for the last [\d.a-z ]+ seconds"),
     "group": re.compile(r"<[^>]+>(, <[^>]+>)* and <[^>]+> (both|all) "),
@@ -220,10 +222,17 @@ def test_describe_prompts_states_every_tag_once() -> None:
         for seed in range(3):
             sents = describe_prompts(sc, p, np.random.default_rng(seed), horizon=8.0)
             got = sorted(t.key() for s in sents for t in parse_sentence(s.text, sc, 8.0).tags)
-            want = sorted([(t.tag.value, (a.agent,), round(t.t_start, 1), round(t.t_end, 1))
-                           for a in p.agents for t in a.actions]
-                          + [(i.tag.value, tuple(i.agents), round(i.t_start, 1), round(i.t_end, 1))
-                             for i in p.interactions])
+            want = sorted(
+                [
+                    (t.tag.value, (a.agent,), round(t.t_start, 1), round(t.t_end, 1))
+                    for a in p.agents
+                    for t in a.actions
+                ]
+                + [
+                    (i.tag.value, tuple(i.agents), round(i.t_start, 1), round(i.t_end, 1))
+                    for i in p.interactions
+                ]
+            )
             assert got == want
 
 
@@ -232,14 +241,20 @@ def test_new_grammar_examples() -> None:
     cases = {
         "From 1.0 s to 4.5 s, <A1> needs to speed up.": [("Accelerate", ("101",), 1.0, 4.5)],
         "For the last two and a half seconds, tell the car <A2> to take a left turn.": [
-            ("LeftTurn", ("102",), 5.5, 8.0)],
+            ("LeftTurn", ("102",), 5.5, 8.0)
+        ],
         "<A1> and <A2> both remain parked once three seconds have elapsed.": [
-            ("Parked", ("101",), 3.0, 8.0), ("Parked", ("102",), 3.0, 8.0)],
+            ("Parked", ("101",), 3.0, 8.0),
+            ("Parked", ("102",), 3.0, 8.0),
+        ],
         "The bicyclist <A_3> switches to the lane on its left in the window from 3.2 s to 5.8 s, after which "
         "it remains in its lane from 5.9 s onwards.": [
-            ("LeftLaneChange", ("103",), 3.2, 5.8), ("KeepLane", ("103",), 5.9, 8.0)],
+            ("LeftLaneChange", ("103",), 3.2, 5.8),
+            ("KeepLane", ("103",), 5.9, 8.0),
+        ],
         "Get <A5> to give <A2> the right of way from second 2.0 to second 4.0.": [
-            ("Yielding", ("105", "102"), 2.0, 4.0)],
+            ("Yielding", ("105", "102"), 2.0, 4.0)
+        ],
         "During the whole scene, <A1> has to queue behind <ego>.": [("Following", ("101", "100"), 0.0, 8.0)],
     }
     for text, want in cases.items():

@@ -128,8 +128,9 @@ def load_text_set(path: str | os.PathLike[str]) -> list[TextSetEntry]:
     if not isinstance(doc, Mapping) or not isinstance(doc.get("entries"), list):
         raise FormatError("expected a mapping with a list `entries`", path=p, field="entries")
     if doc.get("version", 1) != 1:
-        raise FormatError(f"unsupported text-set version {doc.get('version')!r}; expected 1", path=p,
-                          field="version")
+        raise FormatError(
+            f"unsupported text-set version {doc.get('version')!r}; expected 1", path=p, field="version"
+        )
     out: list[TextSetEntry] = []
     seen: set[str] = set()
     for k, raw in enumerate(doc["entries"]):
@@ -141,26 +142,44 @@ def load_text_set(path: str | os.PathLike[str]) -> list[TextSetEntry]:
                 raise FormatError(f"missing `{key}`", path=p, record=k, field=f"{where}.{key}")
         for key in ("id", "scene", "text"):
             if not isinstance(raw[key], str) or not raw[key].strip():
-                raise FormatError(f"`{key}` must be a non-empty string, got {raw[key]!r}", path=p, record=k,
-                                  field=f"{where}.{key}")
+                raise FormatError(
+                    f"`{key}` must be a non-empty string, got {raw[key]!r}",
+                    path=p,
+                    record=k,
+                    field=f"{where}.{key}",
+                )
         if raw["id"] in seen:
             raise FormatError(f"entry id {raw['id']!r} appears twice", path=p, record=k, field=f"{where}.id")
         seen.add(raw["id"])
         try:
             prompt = ScenePrompts.model_validate(raw["prompt"])
         except PromptValidationError as err:
-            raise FormatError(err.message, path=p, record=k,
-                              field=f"{where}.prompt" + (f".{err.field}" if err.field else "")) from None
+            raise FormatError(
+                err.message,
+                path=p,
+                record=k,
+                field=f"{where}.prompt" + (f".{err.field}" if err.field else ""),
+            ) from None
         if prompt.text:
-            raise FormatError("the structured prompt must not carry text (the entry's `text` is the sentence)",
-                              path=p, record=k, field=f"{where}.prompt.text")
+            raise FormatError(
+                "the structured prompt must not carry text (the entry's `text` is the sentence)",
+                path=p,
+                record=k,
+                field=f"{where}.prompt.text",
+            )
         feats = raw.get("features", []) or []
         if not isinstance(feats, list) or not all(isinstance(f, str) for f in feats):
-            raise FormatError("`features` must be a list of strings", path=p, record=k, field=f"{where}.features")
+            raise FormatError(
+                "`features` must be a list of strings", path=p, record=k, field=f"{where}.features"
+            )
         entry = TextSetEntry(str(raw["id"]), str(raw["scene"]), str(raw["text"]), prompt, tuple(feats))
         if entry.num_tags == 0:
-            raise FormatError("the structured prompt has no action or interaction tag to score", path=p,
-                              record=k, field=f"{where}.prompt")
+            raise FormatError(
+                "the structured prompt has no action or interaction tag to score",
+                path=p,
+                record=k,
+                field=f"{where}.prompt",
+            )
         out.append(entry)
     if not out:
         raise FormatError("the text set has no entries", path=p, field="entries")
@@ -200,17 +219,24 @@ def check_entry(entry: TextSetEntry, scene: Scene, horizon: float = 8.0) -> None
     for m in AGENT_REF_PATTERN.finditer(entry.text):
         if m.group(2):
             if scene.sdc_index is None:
-                raise PromptValidationError(f"{entry.id}: the text names <ego> but scene {scene.scenario_id} has no "
-                                            "SDC", field="text")
+                raise PromptValidationError(
+                    f"{entry.id}: the text names <ego> but scene {scene.scenario_id} has no SDC", field="text"
+                )
             i = int(scene.sdc_index)
         else:
             i = int(m.group(1))
             if i >= scene.num_agents:
-                raise PromptValidationError(f"{entry.id}: the text names {m.group(0)} but scene "
-                                            f"{scene.scenario_id} has {scene.num_agents} agents", field="text")
+                raise PromptValidationError(
+                    f"{entry.id}: the text names {m.group(0)} but scene "
+                    f"{scene.scenario_id} has {scene.num_agents} agents",
+                    field="text",
+                )
         if not bool(scene.agents.valid[i, cur]):
-            raise PromptValidationError(f"{entry.id}: {m.group(0)} is not valid at the current step of scene "
-                                        f"{scene.scenario_id}, so it is not simulated", field="text")
+            raise PromptValidationError(
+                f"{entry.id}: {m.group(0)} is not valid at the current step of scene "
+                f"{scene.scenario_id}, so it is not simulated",
+                field="text",
+            )
         named.add(scene.agents.ids[i])
     prompted = {a.agent for a in entry.prompt.agents if a.actions}
     prompted |= {a for it in entry.prompt.interactions for a in it.agents}
@@ -220,7 +246,9 @@ def check_entry(entry: TextSetEntry, scene: Scene, horizon: float = 8.0) -> None
             parts.append(f"the text names agents {sorted(named - prompted)} that the prompt has no tag for")
         if prompted - named:
             parts.append(f"the prompt tags agents {sorted(prompted - named)} that the text does not name")
-        raise PromptValidationError(f"{entry.id}: {' and '.join(parts)}; expected the same agents", field="text")
+        raise PromptValidationError(
+            f"{entry.id}: {' and '.join(parts)}; expected the same agents", field="text"
+        )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -245,10 +273,15 @@ def _same_tags(text: str, entry: TextSetEntry, scene: Scene, horizon: float) -> 
         if parsed is None:
             return False
         got += [t.key() for t in parsed.tags]
-    want = [(t.tag.value, (a.agent,), round(t.t_start, 1), round(t.t_end, 1))
-            for a in entry.prompt.agents for t in a.actions]
-    want += [(it.tag.value, tuple(it.agents), round(it.t_start, 1), round(it.t_end, 1))
-             for it in entry.prompt.interactions]
+    want = [
+        (t.tag.value, (a.agent,), round(t.t_start, 1), round(t.t_end, 1))
+        for a in entry.prompt.agents
+        for t in a.actions
+    ]
+    want += [
+        (it.tag.value, tuple(it.agents), round(it.t_start, 1), round(it.t_end, 1))
+        for it in entry.prompt.interactions
+    ]
     return sorted(got) == sorted(want)
 
 
@@ -271,29 +304,49 @@ def _simulator(policy: Any, scene: Scene, config: TextSetConfig) -> Any:
     limit = getattr(getattr(module, "config", None), "max_agents", None)
     need = len({int(i) for i in sim_agent_indices(scene)} | {int(scene.sdc_index)})
     if limit is not None and need > int(limit):
-        raise ConfigError(f"scene {scene.scenario_id} has {need} agents to simulate but the model's text module "
-                          f"has {limit} agent tokens", field="max_agents")
+        raise ConfigError(
+            f"scene {scene.scenario_id} has {need} agents to simulate but the model's text module "
+            f"has {limit} agent tokens",
+            field="max_agents",
+        )
     base = config.max_agents if limit is None else min(config.max_agents, int(limit))
     return Simulator(policy, SimConfig(device=config.device, batch=BatchConfig(max_agents=max(base, need))))
 
 
-def _score(scene: Scene, entry: TextSetEntry, ro: Any, b: int, lane_index: Any, horizon: float) -> dict[str, Any]:
+def _score(
+    scene: Scene, entry: TextSetEntry, ro: Any, b: int, lane_index: Any, horizon: float
+) -> dict[str, Any]:
     from prosim.labels import ScoreConfig, score_rollout
 
     ids = [str(a) for a in ro.agent_ids[b]]
     keep = [j for j, a in enumerate(ids) if a not in ("", "None")]
-    rep = score_rollout(scene, entry.prompt, ro.position[b, 0][keep], ro.heading[b, 0][keep], ro.valid[b, 0][keep],
-                        agent_ids=[ids[j] for j in keep], config=ScoreConfig(horizon_s=horizon),
-                        lane_index=lane_index)
+    rep = score_rollout(
+        scene,
+        entry.prompt,
+        ro.position[b, 0][keep],
+        ro.heading[b, 0][keep],
+        ro.valid[b, 0][keep],
+        agent_ids=[ids[j] for j in keep],
+        config=ScoreConfig(horizon_s=horizon),
+        lane_index=lane_index,
+    )
     scores = list(rep.scores)
     n = len(scores)
-    return {"passed": bool(n == entry.num_tags and all(s.passed for s in scores)),
-            "tags_passed": int(sum(s.passed for s in scores)), "tags": entry.num_tags,
-            "mean_score": float(np.mean([s.score for s in scores])) if scores else 0.0}
+    return {
+        "passed": bool(n == entry.num_tags and all(s.passed for s in scores)),
+        "tags_passed": int(sum(s.passed for s in scores)),
+        "tags": entry.num_tags,
+        "mean_score": float(np.mean([s.score for s in scores])) if scores else 0.0,
+    }
 
 
-def evaluate_text_set(policy: Any, entries: Sequence[TextSetEntry], data_root: str | os.PathLike[str],
-                      config: TextSetConfig = TextSetConfig(), name: str = "") -> dict[str, Any]:
+def evaluate_text_set(
+    policy: Any,
+    entries: Sequence[TextSetEntry],
+    data_root: str | os.PathLike[str],
+    config: TextSetConfig = TextSetConfig(),
+    name: str = "",
+) -> dict[str, Any]:
     """Roll out and score every entry in the three :data:`CONDITIONS` (see the module doc).
 
     Entries whose data file is not under ``data_root`` are skipped (counted, with the missing paths in
@@ -321,7 +374,9 @@ def evaluate_text_set(policy: Any, entries: Sequence[TextSetEntry], data_root: s
     t_roll = 0.0
     t0 = time.perf_counter()
     if module is None:
-        notes.append("the policy has no text module: the free and template rollouts equal the unconditional one")
+        notes.append(
+            "the policy has no text module: the free and template rollouts equal the unconditional one"
+        )
     for spec, group in by_scene.items():
         path = scene_path(spec, data_root)
         if path is not None and not path.exists():
@@ -334,19 +389,28 @@ def evaluate_text_set(policy: Any, entries: Sequence[TextSetEntry], data_root: s
             check_entry(e, scene, horizon)
         live = [scene.agents.ids[k] for k in sim_agent_indices(scene)]
         base = tuple(AgentPrompts(agent=a) for a in live)
-        texts = {e.id: {"free": e.text, "template": template_text(e, scene, config.seed, horizon),
-                        "unconditional": None} for e in group}
+        texts = {
+            e.id: {
+                "free": e.text,
+                "template": template_text(e, scene, config.seed, horizon),
+                "unconditional": None,
+            }
+            for e in group
+        }
         sim = _simulator(policy, scene, config)
         lane_index = LaneIndex.build(scene.map, ScoreConfig().thresholds)
         for start in range(0, len(group), config.batch_size):
-            chunk = group[start: start + config.batch_size]
-            per: dict[str, dict[str, Any]] = {e.id: {"id": e.id, "scene": spec, "features": list(e.features)}
-                                              for e in chunk}
+            chunk = group[start : start + config.batch_size]
+            per: dict[str, dict[str, Any]] = {
+                e.id: {"id": e.id, "scene": spec, "features": list(e.features)} for e in chunk
+            }
             # one call per condition with the same seed: entry k is row k of each, so its three rollouts draw
             # the same noise (common random numbers) and differ only by the text
             for cond in CONDITIONS:
-                prompts = [ScenePrompts(scenario_id=scene.scenario_id, agents=base, text=texts[e.id][cond])
-                           for e in chunk]
+                prompts = [
+                    ScenePrompts(scenario_id=scene.scenario_id, agents=base, text=texts[e.id][cond])
+                    for e in chunk
+                ]
                 t1 = time.perf_counter()
                 ro = sim.rollout([scene] * len(chunk), prompts, num_rollouts=1, seed=config.seed)
                 t_roll += time.perf_counter() - t1
@@ -355,8 +419,13 @@ def evaluate_text_set(policy: Any, entries: Sequence[TextSetEntry], data_root: s
                     text = texts[e.id][cond]
                     if text is not None:
                         tokens = _token_count(module, text)
-                        res.update(text=text, tokens=tokens,
-                                   truncated=bool(tokens is not None and max_tokens is not None and tokens > max_tokens))
+                        res.update(
+                            text=text,
+                            tokens=tokens,
+                            truncated=bool(
+                                tokens is not None and max_tokens is not None and tokens > max_tokens
+                            ),
+                        )
                     if cond == "template":
                         res["grammar_reads"] = _same_tags(text or "", e, scene, horizon)
                     per[e.id][cond] = res
@@ -364,17 +433,34 @@ def evaluate_text_set(policy: Any, entries: Sequence[TextSetEntry], data_root: s
                 per[e.id]["grammar_reads_free"] = _same_tags(e.text, e, scene, horizon)
                 results.append(per[e.id])
     if missing:
-        notes.append(f"skipped {skipped} entries whose data is missing under {data_root}: {sorted(set(missing))[:5]}")
+        notes.append(
+            f"skipped {skipped} entries whose data is missing under {data_root}: {sorted(set(missing))[:5]}"
+        )
     bad_template = [r["id"] for r in results if not r["template"].get("grammar_reads", True)]
     if bad_template:
         notes.append(f"the grammar does not read the template text of {bad_template[:5]} back to its prompt")
-    return {"name": name, "data_root": str(data_root), "num_entries": len(results),
-            "skipped_entries": len(entries) - len(results), "config": {"seed": config.seed, "device": config.device,
-            "batch_size": config.batch_size, "horizon_s": config.horizon_s},
-            "max_text_tokens": max_tokens,
-            "summary": _summarise(results), "by_feature": _by_feature(results), "tokens": _tokens(results),
-            "grammar_reads_free": float(np.mean([r["grammar_reads_free"] for r in results])) if results else math.nan,
-            "entries": results, "runtime_s": {"rollouts": t_roll, "total": time.perf_counter() - t0}, "notes": notes}
+    return {
+        "name": name,
+        "data_root": str(data_root),
+        "num_entries": len(results),
+        "skipped_entries": len(entries) - len(results),
+        "config": {
+            "seed": config.seed,
+            "device": config.device,
+            "batch_size": config.batch_size,
+            "horizon_s": config.horizon_s,
+        },
+        "max_text_tokens": max_tokens,
+        "summary": _summarise(results),
+        "by_feature": _by_feature(results),
+        "tokens": _tokens(results),
+        "grammar_reads_free": float(np.mean([r["grammar_reads_free"] for r in results]))
+        if results
+        else math.nan,
+        "entries": results,
+        "runtime_s": {"rollouts": t_roll, "total": time.perf_counter() - t0},
+        "notes": notes,
+    }
 
 
 def _summarise(results: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]:
@@ -384,9 +470,12 @@ def _summarise(results: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, floa
         if not rs:
             continue
         tags = sum(x["tags"] for x in rs)
-        out[c] = {"n": len(rs), "pass_rate": float(np.mean([x["passed"] for x in rs])),
-                  "tag_pass_rate": float(sum(x["tags_passed"] for x in rs) / tags) if tags else math.nan,
-                  "mean_score": float(np.mean([x["mean_score"] for x in rs]))}
+        out[c] = {
+            "n": len(rs),
+            "pass_rate": float(np.mean([x["passed"] for x in rs])),
+            "tag_pass_rate": float(sum(x["tags_passed"] for x in rs) / tags) if tags else math.nan,
+            "mean_score": float(np.mean([x["mean_score"] for x in rs])),
+        }
     return out
 
 
@@ -400,30 +489,45 @@ def _tokens(results: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]
     for c in ("free", "template"):
         toks = [r[c]["tokens"] for r in results if r.get(c, {}).get("tokens") is not None]
         if toks:
-            out[c] = {"mean": float(np.mean(toks)), "max": int(max(toks)),
-                      "truncated": int(sum(r[c]["truncated"] for r in results))}
+            out[c] = {
+                "mean": float(np.mean(toks)),
+                "max": int(max(toks)),
+                "truncated": int(sum(r[c]["truncated"] for r in results)),
+            }
     return out
 
 
 def text_set_markdown(report: Mapping[str, Any]) -> str:
     """The summary and per-feature tables of a :func:`evaluate_text_set` report as Markdown."""
-    lines = [f"### Text following on the wording-robustness set ({report.get('name') or 'policy'}, "
-             f"{report['num_entries']} sentences)", "",
-             "| Rollout | sentences passed | tags passed | mean score |", "|---|---:|---:|---:|"]
+    title = (
+        f"### Text following on the wording-robustness set ({report.get('name') or 'policy'}, "
+        f"{report['num_entries']} sentences)"
+    )
+    lines = [title, "", "| Rollout | sentences passed | tags passed | mean score |", "|---|---:|---:|---:|"]
     for c, s in report["summary"].items():
-        lines.append(f"| {c} | {100 * s['pass_rate']:.1f} % | {100 * s['tag_pass_rate']:.1f} % | "
-                     f"{s['mean_score']:.3f} |")
+        lines.append(
+            f"| {c} | {100 * s['pass_rate']:.1f} % | {100 * s['tag_pass_rate']:.1f} % | "
+            f"{s['mean_score']:.3f} |"
+        )
     lines += ["", "| Feature | n | free | template | unconditional |", "|---|---:|---:|---:|---:|"]
     for f, s in report["by_feature"].items():
         cells = [f"{100 * s[c]['pass_rate']:.1f} %" if c in s else "–" for c in CONDITIONS]
         lines.append(f"| {f} | {s.get('free', {}).get('n', 0)} | " + " | ".join(cells) + " |")
     tok = report.get("tokens") or {}
     if tok:
-        lines += ["", "Tokens per text: " + "; ".join(
-            f"{c} mean {v['mean']:.1f}, max {v['max']}, truncated {v['truncated']}" for c, v in tok.items())
-            + f" (max_text_tokens {report.get('max_text_tokens')})."]
-    lines.append(f"The sentence grammar reads {100 * report['grammar_reads_free']:.1f} % of the free sentences back "
-                 "to their tags.")
+        lines += [
+            "",
+            "Tokens per text: "
+            + "; ".join(
+                f"{c} mean {v['mean']:.1f}, max {v['max']}, truncated {v['truncated']}"
+                for c, v in tok.items()
+            )
+            + f" (max_text_tokens {report.get('max_text_tokens')}).",
+        ]
+    lines.append(
+        f"The sentence grammar reads {100 * report['grammar_reads_free']:.1f} % of the free sentences back "
+        "to their tags."
+    )
     for n in report.get("notes", []):
         lines.append(f"Note: {n}")
     return "\n".join(lines) + "\n"

@@ -37,9 +37,14 @@ def text_token_stats(policy: Any, pools: Sequence[Any], ratios: Sequence[float])
             out[key] = {"scenes": 0}
             continue
         arr = np.asarray(counts)
-        out[key] = {"scenes": len(counts), "sentences_mean": float(np.mean(sentences)),
-                    "tokens_mean": float(arr.mean()), "tokens_max": int(arr.max()),
-                    "read_mean": float(np.minimum(arr, limit).mean()), "truncated_scenes": int((arr > limit).sum())}
+        out[key] = {
+            "scenes": len(counts),
+            "sentences_mean": float(np.mean(sentences)),
+            "tokens_mean": float(arr.mean()),
+            "tokens_max": int(arr.max()),
+            "read_mean": float(np.minimum(arr, limit).mean()),
+            "truncated_scenes": int((arr > limit).sum()),
+        }
     return out
 
 
@@ -49,8 +54,10 @@ def token_line(name: str, stats: dict[str, Any]) -> str:
     for key, v in stats.items():
         if key == "max_text_tokens" or not v.get("scenes"):
             continue
-        parts.append(f"{key} %: {v['tokens_mean']:.0f} tokens/scene (max {v['tokens_max']}), "
-                     f"{v['truncated_scenes']}/{v['scenes']} truncated")
+        parts.append(
+            f"{key} %: {v['tokens_mean']:.0f} tokens/scene (max {v['tokens_max']}), "
+            f"{v['truncated_scenes']}/{v['scenes']} truncated"
+        )
     return f"{name}: text tokens per scene (limit {stats['max_text_tokens']}): " + "; ".join(parts)
 
 

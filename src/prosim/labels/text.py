@@ -134,7 +134,10 @@ INTERACTION_PHRASES: dict[InteractionType, tuple[tuple[str, str], ...]] = {
     _I.PARALLEL_DRIVING: (
         ("drive parallel to {b} on its left", "drives parallel to {b} on its left"),
         ("drive alongside {b} on the left side", "drives alongside {b} on the left side"),
-        ("drive side by side with {b}, staying on its left", "drives side by side with {b}, staying on its left"),
+        (
+            "drive side by side with {b}, staying on its left",
+            "drives side by side with {b}, staying on its left",
+        ),
     ),
     _I.MERGING: (
         ("merge into the lane of {b} ahead of it", "merges into the lane of {b} ahead of it"),
@@ -364,7 +367,9 @@ for _t, _forms in ACTION_PHRASES.items():
 _REF = r"<(?:A_?\d+|ego)>"
 _LEAD_RE = "|".join(LEADS + LEADS_TO)
 _NOUN_RE = r"(?:(?:the\s+)?(?:" + "|".join(re.escape(n) for n in _ALL_NOUNS) + r")\s+)"
-_MODAL_RE = r"(?:" + "|".join(sorted({re.escape(m) for pair in MODALS for m in pair}, key=len, reverse=True)) + r")"
+_MODAL_RE = (
+    r"(?:" + "|".join(sorted({re.escape(m) for pair in MODALS for m in pair}, key=len, reverse=True)) + r")"
+)
 _INTERACTION_RES: list[tuple[re.Pattern[str], InteractionType]] = []
 for _t, _forms in INTERACTION_PHRASES.items():
     for _pair in _forms:
@@ -373,7 +378,9 @@ for _t, _forms in INTERACTION_PHRASES.items():
             _INTERACTION_RES.append(
                 (
                     re.compile(
-                        rf"^(?:(?:{_LEAD_RE})\s+)?{_NOUN_RE}?(<[^>]+>)\s+(?:to\s+|{_MODAL_RE}\s+)?" + body + r"$",
+                        rf"^(?:(?:{_LEAD_RE})\s+)?{_NOUN_RE}?(<[^>]+>)\s+(?:to\s+|{_MODAL_RE}\s+)?"
+                        + body
+                        + r"$",
                         re.IGNORECASE,
                     ),
                     _t,
@@ -492,8 +499,11 @@ class _Writer:
         if self.rng.random() < 0.7:
             return ""
         i = self.index[aid]
-        nouns = EGO_NOUNS if self.sdc is not None and i == self.sdc else TYPE_NOUNS.get(
-            int(self.scene.agents.types[i]), ("agent",))
+        nouns = (
+            EGO_NOUNS
+            if self.sdc is not None and i == self.sdc
+            else TYPE_NOUNS.get(int(self.scene.agents.types[i]), ("agent",))
+        )
         return "the " + self.pick(nouns) + " "
 
     def time(self, t0: float, t1: float) -> str:
@@ -532,15 +542,24 @@ class _Writer:
     # ---- sentence kinds
     def single(self, agent: str, t: Any) -> Sentence:
         subj, form = self.subject([agent])
-        return self.finish(f"{subj} {self.vp(t.tag, form)}", self.time(t.t_start, t.t_end), "action",
-                           (ParsedTag(t.tag.value, (agent,), t.t_start, t.t_end),))
+        return self.finish(
+            f"{subj} {self.vp(t.tag, form)}",
+            self.time(t.t_start, t.t_end),
+            "action",
+            (ParsedTag(t.tag.value, (agent,), t.t_start, t.t_end),),
+        )
 
     def combo(self, agent: str, x: Any, y: Any) -> Sentence:
         subj, form = self.subject([agent])
-        return self.finish(f"{subj} {self.vp(x.tag, form)} and {self.vp(y.tag, form)}",
-                           self.time(x.t_start, x.t_end), "action",
-                           (ParsedTag(x.tag.value, (agent,), x.t_start, x.t_end),
-                            ParsedTag(y.tag.value, (agent,), y.t_start, y.t_end)))
+        return self.finish(
+            f"{subj} {self.vp(x.tag, form)} and {self.vp(y.tag, form)}",
+            self.time(x.t_start, x.t_end),
+            "action",
+            (
+                ParsedTag(x.tag.value, (agent,), x.t_start, x.t_end),
+                ParsedTag(y.tag.value, (agent,), y.t_start, y.t_end),
+            ),
+        )
 
     def transition(self, agent: str, x: Any, y: Any) -> Sentence:
         subj, form = self.subject([agent])
@@ -548,17 +567,27 @@ class _Writer:
             join = self.pick((" and then ", ", then ", ", after which it "))
         else:
             join = self.pick((", then ", " and then ", ", and after that "))
-        text = (f"{subj} {self.vp(x.tag, form)} {self.time(x.t_start, x.t_end)}"
-                f"{join}{self.vp(y.tag, form)} {self.time(y.t_start, y.t_end)}.")
-        return Sentence(text[0].upper() + text[1:], "action",
-                        (ParsedTag(x.tag.value, (agent,), x.t_start, x.t_end),
-                         ParsedTag(y.tag.value, (agent,), y.t_start, y.t_end)))
+        text = (
+            f"{subj} {self.vp(x.tag, form)} {self.time(x.t_start, x.t_end)}"
+            f"{join}{self.vp(y.tag, form)} {self.time(y.t_start, y.t_end)}."
+        )
+        return Sentence(
+            text[0].upper() + text[1:],
+            "action",
+            (
+                ParsedTag(x.tag.value, (agent,), x.t_start, x.t_end),
+                ParsedTag(y.tag.value, (agent,), y.t_start, y.t_end),
+            ),
+        )
 
     def group(self, tag: ActionType, t0: float, t1: float, agents: list[str]) -> Sentence:
         subj, _ = self.subject(agents)
-        return self.finish(f"{subj} {self.vp(tag, 'plural')}",
-                           self.time(t0, t1), "action",
-                           tuple(ParsedTag(tag.value, (a,), t0, t1) for a in agents))
+        return self.finish(
+            f"{subj} {self.vp(tag, 'plural')}",
+            self.time(t0, t1),
+            "action",
+            tuple(ParsedTag(tag.value, (a,), t0, t1) for a in agents),
+        )
 
     def interaction(self, it: Any) -> Sentence:
         a, b = it.agents
@@ -572,11 +601,17 @@ class _Writer:
             body = f"{self.pick(LEADS_TO)} {self.ref(a)} to {pair[0].format(b=self.ref(b))}"
         else:
             body = f"{self.ref(a)} {self.pick(MODALS)[0]} {pair[0].format(b=self.ref(b))}"
-        return self.finish(body, self.time(it.t_start, it.t_end), "interaction",
-                           (ParsedTag(it.tag.value, (a, b), it.t_start, it.t_end),))
+        return self.finish(
+            body,
+            self.time(it.t_start, it.t_end),
+            "interaction",
+            (ParsedTag(it.tag.value, (a, b), it.t_start, it.t_end),),
+        )
 
 
-def _agent_facts(prompts: ScenePrompts) -> tuple[list[Any], list[Any], list[Any], dict[tuple[str, float, float], list[str]]]:
+def _agent_facts(
+    prompts: ScenePrompts,
+) -> tuple[list[Any], list[Any], list[Any], dict[tuple[str, float, float], list[str]]]:
     singles: list[tuple[str, Any]] = []
     transitions: list[tuple[str, Any, Any]] = []
     combos: list[tuple[str, Any, Any]] = []
@@ -688,8 +723,16 @@ def describe_prompts(
         rest.sort(key=lambda t: (t.t_start, t.tag.value))
         while rest:
             x = rest.pop(0)
-            same = next((y for y in rest if y.tag.group != x.tag.group
-                         and abs(y.t_start - x.t_start) < 1e-6 and abs(y.t_end - x.t_end) < 1e-6), None)
+            same = next(
+                (
+                    y
+                    for y in rest
+                    if y.tag.group != x.tag.group
+                    and abs(y.t_start - x.t_start) < 1e-6
+                    and abs(y.t_end - x.t_end) < 1e-6
+                ),
+                None,
+            )
             nxt = next((y for y in rest if y.tag.group == x.tag.group), None)
             if same is not None:
                 rest.remove(same)
@@ -761,7 +804,9 @@ def parse_sentence(text: str, scene: Scene, horizon: float = 8.0) -> Sentence | 
         acts = _match_vp(m.group(3)) if m else None
         if not refs or acts is None:
             return None
-        return Sentence(text, "action", tuple(ParsedTag(a.value, (r,), *interval) for r in refs for a in acts))
+        return Sentence(
+            text, "action", tuple(ParsedTag(a.value, (r,), *interval) for r in refs for a in acts)
+        )
     split = _split_time(s, horizon)
     if split is None:
         return None
