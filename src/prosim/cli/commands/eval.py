@@ -214,6 +214,8 @@ def run(args: argparse.Namespace) -> int:
         summary["text_set"] = text_set
     paths = write_outputs(out_dir, summary, per_scene)
     paths.update(write_plots(out_dir, summary))
+    if text_set is not None:
+        paths.update(text_set_json=str(out_dir / "text_set.json"), text_set_md=str(out_dir / "text_set.md"))
     if args.json:
         text = Path(paths["summary_json"]).read_text()
         sys.stdout.write(json.dumps(json.loads(text), separators=(",", ":")) + "\n")
