@@ -18,8 +18,8 @@ What is timed (``torch.no_grad()`` unless marked *train*, which runs forward + b
 * ``*_train_ms``: forward + backward (LoRA and adaptors) of the same; for ``prefix_cached`` the
   text prefix stays a constant (frozen LM, no LoRA on text positions), so it is cacheable across steps.
 * ``rollout``: the shipped model's full 8 s closed-loop rollout of the scene, without text and with the
-  whole labelled text (text runs once per scene, in ``prepare``); re-running the text module at every
-  re-plan (no caching between re-plans) is derived from the two: no_text + re-plans x (text - no_text).
+  whole labelled text (text runs once per scene, in ``prepare``), and with the Generator and its text module
+  re-run at every re-plan (no caching between re-plans).
 """
 
 from __future__ import annotations
@@ -253,6 +253,27 @@ def main() -> None:
         atomic_write_text(args.json, text_out + "\n")
 
 
+class _TextEveryReplan:
+    """The shipped model with its Generator (and so the text module) re-run at every re-plan: what not caching
+    the text between re-plans costs. Delegates everything else to the model."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+        self._batch: Any = None
+        self._tokens: Any = None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.model, name)
+
+    def prepare(self, batch: Any, num_rollouts: int = 1, generator: Any = None) -> Any:
+        self._batch, self._tokens = batch, self.model.encode(batch)
+        return self.model.prepare(batch, num_rollouts, generator)
+
+    def plan(self, ctx: Any, state: Any) -> Any:
+        pi = self.model.generate(self._batch, self._tokens).repeat_interleave(ctx.num_rollouts, 0)
+        return self.model.plan(dataclasses.replace(ctx, pi=pi), state)
+
+
 def _rollouts(scene: Any, text: str, reps: int) -> dict[str, float]:
     """Shipped model, one 8 s rollout: no text, the whole labelled text once, and text at every re-plan."""
     from prosim.api import load_policy
@@ -274,11 +295,10 @@ def _rollouts(scene: Any, text: str, reps: int) -> dict[str, float]:
         },
         reps,
     )
-    replans = -(-int(sim.config.future_steps) // int(sim.config.replan_every))
-    # derived, not timed: the text module's share of a rollout, paid at every re-plan instead of once
-    res["replans"] = replans
-    res["text_every_replan_ms_derived"] = res["no_text_ms"] + replans * (
-        res["text_once_ms"] - res["no_text_ms"]
+    res["replans"] = -(-int(sim.config.future_steps) // int(sim.config.replan_every))
+    every = Simulator(_TextEveryReplan(model))
+    res["text_every_replan_ms"] = _median_ms(
+        lambda: every.rollout([scene], [full], seed=0), max(2, reps // 2)
     )
     return res
 
