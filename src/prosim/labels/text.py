@@ -22,6 +22,7 @@ Wording variety (all seeded by the caller's generator, so a seed gives the same 
   optional type nouns ("the cyclist <A3>"), "both" / "all" for groups;
 * time phrases: about seven wordings per kind of interval (:func:`time_phrase`);
 * transitions joined by ", then", "and then", ", after which it" or ", and after that".
+* scene properties in two wordings each ("The scene has ..." / "There are ... in this scene").
 
 The grammar (:func:`parse_sentence`) inverts every template: it returns the tags (with agent ids and
 times) or the scene properties a sentence states. :func:`describe_prompts` words a given structured
@@ -414,11 +415,25 @@ _SCENE_RES = (
         ("vehicles", "pedestrians", "cyclists"),
     ),
     (
+        re.compile(
+            r"^There (?:are|is) (\d+) vehicles?, (\d+) pedestrians? and (\d+) cyclists? in this scene$"
+        ),
+        ("vehicles", "pedestrians", "cyclists"),
+    ),
+    (
         re.compile(r"^(\d+) of the (\d+) prompted agents stay parked throughout the scenario$"),
         ("parked", "agents"),
     ),
     (
+        re.compile(r"^Of the (\d+) prompted agents, (\d+) remain parked for the entire scenario$"),
+        ("agents", "parked"),
+    ),
+    (
         re.compile(r"^This is a (busy|quiet) scene: (\d+) of (\d+) agents accelerate at some point$"),
+        ("activity", "accelerating", "agents"),
+    ),
+    (
+        re.compile(r"^A (busy|quiet) scene, with (\d+) of its (\d+) agents speeding up at some point$"),
         ("activity", "accelerating", "agents"),
     ),
     (
@@ -428,14 +443,23 @@ _SCENE_RES = (
 )
 
 
-def _scene_sentences(scene: Scene, prompts: ScenePrompts, horizon: float) -> list[Sentence]:
+def _scene_sentences(
+    scene: Scene, prompts: ScenePrompts, horizon: float, rng: np.random.Generator | None = None
+) -> list[Sentence]:
+    """Scene-property sentences; ``rng`` picks one of two wordings for each (None: the first)."""
+
+    def alt() -> bool:
+        return rng is not None and bool(rng.random() < 0.5)
+
     counts = scene.agents.counts_by_type()
     out = []
     v, p, c = counts["vehicle"], counts["pedestrian"], counts["cyclist"]
+    listing = f"{v} vehicle{'s' * (v != 1)}, {p} pedestrian{'s' * (p != 1)} and {c} cyclist{'s' * (c != 1)}"
     out.append(
         Sentence(
-            f"The scene has {v} vehicle{'s' * (v != 1)}, {p} pedestrian{'s' * (p != 1)} and "
-            f"{c} cyclist{'s' * (c != 1)}.",
+            f"There {'is' if v == 1 else 'are'} {listing} in this scene."
+            if alt()
+            else f"The scene has {listing}.",
             "scene",
             properties=(("vehicles", v), ("pedestrians", p), ("cyclists", c)),
         )
@@ -451,7 +475,9 @@ def _scene_sentences(scene: Scene, prompts: ScenePrompts, horizon: float) -> lis
         )
         out.append(
             Sentence(
-                f"{parked} of the {n} prompted agents stay parked throughout the scenario.",
+                f"Of the {n} prompted agents, {parked} remain parked for the entire scenario."
+                if alt()
+                else f"{parked} of the {n} prompted agents stay parked throughout the scenario.",
                 "scene",
                 properties=(("parked", parked), ("agents", n)),
             )
@@ -460,7 +486,9 @@ def _scene_sentences(scene: Scene, prompts: ScenePrompts, horizon: float) -> lis
         busy = "busy" if acc * 3 >= n else "quiet"
         out.append(
             Sentence(
-                f"This is a {busy} scene: {acc} of {n} agents accelerate at some point.",
+                f"A {busy} scene, with {acc} of its {n} agents speeding up at some point."
+                if alt()
+                else f"This is a {busy} scene: {acc} of {n} agents accelerate at some point.",
                 "scene",
                 properties=(("activity", busy), ("accelerating", acc), ("agents", n)),
             )
@@ -651,7 +679,7 @@ def generate_text(
     """
     w = _Writer(scene, rng, horizon)
     out: list[Sentence] = []
-    scene_sents = _scene_sentences(scene, prompts, horizon)
+    scene_sents = _scene_sentences(scene, prompts, horizon, rng)
     rng.shuffle(scene_sents)  # type: ignore[arg-type]
     out.extend(scene_sents[:2])
 
