@@ -21,7 +21,7 @@ Wording variety (all seeded by the caller's generator, so a seed gives the same 
 * synonyms: several verb phrases per tag (:data:`ACTION_PHRASES`, :data:`INTERACTION_PHRASES`),
   optional type nouns ("the cyclist <A3>"), "both" / "all" for groups;
 * time phrases: about seven wordings per kind of interval (:func:`time_phrase`);
-* transitions joined by ", then", "and then", ", after which it" or ", and after that".
+* transitions joined by ", then", "and then", ", after which it" or ", and after that";
 * scene properties in two wordings each ("The scene has ..." / "There are ... in this scene").
 
 The grammar (:func:`parse_sentence`) inverts every template: it returns the tags (with agent ids and
