@@ -1,29 +1,35 @@
 #!/usr/bin/env bash
-# Reproduce the shipped default model (docs/MODEL_CARD.md) on a CPU machine:
-#   SUMO corpus -> labels -> stage 1 -> LM pretraining -> stage 2 -> evaluation -> copy into the package.
-# Usage: scripts/train_default.sh [WORK_DIR]   (default: runs/default_model). Every step resumes if rerun.
+# Reproduce the shipped default model (docs/MODEL_CARD.md) on a 2-core CPU machine:
+#   SUMO corpus + real WOMD training split -> labels -> teacher-forced stage -> self-forced stage
+#   -> evaluation on held-out SUMO (another seed) and held-out real WOMD -> (SHIP=1) copy into the package.
+# Usage: scripts/train_default.sh [WORK_DIR]   (default: runs/default_model). Every step resumes if rerun:
+# synth, convert and label skip finished shards, and each train stage continues from its last.ckpt.
+# About 75 minutes of wall time on 2 cores (synthesis 25, training 55) plus evaluation.
 set -euo pipefail
 W="${1:-runs/default_model}"
-N_SCENES="${N_SCENES:-448}"
+DATA="${PROSIM_TEST_DATA:-../shared/data}"
 mkdir -p "$W"
-prosim synth --n "$N_SCENES" --out "$W/sumo_cache" --seed 6 --workers 2 --no-progress
-prosim label "$W/sumo_cache" --out "$W/labels" --workers 1 --seed 0 --no-progress
-common=(data.cache="$W/sumo_cache" data.labels="$W/labels")
-prosim train --config default_model stage=stage1 model.text=null "${common[@]}" \
-    trainer.out_dir="$W/s1" trainer.max_steps=400 trainer.max_time=00:00:26:00
-prosim train --config default_model stage=lm_pretrain "${common[@]}" \
-    trainer.init_from="$W/s1/model.safetensors" trainer.out_dir="$W/lm" \
-    trainer.max_steps="${LM_STEPS:-150}" trainer.max_time=00:00:08:00 optim.warmup_steps=10
-prosim train --config default_model stage=stage2 "${common[@]}" \
-    trainer.init_from="$W/lm/model.safetensors" trainer.out_dir="$W/s2" \
-    trainer.max_steps="${S2_STEPS:-1200}" trainer.max_time=00:00:31:00 optim.lr=5e-4 optim.warmup_steps=20
-prosim eval --model "$W/s2/model.safetensors" --data "$W/sumo_cache" --held-out 48 --conditions table1 \
-    --no-realism --label "held-out SUMO (48 scenes)" --out "$W/eval_sumo"
-WOMD="${WOMD_DIR:-../shared/data/womd}"
-prosim eval --model "$W/s2/model.safetensors" --conditions table1 --no-realism \
-    --data "$WOMD/motion_data_one_scenario.tfrecord" "$WOMD/womd_scenario_input.tfrecord" \
-    "$WOMD/motion_data_one_example.tfrecord" --label "WOMD (zero-shot, 3 scenes)" --out "$W/eval_womd" || true
+prosim synth --n "${N_SCENES:-1500}" --out "$W/sumo_train" --seed 7 --workers 2 --no-progress
+prosim synth --n 48 --out "$W/sumo_heldout" --seed 1001 --workers 2 --no-progress
+"$DATA/womd_json_corpus/unpack.sh" "$W"
+python scripts/womd_split.py "$W/womd_json_corpus" train > "$W/womd_train_files.txt"
+python scripts/womd_split.py "$W/womd_json_corpus" heldout > "$W/womd_heldout_files.txt"
+[ -f "$W/train_mix/manifest.json" ] || prosim convert "$W/sumo_train" $(cat "$W/womd_train_files.txt") \
+    --out "$W/train_mix" --workers 2 --no-progress
+[ -f "$W/womd_heldout/manifest.json" ] || prosim convert $(cat "$W/womd_heldout_files.txt") \
+    --out "$W/womd_heldout" --workers 2 --no-progress
+prosim label "$W/train_mix" --out "$W/labels" --workers 2 --seed 0 --no-progress
+common=(data.cache="$W/train_mix" data.labels="$W/labels")
+prosim train --config default_model "${common[@]}" trainer.out_dir="$W/tf" \
+    trainer.max_steps="${TF_STEPS:-1500}" trainer.max_time=00:00:35:00
+prosim train --config default_model_self_forced "${common[@]}" trainer.init_from="$W/tf/model.safetensors" \
+    trainer.out_dir="$W/sf" trainer.max_steps="${SF_STEPS:-600}" trainer.max_time=00:00:20:00
+M="$W/sf/model.safetensors"
+prosim eval --model "$M",const-velocity,idm --data "$W/sumo_heldout" --conditions table1 --rollouts 32 \
+    --label "held-out SUMO (seed 1001, 48 scenes)" --out "$W/eval_sumo"
+prosim eval --model "$M",const-velocity,idm --data "$W/womd_heldout" "$DATA/womd" "$DATA/womd_json" \
+    --conditions table1 --rollouts 32 --label "held-out real WOMD" --out "$W/eval_womd"
 if [ "${SHIP:-0}" = 1 ]; then   # ship it: the checkpoint prosim demo / simulate use by default
     mkdir -p src/prosim/assets/models/default
-    cp "$W/s2/model.safetensors" "$W/s2/model_config.json" src/prosim/assets/models/default/
+    cp "$M" "$W/sf/model_config.json" src/prosim/assets/models/default/
 fi

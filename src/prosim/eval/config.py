@@ -68,6 +68,9 @@ class EvalConfig:
             chunk to the largest number of agents valid at the current step).
         workers: processes that score realism in parallel with the rollouts (0 = in this process);
             results do not depend on it.
+        control_temperature: sampling temperature of the controllability rollouts (ADE, % Gain, prompt
+            following): 0 = each policy's most likely rollout, deterministic (the default); None = the
+            policy's own default temperature. Realism always samples at the policy's default.
     """
 
     rollouts: int = 32
@@ -83,6 +86,7 @@ class EvalConfig:
     progress: bool = True
     max_agents: int = 128
     workers: int = 0
+    control_temperature: float | None = 0.0
 
     def __post_init__(self) -> None:
         check_ints(self, ("rollouts", "control_rollouts", "batch_size", "max_agents"))

@@ -100,7 +100,7 @@ def run_controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalC
     chunk_seed = config.seed + seed_counter[0]
     for ci, chunk in enumerate(chunks(len(scenes), config.batch_size)):
         batch = [scenes[i] for i in chunk]
-        sim = make_simulator(spec.policy, batch, config)
+        sim = make_simulator(spec.policy, batch, config, temperature=config.control_temperature)
         for r, c in jobs:
             prompts = [pools[i].sample((), main) if r is None else pools[i].sample(c, r) for i in chunk]
             t0 = time.perf_counter()

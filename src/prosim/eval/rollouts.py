@@ -56,7 +56,7 @@ def _required_agents(scene: Scene) -> int:
     return len(need)
 
 
-def make_simulator(policy: Any, scenes: Sequence[Scene], config: EvalConfig) -> Any:
+def make_simulator(policy: Any, scenes: Sequence[Scene], config: EvalConfig, temperature: float | None = None) -> Any:
     """A Simulator whose agent cap keeps every simulated agent (with :func:`listed_prompts` naming them).
 
     The cap is ``config.max_agents`` (or the policy's agent-token limit, if lower), raised to the number of
@@ -76,7 +76,7 @@ def make_simulator(policy: Any, scenes: Sequence[Scene], config: EvalConfig) -> 
                               field="max_agents")
         need = max(need, n)
     cap = max(base, need)
-    return Simulator(policy, SimConfig(device=config.device, batch=BatchConfig(max_agents=cap)))
+    return Simulator(policy, SimConfig(device=config.device, batch=BatchConfig(max_agents=cap), temperature=temperature))
 
 
 def chunks(n: int, size: int) -> Iterator[range]:

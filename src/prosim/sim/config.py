@@ -71,6 +71,8 @@ class SimConfig:
         log_gap: :class:`LogGap` rule for log-replayed agents at unobserved log steps.
         batch: how scenes are collated (:class:`prosim.batch.BatchConfig`: agent and map limits); its
             ``history_steps``, ``future_steps`` and ``replan_every`` are replaced by the fields above.
+        temperature: sampling temperature handed to the policy's ``prepare`` (None = the policy's own
+            default; 0 = its most likely rollout, deterministic). Policies without a temperature ignore it.
     """
 
     future_steps: int = 80
@@ -80,9 +82,14 @@ class SimConfig:
     device: str = "cpu"
     log_gap: LogGap = LogGap.INVALID
     batch: BatchConfig = field(default_factory=BatchConfig)
+    temperature: float | None = None
 
     def __post_init__(self) -> None:
         check_ints(self, ("future_steps", "replan_every", "history_steps"))
+        if self.temperature is not None and not (isinstance(self.temperature, (int, float))
+                                                 and 0 <= float(self.temperature) < float("inf")):
+            raise ConfigError(f"expected None or a temperature >= 0, got {self.temperature!r}",
+                              field="SimConfig.temperature")
         if not (isinstance(self.dt, (int, float)) and 0 < float(self.dt) < float("inf")):
             raise ConfigError(f"expected a positive number of seconds, got {self.dt!r}", field="SimConfig.dt")
         try:

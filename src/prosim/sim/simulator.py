@@ -18,6 +18,8 @@ Use :meth:`Simulator.rollout` for whole rollouts as numpy (:class:`~prosim.sim.R
 
 from __future__ import annotations
 
+import inspect
+
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
@@ -177,12 +179,14 @@ class Simulator:
         log_pose = rep(_forward_fill(pose, batch.agent_valid, h - 1))
         log_valid = rep(batch.agent_valid)
         ctrl = self._controllers(batch, scenes, controllers, m)
+        extra: dict[str, Any] = {}
+        if cfg.temperature is not None and "temperature" in inspect.signature(self.policy.prepare).parameters:
+            extra["temperature"] = float(cfg.temperature)
         if getattr(self.policy, "requires_scenes", False):
             if scenes is None:
                 raise ConfigError(f"{type(self.policy).__name__} needs the scenes, not only a batch", field="scenes")
-            ctx = self.policy.prepare(batch, m, generator, scenes=list(scenes))  # type: ignore[call-arg]
-        else:
-            ctx = self.policy.prepare(batch, m, generator)
+            extra["scenes"] = list(scenes)
+        ctx = self.policy.prepare(batch, m, generator, **extra)
         state = SimState(batch=batch, scenes=None if scenes is None else list(scenes), num_rollouts=m,
                          history_steps=h, future_steps=t, replan_every=cfg.replan_every, dt=cfg.dt, controller=ctrl, alive=alive,
                          log_pose=log_pose, log_valid=log_valid, ctx=ctx, generator=generator, seed=int(seed),

@@ -70,6 +70,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="only the last N scenes (the split `prosim train` holds out with data.holdout = N)")
     parser.add_argument("--batch-size", "-b", type=int, default=4, metavar="B",
                         help="scenes per Simulator call (default 4)")
+    parser.add_argument("--control-temperature", type=float, default=0.0, metavar="T",
+                        help="sampling temperature of the controllability rollouts (default 0: the most likely "
+                             "rollout; realism always samples at the model's own temperature)")
     parser.add_argument("--workers", "-j", type=int, default=0, metavar="N",
                         help="processes scoring realism in parallel with the rollouts (default 0: in-process)")
     parser.add_argument("--seed", type=int, default=0, help="seed of labels, prompt sampling and rollouts (default 0)")
@@ -162,7 +165,8 @@ def run(args: argparse.Namespace) -> int:
                         prompt_ratios=parse_ratios(args.prompts), conditions=args.conditions,
                         batch_size=args.batch_size, seed=args.seed, realism=args.realism,
                         controllability=args.controllability, challenge=args.challenge, device=args.device,
-                        progress=not args.no_progress, workers=args.workers)
+                        progress=not args.no_progress, workers=args.workers,
+                        control_temperature=args.control_temperature)
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("exists and is not a directory", path=out_dir, field="--out")

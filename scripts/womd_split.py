@@ -1,0 +1,48 @@
+"""The declared train / held-out split of the real WOMD JSON corpus (../shared/data/womd_json_corpus).
+
+Usage: python scripts/womd_split.py CORPUS_DIR {train,heldout}   -> one file path per line on stdout.
+
+Scenes are identified by their scenario id; files without one (the older Nocturne layout) and repeated
+ids are left out of both sides, so no scene can be on both. The ids are ranked by SHA-1 and the first 40
+are held out: the list is committed as docs/splits/womd_json_corpus_heldout.txt, and this script refuses
+to run if the corpus gives a different held-out set. The scenes under ../shared/data/womd,
+womd_json and gpudrive_json are never trained on either (they are evaluation data).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+from pathlib import Path
+
+from prosim.io.registry import open_source
+
+HELD_OUT = 40
+LIST = Path(__file__).resolve().parents[1] / "docs" / "splits" / "womd_json_corpus_heldout.txt"
+
+
+def main(corpus: str, side: str) -> int:
+    ids: dict[str, list[Path]] = {}
+    for path in sorted(Path(corpus).rglob("*.json")):
+        sid = open_source(path).load(0).scenario_id
+        if sid and sid != "None":
+            ids.setdefault(sid, []).append(path)
+    unique = {sid: paths[0] for sid, paths in ids.items() if len(paths) == 1}
+    ranked = sorted(unique, key=lambda s: hashlib.sha1(s.encode()).hexdigest())
+    held = ranked[:HELD_OUT]
+    if LIST.is_file():
+        declared = [line.split()[0] for line in LIST.read_text().splitlines() if line and not line.startswith("#")]
+        if declared != held:
+            print(f"error: {corpus} gives a held-out set that differs from {LIST}", file=sys.stderr)
+            return 2
+    chosen = held if side == "heldout" else ranked[HELD_OUT:]
+    for sid in chosen:
+        print(unique[sid])
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3 or sys.argv[2] not in ("train", "heldout"):
+        print(__doc__, file=sys.stderr)
+        sys.exit(2)
+    sys.exit(main(sys.argv[1], sys.argv[2]))

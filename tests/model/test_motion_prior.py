@@ -1,0 +1,81 @@
+"""The Policy's constant-velocity motion prior and its re-plan prompt encoding."""
+
+from __future__ import annotations
+
+import torch
+
+from prosim.model import ModelConfig, ProSimModel
+from prosim.model.config import HeadKind, MotionPrior
+from prosim.model.synthetic import synthetic_batch
+
+SMALL = dict(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8,
+             future_steps=30, replan_every=10, pe_dim=16, pe_frequencies=4)
+
+
+def _zero_head(m: ProSimModel) -> ProSimModel:
+    with torch.no_grad():
+        m.policy.head[-1].weight.zero_()
+        m.policy.head[-1].bias.zero_()
+    return m.eval()
+
+
+def test_untrained_head_drives_at_constant_velocity() -> None:
+    """With a zero residual, every driven agent continues at its current velocity and heading."""
+    for head in (HeadKind.GAUSSIAN, HeadKind.MIXTURE):
+        torch.manual_seed(0)
+        m = _zero_head(ProSimModel(ModelConfig(**SMALL, head=head, plan_horizon=30)))
+        b = synthetic_batch(2, 5, 20, segment_points=6, prompt_fraction=0.5, seed=2)
+        with torch.no_grad():
+            ro = m.rollout(b, 1, temperature=0.0)
+        h = 11
+        p0, v0, h0 = b.agent_pos[:, :, h - 1], b.agent_vel[:, :, h - 1], b.agent_heading[:, :, h - 1]
+        t = torch.arange(1, 31, dtype=p0.dtype) * 0.1
+        expect = p0[:, :, None] + v0[:, :, None] * t[None, None, :, None]
+        assert torch.allclose(ro.position[:, 0], expect, atol=1e-3), head
+        dh = torch.remainder(ro.heading[:, 0] - h0[:, :, None] + torch.pi, 2 * torch.pi) - torch.pi
+        assert float(dh.abs().max()) < 1e-5
+
+
+def test_no_prior_stands_still_and_a_parked_agent_stays_put() -> None:
+    torch.manual_seed(0)
+    m = _zero_head(ProSimModel(ModelConfig(**SMALL, motion_prior=MotionPrior.NONE)))
+    b = synthetic_batch(1, 4, 20, segment_points=6, seed=3)
+    with torch.no_grad():
+        still = m.rollout(b, 1, temperature=0.0).position[:, 0]
+    assert torch.allclose(still, b.agent_pos[:, :, 10:11].expand_as(still), atol=1e-5)
+    torch.manual_seed(0)
+    cv = _zero_head(ProSimModel(ModelConfig(**SMALL)))
+    b.agent_vel[:, 1] = 0.0  # a parked agent: zero logged velocity, constant logged position
+    b.agent_pos[:, 1, :11] = b.agent_pos[:, 1, 10:11]
+    with torch.no_grad():
+        pos = cv.rollout(b, 1, temperature=0.0).position[0, 0, 1]
+    assert float((pos - b.agent_pos[0, 1, 10]).norm(dim=-1).max()) < 1e-5
+
+
+def test_replan_prompts_reach_the_policy_after_the_first_plan() -> None:
+    """Re-encoding the prompts at each re-plan changes the later plans, not the first one's inputs."""
+    torch.manual_seed(0)
+    m = ProSimModel(ModelConfig(**SMALL, replan_prompts=True)).eval()
+    b = synthetic_batch(1, 4, 20, segment_points=6, prompt_fraction=1.0, seed=4)
+    with torch.no_grad():
+        with_prompts = m.rollout(b, 1, temperature=0.0).position
+        m.policy.replan_prompts = None
+        without = m.rollout(b, 1, temperature=0.0).position
+    assert not torch.allclose(with_prompts, without)
+    assert ModelConfig(**SMALL, replan_prompts=False).replan_prompts is False
+
+
+def test_plan_horizon_is_validated_and_only_k_steps_execute() -> None:
+    import pytest
+
+    from prosim.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="plan_horizon"):
+        ModelConfig(**SMALL, plan_horizon=5)
+    torch.manual_seed(0)
+    m = ProSimModel(ModelConfig(**SMALL, head=HeadKind.MIXTURE, plan_horizon=30)).eval()
+    b = synthetic_batch(1, 3, 10, segment_points=6, seed=5)
+    with torch.no_grad():
+        ro = m.rollout(b, 2, torch.Generator().manual_seed(0))
+    assert ro.position.shape == (1, 2, 3, 30, 2)
+    assert ro.outputs[0].mean.shape[-2] == 30 and ro.outputs[0].trajectory.shape[-2] == 10

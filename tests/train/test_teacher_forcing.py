@@ -1,0 +1,72 @@
+"""Teacher-forced and self-forced re-plan windows and their winner-takes-all loss."""
+
+from __future__ import annotations
+
+import torch
+
+from prosim.model import ModelConfig, ProSimModel
+from prosim.model.config import HeadKind
+from prosim.model.synthetic import synthetic_batch
+from prosim.scene import frames
+from prosim.train.losses import window_loss
+from prosim.train.module import teacher_forced_windows
+
+CFG = dict(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8,
+           future_steps=30, replan_every=10, pe_dim=16, pe_frequencies=4, head=HeadKind.MIXTURE, mixture_modes=3,
+           plan_horizon=20)
+
+
+def test_windows_hold_the_logged_history_and_future_in_the_start_frame() -> None:
+    torch.manual_seed(0)
+    m = ProSimModel(ModelConfig(**CFG))
+    b = synthetic_batch(2, 4, 10, segment_points=6, future_steps=30, seed=1)
+    ctx, st, tg = teacher_forced_windows(m, b, 11)
+    assert st.position.shape == (2 * 3, 4, 11, 2) and tg["xy"].shape == (6, 4, 20, 2)
+    assert st.step.tolist() == [0, 10, 20, 0, 10, 20]
+    for bi in range(2):
+        for j in range(3):
+            row = bi * 3 + j
+            start = 11 + 10 * j
+            assert torch.equal(st.position[row], b.agent_pos[bi, :, start - 11:start])
+            n = min(20, 41 - start)  # steps left in the log
+            p0, h0 = b.agent_pos[bi, :, start - 1], b.agent_heading[bi, :, start - 1]
+            want = frames.to_local(b.agent_pos[bi, :, start:start + n], p0[:, None], h0[:, None])
+            assert torch.allclose(tg["xy"][row, :, :n], want, atol=1e-5)
+            assert bool(tg["valid"][row, :, :n].all()) and not bool(tg["valid"][row, :, n:].any())
+    # the velocities after the current step are finite differences of the positions, as in the closed loop
+    fd = (b.agent_pos[0, :, 20] - b.agent_pos[0, :, 19]) / 0.1
+    assert torch.allclose(st.velocity[1, :, -1], fd, atol=1e-4)
+
+
+def test_self_forced_windows_start_from_the_rollout() -> None:
+    torch.manual_seed(0)
+    m = ProSimModel(ModelConfig(**CFG)).eval()
+    b = synthetic_batch(1, 3, 10, segment_points=6, future_steps=30, seed=2)
+    with torch.no_grad():
+        ro = m.rollout(b, 1, temperature=0.0)
+    _, st, tg = teacher_forced_windows(m, b, 11, start_from=ro)
+    assert torch.equal(st.position[0], b.agent_pos[0, :, :11])  # window 0: the logged history
+    assert torch.equal(st.position[1, :, -1], ro.position[0, 0, :, 9])  # window 1 starts where the model drove
+    p0, h0 = ro.position[0, 0, :, 9], ro.heading[0, 0, :, 9]
+    want = frames.to_local(b.agent_pos[0, :, 21:41], p0[:, None], h0[:, None])  # ... towards the log
+    assert torch.allclose(tg["xy"][1], want, atol=1e-4)
+
+
+def test_window_loss_picks_the_best_mode_and_learns() -> None:
+    torch.manual_seed(0)
+    n, a, modes, k = 2, 3, 3, 5
+    target = torch.cumsum(torch.rand(n, a, k, 2), -2)
+    mean = torch.zeros(n, a, modes, k, 3)
+    mean[:, :, 1, :, :2] = torch.diff(target, dim=-2, prepend=torch.zeros(n, a, 1, 2))  # mode 1 is exact
+    logits = torch.zeros(n, a, modes, requires_grad=True)
+    out = window_loss(mean, torch.zeros_like(mean), logits, target, torch.zeros(n, a, k),
+                      torch.ones(n, a, k, dtype=torch.bool))
+    assert float(out.ade) < 1e-6
+    out.total.backward()
+    assert logits.grad is not None and bool((logits.grad[..., 1] < 0).all())  # pushes towards the best mode
+    # a masked step does not count
+    valid = torch.ones(n, a, k, dtype=torch.bool)
+    valid[..., -1] = False
+    bad = target.clone()
+    bad[..., -1, :] += 100.0
+    assert float(window_loss(mean, torch.zeros_like(mean), None, bad, torch.zeros(n, a, k), valid).ade) < 1e-5
