@@ -70,7 +70,8 @@ class UnknownFormatError(ProsimError, ValueError):
 
 
 class UnsafePickleError(ProsimError):
-    """A pickle names a global that the restricted unpickler does not allow."""
+    """A pickle names a global the restricted unpickler does not allow, or builds something it
+    refuses: an object dtype, a field outside its item, state on a class, data over the size limits."""
 
 
 class PromptValidationError(ProsimError, ValueError):
