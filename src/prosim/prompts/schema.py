@@ -48,8 +48,10 @@ MIN_SKETCH_EXTENT_M = 0.01
 #: Slack (seconds) when comparing times with the horizon, absorbing float rounding of ``k * dt``.
 TIME_TOLERANCE_S = 1e-6
 
-#: Agent references in text: ``<A3>``, ``<A_3>`` (group 1 = index) or ``<ego>`` (group 2).
-AGENT_REF_PATTERN = re.compile(r"<(?:A_?(\d+)|(ego))>")
+#: Agent references in text: ``<A3>``, ``<A_3>`` (group 1 = index, at most 9 digits) or ``<ego>`` (group 2).
+AGENT_REF_PATTERN = re.compile(r"<(?:A_?(\d{1,9})|(ego))>")
+#: An agent reference whose index has too many digits to be one (refused by :class:`ScenePrompts`).
+_LONG_REF = re.compile(r"<A_?\d{10,}>")
 
 
 class ActionType(str, Enum):
@@ -118,12 +120,24 @@ def _loc(loc: tuple[Any, ...]) -> str:
         if isinstance(part, int):
             out += f"[{part}]"
         else:
-            out += ("." if out else "") + str(part)
+            out += ("." if out else "") + str(part)[:60]
     return out
 
 
+def shown(value: Any, limit: int = 60) -> str:
+    """A short description of an input value for an error message: the ``repr`` of a scalar (cut
+    to ``limit`` characters), the type and length of anything bigger (never the whole input)."""
+    if isinstance(value, (list, tuple, dict, set)):
+        return f"a {type(value).__name__} of {len(value)} items"
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"an integer of {value.bit_length()} bits"
+    text = repr(value) if isinstance(value, (str, bytes, int, float, bool, type(None))) else \
+        f"a {type(value).__name__}"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _convert(err: ValidationError, prefix: str = "") -> PromptValidationError:
-    first = err.errors()[0]
+    first = err.errors(include_input=True, include_url=False)[0]
     loc = tuple(p for p in first.get("loc", ()) if p not in ("function-after", "function-before"))
     field = _loc(loc)
     if prefix:
@@ -136,11 +150,15 @@ def _convert(err: ValidationError, prefix: str = "") -> PromptValidationError:
         msg = inner.message
     elif first.get("type") == "enum":
         ctx = first.get("ctx") or {}
-        msg = f"unknown tag {first.get('input')!r}; expected {ctx.get('expected', 'a known tag')}"
+        msg = f"unknown tag {shown(first.get('input'))}; expected {ctx.get('expected', 'a known tag')}"
     elif msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
     elif "input" in first and first.get("type") not in ("missing",):
-        msg = f"{msg} (got {first['input']!r})"
+        msg = f"{msg} (got {shown(first['input'])})"
+    if len(msg) > 300:
+        msg = msg[:297] + "..."
+    if len(field) > 200:
+        field = field[:197] + "..."
     return PromptValidationError(msg, field=field or None)
 
 
@@ -321,6 +339,14 @@ class ScenePrompts(_Model):
     agents: tuple[AgentPrompts, ...] = ()
     interactions: tuple[InteractionTag, ...] = ()
     text: str | None = None
+
+    @field_validator("text")
+    @classmethod
+    def _text(cls, v: str | None) -> str | None:
+        if v is not None and _LONG_REF.search(v):
+            raise ValueError("text has an agent reference <A...> with more than 9 digits; expected <A{i}> "
+                             "with a scene agent index")
+        return v
 
     @field_validator("version")
     @classmethod
