@@ -20,7 +20,7 @@ AGENT = ps.load_scene("embedded#13").agents.ids[pick_agents(ps.load_scene("embed
 def client(tmp_path_factory):
     db = tmp_path_factory.mktemp("qa") / "qa.sqlite"
     app = create_app(ServerConfig(qa_db=db, max_body_bytes=20_000, max_sketch_points=16))
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1:8000") as c:
         c.db = db
         yield c
 
@@ -124,7 +124,7 @@ def test_data_option_and_serve_cli(tmp_path, capsys):
     from prosim.synth.embedded import embedded_scenes_dir
 
     app = create_app(ServerConfig(data=str(embedded_scenes_dir()), model="const-velocity", qa_db=tmp_path / "q.sqlite"))
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1:8000") as c:
         info = c.get("/api/info").json()
         assert info["source"] == str(embedded_scenes_dir()) and "const-velocity" in info["policy"]
         assert c.post("/api/scenes/7/rollout", json={}).status_code == 200

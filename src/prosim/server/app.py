@@ -23,7 +23,10 @@ path                                        method  what
 ``/api/qa/stats``                           GET     per-tag-type counts and accuracy
 ==========================================  ======  ================================================
 
-Limits (:class:`ServerConfig`): request bodies over ``max_body_bytes`` get 413; prompts are checked
+Guards (:mod:`prosim.server.guard`): a ``Host`` outside ``allowed_hosts`` gets 400; a write (POST)
+from a foreign ``Origin`` 403, one that is not ``application/json`` 415.
+
+Limits (:class:`ServerConfig`): request bodies over ``max_body_bytes`` (declared or streamed) get 413; prompts are checked
 against the scene (unknown agents, bad times, too many sketch points: 400 naming the field); at most
 ``max_rollouts`` rollouts per request; the last ``keep_rollouts`` rollouts are kept in memory.
 """
@@ -48,6 +51,9 @@ from fastapi import Request  # module level: FastAPI resolves the string annotat
 
 from prosim.errors import ConfigError, ProsimError
 from prosim.scene import AgentType, MapFeatureKind, Scene
+from prosim.server.guard import LOCAL_HOSTS, RequestGuard
+from prosim.prompts.schema import shown
+from prosim.server.validation import check_prompt_shape, parse_json_object
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +87,8 @@ class ServerConfig:
         max_text_chars: longest text prompt.
         cache_scenes: scenes kept loaded.
         device: torch device.
+        allowed_hosts: host names the ``Host`` header may name (DNS-rebinding guard; see
+            :mod:`prosim.server.guard`, which also refuses cross-origin and non-JSON writes).
     """
 
     data: str | None = None
@@ -93,6 +101,7 @@ class ServerConfig:
     max_text_chars: int = 2000
     cache_scenes: int = 8
     device: str = "cpu"
+    allowed_hosts: tuple[str, ...] = LOCAL_HOSTS
 
 
 class QAStore:
@@ -100,22 +109,29 @@ class QAStore:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with self._connect() as db:
-            db.execute("CREATE TABLE IF NOT EXISTS verdicts (id INTEGER PRIMARY KEY AUTOINCREMENT, created REAL NOT NULL, "
-                       "scenario_id TEXT NOT NULL, agent TEXT NOT NULL, tag TEXT NOT NULL, t_start REAL NOT NULL, "
-                       "t_end REAL NOT NULL, verdict TEXT NOT NULL, note TEXT NOT NULL DEFAULT '')")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with self._connect() as db:
+                db.execute("CREATE TABLE IF NOT EXISTS verdicts (id INTEGER PRIMARY KEY AUTOINCREMENT, created REAL "
+                           "NOT NULL, scenario_id TEXT NOT NULL, agent TEXT NOT NULL, tag TEXT NOT NULL, t_start REAL "
+                           "NOT NULL, t_end REAL NOT NULL, verdict TEXT NOT NULL, note TEXT NOT NULL DEFAULT '')")
+        except (OSError, sqlite3.Error) as err:
+            raise ConfigError(f"cannot open the QA database ({type(err).__name__}: {err}); pass a writable "
+                              "--qa-db file", path=self.path, field="qa_db") from None
 
     def _connect(self) -> sqlite3.Connection:
         return sqlite3.connect(self.path, timeout=10.0)
 
     def add(self, scenario_id: str, agent: str, tag: str, t_start: float, t_end: float, verdict: Verdict,
             note: str = "") -> int:
-        with self._connect() as db:
-            cur = db.execute("INSERT INTO verdicts (created, scenario_id, agent, tag, t_start, t_end, verdict, note) "
-                             "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                             (time.time(), scenario_id, agent, tag, t_start, t_end, verdict.value, note))
-            return int(cur.lastrowid)
+        try:
+            with self._connect() as db:
+                cur = db.execute("INSERT INTO verdicts (created, scenario_id, agent, tag, t_start, t_end, verdict, "
+                                 "note) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                                 (time.time(), scenario_id, agent, tag, t_start, t_end, verdict.value, note))
+                return int(cur.lastrowid)
+        except sqlite3.OperationalError as err:  # read-only file, full disk, locked too long
+            raise ProsimError(f"cannot record the verdict: {err}", path=self.path) from None
 
     def list(self, scenario_id: str | None = None) -> list[dict[str, Any]]:
         q = "SELECT id, created, scenario_id, agent, tag, t_start, t_end, verdict, note FROM verdicts"
@@ -245,6 +261,7 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
     rollouts: OrderedDict[str, tuple[int, Any, Any]] = OrderedDict()
 
     app = FastAPI(title="prosim editor", docs_url="/api/docs", openapi_url="/api/openapi.json")
+    app.add_middleware(RequestGuard, allowed_hosts=config.allowed_hosts, max_body_bytes=config.max_body_bytes)
     app.state.config = config
     app.state.qa = qa
 
@@ -253,19 +270,8 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
         return JSONResponse({"detail": str(err)}, status_code=400)
 
     async def read_json(request: Request) -> Any:
-        length = request.headers.get("content-length")
-        if length is not None and length.isdigit() and int(length) > config.max_body_bytes:
-            raise HTTPException(413, f"request body of {length} bytes exceeds the limit of {config.max_body_bytes}")
-        raw = await request.body()
-        if len(raw) > config.max_body_bytes:
-            raise HTTPException(413, f"request body of {len(raw)} bytes exceeds the limit of {config.max_body_bytes}")
-        try:
-            data = json.loads(raw or b"{}")
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise HTTPException(400, f"request body is not valid JSON: {err}") from None
-        if not isinstance(data, dict):
-            raise HTTPException(400, "request body must be a JSON object")
-        return data
+        # the RequestGuard middleware refuses over-long declared and streamed bodies (413)
+        return parse_json_object(await request.body())
 
     def scene_of(i: int) -> Scene:
         try:
@@ -276,7 +282,7 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
     def int_field(data: dict[str, Any], name: str, default: int, lo: int, hi: int) -> int:
         v = data.get(name, default)
         if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-            raise HTTPException(400, f"field {name}: expected an integer in [{lo}, {hi}], got {v!r}")
+            raise HTTPException(400, f"field {name}: expected an integer in [{lo}, {hi}], got {shown(v)}")
         return v
 
     # ------------------------------------------------------------------ pages
@@ -326,17 +332,8 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
         prompts = None
         if data.get("prompts") is not None:
             raw = data["prompts"]
-            if not isinstance(raw, dict):
-                raise HTTPException(400, "field prompts: expected a JSON object (prosim.prompts schema)")
+            check_prompt_shape(raw, config.max_text_chars, config.max_sketch_points)
             raw = {"scenario_id": scene.scenario_id, **raw}
-            text = raw.get("text")
-            if isinstance(text, str) and len(text) > config.max_text_chars:
-                raise HTTPException(400, f"field prompts.text: {len(text)} characters; the limit is {config.max_text_chars}")
-            for k, a in enumerate(raw.get("agents") or []):
-                pts = ((a or {}).get("sketch") or {}).get("points") if isinstance(a, dict) else None
-                if isinstance(pts, list) and len(pts) > config.max_sketch_points:
-                    raise HTTPException(400, f"field prompts.agents[{k}].sketch.points: {len(pts)} points; the limit "
-                                             f"is {config.max_sketch_points}")
             prompts = prompts_from_dict(raw).validate_for(scene, horizon=sim.config.future_steps * sim.config.dt)
         t0 = time.perf_counter()
         def _run() -> Any:
@@ -393,18 +390,18 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
         try:
             tag = ActionType(data["tag"]).value
         except ValueError:
-            raise HTTPException(400, f"field tag: unknown action tag {data['tag']!r}; expected one of "
+            raise HTTPException(400, f"field tag: unknown action tag {shown(data['tag'])}; expected one of "
                                      f"{[a.value for a in ActionType]}") from None
         try:
             verdict = Verdict(data["verdict"])
         except ValueError:
-            raise HTTPException(400, f"field verdict: unknown verdict {data['verdict']!r}; expected one of "
+            raise HTTPException(400, f"field verdict: unknown verdict {shown(data['verdict'])}; expected one of "
                                      f"{[v.value for v in Verdict]}") from None
         times = []
         for name in ("t_start", "t_end"):
             v = data[name]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or not 0 <= v <= 60:
-                raise HTTPException(400, f"field {name}: expected seconds in [0, 60], got {v!r}")
+                raise HTTPException(400, f"field {name}: expected seconds in [0, 60], got {shown(v)}")
             times.append(float(v))
         if times[1] < times[0]:
             raise HTTPException(400, "field t_end: must not be before t_start")

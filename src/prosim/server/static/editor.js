@@ -104,7 +104,7 @@ function redraw() {
 
 function renderPromptList() {
   const ul = $("prompt-list");
-  ul.innerHTML = "";
+  ul.replaceChildren();
   for (const i of Object.keys(state.prompts).map(Number).sort((a, b) => a - b)) {
     const p = state.prompts[i];
     if (!hasPrompt(p)) continue;
@@ -231,7 +231,7 @@ function acUpdate() {
   const typed = q.typed.replace("_", "");
   acItems = items.filter((it) => it.token.replace("_", "").startsWith(typed)).slice(0, 50);
   acActive = 0;
-  ac.innerHTML = "";
+  ac.replaceChildren();
   acItems.forEach((it, k) => {
     const li = document.createElement("li"); li.textContent = it.label; li.dataset.token = it.token;
     if (k === 0) li.classList.add("active");
@@ -308,11 +308,11 @@ $("run").addEventListener("click", async () => {
 
 $("timeline").addEventListener("input", (e) => { state.step = Number(e.target.value); redraw(); });
 $("play").addEventListener("click", () => {
-  if (state.playing) { clearInterval(state.playing); state.playing = null; $("play").innerHTML = "&#9654; play"; return; }
+  if (state.playing) { clearInterval(state.playing); state.playing = null; $("play").textContent = "\u25B6 play"; return; }
   if (state.step >= Number($("timeline").max)) state.step = state.scene.current_index;
-  $("play").innerHTML = "&#10074;&#10074; pause";
+  $("play").textContent = "\u275A\u275A pause";
   state.playing = setInterval(() => {
-    if (state.step >= Number($("timeline").max)) { clearInterval(state.playing); state.playing = null; $("play").innerHTML = "&#9654; play"; return; }
+    if (state.step >= Number($("timeline").max)) { clearInterval(state.playing); state.playing = null; $("play").textContent = "\u25B6 play"; return; }
     state.step += 1; redraw();
   }, 1000 * state.scene.dt);
 });

@@ -67,14 +67,21 @@ async function record(k, verdict) {
   } catch (err) { setStatus(err.message, true); }
 }
 
+function cell(tr, text) {  // a <td> holding text (never parsed as HTML)
+  const td = document.createElement("td");
+  td.textContent = String(text);
+  tr.appendChild(td);
+  return td;
+}
+
 function renderTags() {
   const tb = $("tags").querySelector("tbody");
-  tb.innerHTML = "";
+  tb.replaceChildren();
   qa.tags.forEach((tag, k) => {
     const tr = document.createElement("tr");
     if (k === qa.current) tr.classList.add("current");
     const i = qa.scene.agents.ids.indexOf(tag.agent);
-    tr.innerHTML = `<td>A_${i} ${tag.agent}</td><td>${tag.tag}</td><td>${tag.t_start}&ndash;${tag.t_end}</td>`;
+    for (const text of [`A_${i} ${tag.agent}`, tag.tag, `${tag.t_start}\u2013${tag.t_end}`]) cell(tr, text);  // scene data: text only
     const td = document.createElement("td"); td.className = "verdicts";
     for (const v of qa.info.verdicts) {
       const b = document.createElement("button"); b.textContent = v; b.dataset.verdict = v;
@@ -91,14 +98,15 @@ function renderTags() {
 async function loadStats() {
   const s = await api("/api/qa/stats");
   const tb = $("stats").querySelector("tbody");
-  tb.innerHTML = "";
+  tb.replaceChildren();
   for (const [tag, d] of Object.entries(s.per_tag)) {
     const tr = document.createElement("tr");
-    tr.innerHTML = `<td>${tag}</td><td>${d.n}</td><td>${d.correct}</td><td>${(100 * d.accuracy).toFixed(0)}%</td>`;
+    for (const text of [tag, d.n, d.correct, `${(100 * d.accuracy).toFixed(0)}%`]) cell(tr, text);
     tb.appendChild(tr);
   }
   const tr = document.createElement("tr");
-  tr.innerHTML = `<td><b>all</b></td><td>${s.total}</td><td></td><td>${s.accuracy === null ? "-" : (100 * s.accuracy).toFixed(0) + "%"}</td>`;
+  cell(tr, "all").style.fontWeight = "bold";
+  for (const text of [s.total, "", s.accuracy === null ? "-" : (100 * s.accuracy).toFixed(0) + "%"]) cell(tr, text);
   tb.appendChild(tr);
 }
 
