@@ -35,6 +35,7 @@ import math
 import mmap
 import multiprocessing
 import os
+import re
 import struct
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -46,6 +47,7 @@ import crc32c
 import numpy as np
 
 from prosim.errors import FormatError, ProsimError
+from prosim.io._common import MALFORMED
 from prosim.io.registry import SceneReader, detect_format, open_source, register
 from prosim.scene import Agents, RoadMap, Scene, SceneFrame, SceneSource, SignalStates
 from prosim.utils.atomic import atomic_write, atomic_write_bytes, atomic_write_text
@@ -150,8 +152,58 @@ def encode_scene(scene: Scene) -> bytes:
     return prefix + b"\0" * (start - len(prefix)) + b"".join(blobs)
 
 
+#: dtypes a record's array table may name (plain numbers and bools; never object dtypes)
+_RECORD_DTYPE = re.compile(r"[<>|=]?(?:b1|[iu][1248]|f[248])")
+_ARRAY_NAMES = frozenset(name for name, _ in _ARRAYS)
+
+
+def _field(header: dict[str, Any], key: str, kinds: type | tuple[type, ...], where: str) -> Any:
+    if key not in header:
+        raise FormatError(f"{where}: record header has no {key!r}", field=key)
+    value = header[key]
+    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in (
+            kinds if isinstance(kinds, tuple) else (kinds,))):
+        names = "/".join(k.__name__ for k in (kinds if isinstance(kinds, tuple) else (kinds,)))
+        raise FormatError(f"{where}: record header {key!r} is a {type(value).__name__}; expected {names}",
+                          field=key)
+    return value
+
+
+def _read_table(header: dict[str, Any], data: bytes | memoryview, base: int, where: str) -> dict[str, np.ndarray]:
+    table = _field(header, "arrays", list, where)
+    arrays: dict[str, np.ndarray] = {}
+    for k, row in enumerate(table):
+        field = f"arrays[{k}]"
+        if not (isinstance(row, list) and len(row) == 4 and isinstance(row[0], str) and isinstance(row[1], str)
+                and isinstance(row[2], list) and isinstance(row[3], int) and not isinstance(row[3], bool)):
+            raise FormatError(f"{where}: array table row is not [name, dtype, shape, offset]", field=field)
+        name, dtype, shape, off = row
+        if name not in _ARRAY_NAMES or name in arrays:
+            raise FormatError(f"{where}: unknown or repeated array {name[:40]!r}", field=field)
+        if not _RECORD_DTYPE.fullmatch(dtype):
+            raise FormatError(f"{where}: array {name} has dtype {dtype[:20]!r}; expected a numeric dtype",
+                              field=f"{field}.dtype")
+        if not all(isinstance(d, int) and not isinstance(d, bool) and 0 <= d < 1 << 40 for d in shape) \
+                or len(shape) > 8 or off < 0:
+            raise FormatError(f"{where}: array {name} has a bad shape or offset", field=field)
+        dt = np.dtype(dtype)
+        count = math.prod(shape)
+        if base + off + count * dt.itemsize > len(data):
+            raise FormatError(f"{where}: truncated array {name}", field=field)
+        arrays[name] = np.frombuffer(data, dtype=dt, count=count, offset=base + off).reshape(shape)
+    missing = sorted(_ARRAY_NAMES - set(arrays))
+    if missing:
+        raise FormatError(f"{where}: record lacks the array {missing[0]}", field="arrays")
+    return arrays
+
+
 def decode_scene(data: bytes | memoryview, where: str = "record") -> Scene:
-    """Rebuild a :class:`Scene` from :func:`encode_scene` bytes (arrays are read-only views of ``data``)."""
+    """Rebuild a :class:`Scene` from :func:`encode_scene` bytes (arrays are read-only views of ``data``).
+
+    Raises:
+        FormatError: the bytes are not a well-formed record (names the header field); a record whose
+            arrays disagree with each other raises the scene's own validation error.
+    """
     if len(data) < 8 or bytes(data[:4]) != _MAGIC:
         raise FormatError(f"{where}: not a prosim scene record (bad magic)")
     (hlen,) = struct.unpack_from("<I", data, 4)
@@ -159,35 +211,54 @@ def decode_scene(data: bytes | memoryview, where: str = "record") -> Scene:
         raise FormatError(f"{where}: truncated record header")
     try:
         header = json.loads(bytes(data[8: 8 + hlen]))
+    except RecursionError:
+        raise FormatError(f"{where}: corrupt record header (nested too deeply)") from None
     except ValueError as err:
-        raise FormatError(f"{where}: corrupt record header ({err})") from None
+        raise FormatError(f"{where}: corrupt record header ({str(err)[:120]})") from None
+    if not isinstance(header, dict):
+        raise FormatError(f"{where}: record header is not a JSON object")
     base = 8 + hlen
     base += _pad(base)
-    arrays: dict[str, np.ndarray] = {}
-    for name, dtype, shape, off in header["arrays"]:
-        dt = np.dtype(dtype)
-        count = math.prod(shape)
-        if base + off + count * dt.itemsize > len(data):
-            raise FormatError(f"{where}: truncated array {name}")
-        arrays[name] = np.frombuffer(data, dtype=dt, count=count, offset=base + off).reshape(shape)
-    a = arrays
-    agents = Agents(ids=tuple(header["agent_ids"]), types=a["agents.types"], position=a["agents.position"],
-                    heading=a["agents.heading"], velocity=a["agents.velocity"], size=a["agents.size"],
-                    valid=a["agents.valid"])
-    road_map = RoadMap(a["map.feature_ids"], a["map.kinds"], a["map.subtypes"], a["map.points"],
-                       a["map.point_offsets"], a["map.speed_limit"], a["map.edges"], a["map.edge_relations"])
-    signals = SignalStates(a["signals.lane_ids"], a["signals.lane_index"], a["signals.states"],
-                           a["signals.stop_points"])
-    src = header["source"]
-    fr = header["frame"]
-    return Scene(
-        scenario_id=header["scenario_id"], agents=agents, map=road_map, signals=signals,
-        current_index=header["current_index"], dt=header["dt"], sdc_index=header["sdc_index"],
-        tracks_to_predict=a["tracks_to_predict"], objects_of_interest=a["objects_of_interest"],
-        source=SceneSource(src["format"], src["path"], src["record"]),
-        frame=SceneFrame(fr["name"], tuple(float(v) for v in fr["origin"])),  # type: ignore[arg-type]
-        incomplete=tuple(header["incomplete"]),
-    )
+    a = _read_table(header, data, base, where)
+    sid = _field(header, "scenario_id", (str, type(None)), where)
+    ids = _field(header, "agent_ids", list, where)
+    if not all(isinstance(i, str) for i in ids):
+        raise FormatError(f"{where}: agent_ids holds a non-string", field="agent_ids")
+    current = _field(header, "current_index", int, where)
+    dt = _field(header, "dt", (int, float), where)
+    sdc = _field(header, "sdc_index", int, where)
+    src = _field(header, "source", dict, where)
+    fr = _field(header, "frame", dict, where)
+    incomplete = _field(header, "incomplete", list, where)
+    fmt = _field(src, "format", str, where + " source")
+    spath = _field(src, "path", str, where + " source")
+    srec = _field(src, "record", (int, type(None)), where + " source")
+    fname = _field(fr, "name", str, where + " frame")
+    origin = _field(fr, "origin", list, where + " frame")
+    if len(origin) not in (2, 3) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in origin):
+        raise FormatError(f"{where}: frame origin is not 2 or 3 numbers", field="frame.origin")
+    if not all(isinstance(v, str) for v in incomplete):
+        raise FormatError(f"{where}: incomplete holds a non-string", field="incomplete")
+    try:
+        agents = Agents(ids=tuple(ids), types=a["agents.types"], position=a["agents.position"],
+                        heading=a["agents.heading"], velocity=a["agents.velocity"], size=a["agents.size"],
+                        valid=a["agents.valid"])
+        road_map = RoadMap(a["map.feature_ids"], a["map.kinds"], a["map.subtypes"], a["map.points"],
+                           a["map.point_offsets"], a["map.speed_limit"], a["map.edges"], a["map.edge_relations"])
+        signals = SignalStates(a["signals.lane_ids"], a["signals.lane_index"], a["signals.states"],
+                               a["signals.stop_points"])
+        return Scene(
+            scenario_id=sid, agents=agents, map=road_map, signals=signals,
+            current_index=current, dt=dt, sdc_index=sdc,
+            tracks_to_predict=a["tracks_to_predict"], objects_of_interest=a["objects_of_interest"],
+            source=SceneSource(fmt, spath, srec),
+            frame=SceneFrame(fname, tuple(float(v) for v in origin)),  # type: ignore[arg-type]
+            incomplete=tuple(incomplete),
+        )
+    except ProsimError:
+        raise
+    except MALFORMED as err:
+        raise FormatError(f"{where}: record arrays are inconsistent ({type(err).__name__}: {str(err)[:160]})") from None
 
 
 @dataclass(frozen=True)
@@ -246,7 +317,13 @@ def _read_sidecar(out_dir: Path, k: int) -> dict[str, Any] | None:
     except ValueError:
         log.warning("%s: unreadable shard sidecar; the shard is rewritten", side_path)
         return None
-    if side.get("version") != FORMAT_VERSION or not bin_path.exists() or bin_path.stat().st_size != side["bytes"]:
+    if not (isinstance(side, dict) and side.get("version") == FORMAT_VERSION and isinstance(side.get("bytes"), int)
+            and isinstance(side.get("entries"), list)
+            and all(isinstance(e, dict) and isinstance(e.get("scenario_id"), (str, type(None)))
+                    and isinstance(e.get("summary"), dict) for e in side["entries"])):
+        log.warning("%s: malformed shard sidecar; the shard is rewritten", side_path)
+        return None
+    if not bin_path.exists() or bin_path.stat().st_size != side["bytes"]:
         return None
     return side
 
@@ -601,6 +678,45 @@ def convert(
 
 
 # --------------------------------------------------------------------------- reader
+_SHARD_NAME = re.compile(r"shard-\d{5}")
+
+
+def _read_manifest(manifest: Path) -> dict[str, Any]:
+    """The checked manifest: format, version, ``num_scenes`` and one ``{name, num_scenes, bytes,
+    crc32c}`` per shard (names must be the writer's ``shard-NNNNN``)."""
+    try:
+        info = json.loads(manifest.read_bytes())
+    except RecursionError:
+        raise FormatError("corrupt manifest (nested too deeply)", path=manifest) from None
+    except (OSError, ValueError) as err:
+        raise FormatError(f"corrupt manifest ({str(err)[:160]})", path=manifest) from None
+    if not isinstance(info, dict):
+        raise FormatError("manifest is not a JSON object", path=manifest)
+    if info.get("format") != FORMAT_NAME:
+        raise FormatError(f"manifest format is {str(info.get('format'))[:40]!r}; expected {FORMAT_NAME!r}",
+                          path=manifest, field="format")
+    if info.get("version") != FORMAT_VERSION:
+        raise FormatError(f"native cache version {str(info.get('version'))[:20]}; this prosim reads version "
+                          f"{FORMAT_VERSION} (reconvert the sources)", path=manifest, field="version")
+
+    def count(value: Any) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+    if not count(info.get("num_scenes")):
+        raise FormatError("num_scenes is not a count", path=manifest, field="num_scenes")
+    shards = info.get("shards")
+    if not isinstance(shards, list):
+        raise FormatError("shards is not a list", path=manifest, field="shards")
+    for k, sh in enumerate(shards):
+        if not (isinstance(sh, dict) and isinstance(sh.get("name"), str) and _SHARD_NAME.fullmatch(sh["name"])
+                and count(sh.get("bytes")) and count(sh.get("crc32c")) and count(sh.get("num_scenes"))):
+            raise FormatError("shard entry is not {name: shard-NNNNN, num_scenes, bytes, crc32c}", path=manifest,
+                              field=f"shards[{k}]")
+    if sum(sh["num_scenes"] for sh in shards) != info["num_scenes"]:
+        raise FormatError("the shards' num_scenes do not add up to num_scenes", path=manifest, field="num_scenes")
+    return info
+
+
 def is_native_cache(path: str | os.PathLike[str]) -> bool:
     """True for a directory that is (or is becoming) a native cache."""
     p = Path(path)
@@ -638,17 +754,10 @@ class NativeDataset(SceneReader):
                 raise FormatError("incomplete native cache (the conversion did not finish); rerun the same "
                                   "prosim convert command to resume it", path=self.path)
             raise FormatError(f"not a native cache: {MANIFEST} missing", path=self.path)
-        try:
-            info = json.loads(manifest.read_text())
-        except ValueError as err:
-            raise FormatError(f"corrupt manifest ({err})", path=manifest) from None
-        if info.get("format") != FORMAT_NAME:
-            raise FormatError(f"manifest format is {info.get('format')!r}; expected {FORMAT_NAME!r}", path=manifest)
-        if info.get("version") != FORMAT_VERSION:
-            raise FormatError(f"native cache version {info.get('version')}; this prosim reads version "
-                              f"{FORMAT_VERSION} (reconvert the sources)", path=manifest)
+        info = _read_manifest(manifest)
         self.manifest = info
         self._shard_paths = [self.path / SHARD_DIR / f"{s['name']}.bin" for s in info["shards"]]
+        self._shard_crc = [int(s["crc32c"]) for s in info["shards"]]
         for p, s in zip(self._shard_paths, info["shards"]):
             if not p.is_file() or p.stat().st_size != s["bytes"]:
                 raise FormatError(f"shard has {p.stat().st_size if p.is_file() else 'no'} bytes; the manifest "
@@ -656,18 +765,26 @@ class NativeDataset(SceneReader):
         import pyarrow as pa
         import pyarrow.parquet as pq
 
+        index = self.path / INDEX
         try:
-            table = pq.read_table(self.path / INDEX, columns=["scenario_id", "shard", "offset", "length", "crc32c"])
-        except (OSError, pa.ArrowException) as err:
-            raise FormatError(f"unreadable index ({err})", path=self.path / INDEX) from None
+            table = pq.read_table(index, columns=["scenario_id", "shard", "offset", "length", "crc32c"])
+            self._ids: list[str | None] = table.column("scenario_id").to_pylist()
+            self._shard = table.column("shard").to_numpy().astype(np.int64)
+            self._offset = table.column("offset").to_numpy().astype(np.int64)
+            self._length = table.column("length").to_numpy().astype(np.int64)
+            self._crc = table.column("crc32c").to_numpy().astype(np.int64)
+        except (OSError, pa.ArrowException, KeyError, TypeError, ValueError) as err:
+            raise FormatError(f"unreadable index ({type(err).__name__}: {str(err)[:160]})", path=index) from None
         if table.num_rows != info["num_scenes"]:
             raise FormatError(f"index has {table.num_rows} rows; the manifest says {info['num_scenes']}",
-                              path=self.path / INDEX)
-        self._ids: list[str | None] = table.column("scenario_id").to_pylist()
-        self._shard = table.column("shard").to_numpy()
-        self._offset = table.column("offset").to_numpy()
-        self._length = table.column("length").to_numpy()
-        self._crc = table.column("crc32c").to_numpy()
+                              path=index)
+        bad = np.flatnonzero((self._shard < 0) | (self._shard >= len(self._shard_paths)) | (self._offset < 0)
+                             | (self._length < 8) | (self._crc < 0))
+        if bad.size:
+            raise FormatError("index row points outside the shards (bad shard, offset or length)", path=index,
+                              record=int(bad[0]))
+        if not all(i is None or isinstance(i, str) for i in self._ids):
+            raise FormatError("index scenario_id column is not text", path=index, field="scenario_id")
         self._by_id: dict[str, int] | None = None
         self._maps: dict[int, memoryview] = {}
         self._pid = os.getpid()
@@ -692,8 +809,25 @@ class NativeDataset(SceneReader):
             with open(self._shard_paths[shard], "rb") as fh:
                 size = os.fstat(fh.fileno()).st_size
                 mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
-            view = self._maps[shard] = memoryview(mm)
+            view = memoryview(mm)
+            if self.verify and crc32c.crc32c(view) != self._shard_crc[shard]:
+                self._explain_shard_crc(shard, view)
+            self._maps[shard] = view
         return view
+
+    def _explain_shard_crc(self, shard: int, view: memoryview) -> None:
+        """The shard's bytes differ from the manifest's CRC32C: fine if a damaged record explains it
+        (that record fails its own CRC when loaded, the others stay readable); an error if every
+        record still matches the index, i.e. the index and the shard were changed together."""
+        rows = np.flatnonzero(self._shard == shard)
+        for i in rows:
+            off, length = int(self._offset[i]), int(self._length[i])
+            if off + length > len(view) or crc32c.crc32c(view[off: off + length]) != int(self._crc[i]):
+                log.warning("%s: shard CRC32C mismatch explained by damaged record %d", self._shard_paths[shard], i)
+                return
+        raise FormatError("shard CRC32C differs from the manifest's while every record matches the index (the "
+                          "shard and index were changed together, or the padding is damaged; reconvert)",
+                          path=self._shard_paths[shard], field=f"manifest.shards[{shard}].crc32c")
 
     def read_record(self, index: int) -> memoryview:
         """The raw record bytes of scene ``index`` (a read-only view of the memory-mapped shard)."""
@@ -714,9 +848,14 @@ class NativeDataset(SceneReader):
     def load(self, index: int) -> Scene:
         data = self.read_record(index)
         try:
-            return decode_scene(data, where=f"scene {index}")
+            scene = decode_scene(data, where=f"scene {index}")
         except ProsimError as err:
             raise err.with_context(path=self._shard_paths[int(self._shard[index])], record=index) from None
+        if scene.scenario_id != self._ids[index]:
+            raise FormatError(f"the index names scenario {self._ids[index]!s:.40} but the record holds "
+                              f"{scene.scenario_id!s:.40}; the index was edited or belongs to another cache "
+                              "(reconvert)", path=self.path / INDEX, record=index, field="scenario_id")
+        return scene
 
     def find(self, scenario_id: str) -> Scene:
         if self._by_id is None:
@@ -733,8 +872,17 @@ class NativeDataset(SceneReader):
         """``Scene.summary()`` of every scene, in dataset order (read from the index, no scene is loaded)."""
         import pyarrow.parquet as pq
 
-        col = pq.read_table(self.path / INDEX, columns=["summary"]).column("summary").to_pylist()
-        return [json.loads(s) for s in col]
+        import pyarrow as pa
+
+        try:
+            col = pq.read_table(self.path / INDEX, columns=["summary"]).column("summary").to_pylist()
+            out = [json.loads(s) for s in col]
+        except (OSError, pa.ArrowException, KeyError, TypeError, ValueError, RecursionError) as err:
+            raise FormatError(f"unreadable summaries ({type(err).__name__})", path=self.path / INDEX,
+                              field="summary") from None
+        if not all(isinstance(d, dict) for d in out):
+            raise FormatError("a summary is not a JSON object", path=self.path / INDEX, field="summary")
+        return out
 
     def close(self) -> None:
         """Drop the shard mappings (scenes already loaded keep theirs alive)."""
