@@ -14,6 +14,11 @@ Three sources, chosen by one setting (``lm_path``):
   ``from_pretrained(..., local_files_only=True)``.
 * ``"builtin:tiny"``: a small randomly initialised Llama with a word-level tokenizer built in code
   (:func:`make_tiny_lm`), for tests and offline smoke runs. No files are read.
+
+Model code shipped with a directory is never run (``trust_remote_code=False`` on every load: a model
+that needs it is refused with a :class:`~prosim.errors.ConfigError`). A *checkpoint* cannot choose
+the LM: :func:`checkpoint_lm_path` keeps only SmolLM2 (``None``) or ``"builtin:tiny"`` from its
+metadata and otherwise requires the user's own choice (``lm_path=`` or ``$PROSIM_LM_PATH``).
 """
 
 from __future__ import annotations
@@ -85,6 +90,32 @@ def find_smollm2_gguf() -> Path:
     raise ConfigError(f"no .gguf file in {dirs or SMOLLM2_PACKAGE}; {hint}", field="lm_path")
 
 
+#: Environment variable naming the LM a loaded checkpoint's text module uses (the user's choice).
+LM_PATH_ENV = "PROSIM_LM_PATH"
+
+
+def checkpoint_lm_path(stored: Any, user: str | os.PathLike[str] | None = None,
+                       where: str | os.PathLike[str] | None = None) -> str | None:
+    """The ``lm_path`` the text module of a loaded checkpoint uses.
+
+    ``user`` (or ``$PROSIM_LM_PATH``) wins when given. Otherwise the checkpoint's ``stored`` value is
+    kept only when it names no files (``None`` = the packaged SmolLM2, or ``"builtin:tiny"``): a file
+    must not point prosim at an arbitrary local directory (whose code or weights the user never chose).
+
+    Raises:
+        ConfigError: the checkpoint names another LM and the user passed none.
+    """
+    chosen = user if user is not None else os.environ.get(LM_PATH_ENV) or None
+    if chosen is not None:
+        return str(chosen)
+    if stored is None or stored == TINY_LM:
+        return stored
+    shown = str(stored) if len(str(stored)) <= 80 else str(stored)[:77] + "..."
+    raise ConfigError(f"the checkpoint's text module names the language model {shown!r}; a checkpoint may not "
+                      f"choose a local model. If you trust it, pass it yourself (lm_path=... or "
+                      f"${LM_PATH_ENV})", path=where, field="text.lm_path")
+
+
 def resolve_lm_source(lm_path: str | os.PathLike[str] | None) -> LMSource:
     """Decide how ``lm_path`` is loaded (see the module docstring). Never touches the network.
 
@@ -150,15 +181,17 @@ def _load_gguf(source: LMSource, dtype: torch.dtype, root: Path | None) -> tuple
     target = gguf_cache_dir(gguf, root)
     if (target / "complete").is_file():
         t0 = time.perf_counter()
-        model = AutoModelForCausalLM.from_pretrained(target, dtype=dtype, local_files_only=True)
-        tokenizer = AutoTokenizer.from_pretrained(target, local_files_only=True)
+        model = AutoModelForCausalLM.from_pretrained(target, dtype=dtype, local_files_only=True,
+                                                     trust_remote_code=False)
+        tokenizer = AutoTokenizer.from_pretrained(target, local_files_only=True, trust_remote_code=False)
         log.info("loaded cached language model %s in %.1f s", target, time.perf_counter() - t0)
         return model, _finish_tokenizer(tokenizer)
     t0 = time.perf_counter()
     log.info("de-quantizing %s (first load; cached afterwards under %s)", gguf, target)
-    tokenizer = AutoTokenizer.from_pretrained(source.directory, gguf_file=source.gguf_file, local_files_only=True)
+    tokenizer = AutoTokenizer.from_pretrained(source.directory, gguf_file=source.gguf_file, local_files_only=True,
+                                              trust_remote_code=False)
     model = AutoModelForCausalLM.from_pretrained(source.directory, gguf_file=source.gguf_file,
-                                                 local_files_only=True)
+                                                 local_files_only=True, trust_remote_code=False)
     # The GGUF weights are de-quantized to plain float tensors on load; drop the quantizer marker so the
     # model saves as an ordinary checkpoint.
     model.hf_quantizer = None
@@ -239,12 +272,19 @@ def load_causal_lm(lm_path: str | os.PathLike[str] | None = None, dtype: str | t
         model, tokenizer = make_tiny_lm()
         return model.to(torch_dtype), tokenizer
     if source.kind == "gguf":
-        return _load_gguf(source, torch_dtype, cache)
+        try:
+            return _load_gguf(source, torch_dtype, cache)
+        except (OSError, ValueError, KeyError, RuntimeError) as err:
+            text = " ".join(str(err).split())[:200]
+            raise ConfigError(f"cannot load the GGUF {source.gguf_file!r} in {str(source.directory)!r}: {text}",
+                              field="lm_path") from None
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     try:
-        model = AutoModelForCausalLM.from_pretrained(source.directory, dtype=torch_dtype, local_files_only=True)
-        tokenizer = AutoTokenizer.from_pretrained(source.directory, local_files_only=True)
-    except (OSError, ValueError) as err:
-        raise ConfigError(f"cannot load a causal LM from {str(source.directory)!r}: {err}", field="lm_path") from None
+        model = AutoModelForCausalLM.from_pretrained(source.directory, dtype=torch_dtype, local_files_only=True,
+                                                     trust_remote_code=False)
+        tokenizer = AutoTokenizer.from_pretrained(source.directory, local_files_only=True, trust_remote_code=False)
+    except (OSError, ValueError, KeyError, RuntimeError) as err:  # ValueError: e.g. code it will not run
+        text = " ".join(str(err).split())[:200]
+        raise ConfigError(f"cannot load a causal LM from {str(source.directory)!r}: {text}", field="lm_path") from None
     return model, _finish_tokenizer(tokenizer)

@@ -12,7 +12,6 @@ prompt on such an agent raises :class:`prosim.errors.PromptValidationError` (pro
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ import torch
 from torch import nn
 
 from prosim.errors import FormatError, PromptValidationError
+from prosim.model.checkpoint_meta import checkpoint_config
 from prosim.model.config import ModelConfig
 from prosim.model.encoder import SceneEncoder, SceneTokens
 from prosim.model.generator import PolicyTokenGenerator
@@ -218,8 +218,10 @@ class ProSimModel(nn.Module):
         atomic_write_bytes(path, save(tensors, metadata={"prosim_model_config": self.config.to_json()}))
 
     @classmethod
-    def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> "ProSimModel":
-        """Inverse of :meth:`save`. Raises :class:`FormatError` for a file that is not a ProSim checkpoint."""
+    def load(cls, path: str | Path, map_location: str | torch.device = "cpu",
+             lm_path: str | Path | None = None) -> "ProSimModel":
+        """Inverse of :meth:`save`. Raises :class:`FormatError` for a file that is not a ProSim checkpoint.
+        ``lm_path``: the text module's LM (a checkpoint cannot choose one; see ``checkpoint_lm_path``)."""
         from safetensors import safe_open
 
         try:
@@ -230,7 +232,7 @@ class ProSimModel(nn.Module):
             raise FormatError(f"cannot read safetensors checkpoint: {err}", path=path) from None
         if "prosim_model_config" not in meta:
             raise FormatError("not a ProSim checkpoint: metadata key prosim_model_config is missing", path=path)
-        model = cls(ModelConfig.from_dict(json.loads(meta["prosim_model_config"])))
+        model = cls(checkpoint_config(meta["prosim_model_config"], path, lm_path))
         missing, unexpected = model.load_state_dict(tensors, strict=False)
         # the text module saves only its trainable part (LoRA + adaptors); the frozen LM comes from lm_path
         missing = [k for k in missing if not k.startswith("generator.text.")]
