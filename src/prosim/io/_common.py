@@ -19,9 +19,10 @@ from prosim.io.tfrecord import TFRecordFile
 __all__ = ["MALFORMED", "TFRecordSceneReader", "close_ring", "dataset_dirs", "drop_closing_point",
            "first_appearance", "malformed_input", "read_json", "stable_id", "stack_signals", "xyz_points"]
 
-#: Exceptions that malformed (but safely parsed) input raises inside a converter.
+#: Exceptions that malformed (but safely parsed) input raises inside a converter (RecursionError:
+#: input nested deeper than any scene is; MemoryError: sizes no real scene has).
 MALFORMED: tuple[type[Exception], ...] = (KeyError, TypeError, ValueError, IndexError, AttributeError,
-                                          OverflowError)
+                                          OverflowError, RecursionError, MemoryError)
 
 
 def dataset_dirs(path: Path, is_dataset: Callable[[Path], bool]) -> Iterator[Path]:
@@ -52,7 +53,9 @@ def malformed_input(path: Path, what: str, also: tuple[type[BaseException], ...]
     except ProsimError as err:
         raise err.with_context(path=path) from None
     except MALFORMED + also as err:
-        raise FormatError(f"{what} ({type(err).__name__}: {err})", path=path) from None
+        text = str(err)
+        text = text if len(text) <= 200 else text[:197] + "..."
+        raise FormatError(f"{what} ({type(err).__name__}: {text})", path=path) from None
 
 
 def read_json(path: Path, what: str | None = None) -> Any:
@@ -65,12 +68,17 @@ def read_json(path: Path, what: str | None = None) -> Any:
     try:
         with open(path, "rb") as handle:
             return json.loads(handle.read())
+    except RecursionError:
+        subject = f"{what} is" if what else "JSON is"
+        raise FormatError(f"{subject} nested too deeply to be a scene file", path=path) from None
     except json.JSONDecodeError as err:
         subject = f"{what} is not" if what else "not"
         raise FormatError(f"{subject} valid JSON (truncated?): {err.msg} at line {err.lineno} column {err.colno}",
                           path=path) from None
     except (OSError, UnicodeDecodeError) as err:
         raise FormatError(f"cannot read {what + ' ' if what else ''}JSON: {err}", path=path) from None
+    except ValueError as err:  # e.g. an integer with more digits than Python converts
+        raise FormatError(f"{what + ' is ' if what else ''}not valid JSON: {str(err)[:120]}", path=path) from None
 
 
 def xyz_points(points: Any, field: str, path: Path) -> np.ndarray:

@@ -179,10 +179,20 @@ class ScenarioNetReader(SceneReader):
             return sorted(p for p in root.glob("*.pkl") if _is_scenario_pkl(p))
         files = []
         for n in names:
-            f = root / mapping.get(n, "") / n
-            if not f.is_file():
-                raise FormatError(f"scenario file {n!r} listed in the dataset index is missing",
-                                  path=f)
+            shown = n if len(n) <= 80 else n[:77] + "..."
+            sub = mapping.get(n, "")
+            if "\0" in n or "\0" in sub or len(n) > 255 or len(sub) > 4096 or Path(n).name != n:
+                raise FormatError(f"dataset index lists the scenario file {shown!r}, which is not a file name",
+                                  path=root / (MAPPING_FILE if mapping else SUMMARY_FILE))
+            f = root / sub / n
+            try:  # mapping entries are directories relative to root (merged datasets use ../other)
+                exists = f.is_file()
+            except OSError as err:
+                raise FormatError(f"cannot locate scenario file {shown!r} listed in the dataset index "
+                                  f"({err.strerror or err})", path=root / MAPPING_FILE) from None
+            if not exists:
+                raise FormatError(f"scenario file {shown!r} listed in the dataset index is missing",
+                                  path=root / sub / shown)
             files.append(f)
             if n in ids:
                 known_ids[f] = ids[n]

@@ -432,7 +432,7 @@ def _read_signals(path: Path, num_steps: int, first_piece: dict[str, tuple[int, 
     keep = (ts >= 0) & (ts < num_steps)
     if not keep.all():
         log.warning("%s: %d traffic-light rows outside [0, %d) dropped", path, int((~keep).sum()), num_steps)
-    lut = np.zeros(max(3, int(status.max(initial=0)) + 2), np.int8)
+    lut = np.zeros(max(_TLS) + 2, np.int8)  # statuses outside trajdata's codes read as UNKNOWN (0)
     for k, v in _TLS.items():
         lut[k] = int(v)
     status = np.where((status >= 0) & (status < lut.size - 1), status, 0)
