@@ -80,3 +80,7 @@ class PromptValidationError(ProsimError, ValueError):
 
 class ConfigError(ProsimError, ValueError):
     """A config has an unknown key or a value of the wrong type."""
+
+
+class OutputError(ProsimError, OSError):
+    """An output file or directory cannot be written (read-only location, full disk, no permission)."""

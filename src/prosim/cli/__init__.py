@@ -62,6 +62,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"prosim {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # the environment, not the input: a full disk, a read-only folder, ...
+        if debug:
+            raise
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"prosim {args.command}: error: {where}{err.strerror or err}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"prosim {args.command}: interrupted", file=sys.stderr)
         return 130
