@@ -58,8 +58,12 @@ def test_counts_match_json(loaded: list) -> None:
             assert scene.tracks_to_predict.tolist() == [t["track_index"] for t in meta["tracks_to_predict"]]
             assert [scene.agents.ids[i] for i in scene.objects_of_interest] == [
                 str(x) for x in meta["objects_of_interest"]]
-        else:
-            assert scene.scenario_id is None and scene.sdc_index == 0
+        else:  # no SDC in the file: a chosen vehicle, every valid vehicle evaluated, the name as id (issue 13)
+            assert scene.scenario_id == (d.get("scenario_id") or d["name"].removesuffix(".json"))
+            assert scene.agents.types[scene.sdc_index] == 1  # AgentType.VEHICLE
+            ci = scene.current_index
+            assert scene.tracks_to_predict.tolist() == [
+                i for i in range(scene.num_agents) if scene.agents.types[i] == 1 and scene.agents.valid[i, ci]]
 
 
 def test_invalid_sentinels_are_zeroed_and_headings_radians(loaded: list) -> None:

@@ -24,9 +24,28 @@ Translation:
   types, road lines 5-13 = WOMD road-line types 0-8, road edges 14-16 = WOMD road-edge types 0-2);
   without it the subtype is UNKNOWN / UNDEFINED. The JSON has no lane connectivity or speed limits.
 * Polygons (crosswalk, speed bump, driveway) drop a repeated closing point.
-* Agent ids are the object ``id`` (the object index if absent); the SDC is
-  ``metadata.sdc_track_index`` (object 0 if there is no metadata); ``current_index`` = 10 (WOMD),
+* Agent ids are the object ``id`` (the object index if absent); ``current_index`` = 10 (WOMD),
   clamped to the scene length; dt = 0.1 s.
+* ``scenario_id``: the ``scenario_id`` field; Nocturne-era files have only ``name`` (the source
+  TFRecord shard and record, e.g. ``tfrecord-00060-of-01000_450.json``), which is used without its
+  ``.json`` suffix.
+* SDC and evaluated agents:
+
+  - GPUDrive's layout: ``metadata.sdc_track_index`` and ``metadata.tracks_to_predict`` index
+    ``objects``.
+  - **Files without an SDC** (the Nocturne layout: no metadata): the SDC is chosen, as no file says
+    which object it is, as the vehicle valid at every step of the log that drives the longest path
+    (ties: the lower index); without such a vehicle, the vehicle valid at the current step with the
+    most valid steps; without vehicles, the object valid at the current step with the most valid
+    steps. ``tracks_to_predict`` is then **every vehicle valid at the current step**, so an
+    evaluation covers all of them (and never one pedestrian). The choice is logged.
+  - **Files that keep the original WOMD track indices**: some GPUDrive exports copy
+    ``sdc_track_index`` / ``tracks_to_predict`` from the original scenario, whose track list is
+    longer than ``objects`` (tracks were dropped). An index past ``objects`` cannot be resolved
+    from the file, so such a file is read as one without an SDC, except that GPUDrive's ordering is
+    used first: its exports put the SDC last, so the last object is the SDC when it is a vehicle
+    valid at the current step. Indices that do fit are not trusted either (they may name another
+    object of the shorter list). The remapping is logged.
 """
 
 from __future__ import annotations
@@ -86,7 +105,7 @@ def _looks_like_gpudrive(path: Path) -> bool:
     except OSError:
         return False
     text = head.lstrip()
-    return text.startswith(b"{") and (b'"objects"' in head or b'"roads"' in head or b'"name"' in head)
+    return text.startswith(b"{") and b'"objects"' in head
 
 
 @register
@@ -107,8 +126,17 @@ class GPUDriveReader(SceneReader):
     def __init__(self, path: Path) -> None:
         super().__init__(path)
         p = Path(path)
+        #: ``(file, reason)`` of the ``.json`` files of a directory that are not scenes (e.g. an eval
+        #: output next to the scenes); they are left out, and ``prosim inspect`` notes them.
+        self.skipped: list[tuple[Path, str]] = []
         if p.is_dir():
-            self._files = [q for q in sorted(p.glob("*.json")) if _is_scenario_json(q)]
+            self._files = []
+            for q in sorted(p.glob("*.json")):
+                if _is_scenario_json(q):
+                    self._files.append(q)
+                elif not q.name.startswith("log_map_archive_"):
+                    self.skipped.append((q, "not a GPUDrive scene (no 'objects' list at its start)"))
+                    log.warning("%s: skipped, not a GPUDrive scene (no 'objects' list at its start)", q)
         elif p.is_file():
             self._files = [p]
         else:
@@ -175,17 +203,10 @@ def _to_scene(d: Any, path: Path) -> Scene:
         log.info("%s: headings exceed 2*pi; reading them as degrees", path)
         head = np.deg2rad(head)
     meta = d.get("metadata") or {}
-    sdc = int(meta.get("sdc_track_index", 0))
-    if not 0 <= sdc < a:
-        raise FormatError(f"sdc_track_index {sdc} outside [0, {a})", path=path,
-                          field="metadata.sdc_track_index")
-    ttp = []
-    for k, entry in enumerate(meta.get("tracks_to_predict") or []):
-        idx = int(entry["track_index"] if isinstance(entry, Mapping) else entry)
-        if not 0 <= idx < a:
-            raise FormatError(f"track_index {idx} outside [0, {a})", path=path,
-                              field=f"metadata.tracks_to_predict[{k}]")
-        ttp.append(idx)
+    if not isinstance(meta, Mapping):
+        raise FormatError("metadata is not an object", path=path, field="metadata")
+    current = min(CURRENT_INDEX, t - 1)
+    sdc, ttp = _sdc_and_tracks(meta, types, valid, pos, current, path)
     index_of = {s: i for i, s in enumerate(ids)}
     ooi = []
     for oid in meta.get("objects_of_interest") or []:
@@ -196,14 +217,74 @@ def _to_scene(d: Any, path: Path) -> Scene:
     builder = _map(d.get("roads") or [], path)
     sig = _signals(d.get("tl_states") or {}, t, path)
     sid = d.get("scenario_id")
+    if sid in (None, "") and isinstance(d.get("name"), str) and d["name"].strip():
+        sid = d["name"].strip().removesuffix(".json")
     return make_scene(
         scenario_id=None if sid in (None, "") else str(sid),
         agent_ids=ids, agent_types=types, position=pos, heading=head, velocity=vel, size=size, valid=valid,
-        current_index=min(CURRENT_INDEX, t - 1), sdc_index=sdc,
+        current_index=current, sdc_index=sdc,
         source=SceneSource("gpudrive", str(path), None), frame_name="womd_global", map_builder=builder,
         signal_lane_ids=sig[0], signal_states=sig[1], signal_stop_points=sig[2],
         tracks_to_predict=ttp, objects_of_interest=ooi, dt=DT,
     )
+
+
+def _index(value: Any, field: str, path: Path) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not float(value).is_integer() \
+            or not -(1 << 62) < value < 1 << 62:
+        raise FormatError("expected a track index (an integer)", path=path, field=field)
+    return int(value)
+
+
+def _chosen_sdc(types: np.ndarray, valid: np.ndarray, pos: np.ndarray, current: int) -> int:
+    """The SDC of a file that names none (see the module docstring)."""
+    vehicle = types == int(AgentType.VEHICLE)
+    full = vehicle & valid.all(axis=1)
+    if full.any():
+        steps = np.linalg.norm(np.diff(pos[..., :2], axis=1), axis=-1).sum(axis=1)
+        cand = np.flatnonzero(full)
+        return int(cand[np.argmax(steps[cand])])
+    for pool in (vehicle & valid[:, current], valid[:, current]):
+        if pool.any():
+            cand = np.flatnonzero(pool)
+            return int(cand[np.argmax(valid[cand].sum(axis=1))])
+    return 0
+
+
+def _sdc_and_tracks(meta: Mapping[str, Any], types: np.ndarray, valid: np.ndarray, pos: np.ndarray, current: int,
+                    path: Path) -> tuple[int, list[int]]:
+    """``(sdc_index, tracks_to_predict)`` of a scene (see the module docstring)."""
+    a = len(types)
+    raw_ttp = meta.get("tracks_to_predict") or []
+    if not isinstance(raw_ttp, list):
+        raise FormatError("tracks_to_predict is not a list", path=path, field="metadata.tracks_to_predict")
+    ttp = []
+    for k, entry in enumerate(raw_ttp):
+        value = entry.get("track_index") if isinstance(entry, Mapping) else entry
+        ttp.append(_index(value, f"metadata.tracks_to_predict[{k}]", path))
+    has_sdc = "sdc_track_index" in meta and meta["sdc_track_index"] is not None
+    sdc = _index(meta["sdc_track_index"], "metadata.sdc_track_index", path) if has_sdc else None
+    if sdc is not None and sdc < 0 or any(i < 0 for i in ttp):
+        field = "metadata.sdc_track_index" if sdc is not None and sdc < 0 else "metadata.tracks_to_predict"
+        raise FormatError("negative track index", path=path, field=field)
+    in_range = (sdc is None or sdc < a) and all(i < a for i in ttp)
+    if sdc is not None and in_range:
+        return sdc, ttp
+    vehicles_now = [int(i) for i in np.flatnonzero((types == int(AgentType.VEHICLE)) & valid[:, current])]
+    if sdc is None:
+        chosen = _chosen_sdc(types, valid, pos, current)
+        log.info("%s: no SDC in the file; chose object %d (a vehicle valid over the log) and evaluate the %d "
+                 "vehicles valid at step %d", path, chosen, len(vehicles_now), current)
+        return chosen, vehicles_now
+    last = a - 1
+    if types[last] == int(AgentType.VEHICLE) and valid[last, current]:
+        chosen = last
+    else:
+        chosen = _chosen_sdc(types, valid, pos, current)
+    log.warning("%s: metadata indexes the original WOMD track list (sdc_track_index %d, %d objects); using "
+                "object %d as the SDC and the %d vehicles valid at step %d as tracks_to_predict", path, sdc, a,
+                chosen, len(vehicles_now), current)
+    return chosen, vehicles_now
 
 
 def _map(roads: list[Any], path: Path) -> MapBuilder:

@@ -36,6 +36,8 @@ def scene_records(paths: list[str], format: str | None = None) -> Iterator[dict[
     """The inspect record of every scene: ``Scene.summary()`` plus ``reader`` and ``index``."""
     for path, fmt in expand_sources(paths, format):
         reader = open_source(path, fmt)
+        for file, why in getattr(reader, "skipped", ()):
+            print(f"prosim inspect: note: skipped {file}: {why}", file=sys.stderr)
         if isinstance(reader, NativeDataset):  # summaries are stored: no scene needs loading
             summaries = reader.summaries()
         else:
