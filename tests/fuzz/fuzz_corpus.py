@@ -44,8 +44,10 @@ def _slots(value: Any, limit: int = 20_000) -> list[tuple[Any, Any]]:
     """``(container, key)`` of up to ``limit`` places in a JSON-like value (breadth first)."""
     out: list[tuple[Any, Any]] = []
     queue = [value]
-    while queue and len(out) < limit:
-        v = queue.pop(0)
+    head = 0
+    while head < len(queue) and len(out) < limit:
+        v = queue[head]
+        head += 1
         items = v.items() if isinstance(v, dict) else enumerate(v) if isinstance(v, list) else ()
         for k, child in items:
             out.append((v, k))
@@ -56,12 +58,14 @@ def _slots(value: Any, limit: int = 20_000) -> list[tuple[Any, Any]]:
 
 def mutate_structure(rng: random.Random, value: Any, count: int | None = None) -> Any:
     """A copy of JSON-like ``value`` with 1-4 structural mutations."""
-    v = copy.deepcopy(value)
+    v = json.loads(json.dumps(value))  # a deep copy, much faster than copy.deepcopy
+    slots = _slots(v)
     for _ in range(count or rng.randint(1, 4)):
-        slots = _slots(v)
         if not slots:
             return rng.choice(_odd_values(rng))
         parent, key = rng.choice(slots)
+        if isinstance(parent, dict) and key not in parent or isinstance(parent, list) and key >= len(parent):
+            continue  # the slot went away with an earlier mutation
         op = rng.random()
         if op < 0.55:
             parent[key] = rng.choice(_odd_values(rng))
@@ -209,12 +213,16 @@ class _Seeds:
             noct = self.data / "womd_json" / "tfrecord-00060-of-01000_450.json"
             for p in (small, noct):
                 if p.is_file():
-                    self.gpudrive.append(json.loads(p.read_text()))
+                    d = json.loads(p.read_text())
+                    d["roads"] = d["roads"][:40]  # keep the layout, not the whole map: mutations stay fast
+                    self.gpudrive.append(d)
             pkl = self.data / "scenarionet" / "nuscenes_2" / "0.pkl"
             if pkl.is_file():
                 from prosim.io.safe_pickle import restricted_load
 
-                self.scenarionet.append(_to_plain(restricted_load(pkl)))
+                sd = restricted_load(pkl)
+                sd["map_features"] = dict(list(sd["map_features"].items())[:40])
+                self.scenarionet.append(_to_plain(sd))
         self.trajdata: Path | None = None
         self.av2: Path | None = None
         self.womd: list[bytes] = []
