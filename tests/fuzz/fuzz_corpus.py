@@ -40,32 +40,23 @@ def _odd_values(rng: random.Random) -> list[Any]:
             {"x": "y", "y": 1, "z": None}, 3.5, "NaN"]
 
 
-def _slots(value: Any, limit: int = 20_000) -> list[tuple[Any, Any]]:
-    """``(container, key)`` of up to ``limit`` places in a JSON-like value (breadth first)."""
-    out: list[tuple[Any, Any]] = []
-    queue = [value]
-    head = 0
-    while head < len(queue) and len(out) < limit:
-        v = queue[head]
-        head += 1
-        items = v.items() if isinstance(v, dict) else enumerate(v) if isinstance(v, list) else ()
-        for k, child in items:
-            out.append((v, k))
-            if isinstance(child, (dict, list)):
-                queue.append(child)
-    return out
+def _copy1(v: Any) -> Any:
+    return dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v
 
 
 def mutate_structure(rng: random.Random, value: Any, count: int | None = None) -> Any:
-    """A copy of JSON-like ``value`` with 1-4 structural mutations."""
-    v = json.loads(json.dumps(value))  # a deep copy, much faster than copy.deepcopy
-    slots = _slots(v)
+    """A copy of JSON-like ``value`` with 1-4 structural mutations, each at the end of a random walk
+    from the root (containers on the walk are copied, the rest is shared with ``value``)."""
+    root = _copy1(value)
     for _ in range(count or rng.randint(1, 4)):
-        if not slots:
+        parent, key, cur = None, None, root
+        while isinstance(cur, (dict, list)) and cur and (parent is None or rng.random() < 0.8):
+            k = rng.choice(list(cur)) if isinstance(cur, dict) else rng.randrange(len(cur))
+            child = _copy1(cur[k])
+            cur[k] = child
+            parent, key, cur = cur, k, child
+        if parent is None:
             return rng.choice(_odd_values(rng))
-        parent, key = rng.choice(slots)
-        if isinstance(parent, dict) and key not in parent or isinstance(parent, list) and key >= len(parent):
-            continue  # the slot went away with an earlier mutation
         op = rng.random()
         if op < 0.55:
             parent[key] = rng.choice(_odd_values(rng))
@@ -79,7 +70,7 @@ def mutate_structure(rng: random.Random, value: Any, count: int | None = None) -
             parent[rng.choice(["extra", "__class__", "1", "objects", "metadata"])] = rng.choice(_odd_values(rng))
         else:
             parent[key] = str(parent[key])
-    return v
+    return root
 
 
 def dumps_json(value: Any) -> bytes:
