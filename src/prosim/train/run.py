@@ -158,8 +158,18 @@ def _StartStep() -> Any:  # noqa: N802 - a factory standing in for the lazily de
 
 
 def load_checkpoint_state(path: str | Path) -> dict[str, Any]:
-    """A Lightning checkpoint read safely (``torch.load(weights_only=True)``)."""
-    return torch.load(str(path), map_location="cpu", weights_only=True)
+    """A Lightning checkpoint read safely (``torch.load(weights_only=True)``); an unreadable or
+    unsafe file is a :class:`~prosim.errors.FormatError` naming it."""
+    from prosim.errors import FormatError
+
+    try:
+        state = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - torch raises UnpicklingError, RuntimeError, OSError, EOFError, ...
+        text = " ".join(str(err).split())[:200]
+        raise FormatError(f"cannot read the checkpoint safely ({type(err).__name__}: {text})", path=path) from None
+    if not isinstance(state, dict):
+        raise FormatError("not a Lightning checkpoint (expected a dict)", path=path)
+    return state
 
 
 def export_checkpoint(ckpt_path: str | Path, out_dir: str | Path) -> Path:
