@@ -185,3 +185,16 @@ def test_index_rows_outside_the_shards(tmp_path: Path) -> None:
     _rewrite_index(out, "shard", [0, 7])
     with pytest.raises(FormatError, match="record 1"):
         NativeDataset(out)
+
+
+@pytest.mark.parametrize("summary", ["{}", '{"scenario_id": 5}', "[1]", "zzz"])
+def test_malformed_stored_summaries(tmp_path: Path, summary: str) -> None:
+    from prosim.cli import main
+
+    out = _two_scene_cache(tmp_path)
+    col = pq.read_table(out / "index.parquet").column("summary").to_pylist()
+    _rewrite_index(out, "summary", [col[0], summary])
+    with pytest.raises(FormatError) as info:
+        NativeDataset(out).summaries()
+    assert "index.parquet" in str(info.value) and "record 1" in str(info.value)
+    assert main(["inspect", str(out)]) == 2  # one line, no traceback (found by scripts/fuzz.sh)

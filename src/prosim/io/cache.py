@@ -679,6 +679,13 @@ def convert(
 
 # --------------------------------------------------------------------------- reader
 _SHARD_NAME = re.compile(r"shard-\d{5}")
+_MISSING = object()
+_NONE = type(None)
+#: keys and types of a stored ``Scene.summary()``
+_SUMMARY_FIELDS: dict[str, tuple[type, ...]] = {
+    "scenario_id": (str, _NONE), "format": (str,), "path": (str,), "record": (int, _NONE), "num_agents": (int,),
+    "agents_by_type": (dict,), "num_steps": (int,), "dt": (int, float), "current_index": (int,),
+    "sdc_id": (str, _NONE), "map_features": (dict,), "lanes_with_signal_states": (int,), "incomplete": (list,)}
 
 
 def _read_manifest(manifest: Path) -> dict[str, Any]:
@@ -876,12 +883,26 @@ class NativeDataset(SceneReader):
 
         try:
             col = pq.read_table(self.path / INDEX, columns=["summary"]).column("summary").to_pylist()
-            out = [json.loads(s) for s in col]
-        except (OSError, pa.ArrowException, KeyError, TypeError, ValueError, RecursionError) as err:
+        except (OSError, pa.ArrowException, KeyError) as err:
             raise FormatError(f"unreadable summaries ({type(err).__name__})", path=self.path / INDEX,
                               field="summary") from None
-        if not all(isinstance(d, dict) for d in out):
-            raise FormatError("a summary is not a JSON object", path=self.path / INDEX, field="summary")
+        out = []
+        for i, text in enumerate(col):
+            try:
+                out.append(json.loads(text))
+            except (TypeError, ValueError, RecursionError) as err:
+                raise FormatError(f"the summary is not JSON ({type(err).__name__})", path=self.path / INDEX,
+                                  record=i, field="summary") from None
+        for i, d in enumerate(out):
+            if not isinstance(d, dict):
+                raise FormatError("the summary is not a JSON object", path=self.path / INDEX, record=i,
+                                  field="summary")
+            for key, kinds in _SUMMARY_FIELDS.items():
+                v = d.get(key, _MISSING)
+                if v is _MISSING or not isinstance(v, kinds) or (isinstance(v, bool) and bool not in kinds):
+                    what = "missing" if v is _MISSING else f"a {type(v).__name__}"
+                    raise FormatError(f"the summary's {key} is {what}; expected {'/'.join(k.__name__ for k in kinds)}",
+                                      path=self.path / INDEX, record=i, field=f"summary.{key}")
         return out
 
     def close(self) -> None:
