@@ -18,11 +18,11 @@ import json
 import pickle
 import random
 import shutil
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
-
 from hostile_pickles import hostile_pickles
 
 #: Fuzz targets and their share of the cases.
@@ -292,7 +292,7 @@ def _case_trajdata(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
         target.write_bytes(mutate_bytes(rng, target.read_bytes()))
     elif r < 0.75:
         import pyarrow as pa
-        import pyarrow.feather as feather
+        from pyarrow import feather
 
         name = rng.choice(["tls_data_dt0.10.feather", "agent_data_dt0.10.feather"])
         table = feather.read_table(scene / name)
@@ -346,7 +346,7 @@ def _case_womd(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
 def _case_cache(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
     import struct
 
-    from prosim.io.cache import _finalize, _pad, _read_sidecar, _write_shard, _Encoded
+    from prosim.io.cache import _Encoded, _finalize, _pad, _read_sidecar, _write_shard
 
     out = case / "cache"
     r = rng.random()
@@ -483,8 +483,7 @@ def generate(n: int, out: Path, seed: int = 0, data_root: Path | None = None,
             case.mkdir(exist_ok=True)
             cases.append({"id": case.name, "target": target, **_MAKERS[target](rng, seeds, case)})
     with open(out / "cases.jsonl", "w") as fh:
-        for c in cases:
-            fh.write(json.dumps(c) + "\n")
+        fh.writelines(json.dumps(c) + "\n" for c in cases)
     return cases
 
 

@@ -110,7 +110,7 @@ def main(argv: list[str]) -> int:
                 outcome, detail = run_case(case)
             except Hang:
                 outcome, detail = "hang", f"over {CASE_SECONDS} s"
-            except BaseException as err:  # noqa: BLE001 - anything else is what the fuzz run looks for
+            except BaseException as err:
                 if isinstance(err, KeyboardInterrupt):
                     raise
                 tb = traceback.extract_tb(err.__traceback__)[-1]

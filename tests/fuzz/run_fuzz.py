@@ -36,7 +36,7 @@ def _run_target(target: str, cases: list[dict], out: Path, timeout_s: float) -> 
     peak = 0
     while start < len(cases):
         proc = subprocess.run([sys.executable, str(HERE / "fuzz_worker.py"), str(cases_file), str(results_file),
-                               str(start)], capture_output=True, text=True, timeout=timeout_s)
+                               str(start)], capture_output=True, text=True, timeout=timeout_s, check=False)
         lines = [json.loads(x) for x in results_file.read_text().splitlines() if x.strip()]
         done = {x["id"]: x for x in lines if "outcome" in x}
         results.update(done)

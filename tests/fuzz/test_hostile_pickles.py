@@ -11,7 +11,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from hostile_pickles import HARMLESS, MALFORMED, hostile_pickles
 
 _CHILD = r"""
@@ -70,7 +69,7 @@ def test_hostile_pickles_give_clean_errors_in_bounded_memory(tmp_path: Path) -> 
     valid.write_bytes(pickle.dumps({"a": np.arange(3.0)}))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
     proc = subprocess.run([sys.executable, "-c", _CHILD, str(tmp_path), str(valid)], capture_output=True,
-                          text=True, timeout=120, env=env)
+                          text=True, timeout=120, env=env, check=False)
     assert proc.returncode == 0, f"child died (signal {-proc.returncode})" if proc.returncode < 0 else proc.stderr[-2000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     results = report["cases"]
@@ -94,7 +93,7 @@ def test_inspect_reports_the_audit_pickle_in_one_line(tmp_path: Path) -> None:
     evil.write_bytes(hostile_pickles()["ndarray_object_dtype_from_bytes"])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
     proc = subprocess.run([sys.executable, "-m", "prosim", "inspect", str(evil)], capture_output=True,
-                          text=True, timeout=120, env=env)
+                          text=True, timeout=120, env=env, check=False)
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-500:])
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(evil) in lines[0] and "object dtype" in lines[0]

@@ -58,9 +58,10 @@ import pathlib
 import pickle
 import re
 from collections import OrderedDict
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import IO, Any, Callable, Mapping
+from typing import IO, Any
 
 import numpy as np
 
@@ -142,7 +143,7 @@ class _Constructor:
     on a global (which would set attributes process-wide) raises instead.
     """
 
-    __slots__ = ("qualname", "_build")
+    __slots__ = ("_build", "qualname")
 
     def __init__(self, qualname: str, build: Callable[..., Any]) -> None:
         object.__setattr__(self, "qualname", qualname)
@@ -236,7 +237,7 @@ class RecordStandIn(metaclass=_FrozenType):
 
     global_name: str = ""
 
-    def __new__(cls, *args: Any, **kwargs: Any) -> "RecordStandIn":
+    def __new__(cls, *args: Any, **kwargs: Any) -> RecordStandIn:
         obj = super().__new__(cls)
         obj.__dict__["args"] = tuple(args)
         obj.__dict__.update(_plain_state(kwargs))
@@ -397,7 +398,7 @@ def _codecs_encode(text: str, encoding: str = "utf-8") -> bytes:
 def _pure_path(kind: type) -> Callable[..., Any]:
     def build(*parts: Any) -> Any:
         if not all(isinstance(p, (str, pathlib.PurePath)) for p in parts):
-            raise UnsafePickleError(f"pickle builds a path from something other than strings")
+            raise UnsafePickleError("pickle builds a path from something other than strings")
         return kind(*parts)
     return build
 
@@ -428,7 +429,7 @@ class _DTypeStandIn:
     stays this stand-in (``.resolve()`` gives the dtype).
     """
 
-    __slots__ = ("obj", "state", "_resolved")
+    __slots__ = ("_resolved", "obj", "state")
 
     def __init__(self, obj: str) -> None:
         self.obj, self.state, self._resolved = obj, None, None
@@ -768,13 +769,11 @@ def _check_value(root: Any, limits: PickleLimits) -> Any:
             cid = id(child)
             if cid in done:
                 h, s = done[cid]
-                if h + 1 > height:
-                    height = h + 1
+                height = max(height, h + 1)
                 size += s
             elif (t is tuple or t is list) and scalars.issuperset(map(type, child)):
                 size += len(child) + 1  # a flat row of numbers: no need to walk it
-                if height < 2:
-                    height = 2
+                height = max(height, 2)
             elif t in containers or isinstance(child, (RecordStandIn, PartialStandIn, list, tuple, dict, set,
                                                        frozenset)):
                 if cid in on_path:
@@ -802,8 +801,7 @@ def _check_value(root: Any, limits: PickleLimits) -> Any:
         done[id(obj)] = (height, size)
         if stack:
             parent = stack[-1]
-            if height + 1 > parent[3]:
-                parent[3] = height + 1
+            parent[3] = max(parent[3], height + 1)
             parent[4] += size
     return root
 

@@ -26,9 +26,9 @@ path                                        method  what
 Guards (:mod:`prosim.server.guard`): a ``Host`` outside ``allowed_hosts`` gets 400; a write (POST)
 from a foreign ``Origin`` 403, one that is not ``application/json`` 415.
 
-Limits (:class:`ServerConfig`): request bodies over ``max_body_bytes`` (declared or streamed) get 413; prompts are checked
-against the scene (unknown agents, bad times, too many sketch points: 400 naming the field); at most
-``max_rollouts`` rollouts per request; the last ``keep_rollouts`` rollouts are kept in memory.
+Limits (:class:`ServerConfig`): request bodies over ``max_body_bytes`` (declared or streamed) get 413;
+prompts are checked against the scene (unknown agents, bad times, too many sketch points: 400 naming the
+field); at most ``max_rollouts`` rollouts per request; the last ``keep_rollouts`` rollouts are kept in memory.
 """
 
 from __future__ import annotations
@@ -50,9 +50,9 @@ import numpy as np
 from fastapi import Request  # module level: FastAPI resolves the string annotations against these globals
 
 from prosim.errors import ConfigError, ProsimError
+from prosim.prompts.schema import shown
 from prosim.scene import AgentType, MapFeatureKind, Scene
 from prosim.server.guard import LOCAL_HOSTS, RequestGuard
-from prosim.prompts.schema import shown
 from prosim.server.validation import check_prompt_shape, parse_json_object
 
 log = logging.getLogger(__name__)

@@ -23,7 +23,8 @@ user visits (cross-site requests, DNS rebinding) and oversized bodies:
 from __future__ import annotations
 
 import json
-from typing import Any, Awaitable, Callable, Iterable
+from collections.abc import Awaitable, Callable, Iterable
+from typing import Any
 from urllib.parse import urlsplit
 
 from starlette.exceptions import HTTPException

@@ -9,11 +9,11 @@ import contextlib
 import errno
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO
 
 from prosim.errors import OutputError, ProsimError
-
 
 #: errno values of a location that cannot take the output (raised as :class:`OutputError`)
 _WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT, errno.EFBIG,
