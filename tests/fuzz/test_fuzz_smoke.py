@@ -10,9 +10,12 @@ from pathlib import Path
 from fuzz_corpus import TARGETS, generate
 from run_fuzz import run, table
 
+from prosim.utils.data import test_data_root
+
 
 def test_fuzz_smoke(tmp_path: Path) -> None:
-    data = Path(os.environ["PROSIM_TEST_DATA"]) if os.environ.get("PROSIM_TEST_DATA") else None
+    root = test_data_root()
+    data = root if root.is_dir() else None  # real seeds where the data is (synthetic seeds always)
     rows = run(200, seed=int(os.environ.get("PROSIM_FUZZ_SEED", "13")), out=tmp_path, data_root=data, jobs=2)
     assert {r["target"] for r in rows} == set(TARGETS)
     assert sum(r["ran"] for r in rows) == 200, table(rows)
