@@ -70,7 +70,8 @@ class UnknownFormatError(ProsimError, ValueError):
 
 
 class UnsafePickleError(ProsimError):
-    """A pickle names a global that the restricted unpickler does not allow."""
+    """A pickle names a global the restricted unpickler does not allow, or builds something it
+    refuses: an object dtype, a field outside its item, state on a class, data over the size limits."""
 
 
 class PromptValidationError(ProsimError, ValueError):
@@ -79,3 +80,7 @@ class PromptValidationError(ProsimError, ValueError):
 
 class ConfigError(ProsimError, ValueError):
     """A config has an unknown key or a value of the wrong type."""
+
+
+class OutputError(ProsimError, OSError):
+    """An output file or directory cannot be written (read-only location, full disk, no permission)."""
