@@ -16,7 +16,7 @@ from prosim.model.lm_loading import (
     make_tiny_lm,
     resolve_lm_source,
 )
-from prosim.model.text import PaddingSide, TextConditioner, TextConfig
+from prosim.model.text import AGENT_REF_TOKEN, EGO_SLOT, PaddingSide, TextConditioner, TextConfig
 
 D = 16
 log = logging.getLogger(__name__)
@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 def _module(seed: int = 0, **options) -> TextConditioner:
     model, tokenizer = make_tiny_lm()
     torch.manual_seed(seed)
-    return TextConditioner(TextConfig(policy_dim=D, max_agents=8, **options), model, tokenizer)
+    return TextConditioner(TextConfig(policy_dim=D, **options), model, tokenizer)
 
 
 def _batch():
@@ -38,10 +38,52 @@ def _batch():
 
 def test_agent_reference_tokens_are_single_tokens():
     tc = _module()
-    for ref in ("<A0>", "<A7>", "<ego>"):
-        ids = tc.tokenize(f"let {ref} stop")
-        assert tc.tokenizer.convert_ids_to_tokens(ids) == ["let", ref, "stop"]
-    assert tc.tokenize("let <A_3> go") == tc.tokenize("let <A3> go")
+    for ref, slot in (("<A0>", 0), ("<A7>", 7), ("<A_250>", 250), ("<A100000>", 100000), ("<ego>", EGO_SLOT)):
+        ids, slots = tc.encode(f"let {ref} stop")
+        token = "<ego>" if ref == "<ego>" else AGENT_REF_TOKEN
+        assert tc.tokenizer.convert_ids_to_tokens(ids) == ["let", token, "stop"]
+        assert slots == [-1, slot, -1]
+    assert tc.encode("let <A_3> go") == tc.encode("let <A3> go")
+    ids, slots = tc.encode("<A_250> passes <A3> , then <ego> and <A_131>")
+    assert [s for s in slots if s != -1] == [250, 3, EGO_SLOT, 131] and len(ids) == len(slots)
+    with pytest.raises(PromptValidationError, match="reserved"):
+        tc.encode(f"let {AGENT_REF_TOKEN} stop")
+
+
+def test_references_give_the_ids_of_one_token_per_reference():
+    """Texts naming agents give the token sequence of the former design, where <A0> ... <A{n-1}> were n
+    separate added tokens (so checkpoints trained with it behave the same)."""
+    tc = _module()
+    _, legacy = make_tiny_lm()
+    legacy.add_tokens([f"<A{i}>" for i in range(8)] + ["<ego>"], special_tokens=True)
+    for text in ("let <A1> stop and <A_2> go", "<A7> yields to <ego>.", "  <A0><A1> , <ego>slow", "no refs"):
+        ids, slots = tc.encode(text)
+        want = legacy(text.replace("<A_", "<A"), add_special_tokens=True)["input_ids"]
+        tokens = legacy.convert_ids_to_tokens(want)
+        assert len(ids) == len(want)
+        for got, w, slot, tok in zip(ids, want, slots, tokens):
+            if tok.startswith("<A") and tok != "<ego>":
+                assert slot == int(tok[2:-1]) and got == tc._ref_id
+            elif tok == "<ego>":
+                assert slot == EGO_SLOT and got == tc.tokenizer.convert_tokens_to_ids("<ego>")
+            else:
+                assert got == w and slot == -1
+
+
+def test_references_beyond_128_agents():
+    """No agent-count limit in the module: a 300-slot batch, a text naming <A_250>."""
+    tc = _module()
+    g = torch.Generator().manual_seed(2)
+    q = torch.randn(1, 300, D, generator=g)
+    mask = torch.ones(1, 300, dtype=torch.bool)
+    a = tc(q, mask, ["let <A_250> stop behind <A_131>"])
+    b = tc(q, mask, ["let <A_249> stop behind <A_131>"])
+    assert a.shape == (1, 300, D) and torch.isfinite(a).all() and a.abs().sum(-1).gt(0).all()
+    assert not torch.allclose(a, b)
+    q2 = q.clone()
+    q2[0, 250] += 1.0  # agent 250's query is what the reference token carries
+    assert not torch.allclose(tc(q2, mask, ["let <A_250> stop behind <A_131>"])[0, :250], a[0, :250])
+    assert TextConfig(max_agents=128).max_agents == 128, "legacy key of older checkpoints is still accepted"
 
 
 def test_shapes_mixed_batch_and_zeros_without_text():
@@ -131,7 +173,7 @@ def test_bad_references_and_inputs():
     q, mask, _ = _batch()
     with pytest.raises(PromptValidationError, match=r"text\[0\].*<A4>.*padding"):
         tc(q[:1], mask[:1], ["let <A4> stop"])
-    with pytest.raises(PromptValidationError, match="<A9>.*8 agent tokens"):
+    with pytest.raises(PromptValidationError, match="<A9>.*5 agent slots"):
         tc(q[:1], mask[:1], ["let <A9> stop"])
     with pytest.raises(PromptValidationError, match="2 texts for a batch of 3"):
         tc(q, mask, ["a", "b"])
@@ -155,9 +197,9 @@ def test_lm_source_resolution(tmp_path):
     assert resolve_lm_source(tmp_path / "hf").kind == "hf_dir"
     loaded, tok = load_causal_lm(tmp_path / "hf")
     assert loaded.config.hidden_size == 16 and tok.pad_token is not None
-    tc = TextConditioner(TextConfig(lm_path=str(tmp_path / "hf"), policy_dim=D, max_agents=4))
+    tc = TextConditioner(TextConfig(lm_path=str(tmp_path / "hf"), policy_dim=D))
     assert tc(torch.zeros(1, 2, D), torch.ones(1, 2, dtype=torch.bool), ["<A1> go"]).shape == (1, 2, D)
-    assert TextConditioner(TextConfig(lm_path=TINY_LM, policy_dim=D, max_agents=4)).lm_hidden == 32
+    assert TextConditioner(TextConfig(lm_path=TINY_LM, policy_dim=D)).lm_hidden == 32
 
 
 @pytest.mark.slow
@@ -180,8 +222,9 @@ def test_smollm2_gguf_loads_and_caches(tmp_path, monkeypatch):
     ids = tokenizer("let the car stop", return_tensors="pt").input_ids
     with torch.no_grad():
         torch.testing.assert_close(model(ids).logits, model2(ids).logits)
-    tc = TextConditioner(TextConfig(policy_dim=D, max_agents=8), model2, tokenizer2)
-    assert tc.tokenizer.convert_ids_to_tokens(tc.tokenize("<A3>"))[-1] == "<A3>"
+    tc = TextConditioner(TextConfig(policy_dim=D), model2, tokenizer2)
+    ids, slots = tc.encode("<A3>")
+    assert tc.tokenizer.convert_ids_to_tokens(ids)[-1] == AGENT_REF_TOKEN and slots[-1] == 3
     q = torch.randn(2, 4, D)
     out = tc(q, torch.ones(2, 4, dtype=torch.bool), ["let <A1> stop behind <A3>", None])
     assert out.shape == (2, 4, D) and torch.isfinite(out).all() and (out[1] == 0).all()

@@ -5,9 +5,12 @@
 
 1. A two-layer MLP adaptor maps each agent's query into the LM's embedding space:
    ``t_a[i] = MLP_in(q_rho[i])``.
-2. The text is tokenized; ``<A0>`` ... ``<A{max_agents-1}>`` and ``<ego>`` are added to the tokenizer
-   so each reference is exactly one token. The embedding of a reference token ``<Ai>`` is *replaced*
-   by ``t_a[i]`` ("Agent Token Replacement"); ``<ego>`` is replaced by the SDC slot's ``t_a``.
+2. The text is tokenized; every agent reference ``<Ai>`` / ``<A_i>`` becomes exactly one token (one
+   reference token, :data:`AGENT_REF_TOKEN`, added to the tokenizer, plus ``<ego>``), and the slot ``i``
+   it names is read from the text itself, so any number of agents can be referenced. The embedding of
+   the reference token of ``<Ai>`` is *replaced* by ``t_a[i]`` ("Agent Token Replacement"); ``<ego>`` is
+   replaced by the SDC slot's ``t_a``. No weight depends on the number of agents (the reference tokens'
+   own embeddings are never used), so the module scales with the scene.
 3. The agent tokens ``t_a[0..A-1]`` are appended after the text; the sequence runs through the LM
    (LoRA-adapted via peft, base weights frozen).
 4. The last-layer hidden states at the ``A`` appended positions go through a second two-layer MLP
@@ -22,6 +25,11 @@ so left and right padding give the same result.
 Agent references in the text must already name *batch slots* (the batching step rewrites the scene's
 ``<A_i>`` to slots). Both ``<A3>`` and ``<A_3>`` are accepted. A reference to a slot outside
 ``[0, A)`` or to a padded slot raises :class:`~prosim.errors.PromptValidationError`.
+
+Compatibility: before references were read from the text, ``<A0>`` ... ``<A127>`` were 128 separate
+added tokens (``TextConfig.max_agents``). The tokenizer splits the text around an added token the same
+way whichever added token it is, so texts referencing agents below 128 give the same token sequence and
+the same output as before; checkpoints written then (the shipped default) load unchanged.
 """
 
 from __future__ import annotations
@@ -43,6 +51,10 @@ log = logging.getLogger(__name__)
 
 _REF = re.compile(r"<A_?(\d+)>")
 EGO_TOKEN = "<ego>"
+#: the one tokenizer token every ``<Ai>`` reference is replaced by (its slot is kept aside)
+AGENT_REF_TOKEN = "<|prosim_agent|>"
+#: slot code of ``<ego>`` in :meth:`TextConditioner.encode` (resolved to the SDC slot in ``forward``)
+EGO_SLOT = -2
 
 
 class PaddingSide(str, Enum):
@@ -61,8 +73,11 @@ class TextConfig:
             first load); a Hugging Face model directory (e.g. a local Llama-3-8B); a ``.gguf`` path;
             or ``"builtin:tiny"`` for a random tiny Llama (tests). Never downloaded.
         policy_dim: ``D``, the width of the policy queries ``q_rho`` and of ``q_L``.
-        max_agents: number of agent reference tokens ``<A0>`` ... ``<A{max_agents-1}>``; must cover
-            the batch's agent slots.
+        max_agents: legacy, has no effect. It was the number of ``<Ai>`` tokens when each reference
+            was its own tokenizer token (128 in configs and checkpoints written then, e.g. the shipped
+            default model); references are now read from the text, so any slot of the batch can be
+            named and the batch's agent count is not limited here. Accepted (None or a positive
+            integer) so that those configs and checkpoints still load; leave it out of new configs.
         lora_r: LoRA rank (paper: 16).
         lora_alpha: LoRA alpha; the LoRA update is scaled by ``alpha / r``. The paper writes
             "R = 16, alpha = 0.1"; read literally as peft's ``lora_alpha`` that is a scale of 0.006,
@@ -86,7 +101,7 @@ class TextConfig:
 
     lm_path: str | None = None
     policy_dim: int = 128
-    max_agents: int = 128
+    max_agents: int | None = None
     lora_r: int = 16
     lora_alpha: float = 16.0
     lora_dropout: float = 0.0
@@ -100,9 +115,12 @@ class TextConfig:
     lm_layers: int | None = None
 
     def __post_init__(self) -> None:
-        for name in ("policy_dim", "max_agents", "lora_r", "max_text_tokens"):
+        for name in ("policy_dim", "lora_r", "max_text_tokens"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)!r}", field=name)
+        if self.max_agents is not None and int(self.max_agents) <= 0:  # legacy key, see the docstring
+            raise ConfigError(f"max_agents must be None or a positive integer, got {self.max_agents!r}",
+                              field="max_agents")
         object.__setattr__(self, "padding_side", PaddingSide(self.padding_side))
         object.__setattr__(self, "lora_targets", tuple(self.lora_targets))
 
@@ -134,7 +152,7 @@ def _truncate_layers(model: Any, n: int) -> None:
 
 
 def agent_token(i: int) -> str:
-    """The reference token of batch slot ``i``: ``<Ai>``."""
+    """How a text names batch slot ``i``: ``<Ai>``."""
     return f"<A{i}>"
 
 
@@ -160,17 +178,13 @@ class TextConditioner(nn.Module):
             model, tokenizer = load_causal_lm(config.lm_path, config.lm_dtype)
         elif tokenizer is None:
             raise ConfigError("a tokenizer is required together with a prebuilt model", field="tokenizer")
-        tokens = [agent_token(i) for i in range(config.max_agents)] + [EGO_TOKEN]
+        tokens = [AGENT_REF_TOKEN, EGO_TOKEN]
         tokenizer.add_tokens(tokens, special_tokens=True)
         ids = tokenizer.convert_tokens_to_ids(tokens)
         if any(not isinstance(i, int) or i < 0 for i in ids):
             raise ConfigError("the tokenizer did not accept the agent reference tokens", field="tokenizer")
         self.tokenizer = tokenizer
-        # token id -> slot (max_agents for <ego>); -1 for every other id
-        lookup = torch.full((max(ids) + 1,), -1, dtype=torch.long)
-        lookup[torch.tensor(ids)] = torch.arange(len(ids))
-        self.register_buffer("_slot_of_id", lookup, persistent=False)
-        self._ego_slot_code = config.max_agents
+        self._ref_id, self._ego_id = int(ids[0]), int(ids[1])
         self._pad_id = int(tokenizer.pad_token_id)
 
         if config.lm_layers is not None:
@@ -206,20 +220,39 @@ class TextConditioner(nn.Module):
         return any(key == f or key.endswith("." + f) for f in self._frozen)
 
     # ------------------------------------------------------------------ tokenization
-    def _normalise(self, text: str) -> str:
-        return _REF.sub(lambda m: f"<A{int(m.group(1))}>", text)
+    def encode(self, text: str) -> tuple[list[int], list[int]]:
+        """Token ids of ``text`` and, per token, the batch slot it references.
+
+        Every ``<Ai>`` / ``<A_i>`` is one token (:data:`AGENT_REF_TOKEN`) with slot ``i``; ``<ego>`` is one
+        token with slot :data:`EGO_SLOT`; every other token has slot -1. Both lists have the same length.
+
+        Raises :class:`PromptValidationError` if the text itself contains :data:`AGENT_REF_TOKEN`.
+        """
+        if AGENT_REF_TOKEN in text:
+            raise PromptValidationError(f"text contains the reserved token {AGENT_REF_TOKEN!r}; name agents "
+                                        "as <A_i>", field="text")
+        refs = [int(m.group(1)) for m in _REF.finditer(text)]
+        ids = list(self.tokenizer(_REF.sub(AGENT_REF_TOKEN, text), add_special_tokens=True)["input_ids"])
+        where = [k for k, t in enumerate(ids) if t == self._ref_id]
+        if len(where) != len(refs):  # an added token is never merged or split; guard a broken tokenizer
+            raise ConfigError(f"the tokenizer produced {len(where)} agent reference tokens for the {len(refs)} "
+                              "references of the text", field="tokenizer")
+        slots = [EGO_SLOT if t == self._ego_id else -1 for t in ids]
+        for k, i in zip(where, refs):
+            slots[k] = i
+        return ids, slots
 
     def tokenize(self, text: str) -> list[int]:
-        """Token ids of ``text`` with ``<A_i>`` normalised to ``<Ai>`` (each one token)."""
-        return list(self.tokenizer(self._normalise(text), add_special_tokens=True)["input_ids"])
+        """Token ids of ``text``; every ``<Ai>`` / ``<A_i>`` is the same single reference token
+        (see :meth:`encode` for which slot each names)."""
+        return self.encode(text)[0]
 
     def _check_refs(self, text: str, scene: int, agent_mask: Tensor) -> None:
         num_slots = agent_mask.shape[1]
         for m in _REF.finditer(text):
             i = int(m.group(1))
-            if i >= self.config.max_agents or i >= num_slots or not bool(agent_mask[scene, i]):
-                why = (f"the text module has {self.config.max_agents} agent tokens" if i >= self.config.max_agents
-                       else f"the batch has {num_slots} agent slots" if i >= num_slots else "that slot is padding")
+            if i >= num_slots or not bool(agent_mask[scene, i]):
+                why = f"the batch has {num_slots} agent slots" if i >= num_slots else "that slot is padding"
                 raise PromptValidationError(f"text of scene {scene} references {m.group(0)} but {why}; "
                                             "expected a reference to a present agent slot", field=f"text[{scene}]")
 
@@ -243,9 +276,6 @@ class TextConditioner(nn.Module):
         if d != self.config.policy_dim:
             raise ConfigError(f"q_rho has width {d}, the text module expects {self.config.policy_dim}",
                               field="policy_dim")
-        if a > self.config.max_agents:
-            raise ConfigError(f"batch has {a} agent slots, the text module has {self.config.max_agents} agent "
-                              "tokens; raise max_agents", field="max_agents")
         agent_mask = agent_mask.to(torch.bool)
         q_l = q_rho.new_zeros(b, a, d)
         rows = [i for i, t in enumerate(texts) if t is not None and t.strip()]
@@ -255,14 +285,16 @@ class TextConditioner(nn.Module):
         sdc = (torch.zeros(b, dtype=torch.long, device=device) if sdc_slot is None
                else sdc_slot.to(device=device, dtype=torch.long))
         toks: list[list[int]] = []
+        refs: list[list[int]] = []
         for i in rows:
             self._check_refs(texts[i], i, agent_mask)  # type: ignore[arg-type]
-            ids = self.tokenize(texts[i])  # type: ignore[arg-type]
+            ids, slots = self.encode(texts[i])  # type: ignore[arg-type]
             if len(ids) > self.config.max_text_tokens:
                 log.warning("text of scene %d has %d tokens; truncated to %d", i, len(ids),
                             self.config.max_text_tokens)
-                ids = ids[: self.config.max_text_tokens]
+                ids, slots = ids[: self.config.max_text_tokens], slots[: self.config.max_text_tokens]
             toks.append(ids)
+            refs.append(slots)
         n = len(rows)
         row_idx = torch.tensor(rows, device=device)
         lengths = torch.tensor([len(t) for t in toks], device=device)
@@ -271,16 +303,16 @@ class TextConditioner(nn.Module):
         left = self.config.padding_side is PaddingSide.LEFT
         # text ids in a padded [n, O] block, then the A agent positions, then padding to O + A
         ids = torch.full((n, o), self._pad_id, dtype=torch.long)
-        for r, t in enumerate(toks):
+        slot = torch.full((n, o), -1, dtype=torch.long)                                 # referenced slot
+        for r, (t, sl) in enumerate(zip(toks, refs)):
             ids[r, : len(t)] = torch.tensor(t, dtype=torch.long)
-        ids = ids.to(device)
+            slot[r, : len(sl)] = torch.tensor(sl, dtype=torch.long)
+        ids, slot = ids.to(device), slot.to(device)
         text_valid = torch.arange(o, device=device)[None, :] < lengths[:, None]        # [n, O]
         amask = agent_mask[row_idx]                                                      # [n, A]
 
         t_a = self.adaptor_in(q_rho[row_idx].float())                                   # [n, A, H]
-        slot = torch.where(ids < self._slot_of_id.numel(), ids, 0)
-        slot = torch.where(ids < self._slot_of_id.numel(), self._slot_of_id[slot], -1)  # [n, O]
-        slot = torch.where(slot == self._ego_slot_code, sdc[row_idx][:, None], slot)
+        slot = torch.where(slot == EGO_SLOT, sdc[row_idx][:, None], slot)              # [n, O]
         is_ref = (slot >= 0) & text_valid
         safe_ids = torch.where(is_ref | ~text_valid, self._pad_id, ids)
         emb = self._embed(safe_ids)                                                      # [n, O, H]
