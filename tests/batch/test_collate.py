@@ -60,14 +60,14 @@ def test_sdc_is_slot_zero_and_values_copied(scene) -> None:
 
 def test_selection_order_by_distance_and_tracks_to_predict_kept_at_cap(synth) -> None:
     scene = synth(num_agents=30, sdc_index=10, tracks_to_predict=(0, 29))
-    batch = collate([scene], config=BatchConfig(max_agents=5))
+    batch = collate([scene], config=BatchConfig(max_agents=5, agent_cap="all"))
     idx = batch.agent_index[0].tolist()
     assert idx[0] == 10  # SDC
     assert set(idx[1:3]) == {0, 29}  # tracks_to_predict, 50 m and 95 m away, still kept
     assert set(idx[3:]) == {9, 11}  # then the two nearest (5 m)
     assert batch.agent_predict[0].tolist() == [False, True, True, False, False]
     with pytest.raises(ConfigError, match="max_agents"):
-        collate([scene], config=BatchConfig(max_agents=2))
+        collate([scene], config=BatchConfig(max_agents=2, agent_cap="all"))
 
 
 def test_agents_without_valid_window_steps_are_dropped(synth) -> None:
@@ -215,7 +215,7 @@ def test_prompts_encoded_and_text_remapped(synth) -> None:
     prompts = SimpleNamespace(
         agents=[SimpleNamespace(agent="agent25", goal=goal, sketch=sketch, actions=[act])],
         interactions=[], text="<ego> follows <A_25> then <A11>.")
-    cfg = BatchConfig(max_agents=4)
+    cfg = BatchConfig(max_agents=4, agent_cap="all")
     batch = collate([scene, synth()], prompts=[prompts, None], config=cfg)
     batch.validate()
     idx = batch.agent_index[0].tolist()
@@ -274,7 +274,7 @@ def test_real_prompt_schema(synth) -> None:
         agents=[prompts_mod.AgentPrompts(agent="agent9", goal=prompts_mod.GoalPoint(x=60.0, y=0.0, t=4.0),
                                          actions=[prompts_mod.ActionTag(tag="KeepLane", t_start=0.0, t_end=8.0)])],
         text="<A9> yields to <ego>")
-    batch = collate([scene], prompts=[p], config=BatchConfig(max_agents=3))
+    batch = collate([scene], prompts=[p], config=BatchConfig(max_agents=3, agent_cap="all"))
     slot = batch.agent_index[0].tolist().index(9)
     assert batch.goal_mask[0, slot] and batch.action[0, slot, 0] == pb.ACTION_TAGS.index("KeepLane")
     assert batch.text == [f"<A_{slot}> yields to <ego>"] and batch.text_agent_slots == [[slot, 0]]
@@ -317,7 +317,36 @@ def test_agents_valid_at_the_current_step_fill_the_cap_first():
                        agent_types=np.full(a, AgentType.VEHICLE), position=pos, heading=np.zeros((a, t)),
                        velocity=np.zeros((a, t, 2)), size=np.tile([4.0, 2.0, 1.5], (a, 1)), valid=valid,
                        current_index=10, sdc_index=0, source=SceneSource("test", "memory"), frame_name="t")
-    batch = collate([scene], config=BatchConfig(max_agents=3))
+    batch = collate([scene], config=BatchConfig(max_agents=3, agent_cap="all"))
     assert batch.agent_index[0].tolist() == [0, 2, 3]
     batch = collate([scene], config=BatchConfig(max_agents=6))
     assert batch.agent_index[0].tolist() == [0, 2, 3, 4, 5, 1]
+    # the default cap (CONTEXT) never drops an agent valid at the current step; it caps the log context
+    batch = collate([scene], config=BatchConfig(max_agents=3))
+    assert batch.agent_index[0].tolist() == [0, 2, 3, 4, 5]
+
+
+def test_default_cap_keeps_every_agent_to_simulate(synth) -> None:
+    """300 agents valid at the current step, max_agents 128: all 300 slots (none dropped), context capped."""
+    from prosim.batch import AgentCap
+
+    scene = synth(num_agents=300, sdc_index=150, tracks_to_predict=(0, 299))
+    assert BatchConfig().agent_cap is AgentCap.CONTEXT
+    batch = collate([scene, synth()], config=BatchConfig(max_agents=128))
+    batch.validate()
+    assert batch.agent_pos.shape[1] == 300
+    assert sorted(batch.agent_index[0].tolist()) == list(range(300))
+    assert int(batch.agent_mask[1].sum()) == 20  # the small scene is padded, not filled up
+    ci = 10  # window step of current_index
+    assert bool(batch.agent_valid[0, :, ci].all())
+    # the memory guard names the scene and both numbers, and raises (never drops)
+    with pytest.raises(ConfigError, match=r"'synthetic-0' has 300 agents to simulate.*max_sim_agents is 299"):
+        collate([scene], config=BatchConfig(max_sim_agents=299))
+    assert collate([scene], config=BatchConfig(max_sim_agents=300)).agent_pos.shape[1] == 300
+    # static shapes cannot grow: fixed_size with too small a cap is an error, not a drop
+    with pytest.raises(ConfigError, match=r"300 agents to simulate.*fixed_size pads to max_agents = 128"):
+        collate([scene], config=BatchConfig(max_agents=128, fixed_size=True))
+    with pytest.raises(ConfigError, match="agent_cap"):
+        BatchConfig(agent_cap="some")
+    with pytest.raises(ConfigError, match="max_sim_agents"):
+        BatchConfig(max_sim_agents=0)

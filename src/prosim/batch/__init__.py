@@ -1,7 +1,7 @@
 """Batching for the model: padded tensors with masks, in each scene's scene frame.
 
 * :func:`collate` ``(scenes, prompts=None, config=BatchConfig()) -> SceneBatch``.
-* :class:`BatchConfig`, :class:`SceneBatch`, :class:`MapTokenType`, :data:`ACTION_TAGS`.
+* :class:`BatchConfig` (:class:`AgentCap`: which agents its cap may drop), :class:`SceneBatch`, :class:`MapTokenType`, :data:`ACTION_TAGS`.
 * :func:`segment_map` splits map polylines into fixed-length resampled segments.
 * The coordinate utilities of :mod:`prosim.scene.frames` (scene <-> agent-local <-> polyline-local)
   are re-exported here for labels, model and metrics: :func:`wrap`, :func:`rotate`,
@@ -17,13 +17,14 @@ from prosim.batch.build import (
     select_agents,
     window_steps,
 )
-from prosim.batch.config import BatchConfig
+from prosim.batch.config import AgentCap, BatchConfig
 from prosim.batch.mapseg import MapSegments, nearest_segments, segment_map
 from prosim.batch.tokens import NUM_MAP_TOKEN_TYPES, MapTokenType, is_lane_token, map_token_types
 from prosim.scene.frames import polyline_pose, relative_pose, rotate, to_global, to_local, wrap
 
 __all__ = [
     "ACTION_TAGS",
+    "AgentCap",
     "NUM_MAP_TOKEN_TYPES",
     "BatchConfig",
     "MapSegments",

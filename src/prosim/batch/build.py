@@ -7,8 +7,10 @@ Per scene (see :class:`SceneBatch` for the tensors and the frame):
 2. **Agents**: the SDC (slot 0), then the tracks_to_predict and every agent a prompt names, then the
    agents valid at ``current_index`` (the ones a policy can drive), then those valid only elsewhere
    in the window; within each tier by distance to the SDC at ``current_index`` (each agent at its
-   valid step nearest to ``current_index`` inside the window), ties broken by agent index; at most
-   ``max_agents``.
+   valid step nearest to ``current_index`` inside the window), ties broken by agent index. With
+   ``agent_cap = CONTEXT`` (default) every agent of the first three tiers (the agents to simulate) is
+   kept and the log-context tier fills the slots up to ``max_agents``; with ``ALL`` at most
+   ``max_agents`` are kept. ``max_sim_agents`` (if set) bounds the agents to simulate (an error, never a drop).
    Agents without a valid step in the window are dropped unless they are required.
 3. **Map**: :func:`prosim.batch.mapseg.segment_map`, then the ``max_segments`` segments nearest to
    the SDC, kept in map order; per lane segment the signal state of its lane at every window step.
@@ -29,7 +31,7 @@ import numpy as np
 import torch
 
 from prosim.batch.batch import SceneBatch
-from prosim.batch.config import BatchConfig
+from prosim.batch.config import AgentCap, BatchConfig
 from prosim.batch.mapseg import MapSegments, nearest_segments, segment_map
 from prosim.batch.tokens import is_lane_token
 from prosim.errors import ConfigError, PromptValidationError, SceneValidationError
@@ -63,7 +65,12 @@ def _nearest_valid_step(valid: np.ndarray, ref: int) -> tuple[np.ndarray, np.nda
 
 
 def select_agents(scene: Scene, config: BatchConfig, required: Sequence[int] = ()) -> np.ndarray:
-    """Scene agent indices for the batch slots, SDC first (see the module docstring)."""
+    """Scene agent indices for the batch slots, SDC first (see the module docstring).
+
+    Raises :class:`ConfigError` naming the scene and both numbers when its agents to simulate exceed
+    ``max_sim_agents`` (or, with ``fixed_size`` and ``agent_cap = CONTEXT``, ``max_agents``), or when its
+    required agents exceed ``max_agents`` with ``agent_cap = ALL``.
+    """
     steps, inside = window_steps(scene, config)
     a = scene.num_agents
     valid = np.zeros((a, config.num_steps), bool)
@@ -86,11 +93,24 @@ def select_agents(scene: Scene, config: BatchConfig, required: Sequence[int] = (
     order = np.lexsort((np.arange(a), dist, priority))
     order = order[keep[order]]
     n_required = int((priority < 2).sum())
-    if n_required > config.max_agents:
+    n_sim = int((priority < 3).sum())
+    if config.max_sim_agents is not None and n_sim > config.max_sim_agents:
         raise ConfigError(
-            f"scene {scene.scenario_id!r} needs {n_required} agents (SDC, tracks_to_predict and prompted "
-            f"agents) but max_agents is {config.max_agents}", field="BatchConfig.max_agents")
-    return order[: config.max_agents]
+            f"scene {scene.scenario_id!r} has {n_sim} agents to simulate (SDC, tracks_to_predict, prompted and "
+            f"valid at the current step) but max_sim_agents is {config.max_sim_agents}",
+            field="BatchConfig.max_sim_agents")
+    if config.agent_cap is AgentCap.ALL:
+        if n_required > config.max_agents:
+            raise ConfigError(
+                f"scene {scene.scenario_id!r} needs {n_required} agents (SDC, tracks_to_predict and prompted "
+                f"agents) but max_agents is {config.max_agents}", field="BatchConfig.max_agents")
+        return order[: config.max_agents]
+    if config.fixed_size and n_sim > config.max_agents:
+        raise ConfigError(
+            f"scene {scene.scenario_id!r} has {n_sim} agents to simulate (SDC, tracks_to_predict, prompted and "
+            f"valid at the current step) but fixed_size pads to max_agents = {config.max_agents}",
+            field="BatchConfig.max_agents")
+    return order[: max(n_sim, config.max_agents)]
 
 
 def scene_segments(scene: Scene, config: BatchConfig) -> MapSegments:

@@ -3,8 +3,26 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
 
 from prosim.errors import ConfigError
+
+
+class AgentCap(str, Enum):
+    """Which agents :attr:`BatchConfig.max_agents` may leave out of a batch.
+
+    CONTEXT (default, simulation): never an agent to simulate. The SDC, ``tracks_to_predict``, every
+        prompted agent and every agent valid at ``current_index`` are always kept, however many there
+        are; ``max_agents`` caps only the log context (agents valid only at other steps of the window),
+        which fills the slots left up to ``max_agents``. ``A`` grows with the scene.
+    ALL (training subsampling): ``max_agents`` caps every slot; the agents are kept in the tier order
+        of :func:`prosim.batch.build.select_agents` (SDC, tracks_to_predict and prompted, valid at the
+        current step, others), nearest first, so agents valid at the current step can be left out. A
+        scene whose SDC, tracks_to_predict and prompted agents alone exceed the cap raises.
+    """
+
+    CONTEXT = "context"
+    ALL = "all"
 
 
 @dataclass(frozen=True)
@@ -12,8 +30,14 @@ class BatchConfig:
     """How scenes are cut into padded model tensors.
 
     Attributes:
-        max_agents: ``A``, agents kept per scene (SDC, tracks_to_predict and prompted agents always,
-            then the nearest to the SDC at ``current_index``).
+        max_agents: agent slots per scene; what it may leave out is :attr:`agent_cap`. With the default
+            (:attr:`AgentCap.CONTEXT`) every agent to simulate is kept and only the log-context agents
+            are capped; with :attr:`AgentCap.ALL` the nearest ``max_agents`` are kept.
+        agent_cap: :class:`AgentCap`, which agents ``max_agents`` may drop.
+        max_sim_agents: the most agents to simulate (SDC, tracks_to_predict, prompted and valid at
+            ``current_index``) one scene may have; None (default) = no limit, the batch grows with the
+            scene. A memory guard: a scene with more raises :class:`~prosim.errors.ConfigError` naming the
+            scene and both numbers when it is collated, before the model runs. Never drops agents.
         history_steps: steps up to and including ``current_index`` (11 = 1.1 s at 10 Hz).
         future_steps: steps after ``current_index`` (80 = 8 s at 10 Hz). ``T = history + future``.
         segment_points: ``P``, points per map segment.
@@ -23,10 +47,14 @@ class BatchConfig:
         max_sketch_points: ``Ns``, route-sketch points per agent (longer sketches are resampled).
         max_actions: ``Na``, action tags per agent (extra tags raise an error).
         fixed_size: pad ``A`` to ``max_agents`` and ``S`` to ``max_segments`` exactly (static shapes,
-            e.g. for ``torch.compile``); by default they are the largest counts in the batch.
+            e.g. for ``torch.compile``); by default they are the largest counts in the batch. With
+            :attr:`AgentCap.CONTEXT` a scene with more agents to simulate than ``max_agents`` raises
+            :class:`~prosim.errors.ConfigError` (a static shape cannot grow).
     """
 
     max_agents: int = 128
+    agent_cap: AgentCap = AgentCap.CONTEXT
+    max_sim_agents: int | None = None
     history_steps: int = 11
     future_steps: int = 80
     segment_points: int = 20
@@ -42,6 +70,14 @@ class BatchConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ConfigError(f"expected a positive integer, got {value!r}", field=f"BatchConfig.{name}")
+        try:
+            object.__setattr__(self, "agent_cap", AgentCap(self.agent_cap))
+        except ValueError:
+            raise ConfigError(f"unknown agent cap {self.agent_cap!r}; expected one of {[c.value for c in AgentCap]}",
+                              field="BatchConfig.agent_cap") from None
+        m = self.max_sim_agents
+        if m is not None and (not isinstance(m, int) or isinstance(m, bool) or m < 1):
+            raise ConfigError(f"expected None or a positive integer, got {m!r}", field="BatchConfig.max_sim_agents")
         if not isinstance(self.future_steps, int) or self.future_steps < 0:
             raise ConfigError(f"expected an integer >= 0, got {self.future_steps!r}",
                               field="BatchConfig.future_steps")

@@ -24,9 +24,10 @@ everything the paper reports for a model or a baseline on a set of scenes:
 
 Batching: up to ``batch_size`` scenes are stacked into one ``Simulator.rollout`` call, each with ``M``
 rollouts (rows ``b*M + m``). Every rollout names all agents valid at the current step in its prompts (empty
-prompts where none is given, :func:`listed_prompts`), so collation keeps them like ``tracks_to_predict`` and
-the agent cap is raised only when a scene has more of them than ``max_agents``: every agent WOSAC needs is
-simulated (it scores them all as obstacles), and every prompt condition sees the same agent slots.
+prompts where none is given, :func:`listed_prompts`), and collation never drops an agent valid at the
+current step (``BatchConfig.agent_cap``), however many a scene has: every agent WOSAC needs is simulated (it
+scores them all as obstacles), and every prompt condition sees the same agent slots. Scenes that cannot be
+read, or exceed ``max_sim_agents``, are skipped before any rollout (:mod:`prosim.eval.screen`).
 
 Determinism and variance: realism chunk ``j`` uses the torch seed ``seed + j``; controllability chunk ``j``
 uses ``seed + n_realism_chunks + j`` for *every* condition (common random numbers: the unconditional and the
@@ -137,8 +138,10 @@ class EvalConfig:
         challenge: WOSAC config of the realism metric (2024 = the paper's Table 2).
         device: torch device of the rollouts (``"cpu"``, ``"cuda"``).
         progress: show a tqdm bar on stderr.
-        max_agents: agent cap of the collate config (lowered to a text module's agent tokens, raised per
-            chunk to the largest number of agents valid at the current step).
+        max_agents: agent slots of the collate config; caps only the log-context agents (every agent valid
+            at the current step is simulated, however many).
+        max_sim_agents: memory guard, the most agents to simulate one scene may have (None = no limit);
+            ``prosim eval`` skips a scene over it (one logged line, counted in the notes).
         workers: processes that score realism in parallel with the rollouts (0 = in this process);
             results do not depend on it.
     """
@@ -155,6 +158,7 @@ class EvalConfig:
     device: str = "cpu"
     progress: bool = True
     max_agents: int = 128
+    max_sim_agents: int | None = None
     workers: int = 0
 
     def __post_init__(self) -> None:
@@ -162,6 +166,9 @@ class EvalConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"expected a positive integer, got {v!r}", field=f"EvalConfig.{name}")
+        m = self.max_sim_agents
+        if m is not None and (not isinstance(m, int) or isinstance(m, bool) or m < 1):
+            raise ConfigError(f"expected None or a positive integer, got {m!r}", field="EvalConfig.max_sim_agents")
         if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 0:
             raise ConfigError(f"expected an integer >= 0, got {self.workers!r}", field="EvalConfig.workers")
         if not self.prompt_ratios:
@@ -305,6 +312,11 @@ class SceneList(Sequence[Scene]):
 
     def __len__(self) -> int:
         return len(self._entries)
+
+    def location(self, index: int) -> str:
+        """Where scene ``index`` comes from, without loading it: ``<source file name>#<index in it>``."""
+        reader, k = self._entries[index]
+        return f"{Path(reader.path).name}#{k}"
 
     def __getitem__(self, index: Any) -> Any:
         if isinstance(index, slice):
@@ -564,41 +576,11 @@ def _gt_future(scene: Scene, index: np.ndarray, t: int) -> tuple[np.ndarray, np.
     return pos, val
 
 
-def _agent_token_limit(policy: Any) -> int | None:
-    """Agent slots a policy can take at most (a text module's agent tokens), None = unlimited."""
-    text = getattr(getattr(policy, "generator", None), "text", None)
-    limit = getattr(getattr(text, "config", None), "max_agents", None)
-    return int(limit) if limit is not None else None
-
-
-def _required_agents(scene: Scene) -> int:
-    """Slots collation must keep: the SDC, ``tracks_to_predict`` and every agent valid at the current step."""
-    need = {int(i) for i in sim_agent_indices(scene)} | {int(scene.sdc_index)}
-    need |= {int(i) for i in scene.tracks_to_predict}
-    return len(need)
-
-
 def _simulator(policy: Any, scenes: Sequence[Scene], config: EvalConfig) -> Any:
-    """A Simulator whose agent cap keeps every simulated agent (with :func:`listed_prompts` naming them).
+    """A Simulator whose batches keep every simulated agent (see :func:`prosim.eval.screen.eval_simulator`)."""
+    from prosim.eval.screen import eval_simulator
 
-    The cap is ``config.max_agents`` (or the policy's agent-token limit, if lower), raised to the number of
-    required agents of the largest scene; a scene needing more than the policy's limit is a ConfigError.
-    """
-    from prosim.batch import BatchConfig
-    from prosim.sim import SimConfig, Simulator
-
-    limit = _agent_token_limit(policy)
-    base = config.max_agents if limit is None else min(config.max_agents, limit)
-    need = 0
-    for i, s in enumerate(scenes):
-        n = _required_agents(s)
-        if limit is not None and n > limit:
-            raise ConfigError(f"scene {scene_name(s, i)} has {n} agents to simulate (valid at the current step, "
-                              f"SDC, tracks_to_predict) but the model's text module has {limit} agent tokens",
-                              field="max_agents")
-        need = max(need, n)
-    cap = max(base, need)
-    return Simulator(policy, SimConfig(device=config.device, batch=BatchConfig(max_agents=cap)))
+    return eval_simulator(policy, config.device, config.max_agents, config.max_sim_agents)
 
 
 def _chunks(n: int, size: int) -> Iterator[range]:

@@ -130,8 +130,9 @@ class Simulator:
                     slot = np.flatnonzero(index[i] == agent)
                     if slot.size == 0:
                         raise ConfigError(f"agent {key!r} of scene {i} ({scenes[i].scenario_id}) is not among the "
-                                          f"{int((index[i] >= 0).sum())} simulated agent slots (raise "
-                                          "SimConfig.batch.max_agents)", field=f"controllers[{i}]")
+                                          f"{int((index[i] >= 0).sum())} agent slots (it is not valid at the current "
+                                          "step, and log context beyond SimConfig.batch.max_agents is left out)",
+                                          field=f"controllers[{i}]")
                     out[i, int(slot[0])] = int(ctrl)
         ctrl = torch.as_tensor(out, device=batch.agent_pos.device)
         return ctrl.repeat_interleave(m, 0) if m > 1 else ctrl

@@ -8,7 +8,8 @@ Agent selection: the batch keeps the ``data.batch.max_agents`` agents that
 :func:`prosim.batch.build.select_agents` picks *without* prompts (SDC, tracks_to_predict, nearest), and
 the prompts are restricted to those agents (prompts of dropped agents, interactions with a dropped
 agent and text sentences naming a dropped agent are removed), so prompting never changes which agents a
-scene contributes.
+scene contributes. Training subsamples: the cap applies to every slot (``BatchConfig.agent_cap`` is forced
+to ``AgentCap.ALL``), unlike simulation, which keeps every agent valid at the current step.
 
 The split: the last ``data.holdout`` scenes of the source are held out; training uses the others
 (at most ``data.limit`` of them).
@@ -16,6 +17,7 @@ The split: the last ``data.holdout`` scenes of the source are held out; training
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import re
 from dataclasses import dataclass
@@ -28,7 +30,7 @@ from torch.utils.data import DataLoader, Dataset
 from prosim.batch import collate
 from prosim.batch.batch import SceneBatch
 from prosim.batch.build import select_agents
-from prosim.batch.config import BatchConfig
+from prosim.batch.config import AgentCap, BatchConfig
 from prosim.errors import ConfigError
 from prosim.geometry import RoadEdgeSegments
 from prosim.prompts import ScenePrompts
@@ -146,7 +148,7 @@ class Collator:
     """DataLoader ``collate_fn``: select agents, restrict prompts, :func:`prosim.batch.collate`."""
 
     def __init__(self, config: BatchConfig) -> None:
-        self.config = config
+        self.config = dataclasses.replace(config, agent_cap=AgentCap.ALL)  # training subsamples (see the module doc)
 
     def __call__(self, items: Sequence[tuple[Scene, ScenePrompts | None]]) -> TrainBatch:
         scenes = [s for s, _ in items]

@@ -71,6 +71,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--challenge", choices=["2024", "2025"], default="2024",
                         help="WOSAC config of the realism metric (default 2024, the paper's)")
     parser.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda, cuda:1)")
+    parser.add_argument("--max-sim-agents", type=int, default=None, metavar="N",
+                        help="memory guard: skip scenes with more than N agents to simulate (default: no limit; "
+                             "every agent valid at the current step is simulated)")
     parser.add_argument("--rollout-file", action="append", default=[], metavar="NPZ",
                         help="also score precomputed rollouts (prosim.sim.Rollout .npz) of DATASET scenes "
                              "(realism only)")
@@ -137,7 +140,6 @@ def run(args: argparse.Namespace) -> int:
         build_prompt_pools,
         evaluate,
         evaluate_rollout_file,
-        load_scenes,
         parse_ratios,
         resolve_policy,
     )
@@ -152,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
                         prompt_ratios=parse_ratios(args.prompts), conditions=args.conditions,
                         batch_size=args.batch_size, seed=args.seed, realism=args.realism,
                         controllability=args.controllability, challenge=args.challenge, device=args.device,
-                        progress=not args.no_progress, workers=args.workers)
+                        progress=not args.no_progress, workers=args.workers, max_sim_agents=args.max_sim_agents)
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
@@ -160,8 +162,11 @@ def run(args: argparse.Namespace) -> int:
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ConfigError(f"two models have the same name {names}; rename a checkpoint", field="--model")
-    scenes = load_scenes(args.data, args.max_scenes, args.format, held_out=args.held_out,
-                         cache_size=max(16, 2 * args.batch_size))
+    from prosim.eval.screen import screened_dataset, skip_notes
+
+    # unreadable / oversized scenes are skipped here, one logged line each, before any rollout
+    scenes, skipped = screened_dataset(args.data, args.max_scenes, args.format, held_out=args.held_out,
+                                       cache_size=max(16, 2 * args.batch_size), max_sim_agents=args.max_sim_agents)
     label = args.label or _data_label(args.data, args.format)
     log.info("evaluating %s on %d scenes (%s)", names, len(scenes), label)
 
@@ -176,12 +181,15 @@ def run(args: argparse.Namespace) -> int:
         ev = _submission_eval(path, scenes, config, label)
         evals[ev["name"]] = ev
 
+    for ev in evals.values():
+        ev["notes"] = list(ev.get("notes") or []) + skip_notes(skipped)
     per_scene = {name: ev.pop("realism_scenes") for name, ev in evals.items()}
     summary: dict[str, Any] = {
         "prosim_eval": 1,
         "data": [str(p) for p in args.data],
         "data_label": label,
         "num_scenes": len(scenes),
+        "skipped_scenes": [s.to_dict() for s in skipped],
         "config": evals[next(iter(evals))]["config"],
         "models": evals,
         "realism_table": realism_rows(evals),
