@@ -50,3 +50,42 @@ def single_torch_thread():
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def many_agents_scene(num_agents: int = 300, context_agents: int = 0, scenario_id: str = "many-agents"):
+    """A synthetic scene with ``num_agents`` vehicles valid at every step (so all are simulated): rows of 30
+    cars 10 m apart on parallel straight lanes 3.5 m apart, each logged at 8 m/s along +x; agent 0 is the SDC.
+    ``context_agents`` more are valid only at steps 0-4 (log context, not simulated)."""
+    import numpy as np
+
+    from prosim.scene import AgentType, MapBuilder, MapFeatureKind, SceneSource, make_scene
+
+    n, t, ci = num_agents + context_agents, 91, 10
+    k = np.arange(n)
+    row, col = k // 30, k % 30
+    time = (np.arange(t) - ci) * 0.1
+    pos = np.zeros((n, t, 3))
+    pos[..., 0] = (10.0 * col - 150.0)[:, None] + 8.0 * time[None, :]
+    pos[..., 1] = (3.5 * row)[:, None]
+    vel = np.zeros((n, t, 2))
+    vel[..., 0] = 8.0
+    valid = np.ones((n, t), bool)
+    valid[num_agents:, 5:] = False
+    mb = MapBuilder()
+    xs = np.arange(-200.0, 600.0, 2.0)
+    for r in range(int(row.max()) + 1):
+        mb.add(100 + r, MapFeatureKind.LANE, np.stack([xs, np.full_like(xs, 3.5 * r)], 1), subtype=2,
+               speed_limit=15.0)
+    for fid, y in ((10, -1.75), (11, 3.5 * int(row.max()) + 1.75)):
+        mb.add(fid, MapFeatureKind.ROAD_EDGE, np.stack([xs, np.full_like(xs, y)], 1), subtype=1)
+    return make_scene(scenario_id=scenario_id, agent_ids=[f"car{i}" for i in range(n)],
+                      agent_types=np.full(n, int(AgentType.VEHICLE)), position=pos, heading=np.zeros((n, t)),
+                      velocity=vel, size=np.tile([4.5, 2.0, 1.6], (n, 1)), valid=valid, current_index=ci,
+                      sdc_index=0, source=SceneSource("synthetic", "tests"), frame_name="test", map_builder=mb,
+                      tracks_to_predict=[0, num_agents - 1])
+
+
+@pytest.fixture
+def make_many_agents_scene():
+    """The :func:`many_agents_scene` factory."""
+    return many_agents_scene

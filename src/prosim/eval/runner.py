@@ -469,9 +469,8 @@ def build_prompt_pools(scenes: Sequence[Scene], seed: int) -> list[PromptPool]:
 def listed_prompts(scene: Scene) -> ScenePrompts:
     """Empty prompts that name every agent valid at the current step.
 
-    Collation keeps named agents like ``tracks_to_predict`` (before the nearest others), so with these the
-    unconditional rollout simulates every agent WOSAC needs even when the agent cap is below the scene's
-    agent count (e.g. a text module with 128 agent tokens on a 257-agent WOMD scene).
+    Collation keeps every agent valid at the current step anyway (``BatchConfig.agent_cap``); naming them
+    all puts them in one tier, so every condition's rollout (prompted or not) has the same agent slots.
     """
     live = [scene.agents.ids[k] for k in sim_agent_indices(scene)]
     return ScenePrompts(scenario_id=scene.scenario_id, agents=tuple(AgentPrompts(agent=a) for a in live))

@@ -74,8 +74,11 @@ def run(args: argparse.Namespace) -> int:
     rollout = sim.rollout([scene], None if prompts is None else [ps.usable_prompts(prompts, info)],
                           num_rollouts=args.rollouts, seed=args.seed)
     rollout.save(args.out)
+    live = scene.agents.valid[:, scene.current_index]
+    slots = rollout.agent_index[0]
+    simulated = int(live[slots[slots >= 0]].sum())  # every agent valid at the current step has a slot
     print(f"rollout: {args.out} ({rollout.num_rollouts} x {rollout.num_agents} agents x {rollout.num_steps} steps, "
-          f"policy: {info.label})")
+          f"{simulated} of {int(live.sum())} agents valid at the current step simulated, policy: {info.label})")
     if args.video is not None:
         ps.render(scene, rollout, prompts, args.video, title=info.label)
         print(f"video:   {args.video}")
