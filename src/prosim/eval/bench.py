@@ -11,7 +11,8 @@ is less sensitive to other jobs than wall time), FLOPs of one rollout and the pe
 
 Tables:
     ``batch_size``: batch 1/4/8/16 x 64 agents x {unconditional, prompts, prompts+text} at 50 %.
-    ``num_agents``: batch 1 x agents 16/32/64/128 x the three conditions at 50 %.
+    ``num_agents``: batch 1 x agents 16/32/64/128/192/256 x the three conditions at 50 % (no agent limit:
+    the cost growth from 128 to 256 agents is one of the checks).
     ``prompt_quantity``: batch 1 x 64 agents x prompt fraction 25-100 % x {prompts, prompts+text}.
     ``target``: batch 1, unconditional, the real demo scene (``data``) or ~60 agents / ~1500 segments.
 """
@@ -40,6 +41,10 @@ log = logging.getLogger(__name__)
 #: performance targets of the issue (CPU, 2 cores)
 TARGET_LATENCY_S = 0.6
 TARGET_AGENT_GROWTH = 2.0
+#: 128 -> 256 agents (issue 18: scenes of any size)
+TARGET_AGENT_GROWTH_256 = 2.2
+#: the tables of the grid, in order (``BenchSettings.tables``)
+TABLES: tuple[str, ...] = ("batch_size", "num_agents", "prompt_quantity")
 TARGET_BATCH16_RATIO = 1.0 / 3.0
 
 
@@ -67,6 +72,7 @@ class BenchSettings:
         text: include the with-text condition.
         flops: count FLOPs per rollout (one extra run per cell with ``torch.utils.flop_counter``).
         seed: scene and sampling seed.
+        tables: which tables of :data:`TABLES` to run (empty = all); the target row always runs.
     """
 
     device: str = "cpu"
@@ -80,6 +86,13 @@ class BenchSettings:
     text: bool = True
     flops: bool = True
     seed: int = 0
+    tables: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.tables) - set(TABLES))
+        if unknown:
+            raise ConfigError(f"unknown bench table {unknown[0]!r}; expected some of {list(TABLES)}", field="tables")
+        object.__setattr__(self, "tables", tuple(self.tables))
 
 
 def _sync(device: torch.device) -> None:
@@ -165,7 +178,7 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
     text_error = None
     cfg = base
     if settings.text:
-        text_opts = {"lm_path": lm_path, "max_agents": 128}
+        text_opts = {"lm_path": lm_path}
         cfg = replace(base, text=text_opts)
     torch.manual_seed(settings.seed)
     try:
@@ -187,7 +200,8 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
         batches, agents, fracs, mid_agents = (1, 4), (16, 64), (0.5, 1.0), 32
         conds = [conds[0], conds[-1]]
     else:
-        batches, agents, fracs, mid_agents = (1, 4, 8, 16), (16, 32, 64, 128), (0.25, 0.5, 0.75, 1.0), 64
+        batches, agents, fracs, mid_agents = (1, 4, 8, 16), (16, 32, 64, 128, 192, 256), (0.25, 0.5, 0.75, 1.0), 64
+    run_tables = settings.tables or TABLES
 
     def cell(b: int, a: int, cond: Condition, frac: float) -> dict[str, Any]:
         batch = _batch(b, a, segs, cond, frac, settings.seed, device)
@@ -199,17 +213,20 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
         return row
 
     started = time.perf_counter()
-    tables: dict[str, list[dict[str, Any]]] = {"batch_size": [], "num_agents": [], "prompt_quantity": []}
-    for b in batches:
-        for cond in conds:
-            tables["batch_size"].append(cell(b, mid_agents, cond, 0.5))
-    for a in agents:
-        for cond in conds:
-            tables["num_agents"].append(cell(1, a, cond, 0.5))
-    for frac in fracs:
-        for cond in conds:
-            if cond is not Condition.UNCONDITIONAL:
-                tables["prompt_quantity"].append(cell(1, mid_agents, cond, frac))
+    tables: dict[str, list[dict[str, Any]]] = {name: [] for name in TABLES if name in run_tables}
+    if "batch_size" in tables:
+        for b in batches:
+            for cond in conds:
+                tables["batch_size"].append(cell(b, mid_agents, cond, 0.5))
+    if "num_agents" in tables:
+        for a in agents:
+            for cond in conds:
+                tables["num_agents"].append(cell(1, a, cond, 0.5))
+    if "prompt_quantity" in tables:
+        for frac in fracs:
+            for cond in conds:
+                if cond is not Condition.UNCONDITIONAL:
+                    tables["prompt_quantity"].append(cell(1, mid_agents, cond, frac))
 
     # the target row: real scene or a synthetic one of the same size
     if settings.data:
@@ -222,23 +239,30 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
     target["meets_target"] = target["latency_s"] <= TARGET_LATENCY_S
 
     def lat(table: str, **match: Any) -> float | None:
-        for r in tables[table]:
+        for r in tables.get(table, []):
             if all(r[k] == v for k, v in match.items()):
                 return r["latency_s"]
         return None
 
     unc = Condition.UNCONDITIONAL.value
-    a_lo, a_hi = lat("num_agents", agents=agents[0], condition=unc), lat("num_agents", agents=agents[-1], condition=unc)
+
+    def growth(lo: int, hi: int) -> float | None:
+        a, b = lat("num_agents", agents=lo, condition=unc), lat("num_agents", agents=hi, condition=unc)
+        return round(b / a, 3) if a and b else None
+
     b_lo = lat("batch_size", batch=batches[0], condition=unc)
     b_hi = lat("batch_size", batch=batches[-1], condition=unc)
-    growth = (a_hi / a_lo) if a_lo and a_hi else None
     ratio = (b_hi / batches[-1] / b_lo) if b_lo and b_hi else None
-    checks = {
-        f"agents_{agents[0]}_to_{agents[-1]}_growth": round(growth, 3) if growth else None,
+    top = 128 if 128 in agents else agents[-1]
+    checks: dict[str, Any] = {
+        f"agents_{agents[0]}_to_{top}_growth": growth(agents[0], top),
         "agents_growth_target": TARGET_AGENT_GROWTH,
-        f"batch{batches[-1]}_per_scene_over_batch1": round(ratio, 3) if ratio else None,
-        "batch_ratio_target": round(TARGET_BATCH16_RATIO, 3),
     }
+    if 256 in agents:
+        checks["agents_128_to_256_growth"] = growth(128, 256)
+        checks["agents_128_to_256_target"] = TARGET_AGENT_GROWTH_256
+    checks[f"batch{batches[-1]}_per_scene_over_batch1"] = round(ratio, 3) if ratio else None
+    checks["batch_ratio_target"] = round(TARGET_BATCH16_RATIO, 3)
     return {
         "benchmark": "prosim rollout latency (8 s rollout, Tables A2-A4 layout)",
         "device": _device_name(device), "torch": torch.__version__, "python": platform.python_version(),

@@ -18,7 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Time full 8 s (80-step) closed-loop rollouts of the paper-sized ProSim model (D=128, 6 encoder "
             "layers, 8 heads, K=32, k=10; untrained weights: latency does not depend on them) over batch "
-            "size 1/4/8/16 x agents 16/32/64/128 x {unconditional, prompts, prompts+text} x prompt "
+            "size 1/4/8/16 x agents 16/32/64/128/192/256 x {unconditional, prompts, prompts+text} x prompt "
             "quantity 25-100%, plus a target row (batch 1, unconditional, ~60 agents and ~1500 map "
             "segments, or the real scene given with --data). Each cell: one warm-up run, then the median "
             "of --repeats runs. Also reports parameter counts, FLOPs per rollout and peak memory."),
@@ -41,6 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-text", action="store_true", help="skip the prompts+text condition")
     parser.add_argument("--no-flops", action="store_true", help="skip FLOP counting")
     parser.add_argument("--seed", type=int, default=0, help="scene and sampling seed")
+    parser.add_argument("--tables", default=None, metavar="T[,T...]",
+                        help="run only these tables: batch_size, num_agents, prompt_quantity (default: all; the "
+                             "target row always runs)")
     parser.add_argument("--spin", action="store_true",
                         help="keep OpenMP's default busy-waiting (by default the CPU benchmark re-runs itself "
                              "with OMP_WAIT_POLICY=PASSIVE, which avoids 10x slow-downs on a shared machine)")
@@ -55,7 +58,7 @@ def _forward_argv(args: argparse.Namespace) -> list[str]:
                      ("--no-flops", args.no_flops)):
         if on:
             out.append(flag)
-    for flag, value in (("--out", args.out), ("--data", args.data), ("--lm", args.lm)):
+    for flag, value in (("--out", args.out), ("--data", args.data), ("--lm", args.lm), ("--tables", args.tables)):
         if value is not None:
             out += [flag, value]
     return out
@@ -72,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("prosim.eval.bench").setLevel(logging.INFO if not args.json else logging.WARNING)
     settings = BenchSettings(device=args.device, quick=args.quick, repeats=args.repeats, warmup=args.warmup,
                              threads=args.threads, segments=args.segments, data=args.data, lm_path=args.lm,
-                             text=not args.no_text, flops=not args.no_flops, seed=args.seed)
+                             text=not args.no_text, flops=not args.no_flops, seed=args.seed,
+                             tables=tuple(t.strip() for t in (args.tables or "").split(",") if t.strip()))
     result = run_benchmark(settings)
     text = json.dumps(result, indent=None if args.json else 2, sort_keys=False)
     if args.out:
