@@ -37,3 +37,9 @@ def test_bench_quick_json_cli() -> None:
 def test_bench_rejects_too_few_repeats() -> None:
     with pytest.raises(ConfigError, match="repeats"):
         run_benchmark(BenchSettings(repeats=3))
+
+
+def test_bench_table_selection_is_checked() -> None:
+    with pytest.raises(ConfigError, match="unknown bench table 'agents'"):
+        BenchSettings(tables=("agents",))
+    assert BenchSettings(tables=["num_agents"]).tables == ("num_agents",)
