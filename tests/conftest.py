@@ -38,6 +38,12 @@ def demo_cache_dir(data_root: Path) -> Path:
     return _require(data_root / "prosim_demo" / "trajdata_cache")
 
 
+@pytest.fixture(scope="session")
+def womd_corpus_archive(data_root: Path) -> Path:
+    """The 252-scene real WOMD corpus archive (``womd_json_corpus/womd_json_corpus.tar.xz``)."""
+    return _require(data_root / "womd_json_corpus" / "womd_json_corpus.tar.xz")
+
+
 @pytest.fixture
 def single_torch_thread():
     """Run a test with one torch thread: tiny tensors, and OpenMP busy-waiting with 2 threads on a

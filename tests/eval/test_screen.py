@@ -16,10 +16,8 @@ from prosim.errors import ProsimError
 from prosim.eval.screen import screened_dataset, skip_notes
 from prosim.io.cache import CacheWriter
 
-from conftest import many_agents_scene
 
-
-def _dataset(root: Path) -> Path:
+def _dataset(root: Path, many_agents_scene) -> Path:
     """``root/data``: cache ``mixed`` (4 scenes, one per shard: 8, 8, 8 and 40 agents; shard 1 then corrupted)
     and cache ``broken`` (a corrupt manifest)."""
     data = root / "data"
@@ -38,9 +36,9 @@ def _dataset(root: Path) -> Path:
     return data
 
 
-def test_eval_over_a_folder_with_unreadable_and_oversized_scenes(tmp_path: Path,
-                                                                 caplog: pytest.LogCaptureFixture) -> None:
-    data = _dataset(tmp_path)
+def test_eval_over_a_folder_with_unreadable_and_oversized_scenes(tmp_path: Path, caplog: pytest.LogCaptureFixture,
+                                                                 make_many_agents_scene) -> None:
+    data = _dataset(tmp_path, make_many_agents_scene)
     buf = io.StringIO()
     with caplog.at_level(logging.WARNING, logger="prosim.eval.screen"), contextlib.redirect_stdout(buf):
         rc = main(["eval", "--model", "const-velocity", "--data", str(data), "--rollouts", "2", "--conditions",
@@ -65,8 +63,8 @@ def test_eval_over_a_folder_with_unreadable_and_oversized_scenes(tmp_path: Path,
     assert "skipped 3" in (tmp_path / "out" / "summary.md").read_text()
 
 
-def test_screening_api_and_errors(tmp_path: Path) -> None:
-    data = _dataset(tmp_path)
+def test_screening_api_and_errors(tmp_path: Path, make_many_agents_scene) -> None:
+    data = _dataset(tmp_path, make_many_agents_scene)
     scenes, skipped = screened_dataset([data / "mixed"])
     assert [s.scenario_id for s in scenes] == ["s0", "s2", "s3"] and [s.name for s in skipped] == ["mixed#1"]
     assert skip_notes([]) == [] and "mixed#1" in skip_notes(skipped)[0]

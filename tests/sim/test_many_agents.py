@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import prosim.api as ps
+from prosim.batch import BatchConfig
 from prosim.errors import ConfigError, PromptValidationError
 from prosim.sim import Controller, SimConfig, Simulator
-from prosim.batch import BatchConfig
 
 N = 300
 

@@ -24,8 +24,8 @@ from prosim.scene.frames import polyline_pose, relative_pose, rotate, to_global,
 
 __all__ = [
     "ACTION_TAGS",
-    "AgentCap",
     "NUM_MAP_TOKEN_TYPES",
+    "AgentCap",
     "BatchConfig",
     "MapSegments",
     "MapTokenType",
