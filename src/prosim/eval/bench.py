@@ -196,6 +196,9 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
     if settings.text and text_error is None:
         conds.append(Condition.PROMPTS_TEXT)
     segs = 128 if quick else settings.segments
+    batches: tuple[int, ...]
+    agents: tuple[int, ...]
+    fracs: tuple[float, ...]
     if quick:  # two points per axis, two conditions: a smoke run, not the table
         batches, agents, fracs, mid_agents = (1, 4), (16, 64), (0.5, 1.0), 32
         conds = [conds[0], conds[-1]]

@@ -288,13 +288,13 @@ class TextConditioner(nn.Module):
         refs: list[list[int]] = []
         for i in rows:
             self._check_refs(texts[i], i, agent_mask)  # type: ignore[arg-type]
-            ids, slots = self.encode(texts[i])  # type: ignore[arg-type]
-            if len(ids) > self.config.max_text_tokens:
-                log.warning("text of scene %d has %d tokens; truncated to %d", i, len(ids),
+            row_ids, row_slots = self.encode(texts[i])  # type: ignore[arg-type]
+            if len(row_ids) > self.config.max_text_tokens:
+                log.warning("text of scene %d has %d tokens; truncated to %d", i, len(row_ids),
                             self.config.max_text_tokens)
-                ids, slots = ids[: self.config.max_text_tokens], slots[: self.config.max_text_tokens]
-            toks.append(ids)
-            refs.append(slots)
+                row_ids, row_slots = row_ids[: self.config.max_text_tokens], row_slots[: self.config.max_text_tokens]
+            toks.append(row_ids)
+            refs.append(row_slots)
         n = len(rows)
         row_idx = torch.tensor(rows, device=device)
         lengths = torch.tensor([len(t) for t in toks], device=device)
