@@ -64,7 +64,7 @@ def test_simulate_and_eval_every_agent_of_a_141_agent_scene(big_scene: Path, tmp
                    "--out", str(tmp_path / "eval"), "--json", "--no-progress"])
     assert rc == 0
     summary = json.loads(buf.getvalue())
-    ev = summary["models"]["prosim"]
+    (ev,) = summary["models"].values()  # the shipped checkpoint ("default-model")
     assert summary["num_scenes"] == 1 and not summary["skipped_scenes"]
     assert ev["realism"]["num_scenes"] == 1 and np.isfinite(ev["realism"]["metametric"])
     rows = {r["condition"]: r for r in ev["controllability"]["table1"]}
