@@ -25,15 +25,15 @@ import resource
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from enum import Enum
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
 from prosim.errors import ConfigError
 from prosim.model import ModelConfig, ProSimModel
-from prosim.model.prosim import history_steps_of
 from prosim.model.synthetic import synthetic_batch
 
 log = logging.getLogger(__name__)
@@ -157,7 +157,7 @@ def _real_batch(spec: str, device: torch.device) -> tuple[Any, dict[str, Any]]:
 
     scene = load_scene(spec)
     batch = collate([scene]).to(device)
-    h = history_steps_of(batch, ModelConfig().history_steps)
+    h = batch.window.history_steps
     info = {"scene": spec, "agents": int((batch.agent_mask & batch.agent_valid[:, :, h - 1]).sum()),
             "agent_slots": int(batch.agent_pos.shape[1]), "segments": int(batch.map_mask.sum())}
     return batch, info

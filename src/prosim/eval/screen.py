@@ -83,7 +83,7 @@ def screen_scenes(scenes: Sequence[Scene], max_sim_agents: int | None = None
     """Load every scene of ``scenes`` once; keep those that read and fit ``max_sim_agents``.
 
     Args:
-        scenes: e.g. the :class:`~prosim.eval.runner.SceneList` of :func:`~prosim.eval.runner.load_scenes`.
+        scenes: e.g. the :class:`~prosim.eval.scenes.SceneList` of :func:`~prosim.eval.scenes.load_scenes`.
         max_sim_agents: the memory guard (agents to simulate per scene: SDC, tracks_to_predict and every agent
             valid at the current step); None = no limit.
 
@@ -113,18 +113,17 @@ def screen_scenes(scenes: Sequence[Scene], max_sim_agents: int | None = None
 
 def open_sources(paths: Sequence[str | os.PathLike[str]], format: str | None = None,
                  strict: bool = False) -> tuple[list[Path], list[SkippedScene]]:
-    """The sources of ``paths`` (see :func:`~prosim.eval.runner.expand_sources`) that open.
+    """The sources of ``paths`` (see :func:`prosim.io.registry.expand_sources`) that open.
 
     A source whose reader cannot open it is skipped (logged, returned), or with ``strict`` raised.
     """
-    from prosim.eval.runner import expand_sources
-    from prosim.io.registry import open_source
+    from prosim.io.registry import expand_sources, open_source
 
     good: list[Path] = []
     skipped: list[SkippedScene] = []
-    for p in expand_sources(paths, format):
+    for p, fmt in expand_sources(paths, format):
         try:
-            open_source(p, format)
+            open_source(p, fmt)
         except _SKIPPABLE as err:
             if strict:
                 raise
@@ -137,13 +136,13 @@ def open_sources(paths: Sequence[str | os.PathLike[str]], format: str | None = N
 def screened_dataset(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None = None,
                      format: str | None = None, held_out: int | None = None, cache_size: int = 16,
                      max_sim_agents: int | None = None) -> tuple[ScreenedScenes, list[SkippedScene]]:
-    """:func:`~prosim.eval.runner.load_scenes` that skips unreadable sources and scenes (see the module doc).
+    """:func:`~prosim.eval.scenes.load_scenes` that skips unreadable sources and scenes (see the module doc).
 
     ``max_scenes`` and ``held_out`` select positions before screening (so the held-out split is the one
     ``prosim train`` uses); skipped scenes then leave the selection. Raises :class:`ProsimError` when no
     scene is left.
     """
-    from prosim.eval.runner import load_scenes
+    from prosim.eval.scenes import load_scenes
 
     if not paths:
         raise ConfigError("no dataset given", field="--data")

@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 import importlib
-from typing import Sequence
+from typing import Sequence, cast
 
 import torch
 from torch import nn
@@ -39,8 +39,7 @@ class PolicyTokenGenerator(nn.Module):
         self.text: nn.Module | None = text_module
         if text_module is None and cfg.text is not None:  # lazy: transformers/peft only when used
             module = importlib.import_module("prosim.model.text")
-            options = {"policy_dim": d, **dict(cfg.text)}
-            self.text = module.TextConditioner(module.TextConfig(**options))
+            self.text = module.TextConditioner(cfg.text)  # its policy_dim is cfg.hidden_dim
 
     def queries(self, static: torch.Tensor, tokens: SceneTokens, pos: torch.Tensor, heading: torch.Tensor,
                 mask: torch.Tensor) -> torch.Tensor:
@@ -62,7 +61,7 @@ class PolicyTokenGenerator(nn.Module):
         pe_c = self.pe(relative_pose(pos, heading, tpos, thead, idx_c))
         for sa, ca in zip(self.self_layers, self.cross_layers):
             q = sa(q, idx_s, val_s, pe_s)
-            q = ca(q, idx_c, val_c, pe_c, kv=ca.kv(tfeat))
+            q = ca(q, idx_c, val_c, pe_c, kv=cast(PositionAwareBlock, ca).kv(tfeat))
         return q * mask.unsqueeze(-1)
 
     def text_condition(self, q_rho: torch.Tensor, texts: Sequence[str | None] | None, mask: torch.Tensor,

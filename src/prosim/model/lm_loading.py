@@ -25,6 +25,7 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -185,7 +186,7 @@ def _load_gguf(source: LMSource, dtype: torch.dtype, root: Path | None) -> tuple
 
 
 def make_tiny_lm(hidden_size: int = 32, num_layers: int = 2, num_heads: int = 2, seed: int = 0,
-                 words: tuple[str, ...] = TINY_VOCAB) -> tuple[Any, Any]:
+                 words: Sequence[str] = TINY_VOCAB) -> tuple[Any, Any]:
     """A randomly initialised tiny Llama and a word-level tokenizer built in code (no files, no network).
 
     Args:

@@ -10,12 +10,13 @@ naming the key path and the file.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Sequence
+from typing import Any
 
 from prosim.batch.config import BatchConfig
-from prosim.config import load_config
+from prosim.config import check_ints, load_config
 from prosim.errors import ConfigError
 from prosim.model.config import ModelConfig
 
@@ -32,6 +33,26 @@ class Stage(str, Enum):
     STAGE1 = "stage1"
     LM_PRETRAIN = "lm_pretrain"
     STAGE2 = "stage2"
+
+
+class RolloutMode(str, Enum):
+    """How a training step rolls the Policy out against the log.
+
+    ``CLOSED_LOOP``: the differentiable closed loop (paper Section 4.4): one rollout of all re-plans,
+    back-propagating through every one of them, with the imitation, collision and offroad losses.
+    ``TEACHER_FORCED``: every re-plan window (8 of 10 steps for 8 s) starts from the *logged* history and
+    is predicted independently, all windows batched as rows (no BPTT through the loop). Far more
+    supervision per CPU-second; trains the mixture head by winner-takes-all (a Laplace likelihood on the
+    best mode's positions, a heading loss, cross-entropy on the mode logits). Closed-loop fine-tuning
+    afterwards corrects the covariate shift (as SMART / CAT-K do).
+    ``SELF_FORCED``: the same windows and losses, but each window after the first starts from the model's
+    own detached closed-loop rollout (at ``trainer.train_temperature``) and is supervised towards the
+    logged future: closed-loop fine-tuning at teacher-forcing cost (no BPTT).
+    """
+
+    CLOSED_LOOP = "closed_loop"
+    TEACHER_FORCED = "teacher_forced"
+    SELF_FORCED = "self_forced"
 
 
 class Precision(str, Enum):
@@ -89,11 +110,8 @@ class DataConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"expected a probability in [0, 1], got {v!r}", field=f"data.{name}")
-        for name in ("holdout", "limit", "num_workers", "text_sentences"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"expected an integer >= 0, got {getattr(self, name)!r}", field=f"data.{name}")
-        if self.batch_size < 1:
-            raise ConfigError(f"expected a positive integer, got {self.batch_size!r}", field="data.batch_size")
+        check_ints(self, ("holdout", "limit", "num_workers", "text_sentences"), minimum=0, prefix="data")
+        check_ints(self, ("batch_size",), prefix="data")
 
 
 @dataclass(frozen=True)
@@ -109,6 +127,9 @@ class LossConfig:
         goal_head_weight: weight of the goal-prediction MSE (LM pretraining), goal in units of 10 m.
         offroad_stride: evaluate the offroad loss every ``offroad_stride``-th rollout step (1 = every
             step; larger values cut its cost on CPUs).
+        heading_weight: teacher-forced only: weight of the Huber loss on the heading (radians).
+        mode_weight: teacher-forced only: weight of the cross-entropy on the mixture head's mode logits.
+        min_scale: metres, teacher-forced only: floor of the Laplace scale of the position likelihood.
     """
 
     collision: float = 50.0
@@ -119,6 +140,9 @@ class LossConfig:
     offroad_gt_onroad_only: bool = True
     goal_head_weight: float = 1.0
     offroad_stride: int = 1
+    heading_weight: float = 1.0
+    mode_weight: float = 1.0
+    min_scale: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -158,6 +182,7 @@ class TrainerConfig:
         init_from: start from these exported model weights (``model.safetensors`` of an earlier stage).
         train_temperature: sampling temperature of the closed-loop rollout during training (0 = the
             policy mean, deterministic BPTT).
+        rollout: :class:`RolloutMode` of a training step (closed loop, or teacher-forced windows).
         deterministic: ask torch for deterministic algorithms.
         num_threads: torch intra-op CPU threads per process (None = torch's default). On a shared CPU
             1 avoids OpenMP busy-waiting.
@@ -179,32 +204,34 @@ class TrainerConfig:
     resume: bool = True
     init_from: str | None = None
     train_temperature: float = 0.0
+    rollout: RolloutMode = RolloutMode.CLOSED_LOOP
     deterministic: bool = False
     num_threads: int | None = None
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """A whole training run. ``model`` holds :class:`prosim.model.ModelConfig` fields (validated)."""
+    """A whole training run. ``model`` is the :class:`prosim.model.ModelConfig`, loaded by the same strict
+    loader as every other section (``model.text`` is a nested :class:`prosim.model.text_config.TextConfig`)."""
 
     stage: Stage = Stage.STAGE1
-    model: dict[str, Any] = field(default_factory=dict)
+    model: ModelConfig = field(default_factory=ModelConfig)
     data: DataConfig = field(default_factory=DataConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
     def __post_init__(self) -> None:
-        self.model_config()  # validate the model keys now, not at the first step
+        # fail fast: the batches must be cut with the model's window (the trainer checks each batch too)
+        try:
+            self.data.batch.window(self.model.dt).check_against(self.model.window, "data.batch", "model",
+                                                                future=True)
+        except ConfigError as err:
+            raise ConfigError(err.message, field=f"data.batch.{err.field}") from None
 
     def model_config(self) -> ModelConfig:
-        """The :class:`ModelConfig` (unknown keys raise :class:`ConfigError` naming ``model.<key>``)."""
-        try:
-            return ModelConfig.from_dict(dict(self.model))
-        except ConfigError as err:
-            raise ConfigError(err.message, field=f"model.{err.field}" if err.field else "model") from None
-        except TypeError as err:
-            raise ConfigError(str(err), field="model") from None
+        """:attr:`model` (kept for callers written when it was a mapping)."""
+        return self.model
 
 
 def load_train_config(path: str | None, overrides: Sequence[str] = ()) -> TrainConfig:
