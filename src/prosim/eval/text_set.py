@@ -92,8 +92,8 @@ class TextSetConfig:
         device: torch device of the rollouts.
         batch_size: entries of one scene per ``Simulator.rollout`` call (one call per condition).
         horizon_s: label / score window in seconds.
-        max_agents: agent cap of the collate config (lowered to a text module's agent tokens, raised to a
-            scene's number of agents valid at the current step).
+        max_agents: agent slots of the collate config; caps only the log-context agents (every agent valid
+            at the current step is simulated, however many).
     """
 
     seed: int = 0
@@ -296,21 +296,10 @@ def _token_count(module: Any, text: str) -> int | None:
 
 
 def _simulator(policy: Any, scene: Scene, config: TextSetConfig) -> Any:
-    from prosim.batch import BatchConfig
-    from prosim.eval.realism import sim_agent_indices
-    from prosim.sim import SimConfig, Simulator
+    """A Simulator that keeps every agent valid at the current step (see :func:`prosim.eval.screen.eval_simulator`)."""
+    from prosim.eval.screen import eval_simulator
 
-    module = _text_module(policy)
-    limit = getattr(getattr(module, "config", None), "max_agents", None)
-    need = len({int(i) for i in sim_agent_indices(scene)} | {int(scene.sdc_index)})
-    if limit is not None and need > int(limit):
-        raise ConfigError(
-            f"scene {scene.scenario_id} has {need} agents to simulate but the model's text module "
-            f"has {limit} agent tokens",
-            field="max_agents",
-        )
-    base = config.max_agents if limit is None else min(config.max_agents, int(limit))
-    return Simulator(policy, SimConfig(device=config.device, batch=BatchConfig(max_agents=max(base, need))))
+    return eval_simulator(policy, config.device, config.max_agents)
 
 
 def _score(
