@@ -64,8 +64,10 @@ class EvalConfig:
         challenge: WOSAC config of the realism metric (2024 = the paper's Table 2).
         device: torch device of the rollouts (``"cpu"``, ``"cuda"``).
         progress: show a tqdm bar on stderr.
-        max_agents: agent cap of the collate config (lowered to a text module's agent tokens, raised per
-            chunk to the largest number of agents valid at the current step).
+        max_agents: agent slots of the collate config; caps only the log-context agents (every agent valid
+            at the current step is simulated, however many).
+        max_sim_agents: memory guard, the most agents to simulate one scene may have (None = no limit);
+            ``prosim eval`` skips a scene over it (one logged line, counted in the notes).
         workers: processes that score realism in parallel with the rollouts (0 = in this process);
             results do not depend on it.
         control_temperature: sampling temperature of the controllability rollouts (ADE, % Gain, prompt
@@ -85,12 +87,15 @@ class EvalConfig:
     device: str = "cpu"
     progress: bool = True
     max_agents: int = 128
+    max_sim_agents: int | None = None
     workers: int = 0
     control_temperature: float | None = 0.0
 
     def __post_init__(self) -> None:
         check_ints(self, ("rollouts", "control_rollouts", "batch_size", "max_agents"))
         check_ints(self, ("workers",), minimum=0)
+        if self.max_sim_agents is not None:
+            check_ints(self, ("max_sim_agents",))
         if not self.prompt_ratios:
             raise ConfigError("at least one prompt ratio is needed", field="EvalConfig.prompt_ratios")
         for r in self.prompt_ratios:

@@ -10,10 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from prosim.errors import ConfigError
 from prosim.eval.config import EvalConfig
-from prosim.eval.realism import sim_agent_indices
-from prosim.eval.scenes import scene_name
 from prosim.scene import Scene
 
 
@@ -42,41 +39,12 @@ class Throughput:
                 "scene_rollouts_per_s": rate(self.scene_rollouts), "agent_steps_per_s": rate(self.agent_steps)}
 
 
-def _agent_token_limit(policy: Any) -> int | None:
-    """Agent slots a policy can take at most (a text module's agent tokens), None = unlimited."""
-    text = getattr(getattr(policy, "generator", None), "text", None)
-    limit = getattr(getattr(text, "config", None), "max_agents", None)
-    return int(limit) if limit is not None else None
-
-
-def _required_agents(scene: Scene) -> int:
-    """Slots collation must keep: the SDC, ``tracks_to_predict`` and every agent valid at the current step."""
-    need = {int(i) for i in sim_agent_indices(scene)} | {int(scene.sdc_index)}
-    need |= {int(i) for i in scene.tracks_to_predict}
-    return len(need)
-
-
 def make_simulator(policy: Any, scenes: Sequence[Scene], config: EvalConfig, temperature: float | None = None) -> Any:
-    """A Simulator whose agent cap keeps every simulated agent (with :func:`listed_prompts` naming them).
+    """A Simulator whose batches keep every simulated agent (see :func:`prosim.eval.screen.eval_simulator`);
+    ``temperature`` is handed to the policy (None = its default)."""
+    from prosim.eval.screen import eval_simulator
 
-    The cap is ``config.max_agents`` (or the policy's agent-token limit, if lower), raised to the number of
-    required agents of the largest scene; a scene needing more than the policy's limit is a ConfigError.
-    """
-    from prosim.batch import BatchConfig
-    from prosim.sim import SimConfig, Simulator
-
-    limit = _agent_token_limit(policy)
-    base = config.max_agents if limit is None else min(config.max_agents, limit)
-    need = 0
-    for i, s in enumerate(scenes):
-        n = _required_agents(s)
-        if limit is not None and n > limit:
-            raise ConfigError(f"scene {scene_name(s, i)} has {n} agents to simulate (valid at the current step, "
-                              f"SDC, tracks_to_predict) but the model's text module has {limit} agent tokens",
-                              field="max_agents")
-        need = max(need, n)
-    cap = max(base, need)
-    return Simulator(policy, SimConfig(device=config.device, batch=BatchConfig(max_agents=cap), temperature=temperature))
+    return eval_simulator(policy, config.device, config.max_agents, config.max_sim_agents, temperature)
 
 
 def chunks(n: int, size: int) -> Iterator[range]:

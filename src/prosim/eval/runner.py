@@ -24,9 +24,10 @@ everything the paper reports for a model or a baseline on a set of scenes:
 
 Batching: up to ``batch_size`` scenes are stacked into one ``Simulator.rollout`` call, each with ``M``
 rollouts (rows ``b*M + m``). Every rollout names all agents valid at the current step in its prompts (empty
-prompts where none is given, :func:`listed_prompts`), so collation keeps them like ``tracks_to_predict`` and
-the agent cap is raised only when a scene has more of them than ``max_agents``: every agent WOSAC needs is
-simulated (it scores them all as obstacles), and every prompt condition sees the same agent slots.
+prompts where none is given, :func:`listed_prompts`), and collation never drops an agent valid at the
+current step (``BatchConfig.agent_cap``), however many a scene has: every agent WOSAC needs is simulated (it
+scores them all as obstacles), and every prompt condition sees the same agent slots. Scenes that cannot be
+read, or exceed ``max_sim_agents``, are skipped before any rollout (:mod:`prosim.eval.screen`).
 
 Determinism and variance: realism chunk ``j`` uses the torch seed ``seed + j``; controllability chunk ``j``
 uses ``seed + n_realism_chunks + j`` for *every* condition (common random numbers: the unconditional and the

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from prosim.errors import ConfigError, ProsimError
@@ -24,6 +25,11 @@ class SceneList(Sequence[Scene]):
 
     def __len__(self) -> int:
         return len(self._entries)
+
+    def location(self, index: int) -> str:
+        """Where scene ``index`` comes from, without loading it: ``<source file name>#<index in it>``."""
+        reader, k = self._entries[index]
+        return f"{Path(reader.path).name}#{k}"
 
     def __getitem__(self, index: Any) -> Any:
         if isinstance(index, slice):

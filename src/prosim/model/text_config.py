@@ -28,8 +28,11 @@ class TextConfig:
         policy_dim: ``D``, the width of the policy queries ``q_rho`` and of ``q_L``. None (the default inside a
             :class:`prosim.model.ModelConfig`) = the model's ``hidden_dim``, which the model config fills in;
             a :class:`prosim.model.text.TextConditioner` built on its own needs it set.
-        max_agents: number of agent reference tokens ``<A0>`` ... ``<A{max_agents-1}>``; must cover
-            the batch's agent slots.
+        max_agents: legacy, has no effect. It was the number of ``<Ai>`` tokens when each reference
+            was its own tokenizer token (128 in configs and checkpoints written then, e.g. the shipped
+            default model); references are now read from the text, so any slot of the batch can be
+            named and the batch's agent count is not limited here. Accepted (None or a positive
+            integer) so that those configs and checkpoints still load; leave it out of new configs.
         lora_r: LoRA rank (paper: 16).
         lora_alpha: LoRA alpha; the LoRA update is scaled by ``alpha / r``. The paper writes
             "R = 16, alpha = 0.1"; read literally as peft's ``lora_alpha`` that is a scale of 0.006,
@@ -53,7 +56,7 @@ class TextConfig:
 
     lm_path: str | None = None
     policy_dim: int | None = None
-    max_agents: int = 128
+    max_agents: int | None = None
     lora_r: int = 16
     lora_alpha: float = 16.0
     lora_dropout: float = 0.0
@@ -67,10 +70,10 @@ class TextConfig:
     lm_layers: int | None = None
 
     def __post_init__(self) -> None:
-        check_ints(self, ("max_agents", "lora_r", "max_text_tokens"), prefix="")
+        check_ints(self, ("lora_r", "max_text_tokens"), prefix="")
         if self.policy_dim is not None:
             check_ints(self, ("policy_dim",), prefix="")
-        for name in ("adaptor_hidden", "lm_layers"):
+        for name in ("adaptor_hidden", "lm_layers", "max_agents"):  # max_agents: legacy key, see above
             if getattr(self, name) is not None:
                 check_ints(self, (name,), prefix="")
         try:
