@@ -83,7 +83,9 @@ def test_determinism_by_seed() -> None:
     with torch.no_grad():
         z1 = m.rollout(b, 2, gen(1), temperature=0.0).position
         z2 = m.rollout(b, 2, gen(2), temperature=0.0).position
-    assert torch.equal(z1, z2) and torch.equal(z1[:, 0], z1[:, 1])
+    assert torch.equal(z1, z2)  # temperature 0: the seed does not matter
+    # ... and the M rollouts agree (to float rounding: rows of one batched matmul may round differently)
+    assert torch.allclose(z1[:, 0], z1[:, 1], atol=1e-5, rtol=0)
 
 
 def _transform(batch, theta: float, tx: float, ty: float):

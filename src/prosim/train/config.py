@@ -130,6 +130,8 @@ class LossConfig:
         heading_weight: teacher-forced only: weight of the Huber loss on the heading (radians).
         mode_weight: teacher-forced only: weight of the cross-entropy on the mixture head's mode logits.
         min_scale: metres, teacher-forced only: floor of the Laplace scale of the position likelihood.
+        self_forced_max_drift: metres, self-forced only: windows starting farther than this from the log
+            are left out (a far-drifted start makes the logged future a poor, unstable target).
     """
 
     collision: float = 50.0
@@ -143,6 +145,7 @@ class LossConfig:
     heading_weight: float = 1.0
     mode_weight: float = 1.0
     min_scale: float = 0.05
+    self_forced_max_drift: float = 5.0
 
 
 @dataclass(frozen=True)

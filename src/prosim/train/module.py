@@ -140,8 +140,8 @@ def _subsample(text: str | None, k: int, rng: np.random.Generator) -> str | None
     return "\n".join(lines) or None
 
 
-def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int,
-                           start_from: Any | None = None) -> tuple[Any, PolicyState, dict[str, torch.Tensor]]:
+def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int, start_from: Any | None = None,
+                           max_drift: float = float("inf")) -> tuple[Any, PolicyState, dict[str, torch.Tensor]]:
     """The rollout context and policy states of every re-plan window of ``batch``, batched as rows.
 
     Window ``j`` (``0 <= j < T / k``) starts after ``j * k`` future steps: its state is the history of the
@@ -150,7 +150,8 @@ def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int,
     ``start_from`` (a detached :class:`prosim.model.prosim.ModelRollout` of the same batch, M = 1), the
     model's own closed-loop states after the current step: each window then learns to steer from where
     the model actually drove back to the log (closed-loop supervision without back-propagation through
-    the loop, as in CAT-K).
+    the loop, as in CAT-K). A window whose start is more than ``max_drift`` metres from the logged position
+    at that step is left out (its target is no longer a plausible continuation).
 
     Returns:
         ``(ctx, state, target)``: ``target`` holds ``xy [B*J, A, H, 2]`` and ``heading [B*J, A, H]`` in the
@@ -195,6 +196,10 @@ def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int,
     gt_valid = rows(batch.agent_valid.bool(), fut_idx) & (fut_raw <= last).repeat(b, 1)[:, None, :]
     p0, h0 = pos[:, :, -1], head[:, :, -1]
     start_ok = valid[:, :, -1] & ctx.controlled
+    if start_from is not None:
+        logged = rows(batch.agent_pos, hist_idx[:, -1:])[:, :, 0]
+        logged_ok = rows(batch.agent_valid.bool(), hist_idx[:, -1:])[:, :, 0]
+        start_ok = start_ok & ~(logged_ok & ((p0 - logged).norm(dim=-1) > max_drift))
     target = {
         "xy": frames.to_local(gt_xy, p0.unsqueeze(-2), h0.unsqueeze(-1)),
         "heading": frames.wrap(gt_head - h0.unsqueeze(-1)),
@@ -278,7 +283,8 @@ def _lightning_module() -> type:
                 with torch.no_grad():
                     start_from = self.model.rollout(batch, 1, generator=g,
                                                     temperature=self.config.trainer.train_temperature)
-            ctx, state, target = teacher_forced_windows(self.model, batch, hist, start_from)
+            ctx, state, target = teacher_forced_windows(self.model, batch, hist, start_from,
+                                                        self.config.loss.self_forced_max_drift)
             out = self.model.policy_step(ctx, state)
             c = self.config.loss
             return window_loss(out.mean, out.log_std, out.mode_logits, target["xy"], target["heading"],
