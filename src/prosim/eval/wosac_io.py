@@ -5,12 +5,18 @@ sim agent with 80 future ``center_x/y/z`` and ``heading`` in the dataset's **glo
 prosim scenes are recentred (``scene = source - frame.origin``), so :func:`align_to_scene` subtracts the
 origin and orders the agents like :func:`prosim.eval.realism.sim_agent_indices`.
 
+A submission may be one ``.binproto`` file, a directory of the challenge's shards
+(``submission.binproto-00000-of-00012`` ...) or the ``.tar.gz`` of them that ``prosim submit`` packs
+(:func:`submission_blobs`); :func:`read_submission` reads any of them.
+
 Proto classes come from :mod:`prosim.io.womd_proto` (built at runtime, no TensorFlow).
 """
 
 from __future__ import annotations
 
 import os
+import re
+import tarfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +35,18 @@ from prosim.eval.realism import (
 )
 from prosim.scene import Scene
 from prosim.utils.atomic import atomic_write_bytes
+
+#: file name of shard ``index`` of ``total`` (the challenge's naming)
+SHARD_FORMAT = "submission.binproto-{index:05d}-of-{total:05d}"
+#: matches a shard file name; groups: index, total
+SHARD_RE = re.compile(r"^submission\.binproto-(\d{5})-of-(\d{5})$")
+#: the packed upload inside a ``prosim submit`` output directory
+ARCHIVE_NAME = "submission.tar.gz"
+
+
+def shard_name(index: int, total: int) -> str:
+    """``submission.binproto-00003-of-00012``."""
+    return SHARD_FORMAT.format(index=index, total=total)
 
 
 @dataclass(frozen=True)
@@ -86,24 +104,87 @@ def _rollouts_to_array(sr: object, path: str, num_steps: int) -> ScenarioSubmiss
     return ScenarioSubmission(sid, tuple(ids0), out)
 
 
+def submission_blobs(path: str | os.PathLike[str]) -> list[tuple[str, bytes]]:
+    """``(name, bytes)`` of every ``SimAgentsChallengeSubmission`` in a file, shard directory or .tar.gz.
+
+    A directory or archive must hold a complete shard set (``...-00000-of-N`` to ``...-(N-1)-of-N``, one
+    ``N``); a missing, extra or inconsistently numbered shard is a :class:`FormatError` naming it.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise FormatError("no such submission file or directory", path=p)
+    if p.is_dir():
+        entries = sorted(c.name for c in p.iterdir() if c.is_file() and SHARD_RE.match(c.name))
+        if not entries:
+            raise FormatError("no submission.binproto-NNNNN-of-NNNNN shard in the directory", path=p)
+        _check_shard_set(p, entries)
+        return [(str(p / e), (p / e).read_bytes()) for e in entries]
+    if tarfile.is_tarfile(p):
+        out: dict[str, bytes] = {}
+        try:
+            with tarfile.open(p, "r:*") as tar:
+                for m in tar.getmembers():
+                    name = os.path.basename(m.name)
+                    if not m.isfile() or name.startswith("."):
+                        continue
+                    if not SHARD_RE.match(name):
+                        raise FormatError(f"archive member {m.name!r} is not a submission.binproto-NNNNN-of-NNNNN "
+                                          "shard", path=p, field=m.name)
+                    fh = tar.extractfile(m)
+                    out[name] = fh.read() if fh is not None else b""
+        except (tarfile.TarError, OSError, EOFError) as err:
+            raise FormatError(f"not a readable .tar.gz ({type(err).__name__}: {err})", path=p) from None
+        if not out:
+            raise FormatError("the archive holds no submission shard", path=p)
+        _check_shard_set(p, sorted(out))
+        return [(f"{p}:{k}", out[k]) for k in sorted(out)]
+    return [(str(p), p.read_bytes())]
+
+
+def _check_shard_set(where: Path, names: Sequence[str]) -> None:
+    got = {int(SHARD_RE.match(n).group(1)): int(SHARD_RE.match(n).group(2)) for n in names}  # type: ignore[union-attr]
+    totals = sorted(set(got.values()))
+    if len(totals) != 1:
+        raise FormatError(f"shards of different totals {totals} are mixed", path=where, field="shards")
+    total = totals[0]
+    missing = [i for i in range(total) if i not in got]
+    if missing:
+        raise FormatError(f"partial submission: {len(missing)} of {total} shards missing (first "
+                          f"{shard_name(missing[0], total)})", path=where, field="shards")
+    extra = [i for i in got if i >= total]
+    if extra:
+        raise FormatError(f"shard index {extra[0]} is outside 0..{total - 1}", path=where,
+                          field=shard_name(extra[0], total))
+
+
+def read_submission_messages(path: str | os.PathLike[str]) -> list[tuple[str, object]]:
+    """Decoded ``SimAgentsChallengeSubmission`` messages of :func:`submission_blobs`, with their names."""
+    from prosim.io.womd_proto import parse_submission
+
+    return [(name, parse_submission(blob, name)) for name, blob in submission_blobs(path)]
+
+
 def read_submission(path: str | os.PathLike[str], num_steps: int = N_FUTURE_STEPS
                     ) -> dict[str, ScenarioSubmission]:
-    """Read a ``SimAgentsChallengeSubmission`` binproto into arrays, keyed by scenario id.
+    """Read a submission (a ``.binproto`` file, a shard directory or the ``.tar.gz``) into arrays, keyed by
+    scenario id.
 
-    Raises :class:`FormatError` (naming the file, scenario, rollout and object) for a file that does not
-    decode, rollouts with differing agents, or trajectories that are not ``num_steps`` long.
+    Raises :class:`FormatError` (naming the file or shard, scenario, rollout and object) for a file that does
+    not decode, an incomplete shard set, a scenario in two shards, rollouts with differing agents, or
+    trajectories that are not ``num_steps`` long.
     """
-    from prosim.io.womd_proto import read_submission as read_proto
-
-    p = str(path)
-    msg = read_proto(p)
     out: dict[str, ScenarioSubmission] = {}
-    for k, sr in enumerate(msg.scenario_rollouts):
-        if not sr.scenario_id:
-            raise FormatError(f"scenario_rollouts[{k}] has no scenario_id", path=p, field="scenario_id")
-        if sr.scenario_id in out:
-            raise FormatError(f"scenario {sr.scenario_id} appears twice", path=p, field="scenario_rollouts")
-        out[sr.scenario_id] = _rollouts_to_array(sr, p, num_steps)
+    seen: dict[str, str] = {}
+    for name, msg in read_submission_messages(path):
+        for k, sr in enumerate(msg.scenario_rollouts):  # type: ignore[attr-defined]
+            if not sr.scenario_id:
+                raise FormatError(f"scenario_rollouts[{k}] has no scenario_id", path=name, field="scenario_id")
+            if sr.scenario_id in out:
+                other = "" if seen[sr.scenario_id] == name else f" (also in {seen[sr.scenario_id]})"
+                raise FormatError(f"scenario {sr.scenario_id} appears twice{other}", path=name,
+                                  field="scenario_rollouts")
+            out[sr.scenario_id] = _rollouts_to_array(sr, name, num_steps)
+            seen[sr.scenario_id] = name
     return out
 
 
