@@ -23,6 +23,10 @@ import tarfile
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 import tensorflow as tf  # noqa: E402
+
+# the metric is small per scenario; TF's default thread pools thrash a shared machine
+tf.config.threading.set_intra_op_parallelism_threads(int(os.environ.get("WOSAC_TF_THREADS", "1")))
+tf.config.threading.set_inter_op_parallelism_threads(int(os.environ.get("WOSAC_TF_THREADS", "1")))
 from google.protobuf import text_format  # noqa: E402
 from waymo_open_dataset.protos import scenario_pb2, sim_agents_metrics_pb2, sim_agents_submission_pb2  # noqa: E402
 from waymo_open_dataset.utils.sim_agents import submission_specs  # noqa: E402
@@ -60,7 +64,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenarios", required=True)
     ap.add_argument("--challenge", choices=["2024", "2025"], default="2025")
-    ap.add_argument("--validate", action="store_true", help="also run submission_specs validation + header check")
+    ap.add_argument("--validate", action="store_true",
+                    help="run submission_specs validation + the header check instead of scoring")
     ap.add_argument("submissions", nargs="+", metavar="NAME=PATH")
     args = ap.parse_args()
     scenarios = {}
@@ -93,7 +98,8 @@ def main() -> int:
                         submission_specs.validate_scenario_rollouts(sr, sc)
                     except ValueError as err:
                         problems.append(f"{where}: scenario {sr.scenario_id}: {err}")
-                        continue
+                    per.append(None)
+                    continue
                 m = metrics.compute_scenario_metrics_for_bundle(config, sc, sr)
                 per.append(m)
         out["shards"] = n_shards
@@ -101,7 +107,7 @@ def main() -> int:
         if args.validate:
             out["validation"] = "accepted" if not problems else "rejected"
         out["problems"] = problems
-        if per:
+        if per and not args.validate:
             agg = metrics.aggregate_scenario_metrics(per)
             b = metrics.aggregate_metrics_to_buckets(config, agg)
             out.update(composite=b.realism_meta_metric, kinematic=b.kinematic_metrics,
