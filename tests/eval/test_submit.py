@@ -4,6 +4,9 @@ the packed archive, reading back (``prosim eval --submission``) and the scores o
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import tarfile
 from pathlib import Path
 
@@ -255,3 +258,25 @@ def test_partial_or_foreign_submission_is_named(cache: Path, tmp_path: Path) -> 
         wosac_io.read_submission(trunc)
     manifest = json.loads((out / MANIFEST_NAME).read_text())
     assert manifest["config"]["rollouts"] == 2 and manifest["metadata"]["account_name"] == "me@lab.org"
+
+
+def _files(d: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.name.startswith("submission.")}
+
+
+def test_cli_two_gloo_ranks_and_workers_give_the_bytes_of_one_process(cache: Path, tmp_path: Path) -> None:
+    from prosim.cli import main
+
+    args = ["submit", "--model", "const-velocity", "--data", str(cache), "--account-name", "me@lab.org",
+            "--method-name", "m", "-M", "2", "-b", "2", "--scenes-per-shard", "2", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path / "one")]) == 0
+    one = _files(tmp_path / "one")
+    assert len(one) == 4  # 3 shards + the archive
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    res = subprocess.run([sys.executable, "-m", "prosim", *args, "--out", str(tmp_path / "ddp"), "--devices", "2",
+                          "--accelerator", "cpu"], capture_output=True, text=True, timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "by rank 0 of 2" in res.stdout
+    assert _files(tmp_path / "ddp") == one  # Lightning DDP on gloo: each rank its shards, merged archive
+    assert main(args + ["--out", str(tmp_path / "workers"), "--workers", "2"]) == 0
+    assert _files(tmp_path / "workers") == one

@@ -114,8 +114,9 @@ def run_command(args: argparse.Namespace) -> int:
     res = submit(args.model, args.data, args.out, metadata, config, data_format=args.format,
                  max_scenes=args.max_scenes, rank=rank, world_size=world, barrier=barrier, policy=spec.policy)
     if rank == 0:
+        here = "" if world == 1 else f" by rank 0 of {world}"
         print(f"submission: {res.out_dir} ({res.num_scenes} scenarios x {config.rollouts} rollouts in "
-              f"{len(res.shards)} shards: {len(res.written)} written, {len(res.kept)} kept; policy {spec.name}, "
+              f"{len(res.shards)} shards: {len(res.written)} written, {len(res.kept)} kept{here}; policy {spec.name}, "
               f"{metadata.num_model_parameters} parameters)")
         if res.archive is not None:
             print(f"upload:     {res.archive} ({res.archive.stat().st_size / 1e6:.1f} MB)")
