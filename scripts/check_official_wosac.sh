@@ -7,7 +7,8 @@
 #    Waymo's submission validation (submission_specs.validate_scenario_rollouts + the required header
 #    fields) on the shard directory and the packed .tar.gz;
 # 3. scores log replay, constant velocity and Waymo's own sample submission (test_submission.binproto) with
-#    the official metric (2024 and 2025 configs) and with `prosim eval`, and prints them side by side.
+#    the official metric (2025 config; 2024 re-weighted from the same likelihoods) and with
+#    `prosim eval`, and prints them side by side.
 #
 # Heavy, not part of .ci/run. Settings (environment):
 #   WAYMO_VENV     the venv to build/use              (default /work/venv_waymo)
@@ -58,9 +59,11 @@ echo "== official validation (submission_specs.validate_scenario_rollouts + requ
 "$WPY" scripts/official_wosac.py --scenarios "$SCEN" --validate \
   "cv-dir=$OUT/cv" "cv-tar=$OUT/cv/submission.tar.gz" "log-dir=$OUT/log" 2>/dev/null | tee "$OUT/validation.jsonl"
 
+echo "== official metric (waymo-open-dataset; slow on CPU: minutes per submission)"
+"$WPY" scripts/official_wosac.py --scenarios "$SCEN" \
+  "log-replay=$OUT/log" "const-velocity=$OUT/cv" "waymo-sample=$SAMPLE" 2>/dev/null | tee "$OUT/official.jsonl"
+echo "== prosim eval"
 for ch in 2024 2025; do
-  "$WPY" scripts/official_wosac.py --scenarios "$SCEN" --challenge "$ch" \
-    "log-replay=$OUT/log" "const-velocity=$OUT/cv" "waymo-sample=$SAMPLE" 2>/dev/null > "$OUT/official_$ch.jsonl"
   prosim eval --data "$SCEN" --out "$OUT/eval_$ch" --challenge "$ch" --no-controllability --no-progress --json \
     --submission "$OUT/log" --submission "$OUT/cv" --submission "$SAMPLE" > "$OUT/ours_$ch.json"
   prosim eval --data "$SCEN" --out "$OUT/eval_mem_$ch" --challenge "$ch" --no-controllability --no-progress --json \
@@ -77,7 +80,7 @@ keys = ("composite", "kinematic", "interactive", "map_based")
 sub_names = {"log-replay": "submission-log", "const-velocity": "submission-cv", "waymo-sample": "submission-sim_agents_test_submission"}
 worst = 0.0
 for ch in ("2024", "2025"):
-    theirs = {d["name"]: d for d in map(json.loads, (out / f"official_{ch}.jsonl").read_text().splitlines())}
+    theirs = {d["name"]: d[ch] for d in map(json.loads, (out / "official.jsonl").read_text().splitlines())}
     ours = json.loads((out / f"ours_{ch}.json").read_text())["models"]
     mem = json.loads((out / f"ours_mem_{ch}.json").read_text())["models"]
     print(f"\nWOSAC {ch} config, scenario 637f20cafde22ff8, 32 rollouts")

@@ -5,10 +5,15 @@ official ``sim_agents_submission_pb2`` classes, validates them with
 ``waymo_open_dataset.utils.sim_agents.submission_specs`` and scores them with
 ``waymo_open_dataset.wdl_limited.sim_agents_metrics.metrics`` against the Scenario protos of a TFRecord.
 
-usage: python official_wosac.py --scenarios FILE.tfrecord --challenge 2024|2025 [--validate] NAME=SUBMISSION...
+usage: python official_wosac.py --scenarios FILE.tfrecord [--validate] NAME=SUBMISSION...
 
 ``SUBMISSION`` is a ``.binproto`` file, a directory of ``submission.binproto-NNNNN-of-NNNNN`` shards or
 their ``.tar.gz``. Prints one JSON object per submission on stdout.
+
+Scores are computed once per scenario with the package's current (2025) config; the 2024 config differs
+from it only in two meta-metric weights (``distance_to_road_edge`` 0.1 vs 0.05, ``traffic_light_violation``
+0 vs 0.05; same histograms), so its meta-metric and buckets are re-weighted from the same likelihoods with
+the package's own aggregation functions. Both are computed with this package's feature code (1.6.7).
 """
 
 from __future__ import annotations
@@ -63,7 +68,6 @@ def load_config(challenge: str) -> sim_agents_metrics_pb2.SimAgentMetricsConfig:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenarios", required=True)
-    ap.add_argument("--challenge", choices=["2024", "2025"], default="2025")
     ap.add_argument("--validate", action="store_true",
                     help="run submission_specs validation + the header check instead of scoring")
     ap.add_argument("submissions", nargs="+", metavar="NAME=PATH")
@@ -72,10 +76,11 @@ def main() -> int:
     for rec in tf.data.TFRecordDataset(args.scenarios):
         sc = scenario_pb2.Scenario.FromString(rec.numpy())
         scenarios[sc.scenario_id] = sc
-    config = load_config(args.challenge)
+    configs = {c: load_config(c) for c in ("2024", "2025")}
+    config = configs["2025"]
     for item in args.submissions:
         name, _, path = item.partition("=")
-        out = {"name": name, "path": path, "challenge": args.challenge, "package": "waymo-open-dataset-tf-2-12-0"}
+        out = {"name": name, "path": path, "package": "waymo-open-dataset-tf-2-12-0"}
         per = []
         problems = []
         n_shards = 0
@@ -108,10 +113,17 @@ def main() -> int:
             out["validation"] = "accepted" if not problems else "rejected"
         out["problems"] = problems
         if per and not args.validate:
-            agg = metrics.aggregate_scenario_metrics(per)
-            b = metrics.aggregate_metrics_to_buckets(config, agg)
-            out.update(composite=b.realism_meta_metric, kinematic=b.kinematic_metrics,
-                       interactive=b.interactive_metrics, map_based=b.map_based_metrics, min_ade=b.min_ade)
+            for ch, cfg in configs.items():
+                scored = []
+                for m in per:
+                    m2 = sim_agents_metrics_pb2.SimAgentMetrics()
+                    m2.CopyFrom(m)
+                    m2.metametric = metrics._compute_metametric(cfg, m2)
+                    scored.append(m2)
+                agg = metrics.aggregate_scenario_metrics(scored)
+                b = metrics.aggregate_metrics_to_buckets(cfg, agg)
+                out[ch] = dict(composite=b.realism_meta_metric, kinematic=b.kinematic_metrics,
+                               interactive=b.interactive_metrics, map_based=b.map_based_metrics, min_ade=b.min_ade)
         print(json.dumps(out), flush=True)
     return 0
 
