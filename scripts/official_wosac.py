@@ -27,15 +27,15 @@ import tarfile
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
-import tensorflow as tf  # noqa: E402
+import tensorflow as tf
 
 # the metric is small per scenario; TF's default thread pools thrash a shared machine
 tf.config.threading.set_intra_op_parallelism_threads(int(os.environ.get("WOSAC_TF_THREADS", "1")))
 tf.config.threading.set_inter_op_parallelism_threads(int(os.environ.get("WOSAC_TF_THREADS", "1")))
-from google.protobuf import text_format  # noqa: E402
-from waymo_open_dataset.protos import scenario_pb2, sim_agents_metrics_pb2, sim_agents_submission_pb2  # noqa: E402
-from waymo_open_dataset.utils.sim_agents import submission_specs  # noqa: E402
-from waymo_open_dataset.wdl_limited.sim_agents_metrics import metrics  # noqa: E402
+from google.protobuf import text_format
+from waymo_open_dataset.protos import scenario_pb2, sim_agents_metrics_pb2, sim_agents_submission_pb2
+from waymo_open_dataset.utils.sim_agents import submission_specs
+from waymo_open_dataset.wdl_limited.sim_agents_metrics import metrics
 
 SHARD = re.compile(r"^submission\.binproto-(\d{5})-of-(\d{5})$")
 #: header fields the current proto marks REQUIRED for a valid submission (besides the type)
@@ -122,8 +122,9 @@ def main() -> int:
                     scored.append(m2)
                 agg = metrics.aggregate_scenario_metrics(scored)
                 b = metrics.aggregate_metrics_to_buckets(cfg, agg)
-                out[ch] = dict(composite=b.realism_meta_metric, kinematic=b.kinematic_metrics,
-                               interactive=b.interactive_metrics, map_based=b.map_based_metrics, min_ade=b.min_ade)
+                out[ch] = {"composite": b.realism_meta_metric, "kinematic": b.kinematic_metrics,
+                           "interactive": b.interactive_metrics, "map_based": b.map_based_metrics,
+                           "min_ade": b.min_ade}
         print(json.dumps(out), flush=True)
     return 0
 

@@ -274,7 +274,7 @@ def test_cli_two_gloo_ranks_and_workers_give_the_bytes_of_one_process(cache: Pat
     assert len(one) == 4  # 3 shards + the archive
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     res = subprocess.run([sys.executable, "-m", "prosim", *args, "--out", str(tmp_path / "ddp"), "--devices", "2",
-                          "--accelerator", "cpu"], capture_output=True, text=True, timeout=600, env=env)
+                          "--accelerator", "cpu"], check=False, capture_output=True, text=True, timeout=600, env=env)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "by rank 0 of 2" in res.stdout
     assert _files(tmp_path / "ddp") == one  # Lightning DDP on gloo: each rank its shards, merged archive

@@ -4,6 +4,7 @@ MetaDrive's own ScenarioDescription checks (metadrive-simulator installed by the
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import subprocess
@@ -116,7 +117,7 @@ def _metadrive_dir() -> Path:
         return root
     cmd = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-compile", "--target", str(root),
            METADRIVE]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    res = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=900)
     if res.returncode != 0:
         reason = f"could not install {METADRIVE}: {res.stderr.strip()[-300:]}"
         if os.environ.get("CI"):
@@ -159,7 +160,7 @@ def test_scenarionet_export_passes_metadrives_checks(rolled, tmp_path: Path) -> 
     _, sc = rolled
     root = _metadrive_dir()
     path = write_scenarionet(to_scenarionet(sc, {"policy": "const-velocity"}), tmp_path / "x.pkl")
-    res = subprocess.run([sys.executable, "-c", _CHECK, str(root), str(path)], capture_output=True, text=True,
+    res = subprocess.run([sys.executable, "-c", _CHECK, str(root), str(path)], check=False, capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     _, ok, n_obj, n_lights, sdc_dist, n_tracks = res.stdout.split()
@@ -176,7 +177,7 @@ def test_scenarionet_export_passes_metadrives_checks(rolled, tmp_path: Path) -> 
     st["valid"][0] = False
     st["position"][0] = 5.0
     p2 = write_scenarionet(bad, tmp_path / "bad.pkl")
-    res = subprocess.run([sys.executable, "-c", _CHECK, str(root), str(p2)], capture_output=True, text=True,
+    res = subprocess.run([sys.executable, "-c", _CHECK, str(root), str(p2)], check=False, capture_output=True, text=True,
                          timeout=300)
     assert res.returncode != 0 and "Valid array mismatches" in res.stderr
 
@@ -187,7 +188,7 @@ def test_export_cli_and_bad_input(womd_dir: Path, tmp_path: Path, capsys: pytest
     assert main(["simulate", "--scene", scene, "--model", "const-velocity", "--rollouts", "2", "--out", str(r)]) == 0
     prompts = tmp_path / "p.json"
     sdc = load_scene(scene).sdc_id
-    prompts.write_text('{"version": "1.0", "agents": [{"agent": "%s", "goal": {"x": 10.0, "y": 0.0, "t": 4.0}}]}' % sdc)
+    prompts.write_text(json.dumps({"version": "1.0", "agents": [{"agent": sdc, "goal": {"x": 10.0, "y": 0.0, "t": 4.0}}]}))
     assert main(["export", str(r), "--scene", scene, "--format", "scenarionet", "--out", str(tmp_path / "sn"),
                  "--prompts", str(prompts), "--rollout-index", "1"]) == 0
     back = load_scene(tmp_path / "sn")

@@ -379,8 +379,8 @@ def check_manifest(out_dir: Path, expected: dict[str, Any]) -> None:
         raise FormatError(f"unreadable submit manifest ({err}); use a new --out", path=path) from None
     if not isinstance(found, dict) or found.get("format") != MANIFEST_FORMAT:
         raise FormatError("not a prosim submit manifest; use a new --out", path=path)
-    for key in expected:
-        a, b = found.get(key), expected[key]
+    for key, b in expected.items():
+        a = found.get(key)
         if isinstance(b, dict) and isinstance(a, dict):
             diff = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
             if diff:
@@ -415,18 +415,17 @@ def pack(shards: Sequence[Path], archive: Path) -> Path:
     """Write the shards into ``archive`` (.tar.gz, flat, deterministic: mtime 0, root owner), atomically."""
     import gzip
 
-    with atomic_write(archive, "wb") as raw:
-        with gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as gz:
-            with tarfile.open(fileobj=gz, mode="w", format=tarfile.USTAR_FORMAT) as tar:
-                for p in shards:
-                    info = tarfile.TarInfo(p.name)
-                    info.size = p.stat().st_size
-                    info.mtime = 0
-                    info.mode = 0o644
-                    info.uid = info.gid = 0
-                    info.uname = info.gname = "root"
-                    with p.open("rb") as fh:
-                        tar.addfile(info, fh)
+    with atomic_write(archive, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as gz, \
+            tarfile.open(fileobj=gz, mode="w", format=tarfile.USTAR_FORMAT) as tar:
+        for p in shards:
+            info = tarfile.TarInfo(p.name)
+            info.size = p.stat().st_size
+            info.mtime = 0
+            info.mode = 0o644
+            info.uid = info.gid = 0
+            info.uname = info.gname = "root"
+            with p.open("rb") as fh:
+                tar.addfile(info, fh)
     return archive
 
 

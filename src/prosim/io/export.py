@@ -21,13 +21,23 @@ from __future__ import annotations
 import math
 import os
 import pickle
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from prosim.errors import ConfigError
-from prosim.scene import AgentType, LaneType, MapFeatureKind, MapRelation, RoadEdgeType, RoadLineType, Scene, SignalState
+from prosim.scene import (
+    AgentType,
+    LaneType,
+    MapFeatureKind,
+    MapRelation,
+    RoadEdgeType,
+    RoadLineType,
+    Scene,
+    SignalState,
+)
 from prosim.utils.atomic import atomic_write_bytes
 
 #: ScenarioNet / MetaDrive names of prosim's enums
@@ -75,7 +85,7 @@ def _object_summary(tid: str, kind: str, pos: np.ndarray, valid: np.ndarray) -> 
             run += 1
         elif run:
             break
-    return {"type": kind, "object_id": tid, "track_length": int(len(valid)), "moving_distance": dist,
+    return {"type": kind, "object_id": tid, "track_length": len(valid), "moving_distance": dist,
             "valid_length": int(valid.sum()), "continuous_valid_length": run}
 
 
@@ -249,7 +259,7 @@ def to_womd_scenario(scene: Scene) -> bytes:
         pts = rm.polyline(f).astype(np.float64) + origin
         sub = int(rm.subtypes[f])
 
-        def fill(repeated: Any) -> None:
+        def fill(repeated: Any, pts: np.ndarray = pts) -> None:
             for x, y, z in pts:
                 mp = repeated.add()
                 mp.x, mp.y, mp.z = float(x), float(y), float(z)
