@@ -280,3 +280,22 @@ def test_cli_two_gloo_ranks_and_workers_give_the_bytes_of_one_process(cache: Pat
     assert _files(tmp_path / "ddp") == one  # Lightning DDP on gloo: each rank its shards, merged archive
     assert main(args + ["--out", str(tmp_path / "workers"), "--workers", "2"]) == 0
     assert _files(tmp_path / "workers") == one
+
+
+class _NanAfter(ConstantVelocity):
+    """Constant velocity that breaks down (NaN) from the 30th planned step on."""
+
+    def plan(self, ctx, state):
+        out = super().plan(ctx, state)
+        if state.step >= 30:
+            out = out.clone()
+            out[..., 0] = float("nan")
+        return out
+
+
+def test_a_rule_break_writes_nothing_for_its_shard(cache: Path, tmp_path: Path) -> None:
+    out = tmp_path / "sub"
+    with pytest.raises(SubmissionRuleError, match=r"scenario road000 rollout 0 object 100 step \d+: non-finite"):
+        submit("const-velocity", [cache], out, META, CFG, policy=_NanAfter())
+    assert not list(out.glob("submission.binproto-*")) and not list(out.glob(".*.tmp"))
+    assert not (out / ARCHIVE_NAME).exists()

@@ -310,6 +310,30 @@ def new_submission(metadata: SubmissionMetadata) -> Any:
     return msg
 
 
+def _rollout_checked(sim: Any, scenes: Sequence[Scene], prompts: Sequence[Any], num_rollouts: int,
+                     seed: int) -> Any:
+    """``sim.rollout(...)`` (the same steps), with a non-finite simulated pose reported as a
+    :class:`SubmissionRuleError` naming the scenario, rollout, object and step before the Rollout is built."""
+    import torch
+
+    with torch.no_grad():
+        state = sim.reset(scenes, prompts, num_rollouts=num_rollouts, seed=seed)
+        sim.run(state)
+        h = state.history_steps
+        pose = state.pose[:, :, h: h + state.step].detach().float().cpu().numpy()          # [B*M, A, T, 3]
+        valid = state.valid[:, :, h: h + state.step].cpu().numpy()
+        bad = ~np.isfinite(pose) & valid[..., None]
+        if bad.any():
+            r, a, t, c = (int(v) for v in np.argwhere(bad)[0])
+            b, m = divmod(r, num_rollouts)
+            i = int(state.batch.agent_index[b, a])
+            scene = scenes[b]
+            oid = scene.agents.ids[i] if i >= 0 else f"slot {a}"
+            raise SubmissionRuleError(f"scenario {scene.scenario_id or f'scene{b}'} rollout {m} object {oid} step {t}: "
+                                      f"non-finite {('x', 'y', 'heading')[c]} from the policy", field="position")
+        return sim.to_rollout(state)
+
+
 def rollout_shard(policy: Any, scenes: Sequence[Scene], first_chunk: int, metadata: SubmissionMetadata,
                   config: SubmitConfig, on_chunk: Callable[[int], None] | None = None) -> bytes:
     """The serialised shard of ``scenes`` (``first_chunk`` = the global index of its first seed chunk)."""
@@ -324,8 +348,8 @@ def rollout_shard(policy: Any, scenes: Sequence[Scene], first_chunk: int, metada
         if sim.config.future_steps != N_FUTURE_STEPS:  # pragma: no cover - SimConfig's default is the rule
             raise ConfigError(f"simulator runs {sim.config.future_steps} steps; the challenge needs {N_FUTURE_STEPS}",
                               field="future_steps")
-        ro = sim.rollout(batch, [listed_prompts(s) for s in batch], num_rollouts=config.rollouts,
-                         seed=config.seed + first_chunk + j)
+        ro = _rollout_checked(sim, batch, [listed_prompts(s) for s in batch], config.rollouts,
+                              config.seed + first_chunk + j)
         for b, scene in enumerate(batch):
             if not scene.scenario_id:
                 raise SubmissionRuleError("a scene has no scenario id; the challenge identifies rollouts by it",
