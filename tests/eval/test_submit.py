@@ -264,6 +264,7 @@ def _files(d: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.name.startswith("submission.")}
 
 
+@pytest.mark.distributed
 def test_cli_two_gloo_ranks_and_workers_give_the_bytes_of_one_process(cache: Path, tmp_path: Path) -> None:
     from prosim.cli import main
 

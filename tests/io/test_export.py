@@ -22,6 +22,7 @@ from prosim.scene import Scene
 from prosim.sim import ConstantVelocity, SimConfig, Simulator
 from prosim.sim.as_scene import rollout_scene
 
+pytestmark = pytest.mark.data
 SCEN = "motion_data_one_scenario.tfrecord"
 METADRIVE = "metadrive-simulator==0.4.3"
 
