@@ -205,12 +205,14 @@ def align_to_scene(sub: ScenarioSubmission, scene: Scene, where: str | None = No
 
 
 def score_submission(path: str | os.PathLike[str], scenes: Sequence[Scene],
-                     config: RealismConfig | None = None) -> list[RealismResult]:
-    """Score every scene of ``scenes`` against its rollouts in the submission file at ``path``.
+                     config: RealismConfig | None = None,
+                     subs: dict[str, ScenarioSubmission] | None = None) -> list[RealismResult]:
+    """Score every scene of ``scenes`` against its rollouts in the submission at ``path`` (a file, a shard
+    directory or the .tar.gz; ``subs``: its :func:`read_submission`, if already read).
 
     A scene whose scenario id is not in the submission is an error (naming it).
     """
-    subs = read_submission(path)
+    subs = read_submission(path) if subs is None else subs
     results = []
     for scene in scenes:
         if scene.scenario_id not in subs:

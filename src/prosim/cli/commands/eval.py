@@ -75,7 +75,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="also score precomputed rollouts (prosim.sim.Rollout .npz) of DATASET scenes "
                              "(realism only)")
     parser.add_argument("--submission", action="append", default=[], metavar="BINPROTO",
-                        help="also score a WOSAC SimAgentsChallengeSubmission file against DATASET (realism only)")
+                        help="also score a WOSAC SimAgentsChallengeSubmission against DATASET (realism only): a "
+                             ".binproto file, a `prosim submit` shard directory or its .tar.gz")
     parser.add_argument("--label", default=None, metavar="TEXT",
                         help="how the data is named in the tables (default: the reader names, e.g. womd)")
     parser.add_argument("--json", action="store_true",
@@ -112,7 +113,7 @@ def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> d
         raise ProsimError(f"none of the submission's scenarios {sorted(subs)[:5]} is in the dataset", path=path,
                           field="scenario_rollouts")
     rconf = RealismConfig.for_challenge(config.challenge)
-    results = wosac_io.score_submission(path, matched, rconf)
+    results = wosac_io.score_submission(path, matched, rconf, subs)
     summary = aggregate_results(results, rconf)
     summary["num_rollouts"] = int(results[0].num_rollouts)
     summary["skipped_scenes"] = []
