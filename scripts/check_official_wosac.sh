@@ -2,13 +2,16 @@
 # Check prosim's WOSAC submissions and realism metric against Waymo's own waymo-open-dataset package.
 #
 # 1. builds (once) a virtual environment OUTSIDE the repo with waymo-open-dataset-tf-2-12-0 from PyPI
-#    (TensorFlow 2.13, ~2 GB; its pins need Python 3.8-3.11);
+#    (it pins TensorFlow 2.13; ~2.8 GB; its pins need Python 3.8-3.11);
 # 2. `prosim submit`s constant velocity and log replay (32 rollouts) for scenario 637f20cafde22ff8 and runs
 #    Waymo's submission validation (submission_specs.validate_scenario_rollouts + the required header
 #    fields) on the shard directory and the packed .tar.gz;
 # 3. scores log replay, constant velocity and Waymo's own sample submission (test_submission.binproto) with
 #    the official metric (2025 config; 2024 re-weighted from the same likelihoods) and with
-#    `prosim eval`, and prints them side by side.
+#    `prosim eval`, and prints them side by side;
+# 4. reads a `prosim export --format womd` of a rollout back with Waymo's reader (scenario_pb2 + tf.data).
+# The official metric is slow on CPU (minutes per submission): its results are kept in $OUT/official.jsonl
+# and reused when the script is run again with the same OUT (delete the file to recompute).
 #
 # Heavy, not part of .ci/run. Settings (environment):
 #   WAYMO_VENV     the venv to build/use              (default /work/venv_waymo)
@@ -59,9 +62,22 @@ echo "== official validation (submission_specs.validate_scenario_rollouts + requ
 "$WPY" scripts/official_wosac.py --scenarios "$SCEN" --validate \
   "cv-dir=$OUT/cv" "cv-tar=$OUT/cv/submission.tar.gz" "log-dir=$OUT/log" 2>/dev/null | tee "$OUT/validation.jsonl"
 
-echo "== official metric (waymo-open-dataset; slow on CPU: minutes per submission)"
-"$WPY" scripts/official_wosac.py --scenarios "$SCEN" \
-  "log-replay=$OUT/log" "const-velocity=$OUT/cv" "waymo-sample=$SAMPLE" 2>/dev/null | tee "$OUT/official.jsonl"
+echo "== prosim export --format womd, read back with Waymo's reader"
+prosim simulate --scene "$SCEN" --model const-velocity --rollouts 2 --out "$OUT/export_r.npz" >/dev/null
+prosim export "$OUT/export_r.npz" --scene "$SCEN" --format womd --rollout-index 1 --out "$OUT/export.tfrecord"
+"$WPY" scripts/official_womd_export.py --exported "$OUT/export.tfrecord" --original "$SCEN" 2>/dev/null \
+  | tee "$OUT/export_check.json"
+
+if [ -s "$OUT/official.jsonl" ] && [ "$(wc -l < "$OUT/official.jsonl")" -eq 3 ]; then
+  echo "== official metric: reusing $OUT/official.jsonl (delete it to recompute)"
+  cat "$OUT/official.jsonl"
+else
+  echo "== official metric (waymo-open-dataset; slow on CPU: minutes per submission)"
+  "$WPY" scripts/official_wosac.py --scenarios "$SCEN" \
+    "log-replay=$OUT/log" "const-velocity=$OUT/cv" "waymo-sample=$SAMPLE" 2>/dev/null > "$OUT/official.jsonl.tmp"
+  mv "$OUT/official.jsonl.tmp" "$OUT/official.jsonl"
+  cat "$OUT/official.jsonl"
+fi
 echo "== prosim eval"
 for ch in 2024 2025; do
   prosim eval --data "$SCEN" --out "$OUT/eval_$ch" --challenge "$ch" --no-controllability --no-progress --json \
@@ -97,6 +113,9 @@ for ch in ("2024", "2025"):
                 worst = max(worst, d)
             print(f"| {name} | {k} | {o:.4f} | {mm} | {t[k]:.4f} | {d:.4f} |")
 print(f"\nvalidation: {len(val) - len(bad)} of {len(val)} accepted" + (f"; rejected: {bad}" if bad else ""))
+exp = json.loads((out / "export_check.json").read_text())
+print(f"WOMD export read by Waymo's reader: {exp['check']} ({exp['tracks']} tracks, {exp['steps']} steps, "
+      f"{exp['sim_agents']} sim agents)")
 print(f"largest composite difference ours vs official: {worst:.4f} (acceptance: <= 0.005)")
-sys.exit(1 if bad or worst > 0.005 else 0)
+sys.exit(1 if bad or worst > 0.005 or exp["check"] != "passed" else 0)
 EOF
