@@ -300,3 +300,12 @@ def test_a_rule_break_writes_nothing_for_its_shard(cache: Path, tmp_path: Path) 
         submit("const-velocity", [cache], out, META, CFG, policy=_NanAfter())
     assert not list(out.glob("submission.binproto-*")) and not list(out.glob(".*.tmp"))
     assert not (out / ARCHIVE_NAME).exists()
+
+
+def test_write_submission_with_metadata_sets_the_required_flags(tmp_path: Path) -> None:
+    scene = road_scene(3)
+    arr = rollout_to_wosac(_rollout(scene), 0, scene)
+    path = wosac_io.write_submission(tmp_path / "s.binproto", [scene], [arr], metadata=META)
+    msg = read_proto(path)
+    assert msg.HasField("acknowledge_complies_with_closed_loop_requirement") and msg.num_model_parameters == "0"
+    assert wosac_io.read_submission(path)["road003"].trajectories.shape == (2, 5, 80, 4)

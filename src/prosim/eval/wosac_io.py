@@ -225,20 +225,27 @@ def score_submission(path: str | os.PathLike[str], scenes: Sequence[Scene],
 
 def write_submission(path: str | os.PathLike[str], scenes: Sequence[Scene], rollouts: Sequence[np.ndarray], *,
                      account_name: str = "", method_name: str = "prosim", description: str = "",
-                     authors: Sequence[str] = (), affiliation: str = "") -> Path:
+                     authors: Sequence[str] = (), affiliation: str = "", metadata: object | None = None) -> Path:
     """Write scene-frame rollouts ``[M, A_sim, F, 4]`` (sim-agent order) as a WOSAC binproto (atomic).
 
-    Coordinates are converted back to the source frame (``+ frame.origin``).
+    Coordinates are converted back to the source frame (``+ frame.origin``). ``metadata`` (a
+    :class:`prosim.eval.submit.SubmissionMetadata`) sets every header field the current challenge requires and
+    replaces the keyword header arguments; without it the file is fine for ``prosim eval --submission`` but
+    lacks the challenge's required flags. For an upload use ``prosim submit`` (:func:`prosim.eval.submit.submit`).
     """
     from prosim.io.womd_proto import SimAgentsChallengeSubmission
 
     msg = SimAgentsChallengeSubmission()
-    msg.submission_type = 1  # SIM_AGENTS_SUBMISSION
-    msg.account_name = account_name
-    msg.unique_method_name = method_name
-    msg.description = description
-    msg.authors.extend(list(authors))
-    msg.affiliation = affiliation
+    if metadata is not None:
+        metadata.check()  # type: ignore[attr-defined]
+        metadata.fill(msg)  # type: ignore[attr-defined]
+    else:
+        msg.submission_type = 1  # SIM_AGENTS_SUBMISSION
+        msg.account_name = account_name
+        msg.unique_method_name = method_name
+        msg.description = description
+        msg.authors.extend(list(authors))
+        msg.affiliation = affiliation
     for scene, roll in zip(scenes, rollouts, strict=True):
         tracks = prepare_tracks(scene)
         sim = check_simulated(tracks, roll)
