@@ -102,6 +102,15 @@ def _data_label(paths: list[str], fmt: str | None) -> str:
     return "+".join(sorted(set(names)))
 
 
+def _submission_name(path: str) -> str:
+    """``runs/sub`` -> ``sub``; ``runs/sub/submission.tar.gz`` -> ``sub``; ``x.binproto`` -> ``x``."""
+    p = Path(path)
+    name = p.name.removesuffix(".gz").removesuffix(".tar").removesuffix(".binproto")
+    if name == "submission" or name.startswith("submission.binproto-"):
+        return p.resolve().parent.name or name
+    return name
+
+
 def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> dict[str, Any]:
     from prosim.eval import wosac_io
     from prosim.eval.realism import RealismConfig, aggregate_results
@@ -123,7 +132,7 @@ def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> d
         d.pop("per_object_log_likelihood", None)
         d["scene"] = r.scenario_id
         per.append(d)
-    ev = PolicyEvaluation(f"submission-{Path(path).stem}", path, label, len(matched), _config_dict(config),
+    ev = PolicyEvaluation(f"submission-{_submission_name(path)}", path, label, len(matched), _config_dict(config),
                           realism=summary, realism_scenes=per,
                           notes=[f"WOSAC submission file scored on {len(matched)} of its {len(subs)} scenarios"])
     ev.runtime = {"device": None, "batch_size": None, "total": None}
