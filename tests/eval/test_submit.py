@@ -17,7 +17,8 @@ import torch
 from prosim.errors import ConfigError, FormatError
 from prosim.eval import wosac_io
 from prosim.eval.realism import RealismConfig, aggregate_results, score_scene
-from prosim.eval.runner import EvalConfig, evaluate, load_scenes, resolve_policy, rollout_to_wosac
+from prosim.eval.realism import simulated_from_rollout
+from prosim.eval.runner import EvalConfig, evaluate, load_scenes, resolve_policy
 from prosim.eval.submit import (
     ARCHIVE_NAME,
     MANIFEST_NAME,
@@ -223,13 +224,14 @@ def test_round_trip_scores_equal_the_in_memory_rollouts(cache: Path, tmp_path: P
     assert [r.metametric for r in from_file] == pytest.approx(mem, abs=1e-6)
     assert aggregate_results(from_file, rconf)["metametric"] == pytest.approx(ev.realism["metametric"], abs=1e-6)
     # and exactly: the file's trajectories are the in-memory ones rounded to float32 in the global frame
-    from prosim.eval.runner import _simulator, listed_prompts
+    from prosim.eval.rollouts import make_simulator
+    from prosim.eval.sampling import listed_prompts
 
-    sim = _simulator(spec.policy, scenes[:2], EvalConfig(rollouts=3, batch_size=2))
+    sim = make_simulator(spec.policy, scenes[:2], EvalConfig(rollouts=3, batch_size=2))
     ro = sim.rollout(scenes[:2], [listed_prompts(s) for s in scenes[:2]], num_rollouts=3, seed=11)
     subs = wosac_io.read_submission(out / ARCHIVE_NAME)
     for b, scene in enumerate(scenes[:2]):
-        arr = rollout_to_wosac(ro, b, scene)
+        arr = simulated_from_rollout(scene, ro, b)
         glob = arr.copy()
         glob[..., :3] += np.asarray(scene.frame.origin)
         quant = glob.astype(np.float32).astype(np.float64)
@@ -304,7 +306,7 @@ def test_a_rule_break_writes_nothing_for_its_shard(cache: Path, tmp_path: Path) 
 
 def test_write_submission_with_metadata_sets_the_required_flags(tmp_path: Path) -> None:
     scene = road_scene(3)
-    arr = rollout_to_wosac(_rollout(scene), 0, scene)
+    arr = simulated_from_rollout(scene, _rollout(scene), 0)
     path = wosac_io.write_submission(tmp_path / "s.binproto", [scene], [arr], metadata=META)
     msg = read_proto(path)
     assert msg.HasField("acknowledge_complies_with_closed_loop_requirement") and msg.num_model_parameters == "0"

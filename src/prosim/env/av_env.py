@@ -57,6 +57,7 @@ import torch
 from gymnasium import spaces
 
 from prosim.batch import BatchConfig
+from prosim.config import check_ints
 from prosim.errors import ConfigError
 from prosim.scene import MapFeatureKind, Scene
 from prosim.sim import Controller, SimConfig, Simulator
@@ -78,8 +79,9 @@ class EnvConfig:
     """Settings of :class:`ProsimAVEnv`.
 
     Attributes:
-        policy: who drives the other agents: a checkpoint path, ``"default"``, or a baseline name
-            (``"idm"``, ``"const-velocity"``, ``"log-replay"``); see :func:`prosim.api.load_policy`.
+        policy: who drives the other agents: any spec of the policy registry (:mod:`prosim.policies`): a
+            checkpoint path or run directory, ``"default"`` / ``"prosim"``, ``"untrained"``, or a baseline
+            name (``"idm"``, ``"const-velocity"``, ``"log-replay"``).
             Ignored when a policy object is passed to the env.
         action: :class:`ActionMode`.
         episode_steps: steps per episode (at most 80 at 10 Hz with the default SimConfig).
@@ -118,10 +120,7 @@ class EnvConfig:
         except ValueError:
             raise ConfigError(f"unknown action mode {self.action!r}; expected one of "
                               f"{[m.value for m in ActionMode]}", field="EnvConfig.action") from None
-        for name in ("episode_steps", "replan_every", "max_agents", "max_map_segments"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ConfigError(f"expected a positive integer, got {v!r}", field=f"EnvConfig.{name}")
+        check_ints(self, ("episode_steps", "replan_every", "max_agents", "max_map_segments"))
         for name in ("obs_radius", "offroad_distance", "goal_radius"):
             if not float(getattr(self, name)) > 0:
                 raise ConfigError(f"expected a positive number, got {getattr(self, name)!r}", field=f"EnvConfig.{name}")
@@ -192,9 +191,12 @@ class ProsimAVEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise ConfigError(f"unknown render mode {render_mode!r}; expected rgb_array", field="render_mode")
         self.render_mode = render_mode
+        #: what ``config.policy`` resolved to (:class:`prosim.policies.PolicyInfo`); None for a policy object
+        self.policy_info: Any | None = None
         if policy is None:
             policy, info = ps.load_policy(config.policy, device=config.device)
             self.prompts = [ps.usable_prompts(p, info) for p in self.prompts]
+            self.policy_info = info
         steps = config.episode_steps
         if steps > 80:
             raise ConfigError(f"episode_steps {steps} exceeds the 80-step model horizon", field="EnvConfig.episode_steps")

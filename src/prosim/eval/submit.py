@@ -20,7 +20,8 @@ Output directory layout (``OUT``)::
 
 Shard ``s`` holds the scenes ``[s * S, (s + 1) * S)`` of the source (``S`` = ``scenes_per_shard``), rolled
 out in chunks of ``batch_size`` scenes; chunk ``g`` (counted over the whole source) uses the torch seed
-``seed + g``, exactly like the realism chunks of :func:`prosim.eval.runner.evaluate`, so the bytes of a
+``seed + g``, exactly like the realism chunks of :func:`prosim.eval.runner.evaluate`
+(:mod:`prosim.eval.realism_pass`), so the bytes of a
 shard depend only on the settings, never on ``--workers``, the number of ranks, or which shards were
 written before a restart (resumable per shard: a complete shard is kept). Every file is written to a
 temporary sibling and renamed (:mod:`prosim.utils.atomic`), so an interrupted run leaves only complete
@@ -236,7 +237,7 @@ def rollout_to_submission(rollout: Any, b: int, scene: Scene, num_rollouts: int 
         step, :func:`prosim.eval.realism.sim_agent_indices` order) and ``[M, A_sim, num_steps, 4]`` float64
         (x, y, z, heading) in the **source frame** (m, rad). Steps the rollout marks invalid (log replay at
         a log gap) hold the WOMD proto's invalid state (0, 0, 0, heading 0), as in
-        :func:`prosim.eval.runner.rollout_to_wosac`.
+        :func:`prosim.eval.realism.simulated_from_rollout`.
 
     Raises :class:`SubmissionRuleError` naming the scenario and the object for a missing object, a wrong
     number of steps or rollouts, a non-finite value or an id that is not an int32.
@@ -337,14 +338,16 @@ def _rollout_checked(sim: Any, scenes: Sequence[Scene], prompts: Sequence[Any], 
 def rollout_shard(policy: Any, scenes: Sequence[Scene], first_chunk: int, metadata: SubmissionMetadata,
                   config: SubmitConfig, on_chunk: Callable[[int], None] | None = None) -> bytes:
     """The serialised shard of ``scenes`` (``first_chunk`` = the global index of its first seed chunk)."""
-    from prosim.eval.runner import EvalConfig, _simulator, listed_prompts
+    from prosim.eval.config import EvalConfig
+    from prosim.eval.rollouts import make_simulator
+    from prosim.eval.sampling import listed_prompts
 
     ecfg = EvalConfig(rollouts=config.rollouts, batch_size=config.batch_size, device=config.device,
                       max_agents=config.max_agents, progress=False)
     msg = new_submission(metadata)
     for j, start in enumerate(range(0, len(scenes), config.batch_size)):
         batch = list(scenes[start: start + config.batch_size])
-        sim = _simulator(policy, batch, ecfg)
+        sim = make_simulator(policy, batch, ecfg)
         if sim.config.future_steps != N_FUTURE_STEPS:  # pragma: no cover - SimConfig's default is the rule
             raise ConfigError(f"simulator runs {sim.config.future_steps} steps; the challenge needs {N_FUTURE_STEPS}",
                               field="future_steps")
@@ -479,7 +482,8 @@ def _worker_init(policy_source: str, data: list[str], data_format: str | None, m
                  device: str) -> None:
     import torch
 
-    from prosim.eval.runner import load_scenes, resolve_policy
+    from prosim.eval.policies import resolve_policy
+    from prosim.eval.scenes import load_scenes
 
     torch.set_num_threads(1)
     _WORKER["policy"] = resolve_policy(policy_source, device).policy
@@ -502,7 +506,7 @@ def submit(policy_source: str, data: Sequence[str | os.PathLike[str]], out_dir: 
     """Roll out ``policy_source`` over ``data`` and write the challenge's shards (and archive) into ``out_dir``.
 
     Args:
-        policy_source: ``--model`` (:func:`prosim.eval.runner.resolve_policy`: a baseline name, ``prosim`` or
+        policy_source: ``--model`` (:func:`prosim.eval.policies.resolve_policy`, the policy registry: a baseline name, ``prosim`` or
             a checkpoint path); recorded in the manifest.
         data: scene sources (WOMD TFRecord shards, a native cache of them, ...).
         metadata: the header of every shard (checked with :meth:`SubmissionMetadata.check`).
@@ -512,7 +516,8 @@ def submit(policy_source: str, data: Sequence[str | os.PathLike[str]], out_dir: 
 
     Shards that exist and match the manifest are kept (resume); see the module doc for seeds and layout.
     """
-    from prosim.eval.runner import load_scenes, resolve_policy
+    from prosim.eval.policies import resolve_policy
+    from prosim.eval.scenes import load_scenes
 
     config = config or SubmitConfig()
     metadata.check()

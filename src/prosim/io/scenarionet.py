@@ -39,8 +39,9 @@ from __future__ import annotations
 import logging
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -179,10 +180,20 @@ class ScenarioNetReader(SceneReader):
             return sorted(p for p in root.glob("*.pkl") if _is_scenario_pkl(p))
         files = []
         for n in names:
-            f = root / mapping.get(n, "") / n
-            if not f.is_file():
-                raise FormatError(f"scenario file {n!r} listed in the dataset index is missing",
-                                  path=f)
+            shown = n if len(n) <= 80 else n[:77] + "..."
+            sub = mapping.get(n, "")
+            if "\0" in n or "\0" in sub or len(n) > 255 or len(sub) > 4096 or Path(n).name != n:
+                raise FormatError(f"dataset index lists the scenario file {shown!r}, which is not a file name",
+                                  path=root / (MAPPING_FILE if mapping else SUMMARY_FILE))
+            f = root / sub / n
+            try:  # mapping entries are directories relative to root (merged datasets use ../other)
+                exists = f.is_file()
+            except OSError as err:
+                raise FormatError(f"cannot locate scenario file {shown!r} listed in the dataset index "
+                                  f"({err.strerror or err})", path=root / MAPPING_FILE) from None
+            if not exists:
+                raise FormatError(f"scenario file {shown!r} listed in the dataset index is missing",
+                                  path=root / sub / shown)
             files.append(f)
             if n in ids:
                 known_ids[f] = ids[n]
@@ -328,7 +339,7 @@ def _map(features: Mapping[Any, Any], path: Path, dataset: str) -> MapBuilder:
         fid = feature_id(fid_raw)
         where = f"map_features[{fid_raw!r}]"
 
-        def pts(key: str, use_z: bool = True) -> np.ndarray:
+        def pts(key: str, use_z: bool = True, feat: Mapping[Any, Any] = feat, where: str = where) -> np.ndarray:
             p = _arr(feat[key])
             if p.ndim != 2 or p.shape[1] < 2:
                 raise FormatError(f"{key} has shape {list(p.shape)}, expected [n, 2|3]", path=path,

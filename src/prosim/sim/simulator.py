@@ -18,6 +18,8 @@ Use :meth:`Simulator.rollout` for whole rollouts as numpy (:class:`~prosim.sim.R
 
 from __future__ import annotations
 
+import inspect
+
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
@@ -26,7 +28,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from prosim.batch import SceneBatch, collate
+from prosim.batch import SceneBatch, TimeWindow, collate
 from prosim.errors import ConfigError, SceneValidationError
 from prosim.scene import Scene
 from prosim.scene.frames import wrap
@@ -86,6 +88,10 @@ class Simulator:
                               field="policy")
         self.policy = policy
         self.config = config or SimConfig()
+        window = getattr(policy, "window", None)  # a policy with a time window of its own (the model)
+        if isinstance(window, TimeWindow):
+            self.config.window.check_against(window, "the SimConfig", f"the policy ({type(policy).__name__})",
+                                             replan=True)
 
     # ------------------------------------------------------------------ setup
     def collate(self, scenes: Sequence[Scene], prompts: Sequence[Any] | None = None) -> SceneBatch:
@@ -130,11 +136,12 @@ class Simulator:
                     slot = np.flatnonzero(index[i] == agent)
                     if slot.size == 0:
                         raise ConfigError(f"agent {key!r} of scene {i} ({scenes[i].scenario_id}) is not among the "
-                                          f"{int((index[i] >= 0).sum())} simulated agent slots (raise "
-                                          "SimConfig.batch.max_agents)", field=f"controllers[{i}]")
+                                          f"{int((index[i] >= 0).sum())} agent slots (it is not valid at the current "
+                                          "step, and log context beyond SimConfig.batch.max_agents is left out)",
+                                          field=f"controllers[{i}]")
                     out[i, int(slot[0])] = int(ctrl)
-        ctrl = torch.as_tensor(out, device=batch.agent_pos.device)
-        return ctrl.repeat_interleave(m, 0) if m > 1 else ctrl
+        per_slot = torch.as_tensor(out, device=batch.agent_pos.device)
+        return per_slot.repeat_interleave(m, 0) if m > 1 else per_slot
 
     def reset(self, scenes: Sequence[Scene] | None, prompts: Sequence[Any] | None = None, num_rollouts: int = 1,
               seed: int = 0, controllers: ControllerSpec = None, batch: SceneBatch | None = None) -> SimState:
@@ -161,9 +168,7 @@ class Simulator:
         else:
             batch = batch.to(cfg.device)
         h, t = cfg.history_steps, cfg.future_steps
-        if batch.agent_pos.shape[2] != h + t:
-            raise ConfigError(f"batch window has {batch.agent_pos.shape[2]} steps; the simulator needs history "
-                              f"{h} + future {t}", field="batch")
+        batch.window.check_against(cfg.window, "the batch", "the SimConfig", future=True)
         if scenes is not None and len(scenes) != batch.agent_pos.shape[0]:
             raise ConfigError(f"got {len(scenes)} scenes for a batch of {batch.agent_pos.shape[0]}", field="scenes")
         device = batch.agent_pos.device
@@ -175,12 +180,14 @@ class Simulator:
         log_pose = rep(_forward_fill(pose, batch.agent_valid, h - 1))
         log_valid = rep(batch.agent_valid)
         ctrl = self._controllers(batch, scenes, controllers, m)
+        extra: dict[str, Any] = {}
+        if cfg.temperature is not None and "temperature" in inspect.signature(self.policy.prepare).parameters:
+            extra["temperature"] = float(cfg.temperature)
         if getattr(self.policy, "requires_scenes", False):
             if scenes is None:
                 raise ConfigError(f"{type(self.policy).__name__} needs the scenes, not only a batch", field="scenes")
-            ctx = self.policy.prepare(batch, m, generator, scenes=list(scenes))  # type: ignore[call-arg]
-        else:
-            ctx = self.policy.prepare(batch, m, generator)
+            extra["scenes"] = list(scenes)
+        ctx = self.policy.prepare(batch, m, generator, **extra)
         state = SimState(batch=batch, scenes=None if scenes is None else list(scenes), num_rollouts=m,
                          history_steps=h, future_steps=t, replan_every=cfg.replan_every, dt=cfg.dt, controller=ctrl, alive=alive,
                          log_pose=log_pose, log_valid=log_valid, ctx=ctx, generator=generator, seed=int(seed),

@@ -34,16 +34,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "  prosim eval --model log-replay --model const-velocity --model idm --data womd/*.tfrecord "
             "--rollouts 32 --out runs/baselines\n"
             "  prosim eval --model ckpt.safetensors --data cache/ --prompts 25,50,75,100 --out runs/model --json\n"
-            "  prosim eval --rollout-file rollouts.npz --data cache/ --out runs/file"
+            "  prosim eval --rollout-file rollouts.npz --data cache/ --out runs/file\n"
+            "  prosim eval --model prosim --text-set tests/data/free_wording.yaml --out runs/text"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--model", "-m", action="append", default=[], metavar="CKPT|NAME",
-                        help="policy to evaluate: a checkpoint (.safetensors), 'prosim' (the shipped checkpoint), "
-                             "log-replay, const-velocity or idm; repeat or comma-separate for several")
-    parser.add_argument("--data", "-d", nargs="+", required=True, metavar="DATASET",
+                        help="policy to evaluate: a checkpoint (.safetensors or a run dir), 'prosim' / 'default' (the "
+                             "shipped checkpoint), untrained, log-replay, const-velocity or idm; repeat or "
+                             "comma-separate for several")
+    parser.add_argument("--data", "-d", nargs="+", default=[], metavar="DATASET",
                         help="scene sources (native cache dir, WOMD tfrecord, trajdata cache, ...; a directory no "
-                             "reader recognises is expanded to its readable files)")
+                             "reader recognises is expanded to its readable files); needed unless --text-set")
+    parser.add_argument("--text-set", default=None, metavar="YAML",
+                        help="also score text following on a wording-robustness set (e.g. tests/data/free_wording.yaml): "
+                             "each free sentence, the template wording of the same prompt, and no text; writes "
+                             "text_set.json / text_set.md")
+    parser.add_argument("--text-data", default=None, metavar="DIR",
+                        help="data root the --text-set scenes are relative to (default $PROSIM_TEST_DATA or "
+                             "../shared/data)")
     parser.add_argument("--format", "-f", default=None, metavar="F", help="force this reader (default: detect)")
     parser.add_argument("--out", "-o", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--prompts", default="50", metavar="PCT[,PCT...]",
@@ -61,6 +70,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="only the last N scenes (the split `prosim train` holds out with data.holdout = N)")
     parser.add_argument("--batch-size", "-b", type=int, default=4, metavar="B",
                         help="scenes per Simulator call (default 4)")
+    parser.add_argument("--control-temperature", type=float, default=0.0, metavar="T",
+                        help="sampling temperature of the controllability rollouts (default 0: the most likely "
+                             "rollout; realism always samples at the model's own temperature)")
     parser.add_argument("--workers", "-j", type=int, default=0, metavar="N",
                         help="processes scoring realism in parallel with the rollouts (default 0: in-process)")
     parser.add_argument("--seed", type=int, default=0, help="seed of labels, prompt sampling and rollouts (default 0)")
@@ -71,6 +83,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--challenge", choices=["2024", "2025"], default="2024",
                         help="WOSAC config of the realism metric (default 2024, the paper's)")
     parser.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda, cuda:1)")
+    parser.add_argument("--max-sim-agents", type=int, default=None, metavar="N",
+                        help="memory guard: skip scenes with more than N agents to simulate (default: no limit; "
+                             "every agent valid at the current step is simulated)")
     parser.add_argument("--rollout-file", action="append", default=[], metavar="NPZ",
                         help="also score precomputed rollouts (prosim.sim.Rollout .npz) of DATASET scenes "
                              "(realism only)")
@@ -93,13 +108,9 @@ def _models(values: list[str]) -> list[str]:
 
 
 def _data_label(paths: list[str], fmt: str | None) -> str:
-    from prosim.eval.runner import expand_sources
-    from prosim.io.registry import detect_format
+    from prosim.io.registry import expand_sources
 
-    names = []
-    for p in expand_sources(paths, fmt):
-        names.append(fmt or detect_format(p))
-    return "+".join(sorted(set(names)))
+    return "+".join(sorted({name for _, name in expand_sources(paths, fmt)}))
 
 
 def _submission_name(path: str) -> str:
@@ -113,8 +124,9 @@ def _submission_name(path: str) -> str:
 
 def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> dict[str, Any]:
     from prosim.eval import wosac_io
+    from prosim.eval.config import config_dict
     from prosim.eval.realism import RealismConfig, aggregate_results
-    from prosim.eval.runner import PolicyEvaluation, _config_dict
+    from prosim.eval.rollouts import PolicyEvaluation
 
     subs = wosac_io.read_submission(path)
     matched = [s for s in scenes if s.scenario_id in subs]
@@ -132,7 +144,7 @@ def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> d
         d.pop("per_object_log_likelihood", None)
         d["scene"] = r.scenario_id
         per.append(d)
-    ev = PolicyEvaluation(f"submission-{_submission_name(path)}", path, label, len(matched), _config_dict(config),
+    ev = PolicyEvaluation(f"submission-{_submission_name(path)}", path, label, len(matched), config_dict(config),
                           realism=summary, realism_scenes=per,
                           notes=[f"WOSAC submission file scored on {len(matched)} of its {len(subs)} scenarios"])
     ev.runtime = {"device": None, "batch_size": None, "total": None}
@@ -147,12 +159,15 @@ def run(args: argparse.Namespace) -> int:
         build_prompt_pools,
         evaluate,
         evaluate_rollout_file,
-        load_scenes,
         parse_ratios,
         resolve_policy,
     )
 
     models = _models(args.model)
+    if not args.data and not args.text_set:
+        raise ConfigError("nothing to evaluate on: pass --data DATASET and/or --text-set YAML", field="--data")
+    if not args.data:
+        return _text_set_only(args, models)
     if not models and not args.rollout_file and not args.submission:
         raise ConfigError("nothing to evaluate: pass --model (a checkpoint, prosim, log-replay, const-velocity or "
                           "idm), --rollout-file or --submission", field="--model")
@@ -162,7 +177,8 @@ def run(args: argparse.Namespace) -> int:
                         prompt_ratios=parse_ratios(args.prompts), conditions=args.conditions,
                         batch_size=args.batch_size, seed=args.seed, realism=args.realism,
                         controllability=args.controllability, challenge=args.challenge, device=args.device,
-                        progress=not args.no_progress, workers=args.workers)
+                        progress=not args.no_progress, workers=args.workers, max_sim_agents=args.max_sim_agents,
+                        control_temperature=args.control_temperature)
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
@@ -170,8 +186,11 @@ def run(args: argparse.Namespace) -> int:
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ConfigError(f"two models have the same name {names}; rename a checkpoint", field="--model")
-    scenes = load_scenes(args.data, args.max_scenes, args.format, held_out=args.held_out,
-                         cache_size=max(16, 2 * args.batch_size))
+    from prosim.eval.screen import screened_dataset, skip_notes
+
+    # unreadable / oversized scenes are skipped here, one logged line each, before any rollout
+    scenes, skipped = screened_dataset(args.data, args.max_scenes, args.format, held_out=args.held_out,
+                                       cache_size=max(16, 2 * args.batch_size), max_sim_agents=args.max_sim_agents)
     label = args.label or _data_label(args.data, args.format)
     log.info("evaluating %s on %d scenes (%s)", names, len(scenes), label)
 
@@ -186,18 +205,35 @@ def run(args: argparse.Namespace) -> int:
         ev = _submission_eval(path, scenes, config, label)
         evals[ev["name"]] = ev
 
+    if pools is not None:
+        from prosim.eval.text_tokens import text_token_stats, token_line
+
+        for spec in specs:
+            stats = text_token_stats(spec.policy, pools, config.prompt_ratios)
+            if stats is not None and evals[spec.name].get("controllability"):
+                evals[spec.name]["controllability"]["text_tokens"] = stats
+                log.info("%s", token_line(spec.name, stats))
+    text_set = _text_set(args, specs, out_dir) if args.text_set else None
+
+    for ev in evals.values():
+        ev["notes"] = list(ev.get("notes") or []) + skip_notes(skipped)
     per_scene = {name: ev.pop("realism_scenes") for name, ev in evals.items()}
     summary: dict[str, Any] = {
         "prosim_eval": 1,
         "data": [str(p) for p in args.data],
         "data_label": label,
         "num_scenes": len(scenes),
+        "skipped_scenes": [s.to_dict() for s in skipped],
         "config": evals[next(iter(evals))]["config"],
         "models": evals,
         "realism_table": realism_rows(evals),
     }
+    if text_set is not None:
+        summary["text_set"] = text_set
     paths = write_outputs(out_dir, summary, per_scene)
     paths.update(write_plots(out_dir, summary))
+    if text_set is not None:
+        paths.update(text_set_json=str(out_dir / "text_set.json"), text_set_md=str(out_dir / "text_set.md"))
     if args.json:
         text = Path(paths["summary_json"]).read_text()
         sys.stdout.write(json.dumps(json.loads(text), separators=(",", ":")) + "\n")
@@ -212,5 +248,59 @@ def run(args: argparse.Namespace) -> int:
                 gains = {r["condition"]: r["gain_percent"] for r in ctrl["table1"]}
                 shown = ", ".join(f"{k} {'–' if v is None else f'{v:.1f}%'}" for k, v in gains.items())
                 sys.stdout.write(f"{name}: ADE uncond {ctrl['ade'].get('none', float('nan')):.3f} m; % Gain {shown}\n")
+                if ctrl.get("text_tokens"):
+                    from prosim.eval.text_tokens import token_line
+
+                    sys.stdout.write(token_line(name, ctrl["text_tokens"]) + "\n")
+        if text_set is not None:
+            sys.stdout.write(_text_set_lines(text_set))
         sys.stdout.write(f"wrote {len(paths)} files to {out_dir}\n")
+    return 0
+
+
+def _text_set(args: argparse.Namespace, specs: list[Any], out_dir: Path) -> dict[str, Any]:
+    """Run the text-set evaluation of every policy; write text_set.json / text_set.md; return the summaries."""
+    from prosim.eval.text_set import TextSetConfig, evaluate_text_set, load_text_set, text_set_markdown
+    from prosim.utils.atomic import atomic_write_text
+    from prosim.utils.data import test_data_root
+
+    entries = load_text_set(args.text_set)
+    root = Path(args.text_data) if args.text_data else test_data_root()
+    cfg = TextSetConfig(seed=args.seed, device=args.device, batch_size=max(1, 2 * args.batch_size))
+    reports = {}
+    for spec in specs:
+        log.info("text set %s: %d sentences with %s", args.text_set, len(entries), spec.name)
+        reports[spec.name] = evaluate_text_set(spec.policy, entries, root, cfg, name=spec.name)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    doc = {"text_set": str(args.text_set), "models": reports}
+    atomic_write_text(out_dir / "text_set.json", json.dumps(doc, indent=1, default=float) + "\n")
+    atomic_write_text(out_dir / "text_set.md", "\n".join(text_set_markdown(r) for r in reports.values()))
+    return {name: {k: v for k, v in r.items() if k != "entries"} for name, r in reports.items()}
+
+
+def _text_set_lines(summaries: dict[str, Any]) -> str:
+    lines = []
+    for name, r in summaries.items():
+        cells = ", ".join(f"{c} {100 * s['pass_rate']:.1f} %" for c, s in r["summary"].items())
+        lines.append(f"{name}: text set ({r['num_entries']} sentences, {r['skipped_entries']} skipped) passed: {cells}")
+    return "".join(x + "\n" for x in lines)
+
+
+def _text_set_only(args: argparse.Namespace, models: list[str]) -> int:
+    from prosim.eval.runner import resolve_policy
+
+    if not models:
+        raise ConfigError("--text-set needs a --model to roll out", field="--model")
+    if args.rollout_file or args.submission:
+        raise ConfigError("--rollout-file and --submission need --data", field="--data")
+    out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
+    specs = [resolve_policy(m, args.device) for m in models]
+    summaries = _text_set(args, specs, out_dir)
+    if args.json:
+        sys.stdout.write(json.dumps({"prosim_eval": 1, "text_set": summaries}, separators=(",", ":"),
+                                    default=float) + "\n")
+    else:
+        sys.stdout.write(_text_set_lines(summaries) + f"wrote text_set.json and text_set.md to {out_dir}\n")
     return 0

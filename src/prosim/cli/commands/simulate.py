@@ -32,8 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="PATH[#scenario_id|#index] in any format prosim reads, or embedded[#i]")
     parser.add_argument("--prompts", type=Path, default=None, help="prompts file (.json/.yaml, prosim.prompts schema)")
     parser.add_argument("--model", default="default",
-                        help="checkpoint (.safetensors or a run dir), default (the packaged checkpoint), untrained, or a "
-                             "baseline: log-replay, const-velocity, idm (default: default)")
+                        help="checkpoint (.safetensors or a run dir), default / prosim (the packaged checkpoint), "
+                             "untrained, or a baseline: log-replay, const-velocity, idm (default: default)")
     parser.add_argument("--rollouts", type=int, default=1, help="rollouts M per scene (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="rollout seed (default 0)")
     parser.add_argument("--steps", type=int, default=80, help="future steps to simulate (default 80 = 8 s)")
@@ -74,8 +74,11 @@ def run(args: argparse.Namespace) -> int:
     rollout = sim.rollout([scene], None if prompts is None else [ps.usable_prompts(prompts, info)],
                           num_rollouts=args.rollouts, seed=args.seed)
     rollout.save(args.out)
+    live = scene.agents.valid[:, scene.current_index]
+    slots = rollout.agent_index[0]
+    simulated = int(live[slots[slots >= 0]].sum())  # every agent valid at the current step has a slot
     print(f"rollout: {args.out} ({rollout.num_rollouts} x {rollout.num_agents} agents x {rollout.num_steps} steps, "
-          f"policy: {info.label})")
+          f"{simulated} of {int(live.sum())} agents valid at the current step simulated, policy: {info.label})")
     if args.video is not None:
         ps.render(scene, rollout, prompts, args.video, title=info.label)
         print(f"video:   {args.video}")

@@ -82,7 +82,7 @@ def _split(text: str | None) -> tuple[str, ...]:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    from prosim.eval.runner import resolve_policy
+    from prosim.eval.policies import resolve_policy
     from prosim.eval.submit import SubmissionMetadata, SubmitConfig, launch_distributed, policy_facts, submit
 
     if args.rollouts != 32:
