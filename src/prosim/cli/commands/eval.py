@@ -90,7 +90,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="also score precomputed rollouts (prosim.sim.Rollout .npz) of DATASET scenes "
                              "(realism only)")
     parser.add_argument("--submission", action="append", default=[], metavar="BINPROTO",
-                        help="also score a WOSAC SimAgentsChallengeSubmission file against DATASET (realism only)")
+                        help="also score a WOSAC SimAgentsChallengeSubmission against DATASET (realism only): a "
+                             ".binproto file, a `prosim submit` shard directory or its .tar.gz")
     parser.add_argument("--label", default=None, metavar="TEXT",
                         help="how the data is named in the tables (default: the reader names, e.g. womd)")
     parser.add_argument("--json", action="store_true",
@@ -112,6 +113,15 @@ def _data_label(paths: list[str], fmt: str | None) -> str:
     return "+".join(sorted({name for _, name in expand_sources(paths, fmt)}))
 
 
+def _submission_name(path: str) -> str:
+    """``runs/sub`` -> ``sub``; ``runs/sub/submission.tar.gz`` -> ``sub``; ``x.binproto`` -> ``x``."""
+    p = Path(path)
+    name = p.name.removesuffix(".gz").removesuffix(".tar").removesuffix(".binproto")
+    if name == "submission" or name.startswith("submission.binproto-"):
+        return p.resolve().parent.name or name
+    return name
+
+
 def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> dict[str, Any]:
     from prosim.eval import wosac_io
     from prosim.eval.config import config_dict
@@ -124,7 +134,7 @@ def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> d
         raise ProsimError(f"none of the submission's scenarios {sorted(subs)[:5]} is in the dataset", path=path,
                           field="scenario_rollouts")
     rconf = RealismConfig.for_challenge(config.challenge)
-    results = wosac_io.score_submission(path, matched, rconf)
+    results = wosac_io.score_submission(path, matched, rconf, subs)
     summary = aggregate_results(results, rconf)
     summary["num_rollouts"] = int(results[0].num_rollouts)
     summary["skipped_scenes"] = []
@@ -134,7 +144,7 @@ def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> d
         d.pop("per_object_log_likelihood", None)
         d["scene"] = r.scenario_id
         per.append(d)
-    ev = PolicyEvaluation(f"submission-{Path(path).stem}", path, label, len(matched), config_dict(config),
+    ev = PolicyEvaluation(f"submission-{_submission_name(path)}", path, label, len(matched), config_dict(config),
                           realism=summary, realism_scenes=per,
                           notes=[f"WOSAC submission file scored on {len(matched)} of its {len(subs)} scenarios"])
     ev.runtime = {"device": None, "batch_size": None, "total": None}
