@@ -75,7 +75,7 @@ def test_every_name_means_the_same_policy_at_every_entry_point(checkpoint: Path,
         # prosim serve --model
         app = create_app(ServerConfig(model=spec, qa_db=tmp_path / "qa.sqlite"))
         assert app.state.policy_info == ref, spec
-        with TestClient(app) as client:
+        with TestClient(app, base_url="http://127.0.0.1:8000") as client:
             info = client.get("/api/info").json()
         assert (info["policy"], info["follows_prompts"], info["supports_text"]) == \
             (ref.label, ref.follows_prompts, ref.supports_text)

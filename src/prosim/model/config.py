@@ -88,6 +88,10 @@ class ModelConfig:
             mode's mean. Off by default: per-step noise accumulates into jerky motion, and the diversity
             of a rollout comes from sampling the mode at every re-plan.
         motion_prior: :class:`MotionPrior` the head's deltas are a residual on.
+        prior_velocity_steps: the constant-velocity prior's velocity is the mean over this many steps of
+            the position history (``(p[-1] - p[-1-n]) / (n * dt)``), not the last step's: in closed loop the
+            last step's finite difference turns a centimetre of plan jitter into decimetres per second,
+            which the prior would extrapolate for the whole horizon. 0 = the last velocity as given.
         replan_prompts: re-encode goal, sketch and action prompts at every re-plan relative to the agent's
             then-current pose and the time left (the Policy otherwise knows its prompts only through the
             policy token, encoded once in the frame of the current step).
@@ -124,6 +128,7 @@ class ModelConfig:
     temperature: float = 1.0
     within_mode_noise: bool = False
     motion_prior: MotionPrior = MotionPrior.CONST_VELOCITY
+    prior_velocity_steps: int = 5
     replan_prompts: bool = True
     min_log_std: float = -7.0
     kinematic: bool = False
@@ -140,7 +145,8 @@ class ModelConfig:
             object.__setattr__(self, "motion_prior", _enum(MotionPrior, self.motion_prior, "motion_prior"))
         check_ints(self, ("hidden_dim", "heads", "knn", "history_steps", "replan_every", "future_steps",
                           "ffn_mult", "pe_frequencies", "pe_dim", "mixture_modes"), prefix="")
-        check_ints(self, ("encoder_layers", "generator_layers", "policy_layers"), minimum=0, prefix="")
+        check_ints(self, ("encoder_layers", "generator_layers", "policy_layers", "prior_velocity_steps"), minimum=0,
+                   prefix="")
         if not isinstance(self.plan_horizon, int) or (self.plan_horizon and self.plan_horizon < self.replan_every):
             raise ConfigError(f"expected 0 or an integer >= replan_every {self.replan_every}, got {self.plan_horizon!r}",
                               field="plan_horizon")

@@ -183,10 +183,22 @@ class ProSimModel(nn.Module):
         tk = ctx.tokens
         step = getattr(state, "step", 0)
         step = step if isinstance(step, torch.Tensor) else int(step)
-        return self.policy(ctx.pi, step, pos[:, :, -1], head[:, :, -1], vel[:, :, -1] * valid[:, :, -1:],
+        return self.policy(ctx.pi, step, pos[:, :, -1], head[:, :, -1], self._prior_velocity(pos, vel, valid),
                            ctx.controlled, feat, apos, ahead, ok,
                            tk.map_pos, tk.map_heading, tk.map_mask, ctx.map_kv, ctx.agent_type,
                            ctx.agent_size[..., 0], ctx.temperature, ctx.generator, ctx.prompts)
+
+    def _prior_velocity(self, pos: torch.Tensor, vel: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """``[B', A, 2]`` m/s for the motion prior: the mean velocity over the last
+        ``prior_velocity_steps`` steps of the position history where both ends are valid, else the last
+        given velocity (0 where the agent is not valid now)."""
+        n = min(self.config.prior_velocity_steps, pos.shape[2] - 1)
+        now_ok = valid[:, :, -1:]
+        if n < 1:
+            return vel[:, :, -1] * now_ok
+        mean_vel = (pos[:, :, -1] - pos[:, :, -1 - n]) / (n * self.config.dt)
+        both = (valid[:, :, -1] & valid[:, :, -1 - n]).unsqueeze(-1)
+        return torch.where(both, mean_vel, vel[:, :, -1] * now_ok)
 
     def plan(self, ctx: RolloutContext, state: Any) -> torch.Tensor:
         """Next k (x, y, heading) ``[B*M, A, k, 3]`` in the scene frame."""
