@@ -108,3 +108,26 @@ def test_parked_car_stays_and_batch_of_two_scenes(make_straight):
     single = Simulator(IDM()).rollout([parked], num_rollouts=2)
     assert single.valid[0].sum() == ro.valid[0, :, :2].sum()
     assert np.isfinite(ro.position).all()
+
+
+def test_idm_paths_on_a_map_without_lanes_go_straight() -> None:
+    """A scene whose map has no lanes (e.g. road edges only) gives straight off-lane paths, not an IndexError."""
+    import numpy as np
+
+    from prosim.sim.lanes import LaneGraph, build_paths
+
+    empty = np.zeros(0)
+    graph = LaneGraph(feature=np.zeros(0, np.int64), offsets=np.zeros(1, np.int64), points=np.zeros((0, 2)),
+                      tangent=empty, arclen=empty, length=empty, speed_limit=empty,
+                      succ_offsets=np.zeros(1, np.int64), succ=np.zeros(0, np.int64), straight=np.zeros(0, np.int64),
+                      lane_of_feature=np.zeros(0, np.int64), spacing=1.0)
+    pos = np.array([[0.0, 0.0], [5.0, 1.0]])
+    heading = np.array([0.0, 0.5])
+    paths = build_paths(graph, pos, heading, heading, np.ones(2, bool), 2, np.random.default_rng(0), False, 10, 1.0,
+                        5.0, np.zeros(0, np.int64), np.zeros((0, 2)))
+    assert paths.points.shape == (4, 10, 2) and not paths.on_lane.any()
+    assert np.isfinite(paths.points).all()
+    # agent-major rows: agent 1's paths start at its position and follow its heading
+    step = paths.points[2, 1] - paths.points[2, 0]
+    assert np.allclose(paths.points[2, 0], pos[1], atol=1e-6)
+    assert np.allclose(step / np.linalg.norm(step), [np.cos(0.5), np.sin(0.5)], atol=1e-6)

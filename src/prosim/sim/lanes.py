@@ -233,7 +233,9 @@ def build_paths(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, straight
     start = np.zeros((r, depth_max))           # arc length (from the agent) where lane d starts
     start[:, 0] = -s0_r
     cur = lane_r.copy()
-    reach = np.where(lane_r >= 0, graph.length[np.maximum(lane_r, 0)] - s0_r, np.inf)
+    # a map without lanes: every agent is off-lane (np.where evaluates both branches, so index a padded copy)
+    length = np.append(graph.length, 0.0)
+    reach = np.where(lane_r >= 0, length[lane_r] - s0_r, np.inf)
     d_used = 1
     for d in range(1, depth_max):  # walk depth, vectorised over every (agent, rollout)
         active = (cur >= 0) & (reach < need)
