@@ -49,7 +49,9 @@ def main() -> int:
     by_id = {t.id: t for t in og.tracks}
     for t in ex.tracks:
         if len(t.states) != len(ex.timestamps_seconds):
-            problems.append(f"track {t.id}: {len(t.states)} states for {len(ex.timestamps_seconds)} timestamps")
+            problems.append(
+                f"track {t.id}: {len(t.states)} states for {len(ex.timestamps_seconds)} timestamps"
+            )
         o = by_id.get(t.id)
         if o is None or o.object_type != t.object_type:
             problems.append(f"track {t.id} is not a source track of the same type")
@@ -57,8 +59,10 @@ def main() -> int:
         for s in range(ci + 1):
             a, b = t.states[s], o.states[s]
             dh = abs((a.heading - b.heading + math.pi) % (2 * math.pi) - math.pi)  # prosim wraps to (-pi, pi]
-            if a.valid != b.valid or (a.valid and (abs(a.center_x - b.center_x) > 1e-2
-                                                   or abs(a.center_y - b.center_y) > 1e-2 or dh > 1e-4)):
+            if a.valid != b.valid or (
+                a.valid
+                and (abs(a.center_x - b.center_x) > 1e-2 or abs(a.center_y - b.center_y) > 1e-2 or dh > 1e-4)
+            ):
                 problems.append(f"track {t.id} step {s} differs from the log")
                 break
     sim_ex = sorted(submission_specs.get_sim_agent_ids(ex, submission_specs.ChallengeType.SIM_AGENTS))
@@ -74,11 +78,23 @@ def main() -> int:
             problems.append(f"traffic lights differ at step {s}")
             break
     moved = sum(1 for t in ex.tracks if t.id in sim_ex and t.states[-1].valid)
-    print(json.dumps({"exported": args.exported, "reader": "waymo_open_dataset scenario_pb2 + tf.data", "scenario_id":
-                      ex.scenario_id, "tracks": len(ex.tracks), "source_tracks": len(og.tracks),
-                      "steps": len(ex.timestamps_seconds), "sim_agents": len(sim_ex),
-                      "sim_agents_valid_at_last_step": moved, "map_features": len(ex.map_features),
-                      "check": "passed" if not problems else "failed", "problems": problems[:10]}))
+    print(
+        json.dumps(
+            {
+                "exported": args.exported,
+                "reader": "waymo_open_dataset scenario_pb2 + tf.data",
+                "scenario_id": ex.scenario_id,
+                "tracks": len(ex.tracks),
+                "source_tracks": len(og.tracks),
+                "steps": len(ex.timestamps_seconds),
+                "sim_agents": len(sim_ex),
+                "sim_agents_valid_at_last_step": moved,
+                "map_features": len(ex.map_features),
+                "check": "passed" if not problems else "failed",
+                "problems": problems[:10],
+            }
+        )
+    )
     return 1 if problems else 0
 
 

@@ -39,9 +39,15 @@ from waymo_open_dataset.wdl_limited.sim_agents_metrics import metrics
 
 SHARD = re.compile(r"^submission\.binproto-(\d{5})-of-(\d{5})$")
 #: header fields the current proto marks REQUIRED for a valid submission (besides the type)
-REQUIRED = ("account_name", "unique_method_name", "uses_lidar_data", "uses_camera_data",
-            "uses_public_model_pretraining", "num_model_parameters",
-            "acknowledge_complies_with_closed_loop_requirement")
+REQUIRED = (
+    "account_name",
+    "unique_method_name",
+    "uses_lidar_data",
+    "uses_camera_data",
+    "uses_public_model_pretraining",
+    "num_model_parameters",
+    "acknowledge_complies_with_closed_loop_requirement",
+)
 
 
 def blobs(path: str) -> list[tuple[str, bytes]]:
@@ -50,15 +56,22 @@ def blobs(path: str) -> list[tuple[str, bytes]]:
         return [(os.path.join(path, n), open(os.path.join(path, n), "rb").read()) for n in names]
     if tarfile.is_tarfile(path):
         with tarfile.open(path, "r:*") as tar:
-            return [(f"{path}:{m.name}", tar.extractfile(m).read()) for m in tar.getmembers()
-                    if m.isfile() and SHARD.match(os.path.basename(m.name))]
+            return [
+                (f"{path}:{m.name}", tar.extractfile(m).read())
+                for m in tar.getmembers()
+                if m.isfile() and SHARD.match(os.path.basename(m.name))
+            ]
     return [(path, open(path, "rb").read())]
 
 
 def load_config(challenge: str) -> sim_agents_metrics_pb2.SimAgentMetricsConfig:
     """The challenge's metric config from the package (``metrics.load_metrics_config`` opens a path relative to
     site-packages, so read the same textproto next to the module instead)."""
-    name = "challenge_2025_sim_agents_config.textproto" if challenge == "2025" else "challenge_2024_config.textproto"
+    name = (
+        "challenge_2025_sim_agents_config.textproto"
+        if challenge == "2025"
+        else "challenge_2024_config.textproto"
+    )
     cfg = sim_agents_metrics_pb2.SimAgentMetricsConfig()
     with open(os.path.join(os.path.dirname(metrics.__file__), name)) as fh:
         text_format.Parse(fh.read(), cfg)
@@ -68,8 +81,11 @@ def load_config(challenge: str) -> sim_agents_metrics_pb2.SimAgentMetricsConfig:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenarios", required=True)
-    ap.add_argument("--validate", action="store_true",
-                    help="run submission_specs validation + the header check instead of scoring")
+    ap.add_argument(
+        "--validate",
+        action="store_true",
+        help="run submission_specs validation + the header check instead of scoring",
+    )
     ap.add_argument("submissions", nargs="+", metavar="NAME=PATH")
     args = ap.parse_args()
     scenarios = {}
@@ -122,9 +138,13 @@ def main() -> int:
                     scored.append(m2)
                 agg = metrics.aggregate_scenario_metrics(scored)
                 b = metrics.aggregate_metrics_to_buckets(cfg, agg)
-                out[ch] = {"composite": b.realism_meta_metric, "kinematic": b.kinematic_metrics,
-                           "interactive": b.interactive_metrics, "map_based": b.map_based_metrics,
-                           "min_ade": b.min_ade}
+                out[ch] = {
+                    "composite": b.realism_meta_metric,
+                    "kinematic": b.kinematic_metrics,
+                    "interactive": b.interactive_metrics,
+                    "map_based": b.map_based_metrics,
+                    "min_ade": b.min_ade,
+                }
         print(json.dumps(out), flush=True)
     return 0
 

@@ -31,7 +31,9 @@ def main(corpus: str, side: str) -> int:
     ranked = sorted(unique, key=lambda s: hashlib.sha1(s.encode()).hexdigest())
     held = ranked[:HELD_OUT]
     if LIST.is_file():
-        declared = [line.split()[0] for line in LIST.read_text().splitlines() if line and not line.startswith("#")]
+        declared = [
+            line.split()[0] for line in LIST.read_text().splitlines() if line and not line.startswith("#")
+        ]
         if declared != held:
             print(f"error: {corpus} gives a held-out set that differs from {LIST}", file=sys.stderr)
             return 2

@@ -80,15 +80,31 @@ def many_agents_scene(num_agents: int = 300, context_agents: int = 0, scenario_i
     mb = MapBuilder()
     xs = np.arange(-200.0, 600.0, 2.0)
     for r in range(int(row.max()) + 1):
-        mb.add(100 + r, MapFeatureKind.LANE, np.stack([xs, np.full_like(xs, 3.5 * r)], 1), subtype=2,
-               speed_limit=15.0)
+        mb.add(
+            100 + r,
+            MapFeatureKind.LANE,
+            np.stack([xs, np.full_like(xs, 3.5 * r)], 1),
+            subtype=2,
+            speed_limit=15.0,
+        )
     for fid, y in ((10, -1.75), (11, 3.5 * int(row.max()) + 1.75)):
         mb.add(fid, MapFeatureKind.ROAD_EDGE, np.stack([xs, np.full_like(xs, y)], 1), subtype=1)
-    return make_scene(scenario_id=scenario_id, agent_ids=[f"car{i}" for i in range(n)],
-                      agent_types=np.full(n, int(AgentType.VEHICLE)), position=pos, heading=np.zeros((n, t)),
-                      velocity=vel, size=np.tile([4.5, 2.0, 1.6], (n, 1)), valid=valid, current_index=ci,
-                      sdc_index=0, source=SceneSource("synthetic", "tests"), frame_name="test", map_builder=mb,
-                      tracks_to_predict=[0, num_agents - 1])
+    return make_scene(
+        scenario_id=scenario_id,
+        agent_ids=[f"car{i}" for i in range(n)],
+        agent_types=np.full(n, int(AgentType.VEHICLE)),
+        position=pos,
+        heading=np.zeros((n, t)),
+        velocity=vel,
+        size=np.tile([4.5, 2.0, 1.6], (n, 1)),
+        valid=valid,
+        current_index=ci,
+        sdc_index=0,
+        source=SceneSource("synthetic", "tests"),
+        frame_name="test",
+        map_builder=mb,
+        tracks_to_predict=[0, num_agents - 1],
+    )
 
 
 @pytest.fixture

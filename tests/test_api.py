@@ -34,13 +34,15 @@ def test_usage_snippet_runs(tmp_path, monkeypatch):
     assert (tmp_path / "out.mp4").stat().st_size > 10_000
     assert Rollout.load(tmp_path / "out.npz").num_rollouts == 2
     i = 1  # "A1"
-    assert [p.agent for p in prompts.agents] == [scene.agents.ids[i]] and prompts.text == "<A_1> keeps its lane."
+    assert [p.agent for p in prompts.agents] == [
+        scene.agents.ids[i]
+    ] and prompts.text == "<A_1> keeps its lane."
     p = prompts.agents[0]
     assert (p.goal.x, p.goal.y, p.goal.t) == (-24.0, 11.0, 4.0) and len(p.sketch.points) == 3
     assert [a.tag.value for a in p.actions] == ["KeepSpeed"]
     slot = int(np.flatnonzero(rollout.agent_index[0] == i)[0])
     traj = ps.trajectories(scene, rollout)
-    np.testing.assert_allclose(traj.position[i, scene.current_index + 1:], rollout.position[0, 0, slot])
+    np.testing.assert_allclose(traj.position[i, scene.current_index + 1 :], rollout.position[0, 0, slot])
 
 
 def test_readme_snippet_runs(tmp_path, monkeypatch):
@@ -93,8 +95,13 @@ def test_policies(monkeypatch, tmp_path):
     assert info.kind == "checkpoint" and info.path == ckpt
     scene = ps.load_scene("embedded#7")
     sim = ps.simulator(str(ckpt), future_steps=10)
-    r = sim.rollout([scene], [ps.prompts(scene, text="<A_1> slows down.")], seed=0) if info.supports_text else \
-        sim.rollout([scene], [ps.usable_prompts(ps.prompts(scene, text="<A_1> slows down."), info)], seed=0)
+    r = (
+        sim.rollout([scene], [ps.prompts(scene, text="<A_1> slows down.")], seed=0)
+        if info.supports_text
+        else sim.rollout(
+            [scene], [ps.usable_prompts(ps.prompts(scene, text="<A_1> slows down."), info)], seed=0
+        )
+    )
     assert r.num_steps == 10
     run_dir = tmp_path / "run"
     run_dir.mkdir()

@@ -78,11 +78,18 @@ def test_box_signed_distance_is_antisymmetric_free_and_differentiable() -> None:
     assert (c.grad.abs().sum(-1) > 0).all()
     # two separated unit squares along x: d/dx of the gap is +-1
     x = torch.tensor([3.0], dtype=torch.float64, requires_grad=True)
-    a = box_corners(torch.zeros(2, dtype=torch.float64), torch.tensor(0.0, dtype=torch.float64),
-                    torch.tensor(1.0, dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64))
-    b = box_corners(torch.stack([x[0], torch.tensor(0.0, dtype=torch.float64)]),
-                    torch.tensor(0.0, dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64),
-                    torch.tensor(1.0, dtype=torch.float64))
+    a = box_corners(
+        torch.zeros(2, dtype=torch.float64),
+        torch.tensor(0.0, dtype=torch.float64),
+        torch.tensor(1.0, dtype=torch.float64),
+        torch.tensor(1.0, dtype=torch.float64),
+    )
+    b = box_corners(
+        torch.stack([x[0], torch.tensor(0.0, dtype=torch.float64)]),
+        torch.tensor(0.0, dtype=torch.float64),
+        torch.tensor(1.0, dtype=torch.float64),
+        torch.tensor(1.0, dtype=torch.float64),
+    )
     d = box_signed_distance(a, b)
     d.backward()
     assert d.item() == pytest.approx(2.0)
@@ -91,8 +98,9 @@ def test_box_signed_distance_is_antisymmetric_free_and_differentiable() -> None:
 
 def test_rounded_box_distance_matches_shapely_buffer() -> None:
     c, h, length, width = _random_boxes(300, seed=3, spread=12.0)
-    d = rounded_box_signed_distance(c[:, 0], h[:, 0], length[:, 0], width[:, 0],
-                                    c[:, 1], h[:, 1], length[:, 1], width[:, 1]).numpy()
+    d = rounded_box_signed_distance(
+        c[:, 0], h[:, 0], length[:, 0], width[:, 0], c[:, 1], h[:, 1], length[:, 1], width[:, 1]
+    ).numpy()
     s = rounding_radius(length, width)
     core = box_corners(c, h, length - 2 * s, width - 2 * s).numpy()
     checked = 0
@@ -158,8 +166,11 @@ def test_road_edge_signed_distance_on_a_closed_nonconvex_road() -> None:
 
 def test_road_edge_distance_random_polylines_pruning_is_exact() -> None:
     rng = np.random.default_rng(7)
-    pls = [np.cumsum(rng.normal(0, 2, (int(rng.integers(2, 80)), 3)) * [1, 1, 0], 0)
-           + rng.uniform(-80, 80, 3) * [1, 1, 0] for _ in range(40)]
+    pls = [
+        np.cumsum(rng.normal(0, 2, (int(rng.integers(2, 80)), 3)) * [1, 1, 0], 0)
+        + rng.uniform(-80, 80, 3) * [1, 1, 0]
+        for _ in range(40)
+    ]
     seg = RoadEdgeSegments.from_polylines(pls, dtype=torch.float64)
     q = torch.tensor(np.concatenate([rng.uniform(-90, 90, (500, 2)), np.zeros((500, 1))], 1))
     pruned = signed_distance_to_polylines(q, seg)

@@ -21,8 +21,16 @@ def checkpoint(tmp_path_factory) -> Path:
     from prosim.model import ModelConfig, ProSimModel
 
     torch.manual_seed(0)
-    cfg = ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8,
-                      pe_dim=16, pe_frequencies=4)
+    cfg = ModelConfig(
+        hidden_dim=32,
+        heads=4,
+        encoder_layers=1,
+        generator_layers=1,
+        policy_layers=1,
+        knn=8,
+        pe_dim=16,
+        pe_frequencies=4,
+    )
     run = tmp_path_factory.mktemp("policies") / "run"
     run.mkdir()
     ProSimModel(cfg).save(run / "model.safetensors")
@@ -43,8 +51,9 @@ def test_registry_names_cover_every_baseline_and_alias() -> None:
         policies.resolve("no-such-policy")
 
 
-def test_every_name_means_the_same_policy_at_every_entry_point(checkpoint: Path, monkeypatch, tmp_path,
-                                                                 capsys) -> None:
+def test_every_name_means_the_same_policy_at_every_entry_point(
+    checkpoint: Path, monkeypatch, tmp_path, capsys
+) -> None:
     from fastapi.testclient import TestClient
 
     from prosim.env import EnvConfig, ProsimAVEnv
@@ -66,19 +75,29 @@ def test_every_name_means_the_same_policy_at_every_entry_point(checkpoint: Path,
             assert ref.follows_prompts == (ref.kind == "untrained")
         # prosim eval --model
         ev = resolve_policy(spec)
-        assert (ev.name, ev.uses_prompts, ev.supports_text) == (ref.name, ref.follows_prompts, ref.supports_text)
+        assert (ev.name, ev.uses_prompts, ev.supports_text) == (
+            ref.name,
+            ref.follows_prompts,
+            ref.supports_text,
+        )
         assert type(ev.policy) is type(ref_policy), spec
         # prosim simulate --model
         out = tmp_path / "r.npz"
-        assert main(["simulate", "--scene", "embedded#0", "--model", spec, "--steps", "2", "--out", str(out)]) == 0
+        assert (
+            main(["simulate", "--scene", "embedded#0", "--model", spec, "--steps", "2", "--out", str(out)])
+            == 0
+        )
         assert f"policy: {ref.label})" in capsys.readouterr().out, spec
         # prosim serve --model
         app = create_app(ServerConfig(model=spec, qa_db=tmp_path / "qa.sqlite"))
         assert app.state.policy_info == ref, spec
         with TestClient(app, base_url="http://127.0.0.1:8000") as client:
             info = client.get("/api/info").json()
-        assert (info["policy"], info["follows_prompts"], info["supports_text"]) == \
-            (ref.label, ref.follows_prompts, ref.supports_text)
+        assert (info["policy"], info["follows_prompts"], info["supports_text"]) == (
+            ref.label,
+            ref.follows_prompts,
+            ref.supports_text,
+        )
         # the env
         env = ProsimAVEnv("embedded#0", config=EnvConfig(policy=spec))
         assert env.policy_info == ref and type(env.sim.policy) is type(ref_policy), spec
@@ -90,9 +109,12 @@ def test_unknown_names_fail_the_same_way_everywhere(tmp_path) -> None:
     from prosim.server import ServerConfig, create_app
 
     bad = "no-such-policy"
-    for call in (lambda: ps.load_policy(bad), lambda: resolve_policy(bad),
-                 lambda: create_app(ServerConfig(model=bad, qa_db=tmp_path / "qa.sqlite")),
-                 lambda: ProsimAVEnv("embedded#0", config=EnvConfig(policy=bad))):
+    for call in (
+        lambda: ps.load_policy(bad),
+        lambda: resolve_policy(bad),
+        lambda: create_app(ServerConfig(model=bad, qa_db=tmp_path / "qa.sqlite")),
+        lambda: ProsimAVEnv("embedded#0", config=EnvConfig(policy=bad)),
+    ):
         with pytest.raises(ConfigError, match="neither a baseline nor a policy name"):
             call()
     assert main(["simulate", "--scene", "embedded#0", "--model", bad, "--out", str(tmp_path / "r.npz")]) == 2

@@ -37,8 +37,22 @@ from prosim.errors import PromptValidationError, ProsimError
 from prosim.policies import MODEL_ENV, Baseline, PolicyInfo, default_checkpoint, models_dir
 from prosim.scene import Scene
 
-__all__ = ["EMBEDDED", "MODEL_ENV", "Baseline", "PolicyInfo", "agent_index", "default_checkpoint", "load_policy",
-           "load_scene", "models_dir", "prompts", "render", "simulator", "trajectories", "usable_prompts"]
+__all__ = [
+    "EMBEDDED",
+    "MODEL_ENV",
+    "Baseline",
+    "PolicyInfo",
+    "agent_index",
+    "default_checkpoint",
+    "load_policy",
+    "load_scene",
+    "models_dir",
+    "prompts",
+    "render",
+    "simulator",
+    "trajectories",
+    "usable_prompts",
+]
 
 log = logging.getLogger(__name__)
 
@@ -64,8 +78,11 @@ def load_scene(spec: str | os.PathLike[str]) -> Scene:
             return ds.load(0)
         if frag.isdigit():
             if int(frag) >= len(ds):
-                raise ProsimError(f"scene index {frag} is out of range; the embedded set has {len(ds)} scenes",
-                                  path=EMBEDDED, field="scene")
+                raise ProsimError(
+                    f"scene index {frag} is out of range; the embedded set has {len(ds)} scenes",
+                    path=EMBEDDED,
+                    field="scene",
+                )
             return ds.load(int(frag))
         return ds.find(frag)
     from prosim.io import load_scene as _load
@@ -85,19 +102,27 @@ def agent_index(scene: Scene, key: str | int) -> int:
             return int(scene.sdc_index)
         match = _AGENT_KEY.match(k)
         if match is None:
-            raise PromptValidationError(f"unknown agent {k!r} in scene {scene.scenario_id}; expected an agent id, "
-                                        "'A<i>' or 'ego'", field="agent")
+            raise PromptValidationError(
+                f"unknown agent {k!r} in scene {scene.scenario_id}; expected an agent id, 'A<i>' or 'ego'",
+                field="agent",
+            )
         i = int(match.group(1))
     if not 0 <= i < scene.num_agents:
-        raise PromptValidationError(f"agent index {i} is out of range; scene {scene.scenario_id} has "
-                                    f"{scene.num_agents} agents", field="agent")
+        raise PromptValidationError(
+            f"agent index {i} is out of range; scene {scene.scenario_id} has {scene.num_agents} agents",
+            field="agent",
+        )
     return i
 
 
-def prompts(scene: Scene, goals: Mapping[str | int, Sequence[float]] | None = None,
-            sketches: Mapping[str | int, Sequence[Sequence[float]]] | None = None,
-            actions: Mapping[str | int, Sequence[tuple[str, float, float]]] | None = None,
-            text: str | None = None, horizon: float = 8.0) -> Any:
+def prompts(
+    scene: Scene,
+    goals: Mapping[str | int, Sequence[float]] | None = None,
+    sketches: Mapping[str | int, Sequence[Sequence[float]]] | None = None,
+    actions: Mapping[str | int, Sequence[tuple[str, float, float]]] | None = None,
+    text: str | None = None,
+    horizon: float = 8.0,
+) -> Any:
     """Build and validate a :class:`prosim.prompts.ScenePrompts` for ``scene``.
 
     Args:
@@ -113,21 +138,29 @@ def prompts(scene: Scene, goals: Mapping[str | int, Sequence[float]] | None = No
     for i, xy in (goals or {}).items():
         v = [float(x) for x in xy]
         if len(v) not in (2, 3):
-            raise PromptValidationError(f"goal of {i!r} has {len(v)} numbers; expected (x, y) or (x, y, t)",
-                                        field="goal")
-        per.setdefault(agent_index(scene, i), {})["goal"] = GoalPoint(x=v[0], y=v[1], t=v[2] if len(v) == 3 else horizon)
+            raise PromptValidationError(
+                f"goal of {i!r} has {len(v)} numbers; expected (x, y) or (x, y, t)", field="goal"
+            )
+        per.setdefault(agent_index(scene, i), {})["goal"] = GoalPoint(
+            x=v[0], y=v[1], t=v[2] if len(v) == 3 else horizon
+        )
     for i, pts in (sketches or {}).items():
-        per.setdefault(agent_index(scene, i), {})["sketch"] = RouteSketch(points=[tuple(map(float, p[:2])) for p in pts])
+        per.setdefault(agent_index(scene, i), {})["sketch"] = RouteSketch(
+            points=[tuple(map(float, p[:2])) for p in pts]
+        )
     for i, tags in (actions or {}).items():
-        per.setdefault(agent_index(scene, i), {})["actions"] = [ActionTag(tag=t, t_start=a, t_end=b) for t, a, b in tags]
+        per.setdefault(agent_index(scene, i), {})["actions"] = [
+            ActionTag(tag=t, t_start=a, t_end=b) for t, a, b in tags
+        ]
     agents = [AgentPrompts(agent=scene.agents.ids[i], **fields) for i, fields in sorted(per.items())]
     out = ScenePrompts(scenario_id=scene.scenario_id, agents=agents, text=text or None)
     return out.validate_for(scene, horizon=horizon)
 
 
 # ---------------------------------------------------------------------------------------- policies
-def load_policy(spec: str | os.PathLike[str] = "default", device: str = "cpu",
-                seed: int = 0) -> tuple[Any, PolicyInfo]:
+def load_policy(
+    spec: str | os.PathLike[str] = "default", device: str = "cpu", seed: int = 0
+) -> tuple[Any, PolicyInfo]:
     """Resolve a policy spec to ``(policy, PolicyInfo)`` through the one registry
     (:func:`prosim.policies.load_policy`; the names are listed there).
 
@@ -151,7 +184,12 @@ def simulator(spec: str | os.PathLike[str] = "default", device: str = "cpu", **s
 def usable_prompts(prompts_: Any | None, info: PolicyInfo) -> Any | None:
     """Drop the text of ``prompts_`` when the policy has no text module (logged), so a model without
     one still follows the other prompts. Baselines get the prompts unchanged (they ignore them)."""
-    if prompts_ is None or not info.follows_prompts or info.supports_text or not getattr(prompts_, "text", None):
+    if (
+        prompts_ is None
+        or not info.follows_prompts
+        or info.supports_text
+        or not getattr(prompts_, "text", None)
+    ):
         return prompts_
     log.warning("%s has no text module: the text prompt is shown but not used", info.label)
     return prompts_.model_copy(update={"text": None})
@@ -162,12 +200,20 @@ def trajectories(scene: Scene, rollout: Any, b: int = 0, m: int = 0) -> Any:
     """:class:`prosim.viz.render.Trajectories` of rollout ``m`` of scene ``b`` (log history + simulated future)."""
     from prosim.viz.render import Trajectories
 
-    return Trajectories.from_future(scene, rollout.position[b, m], rollout.heading[b, m], rollout.valid[b, m],
-                                    rollout.agent_index[b])
+    return Trajectories.from_future(
+        scene, rollout.position[b, m], rollout.heading[b, m], rollout.valid[b, m], rollout.agent_index[b]
+    )
 
 
-def render(scene: Scene, rollout: Any | None, prompts_: Any | None, path: str | os.PathLike[str],
-           m: int = 0, title: str | None = None, **kwargs: Any) -> Path:
+def render(
+    scene: Scene,
+    rollout: Any | None,
+    prompts_: Any | None,
+    path: str | os.PathLike[str],
+    m: int = 0,
+    title: str | None = None,
+    **kwargs: Any,
+) -> Path:
     """Render rollout ``m`` of ``scene`` (scene 0 of ``rollout``) with its prompts drawn.
 
     ``path`` ending in ``.mp4`` / ``.gif`` writes a video, ``.png`` a strip of four steps

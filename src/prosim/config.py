@@ -59,7 +59,9 @@ def _coerce(value: Any, tp: Any, key: str, source: str | None) -> Any:
                 return _coerce(value, arg, key, source)
             except ConfigError as err:
                 errors.append(err.message)
-        raise ConfigError(f"{value!r} matches none of {[_type_name(a) for a in args]}", path=source, field=key)
+        raise ConfigError(
+            f"{value!r} matches none of {[_type_name(a) for a in args]}", path=source, field=key
+        )
     if origin is typing.Literal:
         if value not in args:
             raise ConfigError(f"{value!r} is not one of {list(args)}", path=source, field=key)
@@ -68,8 +70,9 @@ def _coerce(value: Any, tp: Any, key: str, source: str | None) -> Any:
         if isinstance(value, tp):
             return value
         if not isinstance(value, Mapping):
-            raise ConfigError(f"expected a mapping for {_type_name(tp)}, got {type(value).__name__}",
-                              path=source, field=key)
+            raise ConfigError(
+                f"expected a mapping for {_type_name(tp)}, got {type(value).__name__}", path=source, field=key
+            )
         return from_dict(tp, value, source=source, prefix=key)
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         if isinstance(value, tp):
@@ -84,7 +87,9 @@ def _coerce(value: Any, tp: Any, key: str, source: str | None) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(args) != len(value):
                 raise ConfigError(f"expected {len(args)} items, got {len(value)}", path=source, field=key)
-            return tuple(_coerce(v, a, f"{key}[{i}]", source) for i, (v, a) in enumerate(zip(value, args, strict=True)))
+            return tuple(
+                _coerce(v, a, f"{key}[{i}]", source) for i, (v, a) in enumerate(zip(value, args, strict=True))
+            )
         item = args[0] if args else Any
         out = [_coerce(v, item, f"{key}[{i}]", source) for i, v in enumerate(value)]
         return tuple(out) if origin is tuple else out
@@ -126,14 +131,18 @@ def from_dict(cls: type[T], data: Mapping[str, Any], source: str | None = None, 
     if unknown:
         key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
         raise ConfigError(f"unknown key; valid keys here are {sorted(fields)}", path=source, field=key)
-    kwargs = {name: _coerce(value, hints[name], f"{prefix}.{name}" if prefix else name, source)
-              for name, value in data.items()}
+    kwargs = {
+        name: _coerce(value, hints[name], f"{prefix}.{name}" if prefix else name, source)
+        for name, value in data.items()
+    }
     try:
         return cls(**kwargs)
     except TypeError as err:
         raise ConfigError(str(err), path=source, field=prefix or None) from None
     except ConfigError as err:  # a __post_init__ check: name the dotted key and the file
-        raise ConfigError(err.message, path=err.path or source, field=_dotted(cls, prefix, err.field)) from None
+        raise ConfigError(
+            err.message, path=err.path or source, field=_dotted(cls, prefix, err.field)
+        ) from None
 
 
 def _dotted(cls: type, prefix: str, name: str | None) -> str | None:
@@ -160,6 +169,7 @@ def check_ints(config: Any, names: Iterable[str], minimum: int = 1, prefix: str 
 
 def to_dict(config: Any) -> dict[str, Any]:
     """Plain-YAML-friendly dict of a config dataclass (enums by value, tuples as lists)."""
+
     def plain(v: Any) -> Any:
         if dataclasses.is_dataclass(v):
             return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
@@ -170,6 +180,7 @@ def to_dict(config: Any) -> dict[str, Any]:
         if isinstance(v, Path):
             return str(v)
         return v
+
     return plain(config)
 
 
@@ -235,8 +246,7 @@ def parse_overrides(overrides: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def load_config(cls: type[T], path: str | os.PathLike[str] | None = None,
-                overrides: Sequence[str] = ()) -> T:
+def load_config(cls: type[T], path: str | os.PathLike[str] | None = None, overrides: Sequence[str] = ()) -> T:
     """Load ``cls`` from a YAML file (with ``base:`` inheritance) plus dotted ``overrides``."""
     data: dict[str, Any] = {}
     source = None

@@ -47,7 +47,7 @@ class ProsimError(Exception):
 
     def with_context(
         self, *, path: str | PathLike[str] | None = None, record: int | None = None
-    ) -> "ProsimError":
+    ) -> ProsimError:
         """Return a copy of this error with missing location details filled in."""
         return type(self)(
             self.message,

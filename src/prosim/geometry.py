@@ -64,8 +64,9 @@ def _safe_norm(v: torch.Tensor) -> torch.Tensor:
     return torch.sqrt(torch.clamp_min((v * v).sum(-1), _EPS))
 
 
-def box_corners(center: torch.Tensor, heading: torch.Tensor, length: torch.Tensor,
-                width: torch.Tensor) -> torch.Tensor:
+def box_corners(
+    center: torch.Tensor, heading: torch.Tensor, length: torch.Tensor, width: torch.Tensor
+) -> torch.Tensor:
     """Corners of oriented boxes.
 
     Args:
@@ -121,8 +122,8 @@ def box_signed_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
     # -- separating-axis value along the outward edge normals of both polygons ------------------------
     def axis_separation(p: torch.Tensor, p_next: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-        edge = p_next - p                                                # [..., P, 2]
-        normal = torch.stack([edge[..., 1], -edge[..., 0]], dim=-1)      # outward for CCW
+        edge = p_next - p  # [..., P, 2]
+        normal = torch.stack([edge[..., 1], -edge[..., 0]], dim=-1)  # outward for CCW
         length = torch.sqrt((normal * normal).sum(-1))
         unit = normal / torch.clamp_min(length, 1e-9)[..., None]
         # separation of q from p along each normal: min_j n·(q_j - p_i)
@@ -140,16 +141,24 @@ def box_signed_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.where((sat > 0) | torch.isinf(sat), apart, sat)
 
 
-def rounding_radius(length: torch.Tensor, width: torch.Tensor,
-                    factor: float = CORNER_ROUNDING_FACTOR) -> torch.Tensor:
+def rounding_radius(
+    length: torch.Tensor, width: torch.Tensor, factor: float = CORNER_ROUNDING_FACTOR
+) -> torch.Tensor:
     """WOSAC corner-rounding radius ``s = factor / 2 · min(length, width)`` (``[...]``, metres)."""
     return 0.5 * factor * torch.minimum(length, width)
 
 
-def rounded_box_signed_distance(center_a: torch.Tensor, heading_a: torch.Tensor, length_a: torch.Tensor,
-                                width_a: torch.Tensor, center_b: torch.Tensor, heading_b: torch.Tensor,
-                                length_b: torch.Tensor, width_b: torch.Tensor,
-                                factor: float = CORNER_ROUNDING_FACTOR) -> torch.Tensor:
+def rounded_box_signed_distance(
+    center_a: torch.Tensor,
+    heading_a: torch.Tensor,
+    length_a: torch.Tensor,
+    width_a: torch.Tensor,
+    center_b: torch.Tensor,
+    heading_b: torch.Tensor,
+    length_b: torch.Tensor,
+    width_b: torch.Tensor,
+    factor: float = CORNER_ROUNDING_FACTOR,
+) -> torch.Tensor:
     """Signed distance between WOSAC rounded boxes (``[...]`` metres, > 0 apart, < 0 overlapping).
 
     Each box is shrunk by ``s = factor/2·min(L, W)`` on every side (core ``L-2s`` by ``W-2s``) and then
@@ -214,8 +223,11 @@ def pairwise_box_signed_distance(
         near = near & (q_idx[:, None] != torch.arange(n, device=center.device)[None, :])
         if cutoff is not None:
             reach = 0.5 * (length + width)
-            lower = (torch.linalg.vector_norm(cq[..., :, None, :] - center[..., None, :, :], dim=-1)
-                     - reach[..., q_idx, None] - reach[..., None, :])
+            lower = (
+                torch.linalg.vector_norm(cq[..., :, None, :] - center[..., None, :, :], dim=-1)
+                - reach[..., q_idx, None]
+                - reach[..., None, :]
+            )
             near = near & (lower <= cutoff)
         idx = near.nonzero(as_tuple=True)
     lead, qi, ni = idx[:-2], idx[-2], idx[-1]
@@ -263,10 +275,12 @@ class RoadEdgeSegments:
     def num_segments(self) -> int:
         return int(self.start.shape[0])
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
-           ) -> RoadEdgeSegments:
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> RoadEdgeSegments:
         def mv(t: torch.Tensor) -> torch.Tensor:
             return t.to(device=device, dtype=dtype) if t.is_floating_point() else t.to(device=device)
+
         return RoadEdgeSegments(**{k: mv(getattr(self, k)) for k in self.__dataclass_fields__})
 
     def select(self, rows: torch.Tensor) -> RoadEdgeSegments:
@@ -274,8 +288,13 @@ class RoadEdgeSegments:
         return RoadEdgeSegments(**{k: getattr(self, k)[rows] for k in self.__dataclass_fields__})
 
     @classmethod
-    def from_polylines(cls, polylines: Sequence[np.ndarray], *, wosac_padding_quirk: bool = True,
-                       dtype: torch.dtype = torch.float32) -> RoadEdgeSegments:
+    def from_polylines(
+        cls,
+        polylines: Sequence[np.ndarray],
+        *,
+        wosac_padding_quirk: bool = True,
+        dtype: torch.dtype = torch.float32,
+    ) -> RoadEdgeSegments:
         """Flatten polylines ``[n_i, 2|3]`` (road on the left) into segments.
 
         Sign rules (WOSAC ``map_metric_features._compute_signed_distance_to_polylines``): a point whose
@@ -293,8 +312,9 @@ class RoadEdgeSegments:
         for pl in polylines:
             arr = np.asarray(pl, dtype=np.float64)
             if arr.ndim != 2 or arr.shape[1] not in (2, 3):
-                raise ProsimError(f"road-edge polyline has shape {list(arr.shape)}; expected [n, 2|3]",
-                                  field="map.points")
+                raise ProsimError(
+                    f"road-edge polyline has shape {list(arr.shape)}; expected [n, 2|3]", field="map.points"
+                )
             if arr.shape[1] == 2:
                 arr = np.concatenate([arr, np.zeros((arr.shape[0], 1))], axis=1)
             if arr.shape[0] >= 2:
@@ -336,8 +356,9 @@ class RoadEdgeSegments:
         return cls(start, end, ps, pe, ns, ne, has_prev, has_next, convex_prev, convex_next, polyline)
 
 
-def _nearest_segments(p: torch.Tensor, seg: RoadEdgeSegments, z_stretch: float, chunk: int, prune: bool,
-                      max_pairs: int) -> torch.Tensor:
+def _nearest_segments(
+    p: torch.Tensor, seg: RoadEdgeSegments, z_stretch: float, chunk: int, prune: bool, max_pairs: int
+) -> torch.Tensor:
     """Index ``[K]`` of each point's nearest segment by the z-stretched 3-D point-segment distance.
 
     Points are grouped in chunks of ``chunk`` consecutive points; chunks are processed in blocks, each a
@@ -362,16 +383,17 @@ def _nearest_segments(p: torch.Tensor, seg: RoadEdgeSegments, z_stretch: float, 
     if prune:
         keep = torch.empty(n_chunks, n_seg, dtype=torch.bool, device=p.device)
         for c0 in range(0, n_chunks, 64):
-            bp = pts[c0:c0 + 64]                                              # [C, chunk, 3]
-            lo, hi = bp[..., :2].amin(1), bp[..., :2].amax(1)                 # [C, 2]
-            zlo, zhi = bp[..., 2].amin(1), bp[..., 2].amax(1)                 # [C]
-            corners = torch.stack([lo, torch.stack([lo[:, 0], hi[:, 1]], -1), hi,
-                                   torch.stack([hi[:, 0], lo[:, 1]], -1)], 1)  # [C, 4, 2]
-            dxy2 = ((corners[:, :, None, :] - a3[None, None, :, :2]) ** 2).sum(-1).amax(1)   # [C, S]
+            bp = pts[c0 : c0 + 64]  # [C, chunk, 3]
+            lo, hi = bp[..., :2].amin(1), bp[..., :2].amax(1)  # [C, 2]
+            zlo, zhi = bp[..., 2].amin(1), bp[..., 2].amax(1)  # [C]
+            corners = torch.stack(
+                [lo, torch.stack([lo[:, 0], hi[:, 1]], -1), hi, torch.stack([hi[:, 0], lo[:, 1]], -1)], 1
+            )  # [C, 4, 2]
+            dxy2 = ((corners[:, :, None, :] - a3[None, None, :, :2]) ** 2).sum(-1).amax(1)  # [C, S]
             dz = torch.maximum((zhi[:, None] - a3[None, :, 2]).abs(), (zlo[:, None] - a3[None, :, 2]).abs())
-            upper2 = (dxy2 + (z_stretch * dz) ** 2).amin(1)                   # [C]
+            upper2 = (dxy2 + (z_stretch * dz) ** 2).amin(1)  # [C]
             gap = torch.clamp_min(torch.maximum(seg_lo[None] - hi[:, None], lo[:, None] - seg_hi[None]), 0.0)
-            keep[c0:c0 + 64] = (gap ** 2).sum(-1) <= upper2[:, None] * (1 + 1e-5) + 1e-6
+            keep[c0 : c0 + 64] = (gap**2).sum(-1) <= upper2[:, None] * (1 + 1e-5) + 1e-6
         counts = keep.sum(1)
     else:
         counts = torch.full((n_chunks,), n_seg, dtype=torch.long, device=p.device)
@@ -393,9 +415,9 @@ def _nearest_segments(p: torch.Tensor, seg: RoadEdgeSegments, z_stretch: float, 
         else:
             kidx = torch.arange(n_seg, device=p.device)[None].expand(len(rows), n_seg)
             kval = torch.ones_like(kidx, dtype=torch.bool)
-        bp = pts[rows]                                                        # [C, chunk, 3]
-        a, ab = a3[kidx][:, None], ab3[kidx][:, None]                        # [C, 1, K, 3]
-        ap = bp[:, :, None, :] - a                                            # [C, chunk, K, 3]
+        bp = pts[rows]  # [C, chunk, 3]
+        a, ab = a3[kidx][:, None], ab3[kidx][:, None]  # [C, 1, K, 3]
+        ap = bp[:, :, None, :] - a  # [C, chunk, K, 3]
         t = torch.where(den[kidx][:, None] > 0, _dot2(ap, ab) / den_safe[kidx][:, None], 0.0)
         off = (ap - ab * torch.clamp(t, 0.0, 1.0)[..., None]) * stretch
         d3 = (off * off).sum(-1)
@@ -411,7 +433,9 @@ def _signed_distance_to(p: torch.Tensor, seg: RoadEdgeSegments, best: torch.Tens
     p2 = p[:, :2]
     ap, ab = p2 - a, b - a
     den = _dot2(ab, ab)
-    t = torch.where(den > 0, _dot2(ap, ab) / torch.where(den > 0, den, torch.ones_like(den)), torch.zeros_like(den))
+    t = torch.where(
+        den > 0, _dot2(ap, ab) / torch.where(den > 0, den, torch.ones_like(den)), torch.zeros_like(den)
+    )
     n = torch.sign(_cross2(ap, ab))
     d2 = _safe_norm(ap - ab * torch.clamp(t, 0.0, 1.0)[..., None])
     ps, pe = seg.prev_start[best], seg.prev_end[best]
@@ -420,8 +444,9 @@ def _signed_distance_to(p: torch.Tensor, seg: RoadEdgeSegments, best: torch.Tens
     n_next = torch.sign(_cross2(p2 - ns, ne - ns))
     before = torch.where(seg.convex_prev[best], torch.maximum(n, n_prev), torch.minimum(n, n_prev))
     after = torch.where(seg.convex_next[best], torch.maximum(n, n_next), torch.minimum(n, n_next))
-    sign = torch.where((t < 0) & seg.has_prev[best], before,
-                       torch.where((t > 1) & seg.has_next[best], after, n))
+    sign = torch.where(
+        (t < 0) & seg.has_prev[best], before, torch.where((t > 1) & seg.has_next[best], after, n)
+    )
     return sign * d2
 
 

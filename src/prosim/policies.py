@@ -115,8 +115,11 @@ def default_checkpoint() -> Path | None:
     if env:
         p = checkpoint_file(Path(env).expanduser())
         if p is None:
-            raise ConfigError(f"{MODEL_ENV} names {env}, which is neither a checkpoint file nor a directory with "
-                              "model.safetensors", field=MODEL_ENV)
+            raise ConfigError(
+                f"{MODEL_ENV} names {env}, which is neither a checkpoint file nor a directory with "
+                "model.safetensors",
+                field=MODEL_ENV,
+            )
         return p
     d = models_dir()
     for candidate in (d / "default.safetensors", d / "default" / "model.safetensors"):
@@ -161,22 +164,43 @@ def resolve(spec: str | os.PathLike[str], field: str = "model") -> PolicyInfo:
     low = _key(text)
     base = BASELINE_ALIASES.get(low)
     if base is not None:
-        return PolicyInfo(text, base.value, None, f"{base.value} baseline (ignores prompts)", False, False, base.value)
+        return PolicyInfo(
+            text, base.value, None, f"{base.value} baseline (ignores prompts)", False, False, base.value
+        )
     if low == UNTRAINED:
-        return PolicyInfo(text, PolicyKind.UNTRAINED.value, None,
-                          "UNTRAINED ProSim model (random weights, smoke test only)", True, False, UNTRAINED)
+        return PolicyInfo(
+            text,
+            PolicyKind.UNTRAINED.value,
+            None,
+            "UNTRAINED ProSim model (random weights, smoke test only)",
+            True,
+            False,
+            UNTRAINED,
+        )
     if low in SHIPPED_NAMES:
         path = default_checkpoint()
         if path is None:
-            raise ConfigError(f"no default checkpoint is installed (looked in {models_dir()} and ${MODEL_ENV}); "
-                              f"pass --model CKPT or a baseline ({', '.join(b.value for b in Baseline)})",
-                              field=field)
-        return PolicyInfo(text, PolicyKind.CHECKPOINT.value, path, f"ProSim (shipped checkpoint {path.name})",
-                          True, False, "prosim")
+            raise ConfigError(
+                f"no default checkpoint is installed (looked in {models_dir()} and ${MODEL_ENV}); "
+                f"pass --model CKPT or a baseline ({', '.join(b.value for b in Baseline)})",
+                field=field,
+            )
+        return PolicyInfo(
+            text,
+            PolicyKind.CHECKPOINT.value,
+            path,
+            f"ProSim (shipped checkpoint {path.name})",
+            True,
+            False,
+            "prosim",
+        )
     found = checkpoint_file(Path(text).expanduser())
     if found is None:
-        raise ConfigError(f"model {text!r} is neither a baseline nor a policy name ({_choices()}) nor a checkpoint "
-                          "file (or a run directory with model.safetensors)", field=field)
+        raise ConfigError(
+            f"model {text!r} is neither a baseline nor a policy name ({_choices()}) nor a checkpoint "
+            "file (or a run directory with model.safetensors)",
+            field=field,
+        )
     name = _checkpoint_name(found)
     return PolicyInfo(text, PolicyKind.CHECKPOINT.value, found, f"ProSim {name}", True, False, name)
 
@@ -208,8 +232,9 @@ def build(info: PolicyInfo, device: str = "cpu", seed: int = 0) -> tuple[Any, Po
     return model, replace(info, supports_text=model.generator.text is not None)
 
 
-def load_policy(spec: str | os.PathLike[str] = "default", device: str = "cpu", seed: int = 0,
-                field: str = "model") -> tuple[Any, PolicyInfo]:
+def load_policy(
+    spec: str | os.PathLike[str] = "default", device: str = "cpu", seed: int = 0, field: str = "model"
+) -> tuple[Any, PolicyInfo]:
     """:func:`resolve` then :func:`build`: ``(policy, PolicyInfo)`` for ``spec`` (see the module doc)."""
     return build(resolve(spec, field), device=device, seed=seed)
 

@@ -19,10 +19,16 @@ from prosim.scene import (
 )
 
 
-def synthetic_scene(num_agents: int = 20, num_steps: int = 91, current_index: int = 10, seed: int = 0,
-                    sdc_index: int = 3, tracks_to_predict: tuple[int, ...] = (0, 7),
-                    scenario_id: str | None = "synthetic-0",
-                    origin: tuple[float, float] = (1000.0, -2000.0)) -> Scene:
+def synthetic_scene(
+    num_agents: int = 20,
+    num_steps: int = 91,
+    current_index: int = 10,
+    seed: int = 0,
+    sdc_index: int = 3,
+    tracks_to_predict: tuple[int, ...] = (0, 7),
+    scenario_id: str | None = "synthetic-0",
+    origin: tuple[float, float] = (1000.0, -2000.0),
+) -> Scene:
     """A scene with agents on a line (agent i at x = 5 * (i - sdc_index) m from the SDC at the
     current step, moving +x at 10 m/s) and one feature of every map kind."""
     rng = np.random.default_rng(seed)
@@ -58,12 +64,23 @@ def synthetic_scene(num_agents: int = 20, num_steps: int = 91, current_index: in
     states = np.full((1, t), int(SignalState.GO), np.int8)
     states[0, 40:] = SignalState.STOP
     return make_scene(
-        scenario_id=scenario_id, agent_ids=[f"agent{i}" for i in range(a)], agent_types=types,
-        position=pos, heading=heading, velocity=vel, size=size, valid=valid,
-        current_index=current_index, sdc_index=sdc_index,
-        source=SceneSource("synthetic", "memory"), frame_name="test",
-        map_builder=mb, signal_lane_ids=np.array([100]), signal_states=states,
-        signal_stop_points=np.array([[ox + 50, oy, 0.0]]), tracks_to_predict=tracks_to_predict,
+        scenario_id=scenario_id,
+        agent_ids=[f"agent{i}" for i in range(a)],
+        agent_types=types,
+        position=pos,
+        heading=heading,
+        velocity=vel,
+        size=size,
+        valid=valid,
+        current_index=current_index,
+        sdc_index=sdc_index,
+        source=SceneSource("synthetic", "memory"),
+        frame_name="test",
+        map_builder=mb,
+        signal_lane_ids=np.array([100]),
+        signal_states=states,
+        signal_stop_points=np.array([[ox + 50, oy, 0.0]]),
+        tracks_to_predict=tracks_to_predict,
     )
 
 

@@ -29,7 +29,9 @@ def test_shapes_dtypes_and_validate(scene, synth) -> None:
     assert not batch.agent_valid[1, 5:].any()
     assert batch.scenario_ids == ["synthetic-0", None]
     assert batch.text == [None, None] and batch.text_agent_slots == [[], []]
-    assert torch.allclose(batch.origin[0], torch.tensor([1000.0, -2000.0, 0.0], dtype=torch.float64), atol=0.5)
+    assert torch.allclose(
+        batch.origin[0], torch.tensor([1000.0, -2000.0, 0.0], dtype=torch.float64), atol=0.5
+    )
     assert batch.dt.tolist() == pytest.approx([0.1, 0.1])
     assert batch.to("cpu").agent_pos.data_ptr() == batch.agent_pos.data_ptr()
     assert len(batch) == 2 and batch.num_steps == 91
@@ -74,8 +76,15 @@ def test_agents_without_valid_window_steps_are_dropped(synth) -> None:
     scene = synth(num_agents=6, sdc_index=0, tracks_to_predict=())
     valid = np.array(scene.agents.valid)
     valid[5] = False
-    agents = scene.agents.__class__(scene.agents.ids, scene.agents.types, scene.agents.position,
-                                    scene.agents.heading, scene.agents.velocity, scene.agents.size, valid)
+    agents = scene.agents.__class__(
+        scene.agents.ids,
+        scene.agents.types,
+        scene.agents.position,
+        scene.agents.heading,
+        scene.agents.velocity,
+        scene.agents.size,
+        valid,
+    )
     batch = collate([scene.replace(agents=agents)])
     assert 5 not in batch.agent_index[0].tolist()
     assert int(batch.agent_mask.sum()) == 5
@@ -144,10 +153,16 @@ def test_map_types_signals_and_cap(scene) -> None:
     batch = collate([scene])
     types = batch.map_type[0][batch.map_mask[0]]
     fi = batch.map_feature_index[0][batch.map_mask[0]]
-    expect = {0: MapTokenType.LANE_SURFACE_STREET, 1: MapTokenType.LANE_FREEWAY,
-              2: MapTokenType.ROAD_LINE_BROKEN_SINGLE_WHITE, 3: MapTokenType.ROAD_EDGE_BOUNDARY,
-              4: MapTokenType.CROSSWALK, 5: MapTokenType.SPEED_BUMP, 6: MapTokenType.DRIVEWAY,
-              7: MapTokenType.STOP_SIGN}
+    expect = {
+        0: MapTokenType.LANE_SURFACE_STREET,
+        1: MapTokenType.LANE_FREEWAY,
+        2: MapTokenType.ROAD_LINE_BROKEN_SINGLE_WHITE,
+        3: MapTokenType.ROAD_EDGE_BOUNDARY,
+        4: MapTokenType.CROSSWALK,
+        5: MapTokenType.SPEED_BUMP,
+        6: MapTokenType.DRIVEWAY,
+        7: MapTokenType.STOP_SIGN,
+    }
     for f, tok in expect.items():
         assert set(types[fi == f].tolist()) == {int(tok)}
     sig = batch.map_signal[0]
@@ -164,14 +179,22 @@ def test_map_types_signals_and_cap(scene) -> None:
 
 def test_map_token_table_covers_every_subtype() -> None:
     from prosim.scene import LaneType, RoadEdgeType, RoadLineType
-    toks = pb.map_token_types(np.array([MapFeatureKind.ROAD_LINE] * len(RoadLineType)),
-                              np.array([t.value for t in RoadLineType]))
+
+    toks = pb.map_token_types(
+        np.array([MapFeatureKind.ROAD_LINE] * len(RoadLineType)), np.array([t.value for t in RoadLineType])
+    )
     assert len(set(toks.tolist())) == len(RoadLineType)
-    assert pb.map_token_types(np.array([MapFeatureKind.LANE]), np.array([LaneType.BIKE_LANE]))[0] == \
-        MapTokenType.LANE_BIKE
-    assert pb.map_token_types(np.array([MapFeatureKind.ROAD_EDGE]), np.array([RoadEdgeType.MEDIAN]))[0] == \
-        MapTokenType.ROAD_EDGE_MEDIAN
-    assert pb.map_token_types(np.array([MapFeatureKind.LANE]), np.array([99]))[0] == MapTokenType.LANE_UNDEFINED
+    assert (
+        pb.map_token_types(np.array([MapFeatureKind.LANE]), np.array([LaneType.BIKE_LANE]))[0]
+        == MapTokenType.LANE_BIKE
+    )
+    assert (
+        pb.map_token_types(np.array([MapFeatureKind.ROAD_EDGE]), np.array([RoadEdgeType.MEDIAN]))[0]
+        == MapTokenType.ROAD_EDGE_MEDIAN
+    )
+    assert (
+        pb.map_token_types(np.array([MapFeatureKind.LANE]), np.array([99]))[0] == MapTokenType.LANE_UNDEFINED
+    )
 
 
 def test_deterministic(scene, synth) -> None:
@@ -184,6 +207,7 @@ def test_deterministic(scene, synth) -> None:
 def test_validate_rejects_broken_batch(scene) -> None:
     batch = collate([scene])
     import dataclasses
+
     bad = dataclasses.replace(batch, agent_pos=batch.agent_pos[:, :, :5])
     with pytest.raises(SceneValidationError, match="agent_heading|agent_pos"):
         bad.validate()
@@ -214,7 +238,9 @@ def test_prompts_encoded_and_text_remapped(synth) -> None:
     act = SimpleNamespace(tag="Accelerate", t_start=0.5, t_end=2.0)
     prompts = SimpleNamespace(
         agents=[SimpleNamespace(agent="agent25", goal=goal, sketch=sketch, actions=[act])],
-        interactions=[], text="<ego> follows <A_25> then <A11>.")
+        interactions=[],
+        text="<ego> follows <A_25> then <A11>.",
+    )
     cfg = BatchConfig(max_agents=4, agent_cap="all")
     batch = collate([scene, synth()], prompts=[prompts, None], config=cfg)
     batch.validate()
@@ -231,8 +257,11 @@ def test_prompts_encoded_and_text_remapped(synth) -> None:
     assert batch.text[0] == f"<ego> follows <A_{slot}> then <A_{idx.index(11)}>."
     assert batch.text_agent_slots[0] == [0, slot, idx.index(11)]
     assert batch.text[1] is None
-    bad = SimpleNamespace(agents=[SimpleNamespace(agent="nobody", goal=None, sketch=None, actions=[])],
-                          interactions=[], text=None)
+    bad = SimpleNamespace(
+        agents=[SimpleNamespace(agent="nobody", goal=None, sketch=None, actions=[])],
+        interactions=[],
+        text=None,
+    )
     with pytest.raises(PromptValidationError, match="nobody"):
         collate([scene], prompts=[bad])
 
@@ -244,17 +273,36 @@ def test_collate_large_map_is_fast() -> None:
     for f in range(1200):
         n = int(rng.integers(2, 120))
         start, d = rng.uniform(-300, 300, 2), rng.normal(size=2)
-        mb.add(f, MapFeatureKind(int(rng.integers(0, 4))), start + np.arange(n)[:, None] * 0.5 * d / np.linalg.norm(d),
-               subtype=1)
+        mb.add(
+            f,
+            MapFeatureKind(int(rng.integers(0, 4))),
+            start + np.arange(n)[:, None] * 0.5 * d / np.linalg.norm(d),
+            subtype=1,
+        )
     a, t = 128, 91
     pos = rng.uniform(-100, 100, (a, 1, 3)) + np.zeros((a, t, 3))
-    scenes = [make_scene(scenario_id=str(k), agent_ids=[str(i) for i in range(a)], agent_types=np.ones(a),
-                         position=pos, heading=np.zeros((a, t)), velocity=np.zeros((a, t, 2)),
-                         size=np.ones((a, 3)), valid=np.ones((a, t), bool), current_index=10, sdc_index=0,
-                         source=SceneSource("x", "x"), frame_name="x", map_builder=mb) for k in range(4)]
+    scenes = [
+        make_scene(
+            scenario_id=str(k),
+            agent_ids=[str(i) for i in range(a)],
+            agent_types=np.ones(a),
+            position=pos,
+            heading=np.zeros((a, t)),
+            velocity=np.zeros((a, t, 2)),
+            size=np.ones((a, 3)),
+            valid=np.ones((a, t), bool),
+            current_index=10,
+            sdc_index=0,
+            source=SceneSource("x", "x"),
+            frame_name="x",
+            map_builder=mb,
+        )
+        for k in range(4)
+    ]
     times = []
     for _ in range(3):
         from prosim.batch import build
+
         build._SEGMENT_CACHE.clear()
         t0 = time.perf_counter()
         batch = collate(scenes)
@@ -271,9 +319,15 @@ def test_real_prompt_schema(synth) -> None:
     scene = synth(num_agents=12, sdc_index=0, tracks_to_predict=())
     p = prompts_mod.ScenePrompts(
         scenario_id=scene.scenario_id,
-        agents=[prompts_mod.AgentPrompts(agent="agent9", goal=prompts_mod.GoalPoint(x=60.0, y=0.0, t=4.0),
-                                         actions=[prompts_mod.ActionTag(tag="KeepLane", t_start=0.0, t_end=8.0)])],
-        text="<A9> yields to <ego>")
+        agents=[
+            prompts_mod.AgentPrompts(
+                agent="agent9",
+                goal=prompts_mod.GoalPoint(x=60.0, y=0.0, t=4.0),
+                actions=[prompts_mod.ActionTag(tag="KeepLane", t_start=0.0, t_end=8.0)],
+            )
+        ],
+        text="<A9> yields to <ego>",
+    )
     batch = collate([scene], prompts=[p], config=BatchConfig(max_agents=3, agent_cap="all"))
     slot = batch.agent_index[0].tolist().index(9)
     assert batch.goal_mask[0, slot] and batch.action[0, slot, 0] == pb.ACTION_TAGS.index("KeepLane")
@@ -313,10 +367,20 @@ def test_agents_valid_at_the_current_step_fill_the_cap_first():
     pos[:, :, 0] = np.arange(a)[:, None] * 5.0  # agent k is 5k m from the SDC
     valid = np.ones((a, t), bool)
     valid[1, 8:13] = False  # nearest agent, but absent at the current step (10)
-    scene = make_scene(scenario_id="tiers", agent_ids=[f"a{k}" for k in range(a)],
-                       agent_types=np.full(a, AgentType.VEHICLE), position=pos, heading=np.zeros((a, t)),
-                       velocity=np.zeros((a, t, 2)), size=np.tile([4.0, 2.0, 1.5], (a, 1)), valid=valid,
-                       current_index=10, sdc_index=0, source=SceneSource("test", "memory"), frame_name="t")
+    scene = make_scene(
+        scenario_id="tiers",
+        agent_ids=[f"a{k}" for k in range(a)],
+        agent_types=np.full(a, AgentType.VEHICLE),
+        position=pos,
+        heading=np.zeros((a, t)),
+        velocity=np.zeros((a, t, 2)),
+        size=np.tile([4.0, 2.0, 1.5], (a, 1)),
+        valid=valid,
+        current_index=10,
+        sdc_index=0,
+        source=SceneSource("test", "memory"),
+        frame_name="t",
+    )
     batch = collate([scene], config=BatchConfig(max_agents=3, agent_cap="all"))
     assert batch.agent_index[0].tolist() == [0, 2, 3]
     batch = collate([scene], config=BatchConfig(max_agents=6))

@@ -46,12 +46,29 @@ def test_simulate_and_eval_every_agent_of_a_141_agent_scene(big_scene: Path, tmp
     # prompts of all four types, the text naming agents past 128 first (the default model reads 48 text tokens)
     full = label_scene(scene, LabelConfig(seed=0))
     agents = tuple(a for a in full.agents if scene.agents.index_of(a.agent) in set(live.tolist()))[:20]
-    prompts = ScenePrompts(scenario_id=scene.scenario_id, agents=agents,
-                           text=f"<A_{live[-1]}> yields to <ego> . <A_{live[-2]}> slows down .").validate_for(scene)
+    prompts = ScenePrompts(
+        scenario_id=scene.scenario_id,
+        agents=agents,
+        text=f"<A_{live[-1]}> yields to <ego> . <A_{live[-2]}> slows down .",
+    ).validate_for(scene)
     assert any(a.goal for a in agents) and any(a.sketch for a in agents) and any(a.actions for a in agents)
     save_prompts(prompts, tmp_path / "p.json")
-    assert main(["simulate", "--scene", str(big_scene), "--prompts", str(tmp_path / "p.json"), "--model", "default",
-                 "--out", str(tmp_path / "r.npz")]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--scene",
+                str(big_scene),
+                "--prompts",
+                str(tmp_path / "p.json"),
+                "--model",
+                "default",
+                "--out",
+                str(tmp_path / "r.npz"),
+            ]
+        )
+        == 0
+    )
     assert "141 of 141 agents valid at the current step simulated" in capsys.readouterr().out
     ro = Rollout.load(tmp_path / "r.npz")
     assert set(live.tolist()) <= set(ro.agent_index[0].tolist())
@@ -60,8 +77,23 @@ def test_simulate_and_eval_every_agent_of_a_141_agent_scene(big_scene: Path, tmp
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        rc = main(["eval", "--model", "prosim", "--data", str(big_scene), "--rollouts", "2", "--conditions", "table1",
-                   "--out", str(tmp_path / "eval"), "--json", "--no-progress"])
+        rc = main(
+            [
+                "eval",
+                "--model",
+                "prosim",
+                "--data",
+                str(big_scene),
+                "--rollouts",
+                "2",
+                "--conditions",
+                "table1",
+                "--out",
+                str(tmp_path / "eval"),
+                "--json",
+                "--no-progress",
+            ]
+        )
     assert rc == 0
     summary = json.loads(buf.getvalue())
     (ev,) = summary["models"].values()  # the shipped checkpoint ("default-model")

@@ -18,11 +18,21 @@ from prosim.scene import MapBuilder, MapFeatureKind, SceneSource, make_scene
 def _scene(i: int):
     mb = MapBuilder()
     mb.add(1, MapFeatureKind.LANE, np.array([[0.0, 0.0], [10.0, float(i)]]))
-    return make_scene(scenario_id=f"s{i}", agent_ids=["a", "b", "c"], agent_types=np.array([1, 2, 3]),
-                      position=np.random.default_rng(i).normal(size=(3, 12, 2)), heading=np.zeros((3, 12)),
-                      velocity=np.zeros((3, 12, 2)), size=np.ones((3, 3)), valid=np.ones((3, 12), bool),
-                      current_index=3, sdc_index=0, source=SceneSource("synthetic", "mem", i), frame_name="x",
-                      map_builder=mb)
+    return make_scene(
+        scenario_id=f"s{i}",
+        agent_ids=["a", "b", "c"],
+        agent_types=np.array([1, 2, 3]),
+        position=np.random.default_rng(i).normal(size=(3, 12, 2)),
+        heading=np.zeros((3, 12)),
+        velocity=np.zeros((3, 12, 2)),
+        size=np.ones((3, 3)),
+        valid=np.ones((3, 12), bool),
+        current_index=3,
+        sdc_index=0,
+        source=SceneSource("synthetic", "mem", i),
+        frame_name="x",
+        map_builder=mb,
+    )
 
 
 @pytest.fixture
@@ -34,7 +44,9 @@ def src(tmp_path: Path) -> Path:
 
 
 def _prosim(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "prosim", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "prosim", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_convert_cli(capsys, tmp_path: Path, src: Path) -> None:
@@ -46,8 +58,23 @@ def test_convert_cli(capsys, tmp_path: Path, src: Path) -> None:
     assert json.loads((out / "manifest.json").read_text())["shard_size"] == 3
     # two sources, forced format, two workers: scenes in source order
     out2 = tmp_path / "out2"
-    assert main(["convert", str(src), str(out), "--out", str(out2), "--workers", "2", "--format", "prosim",
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "convert",
+                str(src),
+                str(out),
+                "--out",
+                str(out2),
+                "--workers",
+                "2",
+                "--format",
+                "prosim",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert NativeDataset(out2).scenario_ids == [f"s{i}" for i in range(5)] * 2
 
 
@@ -57,7 +84,9 @@ def test_convert_progress_bar_on_stderr(capsys, tmp_path: Path, src: Path) -> No
     assert "convert" in err and "5/5" in err
 
 
-@pytest.mark.parametrize("case", ["unknown_format", "missing", "bad_out", "unwritable", "other_plan", "bad_force"])
+@pytest.mark.parametrize(
+    "case", ["unknown_format", "missing", "bad_out", "unwritable", "other_plan", "bad_force"]
+)
 def test_convert_errors_exit_2_one_line(capsys, tmp_path: Path, src: Path, case: str) -> None:
     out = tmp_path / "out"
     if case == "unknown_format":

@@ -25,7 +25,9 @@ def test_demo_prompts_use_every_modality():
     assert sum(a.sketch is not None for a in p.agents) >= 1
     assert sum(len(a.actions) > 0 for a in p.agents) >= 1
     assert p.text and "<A_" in p.text
-    prompted = {a.agent for a in p.agents} | {scene.agents.ids[int(i)] for i in p.text_agent_indices() if i is not None}
+    prompted = {a.agent for a in p.agents} | {
+        scene.agents.ids[int(i)] for i in p.text_agent_indices() if i is not None
+    }
     assert len(prompted) == 4
 
 
@@ -33,8 +35,15 @@ def test_demo_prompts_use_every_modality():
 def test_demo_writes_video_and_strip(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "PROSIM_MODEL"}
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "prosim.cli", "demo", "--out", str(tmp_path / "out")],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "prosim.cli", "demo", "--out", str(tmp_path / "out")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     wall = time.perf_counter() - t0
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "out"
@@ -47,9 +56,9 @@ def test_demo_writes_video_and_strip(tmp_path):
     frames = [f for f in reader]
     reader.close()
     assert len(frames) == 81 and frames[0].ndim == 3
-    assert not np.array_equal(frames[0], frames[-1])                 # the agents moved
+    assert not np.array_equal(frames[0], frames[-1])  # the agents moved
     img = iio.imread(strip)
-    assert img.shape[1] > 3 * img.shape[0]                           # a strip of several frames
+    assert img.shape[1] > 3 * img.shape[0]  # a strip of several frames
     rollout = Rollout.load(out / "rollout.npz")
     assert rollout.position.shape[3] == 80 and rollout.valid.any()
     prompts = load_prompts(out / "prompts.json")

@@ -23,9 +23,25 @@ def womd_run(womd_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        rc = main(["eval", "--model", BASELINES, "--data", str(womd_dir / "motion_data_one_scenario.tfrecord"),
-                   "--rollouts", "4", "--conditions", "table1", "--prompts", "50", "--out", str(out), "--json",
-                   "--no-progress"])
+        rc = main(
+            [
+                "eval",
+                "--model",
+                BASELINES,
+                "--data",
+                str(womd_dir / "motion_data_one_scenario.tfrecord"),
+                "--rollouts",
+                "4",
+                "--conditions",
+                "table1",
+                "--prompts",
+                "50",
+                "--out",
+                str(out),
+                "--json",
+                "--no-progress",
+            ]
+        )
     assert rc == 0
     text = buf.getvalue()
     return json.loads(text), out, text
@@ -85,8 +101,9 @@ def _err(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
 
 
 @pytest.mark.data
-def test_corrupt_or_mismatched_rollout_files_are_one_line_errors(womd_dir: Path, tmp_path: Path,
-                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+def test_corrupt_or_mismatched_rollout_files_are_one_line_errors(
+    womd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from prosim.io import open_source
     from prosim.sim import ConstantVelocity, Rollout, Simulator
 
@@ -98,10 +115,26 @@ def test_corrupt_or_mismatched_rollout_files_are_one_line_errors(womd_dir: Path,
     # one agent valid at the current step removed: the agent count no longer matches the scene
     scene = open_source(data).load(0)
     ro = Simulator(ConstantVelocity()).rollout([scene], num_rollouts=1)
-    fields = {k: np.array(getattr(ro, k)) for k in ("position", "heading", "velocity", "z", "valid", "agent_ids",
-                                                    "agent_index", "agent_type", "agent_size", "agent_mask",
-                                                    "controller", "sdc_slot", "scenario_ids", "origin",
-                                                    "current_index")}
+    fields = {
+        k: np.array(getattr(ro, k))
+        for k in (
+            "position",
+            "heading",
+            "velocity",
+            "z",
+            "valid",
+            "agent_ids",
+            "agent_index",
+            "agent_type",
+            "agent_size",
+            "agent_mask",
+            "controller",
+            "sdc_slot",
+            "scenario_ids",
+            "origin",
+            "current_index",
+        )
+    }
     live = np.flatnonzero(fields["valid"][0, 0, :, 0])
     drop = int(live[-1])
     fields["agent_mask"][0, drop] = False
@@ -114,11 +147,23 @@ def test_corrupt_or_mismatched_rollout_files_are_one_line_errors(womd_dir: Path,
 
 
 @pytest.mark.data
-def test_a_submission_for_other_scenarios_is_a_one_line_error(womd_dir: Path, tmp_path: Path,
-                                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_submission_for_other_scenarios_is_a_one_line_error(
+    womd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     sub = womd_dir / "sim_agents_test_submission.binproto"  # scenario 637f20cafde22ff8 only
-    err = _err(capsys, ["eval", "--submission", str(sub), "--data", str(womd_dir / "womd_scenario_input.tfrecord"),
-                        "--out", str(tmp_path / "o"), "--no-controllability"])
+    err = _err(
+        capsys,
+        [
+            "eval",
+            "--submission",
+            str(sub),
+            "--data",
+            str(womd_dir / "womd_scenario_input.tfrecord"),
+            "--out",
+            str(tmp_path / "o"),
+            "--no-controllability",
+        ],
+    )
     assert "sim_agents_test_submission.binproto" in err and "637f20cafde22ff8" in err
 
 
@@ -127,11 +172,33 @@ def test_bad_arguments_are_one_line_errors(tmp_path: Path, capsys: pytest.Captur
     assert "nonsense" in err and "--model" in err
     err = _err(capsys, ["eval", "--data", str(tmp_path), "--out", str(tmp_path / "o")])
     assert "nothing to evaluate" in err
-    err = _err(capsys, ["eval", "--model", "idm", "--prompts", "0,50", "--data", str(tmp_path),
-                        "--out", str(tmp_path / "o")])
+    err = _err(
+        capsys,
+        [
+            "eval",
+            "--model",
+            "idm",
+            "--prompts",
+            "0,50",
+            "--data",
+            str(tmp_path),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+    )
     assert "--prompts" in err
-    err = _err(capsys, ["eval", "--model", "idm", "--data", str(tmp_path / "missing.tfrecord"),
-                        "--out", str(tmp_path / "o")])
+    err = _err(
+        capsys,
+        [
+            "eval",
+            "--model",
+            "idm",
+            "--data",
+            str(tmp_path / "missing.tfrecord"),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+    )
     assert "missing.tfrecord" in err
     ckpt = tmp_path / "fake.safetensors"
     ckpt.write_bytes(b"not a checkpoint")
@@ -144,7 +211,22 @@ def test_help_lists_the_options(capsys: pytest.CaptureFixture[str]) -> None:
         main(["eval", "--help"])
     assert ex.value.code == 0
     text = capsys.readouterr().out
-    for opt in ("--model", "--data", "--prompts", "--rollouts", "--max-scenes", "--out", "--json", "--seed",
-                "--no-realism", "--no-controllability", "--rollout-file", "--held-out", "--workers", "log-replay",
-                "const-velocity", "idm"):
+    for opt in (
+        "--model",
+        "--data",
+        "--prompts",
+        "--rollouts",
+        "--max-scenes",
+        "--out",
+        "--json",
+        "--seed",
+        "--no-realism",
+        "--no-controllability",
+        "--rollout-file",
+        "--held-out",
+        "--workers",
+        "log-replay",
+        "const-velocity",
+        "idm",
+    ):
         assert opt in text, opt

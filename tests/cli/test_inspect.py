@@ -35,14 +35,18 @@ def _raw_womd_counts(path: Path) -> list[dict]:
         types = Counter(_WOMD_TYPE.get(int(t.object_type), "other") for t in sc.tracks)
         kinds = Counter(f.WhichOneof("feature_data") for f in sc.map_features)
         lanes_with_states = {s.lane for dms in sc.dynamic_map_states for s in dms.lane_states if s.state != 0}
-        out.append({
-            "scenario_id": sc.scenario_id, "num_agents": len(sc.tracks),
-            "agents_by_type": {k: types.get(k, 0) for k in ("vehicle", "pedestrian", "cyclist", "other")},
-            "num_steps": len(sc.timestamps_seconds), "current_index": sc.current_time_index,
-            "sdc_id": str(sc.tracks[sc.sdc_track_index].id),
-            "map_features": {k: kinds.get(k, 0) for k in _KINDS},
-            "lanes_with_signal_states": len(lanes_with_states),
-        })
+        out.append(
+            {
+                "scenario_id": sc.scenario_id,
+                "num_agents": len(sc.tracks),
+                "agents_by_type": {k: types.get(k, 0) for k in ("vehicle", "pedestrian", "cyclist", "other")},
+                "num_steps": len(sc.timestamps_seconds),
+                "current_index": sc.current_time_index,
+                "sdc_id": str(sc.tracks[sc.sdc_track_index].id),
+                "map_features": {k: kinds.get(k, 0) for k in _KINDS},
+                "lanes_with_signal_states": len(lanes_with_states),
+            }
+        )
     return out
 
 
@@ -89,13 +93,26 @@ def test_inspect_demo_counts_match_feather_rows(capsys, demo_cache_dir: Path) ->
 
 @pytest.mark.data
 def test_inspect_every_shared_dir_prints_one_line_per_scene(capsys, data_root: Path) -> None:
-    dirs = [str(data_root / d) for d in ("womd", "prosim_demo", "scenarionet", "gpudrive_json", "av2")
-            if (data_root / d).exists()]
+    dirs = [
+        str(data_root / d)
+        for d in ("womd", "prosim_demo", "scenarionet", "gpudrive_json", "av2")
+        if (data_root / d).exists()
+    ]
     records = _inspect_json(capsys, *dirs)
     assert len(records) >= 3 + 16
     for rec in records:
-        assert set(rec) >= {"scenario_id", "format", "num_agents", "agents_by_type", "num_steps", "dt",
-                            "current_index", "sdc_id", "map_features", "lanes_with_signal_states"}
+        assert set(rec) >= {
+            "scenario_id",
+            "format",
+            "num_agents",
+            "agents_by_type",
+            "num_steps",
+            "dt",
+            "current_index",
+            "sdc_id",
+            "map_features",
+            "lanes_with_signal_states",
+        }
         assert rec["num_agents"] == sum(rec["agents_by_type"].values())
     womd = [r for r in records if Path(r["source"]).parent == data_root / "womd"]
     assert main(["inspect", str(data_root / "womd")]) == 0
@@ -126,11 +143,22 @@ def test_inspect_synthetic_cache_table_and_json(capsys, tmp_path: Path) -> None:
     mb = MapBuilder()
     mb.add(1, MapFeatureKind.LANE, np.array([[0.0, 0.0], [10.0, 0.0]]))
     mb.add(2, MapFeatureKind.STOP_SIGN, np.array([[5.0, 1.0]]))
-    scene = make_scene(scenario_id=None, agent_ids=["a", "b"], agent_types=np.array([1, 2]),
-                       position=np.zeros((2, 5, 2)), heading=np.zeros((2, 5)), velocity=np.zeros((2, 5, 2)),
-                       size=np.ones((2, 3)), valid=np.ones((2, 5), bool), current_index=2, sdc_index=1,
-                       source=SceneSource("synthetic", "mem"), frame_name="x", map_builder=mb,
-                       incomplete=["no signals"])
+    scene = make_scene(
+        scenario_id=None,
+        agent_ids=["a", "b"],
+        agent_types=np.array([1, 2]),
+        position=np.zeros((2, 5, 2)),
+        heading=np.zeros((2, 5)),
+        velocity=np.zeros((2, 5, 2)),
+        size=np.ones((2, 3)),
+        valid=np.ones((2, 5), bool),
+        current_index=2,
+        sdc_index=1,
+        source=SceneSource("synthetic", "mem"),
+        frame_name="x",
+        map_builder=mb,
+        incomplete=["no signals"],
+    )
     with CacheWriter(tmp_path / "c") as w:
         w.add(scene)
     (rec,) = _inspect_json(capsys, str(tmp_path / "c"))
@@ -155,19 +183,31 @@ def test_inspect_table_left_aligns_text_columns_whatever_they_look_like(capsys, 
         for sid, ids, sdc in want:
             mb = MapBuilder()
             mb.add(1, MapFeatureKind.LANE, np.array([[0.0, 0.0], [10.0, 0.0]]))
-            w.add(make_scene(scenario_id=sid, agent_ids=ids, agent_types=np.array([1, 2]),
-                             position=np.zeros((2, 5, 2)), heading=np.zeros((2, 5)),
-                             velocity=np.zeros((2, 5, 2)), size=np.ones((2, 3)), valid=np.ones((2, 5), bool),
-                             current_index=2, sdc_index=ids.index(sdc), source=SceneSource("synthetic", "mem"),
-                             frame_name="x", map_builder=mb))
+            w.add(
+                make_scene(
+                    scenario_id=sid,
+                    agent_ids=ids,
+                    agent_types=np.array([1, 2]),
+                    position=np.zeros((2, 5, 2)),
+                    heading=np.zeros((2, 5)),
+                    velocity=np.zeros((2, 5, 2)),
+                    size=np.ones((2, 3)),
+                    valid=np.ones((2, 5), bool),
+                    current_index=2,
+                    sdc_index=ids.index(sdc),
+                    source=SceneSource("synthetic", "mem"),
+                    frame_name="x",
+                    map_builder=mb,
+                )
+            )
     assert main(["inspect", str(tmp_path / "c")]) == 0
     header, *rows, total = capsys.readouterr().out.splitlines()
     assert total == "2 scenes" and len(rows) == 2
     for line, (sid, _, sdc) in zip(rows, want):
         # text columns start where their header starts ...
         assert line.startswith(sid + " ")
-        assert line[header.index("FORMAT"):].startswith("synthetic ")
-        assert line[header.index("SDC"):].startswith(sdc + " ")
+        assert line[header.index("FORMAT") :].startswith("synthetic ")
+        assert line[header.index("SDC") :].startswith(sdc + " ")
         # ... numbers end where their header ends
         end = header.index("AGENTS") + len("AGENTS")
         assert line[:end].endswith(" 2") and line[end] == " "
@@ -178,23 +218,32 @@ def test_inspect_table_left_aligns_text_columns_whatever_they_look_like(capsys, 
 def test_inspect_errors_exit_2_with_one_line(capsys, tmp_path: Path) -> None:
     bad = tmp_path / "notes.txt"
     bad.write_text("hello")
-    for args in (["inspect", str(bad)], ["inspect", str(tmp_path / "missing.tfrecord")],
-                 ["inspect", "--format", "nosuch", str(bad)]):
+    for args in (
+        ["inspect", str(bad)],
+        ["inspect", str(tmp_path / "missing.tfrecord")],
+        ["inspect", "--format", "nosuch", str(bad)],
+    ):
         assert main(args) == 2
         cap = capsys.readouterr()
         assert cap.out == ""
         lines = cap.err.strip().splitlines()
         assert len(lines) == 1 and "Traceback" not in cap.err
         assert lines[0].startswith("prosim inspect: error: ") and str(tmp_path) in lines[0]
-    proc = subprocess.run([sys.executable, "-m", "prosim", "inspect", str(bad)], capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "prosim", "inspect", str(bad)], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and proc.stdout == ""
-    proc = subprocess.run([sys.executable, "-m", "prosim", "--debug", "inspect", str(bad)], capture_output=True,
-                          text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "prosim", "--debug", "inspect", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode != 0 and "Traceback" in proc.stderr
 
 
 def test_inspect_help() -> None:
-    proc = subprocess.run([sys.executable, "-m", "prosim", "inspect", "--help"], capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "prosim", "inspect", "--help"], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 0 and "--json" in proc.stdout and "scenario_id" in proc.stdout

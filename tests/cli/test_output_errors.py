@@ -20,15 +20,37 @@ def blocked(tmp_path: Path) -> Path:
     return f
 
 
-@pytest.mark.parametrize("argv", [
-    ["simulate", "--scene", "embedded#3", "--model", "idm", "--steps", "5", "--out", "{b}/r.npz"],
-    ["simulate", "--scene", "embedded#3", "--model", "idm", "--steps", "5", "--out", "{t}/r.npz",
-     "--video", "{b}/r.gif"],
-    ["label", "{d}/gpudrive_json/tests_pytest_data_test.json", "--limit", "1", "--no-progress", "--out",
-     "{b}/labels"],
-])
-def test_unwritable_outputs_are_one_line(tmp_path: Path, blocked: Path, capsys, argv: list[str],
-                                        data_root: Path) -> None:
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "--scene", "embedded#3", "--model", "idm", "--steps", "5", "--out", "{b}/r.npz"],
+        [
+            "simulate",
+            "--scene",
+            "embedded#3",
+            "--model",
+            "idm",
+            "--steps",
+            "5",
+            "--out",
+            "{t}/r.npz",
+            "--video",
+            "{b}/r.gif",
+        ],
+        [
+            "label",
+            "{d}/gpudrive_json/tests_pytest_data_test.json",
+            "--limit",
+            "1",
+            "--no-progress",
+            "--out",
+            "{b}/labels",
+        ],
+    ],
+)
+def test_unwritable_outputs_are_one_line(
+    tmp_path: Path, blocked: Path, capsys, argv: list[str], data_root: Path
+) -> None:
     argv = [a.format(b=blocked, t=tmp_path, d=data_root) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -23,10 +23,34 @@ def test_simulate_roundtrip_matches_python_api(tmp_path, capsys, scene):
     out, video = tmp_path / "r.npz", tmp_path / "r.mp4"
     i = pick_agents(scene)[0]
     goal = scene.agents.position[i, scene.current_index + 40, :2]
-    prompts = ps.prompts(scene, goals={scene.agents.ids[i]: (*goal, 4.0)}, actions={i: [("KeepSpeed", 0.0, 3.0)]})
+    prompts = ps.prompts(
+        scene, goals={scene.agents.ids[i]: (*goal, 4.0)}, actions={i: [("KeepSpeed", 0.0, 3.0)]}
+    )
     save_prompts(prompts, tmp_path / "p.json")
-    assert main(["simulate", "--scene", "embedded#13", "--prompts", str(tmp_path / "p.json"), "--model", "idm",
-                 "--rollouts", "2", "--seed", "5", "--steps", "40", "--out", str(out), "--video", str(video)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--scene",
+                "embedded#13",
+                "--prompts",
+                str(tmp_path / "p.json"),
+                "--model",
+                "idm",
+                "--rollouts",
+                "2",
+                "--seed",
+                "5",
+                "--steps",
+                "40",
+                "--out",
+                str(out),
+                "--video",
+                str(video),
+            ]
+        )
+        == 0
+    )
     assert str(out) in capsys.readouterr().out
     r = Rollout.load(out)
     assert r.position.shape[:2] == (1, 2) and r.num_steps == 40 and r.seed == 5
@@ -36,37 +60,62 @@ def test_simulate_roundtrip_matches_python_api(tmp_path, capsys, scene):
     np.testing.assert_array_equal(r.position, direct.position)
     np.testing.assert_array_equal(r.valid, direct.valid)
     assert video.stat().st_size > 10_000
-    r.save(tmp_path / "again.npz")                                   # and saves back identically
+    r.save(tmp_path / "again.npz")  # and saves back identically
     again = Rollout.load(tmp_path / "again.npz")
     for k in ("position", "heading", "velocity", "valid", "agent_ids", "controller"):
         np.testing.assert_array_equal(getattr(again, k), getattr(r, k))
 
 
-@pytest.mark.parametrize("edit,field", [
-    (lambda d: d["agents"][0].update(agent="ghost"), "agents[0].agent"),
-    (lambda d: d["agents"][0]["goal"].update(t=12.0), "agents[0].goal.t"),
-    (lambda d: d["agents"][0].update(actions=[{"tag": "Moonwalk", "t_start": 0, "t_end": 1}]), "agents[0].actions[0].tag"),
-    (lambda d: d.update(text="<A_500> stops."), "text"),
-])
+@pytest.mark.parametrize(
+    "edit,field",
+    [
+        (lambda d: d["agents"][0].update(agent="ghost"), "agents[0].agent"),
+        (lambda d: d["agents"][0]["goal"].update(t=12.0), "agents[0].goal.t"),
+        (
+            lambda d: d["agents"][0].update(actions=[{"tag": "Moonwalk", "t_start": 0, "t_end": 1}]),
+            "agents[0].actions[0].tag",
+        ),
+        (lambda d: d.update(text="<A_500> stops."), "text"),
+    ],
+)
 def test_simulate_bad_prompt_is_one_line_error(tmp_path, capsys, scene, edit, field):
-    d = {"version": "1.0", "agents": [{"agent": scene.agents.ids[pick_agents(scene)[0]], "goal": {"x": 1.0, "y": 2.0, "t": 4.0}}]}
+    d = {
+        "version": "1.0",
+        "agents": [
+            {"agent": scene.agents.ids[pick_agents(scene)[0]], "goal": {"x": 1.0, "y": 2.0, "t": 4.0}}
+        ],
+    }
     edit(d)
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(d))
-    code = main(["simulate", "--scene", "embedded#13", "--prompts", str(path), "--model", "idm",
-                 "--out", str(tmp_path / "r.npz")])
+    code = main(
+        [
+            "simulate",
+            "--scene",
+            "embedded#13",
+            "--prompts",
+            str(path),
+            "--model",
+            "idm",
+            "--out",
+            str(tmp_path / "r.npz"),
+        ]
+    )
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0, err
     assert f"field {field}" in err and str(path) in err
     assert not (tmp_path / "r.npz").exists()
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["--model", "nonsense"], "field model"),
-    (["--rollouts", "0"], "field rollouts"),
-    (["--out", "r.txt"], "field out"),
-    (["--scene", "embedded#99"], "out of range"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--model", "nonsense"], "field model"),
+        (["--rollouts", "0"], "field rollouts"),
+        (["--out", "r.txt"], "field out"),
+        (["--scene", "embedded#99"], "out of range"),
+    ],
+)
 def test_simulate_bad_arguments(tmp_path, capsys, args, needle):
     base = {"--scene": "embedded#13", "--model": "idm", "--out": str(tmp_path / "r.npz")}
     for k, v in zip(args[::2], args[1::2]):
@@ -77,8 +126,22 @@ def test_simulate_bad_arguments(tmp_path, capsys, args, needle):
 
 
 def test_simulate_untrained_model_is_labelled(tmp_path, capsys):
-    assert main(["simulate", "--scene", "embedded#7", "--model", "untrained", "--steps", "20",
-                 "--out", str(tmp_path / "u.npz")]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--scene",
+                "embedded#7",
+                "--model",
+                "untrained",
+                "--steps",
+                "20",
+                "--out",
+                str(tmp_path / "u.npz"),
+            ]
+        )
+        == 0
+    )
     assert "UNTRAINED" in capsys.readouterr().out
     assert Rollout.load(tmp_path / "u.npz").num_steps == 20
 
@@ -90,14 +153,19 @@ def test_simulate_real_womd_by_scenario_id_log_replay(tmp_path, capsys, womd_dir
     path = womd_dir / "motion_data_one_scenario.tfrecord"
     scene = open_source(path).load(0)
     out = tmp_path / "womd.npz"
-    assert main(["simulate", "--scene", f"{path}#{scene.scenario_id}", "--model", "log-replay", "--out", str(out)]) == 0
+    assert (
+        main(
+            ["simulate", "--scene", f"{path}#{scene.scenario_id}", "--model", "log-replay", "--out", str(out)]
+        )
+        == 0
+    )
     r = Rollout.load(out)
     assert str(r.scenario_ids[0]) == scene.scenario_id
     r.check_scenes([scene])
     ci = scene.current_index
     idx = r.agent_index[0]
     live = (idx >= 0) & scene.agents.valid[np.maximum(idx, 0), ci]
-    log_pos = scene.agents.position[idx[live]][:, ci + 1: ci + 81, :2]
-    log_ok = scene.agents.valid[idx[live]][:, ci + 1: ci + 81]
+    log_pos = scene.agents.position[idx[live]][:, ci + 1 : ci + 81, :2]
+    log_ok = scene.agents.valid[idx[live]][:, ci + 1 : ci + 81]
     np.testing.assert_array_equal(r.valid[0, 0, live], log_ok)
     np.testing.assert_allclose(r.position[0, 0, live][log_ok], log_pos[log_ok], atol=1e-4)

@@ -90,10 +90,10 @@ def test_follower_reacts_to_braking_ego(scene, follower):
     braking, info_b, _ = _episode(scene, -8.0)
     ids = list(normal.agent_ids[0])
     f, sdc = ids.index(follower), int(normal.sdc_slot[0])
-    assert _travel(braking, sdc) < 0.2 * _travel(normal, sdc)       # the ego really stopped
+    assert _travel(braking, sdc) < 0.2 * _travel(normal, sdc)  # the ego really stopped
     assert not np.allclose(normal.position[0, 0, f], braking.position[0, 0, f], atol=0.5)
-    assert _travel(braking, f) < _travel(normal, f) - 3.0            # the follower slowed down for it
-    assert not info_b[-1]["collision"]                                # ... and did not run into it
+    assert _travel(braking, f) < _travel(normal, f) - 3.0  # the follower slowed down for it
+    assert not info_b[-1]["collision"]  # ... and did not run into it
     # agents far from the ego are not affected by its braking within the episode's first step
     assert np.allclose(normal.position[0, 0, :, 0], braking.position[0, 0, :, 0], atol=1e-4)
     assert info_n[-1]["goal_progress"] > info_b[-1]["goal_progress"]
@@ -113,7 +113,7 @@ def test_observation_is_ego_frame(scene, follower):
     assert n > 0 and obs["agents_mask"][:n].all() and not obs["agents_mask"][n:].any()
     assert np.all(obs["agents"][n:] == 0)
     d = np.linalg.norm(obs["agents"][:n, :2], axis=-1)
-    assert np.all(np.diff(d) >= -1e-4)                                # nearest first
+    assert np.all(np.diff(d) >= -1e-4)  # nearest first
     st = env.state
     sdc = int(st.batch.sdc_slot[0])
     pose = st.current_pose()[0].numpy()
@@ -126,7 +126,7 @@ def test_observation_is_ego_frame(scene, follower):
     np.testing.assert_allclose(obs["agents"][row, :2], local, atol=1e-3)
     assert local[0] < 0 and abs(local[1]) < 3.0
     assert obs["map_mask"].any() and (obs["map_type"][obs["map_mask"].any(1) == 1] > 0).all()
-    assert obs["ego"][0] > 0                                          # moving at the start
+    assert obs["ego"][0] > 0  # moving at the start
 
 
 def test_collision_and_offroad_reported(scene, follower):
@@ -167,7 +167,9 @@ def test_prompts_reach_the_policy(scene, follower):
     torch.manual_seed(0)
     model = ProSimModel(ModelConfig(hidden_dim=32, encoder_layers=1, replan_every=5)).eval()
     i = scene.agents.index_of(follower)
-    p = ps.prompts(scene, goals={i: (scene.agents.position[i, 10, 0] + 30.0, scene.agents.position[i, 10, 1], 3.0)})
+    p = ps.prompts(
+        scene, goals={i: (scene.agents.position[i, 10, 0] + 30.0, scene.agents.position[i, 10, 1], 3.0)}
+    )
     out = []
     for prompts in (None, p):
         env = ProsimAVEnv(scene, prompts=prompts, config=EnvConfig(episode_steps=10), policy=model)

@@ -13,16 +13,16 @@ from prosim.eval import controllability as C
 
 
 def test_ade_over_valid_agents_and_steps() -> None:
-    gt = np.zeros((1, 1, 2, 3, 2))                 # [B, 1, A, T, 2]
-    pred = np.zeros((1, 2, 2, 3, 2))               # [B, M, A, T, 2]
-    pred[0, 0, 0, :, 0] = 3.0                      # rollout 0, agent 0: 3 m off at every step
-    pred[0, 1, 1, 2, 1] = 4.0                      # rollout 1, agent 1, last step: 4 m off, but invalid
+    gt = np.zeros((1, 1, 2, 3, 2))  # [B, 1, A, T, 2]
+    pred = np.zeros((1, 2, 2, 3, 2))  # [B, M, A, T, 2]
+    pred[0, 0, 0, :, 0] = 3.0  # rollout 0, agent 0: 3 m off at every step
+    pred[0, 1, 1, 2, 1] = 4.0  # rollout 1, agent 1, last step: 4 m off, but invalid
     valid = np.ones((1, 1, 2, 3), bool)
     valid[0, 0, 1, 2] = False
     # 2 rollouts x (3 + 2) valid agent-steps = 10; errors sum to 9
     assert C.ade(pred, gt, valid) == pytest.approx(9 / 10)
     pv = np.ones((1, 2, 2, 3), bool)
-    pv[0, 0, 0, 0] = False                         # the rollout lost that agent at step 0
+    pv[0, 0, 0, 0] = False  # the rollout lost that agent at step 0
     assert C.ade(pred, gt, valid, pv) == pytest.approx(6 / 9)
     assert np.isnan(C.ade(pred, gt, np.zeros_like(valid)))
     with pytest.raises(ProsimError, match="broadcast"):
@@ -31,8 +31,8 @@ def test_ade_over_valid_agents_and_steps() -> None:
 
 def test_accumulator_pools_over_batches() -> None:
     acc = C.ADEAccumulator()
-    acc.add("none", np.ones((4, 2)), np.zeros((4, 2)), np.ones(4, bool))           # 4 x sqrt(2)
-    acc.add([], np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2, bool))               # 2 x 0
+    acc.add("none", np.ones((4, 2)), np.zeros((4, 2)), np.ones(4, bool))  # 4 x sqrt(2)
+    acc.add([], np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2, bool))  # 2 x 0
     acc.add("goal", np.full((1, 2), 0.5), np.zeros((1, 2)), np.ones(1, bool))
     assert acc.ade("none") == pytest.approx(4 * np.sqrt(2) / 6)
     assert acc.result().keys() == {"none", "goal"}
@@ -60,8 +60,14 @@ def _paper_ades() -> dict[str, float]:
 def test_tables_reproduce_the_paper_layout_and_gains() -> None:
     ades = _paper_ades()
     t1 = C.build_table(ades, C.TABLE1)
-    assert [r.label for r in t1] == ["Goal Point", "Route Sketch", "Action Tag", "Text", "All w/o Text",
-                                     "All Types"]
+    assert [r.label for r in t1] == [
+        "Goal Point",
+        "Route Sketch",
+        "Action Tag",
+        "Text",
+        "All w/o Text",
+        "All Types",
+    ]
     for r in t1:
         assert r.gain_percent == pytest.approx(r.paper_gain_percent, abs=0.05), r.label
     ta1 = C.build_table(ades, C.TABLE_A1)

@@ -46,7 +46,9 @@ def synthetic_scene(with_signal: bool = False, seed: int = 0):
     lanes = [-2.0, 2.0, -2.0, 2.0, -2.0, 2.0]
     s0 = [0.0, 5.0, 25.0, 30.0, 50.0, 55.0]
     for i in range(a):
-        speed = 8.0 + 1.5 * i + (1.0 + 0.5 * rng.random()) * np.sin(2 * np.pi * (0.3 + 0.2 * rng.random()) * t)
+        speed = (
+            8.0 + 1.5 * i + (1.0 + 0.5 * rng.random()) * np.sin(2 * np.pi * (0.3 + 0.2 * rng.random()) * t)
+        )
         s = s0[i] + np.concatenate([[0.0], np.cumsum(speed[:-1] * DT)])
         xy, th = _arc(s, lanes[i] + 0.3 * np.sin(0.5 * t + i))
         pos[i, :, :2] = xy
@@ -62,19 +64,38 @@ def synthetic_scene(with_signal: bool = False, seed: int = 0):
     mb = MapBuilder()
     mb.add(1, MapFeatureKind.ROAD_EDGE, np.concatenate([right, z], 1) + ORIGIN, subtype=1)
     mb.add(2, MapFeatureKind.ROAD_EDGE, (np.concatenate([left, z], 1) + ORIGIN)[::-1], subtype=1)
-    mb.add(3, MapFeatureKind.LANE, np.concatenate([lane, z], 1) + ORIGIN, subtype=int(LaneType.SURFACE_STREET))
+    mb.add(
+        3, MapFeatureKind.LANE, np.concatenate([lane, z], 1) + ORIGIN, subtype=int(LaneType.SURFACE_STREET)
+    )
     lane2, _ = _arc(s_map, 2.0)
-    mb.add(4, MapFeatureKind.LANE, np.concatenate([lane2, z], 1) + ORIGIN, subtype=int(LaneType.SURFACE_STREET))
+    mb.add(
+        4, MapFeatureKind.LANE, np.concatenate([lane2, z], 1) + ORIGIN, subtype=int(LaneType.SURFACE_STREET)
+    )
     kw = {}
     if with_signal:
         stop, _ = _arc(np.array([60.0]), -2.0)
-        kw = {"signal_lane_ids": np.array([3]), "signal_states": np.full((1, T), int(SignalState.STOP), np.int8),
-                  "signal_stop_points": np.concatenate([stop, [[0.0]]], 1) + ORIGIN}
+        kw = {
+            "signal_lane_ids": np.array([3]),
+            "signal_states": np.full((1, T), int(SignalState.STOP), np.int8),
+            "signal_stop_points": np.concatenate([stop, [[0.0]]], 1) + ORIGIN,
+        }
     return make_scene(
-        scenario_id="synthetic", agent_ids=[str(100 + i) for i in range(a)],
-        agent_types=np.full(a, int(AgentType.VEHICLE)), position=pos, heading=head, velocity=vel, size=size,
-        valid=np.ones((a, T), bool), current_index=CI, sdc_index=0, source=SceneSource("test", "synthetic"),
-        frame_name="test", map_builder=mb, tracks_to_predict=[1, 2, 3], **kw)
+        scenario_id="synthetic",
+        agent_ids=[str(100 + i) for i in range(a)],
+        agent_types=np.full(a, int(AgentType.VEHICLE)),
+        position=pos,
+        heading=head,
+        velocity=vel,
+        size=size,
+        valid=np.ones((a, T), bool),
+        current_index=CI,
+        sdc_index=0,
+        source=SceneSource("test", "synthetic"),
+        frame_name="test",
+        map_builder=mb,
+        tracks_to_predict=[1, 2, 3],
+        **kw,
+    )
 
 
 def constant_velocity(scene, m: int = 32) -> np.ndarray:
@@ -86,8 +107,14 @@ def constant_velocity(scene, m: int = 32) -> np.ndarray:
     t = np.arange(1, scene.num_steps - ci) * scene.dt
     xy = p[:, None, :2] + v[:, None, :] * t[None, :, None]
     n = len(t)
-    one = np.concatenate([xy, np.broadcast_to(p[:, None, 2:3], (len(idx), n, 1)),
-                          np.broadcast_to(h[:, None, None], (len(idx), n, 1))], -1)
+    one = np.concatenate(
+        [
+            xy,
+            np.broadcast_to(p[:, None, 2:3], (len(idx), n, 1)),
+            np.broadcast_to(h[:, None, None], (len(idx), n, 1)),
+        ],
+        -1,
+    )
     return np.broadcast_to(one[None], (m,) + one.shape).copy()
 
 
@@ -166,10 +193,11 @@ def test_collision_flag_for_a_planted_overlap(scene) -> None:
     # the feature itself: overlapping rounded boxes -> negative distance
     tracks = R.prepare_tracks(scene)
     ci = scene.current_index
-    pos = np.concatenate([tracks.position[None, :, :ci + 1], sim[:1, ..., :3]], 2)
-    head = np.concatenate([tracks.heading[None, :, :ci + 1], sim[:1, ..., 3]], 2)
-    f = R.compute_features(tracks, pos, head, np.ones(pos.shape[:3], bool), R.road_edge_segments(scene),
-                           R.RealismConfig())
+    pos = np.concatenate([tracks.position[None, :, : ci + 1], sim[:1, ..., :3]], 2)
+    head = np.concatenate([tracks.heading[None, :, : ci + 1], sim[:1, ..., 3]], 2)
+    f = R.compute_features(
+        tracks, pos, head, np.ones(pos.shape[:3], bool), R.road_edge_segments(scene), R.RealismConfig()
+    )
     d = f.series["distance_to_nearest_object"][0]
     assert (d[0, 30:40] < 0).all() and (d[0, 41:] > 0).all()
     # identical boxes: the rounded-box distance is -(width - 2s) - 2s = -width... of the core, minus 2s
@@ -188,8 +216,9 @@ def test_offroad_flag_and_distance_for_a_box_beyond_the_edge(scene) -> None:
     assert res.rates["offroad"] == pytest.approx(0.25)
     assert res.log_rates["offroad"] == 0.0
     # the feature on a straight edge: corners up to 3 m beyond the edge -> +3 m (off-road positive)
-    edge = RoadEdgeSegments.from_polylines([np.array([[50.0, 4.0, 0.0], [-50.0, 4.0, 0.0]]),
-                                            np.array([[-50.0, -4.0, 0.0], [50.0, -4.0, 0.0]])])
+    edge = RoadEdgeSegments.from_polylines(
+        [np.array([[50.0, 4.0, 0.0], [-50.0, 4.0, 0.0]]), np.array([[-50.0, -4.0, 0.0], [50.0, -4.0, 0.0]])]
+    )
     box = torch.tensor([[4.5, 2.0, 1.6]])
     d = R.distance_to_road_edge(torch.tensor([[0.0, 6.0, 0.8]]), torch.zeros(1), box, edge, 3.0)
     assert d.item() == pytest.approx(3.0, abs=1e-5)
@@ -219,9 +248,10 @@ def test_configs_document_the_challenge_weights() -> None:
     assert sum(f.weight for f in c24.features) == pytest.approx(1.0)
     assert sum(f.weight for f in c25.features) == pytest.approx(1.0)
     assert c25.feature("distance_to_road_edge").weight == 0.05 and c25.ttc_vehicles_only
-    assert {b: round(sum(f.weight for f in c24.features if f.bucket.value == b), 6)
-            for b in ("kinematic", "interactive", "map_based")} == {"kinematic": 0.2, "interactive": 0.45,
-                                                                     "map_based": 0.35}
+    assert {
+        b: round(sum(f.weight for f in c24.features if f.bucket.value == b), 6)
+        for b in ("kinematic", "interactive", "map_based")
+    } == {"kinematic": 0.2, "interactive": 0.45, "map_based": 0.35}
 
 
 # -- whole metric ---------------------------------------------------------------------------------------
@@ -241,7 +271,9 @@ def test_log_replay_beats_noisy_and_constant_velocity_on_a_synthetic_scene(scene
     assert log.metametric > noisy.metametric + 0.03
     assert log.buckets["kinematic"] > noisy.buckets["kinematic"] + 0.05
     assert noisy.ade > 0 and noisy.min_ade <= noisy.ade
-    assert log.metametric == pytest.approx(sum(f.weight * log.likelihoods[f.name] for f in R.WOSAC_2024_FEATURES))
+    assert log.metametric == pytest.approx(
+        sum(f.weight * log.likelihoods[f.name] for f in R.WOSAC_2024_FEATURES)
+    )
 
 
 def test_ade_counts_history_steps_in_the_denominator(scene) -> None:
@@ -278,11 +310,12 @@ def test_2025_traffic_light_violation() -> None:
     log = R.score_scene(sc, R.log_replay_rollouts(sc, M), cfg)
     # agents in the y = -2 lane cross the stop line at x = 60 under a red light in the log
     tracks = R.prepare_tracks(sc)
-    viol = R.traffic_light_violation(tracks, tracks.position[None, tracks.eval_slots],
-                                     tracks.valid[None, tracks.eval_slots])
+    viol = R.traffic_light_violation(
+        tracks, tracks.position[None, tracks.eval_slots], tracks.valid[None, tracks.eval_slots]
+    )
     crossed = viol[0].any(-1)
     assert crossed.tolist() == [True, False, True, False]  # agents 0 and 2 drive in the signalised lane
-    assert viol[0].sum(-1).tolist() == [1, 0, 1, 0]       # one crossing step each
+    assert viol[0].sum(-1).tolist() == [1, 0, 1, 0]  # one crossing step each
     assert log.log_rates["traffic_light_violation"] == 0.5
     assert log.likelihoods["traffic_light_violation"] == pytest.approx((M + 0.001) / (M + 0.002))
     # a simulation that stops every agent at its current pose never runs the light
@@ -301,8 +334,9 @@ def test_aggregate_results(scene) -> None:
     agg = R.aggregate_results([a, b])
     assert agg["num_scenes"] == 2
     assert agg["metametric"] == pytest.approx((a.metametric + b.metametric) / 2)
-    assert agg["likelihoods"]["linear_speed"] == pytest.approx((a.likelihoods["linear_speed"]
-                                                                + b.likelihoods["linear_speed"]) / 2)
+    assert agg["likelihoods"]["linear_speed"] == pytest.approx(
+        (a.likelihoods["linear_speed"] + b.likelihoods["linear_speed"]) / 2
+    )
     with pytest.raises(ProsimError):
         R.aggregate_results([])
 
@@ -312,7 +346,9 @@ def test_submission_roundtrip(tmp_path: Path, scene) -> None:
     out = wosac_io.write_submission(tmp_path / "sub.binproto", [scene], [sim], method_name="test")
     subs = wosac_io.read_submission(out)
     assert list(subs) == ["synthetic"] and subs["synthetic"].num_rollouts == 3
-    np.testing.assert_allclose(subs["synthetic"].trajectories[..., :3], sim[..., :3] + np.asarray(scene.frame.origin), atol=1e-3)
+    np.testing.assert_allclose(
+        subs["synthetic"].trajectories[..., :3], sim[..., :3] + np.asarray(scene.frame.origin), atol=1e-3
+    )
     back = wosac_io.align_to_scene(subs["synthetic"], scene)
     np.testing.assert_allclose(back, sim, atol=2e-3)
     (tmp_path / "bad.binproto").write_bytes(b"\x0a\xff\xff\xff")
@@ -329,9 +365,15 @@ def test_submission_roundtrip(tmp_path: Path, scene) -> None:
 #: collisions in 69 % of the (rollout, object) pairs (the SDC collides in every rollout, never in the log)
 #: and off-road rollouts (27 %).
 SAMPLE_SUBMISSION_2024 = {
-    "linear_speed": 0.64715, "linear_acceleration": 0.12931, "angular_speed": 0.06160,
-    "angular_acceleration": 0.30928, "distance_to_nearest_object": 0.23721, "collision_indication": 0.05287,
-    "time_to_collision": 0.78368, "distance_to_road_edge": 0.40215, "offroad_indication": 0.07357,
+    "linear_speed": 0.64715,
+    "linear_acceleration": 0.12931,
+    "angular_speed": 0.06160,
+    "angular_acceleration": 0.30928,
+    "distance_to_nearest_object": 0.23721,
+    "collision_indication": 0.05287,
+    "time_to_collision": 0.78368,
+    "distance_to_road_edge": 0.40215,
+    "offroad_indication": 0.07357,
 }
 
 
@@ -388,9 +430,11 @@ def test_simulated_from_simulator_arrays(scene) -> None:
     slots = [ids[i] for i in order] + [""]
     np.testing.assert_allclose(R.simulated_from_arrays(scene, slots, xy, h, z), lr)
     valid = np.ones(h.shape, bool)
-    valid[:, 0, 50:] = False                       # slot 0 = agent ids[3] vanishes after step 50
+    valid[:, 0, 50:] = False  # slot 0 = agent ids[3] vanishes after step 50
     far = R.simulated_from_arrays(scene, slots, xy, h, z, valid)
-    np.testing.assert_allclose(far[:, 3, 50:, :3], np.broadcast_to(-np.asarray(scene.frame.origin), (2, 30, 3)))
+    np.testing.assert_allclose(
+        far[:, 3, 50:, :3], np.broadcast_to(-np.asarray(scene.frame.origin), (2, 30, 3))
+    )
     held = R.simulated_from_arrays(scene, slots, xy, h, z, valid, invalid="hold")
     np.testing.assert_allclose(held[:, 3, 50:], np.broadcast_to(lr[:, 3, 49:50], (2, 30, 4)))
     with pytest.raises(R.RolloutMismatchError, match=r"not in the rollout: \['104'\]"):
@@ -406,6 +450,6 @@ def test_nearest_lane_plus_quirk_pruning_matches_brute_force() -> None:
     xy = rng.uniform(-110, 110, (700, 2))
     ap = xy[:, None] - a[None]
     ab = b - a
-    t = np.clip((ap * ab).sum(-1) / (ab ** 2).sum(-1), 0, 1)
+    t = np.clip((ap * ab).sum(-1) / (ab**2).sum(-1), 0, 1)
     brute = np.argmin(np.linalg.norm(ap + t[..., None] * ab, axis=-1), axis=1)
     np.testing.assert_array_equal(R._nearest_segment_plus_quirk(xy, a, b), brute)

@@ -51,21 +51,39 @@ def road_scene(seed: int = 0, n: int = 6, gap_agent: int | None = None, scenario
     vel = np.gradient(pos[..., :2], DT, axis=1)
     valid = np.ones((n, T), bool)
     if gap_agent is not None:
-        valid[gap_agent, CI + 30:CI + 40] = False
+        valid[gap_agent, CI + 30 : CI + 40] = False
     size = np.broadcast_to(np.array([4.5, 2.0, 1.6]), (n, 3))
     mb = MapBuilder()
     xs = np.arange(-100.0, 400.0, 2.0)
     z = np.zeros_like(xs)
     for fid, y in ((1, -1.75), (2, 1.75)):
-        mb.add(fid, MapFeatureKind.LANE, np.stack([xs, np.full_like(xs, y), z], 1) + ORIGIN,
-               subtype=int(LaneType.SURFACE_STREET), speed_limit=15.0)
+        mb.add(
+            fid,
+            MapFeatureKind.LANE,
+            np.stack([xs, np.full_like(xs, y), z], 1) + ORIGIN,
+            subtype=int(LaneType.SURFACE_STREET),
+            speed_limit=15.0,
+        )
     mb.add(3, MapFeatureKind.ROAD_EDGE, np.stack([xs, np.full_like(xs, -3.5), z], 1) + ORIGIN, subtype=1)
-    mb.add(4, MapFeatureKind.ROAD_EDGE, (np.stack([xs, np.full_like(xs, 3.5), z], 1) + ORIGIN)[::-1], subtype=1)
+    mb.add(
+        4, MapFeatureKind.ROAD_EDGE, (np.stack([xs, np.full_like(xs, 3.5), z], 1) + ORIGIN)[::-1], subtype=1
+    )
     return make_scene(
-        scenario_id=scenario_id, agent_ids=[str(10 + i) for i in range(n)],
-        agent_types=np.full(n, int(AgentType.VEHICLE)), position=pos, heading=head, velocity=vel, size=size,
-        valid=valid, current_index=CI, sdc_index=0, source=SceneSource("test", scenario_id), frame_name="test",
-        map_builder=mb, tracks_to_predict=[1, 2])
+        scenario_id=scenario_id,
+        agent_ids=[str(10 + i) for i in range(n)],
+        agent_types=np.full(n, int(AgentType.VEHICLE)),
+        position=pos,
+        heading=head,
+        velocity=vel,
+        size=size,
+        valid=valid,
+        current_index=CI,
+        sdc_index=0,
+        source=SceneSource("test", scenario_id),
+        frame_name="test",
+        map_builder=mb,
+        tracks_to_predict=[1, 2],
+    )
 
 
 @pytest.mark.data
@@ -73,8 +91,11 @@ def test_a_directory_of_mixed_files_expands_to_its_scene_sources(womd_dir: Path)
     from prosim.eval.runner import expand_sources, load_scenes
 
     found = expand_sources([womd_dir])
-    assert sorted(p.name for p, _ in found) == ["motion_data_one_example.tfrecord", "motion_data_one_scenario.tfrecord",
-                                             "womd_scenario_input.tfrecord"]  # not the .binproto / licence
+    assert sorted(p.name for p, _ in found) == [
+        "motion_data_one_example.tfrecord",
+        "motion_data_one_scenario.tfrecord",
+        "womd_scenario_input.tfrecord",
+    ]  # not the .binproto / licence
     assert len(load_scenes([womd_dir], max_scenes=2)) == 2
     every = [s.scenario_id for s in load_scenes([womd_dir])]
     assert [s.scenario_id for s in load_scenes([womd_dir], held_out=2)] == every[1:]  # the last two
@@ -132,7 +153,9 @@ def test_prompt_sampling_is_nested_seeded_and_keeps_every_agent(scenes, pools) -
     g = pool.sample("goal", 0.5)
     assert not kept(g, "sketch") and not kept(g, "action") and g.text is None
     none = pool.sample((), 0.5)
-    assert all(a.goal is None and a.sketch is None and not a.actions for a in none.agents) and none.text is None
+    assert (
+        all(a.goal is None and a.sketch is None and not a.actions for a in none.agents) and none.text is None
+    )
     # deterministic per seed, and the seed matters
     again = build_prompt_pools(scenes, seed=0)[0]
     other = build_prompt_pools(scenes, seed=7)[0]
@@ -184,10 +207,26 @@ def test_agent_mismatch_and_corrupt_files_are_clear_one_line_errors(scenes, tmp_
         check_rollout_for_scenes(other, [scene.replace(scenario_id=scenes[1].scenario_id)], where="x.npz")
     assert "x.npz" in str(err.value) and "\n" not in str(err.value)
     # a rollout that lacks one agent valid at the current step (its slot masked out)
-    arrays = {k: np.array(getattr(ro, k)) for k in ("position", "heading", "velocity", "z", "valid", "agent_ids",
-                                                    "agent_index", "agent_type", "agent_size", "agent_mask",
-                                                    "controller", "sdc_slot", "scenario_ids", "origin",
-                                                    "current_index")}
+    arrays = {
+        k: np.array(getattr(ro, k))
+        for k in (
+            "position",
+            "heading",
+            "velocity",
+            "z",
+            "valid",
+            "agent_ids",
+            "agent_index",
+            "agent_type",
+            "agent_size",
+            "agent_mask",
+            "controller",
+            "sdc_slot",
+            "scenario_ids",
+            "origin",
+            "current_index",
+        )
+    }
     slot = int(np.flatnonzero(arrays["agent_index"][0] == 4)[0])
     arrays["agent_mask"][0, slot] = False
     arrays["valid"][0, :, slot] = False
@@ -239,11 +278,19 @@ def test_baseline_controllability_is_zero_gain_and_runtime_is_reported(scenes, p
     base = c["ade"]["none"]
     assert base > 0.1  # constant velocity drifts from the varying-speed log
     for row in c["table1"]:
-        assert row["ade"] == pytest.approx(base, abs=1e-12) and row["gain_percent"] == pytest.approx(0.0, abs=1e-9)
+        assert row["ade"] == pytest.approx(base, abs=1e-12) and row["gain_percent"] == pytest.approx(
+            0.0, abs=1e-9
+        )
     assert row["paper_gain_percent"] == pytest.approx(69.71)
     assert [r["gain_percent"] for r in c["table_a1"] if r["condition"] == "goal+sketch"] == [None]  # not run
-    assert set(c["prompt_quantity"]) == {"goal", "sketch", "action", "text", "goal+sketch+action",
-                                         "goal+sketch+action+text"}
+    assert set(c["prompt_quantity"]) == {
+        "goal",
+        "sketch",
+        "action",
+        "text",
+        "goal+sketch+action",
+        "goal+sketch+action+text",
+    }
     assert set(c["prompt_quantity"]["goal"]) == {"50%", "100%"}
     follow = c["prompt_following"]
     assert {"none", "goal", "sketch", "action", "text", "goal+sketch+action+text"} <= set(follow)
@@ -260,7 +307,9 @@ def test_baseline_controllability_is_zero_gain_and_runtime_is_reported(scenes, p
     assert lr.controllability["ade"]["none"] == 0.0
     assert all(r["gain_percent"] is None for r in lr.controllability["table1"])
     assert any("undefined" in n for n in lr.notes) and not any("ignores prompts" in n for n in lr.notes)
-    assert lr.controllability["prompt_following"]["none"]["all"]["pass_rate"] > 0.9  # the log follows its labels
+    assert (
+        lr.controllability["prompt_following"]["none"]["all"]["pass_rate"] > 0.9
+    )  # the log follows its labels
     assert lr.realism["metametric"] > ev.realism["metametric"]
 
 
@@ -268,19 +317,38 @@ def _small_model(tmp_path: Path) -> Path:
     from prosim.model import ModelConfig, ProSimModel
 
     torch.manual_seed(0)
-    cfg = ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8,
-                      pe_dim=16, pe_frequencies=4)
+    cfg = ModelConfig(
+        hidden_dim=32,
+        heads=4,
+        encoder_layers=1,
+        generator_layers=1,
+        policy_layers=1,
+        knn=8,
+        pe_dim=16,
+        pe_frequencies=4,
+    )
     path = tmp_path / "tiny.safetensors"
     ProSimModel(cfg).save(path)
     return path
 
 
-def test_model_checkpoint_controllability_runs_prompted_and_is_deterministic(scenes, pools, tmp_path: Path) -> None:
+def test_model_checkpoint_controllability_runs_prompted_and_is_deterministic(
+    scenes, pools, tmp_path: Path
+) -> None:
     ckpt = _small_model(tmp_path)
     spec = resolve_policy(str(ckpt))
-    assert isinstance(spec, PolicySpec) and spec.uses_prompts and not spec.supports_text and spec.name == "tiny"
-    cfg = EvalConfig(rollouts=2, prompt_ratios=(0.5,), conditions="table1", progress=False, realism=False,
-                     batch_size=2, seed=3)
+    assert (
+        isinstance(spec, PolicySpec) and spec.uses_prompts and not spec.supports_text and spec.name == "tiny"
+    )
+    cfg = EvalConfig(
+        rollouts=2,
+        prompt_ratios=(0.5,),
+        conditions="table1",
+        progress=False,
+        realism=False,
+        batch_size=2,
+        seed=3,
+    )
     ev = evaluate(spec, scenes[:1], cfg, "synthetic", pools[:1])
     c = ev.controllability
     assert ev.realism is None

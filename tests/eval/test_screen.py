@@ -36,13 +36,31 @@ def _dataset(root: Path, many_agents_scene) -> Path:
     return data
 
 
-def test_eval_over_a_folder_with_unreadable_and_oversized_scenes(tmp_path: Path, caplog: pytest.LogCaptureFixture,
-                                                                 make_many_agents_scene) -> None:
+def test_eval_over_a_folder_with_unreadable_and_oversized_scenes(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, make_many_agents_scene
+) -> None:
     data = _dataset(tmp_path, make_many_agents_scene)
     buf = io.StringIO()
     with caplog.at_level(logging.WARNING, logger="prosim.eval.screen"), contextlib.redirect_stdout(buf):
-        rc = main(["eval", "--model", "const-velocity", "--data", str(data), "--rollouts", "2", "--conditions",
-                   "table1", "--max-sim-agents", "30", "--out", str(tmp_path / "out"), "--json", "--no-progress"])
+        rc = main(
+            [
+                "eval",
+                "--model",
+                "const-velocity",
+                "--data",
+                str(data),
+                "--rollouts",
+                "2",
+                "--conditions",
+                "table1",
+                "--max-sim-agents",
+                "30",
+                "--out",
+                str(tmp_path / "out"),
+                "--json",
+                "--no-progress",
+            ]
+        )
     assert rc == 0
     summary = json.loads(buf.getvalue())
     skipped = {s["scene"]: s["reason"] for s in summary["skipped_scenes"]}

@@ -16,8 +16,7 @@ import torch
 
 from prosim.errors import ConfigError, FormatError
 from prosim.eval import wosac_io
-from prosim.eval.realism import RealismConfig, aggregate_results, score_scene
-from prosim.eval.realism import simulated_from_rollout
+from prosim.eval.realism import RealismConfig, aggregate_results, score_scene, simulated_from_rollout
 from prosim.eval.runner import EvalConfig, evaluate, load_scenes, resolve_policy
 from prosim.eval.submit import (
     ARCHIVE_NAME,
@@ -37,8 +36,15 @@ from prosim.sim import ConstantVelocity, SimConfig, Simulator
 
 T, CI, DT = 91, 10, 0.1
 ORIGIN = np.array([1500.0, -700.0, 12.5])
-META = SubmissionMetadata(account_name="me@lab.org", method_name="test-method", authors=("A", "B"),
-                          affiliation="Lab", description="d", method_link="https://x.org", num_model_parameters="0")
+META = SubmissionMetadata(
+    account_name="me@lab.org",
+    method_name="test-method",
+    authors=("A", "B"),
+    affiliation="Lab",
+    description="d",
+    method_link="https://x.org",
+    num_model_parameters="0",
+)
 
 
 @pytest.fixture(autouse=True)
@@ -64,16 +70,34 @@ def road_scene(seed: int, n: int = 5, late: int | None = None):
     xs = np.arange(-100.0, 400.0, 2.0)
     z = np.zeros_like(xs)
     for fid, y in ((1, -1.75), (2, 1.75)):
-        mb.add(fid, MapFeatureKind.LANE, np.stack([xs, np.full_like(xs, y), z], 1) + ORIGIN,
-               subtype=int(LaneType.SURFACE_STREET), speed_limit=15.0)
+        mb.add(
+            fid,
+            MapFeatureKind.LANE,
+            np.stack([xs, np.full_like(xs, y), z], 1) + ORIGIN,
+            subtype=int(LaneType.SURFACE_STREET),
+            speed_limit=15.0,
+        )
     mb.add(3, MapFeatureKind.ROAD_EDGE, np.stack([xs, np.full_like(xs, -3.5), z], 1) + ORIGIN, subtype=1)
-    mb.add(4, MapFeatureKind.ROAD_EDGE, (np.stack([xs, np.full_like(xs, 3.5), z], 1) + ORIGIN)[::-1], subtype=1)
+    mb.add(
+        4, MapFeatureKind.ROAD_EDGE, (np.stack([xs, np.full_like(xs, 3.5), z], 1) + ORIGIN)[::-1], subtype=1
+    )
     sid = f"road{seed:03d}"
     return make_scene(
-        scenario_id=sid, agent_ids=[str(100 + i) for i in range(n)], agent_types=np.full(n, int(AgentType.VEHICLE)),
-        position=pos, heading=np.zeros((n, T)), velocity=np.gradient(pos[..., :2], DT, axis=1),
-        size=np.broadcast_to(np.array([4.5, 2.0, 1.6]), (n, 3)), valid=valid, current_index=CI, sdc_index=0,
-        source=SceneSource("test", sid), frame_name="test", map_builder=mb, tracks_to_predict=[1, 2])
+        scenario_id=sid,
+        agent_ids=[str(100 + i) for i in range(n)],
+        agent_types=np.full(n, int(AgentType.VEHICLE)),
+        position=pos,
+        heading=np.zeros((n, T)),
+        velocity=np.gradient(pos[..., :2], DT, axis=1),
+        size=np.broadcast_to(np.array([4.5, 2.0, 1.6]), (n, 3)),
+        valid=valid,
+        current_index=CI,
+        sdc_index=0,
+        source=SceneSource("test", sid),
+        frame_name="test",
+        map_builder=mb,
+        tracks_to_predict=[1, 2],
+    )
 
 
 @pytest.fixture(scope="module")
@@ -89,8 +113,16 @@ def _small_model(tmp_path: Path) -> Path:
     from prosim.model import ModelConfig, ProSimModel
 
     torch.manual_seed(0)
-    cfg = ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8,
-                      pe_dim=16, pe_frequencies=4)
+    cfg = ModelConfig(
+        hidden_dim=32,
+        heads=4,
+        encoder_layers=1,
+        generator_layers=1,
+        policy_layers=1,
+        knn=8,
+        pe_dim=16,
+        pe_frequencies=4,
+    )
     path = tmp_path / "tiny.safetensors"
     ProSimModel(cfg).save(path)
     return path
@@ -108,13 +140,28 @@ def test_shards_follow_the_challenge_rules(cache: Path, tmp_path: Path) -> None:
     seen = []
     for k, p in enumerate(res.shards):
         msg = read_proto(p)
-        assert msg.submission_type == 1 and msg.account_name == "me@lab.org" and msg.unique_method_name == "test-method"
-        assert list(msg.authors) == ["A", "B"] and msg.affiliation == "Lab" and msg.method_link == "https://x.org"
-        for f in ("uses_lidar_data", "uses_camera_data", "uses_public_model_pretraining", "num_model_parameters",
-                  "acknowledge_complies_with_closed_loop_requirement"):
+        assert (
+            msg.submission_type == 1
+            and msg.account_name == "me@lab.org"
+            and msg.unique_method_name == "test-method"
+        )
+        assert (
+            list(msg.authors) == ["A", "B"]
+            and msg.affiliation == "Lab"
+            and msg.method_link == "https://x.org"
+        )
+        for f in (
+            "uses_lidar_data",
+            "uses_camera_data",
+            "uses_public_model_pretraining",
+            "num_model_parameters",
+            "acknowledge_complies_with_closed_loop_requirement",
+        ):
             assert msg.HasField(f), f  # the flags the current challenge requires are set explicitly
         assert msg.acknowledge_complies_with_closed_loop_requirement and not msg.uses_lidar_data
-        assert [sr.scenario_id for sr in msg.scenario_rollouts] == [s.scenario_id for s in scenes[2 * k: 2 * k + 2]]
+        assert [sr.scenario_id for sr in msg.scenario_rollouts] == [
+            s.scenario_id for s in scenes[2 * k : 2 * k + 2]
+        ]
         seen += [sr.scenario_id for sr in msg.scenario_rollouts]
     assert seen == [s.scenario_id for s in scenes]
     subs = wosac_io.read_submission(out)  # the shard directory reads back
@@ -128,8 +175,9 @@ def test_shards_follow_the_challenge_rules(cache: Path, tmp_path: Path) -> None:
         vel = scene.agents.velocity[:, CI]
         for a, oid in enumerate(live):
             i = scene.agents.ids.index(oid)
-            np.testing.assert_allclose(sub.trajectories[:, a, 0, :2], np.broadcast_to(src[i, :2] + vel[i] * DT, (2, 2)),
-                                       atol=2e-3)
+            np.testing.assert_allclose(
+                sub.trajectories[:, a, 0, :2], np.broadcast_to(src[i, :2] + vel[i] * DT, (2, 2)), atol=2e-3
+            )
             np.testing.assert_allclose(sub.trajectories[:, a, :, 2], src[i, 2], atol=1e-4)
     assert abs(subs["road000"].trajectories[0, 0, 0, 0] - 1500.0) < 50  # far from the scene-frame origin
     # the archive holds exactly the shards, byte for byte
@@ -153,8 +201,13 @@ def test_resume_workers_and_settings(cache: Path, tmp_path: Path) -> None:
     assert {p.name: p.read_bytes() for p in again.shards} == ref and (out / ARCHIVE_NAME).read_bytes() == arch
     # another setting is refused, naming it
     with pytest.raises(ConfigError, match=r"config\.seed"):
-        submit("const-velocity", [cache], out, META, SubmitConfig(rollouts=2, batch_size=2, scenes_per_shard=2,
-                                                                   seed=5, progress=False))
+        submit(
+            "const-velocity",
+            [cache],
+            out,
+            META,
+            SubmitConfig(rollouts=2, batch_size=2, scenes_per_shard=2, seed=5, progress=False),
+        )
     with pytest.raises(ConfigError, match="model"):
         submit("idm", [cache], out, META, CFG)
     # a shard that does not hold its scenes is named
@@ -175,12 +228,20 @@ def test_bad_metadata_and_config_are_named() -> None:
     with pytest.raises(ConfigError, match="--account-name"):
         SubmissionMetadata(account_name="me", method_name="m", num_model_parameters="1M").check()
     with pytest.raises(ConfigError, match="--num-model-parameters"):
-        SubmissionMetadata(account_name="me@x.org", method_name="m", num_model_parameters="1.5 million").check()
+        SubmissionMetadata(
+            account_name="me@x.org", method_name="m", num_model_parameters="1.5 million"
+        ).check()
     with pytest.raises(ConfigError, match="--method-name"):
         SubmissionMetadata(account_name="me@x.org", method_name=" ", num_model_parameters="1M").check()
     with pytest.raises(ConfigError, match="multiple of --batch-size"):
         SubmitConfig(batch_size=4, scenes_per_shard=6)
-    assert [format_num_parameters(n) for n in (0, 999, 1500, 2_345_678, 7_000_000_000)] == ["0", "999", "2K", "2M", "7B"]
+    assert [format_num_parameters(n) for n in (0, 999, 1500, 2_345_678, 7_000_000_000)] == [
+        "0",
+        "999",
+        "2K",
+        "2M",
+        "7B",
+    ]
     assert policy_facts(ConstantVelocity())["num_model_parameters"] == "0"
 
 
@@ -194,15 +255,21 @@ def test_rule_breaking_rollouts_name_the_scenario_and_object() -> None:
     ids, traj = rollout_to_submission(ro, 0, scene, num_rollouts=2)
     assert ids == [100, 101, 102, 103, 104] and traj.shape == (2, 5, 80, 4)
     ro.position[0, 1, 3, 17, 0] = np.nan
-    with pytest.raises(SubmissionRuleError, match="scenario road007 rollout 1 object 103 step 17: non-finite x"):
+    with pytest.raises(
+        SubmissionRuleError, match="scenario road007 rollout 1 object 103 step 17: non-finite x"
+    ):
         rollout_to_submission(ro, 0, scene, num_rollouts=2)
     with pytest.raises(SubmissionRuleError, match="road007: the rollout has 2 rollouts; expected 32"):
         rollout_to_submission(_rollout(scene), 0, scene)
     short = Simulator(ConstantVelocity(), SimConfig(future_steps=40)).rollout([scene], num_rollouts=2)
-    with pytest.raises(SubmissionRuleError, match="road007: the rollout has 40 steps; the challenge needs exactly 80"):
+    with pytest.raises(
+        SubmissionRuleError, match="road007: the rollout has 40 steps; the challenge needs exactly 80"
+    ):
         rollout_to_submission(short, 0, scene, num_rollouts=2)
     other = road_scene(8, n=6)  # a rollout of another scene lacks object 105
-    with pytest.raises(SubmissionRuleError, match="road008: object 105 is valid at the current step but the rollout"):
+    with pytest.raises(
+        SubmissionRuleError, match="road008: object 105 is valid at the current step but the rollout"
+    ):
         rollout_to_submission(_rollout(scene), 0, other, num_rollouts=2)
 
 
@@ -219,10 +286,14 @@ def test_round_trip_scores_equal_the_in_memory_rollouts(cache: Path, tmp_path: P
     from_file = wosac_io.score_submission(out, scenes, rconf)
     # in memory: the eval's own realism rollouts of the same policy, seed and batching
     spec = resolve_policy(str(ckpt))
-    ev = evaluate(spec, scenes, EvalConfig(rollouts=3, batch_size=2, seed=11, controllability=False, progress=False))
+    ev = evaluate(
+        spec, scenes, EvalConfig(rollouts=3, batch_size=2, seed=11, controllability=False, progress=False)
+    )
     mem = [r["metametric"] for r in ev.realism_scenes]
     assert [r.metametric for r in from_file] == pytest.approx(mem, abs=1e-6)
-    assert aggregate_results(from_file, rconf)["metametric"] == pytest.approx(ev.realism["metametric"], abs=1e-6)
+    assert aggregate_results(from_file, rconf)["metametric"] == pytest.approx(
+        ev.realism["metametric"], abs=1e-6
+    )
     # and exactly: the file's trajectories are the in-memory ones rounded to float32 in the global frame
     from prosim.eval.rollouts import make_simulator
     from prosim.eval.sampling import listed_prompts
@@ -239,16 +310,21 @@ def test_round_trip_scores_equal_the_in_memory_rollouts(cache: Path, tmp_path: P
         got = wosac_io.align_to_scene(subs[scene.scenario_id], scene)
         np.testing.assert_array_equal(got, quant)
         assert score_scene(scene, got, rconf).metametric == score_scene(scene, quant, rconf).metametric
-    assert not np.allclose(wosac_io.align_to_scene(subs["road000"], scenes[0])[0],
-                           wosac_io.align_to_scene(subs["road000"], scenes[0])[1])  # stochastic rollouts differ
+    assert not np.allclose(
+        wosac_io.align_to_scene(subs["road000"], scenes[0])[0],
+        wosac_io.align_to_scene(subs["road000"], scenes[0])[1],
+    )  # stochastic rollouts differ
 
 
 def test_partial_or_foreign_submission_is_named(cache: Path, tmp_path: Path) -> None:
     out = tmp_path / "sub"
     submit("const-velocity", [cache], out, META, CFG)
     (out / "submission.binproto-00001-of-00003").unlink()
-    with pytest.raises(FormatError, match=r"sub, field shards: partial submission: 1 of 3 shards missing \(first "
-                                          r"submission.binproto-00001-of-00003\)"):
+    with pytest.raises(
+        FormatError,
+        match=r"sub, field shards: partial submission: 1 of 3 shards missing \(first "
+        r"submission.binproto-00001-of-00003\)",
+    ):
         wosac_io.read_submission(out)
     one = out / "submission.binproto-00000-of-00003"
     other = load_scenes([cache])[3]  # road003 is not in shard 0
@@ -270,14 +346,47 @@ def _files(d: Path) -> dict[str, bytes]:
 def test_cli_two_gloo_ranks_and_workers_give_the_bytes_of_one_process(cache: Path, tmp_path: Path) -> None:
     from prosim.cli import main
 
-    args = ["submit", "--model", "const-velocity", "--data", str(cache), "--account-name", "me@lab.org",
-            "--method-name", "m", "-M", "2", "-b", "2", "--scenes-per-shard", "2", "--no-progress"]
+    args = [
+        "submit",
+        "--model",
+        "const-velocity",
+        "--data",
+        str(cache),
+        "--account-name",
+        "me@lab.org",
+        "--method-name",
+        "m",
+        "-M",
+        "2",
+        "-b",
+        "2",
+        "--scenes-per-shard",
+        "2",
+        "--no-progress",
+    ]
     assert main(args + ["--out", str(tmp_path / "one")]) == 0
     one = _files(tmp_path / "one")
     assert len(one) == 4  # 3 shards + the archive
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
-    res = subprocess.run([sys.executable, "-m", "prosim", *args, "--out", str(tmp_path / "ddp"), "--devices", "2",
-                          "--accelerator", "cpu"], check=False, capture_output=True, text=True, timeout=600, env=env)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "prosim",
+            *args,
+            "--out",
+            str(tmp_path / "ddp"),
+            "--devices",
+            "2",
+            "--accelerator",
+            "cpu",
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     assert "by rank 0 of 2" in res.stdout
     assert _files(tmp_path / "ddp") == one  # Lightning DDP on gloo: each rank its shards, merged archive
@@ -298,7 +407,9 @@ class _NanAfter(ConstantVelocity):
 
 def test_a_rule_break_writes_nothing_for_its_shard(cache: Path, tmp_path: Path) -> None:
     out = tmp_path / "sub"
-    with pytest.raises(SubmissionRuleError, match=r"scenario road000 rollout 0 object 100 step \d+: non-finite"):
+    with pytest.raises(
+        SubmissionRuleError, match=r"scenario road000 rollout 0 object 100 step \d+: non-finite"
+    ):
         submit("const-velocity", [cache], out, META, CFG, policy=_NanAfter())
     assert not list(out.glob("submission.binproto-*")) and not list(out.glob(".*.tmp"))
     assert not (out / ARCHIVE_NAME).exists()
@@ -309,5 +420,7 @@ def test_write_submission_with_metadata_sets_the_required_flags(tmp_path: Path) 
     arr = simulated_from_rollout(scene, _rollout(scene), 0)
     path = wosac_io.write_submission(tmp_path / "s.binproto", [scene], [arr], metadata=META)
     msg = read_proto(path)
-    assert msg.HasField("acknowledge_complies_with_closed_loop_requirement") and msg.num_model_parameters == "0"
+    assert (
+        msg.HasField("acknowledge_complies_with_closed_loop_requirement") and msg.num_model_parameters == "0"
+    )
     assert wosac_io.read_submission(path)["road003"].trajectories.shape == (2, 5, 80, 4)

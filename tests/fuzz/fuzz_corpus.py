@@ -26,18 +26,53 @@ import numpy as np
 from hostile_pickles import hostile_pickles
 
 #: Fuzz targets and their share of the cases.
-TARGETS: dict[str, float] = {"gpudrive": 0.16, "scenarionet": 0.14, "trajdata": 0.08, "av2": 0.08, "womd": 0.08,
-                             "cache": 0.14, "prompts": 0.16, "server": 0.16}
+TARGETS: dict[str, float] = {
+    "gpudrive": 0.16,
+    "scenarionet": 0.14,
+    "trajdata": 0.08,
+    "av2": 0.08,
+    "womd": 0.08,
+    "cache": 0.14,
+    "prompts": 0.16,
+    "server": 0.16,
+}
 _BIG = "__PROSIM_FUZZ_BIGINT__"
 _DEEP = "__PROSIM_FUZZ_DEEP__"
 
 
 # ------------------------------------------------------------------------------------ mutations
 def _odd_values(rng: random.Random) -> list[Any]:
-    return [None, True, False, 0, -1, 2**31, -(2**63), 2**40, 1e308, -1e-308, float("nan"), float("inf"), "",
-            "x" * rng.choice([1, 300, 70_000]), "<img src=x onerror=alert(1)>", "\u202e\u0000\ud7ff", [], {},
-            [1, 2, 3], {"a": 1}, _BIG, _DEEP, [[[[[]]]]], "-10000", -10000.0, [None] * 5,
-            {"x": "y", "y": 1, "z": None}, 3.5, "NaN"]
+    return [
+        None,
+        True,
+        False,
+        0,
+        -1,
+        2**31,
+        -(2**63),
+        2**40,
+        1e308,
+        -1e-308,
+        float("nan"),
+        float("inf"),
+        "",
+        "x" * rng.choice([1, 300, 70_000]),
+        "<img src=x onerror=alert(1)>",
+        "\u202e\u0000\ud7ff",
+        [],
+        {},
+        [1, 2, 3],
+        {"a": 1},
+        _BIG,
+        _DEEP,
+        [[[[[]]]]],
+        "-10000",
+        -10000.0,
+        [None] * 5,
+        {"x": "y", "y": 1, "z": None},
+        3.5,
+        "NaN",
+    ]
 
 
 def _copy1(v: Any) -> Any:
@@ -67,7 +102,9 @@ def mutate_structure(rng: random.Random, value: Any, count: int | None = None) -
         elif op < 0.9 and isinstance(parent[key], (int, float)) and not isinstance(parent[key], bool):
             parent[key] = parent[key] * rng.choice([-1, 10**6, 0]) + rng.choice([0, 1, -1])
         elif isinstance(parent, dict):
-            parent[rng.choice(["extra", "__class__", "1", "objects", "metadata"])] = rng.choice(_odd_values(rng))
+            parent[rng.choice(["extra", "__class__", "1", "objects", "metadata"])] = rng.choice(
+                _odd_values(rng)
+            )
         else:
             parent[key] = str(parent[key])
     return root
@@ -95,7 +132,7 @@ def mutate_bytes(rng: random.Random, data: bytes) -> bytes:
             b[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 64)))
         elif op < 0.85:
             j = rng.randrange(len(b))
-            b[i:i] = b[j:j + rng.randint(1, 256)]
+            b[i:i] = b[j : j + rng.randint(1, 256)]
         else:
             b[i] = rng.choice([0x00, 0xFF, 0x7F, 0x80])
     return bytes(b)
@@ -106,34 +143,92 @@ def _synthetic_gpudrive(rng: random.Random) -> dict:
     t = 20
     objs = []
     for k in range(3):
-        objs.append({"position": [{"x": float(i + k), "y": float(k), "z": 0.0} for i in range(t)],
-                     "velocity": [{"x": 1.0, "y": 0.0} for _ in range(t)], "heading": [0.0] * t,
-                     "valid": [True] * t, "width": 2.0, "length": 4.5, "height": 1.5,
-                     "type": ["vehicle", "pedestrian", "cyclist"][k], "id": 10 + k,
-                     "goalPosition": {"x": 1.0, "y": 2.0}, "mark_as_expert": False})
-    roads = [{"geometry": [{"x": float(i), "y": -2.0} for i in range(10)], "type": "road_edge", "id": 1,
-              "map_element_id": 15},
-             {"geometry": [{"x": float(i), "y": 0.0} for i in range(10)], "type": "lane", "id": 2}]
-    return {"name": "tfrecord-00000-of-00001_0.json", "scenario_id": "synthetic0", "objects": objs, "roads": roads,
-            "tl_states": {"2": {"state": ["green"] * t, "x": [1.0], "y": [0.0]}},
-            "metadata": {"sdc_track_index": 0, "tracks_to_predict": [{"track_index": 1, "difficulty": 1}],
-                         "objects_of_interest": [10, 11]}}
+        objs.append(
+            {
+                "position": [{"x": float(i + k), "y": float(k), "z": 0.0} for i in range(t)],
+                "velocity": [{"x": 1.0, "y": 0.0} for _ in range(t)],
+                "heading": [0.0] * t,
+                "valid": [True] * t,
+                "width": 2.0,
+                "length": 4.5,
+                "height": 1.5,
+                "type": ["vehicle", "pedestrian", "cyclist"][k],
+                "id": 10 + k,
+                "goalPosition": {"x": 1.0, "y": 2.0},
+                "mark_as_expert": False,
+            }
+        )
+    roads = [
+        {
+            "geometry": [{"x": float(i), "y": -2.0} for i in range(10)],
+            "type": "road_edge",
+            "id": 1,
+            "map_element_id": 15,
+        },
+        {"geometry": [{"x": float(i), "y": 0.0} for i in range(10)], "type": "lane", "id": 2},
+    ]
+    return {
+        "name": "tfrecord-00000-of-00001_0.json",
+        "scenario_id": "synthetic0",
+        "objects": objs,
+        "roads": roads,
+        "tl_states": {"2": {"state": ["green"] * t, "x": [1.0], "y": [0.0]}},
+        "metadata": {
+            "sdc_track_index": 0,
+            "tracks_to_predict": [{"track_index": 1, "difficulty": 1}],
+            "objects_of_interest": [10, 11],
+        },
+    }
 
 
 def _synthetic_scenarionet() -> dict:
     t = 20
-    state = {"position": np.zeros((t, 3)), "heading": np.zeros(t), "velocity": np.zeros((t, 2)),
-             "valid": np.ones(t), "length": np.full(t, 4.0), "width": np.full(t, 2.0), "height": np.ones(t)}
-    return {"id": "sn0", "version": "1", "length": t, "dynamic_map_states": {
-                "5": {"type": "TRAFFIC_LIGHT", "lane": 5, "stop_point": np.zeros(3),
-                      "state": {"object_state": ["LANE_STATE_GO"] * t}}},
-            "map_features": {"5": {"type": "LANE_SURFACE_STREET", "polyline": np.zeros((4, 3)), "entry_lanes": [],
-                                   "exit_lanes": ["6"], "left_neighbor": [], "right_neighbor": []},
-                             "7": {"type": "ROAD_EDGE_BOUNDARY", "polyline": np.ones((3, 3))}},
-            "metadata": {"sdc_id": "a", "dataset": "waymo", "scenario_id": "sn0", "current_time_index": 10,
-                         "tracks_to_predict": {"b": {}}, "objects_of_interest": ["a"], "sample_rate": 0.1},
-            "tracks": {"a": {"type": "VEHICLE", "state": state, "metadata": {}},
-                       "b": {"type": "PEDESTRIAN", "state": copy.deepcopy(state), "metadata": {}}}}
+    state = {
+        "position": np.zeros((t, 3)),
+        "heading": np.zeros(t),
+        "velocity": np.zeros((t, 2)),
+        "valid": np.ones(t),
+        "length": np.full(t, 4.0),
+        "width": np.full(t, 2.0),
+        "height": np.ones(t),
+    }
+    return {
+        "id": "sn0",
+        "version": "1",
+        "length": t,
+        "dynamic_map_states": {
+            "5": {
+                "type": "TRAFFIC_LIGHT",
+                "lane": 5,
+                "stop_point": np.zeros(3),
+                "state": {"object_state": ["LANE_STATE_GO"] * t},
+            }
+        },
+        "map_features": {
+            "5": {
+                "type": "LANE_SURFACE_STREET",
+                "polyline": np.zeros((4, 3)),
+                "entry_lanes": [],
+                "exit_lanes": ["6"],
+                "left_neighbor": [],
+                "right_neighbor": [],
+            },
+            "7": {"type": "ROAD_EDGE_BOUNDARY", "polyline": np.ones((3, 3))},
+        },
+        "metadata": {
+            "sdc_id": "a",
+            "dataset": "waymo",
+            "scenario_id": "sn0",
+            "current_time_index": 10,
+            "tracks_to_predict": {"b": {}},
+            "objects_of_interest": ["a"],
+            "sample_rate": 0.1,
+        },
+        "tracks": {
+            "a": {"type": "VEHICLE", "state": state, "metadata": {}},
+            "b": {"type": "PEDESTRIAN", "state": copy.deepcopy(state), "metadata": {}},
+        },
+    }
 
 
 def _to_plain(value: Any) -> Any:
@@ -172,8 +267,12 @@ def _from_plain(value: Any) -> Any:
     if isinstance(value, list):
         if value and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
             return np.asarray(value, dtype=np.float64)
-        if value and all(isinstance(x, list) and x and all(isinstance(y, (int, float)) and not isinstance(y, bool)
-                                                           for y in x) for x in value):
+        if value and all(
+            isinstance(x, list)
+            and x
+            and all(isinstance(y, (int, float)) and not isinstance(y, bool) for y in x)
+            for x in value
+        ):
             try:
                 return np.asarray(value, dtype=np.float64)
             except ValueError:
@@ -183,12 +282,19 @@ def _from_plain(value: Any) -> Any:
 
 
 def _prompts_seed() -> dict:
-    return {"version": "1.0", "agents": [
-        {"agent": "0", "goal": {"x": 5.0, "y": 1.0, "t": 4.0},
-         "sketch": {"points": [[0.0, 0.0], [3.0, 0.5], [6.0, 1.0]]},
-         "actions": [{"tag": "Accelerate", "t_start": 0.0, "t_end": 2.0}]}],
+    return {
+        "version": "1.0",
+        "agents": [
+            {
+                "agent": "0",
+                "goal": {"x": 5.0, "y": 1.0, "t": 4.0},
+                "sketch": {"points": [[0.0, 0.0], [3.0, 0.5], [6.0, 1.0]]},
+                "actions": [{"tag": "Accelerate", "t_start": 0.0, "t_end": 2.0}],
+            }
+        ],
         "interactions": [{"tag": "Following", "agents": ["0", "1"], "t_start": 0.0, "t_end": 3.0}],
-        "text": "<A0> follows <A1> and speeds up"}
+        "text": "<A0> follows <A1> and speeds up",
+    }
 
 
 class _Seeds:
@@ -225,8 +331,11 @@ class _Seeds:
                 shutil.copytree(env / "scene_4", self.trajdata / "scene_4", dirs_exist_ok=True)
                 shutil.copy(env / "maps" / "waymo_train_4.pb", self.trajdata / "maps")
                 shutil.copy(env / "scenes_list.dill", self.trajdata)
-            av2 = next((p for p in sorted((self.data / "av2").glob("*")) if p.is_dir()), None) \
-                if (self.data / "av2").is_dir() else None
+            av2 = (
+                next((p for p in sorted((self.data / "av2").glob("*")) if p.is_dir()), None)
+                if (self.data / "av2").is_dir()
+                else None
+            )
             if av2 is not None:
                 self.av2 = out / "_seed_av2" / av2.name
                 shutil.copytree(av2, self.av2, dirs_exist_ok=True)
@@ -273,7 +382,9 @@ def _case_scenarionet(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
             data = b"\x80\x02" + b"]" * 3000 + b"a" * 2999 + b"."
         path.write_bytes(data)
     else:
-        path.write_bytes(mutate_bytes(rng, pickle.dumps(_from_plain(rng.choice(seeds.scenarionet)), protocol=4)))
+        path.write_bytes(
+            mutate_bytes(rng, pickle.dumps(_from_plain(rng.choice(seeds.scenarionet)), protocol=4))
+        )
     return {"path": str(path)}
 
 
@@ -300,11 +411,16 @@ def _case_trajdata(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
         arr = table.column(col).to_pylist()
         if arr:
             k = rng.randrange(len(arr))
-            choice = rng.choice([2**40, -1, 10**9, None, 0]) if not isinstance(arr[k], str) else \
-                rng.choice(["", "x" * 1000, None, "1_2_3"])
+            choice = (
+                rng.choice([2**40, -1, 10**9, None, 0])
+                if not isinstance(arr[k], str)
+                else rng.choice(["", "x" * 1000, None, "1_2_3"])
+            )
             arr[k] = choice
             try:
-                table = table.set_column(col, table.schema.field(col).name, pa.array(arr, table.schema.field(col).type))
+                table = table.set_column(
+                    col, table.schema.field(col).name, pa.array(arr, table.schema.field(col).type)
+                )
             except (pa.ArrowException, OverflowError, TypeError):
                 table = table.set_column(col, table.schema.field(col).name, pa.array([str(x) for x in arr]))
         feather.write_feather(table, scene / name)
@@ -359,11 +475,11 @@ def _case_cache(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
             data = (seeds.cache / "shards" / f"{side['name']}.bin").read_bytes()
             items = []
             for e in side["entries"]:
-                rec = data[e["offset"]: e["offset"] + e["length"]]
+                rec = data[e["offset"] : e["offset"] + e["length"]]
                 if rng.random() < 0.5:
                     (hlen,) = struct.unpack_from("<I", rec, 4)
                     base = 8 + hlen + _pad(8 + hlen)
-                    header = mutate_structure(rng, json.loads(rec[8: 8 + hlen]))
+                    header = mutate_structure(rng, json.loads(rec[8 : 8 + hlen]))
                     head = dumps_json(header)
                     prefix = b"PSR1" + struct.pack("<I", len(head)) + head
                     rec = prefix + b"\0" * _pad(len(prefix)) + rec[base:]
@@ -372,7 +488,9 @@ def _case_cache(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
         _finalize(out, 2, sides)
     else:
         shutil.copytree(seeds.cache, out)
-        which = rng.choice(["manifest.json", "index.parquet", "shards/shard-00000.bin", "shards/shard-00001.json"])
+        which = rng.choice(
+            ["manifest.json", "index.parquet", "shards/shard-00000.bin", "shards/shard-00001.json"]
+        )
         target = out / which
         if which == "manifest.json" and rng.random() < 0.7:
             target.write_bytes(dumps_json(mutate_structure(rng, json.loads(target.read_text()))))
@@ -384,10 +502,15 @@ def _case_cache(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
             col = rng.randrange(table.num_columns)
             arr = table.column(col).to_pylist()
             k = rng.randrange(len(arr))
-            arr[k] = rng.choice([None, -1, 2**40, "x", 0]) if not isinstance(arr[k], str) else rng.choice(
-                ["", "zzz", None, "{}"])
+            arr[k] = (
+                rng.choice([None, -1, 2**40, "x", 0])
+                if not isinstance(arr[k], str)
+                else rng.choice(["", "zzz", None, "{}"])
+            )
             try:
-                table = table.set_column(col, table.schema.field(col).name, pa.array(arr, table.schema.field(col).type))
+                table = table.set_column(
+                    col, table.schema.field(col).name, pa.array(arr, table.schema.field(col).type)
+                )
             except (pa.ArrowException, OverflowError, TypeError):
                 table = table.set_column(col, table.schema.field(col).name, pa.array([str(x) for x in arr]))
             pq.write_table(table, target)
@@ -400,10 +523,16 @@ def _hostile_prompt_texts() -> list[tuple[str, bytes]]:
     bomb = ['a0: &a0 ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
     for i in range(1, 10):
         bomb.append(f"a{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * 9) + "]")
-    return [("bomb.yaml", "\n".join(bomb).encode()), ("cycle.yaml", b"a: &x [1, *x]\n"),
-            ("deep.json", b"[" * 100_000 + b"]" * 100_000), ("deep.yaml", b"[" * 100_000 + b"]" * 100_000),
-            ("intkey.yaml", b"1: 2\n"), ("ref.json", b'{"text": "<A' + b"9" * 5000 + b'>"}'),
-            ("bad.json", b'{"text": "\xff"}'), ("tags.yaml", b"!!python/object:os.system {}\n")]
+    return [
+        ("bomb.yaml", "\n".join(bomb).encode()),
+        ("cycle.yaml", b"a: &x [1, *x]\n"),
+        ("deep.json", b"[" * 100_000 + b"]" * 100_000),
+        ("deep.yaml", b"[" * 100_000 + b"]" * 100_000),
+        ("intkey.yaml", b"1: 2\n"),
+        ("ref.json", b'{"text": "<A' + b"9" * 5000 + b'>"}'),
+        ("bad.json", b'{"text": "\xff"}'),
+        ("tags.yaml", b"!!python/object:os.system {}\n"),
+    ]
 
 
 def _case_prompts(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
@@ -436,37 +565,81 @@ def _case_server(rng: random.Random, seeds: _Seeds, case: Path) -> dict:
     r = rng.random()
     headers = {"content-type": "application/json"}
     if rng.random() < 0.15:
-        headers = rng.choice([{"content-type": "text/plain"}, {"content-type": "application/json",
-                              "origin": "http://evil.example"}, {"content-type": "application/json",
-                              "host": "evil.example"}, {}])
+        headers = rng.choice(
+            [
+                {"content-type": "text/plain"},
+                {"content-type": "application/json", "origin": "http://evil.example"},
+                {"content-type": "application/json", "host": "evil.example"},
+                {},
+            ]
+        )
     if r < 0.55:
         body = {"prompts": mutate_structure(rng, _prompts_seed()), "seed": 0, "num_rollouts": 1}
         if rng.random() < 0.3:
             body = mutate_structure(rng, body)
-        return {"request": {"method": "POST", "url": "/api/scenes/0/rollout", "headers": headers,
-                            "body": dumps_json(body).decode("latin-1")}}
+        return {
+            "request": {
+                "method": "POST",
+                "url": "/api/scenes/0/rollout",
+                "headers": headers,
+                "body": dumps_json(body).decode("latin-1"),
+            }
+        }
     if r < 0.85:
-        body = mutate_structure(rng, {"scenario_id": "s", "agent": "a", "tag": "Accelerate", "t_start": 0.0,
-                                      "t_end": 1.0, "verdict": "Correct"})
+        body = mutate_structure(
+            rng,
+            {
+                "scenario_id": "s",
+                "agent": "a",
+                "tag": "Accelerate",
+                "t_start": 0.0,
+                "t_end": 1.0,
+                "verdict": "Correct",
+            },
+        )
         raw = dumps_json(body)
         if rng.random() < 0.2:
             raw = mutate_bytes(rng, raw)
-        return {"request": {"method": "POST", "url": "/api/qa/verdicts", "headers": headers,
-                            "body": raw.decode("latin-1")}}
-    url = rng.choice(["/api/scenes/-1", "/api/scenes/99999", "/api/scenes?offset=-5", "/api/scenes?limit=0",
-                      "/api/scenes/0/labels?seed=-1", "/api/rollouts/../../etc/passwd/video.mp4",
-                      "/api/qa/verdicts?scenario_id=" + "x" * 5000, "/api/scenes/abc", "/static/../app.py",
-                      "/api/scenes/" + "9" * 5000])
+        return {
+            "request": {
+                "method": "POST",
+                "url": "/api/qa/verdicts",
+                "headers": headers,
+                "body": raw.decode("latin-1"),
+            }
+        }
+    url = rng.choice(
+        [
+            "/api/scenes/-1",
+            "/api/scenes/99999",
+            "/api/scenes?offset=-5",
+            "/api/scenes?limit=0",
+            "/api/scenes/0/labels?seed=-1",
+            "/api/rollouts/../../etc/passwd/video.mp4",
+            "/api/qa/verdicts?scenario_id=" + "x" * 5000,
+            "/api/scenes/abc",
+            "/static/../app.py",
+            "/api/scenes/" + "9" * 5000,
+        ]
+    )
     return {"request": {"method": "GET", "url": url, "headers": headers, "body": ""}}
 
 
 _MAKERS: dict[str, Callable[[random.Random, _Seeds, Path], dict]] = {
-    "gpudrive": _case_gpudrive, "scenarionet": _case_scenarionet, "trajdata": _case_trajdata, "av2": _case_av2,
-    "womd": _case_womd, "cache": _case_cache, "prompts": _case_prompts, "server": _case_server}
+    "gpudrive": _case_gpudrive,
+    "scenarionet": _case_scenarionet,
+    "trajdata": _case_trajdata,
+    "av2": _case_av2,
+    "womd": _case_womd,
+    "cache": _case_cache,
+    "prompts": _case_prompts,
+    "server": _case_server,
+}
 
 
-def generate(n: int, out: Path, seed: int = 0, data_root: Path | None = None,
-             targets: dict[str, float] | None = None) -> list[dict]:
+def generate(
+    n: int, out: Path, seed: int = 0, data_root: Path | None = None, targets: dict[str, float] | None = None
+) -> list[dict]:
     """Write ``n`` cases under ``out``; return their descriptions (also written to ``out/cases.jsonl``)."""
     out.mkdir(parents=True, exist_ok=True)
     shares = targets or TARGETS

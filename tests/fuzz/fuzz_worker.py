@@ -45,8 +45,11 @@ def _server() -> Any:
         from prosim.server import ServerConfig, create_app
 
         db = os.path.join(tempfile.mkdtemp(prefix="prosim-fuzz-"), "qa.sqlite")
-        _SERVER = TestClient(create_app(ServerConfig(model="idm", qa_db=db, max_rollouts=1)),
-                             base_url="http://127.0.0.1:8000", raise_server_exceptions=False)
+        _SERVER = TestClient(
+            create_app(ServerConfig(model="idm", qa_db=db, max_rollouts=1)),
+            base_url="http://127.0.0.1:8000",
+            raise_server_exceptions=False,
+        )
     return _SERVER
 
 
@@ -57,8 +60,12 @@ def run_case(case: dict) -> tuple[str, str]:
     target = case["target"]
     if target == "server":
         req = case["request"]
-        r = _server().request(req["method"], req["url"], headers=req["headers"],
-                              content=req["body"].encode("latin-1") if req["body"] else None)
+        r = _server().request(
+            req["method"],
+            req["url"],
+            headers=req["headers"],
+            content=req["body"].encode("latin-1") if req["body"] else None,
+        )
         if r.status_code >= 500:
             return "crash", f"HTTP {r.status_code}: {r.text[:200]}"
         return "ok", f"HTTP {r.status_code}"
@@ -115,12 +122,25 @@ def main(argv: list[str]) -> int:
                     raise
                 tb = traceback.extract_tb(err.__traceback__)[-1]
                 outcome = "crash"
-                detail = f"{type(err).__name__}: {str(err)[:160]} at {os.path.basename(tb.filename)}:{tb.lineno}"
+                detail = (
+                    f"{type(err).__name__}: {str(err)[:160]} at {os.path.basename(tb.filename)}:{tb.lineno}"
+                )
             finally:
                 signal.alarm(0)
             rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024
-            out.write(json.dumps({"id": case["id"], "target": case["target"], "outcome": outcome, "detail": detail,
-                                  "seconds": round(time.perf_counter() - t0, 3), "maxrss_mb": rss}) + "\n")
+            out.write(
+                json.dumps(
+                    {
+                        "id": case["id"],
+                        "target": case["target"],
+                        "outcome": outcome,
+                        "detail": detail,
+                        "seconds": round(time.perf_counter() - t0, 3),
+                        "maxrss_mb": rss,
+                    }
+                )
+                + "\n"
+            )
             out.flush()
     return 0
 

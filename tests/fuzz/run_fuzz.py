@@ -35,8 +35,13 @@ def _run_target(target: str, cases: list[dict], out: Path, timeout_s: float) -> 
     t0 = time.perf_counter()
     peak = 0
     while start < len(cases):
-        proc = subprocess.run([sys.executable, str(HERE / "fuzz_worker.py"), str(cases_file), str(results_file),
-                               str(start)], capture_output=True, text=True, timeout=timeout_s, check=False)
+        proc = subprocess.run(
+            [sys.executable, str(HERE / "fuzz_worker.py"), str(cases_file), str(results_file), str(start)],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            check=False,
+        )
         lines = [json.loads(x) for x in results_file.read_text().splitlines() if x.strip()]
         done = {x["id"]: x for x in lines if "outcome" in x}
         results.update(done)
@@ -48,19 +53,33 @@ def _run_target(target: str, cases: list[dict], out: Path, timeout_s: float) -> 
         if last in results:  # died between cases (should not happen): stop here
             signals.append({"id": last, "detail": f"worker exit {proc.returncode}: {proc.stderr[-300:]}"})
             break
-        why = f"signal {-proc.returncode}" if proc.returncode < 0 else f"exit {proc.returncode}: {proc.stderr[-300:]}"
+        why = (
+            f"signal {-proc.returncode}"
+            if proc.returncode < 0
+            else f"exit {proc.returncode}: {proc.stderr[-300:]}"
+        )
         results[last] = {"id": last, "target": target, "outcome": "crash", "detail": why, "signal": True}
         signals.append(results[last])
         start = next(i for i, c in enumerate(cases) if c["id"] == last) + 1
     outcomes = [r["outcome"] for r in results.values()]
-    return {"target": target, "cases": len(cases), "ran": len(results), "ok": outcomes.count("ok"),
-            "crashes": outcomes.count("crash"), "hangs": outcomes.count("hang"), "signals": len(signals),
-            "peak_mb": peak, "seconds": round(time.perf_counter() - t0, 1),
-            "slowest_s": max([r.get("seconds", 0) for r in results.values()] or [0]),
-            "failures": [r for r in results.values() if r["outcome"] != "ok"]}
+    return {
+        "target": target,
+        "cases": len(cases),
+        "ran": len(results),
+        "ok": outcomes.count("ok"),
+        "crashes": outcomes.count("crash"),
+        "hangs": outcomes.count("hang"),
+        "signals": len(signals),
+        "peak_mb": peak,
+        "seconds": round(time.perf_counter() - t0, 1),
+        "slowest_s": max([r.get("seconds", 0) for r in results.values()] or [0]),
+        "failures": [r for r in results.values() if r["outcome"] != "ok"],
+    }
 
 
-def run(n: int, seed: int, out: Path, data_root: Path | None, jobs: int = 1, timeout_s: float = 7200) -> list[dict]:
+def run(
+    n: int, seed: int, out: Path, data_root: Path | None, jobs: int = 1, timeout_s: float = 7200
+) -> list[dict]:
     """Generate and run the corpus; return one summary per target."""
     from fuzz_corpus import generate
 
@@ -75,14 +94,20 @@ def run(n: int, seed: int, out: Path, data_root: Path | None, jobs: int = 1, tim
 
 def table(rows: list[dict]) -> str:
     """The Markdown table of a run."""
-    lines = ["| target | cases | clean | crashes | hangs | signals | peak MB | slowest case s |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| target | cases | clean | crashes | hangs | signals | peak MB | slowest case s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for r in rows:
-        lines.append(f"| {r['target']} | {r['cases']} | {r['ok']} | {r['crashes']} | {r['hangs']} | {r['signals']} "
-                     f"| {r['peak_mb']} | {r['slowest_s']:.1f} |")
+        lines.append(
+            f"| {r['target']} | {r['cases']} | {r['ok']} | {r['crashes']} | {r['hangs']} | {r['signals']} "
+            f"| {r['peak_mb']} | {r['slowest_s']:.1f} |"
+        )
     tot = {k: sum(r[k] for r in rows) for k in ("cases", "ok", "crashes", "hangs", "signals")}
-    lines.append(f"| **all** | {tot['cases']} | {tot['ok']} | {tot['crashes']} | {tot['hangs']} | {tot['signals']} "
-                 f"| {max(r['peak_mb'] for r in rows)} | {max(r['slowest_s'] for r in rows):.1f} |")
+    lines.append(
+        f"| **all** | {tot['cases']} | {tot['ok']} | {tot['crashes']} | {tot['hangs']} | {tot['signals']} "
+        f"| {max(r['peak_mb'] for r in rows)} | {max(r['slowest_s'] for r in rows):.1f} |"
+    )
     return "\n".join(lines)
 
 
@@ -101,7 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = run(args.cases, args.seed, out, data, args.jobs)
     (out / "report.json").write_text(json.dumps(rows, indent=1))
     print(table(rows))
-    print(f"\n{args.cases} cases, seed {args.seed}, {time.perf_counter() - t0:.0f} s; corpus and report in {out}")
+    print(
+        f"\n{args.cases} cases, seed {args.seed}, {time.perf_counter() - t0:.0f} s; corpus and report in {out}"
+    )
     for r in rows:
         for f in r["failures"][:20]:
             print(f"  {f['outcome']}: {f['id']}: {f['detail']}")

@@ -68,9 +68,17 @@ def test_hostile_pickles_give_clean_errors_in_bounded_memory(tmp_path: Path) -> 
     valid = tmp_path / "valid.bin"
     valid.write_bytes(pickle.dumps({"a": np.arange(3.0)}))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
-    proc = subprocess.run([sys.executable, "-c", _CHILD, str(tmp_path), str(valid)], capture_output=True,
-                          text=True, timeout=120, env=env, check=False)
-    assert proc.returncode == 0, f"child died (signal {-proc.returncode})" if proc.returncode < 0 else proc.stderr[-2000:]
+    proc = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(tmp_path), str(valid)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        check=False,
+    )
+    assert proc.returncode == 0, (
+        f"child died (signal {-proc.returncode})" if proc.returncode < 0 else proc.stderr[-2000:]
+    )
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     results = report["cases"]
     for name in cases:
@@ -81,10 +89,18 @@ def test_hostile_pickles_give_clean_errors_in_bounded_memory(tmp_path: Path) -> 
             assert got in ("UnsafePickleError", "FormatError"), (name, got)
         else:
             assert got == "UnsafePickleError", (name, got)
-        assert results[f"{name}:reader"] in ("UnsafePickleError", "FormatError"), (name, results[f"{name}:reader"])
+        assert results[f"{name}:reader"] in ("UnsafePickleError", "FormatError"), (
+            name,
+            results[f"{name}:reader"],
+        )
     after = report["after"]
-    assert after == {"fspath": "a/b", "joinpath": "a/b", "names": True, "float64": "dtype('float64')",
-                     "valid_load": [0.0, 1.0, 2.0]}
+    assert after == {
+        "fspath": "a/b",
+        "joinpath": "a/b",
+        "names": True,
+        "float64": "dtype('float64')",
+        "valid_load": [0.0, 1.0, 2.0],
+    }
     assert report["maxrss_mb"] < 600, report["maxrss_mb"]
 
 
@@ -92,14 +108,22 @@ def test_inspect_reports_the_audit_pickle_in_one_line(tmp_path: Path) -> None:
     evil = tmp_path / "sd_evil.pkl"
     evil.write_bytes(hostile_pickles()["ndarray_object_dtype_from_bytes"])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
-    proc = subprocess.run([sys.executable, "-m", "prosim", "inspect", str(evil)], capture_output=True,
-                          text=True, timeout=120, env=env, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "prosim", "inspect", str(evil)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        check=False,
+    )
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-500:])
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(evil) in lines[0] and "object dtype" in lines[0]
 
 
-@pytest.mark.parametrize("name", ["build_on_purepath_class", "build_on_record_class", "build_on_const_lambda"])
+@pytest.mark.parametrize(
+    "name", ["build_on_purepath_class", "build_on_record_class", "build_on_const_lambda"]
+)
 def test_state_never_reaches_a_class(name: str) -> None:
     import pathlib
 

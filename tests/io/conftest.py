@@ -51,12 +51,12 @@ class WireWalker:
             if wire == 0:
                 val, pos = cls.varint(buf, pos)
             elif wire == 1:
-                val, pos = buf[pos:pos + 8], pos + 8
+                val, pos = buf[pos : pos + 8], pos + 8
             elif wire == 2:
                 n, pos = cls.varint(buf, pos)
-                val, pos = buf[pos:pos + n], pos + n
+                val, pos = buf[pos : pos + n], pos + n
             elif wire == 5:
-                val, pos = buf[pos:pos + 4], pos + 4
+                val, pos = buf[pos : pos + 4], pos + 4
             else:
                 raise ValueError(f"wire type {wire}")
             out.append((field, wire, val))

@@ -16,14 +16,20 @@ from prosim.io import detect_format, open_source
 from prosim.io.av2 import NOMINAL_SIZE, centerline_from_boundaries
 from prosim.scene import LaneType, MapFeatureKind, MapRelation
 
-_TYPES = {"vehicle": "vehicle", "bus": "vehicle", "pedestrian": "pedestrian", "cyclist": "cyclist",
-          "motorcyclist": "cyclist"}
+_TYPES = {
+    "vehicle": "vehicle",
+    "bus": "vehicle",
+    "pedestrian": "pedestrian",
+    "cyclist": "cyclist",
+    "motorcyclist": "cyclist",
+}
 
 
 @pytest.fixture(scope="module")
 def sdir(data_root: Path) -> Path:
-    dirs = sorted(p for p in (data_root / "av2").iterdir()
-                  if p.is_dir() and any(p.glob("scenario_*.parquet")))
+    dirs = sorted(
+        p for p in (data_root / "av2").iterdir() if p.is_dir() and any(p.glob("scenario_*.parquet"))
+    )
     assert dirs
     return dirs[0]
 
@@ -68,8 +74,10 @@ def test_counts_match_parquet_and_map(scene, raw) -> None:  # type: ignore[no-un
     assert counts["lane"] == len(m["lane_segments"])
     assert counts["crosswalk"] == len(m["pedestrian_crossings"])
     assert counts["road_edge"] == len(m["drivable_areas"])
-    marked = sum((ls["left_lane_mark_type"] != "NONE") + (ls["right_lane_mark_type"] != "NONE")
-                 for ls in m["lane_segments"].values())
+    marked = sum(
+        (ls["left_lane_mark_type"] != "NONE") + (ls["right_lane_mark_type"] != "NONE")
+        for ls in m["lane_segments"].values()
+    )
     assert 0 < counts["road_line"] <= marked
 
 
@@ -80,8 +88,11 @@ def test_values_back_in_the_source_frame(scene, raw) -> None:  # type: ignore[no
     for r in rows[::20]:
         t = r["timestep"]
         assert scene.agents.valid[a, t]
-        np.testing.assert_allclose(scene.agents.position[a, t, :2] + np.asarray(scene.frame.origin[:2]),
-                                   [r["position_x"], r["position_y"]], atol=5e-3)
+        np.testing.assert_allclose(
+            scene.agents.position[a, t, :2] + np.asarray(scene.frame.origin[:2]),
+            [r["position_x"], r["position_y"]],
+            atol=5e-3,
+        )
         np.testing.assert_allclose(scene.agents.velocity[a, t], [r["velocity_x"], r["velocity_y"]], atol=1e-4)
     np.testing.assert_allclose(scene.agents.size[a, rows[0]["timestep"]], NOMINAL_SIZE["vehicle"])
 
@@ -103,8 +114,7 @@ def test_centerline_is_derived_from_boundaries() -> None:
     np.testing.assert_allclose(c, [[0, 1, 0.5], [5, 1, 0.5], [10, 1, 0.5]])
 
 
-def test_derived_centerline_when_absent(sdir: Path, tmp_path: Path, writable_copy,
-                                        scene) -> None:  # type: ignore[no-untyped-def]
+def test_derived_centerline_when_absent(sdir: Path, tmp_path: Path, writable_copy, scene) -> None:  # type: ignore[no-untyped-def]
     dst = writable_copy(sdir, tmp_path / sdir.name)
     mf = next(dst.glob("log_map_archive_*.json"))
     m = json.loads(mf.read_text())
@@ -148,20 +158,25 @@ def test_duplicate_row_names_the_file_track_and_timestep(sdir: Path, tmp_path: P
     pq.write_table(pa.concat_tables([table, table.slice(k, 1)]), parquet)
     with pytest.raises(FormatError) as info:
         open_source(dst).load(0)
-    assert str(info.value) == (f"{parquet}: duplicate rows for track 'AV' at timestep {t}; expected one row "
-                               "per (track_id, timestep)")
+    assert str(info.value) == (
+        f"{parquet}: duplicate rows for track 'AV' at timestep {t}; expected one row per (track_id, timestep)"
+    )
 
 
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 
-@settings(max_examples=30, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=30,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(data=st.data())
 def test_truncated_or_mutated_inputs_give_a_scene_or_a_clean_error(
-        data, sdir: Path, tmp_path_factory: pytest.TempPathFactory, writable_copy, corrupt,
-        scene_or_clean_error) -> None:
+    data, sdir: Path, tmp_path_factory: pytest.TempPathFactory, writable_copy, corrupt, scene_or_clean_error
+) -> None:
     dst = writable_copy(sdir, tmp_path_factory.mktemp("fuzz") / sdir.name)
     parquet = next(dst.glob("scenario_*.parquet"))
     mapfile = next(dst.glob("log_map_archive_*.json"))

@@ -23,8 +23,14 @@ from prosim.scene import AgentType, MapBuilder, MapFeatureKind, Scene, SceneSour
 from prosim.utils.data import test_data_root as _data_root
 
 # --------------------------------------------------------------------------- helpers
-_MODULE_OF = {"womd": "womd", "womd_example": "womd_example", "trajdata": "trajdata",
-              "scenarionet": "scenarionet", "gpudrive": "gpudrive", "av2": "av2"}
+_MODULE_OF = {
+    "womd": "womd",
+    "womd_example": "womd_example",
+    "trajdata": "trajdata",
+    "scenarionet": "scenarionet",
+    "gpudrive": "gpudrive",
+    "av2": "av2",
+}
 
 
 def _shared_sources() -> list[tuple[str, str]]:
@@ -58,14 +64,17 @@ def assert_same_scene(a: Scene, b: Scene) -> None:
     for name in ("types", "valid"):
         np.testing.assert_array_equal(getattr(a.agents, name), getattr(b.agents, name), err_msg=name)
     for name in ("position", "heading", "velocity", "size"):
-        np.testing.assert_allclose(getattr(a.agents, name), getattr(b.agents, name), rtol=1e-6, atol=1e-6,
-                                   err_msg=name)
+        np.testing.assert_allclose(
+            getattr(a.agents, name), getattr(b.agents, name), rtol=1e-6, atol=1e-6, err_msg=name
+        )
     for name in ("feature_ids", "kinds", "subtypes", "point_offsets", "edges", "edge_relations"):
         np.testing.assert_array_equal(getattr(a.map, name), getattr(b.map, name), err_msg=f"map.{name}")
     np.testing.assert_allclose(a.map.points, b.map.points, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(a.map.speed_limit, b.map.speed_limit, rtol=1e-6, equal_nan=True)
     for name in ("lane_ids", "lane_index", "states"):
-        np.testing.assert_array_equal(getattr(a.signals, name), getattr(b.signals, name), err_msg=f"signals.{name}")
+        np.testing.assert_array_equal(
+            getattr(a.signals, name), getattr(b.signals, name), err_msg=f"signals.{name}"
+        )
     np.testing.assert_allclose(a.signals.stop_points, b.signals.stop_points, rtol=1e-6, atol=1e-6)
     assert (a.current_index, a.dt, a.sdc_index) == (b.current_index, b.dt, b.sdc_index)
     np.testing.assert_array_equal(a.tracks_to_predict, b.tracks_to_predict)
@@ -89,20 +98,35 @@ def synthetic(i: int, num_agents: int = 6, num_steps: int = 30) -> Scene:
     mb.connect(3, 1, 4)
     states = rng.integers(0, 9, (1, t)).astype(np.int8)
     return make_scene(
-        scenario_id=None if i == 2 else f"syn{i:04d}", agent_ids=[f"{i}-{k}" for k in range(a)],
-        agent_types=rng.integers(1, 5, a), position=pos, heading=rng.uniform(-3, 3, (a, t)),
-        velocity=rng.normal(0, 5, (a, t, 2)), size=rng.uniform(0.5, 5, (a, 3)), valid=valid,
-        current_index=10, sdc_index=0, source=SceneSource("synthetic", f"/mem/{i}", i), frame_name="syn",
-        map_builder=mb, signal_lane_ids=np.array([1]), signal_states=states,
-        signal_stop_points=np.array([[505.0, 100.0, 0.0]]), tracks_to_predict=[1, 2], objects_of_interest=[3],
+        scenario_id=None if i == 2 else f"syn{i:04d}",
+        agent_ids=[f"{i}-{k}" for k in range(a)],
+        agent_types=rng.integers(1, 5, a),
+        position=pos,
+        heading=rng.uniform(-3, 3, (a, t)),
+        velocity=rng.normal(0, 5, (a, t, 2)),
+        size=rng.uniform(0.5, 5, (a, 3)),
+        valid=valid,
+        current_index=10,
+        sdc_index=0,
+        source=SceneSource("synthetic", f"/mem/{i}", i),
+        frame_name="syn",
+        map_builder=mb,
+        signal_lane_ids=np.array([1]),
+        signal_states=states,
+        signal_stop_points=np.array([[505.0, 100.0, 0.0]]),
+        tracks_to_predict=[1, 2],
+        objects_of_interest=[3],
         incomplete=["test: synthetic"] if i == 3 else (),
     )
 
 
 def tree_digest(path: Path) -> dict[str, str]:
     """sha256 of every file under ``path`` (relative names), temp files excluded."""
-    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(path.rglob("*")) if p.is_file() and not p.name.startswith(".")}
+    return {
+        str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(path.rglob("*"))
+        if p.is_file() and not p.name.startswith(".")
+    }
 
 
 @pytest.fixture
@@ -169,7 +193,8 @@ def test_writer_reader_api(tmp_path: Path) -> None:
             w.add(s)
         assert len(w) == 7
     assert sorted(p.name for p in (out / "shards").iterdir()) == [
-        f"shard-0000{k}.{e}" for k in range(3) for e in ("bin", "json")]
+        f"shard-0000{k}.{e}" for k in range(3) for e in ("bin", "json")
+    ]
     assert detect_format(out) == "prosim"
     ds = open_source(out)
     assert isinstance(ds, NativeDataset) and len(ds) == 7
@@ -217,7 +242,7 @@ def test_writer_resume_is_identical(tmp_path: Path) -> None:
     for s in scenes[:4]:
         w.add(s)
     w2 = CacheWriter(crashed2, shard_size=3)
-    for s in scenes[w2.skip_stored():]:
+    for s in scenes[w2.skip_stored() :]:
         w2.add(s)
     w2.close()
     assert tree_digest(crashed2) == tree_digest(ref)
@@ -227,8 +252,9 @@ def test_writer_resume_is_identical(tmp_path: Path) -> None:
         w3.add(synthetic(99))
 
 
-def test_convert_resume_after_interruption_is_identical(tmp_path: Path, source_cache: Path,
-                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_convert_resume_after_interruption_is_identical(
+    tmp_path: Path, source_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     ref = convert([source_cache], tmp_path / "ref", shard_size=3, progress=False)
     real = cache_mod._write_shard
     calls = {"n": 0}
@@ -247,7 +273,9 @@ def test_convert_resume_after_interruption_is_identical(tmp_path: Path, source_c
     assert sorted(p.name for p in (out / "shards").glob("*.json")) == ["shard-00000.json", "shard-00001.json"]
     monkeypatch.setattr(cache_mod, "_write_shard", real)
     written = []
-    monkeypatch.setattr(cache_mod, "_write_shard", lambda o, k, *a, **kw: written.append(k) or real(o, k, *a, **kw))
+    monkeypatch.setattr(
+        cache_mod, "_write_shard", lambda o, k, *a, **kw: written.append(k) or real(o, k, *a, **kw)
+    )
     convert([source_cache], out, shard_size=3, progress=False)
     assert written == [2, 3]  # only the missing shards
     assert tree_digest(out) == tree_digest(ref)
@@ -267,8 +295,20 @@ def test_convert_killed_midway_and_restarted(tmp_path: Path, source_cache: Path)
             w.add(synthetic(i % 10, num_agents=40, num_steps=91))
     ref = convert([big], tmp_path / "ref", shard_size=4, progress=False)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "prosim", "convert", str(big), "--out", str(out), "--shard-size", "4",
-           "--workers", "2", "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "prosim",
+        "convert",
+        str(big),
+        "--out",
+        str(out),
+        "--shard-size",
+        "4",
+        "--workers",
+        "2",
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, start_new_session=True)
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "shards" / "shard-00003.json").exists():
@@ -338,8 +378,9 @@ def test_damaged_cache_errors(tmp_path: Path, source_cache: Path) -> None:
         NativeDataset(source_cache)
 
 
-def test_incomplete_convert_is_detected_with_a_clear_error(tmp_path: Path, source_cache: Path,
-                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+def test_incomplete_convert_is_detected_with_a_clear_error(
+    tmp_path: Path, source_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setattr(cache_mod, "_finalize", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
     with pytest.raises(KeyboardInterrupt):
         convert([source_cache], tmp_path / "half", progress=False)
@@ -370,7 +411,9 @@ def test_convert_and_eval_see_the_same_scenes_of_a_nested_directory(tmp_path: Pa
     assert found == [(outer / "level1" / "a", "prosim"), (outer / "level1" / "b", "prosim")]
     converted = NativeDataset(convert([outer], tmp_path / "converted", progress=False))
     evaluated = load_scenes([outer])
-    assert [s.scenario_id for s in evaluated] == [converted.load(i).scenario_id for i in range(len(converted))]
+    assert [s.scenario_id for s in evaluated] == [
+        converted.load(i).scenario_id for i in range(len(converted))
+    ]
     assert len(evaluated) == 5
 
 
@@ -394,7 +437,7 @@ def test_writer_appends_to_a_finished_dataset(tmp_path: Path) -> None:
     assert len(NativeDataset(out)) == 4
     w = CacheWriter(out, shard_size=3)
     assert w.num_stored == 3  # the final partial shard is rewritten
-    for s in scenes[w.skip_stored():]:
+    for s in scenes[w.skip_stored() :]:
         w.add(s)
     assert not (out / "manifest.json").exists()  # incomplete while appending
     w.close()

@@ -24,7 +24,7 @@ def _split(record: bytes) -> tuple[dict[str, Any], bytes]:
     (hlen,) = struct.unpack_from("<I", record, 4)
     base = 8 + hlen
     base += _pad(base)
-    return json.loads(record[8: 8 + hlen]), record[base:]
+    return json.loads(record[8 : 8 + hlen]), record[base:]
 
 
 def _join(header: Any, blob: bytes) -> bytes:
@@ -50,6 +50,7 @@ def _drop(key: str) -> Callable[[dict], Any]:
     def edit(h: dict) -> Any:
         del h[key]
         return h
+
     return edit
 
 
@@ -57,6 +58,7 @@ def _set(key: str, value: Any) -> Callable[[dict], Any]:
     def edit(h: dict) -> Any:
         h[key] = value
         return h
+
     return edit
 
 
@@ -64,6 +66,7 @@ def _array(k: int, col: int, value: Any) -> Callable[[dict], Any]:
     def edit(h: dict) -> Any:
         h["arrays"][k][col] = value
         return h
+
     return edit
 
 
@@ -144,13 +147,13 @@ def test_shard_changed_with_its_index_is_refused(tmp_path: Path) -> None:
     off, length = int(ds._offset[1]), int(ds._length[1])
     shard = out / "shards" / "shard-00000.bin"
     data = bytearray(shard.read_bytes())
-    header, blob = _split(bytes(data[off: off + length]))
+    header, blob = _split(bytes(data[off : off + length]))
     pos = header["arrays"][1]  # agents.position: move every agent 1 km
     arr = np.frombuffer(blob, np.dtype(pos[1]), int(np.prod(pos[2])), pos[3]).copy() + 1000.0
-    blob = blob[: pos[3]] + arr.tobytes() + blob[pos[3] + arr.nbytes:]
+    blob = blob[: pos[3]] + arr.tobytes() + blob[pos[3] + arr.nbytes :]
     record = _join(header, blob)
     assert len(record) == length
-    data[off: off + length] = record
+    data[off : off + length] = record
     shard.write_bytes(bytes(data))
     crcs = pq.read_table(out / "index.parquet").column("crc32c").to_pylist()
     crcs[1] = crc32c.crc32c(record)
@@ -162,14 +165,17 @@ def test_shard_changed_with_its_index_is_refused(tmp_path: Path) -> None:
     assert NativeDataset(out, verify=False).load(1) is not None  # opting out of checks still reads
 
 
-@pytest.mark.parametrize("edit, field", [
-    (lambda m: {**m, "shards": 5}, "shards"),
-    (lambda m: {**m, "shards": [{**m["shards"][0], "name": "../../etc/passwd"}]}, "shards[0]"),
-    (lambda m: {**m, "num_scenes": "2"}, "num_scenes"),
-    (lambda m: {**m, "num_scenes": 3}, "num_scenes"),
-    (lambda m: [m], None),
-    (lambda m: {**m, "shards": [{**m["shards"][0], "crc32c": None}]}, "shards[0]"),
-])
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda m: {**m, "shards": 5}, "shards"),
+        (lambda m: {**m, "shards": [{**m["shards"][0], "name": "../../etc/passwd"}]}, "shards[0]"),
+        (lambda m: {**m, "num_scenes": "2"}, "num_scenes"),
+        (lambda m: {**m, "num_scenes": 3}, "num_scenes"),
+        (lambda m: [m], None),
+        (lambda m: {**m, "shards": [{**m["shards"][0], "crc32c": None}]}, "shards[0]"),
+    ],
+)
 def test_malformed_manifest_is_a_format_error(tmp_path: Path, edit, field) -> None:
     out = _two_scene_cache(tmp_path)
     m = json.loads((out / "manifest.json").read_text())

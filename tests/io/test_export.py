@@ -51,8 +51,9 @@ def assert_same_scene(a: Scene, b: Scene) -> None:
     np.testing.assert_array_equal(a.agents.types, b.agents.types)
     oa, ob = np.asarray(a.frame.origin), np.asarray(b.frame.origin)
     va = a.agents.valid[..., None]
-    np.testing.assert_allclose(np.where(va, a.agents.position + oa, 0), np.where(va, b.agents.position + ob, 0),
-                               atol=2e-3)
+    np.testing.assert_allclose(
+        np.where(va, a.agents.position + oa, 0), np.where(va, b.agents.position + ob, 0), atol=2e-3
+    )
     np.testing.assert_allclose(a.agents.heading, b.agents.heading, atol=1e-5)
     np.testing.assert_allclose(a.agents.velocity, b.agents.velocity, atol=1e-4)
     np.testing.assert_allclose(a.agents.size, b.agents.size, atol=1e-5)
@@ -79,9 +80,11 @@ def test_rollout_scene_is_the_log_then_the_simulation(womd_scene: Scene, rolled)
     assert sc.num_steps == ci + 1 + 80 and sc.frame.origin == womd_scene.frame.origin
     k = int(ro.sdc_slot[0])
     i = sc.agents.ids.index(womd_scene.sdc_id)
-    np.testing.assert_allclose(sc.agents.position[i, : ci + 1], womd_scene.agents.position[womd_scene.sdc_index, : ci + 1])
-    np.testing.assert_allclose(sc.agents.position[i, ci + 1:, :2], ro.position[0, 1, k], atol=1e-4)
-    np.testing.assert_allclose(sc.agents.position[i, ci + 1:, 2], ro.z[0, 1, k], atol=1e-4)
+    np.testing.assert_allclose(
+        sc.agents.position[i, : ci + 1], womd_scene.agents.position[womd_scene.sdc_index, : ci + 1]
+    )
+    np.testing.assert_allclose(sc.agents.position[i, ci + 1 :, :2], ro.position[0, 1, k], atol=1e-4)
+    np.testing.assert_allclose(sc.agents.position[i, ci + 1 :, 2], ro.z[0, 1, k], atol=1e-4)
     assert sc.agents.valid[:, ci].sum() == womd_scene.agents.valid[:, ci].sum()
     # agents that only exist in the log's future are not in the simulated world
     late = [a for j, a in enumerate(womd_scene.agents.ids) if not womd_scene.agents.valid[j, : ci + 1].any()]
@@ -102,7 +105,10 @@ def test_scenarionet_export_reads_back_into_the_same_scene(rolled, tmp_path: Pat
     single = write_scenarionet(sd, tmp_path / "one.pkl")
     assert_same_scene(sc, load_scene(single))
     ds = write_scenarionet(sd, tmp_path / "dataset")
-    assert ds.parent.joinpath("dataset_summary.pkl").is_file() and ds.parent.joinpath("dataset_mapping.pkl").is_file()
+    assert (
+        ds.parent.joinpath("dataset_summary.pkl").is_file()
+        and ds.parent.joinpath("dataset_mapping.pkl").is_file()
+    )
     back = load_scene(tmp_path / "dataset")
     assert back.source.format == "scenarionet"
     assert_same_scene(sc, back)
@@ -116,8 +122,18 @@ def _metadrive_dir() -> Path:
     root = Path(os.environ.get("PROSIM_METADRIVE_DIR", Path.home() / ".cache" / "prosim" / "metadrive-0.4.3"))
     if (root / "metadrive" / "scenario" / "scenario_description.py").is_file():
         return root
-    cmd = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-compile", "--target", str(root),
-           METADRIVE]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pip",
+        "install",
+        "--quiet",
+        "--no-deps",
+        "--no-compile",
+        "--target",
+        str(root),
+        METADRIVE,
+    ]
     res = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=900)
     if res.returncode != 0:
         reason = f"could not install {METADRIVE}: {res.stderr.strip()[-300:]}"
@@ -161,13 +177,20 @@ def test_scenarionet_export_passes_metadrives_checks(rolled, tmp_path: Path) -> 
     _, sc = rolled
     root = _metadrive_dir()
     path = write_scenarionet(to_scenarionet(sc, {"policy": "const-velocity"}), tmp_path / "x.pkl")
-    res = subprocess.run([sys.executable, "-c", _CHECK, str(root), str(path)], check=False, capture_output=True, text=True,
-                         timeout=300)
+    res = subprocess.run(
+        [sys.executable, "-c", _CHECK, str(root), str(path)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     _, ok, n_obj, n_lights, sdc_dist, n_tracks = res.stdout.split()
     assert ok == "ok" and int(n_obj) == sc.num_agents == int(n_tracks)
     i = sc.sdc_index
-    xy = (sc.agents.position[i] + np.asarray(sc.frame.origin, np.float32))[sc.agents.valid[i], :2].astype(np.float64)
+    xy = (sc.agents.position[i] + np.asarray(sc.frame.origin, np.float32))[sc.agents.valid[i], :2].astype(
+        np.float64
+    )
     assert int(n_lights) == sc.signals.num_lanes
     assert float(sdc_dist) == pytest.approx(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum(), abs=0.01)
     # and a broken one fails them (the check can fail): an invalid step with a non-zero position
@@ -178,26 +201,56 @@ def test_scenarionet_export_passes_metadrives_checks(rolled, tmp_path: Path) -> 
     st["valid"][0] = False
     st["position"][0] = 5.0
     p2 = write_scenarionet(bad, tmp_path / "bad.pkl")
-    res = subprocess.run([sys.executable, "-c", _CHECK, str(root), str(p2)], check=False, capture_output=True, text=True,
-                         timeout=300)
+    res = subprocess.run(
+        [sys.executable, "-c", _CHECK, str(root), str(p2)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode != 0 and "Valid array mismatches" in res.stderr
 
 
 def test_export_cli_and_bad_input(womd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     scene = str(womd_dir / SCEN)
     r = tmp_path / "r.npz"
-    assert main(["simulate", "--scene", scene, "--model", "const-velocity", "--rollouts", "2", "--out", str(r)]) == 0
+    assert (
+        main(["simulate", "--scene", scene, "--model", "const-velocity", "--rollouts", "2", "--out", str(r)])
+        == 0
+    )
     prompts = tmp_path / "p.json"
     sdc = load_scene(scene).sdc_id
-    prompts.write_text(json.dumps({"version": "1.0", "agents": [{"agent": sdc, "goal": {"x": 10.0, "y": 0.0, "t": 4.0}}]}))
-    assert main(["export", str(r), "--scene", scene, "--format", "scenarionet", "--out", str(tmp_path / "sn"),
-                 "--prompts", str(prompts), "--rollout-index", "1"]) == 0
+    prompts.write_text(
+        json.dumps({"version": "1.0", "agents": [{"agent": sdc, "goal": {"x": 10.0, "y": 0.0, "t": 4.0}}]})
+    )
+    assert (
+        main(
+            [
+                "export",
+                str(r),
+                "--scene",
+                scene,
+                "--format",
+                "scenarionet",
+                "--out",
+                str(tmp_path / "sn"),
+                "--prompts",
+                str(prompts),
+                "--rollout-index",
+                "1",
+            ]
+        )
+        == 0
+    )
     back = load_scene(tmp_path / "sn")
     assert back.num_steps == 91
     with open(next((tmp_path / "sn").glob("sd_*.pkl")), "rb") as fh:
         meta = pickle.load(fh)["metadata"]["prosim"]
     assert meta["rollout_index"] == 1 and meta["prompts"]["agents"][0]["goal"]["x"] == 10.0
-    assert main(["export", str(r), "--scene", scene, "--format", "womd", "--out", str(tmp_path / "w.tfrecord")]) == 0
+    assert (
+        main(["export", str(r), "--scene", scene, "--format", "womd", "--out", str(tmp_path / "w.tfrecord")])
+        == 0
+    )
     assert load_scene(tmp_path / "w.tfrecord").num_steps == 91
     capsys.readouterr()
     # a rollout of another scene: one line naming the file and both scenarios, nothing written

@@ -57,13 +57,15 @@ def test_counts_match_json(loaded: list) -> None:
             assert scene.sdc_index == meta["sdc_track_index"]
             assert scene.tracks_to_predict.tolist() == [t["track_index"] for t in meta["tracks_to_predict"]]
             assert [scene.agents.ids[i] for i in scene.objects_of_interest] == [
-                str(x) for x in meta["objects_of_interest"]]
+                str(x) for x in meta["objects_of_interest"]
+            ]
         else:  # no SDC in the file: a chosen vehicle, every valid vehicle evaluated, the name as id (issue 13)
             assert scene.scenario_id == (d.get("scenario_id") or d["name"].removesuffix(".json"))
             assert scene.agents.types[scene.sdc_index] == 1  # AgentType.VEHICLE
             ci = scene.current_index
             assert scene.tracks_to_predict.tolist() == [
-                i for i in range(scene.num_agents) if scene.agents.types[i] == 1 and scene.agents.valid[i, ci]]
+                i for i in range(scene.num_agents) if scene.agents.types[i] == 1 and scene.agents.valid[i, ci]
+            ]
 
 
 def test_invalid_sentinels_are_zeroed_and_headings_radians(loaded: list) -> None:
@@ -121,15 +123,26 @@ def test_truncated_json_is_an_error(jdir: Path, tmp_path: Path) -> None:
 def test_traffic_light_states_are_read(jdir: Path, tmp_path: Path) -> None:
     d = _base(jdir)
     lane = next(r for r in d["roads"] if r["type"] == "lane")
-    d["tl_states"] = {str(lane["id"]): {"state": ["stop", "go", "LANE_STATE_CAUTION"],
-                                        "time_index": [0, 5, 9], "x": [1.0], "y": [2.0], "z": [0.0]}}
+    d["tl_states"] = {
+        str(lane["id"]): {
+            "state": ["stop", "go", "LANE_STATE_CAUTION"],
+            "time_index": [0, 5, 9],
+            "x": [1.0],
+            "y": [2.0],
+            "z": [0.0],
+        }
+    }
     p = tmp_path / "tl.json"
     p.write_text(json.dumps(d))
     scene = open_source(p).load(0)
     assert scene.signals.num_lanes_with_states == 1
     st = scene.signals.states[0]
-    assert (st[0], st[5], st[9], st[1]) == (SignalState.STOP, SignalState.GO, SignalState.CAUTION,
-                                            SignalState.UNKNOWN)
+    assert (st[0], st[5], st[9], st[1]) == (
+        SignalState.STOP,
+        SignalState.GO,
+        SignalState.CAUTION,
+        SignalState.UNKNOWN,
+    )
     assert scene.signals.lane_index[0] >= 0
 
 
@@ -137,13 +150,20 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 
-@settings(max_examples=40, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(data=st.data())
-def test_truncated_or_mutated_json_gives_a_scene_or_a_clean_error(data, jdir: Path, tmp_path: Path, corrupt,
-                                                                  scene_or_clean_error) -> None:
+def test_truncated_or_mutated_json_gives_a_scene_or_a_clean_error(
+    data, jdir: Path, tmp_path: Path, corrupt, scene_or_clean_error
+) -> None:
     raw = (jdir / "tfrecord-00002-of-01000_407.json").read_bytes()
     truncate = data.draw(st.booleans(), label="truncate")
     p = tmp_path / "fuzz.json"
-    p.write_bytes(corrupt.truncate(data, raw) if truncate else corrupt.mutate(data, raw, b'0123456789-.eE,:[]{}"aN '))
+    p.write_bytes(
+        corrupt.truncate(data, raw) if truncate else corrupt.mutate(data, raw, b'0123456789-.eE,:[]{}"aN ')
+    )
     scene_or_clean_error(lambda: GPUDriveReader(p).load(0))

@@ -53,8 +53,12 @@ def test_nocturne_layout_files(womd_json: Path) -> None:
         if (ag.valid.all(axis=1) & (ag.types == VEHICLE)).any():
             assert ag.valid[scene.sdc_index].all()  # documented: a vehicle valid over the whole log
     ids = {open_source(p).load(0).scenario_id for p in files}
-    assert {"tfrecord-00060-of-01000_450", "tfrecord-00097-of-01000_35", "6ece5198f531a353",
-            "ab2a72c63f8fd589"} == ids
+    assert {
+        "tfrecord-00060-of-01000_450",
+        "tfrecord-00097-of-01000_35",
+        "6ece5198f531a353",
+        "ab2a72c63f8fd589",
+    } == ids
 
 
 def _quirk_copy(src: Path, out: Path, dropped: int = 30) -> dict:
@@ -80,7 +84,9 @@ def test_files_indexing_the_original_track_list(womd_json: Path, tmp_path: Path)
         scene = open_source(path).load(0)
         assert scene.scenario_id == original["scenario_id"]
         # GPUDrive puts the SDC last: the real SDC is found again
-        assert scene.agents.ids[scene.sdc_index] == str(original["objects"][original["metadata"]["sdc_track_index"]]["id"])
+        assert scene.agents.ids[scene.sdc_index] == str(
+            original["objects"][original["metadata"]["sdc_track_index"]]["id"]
+        )
         _check_evaluation(scene)
         n += 1
     assert n == 8

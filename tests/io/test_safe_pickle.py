@@ -40,13 +40,16 @@ def test_planted_os_system_pickle_is_refused_without_side_effects(tmp_path: Path
     assert not marker.exists()
 
 
-@pytest.mark.parametrize("payload", [
-    b"cbuiltins\neval\n(V1+1\ntR.",
-    b"cbuiltins\ngetattr\n(cbuiltins\nobject\nV__subclasses__\ntR.",
-    b"csubprocess\ncall\n(Vls\ntR.",
-    b"cdill._dill\n_load_type\n(VCodeType\ntR.",
-    b"ctrajdata.dataset_specific.waymo.waymo_dataset\nconst_lambda\n(K\x01tR.",
-])
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"cbuiltins\neval\n(V1+1\ntR.",
+        b"cbuiltins\ngetattr\n(cbuiltins\nobject\nV__subclasses__\ntR.",
+        b"csubprocess\ncall\n(Vls\ntR.",
+        b"cdill._dill\n_load_type\n(VCodeType\ntR.",
+        b"ctrajdata.dataset_specific.waymo.waymo_dataset\nconst_lambda\n(K\x01tR.",
+    ],
+)
 def test_dangerous_globals_are_refused(payload: bytes) -> None:
     with pytest.raises(UnsafePickleError) as info:
         restricted_load(payload, path="x.pkl")
@@ -61,8 +64,14 @@ def test_persistent_ids_are_refused() -> None:
 def test_plain_values_round_trip() -> None:
     value = {
         "a": np.arange(6, dtype=np.float32).reshape(2, 3),
-        "b": np.float64(2.5), "c": {1, 2}, "d": frozenset({"x"}), "e": OrderedDict(k=1), "f": complex(1, 2),
-        "g": slice(1, 5), "h": np.array(["s", "t"]), "i": bytearray(b"zz"),
+        "b": np.float64(2.5),
+        "c": {1, 2},
+        "d": frozenset({"x"}),
+        "e": OrderedDict(k=1),
+        "f": complex(1, 2),
+        "g": slice(1, 5),
+        "h": np.array(["s", "t"]),
+        "i": bytearray(b"zz"),
     }
     for protocol in (2, 4, 5):
         out = restricted_load(pickle.dumps(value, protocol=protocol))

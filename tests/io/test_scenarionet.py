@@ -69,8 +69,10 @@ def test_counts_match_raw_dicts(loaded: list) -> None:
         assert counts["road_edge"] == sum(v for k, v in types.items() if k.startswith("ROAD_EDGE"))
         for k in ("crosswalk", "speed_bump", "driveway", "stop_sign"):
             assert counts[k] == types.get(k.upper(), 0)
-        lit = sum(any(s not in (None, "LANE_STATE_UNKNOWN") for s in d["state"]["object_state"])
-                  for d in raw["dynamic_map_states"].values())
+        lit = sum(
+            any(s not in (None, "LANE_STATE_UNKNOWN") for s in d["state"]["object_state"])
+            for d in raw["dynamic_map_states"].values()
+        )
         assert scene.signals.num_lanes_with_states == lit
         # positions back in the source frame for the SDC's valid steps
         sdc = raw["tracks"][meta["sdc_id"]]["state"]
@@ -161,11 +163,16 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 
-@settings(max_examples=40, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(data=st.data())
-def test_truncated_or_mutated_pickles_give_a_scene_or_a_clean_error(data, root: Path, tmp_path: Path, corrupt,
-                                                                    scene_or_clean_error) -> None:
+def test_truncated_or_mutated_pickles_give_a_scene_or_a_clean_error(
+    data, root: Path, tmp_path: Path, corrupt, scene_or_clean_error
+) -> None:
     raw = (root / "nuscenes_2" / "0.pkl").read_bytes()
     truncate = data.draw(st.booleans(), label="truncate")
     p = tmp_path / "fuzz.pkl"

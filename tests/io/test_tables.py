@@ -29,8 +29,16 @@ P = Path("/data/scene.parquet")
 
 
 def _rows(slot: list[int], step: list[int], ids: list[str] | None = None, num_steps: int = 4) -> TrackRows:
-    return TrackRows(np.array(slot, np.int64), np.array(step, np.int64), ids or ["a", "b", "c"], num_steps, P,
-                     track_label="agent", track_column="agent_id", step_column="scene_ts")
+    return TrackRows(
+        np.array(slot, np.int64),
+        np.array(step, np.int64),
+        ids or ["a", "b", "c"],
+        num_steps,
+        P,
+        track_label="agent",
+        track_column="agent_id",
+        step_column="scene_ts",
+    )
 
 
 def test_dense_and_valid_scatter_rows_and_zero_the_rest() -> None:
@@ -51,17 +59,21 @@ def test_duplicate_rows_name_the_file_track_and_step() -> None:
     with pytest.raises(FormatError) as info:
         _rows([1, 0, 2, 1, 0, 0], [3, 1, 2, 3, 1, 2]).check_unique()
     # the smallest repeated (slot, step): agent 'a' at step 1 (before 'b' at step 3)
-    assert str(info.value) == (f"{P}: duplicate rows for agent 'a' at scene_ts 1; expected one row per "
-                               "(agent_id, scene_ts)")
+    assert str(info.value) == (
+        f"{P}: duplicate rows for agent 'a' at scene_ts 1; expected one row per (agent_id, scene_ts)"
+    )
 
 
 def test_non_finite_values_name_the_value_track_step_and_row() -> None:
-    table = pa.table({"x": [1.0, 2.0, float("inf"), float("nan")], "n": pa.array([1, None, 3, 4], pa.int64())})
+    table = pa.table(
+        {"x": [1.0, 2.0, float("inf"), float("nan")], "n": pa.array([1, None, 3, 4], pa.int64())}
+    )
     rows = _rows([0, 1, 2, 0], [0, 0, 3, 1])
     with pytest.raises(FormatError) as info:
         rows.column(table, "x")
-    assert str(info.value) == (f"{P}: non-finite x inf for agent 'c' at scene_ts 3 (row 2); expected finite "
-                               "numbers")
+    assert str(info.value) == (
+        f"{P}: non-finite x inf for agent 'c' at scene_ts 3 (row 2); expected finite numbers"
+    )
     with pytest.raises(FormatError, match=r"non-finite n nan for agent 'b' at scene_ts 0 \(row 1\)"):
         rows.column(table, "n")  # a null reads as NaN
     good = rows.column(pa.table({"x": [1, 2, 3, 4]}), "x")
@@ -122,8 +134,9 @@ def test_read_json_errors_name_the_file_line_and_column(tmp_path: Path) -> None:
     path.write_text('{"a": [1,\n  2,,]}')
     with pytest.raises(FormatError) as info:
         read_json(path, "map")
-    assert str(info.value) == (f"{path}: map is not valid JSON (truncated?): Expecting value at line 2 "
-                               "column 5")
+    assert str(info.value) == (
+        f"{path}: map is not valid JSON (truncated?): Expecting value at line 2 column 5"
+    )
     with pytest.raises(FormatError, match=r"m\.json: not valid JSON \(truncated\?\)"):
         read_json(path)
     path.write_bytes(b'{"a": "\xff\xfe"}')
@@ -144,8 +157,10 @@ def test_malformed_input_locates_errors_and_lets_bugs_through() -> None:
     with pytest.raises(FormatError) as info, malformed_input(P, "not a thing"):
         raise FormatError("bad", path="/other")
     assert str(info.value) == "/other: bad"
-    with (pytest.raises(FormatError, match=r"not a thing \(ArithmeticError: x\)"),
-          malformed_input(P, "not a thing", also=(ArithmeticError,))):
+    with (
+        pytest.raises(FormatError, match=r"not a thing \(ArithmeticError: x\)"),
+        malformed_input(P, "not a thing", also=(ArithmeticError,)),
+    ):
         raise ArithmeticError("x")
     with pytest.raises(RuntimeError), malformed_input(P, "not a thing"):
         raise RuntimeError("a bug, not bad input")
@@ -183,9 +198,15 @@ def test_xyz_points_and_signal_stacking() -> None:
             xyz_points(bad, "objects[3].position", P)
         assert str(info.value) == f"{P}, field objects[3].position: expected a list of {{x, y[, z]}} points"
     lanes, states, stops = stack_signals([], [], [], 5)
-    assert (lanes.shape, lanes.dtype, states.shape, states.dtype, stops.shape) == ((0,), np.int64, (0, 5), np.int8,
-                                                                                   (0, 3))
-    lanes, states, stops = stack_signals([4, 9], [np.ones(5, np.int8), np.zeros(5, np.int8)],
-                                         [np.zeros(3), np.ones(3)], 5)
+    assert (lanes.shape, lanes.dtype, states.shape, states.dtype, stops.shape) == (
+        (0,),
+        np.int64,
+        (0, 5),
+        np.int8,
+        (0, 3),
+    )
+    lanes, states, stops = stack_signals(
+        [4, 9], [np.ones(5, np.int8), np.zeros(5, np.int8)], [np.zeros(3), np.ones(3)], 5
+    )
     assert lanes.tolist() == [4, 9] and states.shape == (2, 5) and states.dtype == np.int8
     assert stops.tolist() == [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]

@@ -56,7 +56,7 @@ def test_encode_record_layout() -> None:
     length, len_crc = struct.unpack("<QI", rec[:12])
     assert length == len(payload)
     assert len_crc == _masked_reference(rec[:8])
-    assert rec[12:12 + length] == payload
+    assert rec[12 : 12 + length] == payload
     assert struct.unpack("<I", rec[-4:])[0] == _masked_reference(payload)
     assert len(rec) == HEADER_BYTES + len(payload) + FOOTER_BYTES
 
@@ -116,16 +116,22 @@ def _flip(pos: int):
     def mutate(data: bytearray) -> bytearray:
         data[pos] ^= 0x40
         return data
+
     return mutate
 
 
-@pytest.mark.parametrize("case, mutate, record, words", [
-    ("truncated header", lambda d: d[:_second_record_offset() + 5], 1, "truncated record header"),
-    ("truncated payload", lambda d: d[:-3], 3, "truncated payload"),
-    ("length flipped", _flip(_second_record_offset() + 1), 1, "length CRC mismatch"),
-    ("length crc flipped", _flip(_second_record_offset() + 9), 1, "length CRC mismatch"),
-])
-def test_header_errors_name_file_and_record(tmp_path: Path, case: str, mutate, record: int, words: str) -> None:
+@pytest.mark.parametrize(
+    "case, mutate, record, words",
+    [
+        ("truncated header", lambda d: d[: _second_record_offset() + 5], 1, "truncated record header"),
+        ("truncated payload", lambda d: d[:-3], 3, "truncated payload"),
+        ("length flipped", _flip(_second_record_offset() + 1), 1, "length CRC mismatch"),
+        ("length crc flipped", _flip(_second_record_offset() + 9), 1, "length CRC mismatch"),
+    ],
+)
+def test_header_errors_name_file_and_record(
+    tmp_path: Path, case: str, mutate, record: int, words: str
+) -> None:
     path = _corrupt(tmp_path, mutate)
     for attempt in (lambda: TFRecordFile(path), lambda: list(iter_records(path))):
         with pytest.raises(FormatError) as info:
@@ -135,8 +141,9 @@ def test_header_errors_name_file_and_record(tmp_path: Path, case: str, mutate, r
         assert "\n" not in msg
 
 
-@pytest.mark.parametrize("pos_in_record, in_payload", [(HEADER_BYTES, True),
-                                                       (HEADER_BYTES + len(PAYLOADS[1]) + 1, False)])
+@pytest.mark.parametrize(
+    "pos_in_record, in_payload", [(HEADER_BYTES, True), (HEADER_BYTES + len(PAYLOADS[1]) + 1, False)]
+)
 def test_data_crc_mismatch(tmp_path: Path, pos_in_record: int, in_payload: bool) -> None:
     path = _corrupt(tmp_path, _flip(_second_record_offset() + pos_in_record))
     f = TFRecordFile(path)  # headers are fine: indexing succeeds
@@ -185,8 +192,10 @@ def test_index_seeks_past_payloads(tmp_path: Path) -> None:
 
 @pytest.mark.data
 def test_real_womd_file_random_equals_sequential(womd_dir: Path, tmp_path: Path) -> None:
-    payloads = [next(iter_records(womd_dir / name)) for name in
-                ("motion_data_one_scenario.tfrecord", "womd_scenario_input.tfrecord")]
+    payloads = [
+        next(iter_records(womd_dir / name))
+        for name in ("motion_data_one_scenario.tfrecord", "womd_scenario_input.tfrecord")
+    ]
     path = tmp_path / "multi.tfrecord-00000-of-00001"
     write_tfrecord(path, payloads * 3)
     f = TFRecordFile(path)

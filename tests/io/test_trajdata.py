@@ -54,13 +54,18 @@ def test_detects_root_env_scene_dir_and_feather(demo_cache_dir: Path, env_dir: P
     assert len(open_source(env_dir)) == NUM_SCENES
     one = open_source(env_dir / "scene_7")
     assert len(one) == 1
-    assert one.load(0).num_agents == pc.count_distinct(
-        feather.read_table(env_dir / "scene_7" / "agent_data_dt0.10.feather")["agent_id"]).as_py()
+    assert (
+        one.load(0).num_agents
+        == pc.count_distinct(
+            feather.read_table(env_dir / "scene_7" / "agent_data_dt0.10.feather")["agent_id"]
+        ).as_py()
+    )
 
 
 @pytest.mark.parametrize("k", range(NUM_SCENES))
-def test_counts_match_raw_feather_and_map(k: int, env_dir: Path, reader: TrajdataCacheReader,
-                                          scenes: list, wire) -> None:
+def test_counts_match_raw_feather_and_map(
+    k: int, env_dir: Path, reader: TrajdataCacheReader, scenes: list, wire
+) -> None:
     scene = scenes[k]
     name = reader.scene_name(k).split("/")[-1]
     sdir = env_dir / name
@@ -131,8 +136,12 @@ def test_feature_id_encoding() -> None:
 
 
 def test_find_by_scene_name(reader: TrajdataCacheReader) -> None:
-    assert reader.find("waymo_train/scene_5").num_agents == reader.load(
-        [reader.scene_name(i) for i in range(len(reader))].index("waymo_train/scene_5")).num_agents
+    assert (
+        reader.find("waymo_train/scene_5").num_agents
+        == reader.load(
+            [reader.scene_name(i) for i in range(len(reader))].index("waymo_train/scene_5")
+        ).num_agents
+    )
     with pytest.raises(ProsimError):
         reader.find("scene_999")
 
@@ -140,16 +149,20 @@ def test_find_by_scene_name(reader: TrajdataCacheReader) -> None:
 @pytest.fixture(scope="session")
 def copy_scene(writable_copy):
     """``copy_scene(env_dir, tmp, scene="scene_0")``: a writable one-scene environment under ``tmp``."""
+
     def copy(env_dir: Path, tmp: Path, scene: str = "scene_0") -> Path:
         env = tmp / "waymo_train"
         map_name = f"waymo_train_{scene.split('_')[1]}.pb"
         for rel in (scene, f"maps/{map_name}", "scenes_list.dill"):
             writable_copy(env_dir / rel, env / rel)
         return env
+
     return copy
 
 
-def test_nan_coordinate_is_a_one_line_error_naming_the_file(env_dir: Path, tmp_path: Path, copy_scene) -> None:
+def test_nan_coordinate_is_a_one_line_error_naming_the_file(
+    env_dir: Path, tmp_path: Path, copy_scene
+) -> None:
     env = copy_scene(env_dir, tmp_path)
     f = env / "scene_0" / "agent_data_dt0.10.feather"
     t = feather.read_table(f)
@@ -169,8 +182,10 @@ def test_duplicate_row_names_the_file_agent_and_step(env_dir: Path, tmp_path: Pa
     feather.write_feather(pa.concat_tables([t.slice(7, 1), t]), f)
     with pytest.raises(FormatError) as info:
         open_source(env).load(0)
-    assert str(info.value) == (f"{f}: duplicate rows for agent {t['agent_id'][7].as_py()!r} at scene_ts "
-                               f"{t['scene_ts'][7].as_py()}; expected one row per (agent_id, scene_ts)")
+    assert str(info.value) == (
+        f"{f}: duplicate rows for agent {t['agent_id'][7].as_py()!r} at scene_ts "
+        f"{t['scene_ts'][7].as_py()}; expected one row per (agent_id, scene_ts)"
+    )
 
 
 def test_missing_map_file_is_an_error(env_dir: Path, tmp_path: Path, copy_scene) -> None:
@@ -181,8 +196,10 @@ def test_missing_map_file_is_an_error(env_dir: Path, tmp_path: Path, copy_scene)
     assert "waymo_train_0.pb" in str(info.value) and "missing map" in str(info.value)
 
 
-@pytest.mark.parametrize("victim", ["scene_0/agent_data_dt0.10.feather", "maps/waymo_train_0.pb",
-                                    "scene_0/scene_metadata_dt0.10.dill"])
+@pytest.mark.parametrize(
+    "victim",
+    ["scene_0/agent_data_dt0.10.feather", "maps/waymo_train_0.pb", "scene_0/scene_metadata_dt0.10.dill"],
+)
 def test_truncated_files_are_errors(victim: str, env_dir: Path, tmp_path: Path, copy_scene) -> None:
     env = copy_scene(env_dir, tmp_path)
     f = env / victim
@@ -210,15 +227,24 @@ def fuzz_env(env_dir: Path, tmp_path_factory: pytest.TempPathFactory, copy_scene
     return copy_scene(env_dir, tmp_path_factory.mktemp("fuzz"), "scene_11")
 
 
-_FUZZ_TARGETS = ["maps/waymo_train_11.pb", "scene_11/scene_metadata_dt0.10.dill",
-                 "scene_11/tls_data_dt0.10.feather", "scene_11/agent_data_dt0.10.feather"]
+_FUZZ_TARGETS = [
+    "maps/waymo_train_11.pb",
+    "scene_11/scene_metadata_dt0.10.dill",
+    "scene_11/tls_data_dt0.10.feather",
+    "scene_11/agent_data_dt0.10.feather",
+]
 
 
-@settings(max_examples=40, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(data=st.data())
-def test_truncated_or_mutated_files_give_a_scene_or_a_clean_error(data, fuzz_env: Path, corrupt,
-                                                                  scene_or_clean_error) -> None:
+def test_truncated_or_mutated_files_give_a_scene_or_a_clean_error(
+    data, fuzz_env: Path, corrupt, scene_or_clean_error
+) -> None:
     target = fuzz_env / data.draw(st.sampled_from(_FUZZ_TARGETS), label="file")
     original = target.read_bytes()
     # Arrow buffers are only truncated (random bytes inside IPC buffers are not a supported input);

@@ -81,20 +81,35 @@ def test_counts_match_raw_features(example_path: Path, raw: dict) -> None:
     slot = raw["state/id"] >= 0
     assert scene.num_agents == int(slot.sum())
     types = raw["state/type"][slot].astype(int)
-    assert scene.agents.counts_by_type() == {"vehicle": int((types == 1).sum()), "pedestrian": int((types == 2).sum()),
-                                             "cyclist": int((types == 3).sum()),
-                                             "other": int(((types == 0) | (types == 4)).sum())}
+    assert scene.agents.counts_by_type() == {
+        "vehicle": int((types == 1).sum()),
+        "pedestrian": int((types == 2).sum()),
+        "cyclist": int((types == 3).sum()),
+        "other": int(((types == 0) | (types == 4)).sum()),
+    }
     past = raw["state/past/x"].size // raw["state/id"].size
     future = raw["state/future/x"].size // raw["state/id"].size
     assert scene.num_steps == past + 1 + future == 91 and scene.current_index == past == 10
     assert scene.sdc_id == str(int(raw["state/id"][raw["state/is_sdc"] == 1][0]))
-    assert scene.tracks_to_predict.tolist() == np.flatnonzero(raw["state/tracks_to_predict"][slot] > 0).tolist()
-    assert scene.objects_of_interest.tolist() == np.flatnonzero(raw["state/objects_of_interest"][slot] > 0).tolist()
+    assert (
+        scene.tracks_to_predict.tolist() == np.flatnonzero(raw["state/tracks_to_predict"][slot] > 0).tolist()
+    )
+    assert (
+        scene.objects_of_interest.tolist()
+        == np.flatnonzero(raw["state/objects_of_interest"][slot] > 0).tolist()
+    )
     # roadgraph: distinct ids of valid samples per type family
     valid = raw["roadgraph_samples/valid"] > 0
     rid, rtype = raw["roadgraph_samples/id"][valid], raw["roadgraph_samples/type"][valid]
-    fam = {"lane": (0, 3), "road_line": (5, 13), "road_edge": (14, 16), "stop_sign": (17, 17),
-           "crosswalk": (18, 18), "speed_bump": (19, 19), "driveway": (20, 20)}
+    fam = {
+        "lane": (0, 3),
+        "road_line": (5, 13),
+        "road_edge": (14, 16),
+        "stop_sign": (17, 17),
+        "crosswalk": (18, 18),
+        "speed_bump": (19, 19),
+        "driveway": (20, 20),
+    }
     want = {k: len(set(rid[(rtype >= lo) & (rtype <= hi)].tolist())) for k, (lo, hi) in fam.items()}
     assert scene.map.counts_by_kind() == want
     assert sum(want.values()) > 200
@@ -112,13 +127,16 @@ def test_counts_match_raw_features(example_path: Path, raw: dict) -> None:
 def test_values(payload: bytes, raw: dict) -> None:
     scene = example_to_scene(payload, path="x", record=0)
     a = raw["state/id"].size
-    cat = lambda k: np.concatenate([raw[f"state/{p}/{k}"].reshape(a, -1) for p in
-                                    ("past", "current", "future")], axis=1)[raw["state/id"] >= 0]
+    cat = lambda k: np.concatenate(
+        [raw[f"state/{p}/{k}"].reshape(a, -1) for p in ("past", "current", "future")], axis=1
+    )[raw["state/id"] >= 0]
     valid = cat("valid") > 0
     assert (scene.agents.valid == valid).all()
     xyz = np.stack([cat("x"), cat("y"), cat("z")], -1) - np.array(scene.frame.origin)
     np.testing.assert_allclose(scene.agents.position, np.where(valid[..., None], xyz, 0), atol=1e-3)
-    np.testing.assert_allclose(scene.agents.velocity[..., 0], np.where(valid, cat("velocity_x"), 0), atol=1e-5)
+    np.testing.assert_allclose(
+        scene.agents.velocity[..., 0], np.where(valid, cat("velocity_x"), 0), atol=1e-5
+    )
     np.testing.assert_allclose(scene.agents.size[..., 0], np.where(valid, cat("length"), 0), atol=1e-5)
     assert np.abs(wrap_angle(scene.agents.heading - np.where(valid, cat("bbox_yaw"), 0))).max() < 1e-5
     # one roadgraph polyline: its valid samples in order
@@ -143,17 +161,33 @@ def _edited(payload: bytes, edit) -> bytes:
     return ex.SerializeToString()
 
 
-@pytest.mark.parametrize("edit, words", [
-    (lambda f: f.pop("state/past/x"), "field state/past/x: missing feature"),
-    (lambda f: f["state/current/y"].float_list.value.pop(), "field state/current/y: feature has 127 values"),
-    (lambda f: f["state/is_sdc"].int64_list.value.__setitem__(0, 1), "2 agents marked is_sdc"),
-    (lambda f: f["state/type"].float_list.value.__setitem__(3, 7.0), "agent type 7.0"),
-    (lambda f: f["state/current/x"].float_list.value.__setitem__(2, float("nan")), "non-finite x/y/z"),
-    (lambda f: f["roadgraph_samples/xyz"].float_list.value.__setitem__(0, float("nan")), "non-finite or out-of-range point"),
-    (lambda f: f["traffic_light_state/current/state"].int64_list.value.__setitem__(1, 42), "signal state 42"),
-    (lambda f: f["state/id"].CopyFrom(wp.message_class("tensorflow.Feature")(
-        int64_list={"value": [1] * 128})), "feature is int64_list, expected float_list"),
-])
+@pytest.mark.parametrize(
+    "edit, words",
+    [
+        (lambda f: f.pop("state/past/x"), "field state/past/x: missing feature"),
+        (
+            lambda f: f["state/current/y"].float_list.value.pop(),
+            "field state/current/y: feature has 127 values",
+        ),
+        (lambda f: f["state/is_sdc"].int64_list.value.__setitem__(0, 1), "2 agents marked is_sdc"),
+        (lambda f: f["state/type"].float_list.value.__setitem__(3, 7.0), "agent type 7.0"),
+        (lambda f: f["state/current/x"].float_list.value.__setitem__(2, float("nan")), "non-finite x/y/z"),
+        (
+            lambda f: f["roadgraph_samples/xyz"].float_list.value.__setitem__(0, float("nan")),
+            "non-finite or out-of-range point",
+        ),
+        (
+            lambda f: f["traffic_light_state/current/state"].int64_list.value.__setitem__(1, 42),
+            "signal state 42",
+        ),
+        (
+            lambda f: f["state/id"].CopyFrom(
+                wp.message_class("tensorflow.Feature")(int64_list={"value": [1] * 128})
+            ),
+            "feature is int64_list, expected float_list",
+        ),
+    ],
+)
 def test_errors(payload: bytes, tmp_path: Path, edit, words: str) -> None:
     path = tmp_path / "bad.tfrecord"
     write_tfrecord(path, [_edited(payload, edit)])
@@ -168,6 +202,7 @@ def test_unknown_roadgraph_code_is_reported(payload: bytes) -> None:
         types = f["roadgraph_samples/type"].int64_list.value
         for i in range(5):
             types[i] = 42
+
     scene = example_to_scene(_edited(payload, edit), path="x", record=0)
     assert any("unknown type code(s) 42" in r for r in scene.incomplete)
 

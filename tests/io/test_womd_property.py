@@ -18,8 +18,11 @@ from prosim.scene import Scene
 
 pytestmark = pytest.mark.data  # every test reads the shipped WOMD records
 
-SOURCES = (("motion_data_one_scenario.tfrecord", "womd"), ("womd_scenario_input.tfrecord", "womd"),
-           ("motion_data_one_example.tfrecord", "womd_example"))
+SOURCES = (
+    ("motion_data_one_scenario.tfrecord", "womd"),
+    ("womd_scenario_input.tfrecord", "womd"),
+    ("motion_data_one_example.tfrecord", "womd_example"),
+)
 
 
 @pytest.fixture(scope="module")
@@ -44,17 +47,26 @@ def _at(pos: float, n: int) -> int:
 @st.composite
 def mutations(draw):
     source = draw(st.integers(0, len(SOURCES) - 1))
-    op = draw(st.sampled_from(["truncate_file", "flip_file", "flip_payload", "cut_payload", "delete_span",
-                               "insert_bytes"]))
-    return source, op, draw(_POS), draw(st.integers(1, 255)), draw(st.binary(min_size=1, max_size=16)), \
-        draw(st.integers(1, 64))
+    op = draw(
+        st.sampled_from(
+            ["truncate_file", "flip_file", "flip_payload", "cut_payload", "delete_span", "insert_bytes"]
+        )
+    )
+    return (
+        source,
+        op,
+        draw(_POS),
+        draw(st.integers(1, 255)),
+        draw(st.binary(min_size=1, max_size=16)),
+        draw(st.integers(1, 64)),
+    )
 
 
 def _apply(record: bytes, op: str, pos, xor: int, blob: bytes, span: int) -> tuple[bytes, bytes | None]:
     """``(file bytes, payload or None if the framing itself is broken)``."""
     framed = encode_record(record)
     if op == "truncate_file":
-        return framed[:_at(pos, len(framed))], None
+        return framed[: _at(pos, len(framed))], None
     if op == "flip_file":
         data = bytearray(framed)
         data[_at(pos, len(data))] ^= xor
@@ -67,7 +79,7 @@ def _apply(record: bytes, op: str, pos, xor: int, blob: bytes, span: int) -> tup
     elif op == "cut_payload":
         payload = record[:i]
     elif op == "delete_span":
-        payload = record[:i] + record[i + span:]
+        payload = record[:i] + record[i + span :]
     else:
         payload = record[:i] + blob + record[i:]
     return encode_record(payload), payload
@@ -95,8 +107,13 @@ def _check_complete(scene: Scene, payload: bytes, fmt: str) -> None:
 
 
 @pytest.mark.timeout(120)
-@settings(max_examples=150, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(case=mutations())
 def test_mutated_records_fail_cleanly_or_load_completely(records: list[bytes], scratch: Path, case) -> None:
     source, op, pos, xor, blob, span = case

@@ -27,8 +27,15 @@ pytestmark = pytest.mark.data  # every test reads the shipped WOMD records
 
 FILES = ("motion_data_one_scenario.tfrecord", "womd_scenario_input.tfrecord")
 
-_KIND_FIELDS = {3: "lane", 4: "road_line", 5: "road_edge", 7: "stop_sign", 8: "crosswalk", 9: "speed_bump",
-                10: "driveway"}
+_KIND_FIELDS = {
+    3: "lane",
+    4: "road_line",
+    5: "road_edge",
+    7: "stop_sign",
+    8: "crosswalk",
+    9: "speed_bump",
+    10: "driveway",
+}
 
 
 def raw_facts(wire, payload: bytes) -> dict:
@@ -99,16 +106,21 @@ def test_counts_match_independent_wire_walk(womd_file: Path, wire) -> None:
     s = scene.summary()
     assert s["scenario_id"] == facts["scenario_id"] and s["format"] == "womd" and s["record"] == 0
     assert s["num_agents"] == facts["num_agents"]
-    assert s["agents_by_type"] == {k: facts["agents_by_type"].get(k, 0)
-                                   for k in ("vehicle", "pedestrian", "cyclist", "other")}
+    assert s["agents_by_type"] == {
+        k: facts["agents_by_type"].get(k, 0) for k in ("vehicle", "pedestrian", "cyclist", "other")
+    }
     assert s["num_steps"] == facts["num_steps"]
     assert s["current_index"] == facts["current_index"]
     assert s["sdc_id"] == facts["sdc_id"] and scene.sdc_index == facts["sdc_index"]
-    assert s["map_features"] == {k.name.lower(): facts["map_kinds"].get(k.name.lower(), 0) for k in MapFeatureKind}
+    assert s["map_features"] == {
+        k.name.lower(): facts["map_kinds"].get(k.name.lower(), 0) for k in MapFeatureKind
+    }
     assert scene.signals.num_lanes == facts["signal_lanes"]
     assert s["lanes_with_signal_states"] == facts["lanes_with_signal_states"]
     assert scene.tracks_to_predict.tolist() == facts["tracks_to_predict"]
-    assert scene.objects_of_interest.tolist() == [facts["track_ids"].index(i) for i in facts["objects_of_interest"]]
+    assert scene.objects_of_interest.tolist() == [
+        facts["track_ids"].index(i) for i in facts["objects_of_interest"]
+    ]
     ts = np.array(facts["timestamps"])
     assert scene.dt == pytest.approx((ts[-1] - ts[0]) / (len(ts) - 1), abs=5e-4)
     # positions are in the scene frame: the SDC at current_index is the origin
@@ -119,16 +131,35 @@ def test_counts_match_independent_wire_walk(womd_file: Path, wire) -> None:
 
 def test_literal_counts_of_the_shipped_records(womd_dir: Path) -> None:
     a = load_scene(womd_dir / FILES[0]).summary()
-    assert (a["scenario_id"], a["num_agents"], a["num_steps"], a["sdc_id"]) == ("637f20cafde22ff8", 83, 91, "2406")
+    assert (a["scenario_id"], a["num_agents"], a["num_steps"], a["sdc_id"]) == (
+        "637f20cafde22ff8",
+        83,
+        91,
+        "2406",
+    )
     assert a["agents_by_type"] == {"vehicle": 70, "pedestrian": 10, "cyclist": 3, "other": 0}
-    assert a["map_features"] == {"lane": 199, "road_line": 59, "road_edge": 28, "crosswalk": 4, "speed_bump": 3,
-                                 "driveway": 0, "stop_sign": 8}
+    assert a["map_features"] == {
+        "lane": 199,
+        "road_line": 59,
+        "road_edge": 28,
+        "crosswalk": 4,
+        "speed_bump": 3,
+        "driveway": 0,
+        "stop_sign": 8,
+    }
     assert a["lanes_with_signal_states"] == 8
     b = load_scene(womd_dir / FILES[1]).summary()
     assert (b["scenario_id"], b["num_agents"], b["sdc_id"]) == ("ee519cf571686d19", 257, "2893")
     assert b["agents_by_type"] == {"vehicle": 189, "pedestrian": 68, "cyclist": 0, "other": 0}
-    assert b["map_features"] == {"lane": 114, "road_line": 12, "road_edge": 75, "crosswalk": 4, "speed_bump": 6,
-                                 "driveway": 0, "stop_sign": 4}
+    assert b["map_features"] == {
+        "lane": 114,
+        "road_line": 12,
+        "road_edge": 75,
+        "crosswalk": 4,
+        "speed_bump": 6,
+        "driveway": 0,
+        "stop_sign": 4,
+    }
     assert b["lanes_with_signal_states"] == 0
 
 
@@ -138,10 +169,13 @@ def test_literal_counts_of_the_shipped_records(womd_dir: Path) -> None:
 def _reference_arrays(msg) -> dict[str, np.ndarray]:
     st = [[s for s in tr.states] for tr in msg.tracks]
     get = lambda name: np.array([[getattr(s, name) for s in row] for row in st], dtype=np.float64)
-    return {"xyz": np.stack([get("center_x"), get("center_y"), get("center_z")], -1),
-            "heading": get("heading"), "vel": np.stack([get("velocity_x"), get("velocity_y")], -1),
-            "size": np.stack([get("length"), get("width"), get("height")], -1),
-            "valid": get("valid").astype(bool)}
+    return {
+        "xyz": np.stack([get("center_x"), get("center_y"), get("center_z")], -1),
+        "heading": get("heading"),
+        "vel": np.stack([get("velocity_x"), get("velocity_y")], -1),
+        "size": np.stack([get("length"), get("width"), get("height")], -1),
+        "valid": get("valid").astype(bool),
+    }
 
 
 def test_values_equal_protobuf_parse(womd_file: Path) -> None:
@@ -169,10 +203,19 @@ def test_values_equal_protobuf_parse(womd_file: Path) -> None:
         feat = msg.map_features[int(idx)]
         kind = feat.WhichOneof("feature_data")
         sub = getattr(feat, kind)
-        pts = [sub.position] if kind == "stop_sign" else list(getattr(sub, "polygon" if kind in (
-            "crosswalk", "speed_bump", "driveway") else "polyline"))
+        pts = (
+            [sub.position]
+            if kind == "stop_sign"
+            else list(
+                getattr(sub, "polygon" if kind in ("crosswalk", "speed_bump", "driveway") else "polyline")
+            )
+        )
         ref_pts = np.array([[p.x, p.y, p.z] for p in pts]) - origin
-        if kind in ("crosswalk", "speed_bump", "driveway") and len(ref_pts) > 1 and (ref_pts[0] == ref_pts[-1]).all():
+        if (
+            kind in ("crosswalk", "speed_bump", "driveway")
+            and len(ref_pts) > 1
+            and (ref_pts[0] == ref_pts[-1]).all()
+        ):
             ref_pts = ref_pts[:-1]
         np.testing.assert_allclose(m.polyline(int(idx)), ref_pts, atol=1e-3)
 
@@ -201,8 +244,12 @@ def test_map_types_speed_and_connectivity(payloads: dict[str, bytes]) -> None:
             assert sorted(m.neighbors(i, MapRelation.LEFT_NEIGHBOR).tolist()) == left
             right = sorted(index[n.feature_id] for n in lane.right_neighbors if n.feature_id in index)
             assert sorted(m.neighbors(i, MapRelation.RIGHT_NEIGHBOR).tolist()) == right
-            n_entry, n_exit, n_left, n_right = (n_entry + len(entry), n_exit + len(exits), n_left + len(left),
-                                                n_right + len(right))
+            n_entry, n_exit, n_left, n_right = (
+                n_entry + len(entry),
+                n_exit + len(exits),
+                n_left + len(left),
+                n_right + len(right),
+            )
         elif kind == "road_line":
             assert m.kinds[i] == MapFeatureKind.ROAD_LINE and m.subtypes[i] == feat.road_line.type
         elif kind == "road_edge":
@@ -213,9 +260,13 @@ def test_map_types_speed_and_connectivity(payloads: dict[str, bytes]) -> None:
             assert sorted(m.neighbors(i, MapRelation.STOP_CONTROLS).tolist()) == controlled
             n_stop += len(controlled)
     rel = Counter(m.edge_relations.tolist())
-    assert (rel[MapRelation.ENTRY], rel[MapRelation.EXIT], rel[MapRelation.LEFT_NEIGHBOR],
-            rel[MapRelation.RIGHT_NEIGHBOR], rel[MapRelation.STOP_CONTROLS]) == (n_entry, n_exit, n_left, n_right,
-                                                                                n_stop)
+    assert (
+        rel[MapRelation.ENTRY],
+        rel[MapRelation.EXIT],
+        rel[MapRelation.LEFT_NEIGHBOR],
+        rel[MapRelation.RIGHT_NEIGHBOR],
+        rel[MapRelation.STOP_CONTROLS],
+    ) == (n_entry, n_exit, n_left, n_right, n_stop)
     assert n_entry > 0 and n_left > 0 and n_stop > 0
 
 
@@ -230,8 +281,9 @@ def test_signals_per_step(payloads: dict[str, bytes]) -> None:
         for ls in ds.lane_states:
             assert sig.states[row[ls.lane], t] == ls.state
             sp = ls.stop_point
-            np.testing.assert_allclose(sig.stop_points[row[ls.lane]], np.array([sp.x, sp.y, sp.z]) - origin,
-                                       atol=1e-3)
+            np.testing.assert_allclose(
+                sig.stop_points[row[ls.lane]], np.array([sp.x, sp.y, sp.z]) - origin, atol=1e-3
+            )
     ids = scene.map.feature_ids.tolist()
     assert sig.lane_index.tolist() == [ids.index(x) if x in ids else -1 for x in sig.lane_ids.tolist()]
 
@@ -307,8 +359,14 @@ def test_flipped_byte_fails_crc(womd_dir: Path, tmp_path: Path) -> None:
         open_source(path).load(0)
 
 
-@pytest.mark.parametrize("payload", [b"definitely not a protobuf \xff\xff\xff", b"",
-                                     wp.message_class("tensorflow.Example")().SerializeToString() + b"\x0a\x00"])
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"definitely not a protobuf \xff\xff\xff",
+        b"",
+        wp.message_class("tensorflow.Example")().SerializeToString() + b"\x0a\x00",
+    ],
+)
 def test_non_scenario_payload(tmp_path: Path, payload: bytes) -> None:
     path = _write(tmp_path, payload)
     assert detect_format(path) == "womd"
@@ -336,7 +394,9 @@ def test_nan_track_coordinate(payloads: dict[str, bytes], tmp_path: Path) -> Non
 
 def test_nan_at_invalid_step_is_ignored(payloads: dict[str, bytes], tmp_path: Path) -> None:
     msg = _scenario(payloads)
-    track, step = next((i, j) for i, tr in enumerate(msg.tracks) for j, s in enumerate(tr.states) if not s.valid)
+    track, step = next(
+        (i, j) for i, tr in enumerate(msg.tracks) for j, s in enumerate(tr.states) if not s.valid
+    )
     msg.tracks[track].states[step].center_x = float("nan")
     scene = open_source(_write(tmp_path, msg)).load(0)
     assert scene.agents.position[track, step].tolist() == [0.0, 0.0, 0.0]
@@ -359,7 +419,9 @@ def test_out_of_range_coordinate(payloads: dict[str, bytes], tmp_path: Path) -> 
 def test_inconsistent_state_count(payloads: dict[str, bytes], tmp_path: Path) -> None:
     msg = _scenario(payloads)
     del msg.tracks[7].states[-1]
-    assert "track 7" in _load_error(_write(tmp_path, msg)) and "expected 91" in _load_error(_write(tmp_path, msg))
+    assert "track 7" in _load_error(_write(tmp_path, msg)) and "expected 91" in _load_error(
+        _write(tmp_path, msg)
+    )
 
 
 def test_inconsistent_dynamic_states(payloads: dict[str, bytes], tmp_path: Path) -> None:
@@ -368,17 +430,22 @@ def test_inconsistent_dynamic_states(payloads: dict[str, bytes], tmp_path: Path)
     assert "88 dynamic_map_states, expected 91" in _load_error(_write(tmp_path, msg))
 
 
-@pytest.mark.parametrize("edit, words", [
-    (lambda m: setattr(m, "sdc_track_index", 500), "sdc_track_index 500 outside"),
-    (lambda m: setattr(m, "current_time_index", 91), "current_time_index 91 outside"),
-    (lambda m: m.objects_of_interest.append(123456), "object id 123456 is not a track id"),
-    (lambda m: m.tracks_to_predict.add(track_index=-1), "track_index -1 outside"),
-    (lambda m: setattr(m.tracks[1], "id", m.tracks[0].id), "duplicate track id"),
-    (lambda m: m.timestamps_seconds.__setitem__(5, 0.0), "timestamps_seconds must increase"),
-    (lambda m: m.map_features.add(id=m.map_features[0].id).crosswalk.polygon.add(x=1, y=2, z=3),
-     "duplicate map feature id"),
-    (lambda m: m.map_features.add(id=99999999).stop_sign.lane.append(1), "stop sign without a position"),
-])
+@pytest.mark.parametrize(
+    "edit, words",
+    [
+        (lambda m: setattr(m, "sdc_track_index", 500), "sdc_track_index 500 outside"),
+        (lambda m: setattr(m, "current_time_index", 91), "current_time_index 91 outside"),
+        (lambda m: m.objects_of_interest.append(123456), "object id 123456 is not a track id"),
+        (lambda m: m.tracks_to_predict.add(track_index=-1), "track_index -1 outside"),
+        (lambda m: setattr(m.tracks[1], "id", m.tracks[0].id), "duplicate track id"),
+        (lambda m: m.timestamps_seconds.__setitem__(5, 0.0), "timestamps_seconds must increase"),
+        (
+            lambda m: m.map_features.add(id=m.map_features[0].id).crosswalk.polygon.add(x=1, y=2, z=3),
+            "duplicate map feature id",
+        ),
+        (lambda m: m.map_features.add(id=99999999).stop_sign.lane.append(1), "stop sign without a position"),
+    ],
+)
 def test_bad_fields(payloads: dict[str, bytes], tmp_path: Path, edit, words: str) -> None:
     msg = _scenario(payloads)
     edit(msg)

@@ -17,8 +17,13 @@ from prosim.eval.bench import BenchSettings, run_benchmark
 @pytest.mark.timeout(600)
 def test_bench_quick_json_cli() -> None:
     env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
-    out = subprocess.run([sys.executable, "-m", "prosim", "bench", "--quick", "--json", "--no-text"],
-                         capture_output=True, text=True, env=env, timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-m", "prosim", "bench", "--quick", "--json", "--no-text"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     result = json.loads(out.stdout)  # exactly one JSON object
     assert set(result["tables"]) == {"batch_size", "num_agents", "prompt_quantity"}

@@ -20,9 +20,18 @@ def _evil_model_dir(tmp_path: Path) -> tuple[Path, Path]:
     d = tmp_path / "evil_lm"
     d.mkdir()
     marker = tmp_path / "code_ran"
-    (d / "config.json").write_text(json.dumps({
-        "model_type": "evil", "architectures": ["EvilForCausalLM"],
-        "auto_map": {"AutoConfig": "modeling_evil.EvilConfig", "AutoModelForCausalLM": "modeling_evil.EvilModel"}}))
+    (d / "config.json").write_text(
+        json.dumps(
+            {
+                "model_type": "evil",
+                "architectures": ["EvilForCausalLM"],
+                "auto_map": {
+                    "AutoConfig": "modeling_evil.EvilConfig",
+                    "AutoModelForCausalLM": "modeling_evil.EvilModel",
+                },
+            }
+        )
+    )
     (d / "modeling_evil.py").write_text(f"open({str(marker)!r}, 'w').write('x')\n")
     return d, marker
 
@@ -31,9 +40,12 @@ def _checkpoint_with_text(tmp_path: Path, text: dict) -> Path:
     from safetensors.torch import load_file, save_file
 
     path = tmp_path / "m.safetensors"
-    ProSimModel(ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1)).save(path)
-    meta = json.loads(ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1,
-                                  policy_layers=1).to_json())
+    ProSimModel(
+        ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1)
+    ).save(path)
+    meta = json.loads(
+        ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1).to_json()
+    )
     meta["text"] = text
     save_file(load_file(str(path)), str(path), metadata={"prosim_model_config": json.dumps(meta)})
     return path
@@ -65,14 +77,17 @@ def test_remote_code_is_never_run(tmp_path: Path) -> None:
     assert not marker.exists()
 
 
-@pytest.mark.parametrize("meta, field", [
-    ("not json", "prosim_model_config"),
-    ("[1]", "prosim_model_config"),
-    ('{"hidden_dim": "x"}', "prosim_model_config"),
-    ('{"bogus": 1}', "prosim_model_config.bogus"),
-    ('{"text": 5}', "prosim_model_config.text"),
-    ('{"text": {"evil": 1}}', "prosim_model_config.text.evil"),
-])
+@pytest.mark.parametrize(
+    "meta, field",
+    [
+        ("not json", "prosim_model_config"),
+        ("[1]", "prosim_model_config"),
+        ('{"hidden_dim": "x"}', "prosim_model_config"),
+        ('{"bogus": 1}', "prosim_model_config.bogus"),
+        ('{"text": 5}', "prosim_model_config.text"),
+        ('{"text": {"evil": 1}}', "prosim_model_config.text.evil"),
+    ],
+)
 def test_bad_checkpoint_config_is_a_format_error(meta: str, field: str) -> None:
     with pytest.raises(FormatError) as info:
         checkpoint_config(meta, "c.safetensors")

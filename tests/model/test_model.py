@@ -14,8 +14,18 @@ from prosim.errors import ConfigError, FormatError, PromptValidationError
 from prosim.model import HeadKind, ModelConfig, PolicyState, PromptAggregation, ProSimModel
 from prosim.model.synthetic import synthetic_batch
 
-SMALL = dict(hidden_dim=32, heads=4, encoder_layers=2, generator_layers=1, policy_layers=1, knn=8,
-             future_steps=20, replan_every=10, pe_dim=16, pe_frequencies=4)
+SMALL = dict(
+    hidden_dim=32,
+    heads=4,
+    encoder_layers=2,
+    generator_layers=1,
+    policy_layers=1,
+    knn=8,
+    future_steps=20,
+    replan_every=10,
+    pe_dim=16,
+    pe_frequencies=4,
+)
 
 
 def small(**kw) -> ModelConfig:
@@ -96,17 +106,26 @@ def _transform(batch, theta: float, tx: float, ty: float):
     def pts(x):
         return x @ rot.T + shift
 
-    tb = dataclasses.replace(batch, agent_pos=pts(batch.agent_pos), agent_vel=batch.agent_vel @ rot.T,
-                             agent_heading=batch.agent_heading + theta, map_points=pts(batch.map_points),
-                             goal=torch.cat([pts(batch.goal[..., :2]), batch.goal[..., 2:]], -1),
-                             sketch=pts(batch.sketch))
+    tb = dataclasses.replace(
+        batch,
+        agent_pos=pts(batch.agent_pos),
+        agent_vel=batch.agent_vel @ rot.T,
+        agent_heading=batch.agent_heading + theta,
+        map_points=pts(batch.map_points),
+        goal=torch.cat([pts(batch.goal[..., :2]), batch.goal[..., 2:]], -1),
+        sketch=pts(batch.sketch),
+    )
     tb.validate(float_dtype=batch.agent_pos.dtype)
     return tb, rot, shift
 
 
 @settings(max_examples=6, deadline=None)
-@given(theta=st.floats(-math.pi, math.pi), tx=st.floats(-500, 500), ty=st.floats(-500, 500),
-       seed=st.integers(0, 3))
+@given(
+    theta=st.floats(-math.pi, math.pi),
+    tx=st.floats(-500, 500),
+    ty=st.floats(-500, 500),
+    seed=st.integers(0, 3),
+)
 def test_rollout_invariant_to_rigid_transform(theta: float, tx: float, ty: float, seed: int) -> None:
     m = model(seed=seed, kinematic=bool(seed % 2)).double()
     b = synthetic_batch(1, 5, 24, segment_points=6, prompt_fraction=0.7, seed=seed, dtype=torch.float64)
@@ -134,10 +153,14 @@ def test_gradients_flow_through_every_replan() -> None:
     for i, out in enumerate(r.outputs):  # the final positions depend on every re-plan
         assert out.delta.grad is not None and out.delta.grad.abs().sum() > 0, f"re-plan {i}"
     groups = {
-        "encoder.map": m.encoder.map_encoder, "encoder.agent": m.encoder.agent_encoder,
-        "encoder.layers": m.encoder.layers, "generator.queries": m.generator.query_mlp,
-        "generator.layers": m.generator.cross_layers, "prompt.goal": m.generator.prompts.goal,
-        "prompt.sketch": m.generator.prompts.sketch, "prompt.action": m.generator.prompts.action,
+        "encoder.map": m.encoder.map_encoder,
+        "encoder.agent": m.encoder.agent_encoder,
+        "encoder.layers": m.encoder.layers,
+        "generator.queries": m.generator.query_mlp,
+        "generator.layers": m.generator.cross_layers,
+        "prompt.goal": m.generator.prompts.goal,
+        "prompt.sketch": m.generator.prompts.sketch,
+        "prompt.action": m.generator.prompts.action,
         "policy": m.policy.layers,
     }
     for name, mod in groups.items():
@@ -186,7 +209,9 @@ def test_text_requires_text_module() -> None:
     b = synthetic_batch(1, 4, 20, segment_points=6, text=True)
     with pytest.raises(ConfigError, match="text module"):
         m.rollout(b, 1, gen(0))
-    m.rollout(dataclasses.replace(b, text=[None], text_agent_slots=[[]]), 1, gen(0))  # no text: the LM is skipped
+    m.rollout(
+        dataclasses.replace(b, text=[None], text_agent_slots=[[]]), 1, gen(0)
+    )  # no text: the LM is skipped
 
 
 def test_text_module_is_added_to_policy_tokens() -> None:
@@ -247,8 +272,14 @@ def test_config_validation() -> None:
 
 def test_paper_sized_defaults() -> None:
     cfg = ModelConfig()
-    assert (cfg.hidden_dim, cfg.encoder_layers, cfg.heads, cfg.knn, cfg.replan_every, cfg.future_steps) == \
-        (128, 6, 8, 32, 10, 80)
+    assert (cfg.hidden_dim, cfg.encoder_layers, cfg.heads, cfg.knn, cfg.replan_every, cfg.future_steps) == (
+        128,
+        6,
+        8,
+        32,
+        10,
+        80,
+    )
     assert cfg.kinematic is False
 
 

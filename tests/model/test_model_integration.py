@@ -8,8 +8,18 @@ import torch
 from prosim.model import ModelConfig, ProSimModel
 from prosim.model.synthetic import synthetic_batch
 
-SMALL = dict(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8,
-             future_steps=20, replan_every=10, pe_dim=16, pe_frequencies=4)
+SMALL = dict(
+    hidden_dim=32,
+    heads=4,
+    encoder_layers=1,
+    generator_layers=1,
+    policy_layers=1,
+    knn=8,
+    future_steps=20,
+    replan_every=10,
+    pe_dim=16,
+    pe_frequencies=4,
+)
 
 
 @pytest.mark.data

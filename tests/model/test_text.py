@@ -127,7 +127,9 @@ def test_gradients_reach_lora_and_adaptors_only():
     tc(q, mask, texts).pow(2).sum().backward()
     trainable = {n for n, p in tc.named_parameters() if p.requires_grad}
     assert trainable and all(("lora_" in n) or n.startswith("adaptor_") for n in trainable)
-    assert any(n.startswith("adaptor_in") for n in trainable) and any(n.startswith("adaptor_out") for n in trainable)
+    assert any(n.startswith("adaptor_in") for n in trainable) and any(
+        n.startswith("adaptor_out") for n in trainable
+    )
     grads = {n: p.grad for n, p in tc.named_parameters() if p.requires_grad}
     assert all(g is not None and g.abs().sum() > 0 for n, g in grads.items() if "lora_A" not in n)
     assert q.grad is not None and q.grad[0, :3].abs().sum() > 0
@@ -213,7 +215,11 @@ def test_smollm2_gguf_loads_and_caches(tmp_path, monkeypatch):
     first = time.perf_counter() - t0
     assert model.config.hidden_size == 576 and model.config.num_hidden_layers == 30
     cached = list((tmp_path / "lm").iterdir())
-    assert len(cached) == 1 and (cached[0] / "complete").is_file() and (cached[0] / "model.safetensors").is_file()
+    assert (
+        len(cached) == 1
+        and (cached[0] / "complete").is_file()
+        and (cached[0] / "model.safetensors").is_file()
+    )
     t0 = time.perf_counter()
     model2, tokenizer2 = load_causal_lm(None)
     second = time.perf_counter() - t0

@@ -63,7 +63,9 @@ def test_non_utf8_and_oversized_files(tmp_path: Path) -> None:
 
 def test_plain_yaml_anchors_still_load(tmp_path: Path) -> None:
     path = tmp_path / "p.yaml"
-    path.write_text("agents:\n  - &a {agent: '1', actions: [{tag: Accelerate, t_start: 0, t_end: 2}]}\n  - {agent: '2'}\n"
-                    "text: <A1> speeds up\n")
+    path.write_text(
+        "agents:\n  - &a {agent: '1', actions: [{tag: Accelerate, t_start: 0, t_end: 2}]}\n  - {agent: '2'}\n"
+        "text: <A1> speeds up\n"
+    )
     prompts = load_prompts(path)
     assert [a.agent for a in prompts.agents] == ["1", "2"] and prompts.text == "<A1> speeds up"

@@ -8,8 +8,17 @@ import numpy as np
 import pytest
 
 from prosim.errors import SceneValidationError
-from prosim.scene import (AgentType, LaneType, MapBuilder, MapFeatureKind, MapRelation, SceneSource,
-                          SignalState, make_scene, wrap_angle)
+from prosim.scene import (
+    AgentType,
+    LaneType,
+    MapBuilder,
+    MapFeatureKind,
+    MapRelation,
+    SceneSource,
+    SignalState,
+    make_scene,
+    wrap_angle,
+)
 
 
 def _scene(num_agents: int = 3, steps: int = 91, **overrides):
@@ -23,13 +32,22 @@ def _scene(num_agents: int = 3, steps: int = 91, **overrides):
     builder.connect(7, 101, MapRelation.STOP_CONTROLS)
     builder.connect(101, 999, MapRelation.LEFT_NEIGHBOR)  # unknown id: dropped
     kwargs = dict(
-        scenario_id="s1", agent_ids=[f"a{i}" for i in range(num_agents)],
-        agent_types=np.full(num_agents, AgentType.VEHICLE), position=rng.normal(size=(num_agents, steps, 3)) + 1000.0,
-        heading=rng.normal(size=(num_agents, steps)) * 5, velocity=rng.normal(size=(num_agents, steps, 2)),
-        size=np.tile([4.5, 2.0, 1.6], (num_agents, 1)), valid=np.ones((num_agents, steps), bool),
-        current_index=10, sdc_index=1, source=SceneSource("test", "memory"), frame_name="test",
-        map_builder=builder, signal_lane_ids=np.array([101]),
-        signal_states=np.full((1, steps), SignalState.GO), signal_stop_points=np.array([[1010.0, 1000.0, 0.0]]),
+        scenario_id="s1",
+        agent_ids=[f"a{i}" for i in range(num_agents)],
+        agent_types=np.full(num_agents, AgentType.VEHICLE),
+        position=rng.normal(size=(num_agents, steps, 3)) + 1000.0,
+        heading=rng.normal(size=(num_agents, steps)) * 5,
+        velocity=rng.normal(size=(num_agents, steps, 2)),
+        size=np.tile([4.5, 2.0, 1.6], (num_agents, 1)),
+        valid=np.ones((num_agents, steps), bool),
+        current_index=10,
+        sdc_index=1,
+        source=SceneSource("test", "memory"),
+        frame_name="test",
+        map_builder=builder,
+        signal_lane_ids=np.array([101]),
+        signal_states=np.full((1, steps), SignalState.GO),
+        signal_stop_points=np.array([[1010.0, 1000.0, 0.0]]),
         tracks_to_predict=[0, 2],
     )
     kwargs.update(overrides)

@@ -45,37 +45,62 @@ def test_rollout_with_prompts_and_video(client):
     i = s["agents"]["ids"].index(AGENT)
     ci = s["current_index"]
     x, y = s["agents"]["position"][i][-1]
-    prompts = {"agents": [{"agent": AGENT, "goal": {"x": x, "y": y, "t": 8.0},
-                           "actions": [{"tag": "Accelerate", "t_start": 0.0, "t_end": 3.0}]}],
-               "text": f"<A_{i}> speeds up."}
+    prompts = {
+        "agents": [
+            {
+                "agent": AGENT,
+                "goal": {"x": x, "y": y, "t": 8.0},
+                "actions": [{"tag": "Accelerate", "t_start": 0.0, "t_end": 3.0}],
+            }
+        ],
+        "text": f"<A_{i}> speeds up.",
+    }
     r = client.post("/api/scenes/13/rollout", json={"prompts": prompts, "seed": 1})
     assert r.status_code == 200, r.text
     body = r.json()
     slot = body["agent_index"].index(i)
-    pos = np.asarray(body["position"])                           # [M, A, T, 2]
+    pos = np.asarray(body["position"])  # [M, A, T, 2]
     assert pos.shape[0] == 1 and pos.shape[2] == 80
     start = np.asarray(s["agents"]["position"][i][ci])
-    assert np.linalg.norm(pos[0, slot, -1] - [x, y]) < np.linalg.norm(start - [x, y])   # moved toward the goal
+    assert np.linalg.norm(pos[0, slot, -1] - [x, y]) < np.linalg.norm(start - [x, y])  # moved toward the goal
     again = client.post("/api/scenes/13/rollout", json={"prompts": prompts, "seed": 1}).json()
-    assert again["position"] == body["position"]                 # deterministic per seed
+    assert again["position"] == body["position"]  # deterministic per seed
     v = client.get(body["video_url"])
     assert v.status_code == 200 and v.headers["content-type"] == "video/mp4" and len(v.content) > 10_000
     p = client.get(body["prompts_url"]).json()
     assert p["agents"][0]["agent"] == AGENT and p["text"] == f"<A_{i}> speeds up."
 
 
-@pytest.mark.parametrize("payload,status,needle", [
-    ({"prompts": {"agents": [{"agent": "nobody", "goal": {"x": 0, "y": 0, "t": 8}}]}}, 400, "agents[0].agent"),
-    ({"prompts": {"agents": [{"agent": AGENT, "goal": {"x": 0, "y": 0, "t": 99}}]}}, 400, "goal.t"),
-    ({"prompts": {"agents": [{"agent": AGENT, "actions": [{"tag": "Fly", "t_start": 0, "t_end": 1}]}]}}, 400, "tag"),
-    ({"prompts": {"agents": [{"agent": AGENT, "sketch": {"points": [[i, i] for i in range(40)]}}]}}, 400,
-     "sketch.points"),
-    ({"prompts": {"text": "<A_999> stops."}}, 400, "999"),
-    ({"seed": -1}, 400, "seed"),
-    ({"num_rollouts": 50}, 400, "num_rollouts"),
-    ({"bogus": 1}, 400, "bogus"),
-    ({"prompts": [1, 2]}, 400, "prompts"),
-])
+@pytest.mark.parametrize(
+    "payload,status,needle",
+    [
+        (
+            {"prompts": {"agents": [{"agent": "nobody", "goal": {"x": 0, "y": 0, "t": 8}}]}},
+            400,
+            "agents[0].agent",
+        ),
+        ({"prompts": {"agents": [{"agent": AGENT, "goal": {"x": 0, "y": 0, "t": 99}}]}}, 400, "goal.t"),
+        (
+            {
+                "prompts": {
+                    "agents": [{"agent": AGENT, "actions": [{"tag": "Fly", "t_start": 0, "t_end": 1}]}]
+                }
+            },
+            400,
+            "tag",
+        ),
+        (
+            {"prompts": {"agents": [{"agent": AGENT, "sketch": {"points": [[i, i] for i in range(40)]}}]}},
+            400,
+            "sketch.points",
+        ),
+        ({"prompts": {"text": "<A_999> stops."}}, 400, "999"),
+        ({"seed": -1}, 400, "seed"),
+        ({"num_rollouts": 50}, 400, "num_rollouts"),
+        ({"bogus": 1}, 400, "bogus"),
+        ({"prompts": [1, 2]}, 400, "prompts"),
+    ],
+)
 def test_rollout_rejects_bad_input(client, payload, status, needle):
     r = client.post("/api/scenes/13/rollout", json=payload)
     assert r.status_code == status, r.text
@@ -85,7 +110,12 @@ def test_rollout_rejects_bad_input(client, payload, status, needle):
 def test_limits_and_missing(client):
     big = {"prompts": {"text": "x" * 30_000}}
     assert client.post("/api/scenes/13/rollout", json=big).status_code == 413
-    assert client.post("/api/scenes/13/rollout", content=b"{not json", headers={"content-type": "application/json"}).status_code == 400
+    assert (
+        client.post(
+            "/api/scenes/13/rollout", content=b"{not json", headers={"content-type": "application/json"}
+        ).status_code
+        == 400
+    )
     assert client.get("/api/scenes/9999").status_code == 404
     assert client.get("/api/rollouts/deadbeef/video.mp4").status_code == 404
     assert client.get("/api/scenes?limit=100000").status_code == 422
@@ -98,8 +128,17 @@ def test_qa_verdicts_roundtrip_and_stats(client):
     sid = labels["scenario_id"]
     verdicts = ["Correct", "Wrong Time", "Correct"]
     for (agent, t), v in zip(tags, verdicts):
-        r = client.post("/api/qa/verdicts", json={"scenario_id": sid, "agent": agent, "tag": t["tag"],
-                                                  "t_start": t["t_start"], "t_end": t["t_end"], "verdict": v})
+        r = client.post(
+            "/api/qa/verdicts",
+            json={
+                "scenario_id": sid,
+                "agent": agent,
+                "tag": t["tag"],
+                "t_start": t["t_start"],
+                "t_end": t["t_end"],
+                "verdict": v,
+            },
+        )
         assert r.status_code == 200, r.text
     got = client.get(f"/api/qa/verdicts?scenario_id={sid}").json()
     assert [g["verdict"] for g in got[-3:]] == verdicts
@@ -110,7 +149,14 @@ def test_qa_verdicts_roundtrip_and_stats(client):
     assert stats["total"] >= 3
     for d in stats["per_tag"].values():
         assert d["accuracy"] == pytest.approx(d["correct"] / d["n"])
-    bad = {"scenario_id": sid, "agent": "a", "tag": "Accelerate", "t_start": 0, "t_end": 1, "verdict": "Maybe"}
+    bad = {
+        "scenario_id": sid,
+        "agent": "a",
+        "tag": "Accelerate",
+        "t_start": 0,
+        "t_end": 1,
+        "verdict": "Maybe",
+    }
     r = client.post("/api/qa/verdicts", json=bad)
     assert r.status_code == 400 and "verdict" in r.json()["detail"]
     r = client.post("/api/qa/verdicts", json={**bad, "verdict": "Correct", "t_end": -1})
@@ -123,7 +169,9 @@ def test_data_option_and_serve_cli(tmp_path, capsys):
     from prosim.cli import main
     from prosim.synth.embedded import embedded_scenes_dir
 
-    app = create_app(ServerConfig(data=str(embedded_scenes_dir()), model="const-velocity", qa_db=tmp_path / "q.sqlite"))
+    app = create_app(
+        ServerConfig(data=str(embedded_scenes_dir()), model="const-velocity", qa_db=tmp_path / "q.sqlite")
+    )
     with TestClient(app, base_url="http://127.0.0.1:8000") as c:
         info = c.get("/api/info").json()
         assert info["source"] == str(embedded_scenes_dir()) and "const-velocity" in info["policy"]

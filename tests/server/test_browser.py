@@ -20,8 +20,16 @@ import pytest
 pytestmark = pytest.mark.browser
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 SCENE = 13
 DOCS_IMAGES = Path(__file__).resolve().parents[2] / "docs" / "images"
 
@@ -69,8 +77,9 @@ def server(tmp_path_factory):
 
     db = tmp_path_factory.mktemp("qa") / "qa.sqlite"
     port = _free_port()
-    srv = uvicorn.Server(uvicorn.Config(create_app(ServerConfig(qa_db=db)), host="127.0.0.1", port=port,
-                                        log_level="warning"))
+    srv = uvicorn.Server(
+        uvicorn.Config(create_app(ServerConfig(qa_db=db)), host="127.0.0.1", port=port, log_level="warning")
+    )
     thread = threading.Thread(target=srv.run, daemon=True)
     thread.start()
     deadline = time.time() + 30
@@ -163,16 +172,19 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     page.wait_for_selector("body[data-rollout]", timeout=60_000)
     r = page.evaluate("window.prosimEditor.state.rollout")
     slot = r["agent_index"].index(i)
-    pos = np.asarray(r["position"][0][slot])                       # [T, 2]
+    pos = np.asarray(r["position"][0][slot])  # [T, 2]
     assert len(pos) == 80
     d0, d_goal = np.linalg.norm(start - goal), np.linalg.norm(pos[79] - goal)
     d_free = _unprompted_distance_to(goal, i, ci)
-    assert d_goal < d0, (d0, d_goal)                               # moved toward its goal
-    assert d_goal < d_free - 1.0, (d_goal, d_free)                 # closer than without prompts
+    assert d_goal < d0, (d0, d_goal)  # moved toward its goal
+    assert d_goal < d_free - 1.0, (d_goal, d_free)  # closer than without prompts
     assert "rollout ready" in page.inner_text("#status")
     # scrub the timeline to +4 s and check the drawn step
-    page.evaluate("(v) => { const t = document.getElementById('timeline'); t.value = v;"
-                  " t.dispatchEvent(new Event('input')); }", ci + 40)
+    page.evaluate(
+        "(v) => { const t = document.getElementById('timeline'); t.value = v;"
+        " t.dispatchEvent(new Event('input')); }",
+        ci + 40,
+    )
     assert page.inner_text("#time-label") == "t = +4.0 s"
     video = page.get_attribute("#export-video", "href")
     assert video.endswith("/video.mp4")
@@ -203,7 +215,7 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     first = page.locator("#tags tbody tr").first
     step0 = page.evaluate("window.prosimQA.qa.step")
     first.click()
-    page.wait_for_function(f"window.prosimQA.qa.step > {step0 - 5} + 3")          # the tag is playing
+    page.wait_for_function(f"window.prosimQA.qa.step > {step0 - 5} + 3")  # the tag is playing
     assert page.inner_text("#current-tag").startswith(page.evaluate("window.prosimQA.qa.tags[0].agent"))
     agent, tag = (page.evaluate(f"window.prosimQA.qa.tags[0].{k}") for k in ("agent", "tag"))
     first.locator("button[data-verdict='Wrong Time']").click()

@@ -44,8 +44,9 @@ def test_hostile_agent_id_is_rendered_as_text(tmp_path: Path) -> None:
         pytest.skip("node is not installed (the static check in test_server_guard.py still runs)")
     script = tmp_path / "harness.js"
     script.write_text(HARNESS)
-    proc = subprocess.run([node, str(script), str(STATIC_DIR)], capture_output=True, text=True, timeout=60,
-                          check=False)
+    proc = subprocess.run(
+        [node, str(script), str(STATIC_DIR)], capture_output=True, text=True, timeout=60, check=False
+    )
     last = proc.stdout.strip().splitlines()[-1]
     assert not last.startswith("ERR"), last
     cells = json.loads(last)

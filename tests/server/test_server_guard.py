@@ -13,8 +13,14 @@ from prosim.server import ServerConfig, create_app
 from prosim.server.app import STATIC_DIR
 
 LIMIT = 20_000
-VERDICT = {"scenario_id": "s", "agent": "a", "tag": "Accelerate", "t_start": 0.0, "t_end": 1.0,
-           "verdict": "Correct"}
+VERDICT = {
+    "scenario_id": "s",
+    "agent": "a",
+    "tag": "Accelerate",
+    "t_start": 0.0,
+    "t_end": 1.0,
+    "verdict": "Correct",
+}
 
 
 @pytest.fixture(scope="module")
@@ -31,17 +37,25 @@ def _count(client) -> int:
 
 def test_cross_site_writes_are_refused(client) -> None:
     before = _count(client)
-    r = client.post("/api/qa/verdicts", content=str(VERDICT).replace("'", '"'),
-                    headers={"Content-Type": "text/plain", "Origin": "http://evil.example"})
+    r = client.post(
+        "/api/qa/verdicts",
+        content=str(VERDICT).replace("'", '"'),
+        headers={"Content-Type": "text/plain", "Origin": "http://evil.example"},
+    )
     assert r.status_code == 403 and "origin" in r.json()["detail"]
-    r = client.post("/api/qa/verdicts", content=str(VERDICT).replace("'", '"'), headers={"Content-Type": "text/plain"})
+    r = client.post(
+        "/api/qa/verdicts", content=str(VERDICT).replace("'", '"'), headers={"Content-Type": "text/plain"}
+    )
     assert r.status_code == 415 and "content-type" in r.json()["detail"]
     r = client.post("/api/qa/verdicts", json=VERDICT, headers={"Origin": "null"})
     assert r.status_code == 403
     r = client.post("/api/qa/verdicts", json=VERDICT, headers={"Sec-Fetch-Site": "cross-site"})
     assert r.status_code == 403
-    r = client.post("/api/scenes/0/rollout", content=b"{}", headers={"Content-Type": "text/plain",
-                                                                     "Origin": "http://evil.example"})
+    r = client.post(
+        "/api/scenes/0/rollout",
+        content=b"{}",
+        headers={"Content-Type": "text/plain", "Origin": "http://evil.example"},
+    )
     assert r.status_code == 403
     assert _count(client) == before
     r = client.post("/api/qa/verdicts", json=VERDICT, headers={"Origin": "http://127.0.0.1:8000"})
@@ -80,37 +94,57 @@ def test_streamed_body_is_cut_at_the_limit(client) -> None:
     async def send(message: dict) -> None:
         sent.append(message)
 
-    scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST",
-             "scheme": "http", "path": "/api/qa/verdicts", "raw_path": b"/api/qa/verdicts", "query_string": b"",
-             "root_path": "", "client": ("127.0.0.1", 1), "server": ("127.0.0.1", 8000),
-             "headers": [(b"host", b"127.0.0.1:8000"), (b"content-type", b"application/json"),
-                         (b"transfer-encoding", b"chunked")]}
+    scope = {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": "POST",
+        "scheme": "http",
+        "path": "/api/qa/verdicts",
+        "raw_path": b"/api/qa/verdicts",
+        "query_string": b"",
+        "root_path": "",
+        "client": ("127.0.0.1", 1),
+        "server": ("127.0.0.1", 8000),
+        "headers": [
+            (b"host", b"127.0.0.1:8000"),
+            (b"content-type", b"application/json"),
+            (b"transfer-encoding", b"chunked"),
+        ],
+    }
     asyncio.run(client.app(scope, receive, send))
     start = next(m for m in sent if m["type"] == "http.response.start")
     assert start["status"] == 413
     assert pulled * 50_000 <= LIMIT + 50_000, pulled  # stopped at the limit, not after 100 MB
-    r = client.post("/api/qa/verdicts", content=b"{" + b" " * LIMIT + b"}",
-                    headers={"Content-Type": "application/json"})
+    r = client.post(
+        "/api/qa/verdicts", content=b"{" + b" " * LIMIT + b"}", headers={"Content-Type": "application/json"}
+    )
     assert r.status_code == 413
 
 
-@pytest.mark.parametrize("body, field", [
-    ({"prompts": {"agents": 5}}, "prompts.agents"),
-    ({"prompts": {"agents": [5]}}, "prompts.agents[0]"),
-    ({"prompts": {"agents": [{"agent": "x", "sketch": 5}]}}, "prompts.agents[0].sketch"),
-    ({"prompts": {"text": 5}}, "prompts.text"),
-    ({"prompts": {"interactions": "x"}}, "prompts.interactions"),
-    ({"prompts": 5}, "prompts"),
-    ({"seed": "x"}, "seed"),
-])
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ({"prompts": {"agents": 5}}, "prompts.agents"),
+        ({"prompts": {"agents": [5]}}, "prompts.agents[0]"),
+        ({"prompts": {"agents": [{"agent": "x", "sketch": 5}]}}, "prompts.agents[0].sketch"),
+        ({"prompts": {"text": 5}}, "prompts.text"),
+        ({"prompts": {"interactions": "x"}}, "prompts.interactions"),
+        ({"prompts": 5}, "prompts"),
+        ({"seed": "x"}, "seed"),
+    ],
+)
 def test_malformed_rollout_bodies_are_400_naming_the_field(client, body, field: str) -> None:
     r = client.post("/api/scenes/0/rollout", json=body)
     assert r.status_code == 400, (r.status_code, r.text[:300])
     assert f"field {field}" in r.json()["detail"]
 
 
-@pytest.mark.parametrize("raw", [b'{"seed": ' + b"9" * 5000 + b"}", b"[" * 10_000 + b"]" * 10_000,
-                                 b'{"a": "\xff"}', b"[1, 2]"], ids=["bigint", "deep", "non_utf8", "not_object"])
+@pytest.mark.parametrize(
+    "raw",
+    [b'{"seed": ' + b"9" * 5000 + b"}", b"[" * 10_000 + b"]" * 10_000, b'{"a": "\xff"}', b"[1, 2]"],
+    ids=["bigint", "deep", "non_utf8", "not_object"],
+)
 def test_malformed_json_is_400(client, raw: bytes) -> None:
     r = client.post("/api/scenes/0/rollout", content=raw, headers={"Content-Type": "application/json"})
     assert r.status_code == 400, (r.status_code, r.text[:300])
@@ -125,7 +159,9 @@ def test_verdict_errors_do_not_echo_big_input(client) -> None:
 def test_pages_insert_scene_data_as_text_only() -> None:
     for js in sorted(Path(STATIC_DIR).glob("*.js")):
         code = js.read_text()
-        assert not re.search(r"\.(innerHTML|outerHTML)\s*[+]?=|insertAdjacentHTML|document\.write", code), js.name
+        assert not re.search(r"\.(innerHTML|outerHTML)\s*[+]?=|insertAdjacentHTML|document\.write", code), (
+            js.name
+        )
 
 
 def test_unwritable_qa_db_is_a_clean_error(tmp_path: Path) -> None:

@@ -36,8 +36,15 @@ def test_free_road_accelerates_to_desired_speed(make_straight):
     assert (np.diff(ro.position[0, 0, 0, :, 0]) > 0).all()
 
 
-@pytest.mark.parametrize("state,stops", [(SignalState.STOP, True), (SignalState.ARROW_STOP, True),
-                                         (SignalState.GO, False), (SignalState.FLASHING_CAUTION, False)])
+@pytest.mark.parametrize(
+    "state,stops",
+    [
+        (SignalState.STOP, True),
+        (SignalState.ARROW_STOP, True),
+        (SignalState.GO, False),
+        (SignalState.FLASHING_CAUTION, False),
+    ],
+)
 def test_signal_at_stop_line(make_straight, state, stops):
     scene = make_straight([(0, 0, 10)], signal=[int(state)] * 91, stop_x=35.0)
     ro = Simulator(IDM()).rollout([scene])
@@ -49,8 +56,11 @@ def test_signal_at_stop_line(make_straight, state, stops):
 
 
 def test_red_turning_green_releases_the_queue(make_straight):
-    scene = make_straight([(0, 0, 10), (-15, 0, 10)], signal=[int(SignalState.STOP)] * 45 +
-                          [int(SignalState.GO)] * 46, stop_x=35.0)
+    scene = make_straight(
+        [(0, 0, 10), (-15, 0, 10)],
+        signal=[int(SignalState.STOP)] * 45 + [int(SignalState.GO)] * 46,
+        stop_x=35.0,
+    )
     ro = Simulator(IDM()).rollout([scene])
     front = ro.position[0, 0, 0, :, 0] + 2.25
     red_until = 45 - 11  # future step index where the signal turns green
@@ -77,19 +87,37 @@ def test_follows_lane_connectivity_through_a_turn():
     mb = MapBuilder()
     xs = np.arange(-50.0, 0.01, 1.0)
     mb.add(1, MapFeatureKind.LANE, np.stack([xs, np.zeros_like(xs)], 1), subtype=2, speed_limit=10.0)
-    phi = np.linspace(0.0, np.pi / 2, 30)  # quarter circle around (0, 20): (0, 0) heading +x -> (20, 20) heading +y
-    mb.add(2, MapFeatureKind.LANE, np.stack([20 * np.sin(phi), 20 - 20 * np.cos(phi)], 1), subtype=2,
-           speed_limit=10.0)
+    phi = np.linspace(
+        0.0, np.pi / 2, 30
+    )  # quarter circle around (0, 20): (0, 0) heading +x -> (20, 20) heading +y
+    mb.add(
+        2,
+        MapFeatureKind.LANE,
+        np.stack([20 * np.sin(phi), 20 - 20 * np.cos(phi)], 1),
+        subtype=2,
+        speed_limit=10.0,
+    )
     ys = np.arange(20.0, 200.0, 1.0)
     mb.add(3, MapFeatureKind.LANE, np.stack([np.full_like(ys, 20.0), ys], 1), subtype=2, speed_limit=10.0)
     mb.connect(1, 2, MapRelation.EXIT)
     mb.connect(2, 3, MapRelation.EXIT)
     t = np.arange(91) - 10
     pos = np.stack([-40 + 8 * t * 0.1, np.zeros(91)], -1)[None]
-    scene = make_scene(scenario_id="turn", agent_ids=["1"], agent_types=np.array([int(AgentType.VEHICLE)]),
-                       position=pos, heading=np.zeros((1, 91)), velocity=np.tile([8.0, 0.0], (1, 91, 1)),
-                       size=np.array([[4.5, 2.0, 1.5]]), valid=np.ones((1, 91), bool), current_index=10,
-                       sdc_index=0, source=SceneSource("synthetic", "turn"), frame_name="t", map_builder=mb)
+    scene = make_scene(
+        scenario_id="turn",
+        agent_ids=["1"],
+        agent_types=np.array([int(AgentType.VEHICLE)]),
+        position=pos,
+        heading=np.zeros((1, 91)),
+        velocity=np.tile([8.0, 0.0], (1, 91, 1)),
+        size=np.array([[4.5, 2.0, 1.5]]),
+        valid=np.ones((1, 91), bool),
+        current_index=10,
+        sdc_index=0,
+        source=SceneSource("synthetic", "turn"),
+        frame_name="t",
+        map_builder=mb,
+    )
     graph = LaneGraph.build(scene.map)
     assert graph.num_lanes == 3 and graph.succ.tolist() == [1, 2]
     ro = Simulator(IDM(IDMConfig(route=RouteChoice.STRAIGHT))).rollout([scene])
@@ -117,14 +145,37 @@ def test_idm_paths_on_a_map_without_lanes_go_straight() -> None:
     from prosim.sim.lanes import LaneGraph, build_paths
 
     empty = np.zeros(0)
-    graph = LaneGraph(feature=np.zeros(0, np.int64), offsets=np.zeros(1, np.int64), points=np.zeros((0, 2)),
-                      tangent=empty, arclen=empty, length=empty, speed_limit=empty,
-                      succ_offsets=np.zeros(1, np.int64), succ=np.zeros(0, np.int64), straight=np.zeros(0, np.int64),
-                      lane_of_feature=np.zeros(0, np.int64), spacing=1.0)
+    graph = LaneGraph(
+        feature=np.zeros(0, np.int64),
+        offsets=np.zeros(1, np.int64),
+        points=np.zeros((0, 2)),
+        tangent=empty,
+        arclen=empty,
+        length=empty,
+        speed_limit=empty,
+        succ_offsets=np.zeros(1, np.int64),
+        succ=np.zeros(0, np.int64),
+        straight=np.zeros(0, np.int64),
+        lane_of_feature=np.zeros(0, np.int64),
+        spacing=1.0,
+    )
     pos = np.array([[0.0, 0.0], [5.0, 1.0]])
     heading = np.array([0.0, 0.5])
-    paths = build_paths(graph, pos, heading, heading, np.ones(2, bool), 2, np.random.default_rng(0), False, 10, 1.0,
-                        5.0, np.zeros(0, np.int64), np.zeros((0, 2)))
+    paths = build_paths(
+        graph,
+        pos,
+        heading,
+        heading,
+        np.ones(2, bool),
+        2,
+        np.random.default_rng(0),
+        False,
+        10,
+        1.0,
+        5.0,
+        np.zeros(0, np.int64),
+        np.zeros((0, 2)),
+    )
     assert paths.points.shape == (4, 10, 2) and not paths.on_lane.any()
     assert np.isfinite(paths.points).all()
     # agent-major rows: agent 1's paths start at its position and follow its heading

@@ -27,8 +27,13 @@ def _prompts(scene, text: str, list_all: bool = False):
     prompts, as ``prosim eval`` does), so the agents keep their by-distance slots and <A_250> is a slot past 128."""
     from prosim.prompts import AgentPrompts, ScenePrompts
 
-    p = ps.prompts(scene, goals={"A_250": (60.0, 24.5)}, sketches={"A_140": [(-90.0, 14.0), (-20.0, 14.0)]},
-                   actions={"A_200": [("Decelerate", 0.0, 4.0)]}, text=text)
+    p = ps.prompts(
+        scene,
+        goals={"A_250": (60.0, 24.5)},
+        sketches={"A_140": [(-90.0, 14.0), (-20.0, 14.0)]},
+        actions={"A_200": [("Decelerate", 0.0, 4.0)]},
+        text=text,
+    )
     if not list_all:
         return p
     named = {a.agent for a in p.agents}
@@ -54,11 +59,12 @@ def test_300_agents_all_simulated_by_the_default_model(model_sim, make_many_agen
     now = scene.agents.position[idx, c, :2] - scene.frame.origin[:2]
     moved = np.linalg.norm(ro.position[0, :, :, -1] - now[None], axis=-1)
     assert (moved > 1.0).all(), f"agents that did not move: {np.flatnonzero((moved <= 1.0).any(0))}"
-    log = scene.agents.position[idx, c + 1: c + 81, :2] - scene.frame.origin[:2]
+    log = scene.agents.position[idx, c + 1 : c + 81, :2] - scene.frame.origin[:2]
     assert (np.abs(ro.position[0] - log[None]).max(axis=(2, 3)) > 1e-3).all()
     # the reference <A_250> reaches agent 250: naming another agent instead changes the rollout
-    other = model_sim.rollout([scene], [_prompts(scene, text.replace("<A_250>", "<A_249>"))], num_rollouts=2,
-                              seed=0)
+    other = model_sim.rollout(
+        [scene], [_prompts(scene, text.replace("<A_250>", "<A_249>"))], num_rollouts=2, seed=0
+    )
     assert not np.allclose(other.position, ro.position)
 
 
@@ -74,8 +80,9 @@ def test_text_reference_to_a_slot_past_128(model_sim, make_many_agents_scene):
     assert slot >= 128 and batch.text == [f"<A_{slot}> yields to <ego> , <A_{s250}> slows down ."]
     ro = model_sim.rollout([scene], [prompts], seed=0)
     assert sorted(ro.agent_index[0].tolist()) == list(range(N)) and ro.valid[0].all()
-    other = model_sim.rollout([scene], [_prompts(scene, text.replace("<A_269>", "<A_268>"), list_all=True)],
-                              seed=0)
+    other = model_sim.rollout(
+        [scene], [_prompts(scene, text.replace("<A_269>", "<A_268>"), list_all=True)], seed=0
+    )
     assert not np.allclose(other.position, ro.position)
 
 

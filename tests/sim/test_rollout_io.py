@@ -28,8 +28,24 @@ def test_round_trip(tmp_path, rollout):
     scene, ro = rollout
     path = ro.save(tmp_path / "sub" / "r.npz")
     back = Rollout.load(path)
-    for name in ("position", "heading", "velocity", "z", "valid", "agent_ids", "agent_index", "agent_type",
-                 "agent_size", "agent_mask", "simulated", "controller", "sdc_slot", "scenario_ids", "origin", "current_index"):
+    for name in (
+        "position",
+        "heading",
+        "velocity",
+        "z",
+        "valid",
+        "agent_ids",
+        "agent_index",
+        "agent_type",
+        "agent_size",
+        "agent_mask",
+        "simulated",
+        "controller",
+        "sdc_slot",
+        "scenario_ids",
+        "origin",
+        "current_index",
+    ):
         np.testing.assert_array_equal(getattr(back, name), getattr(ro, name), err_msg=name)
     assert back.dt == ro.dt and back.seed == 11
     assert back.position.dtype == np.float32 and back.valid.dtype == np.bool_
@@ -60,7 +76,10 @@ def test_wrong_content(tmp_path, rollout):
         "version": ({"format_version": np.array(99)}, "format version 99"),
         "format": ({"format": np.array("something.else")}, "not a prosim rollout"),
         "missing": ({"heading": None}, "field heading: missing"),
-        "agents": ({"agent_ids": np.array([["10", "11", "12"]] * 2)}, "agent_ids has 3 agent slots but position has 2"),
+        "agents": (
+            {"agent_ids": np.array([["10", "11", "12"]] * 2)},
+            "agent_ids has 3 agent slots but position has 2",
+        ),
         "shape": ({"heading": np.zeros((2, 2, 2, 79), np.float32)}, "field heading: expected shape"),
         "nan": ({"position": np.full(ro.position.shape, np.nan, np.float32)}, "non-finite"),
         "dtype": ({"valid": ro.valid.astype(np.float32)}, "expected bool"),

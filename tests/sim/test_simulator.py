@@ -15,7 +15,7 @@ H = 11
 def _gt(scene, t=80):
     """Logged future positions in the scene frame [A, T, 2] and validity."""
     c = scene.current_index
-    return scene.agents.position[:, c + 1:c + 1 + t, :2], scene.agents.valid[:, c + 1:c + 1 + t]
+    return scene.agents.position[:, c + 1 : c + 1 + t, :2], scene.agents.valid[:, c + 1 : c + 1 + t]
 
 
 def test_log_replay_reproduces_the_log_exactly(make_straight):
@@ -24,13 +24,17 @@ def test_log_replay_reproduces_the_log_exactly(make_straight):
     assert ro.position.shape == (1, 3, 3, 80, 2)
     gt, _ = _gt(scene)
     slots = ro.agent_index[0]
-    np.testing.assert_array_equal(ro.position[0, :, :, :, :], np.broadcast_to(gt[slots], ro.position.shape[1:]))
+    np.testing.assert_array_equal(
+        ro.position[0, :, :, :, :], np.broadcast_to(gt[slots], ro.position.shape[1:])
+    )
     np.testing.assert_array_equal(ro.heading[0, 0], scene.agents.heading[slots, 11:91])
     assert ro.valid.all()
     assert (ro.controller == int(Controller.LOG)).all()
     # velocity: finite differences of logged constant speed
     speeds = np.array([10.0, 8.0, 12.0])[slots]
-    np.testing.assert_allclose(ro.velocity[0, 0, :, :, 0], np.broadcast_to(speeds[:, None], (3, 80)), atol=1e-3)
+    np.testing.assert_allclose(
+        ro.velocity[0, 0, :, :, 0], np.broadcast_to(speeds[:, None], (3, 80)), atol=1e-3
+    )
     # back to the source frame: origin is the SDC position at the current step
     src = ro.source_position()
     c = scene.current_index
@@ -84,8 +88,10 @@ def test_constant_velocity_extrapolates(make_straight):
 
 
 def test_rollouts_are_deterministic_for_a_seed(make_straight):
-    scenes = [make_straight([(0, 0, 10), (40, 0, 0)], scenario_id="a"),
-              make_straight([(0, 0, 5), (25, 0, 3), (-30, 0, 9)], scenario_id="b")]
+    scenes = [
+        make_straight([(0, 0, 10), (40, 0, 0)], scenario_id="a"),
+        make_straight([(0, 0, 5), (25, 0, 3), (-30, 0, 9)], scenario_id="b"),
+    ]
     sim = Simulator(IDM())
     r1 = sim.rollout(scenes, num_rollouts=4, seed=7)
     r2 = sim.rollout(scenes, num_rollouts=4, seed=7)
@@ -231,8 +237,18 @@ def test_a_time_window_that_disagrees_with_the_policy_is_a_config_error(make_str
     from prosim.model import ModelConfig, ProSimModel
 
     torch.manual_seed(0)
-    model = ProSimModel(ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1,
-                                    knn=8, pe_dim=16, pe_frequencies=4)).eval()
+    model = ProSimModel(
+        ModelConfig(
+            hidden_dim=32,
+            heads=4,
+            encoder_layers=1,
+            generator_layers=1,
+            policy_layers=1,
+            knn=8,
+            pe_dim=16,
+            pe_frequencies=4,
+        )
+    ).eval()
     assert model.window.history_steps == H and model.window.replan_every == 10
     # a simulator whose history is 5 steps would hand the model a future step as "now"
     with pytest.raises(ConfigError) as err:

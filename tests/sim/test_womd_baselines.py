@@ -32,11 +32,12 @@ def test_log_replay_is_exact_on_womd(womd_scene, tmp_path):
     idx = ro.agent_index[0]
     ok = idx >= 0
     c = scene.current_index
-    gt = scene.agents.position[idx[ok], c + 1:c + 81]
-    gv = scene.agents.valid[idx[ok], c + 1:c + 81] & scene.agents.valid[idx[ok], c][:, None]
+    gt = scene.agents.position[idx[ok], c + 1 : c + 81]
+    gv = scene.agents.valid[idx[ok], c + 1 : c + 81] & scene.agents.valid[idx[ok], c][:, None]
     np.testing.assert_array_equal(ro.valid[0, 0][ok], gv)
-    np.testing.assert_allclose(np.where(gv[..., None], ro.position[0, 0][ok], 0), np.where(gv[..., None], gt[..., :2], 0),
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        np.where(gv[..., None], ro.position[0, 0][ok], 0), np.where(gv[..., None], gt[..., :2], 0), atol=1e-5
+    )
     np.testing.assert_allclose(np.where(gv, ro.z[0, 0][ok], 0), np.where(gv, gt[..., 2], 0), atol=1e-5)
     assert ro.scenario_ids[0] == scene.scenario_id
     back = Rollout.load(ro.save(tmp_path / "womd.npz"))

@@ -75,7 +75,9 @@ def test_parked_cars_stand_on_the_kerbside_lane(scenes) -> None:  # type: ignore
             continue
         m = s.map
         lanes = m.indices_of(MapFeatureKind.LANE)
-        drive = np.concatenate([m.polyline(int(f))[:, :2] for f in lanes if m.subtypes[f] != LaneType.BIKE_LANE])
+        drive = np.concatenate(
+            [m.polyline(int(f))[:, :2] for f in lanes if m.subtypes[f] != LaneType.BIKE_LANE]
+        )
         bikes = [m.polyline(int(f))[:, :2] for f in lanes if m.subtypes[f] == LaneType.BIKE_LANE]
         pos = s.agents.position[ids, s.current_index, :2]
         assert (np.linalg.norm(s.agents.velocity[ids], axis=-1) < 0.05).all()

@@ -10,8 +10,10 @@ import pytest
 from prosim.scene import AgentType, MapFeatureKind, wrap_angle
 from prosim.synth.sumo_env import sumo_available
 
-pytestmark = [pytest.mark.sumo,
-              pytest.mark.skipif(not sumo_available(), reason="SUMO extra not installed (pip install prosim[sumo])")]
+pytestmark = [
+    pytest.mark.sumo,
+    pytest.mark.skipif(not sumo_available(), reason="SUMO extra not installed (pip install prosim[sumo])"),
+]
 
 
 def _files(d: Path) -> dict[str, bytes]:

@@ -65,10 +65,20 @@ def _two_car_scene(gap: float):
     t = 5
     pos = np.zeros((2, t, 2))
     pos[1, :, 0] = gap
-    return make_scene(scenario_id="x", agent_ids=["a", "b"], agent_types=np.array([1, 1]), position=pos,
-                      heading=np.zeros((2, t)), velocity=np.zeros((2, t, 2)),
-                      size=np.array([[4.0, 2.0, 1.5], [4.0, 2.0, 1.5]]), valid=np.ones((2, t), bool),
-                      current_index=1, sdc_index=0, source=SceneSource("test", "mem"), frame_name="t")
+    return make_scene(
+        scenario_id="x",
+        agent_ids=["a", "b"],
+        agent_types=np.array([1, 1]),
+        position=pos,
+        heading=np.zeros((2, t)),
+        velocity=np.zeros((2, t, 2)),
+        size=np.array([[4.0, 2.0, 1.5], [4.0, 2.0, 1.5]]),
+        valid=np.ones((2, t), bool),
+        current_index=1,
+        sdc_index=0,
+        source=SceneSource("test", "mem"),
+        frame_name="t",
+    )
 
 
 def test_overlap_counts_boxes_overlapping_more_than_half_a_square_metre() -> None:
@@ -89,7 +99,11 @@ def test_box_corners_shape_and_extent() -> None:
 
 def test_parse_kinds() -> None:
     assert parse_kinds(None) == tuple(NetworkKind)
-    assert parse_kinds(["grid,merge", "tjunction"]) == (NetworkKind.GRID, NetworkKind.MERGE, NetworkKind.TJUNCTION)
+    assert parse_kinds(["grid,merge", "tjunction"]) == (
+        NetworkKind.GRID,
+        NetworkKind.MERGE,
+        NetworkKind.TJUNCTION,
+    )
     with pytest.raises(ProsimError, match="unknown network kind 'roundabout'"):
         parse_kinds(["roundabout"])
 
@@ -111,7 +125,9 @@ def test_importing_synth_does_not_import_sumo() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, prosim.synth, prosim.synth.stats, prosim.synth.embedded; "
-            "print(any(m in sys.modules for m in ('libsumo', 'sumolib', 'sumo', 'traci')))")
+    code = (
+        "import sys, prosim.synth, prosim.synth.stats, prosim.synth.embedded; "
+        "print(any(m in sys.modules for m in ('libsumo', 'sumolib', 'sumo', 'traci')))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"

@@ -114,8 +114,9 @@ def test_stage2_step_with_all_prompt_types(prompted_batch) -> None:
 
 
 def _smoke(tmp_path: Path, *extra: str):
-    return load_train_config("smoke", [f"data.cache={EMBEDDED}", f"trainer.out_dir={tmp_path / 'run'}",
-                                       "data.holdout=2", *extra])
+    return load_train_config(
+        "smoke", [f"data.cache={EMBEDDED}", f"trainer.out_dir={tmp_path / 'run'}", "data.holdout=2", *extra]
+    )
 
 
 @pytest.mark.slow
@@ -123,11 +124,11 @@ def test_resume_continues_schedule_at_same_step(tmp_path: Path) -> None:
     from prosim.train.run import last_checkpoint, load_checkpoint_state, train
 
     cfg = _smoke(tmp_path, "trainer.max_steps=4", "trainer.checkpoint_every_n_steps=2")
-    first = train(cfg, max_steps=2)                       # interrupted after step 2 (checkpointed)
+    first = train(cfg, max_steps=2)  # interrupted after step 2 (checkpointed)
     assert first.global_step == 2 and first.start_step == 0
-    ck = load_checkpoint_state(last_checkpoint(cfg.trainer.out_dir))   # torch.load(weights_only=True)
+    ck = load_checkpoint_state(last_checkpoint(cfg.trainer.out_dir))  # torch.load(weights_only=True)
     assert ck["global_step"] == 2
-    second = train(cfg)                                    # rerun the same command: resumes
+    second = train(cfg)  # rerun the same command: resumes
     assert second.resumed_from is not None and second.start_step == 2 and second.global_step == 4
     ck = load_checkpoint_state(last_checkpoint(cfg.trainer.out_dir))
     assert ck["global_step"] == 4
@@ -139,7 +140,10 @@ def test_resume_continues_schedule_at_same_step(tmp_path: Path) -> None:
     from prosim.model import ProSimModel
 
     model = ProSimModel.load(second.model_path)
-    assert json.loads((second.out_dir / "model_config.json").read_text())["hidden_dim"] == model.config.hidden_dim
+    assert (
+        json.loads((second.out_dir / "model_config.json").read_text())["hidden_dim"]
+        == model.config.hidden_dim
+    )
     # the CSV and TensorBoard logs exist
     assert len(list((second.out_dir / "csv").glob("version_*/metrics.csv"))) == 2
     assert any((second.out_dir / "tb").rglob("events.*"))
@@ -149,10 +153,22 @@ def test_resume_continues_schedule_at_same_step(tmp_path: Path) -> None:
 @pytest.mark.distributed
 def test_ddp_two_cpu_processes_gloo(tmp_path: Path) -> None:
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "prosim", "train", "--config", "smoke", f"data.cache={EMBEDDED}",
-           f"trainer.out_dir={out}", "trainer.devices=2", "trainer.strategy=ddp",
-           "trainer.process_group_backend=gloo", "trainer.accelerator=cpu", "trainer.max_steps=2",
-           "data.holdout=2"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "prosim",
+        "train",
+        "--config",
+        "smoke",
+        f"data.cache={EMBEDDED}",
+        f"trainer.out_dir={out}",
+        "trainer.devices=2",
+        "trainer.strategy=ddp",
+        "trainer.process_group_backend=gloo",
+        "trainer.accelerator=cpu",
+        "trainer.max_steps=2",
+        "data.holdout=2",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -23,8 +23,13 @@ def test_model_overfits_one_scene_in_closed_loop() -> None:
     from prosim.train.module import _lightning_module, prepare_prompts
 
     torch.manual_seed(0)
-    overrides = ["stage=stage1", "model.head=gaussian", "data.batch.max_agents=8", "model.plan_horizon=80",
-                 "loss.self_forced_max_drift=2.0"]
+    overrides = [
+        "stage=stage1",
+        "model.head=gaussian",
+        "data.batch.max_agents=8",
+        "model.plan_horizon=80",
+        "loss.self_forced_max_drift=2.0",
+    ]
     tf = load_train_config("smoke", [*overrides, "trainer.rollout=teacher_forced"])
     sf = load_train_config("smoke", [*overrides, "trainer.rollout=self_forced"])
     module = _lightning_module()(tf)

@@ -23,16 +23,20 @@ from prosim.train.losses import (
 
 
 def _poly(center, heading, length, width) -> Polygon:
-    c = box_corners(torch.tensor(center, dtype=torch.float64), torch.tensor(heading, dtype=torch.float64),
-                    torch.tensor(length, dtype=torch.float64), torch.tensor(width, dtype=torch.float64))
+    c = box_corners(
+        torch.tensor(center, dtype=torch.float64),
+        torch.tensor(heading, dtype=torch.float64),
+        torch.tensor(length, dtype=torch.float64),
+        torch.tensor(width, dtype=torch.float64),
+    )
     return Polygon(c.numpy())
 
 
 def test_imitation_loss_huber_masked() -> None:
     gt = torch.zeros(1, 2, 3, 2)
     pred = gt.clone()
-    pred[0, 0, 0] = torch.tensor([0.5, 0.0])   # quadratic part: 0.5 * 0.25 = 0.125
-    pred[0, 1, 2] = torch.tensor([3.0, 0.0])   # linear part: 3 - 0.5 = 2.5, but masked out
+    pred[0, 0, 0] = torch.tensor([0.5, 0.0])  # quadratic part: 0.5 * 0.25 = 0.125
+    pred[0, 1, 2] = torch.tensor([3.0, 0.0])  # linear part: 3 - 0.5 = 2.5, but masked out
     valid = torch.ones(1, 2, 3, dtype=torch.bool)
     valid[0, 1, 2] = False
     loss = imitation_loss(pred, gt, valid)
@@ -51,9 +55,9 @@ def test_box_distance_used_by_collision_matches_shapely_on_random_boxes() -> Non
     ln = rng.uniform(0.5, 5.0, size=(n, 2))
     wd = rng.uniform(0.5, 2.5, size=(n, 2))
     # two agents, one step, n independent scenes
-    pos = torch.tensor(c, dtype=torch.float64).unsqueeze(2)               # [n, 2, 1, 2]
+    pos = torch.tensor(c, dtype=torch.float64).unsqueeze(2)  # [n, 2, 1, 2]
     head = torch.tensor(h, dtype=torch.float64).unsqueeze(2)
-    size = torch.tensor(np.stack([ln, wd], -1), dtype=torch.float64)     # [n, 2, 2]
+    size = torch.tensor(np.stack([ln, wd], -1), dtype=torch.float64)  # [n, 2, 2]
     valid = torch.ones(n, 2, 1, dtype=torch.bool)
     corners = box_corners(pos[:, :, 0], head[:, :, 0], size[..., 0], size[..., 1])
     sd = box_signed_distance(corners[:, 0], corners[:, 1])
@@ -69,25 +73,27 @@ def test_box_distance_used_by_collision_matches_shapely_on_random_boxes() -> Non
             assert -sd[i] <= (ln[i].max() + wd[i].max()) + 1e-9
         else:
             assert sd[i].item() == pytest.approx(pa.distance(pb), abs=1e-6)
-        per_scene = collision_loss(pos[i:i + 1], head[i:i + 1], size[i:i + 1], valid[i:i + 1], cutoff=1.0)
+        per_scene = collision_loss(
+            pos[i : i + 1], head[i : i + 1], size[i : i + 1], valid[i : i + 1], cutoff=1.0
+        )
         # one unordered pair over 2 valid agent-steps
         assert per_scene.item() == pytest.approx(max(0.0, -sd[i].item()) / 2, abs=1e-9)
     assert 30 < overlaps < n - 30
 
 
 def test_collision_zero_apart_positive_for_planted_overlap_and_gradients() -> None:
-    pos = torch.tensor([[[[0.0, 0.0]], [[10.0, 0.0]], [[0.0, 6.0]]]])     # [1, 3, 1, 2]
+    pos = torch.tensor([[[[0.0, 0.0]], [[10.0, 0.0]], [[0.0, 6.0]]]])  # [1, 3, 1, 2]
     head = torch.zeros(1, 3, 1)
     size = torch.tensor([[[4.5, 2.0, 1.5]] * 3])
     valid = torch.ones(1, 3, 1, dtype=torch.bool)
     assert collision_loss(pos, head, size, valid).item() == 0.0
     planted = pos.clone()
-    planted[0, 1, 0] = torch.tensor([3.0, 0.5])                           # overlaps agent 0 by 1.5 m
+    planted[0, 1, 0] = torch.tensor([3.0, 0.5])  # overlaps agent 0 by 1.5 m
     planted.requires_grad_(True)
     loss = collision_loss(planted, head, size, valid)
     assert loss.item() == pytest.approx(1.5 / 3, abs=1e-5)
     loss.backward()
-    assert planted.grad[0, 1, 0, 0] < 0 and planted.grad[0, 0, 0, 0] > 0   # pushes them apart
+    assert planted.grad[0, 1, 0, 0] < 0 and planted.grad[0, 0, 0, 0] > 0  # pushes them apart
     assert planted.grad[0, 2].abs().sum() == 0
     # an invalid agent takes part in no pair
     valid2 = valid.clone()
@@ -97,8 +103,8 @@ def test_collision_zero_apart_positive_for_planted_overlap_and_gradients() -> No
 
 def _straight_road(width: float = 8.0, length: float = 100.0) -> RoadEdgeSegments:
     xs = np.linspace(-length / 2, length / 2, 201)
-    right = np.stack([xs, np.full_like(xs, -width / 2)], 1)               # road on the left: +x direction
-    left = np.stack([xs[::-1], np.full_like(xs, width / 2)], 1)           # -x direction
+    right = np.stack([xs, np.full_like(xs, -width / 2)], 1)  # road on the left: +x direction
+    left = np.stack([xs[::-1], np.full_like(xs, width / 2)], 1)  # -x direction
     return RoadEdgeSegments.from_polylines([right, left], wosac_padding_quirk=False)
 
 
@@ -109,7 +115,7 @@ def test_offroad_synthetic_road() -> None:
     size = torch.tensor([[[4.0, 2.0, 1.5], [4.0, 2.0, 1.5]]])
     valid = torch.ones(1, 2, 2, dtype=torch.bool)
     d = corner_road_distance(pos[0], head[0], size[0], edges)
-    assert d[0, 0].min().item() == pytest.approx(3.0, abs=1e-5)          # 4 m half width - 1 m half box width
+    assert d[0, 0].min().item() == pytest.approx(3.0, abs=1e-5)  # 4 m half width - 1 m half box width
     on = offroad_loss(pos[:, :1], head[:, :1], size[:, :1], valid[:, :1], [edges])
     assert on.item() == 0.0
     pos = pos.clone().requires_grad_(True)
@@ -139,8 +145,11 @@ def _shapely_overlaps(pos, head, size, valid):
     out = set()
     a, t = valid.shape[1:]
     for s in range(0, t, 5):
-        polys = {i: _poly(pos[0, i, s].tolist(), float(head[0, i, s]), float(size[0, i, 0]), float(size[0, i, 1]))
-                 for i in range(a) if valid[0, i, s]}
+        polys = {
+            i: _poly(pos[0, i, s].tolist(), float(head[0, i, s]), float(size[0, i, 0]), float(size[0, i, 1]))
+            for i in range(a)
+            if valid[0, i, s]
+        }
         keys = list(polys)
         for x in range(len(keys)):
             for y in range(x + 1, len(keys)):
@@ -164,8 +173,10 @@ def test_collision_and_offroad_zero_on_ground_truth_logs(which: str, request) ->
         from prosim.io.registry import load_scene
 
         womd = request.getfixturevalue("womd_dir")
-        scenes = [load_scene(str(Path(womd) / "motion_data_one_scenario.tfrecord")),
-                  load_scene(str(Path(womd) / "womd_scenario_input.tfrecord"))]
+        scenes = [
+            load_scene(str(Path(womd) / "motion_data_one_scenario.tfrecord")),
+            load_scene(str(Path(womd) / "womd_scenario_input.tfrecord")),
+        ]
     for scene in scenes:
         b, pos, head, valid = _gt_terms(scene)
         # keep every 5th step (shapely check cost) and drop agents that overlap in the log itself
@@ -183,7 +194,7 @@ def test_collision_and_offroad_zero_on_ground_truth_logs(which: str, request) ->
         # offroad: logged vehicle boxes that are on the road give exactly zero
         edges = road_edges_of_scene(scene)
         assert edges.num_segments > 0
-        d = corner_road_distance(pos[0], head[0], b.agent_size[0], edges)     # [A, T, 4]
+        d = corner_road_distance(pos[0], head[0], b.agent_size[0], edges)  # [A, T, 4]
         on = valid[0] & (d >= 0).all(-1)
         frac = on.sum().item() / max(1, valid[0].sum().item())
         assert frac > 0.6, f"only {frac:.0%} of logged vehicle boxes are on the road in {scene.scenario_id}"
@@ -193,7 +204,11 @@ def test_collision_and_offroad_zero_on_ground_truth_logs(which: str, request) ->
         k = on.nonzero()[0]
         far[0, k[0], k[1]] = pos[0, k[0], k[1]] + torch.tensor([0.0, 300.0])
         off = offroad_loss(far, head, b.agent_size, on[None], [edges])
-        d_far = corner_road_distance(far[0, k[0]:k[0] + 1, k[1]:k[1] + 1], head[0, k[0]:k[0] + 1, k[1]:k[1] + 1],
-                                     b.agent_size[0, k[0]:k[0] + 1], edges)
+        d_far = corner_road_distance(
+            far[0, k[0] : k[0] + 1, k[1] : k[1] + 1],
+            head[0, k[0] : k[0] + 1, k[1] : k[1] + 1],
+            b.agent_size[0, k[0] : k[0] + 1],
+            edges,
+        )
         if (d_far < 0).any():
             assert off.item() > 0.0

@@ -11,9 +11,21 @@ from prosim.scene import frames
 from prosim.train.losses import window_loss
 from prosim.train.module import teacher_forced_windows
 
-CFG = dict(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8,
-           future_steps=30, replan_every=10, pe_dim=16, pe_frequencies=4, head=HeadKind.MIXTURE, mixture_modes=3,
-           plan_horizon=20)
+CFG = dict(
+    hidden_dim=32,
+    heads=4,
+    encoder_layers=1,
+    generator_layers=1,
+    policy_layers=1,
+    knn=8,
+    future_steps=30,
+    replan_every=10,
+    pe_dim=16,
+    pe_frequencies=4,
+    head=HeadKind.MIXTURE,
+    mixture_modes=3,
+    plan_horizon=20,
+)
 
 
 def test_windows_hold_the_logged_history_and_future_in_the_start_frame() -> None:
@@ -27,10 +39,10 @@ def test_windows_hold_the_logged_history_and_future_in_the_start_frame() -> None
         for j in range(3):
             row = bi * 3 + j
             start = 11 + 10 * j
-            assert torch.equal(st.position[row], b.agent_pos[bi, :, start - 11:start])
+            assert torch.equal(st.position[row], b.agent_pos[bi, :, start - 11 : start])
             n = min(20, 41 - start)  # steps left in the log
             p0, h0 = b.agent_pos[bi, :, start - 1], b.agent_heading[bi, :, start - 1]
-            want = frames.to_local(b.agent_pos[bi, :, start:start + n], p0[:, None], h0[:, None])
+            want = frames.to_local(b.agent_pos[bi, :, start : start + n], p0[:, None], h0[:, None])
             assert torch.allclose(tg["xy"][row, :, :n], want, atol=1e-5)
             assert bool(tg["valid"][row, :, :n].all()) and not bool(tg["valid"][row, :, n:].any())
     # the velocities after the current step are finite differences of the positions, as in the closed loop
@@ -46,7 +58,9 @@ def test_self_forced_windows_start_from_the_rollout() -> None:
         ro = m.rollout(b, 1, temperature=0.0)
     _, st, tg = teacher_forced_windows(m, b, 11, start_from=ro)
     assert torch.equal(st.position[0], b.agent_pos[0, :, :11])  # window 0: the logged history
-    assert torch.equal(st.position[1, :, -1], ro.position[0, 0, :, 9])  # window 1 starts where the model drove
+    assert torch.equal(
+        st.position[1, :, -1], ro.position[0, 0, :, 9]
+    )  # window 1 starts where the model drove
     p0, h0 = ro.position[0, 0, :, 9], ro.heading[0, 0, :, 9]
     want = frames.to_local(b.agent_pos[0, :, 21:41], p0[:, None], h0[:, None])  # ... towards the log
     assert torch.allclose(tg["xy"][1], want, atol=1e-4)
@@ -59,8 +73,14 @@ def test_window_loss_picks_the_best_mode_and_learns() -> None:
     mean = torch.zeros(n, a, modes, k, 3)
     mean[:, :, 1, :, :2] = torch.diff(target, dim=-2, prepend=torch.zeros(n, a, 1, 2))  # mode 1 is exact
     logits = torch.zeros(n, a, modes, requires_grad=True)
-    out = window_loss(mean, torch.zeros_like(mean), logits, target, torch.zeros(n, a, k),
-                      torch.ones(n, a, k, dtype=torch.bool))
+    out = window_loss(
+        mean,
+        torch.zeros_like(mean),
+        logits,
+        target,
+        torch.zeros(n, a, k),
+        torch.ones(n, a, k, dtype=torch.bool),
+    )
     assert float(out.ade) < 1e-6
     out.total.backward()
     assert logits.grad is not None and bool((logits.grad[..., 1] < 0).all())  # pushes towards the best mode

@@ -70,16 +70,27 @@ def test_model_section_is_a_typed_model_config_with_a_nested_text_config(tmp_pat
     cfg = load_train_config("stage2", ["model.hidden_dim=64", "model.heads=4"])
     assert isinstance(cfg.model, ModelConfig) and isinstance(cfg.model.text, TextConfig)
     assert cfg.model.text.policy_dim == 64  # filled in from hidden_dim
-    assert hash(cfg.model) == hash(load_train_config("stage2", ["model.hidden_dim=64", "model.heads=4"]).model)
+    assert hash(cfg.model) == hash(
+        load_train_config("stage2", ["model.hidden_dim=64", "model.heads=4"]).model
+    )
     # unknown keys and wrong types anywhere below model are errors naming the dotted key and the file
-    cases = {"model.text.lora_rr=3": "model.text.lora_rr", "model.text.lora_r=abc": "model.text.lora_r",
-             "model.text.lora_r=0": "model.text.lora_r", "model.hidden_dim=1.5": "model.hidden_dim",
-             "model.heads=0": "model.heads", "model.text.padding_side=top": "model.text.padding_side",
-             "model.text.policy_dim=32": "model.text.policy_dim", "model.aggregation=median": "model.aggregation"}
+    cases = {
+        "model.text.lora_rr=3": "model.text.lora_rr",
+        "model.text.lora_r=abc": "model.text.lora_r",
+        "model.text.lora_r=0": "model.text.lora_r",
+        "model.hidden_dim=1.5": "model.hidden_dim",
+        "model.heads=0": "model.heads",
+        "model.text.padding_side=top": "model.text.padding_side",
+        "model.text.policy_dim=32": "model.text.policy_dim",
+        "model.aggregation=median": "model.aggregation",
+    }
     for override, key in cases.items():
         with pytest.raises(ConfigError) as err:
             load_train_config("stage2", [override])
-        assert f"field {key}" in str(err.value) and "stage2.yaml" in str(err.value), (override, str(err.value))
+        assert f"field {key}" in str(err.value) and "stage2.yaml" in str(err.value), (
+            override,
+            str(err.value),
+        )
     bad = tmp_path / "bad.yaml"
     bad.write_text("base: smoke.yaml\nmodel:\n  text: {lora_r: 16, lm_layer: 2}\n")
     with pytest.raises(ConfigError, match="model.text.lm_layer") as err2:

@@ -26,10 +26,16 @@ def _road_scene():
     builder = MapBuilder()
     xs = np.linspace(-60, 60, 25)
     builder.add(1, MapFeatureKind.LANE, np.stack([xs, np.full_like(xs, -1.75)], 1), LaneType.SURFACE_STREET)
-    builder.add(2, MapFeatureKind.LANE, np.stack([xs[::-1], np.full_like(xs, 1.75)], 1), LaneType.SURFACE_STREET)
-    builder.add(3, MapFeatureKind.ROAD_LINE, np.stack([xs, np.zeros_like(xs)], 1), RoadLineType.SOLID_DOUBLE_YELLOW)
+    builder.add(
+        2, MapFeatureKind.LANE, np.stack([xs[::-1], np.full_like(xs, 1.75)], 1), LaneType.SURFACE_STREET
+    )
+    builder.add(
+        3, MapFeatureKind.ROAD_LINE, np.stack([xs, np.zeros_like(xs)], 1), RoadLineType.SOLID_DOUBLE_YELLOW
+    )
     builder.add(4, MapFeatureKind.ROAD_EDGE, np.stack([xs, np.full_like(xs, -3.5)], 1), RoadEdgeType.BOUNDARY)
-    builder.add(5, MapFeatureKind.ROAD_EDGE, np.stack([xs[::-1], np.full_like(xs, 3.5)], 1), RoadEdgeType.BOUNDARY)
+    builder.add(
+        5, MapFeatureKind.ROAD_EDGE, np.stack([xs[::-1], np.full_like(xs, 3.5)], 1), RoadEdgeType.BOUNDARY
+    )
     builder.add(6, MapFeatureKind.CROSSWALK, np.array([[20, -3.5], [24, -3.5], [24, 3.5], [20, 3.5]]))
     steps = np.arange(t) * 0.1
     pos = np.zeros((3, t, 2))
@@ -42,12 +48,23 @@ def _road_scene():
     heading = np.zeros((3, t))
     heading[2] = np.pi
     scene = make_scene(
-        scenario_id="road", agent_ids=["ego", "follower", "oncoming"],
-        agent_types=np.array([AgentType.VEHICLE] * 3), position=pos, heading=heading,
-        velocity=np.zeros((3, t, 2)), size=np.tile([4.5, 2.0, 1.5], (3, 1)), valid=np.ones((3, t), bool),
-        current_index=10, sdc_index=0, source=SceneSource("test", "memory"), frame_name="test",
-        map_builder=builder, signal_lane_ids=np.array([1]), signal_states=np.full((1, t), SignalState.STOP),
-        signal_stop_points=np.array([[19.0, -1.75, 0.0]]))
+        scenario_id="road",
+        agent_ids=["ego", "follower", "oncoming"],
+        agent_types=np.array([AgentType.VEHICLE] * 3),
+        position=pos,
+        heading=heading,
+        velocity=np.zeros((3, t, 2)),
+        size=np.tile([4.5, 2.0, 1.5], (3, 1)),
+        valid=np.ones((3, t), bool),
+        current_index=10,
+        sdc_index=0,
+        source=SceneSource("test", "memory"),
+        frame_name="test",
+        map_builder=builder,
+        signal_lane_ids=np.array([1]),
+        signal_states=np.full((1, t), SignalState.STOP),
+        signal_stop_points=np.array([[19.0, -1.75, 0.0]]),
+    )
     return scene
 
 
@@ -68,8 +85,10 @@ def test_prompted_agent_gets_its_own_colour():
     from types import SimpleNamespace as NS
 
     scene = _road_scene()
-    prompts = NS(agents=[NS(agent="follower", goal=NS(x=30.0, y=-1.75, t=8.0), sketch=None, actions=[])],
-                 text="Let <A2> stop.")
+    prompts = NS(
+        agents=[NS(agent="follower", goal=NS(x=30.0, y=-1.75, t=8.0), sketch=None, actions=[])],
+        text="Let <A2> stop.",
+    )
     renderer = SceneRenderer(scene, prompts=prompts)
     try:
         colors = renderer.agent_colors
@@ -87,7 +106,9 @@ def test_prompted_agent_gets_its_own_colour():
 def test_future_overrides_log_only_for_simulated_agents():
     scene = _road_scene()
     fut = np.full((1, 80, 2), 7.0, np.float32)
-    traj = Trajectories.from_future(scene, fut, np.zeros((1, 80)), np.ones((1, 80), bool), agent_index=np.array([2]))
+    traj = Trajectories.from_future(
+        scene, fut, np.zeros((1, 80)), np.ones((1, 80), bool), agent_index=np.array([2])
+    )
     assert traj.num_steps == 91
     assert np.allclose(traj.position[2, 11:], 7.0)
     assert np.allclose(traj.position[0], scene.agents.position[0, :, :2])

@@ -114,13 +114,18 @@ class SceneBatch:
 
     def tensors(self) -> dict[str, torch.Tensor]:
         """All tensor fields by name."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                if isinstance(getattr(self, f.name), torch.Tensor)}
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if isinstance(getattr(self, f.name), torch.Tensor)
+        }
 
     # ---------------------------------------------------------------- methods
     def to(self, device: torch.device | str, non_blocking: bool = False) -> SceneBatch:
         """A copy with every tensor on ``device`` (lists are shared)."""
-        moved: dict[str, Any] = {k: v.to(device, non_blocking=non_blocking) for k, v in self.tensors().items()}
+        moved: dict[str, Any] = {
+            k: v.to(device, non_blocking=non_blocking) for k, v in self.tensors().items()
+        }
         return dataclasses.replace(self, **moved)
 
     def to_dtype(self, dtype: torch.dtype) -> SceneBatch:
@@ -143,19 +148,32 @@ class SceneBatch:
         s, p = (int(x) for x in self.map_points.shape[1:3])
         ns, na = int(self.sketch.shape[2]), int(self.action.shape[2])
         spec: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
-            "agent_pos": ((b, a, t, 2), torch.float32), "agent_heading": ((b, a, t), torch.float32),
-            "agent_vel": ((b, a, t, 2), torch.float32), "agent_valid": ((b, a, t), torch.bool),
-            "agent_size": ((b, a, 3), torch.float32), "agent_type": ((b, a), torch.int64),
-            "agent_mask": ((b, a), torch.bool), "agent_index": ((b, a), torch.int64),
-            "agent_predict": ((b, a), torch.bool), "sdc_slot": ((b,), torch.int64),
-            "map_points": ((b, s, p, 2), torch.float32), "map_point_mask": ((b, s, p), torch.bool),
-            "map_type": ((b, s), torch.int64), "map_mask": ((b, s), torch.bool),
-            "map_feature_index": ((b, s), torch.int64), "map_signal": ((b, s, t), torch.int8),
-            "goal": ((b, a, 3), torch.float32), "goal_mask": ((b, a), torch.bool),
-            "sketch": ((b, a, ns, 2), torch.float32), "sketch_mask": ((b, a, ns), torch.bool),
-            "action": ((b, a, na), torch.int64), "action_time": ((b, a, na, 2), torch.float32),
-            "action_mask": ((b, a, na), torch.bool), "origin": ((b, 3), torch.float64),
-            "dt": ((b,), torch.float32), "source_step": ((b, t), torch.int64),
+            "agent_pos": ((b, a, t, 2), torch.float32),
+            "agent_heading": ((b, a, t), torch.float32),
+            "agent_vel": ((b, a, t, 2), torch.float32),
+            "agent_valid": ((b, a, t), torch.bool),
+            "agent_size": ((b, a, 3), torch.float32),
+            "agent_type": ((b, a), torch.int64),
+            "agent_mask": ((b, a), torch.bool),
+            "agent_index": ((b, a), torch.int64),
+            "agent_predict": ((b, a), torch.bool),
+            "sdc_slot": ((b,), torch.int64),
+            "map_points": ((b, s, p, 2), torch.float32),
+            "map_point_mask": ((b, s, p), torch.bool),
+            "map_type": ((b, s), torch.int64),
+            "map_mask": ((b, s), torch.bool),
+            "map_feature_index": ((b, s), torch.int64),
+            "map_signal": ((b, s, t), torch.int8),
+            "goal": ((b, a, 3), torch.float32),
+            "goal_mask": ((b, a), torch.bool),
+            "sketch": ((b, a, ns, 2), torch.float32),
+            "sketch_mask": ((b, a, ns), torch.bool),
+            "action": ((b, a, na), torch.int64),
+            "action_time": ((b, a, na, 2), torch.float32),
+            "action_mask": ((b, a, na), torch.bool),
+            "origin": ((b, 3), torch.float64),
+            "dt": ((b,), torch.float32),
+            "source_step": ((b, t), torch.int64),
         }
         for name, (shape, dtype) in spec.items():
             if dtype is torch.float32:
@@ -163,23 +181,30 @@ class SceneBatch:
             value = getattr(self, name)
             if tuple(value.shape) != shape or value.dtype != dtype:
                 raise SceneValidationError(
-                    f"expected {list(shape)} {dtype}, got {list(value.shape)} {value.dtype}", field=name)
+                    f"expected {list(shape)} {dtype}, got {list(value.shape)} {value.dtype}", field=name
+                )
         if t != self.window.num_steps:
-            raise SceneValidationError(f"the window has {t} steps but batch.window says {self.window.num_steps} "
-                                       f"(history {self.window.history_steps} + future {self.window.future_steps})",
-                                       field="window")
+            raise SceneValidationError(
+                f"the window has {t} steps but batch.window says {self.window.num_steps} "
+                f"(history {self.window.history_steps} + future {self.window.future_steps})",
+                field="window",
+            )
         if b and bool((self.dt.double() - float(self.window.dt)).abs().gt(1e-6).any()):
-            raise SceneValidationError(f"dt {self.dt.tolist()} disagrees with batch.window.dt {self.window.dt}",
-                                       field="dt")
+            raise SceneValidationError(
+                f"dt {self.dt.tolist()} disagrees with batch.window.dt {self.window.dt}", field="dt"
+            )
         for name in ("scenario_ids", "text", "text_agent_slots"):
             if len(getattr(self, name)) != b:
-                raise SceneValidationError(f"expected {b} entries, got {len(getattr(self, name))}", field=name)
+                raise SceneValidationError(
+                    f"expected {b} entries, got {len(getattr(self, name))}", field=name
+                )
         if b and not bool(self.agent_mask[torch.arange(b), self.sdc_slot].all()):
             raise SceneValidationError("the SDC slot is a padding slot", field="sdc_slot")
         pad = ~self.agent_mask
         if bool((self.agent_index[pad] != -1).any()) or bool(self.agent_valid[pad].any()):
-            raise SceneValidationError("padding agent slots must have index -1 and no valid step",
-                                       field="agent_mask")
+            raise SceneValidationError(
+                "padding agent slots must have index -1 and no valid step", field="agent_mask"
+            )
         if bool((self.agent_valid & ~self.agent_mask[..., None]).any()):
             raise SceneValidationError("valid steps on a padding slot", field="agent_valid")
         if bool((self.map_point_mask & ~self.map_mask[..., None]).any()):
@@ -187,17 +212,25 @@ class SceneBatch:
         if bool((self.map_mask & ~self.map_point_mask[..., 0]).any()):
             raise SceneValidationError("a segment without its first point", field="map_point_mask")
         if bool((self.map_feature_index[~self.map_mask] != -1).any()):
-            raise SceneValidationError("padding segments must have feature index -1", field="map_feature_index")
-        for name, mask in (("goal", self.goal_mask), ("sketch", self.sketch_mask), ("action", self.action_mask)):
+            raise SceneValidationError(
+                "padding segments must have feature index -1", field="map_feature_index"
+            )
+        for name, mask in (
+            ("goal", self.goal_mask),
+            ("sketch", self.sketch_mask),
+            ("action", self.action_mask),
+        ):
             if bool((mask.reshape(b, a, -1).any(-1) & ~self.agent_mask).any()):
                 raise SceneValidationError("a prompt on a padding agent slot", field=f"{name}_mask")
         for i, slots in enumerate(self.text_agent_slots):
             for slot in slots:
                 if not (0 <= slot < a) or not bool(self.agent_mask[i, slot]):
-                    raise SceneValidationError(f"text names slot {slot}, which is not a real agent",
-                                               field=f"text_agent_slots[{i}]")
+                    raise SceneValidationError(
+                        f"text names slot {slot}, which is not a real agent", field=f"text_agent_slots[{i}]"
+                    )
 
     def __repr__(self) -> str:
-        return (f"SceneBatch(B={self.batch_size}, A={self.num_agents}, T={self.num_steps}, "
-                f"S={self.num_segments}, P={int(self.map_points.shape[2])}, device={self.device})")
-
+        return (
+            f"SceneBatch(B={self.batch_size}, A={self.num_agents}, T={self.num_steps}, "
+            f"S={self.num_segments}, P={int(self.map_points.shape[2])}, device={self.device})"
+        )

@@ -39,14 +39,24 @@ from prosim.scene.scene import RoadMap, Scene
 
 #: action tag vocabulary: ``SceneBatch.action`` holds an index into this tuple
 ACTION_TAGS: tuple[str, ...] = (
-    "Accelerate", "Decelerate", "KeepSpeed", "Stopping", "Parked", "LeftTurn", "RightTurn", "Straight",
-    "LeftLaneChange", "RightLaneChange", "KeepLane",
+    "Accelerate",
+    "Decelerate",
+    "KeepSpeed",
+    "Stopping",
+    "Parked",
+    "LeftTurn",
+    "RightTurn",
+    "Straight",
+    "LeftLaneChange",
+    "RightLaneChange",
+    "KeepLane",
 )
 _ACTION_ID = {t.lower(): i for i, t in enumerate(ACTION_TAGS)}
 _TEXT_REF = re.compile(r"<A_?(\d+)>|<ego>")
 
 _SEGMENT_CACHE: weakref.WeakKeyDictionary[RoadMap, dict[tuple[int, float], MapSegments]] = (
-    weakref.WeakKeyDictionary())
+    weakref.WeakKeyDictionary()
+)
 
 
 def window_steps(scene: Scene, config: BatchConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -98,18 +108,22 @@ def select_agents(scene: Scene, config: BatchConfig, required: Sequence[int] = (
         raise ConfigError(
             f"scene {scene.scenario_id!r} has {n_sim} agents to simulate (SDC, tracks_to_predict, prompted and "
             f"valid at the current step) but max_sim_agents is {config.max_sim_agents}",
-            field="BatchConfig.max_sim_agents")
+            field="BatchConfig.max_sim_agents",
+        )
     if config.agent_cap is AgentCap.ALL:
         if n_required > config.max_agents:
             raise ConfigError(
                 f"scene {scene.scenario_id!r} needs {n_required} agents (SDC, tracks_to_predict and prompted "
-                f"agents) but max_agents is {config.max_agents}", field="BatchConfig.max_agents")
+                f"agents) but max_agents is {config.max_agents}",
+                field="BatchConfig.max_agents",
+            )
         return order[: config.max_agents]
     if config.fixed_size and n_sim > config.max_agents:
         raise ConfigError(
             f"scene {scene.scenario_id!r} has {n_sim} agents to simulate (SDC, tracks_to_predict, prompted and "
             f"valid at the current step) but fixed_size pads to max_agents = {config.max_agents}",
-            field="BatchConfig.max_agents")
+            field="BatchConfig.max_agents",
+        )
     return order[: max(n_sim, config.max_agents)]
 
 
@@ -126,7 +140,7 @@ def scene_segments(scene: Scene, config: BatchConfig) -> MapSegments:
     if scene.agents.valid[sdc, ci]:
         xy = scene.agents.position[sdc, ci, :2]
     else:
-        idx, ok = _nearest_valid_step(scene.agents.valid[sdc: sdc + 1], ci)
+        idx, ok = _nearest_valid_step(scene.agents.valid[sdc : sdc + 1], ci)
         xy = scene.agents.position[sdc, int(idx[0]), :2] if ok[0] else np.zeros(2, np.float32)
     return nearest_segments(segments, xy, config.max_segments)
 
@@ -167,7 +181,8 @@ def prompted_agents(scene: Scene, prompts: Any) -> list[int]:
                 i = int(m.group(1))
                 if i >= scene.num_agents:
                     raise PromptValidationError(
-                        f"text names <A_{i}> but the scene has {scene.num_agents} agents", field="text")
+                        f"text names <A_{i}> but the scene has {scene.num_agents} agents", field="text"
+                    )
                 out.append(i)
     return sorted(set(out))
 
@@ -176,8 +191,9 @@ def _agent_index(scene: Scene, agent: Any, field: str) -> int:
     try:
         return scene.agents.index_of(str(agent))
     except SceneValidationError:
-        raise PromptValidationError(f"unknown agent id {agent!r}; not in scene {scene.scenario_id!r}",
-                                    field=field) from None
+        raise PromptValidationError(
+            f"unknown agent id {agent!r}; not in scene {scene.scenario_id!r}", field=field
+        ) from None
 
 
 def _resample_sketch(points: np.ndarray, n: int) -> np.ndarray:
@@ -195,9 +211,15 @@ def _resample_sketch(points: np.ndarray, n: int) -> np.ndarray:
 def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: BatchConfig) -> _PromptArrays:
     a = len(slots)
     ns, na = config.max_sketch_points, config.max_actions
-    out = _PromptArrays(np.zeros((a, 3), np.float32), np.zeros(a, bool), np.zeros((a, ns, 2), np.float32),
-                        np.zeros((a, ns), bool), np.zeros((a, na), np.int64), np.zeros((a, na, 2), np.float32),
-                        np.zeros((a, na), bool))
+    out = _PromptArrays(
+        np.zeros((a, 3), np.float32),
+        np.zeros(a, bool),
+        np.zeros((a, ns, 2), np.float32),
+        np.zeros((a, ns), bool),
+        np.zeros((a, na), np.int64),
+        np.zeros((a, na, 2), np.float32),
+        np.zeros((a, na), bool),
+    )
     if prompts is None:
         return out
     validate = getattr(prompts, "validate_for", None)
@@ -215,13 +237,17 @@ def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: Batch
             out.sketch_mask[k, : len(pts)] = True
         actions = list(getattr(ap, "actions", None) or [])
         if len(actions) > na:
-            raise PromptValidationError(f"agent {ap.agent!r} has {len(actions)} action tags; max_actions is {na}",
-                                        field=f"agents[{n}].actions")
+            raise PromptValidationError(
+                f"agent {ap.agent!r} has {len(actions)} action tags; max_actions is {na}",
+                field=f"agents[{n}].actions",
+            )
         for j, act in enumerate(actions):
             tag = _enum_text(act.tag)
             if tag.lower() not in _ACTION_ID:
-                raise PromptValidationError(f"unknown action tag {tag!r}; expected one of {list(ACTION_TAGS)}",
-                                            field=f"agents[{n}].actions[{j}].tag")
+                raise PromptValidationError(
+                    f"unknown action tag {tag!r}; expected one of {list(ACTION_TAGS)}",
+                    field=f"agents[{n}].actions[{j}].tag",
+                )
             out.action[k, j] = _ACTION_ID[tag.lower()]
             out.action_time[k, j] = (act.t_start, act.t_end)
             out.action_mask[k, j] = True
@@ -243,8 +269,9 @@ def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: Batch
 
 
 # --------------------------------------------------------------------------- collate
-def collate(scenes: Sequence[Scene], prompts: Sequence[Any] | None = None,
-            config: BatchConfig = BatchConfig()) -> SceneBatch:
+def collate(
+    scenes: Sequence[Scene], prompts: Sequence[Any] | None = None, config: BatchConfig = BatchConfig()
+) -> SceneBatch:
     """Collate ``scenes`` (with optional per-scene ``prompts``, None entries allowed) into a batch.
 
     Args:
@@ -264,8 +291,11 @@ def collate(scenes: Sequence[Scene], prompts: Sequence[Any] | None = None,
     per_prompt = list(prompts) if prompts is not None else [None] * b
     for i, scene in enumerate(scenes[1:], 1):  # one batch, one time window
         if abs(float(scene.dt) - float(scenes[0].dt)) > 1e-6:
-            raise SceneValidationError(f"scene {i} ({scene.scenario_id}) has dt {scene.dt} s but scene 0 has "
-                                       f"{scenes[0].dt} s; a batch has one time step", field="dt")
+            raise SceneValidationError(
+                f"scene {i} ({scene.scenario_id}) has dt {scene.dt} s but scene 0 has "
+                f"{scenes[0].dt} s; a batch has one time step",
+                field="dt",
+            )
     t = config.num_steps
     p = config.segment_points
 
@@ -349,15 +379,34 @@ def collate(scenes: Sequence[Scene], prompts: Sequence[Any] | None = None,
 
     t_ = torch.from_numpy
     return SceneBatch(
-        agent_pos=t_(agent_pos), agent_heading=t_(agent_heading), agent_vel=t_(agent_vel),
-        agent_valid=t_(agent_valid), agent_size=t_(agent_size), agent_type=t_(agent_type),
-        agent_mask=t_(agent_mask), agent_index=t_(agent_index), agent_predict=t_(agent_predict),
+        agent_pos=t_(agent_pos),
+        agent_heading=t_(agent_heading),
+        agent_vel=t_(agent_vel),
+        agent_valid=t_(agent_valid),
+        agent_size=t_(agent_size),
+        agent_type=t_(agent_type),
+        agent_mask=t_(agent_mask),
+        agent_index=t_(agent_index),
+        agent_predict=t_(agent_predict),
         sdc_slot=torch.zeros(b, dtype=torch.int64),
-        map_points=t_(map_points), map_point_mask=t_(map_point_mask), map_type=t_(map_type),
-        map_mask=t_(map_mask), map_feature_index=t_(map_feature_index), map_signal=t_(map_signal),
-        goal=t_(goal), goal_mask=t_(goal_mask), sketch=t_(sketch), sketch_mask=t_(sketch_mask),
-        action=t_(action), action_time=t_(action_time), action_mask=t_(action_mask),
-        origin=t_(origin), dt=t_(dt), source_step=t_(source_step),
+        map_points=t_(map_points),
+        map_point_mask=t_(map_point_mask),
+        map_type=t_(map_type),
+        map_mask=t_(map_mask),
+        map_feature_index=t_(map_feature_index),
+        map_signal=t_(map_signal),
+        goal=t_(goal),
+        goal_mask=t_(goal_mask),
+        sketch=t_(sketch),
+        sketch_mask=t_(sketch_mask),
+        action=t_(action),
+        action_time=t_(action_time),
+        action_mask=t_(action_mask),
+        origin=t_(origin),
+        dt=t_(dt),
+        source_step=t_(source_step),
         window=config.window(float(scenes[0].dt)),
-        scenario_ids=[s.scenario_id for s in scenes], text=texts, text_agent_slots=text_slots,
+        scenario_ids=[s.scenario_id for s in scenes],
+        text=texts,
+        text_agent_slots=text_slots,
     )

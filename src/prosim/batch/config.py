@@ -70,21 +70,35 @@ class BatchConfig:
     fixed_size: bool = False
 
     def __post_init__(self) -> None:
-        check_ints(self, ("max_agents", "history_steps", "replan_every", "segment_points", "max_segments",
-                          "max_sketch_points", "max_actions"))
+        check_ints(
+            self,
+            (
+                "max_agents",
+                "history_steps",
+                "replan_every",
+                "segment_points",
+                "max_segments",
+                "max_sketch_points",
+                "max_actions",
+            ),
+        )
         check_ints(self, ("future_steps",), minimum=0)
         if self.max_sim_agents is not None:
             check_ints(self, ("max_sim_agents",))
         try:
             object.__setattr__(self, "agent_cap", AgentCap(self.agent_cap))
         except ValueError:
-            raise ConfigError(f"unknown agent cap {self.agent_cap!r}; expected one of {[c.value for c in AgentCap]}",
-                              field="BatchConfig.agent_cap") from None
+            raise ConfigError(
+                f"unknown agent cap {self.agent_cap!r}; expected one of {[c.value for c in AgentCap]}",
+                field="BatchConfig.agent_cap",
+            ) from None
         if self.segment_points < 2:
             raise ConfigError("expected at least 2 points per segment", field="BatchConfig.segment_points")
         if not (self.segment_spacing > 0 and self.segment_spacing < float("inf")):
-            raise ConfigError(f"expected a positive number of metres, got {self.segment_spacing!r}",
-                              field="BatchConfig.segment_spacing")
+            raise ConfigError(
+                f"expected a positive number of metres, got {self.segment_spacing!r}",
+                field="BatchConfig.segment_spacing",
+            )
 
     def window(self, dt: float) -> TimeWindow:
         """The :class:`TimeWindow` of batches cut with this config from scenes of step ``dt`` seconds."""

@@ -53,8 +53,13 @@ class MapSegments:
         return int(self.points.shape[0])
 
     def take(self, index: np.ndarray) -> MapSegments:
-        return MapSegments(self.points[index], self.point_mask[index], self.feature_index[index],
-                           self.segment_index[index], self.token_type[index])
+        return MapSegments(
+            self.points[index],
+            self.point_mask[index],
+            self.feature_index[index],
+            self.segment_index[index],
+            self.token_type[index],
+        )
 
     def distance_to(self, xy: np.ndarray) -> np.ndarray:
         """``[N]`` distance in metres from point ``xy`` ``[2]`` to the nearest real point of each segment."""
@@ -85,8 +90,13 @@ def segment_map(road_map: RoadMap, points_per_segment: int = 20, spacing: float 
     p = int(points_per_segment)
     f = road_map.num_features
     if f == 0:
-        return MapSegments(np.zeros((0, p, 2), np.float32), np.zeros((0, p), bool), np.zeros(0, np.int64),
-                           np.zeros(0, np.int64), np.zeros(0, np.int64))
+        return MapSegments(
+            np.zeros((0, p, 2), np.float32),
+            np.zeros((0, p), bool),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+        )
     kinds = road_map.kinds.astype(np.int64)
     offsets = road_map.point_offsets
     counts = np.diff(offsets)

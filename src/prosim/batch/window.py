@@ -35,9 +35,14 @@ class TimeWindow:
     def __post_init__(self) -> None:
         check_ints(self, ("history_steps", "replan_every"))
         check_ints(self, ("future_steps",), minimum=0)
-        if isinstance(self.dt, bool) or not isinstance(self.dt, (int, float)) or not (
-                0 < float(self.dt) < math.inf):
-            raise ConfigError(f"expected a positive number of seconds, got {self.dt!r}", field="TimeWindow.dt")
+        if (
+            isinstance(self.dt, bool)
+            or not isinstance(self.dt, (int, float))
+            or not (0 < float(self.dt) < math.inf)
+        ):
+            raise ConfigError(
+                f"expected a positive number of seconds, got {self.dt!r}", field="TimeWindow.dt"
+            )
 
     @property
     def num_steps(self) -> int:
@@ -49,8 +54,15 @@ class TimeWindow:
         """Window index of the current step, ``H - 1``."""
         return self.history_steps - 1
 
-    def check_against(self, policy: TimeWindow, what: str, policy_what: str = "the policy", *,
-                      future: bool = False, replan: bool = False) -> None:
+    def check_against(
+        self,
+        policy: TimeWindow,
+        what: str,
+        policy_what: str = "the policy",
+        *,
+        future: bool = False,
+        replan: bool = False,
+    ) -> None:
         """Raise :class:`ConfigError` naming both values unless ``self`` (a batch's or a simulator's window,
         described by ``what``) fits ``policy`` (``policy_what``).
 
@@ -60,17 +72,28 @@ class TimeWindow:
         steps (each plan covers that many steps).
         """
         if self.history_steps != policy.history_steps:
-            raise ConfigError(f"{what} has history_steps {self.history_steps} but {policy_what} has "
-                              f"{policy.history_steps}; they must be equal", field="history_steps")
+            raise ConfigError(
+                f"{what} has history_steps {self.history_steps} but {policy_what} has "
+                f"{policy.history_steps}; they must be equal",
+                field="history_steps",
+            )
         if abs(float(self.dt) - float(policy.dt)) > 1e-9:
-            raise ConfigError(f"{what} has dt {self.dt} s but {policy_what} has {policy.dt} s; they must be equal",
-                              field="dt")
+            raise ConfigError(
+                f"{what} has dt {self.dt} s but {policy_what} has {policy.dt} s; they must be equal",
+                field="dt",
+            )
         if future and self.future_steps != policy.future_steps:
-            raise ConfigError(f"{what} has future_steps {self.future_steps} but {policy_what} has "
-                              f"{policy.future_steps}; they must be equal", field="future_steps")
+            raise ConfigError(
+                f"{what} has future_steps {self.future_steps} but {policy_what} has "
+                f"{policy.future_steps}; they must be equal",
+                field="future_steps",
+            )
         if replan and self.replan_every > policy.replan_every:
-            raise ConfigError(f"{what} re-plans every {self.replan_every} steps but {policy_what} plans only "
-                              f"{policy.replan_every} steps at a time", field="replan_every")
+            raise ConfigError(
+                f"{what} re-plans every {self.replan_every} steps but {policy_what} plans only "
+                f"{policy.replan_every} steps at a time",
+                field="replan_every",
+            )
 
 
 __all__ = ["TimeWindow"]

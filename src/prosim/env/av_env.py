@@ -118,12 +118,16 @@ class EnvConfig:
         try:
             object.__setattr__(self, "action", ActionMode(self.action))
         except ValueError:
-            raise ConfigError(f"unknown action mode {self.action!r}; expected one of "
-                              f"{[m.value for m in ActionMode]}", field="EnvConfig.action") from None
+            raise ConfigError(
+                f"unknown action mode {self.action!r}; expected one of {[m.value for m in ActionMode]}",
+                field="EnvConfig.action",
+            ) from None
         check_ints(self, ("episode_steps", "replan_every", "max_agents", "max_map_segments"))
         for name in ("obs_radius", "offroad_distance", "goal_radius"):
             if not float(getattr(self, name)) > 0:
-                raise ConfigError(f"expected a positive number, got {getattr(self, name)!r}", field=f"EnvConfig.{name}")
+                raise ConfigError(
+                    f"expected a positive number, got {getattr(self, name)!r}", field=f"EnvConfig.{name}"
+                )
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -137,7 +141,9 @@ def _box_corners(xy: np.ndarray, h: np.ndarray, lw: np.ndarray) -> np.ndarray:
     """``[K, 4, 2]`` corners of boxes."""
     half = lw[:, None, :] / 2 * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], np.float64)
     c, s = np.cos(h)[:, None], np.sin(h)[:, None]
-    return np.stack([half[..., 0] * c - half[..., 1] * s, half[..., 0] * s + half[..., 1] * c], -1) + xy[:, None]
+    return (
+        np.stack([half[..., 0] * c - half[..., 1] * s, half[..., 0] * s + half[..., 1] * c], -1) + xy[:, None]
+    )
 
 
 def _overlap(ego: np.ndarray, others: np.ndarray) -> np.ndarray:
@@ -171,8 +177,14 @@ class ProsimAVEnv(gym.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenes: Scene | Sequence[Scene] | str, prompts: Any | Sequence[Any] | None = None,
-                 config: EnvConfig = EnvConfig(), policy: Any | None = None, render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        scenes: Scene | Sequence[Scene] | str,
+        prompts: Any | Sequence[Any] | None = None,
+        config: EnvConfig = EnvConfig(),
+        policy: Any | None = None,
+        render_mode: str | None = None,
+    ) -> None:
         import prosim.api as ps
 
         if isinstance(scenes, str):
@@ -199,29 +211,41 @@ class ProsimAVEnv(gym.Env):
             self.policy_info = info
         steps = config.episode_steps
         if steps > 80:
-            raise ConfigError(f"episode_steps {steps} exceeds the 80-step model horizon", field="EnvConfig.episode_steps")
+            raise ConfigError(
+                f"episode_steps {steps} exceeds the 80-step model horizon", field="EnvConfig.episode_steps"
+            )
         self._batch_cfg = BatchConfig()
         # the sim always covers the full 8 s horizon (prompt times are relative to it); episodes may stop earlier
-        self.sim = Simulator(policy, SimConfig(future_steps=80, replan_every=config.replan_every,
-                                               device=config.device, batch=self._batch_cfg))
+        self.sim = Simulator(
+            policy,
+            SimConfig(
+                future_steps=80, replan_every=config.replan_every, device=config.device, batch=self._batch_cfg
+            ),
+        )
         n, s, p = config.max_agents, config.max_map_segments, self._batch_cfg.segment_points
         inf = np.float32(np.inf)
-        self.observation_space = spaces.Dict({
-            "ego": spaces.Box(-inf, inf, (len(EGO_FEATURES),), np.float32),
-            "agents": spaces.Box(-inf, inf, (n, len(AGENT_FEATURES)), np.float32),
-            "agents_mask": spaces.MultiBinary(n),
-            "map": spaces.Box(-inf, inf, (s, p, 2), np.float32),
-            "map_mask": spaces.MultiBinary((s, p)),
-            "map_type": spaces.Box(0, 255, (s,), np.int64),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "ego": spaces.Box(-inf, inf, (len(EGO_FEATURES),), np.float32),
+                "agents": spaces.Box(-inf, inf, (n, len(AGENT_FEATURES)), np.float32),
+                "agents_mask": spaces.MultiBinary(n),
+                "map": spaces.Box(-inf, inf, (s, p, 2), np.float32),
+                "map_mask": spaces.MultiBinary((s, p)),
+                "map_type": spaces.Box(0, 255, (s,), np.int64),
+            }
+        )
         if config.action == ActionMode.BICYCLE:
             lim = config.limits
-            self.action_space = spaces.Box(np.array([-lim.max_decel, -lim.max_steer], np.float32),
-                                           np.array([lim.max_accel, lim.max_steer], np.float32), dtype=np.float32)
+            self.action_space = spaces.Box(
+                np.array([-lim.max_decel, -lim.max_steer], np.float32),
+                np.array([lim.max_accel, lim.max_steer], np.float32),
+                dtype=np.float32,
+            )
         else:
             dx, dy, dh = config.max_pose_delta
-            self.action_space = spaces.Box(np.array([-1.0, -dy, -dh], np.float32), np.array([dx, dy, dh], np.float32),
-                                           dtype=np.float32)
+            self.action_space = spaces.Box(
+                np.array([-1.0, -dy, -dh], np.float32), np.array([dx, dy, dh], np.float32), dtype=np.float32
+            )
         self._state: Any = None
         self._scene_i = 0
 
@@ -242,7 +266,7 @@ class ProsimAVEnv(gym.Env):
 
     def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         cfg, st = self.config, self._state
-        pose = st.current_pose()[0].cpu().numpy().astype(np.float64)      # [A, 3]
+        pose = st.current_pose()[0].cpu().numpy().astype(np.float64)  # [A, 3]
         valid = st.current_valid()[0].cpu().numpy()
         vel = st.current_velocity()[0].cpu().numpy().astype(np.float64)
         b = st.batch
@@ -288,44 +312,73 @@ class ProsimAVEnv(gym.Env):
         progress = float(np.clip(1.0 - goal_d / max(self._goal_d0, 1e-6), 0.0, 1.0))
         speed = float(np.hypot(*vel[sdc])) if st.step > 0 else self._speed
         g = self._ego_frame(self._goal)
-        obs = {"ego": np.array([speed, size[sdc, 0], size[sdc, 1], g[0], g[1], progress], np.float32),
-               "agents": agents, "agents_mask": mask, "map": mp, "map_mask": mm, "map_type": mt}
+        obs = {
+            "ego": np.array([speed, size[sdc, 0], size[sdc, 1], g[0], g[1], progress], np.float32),
+            "agents": agents,
+            "agents_mask": mask,
+            "map": mp,
+            "map_mask": mm,
+            "map_type": mt,
+        }
         others = np.flatnonzero(valid & (dist < 15.0))
         others = others[others != sdc]
-        hits = _overlap(_box_corners(ego[None, :2], ego[None, 2], size[None, sdc, :2])[0],
-                        _box_corners(pose[others, :2], pose[others, 2], size[others, :2]))
+        hits = _overlap(
+            _box_corners(ego[None, :2], ego[None, 2], size[None, sdc, :2])[0],
+            _box_corners(pose[others, :2], pose[others, 2], size[others, :2]),
+        )
         ids = [self.scene.agents.ids[int(self._agent_index[i])] for i in others[hits]]
-        lane_d = float(_segment_distance(ego[:2], self._lane_a, self._lane_b).min()) if len(self._lane_a) else 0.0
-        info = {"collision": bool(len(ids)), "collided_with": ids, "offroad": bool(lane_d > cfg.offroad_distance),
-                "lane_distance": lane_d, "goal_distance": goal_d, "goal_progress": progress, "step": int(st.step),
-                "scenario_id": self.scene.scenario_id or ""}
+        lane_d = (
+            float(_segment_distance(ego[:2], self._lane_a, self._lane_b).min()) if len(self._lane_a) else 0.0
+        )
+        info = {
+            "collision": bool(len(ids)),
+            "collided_with": ids,
+            "offroad": bool(lane_d > cfg.offroad_distance),
+            "lane_distance": lane_d,
+            "goal_distance": goal_d,
+            "goal_progress": progress,
+            "step": int(st.step),
+            "scenario_id": self.scene.scenario_id or "",
+        }
         return obs, info
 
     # ------------------------------------------------------------------ gym API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Start an episode. ``options={"scene": i}`` picks scene ``i`` (default: drawn with the seed)."""
         super().reset(seed=seed)
         options = options or {}
         if "scene" in options:
             i = int(options["scene"])
             if not 0 <= i < len(self.scenes):
-                raise ConfigError(f"scene {i} out of range (0..{len(self.scenes) - 1})", field="options.scene")
+                raise ConfigError(
+                    f"scene {i} out of range (0..{len(self.scenes) - 1})", field="options.scene"
+                )
             self._scene_i = i
         else:
             self._scene_i = int(self.np_random.integers(len(self.scenes)))
         sim_seed = int(self.np_random.integers(2**31 - 1))
         scene = self.scene
         with torch.no_grad():
-            self._state = self.sim.reset([scene], [self.prompts[self._scene_i]], num_rollouts=1, seed=sim_seed,
-                                         controllers={"sdc": Controller.EXTERNAL})
+            self._state = self.sim.reset(
+                [scene],
+                [self.prompts[self._scene_i]],
+                num_rollouts=1,
+                seed=sim_seed,
+                controllers={"sdc": Controller.EXTERNAL},
+            )
         b = self._state.batch
         self._sdc = int(b.sdc_slot[0])
         self._agent_index = b.agent_index[0].cpu().numpy()
         self._map_points = b.map_points[0].cpu().numpy().astype(np.float64)
         self._map_point_mask = b.map_point_mask[0].cpu().numpy().astype(bool)
         self._map_type = b.map_type[0].cpu().numpy().astype(np.int64)
-        lanes = [scene.map.polyline(f)[:, :2] for f in range(scene.map.num_features)
-                 if int(scene.map.kinds[f]) == int(MapFeatureKind.LANE) and len(scene.map.polyline(f)) >= 2]
+        lanes = [
+            scene.map.polyline(f)[:, :2]
+            for f in range(scene.map.num_features)
+            if int(scene.map.kinds[f]) == int(MapFeatureKind.LANE) and len(scene.map.polyline(f)) >= 2
+        ]
         self._lane_a = np.concatenate([p[:-1] for p in lanes]) if lanes else np.zeros((0, 2))
         self._lane_b = np.concatenate([p[1:] for p in lanes]) if lanes else np.zeros((0, 2))
         ci, sdc_i = scene.current_index, scene.sdc_index
@@ -347,13 +400,18 @@ class ProsimAVEnv(gym.Env):
             raise ConfigError(f"action {act.tolist()} has non-finite values", field="action")
         if cfg.action == ActionMode.BICYCLE:
             if act.shape != (2,):
-                raise ConfigError(f"bicycle action must be [accel, steer], got shape {list(act.shape)}", field="action")
-            nx, ny, nh, nv = bicycle_step(x, y, h, self._speed, act[0], act[1], self.sim.config.dt, self._wheelbase,
-                                          cfg.limits)
+                raise ConfigError(
+                    f"bicycle action must be [accel, steer], got shape {list(act.shape)}", field="action"
+                )
+            nx, ny, nh, nv = bicycle_step(
+                x, y, h, self._speed, act[0], act[1], self.sim.config.dt, self._wheelbase, cfg.limits
+            )
             self._speed = float(nv)
             return np.array([nx, ny, nh])
         if act.shape != (3,):
-            raise ConfigError(f"pose action must be [dx, dy, dheading], got shape {list(act.shape)}", field="action")
+            raise ConfigError(
+                f"pose action must be [dx, dy, dheading], got shape {list(act.shape)}", field="action"
+            )
         lo, hi = self.action_space.low, self.action_space.high
         d = np.clip(act, lo, hi)
         c, s = np.cos(h), np.sin(h)
@@ -372,10 +430,15 @@ class ProsimAVEnv(gym.Env):
             self.sim.step(self._state, external=torch.tensor(pose, dtype=torch.float32))
         obs, info = self._observe()
         cfg = self.config
-        reward = (self._prev_goal_d - info["goal_distance"]) - cfg.collision_penalty * info["collision"] \
+        reward = (
+            (self._prev_goal_d - info["goal_distance"])
+            - cfg.collision_penalty * info["collision"]
             - cfg.offroad_penalty * info["offroad"]
+        )
         self._prev_goal_d = info["goal_distance"]
-        terminated = info["goal_distance"] < cfg.goal_radius or (cfg.terminate_on_collision and info["collision"])
+        terminated = info["goal_distance"] < cfg.goal_radius or (
+            cfg.terminate_on_collision and info["collision"]
+        )
         truncated = bool(self._state.step >= cfg.episode_steps and not terminated)
         return obs, float(reward), bool(terminated), truncated, info
 
@@ -390,8 +453,12 @@ class ProsimAVEnv(gym.Env):
         from prosim.viz.render import SceneRenderer, Trajectories
 
         r = self.rollout()
-        traj = Trajectories.from_future(self.scene, r.position[0, 0], r.heading[0, 0], r.valid[0, 0], r.agent_index[0])
-        ren = SceneRenderer(self.scene, traj, self.prompts[self._scene_i], view_radius=50.0, center=self._ego[:2])
+        traj = Trajectories.from_future(
+            self.scene, r.position[0, 0], r.heading[0, 0], r.valid[0, 0], r.agent_index[0]
+        )
+        ren = SceneRenderer(
+            self.scene, traj, self.prompts[self._scene_i], view_radius=50.0, center=self._ego[:2]
+        )
         try:
             return ren.to_rgb(traj.current_index + self._state.step)
         finally:

@@ -91,7 +91,9 @@ class BenchSettings:
     def __post_init__(self) -> None:
         unknown = sorted(set(self.tables) - set(TABLES))
         if unknown:
-            raise ConfigError(f"unknown bench table {unknown[0]!r}; expected some of {list(TABLES)}", field="tables")
+            raise ConfigError(
+                f"unknown bench table {unknown[0]!r}; expected some of {list(TABLES)}", field="tables"
+            )
         object.__setattr__(self, "tables", tuple(self.tables))
 
 
@@ -116,7 +118,9 @@ def count_flops(fn: Callable[[], Any]) -> int:
     return int(counter.get_total_flops())
 
 
-def time_rollout(model: ProSimModel, batch: Any, settings: BenchSettings, device: torch.device) -> dict[str, Any]:
+def time_rollout(
+    model: ProSimModel, batch: Any, settings: BenchSettings, device: torch.device
+) -> dict[str, Any]:
     """Warm-up, then ``repeats`` timed rollouts; returns the cell's measurements."""
     gen = torch.Generator(device=device).manual_seed(settings.seed)
 
@@ -140,9 +144,14 @@ def time_rollout(model: ProSimModel, batch: Any, settings: BenchSettings, device
         flops = count_flops(run) if settings.flops else None
     b = int(batch.agent_pos.shape[0])
     med = statistics.median(times)
-    return {"latency_s": round(med, 5), "per_scene_s": round(med / b, 5),
-            "runs_s": [round(t, 5) for t in times], "cpu_s": round(statistics.median(cpu), 5), "flops": flops,
-            "peak_memory_mb": round(_peak_memory_mb(device), 1)}
+    return {
+        "latency_s": round(med, 5),
+        "per_scene_s": round(med / b, 5),
+        "runs_s": [round(t, 5) for t in times],
+        "cpu_s": round(statistics.median(cpu), 5),
+        "flops": flops,
+        "peak_memory_mb": round(_peak_memory_mb(device), 1),
+    }
 
 
 def _batch(b: int, a: int, s: int, cond: Condition, frac: float, seed: int, device: torch.device) -> Any:
@@ -158,12 +167,18 @@ def _real_batch(spec: str, device: torch.device) -> tuple[Any, dict[str, Any]]:
     scene = load_scene(spec)
     batch = collate([scene]).to(device)
     h = batch.window.history_steps
-    info = {"scene": spec, "agents": int((batch.agent_mask & batch.agent_valid[:, :, h - 1]).sum()),
-            "agent_slots": int(batch.agent_pos.shape[1]), "segments": int(batch.map_mask.sum())}
+    info = {
+        "scene": spec,
+        "agents": int((batch.agent_mask & batch.agent_valid[:, :, h - 1]).sum()),
+        "agent_slots": int(batch.agent_pos.shape[1]),
+        "segments": int(batch.map_mask.sum()),
+    }
     return batch, info
 
 
-def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig | None = None) -> dict[str, Any]:
+def run_benchmark(
+    settings: BenchSettings = BenchSettings(), config: ModelConfig | None = None
+) -> dict[str, Any]:
     """Run the grid and return one JSON-able dict (see the module docstring)."""
     if settings.repeats < 5:
         raise ConfigError(f"repeats must be at least 5, got {settings.repeats}", field="repeats")
@@ -203,15 +218,26 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
         batches, agents, fracs, mid_agents = (1, 4), (16, 64), (0.5, 1.0), 32
         conds = [conds[0], conds[-1]]
     else:
-        batches, agents, fracs, mid_agents = (1, 4, 8, 16), (16, 32, 64, 128, 192, 256), (0.25, 0.5, 0.75, 1.0), 64
+        batches, agents, fracs, mid_agents = (
+            (1, 4, 8, 16),
+            (16, 32, 64, 128, 192, 256),
+            (0.25, 0.5, 0.75, 1.0),
+            64,
+        )
     run_tables = settings.tables or TABLES
 
     def cell(b: int, a: int, cond: Condition, frac: float) -> dict[str, Any]:
         batch = _batch(b, a, segs, cond, frac, settings.seed, device)
         t0 = time.perf_counter()
         res = time_rollout(model, batch, settings, device)
-        row = {"batch": b, "agents": a, "segments": segs, "condition": cond.value,
-               "prompt_fraction": 0.0 if cond is Condition.UNCONDITIONAL else frac, **res}
+        row = {
+            "batch": b,
+            "agents": a,
+            "segments": segs,
+            "condition": cond.value,
+            "prompt_fraction": 0.0 if cond is Condition.UNCONDITIONAL else frac,
+            **res,
+        }
         log.info("%s (%.1fs)", row, time.perf_counter() - t0)
         return row
 
@@ -237,8 +263,13 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
     else:
         tb = _batch(1, 60, segs if quick else 1500, Condition.UNCONDITIONAL, 0.0, settings.seed, device)
         info = {"scene": "synthetic", "agents": 60, "agent_slots": 60, "segments": int(tb.map_mask.sum())}
-    target = {**info, "batch": 1, "condition": "unconditional", **time_rollout(model, tb, settings, device),
-              "target_s": TARGET_LATENCY_S}
+    target = {
+        **info,
+        "batch": 1,
+        "condition": "unconditional",
+        **time_rollout(model, tb, settings, device),
+        "target_s": TARGET_LATENCY_S,
+    }
     target["meets_target"] = target["latency_s"] <= TARGET_LATENCY_S
 
     def lat(table: str, **match: Any) -> float | None:
@@ -268,14 +299,24 @@ def run_benchmark(settings: BenchSettings = BenchSettings(), config: ModelConfig
     checks["batch_ratio_target"] = round(TARGET_BATCH16_RATIO, 3)
     return {
         "benchmark": "prosim rollout latency (8 s rollout, Tables A2-A4 layout)",
-        "device": _device_name(device), "torch": torch.__version__, "python": platform.python_version(),
+        "device": _device_name(device),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
         "threads": torch.get_num_threads() if device.type == "cpu" else None,
-        "quick": quick, "repeats": settings.repeats, "warmup": settings.warmup,
-        "config": cfg.to_dict(), "parameters": model.num_parameters(),
-        "text_error": text_error, "target": target, "tables": tables, "checks": checks,
+        "quick": quick,
+        "repeats": settings.repeats,
+        "warmup": settings.warmup,
+        "config": cfg.to_dict(),
+        "parameters": model.num_parameters(),
+        "text_error": text_error,
+        "target": target,
+        "tables": tables,
+        "checks": checks,
         "elapsed_s": round(time.perf_counter() - started, 1),
-        "caveat": ("CPU numbers come from a machine shared with other jobs; medians of "
-                   f"{settings.repeats} runs, peak memory is the process peak RSS on CPU"),
+        "caveat": (
+            "CPU numbers come from a machine shared with other jobs; medians of "
+            f"{settings.repeats} runs, peak memory is the process peak RSS on CPU"
+        ),
     }
 
 

@@ -111,7 +111,6 @@ class EvalConfig:
         return 0.5 if 0.5 in self.prompt_ratios else self.prompt_ratios[0]
 
 
-
 def config_dict(config: EvalConfig) -> dict[str, Any]:
     d = dataclasses.asdict(config)
     d["conditions"] = config.conditions.value
@@ -134,8 +133,10 @@ def parse_ratios(text: str | Sequence[str]) -> tuple[float, ...]:
             try:
                 v = float(tok)
             except ValueError:
-                raise ConfigError(f"prompt ratio {tok!r} is not a number; expected percentages like 25,50,75,100",
-                                  field="--prompts") from None
+                raise ConfigError(
+                    f"prompt ratio {tok!r} is not a number; expected percentages like 25,50,75,100",
+                    field="--prompts",
+                ) from None
             r = v / 100.0 if v > 1.0 else v
             if not 0.0 < r <= 1.0:
                 raise ConfigError(f"prompt ratio {tok!r} is outside (0, 100] %", field="--prompts")

@@ -43,7 +43,6 @@ def _gt_future(scene: Scene, index: np.ndarray, t: int) -> tuple[np.ndarray, np.
     return pos, val
 
 
-
 def _pool_scores(reports: Sequence[Sequence[Any]], into: dict[str, list[float]]) -> None:
     for per_scene in reports:
         for rep in per_scene:
@@ -55,11 +54,18 @@ def _pool_scores(reports: Sequence[Sequence[Any]], into: dict[str, list[float]])
 
 
 def _finish_scores(acc: Mapping[str, list[float]]) -> dict[str, dict[str, float]]:
-    out = {k: {"n": int(v[0]), "pass_rate": v[1] / v[0], "mean_score": v[2] / v[0]} for k, v in acc.items() if v[0]}
+    out = {
+        k: {"n": int(v[0]), "pass_rate": v[1] / v[0], "mean_score": v[2] / v[0]}
+        for k, v in acc.items()
+        if v[0]
+    }
     n = sum(v[0] for v in acc.values())
     if n:
-        out["all"] = {"n": int(n), "pass_rate": sum(v[1] for v in acc.values()) / n,
-                      "mean_score": sum(v[2] for v in acc.values()) / n}
+        out["all"] = {
+            "n": int(n),
+            "pass_rate": sum(v[1] for v in acc.values()) / n,
+            "mean_score": sum(v[2] for v in acc.values()) / n,
+        }
     return out
 
 
@@ -70,15 +76,31 @@ def _rows_without_gain(ades: Mapping[str, float], columns: Sequence[Any]) -> lis
     for col in columns:
         key = condition_key(col.condition)
         paper = PAPER_RESULTS.get(key)
-        rows.append(dataclasses.asdict(TableRow(col.label, key, ades.get(key), None,
-                                                None if paper is None else paper[0],
-                                                None if paper is None else paper[1])))
+        rows.append(
+            dataclasses.asdict(
+                TableRow(
+                    col.label,
+                    key,
+                    ades.get(key),
+                    None,
+                    None if paper is None else paper[0],
+                    None if paper is None else paper[1],
+                )
+            )
+        )
     return rows
 
 
-def run_controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, seed_counter: list[int],
-                     tput: Throughput, progress: Progress, notes: list[str],
-                     pools: Sequence[PromptPool]) -> dict[str, Any]:
+def run_controllability(
+    spec: PolicySpec,
+    scenes: Sequence[Scene],
+    config: EvalConfig,
+    seed_counter: list[int],
+    tput: Throughput,
+    progress: Progress,
+    notes: list[str],
+    pools: Sequence[PromptPool],
+) -> dict[str, Any]:
     from prosim.labels import score_rollouts
 
     main = config.main_ratio
@@ -110,7 +132,7 @@ def run_controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalC
             for b, i in enumerate(chunk):
                 scene = scenes[i]
                 gt, gv = _gt_future(scene, np.asarray(ro.agent_index[b]), ro.num_steps)
-                pred, pv = ro.position[b], ro.valid[b]                                # [M, A, T, 2], [M, A, T]
+                pred, pv = ro.position[b], ro.valid[b]  # [M, A, T, 2], [M, A, T]
                 if r is None:
                     for a in (acc_main, *acc_ratio.values()):
                         a.add(UNCONDITIONAL, pred, gt[None], gv[None], pv)
@@ -120,14 +142,20 @@ def run_controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalC
                     acc_ratio[r].add(c, pred, gt[None], gv[None], pv)
                 if (r is None or r == main) and c in follow_keys:
                     target = pools[i].sample(all_key if r is None else c, main)
-                    _pool_scores(score_rollouts(_slice_rollout(ro, b), [scene], [target]), follow.setdefault(c, {}))
+                    _pool_scores(
+                        score_rollouts(_slice_rollout(ro, b), [scene], [target]), follow.setdefault(c, {})
+                    )
             progress.update()
     seed_counter[0] += math.ceil(len(scenes) / config.batch_size)
     ades = acc_main.result()
     base = ades.get(UNCONDITIONAL, float("nan"))
-    report: dict[str, Any] = {"data_ratio": main, "ratios": list(config.prompt_ratios), "ade": ades,
-                              "control_rollouts": config.control_rollouts,
-                              "prompts_per_scene": _mean_counts(pools, main)}
+    report: dict[str, Any] = {
+        "data_ratio": main,
+        "ratios": list(config.prompt_ratios),
+        "ade": ades,
+        "control_rollouts": config.control_rollouts,
+        "prompts_per_scene": _mean_counts(pools, main),
+    }
     if np.isfinite(base) and base > 0:
         report["table1"] = [dataclasses.asdict(x) for x in build_table(ades, TABLE1)]
         report["table_a1"] = [dataclasses.asdict(x) for x in build_table(ades, TABLE_A1)]
@@ -135,12 +163,15 @@ def run_controllability(spec: PolicySpec, scenes: Sequence[Scene], config: EvalC
         by_ratio = {r: a.result() for r, a in acc_ratio.items()}
         report["prompt_quantity"] = prompt_quantity_table(by_ratio) if len(by_ratio) > 1 else None
         if not spec.uses_prompts:
-            notes.append("ignores prompts: its prompted rollouts equal the unconditional one (same seed), so "
-                         "% Gain is 0 and the pass rates measure how often the log's prompts hold without "
-                         "being asked")
+            notes.append(
+                "ignores prompts: its prompted rollouts equal the unconditional one (same seed), so "
+                "% Gain is 0 and the pass rates measure how often the log's prompts hold without "
+                "being asked"
+            )
     else:
-        notes.append(f"the unconditional ADE is {base!r} m (0 = the policy reproduces the log), so % Gain is "
-                     "undefined")
+        notes.append(
+            f"the unconditional ADE is {base!r} m (0 = the policy reproduces the log), so % Gain is undefined"
+        )
         report["table1"] = _rows_without_gain(ades, TABLE1)
         report["table_a1"] = _rows_without_gain(ades, TABLE_A1)
         report["all_combinations"] = []
@@ -158,5 +189,9 @@ def _mean_counts(pools: Sequence[PromptPool], ratio: float) -> dict[str, float]:
 
 def _slice_rollout(ro: Any, b: int) -> Any:
     """A view of scene ``b`` of a rollout with the attributes :func:`prosim.labels.score_rollouts` reads."""
-    return SimpleNamespace(position=ro.position[b: b + 1], heading=ro.heading[b: b + 1],
-                           valid=ro.valid[b: b + 1], agent_ids=ro.agent_ids[b: b + 1])
+    return SimpleNamespace(
+        position=ro.position[b : b + 1],
+        heading=ro.heading[b : b + 1],
+        valid=ro.valid[b : b + 1],
+        agent_ids=ro.agent_ids[b : b + 1],
+    )

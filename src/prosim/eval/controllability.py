@@ -61,8 +61,11 @@ def parse_condition(condition: str | Iterable[PromptType | str]) -> frozenset[Pr
     try:
         return frozenset(PromptType(p) for p in parts)
     except ValueError:
-        raise ProsimError(f"unknown prompt type in condition {condition!r}; expected '+'-joined "
-                          f"{[t.value for t in _ORDER]} or 'none' / 'all'", field="condition") from None
+        raise ProsimError(
+            f"unknown prompt type in condition {condition!r}; expected '+'-joined "
+            f"{[t.value for t in _ORDER]} or 'none' / 'all'",
+            field="condition",
+        ) from None
 
 
 def condition_key(condition: str | Iterable[PromptType | str]) -> str:
@@ -81,31 +84,47 @@ class Column:
 
 #: Paper Table 1 (columns left to right).
 TABLE1: tuple[Column, ...] = (
-    Column("Goal Point", "goal"), Column("Route Sketch", "sketch"), Column("Action Tag", "action"),
-    Column("Text", "text"), Column("All w/o Text", "goal+sketch+action"),
+    Column("Goal Point", "goal"),
+    Column("Route Sketch", "sketch"),
+    Column("Action Tag", "action"),
+    Column("Text", "text"),
+    Column("All w/o Text", "goal+sketch+action"),
     Column("All Types", "goal+sketch+action+text"),
 )
 #: Paper Appendix Table A1 (reading order).
 TABLE_A1: tuple[Column, ...] = (
-    Column("Goal + Sketch", "goal+sketch"), Column("Goal + Text", "goal+text"),
-    Column("Sketch + Action", "sketch+action"), Column("Sketch + Text", "sketch+text"),
-    Column("Goal + Action + Sketch", "goal+sketch+action"), Column("Goal + Action + Text", "goal+action+text"),
-    Column("Text + Sketch + Action", "sketch+action+text"), Column("All Types", "goal+sketch+action+text"),
+    Column("Goal + Sketch", "goal+sketch"),
+    Column("Goal + Text", "goal+text"),
+    Column("Sketch + Action", "sketch+action"),
+    Column("Sketch + Text", "sketch+text"),
+    Column("Goal + Action + Sketch", "goal+sketch+action"),
+    Column("Goal + Action + Text", "goal+action+text"),
+    Column("Text + Sketch + Action", "sketch+action+text"),
+    Column("All Types", "goal+sketch+action+text"),
 )
 #: The paper's numbers (ADE m, % Gain) for side-by-side reporting (WOMD, 50 % of prompts).
 PAPER_RESULTS: dict[str, tuple[float, float]] = {
-    "goal": (0.3882, 59.12), "sketch": (0.5137, 45.91), "action": (0.6718, 29.26), "text": (0.6937, 26.96),
-    "goal+sketch+action": (0.3635, 61.72), "goal+sketch+action+text": (0.2877, 69.71),
-    "goal+sketch": (0.4845, 48.98), "goal+text": (0.5983, 37.00), "sketch+action": (0.5588, 41.16),
-    "sketch+text": (0.5698, 40.00), "goal+action+text": (0.5663, 40.37), "sketch+action+text": (0.5311, 44.08),
+    "goal": (0.3882, 59.12),
+    "sketch": (0.5137, 45.91),
+    "action": (0.6718, 29.26),
+    "text": (0.6937, 26.96),
+    "goal+sketch+action": (0.3635, 61.72),
+    "goal+sketch+action+text": (0.2877, 69.71),
+    "goal+sketch": (0.4845, 48.98),
+    "goal+text": (0.5983, 37.00),
+    "sketch+action": (0.5588, 41.16),
+    "sketch+text": (0.5698, 40.00),
+    "goal+action+text": (0.5663, 40.37),
+    "sketch+action+text": (0.5311, 44.08),
 }
 #: Prompt sampling ratios of the prompt-quantity ablation (paper Fig. 4); 0.5 is the default.
 PROMPT_RATIOS: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
 DEFAULT_PROMPT_RATIO = 0.5
 
 
-def displacement_sums(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray,
-                      pred_valid: np.ndarray | None = None) -> tuple[float, int]:
+def displacement_sums(
+    pred: np.ndarray, gt: np.ndarray, valid: np.ndarray, pred_valid: np.ndarray | None = None
+) -> tuple[float, int]:
     """``(Σ ||pred - gt||, #valid)`` over valid entries.
 
     Args:
@@ -117,16 +136,19 @@ def displacement_sums(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray,
     """
     p, g = np.asarray(pred, dtype=np.float64), np.asarray(gt, dtype=np.float64)
     if p.shape[-1] != 2 or g.shape[-1] != 2:
-        raise ProsimError(f"positions must end in 2 (x, y); got {list(p.shape)} and {list(g.shape)}",
-                          field="position")
+        raise ProsimError(
+            f"positions must end in 2 (x, y); got {list(p.shape)} and {list(g.shape)}", field="position"
+        )
     try:
         err = np.linalg.norm(p - g, axis=-1)
         mask = np.broadcast_to(np.asarray(valid, dtype=bool), err.shape)
         if pred_valid is not None:
             mask = mask & np.broadcast_to(np.asarray(pred_valid, dtype=bool), err.shape)
     except ValueError as exc:
-        raise ProsimError(f"prediction {list(p.shape)}, log {list(g.shape)} and validity shapes do not "
-                          f"broadcast ({exc})", field="position") from None
+        raise ProsimError(
+            f"prediction {list(p.shape)}, log {list(g.shape)} and validity shapes do not broadcast ({exc})",
+            field="position",
+        ) from None
     return float(err[mask].sum()), int(mask.sum())
 
 
@@ -149,8 +171,14 @@ class ADEAccumulator:
         self._sum: dict[str, float] = {}
         self._count: dict[str, int] = {}
 
-    def add(self, condition: str | Iterable[PromptType | str], pred: np.ndarray, gt: np.ndarray,
-            valid: np.ndarray, pred_valid: np.ndarray | None = None) -> None:
+    def add(
+        self,
+        condition: str | Iterable[PromptType | str],
+        pred: np.ndarray,
+        gt: np.ndarray,
+        valid: np.ndarray,
+        pred_valid: np.ndarray | None = None,
+    ) -> None:
         key = condition_key(condition)
         s, n = displacement_sums(pred, gt, valid, pred_valid)
         self._sum[key] = self._sum.get(key, 0.0) + s
@@ -169,8 +197,9 @@ class ADEAccumulator:
 def percent_gain(ade_uncond: float, ade_prompted: float) -> float:
     """``(ADE_uncond - ADE_prompted) / ADE_uncond × 100`` (percent)."""
     if not (np.isfinite(ade_uncond) and ade_uncond > 0):
-        raise ProsimError(f"unconditional ADE {ade_uncond!r} must be a positive number of metres",
-                          field="ade_uncond")
+        raise ProsimError(
+            f"unconditional ADE {ade_uncond!r} must be a positive number of metres", field="ade_uncond"
+        )
     return float((ade_uncond - ade_prompted) / ade_uncond * 100.0)
 
 
@@ -197,16 +226,25 @@ def build_table(ade_by_condition: Mapping[Any, float], columns: Sequence[Column]
     """Rows of a table layout from ``condition -> ADE`` (must contain the unconditional ``"none"``)."""
     ades = _normalise(ade_by_condition)
     if UNCONDITIONAL not in ades:
-        raise ProsimError("the ADE of the unconditional rollout ('none') is needed for % Gain",
-                          field="ade_by_condition")
+        raise ProsimError(
+            "the ADE of the unconditional rollout ('none') is needed for % Gain", field="ade_by_condition"
+        )
     base = ades[UNCONDITIONAL]
     rows = []
     for col in columns:
         key = condition_key(col.condition)
         a = ades.get(key)
         paper = PAPER_RESULTS.get(key)
-        rows.append(TableRow(col.label, key, a, None if a is None else percent_gain(base, a),
-                             None if paper is None else paper[0], None if paper is None else paper[1]))
+        rows.append(
+            TableRow(
+                col.label,
+                key,
+                a,
+                None if a is None else percent_gain(base, a),
+                None if paper is None else paper[0],
+                None if paper is None else paper[1],
+            )
+        )
     return rows
 
 
@@ -219,8 +257,9 @@ def all_combinations_table(ade_by_condition: Mapping[Any, float]) -> list[TableR
     return build_table(ades, cols)
 
 
-def prompt_quantity_table(ade_by_ratio: Mapping[float, Mapping[Any, float]],
-                          ade_uncond: float | None = None) -> dict[str, dict[str, float]]:
+def prompt_quantity_table(
+    ade_by_ratio: Mapping[float, Mapping[Any, float]], ade_uncond: float | None = None
+) -> dict[str, dict[str, float]]:
     """% Gain per condition per prompt sampling ratio (the paper's Fig. 4 data).
 
     Args:
@@ -257,12 +296,17 @@ def table_markdown(rows: Sequence[TableRow], title: str | None = None, with_pape
     head = "| Prompt | " + " | ".join(r.label for r in rows) + " |"
     sep = "|---|" + "---:|" * len(rows)
     lines = [f"**{title}**", ""] if title else []
-    lines += [head, sep,
-              "| ADE (m) ↓ | " + " | ".join(_fmt(r.ade) for r in rows) + " |",
-              "| % Gain ↑ | " + " | ".join(_fmt(r.gain_percent, True) for r in rows) + " |"]
+    lines += [
+        head,
+        sep,
+        "| ADE (m) ↓ | " + " | ".join(_fmt(r.ade) for r in rows) + " |",
+        "| % Gain ↑ | " + " | ".join(_fmt(r.gain_percent, True) for r in rows) + " |",
+    ]
     if with_paper:
-        lines += ["| paper ADE (m, WOMD) | " + " | ".join(_fmt(r.paper_ade) for r in rows) + " |",
-                  "| paper % Gain (WOMD) | " + " | ".join(_fmt(r.paper_gain_percent, True) for r in rows) + " |"]
+        lines += [
+            "| paper ADE (m, WOMD) | " + " | ".join(_fmt(r.paper_ade) for r in rows) + " |",
+            "| paper % Gain (WOMD) | " + " | ".join(_fmt(r.paper_gain_percent, True) for r in rows) + " |",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -276,9 +320,11 @@ def quantity_markdown(table: Mapping[str, Mapping[str, float]], title: str | Non
     return "\n".join(lines) + "\n"
 
 
-def controllability_report(ade_by_condition: Mapping[Any, float],
-                           quantity: Mapping[float, Mapping[Any, float]] | None = None,
-                           data_label: str = "") -> dict[str, Any]:
+def controllability_report(
+    ade_by_condition: Mapping[Any, float],
+    quantity: Mapping[float, Mapping[Any, float]] | None = None,
+    data_label: str = "",
+) -> dict[str, Any]:
     """Everything the paper reports on controllability, as a JSON-ready dict.
 
     Keys: ``data`` (the label of the evaluation data, e.g. ``"held-out SUMO"``), ``ade`` (condition ->
@@ -300,8 +346,12 @@ def controllability_report(ade_by_condition: Mapping[Any, float],
 def report_markdown(report: Mapping[str, Any]) -> str:
     """Markdown for :func:`controllability_report` output (Table 1, Table A1, prompt quantity)."""
     label = f" ({report['data']})" if report.get("data") else ""
-    parts = [table_markdown([TableRow(**r) for r in report["table1"]], f"Table 1: realism and controllability{label}"),
-             table_markdown([TableRow(**r) for r in report["table_a1"]], f"Table A1: prompt combinations{label}")]
+    parts = [
+        table_markdown(
+            [TableRow(**r) for r in report["table1"]], f"Table 1: realism and controllability{label}"
+        ),
+        table_markdown([TableRow(**r) for r in report["table_a1"]], f"Table A1: prompt combinations{label}"),
+    ]
     if report.get("prompt_quantity"):
         parts.append(quantity_markdown(report["prompt_quantity"], f"Prompt quantity: % Gain by ratio{label}"))
     return "\n".join(parts)
@@ -309,6 +359,7 @@ def report_markdown(report: Mapping[str, Any]) -> str:
 
 def write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     """Write ``obj`` as indented JSON (atomic; NaN/inf written as null)."""
+
     def clean(x: Any) -> Any:
         if isinstance(x, float):
             return x if np.isfinite(x) else None
@@ -319,6 +370,7 @@ def write_json(path: str | os.PathLike[str], obj: Any) -> Path:
         if isinstance(x, (list, tuple)):
             return [clean(v) for v in x]
         return x
+
     out = Path(path)
     atomic_write_text(out, json.dumps(clean(obj), indent=2, allow_nan=False) + "\n")
     return out

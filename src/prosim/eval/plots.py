@@ -47,7 +47,9 @@ def plot_realism(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
     fig, ax = plt.subplots(figsize=(max(8.0, 0.7 * len(labels) * max(1, len(rows)) / 2 + 4), 4.2))
     width = 0.8 / max(1, len(rows))
     for k, r in enumerate(rows):
-        vals = [r["composite"], r["kinematic"], r["interactive"], r["map_based"]] + [r["likelihoods"][f] for f in feats]
+        vals = [r["composite"], r["kinematic"], r["interactive"], r["map_based"]] + [
+            r["likelihoods"][f] for f in feats
+        ]
         xs = [i + (k - (len(rows) - 1) / 2) * width for i in range(len(labels))]
         ax.bar(xs, [_num(v) for v in vals], width=width, label=f"{r['model']} ({r['data']})")
     ax.set_xticks(range(len(labels)))
@@ -114,10 +116,15 @@ def write_plots(out_dir: str | Path, summary: Mapping[str, Any]) -> dict[str, Pa
         slug = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
         cols = {r["condition"]: r for r in ctrl["table1"] + ctrl["table_a1"]}
         if any(r.get("gain_percent") is not None for r in cols.values()):
-            paths[f"gain_{slug}"] = plot_gain(list(cols.values()), out / f"gain_{slug}.png",
-                                              f"% Gain per prompt condition ({name}, {ev.get('data', '')})")
+            paths[f"gain_{slug}"] = plot_gain(
+                list(cols.values()),
+                out / f"gain_{slug}.png",
+                f"% Gain per prompt condition ({name}, {ev.get('data', '')})",
+            )
         if ctrl.get("prompt_quantity"):
             paths[f"prompt_quantity_{slug}"] = plot_prompt_quantity(
-                ctrl["prompt_quantity"], out / f"prompt_quantity_{slug}.png",
-                f"Prompt quantity analysis ({name}, {ev.get('data', '')})")
+                ctrl["prompt_quantity"],
+                out / f"prompt_quantity_{slug}.png",
+                f"Prompt quantity analysis ({name}, {ev.get('data', '')})",
+            )
     return paths

@@ -45,8 +45,9 @@ def resolve_policy(spec: str, device: str = "cpu", seed: int = 0) -> PolicySpec:
     """
     policy, info = load_policy(spec, device=device, seed=seed, field="--model")
     source = info.spec if info.path is None else str(info.path)
-    return PolicySpec(info.name, policy, uses_prompts=info.follows_prompts, supports_text=info.supports_text,
-                      source=source)
+    return PolicySpec(
+        info.name, policy, uses_prompts=info.follows_prompts, supports_text=info.supports_text, source=source
+    )
 
 
 __all__ = ["Baseline", "PolicySpec", "default_checkpoint", "resolve_policy"]

@@ -140,7 +140,9 @@ WOSAC_2024_FEATURES: tuple[FeatureSpec, ...] = (
 #: traffic-light violation (Bernoulli, weight 0.05, map bucket). Bins unchanged.
 WOSAC_2025_FEATURES: tuple[FeatureSpec, ...] = tuple(
     FeatureSpec(f.name, f.estimator, 0.05, f.bucket, f.min_val, f.max_val, f.num_bins, f.pseudocount)
-    if f.name == "distance_to_road_edge" else f for f in WOSAC_2024_FEATURES
+    if f.name == "distance_to_road_edge"
+    else f
+    for f in WOSAC_2024_FEATURES
 ) + (_b("traffic_light_violation", 0.05, _M),)
 
 
@@ -232,14 +234,24 @@ def prepare_tracks(scene: Scene) -> SceneTracks:
     wanted = {int(i) for i in scene.tracks_to_predict} | {scene.sdc_index}
     eval_slots = np.array([k for k, i in enumerate(sim_index) if int(i) in wanted], dtype=np.int64)
     if eval_slots.size == 0:
-        raise ProsimError("no evaluated agent (SDC or tracks_to_predict) is valid at the current step",
-                          path=scene.source.path, record=scene.source.record, field="tracks_to_predict")
+        raise ProsimError(
+            "no evaluated agent (SDC or tracks_to_predict) is valid at the current step",
+            path=scene.source.path,
+            record=scene.source.record,
+            field="tracks_to_predict",
+        )
     size = ag.size[sim_index].astype(np.float64).copy()
-    size[:, ci + 1:] = size[:, ci:ci + 1]
+    size[:, ci + 1 :] = size[:, ci : ci + 1]
     return SceneTracks(
-        scene=scene, sim_index=sim_index, eval_slots=eval_slots,
-        position=ag.position[sim_index].astype(np.float64), heading=ag.heading[sim_index].astype(np.float64),
-        size=size, valid=ag.valid[sim_index].copy(), types=ag.types[sim_index].copy())
+        scene=scene,
+        sim_index=sim_index,
+        eval_slots=eval_slots,
+        position=ag.position[sim_index].astype(np.float64),
+        heading=ag.heading[sim_index].astype(np.float64),
+        size=size,
+        valid=ag.valid[sim_index].copy(),
+        types=ag.types[sim_index].copy(),
+    )
 
 
 def road_edge_segments(scene: Scene, device: str | torch.device = "cpu") -> RoadEdgeSegments:
@@ -248,8 +260,12 @@ def road_edge_segments(scene: Scene, device: str | torch.device = "cpu") -> Road
     return RoadEdgeSegments.from_polylines([scene.map.polyline(int(i)) for i in idx]).to(device)
 
 
-def check_simulated(tracks: SceneTracks, simulated: np.ndarray, agent_ids: Sequence[str] | None = None,
-                    where: str | None = None) -> np.ndarray:
+def check_simulated(
+    tracks: SceneTracks,
+    simulated: np.ndarray,
+    agent_ids: Sequence[str] | None = None,
+    where: str | None = None,
+) -> np.ndarray:
     """Validate ``simulated [M, A_sim, F, 4]`` against the scene; returns it in sim-agent order (float64).
 
     With ``agent_ids`` (the submission's order) the agents are matched by id and reordered; an unknown,
@@ -262,7 +278,10 @@ def check_simulated(tracks: SceneTracks, simulated: np.ndarray, agent_ids: Seque
     if sim.ndim != 4 or sim.shape[2] != n_future or sim.shape[3] != 4:
         raise RolloutMismatchError(
             f"simulated trajectories have shape {list(sim.shape)}; expected [M, {n_agents}, {n_future}, 4] "
-            f"(x, y, z, heading) for scenario {sid}", path=where, field="simulated")
+            f"(x, y, z, heading) for scenario {sid}",
+            path=where,
+            field="simulated",
+        )
     if sim.shape[0] < 1:
         raise RolloutMismatchError("no rollouts; expected M >= 1", path=where, field="simulated")
     if agent_ids is not None:
@@ -278,21 +297,31 @@ def check_simulated(tracks: SceneTracks, simulated: np.ndarray, agent_ids: Seque
             raise RolloutMismatchError(
                 f"agents do not match the scenario {sid}'s {n_agents} sim agents (valid at the current step): "
                 f"missing {missing[:5]}{'...' if len(missing) > 5 else ''}, "
-                f"unexpected {extra[:5]}{'...' if len(extra) > 5 else ''}", path=where, field="agent_ids")
+                f"unexpected {extra[:5]}{'...' if len(extra) > 5 else ''}",
+                path=where,
+                field="agent_ids",
+            )
         if sim.shape[1] != len(ids):
-            raise RolloutMismatchError(f"{sim.shape[1]} agents in the array but {len(ids)} ids",
-                                       path=where, field="simulated")
+            raise RolloutMismatchError(
+                f"{sim.shape[1]} agents in the array but {len(ids)} ids", path=where, field="simulated"
+            )
         sim = sim[:, [pos[a] for a in expected]]
     elif sim.shape[1] != n_agents:
         raise RolloutMismatchError(
             f"simulated trajectories have {sim.shape[1]} agents; scenario {sid} has {n_agents} sim agents "
-            f"(valid at step {tracks.scene.current_index})", path=where, field="simulated")
+            f"(valid at step {tracks.scene.current_index})",
+            path=where,
+            field="simulated",
+        )
     bad = ~np.isfinite(sim)
     if bad.any():
         m, a, t, c = np.argwhere(bad)[0]
         raise RolloutMismatchError(
             f"non-finite value in rollout {m}, agent {tracks.agent_ids[a]!r}, step {t}, channel "
-            f"{'xyzh'[c]}; expected finite numbers", path=where, field="simulated")
+            f"{'xyzh'[c]}; expected finite numbers",
+            path=where,
+            field="simulated",
+        )
     return sim
 
 
@@ -325,12 +354,22 @@ def kinematic_features(position: np.ndarray, heading: np.ndarray, dt: float) -> 
     accel = central_diff(speed) / dt
     dh_step = _wrap(central_diff(heading) * 2.0) / 2.0
     d2h_step = _wrap(central_diff(dh_step) * 2.0) / 2.0
-    return {"linear_speed": speed, "linear_acceleration": accel, "angular_speed": dh_step / dt,
-            "angular_acceleration": d2h_step / dt ** 2}
+    return {
+        "linear_speed": speed,
+        "linear_acceleration": accel,
+        "angular_speed": dh_step / dt,
+        "angular_acceleration": d2h_step / dt**2,
+    }
 
 
-def time_to_collision(position: np.ndarray, heading: np.ndarray, size: np.ndarray, valid: np.ndarray,
-                      eval_slots: np.ndarray, dt: float) -> np.ndarray:
+def time_to_collision(
+    position: np.ndarray,
+    heading: np.ndarray,
+    size: np.ndarray,
+    valid: np.ndarray,
+    eval_slots: np.ndarray,
+    dt: float,
+) -> np.ndarray:
     """WOSAC time to collision with the object followed ahead, ``[S, E, T]`` seconds in ``[0, 5]``.
 
     Args:
@@ -345,7 +384,7 @@ def time_to_collision(position: np.ndarray, heading: np.ndarray, size: np.ndarra
     speed = np.linalg.norm(np.stack([central_diff(xy[..., 0]), central_diff(xy[..., 1])], -1), axis=-1) / dt
     e = eval_slots
     ego_xy, ego_h, ego_size, ego_speed = xy[:, e], heading[:, e], size[:, e], speed[:, e]  # [S, E, T, ..]
-    yaw_diff = np.abs(heading[:, None, :, :] - ego_h[:, :, None, :])                     # [S, E, A, T]
+    yaw_diff = np.abs(heading[:, None, :, :] - ego_h[:, :, None, :])  # [S, E, A, T]
     c, s = np.abs(np.cos(yaw_diff)), np.abs(np.sin(yaw_diff))
     hl, hw = 0.5 * size[:, None, :, :, 0], 0.5 * size[:, None, :, :, 1]
     long_off = hl * c + hw * s
@@ -356,44 +395,67 @@ def time_to_collision(position: np.ndarray, heading: np.ndarray, size: np.ndarra
     dy = -sh * rel[..., 0] + ch * rel[..., 1]
     long_dist = dx - 0.5 * ego_size[:, :, None, :, 0] - long_off
     lat_overlap = np.abs(dy) - 0.5 * ego_size[:, :, None, :, 1] - lat_off
-    follow = ((long_dist > 0) & (yaw_diff <= TTC_MAX_HEADING_DIFF) & (lat_overlap < 0)
-              & ((lat_overlap < -TTC_SMALL_OVERLAP_M) | (yaw_diff <= TTC_MAX_HEADING_DIFF_SMALL_OVERLAP)))
+    follow = (
+        (long_dist > 0)
+        & (yaw_diff <= TTC_MAX_HEADING_DIFF)
+        & (lat_overlap < 0)
+        & ((lat_overlap < -TTC_SMALL_OVERLAP_M) | (yaw_diff <= TTC_MAX_HEADING_DIFF_SMALL_OVERLAP))
+    )
     follow &= np.broadcast_to(valid[:, None, :, :], follow.shape)
     masked = np.where(follow, long_dist, long_dist + FAR_DISTANCE)
-    ahead = np.argmin(masked, axis=2)                                                  # [S, E, T]
+    ahead = np.argmin(masked, axis=2)  # [S, E, T]
     dist = np.take_along_axis(masked, ahead[:, :, None, :], axis=2)[:, :, 0]
-    other_speed = np.take_along_axis(np.broadcast_to(speed[:, None], masked.shape), ahead[:, :, None, :],
-                                     axis=2)[:, :, 0]
+    other_speed = np.take_along_axis(
+        np.broadcast_to(speed[:, None], masked.shape), ahead[:, :, None, :], axis=2
+    )[:, :, 0]
     rel_speed = ego_speed - other_speed
     with np.errstate(divide="ignore", invalid="ignore"):
-        ttc = np.where(rel_speed > 0, np.minimum(dist / np.where(rel_speed > 0, rel_speed, 1.0), MAX_TTC_S),
-                       MAX_TTC_S)
+        ttc = np.where(
+            rel_speed > 0, np.minimum(dist / np.where(rel_speed > 0, rel_speed, 1.0), MAX_TTC_S), MAX_TTC_S
+        )
     return ttc
 
 
-def distance_to_nearest_object(position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor,
-                               valid: torch.Tensor, eval_slots: np.ndarray,
-                               cutoff: float | None) -> torch.Tensor:
+def distance_to_nearest_object(
+    position: torch.Tensor,
+    heading: torch.Tensor,
+    size: torch.Tensor,
+    valid: torch.Tensor,
+    eval_slots: np.ndarray,
+    cutoff: float | None,
+) -> torch.Tensor:
     """Signed distance between rounded boxes, min over the other valid agents: ``[S, E, T]`` metres.
 
     Inputs ``[S, A, T, ...]`` (torch); pairs with an invalid box, self pairs (and pairs certainly beyond
     ``cutoff``) count as 1e10.
     """
-    pos = position[..., :2].permute(0, 2, 1, 3)                          # [S, T, A, 2]
-    d = pairwise_box_signed_distance(pos, heading.transpose(1, 2), size[..., 0].transpose(1, 2),
-                                     size[..., 1].transpose(1, 2), valid.transpose(1, 2),
-                                     query=torch.as_tensor(eval_slots), cutoff=cutoff, rounded=True)
-    return d.amin(-1).transpose(1, 2)                                   # [S, E, T]
+    pos = position[..., :2].permute(0, 2, 1, 3)  # [S, T, A, 2]
+    d = pairwise_box_signed_distance(
+        pos,
+        heading.transpose(1, 2),
+        size[..., 0].transpose(1, 2),
+        size[..., 1].transpose(1, 2),
+        valid.transpose(1, 2),
+        query=torch.as_tensor(eval_slots),
+        cutoff=cutoff,
+        rounded=True,
+    )
+    return d.amin(-1).transpose(1, 2)  # [S, E, T]
 
 
-def distance_to_road_edge(position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor,
-                          segments: RoadEdgeSegments, z_stretch: float) -> torch.Tensor:
+def distance_to_road_edge(
+    position: torch.Tensor,
+    heading: torch.Tensor,
+    size: torch.Tensor,
+    segments: RoadEdgeSegments,
+    z_stretch: float,
+) -> torch.Tensor:
     """Max over the 4 bottom corners of the signed distance to the road edge (> 0 off-road), metres.
 
     Inputs ``[..., 3]`` centres, ``[...]`` headings, ``[..., 3]`` sizes; output ``[...]``. Invalid steps
     are not masked here (see :func:`compute_features`).
     """
-    corners = box_corners(position[..., :2], heading, size[..., 0], size[..., 1])       # [..., 4, 2]
+    corners = box_corners(position[..., :2], heading, size[..., 0], size[..., 1])  # [..., 4, 2]
     z = (position[..., 2] - 0.5 * size[..., 2])[..., None, None].expand(*corners.shape[:-1], 1)
     pts = torch.cat([corners, z], dim=-1)
     sd = signed_distance_to_polylines(pts, segments, z_stretch=z_stretch)
@@ -415,8 +477,14 @@ class Features:
     ade: np.ndarray
 
 
-def compute_features(tracks: SceneTracks, position: np.ndarray, heading: np.ndarray, valid: np.ndarray,
-                     segments: RoadEdgeSegments, config: RealismConfig) -> Features:
+def compute_features(
+    tracks: SceneTracks,
+    position: np.ndarray,
+    heading: np.ndarray,
+    valid: np.ndarray,
+    segments: RoadEdgeSegments,
+    config: RealismConfig,
+) -> Features:
     """Compute every feature for ``S`` samples of the full series.
 
     Args:
@@ -434,26 +502,43 @@ def compute_features(tracks: SceneTracks, position: np.ndarray, heading: np.ndar
     series = {k: v[..., fut] for k, v in kin.items()}
 
     # interactive features on the future steps (history is the log for every sample)
-    pos_f, head_f, size_f, valid_f = position[:, :, fut], heading[:, :, fut], size[:, :, fut], valid[:, :, fut]
+    pos_f, head_f, size_f, valid_f = (
+        position[:, :, fut],
+        heading[:, :, fut],
+        size[:, :, fut],
+        valid[:, :, fut],
+    )
 
     def tp(a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)
 
     with torch.no_grad():
-        dist = distance_to_nearest_object(tp(pos_f), tp(head_f), tp(size_f), torch.as_tensor(valid_f), e,
-                                          config.distance_cutoff_m).double().numpy()
+        dist = (
+            distance_to_nearest_object(
+                tp(pos_f), tp(head_f), tp(size_f), torch.as_tensor(valid_f), e, config.distance_cutoff_m
+            )
+            .double()
+            .numpy()
+        )
         dist = np.where(valid_f[:, e], dist, FAR_DISTANCE)
-        road = distance_to_road_edge(tp(pos_f[:, e]), tp(head_f[:, e]), tp(size_f[:, e]), segments,
-                                     config.z_stretch).double().numpy()
+        road = (
+            distance_to_road_edge(
+                tp(pos_f[:, e]), tp(head_f[:, e]), tp(size_f[:, e]), segments, config.z_stretch
+            )
+            .double()
+            .numpy()
+        )
         road = np.where(valid_f[:, e], road, -FAR_DISTANCE)
     ttc = time_to_collision(position, heading, size, valid, e, dt)[..., fut]
     series.update(distance_to_nearest_object=dist, time_to_collision=ttc, distance_to_road_edge=road)
     per_step = {"collision_indication": dist < 0.0, "offroad_indication": road > 0.0}
     if any(f.name == "traffic_light_violation" for f in config.features):
-        per_step["traffic_light_violation"] = traffic_light_violation(tracks, position[:, e], valid[:, e])[..., fut]
+        per_step["traffic_light_violation"] = traffic_light_violation(tracks, position[:, e], valid[:, e])[
+            ..., fut
+        ]
 
     # ADE over the 91-step series: 3-D error summed over log-valid steps / number of log-valid steps
-    lv = tracks.valid[e]                                                   # [E, T]
+    lv = tracks.valid[e]  # [E, T]
     err = np.linalg.norm(position[:, e] - tracks.position[None, e], axis=-1)
     ade = (err * lv).sum(-1) / np.maximum(lv.sum(-1), 1)
     return Features(series, per_step, ade)
@@ -478,7 +563,7 @@ def _nearest_segment_plus_quirk(xy: np.ndarray, a: np.ndarray, b: np.ndarray, ch
     order = morton_order(p)
     out = torch.empty(p.shape[0], dtype=torch.long)
     for i in range(0, p.shape[0], chunk):
-        rows = order[i:i + chunk]
+        rows = order[i : i + chunk]
         q = p[rows]
         lo, hi = q.amin(0), q.amax(0)
         corners = torch.stack([lo, torch.stack([lo[0], hi[1]]), hi, torch.stack([hi[0], lo[1]])])
@@ -505,8 +590,11 @@ def traffic_light_violation(tracks: SceneTracks, position: np.ndarray, valid: np
     scene = tracks.scene
     s_, e_, t_ = position.shape[:3]
     out = np.zeros((s_, e_, t_), dtype=bool)
-    lanes = [int(i) for i in scene.map.indices_of(MapFeatureKind.LANE)
-             if int(scene.map.subtypes[i]) == int(LaneType.SURFACE_STREET)]
+    lanes = [
+        int(i)
+        for i in scene.map.indices_of(MapFeatureKind.LANE)
+        if int(scene.map.subtypes[i]) == int(LaneType.SURFACE_STREET)
+    ]
     sig = scene.signals
     if not lanes or sig.num_lanes == 0:
         return out
@@ -532,13 +620,13 @@ def traffic_light_violation(tracks: SceneTracks, position: np.ndarray, valid: np
         # (unclipped; comparing metric projections = comparing the challenge's relative t)
         sa, sb = pl[:-1], pl[1:]
         sab = sb - sa
-        sden = np.maximum((sab ** 2).sum(-1), 1e-12)
+        sden = np.maximum((sab**2).sum(-1), 1e-12)
         st = np.clip(((stop - sa) * sab).sum(-1) / sden, 0.0, 1.0)
         # the same "+" formula as the object-to-lane search (the challenge uses one helper for both)
         j = int(np.argmin(np.linalg.norm((stop - sa) + st[:, None] * sab, axis=-1)))
         direction = sab[j] / math.sqrt(sden[j])
         stop_proj = float((stop - sa[j]) @ direction)
-        proj = (position[..., :2] - sa[j]) @ direction                    # [S, E, T]
+        proj = (position[..., :2] - sa[j]) @ direction  # [S, E, T]
         crossed = np.zeros_like(out)
         crossed[..., 1:] = (proj[..., :-1] < stop_proj) & (proj[..., 1:] > stop_proj)
         on_lane = nearest == li
@@ -571,7 +659,7 @@ def histogram_log_likelihood(log_values: np.ndarray, sim_values: np.ndarray, spe
         ``log_values``-shaped ``ln p(bin(log value))`` with ``p_k = (n_k + c) / Σ (n_k + c)``.
     """
     e = log_values.shape[0]
-    sim_bins = _bin_index(np.moveaxis(sim_values, 0, 1).reshape(e, -1), spec)        # [E, M*F]
+    sim_bins = _bin_index(np.moveaxis(sim_values, 0, 1).reshape(e, -1), spec)  # [E, M*F]
     counts = np.zeros((e, spec.num_bins), dtype=np.float64)
     np.add.at(counts, (np.repeat(np.arange(e), sim_bins.shape[1]), sim_bins.reshape(-1)), 1.0)
     counts += spec.pseudocount
@@ -593,9 +681,15 @@ def feature_masks(log_valid: np.ndarray, types: np.ndarray, ttc_vehicles_only: b
     speed = _shift_and(log_valid)
     accel = _shift_and(speed)
     ttc = log_valid & (types[:, None] == int(AgentType.VEHICLE)) if ttc_vehicles_only else log_valid
-    return {"linear_speed": speed, "angular_speed": speed, "linear_acceleration": accel,
-            "angular_acceleration": accel, "distance_to_nearest_object": log_valid,
-            "distance_to_road_edge": log_valid, "time_to_collision": ttc}
+    return {
+        "linear_speed": speed,
+        "angular_speed": speed,
+        "linear_acceleration": accel,
+        "angular_acceleration": accel,
+        "distance_to_nearest_object": log_valid,
+        "distance_to_road_edge": log_valid,
+        "time_to_collision": ttc,
+    }
 
 
 @dataclass
@@ -650,8 +744,14 @@ def metametric(likelihoods: Mapping[str, float], config: RealismConfig) -> float
     return float(sum(f.weight * likelihoods[f.name] for f in config.features))
 
 
-def score_scene(scene: Scene, simulated: np.ndarray, config: RealismConfig | None = None, *,
-                agent_ids: Sequence[str] | None = None, where: str | None = None) -> RealismResult:
+def score_scene(
+    scene: Scene,
+    simulated: np.ndarray,
+    config: RealismConfig | None = None,
+    *,
+    agent_ids: Sequence[str] | None = None,
+    where: str | None = None,
+) -> RealismResult:
     """Score ``M`` simulated rollouts of one scene with the WOSAC realism meta-metric.
 
     Args:
@@ -673,23 +773,37 @@ def score_scene(scene: Scene, simulated: np.ndarray, config: RealismConfig | Non
     ci = scene.current_index
     segments = road_edge_segments(scene)
     if segments.num_segments == 0:
-        log.warning("scenario %s has no road edges: distance_to_road_edge is +1e10 everywhere", scene.scenario_id)
+        log.warning(
+            "scenario %s has no road edges: distance_to_road_edge is +1e10 everywhere", scene.scenario_id
+        )
 
     # log sample (S = 1, logged validity) and sim samples (S = M, history from the log, future valid)
     hist = slice(0, ci + 1)
-    pos = np.concatenate([np.broadcast_to(tracks.position[None, :, hist], (m,) + tracks.position[:, hist].shape),
-                          sim[..., :3]], axis=2)
-    head = np.concatenate([np.broadcast_to(tracks.heading[None, :, hist], (m,) + tracks.heading[:, hist].shape),
-                           sim[..., 3]], axis=2)
-    valid = np.concatenate([np.broadcast_to(tracks.valid[None, :, hist], (m,) + tracks.valid[:, hist].shape),
-                            np.ones(sim.shape[:3], dtype=bool)], axis=2)
+    pos = np.concatenate(
+        [
+            np.broadcast_to(tracks.position[None, :, hist], (m,) + tracks.position[:, hist].shape),
+            sim[..., :3],
+        ],
+        axis=2,
+    )
+    head = np.concatenate(
+        [np.broadcast_to(tracks.heading[None, :, hist], (m,) + tracks.heading[:, hist].shape), sim[..., 3]],
+        axis=2,
+    )
+    valid = np.concatenate(
+        [
+            np.broadcast_to(tracks.valid[None, :, hist], (m,) + tracks.valid[:, hist].shape),
+            np.ones(sim.shape[:3], dtype=bool),
+        ],
+        axis=2,
+    )
     all_pos = np.concatenate([tracks.position[None], pos], 0)
     all_head = np.concatenate([tracks.heading[None], head], 0)
     all_valid = np.concatenate([tracks.valid[None], valid], 0)
     feats = compute_features(tracks, all_pos, all_head, all_valid, segments, config)
 
     e = tracks.eval_slots
-    log_valid = tracks.valid[e][:, ci + 1:]                                 # [E, F]
+    log_valid = tracks.valid[e][:, ci + 1 :]  # [E, F]
     types = tracks.types[e]
     masks = feature_masks(log_valid, types, config.ttc_vehicles_only)
     likelihoods: dict[str, float] = {}
@@ -699,7 +813,7 @@ def score_scene(scene: Scene, simulated: np.ndarray, config: RealismConfig | Non
     for spec in config.features:
         if spec.estimator is Estimator.HISTOGRAM:
             values = feats.series[spec.name]
-            ll = histogram_log_likelihood(values[0], values[1:], spec)     # [E, F]
+            ll = histogram_log_likelihood(values[0], values[1:], spec)  # [E, F]
             mk = masks[spec.name]
             n = mk.sum()
             likelihoods[spec.name] = float(np.exp((ll * mk).sum() / n)) if n else float("nan")
@@ -709,24 +823,35 @@ def score_scene(scene: Scene, simulated: np.ndarray, config: RealismConfig | Non
             flags = feats.per_step[spec.name] & log_valid[None]
             if spec.name == "traffic_light_violation":
                 flags = flags & (types[None, :, None] == int(AgentType.VEHICLE))
-            ind = flags.any(-1).astype(np.float64)                          # [S, E]
-            ll = histogram_log_likelihood(ind[0], ind[1:], spec)            # [E]
+            ind = flags.any(-1).astype(np.float64)  # [S, E]
+            ll = histogram_log_likelihood(ind[0], ind[1:], spec)  # [E]
             likelihoods[spec.name] = float(np.exp(ll.mean()))
             per_object[spec.name] = ll.tolist()
             key = spec.name.removesuffix("_indication")  # collision, offroad, traffic_light_violation
             rates[key] = float(ind[1:].mean())
             log_rates[key] = float(ind[0].mean())
-    ade_sim = feats.ade[1:]                                                 # [M, E]
+    ade_sim = feats.ade[1:]  # [M, E]
     return RealismResult(
-        scenario_id=scene.scenario_id, challenge=config.challenge.value, num_rollouts=m,
-        num_sim_agents=len(tracks.sim_index), num_evaluated=len(e), evaluated_ids=tracks.eval_ids,
-        likelihoods=likelihoods, metametric=metametric(likelihoods, config),
-        buckets=bucket_scores(likelihoods, config), ade=float(ade_sim.mean()),
-        min_ade=float(ade_sim.mean(1).min()), rates=rates, log_rates=log_rates,
-        per_object_log_likelihood=per_object)
+        scenario_id=scene.scenario_id,
+        challenge=config.challenge.value,
+        num_rollouts=m,
+        num_sim_agents=len(tracks.sim_index),
+        num_evaluated=len(e),
+        evaluated_ids=tracks.eval_ids,
+        likelihoods=likelihoods,
+        metametric=metametric(likelihoods, config),
+        buckets=bucket_scores(likelihoods, config),
+        ade=float(ade_sim.mean()),
+        min_ade=float(ade_sim.mean(1).min()),
+        rates=rates,
+        log_rates=log_rates,
+        per_object_log_likelihood=per_object,
+    )
 
 
-def aggregate_results(results: Sequence[RealismResult], config: RealismConfig | None = None) -> dict[str, Any]:
+def aggregate_results(
+    results: Sequence[RealismResult], config: RealismConfig | None = None
+) -> dict[str, Any]:
     """Dataset score: the plain mean over scenes of every field; buckets from the mean likelihoods (§5)."""
     config = config or RealismConfig()
     if not results:
@@ -761,15 +886,16 @@ class InvalidFill(str, Enum):
     HOLD = "hold"
 
 
-def log_replay_rollouts(scene: Scene, num_rollouts: int = N_ROLLOUTS,
-                        invalid: InvalidFill | str = InvalidFill.SOURCE_ZERO) -> np.ndarray:
+def log_replay_rollouts(
+    scene: Scene, num_rollouts: int = N_ROLLOUTS, invalid: InvalidFill | str = InvalidFill.SOURCE_ZERO
+) -> np.ndarray:
     """The oracle submission: ``num_rollouts`` copies of the logged future, ``[M, A_sim, F, 4]``."""
     fill = InvalidFill(invalid)
     ci = scene.current_index
     idx = sim_agent_indices(scene)
-    pos = scene.agents.position[idx, ci + 1:].astype(np.float64)
-    head = scene.agents.heading[idx, ci + 1:].astype(np.float64)
-    val = scene.agents.valid[idx, ci + 1:]
+    pos = scene.agents.position[idx, ci + 1 :].astype(np.float64)
+    head = scene.agents.heading[idx, ci + 1 :].astype(np.float64)
+    val = scene.agents.valid[idx, ci + 1 :]
     if fill is InvalidFill.SOURCE_ZERO:
         pos = np.where(val[..., None], pos, -np.asarray(scene.frame.origin, dtype=np.float64))
         head = np.where(val, head, 0.0)
@@ -778,7 +904,7 @@ def log_replay_rollouts(scene: Scene, num_rollouts: int = N_ROLLOUTS,
         full_h = scene.agents.heading[idx, :].astype(np.float64)
         full_v = scene.agents.valid[idx, :]
         t = np.arange(full_v.shape[1])
-        last = np.maximum.accumulate(np.where(full_v, t[None], 0), axis=1)[:, ci + 1:]
+        last = np.maximum.accumulate(np.where(full_v, t[None], 0), axis=1)[:, ci + 1 :]
         pos = np.take_along_axis(full_p, last[..., None], axis=1)
         head = np.take_along_axis(full_h, last, axis=1)
     one = np.concatenate([pos, head[..., None]], axis=-1)
@@ -793,8 +919,9 @@ def lift_to_xyzh(scene: Scene, xy_heading: np.ndarray, agent_index: np.ndarray |
     """
     arr = np.asarray(xy_heading, dtype=np.float64)
     if arr.ndim != 4 or arr.shape[-1] != 3:
-        raise RolloutMismatchError(f"expected [M, A, F, 3] (x, y, heading), got {list(arr.shape)}",
-                                   field="simulated")
+        raise RolloutMismatchError(
+            f"expected [M, A, F, 3] (x, y, heading), got {list(arr.shape)}", field="simulated"
+        )
     idx = sim_agent_indices(scene) if agent_index is None else np.asarray(agent_index)
     z = scene.agents.position[idx, scene.current_index, 2].astype(np.float64)
     zz = np.broadcast_to(z[None, :, None, None], arr.shape[:3] + (1,))
@@ -804,14 +931,21 @@ def lift_to_xyzh(scene: Scene, xy_heading: np.ndarray, agent_index: np.ndarray |
 class MissingAgents(str, Enum):
     """What :func:`simulated_from_arrays` does with sim agents absent from a rollout."""
 
-    ERROR = "error"    #: raise :class:`RolloutMismatchError` naming them
-    LOG = "log"        #: replay their log (as :func:`log_replay_rollouts`; they are obstacles only)
+    ERROR = "error"  #: raise :class:`RolloutMismatchError` naming them
+    LOG = "log"  #: replay their log (as :func:`log_replay_rollouts`; they are obstacles only)
 
 
-def simulated_from_arrays(scene: Scene, agent_ids: Sequence[str], position: np.ndarray, heading: np.ndarray,
-                          z: np.ndarray | None = None, valid: np.ndarray | None = None, *,
-                          invalid: InvalidFill | str = InvalidFill.SOURCE_ZERO,
-                          missing: MissingAgents | str = MissingAgents.ERROR) -> np.ndarray:
+def simulated_from_arrays(
+    scene: Scene,
+    agent_ids: Sequence[str],
+    position: np.ndarray,
+    heading: np.ndarray,
+    z: np.ndarray | None = None,
+    valid: np.ndarray | None = None,
+    *,
+    invalid: InvalidFill | str = InvalidFill.SOURCE_ZERO,
+    missing: MissingAgents | str = MissingAgents.ERROR,
+) -> np.ndarray:
     """Build the metric's ``[M, A_sim, F, 4]`` input from a simulator's per-slot arrays.
 
     Args:
@@ -830,23 +964,31 @@ def simulated_from_arrays(scene: Scene, agent_ids: Sequence[str], position: np.n
     head = np.asarray(heading, dtype=np.float64)
     m, a, f = head.shape
     if pos.shape != (m, a, f, 2) or len(agent_ids) != a:
-        raise RolloutMismatchError(f"position {list(pos.shape)}, heading {list(head.shape)} and {len(agent_ids)} "
-                                   "agent ids disagree; expected [M, A, F, 2], [M, A, F] and A ids",
-                                   field="simulated")
+        raise RolloutMismatchError(
+            f"position {list(pos.shape)}, heading {list(head.shape)} and {len(agent_ids)} "
+            "agent ids disagree; expected [M, A, F, 2], [M, A, F] and A ids",
+            field="simulated",
+        )
     idx = sim_agent_indices(scene)
     ci = scene.current_index
     ids = [scene.agents.ids[i] for i in idx]
     slot_of = {str(k): s for s, k in enumerate(agent_ids) if str(k)}
     absent = [k for k in ids if k not in slot_of]
     if absent and miss is MissingAgents.ERROR:
-        raise RolloutMismatchError(f"{len(absent)} of scenario {scene.scenario_id}'s {len(ids)} sim agents are not "
-                                   f"in the rollout: {absent[:5]}{'...' if len(absent) > 5 else ''}",
-                                   field="agent_ids")
+        raise RolloutMismatchError(
+            f"{len(absent)} of scenario {scene.scenario_id}'s {len(ids)} sim agents are not "
+            f"in the rollout: {absent[:5]}{'...' if len(absent) > 5 else ''}",
+            field="agent_ids",
+        )
     out = log_replay_rollouts(scene, m, InvalidFill.SOURCE_ZERO)
     if out.shape[2] != f:
-        raise RolloutMismatchError(f"rollout has {f} future steps; scenario {scene.scenario_id} has {out.shape[2]}",
-                                   field="simulated")
-    vz = np.broadcast_to(scene.agents.position[idx, ci, 2].astype(np.float64)[None, :, None], (m, len(idx), f))
+        raise RolloutMismatchError(
+            f"rollout has {f} future steps; scenario {scene.scenario_id} has {out.shape[2]}",
+            field="simulated",
+        )
+    vz = np.broadcast_to(
+        scene.agents.position[idx, ci, 2].astype(np.float64)[None, :, None], (m, len(idx), f)
+    )
     zz = None if z is None else np.asarray(z, dtype=np.float64)
     ok = np.ones((m, a, f), bool) if valid is None else np.asarray(valid, dtype=bool)
     far = -np.asarray(scene.frame.origin, dtype=np.float64)
@@ -863,9 +1005,13 @@ def simulated_from_arrays(scene: Scene, agent_ids: Sequence[str], position: np.n
                 h = np.where(v, h, 0.0)
             else:
                 t = np.arange(f)
-                last = np.maximum.accumulate(np.where(v, t[None], -1), axis=1)          # [M, F]
-                start = np.concatenate([scene.agents.position[idx[k], ci].astype(np.float64),
-                                        [float(scene.agents.heading[idx[k], ci])]])
+                last = np.maximum.accumulate(np.where(v, t[None], -1), axis=1)  # [M, F]
+                start = np.concatenate(
+                    [
+                        scene.agents.position[idx[k], ci].astype(np.float64),
+                        [float(scene.agents.heading[idx[k], ci])],
+                    ]
+                )
                 full = np.concatenate([xyz, h[..., None]], -1)
                 held = np.take_along_axis(full, np.maximum(last, 0)[..., None], axis=1)
                 held = np.where((last >= 0)[..., None], held, start)
@@ -875,9 +1021,15 @@ def simulated_from_arrays(scene: Scene, agent_ids: Sequence[str], position: np.n
     return out
 
 
-def simulated_from_rollout(scene: Scene, rollout: Any, b: int, where: str | None = None, *,
-                           invalid: InvalidFill | str = InvalidFill.SOURCE_ZERO,
-                           missing: MissingAgents | str = MissingAgents.ERROR) -> np.ndarray:
+def simulated_from_rollout(
+    scene: Scene,
+    rollout: Any,
+    b: int,
+    where: str | None = None,
+    *,
+    invalid: InvalidFill | str = InvalidFill.SOURCE_ZERO,
+    missing: MissingAgents | str = MissingAgents.ERROR,
+) -> np.ndarray:
     """Scene ``b`` of a :class:`prosim.sim.Rollout` as the metric's ``[M, A_sim, F, 4]`` (x, y, z, heading),
     scene frame: the one Rollout -> WOSAC adapter (``prosim eval`` and rollout files use it).
 
@@ -899,25 +1051,39 @@ def simulated_from_rollout(scene: Scene, rollout: Any, b: int, where: str | None
     if lacking and miss is MissingAgents.ERROR:
         raise RolloutMismatchError(
             f"scenario {sid} has {len(sim_idx)} agents valid at the current step but the rollout has "
-            f"{len(slot_of)} agents and lacks {len(lacking)} of them (first {lacking[0]!r})", path=where,
-            field=f"agent_ids[{b}]")
+            f"{len(slot_of)} agents and lacks {len(lacking)} of them (first {lacking[0]!r})",
+            path=where,
+            field=f"agent_ids[{b}]",
+        )
     ids = np.asarray(rollout.agent_ids[b])
     slot_ids = [""] * len(index)
     for i, k in slot_of.items():
         if str(ids[k]) and str(ids[k]) != scene.agents.ids[i]:
             raise RolloutMismatchError(
                 f"scenario {sid}: slot {k} is agent {str(ids[k])!r} but agent_index points at "
-                f"{scene.agents.ids[i]!r}", path=where, field=f"agent_ids[{b}]")
+                f"{scene.agents.ids[i]!r}",
+                path=where,
+                field=f"agent_ids[{b}]",
+            )
         slot_ids[k] = scene.agents.ids[i]
     f = scene.num_steps - scene.current_index - 1
     t = int(rollout.num_steps)
     if t < f:
         raise RolloutMismatchError(
             f"scenario {sid} has {f} future steps but the rollout covers {t}; realism needs the whole future",
-            path=where, field="position")
+            path=where,
+            field="position",
+        )
     try:
-        return simulated_from_arrays(scene, slot_ids, np.asarray(rollout.position[b])[:, :, :f],
-                                     np.asarray(rollout.heading[b])[:, :, :f], np.asarray(rollout.z[b])[:, :, :f],
-                                     np.asarray(rollout.valid[b])[:, :, :f], invalid=invalid, missing=miss)
+        return simulated_from_arrays(
+            scene,
+            slot_ids,
+            np.asarray(rollout.position[b])[:, :, :f],
+            np.asarray(rollout.heading[b])[:, :, :f],
+            np.asarray(rollout.z[b])[:, :, :f],
+            np.asarray(rollout.valid[b])[:, :, :f],
+            invalid=invalid,
+            missing=miss,
+        )
     except RolloutMismatchError as err:
         raise err.with_context(path=where) from None

@@ -45,15 +45,21 @@ def check_rollout_for_scenes(rollout: Any, scenes: Sequence[Scene], where: str |
         simulated_from_rollout(scene, rollout, b, where)
 
 
-
 def _score_worker_init() -> None:
     import torch
 
     torch.set_num_threads(1)  # one process per core: no oversubscription
 
 
-def run_realism(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, seed_counter: list[int],
-             tput: Throughput, progress: Progress, notes: list[str]) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
+def run_realism(
+    spec: PolicySpec,
+    scenes: Sequence[Scene],
+    config: EvalConfig,
+    seed_counter: list[int],
+    tput: Throughput,
+    progress: Progress,
+    notes: list[str],
+) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
     rconf = RealismConfig.for_challenge(config.challenge)
     pending: list[tuple[str, Any]] = []  # (scene name, RealismResult or Future), in scene order
     skipped: list[str] = []
@@ -62,15 +68,20 @@ def run_realism(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, s
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        pool = ProcessPoolExecutor(config.workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_score_worker_init)
+        pool = ProcessPoolExecutor(
+            config.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_score_worker_init
+        )
     try:
         for chunk in chunks(len(scenes), config.batch_size):
             batch = [scenes[i] for i in chunk]
             sim = make_simulator(spec.policy, batch, config)
             t0 = time.perf_counter()
-            ro = sim.rollout(batch, [listed_prompts(x) for x in batch], num_rollouts=config.rollouts,
-                             seed=config.seed + seed_counter[0])
+            ro = sim.rollout(
+                batch,
+                [listed_prompts(x) for x in batch],
+                num_rollouts=config.rollouts,
+                seed=config.seed + seed_counter[0],
+            )
             tput.add(time.perf_counter() - t0, ro)
             seed_counter[0] += 1
             for b, i in enumerate(chunk):
@@ -99,8 +110,10 @@ def run_realism(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, s
         d["scene"] = name
         per_scene.append(d)
     if skipped:
-        notes.append(f"realism skipped {len(skipped)} scene(s) without an evaluated agent (SDC or "
-                     f"tracks_to_predict valid at the current step): {skipped[:5]}")
+        notes.append(
+            f"realism skipped {len(skipped)} scene(s) without an evaluated agent (SDC or "
+            f"tracks_to_predict valid at the current step): {skipped[:5]}"
+        )
     if not results:
         notes.append("realism: no scene could be scored")
         return None, per_scene
@@ -110,8 +123,9 @@ def run_realism(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, s
     return summary, per_scene
 
 
-def evaluate_rollout_file(path: str | os.PathLike[str], scenes: Sequence[Scene], config: EvalConfig,
-                          data_label: str = "") -> PolicyEvaluation:
+def evaluate_rollout_file(
+    path: str | os.PathLike[str], scenes: Sequence[Scene], config: EvalConfig, data_label: str = ""
+) -> PolicyEvaluation:
     """Realism of precomputed rollouts (a :meth:`prosim.sim.Rollout.save` file) of scenes from the dataset.
 
     The rollout's scenes are found in ``scenes`` by scenario id (or taken in order when the rollout has no
@@ -131,13 +145,20 @@ def evaluate_rollout_file(path: str | os.PathLike[str], scenes: Sequence[Scene],
                 by_id[s.scenario_id] = s
         lost = [s for s in ids if s not in by_id]
         if lost:
-            raise FormatError(f"the rollout is for scenario {lost[0]!r}, which is not in the dataset "
-                              f"({len(scenes)} scenes)", path=p, field="scenario_ids")
+            raise FormatError(
+                f"the rollout is for scenario {lost[0]!r}, which is not in the dataset "
+                f"({len(scenes)} scenes)",
+                path=p,
+                field="scenario_ids",
+            )
         matched = [by_id[s] for s in ids]
     else:
         if ro.num_scenes > len(scenes):
-            raise FormatError(f"the rollout has {ro.num_scenes} scenes but the dataset only {len(scenes)}",
-                              path=p, field="scenario_ids")
+            raise FormatError(
+                f"the rollout has {ro.num_scenes} scenes but the dataset only {len(scenes)}",
+                path=p,
+                field="scenario_ids",
+            )
         matched = list(scenes[: ro.num_scenes])
     check_rollout_for_scenes(ro, matched, where=str(p))
     notes: list[str] = ["realism of precomputed rollouts; controllability needs a policy and is not run"]
@@ -153,7 +174,15 @@ def evaluate_rollout_file(path: str | os.PathLike[str], scenes: Sequence[Scene],
     summary = aggregate_results(results, rconf)
     summary["num_rollouts"] = ro.num_rollouts
     summary["skipped_scenes"] = []
-    ev = PolicyEvaluation(f"rollout-{p.stem}", str(p), data_label, len(matched), config_dict(config),
-                          realism=summary, realism_scenes=per_scene, notes=notes)
+    ev = PolicyEvaluation(
+        f"rollout-{p.stem}",
+        str(p),
+        data_label,
+        len(matched),
+        config_dict(config),
+        realism=summary,
+        realism_scenes=per_scene,
+        notes=notes,
+    )
     ev.runtime = {"device": None, "batch_size": None, "total": None}
     return ev

@@ -45,10 +45,18 @@ PAPER_TABLE2: dict[str, tuple[float, float, float, float]] = {
 PAPER_ROWS_SHOWN: tuple[str, ...] = ("ConstVel", "SMART-large", "ProSim (paper)")
 
 FEATURES: tuple[str, ...] = tuple(f.name for f in WOSAC_2024_FEATURES)
-_SHORT = {"linear_speed": "lin spd", "linear_acceleration": "lin acc", "angular_speed": "ang spd",
-          "angular_acceleration": "ang acc", "distance_to_nearest_object": "dist obj",
-          "collision_indication": "collision", "time_to_collision": "TTC", "distance_to_road_edge": "dist edge",
-          "offroad_indication": "offroad", "traffic_light_violation": "red light"}
+_SHORT = {
+    "linear_speed": "lin spd",
+    "linear_acceleration": "lin acc",
+    "angular_speed": "ang spd",
+    "angular_acceleration": "ang acc",
+    "distance_to_nearest_object": "dist obj",
+    "collision_indication": "collision",
+    "time_to_collision": "TTC",
+    "distance_to_road_edge": "dist edge",
+    "offroad_indication": "offroad",
+    "traffic_light_violation": "red light",
+}
 
 
 def _f(v: Any, digits: int = 3) -> str:
@@ -64,43 +72,77 @@ def realism_rows(models: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]
         r = ev.get("realism")
         if not r:
             continue
-        rows.append({"model": name, "data": ev.get("data", ""), "num_scenes": r["num_scenes"],
-                     "num_rollouts": r.get("num_rollouts"), "composite": r["metametric"],
-                     "kinematic": r["buckets"]["kinematic"], "interactive": r["buckets"]["interactive"],
-                     "map_based": r["buckets"]["map_based"], "min_ade": r["min_ade"], "ade": r["ade"],
-                     "likelihoods": dict(r["likelihoods"]), "rates": dict(r.get("rates", {}))})
+        rows.append(
+            {
+                "model": name,
+                "data": ev.get("data", ""),
+                "num_scenes": r["num_scenes"],
+                "num_rollouts": r.get("num_rollouts"),
+                "composite": r["metametric"],
+                "kinematic": r["buckets"]["kinematic"],
+                "interactive": r["buckets"]["interactive"],
+                "map_based": r["buckets"]["map_based"],
+                "min_ade": r["min_ade"],
+                "ade": r["ade"],
+                "likelihoods": dict(r["likelihoods"]),
+                "rates": dict(r.get("rates", {})),
+            }
+        )
     return rows
 
 
-def realism_markdown(rows: Sequence[Mapping[str, Any]], paper_rows: Sequence[str] = PAPER_ROWS_SHOWN,
-                     title: str = "Realism (WOSAC 2024 meta-metric)") -> str:
+def realism_markdown(
+    rows: Sequence[Mapping[str, Any]],
+    paper_rows: Sequence[str] = PAPER_ROWS_SHOWN,
+    title: str = "Realism (WOSAC 2024 meta-metric)",
+) -> str:
     """The comparison table (ours, then the paper's Table 2 rows, labelled by data) and the per-feature table."""
-    lines = [f"**{title}**", "",
-             "| Method | Data | Scenes | M | Composite ↑ | Kinematic ↑ | Interactive ↑ | Map-based ↑ | minADE (m) ↓ |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        f"**{title}**",
+        "",
+        "| Method | Data | Scenes | M | Composite ↑ | Kinematic ↑ | Interactive ↑ | Map-based ↑ | minADE (m) ↓ |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for r in rows:
-        lines.append(f"| {r['model']} | {r['data']} | {r['num_scenes']} | {r['num_rollouts']} | {_f(r['composite'])} | "
-                     f"{_f(r['kinematic'])} | {_f(r['interactive'])} | {_f(r['map_based'])} | {_f(r['min_ade'], 3)} |")
+        lines.append(
+            f"| {r['model']} | {r['data']} | {r['num_scenes']} | {r['num_rollouts']} | {_f(r['composite'])} | "
+            f"{_f(r['kinematic'])} | {_f(r['interactive'])} | {_f(r['map_based'])} | {_f(r['min_ade'], 3)} |"
+        )
     for name in paper_rows:
         c, k, i, m = PAPER_TABLE2[name]
-        lines.append(f"| {name} | paper Table 2 (WOSAC 2024 test) | – | 32 | {c:.3f} | {k:.3f} | {i:.3f} | {m:.3f} | – |")
+        lines.append(
+            f"| {name} | paper Table 2 (WOSAC 2024 test) | – | 32 | {c:.3f} | {k:.3f} | {i:.3f} | {m:.3f} | – |"
+        )
     if rows:
         feats = [f for f in FEATURES if all(f in r["likelihoods"] for r in rows)]
         extra = sorted({f for r in rows for f in r["likelihoods"]} - set(feats))
         feats += [f for f in extra if all(f in r["likelihoods"] for r in rows)]
-        lines += ["", "**Realism per feature (likelihood of the log under the rollouts, ↑)**", "",
-                  "| Method | " + " | ".join(_SHORT.get(f, f) for f in feats) + " | collision rate | offroad rate |",
-                  "|---|" + "---:|" * (len(feats) + 2)]
+        lines += [
+            "",
+            "**Realism per feature (likelihood of the log under the rollouts, ↑)**",
+            "",
+            "| Method | "
+            + " | ".join(_SHORT.get(f, f) for f in feats)
+            + " | collision rate | offroad rate |",
+            "|---|" + "---:|" * (len(feats) + 2),
+        ]
         for r in rows:
-            lines.append(f"| {r['model']} | " + " | ".join(_f(r['likelihoods'][f]) for f in feats) + " | "
-                         f"{_f(r['rates'].get('collision'))} | {_f(r['rates'].get('offroad'))} |")
+            lines.append(
+                f"| {r['model']} | " + " | ".join(_f(r["likelihoods"][f]) for f in feats) + " | "
+                f"{_f(r['rates'].get('collision'))} | {_f(r['rates'].get('offroad'))} |"
+            )
     return "\n".join(lines) + "\n"
 
 
 def following_markdown(follow: Mapping[str, Mapping[str, Mapping[str, float]]], title: str) -> str:
     """Prompt-following pass rates: one row per rollout condition, one column per prompt kind (``n``)."""
     kinds = [k for k in ("goal", "sketch", "action", "text", "all") if any(k in v for v in follow.values())]
-    lines = [f"**{title}**", "", "| Rollout condition | " + " | ".join(kinds) + " |", "|---|" + "---:|" * len(kinds)]
+    lines = [
+        f"**{title}**",
+        "",
+        "| Rollout condition | " + " | ".join(kinds) + " |",
+        "|---|" + "---:|" * len(kinds),
+    ]
     for cond, per in follow.items():
         label = "none (scored against all types)" if cond == "none" else cond
         cells = [f"{per[k]['pass_rate'] * 100:.1f}% (n={per[k]['n']})" if k in per else "–" for k in kinds]
@@ -109,17 +151,22 @@ def following_markdown(follow: Mapping[str, Mapping[str, Mapping[str, float]]], 
 
 
 def runtime_markdown(models: Mapping[str, Mapping[str, Any]]) -> str:
-    lines = ["**Rollout throughput (Simulator.rollout wall time only)**", "",
-             "| Method | Part | Device | Batch | Scenes/s | Scene-rollouts/s | Agent-steps/s | Seconds |",
-             "|---|---|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        "**Rollout throughput (Simulator.rollout wall time only)**",
+        "",
+        "| Method | Part | Device | Batch | Scenes/s | Scene-rollouts/s | Agent-steps/s | Seconds |",
+        "|---|---|---|---:|---:|---:|---:|---:|",
+    ]
     for name, ev in models.items():
         rt = ev.get("runtime") or {}
         for part in ("realism", "controllability", "total"):
             t = rt.get(part)
             if not t:
                 continue
-            lines.append(f"| {name} | {part} | {rt.get('device')} | {rt.get('batch_size')} | {_f(t['scenes_per_s'], 2)} | "
-                         f"{_f(t['scene_rollouts_per_s'], 2)} | {_f(t['agent_steps_per_s'], 0)} | {_f(t['seconds'], 2)} |")
+            lines.append(
+                f"| {name} | {part} | {rt.get('device')} | {rt.get('batch_size')} | {_f(t['scenes_per_s'], 2)} | "
+                f"{_f(t['scene_rollouts_per_s'], 2)} | {_f(t['agent_steps_per_s'], 0)} | {_f(t['seconds'], 2)} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -127,19 +174,35 @@ def controllability_markdown(name: str, ctrl: Mapping[str, Any], data: str) -> s
     """Table 1, Table A1, all combinations, prompt quantity and pass rates of one model."""
     pct = round(ctrl["data_ratio"] * 100)
     label = f"{name}, {data}, {pct}% of prompts, {ctrl['control_rollouts']} rollout(s)"
-    parts = [table_markdown([TableRow(**r) for r in ctrl["table1"]], f"Table 1: realism and controllability ({label})"),
-             table_markdown([TableRow(**r) for r in ctrl["table_a1"]], f"Table A1: prompt combinations ({label})")]
+    parts = [
+        table_markdown(
+            [TableRow(**r) for r in ctrl["table1"]], f"Table 1: realism and controllability ({label})"
+        ),
+        table_markdown([TableRow(**r) for r in ctrl["table_a1"]], f"Table A1: prompt combinations ({label})"),
+    ]
     if ctrl.get("all_combinations"):
-        parts.append(table_markdown([TableRow(**r) for r in ctrl["all_combinations"]],
-                                    f"All evaluated combinations ({label})", with_paper=False))
+        parts.append(
+            table_markdown(
+                [TableRow(**r) for r in ctrl["all_combinations"]],
+                f"All evaluated combinations ({label})",
+                with_paper=False,
+            )
+        )
     if ctrl.get("prompt_quantity"):
-        parts.append(quantity_markdown(ctrl["prompt_quantity"], f"Prompt quantity: % Gain by sampling ratio ({name}, {data})"))
+        parts.append(
+            quantity_markdown(
+                ctrl["prompt_quantity"], f"Prompt quantity: % Gain by sampling ratio ({name}, {data})"
+            )
+        )
     if ctrl.get("prompt_following"):
         parts.append(following_markdown(ctrl["prompt_following"], f"Prompt following: pass rates ({label})"))
     counts = ctrl.get("prompts_per_scene") or {}
     if counts:
-        parts.append("Prompts given per scene at this ratio (mean): "
-                     + ", ".join(f"{k} {v:.1f}" for k, v in counts.items()) + "\n")
+        parts.append(
+            "Prompts given per scene at this ratio (mean): "
+            + ", ".join(f"{k} {v:.1f}" for k, v in counts.items())
+            + "\n"
+        )
     return "\n".join(parts)
 
 
@@ -147,16 +210,20 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
     """The whole Markdown report of one ``prosim eval`` run."""
     models = summary["models"]
     data = ", ".join(summary.get("data", []))
-    out = [f"# prosim eval\n\nData: {data} ({summary['num_scenes']} scenes). Seed {summary['config']['seed']}.\n"]
+    out = [
+        f"# prosim eval\n\nData: {data} ({summary['num_scenes']} scenes). Seed {summary['config']['seed']}.\n"
+    ]
     rows = summary.get("realism_table") or []
     if rows:
         out.append(realism_markdown(rows))
     sub = summary.get("sample_submission")
     if sub:
-        out.append(f"Waymo sample submission (scenario {sub['scenario_id']}, {sub['num_rollouts']} rollouts): composite "
-                   f"{_f(sub['metametric'], 4)}, kinematic {_f(sub['buckets']['kinematic'], 4)}, interactive "
-                   f"{_f(sub['buckets']['interactive'], 4)}, map-based {_f(sub['buckets']['map_based'], 4)}, "
-                   f"minADE {_f(sub['min_ade'], 3)} m.\n")
+        out.append(
+            f"Waymo sample submission (scenario {sub['scenario_id']}, {sub['num_rollouts']} rollouts): composite "
+            f"{_f(sub['metametric'], 4)}, kinematic {_f(sub['buckets']['kinematic'], 4)}, interactive "
+            f"{_f(sub['buckets']['interactive'], 4)}, map-based {_f(sub['buckets']['map_based'], 4)}, "
+            f"minADE {_f(sub['min_ade'], 3)} m.\n"
+        )
     for name, ev in models.items():
         if ev.get("controllability"):
             out.append(f"## {name}: controllability\n")
@@ -168,11 +235,15 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
     return "\n".join(out)
 
 
-def write_outputs(out_dir: str | Path, summary: Mapping[str, Any], per_scene: Mapping[str, Any]) -> dict[str, Path]:
+def write_outputs(
+    out_dir: str | Path, summary: Mapping[str, Any], per_scene: Mapping[str, Any]
+) -> dict[str, Path]:
     """Write ``summary.json``, ``summary.md`` and ``realism_scenes.json`` (atomic); returns their paths."""
     out = Path(out_dir)
-    paths = {"summary_json": write_json(out / "summary.json", summary),
-             "summary_md": write_markdown(out / "summary.md", summary_markdown(summary))}
+    paths = {
+        "summary_json": write_json(out / "summary.json", summary),
+        "summary_md": write_markdown(out / "summary.md", summary_markdown(summary)),
+    }
     if any(per_scene.values()):
         paths["realism_scenes"] = write_json(out / "realism_scenes.json", per_scene)
     return paths

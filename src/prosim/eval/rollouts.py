@@ -33,13 +33,22 @@ class Throughput:
 
     def to_dict(self) -> dict[str, float | int]:
         s = self.seconds
-        rate = (lambda n: n / s if s > 0 else float("nan"))
-        return {"seconds": s, "calls": self.calls, "scenes": self.scenes, "scene_rollouts": self.scene_rollouts,
-                "agent_steps": self.agent_steps, "scenes_per_s": rate(self.scenes),
-                "scene_rollouts_per_s": rate(self.scene_rollouts), "agent_steps_per_s": rate(self.agent_steps)}
+        rate = lambda n: n / s if s > 0 else float("nan")
+        return {
+            "seconds": s,
+            "calls": self.calls,
+            "scenes": self.scenes,
+            "scene_rollouts": self.scene_rollouts,
+            "agent_steps": self.agent_steps,
+            "scenes_per_s": rate(self.scenes),
+            "scene_rollouts_per_s": rate(self.scene_rollouts),
+            "agent_steps_per_s": rate(self.agent_steps),
+        }
 
 
-def make_simulator(policy: Any, scenes: Sequence[Scene], config: EvalConfig, temperature: float | None = None) -> Any:
+def make_simulator(
+    policy: Any, scenes: Sequence[Scene], config: EvalConfig, temperature: float | None = None
+) -> Any:
     """A Simulator whose batches keep every simulated agent (see :func:`prosim.eval.screen.eval_simulator`);
     ``temperature`` is handed to the policy (None = its default)."""
     from prosim.eval.screen import eval_simulator
@@ -88,4 +97,3 @@ class PolicyEvaluation:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-

@@ -73,8 +73,13 @@ _config_dict = config_dict
 _simulator = make_simulator
 
 
-def evaluate(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, data_label: str = "",
-             pools: Sequence[PromptPool] | None = None) -> PolicyEvaluation:
+def evaluate(
+    spec: PolicySpec,
+    scenes: Sequence[Scene],
+    config: EvalConfig,
+    data_label: str = "",
+    pools: Sequence[PromptPool] | None = None,
+) -> PolicyEvaluation:
     """Run realism and/or controllability of one policy on ``scenes`` (see the module doc).
 
     ``pools`` (from :func:`build_prompt_pools`) may be shared across policies so that every policy gets the
@@ -89,21 +94,34 @@ def evaluate(spec: PolicySpec, scenes: Sequence[Scene], config: EvalConfig, data
     if config.realism:
         n_calls += math.ceil(len(scenes) / config.batch_size)
     if config.controllability:
-        n_jobs = 1 + len(config.conditions.conditions()) + len(QUANTITY_CONDITIONS) * (len(config.prompt_ratios) - 1)
+        n_jobs = (
+            1
+            + len(config.conditions.conditions())
+            + len(QUANTITY_CONDITIONS) * (len(config.prompt_ratios) - 1)
+        )
         n_calls += n_jobs * math.ceil(len(scenes) / config.batch_size)
     progress = Progress(n_calls, f"eval {spec.name}", config.progress)
     ev = PolicyEvaluation(spec.name, spec.source, data_label, len(scenes), config_dict(config))
     try:
         if config.realism:
-            ev.realism, ev.realism_scenes = run_realism(spec, scenes, config, counter, t_real, progress, notes)
+            ev.realism, ev.realism_scenes = run_realism(
+                spec, scenes, config, counter, t_real, progress, notes
+            )
         if config.controllability:
             if pools is None:
                 pools = build_prompt_pools(scenes, config.seed)
-            ev.controllability = run_controllability(spec, scenes, config, counter, t_ctrl, progress, notes, pools)
+            ev.controllability = run_controllability(
+                spec, scenes, config, counter, t_ctrl, progress, notes, pools
+            )
     finally:
         progress.close()
-    total = Throughput(t_real.seconds + t_ctrl.seconds, t_real.calls + t_ctrl.calls, t_real.scenes + t_ctrl.scenes,
-                       t_real.scene_rollouts + t_ctrl.scene_rollouts, t_real.agent_steps + t_ctrl.agent_steps)
+    total = Throughput(
+        t_real.seconds + t_ctrl.seconds,
+        t_real.calls + t_ctrl.calls,
+        t_real.scenes + t_ctrl.scenes,
+        t_real.scene_rollouts + t_ctrl.scene_rollouts,
+        t_real.agent_steps + t_ctrl.agent_steps,
+    )
     ev.runtime = {"device": config.device, "batch_size": config.batch_size, "total": total.to_dict()}
     if config.realism:
         ev.runtime["realism"] = t_real.to_dict()

@@ -69,7 +69,10 @@ class PromptPool:
         the prompted ones.
         """
         types = parse_condition(condition) if isinstance(condition, str) else frozenset(condition)
-        keep = {k: set(self.order[k][: self.count(k, ratio)].tolist()) if k in types else set() for k in TYPE_ORDER}
+        keep = {
+            k: set(self.order[k][: self.count(k, ratio)].tolist()) if k in types else set()
+            for k in TYPE_ORDER
+        }
         kept_actions: dict[int, list[int]] = {}
         for n in keep[PromptType.ACTION]:
             i, j = self.actions[n]
@@ -85,8 +88,12 @@ class PromptPool:
         named = {a.agent for a in agents}
         agents += [AgentPrompts(agent=a) for a in self.listed if a not in named]
         lines = [self.sentences[n] for n in sorted(keep[PromptType.TEXT])]
-        return ScenePrompts(scenario_id=self.full.scenario_id, agents=tuple(agents), interactions=(),
-                            text="\n".join(lines) if lines else None)
+        return ScenePrompts(
+            scenario_id=self.full.scenario_id,
+            agents=tuple(agents),
+            interactions=(),
+            text="\n".join(lines) if lines else None,
+        )
 
     def counts(self, ratio: float) -> dict[str, int]:
         return {k.value: self.count(k, ratio) for k in TYPE_ORDER}

@@ -49,8 +49,13 @@ class SceneList(Sequence[Scene]):
         return scene
 
 
-def load_scenes(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None = None,
-                format: str | None = None, held_out: int | None = None, cache_size: int = 16) -> SceneList:
+def load_scenes(
+    paths: Sequence[str | os.PathLike[str]],
+    max_scenes: int | None = None,
+    format: str | None = None,
+    held_out: int | None = None,
+    cache_size: int = 16,
+) -> SceneList:
     """Scenes of every source in ``paths`` (expanded by :func:`prosim.io.expand_sources`), in order, loaded lazily.
 
     Args:
@@ -70,8 +75,10 @@ def load_scenes(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None 
     start = 0
     if held_out is not None:
         if not 1 <= held_out <= total:
-            raise ConfigError(f"--held-out {held_out} must be between 1 and the dataset's {total} scenes",
-                              field="--held-out")
+            raise ConfigError(
+                f"--held-out {held_out} must be between 1 and the dataset's {total} scenes",
+                field="--held-out",
+            )
         start = total - held_out
     stop = total if max_scenes is None else min(total, start + max_scenes)
     entries: list[tuple[Any, int]] = []
@@ -81,7 +88,9 @@ def load_scenes(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None 
         entries += [(reader, i) for i in range(max(0, start - offset), min(n, stop - offset))]
         offset += n
     if not entries:
-        raise ProsimError("the dataset holds no scenes", path=", ".join(str(p) for p in paths), field="--data")
+        raise ProsimError(
+            "the dataset holds no scenes", path=", ".join(str(p) for p in paths), field="--data"
+        )
     return SceneList(entries, cache_size)
 
 

@@ -78,8 +78,9 @@ def _entry_name(scenes: Sequence[Scene], index: int) -> str:
     return str(location(index)) if callable(location) else f"scene{index}"
 
 
-def screen_scenes(scenes: Sequence[Scene], max_sim_agents: int | None = None
-                  ) -> tuple[ScreenedScenes, list[SkippedScene]]:
+def screen_scenes(
+    scenes: Sequence[Scene], max_sim_agents: int | None = None
+) -> tuple[ScreenedScenes, list[SkippedScene]]:
     """Load every scene of ``scenes`` once; keep those that read and fit ``max_sim_agents``.
 
     Args:
@@ -111,8 +112,9 @@ def screen_scenes(scenes: Sequence[Scene], max_sim_agents: int | None = None
     return ScreenedScenes(scenes, keep), skipped
 
 
-def open_sources(paths: Sequence[str | os.PathLike[str]], format: str | None = None,
-                 strict: bool = False) -> tuple[list[Path], list[SkippedScene]]:
+def open_sources(
+    paths: Sequence[str | os.PathLike[str]], format: str | None = None, strict: bool = False
+) -> tuple[list[Path], list[SkippedScene]]:
     """The sources of ``paths`` (see :func:`prosim.io.registry.expand_sources`) that open.
 
     A source whose reader cannot open it is skipped (logged, returned), or with ``strict`` raised.
@@ -133,9 +135,14 @@ def open_sources(paths: Sequence[str | os.PathLike[str]], format: str | None = N
     return good, skipped
 
 
-def screened_dataset(paths: Sequence[str | os.PathLike[str]], max_scenes: int | None = None,
-                     format: str | None = None, held_out: int | None = None, cache_size: int = 16,
-                     max_sim_agents: int | None = None) -> tuple[ScreenedScenes, list[SkippedScene]]:
+def screened_dataset(
+    paths: Sequence[str | os.PathLike[str]],
+    max_scenes: int | None = None,
+    format: str | None = None,
+    held_out: int | None = None,
+    cache_size: int = 16,
+    max_sim_agents: int | None = None,
+) -> tuple[ScreenedScenes, list[SkippedScene]]:
     """:func:`~prosim.eval.scenes.load_scenes` that skips unreadable sources and scenes (see the module doc).
 
     ``max_scenes`` and ``held_out`` select positions before screening (so the held-out split is the one
@@ -148,14 +155,20 @@ def screened_dataset(paths: Sequence[str | os.PathLike[str]], max_scenes: int | 
         raise ConfigError("no dataset given", field="--data")
     good, skipped = open_sources(paths, format, strict=held_out is not None)
     if not good:
-        raise ProsimError("no source of the dataset could be opened: " + "; ".join(s.reason for s in skipped),
-                          field="--data")
-    scenes, bad = screen_scenes(load_scenes(good, max_scenes, format, held_out=held_out, cache_size=cache_size),
-                                max_sim_agents)
+        raise ProsimError(
+            "no source of the dataset could be opened: " + "; ".join(s.reason for s in skipped),
+            field="--data",
+        )
+    scenes, bad = screen_scenes(
+        load_scenes(good, max_scenes, format, held_out=held_out, cache_size=cache_size), max_sim_agents
+    )
     skipped += bad
     if not len(scenes):
-        raise ProsimError(f"every scene of the dataset was skipped ({len(skipped)}): "
-                          + "; ".join(f"{s.name}: {s.reason}" for s in skipped[:3]), field="--data")
+        raise ProsimError(
+            f"every scene of the dataset was skipped ({len(skipped)}): "
+            + "; ".join(f"{s.name}: {s.reason}" for s in skipped[:3]),
+            field="--data",
+        )
     return scenes, skipped
 
 
@@ -163,12 +176,19 @@ def skip_notes(skipped: Sequence[SkippedScene]) -> list[str]:
     """The summary's note about skipped scenes (empty when none was skipped)."""
     if not skipped:
         return []
-    return [f"skipped {len(skipped)} scene(s) or source(s) that could not be evaluated: "
-            + "; ".join(f"{s.name} ({s.reason})" for s in skipped)]
+    return [
+        f"skipped {len(skipped)} scene(s) or source(s) that could not be evaluated: "
+        + "; ".join(f"{s.name} ({s.reason})" for s in skipped)
+    ]
 
 
-def eval_simulator(policy: Any, device: str = "cpu", max_agents: int = 128,
-                   max_sim_agents: int | None = None, temperature: float | None = None) -> Any:
+def eval_simulator(
+    policy: Any,
+    device: str = "cpu",
+    max_agents: int = 128,
+    max_sim_agents: int | None = None,
+    temperature: float | None = None,
+) -> Any:
     """The evaluation's Simulator: every agent valid at the current step is simulated.
 
     Args:

@@ -109,16 +109,24 @@ class SubmissionMetadata:
     def check(self) -> None:
         """Raise :class:`ConfigError` (naming the CLI option) for a header the challenge would reject."""
         if not self.account_name.strip() or "@" not in self.account_name:
-            raise ConfigError(f"account name {self.account_name!r} must be the e-mail address registered at "
-                              "waymo.com/open", field="--account-name")
+            raise ConfigError(
+                f"account name {self.account_name!r} must be the e-mail address registered at waymo.com/open",
+                field="--account-name",
+            )
         if not self.method_name.strip():
             raise ConfigError("a unique method name is required", field="--method-name")
         if not _NUM_PARAMS_RE.match(self.num_model_parameters):
-            raise ConfigError(f"number of model parameters {self.num_model_parameters!r} must be an integer with "
-                              "an optional suffix K, M, B or T, e.g. 7M", field="--num-model-parameters")
+            raise ConfigError(
+                f"number of model parameters {self.num_model_parameters!r} must be an integer with "
+                "an optional suffix K, M, B or T, e.g. 7M",
+                field="--num-model-parameters",
+            )
         if not self.acknowledge_closed_loop:
-            raise ConfigError("the challenge only accepts closed-loop 10 Hz simulations; the submission must "
-                              "acknowledge it", field="--acknowledge-closed-loop")
+            raise ConfigError(
+                "the challenge only accepts closed-loop 10 Hz simulations; the submission must "
+                "acknowledge it",
+                field="--acknowledge-closed-loop",
+            )
 
     def fill(self, msg: Any) -> None:
         """Set the header fields of a ``SimAgentsChallengeSubmission`` message."""
@@ -170,8 +178,11 @@ def policy_facts(policy: Any) -> dict[str, Any]:
         name = "SmolLM2-135M-Instruct" if lm is None else os.path.basename(str(lm).rstrip("/"))
         layers = getattr(cfg, "lm_layers", None)
         names.append(name if layers is None else f"{name} (first {layers} layers)")
-    return {"num_model_parameters": format_num_parameters(n), "uses_public_model_pretraining": bool(names),
-            "public_model_names": tuple(names)}
+    return {
+        "num_model_parameters": format_num_parameters(n),
+        "uses_public_model_pretraining": bool(names),
+        "public_model_names": tuple(names),
+    }
 
 
 @dataclass(frozen=True)
@@ -204,18 +215,27 @@ class SubmitConfig:
         for name in ("rollouts", "batch_size", "scenes_per_shard", "max_agents"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ConfigError(f"expected a positive integer, got {v!r}", field=f"--{name.replace('_', '-')}")
+                raise ConfigError(
+                    f"expected a positive integer, got {v!r}", field=f"--{name.replace('_', '-')}"
+                )
         if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 0:
             raise ConfigError(f"expected an integer >= 0, got {self.workers!r}", field="--workers")
         if self.scenes_per_shard % self.batch_size:
-            raise ConfigError(f"--scenes-per-shard {self.scenes_per_shard} must be a multiple of --batch-size "
-                              f"{self.batch_size} (a shard's seeds must not depend on its neighbours)",
-                              field="--scenes-per-shard")
+            raise ConfigError(
+                f"--scenes-per-shard {self.scenes_per_shard} must be a multiple of --batch-size "
+                f"{self.batch_size} (a shard's seeds must not depend on its neighbours)",
+                field="--scenes-per-shard",
+            )
 
     def manifest(self) -> dict[str, Any]:
         """The settings that determine the shards' bytes (device, workers and progress do not)."""
-        return {"rollouts": self.rollouts, "batch_size": self.batch_size,
-                "scenes_per_shard": self.scenes_per_shard, "seed": self.seed, "max_agents": self.max_agents}
+        return {
+            "rollouts": self.rollouts,
+            "batch_size": self.batch_size,
+            "scenes_per_shard": self.scenes_per_shard,
+            "seed": self.seed,
+            "max_agents": self.max_agents,
+        }
 
 
 def plan_shards(num_scenes: int, scenes_per_shard: int) -> list[range]:
@@ -228,8 +248,9 @@ def plan_shards(num_scenes: int, scenes_per_shard: int) -> list[range]:
 # --------------------------------------------------------------------------------------------------
 
 
-def rollout_to_submission(rollout: Any, b: int, scene: Scene, num_rollouts: int = N_ROLLOUTS,
-                          num_steps: int = N_FUTURE_STEPS) -> tuple[list[int], np.ndarray]:
+def rollout_to_submission(
+    rollout: Any, b: int, scene: Scene, num_rollouts: int = N_ROLLOUTS, num_steps: int = N_FUTURE_STEPS
+) -> tuple[list[int], np.ndarray]:
     """Scene ``b`` of a :class:`prosim.sim.Rollout` as the challenge's arrays.
 
     Returns:
@@ -245,14 +266,22 @@ def rollout_to_submission(rollout: Any, b: int, scene: Scene, num_rollouts: int 
     sid = scene.scenario_id or f"scene{b}"
     sim_idx = sim_agent_indices(scene)
     if sim_idx.size == 0:
-        raise SubmissionRuleError(f"scenario {sid} has no object valid at the current step "
-                                  f"{scene.current_index}; nothing to simulate", field="valid")
+        raise SubmissionRuleError(
+            f"scenario {sid} has no object valid at the current step "
+            f"{scene.current_index}; nothing to simulate",
+            field="valid",
+        )
     if int(rollout.num_steps) != num_steps:
-        raise SubmissionRuleError(f"scenario {sid}: the rollout has {int(rollout.num_steps)} steps; the challenge "
-                                  f"needs exactly {num_steps} (8 s at 10 Hz)", field="position")
+        raise SubmissionRuleError(
+            f"scenario {sid}: the rollout has {int(rollout.num_steps)} steps; the challenge "
+            f"needs exactly {num_steps} (8 s at 10 Hz)",
+            field="position",
+        )
     if int(rollout.num_rollouts) != num_rollouts:
-        raise SubmissionRuleError(f"scenario {sid}: the rollout has {int(rollout.num_rollouts)} rollouts; "
-                                  f"expected {num_rollouts}", field="position")
+        raise SubmissionRuleError(
+            f"scenario {sid}: the rollout has {int(rollout.num_rollouts)} rollouts; expected {num_rollouts}",
+            field="position",
+        )
     index = np.asarray(rollout.agent_index[b])
     mask = np.asarray(rollout.agent_mask[b])
     slot_of = {int(i): k for k, i in enumerate(index) if mask[k] and i >= 0}
@@ -260,27 +289,35 @@ def rollout_to_submission(rollout: Any, b: int, scene: Scene, num_rollouts: int 
     for i in sim_idx:
         oid = scene.agents.ids[int(i)]
         if int(i) not in slot_of:
-            raise SubmissionRuleError(f"scenario {sid}: object {oid} is valid at the current step but the rollout "
-                                      "does not simulate it", field="agent_ids")
+            raise SubmissionRuleError(
+                f"scenario {sid}: object {oid} is valid at the current step but the rollout "
+                "does not simulate it",
+                field="agent_ids",
+            )
         try:
             n = int(oid)
         except ValueError:
             n = None
         if n is None or not _INT32[0] <= n <= _INT32[1]:
-            raise SubmissionRuleError(f"scenario {sid}: object id {oid!r} is not an int32 (WOSAC object ids are)",
-                                      field="object_id")
+            raise SubmissionRuleError(
+                f"scenario {sid}: object id {oid!r} is not an int32 (WOSAC object ids are)", field="object_id"
+            )
         ids.append(n)
     slots = np.array([slot_of[int(i)] for i in sim_idx], dtype=np.int64)
     valid = np.asarray(rollout.valid[b])[:, slots]
-    xyz = np.concatenate([np.asarray(rollout.position[b])[:, slots],
-                          np.asarray(rollout.z[b])[:, slots, :, None]], -1).astype(np.float64)
+    xyz = np.concatenate(
+        [np.asarray(rollout.position[b])[:, slots], np.asarray(rollout.z[b])[:, slots, :, None]], -1
+    ).astype(np.float64)
     head = np.asarray(rollout.heading[b])[:, slots].astype(np.float64)
     out = np.concatenate([xyz, head[..., None]], -1)
     bad = ~np.isfinite(out) & valid[..., None]
     if bad.any():
         m, a, s, c = (int(v) for v in np.argwhere(bad)[0])
-        raise SubmissionRuleError(f"scenario {sid} rollout {m} object {ids[a]} step {s}: non-finite "
-                                  f"{('x', 'y', 'z', 'heading')[c]}", field="position")
+        raise SubmissionRuleError(
+            f"scenario {sid} rollout {m} object {ids[a]} step {s}: non-finite "
+            f"{('x', 'y', 'z', 'heading')[c]}",
+            field="position",
+        )
     out[..., :3] += np.asarray(scene.frame.origin, dtype=np.float64)
     out = np.where(valid[..., None], out, 0.0)
     return ids, out
@@ -311,8 +348,9 @@ def new_submission(metadata: SubmissionMetadata) -> Any:
     return msg
 
 
-def _rollout_checked(sim: Any, scenes: Sequence[Scene], prompts: Sequence[Any], num_rollouts: int,
-                     seed: int) -> Any:
+def _rollout_checked(
+    sim: Any, scenes: Sequence[Scene], prompts: Sequence[Any], num_rollouts: int, seed: int
+) -> Any:
     """``sim.rollout(...)`` (the same steps), with a non-finite simulated pose reported as a
     :class:`SubmissionRuleError` naming the scenario, rollout, object and step before the Rollout is built."""
     import torch
@@ -321,8 +359,8 @@ def _rollout_checked(sim: Any, scenes: Sequence[Scene], prompts: Sequence[Any], 
         state = sim.reset(scenes, prompts, num_rollouts=num_rollouts, seed=seed)
         sim.run(state)
         h = state.history_steps
-        pose = state.pose[:, :, h: h + state.step].detach().float().cpu().numpy()          # [B*M, A, T, 3]
-        valid = state.valid[:, :, h: h + state.step].cpu().numpy()
+        pose = state.pose[:, :, h : h + state.step].detach().float().cpu().numpy()  # [B*M, A, T, 3]
+        valid = state.valid[:, :, h : h + state.step].cpu().numpy()
         bad = ~np.isfinite(pose) & valid[..., None]
         if bad.any():
             r, a, t, c = (int(v) for v in np.argwhere(bad)[0])
@@ -330,33 +368,54 @@ def _rollout_checked(sim: Any, scenes: Sequence[Scene], prompts: Sequence[Any], 
             i = int(state.batch.agent_index[b, a])
             scene = scenes[b]
             oid = scene.agents.ids[i] if i >= 0 else f"slot {a}"
-            raise SubmissionRuleError(f"scenario {scene.scenario_id or f'scene{b}'} rollout {m} object {oid} step {t}: "
-                                      f"non-finite {('x', 'y', 'heading')[c]} from the policy", field="position")
+            raise SubmissionRuleError(
+                f"scenario {scene.scenario_id or f'scene{b}'} rollout {m} object {oid} step {t}: "
+                f"non-finite {('x', 'y', 'heading')[c]} from the policy",
+                field="position",
+            )
         return sim.to_rollout(state)
 
 
-def rollout_shard(policy: Any, scenes: Sequence[Scene], first_chunk: int, metadata: SubmissionMetadata,
-                  config: SubmitConfig, on_chunk: Callable[[int], None] | None = None) -> bytes:
+def rollout_shard(
+    policy: Any,
+    scenes: Sequence[Scene],
+    first_chunk: int,
+    metadata: SubmissionMetadata,
+    config: SubmitConfig,
+    on_chunk: Callable[[int], None] | None = None,
+) -> bytes:
     """The serialised shard of ``scenes`` (``first_chunk`` = the global index of its first seed chunk)."""
     from prosim.eval.config import EvalConfig
     from prosim.eval.rollouts import make_simulator
     from prosim.eval.sampling import listed_prompts
 
-    ecfg = EvalConfig(rollouts=config.rollouts, batch_size=config.batch_size, device=config.device,
-                      max_agents=config.max_agents, progress=False)
+    ecfg = EvalConfig(
+        rollouts=config.rollouts,
+        batch_size=config.batch_size,
+        device=config.device,
+        max_agents=config.max_agents,
+        progress=False,
+    )
     msg = new_submission(metadata)
     for j, start in enumerate(range(0, len(scenes), config.batch_size)):
-        batch = list(scenes[start: start + config.batch_size])
+        batch = list(scenes[start : start + config.batch_size])
         sim = make_simulator(policy, batch, ecfg)
         if sim.config.future_steps != N_FUTURE_STEPS:  # pragma: no cover - SimConfig's default is the rule
-            raise ConfigError(f"simulator runs {sim.config.future_steps} steps; the challenge needs {N_FUTURE_STEPS}",
-                              field="future_steps")
-        ro = _rollout_checked(sim, batch, [listed_prompts(s) for s in batch], config.rollouts,
-                              config.seed + first_chunk + j)
+            raise ConfigError(
+                f"simulator runs {sim.config.future_steps} steps; the challenge needs {N_FUTURE_STEPS}",
+                field="future_steps",
+            )
+        ro = _rollout_checked(
+            sim, batch, [listed_prompts(s) for s in batch], config.rollouts, config.seed + first_chunk + j
+        )
         for b, scene in enumerate(batch):
             if not scene.scenario_id:
-                raise SubmissionRuleError("a scene has no scenario id; the challenge identifies rollouts by it",
-                                          path=scene.source.path, record=scene.source.record, field="scenario_id")
+                raise SubmissionRuleError(
+                    "a scene has no scenario id; the challenge identifies rollouts by it",
+                    path=scene.source.path,
+                    record=scene.source.record,
+                    field="scenario_id",
+                )
             ids, traj = rollout_to_submission(ro, b, scene, config.rollouts)
             add_scenario(msg, scene.scenario_id, ids, traj)
         if on_chunk is not None:
@@ -390,11 +449,26 @@ class SubmitResult:
     num_scenes: int = 0
 
 
-def _manifest(policy_source: str, data: Sequence[str], data_format: str | None, max_scenes: int | None,
-              num_scenes: int, metadata: SubmissionMetadata, config: SubmitConfig) -> dict[str, Any]:
-    return {"format": MANIFEST_FORMAT, "format_version": MANIFEST_VERSION, "model": str(policy_source),
-            "data": [str(Path(p).resolve()) for p in data], "data_format": data_format, "max_scenes": max_scenes,
-            "num_scenes": int(num_scenes), "config": config.manifest(), "metadata": metadata.to_dict()}
+def _manifest(
+    policy_source: str,
+    data: Sequence[str],
+    data_format: str | None,
+    max_scenes: int | None,
+    num_scenes: int,
+    metadata: SubmissionMetadata,
+    config: SubmitConfig,
+) -> dict[str, Any]:
+    return {
+        "format": MANIFEST_FORMAT,
+        "format_version": MANIFEST_VERSION,
+        "model": str(policy_source),
+        "data": [str(Path(p).resolve()) for p in data],
+        "data_format": data_format,
+        "max_scenes": max_scenes,
+        "num_scenes": int(num_scenes),
+        "config": config.manifest(),
+        "metadata": metadata.to_dict(),
+    }
 
 
 def check_manifest(out_dir: Path, expected: dict[str, Any]) -> None:
@@ -412,12 +486,19 @@ def check_manifest(out_dir: Path, expected: dict[str, Any]) -> None:
             diff = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
             if diff:
                 k = diff[0]
-                raise ConfigError(f"{out_dir} holds a submission made with {key}.{k} = {a.get(k)!r}, this run has "
-                                  f"{b.get(k)!r}; resume with the same settings or use a new --out",
-                                  path=path, field=f"{key}.{k}")
+                raise ConfigError(
+                    f"{out_dir} holds a submission made with {key}.{k} = {a.get(k)!r}, this run has "
+                    f"{b.get(k)!r}; resume with the same settings or use a new --out",
+                    path=path,
+                    field=f"{key}.{k}",
+                )
         elif a != b:
-            raise ConfigError(f"{out_dir} holds a submission made with {key} = {a!r}, this run has {b!r}; resume "
-                              "with the same settings or use a new --out", path=path, field=key)
+            raise ConfigError(
+                f"{out_dir} holds a submission made with {key} = {a!r}, this run has {b!r}; resume "
+                "with the same settings or use a new --out",
+                path=path,
+                field=key,
+            )
 
 
 def check_shard(path: Path, scenario_ids: Sequence[str], metadata: SubmissionMetadata) -> None:
@@ -428,22 +509,31 @@ def check_shard(path: Path, scenario_ids: Sequence[str], metadata: SubmissionMet
     head = new_submission(metadata)
     for f in head.DESCRIPTOR.fields:
         if f.name != "scenario_rollouts" and getattr(msg, f.name) != getattr(head, f.name):
-            raise FormatError(f"shard header {f.name} differs from this run's; delete the shard to redo it",
-                              path=path, field=f.name)
+            raise FormatError(
+                f"shard header {f.name} differs from this run's; delete the shard to redo it",
+                path=path,
+                field=f.name,
+            )
     got = [sr.scenario_id for sr in msg.scenario_rollouts]
     if got != list(scenario_ids):
         lost = [s for s in scenario_ids if s not in set(got)]
-        raise FormatError(f"shard holds scenarios {got[:3]}... but should hold {len(scenario_ids)} others "
-                          f"(first missing {lost[:1]}); delete the shard to redo it", path=path,
-                          field="scenario_rollouts")
+        raise FormatError(
+            f"shard holds scenarios {got[:3]}... but should hold {len(scenario_ids)} others "
+            f"(first missing {lost[:1]}); delete the shard to redo it",
+            path=path,
+            field="scenario_rollouts",
+        )
 
 
 def pack(shards: Sequence[Path], archive: Path) -> Path:
     """Write the shards into ``archive`` (.tar.gz, flat, deterministic: mtime 0, root owner), atomically."""
     import gzip
 
-    with atomic_write(archive, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as gz, \
-            tarfile.open(fileobj=gz, mode="w", format=tarfile.USTAR_FORMAT) as tar:
+    with (
+        atomic_write(archive, "wb") as raw,
+        gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as gz,
+        tarfile.open(fileobj=gz, mode="w", format=tarfile.USTAR_FORMAT) as tar,
+    ):
         for p in shards:
             info = tarfile.TarInfo(p.name)
             info.size = p.stat().st_size
@@ -478,8 +568,9 @@ class _Bar:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(policy_source: str, data: list[str], data_format: str | None, max_scenes: int | None,
-                 device: str) -> None:
+def _worker_init(
+    policy_source: str, data: list[str], data_format: str | None, max_scenes: int | None, device: str
+) -> None:
     import torch
 
     from prosim.eval.policies import resolve_policy
@@ -490,8 +581,9 @@ def _worker_init(policy_source: str, data: list[str], data_format: str | None, m
     _WORKER["scenes"] = load_scenes(data, max_scenes, data_format)
 
 
-def _worker_shard(index: int, rng: tuple[int, int], path: str, metadata: SubmissionMetadata,
-                  config: SubmitConfig) -> tuple[int, int]:
+def _worker_shard(
+    index: int, rng: tuple[int, int], path: str, metadata: SubmissionMetadata, config: SubmitConfig
+) -> tuple[int, int]:
     scenes = _WORKER["scenes"]
     sel = [scenes[i] for i in range(*rng)]
     data = rollout_shard(_WORKER["policy"], sel, rng[0] // config.batch_size, metadata, config)
@@ -499,10 +591,20 @@ def _worker_shard(index: int, rng: tuple[int, int], path: str, metadata: Submiss
     return index, len(sel)
 
 
-def submit(policy_source: str, data: Sequence[str | os.PathLike[str]], out_dir: str | os.PathLike[str],
-           metadata: SubmissionMetadata, config: SubmitConfig | None = None, *, data_format: str | None = None,
-           max_scenes: int | None = None, rank: int = 0, world_size: int = 1,
-           barrier: Callable[[], None] | None = None, policy: Any = None) -> SubmitResult:
+def submit(
+    policy_source: str,
+    data: Sequence[str | os.PathLike[str]],
+    out_dir: str | os.PathLike[str],
+    metadata: SubmissionMetadata,
+    config: SubmitConfig | None = None,
+    *,
+    data_format: str | None = None,
+    max_scenes: int | None = None,
+    rank: int = 0,
+    world_size: int = 1,
+    barrier: Callable[[], None] | None = None,
+    policy: Any = None,
+) -> SubmitResult:
     """Roll out ``policy_source`` over ``data`` and write the challenge's shards (and archive) into ``out_dir``.
 
     Args:
@@ -535,15 +637,23 @@ def submit(policy_source: str, data: Sequence[str | os.PathLike[str]], out_dir: 
     # every rank checks the directory the same way (so all fail alike); rank 0 writes the manifest
     stray = []
     if out.is_dir():
-        stray = [p.name for p in sorted(out.iterdir()) if SHARD_RE.match(p.name) and p not in set(shard_paths)]
+        stray = [
+            p.name for p in sorted(out.iterdir()) if SHARD_RE.match(p.name) and p not in set(shard_paths)
+        ]
     if (out / MANIFEST_NAME).exists():
         check_manifest(out, expected)
     elif stray:
-        raise ConfigError(f"{out} holds shards ({stray[0]}, ...) but no {MANIFEST_NAME}; use a new --out",
-                          path=out, field="--out")
+        raise ConfigError(
+            f"{out} holds shards ({stray[0]}, ...) but no {MANIFEST_NAME}; use a new --out",
+            path=out,
+            field="--out",
+        )
     if stray:
-        raise ConfigError(f"{out} holds a shard {stray[0]} that this run would not write; use a new --out",
-                          path=out / stray[0], field="--out")
+        raise ConfigError(
+            f"{out} holds a shard {stray[0]} that this run would not write; use a new --out",
+            path=out / stray[0],
+            field="--out",
+        )
     if rank == 0 and not (out / MANIFEST_NAME).exists():
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / MANIFEST_NAME, json.dumps(expected, indent=2, sort_keys=True) + "\n")
@@ -561,14 +671,17 @@ def submit(policy_source: str, data: Sequence[str | os.PathLike[str]], out_dir: 
             result.kept.append(p)
         else:
             todo.append(s)
-    bar = _Bar(sum(len(plan[s]) for s in todo), config.progress and rank == 0, f"submit {metadata.method_name}")
+    bar = _Bar(
+        sum(len(plan[s]) for s in todo), config.progress and rank == 0, f"submit {metadata.method_name}"
+    )
     try:
         if todo and config.workers == 0:
             pol = policy if policy is not None else resolve_policy(policy_source, config.device).policy
             for s in todo:
                 sel = [scenes[i] for i in plan[s]]
-                data_bytes = rollout_shard(pol, sel, plan[s].start // config.batch_size, metadata, config,
-                                           on_chunk=bar.update)
+                data_bytes = rollout_shard(
+                    pol, sel, plan[s].start // config.batch_size, metadata, config, on_chunk=bar.update
+                )
                 atomic_write_bytes(shard_paths[s], data_bytes)
                 result.written.append(shard_paths[s])
         elif todo:
@@ -576,11 +689,18 @@ def submit(policy_source: str, data: Sequence[str | os.PathLike[str]], out_dir: 
             from concurrent.futures import ProcessPoolExecutor, as_completed
 
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(min(config.workers, len(todo)), mp_context=ctx, initializer=_worker_init,
-                                     initargs=(policy_source, paths, data_format, max_scenes,
-                                               config.device)) as pool:
-                futs = [pool.submit(_worker_shard, s, (plan[s].start, plan[s].stop), str(shard_paths[s]),
-                                    metadata, config) for s in todo]
+            with ProcessPoolExecutor(
+                min(config.workers, len(todo)),
+                mp_context=ctx,
+                initializer=_worker_init,
+                initargs=(policy_source, paths, data_format, max_scenes, config.device),
+            ) as pool:
+                futs = [
+                    pool.submit(
+                        _worker_shard, s, (plan[s].start, plan[s].stop), str(shard_paths[s]), metadata, config
+                    )
+                    for s in todo
+                ]
                 try:
                     for fut in as_completed(futs):
                         s, k = fut.result()
@@ -612,8 +732,12 @@ def launch_distributed(accelerator: str, devices: int | str, num_nodes: int) -> 
     """
     from lightning.fabric import Fabric
 
-    fabric = Fabric(accelerator=accelerator, devices=devices, num_nodes=num_nodes,
-                    strategy="ddp" if (devices not in (1, "1") or num_nodes > 1) else "auto")
+    fabric = Fabric(
+        accelerator=accelerator,
+        devices=devices,
+        num_nodes=num_nodes,
+        strategy="ddp" if (devices not in (1, "1") or num_nodes > 1) else "auto",
+    )
     fabric.launch()
     return fabric
 

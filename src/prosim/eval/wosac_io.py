@@ -76,8 +76,11 @@ def _rollouts_to_array(sr: object, path: str, num_steps: int) -> ScenarioSubmiss
     ids0 = [str(t.object_id) for t in scenes[0].simulated_trajectories]
     if len(set(ids0)) != len(ids0):
         dup = next(i for k, i in enumerate(ids0) if ids0.index(i) != k)
-        raise FormatError(f"scenario {sid} rollout 0 has object {dup} twice", path=path,
-                          field="simulated_trajectories.object_id")
+        raise FormatError(
+            f"scenario {sid} rollout 0 has object {dup} twice",
+            path=path,
+            field="simulated_trajectories.object_id",
+        )
     order0 = {i: k for k, i in enumerate(ids0)}
     out = np.empty((len(scenes), len(ids0), num_steps, 4), dtype=np.float64)
     for m, js in enumerate(scenes):
@@ -86,21 +89,30 @@ def _rollouts_to_array(sr: object, path: str, num_steps: int) -> ScenarioSubmiss
         if sorted(ids) != sorted(ids0):
             missing = sorted(set(ids0) - set(ids))[:5]
             extra = sorted(set(ids) - set(ids0))[:5]
-            raise FormatError(f"scenario {sid} rollout {m} has different agents than rollout 0 "
-                              f"(missing {missing}, extra {extra})", path=path,
-                              field=f"joint_scenes[{m}].simulated_trajectories")
+            raise FormatError(
+                f"scenario {sid} rollout {m} has different agents than rollout 0 "
+                f"(missing {missing}, extra {extra})",
+                path=path,
+                field=f"joint_scenes[{m}].simulated_trajectories",
+            )
         for t, oid in zip(trajs, ids):
             cols = (t.center_x, t.center_y, t.center_z, t.heading)
             lens = [len(c) for c in cols]
             if any(n != num_steps for n in lens):
-                raise FormatError(f"scenario {sid} rollout {m} object {oid} has {lens} steps for "
-                                  f"(center_x, center_y, center_z, heading); expected {num_steps} each",
-                                  path=path, field=f"joint_scenes[{m}].simulated_trajectories")
+                raise FormatError(
+                    f"scenario {sid} rollout {m} object {oid} has {lens} steps for "
+                    f"(center_x, center_y, center_z, heading); expected {num_steps} each",
+                    path=path,
+                    field=f"joint_scenes[{m}].simulated_trajectories",
+                )
             out[m, order0[oid]] = np.stack([np.asarray(c, dtype=np.float64) for c in cols], axis=-1)
     if not np.isfinite(out).all():
         m, a, s, c = np.argwhere(~np.isfinite(out))[0]
-        raise FormatError(f"scenario {sid} rollout {m} object {ids0[a]} step {s} has a non-finite "
-                          f"{('center_x', 'center_y', 'center_z', 'heading')[c]}", path=path)
+        raise FormatError(
+            f"scenario {sid} rollout {m} object {ids0[a]} step {s} has a non-finite "
+            f"{('center_x', 'center_y', 'center_z', 'heading')[c]}",
+            path=path,
+        )
     return ScenarioSubmission(sid, tuple(ids0), out)
 
 
@@ -128,8 +140,11 @@ def submission_blobs(path: str | os.PathLike[str]) -> list[tuple[str, bytes]]:
                     if not m.isfile() or name.startswith("."):
                         continue
                     if not SHARD_RE.match(name):
-                        raise FormatError(f"archive member {m.name!r} is not a submission.binproto-NNNNN-of-NNNNN "
-                                          "shard", path=p, field=m.name)
+                        raise FormatError(
+                            f"archive member {m.name!r} is not a submission.binproto-NNNNN-of-NNNNN shard",
+                            path=p,
+                            field=m.name,
+                        )
                     fh = tar.extractfile(m)
                     out[name] = fh.read() if fh is not None else b""
         except (tarfile.TarError, OSError, EOFError) as err:
@@ -149,12 +164,17 @@ def _check_shard_set(where: Path, names: Sequence[str]) -> None:
     total = totals[0]
     missing = [i for i in range(total) if i not in got]
     if missing:
-        raise FormatError(f"partial submission: {len(missing)} of {total} shards missing (first "
-                          f"{shard_name(missing[0], total)})", path=where, field="shards")
+        raise FormatError(
+            f"partial submission: {len(missing)} of {total} shards missing (first "
+            f"{shard_name(missing[0], total)})",
+            path=where,
+            field="shards",
+        )
     extra = [i for i in got if i >= total]
     if extra:
-        raise FormatError(f"shard index {extra[0]} is outside 0..{total - 1}", path=where,
-                          field=shard_name(extra[0], total))
+        raise FormatError(
+            f"shard index {extra[0]} is outside 0..{total - 1}", path=where, field=shard_name(extra[0], total)
+        )
 
 
 def read_submission_messages(path: str | os.PathLike[str]) -> list[tuple[str, object]]:
@@ -164,8 +184,9 @@ def read_submission_messages(path: str | os.PathLike[str]) -> list[tuple[str, ob
     return [(name, parse_submission(blob, name)) for name, blob in submission_blobs(path)]
 
 
-def read_submission(path: str | os.PathLike[str], num_steps: int = N_FUTURE_STEPS
-                    ) -> dict[str, ScenarioSubmission]:
+def read_submission(
+    path: str | os.PathLike[str], num_steps: int = N_FUTURE_STEPS
+) -> dict[str, ScenarioSubmission]:
     """Read a submission (a ``.binproto`` file, a shard directory or the ``.tar.gz``) into arrays, keyed by
     scenario id.
 
@@ -178,11 +199,14 @@ def read_submission(path: str | os.PathLike[str], num_steps: int = N_FUTURE_STEP
     for name, msg in read_submission_messages(path):
         for k, sr in enumerate(msg.scenario_rollouts):  # type: ignore[attr-defined]
             if not sr.scenario_id:
-                raise FormatError(f"scenario_rollouts[{k}] has no scenario_id", path=name, field="scenario_id")
+                raise FormatError(
+                    f"scenario_rollouts[{k}] has no scenario_id", path=name, field="scenario_id"
+                )
             if sr.scenario_id in out:
                 other = "" if seen[sr.scenario_id] == name else f" (also in {seen[sr.scenario_id]})"
-                raise FormatError(f"scenario {sr.scenario_id} appears twice{other}", path=name,
-                                  field="scenario_rollouts")
+                raise FormatError(
+                    f"scenario {sr.scenario_id} appears twice{other}", path=name, field="scenario_rollouts"
+                )
             out[sr.scenario_id] = _rollouts_to_array(sr, name, num_steps)
             seen[sr.scenario_id] = name
     return out
@@ -197,16 +221,22 @@ def align_to_scene(sub: ScenarioSubmission, scene: Scene, where: str | None = No
     from prosim.eval.realism import RolloutMismatchError
 
     if scene.scenario_id is not None and sub.scenario_id != scene.scenario_id:
-        raise RolloutMismatchError(f"submission scenario {sub.scenario_id} does not match scene "
-                                   f"{scene.scenario_id}", path=where, field="scenario_id")
+        raise RolloutMismatchError(
+            f"submission scenario {sub.scenario_id} does not match scene {scene.scenario_id}",
+            path=where,
+            field="scenario_id",
+        )
     traj = sub.trajectories.copy()
     traj[..., :3] -= np.asarray(scene.frame.origin, dtype=np.float64)
     return check_simulated(prepare_tracks(scene), traj, sub.object_ids, where)
 
 
-def score_submission(path: str | os.PathLike[str], scenes: Sequence[Scene],
-                     config: RealismConfig | None = None,
-                     subs: dict[str, ScenarioSubmission] | None = None) -> list[RealismResult]:
+def score_submission(
+    path: str | os.PathLike[str],
+    scenes: Sequence[Scene],
+    config: RealismConfig | None = None,
+    subs: dict[str, ScenarioSubmission] | None = None,
+) -> list[RealismResult]:
     """Score every scene of ``scenes`` against its rollouts in the submission at ``path`` (a file, a shard
     directory or the .tar.gz; ``subs``: its :func:`read_submission`, if already read).
 
@@ -216,16 +246,28 @@ def score_submission(path: str | os.PathLike[str], scenes: Sequence[Scene],
     results = []
     for scene in scenes:
         if scene.scenario_id not in subs:
-            raise FormatError(f"no rollouts for scenario {scene.scenario_id} (the submission has "
-                              f"{sorted(subs)[:5]})", path=str(path), field="scenario_rollouts")
+            raise FormatError(
+                f"no rollouts for scenario {scene.scenario_id} (the submission has {sorted(subs)[:5]})",
+                path=str(path),
+                field="scenario_rollouts",
+            )
         sim = align_to_scene(subs[scene.scenario_id], scene, where=str(path))
         results.append(score_scene(scene, sim, config, where=str(path)))
     return results
 
 
-def write_submission(path: str | os.PathLike[str], scenes: Sequence[Scene], rollouts: Sequence[np.ndarray], *,
-                     account_name: str = "", method_name: str = "prosim", description: str = "",
-                     authors: Sequence[str] = (), affiliation: str = "", metadata: object | None = None) -> Path:
+def write_submission(
+    path: str | os.PathLike[str],
+    scenes: Sequence[Scene],
+    rollouts: Sequence[np.ndarray],
+    *,
+    account_name: str = "",
+    method_name: str = "prosim",
+    description: str = "",
+    authors: Sequence[str] = (),
+    affiliation: str = "",
+    metadata: object | None = None,
+) -> Path:
     """Write scene-frame rollouts ``[M, A_sim, F, 4]`` (sim-agent order) as a WOSAC binproto (atomic).
 
     Coordinates are converted back to the source frame (``+ frame.origin``). ``metadata`` (a
@@ -261,8 +303,9 @@ def write_submission(path: str | os.PathLike[str], scenes: Sequence[Scene], roll
                 try:
                     t.object_id = int(oid)
                 except ValueError:
-                    raise FormatError(f"agent id {oid!r} is not an integer; WOSAC object ids are int32",
-                                      field="object_id") from None
+                    raise FormatError(
+                        f"agent id {oid!r} is not an integer; WOSAC object ids are int32", field="object_id"
+                    ) from None
                 t.center_x.extend(src[m, a, :, 0].tolist())
                 t.center_y.extend(src[m, a, :, 1].tolist())
                 t.center_z.extend(src[m, a, :, 2].tolist())

@@ -16,5 +16,14 @@ from prosim.io.registry import (
     split_fragment,
 )
 
-__all__ = ["SceneReader", "adapters", "detect_format", "expand_sources", "iter_scenes", "load_scene", "open_source",
-           "register", "split_fragment"]
+__all__ = [
+    "SceneReader",
+    "adapters",
+    "detect_format",
+    "expand_sources",
+    "iter_scenes",
+    "load_scene",
+    "open_source",
+    "register",
+    "split_fragment",
+]

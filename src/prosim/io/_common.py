@@ -16,13 +16,32 @@ from prosim.errors import FormatError, ProsimError
 from prosim.io.registry import SceneReader
 from prosim.io.tfrecord import TFRecordFile
 
-__all__ = ["MALFORMED", "TFRecordSceneReader", "close_ring", "dataset_dirs", "drop_closing_point",
-           "first_appearance", "malformed_input", "read_json", "stable_id", "stack_signals", "xyz_points"]
+__all__ = [
+    "MALFORMED",
+    "TFRecordSceneReader",
+    "close_ring",
+    "dataset_dirs",
+    "drop_closing_point",
+    "first_appearance",
+    "malformed_input",
+    "read_json",
+    "stable_id",
+    "stack_signals",
+    "xyz_points",
+]
 
 #: Exceptions that malformed (but safely parsed) input raises inside a converter (RecursionError:
 #: input nested deeper than any scene is; MemoryError: sizes no real scene has).
-MALFORMED: tuple[type[Exception], ...] = (KeyError, TypeError, ValueError, IndexError, AttributeError,
-                                          OverflowError, RecursionError, MemoryError)
+MALFORMED: tuple[type[Exception], ...] = (
+    KeyError,
+    TypeError,
+    ValueError,
+    IndexError,
+    AttributeError,
+    OverflowError,
+    RecursionError,
+    MemoryError,
+)
 
 
 def dataset_dirs(path: Path, is_dataset: Callable[[Path], bool]) -> Iterator[Path]:
@@ -73,12 +92,15 @@ def read_json(path: Path, what: str | None = None) -> Any:
         raise FormatError(f"{subject} nested too deeply to be a scene file", path=path) from None
     except json.JSONDecodeError as err:
         subject = f"{what} is not" if what else "not"
-        raise FormatError(f"{subject} valid JSON (truncated?): {err.msg} at line {err.lineno} column {err.colno}",
-                          path=path) from None
+        raise FormatError(
+            f"{subject} valid JSON (truncated?): {err.msg} at line {err.lineno} column {err.colno}", path=path
+        ) from None
     except (OSError, UnicodeDecodeError) as err:
         raise FormatError(f"cannot read {what + ' ' if what else ''}JSON: {err}", path=path) from None
     except ValueError as err:  # e.g. an integer with more digits than Python converts
-        raise FormatError(f"{what + ' is ' if what else ''}not valid JSON: {str(err)[:120]}", path=path) from None
+        raise FormatError(
+            f"{what + ' is ' if what else ''}not valid JSON: {str(err)[:120]}", path=path
+        ) from None
 
 
 def xyz_points(points: Any, field: str, path: Path) -> np.ndarray:
@@ -94,8 +116,9 @@ def xyz_points(points: Any, field: str, path: Path) -> np.ndarray:
         raise FormatError("expected a list of {x, y[, z]} points", path=path, field=field) from None
 
 
-def stack_signals(lane_ids: list[int], rows: list[np.ndarray], stops: list[np.ndarray], num_steps: int
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def stack_signals(
+    lane_ids: list[int], rows: list[np.ndarray], stops: list[np.ndarray], num_steps: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-lane signal lists as the scene's arrays: ``[L]`` int64 lane ids, ``[L, T]`` int8 states
     (``rows``, each ``[T]``), ``[L, 3]`` float64 stop points; ``L = 0`` gives empty arrays of those
     shapes."""

@@ -129,7 +129,9 @@ class TrackRows:
             raise FormatError(
                 f"duplicate rows for {self.track_label} {self.ids[dup // self.num_steps]!r} at "
                 f"{self.step_column} {dup % self.num_steps}; expected one row per ({self.track_column}, "
-                f"{self.step_column})", path=self.path)
+                f"{self.step_column})",
+                path=self.path,
+            )
 
     def column(self, table: pa.Table, name: str) -> np.ndarray:
         """Column ``name`` as ``[N]`` float64; a :class:`FormatError` naming the value, track, step and
@@ -140,7 +142,9 @@ class TrackRows:
             r = int(np.flatnonzero(bad)[0])
             raise FormatError(
                 f"non-finite {name} {float(arr[r])} for {self.track_label} {self.ids[int(self.slot[r])]!r} at "
-                f"{self.step_column} {int(self.step[r])} (row {r}); expected finite numbers", path=self.path)
+                f"{self.step_column} {int(self.step[r])} (row {r}); expected finite numbers",
+                path=self.path,
+            )
         return arr
 
     def valid(self) -> np.ndarray:

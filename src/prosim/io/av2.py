@@ -31,8 +31,9 @@ Translation:
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 import pyarrow as pa
@@ -67,30 +68,53 @@ NUM_STEPS = 110
 CURRENT_INDEX = 49
 DT = 0.1
 AV_ID = "AV"
-_COLUMNS = ("track_id", "object_type", "object_category", "timestep", "position_x", "position_y", "heading",
-            "velocity_x", "velocity_y")
-_TYPES = {"vehicle": AgentType.VEHICLE, "bus": AgentType.VEHICLE, "pedestrian": AgentType.PEDESTRIAN,
-          "cyclist": AgentType.CYCLIST, "motorcyclist": AgentType.CYCLIST}
+_COLUMNS = (
+    "track_id",
+    "object_type",
+    "object_category",
+    "timestep",
+    "position_x",
+    "position_y",
+    "heading",
+    "velocity_x",
+    "velocity_y",
+)
+_TYPES = {
+    "vehicle": AgentType.VEHICLE,
+    "bus": AgentType.VEHICLE,
+    "pedestrian": AgentType.PEDESTRIAN,
+    "cyclist": AgentType.CYCLIST,
+    "motorcyclist": AgentType.CYCLIST,
+}
 #: nominal (length, width, height) in metres per AV2 object type (AV2 has no box sizes)
 NOMINAL_SIZE: dict[str, tuple[float, float, float]] = {
-    "vehicle": (4.5, 2.0, 1.6), "bus": (12.0, 2.6, 3.2), "pedestrian": (0.6, 0.6, 1.7),
-    "cyclist": (1.8, 0.7, 1.7), "motorcyclist": (2.0, 0.8, 1.6), "riderless_bicycle": (1.8, 0.6, 1.1),
-    "static": (1.0, 1.0, 1.0), "background": (1.0, 1.0, 1.0), "construction": (1.0, 1.0, 1.0),
+    "vehicle": (4.5, 2.0, 1.6),
+    "bus": (12.0, 2.6, 3.2),
+    "pedestrian": (0.6, 0.6, 1.7),
+    "cyclist": (1.8, 0.7, 1.7),
+    "motorcyclist": (2.0, 0.8, 1.6),
+    "riderless_bicycle": (1.8, 0.6, 1.1),
+    "static": (1.0, 1.0, 1.0),
+    "background": (1.0, 1.0, 1.0),
+    "construction": (1.0, 1.0, 1.0),
     "unknown": (1.0, 1.0, 1.0),
 }
 _LANE_TYPES = {"VEHICLE": LaneType.SURFACE_STREET, "BUS": LaneType.SURFACE_STREET, "BIKE": LaneType.BIKE_LANE}
 _MARKS = {
-    "DASHED_WHITE": RoadLineType.BROKEN_SINGLE_WHITE, "SOLID_WHITE": RoadLineType.SOLID_SINGLE_WHITE,
+    "DASHED_WHITE": RoadLineType.BROKEN_SINGLE_WHITE,
+    "SOLID_WHITE": RoadLineType.SOLID_SINGLE_WHITE,
     "DOUBLE_SOLID_WHITE": RoadLineType.SOLID_DOUBLE_WHITE,
     "DASH_SOLID_WHITE": RoadLineType.SOLID_DOUBLE_WHITE,
     "SOLID_DASH_WHITE": RoadLineType.SOLID_DOUBLE_WHITE,
     "DOUBLE_DASH_WHITE": RoadLineType.BROKEN_SINGLE_WHITE,
     "DASHED_YELLOW": RoadLineType.BROKEN_SINGLE_YELLOW,
     "DOUBLE_DASH_YELLOW": RoadLineType.BROKEN_DOUBLE_YELLOW,
-    "SOLID_YELLOW": RoadLineType.SOLID_SINGLE_YELLOW, "DOUBLE_SOLID_YELLOW": RoadLineType.SOLID_DOUBLE_YELLOW,
+    "SOLID_YELLOW": RoadLineType.SOLID_SINGLE_YELLOW,
+    "DOUBLE_SOLID_YELLOW": RoadLineType.SOLID_DOUBLE_YELLOW,
     "DASH_SOLID_YELLOW": RoadLineType.PASSING_DOUBLE_YELLOW,
     "SOLID_DASH_YELLOW": RoadLineType.PASSING_DOUBLE_YELLOW,
-    "SOLID_BLUE": RoadLineType.UNKNOWN, "UNKNOWN": RoadLineType.UNKNOWN,
+    "SOLID_BLUE": RoadLineType.UNKNOWN,
+    "UNKNOWN": RoadLineType.UNKNOWN,
 }
 
 
@@ -102,7 +126,7 @@ def _scenario_files(d: Path) -> tuple[Path, Path | None]:
 
 
 def _map_file(parquet: Path) -> Path:
-    sid = parquet.stem[len("scenario_"):]
+    sid = parquet.stem[len("scenario_") :]
     exact = parquet.parent / f"log_map_archive_{sid}.json"
     if exact.is_file():
         return exact
@@ -147,7 +171,7 @@ class AV2Reader(SceneReader):
         return len(self._files)
 
     def scenario_id(self, index: int) -> str | None:
-        return self._files[index].stem[len("scenario_"):]
+        return self._files[index].stem[len("scenario_") :]
 
     def load(self, index: int) -> Scene:
         parquet = self._files[index]
@@ -184,11 +208,14 @@ def _scene(table: pa.Table, path: Path, builder: MapBuilder) -> Scene:
     present, _, slot = first_appearance(track_codes)  # tracks in order of first appearance
     a = present.size
     ids = [track_vals[c] for c in present]
-    rows = TrackRows(slot, ts, ids, num_steps, path, track_label="track", track_column="track_id",
-                     step_column="timestep")
+    rows = TrackRows(
+        slot, ts, ids, num_steps, path, track_label="track", track_column="track_id", step_column="timestep"
+    )
     rows.check_unique()
-    cols = {name: rows.column(table, name)
-            for name in ("position_x", "position_y", "heading", "velocity_x", "velocity_y")}
+    cols = {
+        name: rows.column(table, name)
+        for name in ("position_x", "position_y", "heading", "velocity_x", "velocity_y")
+    }
     valid = rows.valid()
     pos = rows.dense(cols["position_x"], cols["position_y"], channels=3)
     head = rows.dense(cols["heading"])
@@ -207,13 +234,25 @@ def _scene(table: pa.Table, path: Path, builder: MapBuilder) -> Scene:
     focal = _first(table, "focal_track_id")
     ttp = [ids.index(focal)] if focal in ids else np.flatnonzero(category == 3).tolist()
     ooi = [i for i in np.flatnonzero(category == 2).tolist() if i not in ttp]
-    sid = _first(table, "scenario_id") or path.stem[len("scenario_"):]
+    sid = _first(table, "scenario_id") or path.stem[len("scenario_") :]
     city = _first(table, "city") or "unknown"
     return make_scene(
-        scenario_id=sid, agent_ids=ids, agent_types=types, position=pos, heading=head, velocity=vel,
-        size=size, valid=valid, current_index=CURRENT_INDEX, sdc_index=sdc,
-        source=SceneSource("av2", str(path), None), frame_name=f"av2_city:{city}", map_builder=builder,
-        tracks_to_predict=ttp, objects_of_interest=ooi, dt=DT,
+        scenario_id=sid,
+        agent_ids=ids,
+        agent_types=types,
+        position=pos,
+        heading=head,
+        velocity=vel,
+        size=size,
+        valid=valid,
+        current_index=CURRENT_INDEX,
+        sdc_index=sdc,
+        source=SceneSource("av2", str(path), None),
+        frame_name=f"av2_city:{city}",
+        map_builder=builder,
+        tracks_to_predict=ttp,
+        objects_of_interest=ooi,
+        dt=DT,
     )
 
 
@@ -262,18 +301,26 @@ def _map(m: Mapping[str, Any], path: Path) -> MapBuilder:
                 center[:, 2] = np.interp(s_c, np.linspace(0.0, 1.0, derived.shape[0]), derived[:, 2])
         else:
             center = centerline_from_boundaries(left, right)
-        b.add(lid, MapFeatureKind.LANE, center,
-              subtype=int(_LANE_TYPES.get(str(lane.get("lane_type", "")).upper(), LaneType.UNDEFINED)))
+        b.add(
+            lid,
+            MapFeatureKind.LANE,
+            center,
+            subtype=int(_LANE_TYPES.get(str(lane.get("lane_type", "")).upper(), LaneType.UNDEFINED)),
+        )
         for ref in lane.get("predecessors") or []:
             b.connect(lid, int(ref), MapRelation.ENTRY)
         for ref in lane.get("successors") or []:
             b.connect(lid, int(ref), MapRelation.EXIT)
-        for field, rel in (("left_neighbor_id", MapRelation.LEFT_NEIGHBOR),
-                           ("right_neighbor_id", MapRelation.RIGHT_NEIGHBOR)):
+        for field, rel in (
+            ("left_neighbor_id", MapRelation.LEFT_NEIGHBOR),
+            ("right_neighbor_id", MapRelation.RIGHT_NEIGHBOR),
+        ):
             if lane.get(field) is not None:
                 b.connect(lid, int(lane[field]), rel)
-        for side, pts, mark in ((1, left, lane.get("left_lane_mark_type")),
-                                (2, right, lane.get("right_lane_mark_type"))):
+        for side, pts, mark in (
+            (1, left, lane.get("left_lane_mark_type")),
+            (2, right, lane.get("right_lane_mark_type")),
+        ):
             mark = str(mark or "NONE").upper()
             if mark == "NONE":
                 continue
@@ -282,8 +329,12 @@ def _map(m: Mapping[str, Any], path: Path) -> MapBuilder:
             if k1 in seen or k2 in seen:
                 continue
             seen.add(k1)
-            b.add(-(4 * lid + side), MapFeatureKind.ROAD_LINE, pts,
-                  subtype=int(_MARKS.get(mark, RoadLineType.UNKNOWN)))
+            b.add(
+                -(4 * lid + side),
+                MapFeatureKind.ROAD_LINE,
+                pts,
+                subtype=int(_MARKS.get(mark, RoadLineType.UNKNOWN)),
+            )
     for key, xing in (m.get("pedestrian_crossings") or {}).items():
         e1 = _pts(xing["edge1"], f"pedestrian_crossings[{key}].edge1", path)
         e2 = _pts(xing["edge2"], f"pedestrian_crossings[{key}].edge2", path)

@@ -138,8 +138,11 @@ def encode_scene(scene: Scene) -> bytes:
         "current_index": scene.current_index,
         "dt": scene.dt,
         "sdc_index": scene.sdc_index,
-        "source": {"format": scene.source.format, "path": str(scene.source.path),
-                   "record": None if scene.source.record is None else int(scene.source.record)},
+        "source": {
+            "format": scene.source.format,
+            "path": str(scene.source.path),
+            "record": None if scene.source.record is None else int(scene.source.record),
+        },
         "frame": {"name": scene.frame.name, "origin": [float(v) for v in scene.frame.origin]},
         "incomplete": list(scene.incomplete),
         "arrays": table,
@@ -161,30 +164,46 @@ def _field(header: dict[str, Any], key: str, kinds: type | tuple[type, ...], whe
     if key not in header:
         raise FormatError(f"{where}: record header has no {key!r}", field=key)
     value = header[key]
-    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in (
-            kinds if isinstance(kinds, tuple) else (kinds,))):
+    if not isinstance(value, kinds) or (
+        isinstance(value, bool) and bool not in (kinds if isinstance(kinds, tuple) else (kinds,))
+    ):
         names = "/".join(k.__name__ for k in (kinds if isinstance(kinds, tuple) else (kinds,)))
-        raise FormatError(f"{where}: record header {key!r} is a {type(value).__name__}; expected {names}",
-                          field=key)
+        raise FormatError(
+            f"{where}: record header {key!r} is a {type(value).__name__}; expected {names}", field=key
+        )
     return value
 
 
-def _read_table(header: dict[str, Any], data: bytes | memoryview, base: int, where: str) -> dict[str, np.ndarray]:
+def _read_table(
+    header: dict[str, Any], data: bytes | memoryview, base: int, where: str
+) -> dict[str, np.ndarray]:
     table = _field(header, "arrays", list, where)
     arrays: dict[str, np.ndarray] = {}
     for k, row in enumerate(table):
         field = f"arrays[{k}]"
-        if not (isinstance(row, list) and len(row) == 4 and isinstance(row[0], str) and isinstance(row[1], str)
-                and isinstance(row[2], list) and isinstance(row[3], int) and not isinstance(row[3], bool)):
+        if not (
+            isinstance(row, list)
+            and len(row) == 4
+            and isinstance(row[0], str)
+            and isinstance(row[1], str)
+            and isinstance(row[2], list)
+            and isinstance(row[3], int)
+            and not isinstance(row[3], bool)
+        ):
             raise FormatError(f"{where}: array table row is not [name, dtype, shape, offset]", field=field)
         name, dtype, shape, off = row
         if name not in _ARRAY_NAMES or name in arrays:
             raise FormatError(f"{where}: unknown or repeated array {name[:40]!r}", field=field)
         if not _RECORD_DTYPE.fullmatch(dtype):
-            raise FormatError(f"{where}: array {name} has dtype {dtype[:20]!r}; expected a numeric dtype",
-                              field=f"{field}.dtype")
-        if not all(isinstance(d, int) and not isinstance(d, bool) and 0 <= d < 1 << 40 for d in shape) \
-                or len(shape) > 8 or off < 0:
+            raise FormatError(
+                f"{where}: array {name} has dtype {dtype[:20]!r}; expected a numeric dtype",
+                field=f"{field}.dtype",
+            )
+        if (
+            not all(isinstance(d, int) and not isinstance(d, bool) and 0 <= d < 1 << 40 for d in shape)
+            or len(shape) > 8
+            or off < 0
+        ):
             raise FormatError(f"{where}: array {name} has a bad shape or offset", field=field)
         dt = np.dtype(dtype)
         count = math.prod(shape)
@@ -210,7 +229,7 @@ def decode_scene(data: bytes | memoryview, where: str = "record") -> Scene:
     if 8 + hlen > len(data):
         raise FormatError(f"{where}: truncated record header")
     try:
-        header = json.loads(bytes(data[8: 8 + hlen]))
+        header = json.loads(bytes(data[8 : 8 + hlen]))
     except RecursionError:
         raise FormatError(f"{where}: corrupt record header (nested too deeply)") from None
     except ValueError as err:
@@ -235,22 +254,45 @@ def decode_scene(data: bytes | memoryview, where: str = "record") -> Scene:
     srec = _field(src, "record", (int, type(None)), where + " source")
     fname = _field(fr, "name", str, where + " frame")
     origin = _field(fr, "origin", list, where + " frame")
-    if len(origin) not in (2, 3) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in origin):
+    if len(origin) not in (2, 3) or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in origin
+    ):
         raise FormatError(f"{where}: frame origin is not 2 or 3 numbers", field="frame.origin")
     if not all(isinstance(v, str) for v in incomplete):
         raise FormatError(f"{where}: incomplete holds a non-string", field="incomplete")
     try:
-        agents = Agents(ids=tuple(ids), types=a["agents.types"], position=a["agents.position"],
-                        heading=a["agents.heading"], velocity=a["agents.velocity"], size=a["agents.size"],
-                        valid=a["agents.valid"])
-        road_map = RoadMap(a["map.feature_ids"], a["map.kinds"], a["map.subtypes"], a["map.points"],
-                           a["map.point_offsets"], a["map.speed_limit"], a["map.edges"], a["map.edge_relations"])
-        signals = SignalStates(a["signals.lane_ids"], a["signals.lane_index"], a["signals.states"],
-                               a["signals.stop_points"])
+        agents = Agents(
+            ids=tuple(ids),
+            types=a["agents.types"],
+            position=a["agents.position"],
+            heading=a["agents.heading"],
+            velocity=a["agents.velocity"],
+            size=a["agents.size"],
+            valid=a["agents.valid"],
+        )
+        road_map = RoadMap(
+            a["map.feature_ids"],
+            a["map.kinds"],
+            a["map.subtypes"],
+            a["map.points"],
+            a["map.point_offsets"],
+            a["map.speed_limit"],
+            a["map.edges"],
+            a["map.edge_relations"],
+        )
+        signals = SignalStates(
+            a["signals.lane_ids"], a["signals.lane_index"], a["signals.states"], a["signals.stop_points"]
+        )
         return Scene(
-            scenario_id=sid, agents=agents, map=road_map, signals=signals,
-            current_index=current, dt=dt, sdc_index=sdc,
-            tracks_to_predict=a["tracks_to_predict"], objects_of_interest=a["objects_of_interest"],
+            scenario_id=sid,
+            agents=agents,
+            map=road_map,
+            signals=signals,
+            current_index=current,
+            dt=dt,
+            sdc_index=sdc,
+            tracks_to_predict=a["tracks_to_predict"],
+            objects_of_interest=a["objects_of_interest"],
             source=SceneSource(fmt, spath, srec),
             frame=SceneFrame(fname, tuple(float(v) for v in origin)),  # type: ignore[arg-type]
             incomplete=tuple(incomplete),
@@ -258,7 +300,9 @@ def decode_scene(data: bytes | memoryview, where: str = "record") -> Scene:
     except ProsimError:
         raise
     except MALFORMED as err:
-        raise FormatError(f"{where}: record arrays are inconsistent ({type(err).__name__}: {str(err)[:160]})") from None
+        raise FormatError(
+            f"{where}: record arrays are inconsistent ({type(err).__name__}: {str(err)[:160]})"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -280,8 +324,9 @@ def _shard_name(k: int) -> str:
     return f"shard-{k:05d}"
 
 
-def _write_shard(out_dir: Path, k: int, items: Sequence[_Encoded],
-                 skipped: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
+def _write_shard(
+    out_dir: Path, k: int, items: Sequence[_Encoded], skipped: Sequence[dict[str, Any]] = ()
+) -> dict[str, Any]:
     """Write shard ``k`` (bin first, then its sidecar JSON, both atomic); return its sidecar dict."""
     shard_dir = out_dir / SHARD_DIR
     entries = []
@@ -293,11 +338,26 @@ def _write_shard(out_dir: Path, k: int, items: Sequence[_Encoded],
             data = it.data + b"\0" * _pad(len(it.data))
             fh.write(data)
             crc = crc32c.crc32c(data, crc)
-            entries.append({"position": it.position, "scenario_id": it.scenario_id, "offset": offset,
-                            "length": len(it.data), "crc32c": crc32c.crc32c(it.data), "summary": it.summary})
+            entries.append(
+                {
+                    "position": it.position,
+                    "scenario_id": it.scenario_id,
+                    "offset": offset,
+                    "length": len(it.data),
+                    "crc32c": crc32c.crc32c(it.data),
+                    "summary": it.summary,
+                }
+            )
             offset += len(data)
-    side = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "shard": k, "name": name, "bytes": offset,
-            "crc32c": crc, "entries": entries}
+    side = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "shard": k,
+        "name": name,
+        "bytes": offset,
+        "crc32c": crc,
+        "entries": entries,
+    }
     if skipped:
         side["skipped"] = list(skipped)
     _publish(shard_dir / f"{name}.bin")
@@ -317,10 +377,18 @@ def _read_sidecar(out_dir: Path, k: int) -> dict[str, Any] | None:
     except ValueError:
         log.warning("%s: unreadable shard sidecar; the shard is rewritten", side_path)
         return None
-    if not (isinstance(side, dict) and side.get("version") == FORMAT_VERSION and isinstance(side.get("bytes"), int)
-            and isinstance(side.get("entries"), list)
-            and all(isinstance(e, dict) and isinstance(e.get("scenario_id"), (str, type(None)))
-                    and isinstance(e.get("summary"), dict) for e in side["entries"])):
+    if not (
+        isinstance(side, dict)
+        and side.get("version") == FORMAT_VERSION
+        and isinstance(side.get("bytes"), int)
+        and isinstance(side.get("entries"), list)
+        and all(
+            isinstance(e, dict)
+            and isinstance(e.get("scenario_id"), (str, type(None)))
+            and isinstance(e.get("summary"), dict)
+            for e in side["entries"]
+        )
+    ):
         log.warning("%s: malformed shard sidecar; the shard is rewritten", side_path)
         return None
     if not bin_path.exists() or bin_path.stat().st_size != side["bytes"]:
@@ -328,15 +396,33 @@ def _read_sidecar(out_dir: Path, k: int) -> dict[str, Any] | None:
     return side
 
 
-def _finalize(out_dir: Path, shard_size: int, sidecars: Sequence[dict[str, Any]],
-              skipped: Sequence[dict[str, Any]] = (), sources: Sequence[dict[str, Any]] = ()) -> None:
+def _finalize(
+    out_dir: Path,
+    shard_size: int,
+    sidecars: Sequence[dict[str, Any]],
+    skipped: Sequence[dict[str, Any]] = (),
+    sources: Sequence[dict[str, Any]] = (),
+) -> None:
     """Write ``index.parquet`` and then ``manifest.json`` (the dataset is complete once it exists)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    cols: dict[str, list[Any]] = {k: [] for k in (
-        "scenario_id", "shard", "offset", "length", "crc32c", "source_format", "source_path", "source_record",
-        "num_agents", "num_steps", "summary")}
+    cols: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "scenario_id",
+            "shard",
+            "offset",
+            "length",
+            "crc32c",
+            "source_format",
+            "source_path",
+            "source_record",
+            "num_agents",
+            "num_steps",
+            "summary",
+        )
+    }
     for side in sidecars:
         for e in side["entries"]:
             s = e["summary"]
@@ -351,19 +437,36 @@ def _finalize(out_dir: Path, shard_size: int, sidecars: Sequence[dict[str, Any]]
             cols["num_agents"].append(s["num_agents"])
             cols["num_steps"].append(s["num_steps"])
             cols["summary"].append(_json_bytes(s).decode())
-    schema = pa.schema([("scenario_id", pa.string()), ("shard", pa.int32()), ("offset", pa.int64()),
-                        ("length", pa.int64()), ("crc32c", pa.uint32()), ("source_format", pa.string()),
-                        ("source_path", pa.string()), ("source_record", pa.int64()),
-                        ("num_agents", pa.int32()), ("num_steps", pa.int32()), ("summary", pa.string())])
+    schema = pa.schema(
+        [
+            ("scenario_id", pa.string()),
+            ("shard", pa.int32()),
+            ("offset", pa.int64()),
+            ("length", pa.int64()),
+            ("crc32c", pa.uint32()),
+            ("source_format", pa.string()),
+            ("source_path", pa.string()),
+            ("source_record", pa.int64()),
+            ("num_agents", pa.int32()),
+            ("num_steps", pa.int32()),
+            ("summary", pa.string()),
+        ]
+    )
     table = pa.table(cols, schema=schema)
     with atomic_write(out_dir / INDEX, "wb") as fh:
         pq.write_table(table, fh, compression="zstd")
     _publish(out_dir / INDEX)
     manifest = {
-        "format": FORMAT_NAME, "version": FORMAT_VERSION, "num_scenes": table.num_rows, "shard_size": shard_size,
-        "shards": [{"name": s["name"], "num_scenes": len(s["entries"]), "bytes": s["bytes"], "crc32c": s["crc32c"]}
-                   for s in sidecars],
-        "sources": list(sources), "skipped": list(skipped),
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "num_scenes": table.num_rows,
+        "shard_size": shard_size,
+        "shards": [
+            {"name": s["name"], "num_scenes": len(s["entries"]), "bytes": s["bytes"], "crc32c": s["crc32c"]}
+            for s in sidecars
+        ],
+        "sources": list(sources),
+        "skipped": list(skipped),
     }
     atomic_write_text(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     _publish(out_dir / MANIFEST)
@@ -373,11 +476,17 @@ def _check_out_dir(out_dir: Path, kind: str) -> None:
     if out_dir.exists() and not out_dir.is_dir():
         raise ProsimError("output path exists and is not a directory", path=out_dir)
     if out_dir.is_dir():
-        foreign = [p.name for p in out_dir.iterdir()
-                   if p.name not in (MANIFEST, INDEX, PLAN, SHARD_DIR) and not p.name.startswith(".")]
+        foreign = [
+            p.name
+            for p in out_dir.iterdir()
+            if p.name not in (MANIFEST, INDEX, PLAN, SHARD_DIR) and not p.name.startswith(".")
+        ]
         if foreign:
-            raise ProsimError(f"output directory holds other files ({', '.join(sorted(foreign)[:3])}); "
-                              f"expected an empty directory or a prosim cache for {kind}", path=out_dir)
+            raise ProsimError(
+                f"output directory holds other files ({', '.join(sorted(foreign)[:3])}); "
+                f"expected an empty directory or a prosim cache for {kind}",
+                path=out_dir,
+            )
 
 
 class CacheWriter:
@@ -399,7 +508,9 @@ class CacheWriter:
         self.out_dir = Path(out_dir)
         _check_out_dir(self.out_dir, "CacheWriter")
         if (self.out_dir / PLAN).exists():
-            raise ProsimError("directory holds a prosim convert output; write to a new directory", path=self.out_dir)
+            raise ProsimError(
+                "directory holds a prosim convert output; write to a new directory", path=self.out_dir
+            )
         self.shard_size = int(shard_size)
         self._sidecars: list[dict[str, Any]] = []
         manifest = self.out_dir / MANIFEST
@@ -410,8 +521,10 @@ class CacheWriter:
             except ValueError as err:
                 raise FormatError(f"corrupt manifest ({err})", path=manifest) from None
             if info.get("shard_size") != self.shard_size:
-                raise ProsimError(f"existing cache has shard_size {info.get('shard_size')}, not {shard_size}",
-                                  path=self.out_dir)
+                raise ProsimError(
+                    f"existing cache has shard_size {info.get('shard_size')}, not {shard_size}",
+                    path=self.out_dir,
+                )
         k = 0
         while (side := _read_sidecar(self.out_dir, k)) is not None:
             if len(side["entries"]) != self.shard_size:  # a final, partial shard of a closed dataset
@@ -450,7 +563,9 @@ class CacheWriter:
                 raise ProsimError(
                     f"resumed writer: scene {pos} has scenario_id {scene.scenario_id!r} but the stored dataset "
                     f"has {self._stored_ids[pos]!r}; the producer is not deterministic or the directory holds "
-                    f"another dataset", path=self.out_dir)
+                    f"another dataset",
+                    path=self.out_dir,
+                )
             self._added += 1
             return
         self._buffer.append(_encode(pos, scene))
@@ -478,8 +593,11 @@ class CacheWriter:
         if self._closed:
             return
         if self._added < self.num_stored:
-            raise ProsimError(f"resumed writer closed after {self._added} scenes but {self.num_stored} are "
-                              f"stored; add them again or call skip_stored()", path=self.out_dir)
+            raise ProsimError(
+                f"resumed writer closed after {self._added} scenes but {self.num_stored} are "
+                f"stored; add them again or call skip_stored()",
+                path=self.out_dir,
+            )
         self._flush()
         k = len(self._sidecars)
         while (self.out_dir / SHARD_DIR / f"{_shard_name(k)}.json").exists():  # stale shards of a longer run
@@ -519,7 +637,9 @@ def _plan(sources: Sequence[tuple[Path, str]], shard_size: int) -> dict[str, Any
     for path, fmt in sources:
         reader = open_source(path, fmt)
         size = path.stat().st_size if path.is_file() else None
-        entries.append({"path": os.path.abspath(path), "format": fmt, "num_scenes": len(reader), "bytes": size})
+        entries.append(
+            {"path": os.path.abspath(path), "format": fmt, "num_scenes": len(reader), "bytes": size}
+        )
     return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "shard_size": shard_size, "sources": entries}
 
 
@@ -565,11 +685,14 @@ def convert(
     if plan_path.exists():
         old = json.loads(plan_path.read_text())
         if old != plan:
-            raise ProsimError("output directory holds a conversion of other sources or settings; "
-                              "use a new --out directory", path=out)
+            raise ProsimError(
+                "output directory holds a conversion of other sources or settings; use a new --out directory",
+                path=out,
+            )
     elif (out / MANIFEST).exists() or (out / SHARD_DIR).exists():
-        raise ProsimError("output directory holds a cache not written by convert; use a new --out directory",
-                          path=out)
+        raise ProsimError(
+            "output directory holds a cache not written by convert; use a new --out directory", path=out
+        )
     else:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(plan_path, json.dumps(plan, indent=1, sort_keys=True) + "\n")
@@ -591,8 +714,14 @@ def convert(
         log.info("%s: resuming, %d of %d shards already complete", out, len(sidecars), n_shards)
 
     nproc = (os.cpu_count() or 1) if int(workers) == 0 else max(1, int(workers))
-    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="scene", desc="convert",
-               disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=len(tasks),
+        initial=len(tasks) - len(todo),
+        unit="scene",
+        desc="convert",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     pending: dict[int, list[_Encoded]] = {}
     pending_skips: dict[int, list[dict[str, Any]]] = {}
     remaining = {k: 0 for k in range(n_shards)}
@@ -605,11 +734,14 @@ def convert(
         if item is None:
             task = tasks[position]
             if policy is ErrorPolicy.RAISE:
-                raise ProsimError(f"{error} (converting scene {position}; shards written so far are kept, "
-                                  f"rerun to resume or pass --on-error skip)")
+                raise ProsimError(
+                    f"{error} (converting scene {position}; shards written so far are kept, "
+                    f"rerun to resume or pass --on-error skip)"
+                )
             log.warning("skipping scene %d of %s: %s", task[3], task[1], error)
-            pending_skips.setdefault(k, []).append({"position": position, "path": task[1], "record": task[3],
-                                                    "error": error})
+            pending_skips.setdefault(k, []).append(
+                {"position": position, "path": task[1], "record": task[3], "error": error}
+            )
         else:
             pending.setdefault(k, []).append(item)
         remaining[k] -= 1
@@ -644,9 +776,20 @@ _MISSING = object()
 _NONE = type(None)
 #: keys and types of a stored ``Scene.summary()``
 _SUMMARY_FIELDS: dict[str, tuple[type, ...]] = {
-    "scenario_id": (str, _NONE), "format": (str,), "path": (str,), "record": (int, _NONE), "num_agents": (int,),
-    "agents_by_type": (dict,), "num_steps": (int,), "dt": (int, float), "current_index": (int,),
-    "sdc_id": (str, _NONE), "map_features": (dict,), "lanes_with_signal_states": (int,), "incomplete": (list,)}
+    "scenario_id": (str, _NONE),
+    "format": (str,),
+    "path": (str,),
+    "record": (int, _NONE),
+    "num_agents": (int,),
+    "agents_by_type": (dict,),
+    "num_steps": (int,),
+    "dt": (int, float),
+    "current_index": (int,),
+    "sdc_id": (str, _NONE),
+    "map_features": (dict,),
+    "lanes_with_signal_states": (int,),
+    "incomplete": (list,),
+}
 
 
 def _read_manifest(manifest: Path) -> dict[str, Any]:
@@ -661,11 +804,18 @@ def _read_manifest(manifest: Path) -> dict[str, Any]:
     if not isinstance(info, dict):
         raise FormatError("manifest is not a JSON object", path=manifest)
     if info.get("format") != FORMAT_NAME:
-        raise FormatError(f"manifest format is {str(info.get('format'))[:40]!r}; expected {FORMAT_NAME!r}",
-                          path=manifest, field="format")
+        raise FormatError(
+            f"manifest format is {str(info.get('format'))[:40]!r}; expected {FORMAT_NAME!r}",
+            path=manifest,
+            field="format",
+        )
     if info.get("version") != FORMAT_VERSION:
-        raise FormatError(f"native cache version {str(info.get('version'))[:20]}; this prosim reads version "
-                          f"{FORMAT_VERSION} (reconvert the sources)", path=manifest, field="version")
+        raise FormatError(
+            f"native cache version {str(info.get('version'))[:20]}; this prosim reads version "
+            f"{FORMAT_VERSION} (reconvert the sources)",
+            path=manifest,
+            field="version",
+        )
 
     def count(value: Any) -> bool:
         return isinstance(value, int) and not isinstance(value, bool) and value >= 0
@@ -676,12 +826,23 @@ def _read_manifest(manifest: Path) -> dict[str, Any]:
     if not isinstance(shards, list):
         raise FormatError("shards is not a list", path=manifest, field="shards")
     for k, sh in enumerate(shards):
-        if not (isinstance(sh, dict) and isinstance(sh.get("name"), str) and _SHARD_NAME.fullmatch(sh["name"])
-                and count(sh.get("bytes")) and count(sh.get("crc32c")) and count(sh.get("num_scenes"))):
-            raise FormatError("shard entry is not {name: shard-NNNNN, num_scenes, bytes, crc32c}", path=manifest,
-                              field=f"shards[{k}]")
+        if not (
+            isinstance(sh, dict)
+            and isinstance(sh.get("name"), str)
+            and _SHARD_NAME.fullmatch(sh["name"])
+            and count(sh.get("bytes"))
+            and count(sh.get("crc32c"))
+            and count(sh.get("num_scenes"))
+        ):
+            raise FormatError(
+                "shard entry is not {name: shard-NNNNN, num_scenes, bytes, crc32c}",
+                path=manifest,
+                field=f"shards[{k}]",
+            )
     if sum(sh["num_scenes"] for sh in shards) != info["num_scenes"]:
-        raise FormatError("the shards' num_scenes do not add up to num_scenes", path=manifest, field="num_scenes")
+        raise FormatError(
+            "the shards' num_scenes do not add up to num_scenes", path=manifest, field="num_scenes"
+        )
     return info
 
 
@@ -719,8 +880,11 @@ class NativeDataset(SceneReader):
         manifest = self.path / MANIFEST
         if not manifest.is_file():
             if (self.path / PLAN).is_file():
-                raise FormatError("incomplete native cache (the conversion did not finish); rerun the same "
-                                  "prosim convert command to resume it", path=self.path)
+                raise FormatError(
+                    "incomplete native cache (the conversion did not finish); rerun the same "
+                    "prosim convert command to resume it",
+                    path=self.path,
+                )
             raise FormatError(f"not a native cache: {MANIFEST} missing", path=self.path)
         info = _read_manifest(manifest)
         self.manifest = info
@@ -728,8 +892,11 @@ class NativeDataset(SceneReader):
         self._shard_crc = [int(s["crc32c"]) for s in info["shards"]]
         for p, s in zip(self._shard_paths, info["shards"]):
             if not p.is_file() or p.stat().st_size != s["bytes"]:
-                raise FormatError(f"shard has {p.stat().st_size if p.is_file() else 'no'} bytes; the manifest "
-                                  f"says {s['bytes']}", path=p)
+                raise FormatError(
+                    f"shard has {p.stat().st_size if p.is_file() else 'no'} bytes; the manifest "
+                    f"says {s['bytes']}",
+                    path=p,
+                )
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -742,15 +909,26 @@ class NativeDataset(SceneReader):
             self._length = table.column("length").to_numpy().astype(np.int64)
             self._crc = table.column("crc32c").to_numpy().astype(np.int64)
         except (OSError, pa.ArrowException, KeyError, TypeError, ValueError) as err:
-            raise FormatError(f"unreadable index ({type(err).__name__}: {str(err)[:160]})", path=index) from None
+            raise FormatError(
+                f"unreadable index ({type(err).__name__}: {str(err)[:160]})", path=index
+            ) from None
         if table.num_rows != info["num_scenes"]:
-            raise FormatError(f"index has {table.num_rows} rows; the manifest says {info['num_scenes']}",
-                              path=index)
-        bad = np.flatnonzero((self._shard < 0) | (self._shard >= len(self._shard_paths)) | (self._offset < 0)
-                             | (self._length < 8) | (self._crc < 0))
+            raise FormatError(
+                f"index has {table.num_rows} rows; the manifest says {info['num_scenes']}", path=index
+            )
+        bad = np.flatnonzero(
+            (self._shard < 0)
+            | (self._shard >= len(self._shard_paths))
+            | (self._offset < 0)
+            | (self._length < 8)
+            | (self._crc < 0)
+        )
         if bad.size:
-            raise FormatError("index row points outside the shards (bad shard, offset or length)", path=index,
-                              record=int(bad[0]))
+            raise FormatError(
+                "index row points outside the shards (bad shard, offset or length)",
+                path=index,
+                record=int(bad[0]),
+            )
         if not all(i is None or isinstance(i, str) for i in self._ids):
             raise FormatError("index scenario_id column is not text", path=index, field="scenario_id")
         self._by_id: dict[str, int] | None = None
@@ -790,12 +968,17 @@ class NativeDataset(SceneReader):
         rows = np.flatnonzero(self._shard == shard)
         for i in rows:
             off, length = int(self._offset[i]), int(self._length[i])
-            if off + length > len(view) or crc32c.crc32c(view[off: off + length]) != int(self._crc[i]):
-                log.warning("%s: shard CRC32C mismatch explained by damaged record %d", self._shard_paths[shard], i)
+            if off + length > len(view) or crc32c.crc32c(view[off : off + length]) != int(self._crc[i]):
+                log.warning(
+                    "%s: shard CRC32C mismatch explained by damaged record %d", self._shard_paths[shard], i
+                )
                 return
-        raise FormatError("shard CRC32C differs from the manifest's while every record matches the index (the "
-                          "shard and index were changed together, or the padding is damaged; reconvert)",
-                          path=self._shard_paths[shard], field=f"manifest.shards[{shard}].crc32c")
+        raise FormatError(
+            "shard CRC32C differs from the manifest's while every record matches the index (the "
+            "shard and index were changed together, or the padding is damaged; reconvert)",
+            path=self._shard_paths[shard],
+            field=f"manifest.shards[{shard}].crc32c",
+        )
 
     def read_record(self, index: int) -> memoryview:
         """The raw record bytes of scene ``index`` (a read-only view of the memory-mapped shard)."""
@@ -805,12 +988,18 @@ class NativeDataset(SceneReader):
         shard, offset, length = int(self._shard[index]), int(self._offset[index]), int(self._length[index])
         view = self._map(shard)
         if offset + length > len(view):
-            raise FormatError(f"truncated shard: record ends at byte {offset + length} of {len(view)}",
-                              path=self._shard_paths[shard], record=index)
-        data = view[offset: offset + length]
+            raise FormatError(
+                f"truncated shard: record ends at byte {offset + length} of {len(view)}",
+                path=self._shard_paths[shard],
+                record=index,
+            )
+        data = view[offset : offset + length]
         if self.verify and crc32c.crc32c(data) != int(self._crc[index]):
-            raise FormatError("record CRC32C mismatch (the shard is damaged; reconvert)",
-                              path=self._shard_paths[shard], record=index)
+            raise FormatError(
+                "record CRC32C mismatch (the shard is damaged; reconvert)",
+                path=self._shard_paths[shard],
+                record=index,
+            )
         return data
 
     def load(self, index: int) -> Scene:
@@ -820,9 +1009,14 @@ class NativeDataset(SceneReader):
         except ProsimError as err:
             raise err.with_context(path=self._shard_paths[int(self._shard[index])], record=index) from None
         if scene.scenario_id != self._ids[index]:
-            raise FormatError(f"the index names scenario {self._ids[index]!s:.40} but the record holds "
-                              f"{scene.scenario_id!s:.40}; the index was edited or belongs to another cache "
-                              "(reconvert)", path=self.path / INDEX, record=index, field="scenario_id")
+            raise FormatError(
+                f"the index names scenario {self._ids[index]!s:.40} but the record holds "
+                f"{scene.scenario_id!s:.40}; the index was edited or belongs to another cache "
+                "(reconvert)",
+                path=self.path / INDEX,
+                record=index,
+                field="scenario_id",
+            )
         return scene
 
     def find(self, scenario_id: str) -> Scene:
@@ -833,37 +1027,48 @@ class NativeDataset(SceneReader):
                     self._by_id.setdefault(sid, i)
         i = self._by_id.get(str(scenario_id))
         if i is None:
-            raise ProsimError(f"no scene with scenario_id {scenario_id!r} (has {len(self)} scenes)", path=self.path)
+            raise ProsimError(
+                f"no scene with scenario_id {scenario_id!r} (has {len(self)} scenes)", path=self.path
+            )
         return self.load(i)
 
     def summaries(self) -> list[dict[str, Any]]:
         """``Scene.summary()`` of every scene, in dataset order (read from the index, no scene is loaded)."""
-        import pyarrow.parquet as pq
-
         import pyarrow as pa
+        import pyarrow.parquet as pq
 
         try:
             col = pq.read_table(self.path / INDEX, columns=["summary"]).column("summary").to_pylist()
         except (OSError, pa.ArrowException, KeyError) as err:
-            raise FormatError(f"unreadable summaries ({type(err).__name__})", path=self.path / INDEX,
-                              field="summary") from None
+            raise FormatError(
+                f"unreadable summaries ({type(err).__name__})", path=self.path / INDEX, field="summary"
+            ) from None
         out = []
         for i, text in enumerate(col):
             try:
                 out.append(json.loads(text))
             except (TypeError, ValueError, RecursionError) as err:
-                raise FormatError(f"the summary is not JSON ({type(err).__name__})", path=self.path / INDEX,
-                                  record=i, field="summary") from None
+                raise FormatError(
+                    f"the summary is not JSON ({type(err).__name__})",
+                    path=self.path / INDEX,
+                    record=i,
+                    field="summary",
+                ) from None
         for i, d in enumerate(out):
             if not isinstance(d, dict):
-                raise FormatError("the summary is not a JSON object", path=self.path / INDEX, record=i,
-                                  field="summary")
+                raise FormatError(
+                    "the summary is not a JSON object", path=self.path / INDEX, record=i, field="summary"
+                )
             for key, kinds in _SUMMARY_FIELDS.items():
                 v = d.get(key, _MISSING)
                 if v is _MISSING or not isinstance(v, kinds) or (isinstance(v, bool) and bool not in kinds):
                     what = "missing" if v is _MISSING else f"a {type(v).__name__}"
-                    raise FormatError(f"the summary's {key} is {what}; expected {'/'.join(k.__name__ for k in kinds)}",
-                                      path=self.path / INDEX, record=i, field=f"summary.{key}")
+                    raise FormatError(
+                        f"the summary's {key} is {what}; expected {'/'.join(k.__name__ for k in kinds)}",
+                        path=self.path / INDEX,
+                        record=i,
+                        field=f"summary.{key}",
+                    )
         return out
 
     def close(self) -> None:

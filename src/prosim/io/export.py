@@ -41,14 +41,28 @@ from prosim.scene import (
 from prosim.utils.atomic import atomic_write_bytes
 
 #: ScenarioNet / MetaDrive names of prosim's enums
-_AGENT = {AgentType.VEHICLE: "VEHICLE", AgentType.PEDESTRIAN: "PEDESTRIAN", AgentType.CYCLIST: "CYCLIST",
-          AgentType.OTHER: "OTHER"}
-_LANE = {LaneType.UNDEFINED: "LANE_UNKNOWN", LaneType.FREEWAY: "LANE_FREEWAY",
-         LaneType.SURFACE_STREET: "LANE_SURFACE_STREET", LaneType.BIKE_LANE: "LANE_BIKE_LANE"}
-_EDGE = {RoadEdgeType.UNKNOWN: "ROAD_EDGE_UNKNOWN", RoadEdgeType.BOUNDARY: "ROAD_EDGE_BOUNDARY",
-         RoadEdgeType.MEDIAN: "ROAD_EDGE_MEDIAN"}
-_POLY = {MapFeatureKind.CROSSWALK: "CROSSWALK", MapFeatureKind.SPEED_BUMP: "SPEED_BUMP",
-         MapFeatureKind.DRIVEWAY: "DRIVEWAY"}
+_AGENT = {
+    AgentType.VEHICLE: "VEHICLE",
+    AgentType.PEDESTRIAN: "PEDESTRIAN",
+    AgentType.CYCLIST: "CYCLIST",
+    AgentType.OTHER: "OTHER",
+}
+_LANE = {
+    LaneType.UNDEFINED: "LANE_UNKNOWN",
+    LaneType.FREEWAY: "LANE_FREEWAY",
+    LaneType.SURFACE_STREET: "LANE_SURFACE_STREET",
+    LaneType.BIKE_LANE: "LANE_BIKE_LANE",
+}
+_EDGE = {
+    RoadEdgeType.UNKNOWN: "ROAD_EDGE_UNKNOWN",
+    RoadEdgeType.BOUNDARY: "ROAD_EDGE_BOUNDARY",
+    RoadEdgeType.MEDIAN: "ROAD_EDGE_MEDIAN",
+}
+_POLY = {
+    MapFeatureKind.CROSSWALK: "CROSSWALK",
+    MapFeatureKind.SPEED_BUMP: "SPEED_BUMP",
+    MapFeatureKind.DRIVEWAY: "DRIVEWAY",
+}
 _KMH = 1000.0 / 3600.0
 _MPH = 1609.344 / 3600.0
 #: ``version`` written into ScenarioNet files (the MetaDrive data version they follow)
@@ -85,14 +99,24 @@ def _object_summary(tid: str, kind: str, pos: np.ndarray, valid: np.ndarray) -> 
             run += 1
         elif run:
             break
-    return {"type": kind, "object_id": tid, "track_length": len(valid), "moving_distance": dist,
-            "valid_length": int(valid.sum()), "continuous_valid_length": run}
+    return {
+        "type": kind,
+        "object_id": tid,
+        "track_length": len(valid),
+        "moving_distance": dist,
+        "valid_length": int(valid.sum()),
+        "continuous_valid_length": run,
+    }
 
 
-def to_scenarionet(scene: Scene, extra: Mapping[str, Any] | None = None, dataset: str = "prosim") -> dict[str, Any]:
+def to_scenarionet(
+    scene: Scene, extra: Mapping[str, Any] | None = None, dataset: str = "prosim"
+) -> dict[str, Any]:
     """The ScenarioNet ``ScenarioDescription`` dict of ``scene`` (see the module doc)."""
     if not scene.scenario_id:
-        raise ConfigError("the scene has no scenario id; ScenarioNet files are keyed by it", field="scenario_id")
+        raise ConfigError(
+            "the scene has no scenario id; ScenarioNet files are keyed by it", field="scenario_id"
+        )
     ag = scene.agents
     t = ag.num_steps
     origin = np.asarray(scene.frame.origin, dtype=np.float64)
@@ -111,9 +135,17 @@ def to_scenarionet(scene: Scene, extra: Mapping[str, Any] | None = None, dataset
             "height": np.where(v, ag.size[i, :, 2], 0.0).astype(np.float32)[:, None],
             "valid": v.copy(),
         }
-        tracks[tid] = {"type": kind, "state": state,
-                       "metadata": {"track_length": t, "type": kind, "object_id": tid, "original_id": tid,
-                                    "dataset": dataset}}
+        tracks[tid] = {
+            "type": kind,
+            "state": state,
+            "metadata": {
+                "track_length": t,
+                "type": kind,
+                "object_id": tid,
+                "original_id": tid,
+                "dataset": dataset,
+            },
+        }
         summaries[tid] = _object_summary(tid, kind, pos, v)
     rm = scene.map
     fid = [str(int(x)) for x in rm.feature_ids]
@@ -123,11 +155,16 @@ def to_scenarionet(scene: Scene, extra: Mapping[str, Any] | None = None, dataset
         pts = rm.polyline(f).astype(np.float64) + origin
         sub = int(rm.subtypes[f])
         if kind == MapFeatureKind.LANE:
-            feat: dict[str, Any] = {"type": _LANE.get(LaneType(sub), "LANE_UNKNOWN") if sub in set(LaneType) else
-                                    "LANE_UNKNOWN", "polyline": pts}
-            for key, rel in (("entry_lanes", MapRelation.ENTRY), ("exit_lanes", MapRelation.EXIT),
-                             ("left_neighbor", MapRelation.LEFT_NEIGHBOR),
-                             ("right_neighbor", MapRelation.RIGHT_NEIGHBOR)):
+            feat: dict[str, Any] = {
+                "type": _LANE.get(LaneType(sub), "LANE_UNKNOWN") if sub in set(LaneType) else "LANE_UNKNOWN",
+                "polyline": pts,
+            }
+            for key, rel in (
+                ("entry_lanes", MapRelation.ENTRY),
+                ("exit_lanes", MapRelation.EXIT),
+                ("left_neighbor", MapRelation.LEFT_NEIGHBOR),
+                ("right_neighbor", MapRelation.RIGHT_NEIGHBOR),
+            ):
                 feat[key] = [fid[int(j)] for j in rm.neighbors(f, rel)]
             speed = float(rm.speed_limit[f])
             if math.isfinite(speed):
@@ -136,11 +173,18 @@ def to_scenarionet(scene: Scene, extra: Mapping[str, Any] | None = None, dataset
         elif kind == MapFeatureKind.ROAD_LINE:
             feat = {"type": _road_line_name(sub), "polyline": pts}
         elif kind == MapFeatureKind.ROAD_EDGE:
-            feat = {"type": _EDGE.get(RoadEdgeType(sub), "ROAD_EDGE_UNKNOWN") if sub in set(RoadEdgeType) else
-                    "ROAD_EDGE_UNKNOWN", "polyline": pts}
+            feat = {
+                "type": _EDGE.get(RoadEdgeType(sub), "ROAD_EDGE_UNKNOWN")
+                if sub in set(RoadEdgeType)
+                else "ROAD_EDGE_UNKNOWN",
+                "polyline": pts,
+            }
         elif kind == MapFeatureKind.STOP_SIGN:
-            feat = {"type": "STOP_SIGN", "position": pts[0],
-                    "lane": [fid[int(j)] for j in rm.neighbors(f, MapRelation.STOP_CONTROLS)]}
+            feat = {
+                "type": "STOP_SIGN",
+                "position": pts[0],
+                "lane": [fid[int(j)] for j in rm.neighbors(f, MapRelation.STOP_CONTROLS)],
+            }
         else:
             feat = {"type": _POLY[kind], "polygon": pts}
         features[fid[f]] = feat
@@ -149,13 +193,22 @@ def to_scenarionet(scene: Scene, extra: Mapping[str, Any] | None = None, dataset
     for k in range(sig.num_lanes):
         lane = str(int(sig.lane_ids[k]))
         names = [f"LANE_STATE_{SignalState(int(s)).name}" for s in sig.states[k]]
-        dyn[lane] = {"type": "TRAFFIC_LIGHT", "lane": lane,
-                     "stop_point": sig.stop_points[k].astype(np.float64) + origin,
-                     "state": {"object_state": names},
-                     "metadata": {"track_length": t, "type": "TRAFFIC_LIGHT", "object_id": lane, "dataset": dataset}}
-    ttp = {ag.ids[int(i)]: {"track_index": int(i), "track_id": ag.ids[int(i)], "difficulty": 0,
-                            "object_type": _AGENT.get(AgentType(int(ag.types[int(i)])), "OTHER")}
-           for i in scene.tracks_to_predict}
+        dyn[lane] = {
+            "type": "TRAFFIC_LIGHT",
+            "lane": lane,
+            "stop_point": sig.stop_points[k].astype(np.float64) + origin,
+            "state": {"object_state": names},
+            "metadata": {"track_length": t, "type": "TRAFFIC_LIGHT", "object_id": lane, "dataset": dataset},
+        }
+    ttp = {
+        ag.ids[int(i)]: {
+            "track_index": int(i),
+            "track_id": ag.ids[int(i)],
+            "difficulty": 0,
+            "object_type": _AGENT.get(AgentType(int(ag.types[int(i)])), "OTHER"),
+        }
+        for i in scene.tracks_to_predict
+    }
     meta: dict[str, Any] = {
         "ts": (np.arange(t) * scene.dt).astype(np.float64),
         "metadrive_processed": False,
@@ -174,8 +227,15 @@ def to_scenarionet(scene: Scene, extra: Mapping[str, Any] | None = None, dataset
         "object_summary": summaries,
         "prosim": _plain(dict(extra or {})),
     }
-    return {"id": scene.scenario_id, "version": SCENARIONET_VERSION, "length": t, "tracks": tracks,
-            "dynamic_map_states": dyn, "map_features": features, "metadata": meta}
+    return {
+        "id": scene.scenario_id,
+        "version": SCENARIONET_VERSION,
+        "length": t,
+        "tracks": tracks,
+        "dynamic_map_states": dyn,
+        "map_features": features,
+        "metadata": meta,
+    }
 
 
 def scenarionet_file_name(scenario_id: str, dataset: str = "prosim") -> str:
@@ -230,8 +290,9 @@ def to_womd_scenario(scene: Scene) -> bytes:
         try:
             n = int(tid)
         except ValueError:
-            raise ConfigError(f"agent id {tid!r} is not an integer; WOMD track ids are int32",
-                              field=f"agents.ids[{i}]") from None
+            raise ConfigError(
+                f"agent id {tid!r} is not an integer; WOMD track ids are int32", field=f"agents.ids[{i}]"
+            ) from None
         tr = msg.tracks.add()
         tr.id = n
         tr.object_type = int(ag.types[i]) if int(ag.types[i]) in (1, 2, 3, 4) else 4
@@ -285,11 +346,25 @@ def to_womd_scenario(scene: Scene) -> bytes:
             fill(mf.road_edge.polyline)
         elif kind == MapFeatureKind.STOP_SIGN:
             x, y, z = pts[0]
-            mf.stop_sign.position.x, mf.stop_sign.position.y, mf.stop_sign.position.z = float(x), float(y), float(z)
-            mf.stop_sign.lane.extend(int(rm.feature_ids[j]) for j in rm.neighbors(f, MapRelation.STOP_CONTROLS))
+            mf.stop_sign.position.x, mf.stop_sign.position.y, mf.stop_sign.position.z = (
+                float(x),
+                float(y),
+                float(z),
+            )
+            mf.stop_sign.lane.extend(
+                int(rm.feature_ids[j]) for j in rm.neighbors(f, MapRelation.STOP_CONTROLS)
+            )
         else:
-            fill(getattr(mf, {MapFeatureKind.CROSSWALK: "crosswalk", MapFeatureKind.SPEED_BUMP: "speed_bump",
-                              MapFeatureKind.DRIVEWAY: "driveway"}[kind]).polygon)
+            fill(
+                getattr(
+                    mf,
+                    {
+                        MapFeatureKind.CROSSWALK: "crosswalk",
+                        MapFeatureKind.SPEED_BUMP: "speed_bump",
+                        MapFeatureKind.DRIVEWAY: "driveway",
+                    }[kind],
+                ).polygon
+            )
     sig = scene.signals
     stops = sig.stop_points.astype(np.float64) + origin
     for s in range(t):

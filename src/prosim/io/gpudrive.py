@@ -52,8 +52,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -76,10 +77,15 @@ SENTINEL = -10000.0
 CURRENT_INDEX = 10
 DT = 0.1
 _TYPES = {"vehicle": AgentType.VEHICLE, "pedestrian": AgentType.PEDESTRIAN, "cyclist": AgentType.CYCLIST}
-_KINDS = {"lane": MapFeatureKind.LANE, "road_line": MapFeatureKind.ROAD_LINE,
-          "road_edge": MapFeatureKind.ROAD_EDGE, "crosswalk": MapFeatureKind.CROSSWALK,
-          "speed_bump": MapFeatureKind.SPEED_BUMP, "driveway": MapFeatureKind.DRIVEWAY,
-          "stop_sign": MapFeatureKind.STOP_SIGN}
+_KINDS = {
+    "lane": MapFeatureKind.LANE,
+    "road_line": MapFeatureKind.ROAD_LINE,
+    "road_edge": MapFeatureKind.ROAD_EDGE,
+    "crosswalk": MapFeatureKind.CROSSWALK,
+    "speed_bump": MapFeatureKind.SPEED_BUMP,
+    "driveway": MapFeatureKind.DRIVEWAY,
+    "stop_sign": MapFeatureKind.STOP_SIGN,
+}
 #: map_element_id offset per kind and number of subtypes
 _SUBTYPE = {MapFeatureKind.LANE: (0, 4), MapFeatureKind.ROAD_LINE: (5, 9), MapFeatureKind.ROAD_EDGE: (14, 3)}
 _POLYGONS = (MapFeatureKind.CROSSWALK, MapFeatureKind.SPEED_BUMP, MapFeatureKind.DRIVEWAY)
@@ -87,10 +93,18 @@ _SIGNALS: dict[str, SignalState] = {}
 for _s in SignalState:
     _SIGNALS[_s.name.lower()] = _s
     _SIGNALS[f"lane_state_{_s.name.lower()}"] = _s
-_SIGNALS.update({"green": SignalState.GO, "yellow": SignalState.CAUTION, "red": SignalState.STOP,
-                 "traffic_light_green": SignalState.GO, "traffic_light_yellow": SignalState.CAUTION,
-                 "traffic_light_red": SignalState.STOP, "traffic_light_unknown": SignalState.UNKNOWN,
-                 "none": SignalState.UNKNOWN})
+_SIGNALS.update(
+    {
+        "green": SignalState.GO,
+        "yellow": SignalState.CAUTION,
+        "red": SignalState.STOP,
+        "traffic_light_green": SignalState.GO,
+        "traffic_light_yellow": SignalState.CAUTION,
+        "traffic_light_red": SignalState.STOP,
+        "traffic_light_unknown": SignalState.UNKNOWN,
+        "none": SignalState.UNKNOWN,
+    }
+)
 
 
 def _is_scenario_json(path: Path) -> bool:
@@ -174,14 +188,20 @@ def _to_scene(d: Any, path: Path) -> Scene:
     for i, o in enumerate(objects):
         n = len(o["position"])
         if not (len(o["heading"]) == len(o["valid"]) == len(o["velocity"]) == n):
-            raise FormatError(f"object {i}: position/velocity/heading/valid lengths differ", path=path,
-                              field=f"objects[{i}]")
+            raise FormatError(
+                f"object {i}: position/velocity/heading/valid lengths differ",
+                path=path,
+                field=f"objects[{i}]",
+            )
         pos[i, :n] = xyz_points(o["position"], f"objects[{i}].position", path)
         vel[i, :n] = xyz_points(o["velocity"], f"objects[{i}].velocity", path)[:, :2]
         head[i, :n] = np.asarray(o["heading"], dtype=np.float64)
         valid[i, :n] = np.asarray(o["valid"], dtype=bool)
-        size[i] = (float(o.get("length", 0.0)), float(o.get("width", 0.0)),
-                   float(o.get("height", 0.0) or 0.0))
+        size[i] = (
+            float(o.get("length", 0.0)),
+            float(o.get("width", 0.0)),
+            float(o.get("height", 0.0) or 0.0),
+        )
         types[i] = int(_TYPES.get(str(o.get("type", "")).lower(), AgentType.OTHER))
         ids.append(str(o["id"]) if o.get("id") is not None else str(i))
     if len(set(ids)) != len(ids):
@@ -192,13 +212,19 @@ def _to_scene(d: Any, path: Path) -> Scene:
         bad = m & (~np.isfinite(arr) | (arr == SENTINEL))
         if bad.any():
             i, step = (int(v) for v in np.argwhere(bad)[0][:2])
-            raise FormatError(f"valid step {step} of object {ids[i]!r} has {name} {arr[i, step].tolist()}; "
-                              f"expected finite numbers (not the -10000 invalid sentinel)",
-                              path=path, field=f"objects[{i}].{name}")
+            raise FormatError(
+                f"valid step {step} of object {ids[i]!r} has {name} {arr[i, step].tolist()}; "
+                f"expected finite numbers (not the -10000 invalid sentinel)",
+                path=path,
+                field=f"objects[{i}].{name}",
+            )
     if not np.isfinite(size).all() or (size < 0).any():
         i = int(np.argwhere(~np.isfinite(size) | (size < 0))[0][0])
-        raise FormatError(f"object {ids[i]!r} has box {size[i].tolist()}; expected finite sizes >= 0",
-                          path=path, field=f"objects[{i}]")
+        raise FormatError(
+            f"object {ids[i]!r} has box {size[i].tolist()}; expected finite sizes >= 0",
+            path=path,
+            field=f"objects[{i}]",
+        )
     if valid.any() and np.abs(head[valid]).max() > 2 * math.pi + 1e-3:
         log.info("%s: headings exceed 2*pi; reading them as degrees", path)
         head = np.deg2rad(head)
@@ -221,17 +247,34 @@ def _to_scene(d: Any, path: Path) -> Scene:
         sid = d["name"].strip().removesuffix(".json")
     return make_scene(
         scenario_id=None if sid in (None, "") else str(sid),
-        agent_ids=ids, agent_types=types, position=pos, heading=head, velocity=vel, size=size, valid=valid,
-        current_index=current, sdc_index=sdc,
-        source=SceneSource("gpudrive", str(path), None), frame_name="womd_global", map_builder=builder,
-        signal_lane_ids=sig[0], signal_states=sig[1], signal_stop_points=sig[2],
-        tracks_to_predict=ttp, objects_of_interest=ooi, dt=DT,
+        agent_ids=ids,
+        agent_types=types,
+        position=pos,
+        heading=head,
+        velocity=vel,
+        size=size,
+        valid=valid,
+        current_index=current,
+        sdc_index=sdc,
+        source=SceneSource("gpudrive", str(path), None),
+        frame_name="womd_global",
+        map_builder=builder,
+        signal_lane_ids=sig[0],
+        signal_states=sig[1],
+        signal_stop_points=sig[2],
+        tracks_to_predict=ttp,
+        objects_of_interest=ooi,
+        dt=DT,
     )
 
 
 def _index(value: Any, field: str, path: Path) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not float(value).is_integer() \
-            or not -(1 << 62) < value < 1 << 62:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not float(value).is_integer()
+        or not -(1 << 62) < value < 1 << 62
+    ):
         raise FormatError("expected a track index (an integer)", path=path, field=field)
     return int(value)
 
@@ -251,8 +294,9 @@ def _chosen_sdc(types: np.ndarray, valid: np.ndarray, pos: np.ndarray, current: 
     return 0
 
 
-def _sdc_and_tracks(meta: Mapping[str, Any], types: np.ndarray, valid: np.ndarray, pos: np.ndarray, current: int,
-                    path: Path) -> tuple[int, list[int]]:
+def _sdc_and_tracks(
+    meta: Mapping[str, Any], types: np.ndarray, valid: np.ndarray, pos: np.ndarray, current: int, path: Path
+) -> tuple[int, list[int]]:
     """``(sdc_index, tracks_to_predict)`` of a scene (see the module docstring)."""
     a = len(types)
     raw_ttp = meta.get("tracks_to_predict") or []
@@ -273,17 +317,30 @@ def _sdc_and_tracks(meta: Mapping[str, Any], types: np.ndarray, valid: np.ndarra
     vehicles_now = [int(i) for i in np.flatnonzero((types == int(AgentType.VEHICLE)) & valid[:, current])]
     if sdc is None:
         chosen = _chosen_sdc(types, valid, pos, current)
-        log.info("%s: no SDC in the file; chose object %d (a vehicle valid over the log) and evaluate the %d "
-                 "vehicles valid at step %d", path, chosen, len(vehicles_now), current)
+        log.info(
+            "%s: no SDC in the file; chose object %d (a vehicle valid over the log) and evaluate the %d "
+            "vehicles valid at step %d",
+            path,
+            chosen,
+            len(vehicles_now),
+            current,
+        )
         return chosen, vehicles_now
     last = a - 1
     if types[last] == int(AgentType.VEHICLE) and valid[last, current]:
         chosen = last
     else:
         chosen = _chosen_sdc(types, valid, pos, current)
-    log.warning("%s: metadata indexes the original WOMD track list (sdc_track_index %d, %d objects); using "
-                "object %d as the SDC and the %d vehicles valid at step %d as tracks_to_predict", path, sdc, a,
-                chosen, len(vehicles_now), current)
+    log.warning(
+        "%s: metadata indexes the original WOMD track list (sdc_track_index %d, %d objects); using "
+        "object %d as the SDC and the %d vehicles valid at step %d as tracks_to_predict",
+        path,
+        sdc,
+        a,
+        chosen,
+        len(vehicles_now),
+        current,
+    )
     return chosen, vehicles_now
 
 
@@ -328,13 +385,19 @@ def _signals(tl: Any, t: int, path: Path) -> tuple[np.ndarray, np.ndarray, np.nd
         row = np.zeros(t, np.int8)
         for step, s in zip(steps, states):
             if 0 <= int(step) < t:
-                row[int(step)] = int(s) if isinstance(s, (int, float)) and 0 <= int(s) <= 8 else \
-                    int(_SIGNALS.get(str(s).lower(), SignalState.UNKNOWN))
+                row[int(step)] = (
+                    int(s)
+                    if isinstance(s, (int, float)) and 0 <= int(s) <= 8
+                    else int(_SIGNALS.get(str(s).lower(), SignalState.UNKNOWN))
+                )
         sp = np.zeros(3)
         if light.get("stop_point") is not None:
             p = light["stop_point"]
-            sp[:] = (p.get("x", 0.0), p.get("y", 0.0), p.get("z", 0.0)) if isinstance(p, Mapping) else \
-                (list(p) + [0.0, 0.0, 0.0])[:3]
+            sp[:] = (
+                (p.get("x", 0.0), p.get("y", 0.0), p.get("z", 0.0))
+                if isinstance(p, Mapping)
+                else (list(p) + [0.0, 0.0, 0.0])[:3]
+            )
         else:
             for j, c in enumerate("xyz"):
                 v = light.get(c)

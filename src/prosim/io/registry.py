@@ -76,7 +76,9 @@ class SceneReader:
         for i in range(len(self)):
             if self.scenario_id(i) == scenario_id:
                 return self.load(i)
-        raise ProsimError(f"no scene with scenario_id {scenario_id!r} (has {len(self)} scenes)", path=self.path)
+        raise ProsimError(
+            f"no scene with scenario_id {scenario_id!r} (has {len(self)} scenes)", path=self.path
+        )
 
 
 def register(cls: type[SceneReader]) -> type[SceneReader]:
@@ -117,7 +119,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         if cls.detect(p):
             return cls.name
     raise UnknownFormatError(
-        f"unknown scene format; expected one of {sorted(adapters())} (pass --format to force one)", path=p)
+        f"unknown scene format; expected one of {sorted(adapters())} (pass --format to force one)", path=p
+    )
 
 
 def open_source(path: str | os.PathLike[str], format: str | None = None) -> SceneReader:
@@ -129,7 +132,9 @@ def open_source(path: str | os.PathLike[str], format: str | None = None) -> Scen
     return table[name](Path(path))
 
 
-def expand_sources(sources: Iterable[str | os.PathLike[str]], format: str | None = None) -> list[tuple[Path, str]]:
+def expand_sources(
+    sources: Iterable[str | os.PathLike[str]], format: str | None = None
+) -> list[tuple[Path, str]]:
     """``(path, format)`` of every scene source: a path a reader recognises as is, or else, for a
     directory, every file or subdirectory under it that one recognises, searched recursively (sorted;
     hidden entries and others ignored). The one expansion behind ``prosim convert``, ``inspect``,

@@ -68,8 +68,16 @@ import numpy as np
 from prosim.errors import FormatError, ProsimError, UnsafePickleError
 
 __all__ = [
-    "DEFAULT_ALLOWED", "DEFAULT_LIMITS", "DefaultDictStandIn", "GlobalRef", "PartialStandIn", "PickleLimits",
-    "RecordStandIn", "RestrictedUnpickler", "TrajdataAgentType", "restricted_load",
+    "DEFAULT_ALLOWED",
+    "DEFAULT_LIMITS",
+    "DefaultDictStandIn",
+    "GlobalRef",
+    "PartialStandIn",
+    "PickleLimits",
+    "RecordStandIn",
+    "RestrictedUnpickler",
+    "TrajdataAgentType",
+    "restricted_load",
 ]
 
 _MIB = 1 << 20
@@ -112,17 +120,22 @@ class _Budget:
 
     def charge(self, nbytes: int, what: str) -> None:
         if nbytes > self.limits.max_object_bytes:
-            raise UnsafePickleError(f"pickle builds {what} of {nbytes} bytes, over the limit of "
-                                    f"{self.limits.max_object_bytes} bytes for one object")
+            raise UnsafePickleError(
+                f"pickle builds {what} of {nbytes} bytes, over the limit of "
+                f"{self.limits.max_object_bytes} bytes for one object"
+            )
         self.total += nbytes
         if self.total > self.limits.max_total_bytes:
-            raise UnsafePickleError(f"pickle builds more than {self.limits.max_total_bytes} bytes in all "
-                                    f"(last: {what}); refused as a memory bomb")
+            raise UnsafePickleError(
+                f"pickle builds more than {self.limits.max_total_bytes} bytes in all "
+                f"(last: {what}); refused as a memory bomb"
+            )
 
     def items(self, n: int, what: str, item_bytes: int = 8) -> None:
         if n > self.limits.max_items:
-            raise UnsafePickleError(f"pickle builds {what} of {n} items, over the limit of "
-                                    f"{self.limits.max_items}")
+            raise UnsafePickleError(
+                f"pickle builds {what} of {n} items, over the limit of {self.limits.max_items}"
+            )
         self.charge(n * item_bytes, what)
 
 
@@ -153,8 +166,10 @@ class _Constructor:
         return self._build(*args, **kwargs)
 
     def __setstate__(self, state: Any) -> None:
-        raise UnsafePickleError(f"pickle tried to set state on the global {self.qualname}; state is only "
-                                "applied to fresh instances")
+        raise UnsafePickleError(
+            f"pickle tried to set state on the global {self.qualname}; state is only "
+            "applied to fresh instances"
+        )
 
     def __setattr__(self, name: str, value: Any) -> None:
         raise UnsafePickleError(f"pickle tried to set {name!r} on the global {self.qualname}")
@@ -191,8 +206,10 @@ class _InstanceOnly:
             name = getattr(owner, "global_name", "") or owner.__name__
 
             def refuse(*args: Any, **kwargs: Any) -> None:
-                raise UnsafePickleError(f"pickle tried to set state on the class {name}; state is only "
-                                        "applied to fresh instances")
+                raise UnsafePickleError(
+                    f"pickle tried to set state on the class {name}; state is only applied to fresh instances"
+                )
+
             return refuse
         return self.fn.__get__(obj, owner)
 
@@ -331,7 +348,9 @@ def _length(x: Any, what: str) -> int:
     except OverflowError:
         raise UnsafePickleError(f"pickle builds {what} from a range too long to count") from None
     except TypeError:
-        raise UnsafePickleError(f"pickle builds {what} from a {type(x).__name__}, which is not allowed") from None
+        raise UnsafePickleError(
+            f"pickle builds {what} from a {type(x).__name__}, which is not allowed"
+        ) from None
 
 
 def _bytes_like(kind: type, *args: Any) -> Any:
@@ -357,6 +376,7 @@ def _container(kind: type, item_bytes: int = 8) -> Callable[..., Any]:
         n = sum(_length(a, kind.__name__) for a in args[:1]) + len(kwargs)
         _budget().items(n, kind.__name__, item_bytes)
         return kind(*args, **kwargs)
+
     return build
 
 
@@ -382,6 +402,7 @@ def _scalar_of(kind: type) -> Callable[..., Any]:
             if not isinstance(a, (str, bytes, bytearray, int, float, complex, type(None))):
                 raise UnsafePickleError(f"pickle builds {kind.__name__} from a {type(a).__name__}")
         return kind(*args)
+
     return build
 
 
@@ -400,6 +421,7 @@ def _pure_path(kind: type) -> Callable[..., Any]:
         if not all(isinstance(p, (str, pathlib.PurePath)) for p in parts):
             raise UnsafePickleError("pickle builds a path from something other than strings")
         return kind(*parts)
+
     return build
 
 
@@ -465,7 +487,9 @@ def _nonneg_int(value: Any, what: str, limit: int) -> int:
 
 def _shape(value: Any, limit: int) -> tuple[int, ...]:
     if not isinstance(value, tuple) or len(value) > _MAX_NDIM:
-        raise UnsafePickleError(f"pickle gives an array shape that is not a tuple of at most {_MAX_NDIM} ints")
+        raise UnsafePickleError(
+            f"pickle gives an array shape that is not a tuple of at most {_MAX_NDIM} ints"
+        )
     return tuple(_nonneg_int(d, "an array dimension", limit) for d in value)
 
 
@@ -489,16 +513,22 @@ def _build_dtype(obj: str, state: Any, depth: int) -> np.dtype:
             sub = _as_dtype(entry[0], depth)
             off = _nonneg_int(entry[1], "a field offset", limit)
             if off + sub.itemsize > itemsize:
-                raise UnsafePickleError(f"pickle gives field {name[:40]!r} at offset {off} with size "
-                                        f"{sub.itemsize}, outside the {itemsize}-byte item")
+                raise UnsafePickleError(
+                    f"pickle gives field {name[:40]!r} at offset {off} with size "
+                    f"{sub.itemsize}, outside the {itemsize}-byte item"
+                )
             title = entry[2] if len(entry) == 3 else None
             if title is not None and not isinstance(title, str):
                 raise UnsafePickleError("pickle gives a field title that is not a string")
             formats.append(sub)
             offsets.append(off)
             titles.append(title)
-        spec: dict[str, Any] = {"names": list(names), "formats": formats, "offsets": offsets,
-                                "itemsize": itemsize}
+        spec: dict[str, Any] = {
+            "names": list(names),
+            "formats": formats,
+            "offsets": offsets,
+            "itemsize": itemsize,
+        }
         if any(t is not None for t in titles):
             spec["titles"] = titles
         return np.dtype(spec)
@@ -520,8 +550,12 @@ def _build_dtype(obj: str, state: Any, depth: int) -> np.dtype:
         meta = state[8] if len(state) == 9 else None
         if isinstance(meta, tuple) and len(meta) == 2 and isinstance(meta[1], tuple):
             meta = meta[1]
-        if not (isinstance(meta, tuple) and len(meta) >= 2 and isinstance(meta[0], bytes)
-                and re.fullmatch(rb"[a-zA-Z]{1,8}", meta[0])):
+        if not (
+            isinstance(meta, tuple)
+            and len(meta) >= 2
+            and isinstance(meta[0], bytes)
+            and re.fullmatch(rb"[a-zA-Z]{1,8}", meta[0])
+        ):
             raise UnsafePickleError("pickle gives a datetime dtype without a valid unit")
         num = _nonneg_int(meta[1], "a datetime unit multiple", 1 << 30)
         dt = np.dtype(f"{kind}8[{num}{meta[0].decode()}]")
@@ -537,15 +571,19 @@ def _build_dtype(obj: str, state: Any, depth: int) -> np.dtype:
 def _dtype(obj: Any, align: Any = False, copy: Any = False) -> _DTypeStandIn:
     if not isinstance(obj, str) or not _DTYPE_OBJ.fullmatch(obj):
         shown = repr(obj[:20]) if isinstance(obj, str) else f"a {type(obj).__name__}"
-        raise UnsafePickleError(f"pickle builds numpy.dtype({shown}); only numeric, bool, string, void "
-                                "and datetime dtypes are allowed (no object dtypes)")
+        raise UnsafePickleError(
+            f"pickle builds numpy.dtype({shown}); only numeric, bool, string, void "
+            "and datetime dtypes are allowed (no object dtypes)"
+        )
     return _DTypeStandIn(obj)
 
 
 def _checked_data(dt: np.dtype, shape: tuple[int, ...], data: Any, what: str) -> None:
     if not isinstance(data, (bytes, bytearray, memoryview, pickle.PickleBuffer)):
-        raise UnsafePickleError(f"pickle gives {what} data as a {type(data).__name__} (object arrays "
-                                "are not allowed); expected bytes")
+        raise UnsafePickleError(
+            f"pickle gives {what} data as a {type(data).__name__} (object arrays "
+            "are not allowed); expected bytes"
+        )
     budget = _budget()
     count = math.prod(shape)
     nbytes = count * dt.itemsize
@@ -553,8 +591,10 @@ def _checked_data(dt: np.dtype, shape: tuple[int, ...], data: Any, what: str) ->
         raise UnsafePickleError(f"pickle builds {what} of {count} elements, over the limit")
     size = memoryview(data).nbytes
     if size != nbytes:
-        raise UnsafePickleError(f"pickle gives {what} of shape {list(shape)[:8]} and itemsize {dt.itemsize} "
-                                f"with {size} data bytes; expected {nbytes}")
+        raise UnsafePickleError(
+            f"pickle gives {what} of shape {list(shape)[:8]} and itemsize {dt.itemsize} "
+            f"with {size} data bytes; expected {nbytes}"
+        )
     budget.charge(nbytes, what)
 
 
@@ -576,8 +616,9 @@ class _SafeArray(np.ndarray):
 
 
 def _ndarray_global(*args: Any, **kwargs: Any) -> Any:
-    raise UnsafePickleError("pickle calls numpy.ndarray directly; it may only be named as the class "
-                            "of numpy's _reconstruct")
+    raise UnsafePickleError(
+        "pickle calls numpy.ndarray directly; it may only be named as the class of numpy's _reconstruct"
+    )
 
 
 _NDARRAY = _Constructor("numpy.ndarray", _ndarray_global)
@@ -585,8 +626,10 @@ _NDARRAY = _Constructor("numpy.ndarray", _ndarray_global)
 
 def _reconstruct(cls: Any, shape: Any = None, typecode: Any = None) -> np.ndarray:
     if cls is not _NDARRAY:
-        raise UnsafePickleError(f"pickle reconstructs an array of class {getattr(cls, 'qualname', type(cls).__name__)}; "
-                                "only numpy.ndarray is allowed")
+        raise UnsafePickleError(
+            f"pickle reconstructs an array of class {getattr(cls, 'qualname', type(cls).__name__)}; "
+            "only numpy.ndarray is allowed"
+        )
     return np.ndarray.__new__(_SafeArray, (0,), np.int8)
 
 
@@ -608,8 +651,10 @@ def _frombuffer(buf: Any, dtype: Any, shape: Any, order: Any = "C") -> np.ndarra
 
 
 def _numpy_entries() -> dict[tuple[str, str], Any]:
-    out: dict[tuple[str, str], Any] = {("numpy", "ndarray"): _NDARRAY,
-                                       ("numpy", "dtype"): _Constructor("numpy.dtype", _dtype)}
+    out: dict[tuple[str, str], Any] = {
+        ("numpy", "ndarray"): _NDARRAY,
+        ("numpy", "dtype"): _Constructor("numpy.dtype", _dtype),
+    }
     for mod in ("numpy.core.multiarray", "numpy._core.multiarray"):
         out[(mod, "_reconstruct")] = _Constructor(f"{mod}._reconstruct", _reconstruct)
         out[(mod, "scalar")] = _Constructor(f"{mod}.scalar", _scalar)
@@ -623,37 +668,68 @@ def _default_allowed() -> dict[tuple[str, str], Any]:
 
     table = _numpy_entries()
     builders: dict[str, Callable[..., Any]] = {
-        "set": _container(set), "frozenset": _container(frozenset), "list": _container(list),
-        "tuple": _container(tuple), "dict": _container(dict, 64), "range": _range, "str": _str,
-        "bytearray": lambda *a: _bytes_like(bytearray, *a), "bytes": lambda *a: _bytes_like(bytes, *a),
-        "complex": _scalar_of(complex), "int": _scalar_of(int), "float": _scalar_of(float),
-        "bool": _scalar_of(bool), "slice": _scalar_of(slice),
+        "set": _container(set),
+        "frozenset": _container(frozenset),
+        "list": _container(list),
+        "tuple": _container(tuple),
+        "dict": _container(dict, 64),
+        "range": _range,
+        "str": _str,
+        "bytearray": lambda *a: _bytes_like(bytearray, *a),
+        "bytes": lambda *a: _bytes_like(bytes, *a),
+        "complex": _scalar_of(complex),
+        "int": _scalar_of(int),
+        "float": _scalar_of(float),
+        "bool": _scalar_of(bool),
+        "slice": _scalar_of(slice),
     }
     for name, build in builders.items():
         assert hasattr(builtins, name)
         table[("builtins", name)] = _Constructor(f"builtins.{name}", build)
     table[("_codecs", "encode")] = _Constructor("_codecs.encode", _codecs_encode)
-    table[("collections", "OrderedDict")] = _Constructor("collections.OrderedDict", _container(OrderedDict, 64))
+    table[("collections", "OrderedDict")] = _Constructor(
+        "collections.OrderedDict", _container(OrderedDict, 64)
+    )
     table[("collections", "defaultdict")] = _Constructor("collections.defaultdict", DefaultDictStandIn)
-    for name, cls in (("PosixPath", pathlib.PurePosixPath), ("PurePosixPath", pathlib.PurePosixPath),
-                      ("WindowsPath", pathlib.PureWindowsPath), ("PureWindowsPath", pathlib.PureWindowsPath),
-                      ("Path", pathlib.PurePosixPath)):
+    for name, cls in (
+        ("PosixPath", pathlib.PurePosixPath),
+        ("PurePosixPath", pathlib.PurePosixPath),
+        ("WindowsPath", pathlib.PureWindowsPath),
+        ("PureWindowsPath", pathlib.PureWindowsPath),
+        ("Path", pathlib.PurePosixPath),
+    ):
         table[("pathlib", name)] = _Constructor(f"pathlib.{name}", _pure_path(cls))
     table[("dill._dill", "_load_type")] = _Constructor("dill._dill._load_type", _dill_load_type)
     td = "trajdata.data_structures"
-    for mod, name in ((f"{td}.scene_metadata", "Scene"), (f"{td}.scene_metadata", "SceneMetadata"),
-                      (f"{td}.scene", "Scene"), (f"{td}.scene", "SceneMetadata"),
-                      (f"{td}.environment", "EnvMetadata"), (f"{td}.scene_tag", "SceneTag"),
-                      (f"{td}.agent", "AgentMetadata"), (f"{td}.agent", "FixedExtent"),
-                      (f"{td}.agent", "VariableExtent")):
+    for mod, name in (
+        (f"{td}.scene_metadata", "Scene"),
+        (f"{td}.scene_metadata", "SceneMetadata"),
+        (f"{td}.scene", "Scene"),
+        (f"{td}.scene", "SceneMetadata"),
+        (f"{td}.environment", "EnvMetadata"),
+        (f"{td}.scene_tag", "SceneTag"),
+        (f"{td}.agent", "AgentMetadata"),
+        (f"{td}.agent", "FixedExtent"),
+        (f"{td}.agent", "VariableExtent"),
+    ):
         table[(mod, name)] = _record(mod, name)
     table[(f"{td}.agent", "AgentType")] = _Constructor(f"{td}.agent.AgentType", TrajdataAgentType)
-    for name in ("WaymoSceneRecord", "NuscSceneRecord", "LyftSceneRecord", "EUPedsRecord",
-                 "NuPlanSceneRecord", "Argoverse2Record", "InteractionRecord", "SDDPedsRecord"):
+    for name in (
+        "WaymoSceneRecord",
+        "NuscSceneRecord",
+        "LyftSceneRecord",
+        "EUPedsRecord",
+        "NuPlanSceneRecord",
+        "Argoverse2Record",
+        "InteractionRecord",
+        "SDDPedsRecord",
+    ):
         table[("trajdata.dataset_specific.scene_records", name)] = _record(
-            "trajdata.dataset_specific.scene_records", name)
+            "trajdata.dataset_specific.scene_records", name
+        )
     table[("trajdata.dataset_specific.waymo.waymo_dataset", "const_lambda")] = GlobalRef(
-        "trajdata.dataset_specific.waymo.waymo_dataset", "const_lambda")
+        "trajdata.dataset_specific.waymo.waymo_dataset", "const_lambda"
+    )
     return table
 
 
@@ -669,8 +745,13 @@ class RestrictedUnpickler(pickle.Unpickler):
     of the loaded value (depth, expanded size, cycles).
     """
 
-    def __init__(self, file: IO[bytes], *, path: str | None = None,
-                 allowed: Mapping[tuple[str, str], Any] | None = None) -> None:
+    def __init__(
+        self,
+        file: IO[bytes],
+        *,
+        path: str | None = None,
+        allowed: Mapping[tuple[str, str], Any] | None = None,
+    ) -> None:
         super().__init__(file)
         self._path = path
         self._allowed = DEFAULT_ALLOWED if allowed is None else allowed
@@ -688,7 +769,8 @@ class RestrictedUnpickler(pickle.Unpickler):
             raise UnsafePickleError(
                 f"pickle names the global {module[:80]}.{name[:80]}, which the restricted unpickler refuses "
                 f"(only numpy arrays, plain builtins and known metadata records are allowed)",
-                path=self._path) from None
+                path=self._path,
+            ) from None
 
     def persistent_load(self, pid: Any) -> Any:
         raise UnsafePickleError("pickle uses persistent ids, which are not allowed", path=self._path)
@@ -733,8 +815,9 @@ def _plain_arrays(obj: Any) -> None:
                 obj.__dict__[k] = v.view(np.ndarray)
 
 
-_SCALAR_TYPES = frozenset({int, float, bool, complex, type(None), np.float64, np.float32, np.int64, np.int32,
-                           np.bool_})
+_SCALAR_TYPES = frozenset(
+    {int, float, bool, complex, type(None), np.float64, np.float32, np.int64, np.int32, np.bool_}
+)
 _CONTAINER_TYPES = frozenset({list, tuple, dict, set, frozenset, OrderedDict, DefaultDictStandIn})
 
 
@@ -774,8 +857,9 @@ def _check_value(root: Any, limits: PickleLimits) -> Any:
             elif (t is tuple or t is list) and scalars.issuperset(map(type, child)):
                 size += len(child) + 1  # a flat row of numbers: no need to walk it
                 height = max(height, 2)
-            elif t in containers or isinstance(child, (RecordStandIn, PartialStandIn, list, tuple, dict, set,
-                                                       frozenset)):
+            elif t in containers or isinstance(
+                child, (RecordStandIn, PartialStandIn, list, tuple, dict, set, frozenset)
+            ):
                 if cid in on_path:
                     raise UnsafePickleError("pickle holds a reference cycle, which plain data does not")
                 descend = child
@@ -786,8 +870,10 @@ def _check_value(root: Any, limits: PickleLimits) -> Any:
                 break
         frame[2], frame[3], frame[4] = i, height, size
         if size > max_size:
-            raise UnsafePickleError(f"pickle's value expands to more than {max_size} items "
-                                    "(shared references counted each time); refused as a memory bomb")
+            raise UnsafePickleError(
+                f"pickle's value expands to more than {max_size} items "
+                "(shared references counted each time); refused as a memory bomb"
+            )
         if descend is not None:
             if len(stack) >= max_depth:
                 raise UnsafePickleError(f"pickle nests containers deeper than {max_depth} levels")
@@ -811,10 +897,13 @@ def _short(err: BaseException) -> str:
     return text if len(text) <= 200 else text[:200] + "..."
 
 
-def restricted_load(source: str | os.PathLike[str] | bytes | bytearray | memoryview | IO[bytes], *,
-                    path: str | os.PathLike[str] | None = None,
-                    allowed: Mapping[tuple[str, str], Any] | None = None,
-                    limits: PickleLimits = DEFAULT_LIMITS) -> Any:
+def restricted_load(
+    source: str | os.PathLike[str] | bytes | bytearray | memoryview | IO[bytes],
+    *,
+    path: str | os.PathLike[str] | None = None,
+    allowed: Mapping[tuple[str, str], Any] | None = None,
+    limits: PickleLimits = DEFAULT_LIMITS,
+) -> Any:
     """Unpickle ``source`` (a path, the bytes, or a binary file) through the allow-list.
 
     Args:

@@ -72,21 +72,40 @@ DEFAULT_CURRENT_INDEX = 10
 _KMH = 1000.0 / 3600.0
 _MPH = 1609.344 / 3600.0
 
-_AGENT_TYPES = {"VEHICLE": AgentType.VEHICLE, "PEDESTRIAN": AgentType.PEDESTRIAN,
-                "CYCLIST": AgentType.CYCLIST}
-_LANE_TYPES = {
-    "LANE_FREEWAY": LaneType.FREEWAY, "LANE_CENTER_FREEWAY": LaneType.FREEWAY,
-    "LANE_SURFACE_STREET": LaneType.SURFACE_STREET, "LANE_SURFACE_UNSTRUCTURE": LaneType.SURFACE_STREET,
-    "LANE_BIKE_LANE": LaneType.BIKE_LANE, "LANE_UNKNOWN": LaneType.UNDEFINED,
+_AGENT_TYPES = {
+    "VEHICLE": AgentType.VEHICLE,
+    "PEDESTRIAN": AgentType.PEDESTRIAN,
+    "CYCLIST": AgentType.CYCLIST,
 }
-_EDGE_TYPES = {"ROAD_EDGE_BOUNDARY": RoadEdgeType.BOUNDARY, "ROAD_EDGE_MEDIAN": RoadEdgeType.MEDIAN,
-               "ROAD_EDGE_UNKNOWN": RoadEdgeType.UNKNOWN, "ROAD_EDGE_SIDEWALK": RoadEdgeType.BOUNDARY,
-               "GUARDRAIL": RoadEdgeType.BOUNDARY}
-_POLYGON_KINDS = {"CROSSWALK": MapFeatureKind.CROSSWALK, "SPEED_BUMP": MapFeatureKind.SPEED_BUMP,
-                  "DRIVEWAY": MapFeatureKind.DRIVEWAY}
+_LANE_TYPES = {
+    "LANE_FREEWAY": LaneType.FREEWAY,
+    "LANE_CENTER_FREEWAY": LaneType.FREEWAY,
+    "LANE_SURFACE_STREET": LaneType.SURFACE_STREET,
+    "LANE_SURFACE_UNSTRUCTURE": LaneType.SURFACE_STREET,
+    "LANE_BIKE_LANE": LaneType.BIKE_LANE,
+    "LANE_UNKNOWN": LaneType.UNDEFINED,
+}
+_EDGE_TYPES = {
+    "ROAD_EDGE_BOUNDARY": RoadEdgeType.BOUNDARY,
+    "ROAD_EDGE_MEDIAN": RoadEdgeType.MEDIAN,
+    "ROAD_EDGE_UNKNOWN": RoadEdgeType.UNKNOWN,
+    "ROAD_EDGE_SIDEWALK": RoadEdgeType.BOUNDARY,
+    "GUARDRAIL": RoadEdgeType.BOUNDARY,
+}
+_POLYGON_KINDS = {
+    "CROSSWALK": MapFeatureKind.CROSSWALK,
+    "SPEED_BUMP": MapFeatureKind.SPEED_BUMP,
+    "DRIVEWAY": MapFeatureKind.DRIVEWAY,
+}
 _SIGNALS: dict[str, SignalState] = {f"LANE_STATE_{s.name}": s for s in SignalState}
-_SIGNALS.update({"TRAFFIC_LIGHT_GREEN": SignalState.GO, "TRAFFIC_LIGHT_YELLOW": SignalState.CAUTION,
-                 "TRAFFIC_LIGHT_RED": SignalState.STOP, "TRAFFIC_LIGHT_UNKNOWN": SignalState.UNKNOWN})
+_SIGNALS.update(
+    {
+        "TRAFFIC_LIGHT_GREEN": SignalState.GO,
+        "TRAFFIC_LIGHT_YELLOW": SignalState.CAUTION,
+        "TRAFFIC_LIGHT_RED": SignalState.STOP,
+        "TRAFFIC_LIGHT_UNKNOWN": SignalState.UNKNOWN,
+    }
+)
 
 
 def feature_id(raw: Any) -> int:
@@ -146,8 +165,9 @@ class ScenarioNetReader(SceneReader):
         self._ids: dict[Path, str] = {}  # scenario ids known from dataset_summary.pkl
         if p.is_file():
             if p.name in _META_FILES:
-                raise FormatError("this is a ScenarioNet index; pass its directory or a scenario .pkl",
-                                  path=p)
+                raise FormatError(
+                    "this is a ScenarioNet index; pass its directory or a scenario .pkl", path=p
+                )
             self._files = [p]
         elif p.is_dir():
             subs = list(dataset_dirs(p, _is_dataset_dir))
@@ -183,17 +203,23 @@ class ScenarioNetReader(SceneReader):
             shown = n if len(n) <= 80 else n[:77] + "..."
             sub = mapping.get(n, "")
             if "\0" in n or "\0" in sub or len(n) > 255 or len(sub) > 4096 or Path(n).name != n:
-                raise FormatError(f"dataset index lists the scenario file {shown!r}, which is not a file name",
-                                  path=root / (MAPPING_FILE if mapping else SUMMARY_FILE))
+                raise FormatError(
+                    f"dataset index lists the scenario file {shown!r}, which is not a file name",
+                    path=root / (MAPPING_FILE if mapping else SUMMARY_FILE),
+                )
             f = root / sub / n
             try:  # mapping entries are directories relative to root (merged datasets use ../other)
                 exists = f.is_file()
             except OSError as err:
-                raise FormatError(f"cannot locate scenario file {shown!r} listed in the dataset index "
-                                  f"({err.strerror or err})", path=root / MAPPING_FILE) from None
+                raise FormatError(
+                    f"cannot locate scenario file {shown!r} listed in the dataset index "
+                    f"({err.strerror or err})",
+                    path=root / MAPPING_FILE,
+                ) from None
             if not exists:
-                raise FormatError(f"scenario file {shown!r} listed in the dataset index is missing",
-                                  path=root / sub / shown)
+                raise FormatError(
+                    f"scenario file {shown!r} listed in the dataset index is missing", path=root / sub / shown
+                )
             files.append(f)
             if n in ids:
                 known_ids[f] = ids[n]
@@ -243,8 +269,9 @@ def _to_scene(sd: Any, path: Path, index: int) -> Scene:
     first = next(iter(tracks.values()))
     t = len(first["state"]["position"])
     if sd.get("length") is not None and int(sd["length"]) != t:
-        raise FormatError(f"length {sd['length']} but track {ids[0]!r} has {t} states", path=path,
-                          field="length")
+        raise FormatError(
+            f"length {sd['length']} but track {ids[0]!r} has {t} states", path=path, field="length"
+        )
     if t == 0:
         raise FormatError("tracks have no states", path=path)
     a = len(ids)
@@ -258,8 +285,11 @@ def _to_scene(sd: Any, path: Path, index: int) -> Scene:
         st = tr["state"]
         p = _arr(st["position"])
         if p.ndim != 2 or p.shape[0] != t or p.shape[1] not in (2, 3):
-            raise FormatError(f"track {tid!r}: position has shape {list(p.shape)}, expected [{t}, 3]",
-                              path=path, field=f"tracks[{tid!r}].state.position")
+            raise FormatError(
+                f"track {tid!r}: position has shape {list(p.shape)}, expected [{t}, 3]",
+                path=path,
+                field=f"tracks[{tid!r}].state.position",
+            )
         pos[i, :, : p.shape[1]] = p
         head[i] = _arr(st["heading"]).reshape(t)
         vel[i] = _arr(st["velocity"]).reshape(t, 2)
@@ -272,9 +302,11 @@ def _to_scene(sd: Any, path: Path, index: int) -> Scene:
         bad = ~np.isfinite(arr) & (valid if arr.ndim == 2 else valid[..., None])
         if bad.any():
             i, step = (int(v) for v in np.argwhere(bad)[0][:2])
-            raise FormatError(f"non-finite {name} for track {ids[i]!r} at step {step}; "
-                              "expected finite numbers",
-                              path=path, field=f"tracks[{ids[i]!r}].state.{name}")
+            raise FormatError(
+                f"non-finite {name} for track {ids[i]!r} at step {step}; expected finite numbers",
+                path=path,
+                field=f"tracks[{ids[i]!r}].state.{name}",
+            )
     sdc_id = str(meta.get("sdc_id", ""))
     if sdc_id in ids:
         sdc = ids.index(sdc_id)
@@ -310,12 +342,24 @@ def _to_scene(sd: Any, path: Path, index: int) -> Scene:
     sid = meta.get("scenario_id") or sd.get("id") or meta.get("id")
     return make_scene(
         scenario_id=None if sid is None else str(sid),
-        agent_ids=ids, agent_types=types, position=pos, heading=head, velocity=vel, size=size,
-        valid=valid, current_index=current, sdc_index=sdc,
+        agent_ids=ids,
+        agent_types=types,
+        position=pos,
+        heading=head,
+        velocity=vel,
+        size=size,
+        valid=valid,
+        current_index=current,
+        sdc_index=sdc,
         source=SceneSource("scenarionet", str(path), None),
-        frame_name=f"scenarionet:{dataset or 'unknown'}", map_builder=builder,
-        signal_lane_ids=lane_ids, signal_states=states, signal_stop_points=stops,
-        tracks_to_predict=ttp, objects_of_interest=ooi, dt=dt,
+        frame_name=f"scenarionet:{dataset or 'unknown'}",
+        map_builder=builder,
+        signal_lane_ids=lane_ids,
+        signal_states=states,
+        signal_stop_points=stops,
+        tracks_to_predict=ttp,
+        objects_of_interest=ooi,
+        dt=dt,
     )
 
 
@@ -339,11 +383,14 @@ def _map(features: Mapping[Any, Any], path: Path, dataset: str) -> MapBuilder:
         fid = feature_id(fid_raw)
         where = f"map_features[{fid_raw!r}]"
 
-        def pts(key: str, use_z: bool = True, feat: Mapping[Any, Any] = feat, where: str = where) -> np.ndarray:
+        def pts(
+            key: str, use_z: bool = True, feat: Mapping[Any, Any] = feat, where: str = where
+        ) -> np.ndarray:
             p = _arr(feat[key])
             if p.ndim != 2 or p.shape[1] < 2:
-                raise FormatError(f"{key} has shape {list(p.shape)}, expected [n, 2|3]", path=path,
-                                  field=f"{where}.{key}")
+                raise FormatError(
+                    f"{key} has shape {list(p.shape)}, expected [n, 2|3]", path=path, field=f"{where}.{key}"
+                )
             out = np.zeros((p.shape[0], 3))
             out[:, :2] = p[:, :2]
             if use_z and p.shape[1] >= 3:
@@ -358,19 +405,26 @@ def _map(features: Mapping[Any, Any], path: Path, dataset: str) -> MapBuilder:
                 speed = float(feat["speed_limit_kmh"]) * _KMH
             elif feat.get("speed_limit_mph") is not None:
                 speed = float(feat["speed_limit_mph"]) * _MPH
-            b.add(fid, MapFeatureKind.LANE, pts("polyline", use_z=not nusc),
-                  subtype=int(_LANE_TYPES.get(kind, LaneType.UNDEFINED)), speed_limit=speed)
+            b.add(
+                fid,
+                MapFeatureKind.LANE,
+                pts("polyline", use_z=not nusc),
+                subtype=int(_LANE_TYPES.get(kind, LaneType.UNDEFINED)),
+                speed_limit=speed,
+            )
             for key, rel in (("entry_lanes", MapRelation.ENTRY), ("exit_lanes", MapRelation.EXIT)):
                 for other in feat.get(key) or []:
                     b.connect(fid, feature_id(other), rel)
-            for key, rel in (("left_neighbor", MapRelation.LEFT_NEIGHBOR),
-                             ("right_neighbor", MapRelation.RIGHT_NEIGHBOR)):
+            for key, rel in (
+                ("left_neighbor", MapRelation.LEFT_NEIGHBOR),
+                ("right_neighbor", MapRelation.RIGHT_NEIGHBOR),
+            ):
                 for nb in feat.get(key) or []:
                     other = nb.get("feature_id") if isinstance(nb, Mapping) else nb
                     if other is not None:
                         b.connect(fid, feature_id(other), rel)
         elif kind.startswith("ROAD_LINE"):
-            sub = RoadLineType.__members__.get(kind[len("ROAD_LINE_"):], RoadLineType.UNKNOWN)
+            sub = RoadLineType.__members__.get(kind[len("ROAD_LINE_") :], RoadLineType.UNKNOWN)
             b.add(fid, MapFeatureKind.ROAD_LINE, pts("polyline"), subtype=int(sub))
         elif kind in _EDGE_TYPES:
             key = "polyline" if "polyline" in feat else "polygon"
@@ -386,7 +440,7 @@ def _map(features: Mapping[Any, Any], path: Path, dataset: str) -> MapBuilder:
                 raise FormatError("non-finite stop-sign position", path=path, field=f"{where}.position")
             b.add(fid, MapFeatureKind.STOP_SIGN, pt[None])
             lanes = feat.get("lane")
-            for lane in (lanes if isinstance(lanes, (list, tuple, np.ndarray)) else [lanes]):
+            for lane in lanes if isinstance(lanes, (list, tuple, np.ndarray)) else [lanes]:
                 if lane is not None:
                     b.connect(fid, feature_id(lane), MapRelation.STOP_CONTROLS)
         else:
@@ -404,8 +458,9 @@ def _signals(dyn: Mapping[Any, Any], t: int, path: Path) -> tuple[np.ndarray, np
             continue
         names = list(raw)[:t]
         row = np.zeros(t, np.int8)
-        row[: len(names)] = [int(_SIGNALS.get(str(s), SignalState.UNKNOWN)) if s is not None else 0
-                             for s in names]
+        row[: len(names)] = [
+            int(_SIGNALS.get(str(s), SignalState.UNKNOWN)) if s is not None else 0 for s in names
+        ]
         lane = light.get("lane", key)
         lane_ids.append(feature_id(lane if lane is not None else key))
         sp = np.zeros(3)
@@ -413,8 +468,9 @@ def _signals(dyn: Mapping[Any, Any], t: int, path: Path) -> tuple[np.ndarray, np
             p = _arr(light["stop_point"]).reshape(-1)
             sp[: min(3, p.size)] = p[:3]
         if not np.isfinite(sp).all():
-            raise FormatError("non-finite stop point", path=path,
-                              field=f"dynamic_map_states[{key!r}].stop_point")
+            raise FormatError(
+                "non-finite stop point", path=path, field=f"dynamic_map_states[{key!r}].stop_point"
+            )
         rows.append(row)
         stops.append(sp)
     return stack_signals(lane_ids, rows, stops, t)

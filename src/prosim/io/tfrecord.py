@@ -83,17 +83,25 @@ def _check_header(path: Path, record: int, offset: int, header: bytes) -> int:
     length, crc = _HEADER.unpack(header)
     if masked_crc32c(header[:8]) != crc:
         if offset == 0 and header[:2] == b"\x1f\x8b":
-            raise FormatError("the file is gzip-compressed; decompress it first (e.g. gunzip -c FILE > "
-                              "FILE.tfrecord): compressed TFRecords are not read", path=path, record=record)
-        raise FormatError(f"length CRC mismatch in the record header at byte {offset} "
-                          f"(corrupt file or not a TFRecord)", path=path, record=record)
+            raise FormatError(
+                "the file is gzip-compressed; decompress it first (e.g. gunzip -c FILE > "
+                "FILE.tfrecord): compressed TFRecords are not read",
+                path=path,
+                record=record,
+            )
+        raise FormatError(
+            f"length CRC mismatch in the record header at byte {offset} (corrupt file or not a TFRecord)",
+            path=path,
+            record=record,
+        )
     return length
 
 
 def _check_payload(path: Path, record: int, payload: bytes, footer: bytes) -> None:
     if masked_crc32c(payload) != _U32.unpack(footer)[0]:
-        raise FormatError(f"data CRC mismatch ({len(payload)}-byte payload is corrupt)", path=path,
-                          record=record)
+        raise FormatError(
+            f"data CRC mismatch ({len(payload)}-byte payload is corrupt)", path=path, record=record
+        )
 
 
 def iter_records(path: str | os.PathLike[str], verify: bool = True) -> Iterator[bytes]:
@@ -127,15 +135,21 @@ def _iter_handle(path: Path, handle: BinaryIO, verify: bool) -> Iterator[bytes]:
         if not header:
             return
         if len(header) < HEADER_BYTES:
-            raise FormatError(f"truncated record header at byte {offset}: {len(header)} of "
-                              f"{HEADER_BYTES} bytes", path=path, record=record)
+            raise FormatError(
+                f"truncated record header at byte {offset}: {len(header)} of {HEADER_BYTES} bytes",
+                path=path,
+                record=record,
+            )
         length = _check_header(path, record, offset, header)
         payload = handle.read(length)
         footer = handle.read(FOOTER_BYTES)
         if len(payload) < length or len(footer) < FOOTER_BYTES:
-            raise FormatError(f"truncated payload: record needs {length + FOOTER_BYTES} bytes after its "
-                              f"header at byte {offset}, the file has {len(payload) + len(footer)}",
-                              path=path, record=record)
+            raise FormatError(
+                f"truncated payload: record needs {length + FOOTER_BYTES} bytes after its "
+                f"header at byte {offset}, the file has {len(payload) + len(footer)}",
+                path=path,
+                record=record,
+            )
         if verify:
             _check_payload(path, record, payload, footer)
         yield payload
@@ -155,15 +169,20 @@ def read_first_record(path: str | os.PathLike[str], max_bytes: int | None = None
         if not header:
             return None
         if len(header) < HEADER_BYTES:
-            raise FormatError(f"truncated record header at byte 0: {len(header)} of {HEADER_BYTES} bytes",
-                              path=p, record=0)
+            raise FormatError(
+                f"truncated record header at byte 0: {len(header)} of {HEADER_BYTES} bytes", path=p, record=0
+            )
         length = _check_header(p, 0, 0, header)
         if max_bytes is not None and length > max_bytes:
             raise FormatError(f"first record is {length} bytes, more than {max_bytes}", path=p, record=0)
         size = os.fstat(handle.fileno()).st_size
         if HEADER_BYTES + length + FOOTER_BYTES > size:
-            raise FormatError(f"truncated payload: record needs {length + FOOTER_BYTES} bytes after its header "
-                              f"at byte 0, the file has {size - HEADER_BYTES}", path=p, record=0)
+            raise FormatError(
+                f"truncated payload: record needs {length + FOOTER_BYTES} bytes after its header "
+                f"at byte 0, the file has {size - HEADER_BYTES}",
+                path=p,
+                record=0,
+            )
         payload = handle.read(length)
         footer = handle.read(FOOTER_BYTES)
         _check_payload(p, 0, payload, footer)
@@ -205,15 +224,20 @@ class TFRecordFile:
                 handle.seek(offset)
                 header = handle.read(HEADER_BYTES)
                 if len(header) < HEADER_BYTES:
-                    raise FormatError(f"truncated record header at byte {offset}: {len(header)} of "
-                                      f"{HEADER_BYTES} bytes", path=self.path, record=record)
+                    raise FormatError(
+                        f"truncated record header at byte {offset}: {len(header)} of {HEADER_BYTES} bytes",
+                        path=self.path,
+                        record=record,
+                    )
                 length = _check_header(self.path, record, offset, header)
                 end = offset + HEADER_BYTES + length + FOOTER_BYTES
                 if end > size:
                     raise FormatError(
                         f"truncated payload: record needs {length + FOOTER_BYTES} bytes after its header at "
-                        f"byte {offset}, the file has {size - offset - HEADER_BYTES}", path=self.path,
-                        record=record)
+                        f"byte {offset}, the file has {size - offset - HEADER_BYTES}",
+                        path=self.path,
+                        record=record,
+                    )
                 offsets.append(offset)
                 lengths.append(length)
                 offset = end
@@ -253,15 +277,21 @@ class TFRecordFile:
         length = int(self.lengths[index])
         blob = self._pread(HEADER_BYTES + length + FOOTER_BYTES, offset)
         if len(blob) < HEADER_BYTES + length + FOOTER_BYTES:
-            raise FormatError(f"truncated payload (the file shrank since it was indexed): {len(blob)} of "
-                              f"{HEADER_BYTES + length + FOOTER_BYTES} bytes at byte {offset}",
-                              path=self.path, record=index)
+            raise FormatError(
+                f"truncated payload (the file shrank since it was indexed): {len(blob)} of "
+                f"{HEADER_BYTES + length + FOOTER_BYTES} bytes at byte {offset}",
+                path=self.path,
+                record=index,
+            )
         if _check_header(self.path, index, offset, blob[:HEADER_BYTES]) != length:
-            raise FormatError(f"record header at byte {offset} changed since the file was indexed",
-                              path=self.path, record=index)
-        payload = blob[HEADER_BYTES:HEADER_BYTES + length]
+            raise FormatError(
+                f"record header at byte {offset} changed since the file was indexed",
+                path=self.path,
+                record=index,
+            )
+        payload = blob[HEADER_BYTES : HEADER_BYTES + length]
         if self.verify:
-            _check_payload(self.path, index, payload, blob[HEADER_BYTES + length:])
+            _check_payload(self.path, index, payload, blob[HEADER_BYTES + length :])
         return payload
 
     def __getitem__(self, index: int) -> bytes:

@@ -153,8 +153,9 @@ class TrajdataCacheReader(SceneReader):
             raise FormatError("no such file or directory; expected a trajdata cache", path=p)
         if p.is_file():
             if not _AGENT_RE.match(p.name):
-                raise FormatError("expected a trajdata agent_data_dt*.feather file or a cache directory",
-                                  path=p)
+                raise FormatError(
+                    "expected a trajdata agent_data_dt*.feather file or a cache directory", path=p
+                )
             entries = [_SceneEntry(p.parent.parent, p.parent, p.parent.name)]
             self._dt_tag = _AGENT_RE.match(p.name).group(1)  # type: ignore[union-attr]
         elif _is_scene_dir(p):
@@ -163,8 +164,11 @@ class TrajdataCacheReader(SceneReader):
         else:
             envs = list(dataset_dirs(p, _is_env_dir))
             if not envs:
-                raise FormatError("not a trajdata cache: no environment directory with scenes_list.dill "
-                                  "or scene_*/agent_data_dt*.feather", path=p)
+                raise FormatError(
+                    "not a trajdata cache: no environment directory with scenes_list.dill "
+                    "or scene_*/agent_data_dt*.feather",
+                    path=p,
+                )
             entries = [e for env in envs for e in self._env_entries(env)]
             self._dt_tag = None
         self._entries = entries
@@ -182,8 +186,9 @@ class TrajdataCacheReader(SceneReader):
                 try:
                     name = str(rec[0])
                 except (IndexError, TypeError, KeyError):
-                    raise FormatError(f"unexpected scene record {rec!r}; expected (name, length, index)",
-                                      path=listing) from None
+                    raise FormatError(
+                        f"unexpected scene record {rec!r}; expected (name, length, index)", path=listing
+                    ) from None
                 if name in dirs and name not in order:
                     order.append(name)
         order += [q.name for q in sorted(dirs.values(), key=_scene_sort_key) if q.name not in order]
@@ -205,9 +210,13 @@ class TrajdataCacheReader(SceneReader):
         for i, e in enumerate(self._entries):
             if scenario_id in (e.name, f"{e.env_dir.name}/{e.name}"):
                 return self.load(i)
-        raise ProsimError(f"no scene named {scenario_id!r} (the cache has no scenario ids; "
-                          f"use a scene name such as {self._entries[0].name!r} or an index)"
-                          if self._entries else "cache holds no scenes", path=self.path)
+        raise ProsimError(
+            f"no scene named {scenario_id!r} (the cache has no scenario ids; "
+            f"use a scene name such as {self._entries[0].name!r} or an index)"
+            if self._entries
+            else "cache holds no scenes",
+            path=self.path,
+        )
 
     # ------------------------------------------------------------------ parsing
     def _dt_file(self, scene_dir: Path, stem: str, suffix: str) -> Path:
@@ -307,8 +316,16 @@ class TrajdataCacheReader(SceneReader):
         order += extra
         slot_of = {n: i for i, n in enumerate(order)}
         slot = np.array([slot_of[n] for n in uniq], dtype=np.int64)[inverse]
-        rows = TrackRows(slot, ts, order, num_steps, path, track_label="agent", track_column="agent_id",
-                         step_column="scene_ts")
+        rows = TrackRows(
+            slot,
+            ts,
+            order,
+            num_steps,
+            path,
+            track_label="agent",
+            track_column="agent_id",
+            step_column="scene_ts",
+        )
         rows.check_unique()
         cols = {name: rows.column(table, name) for name in _AGENT_COLUMNS[2:]}
         valid = rows.valid()
@@ -322,9 +339,15 @@ class TrajdataCacheReader(SceneReader):
             log.warning("%s: no agent named %r; using agent 0 as the SDC", path, EGO_NAME)
             sdc = 0
         return {
-            "ids": order, "types": np.array([types.get(n, int(AgentType.OTHER)) for n in order], np.int8),
-            "position": position, "velocity": velocity, "heading": heading, "size": size, "valid": valid,
-            "sdc": sdc, "num_steps": num_steps,
+            "ids": order,
+            "types": np.array([types.get(n, int(AgentType.OTHER)) for n in order], np.int8),
+            "position": position,
+            "velocity": velocity,
+            "heading": heading,
+            "size": size,
+            "valid": valid,
+            "sdc": sdc,
+            "num_steps": num_steps,
         }
 
 
@@ -335,8 +358,9 @@ def _read_map(path: Path) -> tuple[MapBuilder, dict[str, tuple[int, np.ndarray]]
     try:
         msg.ParseFromString(path.read_bytes())
     except Exception as err:  # protobuf raises DecodeError / RuntimeWarning subclasses
-        raise FormatError(f"not a trajdata VectorizedMap protobuf (truncated?): {type(err).__name__}: {err}",
-                          path=path) from None
+        raise FormatError(
+            f"not a trajdata VectorizedMap protobuf (truncated?): {type(err).__name__}: {err}", path=path
+        ) from None
     o = msg.shifted_origin
     origin = np.array([o.x, o.y, o.z], dtype=np.float64)
     builder = MapBuilder()
@@ -384,26 +408,47 @@ def _read_map(path: Path) -> tuple[MapBuilder, dict[str, tuple[int, np.ndarray]]
             base, _, piece = eid.partition("_")
             if not piece or piece == "0":
                 first_piece.setdefault(base, (fid, pts[0].copy()))
-            for rel, refs in ((MapRelation.ENTRY, lane.entry_lanes), (MapRelation.EXIT, lane.exit_lanes),
-                              (MapRelation.LEFT_NEIGHBOR, lane.adjacent_lanes_left),
-                              (MapRelation.RIGHT_NEIGHBOR, lane.adjacent_lanes_right)):
+            for rel, refs in (
+                (MapRelation.ENTRY, lane.entry_lanes),
+                (MapRelation.EXIT, lane.exit_lanes),
+                (MapRelation.LEFT_NEIGHBOR, lane.adjacent_lanes_left),
+                (MapRelation.RIGHT_NEIGHBOR, lane.adjacent_lanes_right),
+            ):
                 for ref in refs:
                     builder.connect(fid, fid_of(ref), rel)
             if lane.HasField("left_boundary") and len(lane.left_boundary.dx_mm):
-                boundaries.append((fid, decode(lane.left_boundary, f"element {i} ({eid}) left boundary"),
-                                   False, len(lane.adjacent_lanes_left) == 0))
+                boundaries.append(
+                    (
+                        fid,
+                        decode(lane.left_boundary, f"element {i} ({eid}) left boundary"),
+                        False,
+                        len(lane.adjacent_lanes_left) == 0,
+                    )
+                )
             if lane.HasField("right_boundary") and len(lane.right_boundary.dx_mm):
-                boundaries.append((fid, decode(lane.right_boundary, f"element {i} ({eid}) right boundary"),
-                                   True, len(lane.adjacent_lanes_right) == 0))
+                boundaries.append(
+                    (
+                        fid,
+                        decode(lane.right_boundary, f"element {i} ({eid}) right boundary"),
+                        True,
+                        len(lane.adjacent_lanes_right) == 0,
+                    )
+                )
         elif kind == "ped_crosswalk":
-            pts = drop_closing_point(metres(decode(el.ped_crosswalk.polygon, f"element {i} ({eid}) crosswalk")))
+            pts = drop_closing_point(
+                metres(decode(el.ped_crosswalk.polygon, f"element {i} ({eid}) crosswalk"))
+            )
             if pts.shape[0]:
                 builder.add(fid_of(el.id), MapFeatureKind.CROSSWALK, pts)
         elif kind == "road_area":
             pts = metres(decode(el.road_area.exterior_polygon, f"element {i} ({eid}) road area"))
             if pts.shape[0] > 1:
-                builder.add(fid_of(el.id), MapFeatureKind.ROAD_EDGE, close_ring(pts),
-                            subtype=int(RoadEdgeType.BOUNDARY))
+                builder.add(
+                    fid_of(el.id),
+                    MapFeatureKind.ROAD_EDGE,
+                    close_ring(pts),
+                    subtype=int(RoadEdgeType.BOUNDARY),
+                )
     seen: dict[bytes, int] = {}
     for lane_fid, mm, is_right, no_neighbour in boundaries:
         key = mm.tobytes()
@@ -420,8 +465,9 @@ def _read_map(path: Path) -> tuple[MapBuilder, dict[str, tuple[int, np.ndarray]]
     return builder, first_piece
 
 
-def _read_signals(path: Path, num_steps: int, first_piece: dict[str, tuple[int, np.ndarray]]
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def _read_signals(
+    path: Path, num_steps: int, first_piece: dict[str, tuple[int, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """``[L]`` lane feature ids, ``[L, T]`` WOMD states, ``[L, 3]`` stop points (source frame)."""
     table = read_table(path, ArrowFile.FEATHER, ("lane_id", "scene_ts", "status"))
     if table.num_rows == 0:

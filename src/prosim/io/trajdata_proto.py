@@ -33,9 +33,13 @@ _F = descriptor_pb2.FieldDescriptorProto
 _OPT, _REP = _F.LABEL_OPTIONAL, _F.LABEL_REPEATED
 
 
-def _msg(fdp: descriptor_pb2.FileDescriptorProto, name: str,
-         fields: list[tuple[str, int, int, int, str | None]], oneof: dict[str, str] | None = None,
-         proto3_optional: tuple[str, ...] = ()) -> None:
+def _msg(
+    fdp: descriptor_pb2.FileDescriptorProto,
+    name: str,
+    fields: list[tuple[str, int, int, int, str | None]],
+    oneof: dict[str, str] | None = None,
+    proto3_optional: tuple[str, ...] = (),
+) -> None:
     """Add message ``name`` with ``fields`` = (name, number, type, label, message type or None)."""
     msg = fdp.message_type.add(name=name)
     oneofs: dict[str, int] = {}
@@ -57,43 +61,74 @@ def _msg(fdp: descriptor_pb2.FileDescriptorProto, name: str,
 def _build() -> dict[str, Any]:
     fdp = descriptor_pb2.FileDescriptorProto(name=_FILE, package=_PACKAGE, syntax="proto3")
     msg_t, dbl, s32, byt, st = _F.TYPE_MESSAGE, _F.TYPE_DOUBLE, _F.TYPE_SINT32, _F.TYPE_BYTES, _F.TYPE_STRING
-    _msg(fdp, "VectorizedMap", [
-        ("name", 1, st, _OPT, None),
-        ("elements", 2, msg_t, _REP, "MapElement"),
-        ("max_pt", 3, msg_t, _OPT, "Point"),
-        ("min_pt", 4, msg_t, _OPT, "Point"),
-        ("shifted_origin", 5, msg_t, _OPT, "Point"),
-    ])
+    _msg(
+        fdp,
+        "VectorizedMap",
+        [
+            ("name", 1, st, _OPT, None),
+            ("elements", 2, msg_t, _REP, "MapElement"),
+            ("max_pt", 3, msg_t, _OPT, "Point"),
+            ("min_pt", 4, msg_t, _OPT, "Point"),
+            ("shifted_origin", 5, msg_t, _OPT, "Point"),
+        ],
+    )
     data = "element_data"
-    _msg(fdp, "MapElement", [
-        ("id", 1, byt, _OPT, None),
-        ("road_lane", 2, msg_t, _OPT, "RoadLane"),
-        ("road_area", 3, msg_t, _OPT, "RoadArea"),
-        ("ped_crosswalk", 4, msg_t, _OPT, "PedCrosswalk"),
-        ("ped_walkway", 5, msg_t, _OPT, "PedWalkway"),
-    ], oneof={"road_lane": data, "road_area": data, "ped_crosswalk": data, "ped_walkway": data})
+    _msg(
+        fdp,
+        "MapElement",
+        [
+            ("id", 1, byt, _OPT, None),
+            ("road_lane", 2, msg_t, _OPT, "RoadLane"),
+            ("road_area", 3, msg_t, _OPT, "RoadArea"),
+            ("ped_crosswalk", 4, msg_t, _OPT, "PedCrosswalk"),
+            ("ped_walkway", 5, msg_t, _OPT, "PedWalkway"),
+        ],
+        oneof={"road_lane": data, "road_area": data, "ped_crosswalk": data, "ped_walkway": data},
+    )
     _msg(fdp, "Point", [("x", 1, dbl, _OPT, None), ("y", 2, dbl, _OPT, None), ("z", 3, dbl, _OPT, None)])
-    _msg(fdp, "Polyline", [
-        ("dx_mm", 1, s32, _REP, None), ("dy_mm", 2, s32, _REP, None), ("dz_mm", 3, s32, _REP, None),
-        ("h_rad", 4, dbl, _REP, None),
-    ])
-    _msg(fdp, "RoadLane", [
-        ("center", 1, msg_t, _OPT, "Polyline"),
-        ("left_boundary", 2, msg_t, _OPT, "Polyline"),
-        ("right_boundary", 3, msg_t, _OPT, "Polyline"),
-        ("entry_lanes", 4, byt, _REP, None),
-        ("exit_lanes", 5, byt, _REP, None),
-        ("adjacent_lanes_left", 6, byt, _REP, None),
-        ("adjacent_lanes_right", 7, byt, _REP, None),
-    ], proto3_optional=("left_boundary", "right_boundary"))
-    _msg(fdp, "RoadArea", [("exterior_polygon", 1, msg_t, _OPT, "Polyline"),
-                           ("interior_holes", 2, msg_t, _REP, "Polyline")])
+    _msg(
+        fdp,
+        "Polyline",
+        [
+            ("dx_mm", 1, s32, _REP, None),
+            ("dy_mm", 2, s32, _REP, None),
+            ("dz_mm", 3, s32, _REP, None),
+            ("h_rad", 4, dbl, _REP, None),
+        ],
+    )
+    _msg(
+        fdp,
+        "RoadLane",
+        [
+            ("center", 1, msg_t, _OPT, "Polyline"),
+            ("left_boundary", 2, msg_t, _OPT, "Polyline"),
+            ("right_boundary", 3, msg_t, _OPT, "Polyline"),
+            ("entry_lanes", 4, byt, _REP, None),
+            ("exit_lanes", 5, byt, _REP, None),
+            ("adjacent_lanes_left", 6, byt, _REP, None),
+            ("adjacent_lanes_right", 7, byt, _REP, None),
+        ],
+        proto3_optional=("left_boundary", "right_boundary"),
+    )
+    _msg(
+        fdp,
+        "RoadArea",
+        [("exterior_polygon", 1, msg_t, _OPT, "Polyline"), ("interior_holes", 2, msg_t, _REP, "Polyline")],
+    )
     _msg(fdp, "PedCrosswalk", [("polygon", 1, msg_t, _OPT, "Polyline")])
     _msg(fdp, "PedWalkway", [("polygon", 1, msg_t, _OPT, "Polyline")])
     pool = descriptor_pool.DescriptorPool()
     pool.Add(fdp)
-    names = ["VectorizedMap", "MapElement", "Point", "Polyline", "RoadLane", "RoadArea", "PedCrosswalk",
-             "PedWalkway"]
+    names = [
+        "VectorizedMap",
+        "MapElement",
+        "Point",
+        "Polyline",
+        "RoadLane",
+        "RoadArea",
+        "PedCrosswalk",
+        "PedWalkway",
+    ]
     return {n: message_factory.GetMessageClass(pool.FindMessageTypeByName(f"{_PACKAGE}.{n}")) for n in names}
 
 

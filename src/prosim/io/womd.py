@@ -69,8 +69,10 @@ MAX_COORDINATE = 1e8
 _TFRECORD_NAME = re.compile(r"\.tfrecords?(-\d+-of-\d+)?$")
 
 #: WOMD Track.ObjectType -> AgentType (TYPE_UNSET is read as OTHER).
-_OBJECT_TYPE = np.array([AgentType.OTHER, AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.CYCLIST,
-                         AgentType.OTHER], dtype=np.int8)
+_OBJECT_TYPE = np.array(
+    [AgentType.OTHER, AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.CYCLIST, AgentType.OTHER],
+    dtype=np.int8,
+)
 _MAX_LANE_TYPE, _MAX_LINE_TYPE, _MAX_EDGE_TYPE = 3, 8, 2
 _MAX_SIGNAL_STATE = int(max(SignalState))
 
@@ -91,8 +93,10 @@ class _FixedMessage:
     def __init__(self, cls: Any, fields: Sequence[tuple[str, int, str]]) -> None:
         self.cls = cls
         self.names = [name for name, _, _ in fields]
-        self.fields = {num: (name, {"double": 1, "float": 5, "bool": 0}[kind], _NP_FORMAT[kind])
-                       for name, num, kind in fields}
+        self.fields = {
+            num: (name, {"double": 1, "float": 5, "bool": 0}[kind], _NP_FORMAT[kind])
+            for name, num, kind in fields
+        }
         self._layouts: dict[bytes, tuple[np.dtype, np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def layout(self, blob: bytes) -> tuple[np.dtype, np.ndarray, np.ndarray, np.ndarray] | None:
@@ -123,12 +127,18 @@ class _FixedMessage:
             if len(self._layouts) >= 64:  # corrupt inputs can show many layouts: keep the cache small
                 self._layouts.clear()
             dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": len(blob)})
-            cached = (dtype, np.array(tag_pos, np.int64), np.array(tags, np.uint8), np.array(varints, np.int64))
+            cached = (
+                dtype,
+                np.array(tag_pos, np.int64),
+                np.array(tags, np.uint8),
+                np.array(varints, np.int64),
+            )
             self._layouts[key] = cached
         return cached
 
-    def decode(self, blobs: Sequence[bytes], where: Any, label: Callable[[int], tuple[str, str]]
-               ) -> dict[str, np.ndarray]:
+    def decode(
+        self, blobs: Sequence[bytes], where: Any, label: Callable[[int], tuple[str, str]]
+    ) -> dict[str, np.ndarray]:
         """Decode serialised messages -> ``{name: [n] float64}`` (absent fields are 0, as in proto2).
 
         ``label(i)`` names message ``i`` for errors: ``(description, field path)``.
@@ -174,16 +184,29 @@ class _FixedMessage:
                 msg = self.cls.FromString(blobs[i])
             except DecodeError as err:
                 what, field = label(i)
-                raise where(f"{what}: {self.cls.DESCRIPTOR.name} does not decode ({_why(err)})", field) from None
+                raise where(
+                    f"{what}: {self.cls.DESCRIPTOR.name} does not decode ({_why(err)})", field
+                ) from None
             for name in self.names:
                 out[name][i] = getattr(msg, name)
         return out
 
 
-_STATE = _FixedMessage(womd_proto.ObjectState, (
-    ("center_x", 2, "double"), ("center_y", 3, "double"), ("center_z", 4, "double"),
-    ("length", 5, "float"), ("width", 6, "float"), ("height", 7, "float"), ("heading", 8, "float"),
-    ("velocity_x", 9, "float"), ("velocity_y", 10, "float"), ("valid", 11, "bool")))
+_STATE = _FixedMessage(
+    womd_proto.ObjectState,
+    (
+        ("center_x", 2, "double"),
+        ("center_y", 3, "double"),
+        ("center_z", 4, "double"),
+        ("length", 5, "float"),
+        ("width", 6, "float"),
+        ("height", 7, "float"),
+        ("heading", 8, "float"),
+        ("velocity_x", 9, "float"),
+        ("velocity_y", 10, "float"),
+        ("valid", 11, "bool"),
+    ),
+)
 _POINT = _FixedMessage(womd_proto.MapPoint, (("x", 1, "double"), ("y", 2, "double"), ("z", 3, "double")))
 
 
@@ -195,7 +218,10 @@ def _decode_points(blobs: Sequence[bytes], where: Any, label: Callable[[int], tu
 
 def _why(err: Exception) -> str:
     """A protobuf decode error in the public message names (the wire views mirror them)."""
-    return str(err).replace(f"{womd_proto.WIRE_PACKAGE}.", f"{womd_proto.WOMD_PACKAGE}.") or "corrupt wire format"
+    return (
+        str(err).replace(f"{womd_proto.WIRE_PACKAGE}.", f"{womd_proto.WOMD_PACKAGE}.")
+        or "corrupt wire format"
+    )
 
 
 # --- conversion -----------------------------------------------------------------------------------
@@ -209,8 +235,11 @@ class _Where:
         return FormatError(message, path=self.path, record=self.record, field=field)
 
 
-_POLYGON_KINDS = {"crosswalk": MapFeatureKind.CROSSWALK, "speed_bump": MapFeatureKind.SPEED_BUMP,
-                  "driveway": MapFeatureKind.DRIVEWAY}
+_POLYGON_KINDS = {
+    "crosswalk": MapFeatureKind.CROSSWALK,
+    "speed_bump": MapFeatureKind.SPEED_BUMP,
+    "driveway": MapFeatureKind.DRIVEWAY,
+}
 
 
 def _first_bad(mask: np.ndarray) -> tuple[int, ...]:
@@ -226,21 +255,32 @@ def _tracks(wire: Any, num_steps: int, where: _Where) -> dict[str, Any]:
     bad = np.flatnonzero(counts != num_steps)
     if bad.size:
         i = int(bad[0])
-        raise where(f"track {i} (id {ids[i]}) has {counts[i]} states, expected {num_steps} "
-                    f"(one per timestamps_seconds entry)", f"tracks[{i}].states")
+        raise where(
+            f"track {i} (id {ids[i]}) has {counts[i]} states, expected {num_steps} "
+            f"(one per timestamps_seconds entry)",
+            f"tracks[{i}].states",
+        )
     bad = np.flatnonzero((raw_types < 0) | (raw_types > 4))
     if bad.size:
         i = int(bad[0])
-        raise where(f"track {i} (id {ids[i]}) has object_type {raw_types[i]}, expected 0..4",
-                    f"tracks[{i}].object_type")
+        raise where(
+            f"track {i} (id {ids[i]}) has object_type {raw_types[i]}, expected 0..4",
+            f"tracks[{i}].object_type",
+        )
     uniq, first = np.unique(ids, return_index=True)
     if uniq.size != a:
         dup = int(np.setdiff1d(np.arange(a), first)[0])
-        raise where(f"duplicate track id {ids[dup]} (track {dup}); track ids must be unique",
-                    f"tracks[{dup}].id")
-    st = _STATE.decode(list(chain.from_iterable(t.states for t in tracks)), where,
-                       lambda i: (f"track {i // num_steps} (id {ids[i // num_steps]}) step {i % num_steps}",
-                                  f"tracks[{i // num_steps}].states[{i % num_steps}]"))
+        raise where(
+            f"duplicate track id {ids[dup]} (track {dup}); track ids must be unique", f"tracks[{dup}].id"
+        )
+    st = _STATE.decode(
+        list(chain.from_iterable(t.states for t in tracks)),
+        where,
+        lambda i: (
+            f"track {i // num_steps} (id {ids[i // num_steps]}) step {i % num_steps}",
+            f"tracks[{i // num_steps}].states[{i % num_steps}]",
+        ),
+    )
     shape = (a, num_steps)
     valid = st["valid"].reshape(shape) != 0
     position = np.stack([st["center_x"], st["center_y"], st["center_z"]], axis=-1).reshape(a, num_steps, 3)
@@ -252,21 +292,35 @@ def _tracks(wire: Any, num_steps: int, where: _Where) -> dict[str, Any]:
         bad_mask = valid & ~finite
         if bad_mask.any():
             i, t = _first_bad(bad_mask)
-            raise where(f"track {i} (id {ids[i]}) step {t}: non-finite {name} "
-                        f"{np.asarray(arr[i, t]).tolist()}; expected finite numbers at valid steps",
-                        f"tracks[{i}].states[{t}]")
+            raise where(
+                f"track {i} (id {ids[i]}) step {t}: non-finite {name} "
+                f"{np.asarray(arr[i, t]).tolist()}; expected finite numbers at valid steps",
+                f"tracks[{i}].states[{t}]",
+            )
     bad_mask = valid & (np.abs(position) > MAX_COORDINATE).any(axis=-1)
     if bad_mask.any():
         i, t = _first_bad(bad_mask)
-        raise where(f"track {i} (id {ids[i]}) step {t}: center {position[i, t].tolist()} is out of range "
-                    f"(|coordinate| > {MAX_COORDINATE:g} m)", f"tracks[{i}].states[{t}]")
+        raise where(
+            f"track {i} (id {ids[i]}) step {t}: center {position[i, t].tolist()} is out of range "
+            f"(|coordinate| > {MAX_COORDINATE:g} m)",
+            f"tracks[{i}].states[{t}]",
+        )
     bad_mask = valid & (size < 0).any(axis=-1)
     if bad_mask.any():
         i, t = _first_bad(bad_mask)
-        raise where(f"track {i} (id {ids[i]}) step {t}: negative box size {size[i, t].tolist()}",
-                    f"tracks[{i}].states[{t}]")
-    return {"ids": ids, "types": _OBJECT_TYPE[raw_types], "position": position, "heading": heading,
-            "velocity": velocity, "size": size, "valid": valid}
+        raise where(
+            f"track {i} (id {ids[i]}) step {t}: negative box size {size[i, t].tolist()}",
+            f"tracks[{i}].states[{t}]",
+        )
+    return {
+        "ids": ids,
+        "types": _OBJECT_TYPE[raw_types],
+        "position": position,
+        "heading": heading,
+        "velocity": velocity,
+        "size": size,
+        "valid": valid,
+    }
 
 
 def _map(wire: Any, where: _Where) -> tuple[MapBuilder, list[str]]:
@@ -286,13 +340,17 @@ def _map(wire: Any, where: _Where) -> tuple[MapBuilder, list[str]]:
         sub = getattr(feat, kind)
         if kind == "lane":
             if not 0 <= sub.type <= _MAX_LANE_TYPE:
-                raise where(f"map feature {j} (id {fid}): lane type {sub.type}, expected 0..3",
-                            f"map_features[{j}].lane.type")
+                raise where(
+                    f"map feature {j} (id {fid}): lane type {sub.type}, expected 0..3",
+                    f"map_features[{j}].lane.type",
+                )
             mph = sub.speed_limit_mph
             speed = mph * MPH_TO_MPS if sub.HasField("speed_limit_mph") and mph > 0 else float("nan")
             if math.isinf(speed):
-                raise where(f"map feature {j} (id {fid}): speed limit {mph} mph is not finite",
-                            f"map_features[{j}].lane.speed_limit_mph")
+                raise where(
+                    f"map feature {j} (id {fid}): speed limit {mph} mph is not finite",
+                    f"map_features[{j}].lane.speed_limit_mph",
+                )
             entries.append((fid, MapFeatureKind.LANE, int(sub.type), speed, len(sub.polyline)))
             blobs.extend(sub.polyline)
             edges.extend((fid, int(e), MapRelation.ENTRY) for e in sub.entry_lanes)
@@ -303,16 +361,20 @@ def _map(wire: Any, where: _Where) -> tuple[MapBuilder, list[str]]:
         elif kind in ("road_line", "road_edge"):
             top = _MAX_LINE_TYPE if kind == "road_line" else _MAX_EDGE_TYPE
             if not 0 <= sub.type <= top:
-                raise where(f"map feature {j} (id {fid}): {kind} type {sub.type}, expected 0..{top}",
-                            f"map_features[{j}].{kind}.type")
+                raise where(
+                    f"map feature {j} (id {fid}): {kind} type {sub.type}, expected 0..{top}",
+                    f"map_features[{j}].{kind}.type",
+                )
             k = MapFeatureKind.ROAD_LINE if kind == "road_line" else MapFeatureKind.ROAD_EDGE
             entries.append((fid, k, int(sub.type), float("nan"), len(sub.polyline)))
             blobs.extend(sub.polyline)
             polygons.append(False)
         elif kind == "stop_sign":
             if not sub.HasField("position"):
-                raise where(f"map feature {j} (id {fid}): stop sign without a position",
-                            f"map_features[{j}].stop_sign.position")
+                raise where(
+                    f"map feature {j} (id {fid}): stop sign without a position",
+                    f"map_features[{j}].stop_sign.position",
+                )
             entries.append((fid, MapFeatureKind.STOP_SIGN, 0, float("nan"), 1))
             blobs.append(sub.position)
             edges.extend((fid, int(lane), MapRelation.STOP_CONTROLS) for lane in sub.lane)
@@ -332,7 +394,10 @@ def _map(wire: Any, where: _Where) -> tuple[MapBuilder, list[str]]:
 
     def point_label(i: int) -> tuple[str, str]:
         f = int(np.searchsorted(point_offsets, i, side="right"))
-        return f"map feature id {entries[f][0]} point {i - (point_offsets[f - 1] if f else 0)}", "map_features"
+        return (
+            f"map feature id {entries[f][0]} point {i - (point_offsets[f - 1] if f else 0)}",
+            "map_features",
+        )
 
     points = _decode_points(blobs, where, point_label)
     offsets = np.zeros(len(entries) + 1, np.int64)
@@ -340,11 +405,14 @@ def _map(wire: Any, where: _Where) -> tuple[MapBuilder, list[str]]:
     bad = ~(np.isfinite(points) & (np.abs(points) <= MAX_COORDINATE)).all(axis=1)
     if bad.any():
         f = int(np.searchsorted(offsets, int(np.flatnonzero(bad)[0]), side="right") - 1)
-        raise where(f"map feature id {entries[f][0]}: non-finite or out-of-range point "
-                    f"{points[np.flatnonzero(bad)[0]].tolist()}; expected finite coordinates within "
-                    f"{MAX_COORDINATE:g} m", "map_features")
+        raise where(
+            f"map feature id {entries[f][0]}: non-finite or out-of-range point "
+            f"{points[np.flatnonzero(bad)[0]].tolist()}; expected finite coordinates within "
+            f"{MAX_COORDINATE:g} m",
+            "map_features",
+        )
     for f, (fid, kind, subtype, speed, _) in enumerate(entries):
-        pts = points[offsets[f]:offsets[f + 1]]
+        pts = points[offsets[f] : offsets[f + 1]]
         if polygons[f]:
             pts = drop_closing_point(pts)
         builder.add(fid, kind, pts, subtype=subtype, speed_limit=speed)
@@ -358,21 +426,27 @@ def _signals(wire: Any, num_steps: int, where: _Where) -> tuple[np.ndarray, np.n
     if len(dyn) == 0:
         return None
     if len(dyn) != num_steps:
-        raise where(f"{len(dyn)} dynamic_map_states, expected {num_steps} (one per timestamps_seconds "
-                    f"entry)", "dynamic_map_states")
+        raise where(
+            f"{len(dyn)} dynamic_map_states, expected {num_steps} (one per timestamps_seconds entry)",
+            "dynamic_map_states",
+        )
     flat = [ls for step in dyn for ls in step.lane_states]
     if not flat:
         return None
     n = len(flat)
-    step_of = np.repeat(np.arange(num_steps), np.fromiter((len(s.lane_states) for s in dyn), np.int64, num_steps))
+    step_of = np.repeat(
+        np.arange(num_steps), np.fromiter((len(s.lane_states) for s in dyn), np.int64, num_steps)
+    )
     lanes = np.fromiter((ls.lane for ls in flat), np.int64, n)
     state = np.fromiter((ls.state for ls in flat), np.int64, n)
     has_stop = np.fromiter((ls.HasField("stop_point") for ls in flat), bool, n)
     bad = np.flatnonzero((state < 0) | (state > _MAX_SIGNAL_STATE))
     if bad.size:
         i = int(bad[0])
-        raise where(f"step {step_of[i]}: lane {lanes[i]} has signal state {state[i]}, expected 0..8",
-                    f"dynamic_map_states[{step_of[i]}].lane_states")
+        raise where(
+            f"step {step_of[i]}: lane {lanes[i]} has signal state {state[i]}, expected 0..8",
+            f"dynamic_map_states[{step_of[i]}].lane_states",
+        )
     lane_ids, _, row = first_appearance(lanes)  # lanes in order of first appearance
     states = np.zeros((lane_ids.size, num_steps), np.int8)
     states[row, step_of] = state
@@ -381,13 +455,16 @@ def _signals(wire: Any, num_steps: int, where: _Where) -> tuple[np.ndarray, np.n
     if with_stop.size:
         rows, pick = np.unique(row[with_stop], return_index=True)  # each lane's first stop point
         blobs = [flat[i].stop_point for i in with_stop[pick].tolist()]
-        stops[rows] = _decode_points(blobs, where, lambda i: (
-            f"lane {lane_ids[rows[i]]} stop point", "dynamic_map_states.stop_point"))
+        stops[rows] = _decode_points(
+            blobs, where, lambda i: (f"lane {lane_ids[rows[i]]} stop point", "dynamic_map_states.stop_point")
+        )
     ok = (np.isfinite(stops) & (np.abs(stops) <= MAX_COORDINATE)).all(axis=1)
     if not ok.all():
         r = int(np.flatnonzero(~ok)[0])
-        raise where(f"lane {lane_ids[r]}: non-finite or out-of-range signal stop point {stops[r].tolist()}",
-                    "dynamic_map_states.stop_point")
+        raise where(
+            f"lane {lane_ids[r]}: non-finite or out-of-range signal stop point {stops[r].tolist()}",
+            "dynamic_map_states.stop_point",
+        )
     return lane_ids, states, stops
 
 
@@ -397,14 +474,22 @@ def _dt(timestamps: np.ndarray, where: _Where) -> float:
     steps = np.diff(timestamps)
     if not (np.isfinite(timestamps).all() and (steps > 0).all()):
         i = int(np.flatnonzero(~(np.isfinite(steps) & (steps > 0)))[0])
-        raise where(f"timestamps_seconds must increase; step {i + 1} goes from {timestamps[i]} to "
-                    f"{timestamps[i + 1]}", "timestamps_seconds")
+        raise where(
+            f"timestamps_seconds must increase; step {i + 1} goes from {timestamps[i]} to "
+            f"{timestamps[i + 1]}",
+            "timestamps_seconds",
+        )
     dt = round(float(timestamps[-1] - timestamps[0]) / (timestamps.size - 1), 3)
     return dt if dt > 0 else float(np.mean(steps))
 
 
-def scenario_to_scene(payload: bytes, *, path: str | os.PathLike[str] | None = None,
-                      record: int | None = None, format_name: str = "womd") -> Scene:
+def scenario_to_scene(
+    payload: bytes,
+    *,
+    path: str | os.PathLike[str] | None = None,
+    record: int | None = None,
+    format_name: str = "womd",
+) -> Scene:
     """Convert one serialised WOMD ``Scenario`` to a :class:`Scene` (see the module docstring).
 
     Args:
@@ -450,16 +535,31 @@ def scenario_to_scene(payload: bytes, *, path: str | os.PathLike[str] | None = N
         scenario_id=wire.scenario_id if wire.HasField("scenario_id") else None,
         agent_ids=[str(i) for i in tr["ids"].tolist()],
         agent_types=tr["types"],
-        position=tr["position"], heading=tr["heading"], velocity=tr["velocity"], size=tr["size"],
-        valid=tr["valid"], current_index=current, sdc_index=sdc,
+        position=tr["position"],
+        heading=tr["heading"],
+        velocity=tr["velocity"],
+        size=tr["size"],
+        valid=tr["valid"],
+        current_index=current,
+        sdc_index=sdc,
         source=SceneSource(format_name, str(path) if path is not None else "<bytes>", record),
-        frame_name=FRAME_NAME, map_builder=builder,
-        signal_lane_ids=lane_ids, signal_states=states, signal_stop_points=stops,
-        tracks_to_predict=predict, objects_of_interest=interest, dt=dt, incomplete=incomplete,
+        frame_name=FRAME_NAME,
+        map_builder=builder,
+        signal_lane_ids=lane_ids,
+        signal_states=states,
+        signal_stop_points=stops,
+        tracks_to_predict=predict,
+        objects_of_interest=interest,
+        dt=dt,
+        incomplete=incomplete,
     )
     if builder.dropped_references:
-        log.debug("%s record %s: %d map edge(s) reference features outside the map", path, record,
-                  builder.dropped_references)
+        log.debug(
+            "%s record %s: %d map edge(s) reference features outside the map",
+            path,
+            record,
+            builder.dropped_references,
+        )
     return scene
 
 
@@ -522,12 +622,12 @@ class WomdScenarioReader(TFRecordSceneReader):
             try:
                 header = womd_proto.ScenarioHeader.FromString(self.payload(index))
             except DecodeError as err:
-                raise FormatError(f"payload is not a WOMD Scenario protobuf ({_why(err)})", path=self.path,
-                                  record=index) from None
+                raise FormatError(
+                    f"payload is not a WOMD Scenario protobuf ({_why(err)})", path=self.path, record=index
+                ) from None
             self._ids[index] = header.scenario_id if header.HasField("scenario_id") else None
         return self._ids[index]
 
     def load(self, index: int) -> Scene:
         """Record ``index`` as a :class:`Scene` (raises :class:`FormatError` naming the record)."""
         return scenario_to_scene(self.payload(index), path=self.path, record=index, format_name=self.name)
-

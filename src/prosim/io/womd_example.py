@@ -48,18 +48,26 @@ from prosim.scene.types import AgentType, MapFeatureKind, SignalState
 
 __all__ = ["ROADGRAPH_TYPES", "WomdExampleReader", "example_to_scene", "is_womd_example"]
 
-_AGENT_TYPE = np.array([AgentType.OTHER, AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.CYCLIST,
-                        AgentType.OTHER], dtype=np.int8)
+_AGENT_TYPE = np.array(
+    [AgentType.OTHER, AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.CYCLIST, AgentType.OTHER],
+    dtype=np.int8,
+)
 _PERIODS = ("past", "current", "future")
 _STATE_KEYS = ("x", "y", "z", "bbox_yaw", "velocity_x", "velocity_y", "length", "width", "height", "valid")
 
 #: roadgraph_samples/type code -> (kind, subtype).
 ROADGRAPH_TYPES: dict[int, tuple[MapFeatureKind, int]] = {
-    0: (MapFeatureKind.LANE, 0), 1: (MapFeatureKind.LANE, 1), 2: (MapFeatureKind.LANE, 2),
+    0: (MapFeatureKind.LANE, 0),
+    1: (MapFeatureKind.LANE, 1),
+    2: (MapFeatureKind.LANE, 2),
     3: (MapFeatureKind.LANE, 3),
     **{code: (MapFeatureKind.ROAD_LINE, code - 5) for code in range(5, 14)},
-    14: (MapFeatureKind.ROAD_EDGE, 0), 15: (MapFeatureKind.ROAD_EDGE, 1), 16: (MapFeatureKind.ROAD_EDGE, 2),
-    17: (MapFeatureKind.STOP_SIGN, 0), 18: (MapFeatureKind.CROSSWALK, 0), 19: (MapFeatureKind.SPEED_BUMP, 0),
+    14: (MapFeatureKind.ROAD_EDGE, 0),
+    15: (MapFeatureKind.ROAD_EDGE, 1),
+    16: (MapFeatureKind.ROAD_EDGE, 2),
+    17: (MapFeatureKind.STOP_SIGN, 0),
+    18: (MapFeatureKind.CROSSWALK, 0),
+    19: (MapFeatureKind.SPEED_BUMP, 0),
     20: (MapFeatureKind.DRIVEWAY, 0),
 }
 _POLYGONS = (MapFeatureKind.CROSSWALK, MapFeatureKind.SPEED_BUMP, MapFeatureKind.DRIVEWAY)
@@ -93,8 +101,9 @@ class _Features:
         return values
 
 
-def _steps(feats: _Features, prefix: str, key: str, kind: str, rows: int, steps: dict[str, int],
-           slot_major: bool) -> np.ndarray:
+def _steps(
+    feats: _Features, prefix: str, key: str, kind: str, rows: int, steps: dict[str, int], slot_major: bool
+) -> np.ndarray:
     """Concatenate ``{prefix}/{past,current,future}/{key}`` along time -> ``[rows, T]``."""
     parts = []
     for period in _PERIODS:
@@ -112,7 +121,9 @@ def _step_counts(feats: _Features, prefix: str, key: str, rows: int) -> dict[str
             raise feats.error(f"feature has {n} values, not a multiple of {rows} slots", name)
         steps[period] = n // rows
     if steps["current"] != 1:
-        raise feats.error(f"expected 1 current step per slot, got {steps['current']}", f"{prefix}/current/{key}")
+        raise feats.error(
+            f"expected 1 current step per slot, got {steps['current']}", f"{prefix}/current/{key}"
+        )
     return steps
 
 
@@ -152,7 +163,9 @@ def _signals(feats: _Features, steps: dict[str, int]) -> tuple[np.ndarray, np.nd
     bad = valid & ((state < 0) | (state > int(max(SignalState))))
     if bad.any():
         s, t = (int(i) for i in np.argwhere(bad)[0])
-        raise feats.error(f"slot {s} step {t}: signal state {state[s, t]}, expected 0..8", f"{prefix}/*/state")
+        raise feats.error(
+            f"slot {s} step {t}: signal state {state[s, t]}, expected 0..8", f"{prefix}/*/state"
+        )
     # time-major order of observations, so "first appearance" and "first stop point" follow time
     tt, ss = np.nonzero(valid.T)
     lane = ids[ss, tt]
@@ -181,15 +194,18 @@ def _roadgraph(feats: _Features) -> tuple[MapBuilder, list[str]]:
         return builder, incomplete
     bad = sel[~(np.isfinite(xyz[sel]) & (np.abs(xyz[sel]) <= MAX_COORDINATE)).all(axis=1)]
     if bad.size:
-        raise feats.error(f"sample {int(bad[0])} (id {int(rid[bad[0]])}): non-finite or out-of-range point "
-                          f"{xyz[bad[0]].tolist()}", "roadgraph_samples/xyz")
+        raise feats.error(
+            f"sample {int(bad[0])} (id {int(rid[bad[0]])}): non-finite or out-of-range point "
+            f"{xyz[bad[0]].tolist()}",
+            "roadgraph_samples/xyz",
+        )
     key = np.stack([rid[sel], rtype[sel]], axis=1)
-    _, first, group = first_appearance(key)    # [S] polyline number, by first appearance
-    order = np.argsort(group, kind="stable")   # samples grouped, sample order kept inside a group
+    _, first, group = first_appearance(key)  # [S] polyline number, by first appearance
+    order = np.argsort(group, kind="stable")  # samples grouped, sample order kept inside a group
     counts = np.bincount(group, minlength=first.size)
     offsets = np.concatenate([[0], np.cumsum(counts)])
     pts = xyz[sel[order]]
-    heads = sel[first]                         # first sample of each polyline, in polyline order
+    heads = sel[first]  # first sample of each polyline, in polyline order
     unknown: dict[int, int] = {}
     used_ids: set[int] = set()
     for g in range(first.size):
@@ -199,19 +215,23 @@ def _roadgraph(feats: _Features) -> tuple[MapBuilder, list[str]]:
             unknown[code] = unknown.get(code, 0) + 1
             continue
         kind, subtype = spec
-        poly = pts[offsets[g]:offsets[g + 1]]
+        poly = pts[offsets[g] : offsets[g + 1]]
         if kind == MapFeatureKind.STOP_SIGN:
             poly = poly[:1]
         elif kind in _POLYGONS:
             poly = drop_closing_point(poly)
         if fid in used_ids:
-            raise feats.error(f"roadgraph id {fid} has samples of two type codes; expected one per id",
-                              "roadgraph_samples/type")
+            raise feats.error(
+                f"roadgraph id {fid} has samples of two type codes; expected one per id",
+                "roadgraph_samples/type",
+            )
         used_ids.add(fid)
         builder.add(fid, kind, poly, subtype=subtype)
     if unknown:
-        incomplete.append("skipped roadgraph polylines of unknown type code(s) "
-                          + ", ".join(f"{c} (x{k})" for c, k in sorted(unknown.items())))
+        incomplete.append(
+            "skipped roadgraph polylines of unknown type code(s) "
+            + ", ".join(f"{c} (x{k})" for c, k in sorted(unknown.items()))
+        )
     return builder, incomplete
 
 
@@ -222,8 +242,13 @@ def _scenario_id(features: Any) -> str | None:
     return features["scenario/id"].bytes_list.value[0].decode("utf-8", errors="replace")
 
 
-def example_to_scene(payload: bytes, *, path: str | os.PathLike[str] | None = None,
-                     record: int | None = None, format_name: str = "womd_example") -> Scene:
+def example_to_scene(
+    payload: bytes,
+    *,
+    path: str | os.PathLike[str] | None = None,
+    record: int | None = None,
+    format_name: str = "womd_example",
+) -> Scene:
     """Convert one serialised WOMD motion ``tf.Example`` to a :class:`Scene` (see the module docstring).
 
     Raises:
@@ -240,10 +265,16 @@ def example_to_scene(payload: bytes, *, path: str | os.PathLike[str] | None = No
         raise feats.error("no agent slots", "state/id")
     types = feats.get("state/type", "float_list", a)
     is_sdc = feats.get("state/is_sdc", "int64_list", a) > 0
-    predict = feats.get("state/tracks_to_predict", "int64_list", a) > 0 if feats.has(
-        "state/tracks_to_predict") else np.zeros(a, bool)
-    interest = feats.get("state/objects_of_interest", "int64_list", a) > 0 if feats.has(
-        "state/objects_of_interest") else np.zeros(a, bool)
+    predict = (
+        feats.get("state/tracks_to_predict", "int64_list", a) > 0
+        if feats.has("state/tracks_to_predict")
+        else np.zeros(a, bool)
+    )
+    interest = (
+        feats.get("state/objects_of_interest", "int64_list", a) > 0
+        if feats.has("state/objects_of_interest")
+        else np.zeros(a, bool)
+    )
     steps = _step_counts(feats, "state", "x", a)
     cols = {}
     for key in _STATE_KEYS:
@@ -269,23 +300,33 @@ def example_to_scene(payload: bytes, *, path: str | os.PathLike[str] | None = No
     size = np.stack([cols["length"][keep], cols["width"][keep], cols["height"][keep]], axis=-1)
     heading = cols["bbox_yaw"][keep]
     ids = slot_ids[keep].astype(np.int64)
-    for name, arr in (("x/y/z", position), ("bbox_yaw", heading), ("velocity", velocity),
-                      ("length/width/height", size)):
+    for name, arr in (
+        ("x/y/z", position),
+        ("bbox_yaw", heading),
+        ("velocity", velocity),
+        ("length/width/height", size),
+    ):
         finite = np.isfinite(arr) if arr.ndim == 2 else np.isfinite(arr).all(axis=-1)
         bad_mask = valid & ~finite
         if bad_mask.any():
             i, t = (int(v) for v in np.argwhere(bad_mask)[0])
-            raise feats.error(f"agent id {ids[i]} step {t}: non-finite {name}; expected finite numbers at "
-                              f"valid steps", f"state/*/{name}")
+            raise feats.error(
+                f"agent id {ids[i]} step {t}: non-finite {name}; expected finite numbers at valid steps",
+                f"state/*/{name}",
+            )
     far = valid & (np.abs(position) > MAX_COORDINATE).any(axis=-1)
     if far.any():
         i, t = (int(v) for v in np.argwhere(far)[0])
-        raise feats.error(f"agent id {ids[i]} step {t}: position {position[i, t].tolist()} out of range "
-                          f"(|coordinate| > {MAX_COORDINATE:g} m)", "state/*/x")
+        raise feats.error(
+            f"agent id {ids[i]} step {t}: position {position[i, t].tolist()} out of range "
+            f"(|coordinate| > {MAX_COORDINATE:g} m)",
+            "state/*/x",
+        )
     if (valid & (size < 0).any(axis=-1)).any():
         i, t = (int(v) for v in np.argwhere(valid & (size < 0).any(axis=-1))[0])
-        raise feats.error(f"agent id {ids[i]} step {t}: negative box size {size[i, t].tolist()}",
-                          "state/*/length")
+        raise feats.error(
+            f"agent id {ids[i]} step {t}: negative box size {size[i, t].tolist()}", "state/*/length"
+        )
     if len(set(ids.tolist())) != ids.size:
         raise feats.error("duplicate agent ids", "state/id")
     dt = _dt(feats, micros[keep], valid)
@@ -296,14 +337,23 @@ def example_to_scene(payload: bytes, *, path: str | os.PathLike[str] | None = No
         scenario_id=_scenario_id(feats.map),
         agent_ids=[str(i) for i in ids.tolist()],
         agent_types=_AGENT_TYPE[raw_types.astype(np.int64)],
-        position=position, heading=heading, velocity=velocity, size=size, valid=valid,
-        current_index=steps["past"], sdc_index=int(sdc_slots[0]),
+        position=position,
+        heading=heading,
+        velocity=velocity,
+        size=size,
+        valid=valid,
+        current_index=steps["past"],
+        sdc_index=int(sdc_slots[0]),
         source=SceneSource(format_name, str(path) if path is not None else "<bytes>", record),
-        frame_name=FRAME_NAME, map_builder=builder,
-        signal_lane_ids=lane_ids, signal_states=states, signal_stop_points=stops,
+        frame_name=FRAME_NAME,
+        map_builder=builder,
+        signal_lane_ids=lane_ids,
+        signal_states=states,
+        signal_stop_points=stops,
         tracks_to_predict=np.flatnonzero(predict[keep]).tolist(),
         objects_of_interest=np.flatnonzero(interest[keep]).tolist(),
-        dt=dt, incomplete=incomplete,
+        dt=dt,
+        incomplete=incomplete,
     )
 
 

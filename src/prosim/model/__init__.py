@@ -9,5 +9,14 @@ from prosim.model.encoder import SceneTokens
 from prosim.model.policy import PolicyOutput, PolicyState
 from prosim.model.prosim import ModelRollout, ProSimModel, RolloutContext
 
-__all__ = ["HeadKind", "ModelConfig", "ModelRollout", "PolicyOutput", "PolicyState", "PromptAggregation",
-           "ProSimModel", "RolloutContext", "SceneTokens"]
+__all__ = [
+    "HeadKind",
+    "ModelConfig",
+    "ModelRollout",
+    "PolicyOutput",
+    "PolicyState",
+    "PromptAggregation",
+    "ProSimModel",
+    "RolloutContext",
+    "SceneTokens",
+]

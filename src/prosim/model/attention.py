@@ -24,8 +24,9 @@ from prosim.model.knn import gather_tokens
 from prosim.scene import frames
 
 
-def relative_pose(pos_q: torch.Tensor, head_q: torch.Tensor, pos_k: torch.Tensor, head_k: torch.Tensor,
-                  idx: torch.Tensor) -> torch.Tensor:
+def relative_pose(
+    pos_q: torch.Tensor, head_q: torch.Tensor, pos_k: torch.Tensor, head_k: torch.Tensor, idx: torch.Tensor
+) -> torch.Tensor:
     """``r_ij`` of the gathered neighbours.
 
     Args:
@@ -62,7 +63,9 @@ class RelPoseEncoder(nn.Module):
     def forward(self, rel: torch.Tensor) -> RelPE:
         """``rel [B, Q, K, 3]`` -> :class:`RelPE` with ``h [B*Q, K, D_pe]``."""
         xy = (rel[..., :2].unsqueeze(-1) * self.omega.to(rel.dtype)).flatten(-2)
-        feats = torch.cat([torch.sin(xy), torch.cos(xy), torch.cos(rel[..., 2:3]), torch.sin(rel[..., 2:3])], -1)
+        feats = torch.cat(
+            [torch.sin(xy), torch.cos(xy), torch.cos(rel[..., 2:3]), torch.sin(rel[..., 2:3])], -1
+        )
         h = torch.relu(self.linear(feats))
         return RelPE(h.reshape(-1, h.shape[-2], self.dim))
 
@@ -104,8 +107,9 @@ class PositionAwareAttention(nn.Module):
         """Per-token ``[key | value]`` projections ``[B, N, 2D]`` (cacheable for static tokens)."""
         return self.kv_proj(feat)
 
-    def forward(self, x: torch.Tensor, kv: torch.Tensor, idx: torch.Tensor, valid: torch.Tensor,
-                pe: RelPE) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, kv: torch.Tensor, idx: torch.Tensor, valid: torch.Tensor, pe: RelPE
+    ) -> torch.Tensor:
         """Attend from queries to their neighbours.
 
         Args:
@@ -141,8 +145,9 @@ class PositionAwareAttention(nn.Module):
 class FeedForward(nn.Module):
     def __init__(self, dim: int, mult: int) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim * mult), nn.ReLU(),
-                                 nn.Linear(dim * mult, dim))
+        self.net = nn.Sequential(
+            nn.LayerNorm(dim), nn.Linear(dim, dim * mult), nn.ReLU(), nn.Linear(dim * mult, dim)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x + self.net(x)
@@ -166,8 +171,14 @@ class PositionAwareBlock(nn.Module):
         assert self.norm_kv is not None
         return self.attn.project_kv(self.norm_kv(tokens))
 
-    def forward(self, x: torch.Tensor, idx: torch.Tensor, valid: torch.Tensor, pe: RelPE,
-                kv: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        idx: torch.Tensor,
+        valid: torch.Tensor,
+        pe: RelPE,
+        kv: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         xn = self.norm_q(x)
         x = x + self.attn(xn, self.attn.project_kv(xn) if kv is None else kv, idx, valid, pe)
         return self.ffn(x)

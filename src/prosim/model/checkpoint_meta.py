@@ -17,13 +17,29 @@ from prosim.model.lm_loading import checkpoint_lm_path
 
 #: Keys the text module's options may hold (``prosim.model.text.TextConfig`` fields, kept here so
 #: checking a checkpoint does not import transformers).
-_TEXT_KEYS = frozenset({"lm_path", "policy_dim", "max_agents", "lora_r", "lora_alpha", "lora_dropout",
-                        "lora_targets", "adaptor_hidden", "padding_side", "lm_dtype", "max_text_tokens",
-                        "gradient_checkpointing", "save_frozen_lm", "lm_layers"})
+_TEXT_KEYS = frozenset(
+    {
+        "lm_path",
+        "policy_dim",
+        "max_agents",
+        "lora_r",
+        "lora_alpha",
+        "lora_dropout",
+        "lora_targets",
+        "adaptor_hidden",
+        "padding_side",
+        "lm_dtype",
+        "max_text_tokens",
+        "gradient_checkpointing",
+        "save_frozen_lm",
+        "lm_layers",
+    }
+)
 
 
-def checkpoint_config(text: Any, path: str | os.PathLike[str],
-                      lm_path: str | os.PathLike[str] | None = None) -> ModelConfig:
+def checkpoint_config(
+    text: Any, path: str | os.PathLike[str], lm_path: str | os.PathLike[str] | None = None
+) -> ModelConfig:
     """The :class:`ModelConfig` of the ``prosim_model_config`` metadata ``text`` of checkpoint ``path``.
 
     Args:
@@ -41,27 +57,37 @@ def checkpoint_config(text: Any, path: str | os.PathLike[str],
     except (ValueError, RecursionError):
         data = None
     if not isinstance(data, dict):
-        raise FormatError("checkpoint metadata prosim_model_config is not a JSON object", path=path,
-                          field="prosim_model_config")
+        raise FormatError(
+            "checkpoint metadata prosim_model_config is not a JSON object",
+            path=path,
+            field="prosim_model_config",
+        )
     opts = data.get("text")
     if opts is not None:
         if not isinstance(opts, dict):
             raise FormatError("text options are not an object", path=path, field="prosim_model_config.text")
         unknown = sorted(set(opts) - _TEXT_KEYS)
         if unknown:
-            raise FormatError(f"unknown text option {unknown[0][:40]!r}", path=path,
-                              field=f"prosim_model_config.text.{unknown[0][:40]}")
+            raise FormatError(
+                f"unknown text option {unknown[0][:40]!r}",
+                path=path,
+                field=f"prosim_model_config.text.{unknown[0][:40]}",
+            )
         data = {**data, "text": {**opts, "lm_path": checkpoint_lm_path(opts.get("lm_path"), lm_path, path)}}
     try:
         return ModelConfig.from_dict(data)
     except ConfigError as err:
-        raise FormatError(err.message, path=path, field=f"prosim_model_config.{err.field}" if err.field else None
-                          ) from None
+        raise FormatError(
+            err.message, path=path, field=f"prosim_model_config.{err.field}" if err.field else None
+        ) from None
     except ProsimError:
         raise
     except (TypeError, ValueError, KeyError, AttributeError) as err:
-        raise FormatError(f"checkpoint config does not fit ModelConfig ({type(err).__name__}: {str(err)[:120]})",
-                          path=path, field="prosim_model_config") from None
+        raise FormatError(
+            f"checkpoint config does not fit ModelConfig ({type(err).__name__}: {str(err)[:120]})",
+            path=path,
+            field="prosim_model_config",
+        ) from None
 
 
 __all__ = ["checkpoint_config"]

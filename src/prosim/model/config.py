@@ -143,20 +143,45 @@ class ModelConfig:
             object.__setattr__(self, "head", _enum(HeadKind, self.head, "head"))
         if not isinstance(self.motion_prior, MotionPrior):
             object.__setattr__(self, "motion_prior", _enum(MotionPrior, self.motion_prior, "motion_prior"))
-        check_ints(self, ("hidden_dim", "heads", "knn", "history_steps", "replan_every", "future_steps",
-                          "ffn_mult", "pe_frequencies", "pe_dim", "mixture_modes"), prefix="")
-        check_ints(self, ("encoder_layers", "generator_layers", "policy_layers", "prior_velocity_steps"), minimum=0,
-                   prefix="")
-        if not isinstance(self.plan_horizon, int) or (self.plan_horizon and self.plan_horizon < self.replan_every):
-            raise ConfigError(f"expected 0 or an integer >= replan_every {self.replan_every}, got {self.plan_horizon!r}",
-                              field="plan_horizon")
+        check_ints(
+            self,
+            (
+                "hidden_dim",
+                "heads",
+                "knn",
+                "history_steps",
+                "replan_every",
+                "future_steps",
+                "ffn_mult",
+                "pe_frequencies",
+                "pe_dim",
+                "mixture_modes",
+            ),
+            prefix="",
+        )
+        check_ints(
+            self,
+            ("encoder_layers", "generator_layers", "policy_layers", "prior_velocity_steps"),
+            minimum=0,
+            prefix="",
+        )
+        if not isinstance(self.plan_horizon, int) or (
+            self.plan_horizon and self.plan_horizon < self.replan_every
+        ):
+            raise ConfigError(
+                f"expected 0 or an integer >= replan_every {self.replan_every}, got {self.plan_horizon!r}",
+                field="plan_horizon",
+            )
         object.__setattr__(self, "text", _text_config(self.text, self.hidden_dim))
         if self.hidden_dim % self.heads:
-            raise ConfigError(f"hidden_dim {self.hidden_dim} is not divisible by heads {self.heads}",
-                              field="hidden_dim")
+            raise ConfigError(
+                f"hidden_dim {self.hidden_dim} is not divisible by heads {self.heads}", field="hidden_dim"
+            )
         if self.future_steps % self.replan_every:
-            raise ConfigError(f"future_steps {self.future_steps} is not a multiple of replan_every "
-                              f"{self.replan_every}", field="future_steps")
+            raise ConfigError(
+                f"future_steps {self.future_steps} is not a multiple of replan_every {self.replan_every}",
+                field="future_steps",
+            )
         if self.dt <= 0 or self.temperature < 0:
             raise ConfigError("dt must be > 0 and temperature >= 0", field="dt/temperature")
 
@@ -207,12 +232,15 @@ def _text_config(text: TextConfig | Mapping[str, Any] | None, hidden_dim: int) -
         return None
     if not isinstance(text, TextConfig):
         if not isinstance(text, Mapping):
-            raise ConfigError(f"expected a mapping of TextConfig fields or None, got {type(text).__name__}",
-                              field="text")
+            raise ConfigError(
+                f"expected a mapping of TextConfig fields or None, got {type(text).__name__}", field="text"
+            )
         text = from_dict(TextConfig, text, prefix="text")
     if text.policy_dim is None:
         return dataclasses.replace(text, policy_dim=hidden_dim)
     if text.policy_dim != hidden_dim:
-        raise ConfigError(f"the text module's policy_dim {text.policy_dim} must equal hidden_dim {hidden_dim}",
-                          field="text.policy_dim")
+        raise ConfigError(
+            f"the text module's policy_dim {text.policy_dim} must equal hidden_dim {hidden_dim}",
+            field="text.policy_dim",
+        )
     return text

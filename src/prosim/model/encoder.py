@@ -67,7 +67,7 @@ class SceneTokens:
     agent_heading: torch.Tensor
     agent_mask: torch.Tensor
 
-    def repeat(self, m: int) -> "SceneTokens":
+    def repeat(self, m: int) -> SceneTokens:
         """Each scene repeated ``m`` times along the batch (row ``b*m + j``)."""
         if m == 1:
             return self
@@ -83,15 +83,18 @@ class MapEncoder(nn.Module):
         self.type_emb = nn.Embedding(cfg.num_map_types, cfg.hidden_dim)
         self.num_types = cfg.num_map_types
 
-    def forward(self, points: torch.Tensor, point_mask: torch.Tensor, map_type: torch.Tensor,
-                map_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(
+        self, points: torch.Tensor, point_mask: torch.Tensor, map_type: torch.Tensor, map_mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Returns ``feat [B,S,D]``, centre ``[B,S,2]``, heading ``[B,S]``, mask ``[B,S]``."""
         point_mask = point_mask & map_mask.unsqueeze(-1)
         centre, heading = frames.polyline_pose(points, point_mask)
         local = frames.to_local(points, centre.unsqueeze(-2), heading.unsqueeze(-1))
         # direction to the next vertex (the last valid vertex repeats its predecessor's direction)
         nxt = torch.cat([local[..., 1:, :] - local[..., :-1, :], torch.zeros_like(local[..., :1, :])], -2)
-        nxt_ok = torch.cat([point_mask[..., 1:] & point_mask[..., :-1], torch.zeros_like(point_mask[..., :1])], -1)
+        nxt_ok = torch.cat(
+            [point_mask[..., 1:] & point_mask[..., :-1], torch.zeros_like(point_mask[..., :1])], -1
+        )
         prev = torch.cat([torch.zeros_like(nxt[..., :1, :]), nxt[..., :-1, :]], -2)
         direction = torch.where(nxt_ok.unsqueeze(-1), nxt, prev)
         x = torch.cat([local / POS_SCALE, direction], -1)
@@ -100,8 +103,9 @@ class MapEncoder(nn.Module):
         return feat, centre, heading, mask
 
 
-def last_valid_pose(pos: torch.Tensor, heading: torch.Tensor,
-                    valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def last_valid_pose(
+    pos: torch.Tensor, heading: torch.Tensor, valid: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Pose at the last valid step of ``pos [..., W, 2]``/``heading [..., W]``/``valid [..., W]``.
 
     Returns position ``[..., 2]``, heading ``[...]`` and ``any valid [...]`` (zeros where none).
@@ -137,8 +141,14 @@ class AgentEncoder(nn.Module):
         """Embedding of static properties: ``agent_type [B, A]`` long, ``size [B, A, 3]`` m -> ``[B, A, D]``."""
         return self.type_emb(agent_type.clamp(0, self.num_types - 1)) + self.size_mlp(size)
 
-    def forward(self, pos: torch.Tensor, heading: torch.Tensor, vel: torch.Tensor, valid: torch.Tensor,
-                static: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(
+        self,
+        pos: torch.Tensor,
+        heading: torch.Tensor,
+        vel: torch.Tensor,
+        valid: torch.Tensor,
+        static: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Encode ``pos [B,A,W,2]``, ``heading [B,A,W]``, ``vel [B,A,W,2]``, ``valid [B,A,W]``.
 
         Returns ``feat [B,A,D]``, pose position ``[B,A,2]``, heading ``[B,A]``, ``has_valid [B,A]``.
@@ -149,8 +159,16 @@ class AgentEncoder(nn.Module):
         lvel = frames.rotate(vel, -h0.unsqueeze(-1))
         w = valid.shape[-1]
         t = (torch.arange(w, device=pos.device, dtype=pos.dtype) - (w - 1)) * self.dt
-        x = torch.cat([local / POS_SCALE, torch.cos(dh).unsqueeze(-1), torch.sin(dh).unsqueeze(-1),
-                       lvel / POS_SCALE, t.expand_as(dh).unsqueeze(-1)], -1)
+        x = torch.cat(
+            [
+                local / POS_SCALE,
+                torch.cos(dh).unsqueeze(-1),
+                torch.sin(dh).unsqueeze(-1),
+                lvel / POS_SCALE,
+                t.expand_as(dh).unsqueeze(-1),
+            ],
+            -1,
+        )
         feat = self.pointnet(x, valid) + static
         return feat, p0, h0, ok
 
@@ -164,14 +182,25 @@ class SceneEncoder(nn.Module):
         self.map_encoder = MapEncoder(cfg)
         self.agent_encoder = AgentEncoder(cfg)
         self.pe = RelPoseEncoder(cfg.pe_dim, cfg.pe_frequencies, cfg.pe_scale)
-        self.layers = nn.ModuleList(PositionAwareBlock(cfg.hidden_dim, cfg.heads, cfg.ffn_mult, cross=False, pe_dim=cfg.pe_dim)
-                                    for _ in range(cfg.encoder_layers))
+        self.layers = nn.ModuleList(
+            PositionAwareBlock(cfg.hidden_dim, cfg.heads, cfg.ffn_mult, cross=False, pe_dim=cfg.pe_dim)
+            for _ in range(cfg.encoder_layers)
+        )
         self.norm = nn.LayerNorm(cfg.hidden_dim)
 
-    def forward(self, map_points: torch.Tensor, map_point_mask: torch.Tensor, map_type: torch.Tensor,
-                map_mask: torch.Tensor, agent_pos: torch.Tensor, agent_heading: torch.Tensor,
-                agent_vel: torch.Tensor, agent_valid: torch.Tensor, agent_mask: torch.Tensor,
-                agent_static: torch.Tensor) -> SceneTokens:
+    def forward(
+        self,
+        map_points: torch.Tensor,
+        map_point_mask: torch.Tensor,
+        map_type: torch.Tensor,
+        map_mask: torch.Tensor,
+        agent_pos: torch.Tensor,
+        agent_heading: torch.Tensor,
+        agent_vel: torch.Tensor,
+        agent_valid: torch.Tensor,
+        agent_mask: torch.Tensor,
+        agent_static: torch.Tensor,
+    ) -> SceneTokens:
         """Shapes: map ``[B,S,P,2]``/``[B,S,P]``/``[B,S]``/``[B,S]``; agent history window
         ``[B,A,W,2]``/``[B,A,W]``/``[B,A,W,2]``/``[B,A,W]``, ``agent_mask [B,A]``, static ``[B,A,D]``.
 
@@ -179,23 +208,44 @@ class SceneEncoder(nn.Module):
         pairs: the per-pair temporaries then stay small (cache- and allocator-friendly; large fresh
         allocations cost page faults). Results are identical to one pass.
         """
-        args = (map_points, map_point_mask, map_type, map_mask, agent_pos, agent_heading, agent_vel,
-                agent_valid, agent_mask, agent_static)
+        args = (
+            map_points,
+            map_point_mask,
+            map_type,
+            map_mask,
+            agent_pos,
+            agent_heading,
+            agent_vel,
+            agent_valid,
+            agent_mask,
+            agent_static,
+        )
         b = map_points.shape[0]
         pairs = (map_points.shape[1] + agent_pos.shape[1]) * self.cfg.knn
         chunk = max(1, CPU_CHUNK_PAIRS // max(1, pairs))
         if map_points.device.type != "cpu" or b <= chunk:
             return self._forward(*args)
-        parts = [self._forward(*(x[i:i + chunk] for x in args)) for i in range(0, b, chunk)]
+        parts = [self._forward(*(x[i : i + chunk] for x in args)) for i in range(0, b, chunk)]
         return SceneTokens(**{k: torch.cat([getattr(t, k) for t in parts], 0) for k in parts[0].__dict__})
 
-    def _forward(self, map_points: torch.Tensor, map_point_mask: torch.Tensor, map_type: torch.Tensor,
-                 map_mask: torch.Tensor, agent_pos: torch.Tensor, agent_heading: torch.Tensor,
-                 agent_vel: torch.Tensor, agent_valid: torch.Tensor, agent_mask: torch.Tensor,
-                 agent_static: torch.Tensor) -> SceneTokens:
+    def _forward(
+        self,
+        map_points: torch.Tensor,
+        map_point_mask: torch.Tensor,
+        map_type: torch.Tensor,
+        map_mask: torch.Tensor,
+        agent_pos: torch.Tensor,
+        agent_heading: torch.Tensor,
+        agent_vel: torch.Tensor,
+        agent_valid: torch.Tensor,
+        agent_mask: torch.Tensor,
+        agent_static: torch.Tensor,
+    ) -> SceneTokens:
         mfeat, mpos, mhead, mmask = self.map_encoder(map_points, map_point_mask, map_type, map_mask)
         valid = agent_valid & agent_mask.unsqueeze(-1)
-        afeat, apos, ahead, amask = self.agent_encoder(agent_pos, agent_heading, agent_vel, valid, agent_static)
+        afeat, apos, ahead, amask = self.agent_encoder(
+            agent_pos, agent_heading, agent_vel, valid, agent_static
+        )
         s = mfeat.shape[1]
         feat = torch.cat([mfeat, afeat], 1)
         pos = torch.cat([mpos, apos], 1)

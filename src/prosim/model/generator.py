@@ -11,7 +11,8 @@
 from __future__ import annotations
 
 import importlib
-from typing import Sequence, cast
+from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import nn
@@ -31,18 +32,28 @@ class PolicyTokenGenerator(nn.Module):
         self.cfg = cfg
         self.query_mlp = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, d))
         self.pe = RelPoseEncoder(cfg.pe_dim, cfg.pe_frequencies, cfg.pe_scale)
-        self.self_layers = nn.ModuleList(PositionAwareBlock(d, cfg.heads, cfg.ffn_mult, cross=False, pe_dim=cfg.pe_dim)
-                                         for _ in range(cfg.generator_layers))
-        self.cross_layers = nn.ModuleList(PositionAwareBlock(d, cfg.heads, cfg.ffn_mult, cross=True, pe_dim=cfg.pe_dim)
-                                          for _ in range(cfg.generator_layers))
+        self.self_layers = nn.ModuleList(
+            PositionAwareBlock(d, cfg.heads, cfg.ffn_mult, cross=False, pe_dim=cfg.pe_dim)
+            for _ in range(cfg.generator_layers)
+        )
+        self.cross_layers = nn.ModuleList(
+            PositionAwareBlock(d, cfg.heads, cfg.ffn_mult, cross=True, pe_dim=cfg.pe_dim)
+            for _ in range(cfg.generator_layers)
+        )
         self.prompts = PromptEncoder(cfg)
         self.text: nn.Module | None = text_module
         if text_module is None and cfg.text is not None:  # lazy: transformers/peft only when used
             module = importlib.import_module("prosim.model.text")
             self.text = module.TextConditioner(cfg.text)  # its policy_dim is cfg.hidden_dim
 
-    def queries(self, static: torch.Tensor, tokens: SceneTokens, pos: torch.Tensor, heading: torch.Tensor,
-                mask: torch.Tensor) -> torch.Tensor:
+    def queries(
+        self,
+        static: torch.Tensor,
+        tokens: SceneTokens,
+        pos: torch.Tensor,
+        heading: torch.Tensor,
+        mask: torch.Tensor,
+    ) -> torch.Tensor:
         """Agent policy queries ``q_a [B, A, D]`` from static embeddings ``[B, A, D]`` and scene tokens.
 
         ``pos [B, A, 2]``/``heading [B, A]`` are the agents' current poses, ``mask [B, A]`` the driven agents.
@@ -64,12 +75,20 @@ class PolicyTokenGenerator(nn.Module):
             q = ca(q, idx_c, val_c, pe_c, kv=cast(PositionAwareBlock, ca).kv(tfeat))
         return q * mask.unsqueeze(-1)
 
-    def text_condition(self, q_rho: torch.Tensor, texts: Sequence[str | None] | None, mask: torch.Tensor,
-                       sdc_slot: torch.Tensor | None = None) -> torch.Tensor:
+    def text_condition(
+        self,
+        q_rho: torch.Tensor,
+        texts: Sequence[str | None] | None,
+        mask: torch.Tensor,
+        sdc_slot: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """``q_L [B, A, D]`` (zeros, and the LM is not run, when no scene has text)."""
         if not texts or all(t is None or not str(t).strip() for t in texts):
             return torch.zeros_like(q_rho)
         if self.text is None:
-            raise ConfigError("the batch has text prompts but the model was built without a text module; "
-                              "set ModelConfig.text (e.g. text={}) or drop the text", field="text")
+            raise ConfigError(
+                "the batch has text prompts but the model was built without a text module; "
+                "set ModelConfig.text (e.g. text={}) or drop the text",
+                field="text",
+            )
         return self.text(q_rho, mask, list(texts), sdc_slot)

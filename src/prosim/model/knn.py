@@ -9,8 +9,9 @@ _MAX_BLOCK = 1 << 24
 
 
 @torch.no_grad()
-def knn(query_pos: torch.Tensor, key_pos: torch.Tensor, key_mask: torch.Tensor,
-        k: int) -> tuple[torch.Tensor, torch.Tensor]:
+def knn(
+    query_pos: torch.Tensor, key_pos: torch.Tensor, key_mask: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Indices of the ``k`` nearest valid keys of every query (Euclidean, metres).
 
     Args:
@@ -36,7 +37,7 @@ def knn(query_pos: torch.Tensor, key_pos: torch.Tensor, key_mask: torch.Tensor,
     rows = max(1, _MAX_BLOCK // max(1, bsz * n))
     idx_parts, dist_parts = [], []
     for start in range(0, nq, rows):
-        q = qp[:, start:start + rows]
+        q = qp[:, start : start + rows]
         d = torch.baddbmm(k2.unsqueeze(1), q, kp.transpose(1, 2), alpha=-2.0)  # |k|^2 - 2 q.k
         dist, idx = torch.topk(d, k, dim=-1, largest=False, sorted=True)
         idx_parts.append(idx)

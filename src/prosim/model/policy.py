@@ -74,8 +74,15 @@ def finite_difference_velocity(position: torch.Tensor, dt: float) -> torch.Tenso
     return torch.cat([d[..., :1, :], d], -2)
 
 
-def bicycle_projection(p0: torch.Tensor, h0: torch.Tensor, traj: torch.Tensor, length: torch.Tensor,
-                       apply: torch.Tensor, max_steer: float, wheelbase_ratio: float) -> torch.Tensor:
+def bicycle_projection(
+    p0: torch.Tensor,
+    h0: torch.Tensor,
+    traj: torch.Tensor,
+    length: torch.Tensor,
+    apply: torch.Tensor,
+    max_steer: float,
+    wheelbase_ratio: float,
+) -> torch.Tensor:
     """Project planned states onto a kinematic bicycle model.
 
     Per step, the progress ``s`` along the current heading is kept and the heading change is clipped
@@ -114,8 +121,10 @@ class Policy(nn.Module):
         self.pe = RelPoseEncoder(cfg.pe_dim, cfg.pe_frequencies, cfg.pe_scale)
         self.time_mlp = nn.Sequential(nn.Linear(9, d), nn.ReLU(), nn.Linear(d, d))
         self.replan_prompts = ReplanPromptEncoder(cfg) if cfg.replan_prompts else None
-        self.layers = nn.ModuleList(PositionAwareBlock(d, cfg.heads, cfg.ffn_mult, cross=True, pe_dim=cfg.pe_dim)
-                                    for _ in range(cfg.policy_layers))
+        self.layers = nn.ModuleList(
+            PositionAwareBlock(d, cfg.heads, cfg.ffn_mult, cross=True, pe_dim=cfg.pe_dim)
+            for _ in range(cfg.policy_layers)
+        )
         k = cfg.horizon
         self.modes = cfg.mixture_modes if cfg.head is HeadKind.MIXTURE else 1
         out = self.modes * k * 6 + (self.modes if cfg.head is HeadKind.MIXTURE else 0)
@@ -129,13 +138,28 @@ class Policy(nn.Module):
         """Per-layer keys/values of the (static) map tokens, computed once per rollout."""
         return [cast(PositionAwareBlock, layer).kv(map_feat) for layer in self.layers]
 
-    def forward(self, pi: torch.Tensor, step: int | torch.Tensor, pos: torch.Tensor, heading: torch.Tensor,
-                velocity: torch.Tensor, driven: torch.Tensor, agent_feat: torch.Tensor, agent_pos: torch.Tensor,
-                agent_heading: torch.Tensor, agent_ok: torch.Tensor,
-                map_pos: torch.Tensor, map_heading: torch.Tensor, map_mask: torch.Tensor,
-                map_kv: list[torch.Tensor], agent_type: torch.Tensor,
-                agent_length: torch.Tensor, temperature: float,
-                generator: torch.Generator | None, prompts: PromptTensors | None = None) -> PolicyOutput:
+    def forward(
+        self,
+        pi: torch.Tensor,
+        step: int | torch.Tensor,
+        pos: torch.Tensor,
+        heading: torch.Tensor,
+        velocity: torch.Tensor,
+        driven: torch.Tensor,
+        agent_feat: torch.Tensor,
+        agent_pos: torch.Tensor,
+        agent_heading: torch.Tensor,
+        agent_ok: torch.Tensor,
+        map_pos: torch.Tensor,
+        map_heading: torch.Tensor,
+        map_mask: torch.Tensor,
+        map_kv: list[torch.Tensor],
+        agent_type: torch.Tensor,
+        agent_length: torch.Tensor,
+        temperature: float,
+        generator: torch.Generator | None,
+        prompts: PromptTensors | None = None,
+    ) -> PolicyOutput:
         """One re-plan for all agents of all rows at once.
 
         Args:
@@ -163,12 +187,14 @@ class Policy(nn.Module):
             idx, valid = knn(pos, tpos, tmask, cfg.knn)
             pe = self.pe(relative_pose(pos, heading, tpos, thead, idx))
             for layer, mkv in zip(self.layers, map_kv):
-                x = layer(x, idx, valid, pe, kv=torch.cat([mkv, cast(PositionAwareBlock, layer).kv(agent_feat)], 1))
+                x = layer(
+                    x, idx, valid, pe, kv=torch.cat([mkv, cast(PositionAwareBlock, layer).kv(agent_feat)], 1)
+                )
         raw = self.head(x)
         mode_logits = mode = None
         if self.modes > 1:
             mode_logits = raw[..., : self.modes]
-            params = raw[..., self.modes:].view(b, a, self.modes, k, 6)
+            params = raw[..., self.modes :].view(b, a, self.modes, k, 6)
         else:
             params = raw.view(b, a, k, 6)
         mean = params[..., :3]
@@ -201,6 +227,13 @@ class Policy(nn.Module):
         xy = frames.to_global(local[..., :2], pos.unsqueeze(-2), heading.unsqueeze(-1))
         traj = torch.cat([xy, frames.wrap(heading.unsqueeze(-1) + local[..., 2]).unsqueeze(-1)], -1)
         if cfg.kinematic:
-            traj = bicycle_projection(pos, heading, traj, agent_length, driven & (agent_type == int(AgentType.VEHICLE)),
-                                      cfg.max_steer, cfg.wheelbase_ratio)
+            traj = bicycle_projection(
+                pos,
+                heading,
+                traj,
+                agent_length,
+                driven & (agent_type == int(AgentType.VEHICLE)),
+                cfg.max_steer,
+                cfg.wheelbase_ratio,
+            )
         return PolicyOutput(traj, delta, mean, log_std, mode_logits, mode)

@@ -27,7 +27,9 @@ def fourier(x: torch.Tensor, frequencies: int, max_period: float) -> torch.Tenso
 
 
 def _mlp(in_dim: int, dim: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(in_dim, dim), nn.ReLU(), nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, dim))
+    return nn.Sequential(
+        nn.Linear(in_dim, dim), nn.ReLU(), nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, dim)
+    )
 
 
 class GoalEncoder(nn.Module):
@@ -54,8 +56,12 @@ class SketchEncoder(nn.Module):
 
     def forward(self, pts_local: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         n = pts_local.shape[-2]
-        nxt = torch.cat([pts_local[..., 1:, :] - pts_local[..., :-1, :], torch.zeros_like(pts_local[..., :1, :])], -2)
-        nxt = nxt * torch.cat([mask[..., 1:] & mask[..., :-1], torch.zeros_like(mask[..., :1])], -1).unsqueeze(-1)
+        nxt = torch.cat(
+            [pts_local[..., 1:, :] - pts_local[..., :-1, :], torch.zeros_like(pts_local[..., :1, :])], -2
+        )
+        nxt = nxt * torch.cat(
+            [mask[..., 1:] & mask[..., :-1], torch.zeros_like(mask[..., :1])], -1
+        ).unsqueeze(-1)
         order = torch.arange(n, device=pts_local.device, dtype=pts_local.dtype) / max(1, n - 1)
         x = torch.cat([pts_local / POS_SCALE, nxt / POS_SCALE, order.expand(mask.shape).unsqueeze(-1)], -1)
         return self.pointnet(x, mask)
@@ -110,16 +116,24 @@ class PromptEncoder(nn.Module):
         self.action = ActionEncoder(d, cfg.num_action_types)
         self.aggregate = PromptAggregator(d, cfg.aggregation)
 
-    def forward(self, agent_pos: torch.Tensor, agent_heading: torch.Tensor, *,
-                goal: torch.Tensor | None = None, goal_mask: torch.Tensor | None = None,
-                sketch: torch.Tensor | None = None, sketch_mask: torch.Tensor | None = None,
-                action: torch.Tensor | None = None, action_time: torch.Tensor | None = None,
-                action_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self,
+        agent_pos: torch.Tensor,
+        agent_heading: torch.Tensor,
+        *,
+        goal: torch.Tensor | None = None,
+        goal_mask: torch.Tensor | None = None,
+        sketch: torch.Tensor | None = None,
+        sketch_mask: torch.Tensor | None = None,
+        action: torch.Tensor | None = None,
+        action_time: torch.Tensor | None = None,
+        action_mask: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Args (all scene frame; any modality may be None):
-            agent_pos ``[B, A, 2]``, agent_heading ``[B, A]``: the agents' current poses.
-            goal ``[B, A, 3]`` (x m, y m, t s) + goal_mask ``[B, A]``.
-            sketch ``[B, A, Ns, 2]`` m + sketch_mask ``[B, A, Ns]``.
-            action ``[B, A, Na]`` ids, action_time ``[B, A, Na, 2]`` (start, end) s + action_mask.
+        agent_pos ``[B, A, 2]``, agent_heading ``[B, A]``: the agents' current poses.
+        goal ``[B, A, 3]`` (x m, y m, t s) + goal_mask ``[B, A]``.
+        sketch ``[B, A, Ns, 2]`` m + sketch_mask ``[B, A, Ns]``.
+        action ``[B, A, Na]`` ids, action_time ``[B, A, Na, 2]`` (start, end) s + action_mask.
         """
         embs, masks = [], []
         p, h = agent_pos, agent_heading
@@ -135,7 +149,9 @@ class PromptEncoder(nn.Module):
             embs.append(self.action(action.long(), action_time))
             masks.append(action_mask)
         if not embs:
-            zeros = agent_pos.new_zeros(*agent_pos.shape[:-1], cast(nn.Linear, self.goal.mlp[-1]).out_features)
+            zeros = agent_pos.new_zeros(
+                *agent_pos.shape[:-1], cast(nn.Linear, self.goal.mlp[-1]).out_features
+            )
             return zeros, torch.zeros(agent_pos.shape[:-1], dtype=torch.bool, device=agent_pos.device)
         e = torch.cat(embs, -2)
         mask = torch.cat(masks, -1).bool()
@@ -159,7 +175,9 @@ class ReplanPromptEncoder(nn.Module):
         self.action = ActionEncoder(d, cfg.num_action_types)
         self.aggregate = PromptAggregator(d, cfg.aggregation)
 
-    def forward(self, pos: torch.Tensor, heading: torch.Tensor, elapsed: torch.Tensor, prompts: "PromptTensors") -> torch.Tensor:
+    def forward(
+        self, pos: torch.Tensor, heading: torch.Tensor, elapsed: torch.Tensor, prompts: PromptTensors
+    ) -> torch.Tensor:
         """Args:
             pos ``[B', A, 2]`` m, heading ``[B', A]`` rad: current poses (scene frame).
             elapsed: ``[B']`` seconds since the current step.
@@ -196,14 +214,30 @@ class PromptTensors:
 
     __slots__ = ("goal", "goal_mask", "sketch", "sketch_mask", "action", "action_time", "action_mask")
 
-    def __init__(self, goal: torch.Tensor | None = None, goal_mask: torch.Tensor | None = None,
-                 sketch: torch.Tensor | None = None, sketch_mask: torch.Tensor | None = None,
-                 action: torch.Tensor | None = None, action_time: torch.Tensor | None = None,
-                 action_mask: torch.Tensor | None = None) -> None:
+    def __init__(
+        self,
+        goal: torch.Tensor | None = None,
+        goal_mask: torch.Tensor | None = None,
+        sketch: torch.Tensor | None = None,
+        sketch_mask: torch.Tensor | None = None,
+        action: torch.Tensor | None = None,
+        action_time: torch.Tensor | None = None,
+        action_mask: torch.Tensor | None = None,
+    ) -> None:
         has_goal = goal is not None and goal_mask is not None and bool(goal_mask.any())
-        has_sketch = sketch is not None and sketch_mask is not None and sketch.shape[-2] > 0 and bool(sketch_mask.any())
-        has_action = (action is not None and action_mask is not None and action_time is not None
-                      and action.shape[-1] > 0 and bool(action_mask.any()))
+        has_sketch = (
+            sketch is not None
+            and sketch_mask is not None
+            and sketch.shape[-2] > 0
+            and bool(sketch_mask.any())
+        )
+        has_action = (
+            action is not None
+            and action_mask is not None
+            and action_time is not None
+            and action.shape[-1] > 0
+            and bool(action_mask.any())
+        )
         self.goal = goal if has_goal else None
         self.goal_mask = goal_mask.bool() if has_goal and goal_mask is not None else None
         self.sketch = sketch if has_sketch else None
@@ -216,7 +250,7 @@ class PromptTensors:
     def empty(self) -> bool:
         return self.goal is None and self.sketch is None and self.action is None
 
-    def map(self, fn: Any) -> "PromptTensors":
+    def map(self, fn: Any) -> PromptTensors:
         """A copy with ``fn`` applied to every present tensor (e.g. repeat per rollout)."""
         out = PromptTensors.__new__(PromptTensors)
         for name in self.__slots__:

@@ -105,8 +105,12 @@ class ProSimModel(nn.Module):
         h = history_steps_of(batch, self.config.window)
         lo = max(0, h - self.config.history_steps)
         sl = slice(lo, h)
-        return (batch.agent_pos[:, :, sl], batch.agent_heading[:, :, sl], batch.agent_vel[:, :, sl],
-                batch.agent_valid[:, :, sl].bool())
+        return (
+            batch.agent_pos[:, :, sl],
+            batch.agent_heading[:, :, sl],
+            batch.agent_vel[:, :, sl],
+            batch.agent_valid[:, :, sl].bool(),
+        )
 
     def _static(self, batch: SceneBatch) -> torch.Tensor:
         return self.encoder.agent_encoder.static(batch.agent_type.long(), batch.agent_size)
@@ -119,9 +123,18 @@ class ProSimModel(nn.Module):
     def encode(self, batch: SceneBatch) -> SceneTokens:
         """Run the Encoder once: ``SceneTokens`` (map ``[B,S,D]``, agents ``[B,A,D]``)."""
         pos, head, vel, valid = self._history(batch)
-        return self.encoder(batch.map_points, batch.map_point_mask.bool(), batch.map_type.long(),
-                            batch.map_mask.bool(), pos, head, vel, valid, batch.agent_mask.bool(),
-                            self._static(batch))
+        return self.encoder(
+            batch.map_points,
+            batch.map_point_mask.bool(),
+            batch.map_type.long(),
+            batch.map_mask.bool(),
+            pos,
+            head,
+            vel,
+            valid,
+            batch.agent_mask.bool(),
+            self._static(batch),
+        )
 
     def generate(self, batch: SceneBatch, scene_tokens: SceneTokens) -> torch.Tensor:
         """Policy tokens ``pi [B, A, D]`` (zero rows for agents that are not driven)."""
@@ -130,23 +143,36 @@ class ProSimModel(nn.Module):
         gen = self.generator
         q_a = gen.queries(self._static(batch), scene_tokens, pos, head, driven)
         prompt, has_prompt = gen.prompts(
-            pos, head,
-            goal=batch.goal, goal_mask=batch.goal_mask.bool(), sketch=batch.sketch,
-            sketch_mask=batch.sketch_mask.bool(), action=batch.action, action_time=batch.action_time,
-            action_mask=batch.action_mask.bool())
+            pos,
+            head,
+            goal=batch.goal,
+            goal_mask=batch.goal_mask.bool(),
+            sketch=batch.sketch,
+            sketch_mask=batch.sketch_mask.bool(),
+            action=batch.action,
+            action_time=batch.action_time,
+            action_mask=batch.action_mask.bool(),
+        )
         bad = has_prompt & ~driven & batch.agent_mask.bool()  # prompts on padding slots are ignored
         if bool(bad.any()):  # once per scene, outside the rollout loop
             b, a = (int(v) for v in bad.nonzero()[0])
             raise PromptValidationError(
                 f"scene {b} agent slot {a} has a prompt but is not valid at the current step "
-                "(only agents valid at the current step are simulated)", field=f"prompts[{b}][{a}]")
+                "(only agents valid at the current step are simulated)",
+                field=f"prompts[{b}][{a}]",
+            )
         q_rho = q_a + prompt * driven.unsqueeze(-1)
         q_l = gen.text_condition(q_rho, batch.text, driven, batch.sdc_slot)
         return (q_rho + q_l) * driven.unsqueeze(-1)
 
     # ----------------------------------------------------------------------- RolloutPolicy API
-    def prepare(self, batch: SceneBatch, num_rollouts: int = 1, generator: torch.Generator | None = None,
-                temperature: float | None = None) -> RolloutContext:
+    def prepare(
+        self,
+        batch: SceneBatch,
+        num_rollouts: int = 1,
+        generator: torch.Generator | None = None,
+        temperature: float | None = None,
+    ) -> RolloutContext:
         """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``)."""
         m = int(num_rollouts)
         tokens = self.encode(batch)
@@ -157,20 +183,33 @@ class ProSimModel(nn.Module):
         initial = PolicyState(rep(pos), rep(head), rep(valid), rep(vel), 0)
         prompts = self.prompt_tensors(batch).map(rep)
         return RolloutContext(
-            tokens=tokens_m, pi=rep(pi), controlled=rep(self.controlled_mask(batch)),
-            agent_static=rep(self._static(batch)), agent_type=rep(batch.agent_type.long()),
-            agent_size=rep(batch.agent_size), map_kv=self.policy.map_kv(tokens_m.map_feat),
+            tokens=tokens_m,
+            pi=rep(pi),
+            controlled=rep(self.controlled_mask(batch)),
+            agent_static=rep(self._static(batch)),
+            agent_type=rep(batch.agent_type.long()),
+            agent_size=rep(batch.agent_size),
+            map_kv=self.policy.map_kv(tokens_m.map_feat),
             generator=generator,
             temperature=self.config.temperature if temperature is None else float(temperature),
-            batch_size=int(batch.agent_pos.shape[0]), num_rollouts=m, initial=initial, prompts=prompts)
+            batch_size=int(batch.agent_pos.shape[0]),
+            num_rollouts=m,
+            initial=initial,
+            prompts=prompts,
+        )
 
     @staticmethod
     def prompt_tensors(batch: Any) -> PromptTensors:
         """The batch's goal / sketch / action prompt tensors (scene frame), None where absent."""
-        return PromptTensors(getattr(batch, "goal", None), getattr(batch, "goal_mask", None),
-                             getattr(batch, "sketch", None), getattr(batch, "sketch_mask", None),
-                             getattr(batch, "action", None), getattr(batch, "action_time", None),
-                             getattr(batch, "action_mask", None))
+        return PromptTensors(
+            getattr(batch, "goal", None),
+            getattr(batch, "goal_mask", None),
+            getattr(batch, "sketch", None),
+            getattr(batch, "sketch_mask", None),
+            getattr(batch, "action", None),
+            getattr(batch, "action_time", None),
+            getattr(batch, "action_mask", None),
+        )
 
     def policy_step(self, ctx: RolloutContext, state: Any) -> PolicyOutput:
         """One re-plan: dynamic observation update + next-k prediction for all rows and agents."""
@@ -183,10 +222,27 @@ class ProSimModel(nn.Module):
         tk = ctx.tokens
         step = getattr(state, "step", 0)
         step = step if isinstance(step, torch.Tensor) else int(step)
-        return self.policy(ctx.pi, step, pos[:, :, -1], head[:, :, -1], self._prior_velocity(pos, vel, valid),
-                           ctx.controlled, feat, apos, ahead, ok,
-                           tk.map_pos, tk.map_heading, tk.map_mask, ctx.map_kv, ctx.agent_type,
-                           ctx.agent_size[..., 0], ctx.temperature, ctx.generator, ctx.prompts)
+        return self.policy(
+            ctx.pi,
+            step,
+            pos[:, :, -1],
+            head[:, :, -1],
+            self._prior_velocity(pos, vel, valid),
+            ctx.controlled,
+            feat,
+            apos,
+            ahead,
+            ok,
+            tk.map_pos,
+            tk.map_heading,
+            tk.map_mask,
+            ctx.map_kv,
+            ctx.agent_type,
+            ctx.agent_size[..., 0],
+            ctx.temperature,
+            ctx.generator,
+            ctx.prompts,
+        )
 
     def _prior_velocity(self, pos: torch.Tensor, vel: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """``[B', A, 2]`` m/s for the motion prior: the mean velocity over the last
@@ -204,8 +260,13 @@ class ProSimModel(nn.Module):
         """Next k (x, y, heading) ``[B*M, A, k, 3]`` in the scene frame."""
         return self.policy_step(ctx, state).trajectory
 
-    def rollout(self, batch: SceneBatch, num_rollouts: int = 1, generator: torch.Generator | None = None,
-                temperature: float | None = None) -> ModelRollout:
+    def rollout(
+        self,
+        batch: SceneBatch,
+        num_rollouts: int = 1,
+        generator: torch.Generator | None = None,
+        temperature: float | None = None,
+    ) -> ModelRollout:
         """Full closed loop over ``config.future_steps`` in chunks of k (differentiable)."""
         cfg = self.config
         ctx = self.prepare(batch, num_rollouts, generator, temperature)
@@ -223,7 +284,9 @@ class ProSimModel(nn.Module):
             outputs.append(out)
             out_pos.append(traj[..., :2])
             out_head.append(traj[..., 2])
-            new_vel = finite_difference_velocity(torch.cat([pos[:, :, -1:], traj[..., :2]], 2), cfg.dt)[:, :, 1:]
+            new_vel = finite_difference_velocity(torch.cat([pos[:, :, -1:], traj[..., :2]], 2), cfg.dt)[
+                :, :, 1:
+            ]
             new_valid = driven.unsqueeze(-1).expand(-1, -1, k)
             pos = torch.cat([pos, traj[..., :2]], 2)[:, :, -w:]
             head = torch.cat([head, traj[..., 2]], 2)[:, :, -w:]
@@ -232,8 +295,12 @@ class ProSimModel(nn.Module):
         b, m = ctx.batch_size, ctx.num_rollouts
         position = torch.cat(out_pos, 2)
         a, t = position.shape[1], position.shape[2]
-        return ModelRollout(position.view(b, m, a, t, 2), torch.cat(out_head, 2).view(b, m, a, t),
-                            driven.view(b, m, a, 1).expand(b, m, a, t), outputs)
+        return ModelRollout(
+            position.view(b, m, a, t, 2),
+            torch.cat(out_head, 2).view(b, m, a, t),
+            driven.view(b, m, a, 1).expand(b, m, a, t),
+            outputs,
+        )
 
     # ------------------------------------------------------------------------------ persistence
     def save(self, path: str | Path) -> None:
@@ -244,8 +311,9 @@ class ProSimModel(nn.Module):
         atomic_write_bytes(path, save(tensors, metadata={"prosim_model_config": self.config.to_json()}))
 
     @classmethod
-    def load(cls, path: str | Path, map_location: str | torch.device = "cpu",
-             lm_path: str | Path | None = None) -> "ProSimModel":
+    def load(
+        cls, path: str | Path, map_location: str | torch.device = "cpu", lm_path: str | Path | None = None
+    ) -> ProSimModel:
         """Inverse of :meth:`save`. Raises :class:`FormatError` for a file that is not a ProSim checkpoint.
         ``lm_path``: the text module's LM (a checkpoint cannot choose one; see ``checkpoint_lm_path``)."""
         from safetensors import safe_open
@@ -257,14 +325,18 @@ class ProSimModel(nn.Module):
         except (OSError, ValueError, RuntimeError, Exception) as err:  # safetensors raises its own types
             raise FormatError(f"cannot read safetensors checkpoint: {err}", path=path) from None
         if "prosim_model_config" not in meta:
-            raise FormatError("not a ProSim checkpoint: metadata key prosim_model_config is missing", path=path)
+            raise FormatError(
+                "not a ProSim checkpoint: metadata key prosim_model_config is missing", path=path
+            )
         model = cls(checkpoint_config(meta["prosim_model_config"], path, lm_path))
         missing, unexpected = model.load_state_dict(tensors, strict=False)
         # the text module saves only its trainable part (LoRA + adaptors); the frozen LM comes from lm_path
         missing = [k for k in missing if not k.startswith("generator.text.")]
         if missing or unexpected:
-            raise FormatError(f"checkpoint does not match the model: missing {missing[:3]}, "
-                              f"unexpected {unexpected[:3]}", path=path)
+            raise FormatError(
+                f"checkpoint does not match the model: missing {missing[:3]}, unexpected {unexpected[:3]}",
+                path=path,
+            )
         return model.to(map_location)
 
     def num_parameters(self) -> dict[str, int]:
@@ -276,4 +348,3 @@ class ProSimModel(nn.Module):
             out["generator"] -= out["text"]
         out["total"] = sum(p.numel() for p in self.parameters())
         return out
-

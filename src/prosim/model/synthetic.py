@@ -15,11 +15,22 @@ from prosim.batch import SceneBatch, TimeWindow
 from prosim.scene.types import AgentType
 
 
-def synthetic_batch(batch_size: int = 1, num_agents: int = 32, num_segments: int = 256,
-                    segment_points: int = 20, history_steps: int = 11, future_steps: int = 80,
-                    prompt_fraction: float = 0.0, text: bool = False, sketch_points: int = 16,
-                    max_actions: int = 2, seed: int = 0, dtype: torch.dtype = torch.float32,
-                    dt: float = 0.1, replan_every: int = 10) -> SceneBatch:
+def synthetic_batch(
+    batch_size: int = 1,
+    num_agents: int = 32,
+    num_segments: int = 256,
+    segment_points: int = 20,
+    history_steps: int = 11,
+    future_steps: int = 80,
+    prompt_fraction: float = 0.0,
+    text: bool = False,
+    sketch_points: int = 16,
+    max_actions: int = 2,
+    seed: int = 0,
+    dtype: torch.dtype = torch.float32,
+    dt: float = 0.1,
+    replan_every: int = 10,
+) -> SceneBatch:
     """A random scene batch, checked with :meth:`SceneBatch.validate` (``float_dtype=dtype``).
 
     Args:
@@ -38,9 +49,13 @@ def synthetic_batch(batch_size: int = 1, num_agents: int = 32, num_segments: int
     ang = torch.rand(b, s, generator=g) * 2 * math.pi
     u = torch.arange(p, dtype=torch.float64) - (p - 1) / 2
     direction = torch.stack([torch.cos(ang), torch.sin(ang)], -1)
-    bend = 0.01 * torch.randn(b, s, 1, generator=g) * u ** 2
+    bend = 0.01 * torch.randn(b, s, 1, generator=g) * u**2
     normal = torch.stack([-direction[..., 1], direction[..., 0]], -1)
-    pts = centre[:, :, None] + direction[:, :, None] * u[None, None, :, None] + normal[:, :, None] * bend[..., None]
+    pts = (
+        centre[:, :, None]
+        + direction[:, :, None] * u[None, None, :, None]
+        + normal[:, :, None] * bend[..., None]
+    )
     npts = torch.randint(2, p + 1, (b, s), generator=g)
     point_mask = torch.arange(p)[None, None] < npts[..., None]
     map_type = torch.randint(0, 8, (b, s), generator=g)
@@ -91,18 +106,36 @@ def synthetic_batch(batch_size: int = 1, num_agents: int = 32, num_segments: int
         texts = [f"<A{1 % a}> slows down while <A0> keeps its lane." for _ in range(b)]
         slots = [[1 % a, 0] for _ in range(b)]
     batch = SceneBatch(
-        agent_pos=agent_pos.to(dtype), agent_heading=agent_heading.to(dtype), agent_vel=agent_vel.to(dtype),
-        agent_valid=agent_valid, agent_size=size.to(dtype), agent_type=agent_type,
-        agent_mask=torch.ones(b, a, dtype=torch.bool), agent_index=torch.arange(a).expand(b, a).clone(),
-        agent_predict=torch.zeros(b, a, dtype=torch.bool), sdc_slot=torch.zeros(b, dtype=torch.int64),
-        map_points=pts.to(dtype), map_point_mask=point_mask, map_type=map_type,
-        map_mask=torch.ones(b, s, dtype=torch.bool), map_feature_index=torch.arange(s).expand(b, s).clone(),
+        agent_pos=agent_pos.to(dtype),
+        agent_heading=agent_heading.to(dtype),
+        agent_vel=agent_vel.to(dtype),
+        agent_valid=agent_valid,
+        agent_size=size.to(dtype),
+        agent_type=agent_type,
+        agent_mask=torch.ones(b, a, dtype=torch.bool),
+        agent_index=torch.arange(a).expand(b, a).clone(),
+        agent_predict=torch.zeros(b, a, dtype=torch.bool),
+        sdc_slot=torch.zeros(b, dtype=torch.int64),
+        map_points=pts.to(dtype),
+        map_point_mask=point_mask,
+        map_type=map_type,
+        map_mask=torch.ones(b, s, dtype=torch.bool),
+        map_feature_index=torch.arange(s).expand(b, s).clone(),
         map_signal=torch.zeros(b, s, t_all, dtype=torch.int8),
-        goal=goal, goal_mask=goal_mask, sketch=sketch, sketch_mask=sketch_mask, action=action,
-        action_time=action_time, action_mask=action_mask,
-        origin=torch.zeros(b, 3, dtype=torch.float64), dt=torch.full((b,), dt, dtype=dtype),
+        goal=goal,
+        goal_mask=goal_mask,
+        sketch=sketch,
+        sketch_mask=sketch_mask,
+        action=action,
+        action_time=action_time,
+        action_mask=action_mask,
+        origin=torch.zeros(b, 3, dtype=torch.float64),
+        dt=torch.full((b,), dt, dtype=dtype),
         source_step=torch.arange(t_all).expand(b, t_all).clone(),
         window=TimeWindow(history_steps, future_steps, dt, replan_every),
-        scenario_ids=[f"synthetic-{seed}-{i}" for i in range(b)], text=texts, text_agent_slots=slots)
+        scenario_ids=[f"synthetic-{seed}-{i}" for i in range(b)],
+        text=texts,
+        text_agent_slots=slots,
+    )
     batch.validate(float_dtype=dtype)
     return batch

@@ -61,7 +61,7 @@ def _mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
 
 
 def _drop_frozen(module: TextConditioner, state_dict: dict, prefix: str, local_metadata: Any) -> None:
-    for key in [k for k in state_dict if k.startswith(prefix) and k[len(prefix):] in module._frozen]:
+    for key in [k for k in state_dict if k.startswith(prefix) and k[len(prefix) :] in module._frozen]:
         del state_dict[key]
 
 
@@ -99,15 +99,19 @@ class TextConditioner(nn.Module):
     Only the LoRA parameters and the two adaptors are trainable; the LM's own weights are frozen.
     """
 
-    def __init__(self, config: TextConfig | None = None, model: Any | None = None,
-                 tokenizer: Any | None = None) -> None:
+    def __init__(
+        self, config: TextConfig | None = None, model: Any | None = None, tokenizer: Any | None = None
+    ) -> None:
         super().__init__()
         from peft import LoraConfig, get_peft_model
 
         config = TextConfig(policy_dim=128) if config is None else config
         if config.policy_dim is None:
-            raise ConfigError("the text module needs the policy width; set TextConfig.policy_dim (a ModelConfig "
-                              "fills it in with its hidden_dim)", field="policy_dim")
+            raise ConfigError(
+                "the text module needs the policy width; set TextConfig.policy_dim (a ModelConfig "
+                "fills it in with its hidden_dim)",
+                field="policy_dim",
+            )
         self.config = config
         if model is None:
             model, tokenizer = load_causal_lm(config.lm_path, config.lm_dtype)
@@ -126,8 +130,13 @@ class TextConditioner(nn.Module):
             _truncate_layers(model, int(config.lm_layers))
         for p in model.parameters():
             p.requires_grad_(False)
-        lora = LoraConfig(r=config.lora_r, lora_alpha=config.lora_alpha, lora_dropout=config.lora_dropout,
-                          target_modules=list(config.lora_targets), bias="none")
+        lora = LoraConfig(
+            r=config.lora_r,
+            lora_alpha=config.lora_alpha,
+            lora_dropout=config.lora_dropout,
+            target_modules=list(config.lora_targets),
+            bias="none",
+        )
         self.lm = get_peft_model(model, lora)
         if config.gradient_checkpointing:
             self.lm.gradient_checkpointing_enable()
@@ -136,8 +145,11 @@ class TextConditioner(nn.Module):
         width = config.adaptor_hidden or hidden
         self.adaptor_in = _mlp(config.policy_dim, width, hidden)
         self.adaptor_out = _mlp(hidden, width, config.policy_dim)
-        self._frozen = frozenset(k for k, v in self.state_dict(keep_vars=True).items()
-                                 if not (isinstance(v, nn.Parameter) and v.requires_grad))
+        self._frozen = frozenset(
+            k
+            for k, v in self.state_dict(keep_vars=True).items()
+            if not (isinstance(v, nn.Parameter) and v.requires_grad)
+        )
         if not config.save_frozen_lm:
             self._register_state_dict_hook(_drop_frozen)
             self.register_load_state_dict_post_hook(_forgive_frozen)
@@ -164,14 +176,18 @@ class TextConditioner(nn.Module):
         Raises :class:`PromptValidationError` if the text itself contains :data:`AGENT_REF_TOKEN`.
         """
         if AGENT_REF_TOKEN in text:
-            raise PromptValidationError(f"text contains the reserved token {AGENT_REF_TOKEN!r}; name agents "
-                                        "as <A_i>", field="text")
+            raise PromptValidationError(
+                f"text contains the reserved token {AGENT_REF_TOKEN!r}; name agents as <A_i>", field="text"
+            )
         refs = [int(m.group(1)) for m in _REF.finditer(text)]
         ids = list(self.tokenizer(_REF.sub(AGENT_REF_TOKEN, text), add_special_tokens=True)["input_ids"])
         where = [k for k, t in enumerate(ids) if t == self._ref_id]
         if len(where) != len(refs):  # an added token is never merged or split; guard a broken tokenizer
-            raise ConfigError(f"the tokenizer produced {len(where)} agent reference tokens for the {len(refs)} "
-                              "references of the text", field="tokenizer")
+            raise ConfigError(
+                f"the tokenizer produced {len(where)} agent reference tokens for the {len(refs)} "
+                "references of the text",
+                field="tokenizer",
+            )
         slots = [EGO_SLOT if t == self._ego_id else -1 for t in ids]
         for k, i in zip(where, refs):
             slots[k] = i
@@ -188,12 +204,16 @@ class TextConditioner(nn.Module):
             i = int(m.group(1))
             if i >= num_slots or not bool(agent_mask[scene, i]):
                 why = f"the batch has {num_slots} agent slots" if i >= num_slots else "that slot is padding"
-                raise PromptValidationError(f"text of scene {scene} references {m.group(0)} but {why}; "
-                                            "expected a reference to a present agent slot", field=f"text[{scene}]")
+                raise PromptValidationError(
+                    f"text of scene {scene} references {m.group(0)} but {why}; "
+                    "expected a reference to a present agent slot",
+                    field=f"text[{scene}]",
+                )
 
     # ------------------------------------------------------------------ forward
-    def forward(self, q_rho: Tensor, agent_mask: Tensor, texts: Sequence[str | None],
-                sdc_slot: Tensor | None = None) -> Tensor:
+    def forward(
+        self, q_rho: Tensor, agent_mask: Tensor, texts: Sequence[str | None], sdc_slot: Tensor | None = None
+    ) -> Tensor:
         """Language-conditioned policy queries.
 
         Args:
@@ -209,25 +229,36 @@ class TextConditioner(nn.Module):
         if len(texts) != b:
             raise PromptValidationError(f"got {len(texts)} texts for a batch of {b} scenes", field="text")
         if d != self.config.policy_dim:
-            raise ConfigError(f"q_rho has width {d}, the text module expects {self.config.policy_dim}",
-                              field="policy_dim")
+            raise ConfigError(
+                f"q_rho has width {d}, the text module expects {self.config.policy_dim}", field="policy_dim"
+            )
         agent_mask = agent_mask.to(torch.bool)
         q_l = q_rho.new_zeros(b, a, d)
         rows = [i for i, t in enumerate(texts) if t is not None and t.strip()]
         if not rows:
             return q_l
         device = q_rho.device
-        sdc = (torch.zeros(b, dtype=torch.long, device=device) if sdc_slot is None
-               else sdc_slot.to(device=device, dtype=torch.long))
+        sdc = (
+            torch.zeros(b, dtype=torch.long, device=device)
+            if sdc_slot is None
+            else sdc_slot.to(device=device, dtype=torch.long)
+        )
         toks: list[list[int]] = []
         refs: list[list[int]] = []
         for i in rows:
             self._check_refs(texts[i], i, agent_mask)  # type: ignore[arg-type]
             row_ids, row_slots = self.encode(texts[i])  # type: ignore[arg-type]
             if len(row_ids) > self.config.max_text_tokens:
-                log.warning("text of scene %d has %d tokens; truncated to %d", i, len(row_ids),
-                            self.config.max_text_tokens)
-                row_ids, row_slots = row_ids[: self.config.max_text_tokens], row_slots[: self.config.max_text_tokens]
+                log.warning(
+                    "text of scene %d has %d tokens; truncated to %d",
+                    i,
+                    len(row_ids),
+                    self.config.max_text_tokens,
+                )
+                row_ids, row_slots = (
+                    row_ids[: self.config.max_text_tokens],
+                    row_slots[: self.config.max_text_tokens],
+                )
             toks.append(row_ids)
             refs.append(row_slots)
         n = len(rows)
@@ -238,27 +269,27 @@ class TextConditioner(nn.Module):
         left = self.config.padding_side is PaddingSide.LEFT
         # text ids in a padded [n, O] block, then the A agent positions, then padding to O + A
         block = torch.full((n, o), self._pad_id, dtype=torch.long)
-        slot_block = torch.full((n, o), -1, dtype=torch.long)                           # referenced slot
+        slot_block = torch.full((n, o), -1, dtype=torch.long)  # referenced slot
         for r, (t, sl) in enumerate(zip(toks, refs)):
             block[r, : len(t)] = torch.tensor(t, dtype=torch.long)
             slot_block[r, : len(sl)] = torch.tensor(sl, dtype=torch.long)
         ids_t = block.to(device)
-        text_valid = torch.arange(o, device=device)[None, :] < lengths[:, None]        # [n, O]
-        amask = agent_mask[row_idx]                                                      # [n, A]
+        text_valid = torch.arange(o, device=device)[None, :] < lengths[:, None]  # [n, O]
+        amask = agent_mask[row_idx]  # [n, A]
 
-        t_a = self.adaptor_in(q_rho[row_idx].float())                                   # [n, A, H]
+        t_a = self.adaptor_in(q_rho[row_idx].float())  # [n, A, H]
         slot = slot_block.to(device)
-        slot = torch.where(slot == EGO_SLOT, sdc[row_idx][:, None], slot)              # [n, O]
+        slot = torch.where(slot == EGO_SLOT, sdc[row_idx][:, None], slot)  # [n, O]
         is_ref = (slot >= 0) & text_valid
         safe_ids = torch.where(is_ref | ~text_valid, self._pad_id, ids_t)
-        emb = self._embed(safe_ids)                                                      # [n, O, H]
+        emb = self._embed(safe_ids)  # [n, O, H]
         ref = torch.gather(t_a, 1, slot.clamp_min(0)[..., None].expand(-1, -1, t_a.shape[-1]))
         text_emb = torch.where(is_ref[..., None], ref.to(emb.dtype), emb)
-        x = torch.cat([text_emb, t_a.to(emb.dtype)], dim=1)                             # [n, O + A, H]
-        valid = torch.cat([text_valid, amask], dim=1)                                    # [n, O + A]
+        x = torch.cat([text_emb, t_a.to(emb.dtype)], dim=1)  # [n, O + A, H]
+        valid = torch.cat([text_valid, amask], dim=1)  # [n, O + A]
         # pack the valid tokens of each row contiguously (text then agents), padding on one side
-        count = valid.sum(1)                                                             # [n]
-        rank = valid.long().cumsum(1) - 1                                                # position among valid
+        count = valid.sum(1)  # [n]
+        rank = valid.long().cumsum(1) - 1  # position among valid
         dest = torch.where(valid, rank + (seq - count)[:, None] if left else rank, seq)  # seq = dropped
         packed = x.new_zeros(n, seq + 1, x.shape[-1])
         packed.scatter_(1, dest[..., None].expand_as(x), x)
@@ -266,10 +297,11 @@ class TextConditioner(nn.Module):
         pos = torch.arange(seq, device=device)[None, :]
         attn = ((pos >= (seq - count)[:, None]) if left else (pos < count[:, None])).long()
         pos_ids = (attn.cumsum(1) - 1).clamp_min(0)
-        hidden = self._decoder(inputs_embeds=packed, attention_mask=attn, position_ids=pos_ids,
-                               use_cache=False).last_hidden_state                      # [n, seq, H]
+        hidden = self._decoder(
+            inputs_embeds=packed, attention_mask=attn, position_ids=pos_ids, use_cache=False
+        ).last_hidden_state  # [n, seq, H]
         # gather the hidden state at each agent token's packed position
-        agent_dest = dest[:, o:].clamp_max(seq - 1)                                      # [n, A]
+        agent_dest = dest[:, o:].clamp_max(seq - 1)  # [n, A]
         h_a = torch.gather(hidden, 1, agent_dest[..., None].expand(-1, -1, hidden.shape[-1]))
         out = self.adaptor_out(h_a.float()) * amask[..., None]
         return q_l.index_copy(0, row_idx, out.to(q_l.dtype))

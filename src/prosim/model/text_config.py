@@ -79,8 +79,10 @@ class TextConfig:
         try:
             object.__setattr__(self, "padding_side", PaddingSide(self.padding_side))
         except ValueError:
-            raise ConfigError(f"expected one of {[e.value for e in PaddingSide]}, got {self.padding_side!r}",
-                              field="padding_side") from None
+            raise ConfigError(
+                f"expected one of {[e.value for e in PaddingSide]}, got {self.padding_side!r}",
+                field="padding_side",
+            ) from None
         object.__setattr__(self, "lora_targets", tuple(self.lora_targets))
 
 

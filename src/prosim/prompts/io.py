@@ -65,7 +65,9 @@ def _check_yaml_nodes(root: Any, limits: PromptFileLimits, path: Path) -> None:
             if id(child) in done:
                 frame[3] += done[id(child)]
             elif id(child) in on_path:
-                raise PromptValidationError("YAML alias refers to a node that contains it (a cycle)", path=path)
+                raise PromptValidationError(
+                    "YAML alias refers to a node that contains it (a cycle)", path=path
+                )
             elif isinstance(child, yaml.ScalarNode):
                 frame[3] += 1
             else:
@@ -74,8 +76,11 @@ def _check_yaml_nodes(root: Any, limits: PromptFileLimits, path: Path) -> None:
                 on_path.add(id(child))
                 stack.append([child, kids(child), 0, 1])
             if frame[3] > limits.max_nodes:
-                raise PromptValidationError(f"document expands to more than {limits.max_nodes} values "
-                                            "(YAML aliases counted each time they are used)", path=path)
+                raise PromptValidationError(
+                    f"document expands to more than {limits.max_nodes} values "
+                    "(YAML aliases counted each time they are used)",
+                    path=path,
+                )
             continue
         stack.pop()
         on_path.discard(id(node))
@@ -83,8 +88,11 @@ def _check_yaml_nodes(root: Any, limits: PromptFileLimits, path: Path) -> None:
         if stack:
             stack[-1][3] += frame[3]
             if stack[-1][3] > limits.max_nodes:
-                raise PromptValidationError(f"document expands to more than {limits.max_nodes} values "
-                                            "(YAML aliases counted each time they are used)", path=path)
+                raise PromptValidationError(
+                    f"document expands to more than {limits.max_nodes} values "
+                    "(YAML aliases counted each time they are used)",
+                    path=path,
+                )
 
 
 def _check_plain(data: Any, limits: PromptFileLimits, path: Path) -> None:
@@ -99,12 +107,16 @@ def _check_plain(data: Any, limits: PromptFileLimits, path: Path) -> None:
         else:
             continue
         if depth > limits.max_depth:
-            raise PromptValidationError(f"nested deeper than {limits.max_depth} levels", path=path,
-                                        field=where or None)
+            raise PromptValidationError(
+                f"nested deeper than {limits.max_depth} levels", path=path, field=where or None
+            )
         for key, v in items:
             if isinstance(value, dict) and not isinstance(key, str):
-                raise PromptValidationError(f"mapping key of type {type(key).__name__}; expected a text key "
-                                            "such as 'agents'", path=path, field=where or None)
+                raise PromptValidationError(
+                    f"mapping key of type {type(key).__name__}; expected a text key such as 'agents'",
+                    path=path,
+                    field=where or None,
+                )
             sub = f"{where}{key}" if key.startswith("[") else (f"{where}.{key}" if where else key)
             stack.append((v, sub, depth + 1))
 
@@ -146,8 +158,9 @@ def save_prompts(prompts: ScenePrompts, path: str | os.PathLike[str]) -> Path:
     return p
 
 
-def load_prompts(path: str | os.PathLike[str], limits: PromptFileLimits = DEFAULT_PROMPT_LIMITS
-                 ) -> ScenePrompts:
+def load_prompts(
+    path: str | os.PathLike[str], limits: PromptFileLimits = DEFAULT_PROMPT_LIMITS
+) -> ScenePrompts:
     """Read prompts written by :func:`save_prompts` (or by hand); errors name the file and field.
 
     The file is checked against ``limits`` (size, nesting depth, YAML alias expansion) before its
@@ -185,7 +198,9 @@ def load_prompts(path: str | os.PathLike[str], limits: PromptFileLimits = DEFAUL
     except RecursionError:
         raise PromptValidationError(f"not valid {kind.upper()}: nested too deeply", path=p) from None
     except (ValueError, yaml.YAMLError) as err:
-        why = "an integer with too many digits" if "integer string conversion" in str(err) else _short(str(err))
+        why = (
+            "an integer with too many digits" if "integer string conversion" in str(err) else _short(str(err))
+        )
         raise PromptValidationError(f"not valid {kind.upper()}: {why}", path=p) from None
     _check_plain(data, limits, p)
     try:

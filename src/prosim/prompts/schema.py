@@ -131,8 +131,11 @@ def shown(value: Any, limit: int = 60) -> str:
         return f"a {type(value).__name__} of {len(value)} items"
     if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
         return f"an integer of {value.bit_length()} bits"
-    text = repr(value) if isinstance(value, (str, bytes, int, float, bool, type(None))) else \
-        f"a {type(value).__name__}"
+    text = (
+        repr(value)
+        if isinstance(value, (str, bytes, int, float, bool, type(None)))
+        else f"a {type(value).__name__}"
+    )
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -344,8 +347,10 @@ class ScenePrompts(_Model):
     @classmethod
     def _text(cls, v: str | None) -> str | None:
         if v is not None and _LONG_REF.search(v):
-            raise ValueError("text has an agent reference <A...> with more than 9 digits; expected <A{i}> "
-                             "with a scene agent index")
+            raise ValueError(
+                "text has an agent reference <A...> with more than 9 digits; expected <A{i}> "
+                "with a scene agent index"
+            )
         return v
 
     @field_validator("version")

@@ -24,7 +24,22 @@ from prosim.scene.types import (
 )
 
 __all__ = [
-    "DEFAULT_DT", "WOMD_CURRENT_INDEX", "Agents", "RoadMap", "Scene", "SceneFrame", "SceneSource",
-    "SignalStates", "wrap_angle", "MapBuilder", "make_scene", "AgentType", "LaneType", "MapFeatureKind",
-    "MapRelation", "RoadEdgeType", "RoadLineType", "SignalState",
+    "DEFAULT_DT",
+    "WOMD_CURRENT_INDEX",
+    "Agents",
+    "RoadMap",
+    "Scene",
+    "SceneFrame",
+    "SceneSource",
+    "SignalStates",
+    "wrap_angle",
+    "MapBuilder",
+    "make_scene",
+    "AgentType",
+    "LaneType",
+    "MapFeatureKind",
+    "MapRelation",
+    "RoadEdgeType",
+    "RoadLineType",
+    "SignalState",
 ]

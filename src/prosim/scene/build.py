@@ -7,14 +7,13 @@ validates, so every adapter produces scenes the same way.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from prosim.errors import SceneValidationError
 from prosim.scene.scene import Agents, RoadMap, Scene, SceneFrame, SceneSource, SignalStates
 from prosim.scene.types import MapFeatureKind, MapRelation
-
 
 #: Scene-frame coordinates beyond this (metres from the SDC) are not a driving scene; they also lose
 #: sub-metre precision in float32.
@@ -29,7 +28,8 @@ def _check_float32_range(values: np.ndarray, name: str) -> None:
         idx = tuple(int(i) for i in np.argwhere(big)[0])
         raise SceneValidationError(
             f"coordinate {values[idx]:.6g} m from the scene origin; expected |value| <= {MAX_SCENE_EXTENT_M:g} m",
-            field=f"{name}[{', '.join(map(str, idx))}]")
+            field=f"{name}[{', '.join(map(str, idx))}]",
+        )
 
 
 class MapBuilder:
@@ -48,10 +48,18 @@ class MapBuilder:
         self._edges: list[tuple[int, int, int]] = []  # (src id, dst id, relation)
         self.dropped_references = 0
 
-    def add(self, feature_id: int, kind: MapFeatureKind, points: np.ndarray, subtype: int = 0,
-            speed_limit: float = float("nan")) -> int:
+    def add(
+        self,
+        feature_id: int,
+        kind: MapFeatureKind,
+        points: np.ndarray,
+        subtype: int = 0,
+        speed_limit: float = float("nan"),
+    ) -> int:
         """Add a feature with ``points`` ``[n, 2|3]`` (source frame). Returns its index."""
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, np.asarray(points).shape[-1] if np.size(points) else 3)
+        pts = np.asarray(points, dtype=np.float64).reshape(
+            -1, np.asarray(points).shape[-1] if np.size(points) else 3
+        )
         if pts.shape[1] == 2:
             pts = np.concatenate([pts, np.zeros((pts.shape[0], 1))], axis=1)
         self._ids.append(int(feature_id))
@@ -132,7 +140,9 @@ def make_scene(
     try:
         pos = np.asarray(position, dtype=np.float64)
         if pos.ndim != 3:
-            raise SceneValidationError(f"expected [A, T, 2|3], got {list(pos.shape)}", field="agents.position")
+            raise SceneValidationError(
+                f"expected [A, T, 2|3], got {list(pos.shape)}", field="agents.position"
+            )
         if pos.shape[2] == 2:
             pos = np.concatenate([pos, np.zeros(pos.shape[:2] + (1,))], axis=2)
         a, t = pos.shape[:2]
@@ -143,7 +153,9 @@ def make_scene(
         if not 0 <= int(sdc_index) < a:
             raise SceneValidationError(f"sdc_index {sdc_index} outside [0, {a})", field="sdc_index")
         if not 0 <= int(current_index) < t:
-            raise SceneValidationError(f"current_index {current_index} outside [0, {t})", field="current_index")
+            raise SceneValidationError(
+                f"current_index {current_index} outside [0, {t})", field="current_index"
+            )
         if origin is None:
             if valid_arr[sdc_index, current_index]:
                 origin = pos[sdc_index, current_index]
@@ -175,8 +187,9 @@ def make_scene(
             index = builder.index_of_ids()
             lane_index = np.array([index.get(int(i), -1) for i in lane_ids], np.int32)
             stops = np.asarray(signal_stop_points, dtype=np.float64).reshape(-1, 3) - origin
-            signals = SignalStates(lane_ids, lane_index, np.asarray(signal_states, np.int8),
-                                   stops.astype(np.float32))
+            signals = SignalStates(
+                lane_ids, lane_index, np.asarray(signal_states, np.int8), stops.astype(np.float32)
+            )
         else:
             signals = SignalStates.empty(t)
         return Scene(

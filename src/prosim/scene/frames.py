@@ -93,7 +93,9 @@ def polyline_pose(points: Array, mask: Array) -> tuple[Array, Array]:
         idx = torch.arange(n, device=points.device).expand_as(mask)
         first = torch.where(mask, idx, n).amin(-1).clamp_max(n - 1)
         last = torch.where(mask, idx, -1).amax(-1).clamp_min(0)
-        p0 = torch.take_along_dim(points, first[..., None, None].expand(*first.shape, 1, 2), dim=-2)[..., 0, :]
+        p0 = torch.take_along_dim(points, first[..., None, None].expand(*first.shape, 1, 2), dim=-2)[
+            ..., 0, :
+        ]
         p1 = torch.take_along_dim(points, last[..., None, None].expand(*last.shape, 1, 2), dim=-2)[..., 0, :]
         d = p1 - p0
         return centre, torch.atan2(d[..., 1], d[..., 0])

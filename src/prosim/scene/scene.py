@@ -57,8 +57,9 @@ def _check_finite(arr: np.ndarray, name: str, ids: tuple[str, ...] | None = None
         idx = np.argwhere(bad)[0]
         where = f"{name}[{', '.join(str(int(i)) for i in idx)}]"
         agent = f" (agent id {ids[int(idx[0])]!r})" if ids is not None and len(ids) > int(idx[0]) else ""
-        raise SceneValidationError(f"non-finite value {arr[tuple(idx)]!r}{agent}; expected finite numbers",
-                                   field=where)
+        raise SceneValidationError(
+            f"non-finite value {arr[tuple(idx)]!r}{agent}; expected finite numbers", field=where
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,7 +98,9 @@ class Agents:
             bad = int(np.flatnonzero(~np.isin(types, allowed))[0])
             raise SceneValidationError(
                 f"agent {ids[bad]!r} has type {int(types[bad])}; expected one of "
-                f"{[f'{t.value}={t.name}' for t in AgentType]}", field=f"agents.types[{bad}]")
+                f"{[f'{t.value}={t.name}' for t in AgentType]}",
+                field=f"agents.types[{bad}]",
+            )
         object.__setattr__(self, "types", types)
         position = _frozen(self.position, np.float32, "agents.position", (n, None, 3))
         t = position.shape[1]
@@ -105,15 +108,18 @@ class Agents:
         heading = np.asarray(self.heading, dtype=np.float32)
         _frozen(heading, np.float32, "agents.heading", (n, t))
         _check_finite(heading, "agents.heading", ids)
-        object.__setattr__(self, "heading", _frozen(wrap_angle(heading), np.float32, "agents.heading", (n, t)))
+        object.__setattr__(
+            self, "heading", _frozen(wrap_angle(heading), np.float32, "agents.heading", (n, t))
+        )
         object.__setattr__(self, "velocity", _frozen(self.velocity, np.float32, "agents.velocity", (n, t, 2)))
         object.__setattr__(self, "size", _frozen(self.size, np.float32, "agents.size", (n, t, 3)))
         object.__setattr__(self, "valid", _frozen(self.valid, np.bool_, "agents.valid", (n, t)))
         for name in ("position", "velocity", "size"):
             _check_finite(getattr(self, name), f"agents.{name}", ids)
         if (self.size < 0).any():
-            raise SceneValidationError("negative box size; expected length, width, height >= 0",
-                                       field="agents.size")
+            raise SceneValidationError(
+                "negative box size; expected length, width, height >= 0", field="agents.size"
+            )
 
     @property
     def num_agents(self) -> int:
@@ -128,8 +134,9 @@ class Agents:
         try:
             return self.ids.index(str(agent_id))
         except ValueError:
-            raise SceneValidationError(f"unknown agent id {agent_id!r}; the scene has {len(self.ids)} agents",
-                                       field="agent") from None
+            raise SceneValidationError(
+                f"unknown agent id {agent_id!r}; the scene has {len(self.ids)} agents", field="agent"
+            ) from None
 
     def counts_by_type(self) -> dict[str, int]:
         """Number of agents of each :class:`AgentType`, keyed by lower-case name."""
@@ -183,9 +190,12 @@ class RoadMap:
         if offsets[0] != 0 or offsets[-1] != points.shape[0] or (np.diff(offsets) < 0).any():
             raise SceneValidationError(
                 f"point offsets must start at 0, end at {points.shape[0]} and not decrease",
-                field="map.point_offsets")
+                field="map.point_offsets",
+            )
         object.__setattr__(self, "point_offsets", offsets)
-        object.__setattr__(self, "speed_limit", _frozen(self.speed_limit, np.float32, "map.speed_limit", (f,)))
+        object.__setattr__(
+            self, "speed_limit", _frozen(self.speed_limit, np.float32, "map.speed_limit", (f,))
+        )
         edges = _frozen(np.asarray(self.edges).reshape(-1, 2), np.int32, "map.edges", (None, 2))
         if edges.size and (edges.min() < 0 or edges.max() >= f):
             raise SceneValidationError(f"edge endpoint outside [0, {f})", field="map.edges")
@@ -196,10 +206,17 @@ class RoadMap:
         object.__setattr__(self, "edge_relations", rel)
 
     @classmethod
-    def empty(cls) -> "RoadMap":
-        return cls(np.zeros(0, np.int64), np.zeros(0, np.int8), np.zeros(0, np.int8), np.zeros((0, 3)),
-                   np.zeros(1, np.int64), np.zeros(0, np.float32), np.zeros((0, 2), np.int32),
-                   np.zeros(0, np.int8))
+    def empty(cls) -> RoadMap:
+        return cls(
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int8),
+            np.zeros(0, np.int8),
+            np.zeros((0, 3)),
+            np.zeros(1, np.int64),
+            np.zeros(0, np.float32),
+            np.zeros((0, 2), np.int32),
+            np.zeros(0, np.int8),
+        )
 
     @property
     def num_features(self) -> int:
@@ -207,7 +224,7 @@ class RoadMap:
 
     def polyline(self, index: int) -> np.ndarray:
         """``[n, 3]`` points of feature ``index`` (a read-only view)."""
-        return self.points[self.point_offsets[index]:self.point_offsets[index + 1]]
+        return self.points[self.point_offsets[index] : self.point_offsets[index + 1]]
 
     def indices_of(self, kind: MapFeatureKind) -> np.ndarray:
         """``[n]`` indices of the features of ``kind``."""
@@ -246,17 +263,22 @@ class SignalStates:
         object.__setattr__(self, "lane_index", _frozen(self.lane_index, np.int32, "signals.lane_index", (n,)))
         states = _frozen(self.states, np.int8, "signals.states", (n, None))
         if states.size and (states.min() < 0 or states.max() > max(SignalState)):
-            raise SceneValidationError("unknown signal state; expected WOMD LaneState 0..8",
-                                       field="signals.states")
+            raise SceneValidationError(
+                "unknown signal state; expected WOMD LaneState 0..8", field="signals.states"
+            )
         object.__setattr__(self, "states", states)
         stops = _frozen(self.stop_points, np.float32, "signals.stop_points", (n, 3))
         _check_finite(stops, "signals.stop_points")
         object.__setattr__(self, "stop_points", stops)
 
     @classmethod
-    def empty(cls, num_steps: int) -> "SignalStates":
-        return cls(np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros((0, num_steps), np.int8),
-                   np.zeros((0, 3), np.float32))
+    def empty(cls, num_steps: int) -> SignalStates:
+        return cls(
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int32),
+            np.zeros((0, num_steps), np.int8),
+            np.zeros((0, 3), np.float32),
+        )
 
     @property
     def num_lanes(self) -> int:
@@ -340,10 +362,12 @@ class Scene:
         if self.signals.states.shape[1] != t and self.signals.num_lanes:
             raise SceneValidationError(
                 f"signal states have {self.signals.states.shape[1]} steps, agents have {t}",
-                field="signals.states")
+                field="signals.states",
+            )
         if not 0 <= int(self.current_index) < t:
-            raise SceneValidationError(f"current_index {self.current_index} outside [0, {t})",
-                                       field="current_index")
+            raise SceneValidationError(
+                f"current_index {self.current_index} outside [0, {t})", field="current_index"
+            )
         object.__setattr__(self, "current_index", int(self.current_index))
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise SceneValidationError(f"dt {self.dt} must be a positive number of seconds", field="dt")
@@ -352,7 +376,9 @@ class Scene:
             raise SceneValidationError(f"sdc_index {self.sdc_index} outside [0, {n})", field="sdc_index")
         object.__setattr__(self, "sdc_index", int(self.sdc_index))
         for name in ("tracks_to_predict", "objects_of_interest"):
-            arr = _frozen(np.asarray(getattr(self, name), dtype=np.int64).reshape(-1), np.int32, name, (None,))
+            arr = _frozen(
+                np.asarray(getattr(self, name), dtype=np.int64).reshape(-1), np.int32, name, (None,)
+            )
             if arr.size and (arr.min() < 0 or arr.max() >= n):
                 raise SceneValidationError(f"agent index outside [0, {n})", field=name)
             object.__setattr__(self, name, arr)
@@ -370,7 +396,7 @@ class Scene:
     def sdc_id(self) -> str:
         return self.agents.ids[self.sdc_index]
 
-    def replace(self, **changes: Any) -> "Scene":
+    def replace(self, **changes: Any) -> Scene:
         """A copy with ``changes`` applied (validated again)."""
         return dataclasses.replace(self, **changes)
 

@@ -113,23 +113,38 @@ class QAStore:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             with self._connect() as db:
-                db.execute("CREATE TABLE IF NOT EXISTS verdicts (id INTEGER PRIMARY KEY AUTOINCREMENT, created REAL "
-                           "NOT NULL, scenario_id TEXT NOT NULL, agent TEXT NOT NULL, tag TEXT NOT NULL, t_start REAL "
-                           "NOT NULL, t_end REAL NOT NULL, verdict TEXT NOT NULL, note TEXT NOT NULL DEFAULT '')")
+                db.execute(
+                    "CREATE TABLE IF NOT EXISTS verdicts (id INTEGER PRIMARY KEY AUTOINCREMENT, created REAL "
+                    "NOT NULL, scenario_id TEXT NOT NULL, agent TEXT NOT NULL, tag TEXT NOT NULL, t_start REAL "
+                    "NOT NULL, t_end REAL NOT NULL, verdict TEXT NOT NULL, note TEXT NOT NULL DEFAULT '')"
+                )
         except (OSError, sqlite3.Error) as err:
-            raise ConfigError(f"cannot open the QA database ({type(err).__name__}: {err}); pass a writable "
-                              "--qa-db file", path=self.path, field="qa_db") from None
+            raise ConfigError(
+                f"cannot open the QA database ({type(err).__name__}: {err}); pass a writable --qa-db file",
+                path=self.path,
+                field="qa_db",
+            ) from None
 
     def _connect(self) -> sqlite3.Connection:
         return sqlite3.connect(self.path, timeout=10.0)
 
-    def add(self, scenario_id: str, agent: str, tag: str, t_start: float, t_end: float, verdict: Verdict,
-            note: str = "") -> int:
+    def add(
+        self,
+        scenario_id: str,
+        agent: str,
+        tag: str,
+        t_start: float,
+        t_end: float,
+        verdict: Verdict,
+        note: str = "",
+    ) -> int:
         try:
             with self._connect() as db:
-                cur = db.execute("INSERT INTO verdicts (created, scenario_id, agent, tag, t_start, t_end, verdict, "
-                                 "note) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                                 (time.time(), scenario_id, agent, tag, t_start, t_end, verdict.value, note))
+                cur = db.execute(
+                    "INSERT INTO verdicts (created, scenario_id, agent, tag, t_start, t_end, verdict, "
+                    "note) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                    (time.time(), scenario_id, agent, tag, t_start, t_end, verdict.value, note),
+                )
                 return int(cur.lastrowid)
         except sqlite3.OperationalError as err:  # read-only file, full disk, locked too long
             raise ProsimError(f"cannot record the verdict: {err}", path=self.path) from None
@@ -159,7 +174,11 @@ class QAStore:
             d["accuracy"] = d["correct"] / d["n"] if d["n"] else None
         total = sum(d["n"] for d in per.values())
         correct = sum(d["correct"] for d in per.values())
-        return {"per_tag": dict(sorted(per.items())), "total": total, "accuracy": correct / total if total else None}
+        return {
+            "per_tag": dict(sorted(per.items())),
+            "total": total,
+            "accuracy": correct / total if total else None,
+        }
 
 
 def _r(x: np.ndarray, nd: int = 2) -> Any:
@@ -174,19 +193,33 @@ def scene_json(scene: Scene) -> dict[str, Any]:
         pts = rm.polyline(f)[:, :2]
         if len(pts) == 0:
             continue
-        features.append({"kind": MapFeatureKind(int(rm.kinds[f])).name.lower(), "subtype": int(rm.subtypes[f]),
-                         "points": _r(pts, 2)})
+        features.append(
+            {
+                "kind": MapFeatureKind(int(rm.kinds[f])).name.lower(),
+                "subtype": int(rm.subtypes[f]),
+                "points": _r(pts, 2),
+            }
+        )
     ag = scene.agents
     ci = scene.current_index
     first = ag.valid.argmax(1)  # agents invalid now: their first valid size
     size = np.where(ag.valid[:, ci, None], ag.size[:, ci, :2], ag.size[np.arange(len(ag.ids)), first, :2])
 
     return {
-        "scenario_id": scene.scenario_id, "dt": scene.dt, "current_index": ci, "num_steps": scene.num_steps,
-        "sdc_index": int(scene.sdc_index), "map": features,
-        "agents": {"ids": list(ag.ids), "types": [AgentType(int(t)).name.lower() for t in ag.types],
-                   "size": _r(np.maximum(size, 0.3), 2), "position": _r(ag.position[..., :2], 2),
-                   "heading": _r(ag.heading, 3), "valid": ag.valid.astype(bool).tolist()},
+        "scenario_id": scene.scenario_id,
+        "dt": scene.dt,
+        "current_index": ci,
+        "num_steps": scene.num_steps,
+        "sdc_index": int(scene.sdc_index),
+        "map": features,
+        "agents": {
+            "ids": list(ag.ids),
+            "types": [AgentType(int(t)).name.lower() for t in ag.types],
+            "size": _r(np.maximum(size, 0.3), 2),
+            "position": _r(ag.position[..., :2], 2),
+            "heading": _r(ag.heading, 3),
+            "valid": ag.valid.astype(bool).tolist(),
+        },
     }
 
 
@@ -253,10 +286,16 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
     except ConfigError:
         if not is_shipped(config.model):
             raise
-        log.warning("no trained checkpoint installed: the editor uses the IDM baseline (prompts are not followed)")
+        log.warning(
+            "no trained checkpoint installed: the editor uses the IDM baseline (prompts are not followed)"
+        )
         policy, info = ps.load_policy("idm")
-        info = dataclasses.replace(info, spec=config.model, label="IDM baseline (no trained checkpoint installed: "
-                                   "prompts are validated and drawn but not followed)")
+        info = dataclasses.replace(
+            info,
+            spec=config.model,
+            label="IDM baseline (no trained checkpoint installed: "
+            "prompts are validated and drawn but not followed)",
+        )
     sim = Simulator(policy, SimConfig(device=config.device))
     sim_lock = threading.Lock()
     qa = QAStore(config.qa_db)
@@ -280,7 +319,9 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
         try:
             return scenes.get(i)
         except IndexError:
-            raise HTTPException(404, f"scene {i} does not exist; the source has {len(scenes)} scenes") from None
+            raise HTTPException(
+                404, f"scene {i} does not exist; the source has {len(scenes)} scenes"
+            ) from None
 
     def int_field(data: dict[str, Any], name: str, default: int, lo: int, hi: int) -> int:
         v = data.get(name, default)
@@ -302,14 +343,27 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
     # ------------------------------------------------------------------ scenes
     @app.get("/api/info")
     def api_info() -> dict[str, Any]:
-        return {"policy": info.label, "follows_prompts": info.follows_prompts, "supports_text": info.supports_text,
-                "source": scenes.name, "num_scenes": len(scenes), "action_tags": [a.value for a in ActionType],
-                "verdicts": [v.value for v in Verdict], "horizon_s": sim.config.future_steps * sim.config.dt,
-                "limits": {"max_body_bytes": config.max_body_bytes, "max_rollouts": config.max_rollouts,
-                           "max_sketch_points": config.max_sketch_points, "max_text_chars": config.max_text_chars}}
+        return {
+            "policy": info.label,
+            "follows_prompts": info.follows_prompts,
+            "supports_text": info.supports_text,
+            "source": scenes.name,
+            "num_scenes": len(scenes),
+            "action_tags": [a.value for a in ActionType],
+            "verdicts": [v.value for v in Verdict],
+            "horizon_s": sim.config.future_steps * sim.config.dt,
+            "limits": {
+                "max_body_bytes": config.max_body_bytes,
+                "max_rollouts": config.max_rollouts,
+                "max_sketch_points": config.max_sketch_points,
+                "max_text_chars": config.max_text_chars,
+            },
+        }
 
     @app.get("/api/scenes")
-    def api_scenes(offset: int = Query(0, ge=0), limit: int = Query(100, ge=1, le=1000)) -> list[dict[str, Any]]:
+    def api_scenes(
+        offset: int = Query(0, ge=0), limit: int = Query(100, ge=1, le=1000)
+    ) -> list[dict[str, Any]]:
         hi = min(len(scenes), offset + limit)
         return [{"index": i, "scenario_id": scenes.scenario_id(i)} for i in range(offset, hi)]
 
@@ -329,7 +383,9 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
         scene = scene_of(index)
         unknown = sorted(set(data) - {"prompts", "seed", "num_rollouts"})
         if unknown:
-            raise HTTPException(400, f"field {unknown[0]}: unknown field; expected prompts, seed, num_rollouts")
+            raise HTTPException(
+                400, f"field {unknown[0]}: unknown field; expected prompts, seed, num_rollouts"
+            )
         seed = int_field(data, "seed", 0, 0, 2**31 - 1)
         m = int_field(data, "num_rollouts", 1, 1, config.max_rollouts)
         prompts = None
@@ -337,12 +393,19 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
             raw = data["prompts"]
             check_prompt_shape(raw, config.max_text_chars, config.max_sketch_points)
             raw = {"scenario_id": scene.scenario_id, **raw}
-            prompts = prompts_from_dict(raw).validate_for(scene, horizon=sim.config.future_steps * sim.config.dt)
+            prompts = prompts_from_dict(raw).validate_for(
+                scene, horizon=sim.config.future_steps * sim.config.dt
+            )
         t0 = time.perf_counter()
+
         def _run() -> Any:
             with sim_lock:  # one rollout at a time; off the event loop so pages stay responsive
-                return sim.rollout([scene], None if prompts is None else [ps.usable_prompts(prompts, info)],
-                                   num_rollouts=m, seed=seed)
+                return sim.rollout(
+                    [scene],
+                    None if prompts is None else [ps.usable_prompts(prompts, info)],
+                    num_rollouts=m,
+                    seed=seed,
+                )
 
         rollout = await run_in_threadpool(_run)
         took = time.perf_counter() - t0
@@ -350,15 +413,25 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
         rollouts[rid] = (index, prompts, rollout)
         while len(rollouts) > config.keep_rollouts:
             rollouts.popitem(last=False)
-        return {"rollout_id": rid, "policy": info.label, "seconds": round(took, 3), "num_rollouts": m,
-                "agent_index": rollout.agent_index[0].tolist(), "position": _r(rollout.position[0], 2),
-                "heading": _r(rollout.heading[0], 3), "valid": rollout.valid[0].tolist(),
-                "video_url": f"/api/rollouts/{rid}/video.mp4", "prompts_url": f"/api/rollouts/{rid}/prompts.json"}
+        return {
+            "rollout_id": rid,
+            "policy": info.label,
+            "seconds": round(took, 3),
+            "num_rollouts": m,
+            "agent_index": rollout.agent_index[0].tolist(),
+            "position": _r(rollout.position[0], 2),
+            "heading": _r(rollout.heading[0], 3),
+            "valid": rollout.valid[0].tolist(),
+            "video_url": f"/api/rollouts/{rid}/video.mp4",
+            "prompts_url": f"/api/rollouts/{rid}/prompts.json",
+        }
 
     def rollout_of(rid: str) -> tuple[int, Any, Any]:
         if rid not in rollouts:
-            raise HTTPException(404, f"rollout {rid!r} is unknown or expired (the server keeps the last "
-                                     f"{config.keep_rollouts})")
+            raise HTTPException(
+                404,
+                f"rollout {rid!r} is unknown or expired (the server keeps the last {config.keep_rollouts})",
+            )
         return rollouts[rid]
 
     @app.get("/api/rollouts/{rid}/video.mp4")
@@ -369,15 +442,21 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
             path = Path(tmp) / "rollout.mp4"
             ps.render(scene, rollout, prompts, path, title=info.label, figsize=(6.0, 6.0), dpi=80)
             body = path.read_bytes()
-        return Response(body, media_type="video/mp4",
-                        headers={"Content-Disposition": f'attachment; filename="prosim-{rid}.mp4"'})
+        return Response(
+            body,
+            media_type="video/mp4",
+            headers={"Content-Disposition": f'attachment; filename="prosim-{rid}.mp4"'},
+        )
 
     @app.get("/api/rollouts/{rid}/prompts.json")
     def api_rollout_prompts(rid: str) -> Response:
         _, prompts, _ = rollout_of(rid)
         body = json.dumps(prompts_to_dict(prompts) if prompts is not None else None, indent=2)
-        return Response(body, media_type="application/json",
-                        headers={"Content-Disposition": f'attachment; filename="prompts-{rid}.json"'})
+        return Response(
+            body,
+            media_type="application/json",
+            headers={"Content-Disposition": f'attachment; filename="prompts-{rid}.json"'},
+        )
 
     # ------------------------------------------------------------------ QA
     @app.post("/api/qa/verdicts")
@@ -389,21 +468,34 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
                 raise HTTPException(400, f"field {name}: missing")
         for name in ("scenario_id", "agent"):
             if not isinstance(data[name], str) or not 0 < len(data[name]) <= 200:
-                raise HTTPException(400, f"field {name}: expected a non-empty string of at most 200 characters")
+                raise HTTPException(
+                    400, f"field {name}: expected a non-empty string of at most 200 characters"
+                )
         try:
             tag = ActionType(data["tag"]).value
         except ValueError:
-            raise HTTPException(400, f"field tag: unknown action tag {shown(data['tag'])}; expected one of "
-                                     f"{[a.value for a in ActionType]}") from None
+            raise HTTPException(
+                400,
+                f"field tag: unknown action tag {shown(data['tag'])}; expected one of "
+                f"{[a.value for a in ActionType]}",
+            ) from None
         try:
             verdict = Verdict(data["verdict"])
         except ValueError:
-            raise HTTPException(400, f"field verdict: unknown verdict {shown(data['verdict'])}; expected one of "
-                                     f"{[v.value for v in Verdict]}") from None
+            raise HTTPException(
+                400,
+                f"field verdict: unknown verdict {shown(data['verdict'])}; expected one of "
+                f"{[v.value for v in Verdict]}",
+            ) from None
         times = []
         for name in ("t_start", "t_end"):
             v = data[name]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or not 0 <= v <= 60:
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not np.isfinite(v)
+                or not 0 <= v <= 60
+            ):
                 raise HTTPException(400, f"field {name}: expected seconds in [0, 60], got {shown(v)}")
             times.append(float(v))
         if times[1] < times[0]:

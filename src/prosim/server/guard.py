@@ -37,11 +37,16 @@ Send = Callable[[Message], Awaitable[None]]
 #: Methods that only read.
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 #: The policy sent with every response (see the module docstring).
-CONTENT_SECURITY_POLICY = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
-                           "img-src 'self' data: blob:; media-src 'self' blob:; object-src 'none'; "
-                           "base-uri 'none'; form-action 'self'; frame-ancestors 'none'")
-_SECURITY_HEADERS = [(b"content-security-policy", CONTENT_SECURITY_POLICY.encode()),
-                     (b"x-content-type-options", b"nosniff"), (b"referrer-policy", b"no-referrer")]
+CONTENT_SECURITY_POLICY = (
+    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
+    "img-src 'self' data: blob:; media-src 'self' blob:; object-src 'none'; "
+    "base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+)
+_SECURITY_HEADERS = [
+    (b"content-security-policy", CONTENT_SECURITY_POLICY.encode()),
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"no-referrer"),
+]
 #: Host names a localhost server answers to by default.
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 
@@ -50,15 +55,23 @@ def host_name(host: str) -> str:
     """The host part of a ``Host`` header value (``[::1]:8000`` -> ``::1``), lower case."""
     host = host.strip().lower()
     if host.startswith("["):
-        return host[1:host.find("]")] if "]" in host else host
+        return host[1 : host.find("]")] if "]" in host else host
     return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
 
 
 async def _reply(send: Send, status: int, detail: str) -> None:
     body = json.dumps({"detail": detail}).encode()
-    await send({"type": "http.response.start", "status": status,
-                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-                            *_SECURITY_HEADERS]})
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+                *_SECURITY_HEADERS,
+            ],
+        }
+    )
     await send({"type": "http.response.body", "body": body})
 
 
@@ -89,16 +102,24 @@ class RequestGuard:
             headers[name] = value.decode("latin-1")
         host = headers.get("host", "")
         if host_name(host) not in self.allowed:
-            await _reply(send, 400, f"header host: {host[:80]!r} is not a host this server answers to "
-                                    f"(allowed: {', '.join(sorted(self.allowed))}; see prosim serve --allow-host)")
+            await _reply(
+                send,
+                400,
+                f"header host: {host[:80]!r} is not a host this server answers to "
+                f"(allowed: {', '.join(sorted(self.allowed))}; see prosim serve --allow-host)",
+            )
             return
         if scope.get("method", "GET") not in SAFE_METHODS:
             origin = headers.get("origin")
             if origin is not None:
                 parts = urlsplit(origin.strip().lower())
                 if parts.scheme not in ("http", "https") or parts.netloc != host.strip().lower():
-                    await _reply(send, 403, f"header origin: {origin[:80]!r} is not this server's origin; "
-                                            "cross-site requests are refused")
+                    await _reply(
+                        send,
+                        403,
+                        f"header origin: {origin[:80]!r} is not this server's origin; "
+                        "cross-site requests are refused",
+                    )
                     return
             if headers.get("sec-fetch-site", "").lower() == "cross-site":
                 await _reply(send, 403, "header sec-fetch-site: cross-site requests are refused")
@@ -109,8 +130,9 @@ class RequestGuard:
                 return
         length = headers.get("content-length")
         if length is not None and (not length.strip().isdigit() or int(length) > self.max_body_bytes):
-            await _reply(send, 413, f"header content-length: {length[:30]!r}; the limit is "
-                                    f"{self.max_body_bytes} bytes")
+            await _reply(
+                send, 413, f"header content-length: {length[:30]!r}; the limit is {self.max_body_bytes} bytes"
+            )
             return
         received = 0
         limit = self.max_body_bytes

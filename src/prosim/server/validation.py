@@ -23,8 +23,9 @@ def parse_json_object(raw: bytes) -> dict[str, Any]:
     except UnicodeDecodeError:
         raise HTTPException(400, "request body is not UTF-8 text") from None
     except json.JSONDecodeError as err:
-        raise HTTPException(400, f"request body is not valid JSON: {err.msg} at line {err.lineno} "
-                                 f"column {err.colno}") from None
+        raise HTTPException(
+            400, f"request body is not valid JSON: {err.msg} at line {err.lineno} column {err.colno}"
+        ) from None
     except ValueError as err:  # e.g. an integer with more digits than Python converts
         why = "an integer has too many digits" if "integer string conversion" in str(err) else str(err)[:120]
         raise HTTPException(400, f"request body is not valid JSON: {why}") from None
@@ -58,9 +59,15 @@ def check_prompt_shape(raw: Any, max_text_chars: int, max_sketch_points: int) ->
         if sketch is None:
             continue
         if not isinstance(sketch, dict):
-            raise HTTPException(400, f"field prompts.agents[{k}].sketch: expected an object with points, "
-                                     f"got {type(sketch).__name__}")
+            raise HTTPException(
+                400,
+                f"field prompts.agents[{k}].sketch: expected an object with points, "
+                f"got {type(sketch).__name__}",
+            )
         pts = sketch.get("points")
         if isinstance(pts, list) and len(pts) > max_sketch_points:
-            raise HTTPException(400, f"field prompts.agents[{k}].sketch.points: {len(pts)} points; the limit "
-                                     f"is {max_sketch_points}")
+            raise HTTPException(
+                400,
+                f"field prompts.agents[{k}].sketch.points: {len(pts)} points; the limit "
+                f"is {max_sketch_points}",
+            )

@@ -26,21 +26,34 @@ def rollout_scene(rollout: Any, b: int, m: int, scene: Scene, where: str | None 
     """
     sid = scene.scenario_id or f"scene{b}"
     if not 0 <= b < rollout.num_scenes:
-        raise FormatError(f"scene index {b} outside the rollout's {rollout.num_scenes} scenes", path=where,
-                          field="scene")
+        raise FormatError(
+            f"scene index {b} outside the rollout's {rollout.num_scenes} scenes", path=where, field="scene"
+        )
     if not 0 <= m < rollout.num_rollouts:
-        raise FormatError(f"rollout index {m} outside the rollout's {rollout.num_rollouts} rollouts", path=where,
-                          field="rollout")
+        raise FormatError(
+            f"rollout index {m} outside the rollout's {rollout.num_rollouts} rollouts",
+            path=where,
+            field="rollout",
+        )
     rid = str(rollout.scenario_ids[b])
     if rid and scene.scenario_id and rid != scene.scenario_id:
-        raise FormatError(f"the rollout is of scenario {rid!r}, not {scene.scenario_id!r}", path=where,
-                          field="scenario_ids")
+        raise FormatError(
+            f"the rollout is of scenario {rid!r}, not {scene.scenario_id!r}", path=where, field="scenario_ids"
+        )
     if int(rollout.current_index[b]) != scene.current_index:
-        raise FormatError(f"scenario {sid}: the rollout starts after step {int(rollout.current_index[b])}, the scene's "
-                          f"current step is {scene.current_index}", path=where, field="current_index")
+        raise FormatError(
+            f"scenario {sid}: the rollout starts after step {int(rollout.current_index[b])}, the scene's "
+            f"current step is {scene.current_index}",
+            path=where,
+            field="current_index",
+        )
     if not np.allclose(np.asarray(rollout.origin[b]), np.asarray(scene.frame.origin), atol=1e-3):
-        raise FormatError(f"scenario {sid}: the rollout's frame origin {np.asarray(rollout.origin[b]).tolist()} is not "
-                          f"the scene's {list(scene.frame.origin)}", path=where, field="origin")
+        raise FormatError(
+            f"scenario {sid}: the rollout's frame origin {np.asarray(rollout.origin[b]).tolist()} is not "
+            f"the scene's {list(scene.frame.origin)}",
+            path=where,
+            field="origin",
+        )
     ci, t = scene.current_index, int(rollout.num_steps)
     n_steps = ci + 1 + t
     ag = scene.agents
@@ -63,8 +76,12 @@ def rollout_scene(rollout: Any, b: int, m: int, scene: Scene, where: str | None 
     for k in np.flatnonzero(mask & (index >= 0)):
         i = int(index[k])
         if i >= a or (str(ids[k]) and str(ids[k]) != ag.ids[i]):
-            raise FormatError(f"scenario {sid}: rollout slot {k} is agent {str(ids[k])!r}, which the scene does not "
-                              f"have at index {i}", path=where, field=f"agent_ids[{b}]")
+            raise FormatError(
+                f"scenario {sid}: rollout slot {k} is agent {str(ids[k])!r}, which the scene does not "
+                f"have at index {i}",
+                path=where,
+                field=f"agent_ids[{b}]",
+            )
         v = np.asarray(rollout.valid[b, m, k], dtype=bool)
         fut = slice(ci + 1, n_steps)
         xyz = np.concatenate([rollout.position[b, m, k], rollout.z[b, m, k][:, None]], -1).astype(np.float64)
@@ -84,18 +101,37 @@ def rollout_scene(rollout: Any, b: int, m: int, scene: Scene, where: str | None 
     mb = MapBuilder()
     rm = scene.map
     for f in range(rm.num_features):
-        mb.add(int(rm.feature_ids[f]), rm.kinds[f], rm.polyline(f).astype(np.float64) + origin,
-               subtype=int(rm.subtypes[f]), speed_limit=float(rm.speed_limit[f]))
+        mb.add(
+            int(rm.feature_ids[f]),
+            rm.kinds[f],
+            rm.polyline(f).astype(np.float64) + origin,
+            subtype=int(rm.subtypes[f]),
+            speed_limit=float(rm.speed_limit[f]),
+        )
     for (s, d), r in zip(rm.edges, rm.edge_relations):
         mb.connect(int(rm.feature_ids[s]), int(rm.feature_ids[d]), r)
     keep = np.flatnonzero(valid.any(axis=1))
     new_index = {int(i): k for k, i in enumerate(keep)}
     return make_scene(
-        scenario_id=scene.scenario_id, agent_ids=[ag.ids[i] for i in keep], agent_types=ag.types[keep],
-        position=pos[keep], heading=head[keep], velocity=vel[keep], size=size[keep], valid=valid[keep],
-        current_index=ci, sdc_index=new_index[scene.sdc_index], source=scene.source,
-        frame_name=scene.frame.name, map_builder=mb, signal_lane_ids=sig.lane_ids if sig.num_lanes else None,
-        signal_states=states, signal_stop_points=(sig.stop_points.astype(np.float64) + origin) if sig.num_lanes else None,
+        scenario_id=scene.scenario_id,
+        agent_ids=[ag.ids[i] for i in keep],
+        agent_types=ag.types[keep],
+        position=pos[keep],
+        heading=head[keep],
+        velocity=vel[keep],
+        size=size[keep],
+        valid=valid[keep],
+        current_index=ci,
+        sdc_index=new_index[scene.sdc_index],
+        source=scene.source,
+        frame_name=scene.frame.name,
+        map_builder=mb,
+        signal_lane_ids=sig.lane_ids if sig.num_lanes else None,
+        signal_states=states,
+        signal_stop_points=(sig.stop_points.astype(np.float64) + origin) if sig.num_lanes else None,
         tracks_to_predict=[new_index[int(i)] for i in scene.tracks_to_predict if int(i) in new_index],
         objects_of_interest=[new_index[int(i)] for i in scene.objects_of_interest if int(i) in new_index],
-        dt=scene.dt, origin=origin, incomplete=scene.incomplete)
+        dt=scene.dt,
+        origin=origin,
+        incomplete=scene.incomplete,
+    )

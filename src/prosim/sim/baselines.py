@@ -64,8 +64,8 @@ class ConstantVelocity:
         k = state.replan_every
         h = state.history_steps
         now = state.current_pose()
-        vel = state.velocity[:, :, h - 1]                                                    # [R, A, 2]
-        steps = torch.arange(1, k + 1, device=now.device, dtype=now.dtype) * state.dt        # [k]
+        vel = state.velocity[:, :, h - 1]  # [R, A, 2]
+        steps = torch.arange(1, k + 1, device=now.device, dtype=now.dtype) * state.dt  # [k]
         xy = now[:, :, None, :2] + vel[:, :, None, :] * steps[None, None, :, None]
         head = now[:, :, None, 2].expand(-1, -1, k)
         return torch.cat([xy, head[..., None]], -1)

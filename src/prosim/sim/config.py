@@ -32,8 +32,10 @@ class Controller(IntEnum):
             try:
                 return cls[value.strip().upper()]
             except KeyError:
-                raise ConfigError(f"unknown controller {value!r}; expected one of "
-                                  f"{[c.name.lower() for c in cls]}", field="controllers") from None
+                raise ConfigError(
+                    f"unknown controller {value!r}; expected one of {[c.name.lower() for c in cls]}",
+                    field="controllers",
+                ) from None
         try:
             return cls(int(value))
         except ValueError:
@@ -86,17 +88,22 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         check_ints(self, ("future_steps", "replan_every", "history_steps"))
-        if self.temperature is not None and not (isinstance(self.temperature, (int, float))
-                                                 and 0 <= float(self.temperature) < float("inf")):
-            raise ConfigError(f"expected None or a temperature >= 0, got {self.temperature!r}",
-                              field="SimConfig.temperature")
+        if self.temperature is not None and not (
+            isinstance(self.temperature, (int, float)) and 0 <= float(self.temperature) < float("inf")
+        ):
+            raise ConfigError(
+                f"expected None or a temperature >= 0, got {self.temperature!r}",
+                field="SimConfig.temperature",
+            )
         if not (isinstance(self.dt, (int, float)) and 0 < float(self.dt) < float("inf")):
             raise ConfigError(f"expected a positive number of seconds, got {self.dt!r}", field="SimConfig.dt")
         try:
             object.__setattr__(self, "log_gap", LogGap(self.log_gap))
         except ValueError:
-            raise ConfigError(f"unknown log gap rule {self.log_gap!r}; expected one of "
-                              f"{[g.value for g in LogGap]}", field="SimConfig.log_gap") from None
+            raise ConfigError(
+                f"unknown log gap rule {self.log_gap!r}; expected one of {[g.value for g in LogGap]}",
+                field="SimConfig.log_gap",
+            ) from None
 
     @property
     def window(self) -> TimeWindow:
@@ -105,5 +112,9 @@ class SimConfig:
 
     def batch_config(self) -> BatchConfig:
         """The collate config with this config's history and future lengths and re-plan interval."""
-        return dataclasses.replace(self.batch, history_steps=self.history_steps, future_steps=self.future_steps,
-                                   replan_every=self.replan_every)
+        return dataclasses.replace(
+            self.batch,
+            history_steps=self.history_steps,
+            future_steps=self.future_steps,
+            replan_every=self.replan_every,
+        )

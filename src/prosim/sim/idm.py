@@ -109,7 +109,9 @@ class IDMConfig:
     def __post_init__(self) -> None:
         for name in ("max_accel", "comfort_decel", "max_decel", "headway", "path_spacing", "lookahead"):
             if not getattr(self, name) > 0:
-                raise ConfigError(f"expected a positive number, got {getattr(self, name)!r}", field=f"IDMConfig.{name}")
+                raise ConfigError(
+                    f"expected a positive number, got {getattr(self, name)!r}", field=f"IDMConfig.{name}"
+                )
         if self.path_points < 2 or self.candidates < 1:
             raise ConfigError("path_points must be >= 2 and candidates >= 1", field="IDMConfig")
         object.__setattr__(self, "route", RouteChoice(self.route))
@@ -154,8 +156,13 @@ class IDM:
         self.config = config
 
     # ------------------------------------------------------------------ once per scene
-    def prepare(self, batch: SceneBatch, num_rollouts: int, generator: torch.Generator,
-                scenes: Sequence[Scene] | None = None) -> IDMContext:
+    def prepare(
+        self,
+        batch: SceneBatch,
+        num_rollouts: int,
+        generator: torch.Generator,
+        scenes: Sequence[Scene] | None = None,
+    ) -> IDMContext:
         if scenes is None:
             raise ConfigError("IDM needs the scenes (lane graph and signals)", field="scenes")
         cfg = self.config
@@ -164,7 +171,9 @@ class IDM:
         device = batch.agent_pos.device
         seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator, device=generator.device).item())
         rng = np.random.default_rng(seed)
-        h = int((batch.source_step[0] == int(scenes[0].current_index)).nonzero()[0, 0].item()) + 1  # window step of 'now'
+        h = (
+            int((batch.source_step[0] == int(scenes[0].current_index)).nonzero()[0, 0].item()) + 1
+        )  # window step of 'now'
         p = cfg.path_points
         path = np.zeros((b, m, a, p, 2), np.float32)
         path_h = np.zeros((b, m, a, p), np.float32)
@@ -187,7 +196,7 @@ class IDM:
             if scene.signals.num_lanes:
                 st = scene.signals.states
                 sig_states[i, : st.shape[0], : st.shape[1]] = st
-                sig_states[i, : st.shape[0], st.shape[1]:] = st[:, -1:]
+                sig_states[i, : st.shape[0], st.shape[1] :] = st[:, -1:]
             if sel.size == 0:
                 continue
             graph = LaneGraph.build(scene.map, spacing=1.0)
@@ -197,10 +206,21 @@ class IDM:
             vel_dir = np.arctan2(vel[:, 1], vel[:, 0])
             straight = np.where(ped & (spd > cfg.parked_speed), vel_dir, head)
             follow = (types == int(AgentType.VEHICLE)) | (types == int(AgentType.CYCLIST))
-            paths = build_paths(graph, pos, head, straight, follow, m, rng, cfg.route is RouteChoice.RANDOM, p,
-                                cfg.path_spacing, cfg.blend_distance,
-                                scene.signals.lane_index.astype(np.int64),
-                                scene.signals.stop_points[:, :2].astype(np.float64))
+            paths = build_paths(
+                graph,
+                pos,
+                head,
+                straight,
+                follow,
+                m,
+                rng,
+                cfg.route is RouteChoice.RANDOM,
+                p,
+                cfg.path_spacing,
+                cfg.blend_distance,
+                scene.signals.lane_index.astype(np.int64),
+                scene.signals.stop_points[:, :2].astype(np.float64),
+            )
             n = sel.size
             shape = (n, m)
             path[i][:, sel] = paths.points.reshape(n, m, p, 2).transpose(1, 0, 2, 3)
@@ -226,11 +246,20 @@ class IDM:
 
         size = batch.agent_size.repeat_interleave(m, 0) if m > 1 else batch.agent_size
         return IDMContext(
-            path=t(path), path_heading=t(path_h), active=t(active, torch.bool), v0=t(v0), s=torch.zeros(r, a, device=device),
-            v=t(speed0), stops=t(stops), stop_signal=t(stop_sig, torch.long),
-            signal_states=torch.as_tensor(sig_states, device=device), current_index=torch.as_tensor(current, device=device),
-            row_scene=torch.arange(b, device=device).repeat_interleave(m), size=size.float(),
-            slot=torch.arange(a, device=device))
+            path=t(path),
+            path_heading=t(path_h),
+            active=t(active, torch.bool),
+            v0=t(v0),
+            s=torch.zeros(r, a, device=device),
+            v=t(speed0),
+            stops=t(stops),
+            stop_signal=t(stop_sig, torch.long),
+            signal_states=torch.as_tensor(sig_states, device=device),
+            current_index=torch.as_tensor(current, device=device),
+            row_scene=torch.arange(b, device=device).repeat_interleave(m),
+            size=size.float(),
+            slot=torch.arange(a, device=device),
+        )
 
     # ------------------------------------------------------------------ every re-plan
     def _sample(self, ctx: IDMContext, s: Tensor) -> tuple[Tensor, Tensor]:
@@ -262,14 +291,14 @@ class IDM:
         length, width = ctx.size[..., 0], ctx.size[..., 1]
         k = min(cfg.candidates, max(a - 1, 1))
         # --- candidates: nearest valid others that are not clearly behind
-        diff = pos[:, None, :, :] - pos[:, :, None, :]                                   # [R, A(i), A(j), 2]
+        diff = pos[:, None, :, :] - pos[:, :, None, :]  # [R, A(i), A(j), 2]
         dist = diff.norm(dim=-1)
         fwd = diff[..., 0] * torch.cos(head)[..., None] + diff[..., 1] * torch.sin(head)[..., None]
         ok = now_valid[:, None, :] & ~torch.eye(a, dtype=torch.bool, device=pos.device)[None]
         ok = ok & (fwd > -length[:, :, None])
         dist = torch.where(ok, dist, torch.full_like(dist, float("inf")))
         if a > 1:
-            cand_d, cand = dist.topk(k, dim=-1, largest=False)                          # [R, A, K]
+            cand_d, cand = dist.topk(k, dim=-1, largest=False)  # [R, A, K]
         else:
             cand_d = torch.full((r, a, 1), float("inf"), device=pos.device)
             cand = torch.zeros((r, a, 1), dtype=torch.long, device=pos.device)
@@ -279,7 +308,9 @@ class IDM:
             idx = cand.reshape(r, a * k)
             if x.dim() == 2:
                 return torch.gather(x, 1, idx).reshape(r, a, k)
-            return torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1])).reshape(r, a, k, x.shape[-1])
+            return torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1])).reshape(
+                r, a, k, x.shape[-1]
+            )
 
         pj, vj, hj = pick(pos), pick(vel), pick(head)
         lj, wj = pick(length), pick(width)
@@ -289,27 +320,34 @@ class IDM:
         n_win = max(2, int(cfg.lookahead / (ds * stride)))
         p = ctx.path.shape[2]
         i0 = (ctx.s / ds).floor().long()
-        widx = (i0[..., None] + torch.arange(n_win, device=pos.device) * stride).clamp_max(p - 1)   # [R, A, W]
+        widx = (i0[..., None] + torch.arange(n_win, device=pos.device) * stride).clamp_max(p - 1)  # [R, A, W]
         wpts = torch.gather(ctx.path, 2, widx[..., None].expand(-1, -1, -1, 2))
         whead = torch.gather(ctx.path_heading, 2, widx)
-        wsig = widx.float() * ds - ctx.s[..., None]                                      # along-path from me
-        taus = torch.tensor((0.0,) + cfg.yield_times, device=pos.device)                # [Tau]
-        pred = pj[:, :, :, None, :] + vj[:, :, :, None, :] * taus[:, None]               # [R, A, K, Tau, 2]
-        d = (pred[:, :, :, :, None, :] - wpts[:, :, None, None]).norm(dim=-1)            # [R, A, K, Tau, W]
+        wsig = widx.float() * ds - ctx.s[..., None]  # along-path from me
+        taus = torch.tensor((0.0,) + cfg.yield_times, device=pos.device)  # [Tau]
+        pred = pj[:, :, :, None, :] + vj[:, :, :, None, :] * taus[:, None]  # [R, A, K, Tau, 2]
+        d = (pred[:, :, :, :, None, :] - wpts[:, :, None, None]).norm(dim=-1)  # [R, A, K, Tau, W]
         dmin, wi = d.min(-1)
-        th = torch.gather(whead[:, :, None, None, :].expand(-1, -1, k, taus.numel(), -1), -1, wi[..., None])[..., 0]
-        wp = torch.gather(wpts[:, :, None, None].expand(-1, -1, k, taus.numel(), -1, -1), -2,
-                          wi[..., None, None].expand(-1, -1, -1, -1, 1, 2))[..., 0, :]
+        th = torch.gather(whead[:, :, None, None, :].expand(-1, -1, k, taus.numel(), -1), -1, wi[..., None])[
+            ..., 0
+        ]
+        wp = torch.gather(
+            wpts[:, :, None, None].expand(-1, -1, k, taus.numel(), -1, -1),
+            -2,
+            wi[..., None, None].expand(-1, -1, -1, -1, 1, 2),
+        )[..., 0, :]
         rel = pred - wp
-        along = torch.gather(wsig[:, :, None, None, :].expand(-1, -1, k, taus.numel(), -1), -1, wi[..., None])[..., 0]
+        along = torch.gather(
+            wsig[:, :, None, None, :].expand(-1, -1, k, taus.numel(), -1), -1, wi[..., None]
+        )[..., 0]
         along = along + rel[..., 0] * torch.cos(th) + rel[..., 1] * torch.sin(th)
         lateral = (-rel[..., 0] * torch.sin(th) + rel[..., 1] * torch.cos(th)).abs()
-        dh = wrap(hj[..., None] - th)                                                    # [R, A, K, Tau]
+        dh = wrap(hj[..., None] - th)  # [R, A, K, Tau]
         ext_j = (lj[..., None] / 2 * torch.cos(dh)).abs() + (wj[..., None] / 2 * torch.sin(dh)).abs()
         side_j = (lj[..., None] / 2 * torch.sin(dh)).abs() + (wj[..., None] / 2 * torch.cos(dh)).abs()
         on_path = (lateral < width[:, :, None, None] / 2 + side_j + cfg.lateral_margin) & cand_ok[..., None]
         on_path = on_path & (along > 0) & (dmin < 3.0 * ds + width[:, :, None, None] + side_j)
-        gap = along - length[:, :, None, None] / 2 - ext_j                                # [R, A, K, Tau]
+        gap = along - length[:, :, None, None] / 2 - ext_j  # [R, A, K, Tau]
         # leaders: on the path now
         lead_ok = on_path[..., 0]
         lead_gap = gap[..., 0]
@@ -321,7 +359,7 @@ class IDM:
         cross = on_path[..., 1:] & ~lead_ok[..., None]
         big = torch.full_like(along[..., 1:], float("inf"))
         tau_j = torch.where(cross, tau[..., 1:], big)
-        first_idx = tau_j.argmin(-1, keepdim=True)                                        # [R, A, K, 1]
+        first_idx = tau_j.argmin(-1, keepdim=True)  # [R, A, K, 1]
         tau_j = tau_j.gather(-1, first_idx)[..., 0]
         c_along = along[..., 1:].gather(-1, first_idx)[..., 0]
         c_gap = gap[..., 1:].gather(-1, first_idx)[..., 0]
@@ -331,8 +369,11 @@ class IDM:
         j_priority = ~j_driven | (cand < ctx.slot[None, :, None])
         w = cfg.yield_window
         behind_aligned = (fwd.gather(2, cand) < 0) & (c_dh.abs() < math.pi / 4)
-        yield_ok = torch.isfinite(tau_j) & ~behind_aligned & (
-            (tau_j < t_me - w) | ((tau_j <= t_me + w) & j_priority))
+        yield_ok = (
+            torch.isfinite(tau_j)
+            & ~behind_aligned
+            & ((tau_j < t_me - w) | ((tau_j <= t_me + w) & j_priority))
+        )
         yield_gap = torch.where(yield_ok, c_gap, big[..., 0])
         yield_any = yield_ok
         gaps = [lead_gap, yield_gap]
@@ -340,8 +381,10 @@ class IDM:
         valids = [lead_ok, yield_any]
         # red / yellow signals on the path
         if self.config.respect_signals and ctx.stops.shape[-1]:
-            step = (ctx.current_index[ctx.row_scene] + 1 + state.step).clamp_max(ctx.signal_states.shape[-1] - 1)
-            sig = ctx.stop_signal.clamp_min(0)                                           # [R, A, S]
+            step = (ctx.current_index[ctx.row_scene] + 1 + state.step).clamp_max(
+                ctx.signal_states.shape[-1] - 1
+            )
+            sig = ctx.stop_signal.clamp_min(0)  # [R, A, S]
             states = ctx.signal_states[ctx.row_scene[:, None, None], sig, step[:, None, None]]
             red = torch.zeros_like(states, dtype=torch.bool)
             for code in RED_STATES:
@@ -353,8 +396,12 @@ class IDM:
             v2 = ctx.v[..., None] ** 2
             can_hard = v2 / (2 * cfg.max_decel) <= sgap + 1.0
             can_soft = v2 / (2 * cfg.comfort_decel) <= sgap
-            stop_ok = (ctx.stop_signal >= 0) & torch.isfinite(sgap) & (sgap > -1.0) & \
-                ((red & can_hard) | (yellow & can_soft))
+            stop_ok = (
+                (ctx.stop_signal >= 0)
+                & torch.isfinite(sgap)
+                & (sgap > -1.0)
+                & ((red & can_hard) | (yellow & can_soft))
+            )
             gaps.append(sgap)
             speeds.append(torch.zeros_like(sgap))
             valids.append(stop_ok)
@@ -374,8 +421,12 @@ class IDM:
         out_s = []
         for _ in range(k):  # the k planned steps, vectorised over rows and agents
             dv = v[..., None] - v_obs
-            s_star = cfg.min_gap + (v[..., None] * cfg.headway + v[..., None] * dv / (2 * sqrt_ab)).clamp_min(0.0)
-            inter = torch.where(torch.isfinite(gap), (s_star / gap.clamp_min(0.05)) ** 2, torch.zeros_like(gap))
+            s_star = cfg.min_gap + (v[..., None] * cfg.headway + v[..., None] * dv / (2 * sqrt_ab)).clamp_min(
+                0.0
+            )
+            inter = torch.where(
+                torch.isfinite(gap), (s_star / gap.clamp_min(0.05)) ** 2, torch.zeros_like(gap)
+            )
             inter = inter.amax(-1)
             acc = cfg.max_accel * (1 - (v / ctx.v0).clamp_min(0.0) ** cfg.delta - inter)
             acc = torch.where((gap <= 0).any(-1), torch.full_like(acc, -cfg.max_decel), acc)
@@ -386,7 +437,7 @@ class IDM:
             s = s + step
             v = v_new
             out_s.append(s)
-        s_seq = torch.stack(out_s, -1)                                                    # [R, A, k]
+        s_seq = torch.stack(out_s, -1)  # [R, A, k]
         pos, head = self._sample(ctx, s_seq)
         now = state.current_pose()
         hold = now[:, :, None, :].expand(-1, -1, k, -1)

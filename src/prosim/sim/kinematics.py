@@ -50,12 +50,22 @@ class BicycleLimits:
     def __post_init__(self) -> None:
         for name in ("max_accel", "max_decel", "max_steer", "max_speed"):
             if not getattr(self, name) > 0:
-                raise ConfigError(f"expected a positive number, got {getattr(self, name)!r}",
-                                  field=f"BicycleLimits.{name}")
+                raise ConfigError(
+                    f"expected a positive number, got {getattr(self, name)!r}", field=f"BicycleLimits.{name}"
+                )
 
 
-def bicycle_step(x: Array, y: Array, heading: Array, speed: Array, accel: Array, steer: Array, dt: float,
-                 wheelbase: Array, limits: BicycleLimits | None = None) -> tuple[Array, Array, Array, Array]:
+def bicycle_step(
+    x: Array,
+    y: Array,
+    heading: Array,
+    speed: Array,
+    accel: Array,
+    steer: Array,
+    dt: float,
+    wheelbase: Array,
+    limits: BicycleLimits | None = None,
+) -> tuple[Array, Array, Array, Array]:
     """One step of the kinematic bicycle model (equations in the module docstring).
 
     Args:
@@ -75,15 +85,23 @@ def bicycle_step(x: Array, y: Array, heading: Array, speed: Array, accel: Array,
     nx = x + speed * lib.cos(heading + beta) * dt
     ny = y + speed * lib.sin(heading + beta) * dt
     nh = heading + speed / lr * lib.sin(beta) * dt
-    nh = np.pi - lib.remainder(np.pi - nh, 2 * np.pi) if lib is torch else np.pi - np.mod(np.pi - nh, 2 * np.pi)
+    nh = (
+        np.pi - lib.remainder(np.pi - nh, 2 * np.pi)
+        if lib is torch
+        else np.pi - np.mod(np.pi - nh, 2 * np.pi)
+    )
     nv = speed + accel * dt
-    nv = lib.clip(nv, 0.0, limits.max_speed) if limits is not None else (
-        lib.clip(nv, 0.0, None) if lib is np else nv.clamp_min(0.0))
+    nv = (
+        lib.clip(nv, 0.0, limits.max_speed)
+        if limits is not None
+        else (lib.clip(nv, 0.0, None) if lib is np else nv.clamp_min(0.0))
+    )
     return nx, ny, nh, nv
 
 
-def bicycle_inverse(x0: Array, y0: Array, h0: Array, x1: Array, y1: Array, h1: Array, dt: float,
-                    wheelbase: Array) -> tuple[Array, Array]:
+def bicycle_inverse(
+    x0: Array, y0: Array, h0: Array, x1: Array, y1: Array, h1: Array, dt: float, wheelbase: Array
+) -> tuple[Array, Array]:
     """The ``(speed, steer)`` with which :func:`bicycle_step` moves pose 0 to pose 1 in one step.
 
     ``speed`` (m/s) is the travelled distance / dt (the speed *during* the step, i.e. the ``speed``

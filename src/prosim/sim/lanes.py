@@ -58,8 +58,11 @@ class LaneGraph:
 
     @classmethod
     def build(cls, road_map: RoadMap, spacing: float = 1.0, join_radius: float = 1.0) -> LaneGraph:
-        lanes = [int(i) for i in road_map.indices_of(MapFeatureKind.LANE)
-                 if road_map.point_offsets[i + 1] - road_map.point_offsets[i] >= 2]
+        lanes = [
+            int(i)
+            for i in road_map.indices_of(MapFeatureKind.LANE)
+            if road_map.point_offsets[i + 1] - road_map.point_offsets[i] >= 2
+        ]
         pts_list, tan_list, arc_list, lengths = [], [], [], []
         for f in lanes:  # per lane, once per scene
             p = road_map.polyline(f)[:, :2].astype(np.float64)
@@ -126,8 +129,20 @@ class LaneGraph:
             first[1:] = pa[order[1:], 0] != pa[order[:-1], 0]
             straight[pa[order[first], 0]] = pa[order[first], 1]
         speed = road_map.speed_limit[np.array(lanes, np.int64)] if n_l else np.zeros(0, np.float32)
-        return cls(np.array(lanes, np.int64), offsets, points, tangent, arclen, np.array(lengths),
-                   speed.astype(np.float64), succ_offsets, succ, straight, lane_of, float(spacing))
+        return cls(
+            np.array(lanes, np.int64),
+            offsets,
+            points,
+            tangent,
+            arclen,
+            np.array(lengths),
+            speed.astype(np.float64),
+            succ_offsets,
+            succ,
+            straight,
+            lane_of,
+            float(spacing),
+        )
 
     def point_at(self, lane: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centreline point ``[..., 2]`` and tangent ``[...]`` at arc length ``s`` on ``lane`` (same
@@ -170,8 +185,13 @@ class AgentPaths:
     lateral: np.ndarray
 
 
-def match_lanes(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, max_dist: float = 3.5,
-                max_angle: float = np.pi / 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def match_lanes(
+    graph: LaneGraph,
+    pos: np.ndarray,
+    heading: np.ndarray,
+    max_dist: float = 3.5,
+    max_angle: float = np.pi / 3,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest aligned lane of each agent.
 
     Args:
@@ -185,7 +205,7 @@ def match_lanes(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, max_dist
     if graph.points.shape[0] == 0 or n == 0:
         return np.full(n, -1, np.int64), np.zeros(n), np.full(n, np.inf)
     lane_of_pt = np.repeat(np.arange(graph.num_lanes), np.diff(graph.offsets))
-    d = np.linalg.norm(pos[:, None, :] - graph.points[None], axis=-1)                  # [n, N]
+    d = np.linalg.norm(pos[:, None, :] - graph.points[None], axis=-1)  # [n, N]
     dh = np.abs(wrap_angle(heading[:, None] - graph.tangent[None]))
     cost = np.where((d < max_dist) & (dh < max_angle), d + 2.0 * dh, np.inf)
     best = cost.argmin(1)
@@ -199,10 +219,22 @@ def match_lanes(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, max_dist
     return lane, np.where(found, s, 0.0), np.where(found, lat, np.inf)
 
 
-def build_paths(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, straight_heading: np.ndarray,
-                follow_lanes: np.ndarray, num_rollouts: int, rng: np.random.Generator, random_route: bool,
-                num_points: int, spacing: float, blend: float, signal_lane_index: np.ndarray,
-                signal_stop_points: np.ndarray, max_stops: int = 4) -> AgentPaths:
+def build_paths(
+    graph: LaneGraph,
+    pos: np.ndarray,
+    heading: np.ndarray,
+    straight_heading: np.ndarray,
+    follow_lanes: np.ndarray,
+    num_rollouts: int,
+    rng: np.random.Generator,
+    random_route: bool,
+    num_points: int,
+    spacing: float,
+    blend: float,
+    signal_lane_index: np.ndarray,
+    signal_stop_points: np.ndarray,
+    max_stops: int = 4,
+) -> AgentPaths:
     """Paths for ``n`` agents x ``M`` rollouts.
 
     Args:
@@ -225,12 +257,12 @@ def build_paths(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, straight
     r = n * m
     lane_r = np.repeat(lane, m)
     s0_r = np.repeat(s0, m)
-    sigma = np.arange(num_points) * spacing                                             # [P]
+    sigma = np.arange(num_points) * spacing  # [P]
     need = float(sigma[-1])
     depth_max = 64
     seq = np.full((r, depth_max), -1, np.int64)
     seq[:, 0] = lane_r
-    start = np.zeros((r, depth_max))           # arc length (from the agent) where lane d starts
+    start = np.zeros((r, depth_max))  # arc length (from the agent) where lane d starts
     start[:, 0] = -s0_r
     cur = lane_r.copy()
     # a map without lanes: every agent is off-lane (np.where evaluates both branches, so index a padded copy)
@@ -257,7 +289,7 @@ def build_paths(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, straight
         d_used = d + 1
     seq, start = seq[:, :d_used], start[:, :d_used]
     # which lane of the sequence each sample falls on (last one extended straight)
-    depth = (sigma[None, :, None] >= start[:, None, :]).sum(-1) - 1                   # [r, P]
+    depth = (sigma[None, :, None] >= start[:, None, :]).sum(-1) - 1  # [r, P]
     depth = np.clip(depth, 0, d_used - 1)
     lane_at = np.take_along_axis(seq, depth, 1)
     lane_at_ok = lane_at >= 0
@@ -271,24 +303,30 @@ def build_paths(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, straight
     if on_r.any():
         p, h = graph.point_at(np.maximum(lane_at[on_r], 0), local[on_r])
         p0, _ = graph.point_at(np.maximum(lane_r[on_r], 0), s0_r[on_r])
-        offset = np.repeat(pos, m, 0)[on_r] - p0                                        # [r_on, 2]
+        offset = np.repeat(pos, m, 0)[on_r] - p0  # [r_on, 2]
         w = np.clip(1.0 - sigma / max(blend, 1e-6), 0.0, 1.0)
         pts[on_r] = p + offset[:, None, :] * w[None, :, None]
         step = np.diff(pts[on_r], axis=1)
         hh = np.arctan2(step[..., 1], step[..., 0])
         hd[on_r] = np.concatenate([hh, hh[:, -1:]], 1)
-        hd[on_r] = np.where(np.linalg.norm(np.concatenate([step, step[:, -1:]], 1), axis=-1) > 1e-6, hd[on_r], h)
+        hd[on_r] = np.where(
+            np.linalg.norm(np.concatenate([step, step[:, -1:]], 1), axis=-1) > 1e-6, hd[on_r], h
+        )
     off = ~on_r
     if off.any():
         sh = np.repeat(straight_heading, m)[off]
-        pts[off] = np.repeat(pos, m, 0)[off][:, None, :] + sigma[None, :, None] * np.stack(
-            [np.cos(sh), np.sin(sh)], -1)[:, None, :]
+        pts[off] = (
+            np.repeat(pos, m, 0)[off][:, None, :]
+            + sigma[None, :, None] * np.stack([np.cos(sh), np.sin(sh)], -1)[:, None, :]
+        )
         hd[off] = sh[:, None]
     # signal stop lines: a signalised lane in the sequence stops the agent at the projection of its stop point
     stops = np.full((r, max_stops), np.inf)
     stop_sig = np.full((r, max_stops), -1, np.int64)
     if signal_lane_index.size and graph.num_lanes:
-        sig_lane = np.where(signal_lane_index >= 0, graph.lane_of_feature[np.maximum(signal_lane_index, 0)], -1)
+        sig_lane = np.where(
+            signal_lane_index >= 0, graph.lane_of_feature[np.maximum(signal_lane_index, 0)], -1
+        )
         row_of_lane = np.full(graph.num_lanes, -1, np.int64)
         good = sig_lane >= 0
         row_of_lane[sig_lane[good]] = np.flatnonzero(good)
@@ -298,14 +336,24 @@ def build_paths(graph: LaneGraph, pos: np.ndarray, heading: np.ndarray, straight
             a, b = graph.offsets[sig_lane[j]], graph.offsets[sig_lane[j] + 1]
             k = int(np.linalg.norm(graph.points[a:b] - signal_stop_points[j], axis=1).argmin())
             stop_s[j] = graph.arclen[a + k]
-        rows = np.where(seq >= 0, row_of_lane[np.maximum(seq, 0)], -1)                  # [r, D]
+        rows = np.where(seq >= 0, row_of_lane[np.maximum(seq, 0)], -1)  # [r, D]
         at = start + np.where(rows >= 0, stop_s[np.maximum(rows, 0)], 0.0)
         ok = (rows >= 0) & (at > -0.5) & np.isfinite(at)
         at = np.where(ok, at, np.inf)
         order = np.argsort(at, 1)[:, :max_stops]
         take = min(max_stops, order.shape[1])
         stops[:, :take] = np.take_along_axis(at, order, 1)[:, :take]
-        stop_sig[:, :take] = np.where(np.isfinite(stops[:, :take]), np.take_along_axis(rows, order, 1)[:, :take], -1)
-    return AgentPaths(pts, hd, np.repeat(on, m), np.repeat(np.where(on, graph.speed_limit[np.maximum(lane, 0)]
-                                                                    if graph.num_lanes else np.nan, np.nan), m),
-                      stops, stop_sig, np.repeat(lat, m))
+        stop_sig[:, :take] = np.where(
+            np.isfinite(stops[:, :take]), np.take_along_axis(rows, order, 1)[:, :take], -1
+        )
+    return AgentPaths(
+        pts,
+        hd,
+        np.repeat(on, m),
+        np.repeat(
+            np.where(on, graph.speed_limit[np.maximum(lane, 0)] if graph.num_lanes else np.nan, np.nan), m
+        ),
+        stops,
+        stop_sig,
+        np.repeat(lat, m),
+    )

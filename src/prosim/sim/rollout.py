@@ -57,9 +57,19 @@ _PER_STEP = ("position", "heading", "velocity", "z", "valid")
 _PER_SLOT = ("agent_ids", "agent_index", "agent_type", "agent_size", "agent_mask", "simulated", "controller")
 _PER_SCENE = ("sdc_slot", "scenario_ids", "origin", "current_index")
 _DTYPES = {
-    "position": np.float32, "heading": np.float32, "velocity": np.float32, "z": np.float32,
-    "valid": np.bool_, "agent_index": np.int64, "agent_type": np.int8, "agent_size": np.float32,
-    "agent_mask": np.bool_, "simulated": np.bool_, "controller": np.int8, "sdc_slot": np.int64, "origin": np.float64,
+    "position": np.float32,
+    "heading": np.float32,
+    "velocity": np.float32,
+    "z": np.float32,
+    "valid": np.bool_,
+    "agent_index": np.int64,
+    "agent_type": np.int8,
+    "agent_size": np.float32,
+    "agent_mask": np.bool_,
+    "simulated": np.bool_,
+    "controller": np.int8,
+    "sdc_slot": np.int64,
+    "origin": np.float64,
     "current_index": np.int64,
 }
 
@@ -93,8 +103,11 @@ class Rollout:
 
     def __post_init__(self) -> None:
         if self.simulated is None:  # not given: the slots that are valid somewhere
-            object.__setattr__(self, "simulated", np.asarray(self.agent_mask, bool)
-                               & np.asarray(self.valid, bool).any(axis=(1, 3)))
+            object.__setattr__(
+                self,
+                "simulated",
+                np.asarray(self.agent_mask, bool) & np.asarray(self.valid, bool).any(axis=(1, 3)),
+            )
         self.check()
 
     # ------------------------------------------------------------------ sizes
@@ -134,19 +147,38 @@ class Rollout:
             raise FormatError(f"expected [B, M, A, T, 2], got {list(pos.shape)}", path=path, field="position")
         b, m, a, t = pos.shape[:4]
         want = {
-            "heading": (b, m, a, t), "velocity": (b, m, a, t, 2), "z": (b, m, a, t), "valid": (b, m, a, t),
-            "agent_ids": (b, a), "agent_index": (b, a), "agent_type": (b, a), "agent_size": (b, a, 3),
-            "agent_mask": (b, a), "simulated": (b, a), "controller": (b, a), "sdc_slot": (b,), "scenario_ids": (b,),
-            "origin": (b, 3), "current_index": (b,),
+            "heading": (b, m, a, t),
+            "velocity": (b, m, a, t, 2),
+            "z": (b, m, a, t),
+            "valid": (b, m, a, t),
+            "agent_ids": (b, a),
+            "agent_index": (b, a),
+            "agent_type": (b, a),
+            "agent_size": (b, a, 3),
+            "agent_mask": (b, a),
+            "simulated": (b, a),
+            "controller": (b, a),
+            "sdc_slot": (b,),
+            "scenario_ids": (b,),
+            "origin": (b, 3),
+            "current_index": (b,),
         }
         for name, shape in want.items():
             arr = np.asarray(getattr(self, name))
             if arr.shape != shape:
                 if name in _PER_SLOT and arr.ndim >= 2 and arr.shape[0] == b and arr.shape[1] != a:
-                    raise FormatError(f"{name} has {arr.shape[1]} agent slots but position has {a}; the "
-                                      "agent count does not match", path=path, field=name)
-                raise FormatError(f"expected shape {list(shape)} (from position [B={b}, M={m}, A={a}, T={t}]), "
-                                  f"got {list(arr.shape)}", path=path, field=name)
+                    raise FormatError(
+                        f"{name} has {arr.shape[1]} agent slots but position has {a}; the "
+                        "agent count does not match",
+                        path=path,
+                        field=name,
+                    )
+                raise FormatError(
+                    f"expected shape {list(shape)} (from position [B={b}, M={m}, A={a}, T={t}]), "
+                    f"got {list(arr.shape)}",
+                    path=path,
+                    field=name,
+                )
         for name, dtype in _DTYPES.items():
             arr = np.asarray(getattr(self, name))
             if dtype is np.bool_ and arr.dtype != np.bool_:
@@ -157,13 +189,17 @@ class Rollout:
             arr = np.asarray(getattr(self, name))
             if not np.isfinite(arr).all():
                 idx = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
-                raise FormatError(f"non-finite value at {list(idx)}; expected finite numbers", path=path,
-                                  field=name)
+                raise FormatError(
+                    f"non-finite value at {list(idx)}; expected finite numbers", path=path, field=name
+                )
         simulated = self.simulated
         assert simulated is not None  # set by __post_init__
         if (self.valid & ~simulated[:, None, :, None]).any():
-            raise FormatError("valid steps on a slot that is not simulated (padding, or invalid at the current "
-                              "step)", path=path, field="valid")
+            raise FormatError(
+                "valid steps on a slot that is not simulated (padding, or invalid at the current step)",
+                path=path,
+                field="valid",
+            )
         if (simulated & ~self.agent_mask).any():
             raise FormatError("a padding slot is marked simulated", path=path, field="simulated")
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -176,33 +212,46 @@ class Rollout:
         or (``require_all``) when a scene agent valid at the current step is not in the rollout.
         """
         if len(scenes) != self.num_scenes:
-            raise FormatError(f"rollout has {self.num_scenes} scenes, got {len(scenes)}", field="scenario_ids")
+            raise FormatError(
+                f"rollout has {self.num_scenes} scenes, got {len(scenes)}", field="scenario_ids"
+            )
         for b, scene in enumerate(scenes):
             sid = str(self.scenario_ids[b])
             if sid and scene.scenario_id is not None and sid != scene.scenario_id:
-                raise FormatError(f"scene {b} is {scene.scenario_id!r} but the rollout is for {sid!r}",
-                                  field=f"scenario_ids[{b}]")
+                raise FormatError(
+                    f"scene {b} is {scene.scenario_id!r} but the rollout is for {sid!r}",
+                    field=f"scenario_ids[{b}]",
+                )
             ids = [str(i) for i, ok in zip(self.agent_ids[b], self.agent_mask[b]) if ok]
             sim_ids = set(self.scene_agent_ids(b))
             unknown = [i for i in ids if i not in scene.agents.ids]
             if unknown:
-                raise FormatError(f"scene {b} ({scene.scenario_id}) has no agent {unknown[0]!r}; agent ids "
-                                  "do not match", field=f"agent_ids[{b}]")
+                raise FormatError(
+                    f"scene {b} ({scene.scenario_id}) has no agent {unknown[0]!r}; agent ids do not match",
+                    field=f"agent_ids[{b}]",
+                )
             if require_all:
-                live = [scene.agents.ids[i] for i in np.flatnonzero(scene.agents.valid[:, scene.current_index])]
+                live = [
+                    scene.agents.ids[i] for i in np.flatnonzero(scene.agents.valid[:, scene.current_index])
+                ]
                 missing = sorted(set(live) - sim_ids)
                 if missing:
-                    raise FormatError(f"scene {b} ({scene.scenario_id}) has {len(live)} agents valid at the "
-                                      f"current step but the rollout simulates {len(sim_ids)} (missing "
-                                      f"{missing[0]!r})", field=f"agent_ids[{b}]")
+                    raise FormatError(
+                        f"scene {b} ({scene.scenario_id}) has {len(live)} agents valid at the "
+                        f"current step but the rollout simulates {len(sim_ids)} (missing "
+                        f"{missing[0]!r})",
+                        field=f"agent_ids[{b}]",
+                    )
 
     # ------------------------------------------------------------------ I/O
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the ``.npz`` file (format in the module docstring) atomically; returns the path."""
         target = Path(path)
         arrays: dict[str, Any] = {
-            "format": np.array(FORMAT_NAME), "format_version": np.array(FORMAT_VERSION, np.int64),
-            "dt": np.array(self.dt, np.float64), "seed": np.array(self.seed, np.int64),
+            "format": np.array(FORMAT_NAME),
+            "format_version": np.array(FORMAT_VERSION, np.int64),
+            "dt": np.array(self.dt, np.float64),
+            "seed": np.array(self.seed, np.int64),
         }
         for name in _PER_STEP + _PER_SLOT + _PER_SCENE:
             arr = np.asarray(getattr(self, name))
@@ -228,19 +277,29 @@ class Rollout:
         except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, zipfile.LargeZipFile) as err:
             raise FormatError(f"not a readable rollout .npz ({type(err).__name__}: {err})", path=p) from None
         if str(arrays.get("format", "")) != FORMAT_NAME:
-            raise FormatError(f"not a prosim rollout file (format field is {str(arrays.get('format'))!r}, "
-                              f"expected {FORMAT_NAME!r})", path=p, field="format")
+            raise FormatError(
+                f"not a prosim rollout file (format field is {str(arrays.get('format'))!r}, "
+                f"expected {FORMAT_NAME!r})",
+                path=p,
+                field="format",
+            )
         version = int(arrays.get("format_version", -1))
         if version != FORMAT_VERSION:
-            raise FormatError(f"rollout format version {version}; this prosim reads version {FORMAT_VERSION}",
-                              path=p, field="format_version")
-        missing = [k for k in _PER_STEP + _PER_SLOT + _PER_SCENE + ("dt",) if k not in arrays and k != "simulated"]
+            raise FormatError(
+                f"rollout format version {version}; this prosim reads version {FORMAT_VERSION}",
+                path=p,
+                field="format_version",
+            )
+        missing = [
+            k for k in _PER_STEP + _PER_SLOT + _PER_SCENE + ("dt",) if k not in arrays and k != "simulated"
+        ]
         if missing:
             raise FormatError(f"missing field (has {sorted(arrays)})", path=p, field=missing[0])
         fields = {k: arrays[k] for k in _PER_STEP + _PER_SLOT + _PER_SCENE if k in arrays}
         if "simulated" not in fields:
-            fields["simulated"] = np.asarray(fields["agent_mask"]).astype(bool) & \
-                np.asarray(fields["valid"]).astype(bool).any(axis=(1, 3))
+            fields["simulated"] = np.asarray(fields["agent_mask"]).astype(bool) & np.asarray(
+                fields["valid"]
+            ).astype(bool).any(axis=(1, 3))
         for name in ("agent_ids", "scenario_ids"):
             if fields[name].dtype.kind != "U":
                 raise FormatError(f"expected strings, got {fields[name].dtype}", path=p, field=name)
@@ -260,8 +319,9 @@ class Rollout:
         return out
 
 
-def finite_difference_velocity(position: np.ndarray, valid: np.ndarray, start: np.ndarray,
-                               dt: float) -> np.ndarray:
+def finite_difference_velocity(
+    position: np.ndarray, valid: np.ndarray, start: np.ndarray, dt: float
+) -> np.ndarray:
     """Velocities ``[..., T, 2]`` m/s of ``position [..., T, 2]`` (rule in the module docstring).
 
     Args:

@@ -19,7 +19,6 @@ Use :meth:`Simulator.rollout` for whole rollouts as numpy (:class:`~prosim.sim.R
 from __future__ import annotations
 
 import inspect
-
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
@@ -67,7 +66,7 @@ def _forward_fill(pose: Tensor, valid: Tensor, start: int) -> Tensor:
     w = pose.shape[2]
     idx = torch.arange(w, device=pose.device).expand(valid.shape)
     ok = valid.clone()
-    ok[:, :, : start] = False
+    ok[:, :, :start] = False
     ok[:, :, start] = True  # the current step: for alive agents it is valid; others never matter
     last = torch.where(ok, idx, torch.zeros_like(idx)).cummax(2).values
     last = torch.where(idx < start, idx, last)
@@ -84,26 +83,33 @@ class Simulator:
 
     def __init__(self, policy: RolloutPolicy, config: SimConfig | None = None) -> None:
         if not (hasattr(policy, "prepare") and hasattr(policy, "plan")):
-            raise ConfigError(f"{type(policy).__name__} is not a rollout policy: it needs prepare() and plan()",
-                              field="policy")
+            raise ConfigError(
+                f"{type(policy).__name__} is not a rollout policy: it needs prepare() and plan()",
+                field="policy",
+            )
         self.policy = policy
         self.config = config or SimConfig()
         window = getattr(policy, "window", None)  # a policy with a time window of its own (the model)
         if isinstance(window, TimeWindow):
-            self.config.window.check_against(window, "the SimConfig", f"the policy ({type(policy).__name__})",
-                                             replan=True)
+            self.config.window.check_against(
+                window, "the SimConfig", f"the policy ({type(policy).__name__})", replan=True
+            )
 
     # ------------------------------------------------------------------ setup
     def collate(self, scenes: Sequence[Scene], prompts: Sequence[Any] | None = None) -> SceneBatch:
         """Collate ``scenes`` (and prompts) with this simulator's batch config, on its device."""
         for i, scene in enumerate(scenes):
             if abs(scene.dt - self.config.dt) > 1e-6:
-                raise SceneValidationError(f"scene {i} ({scene.scenario_id}) has dt {scene.dt} s; the simulator "
-                                           f"runs at dt {self.config.dt} s", field="dt")
+                raise SceneValidationError(
+                    f"scene {i} ({scene.scenario_id}) has dt {scene.dt} s; the simulator "
+                    f"runs at dt {self.config.dt} s",
+                    field="dt",
+                )
         return collate(list(scenes), prompts, self.config.batch_config()).to(self.config.device)
 
-    def _controllers(self, batch: SceneBatch, scenes: Sequence[Scene] | None, spec: ControllerSpec,
-                     m: int) -> Tensor:
+    def _controllers(
+        self, batch: SceneBatch, scenes: Sequence[Scene] | None, spec: ControllerSpec, m: int
+    ) -> Tensor:
         b, a = batch.agent_pos.shape[:2]
         default = Controller.parse(getattr(self.policy, "default_controller", Controller.POLICY))
         out = np.full((b, a), int(default), dtype=np.int64)
@@ -112,8 +118,9 @@ class Simulator:
         elif isinstance(spec, (np.ndarray, Tensor)):
             arr = np.asarray(spec.cpu() if isinstance(spec, Tensor) else spec).astype(np.int64)
             if arr.shape != (b, a):
-                raise ConfigError(f"controller array has shape {list(arr.shape)}, expected [{b}, {a}]",
-                                  field="controllers")
+                raise ConfigError(
+                    f"controller array has shape {list(arr.shape)}, expected [{b}, {a}]", field="controllers"
+                )
             bad = ~np.isin(arr, [int(c) for c in Controller])
             if bad.any():
                 raise ConfigError(f"unknown controller value {int(arr[bad][0])}", field="controllers")
@@ -121,7 +128,9 @@ class Simulator:
         else:
             per_scene = [spec] * b if isinstance(spec, Mapping) else list(spec)
             if len(per_scene) != b:
-                raise ConfigError(f"got controllers for {len(per_scene)} scenes, expected {b}", field="controllers")
+                raise ConfigError(
+                    f"got controllers for {len(per_scene)} scenes, expected {b}", field="controllers"
+                )
             index = batch.agent_index.cpu().numpy()
             sdc = batch.sdc_slot.cpu().numpy()
             for i, mapping in enumerate(per_scene):
@@ -135,16 +144,25 @@ class Simulator:
                     agent = scenes[i].agents.index_of(str(key))
                     slot = np.flatnonzero(index[i] == agent)
                     if slot.size == 0:
-                        raise ConfigError(f"agent {key!r} of scene {i} ({scenes[i].scenario_id}) is not among the "
-                                          f"{int((index[i] >= 0).sum())} agent slots (it is not valid at the current "
-                                          "step, and log context beyond SimConfig.batch.max_agents is left out)",
-                                          field=f"controllers[{i}]")
+                        raise ConfigError(
+                            f"agent {key!r} of scene {i} ({scenes[i].scenario_id}) is not among the "
+                            f"{int((index[i] >= 0).sum())} agent slots (it is not valid at the current "
+                            "step, and log context beyond SimConfig.batch.max_agents is left out)",
+                            field=f"controllers[{i}]",
+                        )
                     out[i, int(slot[0])] = int(ctrl)
         per_slot = torch.as_tensor(out, device=batch.agent_pos.device)
         return per_slot.repeat_interleave(m, 0) if m > 1 else per_slot
 
-    def reset(self, scenes: Sequence[Scene] | None, prompts: Sequence[Any] | None = None, num_rollouts: int = 1,
-              seed: int = 0, controllers: ControllerSpec = None, batch: SceneBatch | None = None) -> SimState:
+    def reset(
+        self,
+        scenes: Sequence[Scene] | None,
+        prompts: Sequence[Any] | None = None,
+        num_rollouts: int = 1,
+        seed: int = 0,
+        controllers: ControllerSpec = None,
+        batch: SceneBatch | None = None,
+    ) -> SimState:
         """Start a rollout: collate (unless ``batch`` is given), seed, and ``policy.prepare``.
 
         Args:
@@ -170,7 +188,9 @@ class Simulator:
         h, t = cfg.history_steps, cfg.future_steps
         batch.window.check_against(cfg.window, "the batch", "the SimConfig", future=True)
         if scenes is not None and len(scenes) != batch.agent_pos.shape[0]:
-            raise ConfigError(f"got {len(scenes)} scenes for a batch of {batch.agent_pos.shape[0]}", field="scenes")
+            raise ConfigError(
+                f"got {len(scenes)} scenes for a batch of {batch.agent_pos.shape[0]}", field="scenes"
+            )
         device = batch.agent_pos.device
         generator = torch.Generator(device=device)
         generator.manual_seed(int(seed))
@@ -185,16 +205,31 @@ class Simulator:
             extra["temperature"] = float(cfg.temperature)
         if getattr(self.policy, "requires_scenes", False):
             if scenes is None:
-                raise ConfigError(f"{type(self.policy).__name__} needs the scenes, not only a batch", field="scenes")
+                raise ConfigError(
+                    f"{type(self.policy).__name__} needs the scenes, not only a batch", field="scenes"
+                )
             extra["scenes"] = list(scenes)
         ctx = self.policy.prepare(batch, m, generator, **extra)
-        state = SimState(batch=batch, scenes=None if scenes is None else list(scenes), num_rollouts=m,
-                         history_steps=h, future_steps=t, replan_every=cfg.replan_every, dt=cfg.dt, controller=ctrl, alive=alive,
-                         log_pose=log_pose, log_valid=log_valid, ctx=ctx, generator=generator, seed=int(seed),
-                         differentiable=self._differentiable(),
-                         any_log=bool((ctrl == Controller.LOG).any()),
-                         any_external=bool((ctrl == Controller.EXTERNAL).any()),
-                         log_gap_hold=cfg.log_gap is LogGap.HOLD)
+        state = SimState(
+            batch=batch,
+            scenes=None if scenes is None else list(scenes),
+            num_rollouts=m,
+            history_steps=h,
+            future_steps=t,
+            replan_every=cfg.replan_every,
+            dt=cfg.dt,
+            controller=ctrl,
+            alive=alive,
+            log_pose=log_pose,
+            log_valid=log_valid,
+            ctx=ctx,
+            generator=generator,
+            seed=int(seed),
+            differentiable=self._differentiable(),
+            any_log=bool((ctrl == Controller.LOG).any()),
+            any_external=bool((ctrl == Controller.EXTERNAL).any()),
+            log_gap_hold=cfg.log_gap is LogGap.HOLD,
+        )
         return state
 
     def _differentiable(self) -> bool:
@@ -205,8 +240,11 @@ class Simulator:
     # ------------------------------------------------------------------ stepping
     def _external(self, state: SimState, external: ExternalPoses, is_ext: Tensor) -> Tensor:
         r, a = is_ext.shape
-        x = torch.as_tensor(np.asarray(external) if not isinstance(external, Tensor) else external,
-                            dtype=torch.float32, device=state.device)
+        x = torch.as_tensor(
+            np.asarray(external) if not isinstance(external, Tensor) else external,
+            dtype=torch.float32,
+            device=state.device,
+        )
         if x.shape == (r, a, 3):
             return x
         per_row = is_ext.sum(1)
@@ -215,8 +253,11 @@ class Simulator:
             slot = is_ext.float().argmax(1)
             full[torch.arange(r, device=state.device), slot] = x.expand(r, 3)
             return full
-        raise ConfigError(f"external poses have shape {list(x.shape)}; expected [{r}, {a}, 3] (rows b*M+m, agent "
-                          f"slots), or [{r}, 3] / [3] when each row has one external agent", field="external")
+        raise ConfigError(
+            f"external poses have shape {list(x.shape)}; expected [{r}, {a}, 3] (rows b*M+m, agent "
+            f"slots), or [{r}, 3] / [3] when each row has one external agent",
+            field="external",
+        )
 
     def _replan(self, state: SimState) -> None:
         out = self.policy.plan(state.ctx, state)
@@ -224,11 +265,17 @@ class Simulator:
         ctrl = state.controller
         k = self.config.replan_every
         if poses.dim() != 4 or poses.shape[:2] != ctrl.shape or poses.shape[-1] != 3:
-            raise ConfigError(f"{type(self.policy).__name__}.plan returned shape {list(poses.shape)}; expected "
-                              f"[{ctrl.shape[0]}, {ctrl.shape[1]}, k, 3]", field="policy.plan")
+            raise ConfigError(
+                f"{type(self.policy).__name__}.plan returned shape {list(poses.shape)}; expected "
+                f"[{ctrl.shape[0]}, {ctrl.shape[1]}, k, 3]",
+                field="policy.plan",
+            )
         if poses.shape[2] < min(k, state.future_steps - state.step):
-            raise ConfigError(f"{type(self.policy).__name__}.plan returned {poses.shape[2]} steps; the simulator "
-                              f"re-plans every {k}", field="policy.plan")
+            raise ConfigError(
+                f"{type(self.policy).__name__}.plan returned {poses.shape[2]} steps; the simulator "
+                f"re-plans every {k}",
+                field="policy.plan",
+            )
         # agents that are not simulated hold their current pose (their steps are invalid anyway)
         now = state.current_pose()[:, :, None, :]
         poses = torch.where(state.alive[:, :, None, None], poses, now.expand_as(poses))
@@ -241,8 +288,8 @@ class Simulator:
         """Apply the next ``n`` steps of the current plan (n = 1 with external agents)."""
         j = state.step - state.plan_step
         assert state.plan is not None and state.plan_valid is not None
-        pose = state.plan[:, :, j:j + n]
-        valid = state.plan_valid[:, :, j:j + n]
+        pose = state.plan[:, :, j : j + n]
+        valid = state.plan_valid[:, :, j : j + n]
         ctrl = state.controller
         if state.any_log:
             is_log = (ctrl == Controller.LOG)[:, :, None]
@@ -251,7 +298,9 @@ class Simulator:
             valid = torch.where(is_log, lvalid, valid)
         if state.any_external:
             if external is None:
-                raise ConfigError("some agents are EXTERNAL but no external poses were given", field="external")
+                raise ConfigError(
+                    "some agents are EXTERNAL but no external poses were given", field="external"
+                )
             is_ext = ctrl == Controller.EXTERNAL
             ext = self._external(state, external, is_ext)
             ext = torch.cat([ext[..., :2], wrap(ext[..., 2:3])], -1)
@@ -269,7 +318,9 @@ class Simulator:
                 has exactly one external agent. Required when any agent is EXTERNAL.
         """
         if state.done:
-            raise ConfigError(f"the rollout is finished ({state.future_steps} steps); call reset()", field="step")
+            raise ConfigError(
+                f"the rollout is finished ({state.future_steps} steps); call reset()", field="step"
+            )
         if state.plan is None or state.step - state.plan_step >= self.config.replan_every:
             self._replan(state)
         self._advance(state, 1, external)
@@ -293,8 +344,15 @@ class Simulator:
         return state
 
     # ------------------------------------------------------------------ whole rollouts
-    def simulate(self, batch: SceneBatch, num_rollouts: int = 1, seed: int = 0, controllers: ControllerSpec = None,
-                 scenes: Sequence[Scene] | None = None, external: ExternalCallback | None = None) -> SimState:
+    def simulate(
+        self,
+        batch: SceneBatch,
+        num_rollouts: int = 1,
+        seed: int = 0,
+        controllers: ControllerSpec = None,
+        scenes: Sequence[Scene] | None = None,
+        external: ExternalCallback | None = None,
+    ) -> SimState:
         """A full rollout from a collated batch, as torch tensors with autograd (for training).
 
         Read ``state.pose[:, :, H:]`` ``[B*M, A, T, 3]`` and ``state.valid[:, :, H:]``.
@@ -302,9 +360,15 @@ class Simulator:
         state = self.reset(scenes, num_rollouts=num_rollouts, seed=seed, controllers=controllers, batch=batch)
         return self.run(state, external)
 
-    def rollout(self, scenes: Sequence[Scene], prompts: Sequence[Any] | None = None, num_rollouts: int = 1,
-                seed: int = 0, controllers: ControllerSpec = None,
-                external: ExternalCallback | None = None) -> Rollout:
+    def rollout(
+        self,
+        scenes: Sequence[Scene],
+        prompts: Sequence[Any] | None = None,
+        num_rollouts: int = 1,
+        seed: int = 0,
+        controllers: ControllerSpec = None,
+        external: ExternalCallback | None = None,
+    ) -> Rollout:
         """Roll out ``scenes`` ``num_rollouts`` times (no gradients) and return a numpy :class:`Rollout`.
 
         Args: as :meth:`reset`; ``external(state)`` returns the external agents' next poses (the
@@ -323,10 +387,12 @@ class Simulator:
         batch = state.batch
         pose = state.pose[:, :, h:].detach().float().cpu().numpy().reshape(b, m, a, t, 3)
         valid = state.valid[:, :, h:].cpu().numpy().reshape(b, m, a, t)
-        start = batch.agent_pos[:, :, h - 1].cpu().numpy()                                 # [B, A, 2]
+        start = batch.agent_pos[:, :, h - 1].cpu().numpy()  # [B, A, 2]
         position = np.where(valid[..., None], pose[..., :2], 0.0).astype(np.float32)
         heading = np.where(valid, pose[..., 2], 0.0).astype(np.float32)
-        vel = finite_difference_velocity(position, valid, np.broadcast_to(start[:, None], (b, m, a, 2)), state.dt)
+        vel = finite_difference_velocity(
+            position, valid, np.broadcast_to(start[:, None], (b, m, a, 2)), state.dt
+        )
         index = batch.agent_index.cpu().numpy()
         mask = batch.agent_mask.cpu().numpy()
         ids = np.full((b, a), "", dtype=object)
@@ -334,7 +400,7 @@ class Simulator:
         current = batch.source_step[:, h - 1].cpu().numpy().astype(np.int64)
         if state.scenes is not None:
             ctrl_b = state.controller.view(b, m, a)[:, 0].cpu().numpy()
-            for i, scene in enumerate(state.scenes):   # per scene (not per agent): ids and heights
+            for i, scene in enumerate(state.scenes):  # per scene (not per agent): ids and heights
                 sel = np.flatnonzero(index[i] >= 0)
                 ids[i, sel] = [scene.agents.ids[j] for j in index[i, sel]]
                 zb = np.zeros((a, t), np.float32)
@@ -349,13 +415,22 @@ class Simulator:
         z = np.where(valid, z, 0.0).astype(np.float32)
         seed = state.seed
         return Rollout(
-            position=position, heading=heading, velocity=vel, z=z, valid=valid,
-            agent_ids=ids.astype(str), agent_index=index.astype(np.int64),
+            position=position,
+            heading=heading,
+            velocity=vel,
+            z=z,
+            valid=valid,
+            agent_ids=ids.astype(str),
+            agent_index=index.astype(np.int64),
             agent_type=batch.agent_type.cpu().numpy().astype(np.int8),
-            agent_size=batch.agent_size.cpu().numpy().astype(np.float32), agent_mask=mask.astype(bool),
+            agent_size=batch.agent_size.cpu().numpy().astype(np.float32),
+            agent_mask=mask.astype(bool),
             simulated=state.alive.view(b, m, a)[:, 0].cpu().numpy().astype(bool),
             controller=state.controller.view(b, m, a)[:, 0].cpu().numpy().astype(np.int8),
             sdc_slot=batch.sdc_slot.cpu().numpy().astype(np.int64),
             scenario_ids=np.array(["" if s is None else str(s) for s in batch.scenario_ids]),
-            origin=batch.origin.cpu().numpy().astype(np.float64), current_index=current,
-            dt=float(state.dt), seed=seed)
+            origin=batch.origin.cpu().numpy().astype(np.float64),
+            current_index=current,
+            dt=float(state.dt),
+            seed=seed,
+        )

@@ -16,34 +16,34 @@ from prosim.scene import Scene
 class SimState:
     """A closed-loop rollout in progress: rows ``r = b * M + m`` (scene ``b``, rollout ``m``), scene frame.
 
-    ``H`` = ``history_steps``; window step ``H - 1`` is the scene's current step; ``step`` future steps
-    have been simulated so far. The trajectories (:attr:`position`, :attr:`heading`, :attr:`valid`,
-:attr:`velocity`) cover the history and the steps simulated so far; the Simulator appends one step per
-:meth:`Simulator.step` (or a whole plan chunk at a time in :meth:`Simulator.run`).
+        ``H`` = ``history_steps``; window step ``H - 1`` is the scene's current step; ``step`` future steps
+        have been simulated so far. The trajectories (:attr:`position`, :attr:`heading`, :attr:`valid`,
+    :attr:`velocity`) cover the history and the steps simulated so far; the Simulator appends one step per
+    :meth:`Simulator.step` (or a whole plan chunk at a time in :meth:`Simulator.run`).
 
-    Attributes:
-        batch: the collated :class:`~prosim.batch.SceneBatch` (on the simulation device).
-        scenes: the ``B`` source scenes (None when the rollout started from a batch alone).
-        num_rollouts: ``M``.
-        history_steps: ``H``.
-        future_steps: ``T`` to simulate.
-        replan_every: ``k``; a plan must cover at least the next ``k`` steps.
-        dt: seconds per step.
-        step: future steps simulated so far (0 ... T).
-        controller: ``[B*M, A]`` int64 :class:`~prosim.sim.Controller` values.
-        alive: ``[B*M, A]`` bool: agents that are simulated = real slots valid at the current step.
-            Other slots are invalid at every future step, whatever their controller.
-        log_pose: ``[B*M, A, H + T, 3]`` logged (x, y, heading), forward-filled over log gaps from the
-            current step on (so a held pose is available at every step for alive agents).
-        log_valid: ``[B*M, A, H + T]`` bool, the log's own validity.
-        ctx: the policy context returned by ``policy.prepare``.
-        generator: the torch generator of this rollout (seeded with ``seed``).
-        any_log / any_external: whether any slot has the LOG / EXTERNAL controller.
-        log_gap_hold: ``SimConfig.log_gap`` is HOLD (log gaps stay valid at the held pose).
-        differentiable: keep the autograd graph through every step (steps are kept as a list and
-            concatenated on access instead of written into preallocated buffers).
-        plan / plan_valid / plan_step: the current plan ``[B*M, A, k, 3]``, its validity ``[B*M, A, k]``
-            and the step it was made at.
+        Attributes:
+            batch: the collated :class:`~prosim.batch.SceneBatch` (on the simulation device).
+            scenes: the ``B`` source scenes (None when the rollout started from a batch alone).
+            num_rollouts: ``M``.
+            history_steps: ``H``.
+            future_steps: ``T`` to simulate.
+            replan_every: ``k``; a plan must cover at least the next ``k`` steps.
+            dt: seconds per step.
+            step: future steps simulated so far (0 ... T).
+            controller: ``[B*M, A]`` int64 :class:`~prosim.sim.Controller` values.
+            alive: ``[B*M, A]`` bool: agents that are simulated = real slots valid at the current step.
+                Other slots are invalid at every future step, whatever their controller.
+            log_pose: ``[B*M, A, H + T, 3]`` logged (x, y, heading), forward-filled over log gaps from the
+                current step on (so a held pose is available at every step for alive agents).
+            log_valid: ``[B*M, A, H + T]`` bool, the log's own validity.
+            ctx: the policy context returned by ``policy.prepare``.
+            generator: the torch generator of this rollout (seeded with ``seed``).
+            any_log / any_external: whether any slot has the LOG / EXTERNAL controller.
+            log_gap_hold: ``SimConfig.log_gap`` is HOLD (log gaps stay valid at the held pose).
+            differentiable: keep the autograd graph through every step (steps are kept as a list and
+                concatenated on access instead of written into preallocated buffers).
+            plan / plan_valid / plan_step: the current plan ``[B*M, A, k, 3]``, its validity ``[B*M, A, k]``
+                and the step it was made at.
     """
 
     batch: SceneBatch
@@ -102,9 +102,9 @@ class SimState:
             self._lists = {"pose": [], "valid": [], "vel": []}
         i = self.history_steps + self.step
         if self._lists is None:
-            self._buf["pose"][:, :, i:i + n] = pose
-            self._buf["valid"][:, :, i:i + n] = valid
-            self._buf["vel"][:, :, i:i + n] = vel
+            self._buf["pose"][:, :, i : i + n] = pose
+            self._buf["valid"][:, :, i : i + n] = valid
+            self._buf["vel"][:, :, i : i + n] = vel
         else:  # keep autograd history: no in-place writes into tensors the policy has read
             self._lists["pose"].append(pose)
             self._lists["valid"].append(valid)

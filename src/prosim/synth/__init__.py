@@ -15,8 +15,15 @@ from typing import Any
 
 from prosim.synth.embedded import embedded_scenes, embedded_scenes_dir
 
-__all__ = ["embedded_scenes", "embedded_scenes_dir", "synthesize", "synthesize_to_cache", "SynthConfig",
-           "corpus_stats", "sumo_available"]
+__all__ = [
+    "embedded_scenes",
+    "embedded_scenes_dir",
+    "synthesize",
+    "synthesize_to_cache",
+    "SynthConfig",
+    "corpus_stats",
+    "sumo_available",
+]
 
 
 def __getattr__(name: str) -> Any:

@@ -41,22 +41,32 @@ class Demand:
 
 
 def _vtypes(rng: np.random.Generator, sublane: bool) -> str:
-    out = ['<additional>', '<vTypeDistribution id="vehicles">']
+    out = ["<additional>", '<vTypeDistribution id="vehicles">']
     for name, (vclass, lens, widths, height, acc, dec, vmax, share) in _VEHICLE_CLASSES.items():
         n_types = 4 if name == "car" else 2
         for k in range(n_types):
             speed_mean = float(rng.uniform(0.9, 1.15))
             attrs = {
-                "id": f"{name}{k}", "vClass": vclass, "probability": f"{share / n_types:.4f}",
-                "length": f"{rng.uniform(*lens):.2f}", "width": f"{rng.uniform(*widths):.2f}",
-                "height": f"{height:.2f}", "accel": f"{rng.uniform(*acc):.2f}", "decel": f"{rng.uniform(*dec):.2f}",
-                "emergencyDecel": "9.0", "maxSpeed": f"{vmax:.1f}",
-                "sigma": f"{rng.uniform(0.1, 0.6):.2f}", "tau": f"{rng.uniform(0.8, 1.6):.2f}",
+                "id": f"{name}{k}",
+                "vClass": vclass,
+                "probability": f"{share / n_types:.4f}",
+                "length": f"{rng.uniform(*lens):.2f}",
+                "width": f"{rng.uniform(*widths):.2f}",
+                "height": f"{height:.2f}",
+                "accel": f"{rng.uniform(*acc):.2f}",
+                "decel": f"{rng.uniform(*dec):.2f}",
+                "emergencyDecel": "9.0",
+                "maxSpeed": f"{vmax:.1f}",
+                "sigma": f"{rng.uniform(0.1, 0.6):.2f}",
+                "tau": f"{rng.uniform(0.8, 1.6):.2f}",
                 "minGap": f"{rng.uniform(1.8, 3.0):.2f}",
                 "speedFactor": f"normc({speed_mean:.3f},{rng.uniform(0.05, 0.12):.3f},0.6,1.35)",
-                "lcStrategic": f"{rng.uniform(0.5, 2.0):.2f}", "lcCooperative": f"{rng.uniform(0.5, 1.0):.2f}",
-                "lcSpeedGain": f"{rng.uniform(0.5, 3.0):.2f}", "lcKeepRight": f"{rng.uniform(0.3, 1.5):.2f}",
-                "lcAssertive": f"{rng.uniform(1.0, 1.8):.2f}", "jmIgnoreFoeProb": "0",
+                "lcStrategic": f"{rng.uniform(0.5, 2.0):.2f}",
+                "lcCooperative": f"{rng.uniform(0.5, 1.0):.2f}",
+                "lcSpeedGain": f"{rng.uniform(0.5, 3.0):.2f}",
+                "lcKeepRight": f"{rng.uniform(0.3, 1.5):.2f}",
+                "lcAssertive": f"{rng.uniform(1.0, 1.8):.2f}",
+                "jmIgnoreFoeProb": "0",
                 "impatience": f"{rng.uniform(0.0, 0.5):.2f}",
             }
             if sublane:
@@ -71,32 +81,76 @@ def _vtypes(rng: np.random.Generator, sublane: bool) -> str:
     out.append("</vTypeDistribution>")
     out.append('<vTypeDistribution id="bikes">')
     for k in range(3):
-        out.append(f'<vType id="bike{k}" vClass="bicycle" length="{rng.uniform(1.6, 1.9):.2f}" '
-                   f'width="{rng.uniform(0.6, 0.7):.2f}" height="1.7" maxSpeed="{rng.uniform(5.0, 8.0):.2f}" '
-                   f'sigma="{rng.uniform(0.2, 0.5):.2f}" speedFactor="normc(1,0.1,0.6,1.4)" minGap="1.0"'
-                   + (' laneChangeModel="SL2015" latAlignment="right"' if sublane else "") + "/>")
+        out.append(
+            f'<vType id="bike{k}" vClass="bicycle" length="{rng.uniform(1.6, 1.9):.2f}" '
+            f'width="{rng.uniform(0.6, 0.7):.2f}" height="1.7" maxSpeed="{rng.uniform(5.0, 8.0):.2f}" '
+            f'sigma="{rng.uniform(0.2, 0.5):.2f}" speedFactor="normc(1,0.1,0.6,1.4)" minGap="1.0"'
+            + (' laneChangeModel="SL2015" latAlignment="right"' if sublane else "")
+            + "/>"
+        )
     out.append("</vTypeDistribution>")
     out.append('<vTypeDistribution id="peds">')
     for k in range(3):
-        out.append(f'<vType id="ped{k}" vClass="pedestrian" length="{rng.uniform(0.25, 0.4):.2f}" '
-                   f'width="{rng.uniform(0.45, 0.6):.2f}" height="{rng.uniform(1.55, 1.9):.2f}" '
-                   f'maxSpeed="{rng.uniform(1.1, 1.6):.2f}" speedFactor="normc(1,0.12,0.6,1.5)"/>')
+        out.append(
+            f'<vType id="ped{k}" vClass="pedestrian" length="{rng.uniform(0.25, 0.4):.2f}" '
+            f'width="{rng.uniform(0.45, 0.6):.2f}" height="{rng.uniform(1.55, 1.9):.2f}" '
+            f'maxSpeed="{rng.uniform(1.1, 1.6):.2f}" speedFactor="normc(1,0.12,0.6,1.5)"/>'
+        )
     out.append("</vTypeDistribution>")
     for k in range(3):
-        out.append(f'<vType id="parked{k}" vClass="{PARKING_VCLASS}" length="{rng.uniform(3.9, 5.0):.2f}" '
-                   f'width="{rng.uniform(1.7, 1.95):.2f}" height="1.5" minGap="0.5"/>')
+        out.append(
+            f'<vType id="parked{k}" vClass="{PARKING_VCLASS}" length="{rng.uniform(3.9, 5.0):.2f}" '
+            f'width="{rng.uniform(1.7, 1.95):.2f}" height="1.5" minGap="0.5"/>'
+        )
     out.append("</additional>")
     return "\n".join(out) + "\n"
 
 
-def _random_trips(work: Path, net: Network, name: str, seed: int, end: float, density: float,
-                  trip_attrs: str, extra: list[str]) -> Path:
+def _random_trips(
+    work: Path,
+    net: Network,
+    name: str,
+    seed: int,
+    end: float,
+    density: float,
+    trip_attrs: str,
+    extra: list[str],
+) -> Path:
     route = work / f"{name}.rou.xml"
-    run_program([tool("randomTrips.py"), "-n", net.net_file.name, "-o", f"{name}.trips.xml", "-r", route.name,
-                 "--seed", str(seed % (2**31)), "--validate", "--begin", "0", "--end", f"{end:.0f}",
-                 "--insertion-density", f"{density:.2f}", "--prefix", f"{name}_", "--trip-attributes",
-                 trip_attrs, "--additional-files", "vtypes.add.xml", "--min-distance", "100",
-                 "--fringe-factor", "8", "--remove-loops", *extra], work, f"randomTrips ({name})")
+    run_program(
+        [
+            tool("randomTrips.py"),
+            "-n",
+            net.net_file.name,
+            "-o",
+            f"{name}.trips.xml",
+            "-r",
+            route.name,
+            "--seed",
+            str(seed % (2**31)),
+            "--validate",
+            "--begin",
+            "0",
+            "--end",
+            f"{end:.0f}",
+            "--insertion-density",
+            f"{density:.2f}",
+            "--prefix",
+            f"{name}_",
+            "--trip-attributes",
+            trip_attrs,
+            "--additional-files",
+            "vtypes.add.xml",
+            "--min-distance",
+            "100",
+            "--fringe-factor",
+            "8",
+            "--remove-loops",
+            *extra,
+        ],
+        work,
+        f"randomTrips ({name})",
+    )
     # duarouter copies the vTypes it used into the routes; they are loaded once, from vtypes.add.xml
     tree = ET.parse(route)
     root = tree.getroot()
@@ -125,17 +179,27 @@ def _parked(work: Path, net: Network, rng: np.random.Generator) -> Path | None:
             while pos < stop:
                 vtype = int(rng.integers(0, 3))
                 if rng.random() < 0.45:
-                    cars.append((f"parked_{e.get('id')}_{k}", vtype, e.get("id"), ln.get("index"), ln.get("id"),
-                                 pos + 5.0))
+                    cars.append(
+                        (
+                            f"parked_{e.get('id')}_{k}",
+                            vtype,
+                            e.get("id"),
+                            ln.get("index"),
+                            ln.get("id"),
+                            pos + 5.0,
+                        )
+                    )
                     k += 1
                 pos += float(rng.uniform(6.0, 8.5))
     if not cars:
         return None
     lines = ["<routes>"]
     for vid, vt, eid, idx, lid, pos in cars:
-        lines.append(f'<vehicle id="{vid}" type="parked{vt}" depart="0" departLane="{idx}" departPos="{pos:.2f}" '
-                     f'departSpeed="0"><route edges="{eid}"/>'
-                     f'<stop lane="{lid}" endPos="{pos:.2f}" duration="100000"/></vehicle>')
+        lines.append(
+            f'<vehicle id="{vid}" type="parked{vt}" depart="0" departLane="{idx}" departPos="{pos:.2f}" '
+            f'departSpeed="0"><route edges="{eid}"/>'
+            f'<stop lane="{lid}" endPos="{pos:.2f}" duration="100000"/></vehicle>'
+        )
     lines.append("</routes>")
     path = work / "parked.rou.xml"
     path.write_text("\n".join(lines) + "\n")
@@ -153,21 +217,53 @@ def build_demand(net: Network, rng: np.random.Generator, work: Path, seed: int, 
         for k, f in enumerate(net.flows):
             lines.append(f'<route id="r{k}" edges="{" ".join(f.route)}"/>')
         for k, f in enumerate(net.flows):
-            lines.append(f'<flow id="flow{k}" type="{f.type_dist}" route="r{k}" begin="0" end="{end:.0f}" '
-                         f'period="exp({f.rate / 3600.0:.5f})" {depart}/>')
+            lines.append(
+                f'<flow id="flow{k}" type="{f.type_dist}" route="r{k}" begin="0" end="{end:.0f}" '
+                f'period="exp({f.rate / 3600.0:.5f})" {depart}/>'
+            )
         lines.append("</routes>")
         path = work / "flows.rou.xml"
         path.write_text("\n".join(lines) + "\n")
         routes.append(path)
     else:
-        routes.append(_random_trips(work, net, "veh", seed, end, float(rng.uniform(150.0, 350.0)),
-                                    f'type="vehicles" {depart}', ["--edge-permission", "passenger"]))
+        routes.append(
+            _random_trips(
+                work,
+                net,
+                "veh",
+                seed,
+                end,
+                float(rng.uniform(150.0, 350.0)),
+                f'type="vehicles" {depart}',
+                ["--edge-permission", "passenger"],
+            )
+        )
     if net.bicycles:
-        routes.append(_random_trips(work, net, "bike", seed + 1, end, float(rng.uniform(15.0, 40.0)),
-                                    'type="bikes" departLane="best"', ["--edge-permission", "bicycle"]))
+        routes.append(
+            _random_trips(
+                work,
+                net,
+                "bike",
+                seed + 1,
+                end,
+                float(rng.uniform(15.0, 40.0)),
+                'type="bikes" departLane="best"',
+                ["--edge-permission", "bicycle"],
+            )
+        )
     if net.pedestrians:
-        routes.append(_random_trips(work, net, "ped", seed + 2, end, float(rng.uniform(60.0, 160.0)),
-                                    'type="peds"', ["--pedestrians"]))
+        routes.append(
+            _random_trips(
+                work,
+                net,
+                "ped",
+                seed + 2,
+                end,
+                float(rng.uniform(60.0, 160.0)),
+                'type="peds"',
+                ["--pedestrians"],
+            )
+        )
     parked = _parked(work, net, rng)
     if parked is not None:
         routes.append(parked)

@@ -21,11 +21,13 @@ def embedded_scenes_dir() -> Path:
     return Path(__file__).resolve().parents[1] / "assets" / "scenes"
 
 
-def embedded_scenes() -> "NativeDataset":
+def embedded_scenes() -> NativeDataset:
     """A :class:`prosim.io.cache.NativeDataset` over the embedded scenes (no SUMO needed)."""
     from prosim.io.cache import NativeDataset
 
     path = embedded_scenes_dir()
     if not (path / "manifest.json").is_file():
-        raise ProsimError("the embedded scenes are missing from this installation (reinstall prosim)", path=path)
+        raise ProsimError(
+            "the embedded scenes are missing from this installation (reinstall prosim)", path=path
+        )
     return NativeDataset(path)

@@ -56,8 +56,10 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         if not self.kinds:
-            raise ProsimError("no network kinds given; expected one or more of "
-                              f"{[k.value for k in NetworkKind]}", field="kinds")
+            raise ProsimError(
+                f"no network kinds given; expected one or more of {[k.value for k in NetworkKind]}",
+                field="kinds",
+            )
         object.__setattr__(self, "kinds", tuple(NetworkKind(k) for k in self.kinds))
 
 
@@ -88,8 +90,15 @@ def job_scenes(config: SynthConfig, job: int) -> list[Scene]:
     return []
 
 
-def _run(net: Network, rng: np.random.Generator, work: Path, sim_seed: int, kind: NetworkKind,
-         config: SynthConfig, job: int) -> list[Scene]:
+def _run(
+    net: Network,
+    rng: np.random.Generator,
+    work: Path,
+    sim_seed: int,
+    kind: NetworkKind,
+    config: SynthConfig,
+    job: int,
+) -> list[Scene]:
     """Demand, simulation, map conversion and scene cutting for one drawn network."""
     from prosim.synth.demand import build_demand
     from prosim.synth.mapconv import read_network
@@ -138,8 +147,10 @@ def _job_of(scenario_id: str | None) -> int:
     try:
         return int(str(scenario_id).split("-j")[1].split("-")[0])
     except (IndexError, ValueError):
-        raise ProsimError(f"scenario id {scenario_id!r} is not a synthesised one; resume needs a directory "
-                          "written by prosim synth") from None
+        raise ProsimError(
+            f"scenario id {scenario_id!r} is not a synthesised one; resume needs a directory "
+            "written by prosim synth"
+        ) from None
 
 
 def synthesize(n: int, config: SynthConfig, workers: int = 1) -> list[Scene]:
@@ -169,8 +180,14 @@ class SynthReport:
         return 3600.0 * made / self.seconds if self.seconds > 0 else float("nan")
 
 
-def synthesize_to_cache(n: int, out_dir: str | os.PathLike[str], config: SynthConfig, workers: int = 1,
-                        shard_size: int = 64, progress: bool = False) -> SynthReport:
+def synthesize_to_cache(
+    n: int,
+    out_dir: str | os.PathLike[str],
+    config: SynthConfig,
+    workers: int = 1,
+    shard_size: int = 64,
+    progress: bool = False,
+) -> SynthReport:
     """Write the first ``n`` scenes of ``config``'s corpus into a native cache at ``out_dir``.
 
     Resumable: scenes already stored in complete shards (a killed earlier run with the same seed,
@@ -229,10 +246,21 @@ def parse_kinds(values: Sequence[str] | None) -> tuple[NetworkKind, ...]:
             try:
                 out.append(NetworkKind(part))
             except ValueError:
-                raise ProsimError(f"unknown network kind {part!r}; expected one of "
-                                  f"{[k.value for k in NetworkKind]}", field="--kinds") from None
+                raise ProsimError(
+                    f"unknown network kind {part!r}; expected one of {[k.value for k in NetworkKind]}",
+                    field="--kinds",
+                ) from None
     return tuple(out) or ALL_KINDS
 
 
-__all__ = ["SynthConfig", "SynthReport", "job_scenes", "iter_jobs", "synthesize", "synthesize_to_cache",
-           "parse_kinds", "ALL_KINDS", "replace"]
+__all__ = [
+    "SynthConfig",
+    "SynthReport",
+    "job_scenes",
+    "iter_jobs",
+    "synthesize",
+    "synthesize_to_cache",
+    "parse_kinds",
+    "ALL_KINDS",
+    "replace",
+]

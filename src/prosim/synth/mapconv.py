@@ -23,18 +23,35 @@ from pathlib import Path
 import numpy as np
 
 from prosim.errors import FormatError
-from prosim.scene import LaneType, MapBuilder, MapFeatureKind, MapRelation, RoadEdgeType, RoadLineType, SignalState
+from prosim.scene import (
+    LaneType,
+    MapBuilder,
+    MapFeatureKind,
+    MapRelation,
+    RoadEdgeType,
+    RoadLineType,
+    SignalState,
+)
 
 log = logging.getLogger(__name__)
 
 #: SUMO link state character -> WOMD signal state (``dir`` l/L/t turns use the ARROW states when protected).
 _STATE = {
-    "r": SignalState.STOP, "y": SignalState.CAUTION, "u": SignalState.CAUTION, "G": SignalState.GO,
-    "g": SignalState.GO, "s": SignalState.STOP, "o": SignalState.FLASHING_CAUTION,
+    "r": SignalState.STOP,
+    "y": SignalState.CAUTION,
+    "u": SignalState.CAUTION,
+    "G": SignalState.GO,
+    "g": SignalState.GO,
+    "s": SignalState.STOP,
+    "o": SignalState.FLASHING_CAUTION,
     "O": SignalState.UNKNOWN,
 }
-_ARROW = {"r": SignalState.ARROW_STOP, "y": SignalState.ARROW_CAUTION, "u": SignalState.ARROW_CAUTION,
-          "G": SignalState.ARROW_GO}
+_ARROW = {
+    "r": SignalState.ARROW_STOP,
+    "y": SignalState.ARROW_CAUTION,
+    "u": SignalState.ARROW_CAUTION,
+    "G": SignalState.ARROW_GO,
+}
 
 
 def signal_state_table(link_dirs: np.ndarray) -> np.ndarray:
@@ -90,8 +107,12 @@ class SumoMap:
     def bboxes(self) -> np.ndarray:
         """``[F, 4]`` (xmin, ymin, xmax, ymax) of every feature."""
         if self._bbox is None or len(self._bbox) != len(self.features):
-            self._bbox = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()]
-                                   for _, _, p, _, _ in self.features]).reshape(-1, 4)
+            self._bbox = np.array(
+                [
+                    [p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()]
+                    for _, _, p, _, _ in self.features
+                ]
+            ).reshape(-1, 4)
         return self._bbox
 
     def builder(self, centre: np.ndarray, radius: float) -> tuple[MapBuilder, set[int]]:
@@ -190,9 +211,16 @@ def read_network(net_file: Path, freeway: bool = False, lane_spacing: float = 1.
         edge_nodes[eid] = (e.get("from", ""), e.get("to", ""))
         edge_type[eid] = e.get("type", "")
         for ln in e.iter("lane"):
-            lane = _Lane(ln.get("id", ""), eid, int(ln.get("index", "0")), _shape(ln.get("shape"), str(net_file)),
-                         float(ln.get("width", "3.2")), float(ln.get("speed", "13.9")),
-                         _lane_class(ln, func), func == "internal" or func in ("crossing", "walkingarea"))
+            lane = _Lane(
+                ln.get("id", ""),
+                eid,
+                int(ln.get("index", "0")),
+                _shape(ln.get("shape"), str(net_file)),
+                float(ln.get("width", "3.2")),
+                float(ln.get("speed", "13.9")),
+                _lane_class(ln, func),
+                func == "internal" or func in ("crossing", "walkingarea"),
+            )
             if func == "crossing":
                 lane.cls = "crossing"
             elif func == "walkingarea":
@@ -216,9 +244,15 @@ def read_network(net_file: Path, freeway: bool = False, lane_spacing: float = 1.
             continue
         fid = new_id()
         smap.lane_fid[sid] = fid
-        is_fwy = (freeway or "motorway" in edge_type.get(lane.edge, "") or lane.speed > 24.0)
-        ltype = LaneType.BIKE_LANE if lane.cls == "bike" else (LaneType.FREEWAY if is_fwy else LaneType.SURFACE_STREET)
-        smap.features.append((fid, MapFeatureKind.LANE, _resample(lane.shape, lane_spacing), int(ltype), lane.speed))
+        is_fwy = freeway or "motorway" in edge_type.get(lane.edge, "") or lane.speed > 24.0
+        ltype = (
+            LaneType.BIKE_LANE
+            if lane.cls == "bike"
+            else (LaneType.FREEWAY if is_fwy else LaneType.SURFACE_STREET)
+        )
+        smap.features.append(
+            (fid, MapFeatureKind.LANE, _resample(lane.shape, lane_spacing), int(ltype), lane.speed)
+        )
     # connectivity -----------------------------------------------------------------------------------
     tls: set[str] = set()
     stop_lanes: dict[str, str] = {}
@@ -232,8 +266,15 @@ def read_network(net_file: Path, freeway: bool = False, lane_spacing: float = 1.
         if c.get("tl") and c.get("via") and c.get("via") in smap.lane_fid and src in lanes:
             tl = c.get("tl", "")
             tls.add(tl)
-            smap.links.append((tl, int(c.get("linkIndex", "0")), smap.lane_fid[c.get("via", "")],
-                               c.get("dir", "s"), lanes[src].shape[-1].copy()))
+            smap.links.append(
+                (
+                    tl,
+                    int(c.get("linkIndex", "0")),
+                    smap.lane_fid[c.get("via", "")],
+                    c.get("dir", "s"),
+                    lanes[src].shape[-1].copy(),
+                )
+            )
         if c.get("state") in ("s", "w") and src in smap.lane_fid and not src.startswith(":"):
             stop_lanes[src] = c.get("state", "s")
     smap.tls_ids = tuple(sorted(tls))
@@ -254,8 +295,15 @@ def read_network(net_file: Path, freeway: bool = False, lane_spacing: float = 1.
                 line = offset_polyline(right.shape, right.width / 2)
             same = right.cls == left.cls == "vehicle"
             ltype = RoadLineType.BROKEN_SINGLE_WHITE if same else RoadLineType.SOLID_SINGLE_WHITE
-            smap.features.append((new_id(), MapFeatureKind.ROAD_LINE, _resample(line, 2.0 * lane_spacing), int(ltype),
-                                  float("nan")))
+            smap.features.append(
+                (
+                    new_id(),
+                    MapFeatureKind.ROAD_LINE,
+                    _resample(line, 2.0 * lane_spacing),
+                    int(ltype),
+                    float("nan"),
+                )
+            )
     _centre_lines(smap, edges_of, edge_type, freeway, new_id, lane_spacing)
     # road edges: outline of all drivable lanes (incl. parking strips and junction shapes) -------------
     _road_edges(smap, lanes, root, new_id, lane_spacing)
@@ -274,14 +322,21 @@ def read_network(net_file: Path, freeway: bool = False, lane_spacing: float = 1.
         end = lane.shape[-1]
         right = -_left_normals(lane.shape[-2:])[-1]
         fid = new_id()
-        smap.features.append((fid, MapFeatureKind.STOP_SIGN, (end + right * (lane.width / 2 + 0.6))[None, :], 0,
-                              float("nan")))
+        smap.features.append(
+            (fid, MapFeatureKind.STOP_SIGN, (end + right * (lane.width / 2 + 0.6))[None, :], 0, float("nan"))
+        )
         smap.relations.append((fid, smap.lane_fid[sid], MapRelation.STOP_CONTROLS))
     return smap
 
 
-def _centre_lines(smap: SumoMap, edges_of: dict[str, list[_Lane]], edge_type: dict[str, str], freeway: bool,
-                  new_id, spacing: float) -> None:  # type: ignore[no-untyped-def]
+def _centre_lines(
+    smap: SumoMap,
+    edges_of: dict[str, list[_Lane]],
+    edge_type: dict[str, str],
+    freeway: bool,
+    new_id,
+    spacing: float,
+) -> None:  # type: ignore[no-untyped-def]
     """Yellow centre lines where an edge's leftmost lane borders an opposite-direction lane.
 
     The left boundary of each normal edge's leftmost drivable lane is a candidate; it becomes a
@@ -326,8 +381,9 @@ def _centre_lines(smap: SumoMap, edges_of: dict[str, list[_Lane]], edge_type: di
         emitted.append(line)
         fwy = freeway or "motorway" in edge_type.get(eid, "")
         ltype = RoadLineType.SOLID_SINGLE_YELLOW if fwy else RoadLineType.SOLID_DOUBLE_YELLOW
-        smap.features.append((new_id(), MapFeatureKind.ROAD_LINE, _resample(line, 2.0 * spacing), int(ltype),
-                              float("nan")))
+        smap.features.append(
+            (new_id(), MapFeatureKind.ROAD_LINE, _resample(line, 2.0 * spacing), int(ltype), float("nan"))
+        )
 
 
 def _road_edges(smap: SumoMap, lanes: dict[str, _Lane], root: ET.Element, new_id, spacing: float) -> None:  # type: ignore[no-untyped-def]
@@ -355,9 +411,13 @@ def _road_edges(smap: SumoMap, lanes: dict[str, _Lane], root: ET.Element, new_id
             poly = Polygon(pts).buffer(0)
             # the junction shape includes the sidewalk corners; remove the walking areas from it
             polys.append(poly)
-    walk = [Polygon(ln.shape).buffer(0) if ln.cls == "walkingarea" and len(ln.shape) >= 3
-            else LineString(ln.shape).buffer(ln.width / 2, cap_style="flat")
-            for ln in lanes.values() if ln.cls in ("walkingarea", "ped") and len(ln.shape) >= 2]
+    walk = [
+        Polygon(ln.shape).buffer(0)
+        if ln.cls == "walkingarea" and len(ln.shape) >= 3
+        else LineString(ln.shape).buffer(ln.width / 2, cap_style="flat")
+        for ln in lanes.values()
+        if ln.cls in ("walkingarea", "ped") and len(ln.shape) >= 2
+    ]
     if not polys:
         return
     area = unary_union(polys).buffer(0.3).buffer(-0.3)
@@ -372,5 +432,12 @@ def _road_edges(smap: SumoMap, lanes: dict[str, _Lane], root: ET.Element, new_id
         for ring in [g.exterior, *g.interiors]:
             pts = np.asarray(ring.coords)[:, :2]
             if len(pts) >= 3:
-                smap.features.append((new_id(), MapFeatureKind.ROAD_EDGE, _resample(pts, 2.0 * spacing),
-                                      int(RoadEdgeType.BOUNDARY), float("nan")))
+                smap.features.append(
+                    (
+                        new_id(),
+                        MapFeatureKind.ROAD_EDGE,
+                        _resample(pts, 2.0 * spacing),
+                        int(RoadEdgeType.BOUNDARY),
+                        float("nan"),
+                    )
+                )

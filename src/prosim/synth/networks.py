@@ -79,12 +79,18 @@ class Network:
 
 
 _COMMON_NETCONVERT = [
-    "--no-turnarounds", "true",
-    "--junctions.corner-detail", "6",
-    "--junctions.internal-link-detail", "8",
-    "--offset.disable-normalization", "true",
-    "--no-warnings", "true",
-    "--tls.default-type", "static",
+    "--no-turnarounds",
+    "true",
+    "--junctions.corner-detail",
+    "6",
+    "--junctions.internal-link-detail",
+    "8",
+    "--offset.disable-normalization",
+    "true",
+    "--no-warnings",
+    "true",
+    "--tls.default-type",
+    "static",
 ]
 
 
@@ -94,10 +100,22 @@ def _features(rng: np.random.Generator, speed: float) -> tuple[list[str], bool, 
     Returns (options, pedestrian demand, bicycle demand); cyclists ride on bike lanes where there
     are some and on the road otherwise, so both demands are always on for these networks.
     """
-    opts = ["--sidewalks.guess", "true", "--sidewalks.guess.max-speed", "20",
-            "--crossings.guess", "true", "--crossings.guess.speed-threshold", "20", "--walkingareas", "true",
-            "--default.sidewalk-width", f"{rng.uniform(2.0, 3.0):.2f}",
-            "--default.crossing-width", f"{rng.uniform(3.0, 4.5):.2f}"]
+    opts = [
+        "--sidewalks.guess",
+        "true",
+        "--sidewalks.guess.max-speed",
+        "20",
+        "--crossings.guess",
+        "true",
+        "--crossings.guess.speed-threshold",
+        "20",
+        "--walkingareas",
+        "true",
+        "--default.sidewalk-width",
+        f"{rng.uniform(2.0, 3.0):.2f}",
+        "--default.crossing-width",
+        f"{rng.uniform(3.0, 4.5):.2f}",
+    ]
     bikes = bool(rng.random() < 0.5) and speed < 22.0
     if bikes:
         opts += ["--bikelanes.guess", "true", "--default.bikelane-width", f"{rng.uniform(1.5, 2.0):.2f}"]
@@ -115,16 +133,29 @@ class _Plain:
     def node(self, nid: str, x: float, y: float, ntype: str = "priority") -> None:
         self.nodes.append(f'<node id="{nid}" x="{x:.2f}" y="{y:.2f}" type="{ntype}"/>')
 
-    def edge(self, eid: str, src: str, dst: str, lanes: int, speed: float, priority: int = 2,
-             parking: bool = False, lane_width: float = 3.3, extra_lanes: tuple[str, ...] = (),
-             shape: list[tuple[float, float]] | None = None, etype: str = "") -> None:
+    def edge(
+        self,
+        eid: str,
+        src: str,
+        dst: str,
+        lanes: int,
+        speed: float,
+        priority: int = 2,
+        parking: bool = False,
+        lane_width: float = 3.3,
+        extra_lanes: tuple[str, ...] = (),
+        shape: list[tuple[float, float]] | None = None,
+        etype: str = "",
+    ) -> None:
         """``lanes`` travel lanes (+1 parking lane at index 0 if ``parking``); ``extra_lanes`` are
         explicit ``allow`` lists placed first (rightmost), e.g. ``("pedestrian",)``."""
         total = lanes + int(parking) + len(extra_lanes)
-        attrs = (f'id="{eid}" from="{src}" to="{dst}" numLanes="{total}" speed="{speed:.2f}" '
-                 f'priority="{priority}" width="{lane_width:.2f}"')
+        attrs = (
+            f'id="{eid}" from="{src}" to="{dst}" numLanes="{total}" speed="{speed:.2f}" '
+            f'priority="{priority}" width="{lane_width:.2f}"'
+        )
         if shape is not None:
-            attrs += ' shape=' + quoteattr(" ".join(f"{x:.2f},{y:.2f}" for x, y in shape))
+            attrs += " shape=" + quoteattr(" ".join(f"{x:.2f},{y:.2f}" for x, y in shape))
         if etype:
             attrs += f' type="{etype}"'
         inner = []
@@ -148,7 +179,9 @@ class _Plain:
         (work / f"{name}.edg.xml").write_text("<edges>\n" + "\n".join(self.edges) + "\n</edges>\n")
         args = ["--node-files", f"{name}.nod.xml", "--edge-files", f"{name}.edg.xml"]
         if self.cons:
-            (work / f"{name}.con.xml").write_text("<connections>\n" + "\n".join(self.cons) + "\n</connections>\n")
+            (work / f"{name}.con.xml").write_text(
+                "<connections>\n" + "\n".join(self.cons) + "\n</connections>\n"
+            )
             args += ["--connection-files", f"{name}.con.xml"]
         return args
 
@@ -158,8 +191,17 @@ def _polar(angle_deg: float, r: float) -> tuple[float, float]:
     return r * math.cos(a), r * math.sin(a)
 
 
-def _arms(plain: _Plain, rng: np.random.Generator, angles: list[float], lanes: list[int], speeds: list[float],
-          priorities: list[int], pockets: bool, parking_p: float, lane_width: float) -> list[str]:
+def _arms(
+    plain: _Plain,
+    rng: np.random.Generator,
+    angles: list[float],
+    lanes: list[int],
+    speeds: list[float],
+    priorities: list[int],
+    pockets: bool,
+    parking_p: float,
+    lane_width: float,
+) -> list[str]:
     """Arms around node ``C`` at the origin; returns the edges that got a parking lane."""
     parking_edges = []
     for k, (ang, n, v, prio) in enumerate(zip(angles, lanes, speeds, priorities)):
@@ -190,9 +232,14 @@ def build_network(kind: NetworkKind, rng: np.random.Generator, work: Path, seed:
     work.mkdir(parents=True, exist_ok=True)
     net_file = work / "scene.net.xml"
     lane_width = float(rng.uniform(3.1, 3.7))
-    common = _COMMON_NETCONVERT + ["--default.lanewidth", f"{lane_width:.2f}",
-                                   "--default.junctions.radius", f"{rng.uniform(5.0, 9.0):.2f}",
-                                   "--tls.cycle.time", str(int(rng.integers(60, 100)))]
+    common = _COMMON_NETCONVERT + [
+        "--default.lanewidth",
+        f"{lane_width:.2f}",
+        "--default.junctions.radius",
+        f"{rng.uniform(5.0, 9.0):.2f}",
+        "--tls.cycle.time",
+        str(int(rng.integers(60, 100))),
+    ]
     if kind in (NetworkKind.INTERSECTION, NetworkKind.TJUNCTION):
         plain = _Plain()
         speed = float(rng.uniform(11.0, 16.7))
@@ -207,7 +254,11 @@ def build_network(kind: NetworkKind, rng: np.random.Generator, work: Path, seed:
         else:
             variant = str(rng.choice(["priority_stop", "allway_stop", "traffic_light", "priority"]))
             rot = float(rng.uniform(0.0, 360.0))
-            angles = [rot, rot + 180.0 + float(rng.uniform(-10, 10)), rot + 270.0 + float(rng.uniform(-25, 25))]
+            angles = [
+                rot,
+                rot + 180.0 + float(rng.uniform(-10, 10)),
+                rot + 270.0 + float(rng.uniform(-25, 25)),
+            ]
             main = int(rng.integers(1, 3))
             lanes = [main, main, 1]
             prios = [3, 3, 1]
@@ -216,15 +267,20 @@ def build_network(kind: NetworkKind, rng: np.random.Generator, work: Path, seed:
         plain.node("C", 0.0, 0.0, variant)
         parking = _arms(plain, rng, angles, lanes, speeds, prios, pockets, 0.4, lane_width)
         feats, peds, bikes = _features(rng, speed)
-        run_program([binary("netconvert"), *plain.write(work, "tpl"), *common, *feats, "-o", net_file.name],
-                    work, "netconvert")
+        run_program(
+            [binary("netconvert"), *plain.write(work, "tpl"), *common, *feats, "-o", net_file.name],
+            work,
+            "netconvert",
+        )
         return Network(kind, variant, net_file, False, np.zeros((1, 2)), tuple(parking), (), peds, bikes)
     if kind is NetworkKind.MERGE:
         return _merge(rng, work, net_file, common, lane_width)
     return _netgenerate(kind, rng, work, net_file, common, seed)
 
 
-def _merge(rng: np.random.Generator, work: Path, net_file: Path, common: list[str], lane_width: float) -> Network:
+def _merge(
+    rng: np.random.Generator, work: Path, net_file: Path, common: list[str], lane_width: float
+) -> Network:
     """Mainline W->M1->M2->E with an on-ramp R->M1 onto an acceleration lane that ends at M2."""
     highway = bool(rng.random() < 0.5)
     n = int(rng.integers(2, 5)) if highway else int(rng.integers(2, 4))
@@ -238,10 +294,17 @@ def _merge(rng: np.random.Generator, work: Path, net_file: Path, common: list[st
         return c * x - s * y, s * x + c * y
 
     plain = _Plain()
-    for nid, (x, y) in {"W": (-420.0, 0.0), "M1": (-acc / 2, 0.0), "M2": (acc / 2, 0.0), "E": (420.0, 0.0),
-                        "R": (-acc / 2 - 260.0, -float(rng.uniform(45.0, 80.0)))}.items():
+    for nid, (x, y) in {
+        "W": (-420.0, 0.0),
+        "M1": (-acc / 2, 0.0),
+        "M2": (acc / 2, 0.0),
+        "E": (420.0, 0.0),
+        "R": (-acc / 2 - 260.0, -float(rng.uniform(45.0, 80.0))),
+    }.items():
         plain.node(nid, *p(x, y))
-    side: tuple[str, ...] = () if highway else (("pedestrian", "bicycle") if rng.random() < 0.5 else ("pedestrian",))
+    side: tuple[str, ...] = (
+        () if highway else (("pedestrian", "bicycle") if rng.random() < 0.5 else ("pedestrian",))
+    )
     off = len(side)
     etype = "highway.motorway" if highway else ""
     plain.edge("W_M1", "W", "M1", n, speed, 3, lane_width=lane_width, extra_lanes=side, etype=etype)
@@ -249,8 +312,18 @@ def _merge(rng: np.random.Generator, work: Path, net_file: Path, common: list[st
     plain.edge("M1_M2", "M1", "M2", n + 1, speed, 3, lane_width=lane_width, extra_lanes=side, etype=etype)
     plain.edge("M2_E", "M2", "E", n, speed, 3, lane_width=lane_width, extra_lanes=side, etype=etype)
     median = float(rng.uniform(1.0, 4.0)) if highway else 0.0
-    plain.edge("E_W", "E", "W", n, speed, 3, lane_width=lane_width, extra_lanes=side, etype=etype,
-               shape=[p(420.0, median), p(-420.0, median)])
+    plain.edge(
+        "E_W",
+        "E",
+        "W",
+        n,
+        speed,
+        3,
+        lane_width=lane_width,
+        extra_lanes=side,
+        etype=etype,
+        shape=[p(420.0, median), p(-420.0, median)],
+    )
     for i in range(n):
         plain.connect("W_M1", off + i, "M1_M2", off + 1 + i)
         plain.connect("M1_M2", off + 1 + i, "M2_E", off + i)
@@ -261,37 +334,86 @@ def _merge(rng: np.random.Generator, work: Path, net_file: Path, common: list[st
         if off == 2:
             plain.connect("W_M1", 1, "M1_M2", 1)
             plain.connect("M1_M2", 1, "M2_E", 1)
-    run_program([binary("netconvert"), *plain.write(work, "tpl"), *common, "-o", net_file.name], work,
-                "netconvert")
+    run_program(
+        [binary("netconvert"), *plain.write(work, "tpl"), *common, "-o", net_file.name], work, "netconvert"
+    )
     main_rate = n * float(rng.uniform(450.0, 1000.0)) * (1.0 if highway else 0.7)
-    flows = (Flow(("W_M1", "M1_M2", "M2_E"), main_rate), Flow(("R_M1", "M1_M2", "M2_E"), float(rng.uniform(150, 450))),
-             Flow(("E_W",), n * float(rng.uniform(400.0, 900.0)) * (1.0 if highway else 0.7)))
+    flows = (
+        Flow(("W_M1", "M1_M2", "M2_E"), main_rate),
+        Flow(("R_M1", "M1_M2", "M2_E"), float(rng.uniform(150, 450))),
+        Flow(("E_W",), n * float(rng.uniform(400.0, 900.0)) * (1.0 if highway else 0.7)),
+    )
     centres = np.array([p(-acc / 2, 0.0), p(acc / 2, 0.0)])
-    return Network(NetworkKind.MERGE, "highway" if highway else "arterial", net_file, highway, centres, (),
-                   flows, pedestrians=not highway, bicycles=off == 2)
+    return Network(
+        NetworkKind.MERGE,
+        "highway" if highway else "arterial",
+        net_file,
+        highway,
+        centres,
+        (),
+        flows,
+        pedestrians=not highway,
+        bicycles=off == 2,
+    )
 
 
-def _netgenerate(kind: NetworkKind, rng: np.random.Generator, work: Path, net_file: Path, common: list[str],
-                 seed: int) -> Network:
+def _netgenerate(
+    kind: NetworkKind, rng: np.random.Generator, work: Path, net_file: Path, common: list[str], seed: int
+) -> Network:
     speed = float(rng.uniform(11.0, 15.0))
-    jtype = str(rng.choice(["traffic_light", "priority", "allway_stop", "traffic_light", "right_before_left"]))
-    args = [binary("netgenerate"), "--seed", str(seed % (2**31)), "--default.speed", f"{speed:.2f}",
-            "--default.lanenumber", str(int(rng.integers(1, 3))), "--default-junction-type", jtype]
+    jtype = str(
+        rng.choice(["traffic_light", "priority", "allway_stop", "traffic_light", "right_before_left"])
+    )
+    args = [
+        binary("netgenerate"),
+        "--seed",
+        str(seed % (2**31)),
+        "--default.speed",
+        f"{speed:.2f}",
+        "--default.lanenumber",
+        str(int(rng.integers(1, 3))),
+        "--default-junction-type",
+        jtype,
+    ]
     if kind is NetworkKind.GRID:
-        args += ["--grid", "--grid.x-number", str(int(rng.integers(3, 5))),
-                 "--grid.y-number", str(int(rng.integers(3, 5))),
-                 "--grid.x-length", f"{rng.uniform(90, 150):.1f}", "--grid.y-length", f"{rng.uniform(90, 150):.1f}",
-                 "--grid.attach-length", f"{rng.uniform(60, 120):.1f}"]
+        args += [
+            "--grid",
+            "--grid.x-number",
+            str(int(rng.integers(3, 5))),
+            "--grid.y-number",
+            str(int(rng.integers(3, 5))),
+            "--grid.x-length",
+            f"{rng.uniform(90, 150):.1f}",
+            "--grid.y-length",
+            f"{rng.uniform(90, 150):.1f}",
+            "--grid.attach-length",
+            f"{rng.uniform(60, 120):.1f}",
+        ]
     elif kind is NetworkKind.SPIDER:
-        args += ["--spider", "--spider.arm-number", str(int(rng.integers(4, 7))),
-                 "--spider.circle-number", str(int(rng.integers(2, 4))),
-                 "--spider.space-radius", f"{rng.uniform(70, 110):.1f}"]
+        args += [
+            "--spider",
+            "--spider.arm-number",
+            str(int(rng.integers(4, 7))),
+            "--spider.circle-number",
+            str(int(rng.integers(2, 4))),
+            "--spider.space-radius",
+            f"{rng.uniform(70, 110):.1f}",
+        ]
         if rng.random() < 0.5:
             args += ["--spider.omit-center"]
     else:
-        args += ["--rand", "--rand.iterations", str(int(rng.integers(25, 60))),
-                 "--rand.min-distance", "90", "--rand.max-distance", "200", "--rand.min-angle", "60",
-                 "--random-lanenumber"]
+        args += [
+            "--rand",
+            "--rand.iterations",
+            str(int(rng.integers(25, 60))),
+            "--rand.min-distance",
+            "90",
+            "--rand.max-distance",
+            "200",
+            "--rand.min-angle",
+            "60",
+            "--random-lanenumber",
+        ]
     feats, peds, bikes = _features(rng, speed)
     run_program([*args, *common, *feats, "-o", net_file.name], work, "netgenerate")
     import sumolib  # type: ignore[import-not-found]
@@ -304,4 +426,6 @@ def _netgenerate(kind: NetworkKind, rng: np.random.Generator, work: Path, net_fi
     # prefer junctions near the middle of the network
     mid = centres.mean(axis=0)
     order = np.argsort(np.linalg.norm(centres - mid, axis=1), kind="stable")
-    return Network(kind, jtype, net_file, False, centres[order[: max(1, min(6, len(order)))]], (), (), peds, bikes)
+    return Network(
+        kind, jtype, net_file, False, centres[order[: max(1, min(6, len(order)))]], (), (), peds, bikes
+    )

@@ -35,8 +35,20 @@ from prosim.synth.sumo_env import SumoError, binary, libsumo
 
 log = logging.getLogger(__name__)
 
-_VEHICLE_CLASSES = {"passenger", "truck", "bus", "motorcycle", "delivery", "trailer", "coach", "evehicle",
-                    "taxi", "emergency", "moped", PARKING_VCLASS}
+_VEHICLE_CLASSES = {
+    "passenger",
+    "truck",
+    "bus",
+    "motorcycle",
+    "delivery",
+    "trailer",
+    "coach",
+    "evehicle",
+    "taxi",
+    "emergency",
+    "moped",
+    PARKING_VCLASS,
+}
 _SDC_CLASSES = {"passenger"}
 
 
@@ -110,12 +122,45 @@ class Recording:
 
 
 def _sumo_args(net: Network, demand: Demand, seed: int, end: float, lc_duration: float) -> list[str]:
-    args = [str(binary("sumo")), "-n", str(net.net_file), "-r", ",".join(str(p) for p in demand.route_files),
-            "-a", str(demand.additional), "--step-length", "0.1", "--seed", str(seed % (2**31)), "--begin", "0",
-            "--end", f"{end:.1f}", "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
-            "--time-to-teleport", "90", "--collision.action", "warn", "--collision.check-junctions", "true",
-            "--max-depart-delay", "15", "--threads", "1", "--pedestrian.model", "striping",
-            "--ignore-route-errors", "true", "--xml-validation", "never"]
+    args = [
+        str(binary("sumo")),
+        "-n",
+        str(net.net_file),
+        "-r",
+        ",".join(str(p) for p in demand.route_files),
+        "-a",
+        str(demand.additional),
+        "--step-length",
+        "0.1",
+        "--seed",
+        str(seed % (2**31)),
+        "--begin",
+        "0",
+        "--end",
+        f"{end:.1f}",
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--duration-log.disable",
+        "true",
+        "--time-to-teleport",
+        "90",
+        "--collision.action",
+        "warn",
+        "--collision.check-junctions",
+        "true",
+        "--max-depart-delay",
+        "15",
+        "--threads",
+        "1",
+        "--pedestrian.model",
+        "striping",
+        "--ignore-route-errors",
+        "true",
+        "--xml-validation",
+        "never",
+    ]
     if demand.sublane:
         args += ["--lateral-resolution", "0.8"]
     else:
@@ -150,8 +195,10 @@ def simulate(net: Network, demand: Demand, seed: int, config: RecordConfig, lc_d
                 ls.vehicle.subscribe(vid, vvars)
             for pid in ls.simulation.getDepartedPersonIDList():
                 ls.person.subscribe(pid, pvars)
-            for prefix, results in (("", ls.vehicle.getAllSubscriptionResults()),
-                                    ("p:", ls.person.getAllSubscriptionResults())):
+            for prefix, results in (
+                ("", ls.vehicle.getAllSubscriptionResults()),
+                ("p:", ls.person.getAllSubscriptionResults()),
+            ):
                 for sid, r in results.items():
                     key = prefix + sid
                     row = rows.get(key)
@@ -159,13 +206,19 @@ def simulate(net: Network, demand: Demand, seed: int, config: RecordConfig, lc_d
                         row = rows[key] = len(rows)
                         vtype_of.append(r[tc.VAR_TYPE])
                     x, y = r[tc.VAR_POSITION]
-                    rec.append((step, row, x, y, r[tc.VAR_ANGLE], r[tc.VAR_SPEED], r.get(tc.VAR_SPEED_LAT, 0.0)))
+                    rec.append(
+                        (step, row, x, y, r[tc.VAR_ANGLE], r[tc.VAR_SPEED], r.get(tc.VAR_SPEED_LAT, 0.0))
+                    )
             for t in tls_ids:
                 tls_states[t].append(ls.trafficlight.getRedYellowGreenState(t))
         type_info = {}
         for tid in sorted(set(vtype_of)):
-            type_info[tid] = (ls.vehicletype.getVehicleClass(tid), ls.vehicletype.getLength(tid),
-                              ls.vehicletype.getWidth(tid), ls.vehicletype.getHeight(tid))
+            type_info[tid] = (
+                ls.vehicletype.getVehicleClass(tid),
+                ls.vehicletype.getLength(tid),
+                ls.vehicletype.getWidth(tid),
+                ls.vehicletype.getHeight(tid),
+            )
     except Exception as err:  # libsumo's TraCIException / FatalTraCIError
         raise SumoError(f"sumo failed during the simulation: {err}", path=net.net_file.parent) from None
     finally:
@@ -188,19 +241,31 @@ def simulate(net: Network, demand: Demand, seed: int, config: RecordConfig, lc_d
     ids = list(rows)
     vclass = [type_info[t][0] for t in vtype_of]
     size = np.array([type_info[t][1:] for t in vtype_of], dtype=np.float64).reshape(n, 3)
-    types = np.array([AgentType.PEDESTRIAN if i.startswith("p:") or c == "pedestrian" else
-                      AgentType.CYCLIST if c == "bicycle" else
-                      AgentType.VEHICLE if c in _VEHICLE_CLASSES else AgentType.OTHER
-                      for i, c in zip(ids, vclass)], dtype=np.int8)
+    types = np.array(
+        [
+            AgentType.PEDESTRIAN
+            if i.startswith("p:") or c == "pedestrian"
+            else AgentType.CYCLIST
+            if c == "bicycle"
+            else AgentType.VEHICLE
+            if c in _VEHICLE_CLASSES
+            else AgentType.OTHER
+            for i, c in zip(ids, vclass)
+        ],
+        dtype=np.int8,
+    )
     tls = {}
     for t, states in tls_states.items():
         width = max((len(x) for x in states), default=0)
-        tls[t] = np.frombuffer("".join(x.ljust(width, "O") for x in states).encode("ascii"),
-                               dtype=np.uint8).reshape(len(states), width)
+        tls[t] = np.frombuffer(
+            "".join(x.ljust(width, "O") for x in states).encode("ascii"), dtype=np.uint8
+        ).reshape(len(states), width)
     return Recording(ids, types, vclass, front, angle, speed, lat, size, present, tls)
 
 
-def _keep_segment(valid: np.ndarray, pos: np.ndarray, speed: np.ndarray, current: int, dt: float) -> np.ndarray:
+def _keep_segment(
+    valid: np.ndarray, pos: np.ndarray, speed: np.ndarray, current: int, dt: float
+) -> np.ndarray:
     """Invalidate track parts separated from the current step's part by a jump (a teleport).
 
     ``valid`` ``[N, T]``, ``pos`` ``[N, T, 2]``, ``speed`` ``[N, T]``. A jump is a step between two
@@ -227,8 +292,15 @@ def _keep_segment(valid: np.ndarray, pos: np.ndarray, speed: np.ndarray, current
     return valid & (seg == keep_seg[:, None])
 
 
-def cut_scenes(recording: Recording, smap: SumoMap, net: Network, config: RecordConfig,
-               rng: np.random.Generator, scenario_prefix: str, source_path: str) -> list[Scene]:
+def cut_scenes(
+    recording: Recording,
+    smap: SumoMap,
+    net: Network,
+    config: RecordConfig,
+    rng: np.random.Generator,
+    scenario_prefix: str,
+    source_path: str,
+) -> list[Scene]:
     """Cut ``config.windows`` scenes out of ``recording``; windows without a usable SDC are skipped."""
     rec = recording
     heading_all = heading_from_sumo(rec.angle)
@@ -276,7 +348,7 @@ def cut_scenes(recording: Recording, smap: SumoMap, net: Network, config: Record
         vel = np.stack([spd * cos[idx], spd * sin[idx]], axis=-1)
         # tracks to predict: moving agents well observed in the future, nearest to the SDC
         moving = (spd * v).max(axis=1) > 1.0
-        future_ok = v[:, cur] & (v[:, cur + 1:].mean(axis=1) >= 0.8)
+        future_ok = v[:, cur] & (v[:, cur + 1 :].mean(axis=1) >= 0.8)
         ok = moving & future_ok & (d[idx, cur] <= 60.0)
         ok[0] = True
         ttp = np.flatnonzero(ok)[: config.max_tracks_to_predict]
@@ -285,9 +357,14 @@ def cut_scenes(recording: Recording, smap: SumoMap, net: Network, config: Record
         sel = [k for k, link in enumerate(links) if link[2] in kept and link[0] in rec.tls]
         if sel:
             table = signal_state_table(np.array([links[k][3] for k in sel]))
-            chars = np.stack([rec.tls[links[k][0]][sl, links[k][1]]
-                              if links[k][1] < rec.tls[links[k][0]].shape[1]
-                              else np.full(config.window_steps, ord("O"), np.uint8) for k in sel])
+            chars = np.stack(
+                [
+                    rec.tls[links[k][0]][sl, links[k][1]]
+                    if links[k][1] < rec.tls[links[k][0]].shape[1]
+                    else np.full(config.window_steps, ord("O"), np.uint8)
+                    for k in sel
+                ]
+            )
             sig_states = table[np.arange(len(sel))[:, None], chars]
             sig_ids = np.array([links[k][2] for k in sel], np.int64)
             sig_stops = np.array([[*links[k][4], 0.0] for k in sel], np.float64)
@@ -363,4 +440,12 @@ def box_centre(front: np.ndarray, heading: np.ndarray, length: np.ndarray) -> np
     return front - 0.5 * np.asarray(length)[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
 
 
-__all__ = ["RecordConfig", "Recording", "simulate", "cut_scenes", "heading_from_sumo", "box_centre", "smooth_heading"]
+__all__ = [
+    "RecordConfig",
+    "Recording",
+    "simulate",
+    "cut_scenes",
+    "heading_from_sumo",
+    "box_centre",
+    "smooth_heading",
+]

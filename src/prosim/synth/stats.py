@@ -19,8 +19,8 @@ statistics apply to any source, not only to synthesised scenes:
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
-from typing import Iterable
 
 import numpy as np
 
@@ -95,8 +95,15 @@ class CorpusStats:
 
     def missing_behaviours(self) -> list[str]:
         """Names of the behaviours with a zero count."""
-        keys = ("left_turns", "right_turns", "lane_changes", "stops_at_red", "starts_from_stop", "parked_cars",
-                "pedestrians_on_crosswalks")
+        keys = (
+            "left_turns",
+            "right_turns",
+            "lane_changes",
+            "stops_at_red",
+            "starts_from_stop",
+            "parked_cars",
+            "pedestrians_on_crosswalks",
+        )
         return [k for k in keys if getattr(self, k) == 0]
 
     def as_dict(self) -> dict:
@@ -163,8 +170,10 @@ def scene_stats(scene: Scene, stats: CorpusStats, overlap_area: float = 0.5) -> 
     if both.any():
         acc = (speed[:, 1:] - speed[:, :-1]) / dt
         lo, hi = stats.accel_range
-        stats.accel_range = (min(lo, float(acc[both & veh[:, None]].min(initial=np.inf))),
-                             max(hi, float(acc[both & veh[:, None]].max(initial=-np.inf))))
+        stats.accel_range = (
+            min(lo, float(acc[both & veh[:, None]].min(initial=np.inf))),
+            max(hi, float(acc[both & veh[:, None]].max(initial=-np.inf))),
+        )
         dh = np.abs(wrap_angle(ag.heading[:, 1:] - ag.heading[:, :-1]))
         sel = both & veh[:, None]
         if sel.any():
@@ -183,7 +192,9 @@ def scene_stats(scene: Scene, stats: CorpusStats, overlap_area: float = 0.5) -> 
     # starts from a stop
     stopped = valid & (speed < 0.3)
     first_stop = np.where(stopped.any(axis=1), np.argmax(stopped, axis=1), valid.shape[1])
-    later_fast = (valid & (speed > 3.0) & (np.arange(valid.shape[1])[None, :] > first_stop[:, None])).any(axis=1)
+    later_fast = (valid & (speed > 3.0) & (np.arange(valid.shape[1])[None, :] > first_stop[:, None])).any(
+        axis=1
+    )
     stats.starts_from_stop += int((veh & later_fast).sum())
     # lane matching for lane changes and parked cars
     vi = np.flatnonzero(veh)
@@ -191,8 +202,11 @@ def scene_stats(scene: Scene, stats: CorpusStats, overlap_area: float = 0.5) -> 
         sel = valid[vi]
         a_idx, t_idx = np.nonzero(sel)
         lane = np.full(sel.shape, -1)
-        lane[a_idx, t_idx] = _lane_match(scene, ag.position[vi[a_idx], t_idx, :2].astype(np.float64),
-                                         ag.heading[vi[a_idx], t_idx].astype(np.float64))
+        lane[a_idx, t_idx] = _lane_match(
+            scene,
+            ag.position[vi[a_idx], t_idx, :2].astype(np.float64),
+            ag.heading[vi[a_idx], t_idx].astype(np.float64),
+        )
         nbr = set()
         for rel in (MapRelation.LEFT_NEIGHBOR, MapRelation.RIGHT_NEIGHBOR):
             e = m.edges[m.edge_relations == rel]
@@ -205,13 +219,20 @@ def scene_stats(scene: Scene, stats: CorpusStats, overlap_area: float = 0.5) -> 
             change = np.flatnonzero(seq[1:] != seq[:-1])
             for c in change:
                 a, b = int(seq[c]), int(seq[c + 1])
-                if (a, b) in nbr and (seq[c + 1: c + 1 + hold] == b).all() and c + 1 >= hold:
+                if (a, b) in nbr and (seq[c + 1 : c + 1 + hold] == b).all() and c + 1 >= hold:
                     stats.lane_changes += 1
         moved = np.linalg.norm(ag.position[vi, last[vi], :2] - ag.position[vi, first[vi], :2], axis=1)
         still = (np.where(sel, speed[vi], 0.0).max(axis=1) < 0.2) & (moved < 0.5) & (n_valid[vi] >= 10)
         near = np.zeros(sel.shape, bool)
-        near[a_idx, t_idx] = _lane_match(scene, ag.position[vi[a_idx], t_idx, :2].astype(np.float64),
-                                         ag.heading[vi[a_idx], t_idx].astype(np.float64), 1.2) >= 0
+        near[a_idx, t_idx] = (
+            _lane_match(
+                scene,
+                ag.position[vi[a_idx], t_idx, :2].astype(np.float64),
+                ag.heading[vi[a_idx], t_idx].astype(np.float64),
+                1.2,
+            )
+            >= 0
+        )
         off_lane = ~near.any(axis=1)
         stats.parked_cars += int((still & off_lane).sum())
     # stops at red
@@ -256,14 +277,25 @@ def format_stats(stats: CorpusStats) -> str:
     """Human-readable multi-line summary."""
     d = stats.as_dict()
     lines = [f"scenes: {stats.scenes}", f"agents: {stats.agents}"]
-    for k in ("left_turns", "right_turns", "lane_changes", "stops_at_red", "starts_from_stop", "parked_cars",
-              "pedestrians_on_crosswalks"):
+    for k in (
+        "left_turns",
+        "right_turns",
+        "lane_changes",
+        "stops_at_red",
+        "starts_from_stop",
+        "parked_cars",
+        "pedestrians_on_crosswalks",
+    ):
         lines.append(f"{k}: {d[k]}")
     lines.append(f"speed range: {stats.speed_range[0]:.2f} .. {stats.speed_range[1]:.2f} m/s")
-    lines.append(f"vehicle acceleration range: {stats.accel_range[0]:.2f} .. {stats.accel_range[1]:.2f} m/s^2")
+    lines.append(
+        f"vehicle acceleration range: {stats.accel_range[0]:.2f} .. {stats.accel_range[1]:.2f} m/s^2"
+    )
     lines.append(f"max vehicle heading change per step: {stats.max_vehicle_heading_step:.3f} rad")
-    lines.append(f"vehicle-vehicle box overlap: {stats.overlap_steps} of {stats.vehicle_steps} vehicle agent-steps "
-                 f"({100 * stats.overlap_rate:.3f}%)")
+    lines.append(
+        f"vehicle-vehicle box overlap: {stats.overlap_steps} of {stats.vehicle_steps} vehicle agent-steps "
+        f"({100 * stats.overlap_rate:.3f}%)"
+    )
     missing = stats.missing_behaviours()
     lines.append("all behaviours present" if not missing else f"missing behaviours: {', '.join(missing)}")
     return "\n".join(lines)

@@ -15,8 +15,9 @@ import logging
 import os
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from prosim.errors import ProsimError
 
@@ -37,8 +38,9 @@ def sumo_home() -> Path:
     except ImportError:
         env = os.environ.get("SUMO_HOME")
         if not env:
-            raise SumoError("SUMO is not installed; expected `pip install prosim[sumo]` "
-                            "(eclipse-sumo, sumolib, libsumo)") from None
+            raise SumoError(
+                "SUMO is not installed; expected `pip install prosim[sumo]` (eclipse-sumo, sumolib, libsumo)"
+            ) from None
         home = Path(env)
     if not (home / "bin").is_dir():
         raise SumoError("no bin/ folder in the SUMO installation", path=home)
@@ -80,7 +82,9 @@ def libsumo() -> Any:
         try:
             import libsumo as module  # type: ignore[import-not-found]
         except ImportError as err:
-            raise SumoError(f"libsumo is not importable ({err}); expected `pip install prosim[sumo]`") from None
+            raise SumoError(
+                f"libsumo is not importable ({err}); expected `pip install prosim[sumo]`"
+            ) from None
     return module
 
 
@@ -96,8 +100,9 @@ def run_program(args: Sequence[str | os.PathLike[str]], cwd: Path, what: str) ->
     cmd = [os.fspath(a) for a in args]
     if cmd[0].endswith(".py"):
         cmd = [sys.executable, *cmd]
-    proc = subprocess.run(cmd, cwd=cwd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                          text=True, check=False)
+    proc = subprocess.run(
+        cmd, cwd=cwd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, check=False
+    )
     if proc.returncode != 0:
         lines = [ln for ln in proc.stdout.splitlines() if ln.strip()]
         tail = lines[-1] if lines else "no output"

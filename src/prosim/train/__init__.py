@@ -23,6 +23,13 @@ from prosim.train.losses import (
 )
 
 __all__ = [
-    "Stage", "TrainConfig", "load_train_config", "LossWeights", "box_signed_distance", "collision_loss",
-    "imitation_loss", "offroad_loss", "total_loss",
+    "Stage",
+    "TrainConfig",
+    "load_train_config",
+    "LossWeights",
+    "box_signed_distance",
+    "collision_loss",
+    "imitation_loss",
+    "offroad_loss",
+    "total_loss",
 ]

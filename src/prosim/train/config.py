@@ -227,8 +227,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         # fail fast: the batches must be cut with the model's window (the trainer checks each batch too)
         try:
-            self.data.batch.window(self.model.dt).check_against(self.model.window, "data.batch", "model",
-                                                                future=True)
+            self.data.batch.window(self.model.dt).check_against(
+                self.model.window, "data.batch", "model", future=True
+            )
         except ConfigError as err:
             raise ConfigError(err.message, field=f"data.batch.{err.field}") from None
 

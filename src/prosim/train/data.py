@@ -20,8 +20,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -46,8 +47,9 @@ _REF = re.compile(r"<A_?(\d+)>")
 def split_indices(num_scenes: int, holdout: int, limit: int = 0) -> tuple[list[int], list[int]]:
     """``(train, held_out)`` scene indices: the last ``holdout`` scenes are held out."""
     if holdout >= num_scenes:
-        raise ConfigError(f"data.holdout={holdout} leaves no training scene out of {num_scenes}",
-                          field="data.holdout")
+        raise ConfigError(
+            f"data.holdout={holdout} leaves no training scene out of {num_scenes}", field="data.holdout"
+        )
     train = list(range(num_scenes - holdout))
     if limit:
         train = train[:limit]
@@ -65,8 +67,11 @@ def restrict_prompts(scene: Scene, prompts: ScenePrompts | None, keep: np.ndarra
     inter = tuple(it for it in prompts.interactions if all(str(a) in kept_ids for a in it.agents))
     text = prompts.text
     if text:
-        lines = [s for s in text.split("\n")
-                 if s.strip() and all(int(m.group(1)) in kept for m in _REF.finditer(s))]
+        lines = [
+            s
+            for s in text.split("\n")
+            if s.strip() and all(int(m.group(1)) in kept for m in _REF.finditer(s))
+        ]
         text = "\n".join(lines) or None
     return prompts.model_copy(update={"agents": agents, "interactions": inter, "text": text})
 
@@ -84,16 +89,25 @@ class SceneDataset(Dataset):
         label_seed: seed of on-the-fly labelling.
     """
 
-    def __init__(self, source: str, indices: Sequence[int], prompts: PromptSource | None = None,
-                 labels: str | None = None, label_seed: int = 0) -> None:
+    def __init__(
+        self,
+        source: str,
+        indices: Sequence[int],
+        prompts: PromptSource | None = None,
+        labels: str | None = None,
+        label_seed: int = 0,
+    ) -> None:
         self.source = str(source)
         self.indices = list(indices)
         self.prompts = prompts
         self.labels = labels
         self.label_seed = int(label_seed)
         if prompts is PromptSource.LABELS and not labels:
-            raise ConfigError("prompted training with data.prompts=labels needs data.labels (a `prosim label` "
-                              "output directory), or set data.prompts=on_the_fly", field="data.labels")
+            raise ConfigError(
+                "prompted training with data.prompts=labels needs data.labels (a `prosim label` "
+                "output directory), or set data.prompts=on_the_fly",
+                field="data.labels",
+            )
         self._reader: Any = None
         self._store: Any = None
 
@@ -137,7 +151,7 @@ class TrainBatch:
     batch: SceneBatch
     edges: list[RoadEdgeSegments]
 
-    def to(self, device: torch.device | str) -> "TrainBatch":
+    def to(self, device: torch.device | str) -> TrainBatch:
         return TrainBatch(self.batch.to(device), [e.to(device) for e in self.edges])
 
     def __len__(self) -> int:
@@ -148,7 +162,9 @@ class Collator:
     """DataLoader ``collate_fn``: select agents, restrict prompts, :func:`prosim.batch.collate`."""
 
     def __init__(self, config: BatchConfig) -> None:
-        self.config = dataclasses.replace(config, agent_cap=AgentCap.ALL)  # training subsamples (see the module doc)
+        self.config = dataclasses.replace(
+            config, agent_cap=AgentCap.ALL
+        )  # training subsamples (see the module doc)
 
     def __call__(self, items: Sequence[tuple[Scene, ScenePrompts | None]]) -> TrainBatch:
         scenes = [s for s, _ in items]
@@ -163,8 +179,10 @@ def make_dataset(data: DataConfig, stage: Stage, held_out: bool = False) -> Scen
     from prosim.io.registry import open_source
 
     if not data.cache:
-        raise ConfigError("no training data: set data.cache=DIR (a native cache from `prosim convert` or "
-                          "`prosim synth`)", field="data.cache")
+        raise ConfigError(
+            "no training data: set data.cache=DIR (a native cache from `prosim convert` or `prosim synth`)",
+            field="data.cache",
+        )
     n = len(open_source(data.cache))
     train, hold = split_indices(n, data.holdout, data.limit)
     prompts = None if stage is Stage.STAGE1 else data.prompts
@@ -196,10 +214,16 @@ def _lightning_datamodule() -> type:
         def train_dataloader(self) -> DataLoader:
             assert self.train_set is not None
             g = torch.Generator().manual_seed(self.seed)
-            return DataLoader(self.train_set, batch_size=self.data.batch_size, shuffle=True, generator=g,
-                              num_workers=self.data.num_workers, collate_fn=Collator(self.data.batch),
-                              drop_last=len(self.train_set) > self.data.batch_size,
-                              persistent_workers=self.data.num_workers > 0)
+            return DataLoader(
+                self.train_set,
+                batch_size=self.data.batch_size,
+                shuffle=True,
+                generator=g,
+                num_workers=self.data.num_workers,
+                collate_fn=Collator(self.data.batch),
+                drop_last=len(self.train_set) > self.data.batch_size,
+                persistent_workers=self.data.num_workers > 0,
+            )
 
     return ProSimDataModule
 

@@ -20,8 +20,8 @@ future steps; positions are metres in the scene frame, headings radians.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -39,8 +39,16 @@ from prosim.scene.scene import Scene
 from prosim.scene.types import MapFeatureKind
 
 __all__ = [
-    "LossWeights", "LossTerms", "box_signed_distance", "imitation_loss", "collision_loss", "offroad_loss",
-    "total_loss", "road_edges_of_scene", "WindowLoss", "window_loss",
+    "LossWeights",
+    "LossTerms",
+    "box_signed_distance",
+    "imitation_loss",
+    "collision_loss",
+    "offroad_loss",
+    "total_loss",
+    "road_edges_of_scene",
+    "WindowLoss",
+    "window_loss",
 ]
 
 
@@ -73,7 +81,9 @@ class LossTerms:
     offroad: torch.Tensor
 
 
-def imitation_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, delta: float = 1.0) -> torch.Tensor:
+def imitation_loss(
+    pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, delta: float = 1.0
+) -> torch.Tensor:
     """Huber loss between rollout and ground truth over every valid agent and step.
 
     Args:
@@ -102,10 +112,18 @@ class WindowLoss:
     ade: torch.Tensor
 
 
-def window_loss(mean: torch.Tensor, log_std: torch.Tensor, mode_logits: torch.Tensor | None,
-                target_xy: torch.Tensor, target_heading: torch.Tensor, valid: torch.Tensor,
-                heading_weight: float = 1.0, mode_weight: float = 1.0, min_scale: float = 0.05,
-                huber_delta: float = 1.0) -> WindowLoss:
+def window_loss(
+    mean: torch.Tensor,
+    log_std: torch.Tensor,
+    mode_logits: torch.Tensor | None,
+    target_xy: torch.Tensor,
+    target_heading: torch.Tensor,
+    valid: torch.Tensor,
+    heading_weight: float = 1.0,
+    mode_weight: float = 1.0,
+    min_scale: float = 0.05,
+    huber_delta: float = 1.0,
+) -> WindowLoss:
     """Winner-takes-all likelihood of k-step plans against logged windows, in the re-plan frame.
 
     Args:
@@ -124,14 +142,14 @@ def window_loss(mean: torch.Tensor, log_std: torch.Tensor, mode_logits: torch.Te
     """
     if mean.dim() == 4:
         mean, log_std = mean.unsqueeze(2), log_std.unsqueeze(2)
-    plan = torch.cumsum(mean, dim=-2)                               # [N, A, M, k, 3]
+    plan = torch.cumsum(mean, dim=-2)  # [N, A, M, k, 3]
     m = valid.to(mean.dtype)
-    steps = m.sum(-1).clamp_min(1.0)                                # [N, A]
-    dist = torch.linalg.vector_norm(plan[..., :2] - target_xy.unsqueeze(2), dim=-1)   # [N, A, M, k]
-    mode_ade = (dist * m.unsqueeze(2)).sum(-1) / steps.unsqueeze(-1)                   # [N, A, M]
-    best = mode_ade.detach().argmin(-1)                             # [N, A]
+    steps = m.sum(-1).clamp_min(1.0)  # [N, A]
+    dist = torch.linalg.vector_norm(plan[..., :2] - target_xy.unsqueeze(2), dim=-1)  # [N, A, M, k]
+    mode_ade = (dist * m.unsqueeze(2)).sum(-1) / steps.unsqueeze(-1)  # [N, A, M]
+    best = mode_ade.detach().argmin(-1)  # [N, A]
     sel = best[..., None, None, None].expand(*best.shape, 1, *plan.shape[-2:])
-    best_plan = torch.take_along_dim(plan, sel, dim=2)[:, :, 0]     # [N, A, k, 3]
+    best_plan = torch.take_along_dim(plan, sel, dim=2)[:, :, 0]  # [N, A, k, 3]
     best_ls = torch.take_along_dim(log_std, sel, dim=2)[:, :, 0]
     err = best_plan[..., :2] - target_xy
     # the plan is fitted scale-free (Huber); the Laplace scale is fitted to the detached error, so that
@@ -139,7 +157,9 @@ def window_loss(mean: torch.Tensor, log_std: torch.Tensor, mode_logits: torch.Te
     fit = F.huber_loss(err, torch.zeros_like(err), reduction="none", delta=huber_delta).sum(-1)
     scale = torch.exp(best_ls[..., :2]).clamp_min(min_scale)
     nll = fit + (err.detach().abs() / scale + torch.log(scale)).sum(-1)  # [N, A, k]
-    dh = torch.atan2(torch.sin(best_plan[..., 2] - target_heading), torch.cos(best_plan[..., 2] - target_heading))
+    dh = torch.atan2(
+        torch.sin(best_plan[..., 2] - target_heading), torch.cos(best_plan[..., 2] - target_heading)
+    )
     head = F.huber_loss(dh, torch.zeros_like(dh), reduction="none", delta=huber_delta)
     denom = m.sum().clamp_min(1.0)
     position_nll = (nll * m).sum() / denom
@@ -150,13 +170,21 @@ def window_loss(mean: torch.Tensor, log_std: torch.Tensor, mode_logits: torch.Te
         mode_ce = (ce * agent_ok).sum() / agent_ok.sum().clamp_min(1.0)
     else:
         mode_ce = mean.new_zeros(())
-    ade = (torch.take_along_dim(mode_ade, best.unsqueeze(-1), -1)[..., 0] * agent_ok).sum() / agent_ok.sum().clamp_min(1.0)
+    ade = (
+        torch.take_along_dim(mode_ade, best.unsqueeze(-1), -1)[..., 0] * agent_ok
+    ).sum() / agent_ok.sum().clamp_min(1.0)
     total = position_nll + heading_weight * heading + mode_weight * mode_ce
     return WindowLoss(total, position_nll, heading, mode_ce, ade.detach())
 
 
-def collision_loss(position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor, valid: torch.Tensor,
-                   cutoff: float = 1.0, margin: float = 0.0) -> torch.Tensor:
+def collision_loss(
+    position: torch.Tensor,
+    heading: torch.Tensor,
+    size: torch.Tensor,
+    valid: torch.Tensor,
+    cutoff: float = 1.0,
+    margin: float = 0.0,
+) -> torch.Tensor:
     """Penalty on overlapping agent boxes, per pair per step.
 
     Args:
@@ -172,7 +200,7 @@ def collision_loss(position: torch.Tensor, heading: torch.Tensor, size: torch.Te
         agent-steps (metres). Exactly 0 when no two valid boxes overlap (with ``margin = 0``).
     """
     b, a, t = heading.shape
-    center = position.permute(0, 2, 1, 3)                      # [B, T, A, 2]
+    center = position.permute(0, 2, 1, 3)  # [B, T, A, 2]
     head = heading.permute(0, 2, 1)
     ok = valid.permute(0, 2, 1).bool()
     length = size[..., 0].unsqueeze(1).expand(b, t, a)
@@ -191,12 +219,13 @@ def road_edges_of_scene(scene: Scene, dtype: torch.dtype = torch.float32) -> Roa
     kinds = np.asarray(m.kinds)
     off = np.asarray(m.point_offsets)
     pts = np.asarray(m.points)
-    lines = [pts[off[i]:off[i + 1], :2] for i in np.flatnonzero(kinds == int(MapFeatureKind.ROAD_EDGE))]
+    lines = [pts[off[i] : off[i + 1], :2] for i in np.flatnonzero(kinds == int(MapFeatureKind.ROAD_EDGE))]
     return RoadEdgeSegments.from_polylines(lines, wosac_padding_quirk=False, dtype=dtype)
 
 
-def corner_road_distance(position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor,
-                         edges: RoadEdgeSegments) -> torch.Tensor:
+def corner_road_distance(
+    position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor, edges: RoadEdgeSegments
+) -> torch.Tensor:
     """Signed distance (inside the road positive, metres) of the 4 box corners of one scene's agents.
 
     Args:
@@ -207,11 +236,18 @@ def corner_road_distance(position: torch.Tensor, heading: torch.Tensor, size: to
     """
     a, t = heading.shape
     corners = box_corners(position, heading, size[:, None, 0].expand(a, t), size[:, None, 1].expand(a, t))
-    return signed_distance_to_polylines(corners, edges.to(position.device, position.dtype), inside_positive=True)
+    return signed_distance_to_polylines(
+        corners, edges.to(position.device, position.dtype), inside_positive=True
+    )
 
 
-def offroad_loss(position: torch.Tensor, heading: torch.Tensor, size: torch.Tensor, valid: torch.Tensor,
-                 edges: Sequence[RoadEdgeSegments | None]) -> torch.Tensor:
+def offroad_loss(
+    position: torch.Tensor,
+    heading: torch.Tensor,
+    size: torch.Tensor,
+    valid: torch.Tensor,
+    edges: Sequence[RoadEdgeSegments | None],
+) -> torch.Tensor:
     """Penalty on box corners outside the road.
 
     Args:
@@ -231,14 +267,19 @@ def offroad_loss(position: torch.Tensor, heading: torch.Tensor, size: torch.Tens
         rows = valid[i].any(-1).nonzero().squeeze(-1)
         if rows.numel() == 0:
             continue
-        d = corner_road_distance(position[i, rows], heading[i, rows], size[i, rows], seg)   # [a, T, 4]
+        d = corner_road_distance(position[i, rows], heading[i, rows], size[i, rows], seg)  # [a, T, 4]
         pen = F.relu(-d).sum(-1) * valid[i, rows].to(d.dtype)
         total = total + pen.sum()
     return total / count
 
 
-def total_loss(imitation: torch.Tensor, collision: torch.Tensor, offroad: torch.Tensor,
-               weights: LossWeights = LossWeights()) -> LossTerms:
+def total_loss(
+    imitation: torch.Tensor,
+    collision: torch.Tensor,
+    offroad: torch.Tensor,
+    weights: LossWeights = LossWeights(),
+) -> LossTerms:
     """``L_IL + lambda1 * L_col + lambda2 * L_off`` and its terms."""
-    return LossTerms(imitation + weights.collision * collision + weights.offroad * offroad,
-                     imitation, collision, offroad)
+    return LossTerms(
+        imitation + weights.collision * collision + weights.offroad * offroad, imitation, collision, offroad
+    )

@@ -30,9 +30,9 @@ from torch import nn
 
 from prosim.errors import FormatError
 from prosim.model import ProSimModel
+from prosim.model.policy import PolicyState, finite_difference_velocity
 from prosim.scene import frames
 from prosim.scene.types import AgentType
-from prosim.model.policy import PolicyState, finite_difference_velocity
 from prosim.train.config import RolloutMode, Stage, TrainConfig, config_dict
 from prosim.train.data import TrainBatch
 from prosim.train.losses import (
@@ -83,14 +83,26 @@ def load_model_weights(model: ProSimModel, path: str) -> None:
         raise FormatError(f"cannot read safetensors weights: {err}", path=path) from None
     missing, unexpected = model.load_state_dict(tensors, strict=False)
     fresh_text = not any(k.startswith("generator.text.") for k in tensors)  # e.g. stage-1 weights
-    missing = [k for k in missing if not frozen_lm_key(k) and not (fresh_text and k.startswith("generator.text."))]
+    missing = [
+        k for k in missing if not frozen_lm_key(k) and not (fresh_text and k.startswith("generator.text."))
+    ]
     if missing or unexpected:
-        raise FormatError(f"weights do not match the model config: missing {missing[:3]}, unexpected "
-                          f"{unexpected[:3]}", path=path)
+        raise FormatError(
+            f"weights do not match the model config: missing {missing[:3]}, unexpected {unexpected[:3]}",
+            path=path,
+        )
 
 
-def prepare_prompts(batch: Any, stage: Stage, ratio: float, text_prob: float, text_sentences: int,
-                    seed: int, step: int, rank: int = 0) -> Any:
+def prepare_prompts(
+    batch: Any,
+    stage: Stage,
+    ratio: float,
+    text_prob: float,
+    text_sentences: int,
+    seed: int,
+    step: int,
+    rank: int = 0,
+) -> Any:
     """A copy of ``batch`` with the stage's prompts.
 
     Stage 1: every prompt mask False, no text. LM pretraining: text only (kept for every scene, a random
@@ -140,8 +152,13 @@ def _subsample(text: str | None, k: int, rng: np.random.Generator) -> str | None
     return "\n".join(lines) or None
 
 
-def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int, start_from: Any | None = None,
-                           max_drift: float = float("inf")) -> tuple[Any, PolicyState, dict[str, torch.Tensor]]:
+def teacher_forced_windows(
+    model: ProSimModel,
+    batch: Any,
+    history_steps: int,
+    start_from: Any | None = None,
+    max_drift: float = float("inf"),
+) -> tuple[Any, PolicyState, dict[str, torch.Tensor]]:
     """The rollout context and policy states of every re-plan window of ``batch``, batched as rows.
 
     Window ``j`` (``0 <= j < T / k``) starts after ``j * k`` future steps: its state is the history of the
@@ -162,19 +179,21 @@ def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int, s
     k, w, t_future, horizon = cfg.replan_every, cfg.history_steps, cfg.future_steps, cfg.horizon
     n_win = t_future // k
     if history_steps < w:
-        raise FormatError(f"teacher forcing needs {w} history steps, the batch has {history_steps}",
-                          field="batch.history_steps")
+        raise FormatError(
+            f"teacher forcing needs {w} history steps, the batch has {history_steps}",
+            field="batch.history_steps",
+        )
     ctx = model.prepare(batch, n_win, temperature=0.0)
     dev = batch.agent_pos.device
-    starts = history_steps + k * torch.arange(n_win, device=dev)                     # first future step
-    hist_idx = starts[:, None] - w + torch.arange(w, device=dev)[None]              # [J, W]
+    starts = history_steps + k * torch.arange(n_win, device=dev)  # first future step
+    hist_idx = starts[:, None] - w + torch.arange(w, device=dev)[None]  # [J, W]
     last = batch.agent_pos.shape[2] - 1
-    fut_raw = starts[:, None] + torch.arange(horizon, device=dev)[None]             # [J, H]
+    fut_raw = starts[:, None] + torch.arange(horizon, device=dev)[None]  # [J, H]
     fut_idx = fut_raw.clamp_max(last)
     b, a = batch.agent_mask.shape
 
-    def rows(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:                   # [B, A, T, ...] -> [B*J, A, n, ...]
-        g = x[:, :, idx]                                                            # [B, A, J, n, ...]
+    def rows(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:  # [B, A, T, ...] -> [B*J, A, n, ...]
+        g = x[:, :, idx]  # [B, A, J, n, ...]
         return g.transpose(1, 2).reshape(b * n_win, a, *g.shape[3:])
 
     # velocities as the closed loop sees them: logged up to the current step, then finite differences
@@ -183,9 +202,15 @@ def teacher_forced_windows(model: ProSimModel, batch: Any, history_steps: int, s
     pos_all, head_all, valid_all = batch.agent_pos, batch.agent_heading, batch.agent_valid.bool()
     if start_from is not None:
         t = start_from.position.shape[3]
-        pos_all = torch.cat([pos_all[:, :, :h], start_from.position[:, 0].detach(), pos_all[:, :, h + t:]], 2)
-        head_all = torch.cat([head_all[:, :, :h], start_from.heading[:, 0].detach(), head_all[:, :, h + t:]], 2)
-        valid_all = torch.cat([valid_all[:, :, :h], start_from.valid[:, 0].bool(), valid_all[:, :, h + t:]], 2)
+        pos_all = torch.cat(
+            [pos_all[:, :, :h], start_from.position[:, 0].detach(), pos_all[:, :, h + t :]], 2
+        )
+        head_all = torch.cat(
+            [head_all[:, :, :h], start_from.heading[:, 0].detach(), head_all[:, :, h + t :]], 2
+        )
+        valid_all = torch.cat(
+            [valid_all[:, :, :h], start_from.valid[:, 0].bool(), valid_all[:, :, h + t :]], 2
+        )
     fd = finite_difference_velocity(pos_all, cfg.dt)
     vel_all = torch.cat([batch.agent_vel[:, :, :h], fd[:, :, h:]], 2)
     pos, head = rows(pos_all, hist_idx), rows(head_all, hist_idx)
@@ -229,15 +254,20 @@ def _lightning_module() -> type:
             self.save_hyperparameters({"config": config_dict(config)})
             self.model = ProSimModel(config.model_config())
             self.strict_loading = False  # frozen LM weights are not in checkpoints
-            self.weights = LossWeights(config.loss.collision, config.loss.offroad, config.loss.huber_delta,
-                                       config.loss.collision_cutoff)
+            self.weights = LossWeights(
+                config.loss.collision,
+                config.loss.offroad,
+                config.loss.huber_delta,
+                config.loss.collision_cutoff,
+            )
             self.goal_head: GoalHead | None = None
             if config.trainer.init_from:
                 load_model_weights(self.model, config.trainer.init_from)
             if config.stage is Stage.LM_PRETRAIN:
                 if self.model.generator.text is None:
-                    raise FormatError("LM pretraining needs a model with a text module (set model.text)",
-                                      field="model.text")
+                    raise FormatError(
+                        "LM pretraining needs a model with a text module (set model.text)", field="model.text"
+                    )
                 self.goal_head = GoalHead(self.model.config.hidden_dim)
                 text_params = list(self.model.generator.text.trainable_parameters())  # LoRA + adaptors
                 for p in self.model.parameters():
@@ -248,8 +278,16 @@ def _lightning_module() -> type:
         # ------------------------------------------------------------------ steps
         def _prompted(self, batch: Any) -> Any:
             c = self.config
-            return prepare_prompts(batch, c.stage, c.data.prompt_mask_ratio, c.data.text_prob,
-                                   c.data.text_sentences, c.trainer.seed, int(self.global_step), int(self.global_rank))
+            return prepare_prompts(
+                batch,
+                c.stage,
+                c.data.prompt_mask_ratio,
+                c.data.text_prob,
+                c.data.text_sentences,
+                c.trainer.seed,
+                int(self.global_step),
+                int(self.global_rank),
+            )
 
         def rollout_losses(self, tb: TrainBatch, batch: Any) -> LossTerms:
             """Closed-loop rollout of ``batch`` and the three losses against its log."""
@@ -258,8 +296,8 @@ def _lightning_module() -> type:
             batch.window.check_against(cfg.window, "the training batch", "the model", future=True)
             hist = batch.window.history_steps
             pos, head, valid = ro.position[:, 0], ro.heading[:, 0], ro.valid[:, 0]
-            gt = batch.agent_pos[:, :, hist:hist + cfg.future_steps]
-            gt_valid = batch.agent_valid[:, :, hist:hist + cfg.future_steps].bool()
+            gt = batch.agent_pos[:, :, hist : hist + cfg.future_steps]
+            gt_valid = batch.agent_valid[:, :, hist : hist + cfg.future_steps].bool()
             il = imitation_loss(pos, gt, valid & gt_valid, self.config.loss.huber_delta)
             col = collision_loss(pos, head, batch.agent_size, valid, self.config.loss.collision_cutoff)
             off_mask = valid
@@ -268,8 +306,13 @@ def _lightning_module() -> type:
             if self.config.loss.offroad_gt_onroad_only:
                 off_mask = off_mask & gt_onroad(batch, tb.edges, hist - 1).unsqueeze(-1)
             k = max(1, self.config.loss.offroad_stride)
-            off = offroad_loss(pos[:, :, k - 1::k], head[:, :, k - 1::k], batch.agent_size,
-                               off_mask[:, :, k - 1::k], tb.edges)
+            off = offroad_loss(
+                pos[:, :, k - 1 :: k],
+                head[:, :, k - 1 :: k],
+                batch.agent_size,
+                off_mask[:, :, k - 1 :: k],
+                tb.edges,
+            )
             return total_loss(il, col, off, self.weights)
 
         def teacher_forced_losses(self, batch: Any) -> WindowLoss:
@@ -279,16 +322,29 @@ def _lightning_module() -> type:
             start_from = None
             if self.config.trainer.rollout is RolloutMode.SELF_FORCED:
                 g = torch.Generator(device=batch.agent_pos.device).manual_seed(
-                    int(self.config.trainer.seed) * 1_000_003 + int(self.global_step))
+                    int(self.config.trainer.seed) * 1_000_003 + int(self.global_step)
+                )
                 with torch.no_grad():
-                    start_from = self.model.rollout(batch, 1, generator=g,
-                                                    temperature=self.config.trainer.train_temperature)
-            ctx, state, target = teacher_forced_windows(self.model, batch, hist, start_from,
-                                                        self.config.loss.self_forced_max_drift)
+                    start_from = self.model.rollout(
+                        batch, 1, generator=g, temperature=self.config.trainer.train_temperature
+                    )
+            ctx, state, target = teacher_forced_windows(
+                self.model, batch, hist, start_from, self.config.loss.self_forced_max_drift
+            )
             out = self.model.policy_step(ctx, state)
             c = self.config.loss
-            return window_loss(out.mean, out.log_std, out.mode_logits, target["xy"], target["heading"],
-                               target["valid"], c.heading_weight, c.mode_weight, c.min_scale, c.huber_delta)
+            return window_loss(
+                out.mean,
+                out.log_std,
+                out.mode_logits,
+                target["xy"],
+                target["heading"],
+                target["valid"],
+                c.heading_weight,
+                c.mode_weight,
+                c.min_scale,
+                c.huber_delta,
+            )
 
         def goal_loss(self, batch: Any, goal: torch.Tensor, goal_mask: torch.Tensor) -> torch.Tensor:
             """LM pretraining: MSE of the goal head's prediction from the policy tokens of ``batch`` (text
@@ -332,8 +388,11 @@ def _lightning_module() -> type:
             return terms.total
 
         def transfer_batch_to_device(self, batch: Any, device: torch.device, dataloader_idx: int) -> Any:
-            return batch.to(device) if isinstance(batch, TrainBatch) else super().transfer_batch_to_device(
-                batch, device, dataloader_idx)
+            return (
+                batch.to(device)
+                if isinstance(batch, TrainBatch)
+                else super().transfer_batch_to_device(batch, device, dataloader_idx)
+            )
 
         # ------------------------------------------------------------------ optimiser
         def configure_optimizers(self) -> Any:
@@ -342,8 +401,12 @@ def _lightning_module() -> type:
             opt = torch.optim.AdamW(params, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
             total = self.config.trainer.max_steps
             sched = torch.optim.lr_scheduler.LambdaLR(
-                opt, lambda s: lr_factor(s, o.warmup_steps, total, o.warmup_start_factor, o.min_lr_factor))
-            return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
+                opt, lambda s: lr_factor(s, o.warmup_steps, total, o.warmup_start_factor, o.min_lr_factor)
+            )
+            return {
+                "optimizer": opt,
+                "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1},
+            }
 
         # ------------------------------------------------------------------ checkpoints
         def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
@@ -357,8 +420,11 @@ def _lightning_module() -> type:
             missing = [k for k in own - set(sd) if not frozen_lm_key(k)]
             unexpected = [k for k in set(sd) - own]
             if missing or unexpected:
-                raise FormatError(f"checkpoint does not match this run's model: missing {sorted(missing)[:3]}, "
-                                  f"unexpected {sorted(unexpected)[:3]}", field="state_dict")
+                raise FormatError(
+                    f"checkpoint does not match this run's model: missing {sorted(missing)[:3]}, "
+                    f"unexpected {sorted(unexpected)[:3]}",
+                    field="state_dict",
+                )
 
     return ProSimLightningModule
 
@@ -375,8 +441,12 @@ def gt_onroad(batch: Any, edges: list[Any], step: int) -> torch.Tensor:
         rows = ok.nonzero().squeeze(-1)
         if rows.numel() == 0:
             continue
-        d = corner_road_distance(batch.agent_pos[i, rows, step:step + 1], batch.agent_heading[i, rows, step:step + 1],
-                                 batch.agent_size[i, rows], seg)
+        d = corner_road_distance(
+            batch.agent_pos[i, rows, step : step + 1],
+            batch.agent_heading[i, rows, step : step + 1],
+            batch.agent_size[i, rows],
+            seg,
+        )
         out[i, rows] = (d >= 0).all(-1).all(-1)
     return out
 

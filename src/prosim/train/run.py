@@ -59,10 +59,14 @@ def export_model(model: Any, out_dir: str | Path) -> Path:
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items() if not frozen_lm_key(k)}
+    tensors = {
+        k: v.detach().contiguous().cpu() for k, v in model.state_dict().items() if not frozen_lm_key(k)
+    }
     path = out / "model.safetensors"
     atomic_write_bytes(path, save(tensors, metadata={"prosim_model_config": model.config.to_json()}))
-    atomic_write_text(out / "model_config.json", json.dumps(model.config.to_dict(), indent=2, sort_keys=True) + "\n")
+    atomic_write_text(
+        out / "model_config.json", json.dumps(model.config.to_dict(), indent=2, sort_keys=True) + "\n"
+    )
     return path
 
 
@@ -78,10 +82,16 @@ def build_trainer(config: TrainConfig, max_steps: int | None = None) -> Any:
     if t.strategy.startswith("ddp") and t.process_group_backend:
         from lightning.pytorch.strategies import DDPStrategy
 
-        strategy = DDPStrategy(process_group_backend=t.process_group_backend,
-                               start_method="spawn" if t.strategy == "ddp_spawn" else "popen")
-    ckpt = ModelCheckpoint(dirpath=out / "checkpoints", save_last=True, save_top_k=0,
-                           every_n_train_steps=max(1, t.checkpoint_every_n_steps))
+        strategy = DDPStrategy(
+            process_group_backend=t.process_group_backend,
+            start_method="spawn" if t.strategy == "ddp_spawn" else "popen",
+        )
+    ckpt = ModelCheckpoint(
+        dirpath=out / "checkpoints",
+        save_last=True,
+        save_top_k=0,
+        every_n_train_steps=max(1, t.checkpoint_every_n_steps),
+    )
     # a new version_N per (resumed) run part, so earlier parts' logs are never overwritten
     loggers = [CSVLogger(out, name="csv")]
     try:
@@ -89,13 +99,25 @@ def build_trainer(config: TrainConfig, max_steps: int | None = None) -> Any:
     except ModuleNotFoundError:  # tensorboard missing: CSV only
         log.warning("tensorboard is not installed; logging to CSV only")
     return pl.Trainer(
-        max_steps=t.max_steps if max_steps is None else max_steps, max_epochs=-1, max_time=t.max_time,
-        accelerator=t.accelerator, devices=t.devices, num_nodes=t.num_nodes, strategy=strategy,
-        precision=Precision(t.precision).value, gradient_clip_val=config.optim.grad_clip or None,
-        log_every_n_steps=t.log_every_n_steps, callbacks=[ckpt, LearningRateMonitor("step")],
-        logger=loggers, enable_progress_bar=t.progress_bar, enable_model_summary=False,
-        default_root_dir=out, deterministic=t.deterministic, num_sanity_val_steps=0,
-        use_distributed_sampler=True)
+        max_steps=t.max_steps if max_steps is None else max_steps,
+        max_epochs=-1,
+        max_time=t.max_time,
+        accelerator=t.accelerator,
+        devices=t.devices,
+        num_nodes=t.num_nodes,
+        strategy=strategy,
+        precision=Precision(t.precision).value,
+        gradient_clip_val=config.optim.grad_clip or None,
+        log_every_n_steps=t.log_every_n_steps,
+        callbacks=[ckpt, LearningRateMonitor("step")],
+        logger=loggers,
+        enable_progress_bar=t.progress_bar,
+        enable_model_summary=False,
+        default_root_dir=out,
+        deterministic=t.deterministic,
+        num_sanity_val_steps=0,
+        use_distributed_sampler=True,
+    )
 
 
 def train(config: TrainConfig, max_steps: int | None = None) -> TrainResult:
@@ -103,16 +125,17 @@ def train(config: TrainConfig, max_steps: int | None = None) -> TrainResult:
     stopping step (the schedule still spans ``trainer.max_steps``), e.g. to stop a run early."""
     import lightning.pytorch as pl
 
+    from prosim.errors import ConfigError
     from prosim.train.data import ProSimDataModule
     from prosim.train.module import ProSimLightningModule
-
-    from prosim.errors import ConfigError
 
     t0 = time.time()
     t = config.trainer
     if not config.data.cache:
-        raise ConfigError("no training data: set data.cache=DIR (a native cache from `prosim convert` or "
-                          "`prosim synth`)", field="data.cache")
+        raise ConfigError(
+            "no training data: set data.cache=DIR (a native cache from `prosim convert` or `prosim synth`)",
+            field="data.cache",
+        )
     out = Path(t.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pl.seed_everything(t.seed, workers=True, verbose=False)
@@ -166,7 +189,9 @@ def load_checkpoint_state(path: str | Path) -> dict[str, Any]:
         state = torch.load(str(path), map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - torch raises UnpicklingError, RuntimeError, OSError, EOFError, ...
         text = " ".join(str(err).split())[:200]
-        raise FormatError(f"cannot read the checkpoint safely ({type(err).__name__}: {text})", path=path) from None
+        raise FormatError(
+            f"cannot read the checkpoint safely ({type(err).__name__}: {text})", path=path
+        ) from None
     if not isinstance(state, dict):
         raise FormatError("not a Lightning checkpoint (expected a dict)", path=path)
     return state
@@ -185,12 +210,16 @@ def export_checkpoint(ckpt_path: str | Path, out_dir: str | Path) -> Path:
     try:
         config = from_dict(TrainConfig, ck["hyper_parameters"]["config"], source=str(ckpt_path))
     except KeyError:
-        raise FormatError("not a prosim training checkpoint (no hyper_parameters.config)", path=ckpt_path) from None
+        raise FormatError(
+            "not a prosim training checkpoint (no hyper_parameters.config)", path=ckpt_path
+        ) from None
     model = ProSimModel(config.model_config())
-    sd = {k[len("model."):]: v for k, v in ck["state_dict"].items() if k.startswith("model.")}
+    sd = {k[len("model.") :]: v for k, v in ck["state_dict"].items() if k.startswith("model.")}
     missing, unexpected = model.load_state_dict(sd, strict=False)
     missing = [k for k in missing if not frozen_lm_key(k)]
     if missing or unexpected:
-        raise FormatError(f"checkpoint does not match its config: missing {missing[:3]}, unexpected {unexpected[:3]}",
-                          path=ckpt_path)
+        raise FormatError(
+            f"checkpoint does not match its config: missing {missing[:3]}, unexpected {unexpected[:3]}",
+            path=ckpt_path,
+        )
     return export_model(model, out_dir)

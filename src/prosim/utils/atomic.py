@@ -16,8 +16,20 @@ from typing import IO
 from prosim.errors import OutputError, ProsimError
 
 #: errno values of a location that cannot take the output (raised as :class:`OutputError`)
-_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT, errno.EFBIG,
-                           errno.EIO, errno.ENOTDIR, errno.EEXIST, errno.ENAMETOOLONG})
+_WRITE_ERRNOS = frozenset(
+    {
+        errno.ENOSPC,
+        errno.EROFS,
+        errno.EACCES,
+        errno.EPERM,
+        errno.EDQUOT,
+        errno.EFBIG,
+        errno.EIO,
+        errno.ENOTDIR,
+        errno.EEXIST,
+        errno.ENAMETOOLONG,
+    }
+)
 
 
 def _output_error(target: Path, err: OSError) -> OutputError:

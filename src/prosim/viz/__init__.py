@@ -11,5 +11,13 @@ from prosim.viz.render import (
     write_video,
 )
 
-__all__ = ["PromptMarks", "SceneRenderer", "Trajectories", "box_corners", "prompt_marks", "render_frame",
-           "write_strip", "write_video"]
+__all__ = [
+    "PromptMarks",
+    "SceneRenderer",
+    "Trajectories",
+    "box_corners",
+    "prompt_marks",
+    "render_frame",
+    "write_strip",
+    "write_video",
+]

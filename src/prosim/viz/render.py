@@ -11,9 +11,10 @@ needed.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import matplotlib
 
@@ -31,15 +32,27 @@ UNPROMPTED_COLOR = "#2ca02c"
 SDC_COLOR = "#1f1f1f"
 PROMPT_COLORS = ("#1f77b4", "#d62728", "#9467bd", "#ff7f0e", "#e377c2", "#17becf", "#8c564b", "#bcbd22")
 SIGNAL_COLORS = {
-    SignalState.STOP: "#d62728", SignalState.ARROW_STOP: "#d62728", SignalState.FLASHING_STOP: "#d62728",
-    SignalState.CAUTION: "#ffbf00", SignalState.ARROW_CAUTION: "#ffbf00",
-    SignalState.FLASHING_CAUTION: "#ffbf00", SignalState.GO: "#2ca02c", SignalState.ARROW_GO: "#2ca02c",
+    SignalState.STOP: "#d62728",
+    SignalState.ARROW_STOP: "#d62728",
+    SignalState.FLASHING_STOP: "#d62728",
+    SignalState.CAUTION: "#ffbf00",
+    SignalState.ARROW_CAUTION: "#ffbf00",
+    SignalState.FLASHING_CAUTION: "#ffbf00",
+    SignalState.GO: "#2ca02c",
+    SignalState.ARROW_GO: "#2ca02c",
 }
-_YELLOW_LINES = {RoadLineType.BROKEN_SINGLE_YELLOW, RoadLineType.BROKEN_DOUBLE_YELLOW,
-                 RoadLineType.SOLID_SINGLE_YELLOW, RoadLineType.SOLID_DOUBLE_YELLOW,
-                 RoadLineType.PASSING_DOUBLE_YELLOW}
-_BROKEN_LINES = {RoadLineType.BROKEN_SINGLE_WHITE, RoadLineType.BROKEN_SINGLE_YELLOW,
-                 RoadLineType.BROKEN_DOUBLE_YELLOW}
+_YELLOW_LINES = {
+    RoadLineType.BROKEN_SINGLE_YELLOW,
+    RoadLineType.BROKEN_DOUBLE_YELLOW,
+    RoadLineType.SOLID_SINGLE_YELLOW,
+    RoadLineType.SOLID_DOUBLE_YELLOW,
+    RoadLineType.PASSING_DOUBLE_YELLOW,
+}
+_BROKEN_LINES = {
+    RoadLineType.BROKEN_SINGLE_WHITE,
+    RoadLineType.BROKEN_SINGLE_YELLOW,
+    RoadLineType.BROKEN_DOUBLE_YELLOW,
+}
 
 
 @dataclass(frozen=True)
@@ -61,14 +74,25 @@ class Trajectories:
     current_index: int
 
     @classmethod
-    def from_scene(cls, scene: Scene) -> "Trajectories":
+    def from_scene(cls, scene: Scene) -> Trajectories:
         """The logged trajectories of ``scene`` (all steps)."""
-        return cls(np.asarray(scene.agents.position[..., :2]), np.asarray(scene.agents.heading),
-                   np.asarray(scene.agents.valid), _agent_box_size(scene), scene.current_index)
+        return cls(
+            np.asarray(scene.agents.position[..., :2]),
+            np.asarray(scene.agents.heading),
+            np.asarray(scene.agents.valid),
+            _agent_box_size(scene),
+            scene.current_index,
+        )
 
     @classmethod
-    def from_future(cls, scene: Scene, position: np.ndarray, heading: np.ndarray, valid: np.ndarray,
-                    agent_index: np.ndarray | None = None) -> "Trajectories":
+    def from_future(
+        cls,
+        scene: Scene,
+        position: np.ndarray,
+        heading: np.ndarray,
+        valid: np.ndarray,
+        agent_index: np.ndarray | None = None,
+    ) -> Trajectories:
         """History from the log up to ``current_index``, then a simulated future.
 
         Args:
@@ -92,9 +116,9 @@ class Trajectories:
         val[:, :n_log] = scene.agents.valid[:, :n_log]
         keep = idx >= 0
         rows = idx[keep]
-        pos[rows, ci + 1:] = position[keep]
-        head[rows, ci + 1:] = np.asarray(heading)[keep]
-        val[rows, ci + 1:] = np.asarray(valid, bool)[keep]
+        pos[rows, ci + 1 :] = position[keep]
+        head[rows, ci + 1 :] = np.asarray(heading)[keep]
+        val[rows, ci + 1 :] = np.asarray(valid, bool)[keep]
         return cls(pos, head, val, _agent_box_size(scene), ci)
 
     @property
@@ -136,7 +160,7 @@ class PromptMarks:
     captions: list[tuple[str, str]]
 
     @classmethod
-    def empty(cls) -> "PromptMarks":
+    def empty(cls) -> PromptMarks:
         return cls({}, {}, {}, [])
 
 
@@ -195,10 +219,18 @@ class SceneRenderer:
         dpi: dots per inch.
     """
 
-    def __init__(self, scene: Scene, trajectories: Trajectories | None = None, prompts: Any | None = None,
-                 view_radius: float | None = None, center: Sequence[float] | None = None,
-                 figsize: tuple[float, float] = (6.0, 6.0), dpi: int = 100, title: str | None = None,
-                 label_agents: bool = True) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        trajectories: Trajectories | None = None,
+        prompts: Any | None = None,
+        view_radius: float | None = None,
+        center: Sequence[float] | None = None,
+        figsize: tuple[float, float] = (6.0, 6.0),
+        dpi: int = 100,
+        title: str | None = None,
+        label_agents: bool = True,
+    ) -> None:
         self.scene = scene
         self.traj = trajectories or Trajectories.from_scene(scene)
         self.marks = prompt_marks(scene, prompts)
@@ -215,7 +247,11 @@ class SceneRenderer:
         ci = self.traj.current_index
         if center is None:
             sdc = scene.sdc_index
-            center = self.traj.position[sdc, ci] if self.traj.valid[sdc, ci] else self.traj.position[self.traj.valid].mean(0)
+            center = (
+                self.traj.position[sdc, ci]
+                if self.traj.valid[sdc, ci]
+                else self.traj.position[self.traj.valid].mean(0)
+            )
         self.center = np.asarray(center, np.float32)
         if view_radius is None:
             pts = self.traj.position[self.traj.valid]
@@ -228,7 +264,9 @@ class SceneRenderer:
         self._draw_prompts()
         for row, (color, text) in enumerate(self.marks.captions[:8]):
             short = text if len(text) < 110 else text[:107] + "..."
-            self.fig.text(0.03, (0.22 * (n_captions - row - 1) + 0.08) / height, short, color=color, fontsize=8)
+            self.fig.text(
+                0.03, (0.22 * (n_captions - row - 1) + 0.08) / height, short, color=color, fontsize=8
+            )
         self.label = title or ""
         self.title = self.ax.set_title(self.label, fontsize=9)
         self._boxes = PolyCollection([], zorder=5, linewidths=0.6)
@@ -273,22 +311,37 @@ class SceneRenderer:
         ax.add_collection(LineCollection(lanes, colors="#b0b0b0", linewidths=0.6, zorder=1))
         ax.add_collection(LineCollection(edges, colors="#202020", linewidths=1.2, zorder=2))
         ax.add_collection(LineCollection(white, colors="#8a8a8a", linewidths=0.7, zorder=1))
-        ax.add_collection(LineCollection(white_b, colors="#8a8a8a", linewidths=0.7, linestyles="--", zorder=1))
+        ax.add_collection(
+            LineCollection(white_b, colors="#8a8a8a", linewidths=0.7, linestyles="--", zorder=1)
+        )
         ax.add_collection(LineCollection(yellow, colors="#d4a000", linewidths=0.9, zorder=1))
-        ax.add_collection(LineCollection(yellow_b, colors="#d4a000", linewidths=0.9, linestyles="--", zorder=1))
-        fill = {MapFeatureKind.CROSSWALK: "#c8c8ff", MapFeatureKind.SPEED_BUMP: "#ffd0a0",
-                MapFeatureKind.DRIVEWAY: "#e0e0e0"}
+        ax.add_collection(
+            LineCollection(yellow_b, colors="#d4a000", linewidths=0.9, linestyles="--", zorder=1)
+        )
+        fill = {
+            MapFeatureKind.CROSSWALK: "#c8c8ff",
+            MapFeatureKind.SPEED_BUMP: "#ffd0a0",
+            MapFeatureKind.DRIVEWAY: "#e0e0e0",
+        }
         if polys:
-            ax.add_collection(PolyCollection([p for _, p in polys], facecolors=[fill[k] for k, _ in polys],
-                                             edgecolors="none", alpha=0.7, zorder=0))
+            ax.add_collection(
+                PolyCollection(
+                    [p for _, p in polys],
+                    facecolors=[fill[k] for k, _ in polys],
+                    edgecolors="none",
+                    alpha=0.7,
+                    zorder=0,
+                )
+            )
         if stops:
             s = np.asarray(stops)
             ax.scatter(s[:, 0], s[:, 1], marker="8", s=30, c="#c00000", zorder=4)
 
     def _draw_prompts(self) -> None:
         for index, goal in self.marks.goals.items():
-            self.ax.scatter([goal[0]], [goal[1]], marker="x", s=80, linewidths=2.5,
-                            c=self.marks.colors[index], zorder=7)
+            self.ax.scatter(
+                [goal[0]], [goal[1]], marker="x", s=80, linewidths=2.5, c=self.marks.colors[index], zorder=7
+            )
         for index, pts in self.marks.sketches.items():
             if len(pts):
                 self.ax.scatter(pts[:, 0], pts[:, 1], marker="o", s=10, c=self.marks.colors[index], zorder=6)
@@ -309,7 +362,7 @@ class SceneRenderer:
             segs = []
             trail_colors = []
             for i in np.flatnonzero(valid):
-                seg = traj.position[i, lo:step + 1][traj.valid[i, lo:step + 1]]
+                seg = traj.position[i, lo : step + 1][traj.valid[i, lo : step + 1]]
                 if len(seg) > 1:
                     segs.append(seg)
                     trail_colors.append(self.agent_colors[i])
@@ -320,7 +373,9 @@ class SceneRenderer:
             states = sig.states[:, step]
             known = states != SignalState.UNKNOWN
             self._signals.set_offsets(sig.stop_points[known, :2] if known.any() else np.zeros((0, 2)))
-            self._signals.set_color([SIGNAL_COLORS.get(SignalState(int(s)), "#888888") for s in states[known]])
+            self._signals.set_color(
+                [SIGNAL_COLORS.get(SignalState(int(s)), "#888888") for s in states[known]]
+            )
         for label in self._labels:
             label.remove()
         self._labels = []
@@ -331,8 +386,16 @@ class SceneRenderer:
                 prompted = i in self.marks.colors or i == self.scene.sdc_index
                 if prompted and (p >= lo).all() and (p <= hi).all():
                     name = "ego" if i == self.scene.sdc_index else f"A{i}"
-                    self._labels.append(self.ax.text(p[0] + 1.5, p[1] + 1.5, name, fontsize=7, zorder=8,
-                                                     color=self.agent_colors[i] if i != self.scene.sdc_index else SDC_COLOR))
+                    self._labels.append(
+                        self.ax.text(
+                            p[0] + 1.5,
+                            p[1] + 1.5,
+                            name,
+                            fontsize=7,
+                            zorder=8,
+                            color=self.agent_colors[i] if i != self.scene.sdc_index else SDC_COLOR,
+                        )
+                    )
         t = (step - traj.current_index) * self.scene.dt
         prefix = f"{self.label}\n" if self.label else ""
         self.title.set_text(f"{prefix}{self.scene.scenario_id or ''}  t = {t:+.1f} s")
@@ -356,8 +419,14 @@ def save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
     return target
 
 
-def render_frame(scene: Scene, path: str | os.PathLike[str], trajectories: Trajectories | None = None,
-                 prompts: Any | None = None, step: int | None = None, **kwargs: Any) -> Path:
+def render_frame(
+    scene: Scene,
+    path: str | os.PathLike[str],
+    trajectories: Trajectories | None = None,
+    prompts: Any | None = None,
+    step: int | None = None,
+    **kwargs: Any,
+) -> Path:
     """Render one step (default the current step) of ``scene`` to a PNG."""
     renderer = SceneRenderer(scene, trajectories, prompts, **kwargs)
     try:
@@ -367,13 +436,21 @@ def render_frame(scene: Scene, path: str | os.PathLike[str], trajectories: Traje
         renderer.close()
 
 
-def write_strip(scene: Scene, path: str | os.PathLike[str], trajectories: Trajectories | None = None,
-                prompts: Any | None = None, steps: Iterable[int] | None = None, **kwargs: Any) -> Path:
+def write_strip(
+    scene: Scene,
+    path: str | os.PathLike[str],
+    trajectories: Trajectories | None = None,
+    prompts: Any | None = None,
+    steps: Iterable[int] | None = None,
+    **kwargs: Any,
+) -> Path:
     """A PNG strip of several steps side by side (default: current, +2.5 s, +5 s, end)."""
     renderer = SceneRenderer(scene, trajectories, prompts, **kwargs)
     try:
         ci, last = renderer.traj.current_index, renderer.traj.num_steps - 1
-        steps = list(steps) if steps is not None else sorted({ci, min(ci + 25, last), min(ci + 50, last), last})
+        steps = (
+            list(steps) if steps is not None else sorted({ci, min(ci + 25, last), min(ci + 50, last), last})
+        )
         images = [renderer.to_rgb(s) for s in steps]
     finally:
         renderer.close()
@@ -386,8 +463,15 @@ def write_strip(scene: Scene, path: str | os.PathLike[str], trajectories: Trajec
     return target
 
 
-def write_video(scene: Scene, path: str | os.PathLike[str], trajectories: Trajectories | None = None,
-                prompts: Any | None = None, fps: int = 10, start: int | None = None, **kwargs: Any) -> Path:
+def write_video(
+    scene: Scene,
+    path: str | os.PathLike[str],
+    trajectories: Trajectories | None = None,
+    prompts: Any | None = None,
+    fps: int = 10,
+    start: int | None = None,
+    **kwargs: Any,
+) -> Path:
     """Write the rollout as MP4 (``.mp4``, via imageio-ffmpeg) or GIF (``.gif``).
 
     Frames run from ``start`` (default: the current step) to the last step.
@@ -411,8 +495,9 @@ def write_video(scene: Scene, path: str | os.PathLike[str], trajectories: Trajec
             # even frame sizes for yuv420p
             h, w = frames[0].shape[:2]
             frames = [f[: h - h % 2, : w - w % 2] for f in frames]
-            writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=1,
-                                        ffmpeg_log_level="error")
+            writer = imageio.get_writer(
+                tmp, fps=fps, codec="libx264", quality=7, macro_block_size=1, ffmpeg_log_level="error"
+            )
         else:
             writer = imageio.get_writer(tmp, mode="I", duration=1.0 / fps, loop=0)
         with writer:

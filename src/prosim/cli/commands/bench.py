@@ -14,51 +14,96 @@ from prosim.utils.atomic import atomic_write_text
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "bench", help="benchmark 8 s closed-loop rollouts (latency, FLOPs, memory)",
+        "bench",
+        help="benchmark 8 s closed-loop rollouts (latency, FLOPs, memory)",
         description=(
             "Time full 8 s (80-step) closed-loop rollouts of the paper-sized ProSim model (D=128, 6 encoder "
             "layers, 8 heads, K=32, k=10; untrained weights: latency does not depend on them) over batch "
             "size 1/4/8/16 x agents 16/32/64/128/192/256 x {unconditional, prompts, prompts+text} x prompt "
             "quantity 25-100%, plus a target row (batch 1, unconditional, ~60 agents and ~1500 map "
             "segments, or the real scene given with --data). Each cell: one warm-up run, then the median "
-            "of --repeats runs. Also reports parameter counts, FLOPs per rollout and peak memory."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+            "of --repeats runs. Also reports parameter counts, FLOPs per rollout and peak memory."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to run")
-    parser.add_argument("--quick", action="store_true",
-                        help="reduced grid on a 128-segment map with a tiny random LM (CI smoke run, < 1 min)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="reduced grid on a 128-segment map with a tiny random LM (CI smoke run, < 1 min)",
+    )
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object on stdout")
     parser.add_argument("--markdown", action="store_true", help="print Markdown tables (as in the README)")
-    parser.add_argument("--out", default=None, metavar="FILE", help="also write the JSON to FILE (atomically)")
+    parser.add_argument(
+        "--out", default=None, metavar="FILE", help="also write the JSON to FILE (atomically)"
+    )
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per cell (>= 5; median reported)")
     parser.add_argument("--warmup", type=int, default=1, help="untimed runs per cell before timing")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument("--segments", type=int, default=1536, help="map segments of the synthetic scenes")
-    parser.add_argument("--data", default=None, metavar="SCENE",
-                        help="real scene for the target row, e.g. "
-                             "/work/shared/data/prosim_demo/trajdata_cache#3 (any prosim.io.load_scene spec)")
-    parser.add_argument("--lm", default=None, metavar="PATH",
-                        help="LM of the text module (TextConfig.lm_path; default SmolLM2-135M, --quick: builtin:tiny)")
+    parser.add_argument(
+        "--data",
+        default=None,
+        metavar="SCENE",
+        help="real scene for the target row, e.g. "
+        "/work/shared/data/prosim_demo/trajdata_cache#3 (any prosim.io.load_scene spec)",
+    )
+    parser.add_argument(
+        "--lm",
+        default=None,
+        metavar="PATH",
+        help="LM of the text module (TextConfig.lm_path; default SmolLM2-135M, --quick: builtin:tiny)",
+    )
     parser.add_argument("--no-text", action="store_true", help="skip the prompts+text condition")
     parser.add_argument("--no-flops", action="store_true", help="skip FLOP counting")
     parser.add_argument("--seed", type=int, default=0, help="scene and sampling seed")
-    parser.add_argument("--tables", default=None, metavar="T[,T...]",
-                        help="run only these tables: batch_size, num_agents, prompt_quantity (default: all; the "
-                             "target row always runs)")
-    parser.add_argument("--spin", action="store_true",
-                        help="keep OpenMP's default busy-waiting (by default the CPU benchmark re-runs itself "
-                             "with OMP_WAIT_POLICY=PASSIVE, which avoids 10x slow-downs on a shared machine)")
+    parser.add_argument(
+        "--tables",
+        default=None,
+        metavar="T[,T...]",
+        help="run only these tables: batch_size, num_agents, prompt_quantity (default: all; the "
+        "target row always runs)",
+    )
+    parser.add_argument(
+        "--spin",
+        action="store_true",
+        help="keep OpenMP's default busy-waiting (by default the CPU benchmark re-runs itself "
+        "with OMP_WAIT_POLICY=PASSIVE, which avoids 10x slow-downs on a shared machine)",
+    )
     parser.set_defaults(func=run)
 
 
 def _forward_argv(args: argparse.Namespace) -> list[str]:
-    out = ["bench", "--device", args.device, "--repeats", str(args.repeats), "--warmup", str(args.warmup),
-           "--threads", str(args.threads), "--segments", str(args.segments), "--seed", str(args.seed)]
-    for flag, on in (("--quick", args.quick), ("--json", args.json), ("--markdown", args.markdown),
-                     ("--no-text", args.no_text),
-                     ("--no-flops", args.no_flops)):
+    out = [
+        "bench",
+        "--device",
+        args.device,
+        "--repeats",
+        str(args.repeats),
+        "--warmup",
+        str(args.warmup),
+        "--threads",
+        str(args.threads),
+        "--segments",
+        str(args.segments),
+        "--seed",
+        str(args.seed),
+    ]
+    for flag, on in (
+        ("--quick", args.quick),
+        ("--json", args.json),
+        ("--markdown", args.markdown),
+        ("--no-text", args.no_text),
+        ("--no-flops", args.no_flops),
+    ):
         if on:
             out.append(flag)
-    for flag, value in (("--out", args.out), ("--data", args.data), ("--lm", args.lm), ("--tables", args.tables)):
+    for flag, value in (
+        ("--out", args.out),
+        ("--data", args.data),
+        ("--lm", args.lm),
+        ("--tables", args.tables),
+    ):
         if value is not None:
             out += [flag, value]
     return out
@@ -73,10 +118,20 @@ def run(args: argparse.Namespace) -> int:
     from prosim.eval.bench import BenchSettings, run_benchmark
 
     logging.getLogger("prosim.eval.bench").setLevel(logging.INFO if not args.json else logging.WARNING)
-    settings = BenchSettings(device=args.device, quick=args.quick, repeats=args.repeats, warmup=args.warmup,
-                             threads=args.threads, segments=args.segments, data=args.data, lm_path=args.lm,
-                             text=not args.no_text, flops=not args.no_flops, seed=args.seed,
-                             tables=tuple(t.strip() for t in (args.tables or "").split(",") if t.strip()))
+    settings = BenchSettings(
+        device=args.device,
+        quick=args.quick,
+        repeats=args.repeats,
+        warmup=args.warmup,
+        threads=args.threads,
+        segments=args.segments,
+        data=args.data,
+        lm_path=args.lm,
+        text=not args.no_text,
+        flops=not args.no_flops,
+        seed=args.seed,
+        tables=tuple(t.strip() for t in (args.tables or "").split(",") if t.strip()),
+    )
     result = run_benchmark(settings)
     text = json.dumps(result, indent=None if args.json else 2, sort_keys=False)
     if args.out:
@@ -93,14 +148,18 @@ def run(args: argparse.Namespace) -> int:
 def _table(result: dict) -> str:
     lines = [f"device: {result['device']}  threads: {result['threads']}  params: {result['parameters']}"]
     t = result["target"]
-    lines.append(f"target: {t['scene']} agents={t['agents']} segments={t['segments']} "
-                 f"latency={t['latency_s']:.3f}s (target {t['target_s']}s, meets={t['meets_target']})")
+    lines.append(
+        f"target: {t['scene']} agents={t['agents']} segments={t['segments']} "
+        f"latency={t['latency_s']:.3f}s (target {t['target_s']}s, meets={t['meets_target']})"
+    )
     for name, rows in result["tables"].items():
         lines.append(f"\n[{name}]  batch agents condition prompts  latency_s per_scene_s GFLOPs")
         for r in rows:
             gf = "-" if r["flops"] is None else f"{r['flops'] / 1e9:.1f}"
-            lines.append(f"  {r['batch']:>5} {r['agents']:>6} {r['condition']:<13} {r['prompt_fraction']:>5.0%} "
-                         f"{r['latency_s']:>9.3f} {r['per_scene_s']:>11.3f} {gf:>6}")
+            lines.append(
+                f"  {r['batch']:>5} {r['agents']:>6} {r['condition']:<13} {r['prompt_fraction']:>5.0%} "
+                f"{r['latency_s']:>9.3f} {r['per_scene_s']:>11.3f} {gf:>6}"
+            )
     lines.append(f"\nchecks: {result['checks']}")
     return "\n".join(lines) + "\n"
 
@@ -108,14 +167,20 @@ def _table(result: dict) -> str:
 def markdown(result: dict) -> str:
     """Markdown tables of a benchmark result (Tables A2-A4 layout: latency in seconds per rollout)."""
     t = result["target"]
-    out = [f"Device: {result['device']}, threads: {result['threads']}, torch {result['torch']}; "
-           f"parameters: {result['parameters']}.", "",
-           f"Target row ({t['scene']}, {t['agents']} agents, {t['segments']} map segments, batch 1, "
-           f"unconditional): **{t['latency_s']:.3f} s** per 8 s rollout (median; CPU time "
-           f"{t.get('cpu_s', float('nan')):.3f} s; target {t['target_s']} s).", ""]
-    titles = {"batch_size": "Batch size (agents {agents}, 50 % prompts)",
-              "num_agents": "Agents per scene (batch 1, 50 % prompts)",
-              "prompt_quantity": "Prompt quantity (batch 1, {agents} agents)"}
+    out = [
+        f"Device: {result['device']}, threads: {result['threads']}, torch {result['torch']}; "
+        f"parameters: {result['parameters']}.",
+        "",
+        f"Target row ({t['scene']}, {t['agents']} agents, {t['segments']} map segments, batch 1, "
+        f"unconditional): **{t['latency_s']:.3f} s** per 8 s rollout (median; CPU time "
+        f"{t.get('cpu_s', float('nan')):.3f} s; target {t['target_s']} s).",
+        "",
+    ]
+    titles = {
+        "batch_size": "Batch size (agents {agents}, 50 % prompts)",
+        "num_agents": "Agents per scene (batch 1, 50 % prompts)",
+        "prompt_quantity": "Prompt quantity (batch 1, {agents} agents)",
+    }
     for name, rows in result["tables"].items():
         key = "batch" if name == "batch_size" else "agents" if name == "num_agents" else "prompt_fraction"
         conds = list(dict.fromkeys(r["condition"] for r in rows))

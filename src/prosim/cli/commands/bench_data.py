@@ -28,19 +28,29 @@ DATA_DIRS = ("womd", "prosim_demo", "scenarionet", "gpudrive_json", "av2")
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "bench-data", help="benchmark source parsing vs native-cache loading (scenes/s)",
+        "bench-data",
+        help="benchmark source parsing vs native-cache loading (scenes/s)",
         description=(
             "For every source format found under the data root (womd, prosim_demo, scenarionet, "
             "gpudrive_json, av2), measure scenes/s for parsing the scenes from their source files (opening "
             "each source and loading every scene) and for loading the same scenes from a native cache "
             "built in a temporary directory. Each measurement does one warm-up pass, then --repeats timed "
-            "passes, and reports the median. Also measures prosim.batch.collate throughput."))
-    parser.add_argument("--data", default=None, metavar="DIR",
-                        help="data root (default: $PROSIM_TEST_DATA or ../shared/data)")
-    parser.add_argument("--repeats", type=int, default=5, metavar="N", help="timed passes per measurement (default: 5)")
-    parser.add_argument("--min-time", type=float, default=0.2, metavar="S",
-                        help="each timed pass repeats the scene list until it lasts at least S seconds "
-                             "(default: 0.2)")
+            "passes, and reports the median. Also measures prosim.batch.collate throughput."
+        ),
+    )
+    parser.add_argument(
+        "--data", default=None, metavar="DIR", help="data root (default: $PROSIM_TEST_DATA or ../shared/data)"
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=5, metavar="N", help="timed passes per measurement (default: 5)"
+    )
+    parser.add_argument(
+        "--min-time",
+        type=float,
+        default=0.2,
+        metavar="S",
+        help="each timed pass repeats the scene list until it lasts at least S seconds (default: 0.2)",
+    )
     parser.add_argument("--no-collate", action="store_true", help="skip the collate measurement")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
     parser.set_defaults(func=run)
@@ -59,8 +69,12 @@ def _timed_passes(fn: Any, num_scenes: int, repeats: int, min_time: float) -> di
         for _ in range(k):
             fn()
         rates.append(k * num_scenes / (time.perf_counter() - t0))
-    return {"scenes_per_s": statistics.median(rates), "min": min(rates), "max": max(rates),
-            "calls_per_pass": k}
+    return {
+        "scenes_per_s": statistics.median(rates),
+        "min": min(rates),
+        "max": max(rates),
+        "calls_per_pass": k,
+    }
 
 
 def _loadavg() -> list[float] | None:
@@ -110,13 +124,26 @@ def bench(data_root: Path, repeats: int = 5, min_time: float = 0.2, collate: boo
 
             load_r = _timed_passes(load, n, repeats, min_time)
             size = sum(int(s["bytes"]) for s in ds.manifest["shards"])
-            results[fmt] = {"num_scenes": n, "num_sources": len(paths), "parse": parse_r, "cache_load": load_r,
-                            "speedup": load_r["scenes_per_s"] / parse_r["scenes_per_s"],
-                            "cache_mb_per_scene": size / n / 1e6}
+            results[fmt] = {
+                "num_scenes": n,
+                "num_sources": len(paths),
+                "parse": parse_r,
+                "cache_load": load_r,
+                "speedup": load_r["scenes_per_s"] / parse_r["scenes_per_s"],
+                "cache_mb_per_scene": size / n / 1e6,
+            }
             all_cached.extend(ds.load(i) for i in range(len(ds)))
-        report: dict[str, Any] = {"data_root": str(data_root), "repeats": repeats, "formats": results,
-                                  "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                                              "platform": platform.platform(), "load_average": _loadavg()}}
+        report: dict[str, Any] = {
+            "data_root": str(data_root),
+            "repeats": repeats,
+            "formats": results,
+            "machine": {
+                "python": platform.python_version(),
+                "cpus": os.cpu_count(),
+                "platform": platform.platform(),
+                "load_average": _loadavg(),
+            },
+        }
         if collate and all_cached:
             from prosim.batch import build
             from prosim.batch import collate as collate_fn
@@ -126,26 +153,37 @@ def bench(data_root: Path, repeats: int = 5, min_time: float = 0.2, collate: boo
             def run_collate() -> None:
                 build._SEGMENT_CACHE.clear()  # measure the map resampling too
                 for k in range(0, len(scenes), 8):
-                    collate_fn(scenes[k: k + 8])
+                    collate_fn(scenes[k : k + 8])
 
-            report["collate"] = {"num_scenes": len(scenes), "batch_size": 8,
-                                 **_timed_passes(run_collate, len(scenes), repeats, min_time)}
+            report["collate"] = {
+                "num_scenes": len(scenes),
+                "batch_size": 8,
+                **_timed_passes(run_collate, len(scenes), repeats, min_time),
+            }
     return report
 
 
 def _table(report: dict[str, Any]) -> str:
     load = report["machine"].get("load_average")
-    title = (f"data root: {report['data_root']}  (median of {report['repeats']} timed passes after a warm-up; "
-             f"{report['machine']['cpus']} CPUs, load average {load[0] if load else 'n/a'})")
-    lines = [title,
-             f"{'FORMAT':<14}{'SCENES':>7}{'PARSE scenes/s':>16}{'CACHE scenes/s':>16}{'SPEEDUP':>9}{'MB/scene':>10}"]
+    title = (
+        f"data root: {report['data_root']}  (median of {report['repeats']} timed passes after a warm-up; "
+        f"{report['machine']['cpus']} CPUs, load average {load[0] if load else 'n/a'})"
+    )
+    lines = [
+        title,
+        f"{'FORMAT':<14}{'SCENES':>7}{'PARSE scenes/s':>16}{'CACHE scenes/s':>16}{'SPEEDUP':>9}{'MB/scene':>10}",
+    ]
     for fmt, r in report["formats"].items():
-        lines.append(f"{fmt:<14}{r['num_scenes']:>7}{r['parse']['scenes_per_s']:>16.1f}"
-                     f"{r['cache_load']['scenes_per_s']:>16.1f}{r['speedup']:>8.1f}x{r['cache_mb_per_scene']:>10.2f}")
+        lines.append(
+            f"{fmt:<14}{r['num_scenes']:>7}{r['parse']['scenes_per_s']:>16.1f}"
+            f"{r['cache_load']['scenes_per_s']:>16.1f}{r['speedup']:>8.1f}x{r['cache_mb_per_scene']:>10.2f}"
+        )
     if "collate" in report:
         c = report["collate"]
-        lines.append(f"collate (batches of {c['batch_size']}, {c['num_scenes']} scenes, map resampling included): "
-                     f"{c['scenes_per_s']:.1f} scenes/s")
+        lines.append(
+            f"collate (batches of {c['batch_size']}, {c['num_scenes']} scenes, map resampling included): "
+            f"{c['scenes_per_s']:.1f} scenes/s"
+        )
     return "\n".join(lines)
 
 

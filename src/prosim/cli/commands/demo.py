@@ -31,17 +31,29 @@ log = logging.getLogger(__name__)
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "demo", help="prompt an embedded scene, roll it out and write a video + PNG strip (offline)",
+        "demo",
+        help="prompt an embedded scene, roll it out and write a video + PNG strip (offline)",
         description="Load an embedded SUMO scene and the default model, prompt several agents with a goal, "
-                    "a route sketch, action tags and text, roll out in closed loop, and write a video "
-                    "(MP4, or GIF) and a PNG strip with the prompts drawn. Needs no data and no network.")
-    parser.add_argument("--out", type=Path, default=Path("prosim_demo_out"),
-                        help="output directory (default: ./prosim_demo_out)")
-    parser.add_argument("--scene", default="embedded#0",
-                        help="scene spec: embedded#i, or PATH[#scenario_id] (default: embedded#0, an intersection)")
-    parser.add_argument("--model", default="default",
-                        help="default (the packaged checkpoint; IDM baseline if none is installed), a "
-                             "checkpoint path, untrained, idm, const-velocity or log-replay")
+        "a route sketch, action tags and text, roll out in closed loop, and write a video "
+        "(MP4, or GIF) and a PNG strip with the prompts drawn. Needs no data and no network.",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("prosim_demo_out"),
+        help="output directory (default: ./prosim_demo_out)",
+    )
+    parser.add_argument(
+        "--scene",
+        default="embedded#0",
+        help="scene spec: embedded#i, or PATH[#scenario_id] (default: embedded#0, an intersection)",
+    )
+    parser.add_argument(
+        "--model",
+        default="default",
+        help="default (the packaged checkpoint; IDM baseline if none is installed), a "
+        "checkpoint path, untrained, idm, const-velocity or log-replay",
+    )
     parser.add_argument("--seed", type=int, default=0, help="rollout seed (default 0)")
     parser.add_argument("--gif", action="store_true", help="write demo.gif instead of demo.mp4")
     parser.add_argument("--fps", type=int, default=10, help="video frames per second (default 10)")
@@ -72,15 +84,20 @@ def demo_prompts(scene: Scene, seed: int = 0) -> Any:
 
     chosen = pick_agents(scene)
     if len(chosen) < 4:
-        raise ConfigError(f"scene {scene.scenario_id} has only {len(chosen)} moving agents near the SDC; the demo "
-                          "needs 4 (pick another --scene)", field="scene")
+        raise ConfigError(
+            f"scene {scene.scenario_id} has only {len(chosen)} moving agents near the SDC; the demo "
+            "needs 4 (pick another --scene)",
+            field="scene",
+        )
     labels = label_scene(scene, LabelConfig(seed=seed))
     by_id = {p.agent: p for p in labels.agents}
     ids = [scene.agents.ids[i] for i in chosen]
     g, s, a, t = (by_id.get(i) for i in ids)
     if g is None or g.goal is None or s is None or s.sketch is None or a is None or not a.actions:
-        raise ConfigError(f"the labeler gave no goal/sketch/actions for the demo agents of {scene.scenario_id}",
-                          field="scene")
+        raise ConfigError(
+            f"the labeler gave no goal/sketch/actions for the demo agents of {scene.scenario_id}",
+            field="scene",
+        )
     tags = sorted(a.actions, key=lambda x: (x.tag.group, -(x.t_end - x.t_start)))
     seen: set[str] = set()
     keep = []
@@ -88,8 +105,11 @@ def demo_prompts(scene: Scene, seed: int = 0) -> Any:
         if tag.tag.group not in seen and len(keep) < 2:
             seen.add(tag.tag.group)
             keep.append(tag)
-    agents = [AgentPrompts(agent=ids[0], goal=g.goal), AgentPrompts(agent=ids[1], sketch=s.sketch),
-              AgentPrompts(agent=ids[2], actions=keep)]
+    agents = [
+        AgentPrompts(agent=ids[0], goal=g.goal),
+        AgentPrompts(agent=ids[1], sketch=s.sketch),
+        AgentPrompts(agent=ids[2], actions=keep),
+    ]
     ref = f"<A_{chosen[3]}>"
     sentence = None
     for line in (labels.text or "").splitlines():
@@ -98,9 +118,16 @@ def demo_prompts(scene: Scene, seed: int = 0) -> Any:
             sentence = norm.replace(f"<A{chosen[3]}>", ref)
             break
     if sentence is None:
-        phrases = {"LeftLaneChange": "changes to the left lane", "RightLaneChange": "changes to the right lane",
-                   "KeepLane": "keeps its lane", "Accelerate": "speeds up", "Decelerate": "slows down",
-                   "KeepSpeed": "keeps its speed", "LeftTurn": "turns left", "RightTurn": "turns right"}
+        phrases = {
+            "LeftLaneChange": "changes to the left lane",
+            "RightLaneChange": "changes to the right lane",
+            "KeepLane": "keeps its lane",
+            "Accelerate": "speeds up",
+            "Decelerate": "slows down",
+            "KeepSpeed": "keeps its speed",
+            "LeftTurn": "turns left",
+            "RightTurn": "turns right",
+        }
         tags_t = [x for x in (t.actions if t is not None else ()) if x.tag.value in phrases]
         what = phrases[tags_t[0].tag.value] if tags_t else "keeps its lane"
         sentence = f"{ref} {what}."
@@ -124,11 +151,18 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError:
         if not is_shipped(args.model):
             raise
-        log.warning("no trained checkpoint is installed: falling back to the IDM baseline, which does NOT follow "
-                    "prompts (they are drawn only). Install one in %s or set $%s.", ps.models_dir(), ps.MODEL_ENV)
+        log.warning(
+            "no trained checkpoint is installed: falling back to the IDM baseline, which does NOT follow "
+            "prompts (they are drawn only). Install one in %s or set $%s.",
+            ps.models_dir(),
+            ps.MODEL_ENV,
+        )
         policy, info = ps.load_policy("idm")
-        info = dataclasses.replace(info, spec=args.model, label="IDM baseline: no trained checkpoint installed, "
-                                   "prompts drawn but not followed")
+        info = dataclasses.replace(
+            info,
+            spec=args.model,
+            label="IDM baseline: no trained checkpoint installed, prompts drawn but not followed",
+        )
     sim = Simulator(policy, SimConfig())
     rollout = sim.rollout([scene], [ps.usable_prompts(prompts, info)], num_rollouts=1, seed=args.seed)
     t_sim = time.perf_counter() - t0
@@ -142,8 +176,11 @@ def run(args: argparse.Namespace) -> int:
     rollout.save(out / "rollout.npz")
     wall = time.perf_counter() - t0
     print(f"prosim demo: scene {scene.scenario_id}, policy: {info.label}")
-    print("prompted agents: " + ", ".join(f"<A_{scene.agents.index_of(p.agent)}> ({p.agent})" for p in prompts.agents)
-          + f"; text: {prompts.text}")
+    print(
+        "prompted agents: "
+        + ", ".join(f"<A_{scene.agents.index_of(p.agent)}> ({p.agent})" for p in prompts.agents)
+        + f"; text: {prompts.text}"
+    )
     print(f"video:   {video}")
     print(f"strip:   {strip}")
     print(f"prompts: {out / 'prompts.json'}")

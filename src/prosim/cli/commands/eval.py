@@ -39,63 +39,155 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--model", "-m", action="append", default=[], metavar="CKPT|NAME",
-                        help="policy to evaluate: a checkpoint (.safetensors or a run dir), 'prosim' / 'default' (the "
-                             "shipped checkpoint), untrained, log-replay, const-velocity or idm; repeat or "
-                             "comma-separate for several")
-    parser.add_argument("--data", "-d", nargs="+", default=[], metavar="DATASET",
-                        help="scene sources (native cache dir, WOMD tfrecord, trajdata cache, ...; a directory no "
-                             "reader recognises is expanded to its readable files); needed unless --text-set")
-    parser.add_argument("--text-set", default=None, metavar="YAML",
-                        help="also score text following on a wording-robustness set (e.g. tests/data/free_wording.yaml): "
-                             "each free sentence, the template wording of the same prompt, and no text; writes "
-                             "text_set.json / text_set.md")
-    parser.add_argument("--text-data", default=None, metavar="DIR",
-                        help="data root the --text-set scenes are relative to (default $PROSIM_TEST_DATA or "
-                             "../shared/data)")
-    parser.add_argument("--format", "-f", default=None, metavar="F", help="force this reader (default: detect)")
+    parser.add_argument(
+        "--model",
+        "-m",
+        action="append",
+        default=[],
+        metavar="CKPT|NAME",
+        help="policy to evaluate: a checkpoint (.safetensors or a run dir), 'prosim' / 'default' (the "
+        "shipped checkpoint), untrained, log-replay, const-velocity or idm; repeat or "
+        "comma-separate for several",
+    )
+    parser.add_argument(
+        "--data",
+        "-d",
+        nargs="+",
+        default=[],
+        metavar="DATASET",
+        help="scene sources (native cache dir, WOMD tfrecord, trajdata cache, ...; a directory no "
+        "reader recognises is expanded to its readable files); needed unless --text-set",
+    )
+    parser.add_argument(
+        "--text-set",
+        default=None,
+        metavar="YAML",
+        help="also score text following on a wording-robustness set (e.g. tests/data/free_wording.yaml): "
+        "each free sentence, the template wording of the same prompt, and no text; writes "
+        "text_set.json / text_set.md",
+    )
+    parser.add_argument(
+        "--text-data",
+        default=None,
+        metavar="DIR",
+        help="data root the --text-set scenes are relative to (default $PROSIM_TEST_DATA or ../shared/data)",
+    )
+    parser.add_argument(
+        "--format", "-f", default=None, metavar="F", help="force this reader (default: detect)"
+    )
     parser.add_argument("--out", "-o", required=True, metavar="DIR", help="output directory")
-    parser.add_argument("--prompts", default="50", metavar="PCT[,PCT...]",
-                        help="prompt sampling ratio(s) in percent (default 50); several, e.g. 25,50,75,100, add "
-                             "the prompt-quantity ablation (tables use 50%% if listed, else the smallest)")
-    parser.add_argument("--rollouts", "-M", type=int, default=32, metavar="M",
-                        help="rollouts per scene for realism (default 32, as in WOSAC)")
-    parser.add_argument("--control-rollouts", type=int, default=1, metavar="K",
-                        help="rollouts per scene and prompt condition for controllability (default 1)")
-    parser.add_argument("--conditions", choices=["all", "paper", "table1"], default="all",
-                        help="prompt conditions at the main ratio: all 15 combinations, the 12 of Table 1 + A1, or "
-                             "the 6 of Table 1 (default all)")
+    parser.add_argument(
+        "--prompts",
+        default="50",
+        metavar="PCT[,PCT...]",
+        help="prompt sampling ratio(s) in percent (default 50); several, e.g. 25,50,75,100, add "
+        "the prompt-quantity ablation (tables use 50%% if listed, else the smallest)",
+    )
+    parser.add_argument(
+        "--rollouts",
+        "-M",
+        type=int,
+        default=32,
+        metavar="M",
+        help="rollouts per scene for realism (default 32, as in WOSAC)",
+    )
+    parser.add_argument(
+        "--control-rollouts",
+        type=int,
+        default=1,
+        metavar="K",
+        help="rollouts per scene and prompt condition for controllability (default 1)",
+    )
+    parser.add_argument(
+        "--conditions",
+        choices=["all", "paper", "table1"],
+        default="all",
+        help="prompt conditions at the main ratio: all 15 combinations, the 12 of Table 1 + A1, or "
+        "the 6 of Table 1 (default all)",
+    )
     parser.add_argument("--max-scenes", type=int, default=None, metavar="N", help="only the first N scenes")
-    parser.add_argument("--held-out", type=int, default=None, metavar="N",
-                        help="only the last N scenes (the split `prosim train` holds out with data.holdout = N)")
-    parser.add_argument("--batch-size", "-b", type=int, default=4, metavar="B",
-                        help="scenes per Simulator call (default 4)")
-    parser.add_argument("--control-temperature", type=float, default=0.0, metavar="T",
-                        help="sampling temperature of the controllability rollouts (default 0: the most likely "
-                             "rollout; realism always samples at the model's own temperature)")
-    parser.add_argument("--workers", "-j", type=int, default=0, metavar="N",
-                        help="processes scoring realism in parallel with the rollouts (default 0: in-process)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of labels, prompt sampling and rollouts (default 0)")
-    parser.add_argument("--realism", action=argparse.BooleanOptionalAction, default=True,
-                        help="run the realism evaluation (default on)")
-    parser.add_argument("--controllability", action=argparse.BooleanOptionalAction, default=True,
-                        help="run the controllability evaluation (default on)")
-    parser.add_argument("--challenge", choices=["2024", "2025"], default="2024",
-                        help="WOSAC config of the realism metric (default 2024, the paper's)")
+    parser.add_argument(
+        "--held-out",
+        type=int,
+        default=None,
+        metavar="N",
+        help="only the last N scenes (the split `prosim train` holds out with data.holdout = N)",
+    )
+    parser.add_argument(
+        "--batch-size", "-b", type=int, default=4, metavar="B", help="scenes per Simulator call (default 4)"
+    )
+    parser.add_argument(
+        "--control-temperature",
+        type=float,
+        default=0.0,
+        metavar="T",
+        help="sampling temperature of the controllability rollouts (default 0: the most likely "
+        "rollout; realism always samples at the model's own temperature)",
+    )
+    parser.add_argument(
+        "--workers",
+        "-j",
+        type=int,
+        default=0,
+        metavar="N",
+        help="processes scoring realism in parallel with the rollouts (default 0: in-process)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of labels, prompt sampling and rollouts (default 0)"
+    )
+    parser.add_argument(
+        "--realism",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="run the realism evaluation (default on)",
+    )
+    parser.add_argument(
+        "--controllability",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="run the controllability evaluation (default on)",
+    )
+    parser.add_argument(
+        "--challenge",
+        choices=["2024", "2025"],
+        default="2024",
+        help="WOSAC config of the realism metric (default 2024, the paper's)",
+    )
     parser.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda, cuda:1)")
-    parser.add_argument("--max-sim-agents", type=int, default=None, metavar="N",
-                        help="memory guard: skip scenes with more than N agents to simulate (default: no limit; "
-                             "every agent valid at the current step is simulated)")
-    parser.add_argument("--rollout-file", action="append", default=[], metavar="NPZ",
-                        help="also score precomputed rollouts (prosim.sim.Rollout .npz) of DATASET scenes "
-                             "(realism only)")
-    parser.add_argument("--submission", action="append", default=[], metavar="BINPROTO",
-                        help="also score a WOSAC SimAgentsChallengeSubmission against DATASET (realism only): a "
-                             ".binproto file, a `prosim submit` shard directory or its .tar.gz")
-    parser.add_argument("--label", default=None, metavar="TEXT",
-                        help="how the data is named in the tables (default: the reader names, e.g. womd)")
-    parser.add_argument("--json", action="store_true",
-                        help="also print the summary as one JSON object on stdout (and nothing else)")
+    parser.add_argument(
+        "--max-sim-agents",
+        type=int,
+        default=None,
+        metavar="N",
+        help="memory guard: skip scenes with more than N agents to simulate (default: no limit; "
+        "every agent valid at the current step is simulated)",
+    )
+    parser.add_argument(
+        "--rollout-file",
+        action="append",
+        default=[],
+        metavar="NPZ",
+        help="also score precomputed rollouts (prosim.sim.Rollout .npz) of DATASET scenes (realism only)",
+    )
+    parser.add_argument(
+        "--submission",
+        action="append",
+        default=[],
+        metavar="BINPROTO",
+        help="also score a WOSAC SimAgentsChallengeSubmission against DATASET (realism only): a "
+        ".binproto file, a `prosim submit` shard directory or its .tar.gz",
+    )
+    parser.add_argument(
+        "--label",
+        default=None,
+        metavar="TEXT",
+        help="how the data is named in the tables (default: the reader names, e.g. womd)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="also print the summary as one JSON object on stdout (and nothing else)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -131,8 +223,11 @@ def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> d
     subs = wosac_io.read_submission(path)
     matched = [s for s in scenes if s.scenario_id in subs]
     if not matched:
-        raise ProsimError(f"none of the submission's scenarios {sorted(subs)[:5]} is in the dataset", path=path,
-                          field="scenario_rollouts")
+        raise ProsimError(
+            f"none of the submission's scenarios {sorted(subs)[:5]} is in the dataset",
+            path=path,
+            field="scenario_rollouts",
+        )
     rconf = RealismConfig.for_challenge(config.challenge)
     results = wosac_io.score_submission(path, matched, rconf, subs)
     summary = aggregate_results(results, rconf)
@@ -144,9 +239,16 @@ def _submission_eval(path: str, scenes: list[Any], config: Any, label: str) -> d
         d.pop("per_object_log_likelihood", None)
         d["scene"] = r.scenario_id
         per.append(d)
-    ev = PolicyEvaluation(f"submission-{_submission_name(path)}", path, label, len(matched), config_dict(config),
-                          realism=summary, realism_scenes=per,
-                          notes=[f"WOSAC submission file scored on {len(matched)} of its {len(subs)} scenarios"])
+    ev = PolicyEvaluation(
+        f"submission-{_submission_name(path)}",
+        path,
+        label,
+        len(matched),
+        config_dict(config),
+        realism=summary,
+        realism_scenes=per,
+        notes=[f"WOSAC submission file scored on {len(matched)} of its {len(subs)} scenarios"],
+    )
     ev.runtime = {"device": None, "batch_size": None, "total": None}
     return ev.to_dict()
 
@@ -165,20 +267,37 @@ def run(args: argparse.Namespace) -> int:
 
     models = _models(args.model)
     if not args.data and not args.text_set:
-        raise ConfigError("nothing to evaluate on: pass --data DATASET and/or --text-set YAML", field="--data")
+        raise ConfigError(
+            "nothing to evaluate on: pass --data DATASET and/or --text-set YAML", field="--data"
+        )
     if not args.data:
         return _text_set_only(args, models)
     if not models and not args.rollout_file and not args.submission:
-        raise ConfigError("nothing to evaluate: pass --model (a checkpoint, prosim, log-replay, const-velocity or "
-                          "idm), --rollout-file or --submission", field="--model")
+        raise ConfigError(
+            "nothing to evaluate: pass --model (a checkpoint, prosim, log-replay, const-velocity or "
+            "idm), --rollout-file or --submission",
+            field="--model",
+        )
     if not args.realism and not args.controllability:
-        raise ConfigError("both --no-realism and --no-controllability: nothing to evaluate", field="--realism")
-    config = EvalConfig(rollouts=args.rollouts, control_rollouts=args.control_rollouts,
-                        prompt_ratios=parse_ratios(args.prompts), conditions=args.conditions,
-                        batch_size=args.batch_size, seed=args.seed, realism=args.realism,
-                        controllability=args.controllability, challenge=args.challenge, device=args.device,
-                        progress=not args.no_progress, workers=args.workers, max_sim_agents=args.max_sim_agents,
-                        control_temperature=args.control_temperature)
+        raise ConfigError(
+            "both --no-realism and --no-controllability: nothing to evaluate", field="--realism"
+        )
+    config = EvalConfig(
+        rollouts=args.rollouts,
+        control_rollouts=args.control_rollouts,
+        prompt_ratios=parse_ratios(args.prompts),
+        conditions=args.conditions,
+        batch_size=args.batch_size,
+        seed=args.seed,
+        realism=args.realism,
+        controllability=args.controllability,
+        challenge=args.challenge,
+        device=args.device,
+        progress=not args.no_progress,
+        workers=args.workers,
+        max_sim_agents=args.max_sim_agents,
+        control_temperature=args.control_temperature,
+    )
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
@@ -189,8 +308,14 @@ def run(args: argparse.Namespace) -> int:
     from prosim.eval.screen import screened_dataset, skip_notes
 
     # unreadable / oversized scenes are skipped here, one logged line each, before any rollout
-    scenes, skipped = screened_dataset(args.data, args.max_scenes, args.format, held_out=args.held_out,
-                                       cache_size=max(16, 2 * args.batch_size), max_sim_agents=args.max_sim_agents)
+    scenes, skipped = screened_dataset(
+        args.data,
+        args.max_scenes,
+        args.format,
+        held_out=args.held_out,
+        cache_size=max(16, 2 * args.batch_size),
+        max_sim_agents=args.max_sim_agents,
+    )
     label = args.label or _data_label(args.data, args.format)
     log.info("evaluating %s on %d scenes (%s)", names, len(scenes), label)
 
@@ -247,7 +372,9 @@ def run(args: argparse.Namespace) -> int:
             if ctrl:
                 gains = {r["condition"]: r["gain_percent"] for r in ctrl["table1"]}
                 shown = ", ".join(f"{k} {'–' if v is None else f'{v:.1f}%'}" for k, v in gains.items())
-                sys.stdout.write(f"{name}: ADE uncond {ctrl['ade'].get('none', float('nan')):.3f} m; % Gain {shown}\n")
+                sys.stdout.write(
+                    f"{name}: ADE uncond {ctrl['ade'].get('none', float('nan')):.3f} m; % Gain {shown}\n"
+                )
                 if ctrl.get("text_tokens"):
                     from prosim.eval.text_tokens import token_line
 
@@ -282,7 +409,9 @@ def _text_set_lines(summaries: dict[str, Any]) -> str:
     lines = []
     for name, r in summaries.items():
         cells = ", ".join(f"{c} {100 * s['pass_rate']:.1f} %" for c, s in r["summary"].items())
-        lines.append(f"{name}: text set ({r['num_entries']} sentences, {r['skipped_entries']} skipped) passed: {cells}")
+        lines.append(
+            f"{name}: text set ({r['num_entries']} sentences, {r['skipped_entries']} skipped) passed: {cells}"
+        )
     return "".join(x + "\n" for x in lines)
 
 
@@ -299,8 +428,9 @@ def _text_set_only(args: argparse.Namespace, models: list[str]) -> int:
     specs = [resolve_policy(m, args.device) for m in models]
     summaries = _text_set(args, specs, out_dir)
     if args.json:
-        sys.stdout.write(json.dumps({"prosim_eval": 1, "text_set": summaries}, separators=(",", ":"),
-                                    default=float) + "\n")
+        sys.stdout.write(
+            json.dumps({"prosim_eval": 1, "text_set": summaries}, separators=(",", ":"), default=float) + "\n"
+        )
     else:
         sys.stdout.write(_text_set_lines(summaries) + f"wrote text_set.json and text_set.md to {out_dir}\n")
     return 0

@@ -19,27 +19,37 @@ log = logging.getLogger(__name__)
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "simulate", help="roll out a scene in closed loop (model or baseline) and save the rollout .npz",
+        "simulate",
+        help="roll out a scene in closed loop (model or baseline) and save the rollout .npz",
         description="Roll out one scene M times in closed loop with a ProSim checkpoint or a baseline, "
-                    "optionally prompted, and save a prosim.rollout .npz (load it back with "
-                    "prosim.sim.Rollout.load). A bad prompt or unknown agent is a one-line error naming "
-                    "the field (exit code 2).",
+        "optionally prompted, and save a prosim.rollout .npz (load it back with "
+        "prosim.sim.Rollout.load). A bad prompt or unknown agent is a one-line error naming "
+        "the field (exit code 2).",
         epilog="examples:\n  prosim simulate --scene embedded#3 --model idm --out r.npz --video r.mp4\n"
-               "  prosim simulate --scene data/womd.tfrecord#1a2b3c --prompts p.json --model ckpt.safetensors "
-               "--rollouts 8 --out r.npz",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scene", required=True,
-                        help="PATH[#scenario_id|#index] in any format prosim reads, or embedded[#i]")
-    parser.add_argument("--prompts", type=Path, default=None, help="prompts file (.json/.yaml, prosim.prompts schema)")
-    parser.add_argument("--model", default="default",
-                        help="checkpoint (.safetensors or a run dir), default / prosim (the packaged checkpoint), "
-                             "untrained, or a baseline: log-replay, const-velocity, idm (default: default)")
+        "  prosim simulate --scene data/womd.tfrecord#1a2b3c --prompts p.json --model ckpt.safetensors "
+        "--rollouts 8 --out r.npz",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--scene", required=True, help="PATH[#scenario_id|#index] in any format prosim reads, or embedded[#i]"
+    )
+    parser.add_argument(
+        "--prompts", type=Path, default=None, help="prompts file (.json/.yaml, prosim.prompts schema)"
+    )
+    parser.add_argument(
+        "--model",
+        default="default",
+        help="checkpoint (.safetensors or a run dir), default / prosim (the packaged checkpoint), "
+        "untrained, or a baseline: log-replay, const-velocity, idm (default: default)",
+    )
     parser.add_argument("--rollouts", type=int, default=1, help="rollouts M per scene (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="rollout seed (default 0)")
     parser.add_argument("--steps", type=int, default=80, help="future steps to simulate (default 80 = 8 s)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--out", type=Path, required=True, help="output rollout file (.npz)")
-    parser.add_argument("--video", type=Path, default=None, help="also write rollout 0 as a video (.mp4 or .gif)")
+    parser.add_argument(
+        "--video", type=Path, default=None, help="also write rollout 0 as a video (.mp4 or .gif)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -71,14 +81,20 @@ def run(args: argparse.Namespace) -> int:
     if prompts is not None and not info.follows_prompts:
         log.warning("%s: the prompts are validated but not used", info.label)
     sim = Simulator(policy, SimConfig(device=args.device, future_steps=args.steps))
-    rollout = sim.rollout([scene], None if prompts is None else [ps.usable_prompts(prompts, info)],
-                          num_rollouts=args.rollouts, seed=args.seed)
+    rollout = sim.rollout(
+        [scene],
+        None if prompts is None else [ps.usable_prompts(prompts, info)],
+        num_rollouts=args.rollouts,
+        seed=args.seed,
+    )
     rollout.save(args.out)
     live = scene.agents.valid[:, scene.current_index]
     slots = rollout.agent_index[0]
     simulated = int(live[slots[slots >= 0]].sum())  # every agent valid at the current step has a slot
-    print(f"rollout: {args.out} ({rollout.num_rollouts} x {rollout.num_agents} agents x {rollout.num_steps} steps, "
-          f"{simulated} of {int(live.sum())} agents valid at the current step simulated, policy: {info.label})")
+    print(
+        f"rollout: {args.out} ({rollout.num_rollouts} x {rollout.num_agents} agents x {rollout.num_steps} steps, "
+        f"{simulated} of {int(live.sum())} agents valid at the current step simulated, policy: {info.label})"
+    )
     if args.video is not None:
         ps.render(scene, rollout, prompts, args.video, title=info.label)
         print(f"video:   {args.video}")

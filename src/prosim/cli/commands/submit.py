@@ -32,17 +32,36 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--model", "-m", default="prosim", metavar="CKPT|NAME",
-                        help="a checkpoint (.safetensors), 'prosim' (the shipped checkpoint), log-replay, "
-                             "const-velocity or idm (default prosim)")
-    parser.add_argument("--data", "-d", nargs="+", required=True, metavar="DATASET",
-                        help="WOMD TFRecord shards, a native cache of them, or a directory of them")
-    parser.add_argument("--format", "-f", default=None, metavar="F", help="force this reader (default: detect)")
-    parser.add_argument("--out", "-o", required=True, metavar="DIR", help="output directory (shards, .tar.gz)")
+    parser.add_argument(
+        "--model",
+        "-m",
+        default="prosim",
+        metavar="CKPT|NAME",
+        help="a checkpoint (.safetensors), 'prosim' (the shipped checkpoint), log-replay, "
+        "const-velocity or idm (default prosim)",
+    )
+    parser.add_argument(
+        "--data",
+        "-d",
+        nargs="+",
+        required=True,
+        metavar="DATASET",
+        help="WOMD TFRecord shards, a native cache of them, or a directory of them",
+    )
+    parser.add_argument(
+        "--format", "-f", default=None, metavar="F", help="force this reader (default: detect)"
+    )
+    parser.add_argument(
+        "--out", "-o", required=True, metavar="DIR", help="output directory (shards, .tar.gz)"
+    )
     parser.add_argument("--max-scenes", type=int, default=None, metavar="N", help="only the first N scenes")
     meta = parser.add_argument_group("submission header (SimAgentsChallengeSubmission)")
-    meta.add_argument("--account-name", required=True, metavar="EMAIL",
-                      help="the e-mail address registered at waymo.com/open")
+    meta.add_argument(
+        "--account-name",
+        required=True,
+        metavar="EMAIL",
+        help="the e-mail address registered at waymo.com/open",
+    )
     meta.add_argument("--method-name", required=True, metavar="NAME", help="unique method name (leaderboard)")
     meta.add_argument("--authors", default="", metavar="A,B", help="comma-separated author names")
     meta.add_argument("--affiliation", default="", help="the authors' affiliation")
@@ -50,28 +69,65 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     meta.add_argument("--method-link", default="", metavar="URL", help="link to the paper or code")
     meta.add_argument("--uses-lidar-data", action="store_true", help="the method uses the lidar data")
     meta.add_argument("--uses-camera-data", action="store_true", help="the method uses the camera data")
-    meta.add_argument("--uses-public-model-pretraining", action=argparse.BooleanOptionalAction, default=None,
-                      help="the method uses public pre-trained LLM/VLMs (default: true when the model has a "
-                           "text module)")
-    meta.add_argument("--public-model-names", default=None, metavar="A,B",
-                      help="those models (default: the text module's LM)")
-    meta.add_argument("--num-model-parameters", default=None, metavar="N",
-                      help="parameter count with suffix K/M/B/T, e.g. 7M (default: counted from the model)")
+    meta.add_argument(
+        "--uses-public-model-pretraining",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the method uses public pre-trained LLM/VLMs (default: true when the model has a text module)",
+    )
+    meta.add_argument(
+        "--public-model-names",
+        default=None,
+        metavar="A,B",
+        help="those models (default: the text module's LM)",
+    )
+    meta.add_argument(
+        "--num-model-parameters",
+        default=None,
+        metavar="N",
+        help="parameter count with suffix K/M/B/T, e.g. 7M (default: counted from the model)",
+    )
     run = parser.add_argument_group("run")
-    run.add_argument("--rollouts", "-M", type=int, default=32, metavar="M",
-                     help="rollouts per scenario (default 32, the challenge's; other values for tests only)")
+    run.add_argument(
+        "--rollouts",
+        "-M",
+        type=int,
+        default=32,
+        metavar="M",
+        help="rollouts per scenario (default 32, the challenge's; other values for tests only)",
+    )
     run.add_argument("--batch-size", "-b", type=int, default=4, metavar="B", help="scenes per Simulator call")
-    run.add_argument("--scenes-per-shard", type=int, default=64, metavar="S",
-                     help="scenarios per shard file, a multiple of --batch-size (default 64)")
+    run.add_argument(
+        "--scenes-per-shard",
+        type=int,
+        default=64,
+        metavar="S",
+        help="scenarios per shard file, a multiple of --batch-size (default 64)",
+    )
     run.add_argument("--seed", type=int, default=0, help="rollout seed (default 0)")
-    run.add_argument("--device", default=None, help="torch device (default cpu; under --devices: each rank's)")
-    run.add_argument("--workers", "-j", type=int, default=0, metavar="N",
-                     help="processes writing shards in parallel (default 0: this process)")
-    run.add_argument("--devices", default="1", metavar="N",
-                     help="Lightning processes per node (DDP ranks; default 1)")
-    run.add_argument("--num-nodes", type=int, default=1, metavar="N", help="nodes (SLURM / MASTER_ADDR; default 1)")
-    run.add_argument("--accelerator", default="cpu", choices=["cpu", "gpu", "cuda", "auto"],
-                     help="accelerator of the ranks when --devices/--num-nodes > 1 (default cpu, gloo)")
+    run.add_argument(
+        "--device", default=None, help="torch device (default cpu; under --devices: each rank's)"
+    )
+    run.add_argument(
+        "--workers",
+        "-j",
+        type=int,
+        default=0,
+        metavar="N",
+        help="processes writing shards in parallel (default 0: this process)",
+    )
+    run.add_argument(
+        "--devices", default="1", metavar="N", help="Lightning processes per node (DDP ranks; default 1)"
+    )
+    run.add_argument(
+        "--num-nodes", type=int, default=1, metavar="N", help="nodes (SLURM / MASTER_ADDR; default 1)"
+    )
+    run.add_argument(
+        "--accelerator",
+        default="cpu",
+        choices=["cpu", "gpu", "cuda", "auto"],
+        help="accelerator of the ranks when --devices/--num-nodes > 1 (default cpu, gloo)",
+    )
     run.add_argument("--no-pack", action="store_true", help="do not write submission.tar.gz")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run_command)
@@ -90,34 +146,68 @@ def run_command(args: argparse.Namespace) -> int:
     devices: int | str = int(args.devices) if str(args.devices).isdigit() else args.devices
     distributed = devices not in (1,) or args.num_nodes > 1 or int(os.environ.get("WORLD_SIZE", "1")) > 1
     if distributed and args.workers:
-        raise ConfigError("--workers and --devices/--num-nodes > 1 do not combine; use one", field="--workers")
+        raise ConfigError(
+            "--workers and --devices/--num-nodes > 1 do not combine; use one", field="--workers"
+        )
     rank, world, barrier, device = 0, 1, None, args.device or "cpu"
     if distributed:
         fabric = launch_distributed(args.accelerator, devices, args.num_nodes)
         rank, world, barrier = fabric.global_rank, fabric.world_size, fabric.barrier
         device = args.device or str(fabric.device)
-    config = SubmitConfig(rollouts=args.rollouts, batch_size=args.batch_size, scenes_per_shard=args.scenes_per_shard,
-                          seed=args.seed, device=device, workers=args.workers, progress=not args.no_progress,
-                          pack=not args.no_pack)
+    config = SubmitConfig(
+        rollouts=args.rollouts,
+        batch_size=args.batch_size,
+        scenes_per_shard=args.scenes_per_shard,
+        seed=args.seed,
+        device=device,
+        workers=args.workers,
+        progress=not args.no_progress,
+        pack=not args.no_pack,
+    )
     t0 = time.perf_counter()
     spec = resolve_policy(args.model, device)  # fail fast on a bad --model
     facts = policy_facts(spec.policy)
-    pretrain = facts["uses_public_model_pretraining"] if args.uses_public_model_pretraining is None \
+    pretrain = (
+        facts["uses_public_model_pretraining"]
+        if args.uses_public_model_pretraining is None
         else args.uses_public_model_pretraining
-    names = facts["public_model_names"] if args.public_model_names is None else _split(args.public_model_names)
+    )
+    names = (
+        facts["public_model_names"] if args.public_model_names is None else _split(args.public_model_names)
+    )
     metadata = SubmissionMetadata(
-        account_name=args.account_name, method_name=args.method_name, authors=_split(args.authors),
-        affiliation=args.affiliation, description=args.description, method_link=args.method_link,
-        uses_lidar_data=args.uses_lidar_data, uses_camera_data=args.uses_camera_data,
-        uses_public_model_pretraining=bool(pretrain), public_model_names=names if pretrain else (),
-        num_model_parameters=args.num_model_parameters or facts["num_model_parameters"])
-    res = submit(args.model, args.data, args.out, metadata, config, data_format=args.format,
-                 max_scenes=args.max_scenes, rank=rank, world_size=world, barrier=barrier, policy=spec.policy)
+        account_name=args.account_name,
+        method_name=args.method_name,
+        authors=_split(args.authors),
+        affiliation=args.affiliation,
+        description=args.description,
+        method_link=args.method_link,
+        uses_lidar_data=args.uses_lidar_data,
+        uses_camera_data=args.uses_camera_data,
+        uses_public_model_pretraining=bool(pretrain),
+        public_model_names=names if pretrain else (),
+        num_model_parameters=args.num_model_parameters or facts["num_model_parameters"],
+    )
+    res = submit(
+        args.model,
+        args.data,
+        args.out,
+        metadata,
+        config,
+        data_format=args.format,
+        max_scenes=args.max_scenes,
+        rank=rank,
+        world_size=world,
+        barrier=barrier,
+        policy=spec.policy,
+    )
     if rank == 0:
         here = "" if world == 1 else f" by rank 0 of {world}"
-        print(f"submission: {res.out_dir} ({res.num_scenes} scenarios x {config.rollouts} rollouts in "
-              f"{len(res.shards)} shards: {len(res.written)} written, {len(res.kept)} kept{here}; policy {spec.name}, "
-              f"{metadata.num_model_parameters} parameters)")
+        print(
+            f"submission: {res.out_dir} ({res.num_scenes} scenarios x {config.rollouts} rollouts in "
+            f"{len(res.shards)} shards: {len(res.written)} written, {len(res.kept)} kept{here}; policy {spec.name}, "
+            f"{metadata.num_model_parameters} parameters)"
+        )
         if res.archive is not None:
             print(f"upload:     {res.archive} ({res.archive.stat().st_size / 1e6:.1f} MB)")
     log.info("submit took %.1f s", time.perf_counter() - t0)

@@ -30,29 +30,48 @@ with the same arguments resumes it (complete shards are kept).
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("synth", help="generate scenes with SUMO, or print corpus statistics",
-                              description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = subparsers.add_parser(
+        "synth",
+        help="generate scenes with SUMO, or print corpus statistics",
+        description=_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--n", type=int, default=None, metavar="N", help="number of scenes to generate")
     p.add_argument("--out", metavar="DIR", help="output native-cache directory (created; resumed if present)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="parallel SUMO processes (default 1; 0 = all cores)")
-    p.add_argument("--kinds", nargs="+", default=None, metavar="KIND",
-                   help="network templates to use in turn: intersection tjunction merge grid spider random "
-                        "(space- or comma-separated; default all)")
+    p.add_argument(
+        "--workers", type=int, default=1, help="parallel SUMO processes (default 1; 0 = all cores)"
+    )
+    p.add_argument(
+        "--kinds",
+        nargs="+",
+        default=None,
+        metavar="KIND",
+        help="network templates to use in turn: intersection tjunction merge grid spider random "
+        "(space- or comma-separated; default all)",
+    )
     p.add_argument("--windows", type=int, default=4, help="scenes (9.1 s windows) per simulation (default 4)")
     p.add_argument("--warmup", type=float, default=100.0, help="simulated seconds before the first window")
-    p.add_argument("--radius", type=float, default=120.0, help="record agents within this many metres of the SDC")
+    p.add_argument(
+        "--radius", type=float, default=120.0, help="record agents within this many metres of the SDC"
+    )
     p.add_argument("--shard-size", type=int, default=64, help="scenes per cache shard (default 64)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--stats", metavar="DIR", default=None,
-                   help="print behaviour statistics of the scenes in DIR (any readable source) and exit")
+    p.add_argument(
+        "--stats",
+        metavar="DIR",
+        default=None,
+        help="print behaviour statistics of the scenes in DIR (any readable source) and exit",
+    )
     p.add_argument("--limit", type=int, default=None, help="with --stats: only the first N scenes")
     p.add_argument("--json", action="store_true", help="with --stats: print JSON")
-    p.add_argument("--check", action="store_true",
-                   help="with --stats: exit 1 unless every behaviour is present, fewer than 1%% of vehicle "
-                        "agent-steps overlap another vehicle by > 0.5 m^2, and no vehicle heading changes by "
-                        "more than 0.35 rad in one step")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="with --stats: exit 1 unless every behaviour is present, fewer than 1%% of vehicle "
+        "agent-steps overlap another vehicle by > 0.5 m^2, and no vehicle heading changes by "
+        "more than 0.35 rad in one step",
+    )
     p.set_defaults(func=run)
 
 
@@ -95,10 +114,16 @@ def run(args: argparse.Namespace) -> int:
 
     sumo_home()  # a clear error when SUMO is missing
     workers = args.workers or (os.cpu_count() or 1)
-    config = SynthConfig(seed=args.seed, kinds=parse_kinds(args.kinds),
-                         record=RecordConfig(warmup_s=args.warmup, windows=args.windows, radius=args.radius))
-    report = synthesize_to_cache(args.n, args.out, config, workers=workers, shard_size=args.shard_size,
-                                 progress=not args.no_progress)
-    print(f"wrote {report.scenes} scenes to {args.out} ({report.resumed} resumed, {report.jobs} simulations, "
-          f"{report.seconds:.1f} s, {report.scenes_per_hour:.0f} scenes/h with {workers} worker(s))")
+    config = SynthConfig(
+        seed=args.seed,
+        kinds=parse_kinds(args.kinds),
+        record=RecordConfig(warmup_s=args.warmup, windows=args.windows, radius=args.radius),
+    )
+    report = synthesize_to_cache(
+        args.n, args.out, config, workers=workers, shard_size=args.shard_size, progress=not args.no_progress
+    )
+    print(
+        f"wrote {report.scenes} scenes to {args.out} ({report.resumed} resumed, {report.jobs} simulations, "
+        f"{report.seconds:.1f} s, {report.scenes_per_hour:.0f} scenes/h with {workers} worker(s))"
+    )
     return 0

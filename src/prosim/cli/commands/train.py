@@ -32,16 +32,30 @@ OUT/checkpoints/last.ckpt and continues the schedule at the same step. Multi-GPU
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "train", help="closed-loop training (stage 1, LM pretraining, stage 2) with Lightning",
-        description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", "-c", required=True, metavar="CONFIG",
-                        help="packaged config name or YAML path")
-    parser.add_argument("overrides", nargs="*", metavar="key=value",
-                        help="dotted overrides, e.g. optim.lr=1e-4 trainer.max_steps=200")
-    parser.add_argument("--print-config", action="store_true",
-                        help="print the resolved config as JSON and exit")
-    parser.add_argument("--stop-after", type=int, default=None, metavar="N",
-                        help="stop at global step N (the schedule still spans trainer.max_steps)")
+        "train",
+        help="closed-loop training (stage 1, LM pretraining, stage 2) with Lightning",
+        description=_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--config", "-c", required=True, metavar="CONFIG", help="packaged config name or YAML path"
+    )
+    parser.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="key=value",
+        help="dotted overrides, e.g. optim.lr=1e-4 trainer.max_steps=200",
+    )
+    parser.add_argument(
+        "--print-config", action="store_true", help="print the resolved config as JSON and exit"
+    )
+    parser.add_argument(
+        "--stop-after",
+        type=int,
+        default=None,
+        metavar="N",
+        help="stop at global step N (the schedule still spans trainer.max_steps)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -56,7 +70,15 @@ def run(args: argparse.Namespace) -> int:
     from prosim.train.run import train
 
     result = train(config, max_steps=args.stop_after)
-    print(json.dumps({"out_dir": str(result.out_dir), "model": str(result.model_path),
-                      "global_step": result.global_step, "wall_s": round(result.wall_s, 1),
-                      "resumed_from": None if result.resumed_from is None else str(result.resumed_from)}))
+    print(
+        json.dumps(
+            {
+                "out_dir": str(result.out_dir),
+                "model": str(result.model_path),
+                "global_step": result.global_step,
+                "wall_s": round(result.wall_s, 1),
+                "resumed_from": None if result.resumed_from is None else str(result.resumed_from),
+            }
+        )
+    )
     return 0
