@@ -187,19 +187,19 @@ class ReplanPromptEncoder(nn.Module):
         """
         embs, masks = [], []
         left = elapsed.view(-1, 1)
-        if prompts.goal is not None:
+        if prompts.goal is not None and prompts.goal_mask is not None:
             xy = frames.to_local(prompts.goal[..., :2], pos, heading)
             embs.append(self.goal(xy, prompts.goal[..., 2] - left).unsqueeze(-2))
             masks.append(prompts.goal_mask.unsqueeze(-1))
-        if prompts.sketch is not None:
+        if prompts.sketch is not None and prompts.sketch_mask is not None:
             pts = frames.to_local(prompts.sketch, pos.unsqueeze(-2), heading.unsqueeze(-1))
             embs.append(self.sketch(pts, prompts.sketch_mask).unsqueeze(-2))
             masks.append(prompts.sketch_mask.any(-1, keepdim=True))
-        if prompts.action is not None:
+        if prompts.action is not None and prompts.action_time is not None and prompts.action_mask is not None:
             embs.append(self.action(prompts.action, prompts.action_time - left.view(-1, 1, 1, 1)))
             masks.append(prompts.action_mask)
         if not embs:
-            return pos.new_zeros(*pos.shape[:-1], self.goal.mlp[-1].out_features)
+            return pos.new_zeros(*pos.shape[:-1], cast(nn.Linear, self.goal.mlp[-1]).out_features)
         return self.aggregate(torch.cat(embs, -2), torch.cat(masks, -1))
 
 
