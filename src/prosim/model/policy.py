@@ -179,7 +179,7 @@ class Policy(nn.Module):
         elapsed = torch.as_tensor(step, dtype=pi.dtype, device=pi.device).expand(b) * cfg.dt
         x = pi + self.time_mlp(fourier((elapsed / 8.0).view(b, 1, 1), 4, 2.0))
         if self.replan_prompts is not None and prompts is not None and not prompts.empty:
-            x = x + self.replan_prompts(pos, heading, elapsed, prompts) * driven.unsqueeze(-1)
+            x = x + self.replan_prompts.replan(pos, heading, elapsed, prompts) * driven.unsqueeze(-1)
         if self.layers:
             tpos = torch.cat([map_pos, agent_pos], 1)
             thead = torch.cat([map_heading, agent_heading], 1)

@@ -158,24 +158,16 @@ class PromptEncoder(nn.Module):
         return self.aggregate(e, mask), mask.any(-1)
 
 
-class ReplanPromptEncoder(nn.Module):
+class ReplanPromptEncoder(PromptEncoder):
     """Spatial and timed prompts re-encoded at a re-plan, relative to the agent's then-current pose.
 
     The policy token carries the prompts as seen from the pose at the current step; after a few re-plans
     the agent has moved and time has passed, so the Policy also gets, at every re-plan, the goal and the
-    sketch in the agent's *current* frame and the goal / action times *left* (``t - elapsed``). Its own
-    weights (not shared with :class:`PromptEncoder`), the same aggregation.
+    sketch in the agent's *current* frame and the goal / action times *left* (``t - elapsed``). The same
+    encoders as :class:`PromptEncoder` with their own weights.
     """
 
-    def __init__(self, cfg: ModelConfig) -> None:
-        super().__init__()
-        d = cfg.hidden_dim
-        self.goal = GoalEncoder(d)
-        self.sketch = SketchEncoder(d)
-        self.action = ActionEncoder(d, cfg.num_action_types)
-        self.aggregate = PromptAggregator(d, cfg.aggregation)
-
-    def forward(
+    def replan(
         self, pos: torch.Tensor, heading: torch.Tensor, elapsed: torch.Tensor, prompts: PromptTensors
     ) -> torch.Tensor:
         """Args:
@@ -185,22 +177,24 @@ class ReplanPromptEncoder(nn.Module):
         Returns:
             ``[B', A, D]`` (0 for agents without prompts).
         """
-        embs, masks = [], []
-        left = elapsed.view(-1, 1)
-        if prompts.goal is not None and prompts.goal_mask is not None:
-            xy = frames.to_local(prompts.goal[..., :2], pos, heading)
-            embs.append(self.goal(xy, prompts.goal[..., 2] - left).unsqueeze(-2))
-            masks.append(prompts.goal_mask.unsqueeze(-1))
-        if prompts.sketch is not None and prompts.sketch_mask is not None:
-            pts = frames.to_local(prompts.sketch, pos.unsqueeze(-2), heading.unsqueeze(-1))
-            embs.append(self.sketch(pts, prompts.sketch_mask).unsqueeze(-2))
-            masks.append(prompts.sketch_mask.any(-1, keepdim=True))
-        if prompts.action is not None and prompts.action_time is not None and prompts.action_mask is not None:
-            embs.append(self.action(prompts.action, prompts.action_time - left.view(-1, 1, 1, 1)))
-            masks.append(prompts.action_mask)
-        if not embs:
-            return pos.new_zeros(*pos.shape[:-1], cast(nn.Linear, self.goal.mlp[-1]).out_features)
-        return self.aggregate(torch.cat(embs, -2), torch.cat(masks, -1))
+        left = elapsed.view(-1, 1, 1)
+        goal = (
+            None
+            if prompts.goal is None
+            else torch.cat([prompts.goal[..., :2], prompts.goal[..., 2:] - left], -1)
+        )
+        action_time = None if prompts.action_time is None else prompts.action_time - left.unsqueeze(-1)
+        return self(
+            pos,
+            heading,
+            goal=goal,
+            goal_mask=prompts.goal_mask,
+            sketch=prompts.sketch,
+            sketch_mask=prompts.sketch_mask,
+            action=prompts.action,
+            action_time=action_time,
+            action_mask=prompts.action_mask,
+        )[0]
 
 
 class PromptTensors:
