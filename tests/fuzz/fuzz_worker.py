@@ -10,6 +10,22 @@ time limit). A signal kills the process; the runner notices and records it.
 
 from __future__ import annotations
 
+
+def peak_rss_mb() -> int:
+    """This process's peak resident memory (MB) since it was exec'd: ``VmHWM`` of /proc/self/status.
+
+    ``getrusage(RUSAGE_SELF).ru_maxrss`` is kept across ``execve``, so a worker started by a large
+    parent (a pytest process that loaded models) would report the parent's peak."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) // 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024
+
+
 import contextlib
 import io
 import json
@@ -127,7 +143,7 @@ def main(argv: list[str]) -> int:
                 )
             finally:
                 signal.alarm(0)
-            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024
+            rss = peak_rss_mb()
             out.write(
                 json.dumps(
                     {

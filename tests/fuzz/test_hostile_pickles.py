@@ -29,6 +29,12 @@ def touch(value):  # read everything a consumer would (repr, array data)
     elif isinstance(value, np.ndarray):
         value.tolist()
 
+def peak_mb():  # VmHWM: ru_maxrss is kept across execve and would report the parent pytest's peak
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) // 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024
+
 names = {k: getattr(v, "global_name", None) for k, v in DEFAULT_ALLOWED.items()}
 out = {}
 for path in sorted(pathlib.Path(sys.argv[1]).glob("*.pkl")):
@@ -52,7 +58,7 @@ after = {
     "valid_load": restricted_load(sys.argv[2])["a"].tolist(),
 }
 print(json.dumps({"cases": out, "after": after,
-                  "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024}))
+                  "maxrss_mb": peak_mb()}))
 """
 
 

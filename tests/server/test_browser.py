@@ -34,6 +34,19 @@ SCENE = 13
 DOCS_IMAGES = Path(__file__).resolve().parents[2] / "docs" / "images"
 
 
+def _wait_js(page, expression: str, timeout_s: float = 30.0) -> None:
+    """Poll a JavaScript expression until it is true. ``page.wait_for_function`` compiles its string with
+    ``new Function`` inside the page, which the server's Content-Security-Policy (no 'unsafe-eval') rightly
+    refuses; ``page.evaluate`` runs through the DevTools protocol and is not subject to it."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not page.evaluate(expression):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {expression}")
+        page.wait_for_timeout(50)
+
+
 def _agent() -> str:
     """A moving vehicle near the SDC of the test scene, valid until the end (veh_17 in the shipped scenes)."""
     import prosim.api as ps
@@ -194,7 +207,7 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     scale0 = page.evaluate("window.prosimEditor.view.scale")
     page.mouse.move(*mid)
     page.mouse.wheel(0, -300)
-    page.wait_for_function(f"window.prosimEditor.view.scale > {scale0 * 1.2}")
+    _wait_js(page, f"window.prosimEditor.view.scale > {scale0 * 1.2}")
     cx0 = page.evaluate("window.prosimEditor.view.cx")
     page.mouse.down(button="right")
     page.mouse.move(mid[0] + 100, mid[1], steps=5)
@@ -215,7 +228,7 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     first = page.locator("#tags tbody tr").first
     step0 = page.evaluate("window.prosimQA.qa.step")
     first.click()
-    page.wait_for_function(f"window.prosimQA.qa.step > {step0 - 5} + 3")  # the tag is playing
+    _wait_js(page, f"window.prosimQA.qa.step > {step0 - 5} + 3")  # the tag is playing
     assert page.inner_text("#current-tag").startswith(page.evaluate("window.prosimQA.qa.tags[0].agent"))
     agent, tag = (page.evaluate(f"window.prosimQA.qa.tags[0].{k}") for k in ("agent", "tag"))
     first.locator("button[data-verdict='Wrong Time']").click()

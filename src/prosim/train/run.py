@@ -79,12 +79,15 @@ def build_trainer(config: TrainConfig, max_steps: int | None = None) -> Any:
     t = config.trainer
     out = Path(t.out_dir)
     strategy: Any = t.strategy
-    if t.strategy.startswith("ddp") and t.process_group_backend:
+    if t.strategy.startswith("ddp"):
         from lightning.pytorch.strategies import DDPStrategy
 
+        # parts of the model run only for some batches (the re-plan prompt encoder without prompts, the
+        # text module without text), so DDP must not expect a gradient for every parameter
         strategy = DDPStrategy(
             process_group_backend=t.process_group_backend,
             start_method="spawn" if t.strategy == "ddp_spawn" else "popen",
+            find_unused_parameters=True,
         )
     ckpt = ModelCheckpoint(
         dirpath=out / "checkpoints",
