@@ -199,16 +199,16 @@ class ProSimModel(nn.Module):
         )
 
     @staticmethod
-    def prompt_tensors(batch: Any) -> PromptTensors:
-        """The batch's goal / sketch / action prompt tensors (scene frame), None where absent."""
+    def prompt_tensors(batch: SceneBatch) -> PromptTensors:
+        """The batch's goal / sketch / action prompt tensors (scene frame); a modality nobody has is None."""
         return PromptTensors(
-            getattr(batch, "goal", None),
-            getattr(batch, "goal_mask", None),
-            getattr(batch, "sketch", None),
-            getattr(batch, "sketch_mask", None),
-            getattr(batch, "action", None),
-            getattr(batch, "action_time", None),
-            getattr(batch, "action_mask", None),
+            batch.goal,
+            batch.goal_mask,
+            batch.sketch,
+            batch.sketch_mask,
+            batch.action,
+            batch.action_time,
+            batch.action_mask,
         )
 
     def policy_step(self, ctx: RolloutContext, state: Any) -> PolicyOutput:
