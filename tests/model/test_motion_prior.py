@@ -89,3 +89,39 @@ def test_plan_horizon_is_validated_and_only_k_steps_execute() -> None:
         ro = m.rollout(b, 2, torch.Generator().manual_seed(0))
     assert ro.position.shape == (1, 2, 3, 30, 2)
     assert ro.outputs[0].mean.shape[-2] == 30 and ro.outputs[0].trajectory.shape[-2] == 10
+
+
+def test_plan_noise_is_one_smooth_draw_scaled_by_the_cumulative_std() -> None:
+    """``plan_noise: plan`` deviates each plan from its mean by ``temperature * std_t * eps`` with one
+    draw per agent and axis: the offset grows with the predicted std of the cumulative position, the
+    heading follows the mean, a seed reproduces it, and ``step`` noise does not have these properties."""
+    from prosim.model.config import PlanNoise
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(**SMALL, plan_noise=PlanNoise.PLAN, plan_horizon=30)
+    m = _zero_head(ProSimModel(cfg))
+    with torch.no_grad():  # std of the cumulative position: 0.1 m at the first step, 1.0 m at the tenth
+        stds = torch.linspace(0.1, 1.0, 10)
+        ls = torch.log(torch.cat([stds, torch.full((20,), 1.0)]))
+        bias = m.policy.head[-1].bias.view(30, 6)
+        bias[:, 3] = ls
+        bias[:, 4] = ls
+        bias[:, 5] = 2.0  # a heading scale that plan noise must ignore
+    b = synthetic_batch(1, 6, 20, segment_points=6, seed=4)
+    with torch.no_grad():
+        mean = m.rollout(b, 1, temperature=0.0)
+        s1 = m.rollout(b, 1, temperature=1.0, generator=torch.Generator().manual_seed(3))
+        s2 = m.rollout(b, 1, temperature=1.0, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(s1.position, s2.position)
+    driven = m.controlled_mask(b)[0]
+    off = (s1.position - mean.position)[0, 0, driven, :10]  # first plan, in the scene frame
+    ratio = off.norm(dim=-1) / stds  # constant per agent: one draw scaled by std_t
+    assert float((ratio - ratio[:, :1]).abs().max()) < 1e-3
+    assert float(ratio[:, 0].min()) > 0.0
+    assert torch.allclose(s1.heading, mean.heading, atol=1e-5)
+    torch.manual_seed(0)
+    step = _zero_head(ProSimModel(ModelConfig(**SMALL, plan_horizon=30)))
+    step.load_state_dict(m.state_dict())
+    with torch.no_grad():
+        noisy = step.rollout(b, 1, temperature=1.0, generator=torch.Generator().manual_seed(3))
+    assert float((noisy.heading - mean.heading).abs().max()) > 0.5

@@ -90,3 +90,45 @@ def test_window_loss_picks_the_best_mode_and_learns() -> None:
     bad = target.clone()
     bad[..., -1, :] += 100.0
     assert float(window_loss(mean, torch.zeros_like(mean), None, bad, torch.zeros(n, a, k), valid).ade) < 1e-5
+
+
+def test_window_collision_and_offroad_losses_penalise_the_executed_plan() -> None:
+    """``loss.window_collision`` adds the collision loss of the window plans to the optimised total, with a
+    gradient into the Policy; with both weights 0 nothing is added."""
+    import dataclasses
+
+    from prosim.synth import embedded_scenes
+    from prosim.train.config import load_train_config
+    from prosim.train.data import Collator
+    from prosim.train.module import _lightning_module
+
+    scene = embedded_scenes().load(0)
+    over = [
+        "stage=stage1",
+        "data.batch.max_agents=8",
+        "model.plan_horizon=20",
+        "trainer.rollout=teacher_forced",
+    ]
+    plain = load_train_config("smoke", over)
+    safe = load_train_config("smoke", [*over, "loss.window_collision=10", "loss.window_offroad=1"])
+    tb = Collator(plain.data.batch)([(scene, None)])
+    b = tb.batch
+    pos = b.agent_pos.clone()
+    pos[:, 1] = pos[:, 0] + 0.3  # agent 1 drives inside agent 0
+    valid = b.agent_valid.clone()
+    valid[:, 1] = valid[:, 0]
+    b = dataclasses.replace(b, agent_pos=pos, agent_heading=b.agent_heading.clone(), agent_valid=valid)
+    b.agent_heading[:, 1] = b.agent_heading[:, 0]
+    torch.manual_seed(0)
+    m_plain = _lightning_module()(plain)
+    m_safe = _lightning_module()(safe)
+    m_safe.load_state_dict(m_plain.state_dict())
+    base = m_plain.teacher_forced_losses(b, tb.edges)
+    wl = m_safe.teacher_forced_losses(b, tb.edges)
+    assert float(base.collision) == 0.0 and float(base.offroad) == 0.0
+    assert float(wl.collision) > 0.0
+    want = base.total + 10 * wl.collision + 1 * wl.offroad
+    assert torch.allclose(wl.total, want, atol=1e-5)
+    wl.total.backward()
+    grad = m_safe.model.policy.head[-1].weight.grad
+    assert grad is not None and float(grad.abs().sum()) > 0.0

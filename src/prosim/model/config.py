@@ -40,6 +40,22 @@ class MotionPrior(str, Enum):
     CONST_VELOCITY = "const_velocity"
 
 
+class PlanNoise(str, Enum):
+    """How a sampled plan (temperature > 0) deviates from the predicted mean.
+
+    ``STEP``: independent Gaussian noise on every per-step delta (x, y and heading), ``temperature * std``:
+    the positions random-walk around the mean, and the heading noise is only meaningful when the head's
+    heading scales were trained (closed-loop BPTT).
+    ``PLAN``: one standard-normal draw per agent and axis per re-plan, scaled by the predicted standard
+    deviation of the *cumulative* position at each step (what the teacher-forced likelihood of
+    :func:`prosim.train.losses.window_loss` trains): a smooth, whole-plan deviation that grows with the
+    model's uncertainty; the heading follows the mean.
+    """
+
+    STEP = "step"
+    PLAN = "plan"
+
+
 class HeadKind(str, Enum):
     """The Policy's stochastic output head.
 
@@ -87,6 +103,8 @@ class ModelConfig:
         within_mode_noise: mixture head only: add ``temperature * std`` Gaussian noise around the sampled
             mode's mean. Off by default: per-step noise accumulates into jerky motion, and the diversity
             of a rollout comes from sampling the mode at every re-plan.
+        plan_noise: :class:`PlanNoise`, how a sample deviates from the mean (Gaussian head, and the
+            mixture head with ``within_mode_noise``).
         motion_prior: :class:`MotionPrior` the head's deltas are a residual on.
         prior_velocity_steps: the constant-velocity prior's velocity is the mean over this many steps of
             the position history (``(p[-1] - p[-1-n]) / (n * dt)``), not the last step's: in closed loop the
@@ -127,6 +145,7 @@ class ModelConfig:
     mixture_modes: int = 6
     temperature: float = 1.0
     within_mode_noise: bool = False
+    plan_noise: PlanNoise = PlanNoise.STEP
     motion_prior: MotionPrior = MotionPrior.CONST_VELOCITY
     prior_velocity_steps: int = 5
     replan_prompts: bool = True
@@ -141,6 +160,8 @@ class ModelConfig:
             object.__setattr__(self, "aggregation", _enum(PromptAggregation, self.aggregation, "aggregation"))
         if not isinstance(self.head, HeadKind):
             object.__setattr__(self, "head", _enum(HeadKind, self.head, "head"))
+        if not isinstance(self.plan_noise, PlanNoise):
+            object.__setattr__(self, "plan_noise", _enum(PlanNoise, self.plan_noise, "plan_noise"))
         if not isinstance(self.motion_prior, MotionPrior):
             object.__setattr__(self, "motion_prior", _enum(MotionPrior, self.motion_prior, "motion_prior"))
         check_ints(
@@ -191,6 +212,7 @@ class ModelConfig:
         out["aggregation"] = self.aggregation.value
         out["head"] = self.head.value
         out["motion_prior"] = self.motion_prior.value
+        out["plan_noise"] = self.plan_noise.value
         out["text"] = None if self.text is None else to_dict(self.text)
         return out
 

@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from prosim.model.attention import PositionAwareBlock, RelPoseEncoder, relative_pose
-from prosim.model.config import HeadKind, ModelConfig, MotionPrior
+from prosim.model.config import HeadKind, ModelConfig, MotionPrior, PlanNoise
 from prosim.model.knn import knn
 from prosim.model.prompt_encoders import PromptTensors, ReplanPromptEncoder, fourier
 from prosim.scene import frames
@@ -217,8 +217,15 @@ class Policy(nn.Module):
         else:
             mu, ls = mean, log_std
         if temperature > 0 and (self.modes == 1 or cfg.within_mode_noise):
-            eps = torch.randn(mu.shape, generator=generator, device=pi.device, dtype=pi.dtype)
-            delta = mu + temperature * torch.exp(ls) * eps
+            if cfg.plan_noise is PlanNoise.PLAN:
+                # one draw per agent and axis; exp(ls) is the std of the cumulative position at each step
+                eps = torch.randn((b, a, 1, 2), generator=generator, device=pi.device, dtype=pi.dtype)
+                offset = temperature * torch.exp(ls[..., :2]) * eps  # [B', A, H, 2] metres
+                step_offset = torch.diff(offset, dim=-2, prepend=torch.zeros_like(offset[..., :1, :]))
+                delta = mu + torch.cat([step_offset, torch.zeros_like(mu[..., 2:])], -1)
+            else:
+                eps = torch.randn(mu.shape, generator=generator, device=pi.device, dtype=pi.dtype)
+                delta = mu + temperature * torch.exp(ls) * eps
         else:
             delta = mu
         delta = delta[..., : cfg.replan_every, :] * driven[..., None, None]

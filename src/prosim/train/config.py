@@ -132,6 +132,10 @@ class LossConfig:
         min_scale: metres, teacher-forced only: floor of the Laplace scale of the position likelihood.
         self_forced_max_drift: metres, self-forced only: windows starting farther than this from the log
             are left out (a far-drifted start makes the logged future a poor, unstable target).
+        window_collision, window_offroad: teacher- / self-forced only: weights of the collision and
+            offroad losses of every window's plan (the mean, or the most likely mode): collision over its
+            executed ``replan_every`` steps, offroad at the last of them, all agents of a window planned
+            from the same state. 0 = off. The closed-loop rollout uses ``collision`` / ``offroad``.
     """
 
     collision: float = 50.0
@@ -146,6 +150,8 @@ class LossConfig:
     mode_weight: float = 1.0
     min_scale: float = 0.05
     self_forced_max_drift: float = 5.0
+    window_collision: float = 0.0
+    window_offroad: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -103,13 +103,21 @@ def imitation_loss(
 
 @dataclass
 class WindowLoss:
-    """Teacher-forced losses of a batch of re-plan windows (scalars). ``total`` is optimised."""
+    """Teacher-forced losses of a batch of re-plan windows (scalars). ``total`` is optimised.
+    ``collision`` / ``offroad``: the window plans' safety losses (detached, 0 when not computed)."""
 
     total: torch.Tensor
     position_nll: torch.Tensor
     heading: torch.Tensor
     mode_ce: torch.Tensor
     ade: torch.Tensor
+    collision: torch.Tensor | None = None
+    offroad: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        zero = self.total.new_zeros(())
+        self.collision = zero if self.collision is None else self.collision
+        self.offroad = zero if self.offroad is None else self.offroad
 
 
 def window_loss(

@@ -315,8 +315,9 @@ def _lightning_module() -> type:
             )
             return total_loss(il, col, off, self.weights)
 
-        def teacher_forced_losses(self, batch: Any) -> WindowLoss:
-            """Every re-plan window of ``batch`` from its logged history (:func:`teacher_forced_windows`)."""
+        def teacher_forced_losses(self, batch: Any, edges: list[Any] | None = None) -> WindowLoss:
+            """Every re-plan window of ``batch`` from its logged history (:func:`teacher_forced_windows`).
+            ``edges``: the scenes' road edges (``TrainBatch.edges``), for ``loss.window_offroad``."""
             cfg = self.model.config
             hist = batch.agent_pos.shape[2] - cfg.future_steps
             start_from = None
@@ -333,7 +334,7 @@ def _lightning_module() -> type:
             )
             out = self.model.policy_step(ctx, state)
             c = self.config.loss
-            return window_loss(
+            wl = window_loss(
                 out.mean,
                 out.log_std,
                 out.mode_logits,
@@ -345,6 +346,43 @@ def _lightning_module() -> type:
                 c.min_scale,
                 c.huber_delta,
             )
+            if c.window_collision or c.window_offroad:
+                wl = self._window_safety(wl, batch, edges, ctx, state, out)
+            return wl
+
+        def _window_safety(
+            self, wl: WindowLoss, batch: Any, edges: list[Any] | None, ctx: Any, state: PolicyState, out: Any
+        ) -> WindowLoss:
+            """Adds the collision and offroad losses of every window's executed plan steps to ``wl``."""
+            import dataclasses
+
+            cfg, c = self.model.config, self.config.loss
+            k = cfg.replan_every
+            mean = out.mean[..., :k, :]
+            if out.mode_logits is not None:  # the mode the closed loop takes at temperature 0
+                sel = out.mode_logits.detach().argmax(-1)[..., None, None, None]
+                mean = torch.take_along_dim(mean, sel.expand(*sel.shape[:3], k, 3), dim=2)[:, :, 0]
+            local = torch.cumsum(mean, dim=-2)  # [N, A, k, 3] in each window's start frame
+            p0, h0 = state.position[:, :, -1], state.heading[:, :, -1]
+            xy = frames.to_global(local[..., :2], p0.unsqueeze(-2), h0.unsqueeze(-1))
+            heading = h0.unsqueeze(-1) + local[..., 2]
+            n_win = xy.shape[0] // batch.agent_pos.shape[0]
+            ok = (state.valid[:, :, -1] & ctx.controlled).unsqueeze(-1).expand(-1, -1, k)
+            size = batch.agent_size.repeat_interleave(n_win, 0)
+            total, col, off = wl.total, wl.collision, wl.offroad
+            if c.window_collision:
+                col = collision_loss(xy, heading, size, ok, c.collision_cutoff)
+                total = total + c.window_collision * col
+            if c.window_offroad and edges is not None:
+                hist = batch.agent_pos.shape[2] - cfg.future_steps
+                mask = (
+                    ok & (batch.agent_type == int(AgentType.VEHICLE)).repeat_interleave(n_win, 0)[..., None]
+                )
+                mask = mask & gt_onroad(batch, edges, hist - 1).repeat_interleave(n_win, 0)[..., None]
+                row_edges = [e for e in edges for _ in range(n_win)]
+                off = offroad_loss(xy[:, :, -1:], heading[:, :, -1:], size, mask[:, :, -1:], row_edges)
+                total = total + c.window_offroad * off
+            return dataclasses.replace(wl, total=total, collision=col.detach(), offroad=off.detach())
 
         def goal_loss(self, batch: Any, goal: torch.Tensor, goal_mask: torch.Tensor) -> torch.Tensor:
             """LM pretraining: MSE of the goal head's prediction from the policy tokens of ``batch`` (text
@@ -371,12 +409,15 @@ def _lightning_module() -> type:
                 self.log("train/loss", loss.detach(), batch_size=bs)
                 return loss
             if self.config.trainer.rollout in (RolloutMode.TEACHER_FORCED, RolloutMode.SELF_FORCED):
-                wl = self.teacher_forced_losses(batch)
+                wl = self.teacher_forced_losses(batch, tb.edges)
                 self.log("train/loss", wl.total.detach(), prog_bar=True, batch_size=bs)
                 self.log("train/position_nll", wl.position_nll.detach(), batch_size=bs)
                 self.log("train/heading", wl.heading.detach(), batch_size=bs)
                 self.log("train/mode_ce", wl.mode_ce.detach(), batch_size=bs)
                 self.log("train/window_ade", wl.ade, prog_bar=True, batch_size=bs)
+                if self.config.loss.window_collision or self.config.loss.window_offroad:
+                    self.log("train/collision", wl.collision, batch_size=bs)
+                    self.log("train/offroad", wl.offroad, batch_size=bs)
                 self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], batch_size=bs)
                 return wl.total
             terms = self.rollout_losses(tb, batch)
