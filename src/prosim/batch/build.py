@@ -165,7 +165,10 @@ def _enum_text(value: Any) -> str:
 
 def prompted_agents(scene: Scene, prompts: Any) -> list[int]:
     """Scene agent indices that ``prompts`` (a ``ScenePrompts``) names: per-agent prompts,
-    interactions and ``<A_i>`` references in the text."""
+    interactions and ``<A_i>`` references in the text. The agents a schedule entry or a trigger names
+    are not among them, so the slots (and the per-slot sampling noise) of a rollout do not depend on
+    its prompt changes; they are simulated when valid at the current step (every such agent has a slot
+    unless ``BatchConfig.agent_cap`` is ``ALL``)."""
     if prompts is None:
         return []
     out: list[int] = []
@@ -208,6 +211,48 @@ def _resample_sketch(points: np.ndarray, n: int) -> np.ndarray:
     return np.stack([np.interp(target, s, points[:, 0]), np.interp(target, s, points[:, 1])], axis=1)
 
 
+def encode_agent_prompts(prompts: Any, config: BatchConfig, field: str = "agents[0]") -> _PromptArrays:
+    """One agent's goal / sketch / action tags (an ``AgentPrompts``) as the arrays of one batch slot:
+    goal ``[3]`` (x, y, t), goal_mask ``[]``, sketch ``[Ns, 2]`` + mask ``[Ns]`` (resampled to at most
+    ``Ns`` points), action ``[Na]`` ids + action_time ``[Na, 2]`` + mask ``[Na]``; times as given.
+    ``field`` prefixes the error fields (too many tags, unknown tag)."""
+    ns, na = config.max_sketch_points, config.max_actions
+    out = _PromptArrays(
+        np.zeros(3, np.float32),
+        np.zeros((), bool),
+        np.zeros((ns, 2), np.float32),
+        np.zeros(ns, bool),
+        np.zeros(na, np.int64),
+        np.zeros((na, 2), np.float32),
+        np.zeros(na, bool),
+    )
+    ap = prompts
+    if ap.goal is not None:
+        out.goal[:] = (ap.goal.x, ap.goal.y, ap.goal.t)
+        out.goal_mask[()] = True
+    if ap.sketch is not None and len(ap.sketch.points):
+        pts = _resample_sketch(np.asarray(ap.sketch.points, np.float64).reshape(-1, 2), ns)
+        out.sketch[: len(pts)] = pts
+        out.sketch_mask[: len(pts)] = True
+    actions = list(getattr(ap, "actions", None) or [])
+    if len(actions) > na:
+        raise PromptValidationError(
+            f"agent {ap.agent!r} has {len(actions)} action tags; max_actions is {na}",
+            field=f"{field}.actions",
+        )
+    for j, act in enumerate(actions):
+        tag = _enum_text(act.tag)
+        if tag.lower() not in _ACTION_ID:
+            raise PromptValidationError(
+                f"unknown action tag {tag!r}; expected one of {list(ACTION_TAGS)}",
+                field=f"{field}.actions[{j}].tag",
+            )
+        out.action[j] = _ACTION_ID[tag.lower()]
+        out.action_time[j] = (act.t_start, act.t_end)
+        out.action_mask[j] = True
+    return out
+
+
 def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: BatchConfig) -> _PromptArrays:
     a = len(slots)
     ns, na = config.max_sketch_points, config.max_actions
@@ -228,29 +273,10 @@ def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: Batch
     slot_of = {int(idx): k for k, idx in enumerate(slots)}
     for n, ap in enumerate(getattr(prompts, "agents", None) or []):
         k = slot_of[_agent_index(scene, ap.agent, f"agents[{n}].agent")]
-        if ap.goal is not None:
-            out.goal[k] = (ap.goal.x, ap.goal.y, ap.goal.t)
-            out.goal_mask[k] = True
-        if ap.sketch is not None and len(ap.sketch.points):
-            pts = _resample_sketch(np.asarray(ap.sketch.points, np.float64).reshape(-1, 2), ns)
-            out.sketch[k, : len(pts)] = pts
-            out.sketch_mask[k, : len(pts)] = True
-        actions = list(getattr(ap, "actions", None) or [])
-        if len(actions) > na:
-            raise PromptValidationError(
-                f"agent {ap.agent!r} has {len(actions)} action tags; max_actions is {na}",
-                field=f"agents[{n}].actions",
-            )
-        for j, act in enumerate(actions):
-            tag = _enum_text(act.tag)
-            if tag.lower() not in _ACTION_ID:
-                raise PromptValidationError(
-                    f"unknown action tag {tag!r}; expected one of {list(ACTION_TAGS)}",
-                    field=f"agents[{n}].actions[{j}].tag",
-                )
-            out.action[k, j] = _ACTION_ID[tag.lower()]
-            out.action_time[k, j] = (act.t_start, act.t_end)
-            out.action_mask[k, j] = True
+        enc = encode_agent_prompts(ap, config, f"agents[{n}]")
+        out.goal[k], out.goal_mask[k] = enc.goal, enc.goal_mask
+        out.sketch[k], out.sketch_mask[k] = enc.sketch, enc.sketch_mask
+        out.action[k], out.action_time[k], out.action_mask[k] = enc.action, enc.action_time, enc.action_mask
     text = getattr(prompts, "text", None)
     if text is not None:
         slots_named: list[int] = []

@@ -59,6 +59,7 @@ class RolloutContext:
     num_rollouts: int
     initial: PolicyState | None = field(default=None, repr=False)
     prompts: PromptTensors | None = field(default=None, repr=False)
+    text_term: torch.Tensor | None = field(default=None, repr=False)  # [B*M, A, D] q_L (None: no text)
 
 
 @dataclass
@@ -138,6 +139,11 @@ class ProSimModel(nn.Module):
 
     def generate(self, batch: SceneBatch, scene_tokens: SceneTokens) -> torch.Tensor:
         """Policy tokens ``pi [B, A, D]`` (zero rows for agents that are not driven)."""
+        q_rho, q_l = self._generate(batch, scene_tokens)
+        return (q_rho + q_l) * self.controlled_mask(batch).unsqueeze(-1)
+
+    def _generate(self, batch: SceneBatch, scene_tokens: SceneTokens) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(q_rho, q_L)`` ``[B, A, D]``: the prompted queries and the text term of :meth:`generate`."""
         driven = self.controlled_mask(batch)
         pos, head = scene_tokens.agent_pos, scene_tokens.agent_heading
         gen = self.generator
@@ -163,7 +169,7 @@ class ProSimModel(nn.Module):
             )
         q_rho = q_a + prompt * driven.unsqueeze(-1)
         q_l = gen.text_condition(q_rho, batch.text, driven, batch.sdc_slot)
-        return (q_rho + q_l) * driven.unsqueeze(-1)
+        return q_rho, q_l
 
     # ----------------------------------------------------------------------- RolloutPolicy API
     def prepare(
@@ -176,7 +182,8 @@ class ProSimModel(nn.Module):
         """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``)."""
         m = int(num_rollouts)
         tokens = self.encode(batch)
-        pi = self.generate(batch, tokens)
+        q_rho, q_l = self._generate(batch, tokens)
+        pi = (q_rho + q_l) * self.controlled_mask(batch).unsqueeze(-1)
         rep = (lambda x: x.repeat_interleave(m, 0)) if m > 1 else (lambda x: x)
         tokens_m = tokens.repeat(m)
         pos, head, vel, valid = self._history(batch)
@@ -196,6 +203,7 @@ class ProSimModel(nn.Module):
             num_rollouts=m,
             initial=initial,
             prompts=prompts,
+            text_term=rep(q_l) if batch.text and any(t for t in batch.text) else None,
         )
 
     @staticmethod
@@ -210,6 +218,16 @@ class ProSimModel(nn.Module):
             batch.action_time,
             batch.action_mask,
         )
+
+    def reprompt(
+        self, ctx: RolloutContext, state: Any, mask: torch.Tensor, prompts: PromptTensors, mode: Any
+    ) -> None:
+        """Change the prompts of the ``mask [B*M, A]`` agents mid-rollout (see
+        :func:`prosim.model.reprompt.reprompt`); ``prompts`` ``[B*M, A, ...]`` scene frame, times in
+        seconds after now. Updates ``ctx.pi`` and ``ctx.prompts`` in place."""
+        from prosim.model.reprompt import reprompt
+
+        reprompt(self, ctx, state, mask, prompts, mode)
 
     def policy_step(self, ctx: RolloutContext, state: Any) -> PolicyOutput:
         """One re-plan: dynamic observation update + next-k prediction for all rows and agents."""

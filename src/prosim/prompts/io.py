@@ -132,9 +132,28 @@ def _kind(path: Path) -> str:
     )
 
 
+def _drop_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _drop_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_drop_none(v) for v in value]
+    return value
+
+
 def prompts_to_dict(prompts: ScenePrompts) -> dict[str, Any]:
-    """Plain JSON-compatible dict (tags as their string names, tuples as lists)."""
-    return prompts.model_dump(mode="json")
+    """Plain JSON-compatible dict (tags as their string names, tuples as lists). ``schedule``,
+    ``triggers`` and ``scene`` are written only when set; trigger conditions list only their keys."""
+    data = prompts.model_dump(mode="json")
+    for key in ("schedule", "triggers"):
+        if not data.get(key):
+            data.pop(key, None)
+    if data.get("scene") is None:
+        data.pop("scene", None)
+    for trig in data.get("triggers", ()):
+        trig["when"] = _drop_none(trig["when"])
+        if trig.get("name") is None:
+            trig.pop("name", None)
+    return data
 
 
 def prompts_from_dict(data: Any) -> ScenePrompts:

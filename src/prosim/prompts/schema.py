@@ -325,15 +325,246 @@ class AgentPrompts(_Model):
         return str(v) if isinstance(v, int) else v
 
 
+class ScheduleMode(str, Enum):
+    """How a prompt change (a :class:`ScheduledPrompts` entry or a fired :class:`Trigger`) combines
+    with what an agent already has.
+
+    * ``replace``: the agent's goal, sketch and action tags are replaced by the entry's (an agent
+      entry with no prompts clears them).
+    * ``add``: the entry's goal / sketch replace the agent's where given; its action tags are added.
+
+    The scene text is scene-level and stays as it is in both modes.
+    """
+
+    REPLACE = "replace"
+    ADD = "add"
+
+
+def _unique_agents(agents: tuple[AgentPrompts, ...]) -> None:
+    seen: list[str] = []
+    for i, a in enumerate(agents):
+        if a.agent in seen:
+            raise PromptValidationError(
+                f"agent {a.agent!r} appears twice; expected one entry per agent", field=f"agents[{i}].agent"
+            )
+        seen.append(a.agent)
+
+
+class ScheduledPrompts(_Model):
+    """Prompts that take effect during the rollout, at the re-plan at ``at`` seconds.
+
+    Attributes:
+        at: seconds after the scene's current step, ``> 0``; must be a re-plan time of the rollout
+            (a multiple of ``replan_every * dt``, checked by the Simulator: e.g. 2.0 s is re-plan 4
+            with the default 5 steps at 10 Hz).
+        mode: :class:`ScheduleMode` (default ``replace``).
+        agents: the new prompts, one entry per agent. Their times (goal ``t``, tag intervals) are
+            seconds after ``at`` (the moment the change takes effect); ``at`` plus them must lie
+            within the horizon.
+
+    At ``at`` the model's Generator re-runs for these agents only, in their then-current frame;
+    every other agent keeps its policy token (and, for the same seed, its trajectory until it
+    reacts to the changed agents).
+    """
+
+    _positional: ClassVar[tuple[str, ...]] = ("at", "agents", "mode")
+    at: float
+    agents: tuple[AgentPrompts, ...]
+    mode: ScheduleMode = ScheduleMode.REPLACE
+
+    @field_validator("at")
+    @classmethod
+    def _at(cls, v: float) -> float:
+        _finite(v, "time")
+        if v <= 0:
+            raise ValueError(f"schedule time {v} s must be after the current step (> 0 s); put prompts "
+                             "for the start in 'agents'")
+        return v
+
+    @field_validator("agents")
+    @classmethod
+    def _agents(cls, v: tuple[AgentPrompts, ...]) -> tuple[AgentPrompts, ...]:
+        if not v:
+            raise ValueError("a schedule entry needs at least one agent entry")
+        _unique_agents(v)
+        return v
+
+
+# ------------------------------------------------------------------------------------------ triggers
+#: Agent names in trigger conditions that mean the SDC (the AV under test).
+EGO_NAMES = ("ego", "<ego>", "sdc")
+
+
+def _agent_name(v: Any) -> Any:
+    return str(v) if isinstance(v, int) and not isinstance(v, bool) else v
+
+
+class _Threshold(_Model):
+    """``below`` / ``above`` bounds (at least one); the condition holds when the value is strictly
+    below ``below`` and strictly above ``above``."""
+
+    below: float | None = None
+    above: float | None = None
+
+    @field_validator("below", "above")
+    @classmethod
+    def _num(cls, v: float | None) -> float | None:
+        return None if v is None else _finite(v, "threshold")
+
+    @model_validator(mode="after")
+    def _one(self) -> _Threshold:
+        if self.below is None and self.above is None:
+            raise PromptValidationError("needs 'below' or 'above' (or both)", field="below")
+        if self.below is not None and self.above is not None and self.above >= self.below:
+            raise PromptValidationError(
+                f"'above' {self.above} is not below 'below' {self.below}; the condition could never hold",
+                field="above",
+            )
+        return self
+
+    def holds(self, value: float) -> bool:
+        """Whether ``value`` satisfies the bounds."""
+        return (self.below is None or value < self.below) and (self.above is None or value > self.above)
+
+
+class _Pair(_Threshold):
+    between: tuple[str, str]
+
+    @field_validator("between", mode="before")
+    @classmethod
+    def _between(cls, v: Any) -> Any:
+        if isinstance(v, (list, tuple)):
+            v = tuple(_agent_name(a) for a in v)
+            if len(v) == 2 and v[0] == v[1]:
+                raise ValueError(f"names agent {v[0]!r} twice; expected two different agents")
+        return v
+
+
+class DistanceCondition(_Pair):
+    """Centre-to-centre distance (metres) between the agents ``between = (a, b)`` (ids or ``ego``)."""
+
+
+class TTCCondition(_Pair):
+    """Time to collision (seconds) of ``between = (a, b)``: when their discs (radius = half the mean
+    of length and width) first touch if both keep their current velocity; infinite when they do not
+    close in (so only ``below`` is useful), 0 when they already overlap."""
+
+
+class TimeCondition(_Model):
+    """Elapsed time: holds from ``after`` seconds after the scene's current step on."""
+
+    after: float
+
+    @field_validator("after")
+    @classmethod
+    def _after(cls, v: float) -> float:
+        _finite(v, "time")
+        if v < 0:
+            raise ValueError(f"time {v} s is before the current step; expected >= 0 s")
+        return v
+
+
+class SpeedCondition(_Threshold):
+    """Speed (m/s) of ``agent`` (an id or ``ego``)."""
+
+    agent: str
+
+    @field_validator("agent", mode="before")
+    @classmethod
+    def _agent(cls, v: Any) -> Any:
+        return _agent_name(v)
+
+
+class Condition(_Model):
+    """One node of a trigger condition: exactly one of the keys.
+
+    Attributes:
+        all: every sub-condition holds. any: at least one holds.
+        distance: :class:`DistanceCondition`. ttc: :class:`TTCCondition`. time: :class:`TimeCondition`.
+        speed: :class:`SpeedCondition`.
+    """
+
+    all: tuple[Condition, ...] | None = None
+    any: tuple[Condition, ...] | None = None
+    distance: DistanceCondition | None = None
+    ttc: TTCCondition | None = None
+    time: TimeCondition | None = None
+    speed: SpeedCondition | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> Condition:
+        keys = [k for k in type(self).model_fields if getattr(self, k) is not None]
+        if len(keys) != 1:
+            raise PromptValidationError(
+                f"a condition has exactly one of all, any, distance, ttc, time, speed; got "
+                f"{keys or 'none'}"
+            )
+        for k in ("all", "any"):
+            v = getattr(self, k)
+            if v is not None and not v:
+                raise PromptValidationError(f"'{k}' needs at least one condition", field=k)
+        return self
+
+    @property
+    def kind(self) -> str:
+        """The key that is set (``"all"``, ``"distance"`` ...)."""
+        return next(k for k in type(self).model_fields if getattr(self, k) is not None)
+
+    def agent_refs(self, prefix: str = "") -> Iterator[tuple[str, str]]:
+        """``(agent name, dotted field)`` for every agent the condition names."""
+        k = self.kind
+        v = getattr(self, k)
+        where = f"{prefix}.{k}" if prefix else k
+        if k in ("all", "any"):
+            for i, c in enumerate(v):
+                yield from c.agent_refs(f"{where}[{i}]")
+        elif k in ("distance", "ttc"):
+            for i, a in enumerate(v.between):
+                yield a, f"{where}.between[{i}]"
+        elif k == "speed":
+            yield v.agent, f"{where}.agent"
+
+
+class Trigger(_Model):
+    """A prompt change that fires once, at the first re-plan where ``when`` holds.
+
+    Attributes:
+        when: the :class:`Condition`, evaluated at every re-plan on the simulated state (each rollout
+            on its own).
+        agents: the prompts it sets, one entry per agent; their times are seconds after the firing.
+        mode: :class:`ScheduleMode` (default ``replace``).
+        name: an optional label (reported when it fires).
+    """
+
+    when: Condition
+    agents: tuple[AgentPrompts, ...]
+    mode: ScheduleMode = ScheduleMode.REPLACE
+    name: str | None = None
+
+    @field_validator("agents")
+    @classmethod
+    def _agents(cls, v: tuple[AgentPrompts, ...]) -> tuple[AgentPrompts, ...]:
+        if not v:
+            raise ValueError("a trigger needs at least one agent entry")
+        _unique_agents(v)
+        return v
+
+
 class ScenePrompts(_Model):
-    """Prompts for one scene: per-agent prompts, interactions and a free-text prompt.
+    """Prompts for one scene: per-agent prompts, interactions, a free-text prompt, prompt changes
+    during the rollout (a time schedule and triggers) and optionally the scene they are for.
 
     Attributes:
         version: schema version (:data:`SCHEMA_VERSION`); any ``1.x`` is read.
         scenario_id: the scene's scenario id (checked by :meth:`validate_for` when both are set).
-        agents: per-agent prompts, at most one entry per agent.
+        agents: per-agent prompts at the start, at most one entry per agent.
         interactions: two-agent tags.
         text: sentences referring to agents as ``<A{i}>`` / ``<ego>``, or None.
+        schedule: :class:`ScheduledPrompts`, prompt changes at fixed times (sorted by ``at``).
+        triggers: :class:`Trigger`, prompt changes when a condition first holds.
+        scene: the scene spec these prompts are for (``embedded#3``, ``PATH#scenario_id``; a relative
+            path is relative to the prompt file), so a prompt file is a runnable scenario
+            (``prosim simulate --prompts FILE``, ``ProsimAVEnv.from_scenario(FILE)``), or None.
     """
 
     _positional: ClassVar[tuple[str, ...]] = ("version", "scenario_id", "agents", "interactions", "text")
@@ -342,6 +573,21 @@ class ScenePrompts(_Model):
     agents: tuple[AgentPrompts, ...] = ()
     interactions: tuple[InteractionTag, ...] = ()
     text: str | None = None
+    schedule: tuple[ScheduledPrompts, ...] = ()
+    triggers: tuple[Trigger, ...] = ()
+    scene: str | None = None
+
+    @field_validator("schedule")
+    @classmethod
+    def _schedule(cls, v: tuple[ScheduledPrompts, ...]) -> tuple[ScheduledPrompts, ...]:
+        for i in range(1, len(v)):
+            if v[i].at < v[i - 1].at:
+                raise PromptValidationError(
+                    f"schedule time {v[i].at} s is before the previous entry's {v[i - 1].at} s; "
+                    "expected entries sorted by 'at'",
+                    field=f"[{i}].at",
+                )
+        return v
 
     @field_validator("text")
     @classmethod
@@ -444,6 +690,45 @@ class ScenePrompts(_Model):
                 if agent not in ids:
                     raise unknown(agent, f"interactions[{k}].agents[{n}]")
             check_interval(it.t_start, it.t_end, f"interactions[{k}]")
+
+        def check_agents(entries: tuple[AgentPrompts, ...], where: str, budget: float) -> None:
+            lim = budget + TIME_TOLERANCE_S
+            for i, a in enumerate(entries):
+                if a.agent not in ids:
+                    raise unknown(a.agent, f"{where}.agents[{i}].agent")
+                if a.goal is not None and a.goal.t > lim:
+                    raise PromptValidationError(
+                        f"goal time {a.goal.t} s after the change is outside the horizon "
+                        f"(the change leaves {budget:g} s of the {horizon} s)",
+                        field=f"{where}.agents[{i}].goal.t",
+                    )
+                for j, tag in enumerate(a.actions):
+                    for name, v in (("t_start", tag.t_start), ("t_end", tag.t_end)):
+                        if v > lim:
+                            raise PromptValidationError(
+                                f"time {v} s after the change is outside the horizon (the change "
+                                f"leaves {budget:g} s of the {horizon} s)",
+                                field=f"{where}.agents[{i}].actions[{j}].{name}",
+                            )
+
+        for k, entry in enumerate(self.schedule):
+            if entry.at >= float(horizon) - TIME_TOLERANCE_S:
+                raise PromptValidationError(
+                    f"schedule time {entry.at} s is not before the end of the horizon {horizon} s",
+                    field=f"schedule[{k}].at",
+                )
+            check_agents(entry.agents, f"schedule[{k}]", float(horizon) - entry.at)
+        for k, trig in enumerate(self.triggers):
+            for agent, where in trig.when.agent_refs(f"triggers[{k}].when"):
+                if agent.lower() not in EGO_NAMES and agent not in ids:
+                    raise unknown(agent, where)
+            for i, a in enumerate(trig.agents):
+                if a.agent.lower() in EGO_NAMES:
+                    raise PromptValidationError(
+                        "a trigger cannot prompt the ego; name one of the simulated agents",
+                        field=f"triggers[{k}].agents[{i}].agent",
+                    )
+            check_agents(trig.agents, f"triggers[{k}]", float(horizon))
         if self.text:
             for m in AGENT_REF_PATTERN.finditer(self.text):
                 if m.group(1) is not None and int(m.group(1)) >= scene.num_agents:

@@ -32,6 +32,7 @@ from prosim.errors import ConfigError, SceneValidationError
 from prosim.scene import Scene
 from prosim.scene.frames import wrap
 from prosim.sim.config import Controller, LogGap, SimConfig
+from prosim.sim.prompt_changes import apply_prompt_changes, resolve_prompt_changes
 from prosim.sim.rollout import Rollout, finite_difference_velocity
 from prosim.sim.state import SimState
 
@@ -167,7 +168,11 @@ class Simulator:
 
         Args:
             scenes: ``B`` scenes (may be None when ``batch`` is given and the policy needs no scenes).
-            prompts: ``B`` ``ScenePrompts`` or None (see :func:`prosim.batch.collate`).
+            prompts: ``B`` ``ScenePrompts`` or None (see :func:`prosim.batch.collate`). Their ``schedule``
+                and ``triggers`` change prompts at re-plans during the rollout (also when ``batch`` is
+                given; see :mod:`prosim.sim.prompt_changes`): the policy's ``reprompt`` re-runs the
+                Generator for the changed agents only; for the same seed every other agent draws the
+                same noise and follows the same trajectory until it reacts to a changed agent.
             num_rollouts: ``M`` rollouts per scene (rows ``b * M + m``).
             seed: seeds the torch generator every stochastic choice draws from.
             controllers: who drives each agent (default: the policy; ``LogReplay`` defaults to log):
@@ -230,6 +235,20 @@ class Simulator:
             any_external=bool((ctrl == Controller.EXTERNAL).any()),
             log_gap_hold=cfg.log_gap is LogGap.HOLD,
         )
+        if prompts is not None:
+            changes = resolve_prompt_changes(
+                scenes,
+                prompts,
+                batch.agent_index.cpu().numpy(),
+                (batch.agent_mask & batch.agent_valid[:, :, h - 1]).cpu().numpy(),
+                batch.sdc_slot.cpu().numpy(),
+                m,
+                cfg.replan_every,
+                t,
+                cfg.dt,
+                cfg.batch_config(),
+            )
+            state.prompt_changes = None if changes.empty else changes
         return state
 
     def _differentiable(self) -> bool:
@@ -260,6 +279,8 @@ class Simulator:
         )
 
     def _replan(self, state: SimState) -> None:
+        if state.prompt_changes is not None:
+            apply_prompt_changes(self.policy, state, state.prompt_changes)
         out = self.policy.plan(state.ctx, state)
         poses, pvalid = out if isinstance(out, tuple) else (out, None)
         ctrl = state.controller
@@ -352,12 +373,16 @@ class Simulator:
         controllers: ControllerSpec = None,
         scenes: Sequence[Scene] | None = None,
         external: ExternalCallback | None = None,
+        prompts: Sequence[Any] | None = None,
     ) -> SimState:
         """A full rollout from a collated batch, as torch tensors with autograd (for training).
 
-        Read ``state.pose[:, :, H:]`` ``[B*M, A, T, 3]`` and ``state.valid[:, :, H:]``.
+        Read ``state.pose[:, :, H:]`` ``[B*M, A, T, 3]`` and ``state.valid[:, :, H:]``. ``prompts`` (with
+        ``scenes``) adds their schedules and triggers; the batch already holds the initial prompts.
         """
-        state = self.reset(scenes, num_rollouts=num_rollouts, seed=seed, controllers=controllers, batch=batch)
+        state = self.reset(
+            scenes, prompts, num_rollouts=num_rollouts, seed=seed, controllers=controllers, batch=batch
+        )
         return self.run(state, external)
 
     def rollout(

@@ -44,6 +44,10 @@ class SimState:
                 concatenated on access instead of written into preallocated buffers).
             plan / plan_valid / plan_step: the current plan ``[B*M, A, k, 3]``, its validity ``[B*M, A, k]``
                 and the step it was made at.
+            prompt_changes: the prompts' schedule and triggers resolved to slots
+                (:class:`prosim.sim.prompt_changes.PromptChanges`), or None.
+            prompt_events: the prompt changes applied so far
+                (:class:`prosim.sim.prompt_changes.PromptEvent`: step, row, source field, trigger name).
     """
 
     batch: SceneBatch
@@ -68,6 +72,8 @@ class SimState:
     plan: Tensor | None = None
     plan_valid: Tensor | None = None
     plan_step: int = 0
+    prompt_changes: Any = None
+    prompt_events: list[Any] = field(default_factory=list)
     _buf: dict[str, Tensor] = field(default_factory=dict, repr=False)  # preallocated [R, A, H+T, ...]
     _lists: dict[str, list[Tensor]] | None = field(default=None, repr=False)  # autograd mode: chunks
     _cache: dict[str, Tensor] = field(default_factory=dict, repr=False)
