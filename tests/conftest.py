@@ -111,3 +111,79 @@ def many_agents_scene(num_agents: int = 300, context_agents: int = 0, scenario_i
 def make_many_agents_scene():
     """The :func:`many_agents_scene` factory."""
     return many_agents_scene
+
+
+# ----------------------------------------------------------------- tiny models for the prompt-change tests
+def _tiny_model(seed: int = 0, zero_residual: bool = True, replan_every: int = 10):
+    import torch
+
+    from prosim.model import ModelConfig, ProSimModel
+
+    torch.manual_seed(seed)
+    model = ProSimModel(
+        ModelConfig(
+            hidden_dim=32,
+            heads=4,
+            encoder_layers=1,
+            generator_layers=1,
+            policy_layers=1,
+            knn=8,
+            pe_dim=16,
+            pe_frequencies=4,
+            replan_every=replan_every,
+        )
+    ).eval()
+    if not zero_residual:
+        return model
+    with torch.no_grad():  # zero residual: the plan mean is the constant-velocity prior
+        last = model.policy.head[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+        last.bias[-(model.policy.modes * model.config.horizon * 6) :].view(-1, 6)[:, 3:] = -2.0
+    return model
+
+
+def _goal_seeking(model):
+    """Wrap ``model.policy.forward``: agents with a goal in the re-plan prompts move straight at it
+    (arriving at the goal time), plus the Policy's own sampled noise; the rest keep the model's plan.
+    The policy token still enters through a small term, so a changed token would show."""
+    import torch
+
+    inner = model.policy.forward
+
+    def forward(pi, step, pos, heading, velocity, *rest):
+        out = inner(pi, step, pos, heading, velocity, *rest)
+        prompts = rest[-1]
+        k = out.trajectory.shape[2]
+        j = torch.arange(1, k + 1, dtype=pos.dtype).view(1, 1, k, 1)
+        traj = out.trajectory.clone()
+        traj[..., :2] = traj[..., :2] + 1e-3 * pi[..., None, :2]  # the token matters
+        if prompts is not None and prompts.goal is not None:
+            dt = model.config.dt
+            steps_left = ((prompts.goal[..., 2] - float(step) * dt) / dt).clamp_min(1.0)  # [B', A]
+            frac = (j / steps_left[..., None, None]).clamp(max=1.0)  # arrive at the goal time, then hold
+            target = pos.unsqueeze(-2) + frac * (prompts.goal[..., None, :2] - pos.unsqueeze(-2))
+            cv = pos.unsqueeze(-2) + j * (velocity * dt).unsqueeze(-2)
+            seek = out.trajectory[..., :2] + (target - cv)  # keeps the Policy's sampled noise
+            g = prompts.goal_mask[..., None, None]
+            traj[..., :2] = torch.where(g, seek, traj[..., :2])
+        out.trajectory = traj
+        return out
+
+    model.policy.forward = forward
+    return model
+
+
+
+@pytest.fixture
+def tiny_prompt_model():
+    """Factory ``(goal_seeking=False, zero_residual=True, seed=0, replan_every=10) -> ProSimModel``: a
+    tiny untrained model whose head residual is zero (the plan mean is the constant-velocity prior, the
+    plan noise small); with ``goal_seeking`` its Policy also steers every agent with a goal in the
+    re-plan prompts straight at it (a scripted stand-in for a model that follows goals)."""
+
+    def make(goal_seeking: bool = False, zero_residual: bool = True, seed: int = 0, replan_every: int = 10):
+        model = _tiny_model(seed, zero_residual, replan_every)
+        return _goal_seeking(model) if goal_seeking else model
+
+    return make

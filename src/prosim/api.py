@@ -45,6 +45,7 @@ __all__ = [
     "agent_index",
     "default_checkpoint",
     "load_policy",
+    "load_scenario",
     "load_scene",
     "models_dir",
     "prompts",
@@ -88,6 +89,36 @@ def load_scene(spec: str | os.PathLike[str]) -> Scene:
     from prosim.io import load_scene as _load
 
     return _load(text)
+
+
+def load_scenario(path: str | os.PathLike[str], future_steps: int | None = None) -> tuple[Scene, Any]:
+    """A prompt file that names its scene (``"scene": "embedded#2"``) as ``(scene, prompts)``, the
+    prompts validated against the scene over ``future_steps`` steps (default: the schema's 8 s).
+
+    A relative scene path is resolved against the prompt file's folder. Errors name the file and the
+    field (``scene`` when the file names none)."""
+    from prosim.prompts import DEFAULT_HORIZON_S, load_prompts
+
+    p = Path(path)
+    prompts_ = load_prompts(p)
+    if not prompts_.scene:
+        raise PromptValidationError(
+            "the prompt file names no scene; add \"scene\": \"embedded#i\" or \"PATH#scenario_id\"",
+            path=p,
+            field="scene",
+        )
+    spec = prompts_.scene
+    if not (spec == EMBEDDED or spec.startswith(EMBEDDED + "#")):
+        file_part, sep, frag = spec.partition("#")
+        fp = Path(file_part)
+        if not fp.is_absolute():
+            spec = str(p.parent / fp) + sep + frag
+    try:
+        scene = load_scene(spec)
+        horizon = DEFAULT_HORIZON_S if future_steps is None else future_steps * scene.dt
+        return scene, prompts_.validate_for(scene, horizon=horizon)
+    except ProsimError as err:
+        raise err.with_context(path=p) from None
 
 
 def agent_index(scene: Scene, key: str | int) -> int:

@@ -169,3 +169,21 @@ def test_simulate_real_womd_by_scenario_id_log_replay(tmp_path, capsys, womd_dir
     log_ok = scene.agents.valid[idx[live]][:, ci + 1 : ci + 81]
     np.testing.assert_array_equal(r.valid[0, 0, live], log_ok)
     np.testing.assert_allclose(r.position[0, 0, live][log_ok], log_pos[log_ok], atol=1e-4)
+
+
+def test_simulate_runs_a_shipped_scenario_file_as_it_is(tmp_path, capsys):
+    from pathlib import Path
+
+    scenario = Path(__file__).resolve().parents[2] / "examples" / "scenarios" / "hard_brake_lead.json"
+    out = tmp_path / "r.npz"
+    assert main(["simulate", "--prompts", str(scenario), "--out", str(out), "--steps", "30"]) == 0
+    text = capsys.readouterr().out
+    assert "trigger 'lead brakes hard' took effect at 1 s" in text
+    assert Rollout.load(out).scenario_ids[0] == "sumo-s2024-j000013-tjunction-w0"
+    # without --scene a prompt file must name its scene
+    (tmp_path / "p.json").write_text(json.dumps({"agents": []}))
+    assert main(["simulate", "--prompts", str(tmp_path / "p.json"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "p.json" in err and "field scene" in err and err.count("\n") == 0
+    assert main(["simulate", "--out", str(out)]) == 2
+    assert "field scene" in capsys.readouterr().err

@@ -30,60 +30,6 @@ K = 10  # re-plan every 10 steps: re-plan 4 is at 4.0 s
 CHANGE_STEP = 4 * K
 
 
-def _tiny_model(seed: int = 0, zero_residual: bool = True):
-    from prosim.model import ModelConfig, ProSimModel
-
-    torch.manual_seed(seed)
-    model = ProSimModel(
-        ModelConfig(
-            hidden_dim=32,
-            heads=4,
-            encoder_layers=1,
-            generator_layers=1,
-            policy_layers=1,
-            knn=8,
-            pe_dim=16,
-            pe_frequencies=4,
-            replan_every=K,
-        )
-    ).eval()
-    if not zero_residual:
-        return model
-    with torch.no_grad():  # zero residual: the plan mean is the constant-velocity prior
-        last = model.policy.head[-1]
-        last.weight.zero_()
-        last.bias.zero_()
-        last.bias[-(model.policy.modes * model.config.horizon * 6) :].view(-1, 6)[:, 3:] = -2.0
-    return model
-
-
-def _goal_seeking(model):
-    """Wrap ``model.policy.forward``: agents with a goal in the re-plan prompts move straight at it
-    (arriving at the goal time), plus the Policy's own sampled noise; the rest keep the model's plan.
-    The policy token still enters through a small term, so a changed token would show."""
-    inner = model.policy.forward
-
-    def forward(pi, step, pos, heading, velocity, *rest):
-        out = inner(pi, step, pos, heading, velocity, *rest)
-        prompts = rest[-1]
-        k = out.trajectory.shape[2]
-        j = torch.arange(1, k + 1, dtype=pos.dtype).view(1, 1, k, 1)
-        traj = out.trajectory.clone()
-        traj[..., :2] = traj[..., :2] + 1e-3 * pi[..., None, :2]  # the token matters
-        if prompts is not None and prompts.goal is not None:
-            dt = model.config.dt
-            left = (prompts.goal[..., 2] - float(step) * dt).clamp_min(k * dt)
-            step_xy = (prompts.goal[..., :2] - pos) / (left / dt).unsqueeze(-1)
-            seek = out.trajectory[..., :2] + j * (step_xy - velocity * dt).unsqueeze(-2)
-            g = prompts.goal_mask[..., None, None]
-            traj[..., :2] = torch.where(g, seek, traj[..., :2])
-        out.trajectory = traj
-        return out
-
-    model.policy.forward = forward
-    return model
-
-
 CARS = [(0, 0, 10), (25, 0, 9), (50, 0, 10), (-40, 0, 8), (120, 0, 10)]
 AGENT = "12"  # the third car
 
@@ -92,9 +38,9 @@ def _slot(rollout, agent: str) -> int:
     return int(np.flatnonzero(rollout.agent_ids[0] == agent)[0])
 
 
-def test_a_goal_changed_at_replan_4_is_followed_and_other_agents_are_unchanged(make_straight):
+def test_a_goal_changed_at_replan_4_is_followed_and_other_agents_are_unchanged(tiny_prompt_model, make_straight):
     scene = make_straight(CARS)
-    model = _goal_seeking(_tiny_model())
+    model = tiny_prompt_model(goal_seeking=True)
     sim = Simulator(model, SimConfig(replan_every=K))
     old_goal = GoalPoint(x=130.0, y=0.0, t=8.0)  # straight on, ahead
     new_goal = GoalPoint(x=80.0, y=-25.0, t=4.0)  # 4 s after the change, to the right
@@ -128,9 +74,9 @@ def test_a_goal_changed_at_replan_4_is_followed_and_other_agents_are_unchanged(m
         np.testing.assert_array_equal(r0.heading[0][:, others, :horizon], r1.heading[0][:, others, :horizon])
 
 
-def test_schedules_are_deterministic_and_differentiable(make_straight):
+def test_schedules_are_deterministic_and_differentiable(tiny_prompt_model, make_straight):
     scene = make_straight(CARS)
-    model = _tiny_model(zero_residual=False)
+    model = tiny_prompt_model(zero_residual=False)
     sim = Simulator(model, SimConfig(replan_every=K))
     p = ScenePrompts(
         schedule=[ScheduledPrompts(at=2.0, agents=[AgentPrompts(agent=AGENT, goal=GoalPoint(x=60, y=5, t=3))])]
@@ -149,9 +95,9 @@ def test_schedules_are_deterministic_and_differentiable(make_straight):
     assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
 
 
-def test_only_the_changed_agents_policy_tokens_change(make_straight):
+def test_only_the_changed_agents_policy_tokens_change(tiny_prompt_model, make_straight):
     scene = make_straight(CARS)
-    model = _tiny_model()
+    model = tiny_prompt_model()
     sim = Simulator(model, SimConfig(replan_every=K))
     p = ScenePrompts(
         agents=[AgentPrompts(agent="11", actions=[ActionTag(tag="Accelerate", t_start=0, t_end=8)])],
@@ -183,9 +129,9 @@ def test_only_the_changed_agents_policy_tokens_change(make_straight):
     assert tags.action_mask[:, b].sum(-1).tolist() == [1, 1]
 
 
-def test_bad_schedules_are_refused_with_the_field(make_straight):
+def test_bad_schedules_are_refused_with_the_field(tiny_prompt_model, make_straight):
     scene = make_straight(CARS, gaps={3: [10]})  # car "13" is not valid at the current step (10)
-    model = _tiny_model()
+    model = tiny_prompt_model()
     sim = Simulator(model, SimConfig(replan_every=K))
 
     def entry(at: float, agent: str = AGENT) -> ScenePrompts:

@@ -34,7 +34,14 @@ key                 shape             dtype    meaning
 ``info``: ``collision`` (bool, the SDC box overlaps another agent's box now), ``collided_with``
 (agent ids), ``offroad`` (bool, the SDC centre is more than ``offroad_distance`` m from every lane
 centreline), ``goal_distance`` (m, to the SDC's logged final position), ``goal_progress``
-(``1 - goal_distance / initial goal_distance``, clipped to [0, 1]), ``step``, ``scenario_id``.
+(``1 - goal_distance / initial goal_distance``, clipped to [0, 1]), ``step``, ``scenario_id``,
+``prompt_events`` (the prompt changes so far: ``{"source", "name", "step"}`` per schedule entry that
+took effect and per trigger that fired; see :class:`prosim.prompts.Trigger`).
+
+Scenarios: a prompt file that names its scene and scripts the other agents with triggers (conditions on
+distances, times to collision, time and speeds of named agents, ``ego`` included) loads with
+:meth:`ProsimAVEnv.from_scenario`; ``examples/scenarios/`` has a cut-in, a hard-braking lead, a
+pedestrian crossing and an unprotected left turn.
 
 Reward: metres of progress towards the goal this step, minus ``collision_penalty`` when colliding
 and ``offroad_penalty`` when off-road. ``terminated``: goal reached (within ``goal_radius``) or,
@@ -249,6 +256,20 @@ class ProsimAVEnv(gym.Env):
         self._state: Any = None
         self._scene_i = 0
 
+    @classmethod
+    def from_scenario(
+        cls,
+        path: Any,
+        config: EnvConfig = EnvConfig(),
+        policy: Any | None = None,
+        render_mode: str | None = None,
+    ) -> ProsimAVEnv:
+        """The env of a prompt file that names its scene (:func:`prosim.api.load_scenario`)."""
+        import prosim.api as ps
+
+        scene, prompts = ps.load_scenario(path)
+        return cls(scene, prompts, config=config, policy=policy, render_mode=render_mode)
+
     # ------------------------------------------------------------------ helpers
     @property
     def scene(self) -> Scene:
@@ -339,6 +360,9 @@ class ProsimAVEnv(gym.Env):
             "goal_progress": progress,
             "step": int(st.step),
             "scenario_id": self.scene.scenario_id or "",
+            "prompt_events": [
+                {"source": e.source, "name": e.name, "step": int(e.step)} for e in st.prompt_events
+            ],
         }
         return obs, info
 

@@ -147,8 +147,9 @@ def prompts_to_dict(prompts: ScenePrompts) -> dict[str, Any]:
     for key in ("schedule", "triggers"):
         if not data.get(key):
             data.pop(key, None)
-    if data.get("scene") is None:
-        data.pop("scene", None)
+    for key in ("scene", "description"):
+        if data.get(key) is None:
+            data.pop(key, None)
     for trig in data.get("triggers", ()):
         trig["when"] = _drop_none(trig["when"])
         if trig.get("name") is None:

@@ -565,6 +565,7 @@ class ScenePrompts(_Model):
         scene: the scene spec these prompts are for (``embedded#3``, ``PATH#scenario_id``; a relative
             path is relative to the prompt file), so a prompt file is a runnable scenario
             (``prosim simulate --prompts FILE``, ``ProsimAVEnv.from_scenario(FILE)``), or None.
+        description: free text for people (what the scenario tests); the model never reads it.
     """
 
     _positional: ClassVar[tuple[str, ...]] = ("version", "scenario_id", "agents", "interactions", "text")
@@ -576,6 +577,7 @@ class ScenePrompts(_Model):
     schedule: tuple[ScheduledPrompts, ...] = ()
     triggers: tuple[Trigger, ...] = ()
     scene: str | None = None
+    description: str | None = None
 
     @field_validator("schedule")
     @classmethod

@@ -327,3 +327,36 @@ def apply_prompt_changes(policy: Any, state: Any, changes: PromptChanges) -> Non
         if reprompt is not None:
             tensors, mask = _full_tensors(ch, rows, r, a, state.device)
             reprompt(state.ctx, state, mask, tensors, ch.mode)
+
+
+def applied_prompts(prompts: Any, events: Sequence[PromptEvent], row: int, dt: float) -> Any:
+    """The prompts of rollout ``row`` as they stand after its prompt changes, with every time in
+    seconds after the scene's current step: what :func:`prosim.labels.scoring.score_rollout` checks.
+
+    ``events`` are that rollout's :class:`PromptEvent` (``SimState.prompt_events`` or
+    ``Simulator.last_prompt_events``). A ``replace`` change replaces the agent's entry (so its earlier
+    prompts are not scored), an ``add`` change merges into it; the schedule and triggers are dropped
+    from the result."""
+    from prosim.prompts.schema import AgentPrompts
+
+    agents = {a.agent: a for a in prompts.agents}
+    for ev in sorted((e for e in events if e.row == row), key=lambda e: e.step):
+        kind, _, rest = ev.source.partition("[")
+        entry = (prompts.schedule if kind == "schedule" else prompts.triggers)[int(rest.rstrip("]"))]
+        shift = ev.step * dt
+        for ap in entry.agents:
+            goal = None if ap.goal is None else ap.goal.model_copy(update={"t": ap.goal.t + shift})
+            tags = tuple(
+                t.model_copy(update={"t_start": t.t_start + shift, "t_end": t.t_end + shift}) for t in ap.actions
+            )
+            old = agents.get(ap.agent)
+            if ScheduleMode(entry.mode) is ScheduleMode.ADD and old is not None:
+                agents[ap.agent] = AgentPrompts(
+                    agent=ap.agent,
+                    goal=goal if goal is not None else old.goal,
+                    sketch=ap.sketch if ap.sketch is not None else old.sketch,
+                    actions=old.actions + tags,
+                )
+            else:
+                agents[ap.agent] = AgentPrompts(agent=ap.agent, goal=goal, sketch=ap.sketch, actions=tags)
+    return prompts.model_copy(update={"agents": tuple(agents.values()), "schedule": (), "triggers": ()})

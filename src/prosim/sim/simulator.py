@@ -90,6 +90,10 @@ class Simulator:
             )
         self.policy = policy
         self.config = config or SimConfig()
+        #: the prompt changes (schedule entries, fired triggers) of the last :meth:`rollout`, as
+        #: :class:`~prosim.sim.prompt_changes.PromptEvent` (step, row, source, name); a state from
+        #: :meth:`reset` keeps its own in ``SimState.prompt_events``
+        self.last_prompt_events: list[Any] = []
         window = getattr(policy, "window", None)  # a policy with a time window of its own (the model)
         if isinstance(window, TimeWindow):
             self.config.window.check_against(
@@ -403,6 +407,7 @@ class Simulator:
         with torch.no_grad():
             state = self.reset(scenes, prompts, num_rollouts=num_rollouts, seed=seed, controllers=controllers)
             self.run(state, external)
+            self.last_prompt_events = list(state.prompt_events)
             return self.to_rollout(state)
 
     def to_rollout(self, state: SimState) -> Rollout:

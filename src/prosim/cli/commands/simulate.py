@@ -27,11 +27,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the field (exit code 2).",
         epilog="examples:\n  prosim simulate --scene embedded#3 --model idm --out r.npz --video r.mp4\n"
         "  prosim simulate --scene data/womd.tfrecord#1a2b3c --prompts p.json --model ckpt.safetensors "
-        "--rollouts 8 --out r.npz",
+        "--rollouts 8 --out r.npz\n"
+        "  prosim simulate --prompts examples/scenarios/cut_in.json --out r.npz   (the file names its scene)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
-        "--scene", required=True, help="PATH[#scenario_id|#index] in any format prosim reads, or embedded[#i]"
+        "--scene",
+        default=None,
+        help="PATH[#scenario_id|#index] in any format prosim reads, or embedded[#i] (default: the scene the "
+        "--prompts file names)",
     )
     parser.add_argument(
         "--prompts", type=Path, default=None, help="prompts file (.json/.yaml, prosim.prompts schema)"
@@ -65,9 +69,14 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.rollouts <= 1024:
         raise ConfigError(f"--rollouts must be in 1..1024, got {args.rollouts}", field="rollouts")
     t0 = time.perf_counter()
-    scene = ps.load_scene(args.scene)
     prompts = None
-    if args.prompts is not None:
+    if args.scene is None:
+        if args.prompts is None:
+            raise ConfigError("give --scene, or a --prompts file that names its scene", field="scene")
+        scene, prompts = ps.load_scenario(args.prompts, future_steps=args.steps)
+    else:
+        scene = ps.load_scene(args.scene)
+    if args.prompts is not None and prompts is None:
         prompts = load_prompts(args.prompts)
         try:
             prompts = prompts.validate_for(scene, horizon=args.steps * scene.dt)
@@ -88,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     rollout.save(args.out)
+    for event in sim.last_prompt_events:
+        what = f"trigger {event.name!r}" if event.name else event.source
+        print(f"prompts: {what} took effect at {event.step * scene.dt:g} s (rollout {event.row})")
     live = scene.agents.valid[:, scene.current_index]
     slots = rollout.agent_index[0]
     simulated = int(live[slots[slots >= 0]].sum())  # every agent valid at the current step has a slot

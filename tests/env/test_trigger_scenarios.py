@@ -1,0 +1,134 @@
+"""The shipped trigger scenarios (``examples/scenarios/*.json``) in ``ProsimAVEnv`` with a scripted ego.
+
+Each scenario names its embedded scene; the ego replays its logged motion through POSE actions. The
+tests check that each trigger fires (once, at a re-plan), that the triggered agent's prompts reach the
+model and are scored by the prompt-following scorer, and record whether the shipped model passes it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prosim.env import EnvConfig, ProsimAVEnv
+from prosim.env.av_env import ActionMode
+from prosim.errors import PromptValidationError
+from prosim.labels.scoring import PromptKind, score_rollout
+from prosim.prompts import load_prompts, prompts_from_dict
+from prosim.sim.prompt_changes import applied_prompts
+
+SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenarios").glob("*.json"))
+NAMES = [p.stem for p in SCENARIOS]
+CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))
+
+
+def _episode(env: ProsimAVEnv, steps: int = 80) -> dict:
+    """Drive the ego along its log (pose deltas in the ego frame); return the last info."""
+    _, info = env.reset(seed=0)
+    sc = env.scene
+    e, ci = sc.sdc_index, sc.current_index
+    for k in range(steps):
+        p0 = env.state.current_pose()[0, int(env.state.batch.sdc_slot[0])].numpy().astype(np.float64)
+        p1 = np.r_[sc.agents.position[e, ci + k + 1, :2], sc.agents.heading[e, ci + k + 1]].astype(np.float64)
+        d = p1[:2] - p0[:2]
+        c, s = np.cos(p0[2]), np.sin(p0[2])
+        dh = (p1[2] - p0[2] + np.pi) % (2 * np.pi) - np.pi
+        _, _, _, _, info = env.step(np.array([d[0] * c + d[1] * s, -d[0] * s + d[1] * c, dh], np.float32))
+    return info
+
+
+def _score(env: ProsimAVEnv):
+    r = env.rollout()
+    prompts = applied_prompts(env.prompts[0], env.state.prompt_events, 0, env.scene.dt)
+    ids = [str(a) for a in r.agent_ids[0]]
+    keep = [j for j, a in enumerate(ids) if a]
+    report = score_rollout(
+        env.scene,
+        prompts,
+        r.position[0, 0][keep],
+        r.heading[0, 0][keep],
+        r.valid[0, 0][keep],
+        agent_ids=[ids[j] for j in keep],
+    )
+    triggered = {a.agent for t in env.prompts[0].triggers for a in t.agents}
+    return [s for s in report.scores if set(s.agents) & triggered]
+
+
+def test_four_scenarios_are_shipped_and_name_their_scenes():
+    assert set(NAMES) == {"cut_in", "hard_brake_lead", "pedestrian_crossing", "unprotected_left_yield"}
+    for path in SCENARIOS:
+        p = load_prompts(path)
+        assert p.scene and p.scene.startswith("embedded#") and p.triggers and p.description
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=NAMES)
+def test_each_scenario_fires_its_trigger_once_with_the_shipped_model(path):
+    env = ProsimAVEnv.from_scenario(path, CONFIG)  # the shipped checkpoint drives everyone but the ego
+    info = _episode(env)
+    events = info["prompt_events"]
+    names = [t.name for t in env.prompts[0].triggers]
+    assert [e["name"] for e in events] == names  # each trigger fired, once
+    assert all(0 <= e["step"] < 80 and e["step"] % CONFIG.replan_every == 0 for e in events)
+    scores = _score(env)
+    assert scores and all(s.kind in (PromptKind.GOAL, PromptKind.ACTION) for s in scores)
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=NAMES)
+def test_a_goal_following_policy_passes_the_scorer_on_each_triggered_goal(path, tiny_prompt_model):
+    """The trigger -> re-prompt -> policy -> scorer path with a scripted policy that follows goals."""
+    env = ProsimAVEnv.from_scenario(path, CONFIG, policy=tiny_prompt_model(goal_seeking=True))
+    info = _episode(env)
+    assert [e["name"] for e in info["prompt_events"]] == [t.name for t in env.prompts[0].triggers]
+    goals = [s for s in _score(env) if s.kind is PromptKind.GOAL]
+    assert goals and all(s.passed for s in goals), [(s.agents, s.value) for s in goals]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the shipped checkpoint does not follow the triggered prompts (measured: goals missed by "
+    "4-17 m, action-tag agreement 0); remove this marker when a prompt-following model ships",
+)
+@pytest.mark.parametrize("path", SCENARIOS, ids=NAMES)
+def test_the_shipped_model_passes_the_scorer_on_each_triggered_agent(path):
+    env = ProsimAVEnv.from_scenario(path, CONFIG)
+    _episode(env)
+    scores = _score(env)
+    assert scores and all(s.passed for s in scores), [(s.kind.value, s.tag, s.value) for s in scores]
+
+
+def test_bad_triggers_name_the_field(tmp_path):
+    base = {"scene": "embedded#2", "triggers": []}
+
+    def trig(when, agents=None):
+        return {**base, "triggers": [{"when": when, "agents": agents or [{"agent": "flow0.30"}]}]}
+
+    cases = {
+        "triggers[0].when.distance.between": trig({"distance": {"between": ["ego", "ego"], "below": 5}}),
+        "triggers[0].when.all[1].speed.below": trig(
+            {"all": [{"time": {"after": 1}}, {"speed": {"agent": "ego", "below": "fast"}}]}
+        ),
+        "triggers[0].when.ttc.below": trig({"ttc": {"between": ["ego", "flow0.30"]}}),
+        "triggers[0].when": trig({"time": {"after": 1}, "speed": {"agent": "ego", "above": 1}}),
+        "triggers[0].when.time.after": trig({"time": {"after": -1}}),
+    }
+    for field, data in cases.items():
+        with pytest.raises(PromptValidationError) as err:
+            prompts_from_dict(data)
+        assert err.value.field == field, (field, str(err.value))
+    # agents are checked against the scene, with the file named
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(trig({"distance": {"between": ["ego", "nobody"], "below": 5}})))
+    with pytest.raises(PromptValidationError) as err:
+        ProsimAVEnv.from_scenario(path, CONFIG)
+    assert err.value.field == "triggers[0].when.distance.between[1]" and "s.json" in str(err.value)
+    path.write_text(json.dumps(trig({"time": {"after": 1}}, [{"agent": "ego"}])))
+    with pytest.raises(PromptValidationError) as err:
+        ProsimAVEnv.from_scenario(path, CONFIG)
+    assert err.value.field == "triggers[0].agents[0].agent"
+    path.write_text(json.dumps({"agents": []}))
+    with pytest.raises(PromptValidationError) as err:
+        ProsimAVEnv.from_scenario(path, CONFIG)
+    assert err.value.field == "scene"
