@@ -15,6 +15,14 @@ move at some step of the window take part. Rules (thresholds in :class:`TagThres
   stretch of such steps during which ``b`` passes from ahead of ``a`` to behind it.
 * **Merging(a, b)**: ``a``'s lane change (Left/RightLaneChange interval) ends in ``b``'s lane, at most
   ``merge_max_gap_m`` ahead of ``b``; the interval is ``a``'s lane change.
+* **Overtakes(a, b)**: a ByPassing(a, b) run preceded, within ``overtake_window_s``, by a step where
+  ``a`` is behind ``b`` in the same lane (``b`` ahead by at most ``follow_max_gap_m``, within
+  ``follow_max_lat_m`` laterally) and followed, within ``overtake_window_s``, by a step where ``a`` is
+  ahead of ``b`` in ``b``'s lane (in ``b``'s frame: ahead by at most ``merge_max_gap_m``, within
+  ``follow_max_lat_m``); the interval runs from the last such step before to the first such step after.
+* **CutsIn(a, b)**: a Merging(a, b) whose gap (``a`` ahead of ``b`` in ``b``'s frame, m) at the end of
+  the lane change, divided by ``b``'s speed then, is at most ``cut_in_max_headway_s``; the interval is
+  the lane change.
 * **Yielding(a, b)**: ``a`` (which moves at some point of the window) is slower than
   ``yield_max_speed_mps`` while ``b``, faster than ``yield_other_min_speed_mps`` and heading across
   (``yield_min_cross_angle_rad``), is ahead within ``yield_max_dist_m`` / ``yield_max_lat_m``; the
@@ -111,7 +119,21 @@ def label_interactions(
     crossed = np.zeros_like(yld)
     crossed[..., 1:] = yld[..., 1:] & yld[..., :-1] & (np.sign(lat[..., 1:]) != np.sign(lat[..., :-1]))
     yld = runs_containing(yld.reshape(c * c, w), crossed.reshape(c * c, w)).reshape(c, c, w)
+    # Overtakes: behind b in its lane, a ByPassing, then ahead of b in its lane
+    lon_t, lat_t = lon.transpose(1, 0, 2), lat.transpose(1, 0, 2)  # a's position in b's frame
+    behind = aligned & (lon > 0) & (lon <= th.follow_max_gap_m) & (np.abs(lat) <= th.follow_max_lat_m)
+    ahead = aligned & (lon_t > 0) & (lon_t <= th.merge_max_gap_m) & (np.abs(lat_t) <= th.follow_max_lat_m)
+    ovt = np.zeros((c, c, w), bool)
+    win = th.steps(th.overtake_window_s, dt)
+    for row, s0, e0 in zip(*runs(byp.reshape(c * c, w))):
+        ia, ib = divmod(int(row), c)
+        lo, hi = max(0, s0 - win), min(w, e0 + 1 + win)
+        before = np.flatnonzero(behind[ia, ib, lo : s0 + 1])
+        after = np.flatnonzero(ahead[ia, ib, e0:hi])
+        if before.size and after.size:
+            ovt[ia, ib, lo + before[-1] : e0 + after[0] + 1] = True
     # Merging: a's lane change ends in b's lane, ahead of b
+    cut = np.zeros((c, c, w), bool)
     lc = am.mask(ActionType.LEFT_LANE_CHANGE)[cand] | am.mask(ActionType.RIGHT_LANE_CHANGE)[cand]
     mrg = np.zeros((c, c, w), bool)
     if lc.any():
@@ -134,18 +156,28 @@ def label_interactions(
         hit = (
             okb & same & (lon_b > 0) & (lon_b <= th.merge_max_gap_m) & (np.abs(lat_b) <= th.follow_max_lat_m)
         )
-        ri, bi = np.nonzero(hit)
-        if ri.size:
+        speed_b = speed[b_idx[None, :], e[:, None]]  # [runs, b]
+        short = lon_b <= th.cut_in_max_headway_s * np.maximum(speed_b, 1e-6)
+
+        def expand(hits: np.ndarray) -> np.ndarray:
+            ri, bi = np.nonzero(hits)
+            if not ri.size:
+                return np.zeros((c, c, w), bool)
             sel = np.zeros((c, c, int(ids.max()) + 1), bool)
             sel[r[ri], bi, run_id[ri]] = True
-            mrg = np.take_along_axis(sel, np.broadcast_to(ids[:, None, :], (c, c, w)), axis=2) & (
+            return np.take_along_axis(sel, np.broadcast_to(ids[:, None, :], (c, c, w)), axis=2) & (
                 ids[:, None, :] > 0
             )
+
+        mrg = expand(hit)
+        cut = expand(hit & short)
     masks = {
         InteractionType.FOLLOWING: sm(follow),
         InteractionType.PARALLEL_DRIVING: sm(par),
         InteractionType.MERGING: mrg,
         InteractionType.BYPASSING: sm(byp),
         InteractionType.YIELDING: sm(yld),
+        InteractionType.OVERTAKES: ovt,
+        InteractionType.CUTS_IN: cut,
     }
     return cand, masks

@@ -155,6 +155,16 @@ INTERACTION_PHRASES: dict[InteractionType, tuple[tuple[str, str], ...]] = {
         ("wait for {b} to cross", "waits for {b} to cross"),
         ("give {b} the right of way", "gives {b} the right of way"),
     ),
+    _I.OVERTAKES: (
+        ("overtake {b} and pull in ahead of it", "overtakes {b} and pulls in ahead of it"),
+        ("pass {b} and return to its lane ahead of it", "passes {b} and returns to its lane ahead of it"),
+        ("complete an overtake of {b}", "completes an overtake of {b}"),
+    ),
+    _I.CUTS_IN: (
+        ("cut in front of {b}", "cuts in front of {b}"),
+        ("cut in closely in front of {b}", "cuts in closely in front of {b}"),
+        ("squeeze in just ahead of {b}", "squeezes in just ahead of {b}"),
+    ),
 }
 #: Imperative leads followed by the bare verb ("Let <A1> stop") or by "to" ("Ask <A1> to stop").
 LEADS = ("Let", "Have", "Make")

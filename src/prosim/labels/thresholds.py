@@ -63,6 +63,11 @@ class TagThresholds:
         bypass_max_long_m: longitudinal range (either way) around the moment one passes the other (m).
         bypass_min_dspeed_mps: the passing agent is at least this much faster (m/s).
         merge_max_gap_m: largest gap ahead of the agent whose lane is merged into (m).
+        cut_in_max_headway_s: a Merging(a, b) is also CutsIn(a, b) when the gap from ``b`` to ``a`` at
+            the end of the lane change, divided by ``b``'s speed, is at most this (s).
+        overtake_window_s: an Overtakes(a, b) needs ``a`` behind ``b`` in ``b``'s lane at most this long
+            before the ByPassing(a, b) and ahead of ``b`` in its lane (within ``merge_max_gap_m``) at most
+            this long after it (s).
         yield_max_dist_m: farthest ahead a crossing agent makes the other one yield (m).
         yield_max_lat_m: largest lateral offset of the crossing agent while it counts as in front (m).
         yield_min_cross_angle_rad: smallest heading difference of crossing paths (rad).
@@ -106,6 +111,8 @@ class TagThresholds:
     bypass_max_long_m: float = 10.0
     bypass_min_dspeed_mps: float = 1.0
     merge_max_gap_m: float = 30.0
+    cut_in_max_headway_s: float = 1.5
+    overtake_window_s: float = 5.0
     yield_max_dist_m: float = 20.0
     yield_max_lat_m: float = 6.0
     yield_min_cross_angle_rad: float = 0.8

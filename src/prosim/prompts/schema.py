@@ -99,6 +99,10 @@ class InteractionType(str, Enum):
     * ``ByPassing``: ``a`` passes ``b`` (``a`` faster, in an adjacent lane). The official release's
       ``Overtaking`` reads as ``ByPassing``.
     * ``Yielding``: ``a`` slows or waits while ``b`` crosses ``a``'s path ahead of it.
+    * ``Overtakes``: ``a`` overtakes ``b`` completely: behind ``b`` in its lane, past it in an adjacent
+      lane (a ``ByPassing``), then ahead of ``b`` in ``b``'s lane.
+    * ``CutsIn``: ``a`` cuts in front of ``b``: a ``Merging`` that ends with a short time headway for
+      ``b`` (gap / ``b``'s speed).
     """
 
     FOLLOWING = "Following"
@@ -106,6 +110,8 @@ class InteractionType(str, Enum):
     MERGING = "Merging"
     BYPASSING = "ByPassing"
     YIELDING = "Yielding"
+    OVERTAKES = "Overtakes"
+    CUTS_IN = "CutsIn"
 
     @classmethod
     def _missing_(cls, value: object) -> InteractionType | None:
