@@ -380,3 +380,36 @@ def test_a_stochastic_baseline_is_reproducible_for_a_fixed_seed(scenes) -> None:
     b = evaluate(resolve_policy("idm"), scenes, cfg, "synthetic")
     assert a.realism == b.realism and a.realism_scenes == b.realism_scenes
     assert a.config["seed"] == 5 and a.runtime["realism"]["scene_rollouts"] == 4
+
+
+def test_the_interaction_condition_is_evaluated_against_the_unconditional_rollout(
+    scenes, pools, tmp_path: Path
+) -> None:
+    from prosim.model import ModelConfig, ProSimModel
+
+    assert sum(len(p.full.interactions) for p in pools) > 0  # the road scenes have labelled interactions
+    # a sample of the interaction condition holds interactions and nothing else; others hold none
+    s = pools[0].sample("interaction", 1.0)
+    assert len(s.interactions) == len(pools[0].full.interactions) and not s.text
+    assert all(a.goal is None and a.sketch is None and not a.actions for a in s.agents)
+    assert pools[0].sample("goal+sketch+action+text", 1.0).interactions == ()
+    torch.manual_seed(0)
+    cfg_m = ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1,
+                        knn=8, pe_dim=16, pe_frequencies=4, interaction_prompts=True)
+    ProSimModel(cfg_m).save(tmp_path / "inter.safetensors")
+    cfg = EvalConfig(rollouts=1, prompt_ratios=(0.5,), conditions="table1", progress=False, realism=False,
+                     batch_size=2, interactions=True)
+    ev = evaluate(resolve_policy(str(tmp_path / "inter.safetensors")), scenes, cfg, "synthetic", pools)
+    c = ev.controllability
+    assert "interaction" in c["ade"] and c["interaction"]["ade"] == c["ade"]["interaction"]
+    assert math.isfinite(c["interaction"]["percent_gain"])
+    assert c["ade"]["interaction"] != c["ade"]["none"]  # the interactions reach the model
+    follow = c["prompt_following"]
+    n = sum(p.count("interaction", 0.5) for p in pools)
+    assert follow["interaction"]["interaction"]["n"] == n
+    assert follow["none"]["interaction"]["n"] == n  # the unconditional rollout is scored on the same prompts
+    # a model built without the pair encoder reads none of them, which the notes say
+    ckpt = _small_model(tmp_path)
+    ev0 = evaluate(resolve_policy(str(ckpt)), scenes, cfg, "synthetic", pools)
+    assert ev0.controllability["ade"]["interaction"] == ev0.controllability["ade"]["none"]
+    assert any("no interaction prompts" in note for note in ev0.notes)

@@ -13,6 +13,7 @@
 from prosim.batch.batch import SceneBatch
 from prosim.batch.build import (
     ACTION_TAGS,
+    INTERACTION_TAGS,
     collate,
     prompted_agents,
     scene_segments,
@@ -27,6 +28,7 @@ from prosim.scene.frames import polyline_pose, relative_pose, rotate, to_global,
 
 __all__ = [
     "ACTION_TAGS",
+    "INTERACTION_TAGS",
     "NUM_MAP_TOKEN_TYPES",
     "AgentCap",
     "BatchConfig",

@@ -46,6 +46,11 @@ class SceneBatch:
         text: ``B`` strings (or None) with ``<A_i>`` rewritten to batch slots ``<A_slot>``
         (``<ego>`` kept; it is slot 0). text_agent_slots: ``B`` lists of the slots the text names,
         in order of appearance.
+        interaction ``[B, Ni]`` int64 index into :data:`prosim.batch.INTERACTION_TAGS`;
+        interaction_slots ``[B, Ni, 2]`` int64 agent slots ``(a, b)`` of ``Tag(a, b)``;
+        interaction_time ``[B, Ni, 2]`` float32 (t_start, t_end); interaction_mask ``[B, Ni]`` bool.
+        ``Ni`` is the most interactions of a scene in the batch (0 without any); None in a batch built
+        without them (e.g. :func:`prosim.model.synthetic.synthetic_batch`).
 
     Scene-level:
         scenario_ids: ``B`` ids (or None). origin ``[B, 3]`` float64 scene-frame origin in the source
@@ -84,6 +89,10 @@ class SceneBatch:
     scenario_ids: list[str | None] = field(default_factory=list)
     text: list[str | None] = field(default_factory=list)
     text_agent_slots: list[list[int]] = field(default_factory=list)
+    interaction: torch.Tensor | None = None
+    interaction_slots: torch.Tensor | None = None
+    interaction_time: torch.Tensor | None = None
+    interaction_mask: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -222,6 +231,31 @@ class SceneBatch:
         ):
             if bool((mask.reshape(b, a, -1).any(-1) & ~self.agent_mask).any()):
                 raise SceneValidationError("a prompt on a padding agent slot", field=f"{name}_mask")
+        if self.interaction is not None:
+            ni = int(self.interaction.shape[1]) if self.interaction.dim() == 2 else -1
+            for name, (shape, dtype) in {
+                "interaction": ((b, ni), torch.int64),
+                "interaction_slots": ((b, ni, 2), torch.int64),
+                "interaction_time": ((b, ni, 2), torch.float32),
+                "interaction_mask": ((b, ni), torch.bool),
+            }.items():
+                value = getattr(self, name)
+                dtype = float_dtype if dtype is torch.float32 else dtype
+                if value is None or tuple(value.shape) != shape or value.dtype != dtype:
+                    raise SceneValidationError(
+                        f"expected {list(shape)} {dtype}, got "
+                        f"{None if value is None else (list(value.shape), value.dtype)}",
+                        field=name,
+                    )
+            assert self.interaction_slots is not None and self.interaction_mask is not None
+            sl = self.interaction_slots
+            m = self.interaction_mask[..., None].expand(b, ni, 2)
+            bi = torch.arange(b, device=sl.device)[:, None, None].expand(b, ni, 2)
+            out_of_range = ((sl < 0) | (sl >= a))[m]
+            if bool(out_of_range.any()) or not bool(self.agent_mask[bi[m], sl[m].clamp(0, max(a - 1, 0))].all()):
+                raise SceneValidationError(
+                    "an interaction names a slot out of range or a padding slot", field="interaction_slots"
+                )
         for i, slots in enumerate(self.text_agent_slots):
             for slot in slots:
                 if not (0 <= slot < a) or not bool(self.agent_mask[i, slot]):

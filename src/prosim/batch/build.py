@@ -52,6 +52,18 @@ ACTION_TAGS: tuple[str, ...] = (
     "KeepLane",
 )
 _ACTION_ID = {t.lower(): i for i, t in enumerate(ACTION_TAGS)}
+#: interaction tag vocabulary: ``SceneBatch.interaction`` holds an index into this tuple (the
+#: :class:`prosim.prompts.InteractionType` values in their declaration order)
+INTERACTION_TAGS: tuple[str, ...] = (
+    "Following",
+    "ParallelDriving",
+    "Merging",
+    "ByPassing",
+    "Yielding",
+    "Overtakes",
+    "CutsIn",
+)
+_INTERACTION_ID = {t: i for i, t in enumerate(INTERACTION_TAGS)}
 _TEXT_REF = re.compile(r"<A_?(\d+)>|<ego>")
 
 _SEGMENT_CACHE: weakref.WeakKeyDictionary[RoadMap, dict[tuple[int, float], MapSegments]] = (
@@ -294,6 +306,24 @@ def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: Batch
     return out
 
 
+def _encode_interactions(scene: Scene, prompts: Any, slots: np.ndarray) -> list[tuple[int, int, int, float, float]]:
+    """``(tag id, slot a, slot b, t_start, t_end)`` for every interaction of ``prompts``."""
+    out: list[tuple[int, int, int, float, float]] = []
+    if prompts is None:
+        return out
+    slot_of = {int(idx): k for k, idx in enumerate(slots)}
+    for n, it in enumerate(getattr(prompts, "interactions", None) or []):
+        tag = _enum_text(it.tag)
+        if tag not in _INTERACTION_ID:
+            raise PromptValidationError(
+                f"unknown interaction tag {tag!r}; expected one of {list(INTERACTION_TAGS)}",
+                field=f"interactions[{n}].tag",
+            )
+        a, b = (slot_of[_agent_index(scene, x, f"interactions[{n}].agents")] for x in it.agents)
+        out.append((_INTERACTION_ID[tag], a, b, float(it.t_start), float(it.t_end)))
+    return out
+
+
 # --------------------------------------------------------------------------- collate
 def collate(
     scenes: Sequence[Scene], prompts: Sequence[Any] | None = None, config: BatchConfig = BatchConfig()
@@ -358,6 +388,7 @@ def collate(
     source_step = np.full((b, t), -1, np.int64)
     texts: list[str | None] = []
     text_slots: list[list[int]] = []
+    inters: list[list[tuple[int, int, int, float, float]]] = []
 
     for i, (scene, sel, seg, pr) in enumerate(zip(scenes, slots, segs, per_prompt)):
         steps, inside = window_steps(scene, config)
@@ -400,9 +431,19 @@ def collate(
         action[i, :k], action_time[i, :k], action_mask[i, :k] = enc.action, enc.action_time, enc.action_mask
         texts.append(enc.text)
         text_slots.append(enc.text_slots or [])
+        inters.append(_encode_interactions(scene, pr, sel))
         origin[i] = scene.frame.origin
         dt[i] = scene.dt
 
+    ni = max((len(x) for x in inters), default=0)
+    interaction = np.zeros((b, ni), np.int64)
+    interaction_slots = np.zeros((b, ni, 2), np.int64)
+    interaction_time = np.zeros((b, ni, 2), np.float32)
+    interaction_mask = np.zeros((b, ni), bool)
+    for i, rows in enumerate(inters):
+        for j, (tag, sa, sb, t0, t1) in enumerate(rows):
+            interaction[i, j], interaction_slots[i, j] = tag, (sa, sb)
+            interaction_time[i, j], interaction_mask[i, j] = (t0, t1), True
     t_ = torch.from_numpy
     return SceneBatch(
         agent_pos=t_(agent_pos),
@@ -435,4 +476,8 @@ def collate(
         scenario_ids=[s.scenario_id for s in scenes],
         text=texts,
         text_agent_slots=text_slots,
+        interaction=t_(interaction),
+        interaction_slots=t_(interaction_slots),
+        interaction_time=t_(interaction_time),
+        interaction_mask=t_(interaction_mask),
     )

@@ -73,6 +73,9 @@ class EvalConfig:
         control_temperature: sampling temperature of the controllability rollouts (ADE, % Gain, prompt
             following): 0 = each policy's most likely rollout, deterministic (the default); None = the
             policy's own default temperature. Realism always samples at the policy's default.
+        interactions: also roll out the ``interaction`` condition (the labelled interaction prompts alone,
+            beyond the paper's tables) and score the interaction prompts of the unconditional rollout, so
+            its ADE, % Gain and prompt-following pass rate compare with the unconditional ones.
     """
 
     rollouts: int = 32
@@ -90,6 +93,7 @@ class EvalConfig:
     max_sim_agents: int | None = None
     workers: int = 0
     control_temperature: float | None = 0.0
+    interactions: bool = False
 
     def __post_init__(self) -> None:
         check_ints(self, ("rollouts", "control_rollouts", "batch_size", "max_agents"))

@@ -22,6 +22,7 @@ from prosim.eval.controllability import (
     all_combinations_table,
     build_table,
     condition_key,
+    percent_gain,
     prompt_quantity_table,
 )
 from prosim.eval.policies import PolicySpec
@@ -109,6 +110,9 @@ def run_controllability(
         dropped = [c for c in conds if PromptType.TEXT.value in c.split("+")]
         conds = [c for c in conds if c not in dropped]
         notes.append(f"the model has no text module: text conditions not evaluated ({', '.join(dropped)})")
+    inter_key = PromptType.INTERACTION.value
+    if config.interactions:
+        conds = [*conds, inter_key]
     # work list: (ratio or None for the unconditional rollout, condition key)
     jobs: list[tuple[float | None, str]] = [(None, UNCONDITIONAL)] + [(main, c) for c in conds]
     for r in config.prompt_ratios:
@@ -118,7 +122,9 @@ def run_controllability(
     acc_ratio: dict[float, ADEAccumulator] = {r: ADEAccumulator() for r in config.prompt_ratios}
     follow: dict[str, dict[str, list[float]]] = {}
     all_key = condition_key(TYPE_ORDER)
-    follow_keys = {UNCONDITIONAL, all_key} | {t.value for t in TYPE_ORDER}
+    follow_keys = {UNCONDITIONAL, all_key} | {t.value for t in TYPE_ORDER} | {inter_key}
+    # the unconditional rollout is scored on every prompt type that is evaluated
+    uncond_target = condition_key([*TYPE_ORDER, PromptType.INTERACTION]) if config.interactions else all_key
     chunk_seed = config.seed + seed_counter[0]
     for ci, chunk in enumerate(chunks(len(scenes), config.batch_size)):
         batch = [scenes[i] for i in chunk]
@@ -141,7 +147,7 @@ def run_controllability(
                         acc_main.add(c, pred, gt[None], gv[None], pv)
                     acc_ratio[r].add(c, pred, gt[None], gv[None], pv)
                 if (r is None or r == main) and c in follow_keys:
-                    target = pools[i].sample(all_key if r is None else c, main)
+                    target = pools[i].sample(uncond_target if r is None else c, main)
                     _pool_scores(
                         score_rollouts(_slice_rollout(ro, b), [scene], [target]), follow.setdefault(c, {})
                     )
@@ -176,6 +182,11 @@ def run_controllability(
         report["table_a1"] = _rows_without_gain(ades, TABLE_A1)
         report["all_combinations"] = []
         report["prompt_quantity"] = None
+    if config.interactions:
+        gain = percent_gain(base, ades[inter_key]) if np.isfinite(base) and base > 0 and inter_key in ades else None
+        report["interaction"] = {"ade": ades.get(inter_key, float("nan")), "percent_gain": gain}
+        if spec.uses_prompts and not getattr(getattr(spec.policy, "config", None), "interaction_prompts", False):
+            notes.append("the model reads no interaction prompts (ModelConfig.interaction_prompts is off)")
     report["prompt_following"] = {k: _finish_scores(v) for k, v in follow.items()}
     return report
 

@@ -33,15 +33,20 @@ from prosim.utils.atomic import atomic_write_text
 
 
 class PromptType(str, Enum):
-    """Prompt modalities (paper Section 3): goal point, route sketch, action tag, text."""
+    """Prompt modalities (paper Section 3): goal point, route sketch, action tag, text; and the
+    interaction prompts ``Tag(a, b)`` (beyond the paper; not part of ``"all"``, which keeps the paper's
+    four types)."""
 
     GOAL = "goal"
     SKETCH = "sketch"
     ACTION = "action"
     TEXT = "text"
+    INTERACTION = "interaction"
 
 
 _ORDER = (PromptType.GOAL, PromptType.SKETCH, PromptType.ACTION, PromptType.TEXT)
+#: order of the types in a condition key (the paper's four, then interaction)
+_KEY_ORDER = (*_ORDER, PromptType.INTERACTION)
 UNCONDITIONAL = "none"
 
 Condition = frozenset  # frozenset[PromptType]
@@ -63,15 +68,16 @@ def parse_condition(condition: str | Iterable[PromptType | str]) -> frozenset[Pr
     except ValueError:
         raise ProsimError(
             f"unknown prompt type in condition {condition!r}; expected '+'-joined "
-            f"{[t.value for t in _ORDER]} or 'none' / 'all'",
+            f"{[t.value for t in _KEY_ORDER]} or 'none' / 'all'",
             field="condition",
         ) from None
 
 
 def condition_key(condition: str | Iterable[PromptType | str]) -> str:
-    """Canonical key: types in the order goal, sketch, action, text joined by ``+``; ``"none"`` if empty."""
+    """Canonical key: types in the order goal, sketch, action, text, interaction joined by ``+``;
+    ``"none"`` if empty."""
     c = parse_condition(condition)
-    return "+".join(t.value for t in _ORDER if t in c) or UNCONDITIONAL
+    return "+".join(t.value for t in _KEY_ORDER if t in c) or UNCONDITIONAL
 
 
 @dataclass(frozen=True)
@@ -252,7 +258,7 @@ def all_combinations_table(ade_by_condition: Mapping[Any, float]) -> list[TableR
     """Every evaluated non-empty condition (sorted by size, then type order) with its % Gain."""
     ades = _normalise(ade_by_condition)
     keys = [k for k in ades if k != UNCONDITIONAL]
-    keys.sort(key=lambda k: (k.count("+"), [_ORDER.index(PromptType(p)) for p in k.split("+")]))
+    keys.sort(key=lambda k: (k.count("+"), [_KEY_ORDER.index(PromptType(p)) for p in k.split("+")]))
     cols = [Column(" + ".join(p.capitalize() for p in k.split("+")), k) for k in keys]
     return build_table(ades, cols)
 

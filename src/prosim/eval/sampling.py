@@ -32,7 +32,8 @@ class PromptPool:
     Attributes:
         full: the labelled prompts (:func:`prosim.labels.label_scene`).
         order: prompt type -> candidate indices in sampling order (goal/sketch: index into ``full.agents``;
-            action: index into :attr:`actions`; text: index into :attr:`sentences`).
+            action: index into :attr:`actions`; text: index into :attr:`sentences`; interaction: index into
+            ``full.interactions``).
     """
 
     full: ScenePrompts
@@ -55,6 +56,8 @@ class PromptPool:
             PromptType.ACTION: rng.permutation(len(actions)),
             PromptType.TEXT: rng.permutation(len(sentences)),
         }
+        # drawn after the others, so their orders do not depend on whether interactions are evaluated
+        order[PromptType.INTERACTION] = rng.permutation(len(full.interactions))
         return cls(full, actions, sentences, order, tuple(str(a) for a in listed))
 
     def count(self, kind: PromptType, ratio: float) -> int:
@@ -62,7 +65,8 @@ class PromptPool:
         return math.ceil(float(ratio) * len(self.order[kind]) - 1e-9)
 
     def sample(self, condition: str | Sequence[PromptType], ratio: float) -> ScenePrompts:
-        """The prompts of ``condition``'s types at ``ratio`` (nested across ratios; no interactions).
+        """The prompts of ``condition``'s types at ``ratio`` (nested across ratios; interactions only for a
+        condition with the ``interaction`` type).
 
         Every labelled agent and every agent of :attr:`listed` is named (with empty prompts where nothing of
         its own was kept), so an empty condition gives the unconditional rollout with the same agent slots as
@@ -71,7 +75,7 @@ class PromptPool:
         types = parse_condition(condition) if isinstance(condition, str) else frozenset(condition)
         keep = {
             k: set(self.order[k][: self.count(k, ratio)].tolist()) if k in types else set()
-            for k in TYPE_ORDER
+            for k in (*TYPE_ORDER, PromptType.INTERACTION)
         }
         kept_actions: dict[int, list[int]] = {}
         for n in keep[PromptType.ACTION]:
@@ -91,7 +95,7 @@ class PromptPool:
         return ScenePrompts(
             scenario_id=self.full.scenario_id,
             agents=tuple(agents),
-            interactions=(),
+            interactions=tuple(self.full.interactions[n] for n in sorted(keep[PromptType.INTERACTION])),
             text="\n".join(lines) if lines else None,
         )
 

@@ -113,6 +113,10 @@ class ModelConfig:
         replan_prompts: re-encode goal, sketch and action prompts at every re-plan relative to the agent's
             then-current pose and the time left (the Policy otherwise knows its prompts only through the
             policy token, encoded once in the frame of the current step).
+        interaction_prompts: encode interaction prompts ``Tag(a, b)`` with the pair encoder
+            (:mod:`prosim.model.interaction_encoder`) into both agents' prompt sets (off by default: the
+            shipped checkpoint was trained without them; the batch's interactions are then ignored).
+        num_interaction_types: size of the interaction-tag embedding (``prosim.batch.INTERACTION_TAGS``).
         min_log_std: lower clamp of predicted log standard deviations.
         kinematic: project vehicle plans onto a kinematic bicycle model (off, as in the paper).
         max_steer: radians, steering limit of the bicycle projection.
@@ -149,6 +153,8 @@ class ModelConfig:
     motion_prior: MotionPrior = MotionPrior.CONST_VELOCITY
     prior_velocity_steps: int = 5
     replan_prompts: bool = True
+    interaction_prompts: bool = False
+    num_interaction_types: int = 8
     min_log_std: float = -7.0
     kinematic: bool = False
     max_steer: float = 0.6

@@ -2,7 +2,8 @@
 
 1. Agent policy queries from static properties (type embedding + size MLP, then an MLP), refined by
    ``generator_layers`` x (MHSA' among agents, MHCA' to the scene tokens), position-aware.
-2. Agent-centric prompts (goal, route sketch, action tags) encoded in the agent's frame and pooled:
+2. Agent-centric prompts (goal, route sketch, action tags, and with ``ModelConfig.interaction_prompts``
+   the interactions of both agents of a pair) encoded in the agent's frame and pooled:
    ``q_rho = q_a + phi'(prompts)``.
 3. Optional scene text: ``pi = q_rho + q_L`` with ``q_L`` from :mod:`prosim.model.text` (imported
    lazily, run only when a batch carries text).
@@ -41,6 +42,11 @@ class PolicyTokenGenerator(nn.Module):
             for _ in range(cfg.generator_layers)
         )
         self.prompts = PromptEncoder(cfg)
+        self.interactions: nn.Module | None = None
+        if cfg.interaction_prompts:  # the fifth prompt type (off by default)
+            from prosim.model.interaction_encoder import InteractionEncoder
+
+            self.interactions = InteractionEncoder(cfg)
         self.text: nn.Module | None = text_module
         if text_module is None and cfg.text is not None:  # lazy: transformers/peft only when used
             module = importlib.import_module("prosim.model.text")

@@ -128,14 +128,20 @@ class PromptEncoder(nn.Module):
         action: torch.Tensor | None = None,
         action_time: torch.Tensor | None = None,
         action_mask: torch.Tensor | None = None,
+        extra: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Args (all scene frame; any modality may be None):
         agent_pos ``[B, A, 2]``, agent_heading ``[B, A]``: the agents' current poses.
         goal ``[B, A, 3]`` (x m, y m, t s) + goal_mask ``[B, A]``.
         sketch ``[B, A, Ns, 2]`` m + sketch_mask ``[B, A, Ns]``.
         action ``[B, A, Na]`` ids, action_time ``[B, A, Na, 2]`` (start, end) s + action_mask.
+        extra: already encoded prompt-set entries ``([B, A, P, D], mask [B, A, P])`` pooled with the others
+            (the interaction prompts of :mod:`prosim.model.interaction_encoder`).
         """
         embs, masks = [], []
+        if extra is not None and extra[0].shape[-2] > 0:
+            embs.append(extra[0])
+            masks.append(extra[1])
         p, h = agent_pos, agent_heading
         if goal is not None and goal_mask is not None:
             xy = frames.to_local(goal[..., :2], p, h)

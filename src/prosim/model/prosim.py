@@ -148,6 +148,13 @@ class ProSimModel(nn.Module):
         pos, head = scene_tokens.agent_pos, scene_tokens.agent_heading
         gen = self.generator
         q_a = gen.queries(self._static(batch), scene_tokens, pos, head, driven)
+        extra = None
+        if gen.interactions is not None and batch.interaction is not None:
+            entries, entry_mask = gen.interactions(
+                pos, head, batch.interaction, batch.interaction_slots, batch.interaction_time,
+                batch.interaction_mask.bool(),
+            )
+            extra = (entries, entry_mask & driven.unsqueeze(-1))  # an agent that is not driven: ignored
         prompt, has_prompt = gen.prompts(
             pos,
             head,
@@ -158,6 +165,7 @@ class ProSimModel(nn.Module):
             action=batch.action,
             action_time=batch.action_time,
             action_mask=batch.action_mask.bool(),
+            extra=extra,
         )
         bad = has_prompt & ~driven & batch.agent_mask.bool()  # prompts on padding slots are ignored
         if bool(bad.any()):  # once per scene, outside the rollout loop

@@ -105,6 +105,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="prompt conditions at the main ratio: all 15 combinations, the 12 of Table 1 + A1, or "
         "the 6 of Table 1 (default all)",
     )
+    parser.add_argument(
+        "--interactions",
+        action="store_true",
+        help="also evaluate the interaction prompts (Tag(a, b), beyond the paper): their ADE, %% Gain and "
+        "prompt-following pass rate against the unconditional rollout",
+    )
     parser.add_argument("--max-scenes", type=int, default=None, metavar="N", help="only the first N scenes")
     parser.add_argument(
         "--held-out",
@@ -297,6 +303,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         max_sim_agents=args.max_sim_agents,
         control_temperature=args.control_temperature,
+        interactions=args.interactions,
     )
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():

@@ -1,0 +1,87 @@
+"""Interaction prompts ``Tag(a, b)`` as a fifth prompt type: the pair encoder ``Enc_I``.
+
+An interaction (tag, agents ``(a, b)``, interval ``[t_start, t_end]`` s) is encoded twice, once for each
+of its agents, from that agent's point of view:
+
+* the other agent's current pose in this agent's frame (x, y in metres over ``POS_SCALE``, cos/sin of the
+  heading difference), Fourier features;
+* the tag embedding, plus a role embedding (0 = subject ``a``, 1 = object ``b``: ``a`` overtakes ``b``
+  is not ``b`` overtakes ``a``);
+* the interval, as the action tags encode theirs.
+
+Both embeddings ``[D]`` join their agent's prompt set (with the goal, sketch and action embeddings) before
+the aggregation ``phi'``, so an agent with an interaction prompt gets it in its policy token. Built only
+when :attr:`prosim.model.ModelConfig.interaction_prompts` is set.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from prosim.model.config import ModelConfig
+from prosim.model.encoder import POS_SCALE
+from prosim.model.prompt_encoders import fourier
+from prosim.scene import frames
+
+
+def _mlp(in_dim: int, dim: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(in_dim, dim), nn.ReLU(), nn.Linear(dim, dim))
+
+
+class InteractionEncoder(nn.Module):
+    """``Enc_I``: interactions of a batch -> per-agent prompt-set entries."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.hidden_dim
+        self.num_types = cfg.num_interaction_types
+        self.tag = nn.Embedding(cfg.num_interaction_types, d)
+        self.role = nn.Embedding(2, d)
+        self.pose = _mlp(4 * 9, d)
+        self.interval = _mlp(2 * 9, d)
+        self.out = _mlp(d, d)
+
+    def forward(
+        self,
+        agent_pos: torch.Tensor,
+        agent_heading: torch.Tensor,
+        tag: torch.Tensor,
+        slots: torch.Tensor,
+        interval: torch.Tensor,
+        mask: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Args:
+            agent_pos ``[B, A, 2]`` m, agent_heading ``[B, A]`` rad: current poses (scene frame).
+            tag ``[B, Ni]`` long (``INTERACTION_TAGS`` ids), slots ``[B, Ni, 2]`` long agent slots ``(a, b)``,
+            interval ``[B, Ni, 2]`` s (t_start, t_end after now), mask ``[B, Ni]`` bool.
+        Returns:
+            ``(entries [B, A, 2 * Ni, D], entry_mask [B, A, 2 * Ni])``: agent ``i``'s entries are the
+            encodings of the interactions it takes part in (entry ``2n + r`` = interaction ``n`` with
+            ``i`` in role ``r``).
+        """
+        b, a = agent_pos.shape[:2]
+        ni = tag.shape[1]
+        d = self.tag.embedding_dim
+        if ni == 0:
+            return agent_pos.new_zeros(b, a, 0, d), torch.zeros(b, a, 0, dtype=torch.bool, device=agent_pos.device)
+        sl = slots.clamp(0, a - 1)
+        bi = torch.arange(b, device=agent_pos.device)[:, None, None].expand(b, ni, 2)
+        pos, head = agent_pos[bi, sl], agent_heading[bi, sl]  # [B, Ni, 2 roles, 2] / [B, Ni, 2]
+        other_pos, other_head = pos.flip(2), head.flip(2)
+        rel = frames.to_local(other_pos, pos, head)  # the other agent in this agent's frame
+        dh = other_head - head
+        geo = torch.cat([rel / POS_SCALE, torch.cos(dh)[..., None], torch.sin(dh)[..., None]], -1)
+        roles = torch.arange(2, device=agent_pos.device).expand(b, ni, 2)
+        e = (
+            self.pose(fourier(geo, 4, 2.0))
+            + self.tag(tag.clamp(0, self.num_types - 1))[:, :, None]
+            + self.role(roles)
+            + self.interval(fourier(interval / 8.0, 4, 2.0))[:, :, None]
+        )
+        e = self.out(e)  # [B, Ni, 2, D]
+        member = (sl[:, None] == torch.arange(a, device=agent_pos.device)[None, :, None, None]) & mask[
+            :, None, :, None
+        ]  # [B, A, Ni, 2]
+        entries = e[:, None].expand(b, a, ni, 2, d).reshape(b, a, 2 * ni, d)
+        return entries, member.reshape(b, a, 2 * ni)
