@@ -69,6 +69,12 @@ def test_rollout_with_prompts_and_video(client):
     assert v.status_code == 200 and v.headers["content-type"] == "video/mp4" and len(v.content) > 10_000
     p = client.get(body["prompts_url"]).json()
     assert p["agents"][0]["agent"] == AGENT and p["text"] == f"<A_{i}> speeds up."
+    # a schedule: the same rollout up to the change at 3 s, the exported prompts record it
+    sched = {**prompts, "schedule": [{"at": 3.0, "agents": [{"agent": AGENT, "goal": {"x": 0.0, "y": 0.0, "t": 2.0}}]}]}
+    r2 = client.post("/api/scenes/13/rollout", json={"prompts": sched, "seed": 1}).json()
+    pos2 = np.asarray(r2["position"])
+    assert np.array_equal(pos2[:, :, :30], pos[:, :, :30]) and not np.array_equal(pos2[0, slot], pos[0, slot])
+    assert client.get(r2["prompts_url"]).json()["schedule"][0]["at"] == 3.0
 
 
 @pytest.mark.parametrize(
@@ -95,6 +101,16 @@ def test_rollout_with_prompts_and_video(client):
             "sketch.points",
         ),
         ({"prompts": {"text": "<A_999> stops."}}, 400, "999"),
+        (  # a schedule entry must fall on a re-plan time
+            {"prompts": {"schedule": [{"at": 2.5, "agents": [{"agent": AGENT, "goal": {"x": 0, "y": 0, "t": 1}}]}]}},
+            400,
+            "schedule[0].at",
+        ),
+        (
+            {"prompts": {"schedule": [{"at": 2.0, "agents": [{"agent": AGENT, "sketch": {"points": [[i, i] for i in range(40)]}}]}]}},
+            400,
+            "schedule[0].agents[0].sketch.points",
+        ),
         ({"seed": -1}, 400, "seed"),
         ({"num_rollouts": 50}, 400, "num_rollouts"),
         ({"bogus": 1}, 400, "bogus"),

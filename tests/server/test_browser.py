@@ -1,4 +1,5 @@
-"""End-to-end: Playwright drives Debian's chromium (headless) through the editor and the QA page.
+"""End-to-end: Playwright drives Debian's chromium (headless) through the editor (prompts, run, pause at
++4 s, edit, continue) and the QA page.
 
 Needs ``pip install playwright`` and ``apt-get install chromium`` (``.ci/run`` installs it); never
 ``playwright install``. Set ``PROSIM_UPDATE_SCREENSHOTS=1`` to refresh ``docs/images/editor.png`` and
@@ -201,6 +202,42 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     assert page.inner_text("#time-label") == "t = +4.0 s"
     video = page.get_attribute("#export-video", "href")
     assert video.endswith("/video.mp4")
+    # pause at +4 s, give the agent a new goal from there on, continue
+    prev = page.evaluate("window.prosimEditor.state.rollout")
+    page.click("#pause-edit")
+    assert page.evaluate("window.prosimEditor.state.editAt") == 4.0  # +4 s is a re-plan time
+    assert page.evaluate("window.prosimEditor.state.step") == ci + 40
+    assert "+4.0 s" in page.inner_text("#edit-at")
+    here = np.asarray(page.evaluate(f"window.prosimEditor.state.traj.position[{i}][{ci + 40}]"))
+    page.click("#mode-select")
+    page.mouse.click(*_screen(page, *here))
+    assert page.evaluate("window.prosimEditor.state.selected") == i
+    page.click("#mode-goal")
+    page.fill("#goal-t", "3")
+    new_goal = here + np.array([0.5, 0.5])  # stop about where it is, 3 s after the change
+    page.mouse.click(*_screen(page, *new_goal))
+    edited = page.evaluate("window.prosimEditor.buildPrompts()")
+    assert edited["agents"][0]["goal"]["t"] == 8  # the start prompts are kept
+    (entry,) = edited["schedule"]
+    assert entry["at"] == 4.0 and entry["mode"] == "replace" and entry["agents"][0]["agent"] == agent
+    g2 = entry["agents"][0]["goal"]
+    assert g2["t"] == 3 and np.hypot(g2["x"] - new_goal[0], g2["y"] - new_goal[1]) < 1.0
+    assert "from 4.0 s" in page.inner_text("#prompt-list")
+    old_id = page.get_attribute("body", "data-rollout")
+    page.click("#continue")
+    _wait_js(page, f"document.body.dataset.rollout !== '{old_id}'", 60.0)
+    cont = page.evaluate("window.prosimEditor.state.rollout")
+    assert page.evaluate("window.prosimEditor.state.step") == ci + 40  # the view stays at the pause
+    p_prev, p_cont = np.asarray(prev["position"][0]), np.asarray(cont["position"][0])
+    # the same seed: every agent is identical up to the pause (common random numbers) ...
+    np.testing.assert_array_equal(p_prev[:, :40], p_cont[:, :40])
+    # ... and the edited agent moves differently from it
+    assert np.abs(p_prev[slot, 40:] - p_cont[slot, 40:]).max() > 0.5
+    # the server's prompts.json records the schedule
+    saved = page.evaluate("(u) => fetch(u).then((r) => r.json())", cont["prompts_url"])
+    assert saved["schedule"][0]["at"] == 4.0 and saved["schedule"][0]["agents"][0]["goal"]["t"] == 3.0
+    page.click("#edit-start")
+    assert page.evaluate("window.prosimEditor.state.editAt") is None
     # pan and zoom: the wheel zooms in around the cursor, a right-drag pans
     box = page.locator("#map").bounding_box()
     mid = (box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)

@@ -3,7 +3,9 @@
 Pages (plain HTML/JS/CSS from ``prosim/server/static``, no build step):
 
 * ``/``: the prompt editor (pick a scene, pan/zoom, select agents, goal clicks, sketch drags, action
-  tags with time ranges, text with ``<A_i>`` autocomplete, run, play/scrub, export).
+  tags with time ranges, text with ``<A_i>`` autocomplete, run, play/scrub, export; "pause here & edit"
+  stops at the next re-plan time, the prompts edited then form a ``schedule`` entry, "continue" re-runs
+  the rollout with it, identical up to the pause for the same seed).
 * ``/qa``: the action-tag QA tool (plays each labelled tag highlighted, records a verdict per tag).
 
 JSON API (all under ``/api``; errors are ``{"detail": "..."}`` with a 4xx status):
@@ -352,6 +354,8 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
             "action_tags": [a.value for a in ActionType],
             "verdicts": [v.value for v in Verdict],
             "horizon_s": sim.config.future_steps * sim.config.dt,
+            "replan_every": sim.config.replan_every,
+            "dt": sim.config.dt,
             "limits": {
                 "max_body_bytes": config.max_body_bytes,
                 "max_rollouts": config.max_rollouts,

@@ -52,22 +52,33 @@ def check_prompt_shape(raw: Any, max_text_chars: int, max_sketch_points: int) ->
         value = raw.get(name)
         if value is not None and not isinstance(value, list):
             raise HTTPException(400, f"field prompts.{name}: expected a list, got {type(value).__name__}")
-    for k, a in enumerate(raw.get("agents") or []):
+    entries: list[tuple[str, Any]] = [(f"agents[{k}]", a) for k, a in enumerate(raw.get("agents") or [])]
+    for name in ("schedule", "triggers"):  # prompt changes during the rollout carry agent entries too
+        value = raw.get(name)
+        if value is None:
+            continue
+        if not isinstance(value, list):
+            raise HTTPException(400, f"field prompts.{name}: expected a list, got {type(value).__name__}")
+        for k, e in enumerate(value):
+            agents = e.get("agents") if isinstance(e, dict) else None
+            if isinstance(agents, list):
+                entries += [(f"{name}[{k}].agents[{j}]", a) for j, a in enumerate(agents)]
+    for where, a in entries:
         if not isinstance(a, dict):
-            raise HTTPException(400, f"field prompts.agents[{k}]: expected an object, got {type(a).__name__}")
+            raise HTTPException(400, f"field prompts.{where}: expected an object, got {type(a).__name__}")
         sketch = a.get("sketch")
         if sketch is None:
             continue
         if not isinstance(sketch, dict):
             raise HTTPException(
                 400,
-                f"field prompts.agents[{k}].sketch: expected an object with points, "
+                f"field prompts.{where}.sketch: expected an object with points, "
                 f"got {type(sketch).__name__}",
             )
         pts = sketch.get("points")
         if isinstance(pts, list) and len(pts) > max_sketch_points:
             raise HTTPException(
                 400,
-                f"field prompts.agents[{k}].sketch.points: {len(pts)} points; the limit "
+                f"field prompts.{where}.sketch.points: {len(pts)} points; the limit "
                 f"is {max_sketch_points}",
             )

@@ -1,4 +1,5 @@
-// The prompt editor: select agents, click goals, drag sketches, add tags, type text, run, play, export.
+// The prompt editor: select agents, click goals, drag sketches, add tags, type text, run, play, export;
+// pause a rollout at a re-plan time, edit the prompts from there on (a prompt schedule entry) and continue.
 "use strict";
 
 const MAX_SKETCH = 16;
@@ -6,6 +7,8 @@ const state = {
   info: null, sceneIndex: 0, scene: null, mode: "select", selected: null, step: 0,
   prompts: {},        // agent index -> {goal: {x, y, t}, sketch: [[x, y], ...], actions: [{tag, t_start, t_end}]}
   text: "", rollout: null, traj: null, playing: null, drag: null, lastPrompts: null,
+  editAt: null,       // null: editing the start prompts; else seconds after the current step of the change
+  changes: {},        // seconds -> {agent index -> prompts as in .prompts, times after the change}
 };
 const canvas = $("map");
 const view = new MapView(canvas, { onDraw: drawOverlay });
@@ -32,18 +35,28 @@ function promptedAgents() {
 
 function hasPrompt(p) { return p && (p.goal || (p.sketch && p.sketch.length) || (p.actions && p.actions.length)); }
 
-function buildPrompts() {
+function agentEntries(set, keepEmpty) {
   const agents = [];
-  for (const i of Object.keys(state.prompts).map(Number).sort((a, b) => a - b)) {
-    const p = state.prompts[i];
-    if (!hasPrompt(p)) continue;
+  for (const i of Object.keys(set).map(Number).sort((a, b) => a - b)) {
+    const p = set[i];
+    if (!hasPrompt(p) && !keepEmpty) continue;
     const a = { agent: state.scene.agents.ids[i] };
     if (p.goal) a.goal = p.goal;
     if (p.sketch && p.sketch.length) a.sketch = { points: p.sketch };
     if (p.actions && p.actions.length) a.actions = p.actions;
     agents.push(a);
   }
-  return { version: "1.0", scenario_id: state.scene.scenario_id, agents, interactions: [], text: state.text.trim() || null };
+  return agents;
+}
+
+function buildPrompts() {
+  const out = { version: "1.0", scenario_id: state.scene.scenario_id, agents: agentEntries(state.prompts, false), interactions: [], text: state.text.trim() || null };
+  // a change entry replaces the agent's prompts from its time on (an agent cleared there has none)
+  const schedule = Object.keys(state.changes).map(Number).sort((a, b) => a - b)
+    .map((at) => ({ at, mode: "replace", agents: agentEntries(state.changes[at.toFixed(1)], true) }))
+    .filter((e) => e.agents.length);
+  if (schedule.length) out.schedule = schedule;
+  return out;
 }
 
 function timeline() { return state.traj || state.scene.agents; }
@@ -71,8 +84,9 @@ function drawOverlay(ctx, v) {
     v.box(a.x, a.y, a.h, len, wid, colorOf(a.i), sel ? "#000" : (a.i === sc.sdc_index ? "#000" : "#303030"), sel ? 3 : 1);
   }
   // prompts on top of the boxes: goal crosses, sketch dots
-  for (const i of Object.keys(state.prompts).map(Number)) {
-    const p = state.prompts[i], col = colorOf(i);
+  const sets = [state.prompts, ...Object.values(state.changes)];
+  for (const [set, i] of sets.flatMap((set) => Object.keys(set).map((i) => [set, Number(i)]))) {
+    const p = set[i], col = colorOf(i);
     if (p.sketch) for (const q of p.sketch) {
       const [x, y] = v.toScreen(q[0], q[1]);
       ctx.fillStyle = col; ctx.beginPath(); ctx.arc(x, y, 3, 0, 2 * Math.PI); ctx.fill();
@@ -118,6 +132,18 @@ function renderPromptList() {
     ul.appendChild(li);
   }
   if (state.text.trim()) { const li = document.createElement("li"); li.textContent = `text: ${state.text.trim()}`; ul.appendChild(li); }
+  for (const key of Object.keys(state.changes).sort((a, b) => Number(a) - Number(b))) {
+    for (const i of Object.keys(state.changes[key]).map(Number).sort((a, b) => a - b)) {
+      const p = state.changes[key][i], parts = [];
+      if (p.goal) parts.push(`goal (${p.goal.x.toFixed(1)}, ${p.goal.y.toFixed(1)}) @ +${p.goal.t}s`);
+      if (p.sketch && p.sketch.length) parts.push(`sketch ${p.sketch.length} pts`);
+      (p.actions || []).forEach((a) => parts.push(`${a.tag} +${a.t_start}-${a.t_end}s`));
+      const li = document.createElement("li");
+      li.className = "change"; li.style.color = colorOf(i);
+      li.textContent = `from ${key} s: A_${i} (${state.scene.agents.ids[i]}): ${parts.join("; ") || "no prompts"}`;
+      ul.appendChild(li);
+    }
+  }
 }
 
 function setStatus(msg, err) { const s = $("status"); s.textContent = msg; s.className = err ? "err" : "muted"; }
@@ -150,7 +176,13 @@ function resample(points, n) {  // evenly spaced along the drawn path, at most n
   return out;
 }
 
-function promptOf(i) { if (!state.prompts[i]) state.prompts[i] = { actions: [] }; return state.prompts[i]; }
+function editing() {  // the prompt set being edited: the start prompts or the change at state.editAt
+  if (state.editAt === null) return state.prompts;
+  const key = state.editAt.toFixed(1);
+  if (!state.changes[key]) state.changes[key] = {};
+  return state.changes[key];
+}
+function promptOf(i) { const set = editing(); if (!set[i]) set[i] = { actions: [] }; return set[i]; }
 
 // ------------------------------------------------------------------ mouse
 canvas.addEventListener("contextmenu", (e) => e.preventDefault());
@@ -200,7 +232,7 @@ document.querySelectorAll("button.mode").forEach((b) => b.addEventListener("clic
   document.querySelectorAll("button.mode").forEach((x) => x.classList.toggle("active", x === b));
 }));
 
-$("clear-agent").addEventListener("click", () => { if (state.selected !== null) { delete state.prompts[state.selected]; renderPromptList(); redraw(); } });
+$("clear-agent").addEventListener("click", () => { if (state.selected !== null) { delete editing()[state.selected]; renderPromptList(); redraw(); } });
 
 $("add-tag").addEventListener("click", () => {
   if (state.selected === null) { setStatus("select an agent first", true); return; }
@@ -265,11 +297,11 @@ ta.addEventListener("keydown", (e) => {
 ta.addEventListener("blur", () => { ac.hidden = true; });
 
 // ------------------------------------------------------------------ run, timeline, export
-$("run").addEventListener("click", async () => {
+async function runRollout(startStep) {
   const prompts = buildPrompts();
-  const body = { prompts: prompts.agents.length || prompts.text ? prompts : null, seed: Number($("seed").value) || 0, num_rollouts: 1 };
+  const body = { prompts: prompts.agents.length || prompts.text || prompts.schedule ? prompts : null, seed: Number($("seed").value) || 0, num_rollouts: 1 };
   setStatus("running closed-loop rollout ...");
-  $("run").disabled = true;
+  $("run").disabled = true; $("continue").disabled = true;
   try {
     const r = await postJSON(`/api/scenes/${state.sceneIndex}/rollout`, body);
     state.rollout = r; state.lastPrompts = body.prompts;
@@ -292,8 +324,8 @@ $("run").addEventListener("click", async () => {
     });
     state.traj = traj;
     $("timeline").max = ci + T;
-    state.step = ci;
-    $("play").disabled = false;
+    state.step = startStep === undefined ? ci : startStep;
+    $("play").disabled = false; $("pause-edit").disabled = false;
     const link = $("export-video");
     link.href = r.video_url; link.classList.remove("disabled");
     setStatus(`rollout ready in ${r.seconds.toFixed(1)} s (${r.policy})`);
@@ -302,9 +334,34 @@ $("run").addEventListener("click", async () => {
   } catch (err) {
     setStatus(err.message, true);
   } finally {
-    $("run").disabled = false;
+    $("run").disabled = false; $("continue").disabled = state.editAt === null;
   }
+}
+$("run").addEventListener("click", () => runRollout());
+
+// ------------------------------------------------------------------ pause at t, edit, continue
+function replanStep() { return state.info.replan_every || 10; }
+function setEditAt(at) {
+  state.editAt = at;
+  $("edit-at").textContent = at === null ? "editing the prompts at the start"
+    : `editing the prompts from t = +${at.toFixed(1)} s (times after the change); continue re-runs from there`;
+  $("continue").disabled = at === null; $("edit-start").disabled = at === null;
+  renderPromptList(); redraw();
+}
+$("pause-edit").addEventListener("click", () => {
+  if (state.playing) $("play").click();
+  const sc = state.scene, ci = sc.current_index, k = replanStep();
+  // the change takes effect at a re-plan: the next one at or after the shown step (never the start)
+  let steps = Math.max(k, Math.ceil((state.step - ci) / k) * k);
+  const last = Number($("timeline").max) - ci - 1;
+  if (steps > last) steps = Math.floor(last / k) * k;
+  if (steps < k) { setStatus("the rollout is too short to change prompts during it", true); return; }
+  state.step = ci + steps;
+  setEditAt(+(steps * sc.dt).toFixed(1));
+  setStatus(`paused at t = +${state.editAt.toFixed(1)} s: select agents and set their new prompts`);
 });
+$("continue").addEventListener("click", () => { if (state.editAt !== null) runRollout(state.scene.current_index + Math.round(state.editAt / state.scene.dt)); });
+$("edit-start").addEventListener("click", () => setEditAt(null));
 
 $("timeline").addEventListener("input", (e) => { state.step = Number(e.target.value); redraw(); });
 $("play").addEventListener("click", () => {
@@ -326,6 +383,7 @@ $("export-prompts").addEventListener("click", () => {
 
 async function loadScene(i) {
   state.sceneIndex = i; state.prompts = {}; state.selected = null; state.rollout = null; state.traj = null; state.text = "";
+  state.changes = {}; state.editAt = null; $("pause-edit").disabled = true; $("continue").disabled = true; $("edit-start").disabled = true;
   ta.value = "";
   $("export-video").classList.add("disabled");
   $("play").disabled = true;
@@ -347,5 +405,5 @@ async function init() {
   document.body.dataset.ready = "1";
 }
 
-window.prosimEditor = { state, view, buildPrompts, selectAgent, loadScene };
+window.prosimEditor = { state, view, buildPrompts, selectAgent, loadScene, runRollout };
 init().catch((err) => setStatus(err.message, true));
