@@ -174,7 +174,6 @@ def _goal_seeking(model):
     return model
 
 
-
 @pytest.fixture
 def tiny_prompt_model():
     """Factory ``(goal_seeking=False, zero_residual=True, seed=0, replan_every=10) -> ProSimModel``: a

@@ -103,7 +103,7 @@ def load_scenario(path: str | os.PathLike[str], future_steps: int | None = None)
     prompts_ = load_prompts(p)
     if not prompts_.scene:
         raise PromptValidationError(
-            "the prompt file names no scene; add \"scene\": \"embedded#i\" or \"PATH#scenario_id\"",
+            'the prompt file names no scene; add "scene": "embedded#i" or "PATH#scenario_id"',
             path=p,
             field="scene",
         )

@@ -24,12 +24,16 @@ def test_alternatives_start_at_the_agent_and_end_elsewhere(scene):
         assert np.allclose(ap[0], lp[0]) and np.isclose(ah[0], lh[0])
         assert np.linalg.norm(ap[-1] - lp[-1]) >= cfg.min_separation_m
         p = prompts_of_future(scene, i, lp, lh, np.random.default_rng(0))
-        assert (p["goal"].x, p["goal"].y) == pytest.approx(tuple(lp[-1])) and p["goal"].t == pytest.approx(8.0)
+        assert (p["goal"].x, p["goal"].y) == pytest.approx(tuple(lp[-1])) and p["goal"].t == pytest.approx(
+            8.0
+        )
         assert len(p["sketch"].points) == 8 and p["action"] and p["text"]
 
 
 def test_a_goal_follower_follows_the_goal_in_every_conflict(scene, tiny_prompt_model):
-    cfg = ConflictConfig(agents_per_scene=3, pairs=(("goal", "sketch"), ("sketch", "goal")), types=("goal", "sketch"))
+    cfg = ConflictConfig(
+        agents_per_scene=3, pairs=(("goal", "sketch"), ("sketch", "goal")), types=("goal", "sketch")
+    )
     report = conflict_benchmark(tiny_prompt_model(goal_seeking=True), [scene], cfg, supports_text=False)
     rows = {(r.first, r.second): r for r in report.rows}
     assert rows[("goal", "sketch")].follow_first == 1.0 and rows[("goal", "sketch")].n == 6

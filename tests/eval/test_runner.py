@@ -394,11 +394,27 @@ def test_the_interaction_condition_is_evaluated_against_the_unconditional_rollou
     assert all(a.goal is None and a.sketch is None and not a.actions for a in s.agents)
     assert pools[0].sample("goal+sketch+action+text", 1.0).interactions == ()
     torch.manual_seed(0)
-    cfg_m = ModelConfig(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1,
-                        knn=8, pe_dim=16, pe_frequencies=4, interaction_prompts=True)
+    cfg_m = ModelConfig(
+        hidden_dim=32,
+        heads=4,
+        encoder_layers=1,
+        generator_layers=1,
+        policy_layers=1,
+        knn=8,
+        pe_dim=16,
+        pe_frequencies=4,
+        interaction_prompts=True,
+    )
     ProSimModel(cfg_m).save(tmp_path / "inter.safetensors")
-    cfg = EvalConfig(rollouts=1, prompt_ratios=(0.5,), conditions="table1", progress=False, realism=False,
-                     batch_size=2, interactions=True)
+    cfg = EvalConfig(
+        rollouts=1,
+        prompt_ratios=(0.5,),
+        conditions="table1",
+        progress=False,
+        realism=False,
+        batch_size=2,
+        interactions=True,
+    )
     ev = evaluate(resolve_policy(str(tmp_path / "inter.safetensors")), scenes, cfg, "synthetic", pools)
     c = ev.controllability
     assert "interaction" in c["ade"] and c["interaction"]["ade"] == c["ade"]["interaction"]

@@ -70,7 +70,10 @@ def test_rollout_with_prompts_and_video(client):
     p = client.get(body["prompts_url"]).json()
     assert p["agents"][0]["agent"] == AGENT and p["text"] == f"<A_{i}> speeds up."
     # a schedule: the same rollout up to the change at 3 s, the exported prompts record it
-    sched = {**prompts, "schedule": [{"at": 3.0, "agents": [{"agent": AGENT, "goal": {"x": 0.0, "y": 0.0, "t": 2.0}}]}]}
+    sched = {
+        **prompts,
+        "schedule": [{"at": 3.0, "agents": [{"agent": AGENT, "goal": {"x": 0.0, "y": 0.0, "t": 2.0}}]}],
+    }
     r2 = client.post("/api/scenes/13/rollout", json={"prompts": sched, "seed": 1}).json()
     pos2 = np.asarray(r2["position"])
     assert np.array_equal(pos2[:, :, :30], pos[:, :, :30]) and not np.array_equal(pos2[0, slot], pos[0, slot])
@@ -102,12 +105,25 @@ def test_rollout_with_prompts_and_video(client):
         ),
         ({"prompts": {"text": "<A_999> stops."}}, 400, "999"),
         (  # a schedule entry must fall on a re-plan time
-            {"prompts": {"schedule": [{"at": 2.5, "agents": [{"agent": AGENT, "goal": {"x": 0, "y": 0, "t": 1}}]}]}},
+            {
+                "prompts": {
+                    "schedule": [{"at": 2.5, "agents": [{"agent": AGENT, "goal": {"x": 0, "y": 0, "t": 1}}]}]
+                }
+            },
             400,
             "schedule[0].at",
         ),
         (
-            {"prompts": {"schedule": [{"at": 2.0, "agents": [{"agent": AGENT, "sketch": {"points": [[i, i] for i in range(40)]}}]}]}},
+            {
+                "prompts": {
+                    "schedule": [
+                        {
+                            "at": 2.0,
+                            "agents": [{"agent": AGENT, "sketch": {"points": [[i, i] for i in range(40)]}}],
+                        }
+                    ]
+                }
+            },
             400,
             "schedule[0].agents[0].sketch.points",
         ),

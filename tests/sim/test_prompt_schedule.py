@@ -38,7 +38,9 @@ def _slot(rollout, agent: str) -> int:
     return int(np.flatnonzero(rollout.agent_ids[0] == agent)[0])
 
 
-def test_a_goal_changed_at_replan_4_is_followed_and_other_agents_are_unchanged(tiny_prompt_model, make_straight):
+def test_a_goal_changed_at_replan_4_is_followed_and_other_agents_are_unchanged(
+    tiny_prompt_model, make_straight
+):
     scene = make_straight(CARS)
     model = tiny_prompt_model(goal_seeking=True)
     sim = Simulator(model, SimConfig(replan_every=K))
@@ -79,7 +81,9 @@ def test_schedules_are_deterministic_and_differentiable(tiny_prompt_model, make_
     model = tiny_prompt_model(zero_residual=False)
     sim = Simulator(model, SimConfig(replan_every=K))
     p = ScenePrompts(
-        schedule=[ScheduledPrompts(at=2.0, agents=[AgentPrompts(agent=AGENT, goal=GoalPoint(x=60, y=5, t=3))])]
+        schedule=[
+            ScheduledPrompts(at=2.0, agents=[AgentPrompts(agent=AGENT, goal=GoalPoint(x=60, y=5, t=3))])
+        ]
     )
     a = sim.rollout([scene], [p], num_rollouts=2, seed=7)
     b = sim.rollout([scene], [p], num_rollouts=2, seed=7)
@@ -87,7 +91,9 @@ def test_schedules_are_deterministic_and_differentiable(tiny_prompt_model, make_
     # gradients reach the goal encoder only through the re-run Generator (no goal at the start)
     batch = sim.collate([scene])
     state = sim.simulate(batch, num_rollouts=2, seed=7, scenes=[scene], prompts=[p])
-    assert [e.step for e in state.prompt_events] == [20, 20] and state.prompt_events[0].source == "schedule[0]"
+    assert [e.step for e in state.prompt_events] == [20, 20] and state.prompt_events[
+        0
+    ].source == "schedule[0]"
     loss = state.position[:, :, -1].sum()
     model.zero_grad()
     loss.backward()
@@ -136,7 +142,9 @@ def test_bad_schedules_are_refused_with_the_field(tiny_prompt_model, make_straig
 
     def entry(at: float, agent: str = AGENT) -> ScenePrompts:
         return ScenePrompts(
-            schedule=[ScheduledPrompts(at=at, agents=[AgentPrompts(agent=agent, goal=GoalPoint(x=1, y=0, t=1))])]
+            schedule=[
+                ScheduledPrompts(at=at, agents=[AgentPrompts(agent=agent, goal=GoalPoint(x=1, y=0, t=1))])
+            ]
         )
 
     with pytest.raises(PromptValidationError) as err:
@@ -151,7 +159,9 @@ def test_bad_schedules_are_refused_with_the_field(tiny_prompt_model, make_straig
     assert err.value.field == "schedule[0].agents[0].agent"
     with pytest.raises(PromptValidationError) as err:  # 7.5 s + 1 s is past the 8 s horizon
         ScenePrompts(
-            schedule=[ScheduledPrompts(at=7.5, agents=[AgentPrompts(agent=AGENT, goal=GoalPoint(x=1, y=0, t=1))])]
+            schedule=[
+                ScheduledPrompts(at=7.5, agents=[AgentPrompts(agent=AGENT, goal=GoalPoint(x=1, y=0, t=1))])
+            ]
         ).validate_for(scene)
     assert err.value.field == "schedule[0].agents[0].goal.t"
 

@@ -252,7 +252,9 @@ class SceneBatch:
             m = self.interaction_mask[..., None].expand(b, ni, 2)
             bi = torch.arange(b, device=sl.device)[:, None, None].expand(b, ni, 2)
             out_of_range = ((sl < 0) | (sl >= a))[m]
-            if bool(out_of_range.any()) or not bool(self.agent_mask[bi[m], sl[m].clamp(0, max(a - 1, 0))].all()):
+            if bool(out_of_range.any()) or not bool(
+                self.agent_mask[bi[m], sl[m].clamp(0, max(a - 1, 0))].all()
+            ):
                 raise SceneValidationError(
                     "an interaction names a slot out of range or a padding slot", field="interaction_slots"
                 )

@@ -306,7 +306,9 @@ def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: Batch
     return out
 
 
-def _encode_interactions(scene: Scene, prompts: Any, slots: np.ndarray) -> list[tuple[int, int, int, float, float]]:
+def _encode_interactions(
+    scene: Scene, prompts: Any, slots: np.ndarray
+) -> list[tuple[int, int, int, float, float]]:
     """``(tag id, slot a, slot b, t_start, t_end)`` for every interaction of ``prompts``."""
     out: list[tuple[int, int, int, float, float]] = []
     if prompts is None:
@@ -440,8 +442,8 @@ def collate(
     interaction_slots = np.zeros((b, ni, 2), np.int64)
     interaction_time = np.zeros((b, ni, 2), np.float32)
     interaction_mask = np.zeros((b, ni), bool)
-    for i, rows in enumerate(inters):
-        for j, (tag, sa, sb, t0, t1) in enumerate(rows):
+    for i, found in enumerate(inters):
+        for j, (tag, sa, sb, t0, t1) in enumerate(found):
             interaction[i, j], interaction_slots[i, j] = tag, (sa, sb)
             interaction_time[i, j], interaction_mask[i, j] = (t0, t1), True
     t_ = torch.from_numpy

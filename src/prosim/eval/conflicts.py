@@ -31,7 +31,12 @@ from prosim.prompts import AgentPrompts, GoalPoint, RouteSketch, ScenePrompts
 from prosim.scene import AgentType, Scene
 
 #: the conflicting pairs (first, second) of the benchmark
-PAIRS: tuple[tuple[str, str], ...] = (("goal", "sketch"), ("sketch", "action"), ("goal", "action"), ("action", "text"))
+PAIRS: tuple[tuple[str, str], ...] = (
+    ("goal", "sketch"),
+    ("sketch", "action"),
+    ("goal", "action"),
+    ("action", "text"),
+)
 TYPES = ("goal", "sketch", "action", "text")
 
 
@@ -175,7 +180,9 @@ def prompts_of_future(
     labels, _, _ = label_rollout(scene, pos[None, 1:], head[None, 1:], agent_ids=[aid])
     tags = tags_from_labels(scene, labels, np.array([agent]))[0].get(agent, [])
     tags = [t for t in tags if t.t_end > t.t_start]
-    sentences = describe_prompts(scene, ScenePrompts(agents=(AgentPrompts(agent=aid, actions=tuple(tags)),)), rng)
+    sentences = describe_prompts(
+        scene, ScenePrompts(agents=(AgentPrompts(agent=aid, actions=tuple(tags)),)), rng
+    )
     text = "\n".join(s.text for s in sentences) or None
     return {"goal": goal, "sketch": sketch, "action": tags, "text": text}
 
@@ -201,9 +208,7 @@ def conflict_benchmark(
 
     from prosim.sim import SimConfig, Simulator
 
-    sim = Simulator(
-        policy, SimConfig(future_steps=config.future_steps, temperature=config.temperature)
-    )
+    sim = Simulator(policy, SimConfig(future_steps=config.future_steps, temperature=config.temperature))
     rng = np.random.default_rng(config.seed)
     report = ConflictReport(scenes=[s.scenario_id or "?" for s in scenes], policy=label)
     acc: dict[tuple[str, str | None], list[tuple[bool, float]]] = {}
@@ -218,7 +223,11 @@ def conflict_benchmark(
             continue
         report.agents += len(chosen)
         futures = [
-            (i, (lp, prompts_of_future(scene, i, lp, lh, rng)), (ap, prompts_of_future(scene, i, ap, ah, rng)))
+            (
+                i,
+                (lp, prompts_of_future(scene, i, lp, lh, rng)),
+                (ap, prompts_of_future(scene, i, ap, ah, rng)),
+            )
             for i, lp, lh, ap, ah in chosen
         ]
         runs: list[tuple[tuple[str, str | None], dict[str, int]]] = []  # key, type -> 0 log / 1 alt

@@ -183,9 +183,15 @@ def run_controllability(
         report["all_combinations"] = []
         report["prompt_quantity"] = None
     if config.interactions:
-        gain = percent_gain(base, ades[inter_key]) if np.isfinite(base) and base > 0 and inter_key in ades else None
+        gain = (
+            percent_gain(base, ades[inter_key])
+            if np.isfinite(base) and base > 0 and inter_key in ades
+            else None
+        )
         report["interaction"] = {"ade": ades.get(inter_key, float("nan")), "percent_gain": gain}
-        if spec.uses_prompts and not getattr(getattr(spec.policy, "config", None), "interaction_prompts", False):
+        if spec.uses_prompts and not getattr(
+            getattr(spec.policy, "config", None), "interaction_prompts", False
+        ):
             notes.append("the model reads no interaction prompts (ModelConfig.interaction_prompts is off)")
     report["prompt_following"] = {k: _finish_scores(v) for k, v in follow.items()}
     return report

@@ -64,7 +64,9 @@ class InteractionEncoder(nn.Module):
         ni = tag.shape[1]
         d = self.tag.embedding_dim
         if ni == 0:
-            return agent_pos.new_zeros(b, a, 0, d), torch.zeros(b, a, 0, dtype=torch.bool, device=agent_pos.device)
+            return agent_pos.new_zeros(b, a, 0, d), torch.zeros(
+                b, a, 0, dtype=torch.bool, device=agent_pos.device
+            )
         sl = slots.clamp(0, a - 1)
         bi = torch.arange(b, device=agent_pos.device)[:, None, None].expand(b, ni, 2)
         pos, head = agent_pos[bi, sl], agent_heading[bi, sl]  # [B, Ni, 2 roles, 2] / [B, Ni, 2]

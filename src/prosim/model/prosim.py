@@ -149,9 +149,13 @@ class ProSimModel(nn.Module):
         gen = self.generator
         q_a = gen.queries(self._static(batch), scene_tokens, pos, head, driven)
         extra = None
-        if gen.interactions is not None and batch.interaction is not None:
+        if gen.interactions is not None and batch.interaction_mask is not None:
             entries, entry_mask = gen.interactions(
-                pos, head, batch.interaction, batch.interaction_slots, batch.interaction_time,
+                pos,
+                head,
+                batch.interaction,
+                batch.interaction_slots,
+                batch.interaction_time,
                 batch.interaction_mask.bool(),
             )
             extra = (entries, entry_mask & driven.unsqueeze(-1))  # an agent that is not driven: ignored

@@ -27,9 +27,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from prosim.model.prosim import ProSimModel, RolloutContext
 
 
-def _full(
-    pt: PromptTensors | None, batch: Any, rows: int, device: torch.device
-) -> dict[str, torch.Tensor]:
+def _full(pt: PromptTensors | None, batch: Any, rows: int, device: torch.device) -> dict[str, torch.Tensor]:
     """Every modality of ``pt`` as a tensor of the batch's prompt shapes (zeros where absent)."""
     a = batch.agent_pos.shape[1]
     ns, na = batch.sketch.shape[-2], batch.action.shape[-1]

@@ -383,8 +383,10 @@ class ScheduledPrompts(_Model):
     def _at(cls, v: float) -> float:
         _finite(v, "time")
         if v <= 0:
-            raise ValueError(f"schedule time {v} s must be after the current step (> 0 s); put prompts "
-                             "for the start in 'agents'")
+            raise ValueError(
+                f"schedule time {v} s must be after the current step (> 0 s); put prompts "
+                "for the start in 'agents'"
+            )
         return v
 
     @field_validator("agents")
@@ -502,8 +504,7 @@ class Condition(_Model):
         keys = [k for k in type(self).model_fields if getattr(self, k) is not None]
         if len(keys) != 1:
             raise PromptValidationError(
-                f"a condition has exactly one of all, any, distance, ttc, time, speed; got "
-                f"{keys or 'none'}"
+                f"a condition has exactly one of all, any, distance, ttc, time, speed; got {keys or 'none'}"
             )
         for k in ("all", "any"):
             v = getattr(self, k)

@@ -72,13 +72,11 @@ def check_prompt_shape(raw: Any, max_text_chars: int, max_sketch_points: int) ->
         if not isinstance(sketch, dict):
             raise HTTPException(
                 400,
-                f"field prompts.{where}.sketch: expected an object with points, "
-                f"got {type(sketch).__name__}",
+                f"field prompts.{where}.sketch: expected an object with points, got {type(sketch).__name__}",
             )
         pts = sketch.get("points")
         if isinstance(pts, list) and len(pts) > max_sketch_points:
             raise HTTPException(
                 400,
-                f"field prompts.{where}.sketch.points: {len(pts)} points; the limit "
-                f"is {max_sketch_points}",
+                f"field prompts.{where}.sketch.points: {len(pts)} points; the limit is {max_sketch_points}",
             )

@@ -153,10 +153,16 @@ def resolve_prompt_changes(
         scene = scenes[b]
         slots = agent_index[b]
 
-        def resolve(name: str, where: str, scene: Scene = scene, slots: np.ndarray = slots) -> int:
-            return _slot_of(scene, slots, int(sdc_slot[b]), name, where)
+        def resolve(
+            name: str,
+            where: str,
+            scene: Scene = scene,
+            slots: np.ndarray = slots,
+            sdc: int = int(sdc_slot[b]),
+        ) -> int:
+            return _slot_of(scene, slots, sdc, name, where)
 
-        def change(entry: Any, source: str, when: str) -> ResolvedChange:
+        def change(entry: Any, source: str, when: str, b: int = b, resolve: Any = resolve) -> ResolvedChange:
             sl, ids, fields = [], [], []
             per: dict[str, list[np.ndarray]] = {k: [] for k in _KEYS}
             for i, ap in enumerate(entry.agents):
@@ -260,7 +266,11 @@ def _holds(cond: tuple[Any, ...], obs: _Observed) -> np.ndarray:
         value = np.linalg.norm(obs.pose[:, a, :2] - obs.pose[:, b, :2], axis=-1)
     else:
         value = time_to_collision(
-            obs.pose[:, a, :2], obs.vel[:, a], obs.pose[:, b, :2], obs.vel[:, b], obs.radius[a] + obs.radius[b]
+            obs.pose[:, a, :2],
+            obs.vel[:, a],
+            obs.pose[:, b, :2],
+            obs.vel[:, b],
+            obs.radius[a] + obs.radius[b],
         )
     return np.array([th.holds(float(x)) for x in value])
 
@@ -290,7 +300,9 @@ def apply_prompt_changes(policy: Any, state: Any, changes: PromptChanges) -> Non
     Raises PromptValidationError naming the agent, the prompt field and the step when a changed agent
     is not valid at that step."""
     step = int(state.step)
-    due = [(ch, None) for ch in changes.schedule.get(step, [])]
+    due: list[tuple[ResolvedChange, np.ndarray | None]] = [
+        (ch, None) for ch in changes.schedule.get(step, [])
+    ]
     m = state.num_rollouts
     if changes.triggers:
         pose = state.current_pose().detach().float().cpu().numpy().astype(np.float64)
@@ -347,7 +359,8 @@ def applied_prompts(prompts: Any, events: Sequence[PromptEvent], row: int, dt: f
         for ap in entry.agents:
             goal = None if ap.goal is None else ap.goal.model_copy(update={"t": ap.goal.t + shift})
             tags = tuple(
-                t.model_copy(update={"t_start": t.t_start + shift, "t_end": t.t_end + shift}) for t in ap.actions
+                t.model_copy(update={"t_start": t.t_start + shift, "t_end": t.t_end + shift})
+                for t in ap.actions
             )
             old = agents.get(ap.agent)
             if ScheduleMode(entry.mode) is ScheduleMode.ADD and old is not None:
