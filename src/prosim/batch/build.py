@@ -52,6 +52,18 @@ ACTION_TAGS: tuple[str, ...] = (
     "KeepLane",
 )
 _ACTION_ID = {t.lower(): i for i, t in enumerate(ACTION_TAGS)}
+#: interaction tag vocabulary: ``SceneBatch.interaction`` holds an index into this tuple (the
+#: :class:`prosim.prompts.InteractionType` values in their declaration order)
+INTERACTION_TAGS: tuple[str, ...] = (
+    "Following",
+    "ParallelDriving",
+    "Merging",
+    "ByPassing",
+    "Yielding",
+    "Overtakes",
+    "CutsIn",
+)
+_INTERACTION_ID = {t: i for i, t in enumerate(INTERACTION_TAGS)}
 _TEXT_REF = re.compile(r"<A_?(\d+)>|<ego>")
 
 _SEGMENT_CACHE: weakref.WeakKeyDictionary[RoadMap, dict[tuple[int, float], MapSegments]] = (
@@ -165,7 +177,10 @@ def _enum_text(value: Any) -> str:
 
 def prompted_agents(scene: Scene, prompts: Any) -> list[int]:
     """Scene agent indices that ``prompts`` (a ``ScenePrompts``) names: per-agent prompts,
-    interactions and ``<A_i>`` references in the text."""
+    interactions and ``<A_i>`` references in the text. The agents a schedule entry or a trigger names
+    are not among them, so the slots (and the per-slot sampling noise) of a rollout do not depend on
+    its prompt changes; they are simulated when valid at the current step (every such agent has a slot
+    unless ``BatchConfig.agent_cap`` is ``ALL``)."""
     if prompts is None:
         return []
     out: list[int] = []
@@ -208,6 +223,48 @@ def _resample_sketch(points: np.ndarray, n: int) -> np.ndarray:
     return np.stack([np.interp(target, s, points[:, 0]), np.interp(target, s, points[:, 1])], axis=1)
 
 
+def encode_agent_prompts(prompts: Any, config: BatchConfig, field: str = "agents[0]") -> _PromptArrays:
+    """One agent's goal / sketch / action tags (an ``AgentPrompts``) as the arrays of one batch slot:
+    goal ``[3]`` (x, y, t), goal_mask ``[]``, sketch ``[Ns, 2]`` + mask ``[Ns]`` (resampled to at most
+    ``Ns`` points), action ``[Na]`` ids + action_time ``[Na, 2]`` + mask ``[Na]``; times as given.
+    ``field`` prefixes the error fields (too many tags, unknown tag)."""
+    ns, na = config.max_sketch_points, config.max_actions
+    out = _PromptArrays(
+        np.zeros(3, np.float32),
+        np.zeros((), bool),
+        np.zeros((ns, 2), np.float32),
+        np.zeros(ns, bool),
+        np.zeros(na, np.int64),
+        np.zeros((na, 2), np.float32),
+        np.zeros(na, bool),
+    )
+    ap = prompts
+    if ap.goal is not None:
+        out.goal[:] = (ap.goal.x, ap.goal.y, ap.goal.t)
+        out.goal_mask[()] = True
+    if ap.sketch is not None and len(ap.sketch.points):
+        pts = _resample_sketch(np.asarray(ap.sketch.points, np.float64).reshape(-1, 2), ns)
+        out.sketch[: len(pts)] = pts
+        out.sketch_mask[: len(pts)] = True
+    actions = list(getattr(ap, "actions", None) or [])
+    if len(actions) > na:
+        raise PromptValidationError(
+            f"agent {ap.agent!r} has {len(actions)} action tags; max_actions is {na}",
+            field=f"{field}.actions",
+        )
+    for j, act in enumerate(actions):
+        tag = _enum_text(act.tag)
+        if tag.lower() not in _ACTION_ID:
+            raise PromptValidationError(
+                f"unknown action tag {tag!r}; expected one of {list(ACTION_TAGS)}",
+                field=f"{field}.actions[{j}].tag",
+            )
+        out.action[j] = _ACTION_ID[tag.lower()]
+        out.action_time[j] = (act.t_start, act.t_end)
+        out.action_mask[j] = True
+    return out
+
+
 def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: BatchConfig) -> _PromptArrays:
     a = len(slots)
     ns, na = config.max_sketch_points, config.max_actions
@@ -228,29 +285,10 @@ def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: Batch
     slot_of = {int(idx): k for k, idx in enumerate(slots)}
     for n, ap in enumerate(getattr(prompts, "agents", None) or []):
         k = slot_of[_agent_index(scene, ap.agent, f"agents[{n}].agent")]
-        if ap.goal is not None:
-            out.goal[k] = (ap.goal.x, ap.goal.y, ap.goal.t)
-            out.goal_mask[k] = True
-        if ap.sketch is not None and len(ap.sketch.points):
-            pts = _resample_sketch(np.asarray(ap.sketch.points, np.float64).reshape(-1, 2), ns)
-            out.sketch[k, : len(pts)] = pts
-            out.sketch_mask[k, : len(pts)] = True
-        actions = list(getattr(ap, "actions", None) or [])
-        if len(actions) > na:
-            raise PromptValidationError(
-                f"agent {ap.agent!r} has {len(actions)} action tags; max_actions is {na}",
-                field=f"agents[{n}].actions",
-            )
-        for j, act in enumerate(actions):
-            tag = _enum_text(act.tag)
-            if tag.lower() not in _ACTION_ID:
-                raise PromptValidationError(
-                    f"unknown action tag {tag!r}; expected one of {list(ACTION_TAGS)}",
-                    field=f"agents[{n}].actions[{j}].tag",
-                )
-            out.action[k, j] = _ACTION_ID[tag.lower()]
-            out.action_time[k, j] = (act.t_start, act.t_end)
-            out.action_mask[k, j] = True
+        enc = encode_agent_prompts(ap, config, f"agents[{n}]")
+        out.goal[k], out.goal_mask[k] = enc.goal, enc.goal_mask
+        out.sketch[k], out.sketch_mask[k] = enc.sketch, enc.sketch_mask
+        out.action[k], out.action_time[k], out.action_mask[k] = enc.action, enc.action_time, enc.action_mask
     text = getattr(prompts, "text", None)
     if text is not None:
         slots_named: list[int] = []
@@ -265,6 +303,26 @@ def _encode_prompts(scene: Scene, prompts: Any, slots: np.ndarray, config: Batch
 
         out.text = _TEXT_REF.sub(repl, text)
         out.text_slots = slots_named
+    return out
+
+
+def _encode_interactions(
+    scene: Scene, prompts: Any, slots: np.ndarray
+) -> list[tuple[int, int, int, float, float]]:
+    """``(tag id, slot a, slot b, t_start, t_end)`` for every interaction of ``prompts``."""
+    out: list[tuple[int, int, int, float, float]] = []
+    if prompts is None:
+        return out
+    slot_of = {int(idx): k for k, idx in enumerate(slots)}
+    for n, it in enumerate(getattr(prompts, "interactions", None) or []):
+        tag = _enum_text(it.tag)
+        if tag not in _INTERACTION_ID:
+            raise PromptValidationError(
+                f"unknown interaction tag {tag!r}; expected one of {list(INTERACTION_TAGS)}",
+                field=f"interactions[{n}].tag",
+            )
+        a, b = (slot_of[_agent_index(scene, x, f"interactions[{n}].agents")] for x in it.agents)
+        out.append((_INTERACTION_ID[tag], a, b, float(it.t_start), float(it.t_end)))
     return out
 
 
@@ -332,6 +390,7 @@ def collate(
     source_step = np.full((b, t), -1, np.int64)
     texts: list[str | None] = []
     text_slots: list[list[int]] = []
+    inters: list[list[tuple[int, int, int, float, float]]] = []
 
     for i, (scene, sel, seg, pr) in enumerate(zip(scenes, slots, segs, per_prompt)):
         steps, inside = window_steps(scene, config)
@@ -374,9 +433,19 @@ def collate(
         action[i, :k], action_time[i, :k], action_mask[i, :k] = enc.action, enc.action_time, enc.action_mask
         texts.append(enc.text)
         text_slots.append(enc.text_slots or [])
+        inters.append(_encode_interactions(scene, pr, sel))
         origin[i] = scene.frame.origin
         dt[i] = scene.dt
 
+    ni = max((len(x) for x in inters), default=0)
+    interaction = np.zeros((b, ni), np.int64)
+    interaction_slots = np.zeros((b, ni, 2), np.int64)
+    interaction_time = np.zeros((b, ni, 2), np.float32)
+    interaction_mask = np.zeros((b, ni), bool)
+    for i, found in enumerate(inters):
+        for j, (tag, sa, sb, t0, t1) in enumerate(found):
+            interaction[i, j], interaction_slots[i, j] = tag, (sa, sb)
+            interaction_time[i, j], interaction_mask[i, j] = (t0, t1), True
     t_ = torch.from_numpy
     return SceneBatch(
         agent_pos=t_(agent_pos),
@@ -409,4 +478,8 @@ def collate(
         scenario_ids=[s.scenario_id for s in scenes],
         text=texts,
         text_agent_slots=text_slots,
+        interaction=t_(interaction),
+        interaction_slots=t_(interaction_slots),
+        interaction_time=t_(interaction_time),
+        interaction_mask=t_(interaction_mask),
     )

@@ -59,6 +59,7 @@ class RolloutContext:
     num_rollouts: int
     initial: PolicyState | None = field(default=None, repr=False)
     prompts: PromptTensors | None = field(default=None, repr=False)
+    text_term: torch.Tensor | None = field(default=None, repr=False)  # [B*M, A, D] q_L (None: no text)
 
 
 @dataclass
@@ -138,10 +139,26 @@ class ProSimModel(nn.Module):
 
     def generate(self, batch: SceneBatch, scene_tokens: SceneTokens) -> torch.Tensor:
         """Policy tokens ``pi [B, A, D]`` (zero rows for agents that are not driven)."""
+        q_rho, q_l = self._generate(batch, scene_tokens)
+        return (q_rho + q_l) * self.controlled_mask(batch).unsqueeze(-1)
+
+    def _generate(self, batch: SceneBatch, scene_tokens: SceneTokens) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(q_rho, q_L)`` ``[B, A, D]``: the prompted queries and the text term of :meth:`generate`."""
         driven = self.controlled_mask(batch)
         pos, head = scene_tokens.agent_pos, scene_tokens.agent_heading
         gen = self.generator
         q_a = gen.queries(self._static(batch), scene_tokens, pos, head, driven)
+        extra = None
+        if gen.interactions is not None and batch.interaction_mask is not None:
+            entries, entry_mask = gen.interactions(
+                pos,
+                head,
+                batch.interaction,
+                batch.interaction_slots,
+                batch.interaction_time,
+                batch.interaction_mask.bool(),
+            )
+            extra = (entries, entry_mask & driven.unsqueeze(-1))  # an agent that is not driven: ignored
         prompt, has_prompt = gen.prompts(
             pos,
             head,
@@ -152,6 +169,7 @@ class ProSimModel(nn.Module):
             action=batch.action,
             action_time=batch.action_time,
             action_mask=batch.action_mask.bool(),
+            extra=extra,
         )
         bad = has_prompt & ~driven & batch.agent_mask.bool()  # prompts on padding slots are ignored
         if bool(bad.any()):  # once per scene, outside the rollout loop
@@ -163,7 +181,7 @@ class ProSimModel(nn.Module):
             )
         q_rho = q_a + prompt * driven.unsqueeze(-1)
         q_l = gen.text_condition(q_rho, batch.text, driven, batch.sdc_slot)
-        return (q_rho + q_l) * driven.unsqueeze(-1)
+        return q_rho, q_l
 
     # ----------------------------------------------------------------------- RolloutPolicy API
     def prepare(
@@ -176,7 +194,8 @@ class ProSimModel(nn.Module):
         """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``)."""
         m = int(num_rollouts)
         tokens = self.encode(batch)
-        pi = self.generate(batch, tokens)
+        q_rho, q_l = self._generate(batch, tokens)
+        pi = (q_rho + q_l) * self.controlled_mask(batch).unsqueeze(-1)
         rep = (lambda x: x.repeat_interleave(m, 0)) if m > 1 else (lambda x: x)
         tokens_m = tokens.repeat(m)
         pos, head, vel, valid = self._history(batch)
@@ -196,6 +215,7 @@ class ProSimModel(nn.Module):
             num_rollouts=m,
             initial=initial,
             prompts=prompts,
+            text_term=rep(q_l) if batch.text and any(t for t in batch.text) else None,
         )
 
     @staticmethod
@@ -210,6 +230,16 @@ class ProSimModel(nn.Module):
             batch.action_time,
             batch.action_mask,
         )
+
+    def reprompt(
+        self, ctx: RolloutContext, state: Any, mask: torch.Tensor, prompts: PromptTensors, mode: Any
+    ) -> None:
+        """Change the prompts of the ``mask [B*M, A]`` agents mid-rollout (see
+        :func:`prosim.model.reprompt.reprompt`); ``prompts`` ``[B*M, A, ...]`` scene frame, times in
+        seconds after now. Updates ``ctx.pi`` and ``ctx.prompts`` in place."""
+        from prosim.model.reprompt import reprompt
+
+        reprompt(self, ctx, state, mask, prompts, mode)
 
     def policy_step(self, ctx: RolloutContext, state: Any) -> PolicyOutput:
         """One re-plan: dynamic observation update + next-k prediction for all rows and agents."""
