@@ -58,7 +58,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        try:
+            return int(args.func(args) or 0)
+        finally:
+            from prosim.utils.logonce import log_counted_summary
+
+            log_counted_summary()  # per-scene warnings: one line each with its count
     except ProsimError as err:
         if debug:
             raise

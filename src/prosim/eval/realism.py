@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from prosim.errors import ProsimError
+from prosim.utils.logonce import warn_counted
 from prosim.geometry import (
     FAR_DISTANCE,
     Z_STRETCH,
@@ -773,8 +774,12 @@ def score_scene(
     ci = scene.current_index
     segments = road_edge_segments(scene)
     if segments.num_segments == 0:
-        log.warning(
-            "scenario %s has no road edges: distance_to_road_edge is +1e10 everywhere", scene.scenario_id
+        warn_counted(
+            log,
+            "realism.no_road_edges",
+            "%d scenes had no road edges (distance_to_road_edge +1e10 there)",
+            "scenario %s has no road edges: distance_to_road_edge is +1e10 everywhere",
+            scene.scenario_id,
         )
 
     # log sample (S = 1, logged validity) and sim samples (S = M, history from the log, future valid)

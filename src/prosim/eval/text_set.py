@@ -289,10 +289,12 @@ def _text_module(policy: Any) -> Any:
     return getattr(getattr(policy, "generator", None), "text", None)
 
 
-def _token_count(module: Any, text: str) -> int | None:
+def _token_count(module: Any, text: str) -> tuple[int | None, bool]:
+    """``(tokens, truncated)`` of ``text`` for the text module (``(None, False)`` without one)."""
     if module is None or not text:
-        return None
-    return len(module.tokenize(text))
+        return None, False
+    tokens, read = module.tokens_read(text)
+    return tokens, read < tokens
 
 
 def _simulator(policy: Any, scene: Scene, config: TextSetConfig) -> Any:
@@ -355,7 +357,7 @@ def evaluate_text_set(
     for e in entries:
         by_scene[e.scene].append(e)
     module = _text_module(policy)
-    max_tokens = getattr(getattr(module, "config", None), "max_text_tokens", None)
+    max_tokens = getattr(module, "token_limit", None)
     notes: list[str] = []
     missing: list[str] = []
     skipped = 0
@@ -407,14 +409,8 @@ def evaluate_text_set(
                     res = _score(scene, e, ro, b, lane_index, horizon)
                     text = texts[e.id][cond]
                     if text is not None:
-                        tokens = _token_count(module, text)
-                        res.update(
-                            text=text,
-                            tokens=tokens,
-                            truncated=bool(
-                                tokens is not None and max_tokens is not None and tokens > max_tokens
-                            ),
-                        )
+                        tokens, truncated = _token_count(module, text)
+                        res.update(text=text, tokens=tokens, truncated=truncated)
                     if cond == "template":
                         res["grammar_reads"] = _same_tags(text or "", e, scene, horizon)
                     per[e.id][cond] = res

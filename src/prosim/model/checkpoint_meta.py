@@ -33,6 +33,10 @@ _TEXT_KEYS = frozenset(
         "gradient_checkpointing",
         "save_frozen_lm",
         "lm_layers",
+        "fusion",
+        "max_sentence_tokens",
+        "max_prefix_tokens",
+        "prefix_cache_mb",
     }
 )
 

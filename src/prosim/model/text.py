@@ -26,6 +26,18 @@ Agent references in the text must already name *batch slots* (the batching step 
 ``<A_i>`` to slots). Both ``<A3>`` and ``<A_3>`` are accepted. A reference to a slot outside
 ``[0, A)`` or to a padded slot raises :class:`~prosim.errors.PromptValidationError`.
 
+Fusion: the above is ``TextConfig.fusion = IN_SEQUENCE`` (the default). ``CACHED_PREFIX`` (late fusion)
+encodes each sentence (line) of the text once with the frozen LM, LoRA off, agent references embedded as
+fixed slot codes (:func:`prosim.model.text_prefix.slot_codes`), and keeps its key/value cache in an
+in-memory LRU (:attr:`TextConditioner.prefix_cache`) keyed by (sentence, LM identity, layers, dtype,
+device, slot-code version, ``max_sentence_tokens``); a scene's prefix is the concatenation of its
+sentences' caches. The agent tokens ``t_a[i] + W_slot c_i`` (``c_i`` the code of slot ``i``, plus the
+``<ego>`` code's ``W_slot c_ego`` for the SDC; ``W_slot`` learned, identity at init) run through the
+LoRA-adapted LM at position ``max_sentence_tokens``, each attending to the prefix and to itself only, and
+``q_L[i] = MLP_out(h_i)``. A scene's output depends only on its own sentences and agents (never on what
+was cached before), and gradients reach only ``W_slot``, LoRA (through the agent positions) and the
+adaptors.
+
 Compatibility: before references were read from the text, ``<A0>`` ... ``<A127>`` were 128 separate
 added tokens (``TextConfig.max_agents``). The tokenizer splits the text around an added token the same
 way whichever added token it is, so texts referencing agents below 128 give the same token sequence and
@@ -40,11 +52,14 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from prosim.errors import ConfigError, PromptValidationError
 from prosim.model.lm_loading import load_causal_lm
-from prosim.model.text_config import PaddingSide, TextConfig
+from prosim.model.text_config import PaddingSide, TextConfig, TextFusion
+from prosim.model.text_prefix import SLOT_CODE_VERSION, PrefixCache, check_llama_like, run_layers, slot_codes
+from prosim.utils.logonce import warn_counted
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +160,18 @@ class TextConditioner(nn.Module):
         width = config.adaptor_hidden or hidden
         self.adaptor_in = _mlp(config.policy_dim, width, hidden)
         self.adaptor_out = _mlp(hidden, width, config.policy_dim)
+        if config.fusion is TextFusion.CACHED_PREFIX:
+            check_llama_like(self._decoder)
+            self.slot_proj = nn.Linear(hidden, hidden, bias=False)  # the learned slot embedding W_slot c_i
+            with torch.no_grad():
+                self.slot_proj.weight.copy_(torch.eye(hidden))
+            #: per-sentence key/value caches (see the module doc)
+            self.prefix_cache = PrefixCache(int(config.prefix_cache_mb) * 2**20)
+            weight = self._embed.weight.detach()
+            self._code_scale = 1.0
+            base = [weight.double().sum().item()]
+            base += [float(ly.self_attn.k_proj.weight.detach().double().sum()) for ly in self._decoder.layers]
+            self._lm_id = (str(config.lm_path), len(self._decoder.layers), hash(tuple(base)))
         self._frozen = frozenset(
             k
             for k, v in self.state_dict(keep_vars=True).items()
@@ -243,13 +270,18 @@ class TextConditioner(nn.Module):
             if sdc_slot is None
             else sdc_slot.to(device=device, dtype=torch.long)
         )
+        if self.config.fusion is TextFusion.CACHED_PREFIX:
+            return self._forward_prefix(q_rho, agent_mask, texts, sdc, rows, q_l)
         toks: list[list[int]] = []
         refs: list[list[int]] = []
         for i in rows:
             self._check_refs(texts[i], i, agent_mask)  # type: ignore[arg-type]
             row_ids, row_slots = self.encode(texts[i])  # type: ignore[arg-type]
             if len(row_ids) > self.config.max_text_tokens:
-                log.warning(
+                warn_counted(
+                    log,
+                    "text.truncated",
+                    "%d scene texts were truncated to max_text_tokens (see the first warning)",
                     "text of scene %d has %d tokens; truncated to %d",
                     i,
                     len(row_ids),
@@ -305,6 +337,160 @@ class TextConditioner(nn.Module):
         h_a = torch.gather(hidden, 1, agent_dest[..., None].expand(-1, -1, hidden.shape[-1]))
         out = self.adaptor_out(h_a.float()) * amask[..., None]
         return q_l.index_copy(0, row_idx, out.to(q_l.dtype))
+
+    # ------------------------------------------------------------------ cached prefix (late fusion)
+    @staticmethod
+    def sentences(text: str) -> list[str]:
+        """The sentences of ``text`` as ``CACHED_PREFIX`` caches them: its non-empty lines, stripped."""
+        return [ln.strip() for ln in text.splitlines() if ln.strip()]
+
+    def _sentence_key(self, sentence: str) -> tuple[Any, ...]:
+        p = self._embed.weight
+        return (
+            sentence,
+            self._lm_id,
+            str(p.dtype),
+            str(p.device),
+            SLOT_CODE_VERSION,
+            int(self.config.max_sentence_tokens),
+        )
+
+    def _sentence_kv(self, sentences: Sequence[str]) -> list[list[tuple[Tensor, Tensor]]]:
+        """Per sentence, per layer ``(k [g, L, d], v [g, L, d])``: from the cache, the missing ones built in
+        one batch by the frozen LM (LoRA off, no gradient) and stored."""
+        keys = [self._sentence_key(s) for s in sentences]
+        found: dict[tuple[Any, ...], list[tuple[Tensor, Tensor]]] = {}
+        missing: list[int] = []
+        first = {key: j for j, key in reversed(list(enumerate(keys)))}  # each distinct sentence once
+        for key, j in sorted(first.items(), key=lambda kv: kv[1]):
+            hit = self.prefix_cache.get(key)
+            if hit is None:
+                missing.append(j)
+            else:
+                found[key] = hit
+        if missing:
+            built = self._build_sentences([sentences[j] for j in missing])
+            for j, kv in zip(missing, built):
+                found[keys[j]] = kv
+                self.prefix_cache.put(keys[j], kv, sum(k.nbytes + v.nbytes for k, v in kv))
+        return [found[k] for k in keys]
+
+    def _build_sentences(self, sentences: Sequence[str]) -> list[list[tuple[Tensor, Tensor]]]:
+        limit = int(self.config.max_sentence_tokens)
+        emb_w = self._embed.weight
+        rows: list[Tensor] = []
+        for sentence in sentences:
+            ids, slots = self.encode(sentence)
+            if len(ids) > limit:
+                warn_counted(
+                    log,
+                    "text.sentence_truncated",
+                    "%d sentences were truncated to max_sentence_tokens (see the first warning)",
+                    "a text sentence has %d tokens; truncated to max_sentence_tokens=%d: %.60r",
+                    len(ids),
+                    limit,
+                    sentence,
+                )
+                ids, slots = ids[:limit], slots[:limit]
+            ids_t = torch.tensor(ids, dtype=torch.long, device=emb_w.device)
+            slot_t = torch.tensor(slots, dtype=torch.long, device=emb_w.device)
+            ego = slot_t == EGO_SLOT
+            is_ref = (slot_t >= 0) | ego
+            with torch.no_grad():
+                emb = self._embed(torch.where(is_ref, self._pad_id, ids_t))
+                codes = slot_codes(slot_t.clamp_min(0).cpu(), ego.cpu(), emb.shape[-1], self._code_scale)
+                rows.append(torch.where(is_ref[:, None], codes.to(emb), emb))
+        lengths = [r.shape[0] for r in rows]
+        length = max(lengths)
+        # right padding: with causal attention the real tokens never see the padding after them
+        x = torch.stack([F.pad(r, (0, 0, 0, length - r.shape[0])) for r in rows])
+        pos = torch.arange(length, device=x.device)[None].expand(len(rows), -1)
+        with torch.no_grad(), self.lm.disable_adapter():
+            _, kv = run_layers(self._decoder, x, pos, causal=True, keep_kv=True, final_norm=False)
+        return [[(k[r, :, :n].contiguous(), v[r, :, :n].contiguous()) for k, v in kv] for r, n in enumerate(lengths)]
+
+    def _prefix(self, text: str) -> list[list[tuple[Tensor, Tensor]]]:
+        """The scene's sentence caches, in order, cut to ``max_prefix_tokens`` tokens in all."""
+        kv = self._sentence_kv(self.sentences(text))
+        limit, total, out = int(self.config.max_prefix_tokens), 0, []
+        for entry in kv:
+            n = int(entry[0][0].shape[1])
+            if total + n > limit:
+                warn_counted(
+                    log,
+                    "text.prefix_truncated",
+                    "%d scene texts were cut to max_prefix_tokens (see the first warning)",
+                    "a scene's text has more than max_prefix_tokens=%d tokens; the sentences after are dropped",
+                    limit,
+                )
+                if limit > total:
+                    out.append([(k[:, : limit - total], v[:, : limit - total]) for k, v in entry])
+                break
+            out.append(entry)
+            total += n
+        return out
+
+    def _forward_prefix(
+        self,
+        q_rho: Tensor,
+        agent_mask: Tensor,
+        texts: Sequence[str | None],
+        sdc: Tensor,
+        rows: list[int],
+        q_l: Tensor,
+    ) -> Tensor:
+        """``CACHED_PREFIX`` forward (see the module doc); arguments as in :meth:`forward`."""
+        device = q_rho.device
+        a = q_rho.shape[1]
+        prefixes = []
+        for i in rows:
+            self._check_refs(texts[i], i, agent_mask)  # type: ignore[arg-type]
+            prefixes.append(self._prefix(texts[i]))  # type: ignore[arg-type]
+        n, n_layers = len(rows), len(self._decoder.layers)
+        lengths = [sum(int(e[0][0].shape[1]) for e in p) for p in prefixes]
+        plen = max(lengths)
+        stacked: list[tuple[Tensor, Tensor]] = []
+        for li in range(n_layers):
+            ks, vs = [], []
+            for p, length in zip(prefixes, lengths):
+                k = torch.cat([e[li][0] for e in p], dim=1)
+                v = torch.cat([e[li][1] for e in p], dim=1)
+                ks.append(F.pad(k, (0, 0, 0, plen - length)))
+                vs.append(F.pad(v, (0, 0, 0, plen - length)))
+            stacked.append((torch.stack(ks), torch.stack(vs)))
+        pmask = torch.arange(plen, device=device)[None] < torch.tensor(lengths, device=device)[:, None]
+        row_idx = torch.tensor(rows, device=device)
+        amask = agent_mask[row_idx]  # [n, A]
+        hidden = self.lm_hidden
+        t_a = self.adaptor_in(q_rho[row_idx].float())  # [n, A, H]
+        slots = torch.arange(a)
+        codes = slot_codes(slots, torch.zeros(a, dtype=torch.bool), hidden, self._code_scale).to(device)
+        ego_code = slot_codes(slots[:1], torch.ones(1, dtype=torch.bool), hidden, self._code_scale).to(device)
+        is_sdc = (torch.arange(a, device=device)[None] == sdc[row_idx][:, None]).float()  # [n, A]
+        x = t_a + self.slot_proj(codes)[None] + is_sdc[..., None] * self.slot_proj(ego_code)[None]
+        pos = torch.full((n, a), int(self.config.max_sentence_tokens), dtype=torch.long, device=device)
+        h, _ = run_layers(self._decoder, x.to(self._embed.weight.dtype), pos, stacked, pmask)
+        assert h is not None
+        out = self.adaptor_out(h.float()) * amask[..., None]
+        return q_l.index_copy(0, row_idx, out.to(q_l.dtype))
+
+    def tokens_read(self, text: str) -> tuple[int, int]:
+        """``(tokens, read)``: the tokens of ``text`` as the module counts them (agent references one token
+        each; with ``CACHED_PREFIX`` each sentence has its own begin token) and how many it reads after
+        its limits (``max_text_tokens``; ``max_sentence_tokens`` and ``max_prefix_tokens``)."""
+        if self.config.fusion is TextFusion.CACHED_PREFIX:
+            lengths = [len(self.tokenize(s)) for s in self.sentences(text)]
+            read = sum(min(n, int(self.config.max_sentence_tokens)) for n in lengths)
+            return sum(lengths), min(read, int(self.config.max_prefix_tokens))
+        n = len(self.tokenize(text))
+        return n, min(n, int(self.config.max_text_tokens))
+
+    @property
+    def token_limit(self) -> int:
+        """The most text tokens a scene is read to (``max_text_tokens``, or ``max_prefix_tokens``)."""
+        if self.config.fusion is TextFusion.CACHED_PREFIX:
+            return int(self.config.max_prefix_tokens)
+        return int(self.config.max_text_tokens)
 
     def trainable_parameters(self) -> list[nn.Parameter]:
         """The parameters that train: LoRA weights and both adaptors."""

@@ -17,6 +17,24 @@ class PaddingSide(str, Enum):
     RIGHT = "right"
 
 
+class TextFusion(str, Enum):
+    """How the text reaches the agent tokens (docs/TEXT.md).
+
+    * ``IN_SEQUENCE``: the paper's design (Section 4.2): one sequence of the scene's text, every agent
+      reference's embedding replaced by that agent's ``t_a``, followed by the ``A`` agent tokens; LoRA
+      on every position; the whole sequence runs for every scene.
+    * ``CACHED_PREFIX``: late fusion over a frozen, cached, sentence-level prefix. Each sentence (line)
+      of the text is encoded once by the frozen LM (no LoRA; agent references are fixed slot codes, so
+      the result depends on the sentence alone) and its key/value cache is kept in an in-memory LRU;
+      a scene's prefix is the concatenation of its sentences' caches. Only the agent tokens
+      (``t_a`` plus a learned slot embedding) run through the LoRA-adapted LM, attending to the prefix
+      and to themselves.
+    """
+
+    IN_SEQUENCE = "in_sequence"
+    CACHED_PREFIX = "cached_prefix"
+
+
 @dataclass(frozen=True)
 class TextConfig:
     """Settings of the text module.
@@ -52,6 +70,16 @@ class TextConfig:
             only the LoRA weights and the adaptors, and loading one does not report them missing.
         lm_layers: keep only the first ``lm_layers`` decoder layers of the LM (None = all): a
             CPU-sized text module (the shipped default model uses the first layers of SmolLM2-135M).
+        fusion: :class:`TextFusion` (default ``IN_SEQUENCE``, the paper's design; checkpoints written
+            before this option are ``IN_SEQUENCE``). ``max_text_tokens`` applies to ``IN_SEQUENCE`` only.
+        max_sentence_tokens: ``CACHED_PREFIX`` only: a sentence (one line of the text) longer than this
+            many tokens is truncated (logged once per run with a count). Agent tokens sit at this
+            position, after every sentence's tokens.
+        max_prefix_tokens: ``CACHED_PREFIX`` only: at most this many text tokens per scene (the
+            sentences after the limit are dropped, logged once per run with a count). A labelled scene's
+            ~20 sentences are ~430 tokens, so the default leaves room for four times that.
+        prefix_cache_mb: ``CACHED_PREFIX`` only: bound of the in-memory LRU of sentence key/value caches,
+            in MiB (a SmolLM2 sentence of 20 tokens is about 30 KiB per layer in float32).
     """
 
     lm_path: str | None = None
@@ -68,9 +96,17 @@ class TextConfig:
     gradient_checkpointing: bool = False
     save_frozen_lm: bool = False
     lm_layers: int | None = None
+    fusion: TextFusion = TextFusion.IN_SEQUENCE
+    max_sentence_tokens: int = 128
+    max_prefix_tokens: int = 2048
+    prefix_cache_mb: int = 512
 
     def __post_init__(self) -> None:
-        check_ints(self, ("lora_r", "max_text_tokens"), prefix="")
+        check_ints(
+            self,
+            ("lora_r", "max_text_tokens", "max_sentence_tokens", "max_prefix_tokens", "prefix_cache_mb"),
+            prefix="",
+        )
         if self.policy_dim is not None:
             check_ints(self, ("policy_dim",), prefix="")
         for name in ("adaptor_hidden", "lm_layers", "max_agents"):  # max_agents: legacy key, see above
@@ -83,7 +119,13 @@ class TextConfig:
                 f"expected one of {[e.value for e in PaddingSide]}, got {self.padding_side!r}",
                 field="padding_side",
             ) from None
+        try:
+            object.__setattr__(self, "fusion", TextFusion(self.fusion))
+        except ValueError:
+            raise ConfigError(
+                f"expected one of {[e.value for e in TextFusion]}, got {self.fusion!r}", field="fusion"
+            ) from None
         object.__setattr__(self, "lora_targets", tuple(self.lora_targets))
 
 
-__all__ = ["PaddingSide", "TextConfig"]
+__all__ = ["PaddingSide", "TextConfig", "TextFusion"]

@@ -73,7 +73,9 @@ def load_model_weights(model: ProSimModel, path: str) -> None:
 
     Frozen LM weights may be absent from the file (they come from the LM package), and so may the whole
     text module when the file has none (stage-1 weights loaded into a text-enabled model: the text
-    module starts fresh); any other missing or unexpected key raises :class:`FormatError`.
+    module starts fresh), and the ``CACHED_PREFIX`` text parameters (``slot_proj``) when the file is of an
+    ``IN_SEQUENCE`` model (they start from their initialisation); any other missing or unexpected key
+    raises :class:`FormatError`.
     """
     from safetensors.torch import load_file
 
@@ -83,8 +85,13 @@ def load_model_weights(model: ProSimModel, path: str) -> None:
         raise FormatError(f"cannot read safetensors weights: {err}", path=path) from None
     missing, unexpected = model.load_state_dict(tensors, strict=False)
     fresh_text = not any(k.startswith("generator.text.") for k in tensors)  # e.g. stage-1 weights
+    fresh = [k for k in missing if k.startswith("generator.text.slot_proj.")]  # IN_SEQUENCE -> CACHED_PREFIX
+    if fresh:
+        log.info("%s has no cached-prefix text parameters; %s start from their initialisation", path, fresh)
     missing = [
-        k for k in missing if not frozen_lm_key(k) and not (fresh_text and k.startswith("generator.text."))
+        k
+        for k in missing
+        if not frozen_lm_key(k) and not (fresh_text and k.startswith("generator.text.")) and k not in fresh
     ]
     if missing or unexpected:
         raise FormatError(
