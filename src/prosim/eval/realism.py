@@ -39,7 +39,6 @@ import numpy as np
 import torch
 
 from prosim.errors import ProsimError
-from prosim.utils.logonce import warn_counted
 from prosim.geometry import (
     FAR_DISTANCE,
     Z_STRETCH,
@@ -50,6 +49,7 @@ from prosim.geometry import (
     signed_distance_to_polylines,
 )
 from prosim.scene import AgentType, LaneType, MapFeatureKind, Scene, SignalState
+from prosim.utils.logonce import warn_counted
 
 log = logging.getLogger(__name__)
 
