@@ -17,9 +17,18 @@ What is timed (``torch.no_grad()`` unless marked *train*, which runs forward + b
   a re-plan or a new rollout pays when the text is unchanged.
 * ``*_train_ms``: forward + backward (LoRA and adaptors) of the same; for ``prefix_cached`` the
   text prefix stays a constant (frozen LM, no LoRA on text positions), so it is cacheable across steps.
+* ``cached_prefix_cold_ms`` / ``cached_prefix_warm_ms`` / ``cached_prefix_train_ms``: the implemented
+  ``TextFusion.CACHED_PREFIX`` module (:class:`prosim.model.text.TextConditioner`): every sentence encoded
+  by the frozen LM and the agent tokens run (the cache emptied before each call: a scene seen for the
+  first time), the same with every sentence already cached (a scene's next rollout, a training step whose
+  sentences were seen before), and forward + backward of the warm case.
 * ``rollout``: the shipped model's full 8 s closed-loop rollout of the scene, without text and with the
   whole labelled text (text runs once per scene, in ``prepare``), and with the Generator and its text module
-  re-run at every re-plan (no caching between re-plans).
+  re-run at every re-plan (no caching between re-plans); then the same model with its text module swapped
+  for a ``CACHED_PREFIX`` one of the same LM and layers (the shipped LoRA and adaptors loaded, the slot
+  embedding at its initialisation: the cost, not the quality): ``prefix_cold_ms`` (the scene's sentences
+  not cached yet) and ``prefix_warm_ms``. ``generator_*_ms``: ``ProSimModel.generate`` alone (the
+  Generator with its text module, what runs once per scene), without text and with each fusion.
 """
 
 from __future__ import annotations
@@ -95,11 +104,19 @@ def _bench_layers(
 ) -> dict[str, Any]:
     """Every timing of one layer count (see the module doc)."""
     from prosim.model.lm_loading import load_causal_lm
-    from prosim.model.text import TextConditioner, TextConfig
+    from prosim.model.text import TextConditioner, TextConfig, TextFusion
 
     model, tok = load_causal_lm(None)
     cfg = TextConfig(policy_dim=64, max_agents=max(128, a), max_text_tokens=2048, lm_layers=n_layers)
     tc = TextConditioner(cfg, model=model, tokenizer=tok).eval()
+    model2, tok2 = load_causal_lm(None)
+    cfg2 = dataclasses.replace(cfg, fusion=TextFusion.CACHED_PREFIX)
+    tcp = TextConditioner(cfg2, model=model2, tokenizer=tok2).eval()
+
+    def prefix_cold() -> Any:
+        tcp.prefix_cache.clear()
+        return tcp(q, mask, [slot_text])
+
     q = torch.randn(1, a, 64)
     mask = torch.ones(1, a, dtype=torch.bool)
     n_tok = len(tc.tokenize(slot_text))
@@ -147,10 +164,13 @@ def _bench_layers(
                 "sentence_ms": lambda: tc(qs, ms, rows),
                 "prefix_build_ms": prefix,
                 "prefix_cached_agents_ms": agents_only,
+                "cached_prefix_cold_ms": prefix_cold,
+                "cached_prefix_warm_ms": lambda: tcp(q, mask, [slot_text]),
             },
             reps,
         )
         res.update(got)
+        res["cached_prefix_tokens"] = tcp.tokens_read(slot_text)[1]
     if train:
         tc.train()
         params = tc.trainable_parameters()
@@ -179,6 +199,7 @@ def _bench_layers(
                     "long_train_ms": step(lambda: tc(q, mask, [slot_text])),
                     "sentence_train_ms": step(lambda: tc(qs, ms, rows)),
                     "prefix_cached_agents_train_ms": step(agents_train),
+                    "cached_prefix_train_ms": step(lambda: tcp.train()(q, mask, [slot_text])),
                 },
                 max(2, reps // 2),
             )
@@ -300,7 +321,53 @@ def _rollouts(scene: Any, text: str, reps: int) -> dict[str, float]:
     res["text_every_replan_ms"] = _median_ms(
         lambda: every.rollout([scene], [full], seed=0), max(2, reps // 2)
     )
+    in_seq = model.generator.text
+    prefix = _cached_prefix_like(in_seq)
+
+    def use(module: Any, fn: Callable[[], Any], cold: bool = False) -> Callable[[], Any]:
+        def run() -> Any:
+            model.generator.text = module
+            if cold:
+                prefix.prefix_cache.clear()
+            return fn()
+
+        return run
+
+    b0, b1 = sim.collate([scene], [none]), sim.collate([scene], [full])
+    with torch.no_grad():
+        tokens = model.encode(b0)
+    roll = lambda: sim.rollout([scene], [full], seed=0)  # noqa: E731
+    gen = lambda: model.generate(b1, tokens)  # noqa: E731
+    with torch.no_grad():
+        res.update(
+            _interleaved(
+                {
+                    "r2_no_text_ms": lambda: sim.rollout([scene], [none], seed=0),
+                    "r2_in_sequence_ms": use(in_seq, roll),
+                    "r2_prefix_cold_ms": use(prefix, roll, cold=True),
+                    "r2_prefix_warm_ms": use(prefix, roll),
+                    "generator_no_text_ms": lambda: model.generate(b0, tokens),
+                    "generator_in_sequence_ms": use(in_seq, gen),
+                    "generator_prefix_cold_ms": use(prefix, gen, cold=True),
+                    "generator_prefix_warm_ms": use(prefix, gen),
+                },
+                reps,
+            )
+        )
+    model.generator.text = in_seq
+    res["batch_agent_slots"] = int(b1.agent_mask.shape[1])
     return res
+
+
+def _cached_prefix_like(module: Any) -> Any:
+    """A ``CACHED_PREFIX`` text module with ``module``'s LM, layers, LoRA and adaptors (slot embedding fresh)."""
+    from prosim.model.text import TextConditioner, TextFusion
+
+    cfg = dataclasses.replace(module.config, fusion=TextFusion.CACHED_PREFIX)
+    out = TextConditioner(cfg)
+    missing, unexpected = out.load_state_dict(module.state_dict(), strict=False)
+    assert not unexpected and all("slot_proj" in k for k in missing), (missing, unexpected)
+    return out.eval()
 
 
 if __name__ == "__main__":

@@ -130,6 +130,8 @@ def test_agent_tokens_attend_to_the_prefix_and_themselves_only():
     mask2[0, 4] = False
     out = tc(torch.cat([q, q]), torch.cat([mask2, mask]), ["let <A1> stop", None])
     assert (out[0, 4] == 0).all() and (out[1] == 0).all() and out[0, 1].abs().sum() > 0
+    # only the real slots run; the others' q_L is as when every slot runs
+    torch.testing.assert_close(out[0, :4], tc(q, mask, ["let <A1> stop"])[0, :4], rtol=0, atol=1e-6)
 
 
 def test_slot_codes_are_fixed_per_slot():

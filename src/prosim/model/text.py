@@ -461,17 +461,26 @@ class TextConditioner(nn.Module):
         pmask = torch.arange(plen, device=device)[None] < torch.tensor(lengths, device=device)[:, None]
         row_idx = torch.tensor(rows, device=device)
         amask = agent_mask[row_idx]  # [n, A]
+        # only the real agent slots run: each row's K <= A masked-in slots, packed to the front
+        k = max(int(amask.sum(1).max()), 1)
+        order = torch.argsort((~amask).to(torch.int8), dim=1, stable=True)[:, :k]  # [n, K] slot of each token
+        kmask = torch.gather(amask, 1, order)  # [n, K]
         hidden = self.lm_hidden
-        t_a = self.adaptor_in(q_rho[row_idx].float())  # [n, A, H]
-        slots = torch.arange(a)
-        codes = slot_codes(slots, torch.zeros(a, dtype=torch.bool), hidden, self._code_scale).to(device)
-        ego_code = slot_codes(slots[:1], torch.ones(1, dtype=torch.bool), hidden, self._code_scale).to(device)
-        is_sdc = (torch.arange(a, device=device)[None] == sdc[row_idx][:, None]).float()  # [n, A]
-        x = t_a + self.slot_proj(codes)[None] + is_sdc[..., None] * self.slot_proj(ego_code)[None]
-        pos = torch.full((n, a), int(self.config.max_sentence_tokens), dtype=torch.long, device=device)
+        q_k = torch.gather(q_rho[row_idx], 1, order[..., None].expand(-1, -1, q_rho.shape[-1]))
+        t_a = self.adaptor_in(q_k.float())  # [n, K, H]
+        codes = slot_codes(order.cpu(), torch.zeros(order.shape, dtype=torch.bool), hidden, self._code_scale)
+        ego_code = slot_codes(torch.zeros(1, dtype=torch.long), torch.ones(1, dtype=torch.bool), hidden, 1.0)
+        is_sdc = (order == sdc[row_idx][:, None]).float()  # [n, K]
+        x = (
+            t_a
+            + self.slot_proj(codes.to(device))
+            + is_sdc[..., None] * self.slot_proj(ego_code.to(device) * self._code_scale)[None]
+        )
+        pos = torch.full((n, k), int(self.config.max_sentence_tokens), dtype=torch.long, device=device)
         h, _ = run_layers(self._decoder, x.to(self._embed.weight.dtype), pos, stacked, pmask)
         assert h is not None
-        out = self.adaptor_out(h.float()) * amask[..., None]
+        out_k = self.adaptor_out(h.float()) * kmask[..., None]  # [n, K, D]
+        out = q_rho.new_zeros(n, a, q_rho.shape[-1]).scatter(1, order[..., None].expand_as(out_k), out_k)
         return q_l.index_copy(0, row_idx, out.to(q_l.dtype))
 
     def tokens_read(self, text: str) -> tuple[int, int]:
