@@ -106,10 +106,10 @@ def _bench_layers(
     from prosim.model.lm_loading import load_causal_lm
     from prosim.model.text import TextConditioner, TextConfig, TextFusion
 
-    model, tok = load_causal_lm(None)
+    model, tok = load_causal_lm(None, num_layers=n_layers)
     cfg = TextConfig(policy_dim=64, max_agents=max(128, a), max_text_tokens=2048, lm_layers=n_layers)
     tc = TextConditioner(cfg, model=model, tokenizer=tok).eval()
-    model2, tok2 = load_causal_lm(None)
+    model2, tok2 = load_causal_lm(None, num_layers=n_layers)
     cfg2 = dataclasses.replace(cfg, fusion=TextFusion.CACHED_PREFIX)
     tcp = TextConditioner(cfg2, model=model2, tokenizer=tok2).eval()
 
@@ -237,11 +237,9 @@ def main() -> None:
     slots = {i: k for k, i in enumerate(order[:a])}
     lines = [ln for ln in text.splitlines() if all(int(m) in slots for m in re.findall(r"<A_?(\d+)>", ln))]
     if args.tokens:
-        from transformers import AutoTokenizer
+        from prosim.model.lm_loading import load_causal_lm
 
-        from prosim.model.lm_loading import find_smollm2_gguf, gguf_cache_dir
-
-        tok = AutoTokenizer.from_pretrained(gguf_cache_dir(find_smollm2_gguf()), local_files_only=True)
+        _, tok = load_causal_lm(None, num_layers=4)
         keep: list[str] = []
         for ln in lines:
             if keep and len(tok("\n".join([*keep, ln]))["input_ids"]) > args.tokens:

@@ -129,7 +129,7 @@ class TextConditioner(nn.Module):
             )
         self.config = config
         if model is None:
-            model, tokenizer = load_causal_lm(config.lm_path, config.lm_dtype)
+            model, tokenizer = load_causal_lm(config.lm_path, config.lm_dtype, num_layers=config.lm_layers)
         elif tokenizer is None:
             raise ConfigError("a tokenizer is required together with a prebuilt model", field="tokenizer")
         tokens = [AGENT_REF_TOKEN, EGO_TOKEN]
@@ -407,7 +407,10 @@ class TextConditioner(nn.Module):
         pos = torch.arange(length, device=x.device)[None].expand(len(rows), -1)
         with torch.no_grad(), self.lm.disable_adapter():
             _, kv = run_layers(self._decoder, x, pos, causal=True, keep_kv=True, final_norm=False)
-        return [[(k[r, :, :n].contiguous(), v[r, :, :n].contiguous()) for k, v in kv] for r, n in enumerate(lengths)]
+        return [
+            [(k[r, :, :n].contiguous(), v[r, :, :n].contiguous()) for k, v in kv]
+            for r, n in enumerate(lengths)
+        ]
 
     def _prefix(self, text: str) -> list[list[tuple[Tensor, Tensor]]]:
         """The scene's sentence caches, in order, cut to ``max_prefix_tokens`` tokens in all."""
