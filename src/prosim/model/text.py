@@ -186,7 +186,7 @@ class TextConditioner(nn.Module):
         return self.lm.get_input_embeddings()
 
     @property
-    def _decoder(self) -> nn.Module:
+    def _decoder(self) -> Any:
         """The decoder stack without the vocabulary head (e.g. ``LlamaModel``): only hidden states are used."""
         return self.lm.get_base_model().base_model
 
@@ -465,8 +465,10 @@ class TextConditioner(nn.Module):
         row_idx = torch.tensor(rows, device=device)
         amask = agent_mask[row_idx]  # [n, A]
         # only the real agent slots run: each row's K <= A masked-in slots, packed to the front
-        k = max(int(amask.sum(1).max()), 1)
-        order = torch.argsort((~amask).to(torch.int8), dim=1, stable=True)[:, :k]  # [n, K] slot of each token
+        n_tok = max(int(amask.sum(1).max()), 1)
+        order = torch.argsort((~amask).to(torch.int8), dim=1, stable=True)[
+            :, :n_tok
+        ]  # [n, K] slot of each token
         kmask = torch.gather(amask, 1, order)  # [n, K]
         hidden = self.lm_hidden
         q_k = torch.gather(q_rho[row_idx], 1, order[..., None].expand(-1, -1, q_rho.shape[-1]))
@@ -479,7 +481,7 @@ class TextConditioner(nn.Module):
             + self.slot_proj(codes.to(device))
             + is_sdc[..., None] * self.slot_proj(ego_code.to(device) * self._code_scale)[None]
         )
-        pos = torch.full((n, k), int(self.config.max_sentence_tokens), dtype=torch.long, device=device)
+        pos = torch.full((n, n_tok), int(self.config.max_sentence_tokens), dtype=torch.long, device=device)
         h, _ = run_layers(self._decoder, x.to(self._embed.weight.dtype), pos, stacked, pmask)
         assert h is not None
         out_k = self.adaptor_out(h.float()) * kmask[..., None]  # [n, K, D]

@@ -107,13 +107,13 @@ def _code(slot: int, width: int) -> Tensor:
     return torch.randn(width, generator=g)
 
 
-def check_llama_like(decoder: nn.Module) -> None:
+def check_llama_like(decoder: Any) -> None:
     """Raise :class:`ConfigError` unless ``decoder`` has the Llama-style modules :func:`run_layers` uses."""
     layers = getattr(decoder, "layers", None)
     ok = (
         layers is not None and len(layers) > 0 and hasattr(decoder, "rotary_emb") and hasattr(decoder, "norm")
     )
-    if ok:
+    if ok and layers is not None:
         for layer in layers:
             attn = getattr(layer, "self_attn", None)
             need = ("q_proj", "k_proj", "v_proj", "o_proj", "head_dim")
@@ -145,7 +145,7 @@ def _heads(x: Tensor, n_heads: int, d: int) -> Tensor:
 
 
 def run_layers(
-    decoder: nn.Module,
+    decoder: Any,
     x: Tensor,
     position_ids: Tensor,
     prefix: list[tuple[Tensor, Tensor]] | None = None,
