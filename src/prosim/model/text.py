@@ -401,15 +401,19 @@ class TextConditioner(nn.Module):
                 codes = slot_codes(slot_t.clamp_min(0).cpu(), ego.cpu(), emb.shape[-1], self._code_scale)
                 rows.append(torch.where(is_ref[:, None], codes.to(emb), emb))
         lengths = [r.shape[0] for r in rows]
-        length = max(lengths)
-        # right padding: with causal attention the real tokens never see the padding after them
-        x = torch.stack([F.pad(r, (0, 0, 0, length - r.shape[0])) for r in rows])
-        pos = torch.arange(length, device=x.device)[None].expand(len(rows), -1)
+        # every sentence packed into one row, each attending causally to itself only and numbered from 0:
+        # the same as encoding each on its own, without padding
+        x = torch.cat(rows)[None]
+        seg = torch.repeat_interleave(torch.arange(len(rows)), torch.tensor(lengths)).to(x.device)
+        pos = torch.cat([torch.arange(n) for n in lengths]).to(x.device)[None]
+        idx = torch.arange(seg.shape[0], device=x.device)
+        own = (seg[:, None] == seg[None, :]) & (idx[None, :] <= idx[:, None])
         with torch.no_grad(), self.lm.disable_adapter():
-            _, kv = run_layers(self._decoder, x, pos, causal=True, keep_kv=True, final_norm=False)
+            _, kv = run_layers(self._decoder, x, pos, self_mask=own, keep_kv=True, final_norm=False)
+        starts = [0, *torch.tensor(lengths).cumsum(0).tolist()]
         return [
-            [(k[r, :, :n].contiguous(), v[r, :, :n].contiguous()) for k, v in kv]
-            for r, n in enumerate(lengths)
+            [(k[0, :, a:b].contiguous(), v[0, :, a:b].contiguous()) for k, v in kv]
+            for a, b in zip(starts[:-1], starts[1:])
         ]
 
     def _prefix(self, text: str) -> list[list[tuple[Tensor, Tensor]]]:

@@ -151,6 +151,7 @@ def run_layers(
     prefix: list[tuple[Tensor, Tensor]] | None = None,
     prefix_mask: Tensor | None = None,
     causal: bool = False,
+    self_mask: Tensor | None = None,
     keep_kv: bool = False,
     final_norm: bool = True,
 ) -> tuple[Tensor | None, list[tuple[Tensor, Tensor]]]:
@@ -165,6 +166,8 @@ def run_layers(
         prefix_mask: ``[n, P]`` bool, True for real prefix tokens.
         causal: the tokens of ``x`` attend causally to each other (a sentence); else each attends only to
             the prefix and to itself (agent tokens).
+        self_mask: ``[L, L]`` bool, which tokens of ``x`` each token attends to (overrides ``causal``; e.g.
+            block-diagonal causal for several sentences packed into one row).
         keep_kv: return each layer's ``(k, v)`` of ``x`` (``[n, g, L, d]``, keys rotated).
         final_norm: apply the final norm and return the hidden states; False skips the last layer's MLP
             and returns None for them (what a prefix build needs is only the key/value caches).
@@ -177,7 +180,7 @@ def run_layers(
     layers = list(decoder.layers)
     kv_out: list[tuple[Tensor, Tensor]] = []
     eye = torch.eye(length, dtype=torch.bool, device=x.device)
-    own = torch.tril(torch.ones_like(eye)) if causal else eye
+    own = self_mask if self_mask is not None else torch.tril(torch.ones_like(eye)) if causal else eye
     if prefix is not None:
         pm = (
             prefix_mask if prefix_mask is not None else torch.ones(n, prefix[0][0].shape[2], dtype=torch.bool)
