@@ -104,7 +104,7 @@ def _bench_layers(
 ) -> dict[str, Any]:
     """Every timing of one layer count (see the module doc)."""
     from prosim.model.lm_loading import load_causal_lm
-    from prosim.model.text import TextConditioner, TextConfig, TextFusion
+    from prosim.model.text import TextAgents, TextConditioner, TextConfig, TextFusion
 
     model, tok = load_causal_lm(None, num_layers=n_layers)
     cfg = TextConfig(policy_dim=64, max_agents=max(128, a), max_text_tokens=2048, lm_layers=n_layers)
@@ -112,6 +112,10 @@ def _bench_layers(
     model2, tok2 = load_causal_lm(None, num_layers=n_layers)
     cfg2 = dataclasses.replace(cfg, fusion=TextFusion.CACHED_PREFIX)
     tcp = TextConditioner(cfg2, model=model2, tokenizer=tok2).eval()
+
+    model3, tok3 = load_causal_lm(None, num_layers=n_layers)
+    cfg3 = dataclasses.replace(cfg2, agent_tokens=TextAgents.NAMED)
+    tcn = TextConditioner(cfg3, model=model3, tokenizer=tok3).eval()
 
     def prefix_cold() -> Any:
         tcp.prefix_cache.clear()
@@ -166,6 +170,7 @@ def _bench_layers(
                 "prefix_cached_agents_ms": agents_only,
                 "cached_prefix_cold_ms": prefix_cold,
                 "cached_prefix_warm_ms": lambda: tcp(q, mask, [slot_text]),
+                "cached_prefix_named_warm_ms": lambda: tcn(q, mask, [slot_text]),
             },
             reps,
         )
@@ -321,6 +326,7 @@ def _rollouts(scene: Any, text: str, reps: int) -> dict[str, float]:
     )
     in_seq = model.generator.text
     prefix = _cached_prefix_like(in_seq)
+    named = _cached_prefix_like(in_seq, named=True)
 
     def use(module: Any, fn: Callable[[], Any], cold: bool = False) -> Callable[[], Any]:
         def run() -> Any:
@@ -344,10 +350,12 @@ def _rollouts(scene: Any, text: str, reps: int) -> dict[str, float]:
                     "r2_in_sequence_ms": use(in_seq, roll),
                     "r2_prefix_cold_ms": use(prefix, roll, cold=True),
                     "r2_prefix_warm_ms": use(prefix, roll),
+                    "r2_prefix_named_warm_ms": use(named, roll),
                     "generator_no_text_ms": lambda: model.generate(b0, tokens),
                     "generator_in_sequence_ms": use(in_seq, gen),
                     "generator_prefix_cold_ms": use(prefix, gen, cold=True),
                     "generator_prefix_warm_ms": use(prefix, gen),
+                    "generator_prefix_named_warm_ms": use(named, gen),
                 },
                 reps,
             )
@@ -357,11 +365,16 @@ def _rollouts(scene: Any, text: str, reps: int) -> dict[str, float]:
     return res
 
 
-def _cached_prefix_like(module: Any) -> Any:
-    """A ``CACHED_PREFIX`` text module with ``module``'s LM, layers, LoRA and adaptors (slot embedding fresh)."""
-    from prosim.model.text import TextConditioner, TextFusion
+def _cached_prefix_like(module: Any, named: bool = False) -> Any:
+    """A ``CACHED_PREFIX`` text module with ``module``'s LM, layers, LoRA and adaptors (slot embedding fresh);
+    ``named``: agent tokens only for the agents the text names."""
+    from prosim.model.text import TextAgents, TextConditioner, TextFusion
 
-    cfg = dataclasses.replace(module.config, fusion=TextFusion.CACHED_PREFIX)
+    cfg = dataclasses.replace(
+        module.config,
+        fusion=TextFusion.CACHED_PREFIX,
+        agent_tokens=TextAgents.NAMED if named else TextAgents.ALL,
+    )
     out = TextConditioner(cfg)
     missing, unexpected = out.load_state_dict(module.state_dict(), strict=False)
     assert not unexpected and all("slot_proj" in k for k in missing), (missing, unexpected)

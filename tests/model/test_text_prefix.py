@@ -276,3 +276,25 @@ def test_model_with_cached_prefix_runs_once_per_scene_and_trains_from_in_sequenc
 
     with pytest.raises(FormatError, match="adaptor_in"):
         load_model_weights(new, str(bad))
+
+
+def test_named_agent_tokens_only():
+    """agent_tokens=named: only the agents the text names (and the SDC for <ego>) get q_L, and theirs is the
+    same as with every agent's token (the tokens do not see each other)."""
+    from prosim.model.text_config import TextAgents
+
+    assert TextConfig(agent_tokens="named").agent_tokens is TextAgents.NAMED
+    with pytest.raises(ConfigError):
+        TextConfig(agent_tokens="some")
+    tc = _module(agent_tokens=TextAgents.NAMED)
+    every = _module()
+    every.load_state_dict(tc.state_dict())
+    q, mask = _inputs(a=6, b=2)
+    texts = [TEXT, "let <A5> stop"]
+    out = tc(q, mask, texts, sdc_slot=torch.tensor([4, 0]))
+    ref = every(q, mask, texts, sdc_slot=torch.tensor([4, 0]))
+    named = [[1, 2, 3, 4], [5]]  # scene 0: <A1> <A_2> <A3> and <ego> = slot 4
+    for b, slots in enumerate(named):
+        others = [i for i in range(6) if i not in slots]
+        torch.testing.assert_close(out[b, slots], ref[b, slots], rtol=0, atol=1e-6)
+        assert (out[b, others] == 0).all() and (ref[b, others] != 0).any()

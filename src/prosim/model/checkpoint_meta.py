@@ -37,6 +37,7 @@ _TEXT_KEYS = frozenset(
         "max_sentence_tokens",
         "max_prefix_tokens",
         "prefix_cache_mb",
+        "agent_tokens",
     }
 )
 

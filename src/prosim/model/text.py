@@ -57,7 +57,7 @@ from torch import Tensor, nn
 
 from prosim.errors import ConfigError, PromptValidationError
 from prosim.model.lm_loading import load_causal_lm
-from prosim.model.text_config import PaddingSide, TextConfig, TextFusion
+from prosim.model.text_config import PaddingSide, TextAgents, TextConfig, TextFusion
 from prosim.model.text_prefix import SLOT_CODE_VERSION, PrefixCache, check_llama_like, run_layers, slot_codes
 from prosim.utils.logonce import warn_counted
 
@@ -468,6 +468,14 @@ class TextConditioner(nn.Module):
         pmask = torch.arange(plen, device=device)[None] < torch.tensor(lengths, device=device)[:, None]
         row_idx = torch.tensor(rows, device=device)
         amask = agent_mask[row_idx]  # [n, A]
+        if self.config.agent_tokens is TextAgents.NAMED:
+            named = torch.zeros_like(amask)
+            for r, i in enumerate(rows):
+                slots = [int(m.group(1)) for m in _REF.finditer(texts[i])]  # type: ignore[arg-type]
+                if EGO_TOKEN in texts[i]:  # type: ignore[operator]
+                    slots.append(int(sdc[i]))
+                named[r, slots] = True
+            amask = amask & named
         # only the real agent slots run: each row's K <= A masked-in slots, packed to the front
         n_tok = max(int(amask.sum(1).max()), 1)
         order = torch.argsort((~amask).to(torch.int8), dim=1, stable=True)[

@@ -35,6 +35,18 @@ class TextFusion(str, Enum):
     CACHED_PREFIX = "cached_prefix"
 
 
+class TextAgents(str, Enum):
+    """Which agents get an agent token with ``CACHED_PREFIX`` (``IN_SEQUENCE`` always appends all).
+
+    * ``ALL``: every driven agent (as the paper: text can condition any agent).
+    * ``NAMED``: only the agents the scene's text names (``<A_i>``, ``<ego>`` = the SDC); the others get
+      ``q_L = 0``. The cost then grows with the named agents, not with the scene's agents.
+    """
+
+    ALL = "all"
+    NAMED = "named"
+
+
 @dataclass(frozen=True)
 class TextConfig:
     """Settings of the text module.
@@ -78,6 +90,7 @@ class TextConfig:
         max_prefix_tokens: ``CACHED_PREFIX`` only: at most this many text tokens per scene (the
             sentences after the limit are dropped, logged once per run with a count). A labelled scene's
             ~20 sentences are ~430 tokens, so the default leaves room for four times that.
+        agent_tokens: ``CACHED_PREFIX`` only: :class:`TextAgents`, which agents get an agent token.
         prefix_cache_mb: ``CACHED_PREFIX`` only: bound of the in-memory LRU of sentence key/value caches,
             in MiB (a SmolLM2 sentence of 20 tokens is about 30 KiB per layer in float32).
     """
@@ -100,6 +113,7 @@ class TextConfig:
     max_sentence_tokens: int = 128
     max_prefix_tokens: int = 2048
     prefix_cache_mb: int = 512
+    agent_tokens: TextAgents = TextAgents.ALL
 
     def __post_init__(self) -> None:
         check_ints(
@@ -125,7 +139,14 @@ class TextConfig:
             raise ConfigError(
                 f"expected one of {[e.value for e in TextFusion]}, got {self.fusion!r}", field="fusion"
             ) from None
+        try:
+            object.__setattr__(self, "agent_tokens", TextAgents(self.agent_tokens))
+        except ValueError:
+            raise ConfigError(
+                f"expected one of {[e.value for e in TextAgents]}, got {self.agent_tokens!r}",
+                field="agent_tokens",
+            ) from None
         object.__setattr__(self, "lora_targets", tuple(self.lora_targets))
 
 
-__all__ = ["PaddingSide", "TextConfig", "TextFusion"]
+__all__ = ["PaddingSide", "TextAgents", "TextConfig", "TextFusion"]
