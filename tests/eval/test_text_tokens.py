@@ -42,3 +42,32 @@ def test_token_counts_and_truncation_per_ratio(single_torch_thread) -> None:
     assert stats["25"]["tokens_mean"] < stats["50"]["tokens_mean"] < stats["100"]["tokens_mean"]
     assert stats["100"]["truncated_scenes"] == 2
     assert "100 %" in token_line("m", stats) and "2/2 truncated" in token_line("m", stats)
+
+
+@pytest.mark.slow
+def test_token_counts_with_cached_prefix(single_torch_thread) -> None:
+    """With fusion=cached_prefix the report counts tokens per sentence (each with its begin token) and what is
+    read after max_sentence_tokens / max_prefix_tokens; 100 % of the labelled text is read in full."""
+    pytest.importorskip("peft")
+    from prosim.model import ModelConfig, ProSimModel
+
+    scenes = [embedded_scenes().load(i) for i in (0, 2)]
+    pools = build_prompt_pools(scenes, seed=0)
+
+    def model(**text):
+        cfg = dict(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8)
+        return ProSimModel(
+            ModelConfig(**cfg, text={"lm_path": "builtin:tiny", "fusion": "cached_prefix", **text})
+        )
+
+    stats = text_token_stats(model(), pools, (0.5, 1.0))
+    assert stats["fusion"] == "cached_prefix" and stats["max_text_tokens"] == 2048
+    assert stats["100"]["truncated_scenes"] == 0 and stats["100"]["read_mean"] == stats["100"]["tokens_mean"]
+    assert stats["100"]["tokens_mean"] > 64  # more than the 64 the in-sequence test above cuts to
+    cut = model(max_sentence_tokens=6)
+    text = cut.generator.text
+    stats = text_token_stats(cut, pools, (1.0,))
+    sentences = [text.sentences(p.sample(("text",), 1.0).text) for p in pools]
+    read = [sum(min(len(text.tokenize(s)), 6) for s in ss) for ss in sentences]
+    assert stats["100"]["read_mean"] == pytest.approx(sum(read) / 2) and stats["100"]["truncated_scenes"] == 2
+    assert "read" in token_line("m", stats)
