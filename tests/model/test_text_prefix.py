@@ -197,6 +197,14 @@ def test_gradients_reach_slot_embedding_adaptors_and_agent_lora_only():
     assert all(("lora_" in n) or n.startswith(("adaptor_", "slot_proj")) for n in trainable)
     assert all(named[n].grad is not None and named[n].grad.abs().sum() > 0 for n in trainable)
     assert all(p.grad is None for n, p in named.items() if not p.requires_grad)
+    # LoRA has moved, but a sentence's cache is still the frozen LM's: the same as an untrained module's
+    assert any(p.abs().sum() > 0 for n, p in named.items() if "lora_B" in n)
+    fresh = _module()
+    for (k1, v1), (k2, v2) in zip(
+        tc._sentence_kv(["slow down <A4>"])[0], fresh._sentence_kv(["slow down <A4>"])[0]
+    ):
+        torch.testing.assert_close(k1, k2, rtol=0, atol=0)
+        torch.testing.assert_close(v1, v2, rtol=0, atol=0)
 
 
 def test_truncation_is_logged_once_with_a_count(caplog):

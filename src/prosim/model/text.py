@@ -27,7 +27,7 @@ Agent references in the text must already name *batch slots* (the batching step 
 ``[0, A)`` or to a padded slot raises :class:`~prosim.errors.PromptValidationError`.
 
 Fusion: the above is ``TextConfig.fusion = IN_SEQUENCE`` (the default). ``CACHED_PREFIX`` (late fusion)
-encodes each sentence (line) of the text once with the frozen LM, LoRA off, agent references embedded as
+encodes each sentence (line) of the text once with the frozen LM (LoRA bypassed), agent references embedded as
 fixed slot codes (:func:`prosim.model.text_prefix.slot_codes`), and keeps its key/value cache in an
 in-memory LRU (:attr:`TextConditioner.prefix_cache`) keyed by (sentence, LM identity, layers, dtype,
 device, slot-code version, ``max_sentence_tokens``); a scene's prefix is the concatenation of its
@@ -408,8 +408,10 @@ class TextConditioner(nn.Module):
         pos = torch.cat([torch.arange(n) for n in lengths]).to(x.device)[None]
         idx = torch.arange(seg.shape[0], device=x.device)
         own = (seg[:, None] == seg[None, :]) & (idx[None, :] <= idx[:, None])
-        with torch.no_grad(), self.lm.disable_adapter():
-            _, kv = run_layers(self._decoder, x, pos, self_mask=own, keep_kv=True, final_norm=False)
+        with torch.no_grad():  # the frozen LM: LoRA bypassed
+            _, kv = run_layers(
+                self._decoder, x, pos, self_mask=own, keep_kv=True, final_norm=False, base_only=True
+            )
         starts = [0, *torch.tensor(lengths).cumsum(0).tolist()]
         return [
             [(k[0, :, a:b].contiguous(), v[0, :, a:b].contiguous()) for k, v in kv]

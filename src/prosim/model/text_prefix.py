@@ -121,6 +121,8 @@ def check_llama_like(decoder: Any) -> None:
                 ok = False
             if not all(hasattr(layer, n) for n in ("input_layernorm", "post_attention_layernorm", "mlp")):
                 ok = False
+            elif not all(hasattr(layer.mlp, n) for n in ("gate_proj", "up_proj", "down_proj", "act_fn")):
+                ok = False
     if not ok:
         raise ConfigError(
             "fusion=cached_prefix needs a Llama-style LM (decoder layers with self_attn.q/k/v/o_proj, "
@@ -144,6 +146,22 @@ def _heads(x: Tensor, n_heads: int, d: int) -> Tensor:
     return x.view(n, length, n_heads, d).transpose(1, 2)
 
 
+def _lin(module: Any, base_only: bool) -> Any:
+    return getattr(module, "base_layer", module) if base_only else module
+
+
+def _mlp(mlp: Any, base_only: bool) -> Any:
+    """Llama's gated MLP, its linear layers without LoRA when ``base_only``."""
+    if not base_only:
+        return mlp
+
+    def run(x: Tensor) -> Tensor:
+        gate, up, down = (_lin(getattr(mlp, n), True) for n in ("gate_proj", "up_proj", "down_proj"))
+        return down(mlp.act_fn(gate(x)) * up(x))
+
+    return run
+
+
 def run_layers(
     decoder: Any,
     x: Tensor,
@@ -154,6 +172,7 @@ def run_layers(
     self_mask: Tensor | None = None,
     keep_kv: bool = False,
     final_norm: bool = True,
+    base_only: bool = False,
 ) -> tuple[Tensor | None, list[tuple[Tensor, Tensor]]]:
     """Run ``decoder``'s layers over ``x`` by hand.
 
@@ -171,6 +190,8 @@ def run_layers(
         keep_kv: return each layer's ``(k, v)`` of ``x`` (``[n, g, L, d]``, keys rotated).
         final_norm: apply the final norm and return the hidden states; False skips the last layer's MLP
             and returns None for them (what a prefix build needs is only the key/value caches).
+        base_only: bypass LoRA adapters (peft's ``base_layer`` of each adapted linear layer): the frozen
+            LM, without toggling the adapters (so a concurrent call is never affected).
 
     Returns:
         ``(hidden [n, L, H] or None, kv)``.
@@ -192,7 +213,11 @@ def run_layers(
         attn = layer.self_attn
         d = int(attn.head_dim)
         h = layer.input_layernorm(x)
-        q, k, v = attn.q_proj(h), attn.k_proj(h), attn.v_proj(h)
+        q, k, v = (
+            _lin(attn.q_proj, base_only)(h),
+            _lin(attn.k_proj, base_only)(h),
+            _lin(attn.v_proj, base_only)(h),
+        )
         g = k.shape[-1] // d  # key/value heads (grouped-query attention when fewer than q's heads)
         q, k, v = _heads(q, q.shape[-1] // d, d), _heads(k, g, d), _heads(v, g, d)
         q, k = _rope(q, cos, sin), _rope(k, cos, sin)
@@ -205,10 +230,10 @@ def run_layers(
         if rep > 1:
             k, v = k.repeat_interleave(rep, dim=1), v.repeat_interleave(rep, dim=1)
         o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=float(attn.scaling))
-        x = x + attn.o_proj(o.transpose(1, 2).reshape(n, length, -1))
+        x = x + _lin(attn.o_proj, base_only)(o.transpose(1, 2).reshape(n, length, -1))
         if not final_norm and li == len(layers) - 1:
             return None, kv_out
-        x = x + layer.mlp(layer.post_attention_layernorm(x))
+        x = x + _mlp(layer.mlp, base_only)(layer.post_attention_layernorm(x))
     return decoder.norm(x), kv_out
 
 
