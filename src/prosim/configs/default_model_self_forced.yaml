@@ -1,8 +1,12 @@
 # Closed-loop fine-tuning of the default model after its teacher-forced stage: every re-plan window
 # after the first starts from the model's own (detached) closed-loop rollout and is supervised towards
-# the log (trainer.rollout: self_forced), at a lower learning rate.
+# the log (trainer.rollout: self_forced), at a lower learning rate. The text module switches to the
+# cached, frozen sentence prefix here (docs/TEXT.md): every sentence of a scene can be read, so each
+# training scene keeps up to 10 of its sentences (the LoRA and adaptors trained in the teacher-forced
+# stage carry over; the slot projection starts fresh).
 base: default_model.yaml
-data: {batch_size: 4}
+model: {text: {fusion: cached_prefix, max_sentence_tokens: 128, max_prefix_tokens: 2048, prefix_cache_mb: 2048}}
+data: {batch_size: 4, text_sentences: 10}
 optim: {lr: 3.0e-4, warmup_steps: 10}
 trainer:
   rollout: self_forced
