@@ -5,7 +5,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any
 
@@ -29,6 +30,7 @@ from prosim.eval.policies import PolicySpec
 from prosim.eval.rollouts import Progress, Throughput, chunks, make_simulator
 from prosim.eval.sampling import PromptPool
 from prosim.scene import Scene
+from prosim.utils.exact_sum import ExactSum
 
 
 def _gt_future(scene: Scene, index: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
@@ -44,30 +46,82 @@ def _gt_future(scene: Scene, index: np.ndarray, t: int) -> tuple[np.ndarray, np.
     return pos, val
 
 
-def _pool_scores(reports: Sequence[Sequence[Any]], into: dict[str, list[float]]) -> None:
+@dataclass
+class FollowTally:
+    """Prompt-following scores of one prompt kind: prompts scored, passed, and the exact sum of their scores."""
+
+    n: int = 0
+    passed: int = 0
+    score: ExactSum = field(default_factory=ExactSum)
+
+    def merge(self, other: FollowTally) -> None:
+        self.n += other.n
+        self.passed += other.passed
+        self.score.merge(other.score)
+
+
+def _pool_scores(reports: Sequence[Sequence[Any]], into: dict[str, FollowTally]) -> None:
     for per_scene in reports:
         for rep in per_scene:
             for s in rep.scores:
-                acc = into.setdefault(s.kind.value, [0.0, 0.0, 0.0])
-                acc[0] += 1
-                acc[1] += float(s.passed)
-                acc[2] += float(s.score)
+                acc = into.setdefault(s.kind.value, FollowTally())
+                acc.n += 1
+                acc.passed += int(bool(s.passed))
+                acc.score.add(float(s.score))
 
 
-def _finish_scores(acc: Mapping[str, list[float]]) -> dict[str, dict[str, float]]:
+def _finish_scores(acc: Mapping[str, FollowTally]) -> dict[str, dict[str, float]]:
     out = {
-        k: {"n": int(v[0]), "pass_rate": v[1] / v[0], "mean_score": v[2] / v[0]}
+        k: {"n": v.n, "pass_rate": v.passed / v.n, "mean_score": v.score.value() / v.n}
         for k, v in acc.items()
-        if v[0]
+        if v.n
     }
-    n = sum(v[0] for v in acc.values())
+    n = sum(v.n for v in acc.values())
     if n:
+        total = ExactSum()
+        for v in acc.values():
+            total.merge(v.score)
         out["all"] = {
-            "n": int(n),
-            "pass_rate": sum(v[1] for v in acc.values()) / n,
-            "mean_score": sum(v[2] for v in acc.values()) / n,
+            "n": n,
+            "pass_rate": sum(v.passed for v in acc.values()) / n,
+            "mean_score": total.value() / n,
         }
     return out
+
+
+@dataclass
+class ControlStats:
+    """The raw, mergeable statistics of the controllability rollouts of some chunks of scenes.
+
+    Every sum is exact (:class:`prosim.utils.exact_sum.ExactSum`), so merging the chunks' stats in chunk order
+    (:mod:`prosim.eval.distributed`) gives the numbers of one pass over all of them, bit for bit.
+
+    Attributes:
+        ade: pooled ADE sums per condition at the main ratio (the unconditional rollout included).
+        ade_by_ratio: prompt ratio -> pooled ADE sums of the prompt-quantity conditions there.
+        follow: rollout condition -> prompt kind -> prompt-following tally.
+        prompt_counts: prompt type -> candidate prompts kept at the main ratio, summed over the scenes.
+        scenes: scenes rolled out.
+    """
+
+    ade: ADEAccumulator = field(default_factory=ADEAccumulator)
+    ade_by_ratio: dict[float, ADEAccumulator] = field(default_factory=dict)
+    follow: dict[str, dict[str, FollowTally]] = field(default_factory=dict)
+    prompt_counts: dict[str, int] = field(default_factory=dict)
+    scenes: int = 0
+
+    def merge(self, other: ControlStats) -> None:
+        """Add ``other``'s statistics (merge chunks in chunk order to keep the keys' order of one pass)."""
+        self.ade.merge(other.ade)
+        for r, acc in other.ade_by_ratio.items():
+            self.ade_by_ratio.setdefault(r, ADEAccumulator()).merge(acc)
+        for c, kinds in other.follow.items():
+            mine = self.follow.setdefault(c, {})
+            for k, tally in kinds.items():
+                mine.setdefault(k, FollowTally()).merge(tally)
+        for k, n in other.prompt_counts.items():
+            self.prompt_counts[k] = self.prompt_counts.get(k, 0) + n
+        self.scenes += other.scenes
 
 
 def _rows_without_gain(ades: Mapping[str, float], columns: Sequence[Any]) -> list[dict[str, Any]]:
@@ -92,6 +146,23 @@ def _rows_without_gain(ades: Mapping[str, float], columns: Sequence[Any]) -> lis
     return rows
 
 
+def control_jobs(spec: PolicySpec, config: EvalConfig, notes: list[str]) -> list[tuple[float | None, str]]:
+    """The rollouts of every chunk: (ratio, or None for the unconditional rollout; condition key), in order."""
+    main = config.main_ratio
+    conds = config.conditions.conditions()
+    if spec.uses_prompts and not spec.supports_text:  # baselines ignore every prompt type alike
+        dropped = [c for c in conds if PromptType.TEXT.value in c.split("+")]
+        conds = [c for c in conds if c not in dropped]
+        notes.append(f"the model has no text module: text conditions not evaluated ({', '.join(dropped)})")
+    if config.interactions:
+        conds = [*conds, PromptType.INTERACTION.value]
+    jobs: list[tuple[float | None, str]] = [(None, UNCONDITIONAL)] + [(main, c) for c in conds]
+    for r in config.prompt_ratios:
+        if r != main:
+            jobs += [(r, c) for c in QUANTITY_CONDITIONS if c in conds]
+    return jobs
+
+
 def run_controllability(
     spec: PolicySpec,
     scenes: Sequence[Scene],
@@ -102,38 +173,50 @@ def run_controllability(
     notes: list[str],
     pools: Sequence[PromptPool],
 ) -> dict[str, Any]:
+    jobs = control_jobs(spec, config, notes)
+    stats = collect_controllability(
+        spec, scenes, config, config.seed + seed_counter[0], tput, progress, pools, jobs
+    )
+    seed_counter[0] += math.ceil(len(scenes) / config.batch_size)
+    return controllability_report(stats, spec, config, notes)
+
+
+def collect_controllability(
+    spec: PolicySpec,
+    scenes: Sequence[Scene],
+    config: EvalConfig,
+    first_seed: int,
+    tput: Throughput,
+    progress: Progress,
+    pools: Mapping[int, PromptPool] | Sequence[PromptPool],
+    jobs: Sequence[tuple[float | None, str]],
+    chunk_ids: Collection[int] | None = None,
+) -> ControlStats:
+    """Roll out the chunks ``chunk_ids`` (global indices; None = all) of ``scenes`` under every job.
+
+    Chunk ``j`` uses the torch seed ``first_seed + j`` for every job (common random numbers); ``pools[i]`` is
+    the prompt pool of scene ``i`` (only those of the chunks rolled out are read).
+    """
     from prosim.labels import score_rollouts
 
     main = config.main_ratio
-    conds = config.conditions.conditions()
-    if spec.uses_prompts and not spec.supports_text:  # baselines ignore every prompt type alike
-        dropped = [c for c in conds if PromptType.TEXT.value in c.split("+")]
-        conds = [c for c in conds if c not in dropped]
-        notes.append(f"the model has no text module: text conditions not evaluated ({', '.join(dropped)})")
-    inter_key = PromptType.INTERACTION.value
-    if config.interactions:
-        conds = [*conds, inter_key]
-    # work list: (ratio or None for the unconditional rollout, condition key)
-    jobs: list[tuple[float | None, str]] = [(None, UNCONDITIONAL)] + [(main, c) for c in conds]
-    for r in config.prompt_ratios:
-        if r != main:
-            jobs += [(r, c) for c in QUANTITY_CONDITIONS if c in conds]
-    acc_main = ADEAccumulator()
-    acc_ratio: dict[float, ADEAccumulator] = {r: ADEAccumulator() for r in config.prompt_ratios}
-    follow: dict[str, dict[str, list[float]]] = {}
+    stats = ControlStats(ade_by_ratio={r: ADEAccumulator() for r in config.prompt_ratios})
+    acc_main, acc_ratio, follow = stats.ade, stats.ade_by_ratio, stats.follow
     all_key = condition_key(TYPE_ORDER)
+    inter_key = PromptType.INTERACTION.value
     follow_keys = {UNCONDITIONAL, all_key} | {t.value for t in TYPE_ORDER} | {inter_key}
     # the unconditional rollout is scored on every prompt type that is evaluated
     uncond_target = condition_key([*TYPE_ORDER, PromptType.INTERACTION]) if config.interactions else all_key
-    chunk_seed = config.seed + seed_counter[0]
     for ci, chunk in enumerate(chunks(len(scenes), config.batch_size)):
+        if chunk_ids is not None and ci not in chunk_ids:
+            continue
         batch = [scenes[i] for i in chunk]
         sim = make_simulator(spec.policy, batch, config, temperature=config.control_temperature)
         for r, c in jobs:
             prompts = [pools[i].sample((), main) if r is None else pools[i].sample(c, r) for i in chunk]
             t0 = time.perf_counter()
             # common random numbers: every condition of a chunk uses the same seed
-            ro = sim.rollout(batch, prompts, num_rollouts=config.control_rollouts, seed=chunk_seed + ci)
+            ro = sim.rollout(batch, prompts, num_rollouts=config.control_rollouts, seed=first_seed + ci)
             tput.add(time.perf_counter() - t0, ro)
             for b, i in enumerate(chunk):
                 scene = scenes[i]
@@ -152,21 +235,34 @@ def run_controllability(
                         score_rollouts(_slice_rollout(ro, b), [scene], [target]), follow.setdefault(c, {})
                     )
             progress.update()
-    seed_counter[0] += math.ceil(len(scenes) / config.batch_size)
-    ades = acc_main.result()
+        for i in chunk:
+            for k, n in pools[i].counts(main).items():
+                stats.prompt_counts[k] = stats.prompt_counts.get(k, 0) + n
+        stats.scenes += len(chunk)
+    return stats
+
+
+def controllability_report(
+    stats: ControlStats, spec: PolicySpec, config: EvalConfig, notes: list[str]
+) -> dict[str, Any]:
+    """The controllability section of the summary (tables, prompt quantity, prompt following) from ``stats``."""
+    main = config.main_ratio
+    ades = stats.ade.result()
     base = ades.get(UNCONDITIONAL, float("nan"))
     report: dict[str, Any] = {
         "data_ratio": main,
         "ratios": list(config.prompt_ratios),
         "ade": ades,
         "control_rollouts": config.control_rollouts,
-        "prompts_per_scene": _mean_counts(pools, main),
+        "prompts_per_scene": (
+            {k: n / stats.scenes for k, n in stats.prompt_counts.items()} if stats.scenes else {}
+        ),
     }
     if np.isfinite(base) and base > 0:
         report["table1"] = [dataclasses.asdict(x) for x in build_table(ades, TABLE1)]
         report["table_a1"] = [dataclasses.asdict(x) for x in build_table(ades, TABLE_A1)]
         report["all_combinations"] = [dataclasses.asdict(x) for x in all_combinations_table(ades)]
-        by_ratio = {r: a.result() for r, a in acc_ratio.items()}
+        by_ratio = {r: a.result() for r, a in stats.ade_by_ratio.items()}
         report["prompt_quantity"] = prompt_quantity_table(by_ratio) if len(by_ratio) > 1 else None
         if not spec.uses_prompts:
             notes.append(
@@ -183,6 +279,7 @@ def run_controllability(
         report["all_combinations"] = []
         report["prompt_quantity"] = None
     if config.interactions:
+        inter_key = PromptType.INTERACTION.value
         gain = (
             percent_gain(base, ades[inter_key])
             if np.isfinite(base) and base > 0 and inter_key in ades
@@ -193,15 +290,8 @@ def run_controllability(
             getattr(spec.policy, "config", None), "interaction_prompts", False
         ):
             notes.append("the model reads no interaction prompts (ModelConfig.interaction_prompts is off)")
-    report["prompt_following"] = {k: _finish_scores(v) for k, v in follow.items()}
+    report["prompt_following"] = {k: _finish_scores(v) for k, v in stats.follow.items()}
     return report
-
-
-def _mean_counts(pools: Sequence[PromptPool], ratio: float) -> dict[str, float]:
-    if not pools:
-        return {}
-    keys = [t.value for t in TYPE_ORDER]
-    return {k: float(np.mean([p.counts(ratio)[k] for p in pools])) for k in keys}
 
 
 def _slice_rollout(ro: Any, b: int) -> Any:

@@ -30,6 +30,7 @@ import numpy as np
 
 from prosim.errors import ProsimError
 from prosim.utils.atomic import atomic_write_text
+from prosim.utils.exact_sum import ExactSum
 
 
 class PromptType(str, Enum):
@@ -174,7 +175,7 @@ class ADEAccumulator:
     """
 
     def __init__(self) -> None:
-        self._sum: dict[str, float] = {}
+        self._sum: dict[str, ExactSum] = {}  # exact: merging accumulators in any order gives the same ADE
         self._count: dict[str, int] = {}
 
     def add(
@@ -187,13 +188,31 @@ class ADEAccumulator:
     ) -> None:
         key = condition_key(condition)
         s, n = displacement_sums(pred, gt, valid, pred_valid)
-        self._sum[key] = self._sum.get(key, 0.0) + s
+        self._sum.setdefault(key, ExactSum()).add(s)
         self._count[key] = self._count.get(key, 0) + n
+
+    def merge(self, other: ADEAccumulator) -> None:
+        """Pool ``other``'s sums into this one (exact sums: the order of merging does not matter)."""
+        for key, s in other._sum.items():
+            self._sum.setdefault(key, ExactSum()).merge(s)
+            self._count[key] = self._count.get(key, 0) + other._count[key]
+
+    def state(self) -> dict[str, tuple[list[float], int]]:
+        """JSON-ready raw state: condition key -> (exact-sum partials, count); :meth:`from_state` rebuilds it."""
+        return {k: (s.partials(), self._count[k]) for k, s in self._sum.items()}
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Sequence[Any]]) -> ADEAccumulator:
+        acc = cls()
+        for key, (partials, count) in state.items():
+            acc._sum[key] = ExactSum(float(x) for x in partials)
+            acc._count[key] = int(count)
+        return acc
 
     def ade(self, condition: str | Iterable[PromptType | str]) -> float:
         key = condition_key(condition)
         n = self._count.get(key, 0)
-        return self._sum[key] / n if n else float("nan")
+        return self._sum[key].value() / n if n else float("nan")
 
     def result(self) -> dict[str, float]:
         """Condition key -> ADE (metres)."""

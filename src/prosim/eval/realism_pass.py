@@ -6,9 +6,11 @@ Also scores precomputed rollout files (:func:`evaluate_rollout_file`).
 from __future__ import annotations
 
 import logging
+import math
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +53,16 @@ def _score_worker_init() -> None:
     torch.set_num_threads(1)  # one process per core: no oversubscription
 
 
+@dataclass(frozen=True)
+class SceneRealism:
+    """The realism of one scene: its index in the scene list, its name, its scores (None: skipped, no
+    evaluated agent)."""
+
+    index: int
+    name: str
+    result: RealismResult | None
+
+
 def run_realism(
     spec: PolicySpec,
     scenes: Sequence[Scene],
@@ -60,9 +72,24 @@ def run_realism(
     progress: Progress,
     notes: list[str],
 ) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
+    records = collect_realism(spec, scenes, config, config.seed + seed_counter[0], tput, progress)
+    seed_counter[0] += math.ceil(len(scenes) / config.batch_size)
+    return realism_summary(records, config, notes)
+
+
+def collect_realism(
+    spec: PolicySpec,
+    scenes: Sequence[Scene],
+    config: EvalConfig,
+    first_seed: int,
+    tput: Throughput,
+    progress: Progress,
+    chunk_ids: Collection[int] | None = None,
+) -> list[SceneRealism]:
+    """Roll out and score the chunks ``chunk_ids`` (global indices; None = all): chunk ``j`` uses the torch
+    seed ``first_seed + j``. Returns the scenes' records in scene order."""
     rconf = RealismConfig.for_challenge(config.challenge)
-    pending: list[tuple[str, Any]] = []  # (scene name, RealismResult or Future), in scene order
-    skipped: list[str] = []
+    pending: list[tuple[int, str, Any]] = []  # (index, name, RealismResult / Future / None), in scene order
     pool = None
     if config.workers > 0:
         import multiprocessing
@@ -72,7 +99,9 @@ def run_realism(
             config.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_score_worker_init
         )
     try:
-        for chunk in chunks(len(scenes), config.batch_size):
+        for ci, chunk in enumerate(chunks(len(scenes), config.batch_size)):
+            if chunk_ids is not None and ci not in chunk_ids:
+                continue
             batch = [scenes[i] for i in chunk]
             sim = make_simulator(spec.policy, batch, config)
             t0 = time.perf_counter()
@@ -80,34 +109,46 @@ def run_realism(
                 batch,
                 [listed_prompts(x) for x in batch],
                 num_rollouts=config.rollouts,
-                seed=config.seed + seed_counter[0],
+                seed=first_seed + ci,
             )
             tput.add(time.perf_counter() - t0, ro)
-            seed_counter[0] += 1
             for b, i in enumerate(chunk):
                 scene = scenes[i]
                 name = scene_name(scene, i)
                 try:
                     prepare_tracks(scene)
                 except ProsimError as err:
-                    skipped.append(name)
+                    pending.append((i, name, None))
                     log.warning("realism: skipping %s (%s)", name, err)
                     continue
                 arr = simulated_from_rollout(scene, ro, b)
                 if pool is None:
-                    pending.append((name, score_scene(scene, arr, rconf)))
+                    pending.append((i, name, score_scene(scene, arr, rconf)))
                 else:  # scoring overlaps the next chunk's rollout
-                    pending.append((name, pool.submit(score_scene, scene, arr, rconf)))
+                    pending.append((i, name, pool.submit(score_scene, scene, arr, rconf)))
             progress.update()
-        results: list[RealismResult] = [r if pool is None else r.result() for _, r in pending]
+        return [
+            SceneRealism(i, name, r if pool is None or r is None else r.result()) for i, name, r in pending
+        ]
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+
+
+def realism_summary(
+    records: Sequence[SceneRealism], config: EvalConfig, notes: list[str]
+) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
+    """The realism section of the summary and the per-scene results from the scenes' records (in scene order)."""
+    rconf = RealismConfig.for_challenge(config.challenge)
+    skipped = [x.name for x in records if x.result is None]
+    results = [x.result for x in records if x.result is not None]
     per_scene: list[dict[str, Any]] = []
-    for (name, _), res in zip(pending, results, strict=True):
-        d = res.to_dict()
+    for x in records:
+        if x.result is None:
+            continue
+        d = x.result.to_dict()
         d.pop("per_object_log_likelihood", None)
-        d["scene"] = name
+        d["scene"] = x.name
         per_scene.append(d)
     if skipped:
         notes.append(

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 from prosim.errors import ConfigError
 from prosim.eval.config import (
@@ -115,6 +116,15 @@ def evaluate(
             )
     finally:
         progress.close()
+    ev.runtime = runtime_dict(config, t_real, t_ctrl)
+    ev.notes = notes
+    return ev
+
+
+def runtime_dict(config: EvalConfig, t_real: Throughput, t_ctrl: Throughput, ranks: int = 1) -> dict[str, Any]:
+    """The ``runtime`` section of a policy's evaluation. ``ranks`` > 1 (:mod:`prosim.eval.distributed`): the
+    throughputs are summed over the ranks, so ``seconds`` is rollout time summed over the devices and the rates
+    are per device."""
     total = Throughput(
         t_real.seconds + t_ctrl.seconds,
         t_real.calls + t_ctrl.calls,
@@ -122,13 +132,17 @@ def evaluate(
         t_real.scene_rollouts + t_ctrl.scene_rollouts,
         t_real.agent_steps + t_ctrl.agent_steps,
     )
-    ev.runtime = {"device": config.device, "batch_size": config.batch_size, "total": total.to_dict()}
+    runtime: dict[str, Any] = {
+        "device": config.device,
+        "batch_size": config.batch_size,
+        "ranks": ranks,
+        "total": total.to_dict(),
+    }
     if config.realism:
-        ev.runtime["realism"] = t_real.to_dict()
+        runtime["realism"] = t_real.to_dict()
     if config.controllability:
-        ev.runtime["controllability"] = t_ctrl.to_dict()
-    ev.notes = notes
-    return ev
+        runtime["controllability"] = t_ctrl.to_dict()
+    return runtime
 
 
 __all__ = [

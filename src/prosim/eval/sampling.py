@@ -105,14 +105,16 @@ class PromptPool:
 
 def build_prompt_pools(scenes: Sequence[Scene], seed: int) -> list[PromptPool]:
     """Label every scene from its ground truth (``LabelConfig(seed)``, template text) and fix the sampling order."""
+    return [build_prompt_pool(scene, seed, i) for i, scene in enumerate(scenes)]
+
+
+def build_prompt_pool(scene: Scene, seed: int, index: int) -> PromptPool:
+    """The pool of one scene, ``index`` its position in the evaluated scene list (see :func:`build_prompt_pools`)."""
     from prosim.labels import LabelConfig, label_scene
 
-    pools = []
-    for i, scene in enumerate(scenes):
-        full = label_scene(scene, LabelConfig(seed=int(seed)))
-        live = [scene.agents.ids[k] for k in sim_agent_indices(scene)]
-        pools.append(PromptPool.build(full, np.random.default_rng(_scene_seed(seed, scene, i)), live))
-    return pools
+    full = label_scene(scene, LabelConfig(seed=int(seed)))
+    live = [scene.agents.ids[k] for k in sim_agent_indices(scene)]
+    return PromptPool.build(full, np.random.default_rng(_scene_seed(seed, scene, index)), live)
 
 
 def listed_prompts(scene: Scene) -> ScenePrompts:

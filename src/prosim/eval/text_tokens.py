@@ -12,6 +12,9 @@ from typing import Any
 
 import numpy as np
 
+#: the keys of the stats (and counts) that are not a ratio
+_META = ("max_text_tokens", "fusion")
+
 
 def text_token_stats(policy: Any, pools: Sequence[Any], ratios: Sequence[float]) -> dict[str, Any] | None:
     """Per ratio (key: percent, e.g. ``"50"``): ``scenes`` with text, ``sentences_mean``, ``tokens_mean`` /
@@ -20,34 +23,52 @@ def text_token_stats(policy: Any, pools: Sequence[Any], ratios: Sequence[float])
     ``CACHED_PREFIX``), ``truncated_scenes``; plus ``max_text_tokens`` (the per-scene limit, ``max_prefix_tokens``
     with ``CACHED_PREFIX``) and ``fusion``. None when the policy has no text
     module."""
+    counts = text_token_counts(policy, pools, ratios)
+    return None if counts is None else token_stats_from_counts(counts)
+
+
+def text_token_counts(policy: Any, pools: Sequence[Any], ratios: Sequence[float]) -> dict[str, Any] | None:
+    """The raw, mergeable counts behind :func:`text_token_stats`: ``max_text_tokens`` and, per ratio key,
+    ``[tokens, tokens read, sentences]`` of each scene with text (in pool order; concatenate to merge). None when the
+    policy has no text module."""
     module = getattr(getattr(policy, "generator", None), "text", None)
     if module is None:
         return None
     from prosim.eval.controllability import PromptType
 
-    limit = int(module.token_limit)
-    out: dict[str, Any] = {"max_text_tokens": limit, "fusion": str(module.config.fusion.value)}
+    out: dict[str, Any] = {
+        "max_text_tokens": int(module.token_limit),
+        "fusion": str(module.config.fusion.value),
+    }
     for r in ratios:
-        counts, read, sentences = [], [], []
+        per_scene = []
         for pool in pools:
             text = pool.sample((PromptType.TEXT,), float(r)).text
             if text:
                 n, k = module.tokens_read(text)
-                counts.append(n)
-                read.append(k)
-                sentences.append(len(text.splitlines()))
-        key = f"{100 * float(r):g}"
-        if not counts:
+                per_scene.append([n, k, len(text.splitlines())])
+        out[f"{100 * float(r):g}"] = per_scene
+    return out
+
+
+def token_stats_from_counts(counts: dict[str, Any]) -> dict[str, Any]:
+    """:func:`text_token_stats` from :func:`text_token_counts` (of one process, or merged)."""
+    out: dict[str, Any] = {"max_text_tokens": int(counts["max_text_tokens"]), "fusion": counts["fusion"]}
+    for key, per_scene in counts.items():
+        if key in _META:
+            continue
+        if not per_scene:
             out[key] = {"scenes": 0}
             continue
-        arr = np.asarray(counts)
+        arr = np.asarray([t for t, _, _ in per_scene])
+        read = np.asarray([k for _, k, _ in per_scene])
         out[key] = {
-            "scenes": len(counts),
-            "sentences_mean": float(np.mean(sentences)),
+            "scenes": len(per_scene),
+            "sentences_mean": float(np.mean([n for _, _, n in per_scene])),
             "tokens_mean": float(arr.mean()),
             "tokens_max": int(arr.max()),
             "read_mean": float(np.mean(read)),
-            "truncated_scenes": int((np.asarray(read) < arr).sum()),
+            "truncated_scenes": int((read < arr).sum()),
         }
     return out
 
@@ -56,7 +77,7 @@ def token_line(name: str, stats: dict[str, Any]) -> str:
     """One summary line: tokens per scene and truncation at each ratio."""
     parts = []
     for key, v in stats.items():
-        if key in ("max_text_tokens", "fusion") or not v.get("scenes"):
+        if key in _META or not v.get("scenes"):
             continue
         parts.append(
             f"{key} %: {v['tokens_mean']:.0f} tokens/scene (max {v['tokens_max']}, "
@@ -66,4 +87,4 @@ def token_line(name: str, stats: dict[str, Any]) -> str:
     return f"{name}: text tokens per scene (limit {stats['max_text_tokens']}): " + "; ".join(parts)
 
 
-__all__ = ["text_token_stats", "token_line"]
+__all__ = ["text_token_counts", "text_token_stats", "token_line", "token_stats_from_counts"]

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from prosim.cli import scale_out
 from prosim.errors import ConfigError, ProsimError
 
 log = logging.getLogger(__name__)
@@ -35,7 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--rollouts 32 --out runs/baselines\n"
             "  prosim eval --model ckpt.safetensors --data cache/ --prompts 25,50,75,100 --out runs/model --json\n"
             "  prosim eval --rollout-file rollouts.npz --data cache/ --out runs/file\n"
-            "  prosim eval --model prosim --text-set tests/data/free_wording.yaml --out runs/text"
+            "  prosim eval --model prosim --text-set tests/data/free_wording.yaml --out runs/text\n"
+            "  srun --ntasks-per-node=8 --gpus-per-node=8 prosim eval --model prosim --data womd/validation/ \\\n"
+            "      --out runs/val --devices 8 --accelerator gpu   (Lightning DDP: each rank its share, rank 0 merges)"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -159,7 +162,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="2024",
         help="WOSAC config of the realism metric (default 2024, the paper's)",
     )
-    parser.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda, cuda:1)")
+    parser.add_argument(
+        "--device",
+        default=None,
+        help="torch device of the rollouts (cpu, cuda, cuda:1; default cpu; under --devices: each rank's)",
+    )
     parser.add_argument(
         "--max-sim-agents",
         type=int,
@@ -195,6 +202,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also print the summary as one JSON object on stdout (and nothing else)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    scale_out.add_arguments(
+        parser.add_argument_group(
+            "scale-out (each rank rolls out and scores its share of the scenes; rank 0 merges the same "
+            "summary as one process)"
+        )
+    )
     parser.set_defaults(func=run)
 
 
@@ -288,6 +301,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             "both --no-realism and --no-controllability: nothing to evaluate", field="--realism"
         )
+    out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
+    shard, args.device = scale_out.launch(args)
     config = EvalConfig(
         rollouts=args.rollouts,
         control_rollouts=args.control_rollouts,
@@ -305,9 +322,6 @@ def run(args: argparse.Namespace) -> int:
         control_temperature=args.control_temperature,
         interactions=args.interactions,
     )
-    out_dir = Path(args.out)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
     specs = [resolve_policy(m, args.device) for m in models]  # fail fast on a bad --model
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
@@ -327,9 +341,24 @@ def run(args: argparse.Namespace) -> int:
     log.info("evaluating %s on %d scenes (%s)", names, len(scenes), label)
 
     evals: dict[str, dict[str, Any]] = {}
-    pools = build_prompt_pools(scenes, config.seed) if (config.controllability and specs) else None
+    if shard.world_size > 1:  # each rank its share of the scenes; rank 0 merges (prosim.eval.distributed)
+        from prosim.eval.distributed import evaluate_sharded, shard_prompt_pools
+
+        mine = shard_prompt_pools(scenes, config, shard) if (config.controllability and specs) else None
+        for spec in specs:
+            ev_or_none = evaluate_sharded(spec, scenes, config, label, out_dir, shard, mine)
+            if ev_or_none is not None:
+                evals[spec.name] = ev_or_none.to_dict()
+        if shard.rank != 0:
+            return 0
+    pools = (
+        build_prompt_pools(scenes, config.seed)
+        if (config.controllability and specs and shard.world_size == 1)
+        else None
+    )
     for spec in specs:
-        evals[spec.name] = evaluate(spec, scenes, config, label, pools).to_dict()
+        if spec.name not in evals:
+            evals[spec.name] = evaluate(spec, scenes, config, label, pools).to_dict()
     for path in args.rollout_file:
         ev = evaluate_rollout_file(path, scenes, config, label).to_dict()
         evals[ev["name"]] = ev
@@ -337,7 +366,7 @@ def run(args: argparse.Namespace) -> int:
         ev = _submission_eval(path, scenes, config, label)
         evals[ev["name"]] = ev
 
-    if pools is not None:
+    if pools is not None:  # (a sharded run merged them in evaluate_sharded)
         from prosim.eval.text_tokens import text_token_stats, token_line
 
         for spec in specs:
@@ -427,6 +456,12 @@ def _text_set_only(args: argparse.Namespace, models: list[str]) -> int:
 
     if not models:
         raise ConfigError("--text-set needs a --model to roll out", field="--model")
+    if scale_out.is_distributed(args):
+        raise ConfigError(
+            "--devices/--num-nodes share the scenes of --data; --text-set alone runs in one process",
+            field="--devices",
+        )
+    args.device = args.device or "cpu"
     if args.rollout_file or args.submission:
         raise ConfigError("--rollout-file and --submission need --data", field="--data")
     out_dir = Path(args.out)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import time
 
+from prosim.cli import scale_out
 from prosim.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -116,18 +116,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="N",
         help="processes writing shards in parallel (default 0: this process)",
     )
-    run.add_argument(
-        "--devices", default="1", metavar="N", help="Lightning processes per node (DDP ranks; default 1)"
-    )
-    run.add_argument(
-        "--num-nodes", type=int, default=1, metavar="N", help="nodes (SLURM / MASTER_ADDR; default 1)"
-    )
-    run.add_argument(
-        "--accelerator",
-        default="cpu",
-        choices=["cpu", "gpu", "cuda", "auto"],
-        help="accelerator of the ranks when --devices/--num-nodes > 1 (default cpu, gloo)",
-    )
+    scale_out.add_arguments(run)
     run.add_argument("--no-pack", action="store_true", help="do not write submission.tar.gz")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run_command)
@@ -139,21 +128,16 @@ def _split(text: str | None) -> tuple[str, ...]:
 
 def run_command(args: argparse.Namespace) -> int:
     from prosim.eval.policies import resolve_policy
-    from prosim.eval.submit import SubmissionMetadata, SubmitConfig, launch_distributed, policy_facts, submit
+    from prosim.eval.submit import SubmissionMetadata, SubmitConfig, policy_facts, submit
 
     if args.rollouts != 32:
         log.warning("--rollouts %d: the challenge requires exactly 32 rollouts per scenario", args.rollouts)
-    devices: int | str = int(args.devices) if str(args.devices).isdigit() else args.devices
-    distributed = devices not in (1,) or args.num_nodes > 1 or int(os.environ.get("WORLD_SIZE", "1")) > 1
-    if distributed and args.workers:
+    if scale_out.is_distributed(args) and args.workers:
         raise ConfigError(
             "--workers and --devices/--num-nodes > 1 do not combine; use one", field="--workers"
         )
-    rank, world, barrier, device = 0, 1, None, args.device or "cpu"
-    if distributed:
-        fabric = launch_distributed(args.accelerator, devices, args.num_nodes)
-        rank, world, barrier = fabric.global_rank, fabric.world_size, fabric.barrier
-        device = args.device or str(fabric.device)
+    shard, device = scale_out.launch(args)
+    rank, world, barrier = shard.rank, shard.world_size, shard.barrier
     config = SubmitConfig(
         rollouts=args.rollouts,
         batch_size=args.batch_size,
