@@ -85,7 +85,9 @@ def test_ranks_in_one_process_merge_to_the_single_process_evaluation(tmp_path: P
     prompt following, prompt counts and realism merge to exactly the numbers of :func:`evaluate`."""
     data = embedded_scenes()
     scenes = [data.load(i) for i in SMALL]
-    config = EvalConfig(rollouts=2, batch_size=2, conditions="table1", prompt_ratios=(0.25, 0.5), progress=False)
+    config = EvalConfig(
+        rollouts=2, batch_size=2, conditions="table1", prompt_ratios=(0.25, 0.5), progress=False
+    )
     spec = resolve_policy("idm", "cpu")
     single = evaluate(spec, scenes, config, "embedded", build_prompt_pools(scenes, config.seed)).to_dict()
     for r in (1, 0):
@@ -148,7 +150,16 @@ def test_cli_two_gloo_ranks_write_the_summary_of_one_process(tiny_model: Path, t
     assert main(_eval_args(tiny_model, one)) == 0
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path), OMP_NUM_THREADS="1")
     res = subprocess.run(
-        [sys.executable, "-m", "prosim", *_eval_args(tiny_model, two), "--devices", "2", "--accelerator", "cpu"],
+        [
+            sys.executable,
+            "-m",
+            "prosim",
+            *_eval_args(tiny_model, two),
+            "--devices",
+            "2",
+            "--accelerator",
+            "cpu",
+        ],
         check=False,
         capture_output=True,
         text=True,
@@ -168,8 +179,11 @@ def test_cli_two_gloo_ranks_write_the_summary_of_one_process(tiny_model: Path, t
         if name.endswith(".png") or name == "realism_scenes.json":
             assert (one / name).read_bytes() == (two / name).read_bytes(), name
     md_one, md_two = ((d / "summary.md").read_text().splitlines() for d in (one, two))
-    keep = lambda lines: [x for x in lines if not x.startswith("| tiny | ")] # runtime rows: wall clock
-    assert len(md_one) == len(md_two) and keep(md_one) == keep(md_two)
+    runtime_rows = [k for k, x in enumerate(md_one) if x.startswith("| tiny | ")]  # wall clock
+    assert len(runtime_rows) == 3 and len(md_one) == len(md_two)
+    assert [x for k, x in enumerate(md_one) if k not in runtime_rows] == [
+        x for k, x in enumerate(md_two) if k not in runtime_rows
+    ]
 
 
 @pytest.mark.parametrize(
@@ -186,7 +200,11 @@ def test_bad_scale_out_values_get_one_line_and_exit_2(
     command: str, extra: list[str], message: str, tmp_path: Path, capsys, monkeypatch
 ) -> None:
     for var in list(os.environ):
-        if var.startswith(("SLURM_", "TORCHELASTIC_", "LSB_")) or var in ("MASTER_ADDR", "NODE_RANK", "WORLD_SIZE"):
+        if var.startswith(("SLURM_", "TORCHELASTIC_", "LSB_")) or var in (
+            "MASTER_ADDR",
+            "NODE_RANK",
+            "WORLD_SIZE",
+        ):
             monkeypatch.delenv(var)
     args = ["--model", "const-velocity", "--data", str(embedded_scenes_dir()), "--out", str(tmp_path / "o")]
     if command == "submit":

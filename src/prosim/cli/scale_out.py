@@ -48,7 +48,11 @@ def parse_devices(text: str) -> int | str:
 def _cluster_environment() -> bool:
     """Whether this process was started by a launcher that tells every node its rank (SLURM, torchrun, LSF,
     or MASTER_ADDR with NODE_RANK)."""
-    from lightning.fabric.plugins.environments import LSFEnvironment, SLURMEnvironment, TorchElasticEnvironment
+    from lightning.fabric.plugins.environments import (
+        LSFEnvironment,
+        SLURMEnvironment,
+        TorchElasticEnvironment,
+    )
 
     if "MASTER_ADDR" in os.environ and "NODE_RANK" in os.environ:
         return True

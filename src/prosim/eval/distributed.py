@@ -142,7 +142,9 @@ def evaluate_sharded(
                 control[j] = collect_controllability(
                     spec, scenes, config, first_seed, t_ctrl, progress, pools, jobs, {j}
                 )
-                tokens[j] = text_token_counts(spec.policy, [pools[i] for i in ranges[j]], config.prompt_ratios)
+                tokens[j] = text_token_counts(
+                    spec.policy, [pools[i] for i in ranges[j]], config.prompt_ratios
+                )
     finally:
         progress.close()
     header = _header(spec, config, n, shard, mine)
@@ -216,7 +218,10 @@ def _merge(
             ev.controllability["text_tokens"] = token_stats_from_counts(counts)
     t_real, t_ctrl = Throughput(), Throughput()
     for p in parts:
-        for mine, theirs in ((t_real, p["throughput"]["realism"]), (t_ctrl, p["throughput"]["controllability"])):
+        for mine, theirs in (
+            (t_real, p["throughput"]["realism"]),
+            (t_ctrl, p["throughput"]["controllability"]),
+        ):
             for f in dataclasses.fields(Throughput):
                 setattr(mine, f.name, getattr(mine, f.name) + theirs[f.name])
     ev.runtime = runtime_dict(config, t_real, t_ctrl, ranks=world_size)
@@ -274,7 +279,8 @@ def _stats_to_json(s: ControlStats) -> dict[str, Any]:
         "ade": s.ade.state(),
         "ade_by_ratio": [[r, a.state()] for r, a in s.ade_by_ratio.items()],
         "follow": {
-            c: {k: [t.n, t.passed, t.score.partials()] for k, t in kinds.items()} for c, kinds in s.follow.items()
+            c: {k: [t.n, t.passed, t.score.partials()] for k, t in kinds.items()}
+            for c, kinds in s.follow.items()
         },
         "prompt_counts": s.prompt_counts,
         "scenes": s.scenes,
@@ -286,7 +292,10 @@ def _stats_from_json(d: Mapping[str, Any]) -> ControlStats:
         ade=ADEAccumulator.from_state(d["ade"]),
         ade_by_ratio={float(r): ADEAccumulator.from_state(a) for r, a in d["ade_by_ratio"]},
         follow={
-            c: {k: FollowTally(int(n), int(p), ExactSum(float(x) for x in sc)) for k, (n, p, sc) in kinds.items()}
+            c: {
+                k: FollowTally(int(n), int(p), ExactSum(float(x) for x in sc))
+                for k, (n, p, sc) in kinds.items()
+            }
             for c, kinds in d["follow"].items()
         },
         prompt_counts={k: int(v) for k, v in d["prompt_counts"].items()},

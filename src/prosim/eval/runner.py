@@ -121,7 +121,9 @@ def evaluate(
     return ev
 
 
-def runtime_dict(config: EvalConfig, t_real: Throughput, t_ctrl: Throughput, ranks: int = 1) -> dict[str, Any]:
+def runtime_dict(
+    config: EvalConfig, t_real: Throughput, t_ctrl: Throughput, ranks: int = 1
+) -> dict[str, Any]:
     """The ``runtime`` section of a policy's evaluation. ``ranks`` > 1 (:mod:`prosim.eval.distributed`): the
     throughputs are summed over the ranks, so ``seconds`` is rollout time summed over the devices and the rates
     are per device."""

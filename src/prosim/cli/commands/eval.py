@@ -203,10 +203,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     scale_out.add_arguments(
-        parser.add_argument_group(
-            "scale-out (each rank rolls out and scores its share of the scenes; rank 0 merges the same "
-            "summary as one process)"
-        )
+        parser.add_argument_group("scale-out (each rank evaluates its share of the scenes; rank 0 merges)")
     )
     parser.set_defaults(func=run)
 
