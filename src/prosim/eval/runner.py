@@ -33,7 +33,8 @@ Determinism and variance: realism chunk ``j`` uses the torch seed ``seed + j``; 
 uses ``seed + n_realism_chunks + j`` for *every* condition (common random numbers: the unconditional and the
 prompted rollouts of a scene draw the same noise, so % Gain measures the prompts, not the sampling noise).
 Labels and prompt sampling derive from ``seed`` and the scenario id. The same config, data, batch size and
-device reproduce the same numbers.
+device reproduce the same numbers, on any number of ranks: :mod:`prosim.eval.distributed` (``prosim eval
+--devices N``) gives each rank whole chunks and merges their exact statistics into the same summary.
 
 The pieces, each importing only those listed before it: :mod:`prosim.eval.config` (settings),
 :mod:`prosim.eval.scenes` (scene loading), :mod:`prosim.eval.policies` (policy lookup),
