@@ -126,7 +126,7 @@ def _eval_args(model: Path, out: Path) -> list[str]:
         "--data",
         str(embedded_scenes_dir()),
         "--max-scenes",
-        "5",
+        "3",
         "-b",
         "2",
         "-M",
@@ -145,7 +145,8 @@ def _eval_args(model: Path, out: Path) -> list[str]:
 
 @pytest.mark.distributed
 def test_cli_two_gloo_ranks_write_the_summary_of_one_process(tiny_model: Path, tmp_path: Path) -> None:
-    """5 scenes in 3 chunks (rank 0: chunks 0 and 2, rank 1: chunk 1) on 2 Lightning DDP ranks on gloo."""
+    """3 scenes in 2 chunks (rank 0: chunk 0, rank 1: chunk 1, the shorter) on 2 Lightning DDP ranks on gloo
+    (an uneven split, rank 0 with two chunks, is the in-process test above)."""
     one, two = tmp_path / "one", tmp_path / "two"
     assert main(_eval_args(tiny_model, one)) == 0
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path), OMP_NUM_THREADS="1")
@@ -171,7 +172,7 @@ def test_cli_two_gloo_ranks_write_the_summary_of_one_process(tiny_model: Path, t
     a, b = (json.loads((d / "summary.json").read_text()) for d in (one, two))
     assert b["models"]["tiny"]["runtime"]["ranks"] == 2 and a["models"]["tiny"]["runtime"]["ranks"] == 1
     ctrl = a["models"]["tiny"]["controllability"]
-    assert ctrl["prompt_quantity"] and ctrl["text_tokens"]["50"]["scenes"] == 5  # every part is exercised
+    assert ctrl["prompt_quantity"] and ctrl["text_tokens"]["50"]["scenes"] == 3  # every part is exercised
     assert _without_clock(a) == _without_clock(b)
     files = sorted(p.name for p in one.iterdir())
     assert files == sorted(p.name for p in two.iterdir())  # no rank files left behind
@@ -179,7 +180,8 @@ def test_cli_two_gloo_ranks_write_the_summary_of_one_process(tiny_model: Path, t
         if name.endswith(".png") or name == "realism_scenes.json":
             assert (one / name).read_bytes() == (two / name).read_bytes(), name
     md_one, md_two = ((d / "summary.md").read_text().splitlines() for d in (one, two))
-    runtime_rows = [k for k, x in enumerate(md_one) if x.startswith("| tiny | ")]  # wall clock
+    parts = ("realism", "controllability", "total")
+    runtime_rows = [k for k, x in enumerate(md_one) if x.startswith(tuple(f"| tiny | {p} | " for p in parts))]
     assert len(runtime_rows) == 3 and len(md_one) == len(md_two)
     assert [x for k, x in enumerate(md_one) if k not in runtime_rows] == [
         x for k, x in enumerate(md_two) if k not in runtime_rows
