@@ -86,7 +86,12 @@ def test_ranks_in_one_process_merge_to_the_single_process_evaluation(tmp_path: P
     data = embedded_scenes()
     scenes = [data.load(i) for i in SMALL]
     config = EvalConfig(
-        rollouts=2, batch_size=2, conditions="table1", prompt_ratios=(0.25, 0.5), progress=False
+        rollouts=2,
+        batch_size=2,
+        conditions="table1",
+        prompt_ratios=(0.25, 0.5),
+        interactions=True,
+        progress=False,
     )
     spec = resolve_policy("idm", "cpu")
     single = evaluate(spec, scenes, config, "embedded", build_prompt_pools(scenes, config.seed)).to_dict()
