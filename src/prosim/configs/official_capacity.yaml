@@ -1,12 +1,12 @@
 # The official ProSim code's capacity (about 11 M parameters: 6-layer encoder, decoder and policy, 4x
-# feed-forward), with this project's motion prior, re-plan prompt encoding, plan horizon and mixture head,
-# for GPU training (scripts/train_gpu.sh). The official code attends to radius neighbourhoods of up to 768
+# feed-forward), with this project's motion prior, re-plan prompt encoding, plan horizon and Gaussian plan
+# head, for GPU training (scripts/train_gpu.sh). The official code attends to radius neighbourhoods of up to 768
 # tokens; here K nearest tokens (knn) stands in for them.
 base: base.yaml
 stage: stage2
 model: {hidden_dim: 128, encoder_layers: 6, generator_layers: 6, policy_layers: 6, heads: 8, knn: 64,
-        ffn_mult: 4, head: mixture, mixture_modes: 6, temperature: 1.0, motion_prior: const_velocity,
-        replan_prompts: true, plan_horizon: 80,
+        ffn_mult: 4, head: gaussian, plan_noise: plan, prior_velocity_steps: 2, temperature: 1.0,
+        motion_prior: const_velocity, replan_prompts: true, plan_horizon: 80,
         text: {lora_r: 16, lora_alpha: 16.0, max_agents: 128, max_text_tokens: 256, lm_layers: 30}}
 data:
   batch_size: 16
