@@ -56,6 +56,30 @@ def test_prepare_prompts_per_stage(prompted_batch) -> None:
     assert torch.equal(again.goal_mask, ref.goal_mask) and again.text == ref.text
 
 
+def test_prepare_prompts_masks_interaction_prompts_like_the_others(prompted_batch) -> None:
+    import dataclasses
+
+    b = prompted_batch.batch
+    inter = torch.ones(b.goal_mask.shape[0], 40, dtype=torch.bool)
+    b = dataclasses.replace(
+        b,
+        interaction=torch.zeros(inter.shape, dtype=torch.long),
+        interaction_slots=torch.zeros(*inter.shape, 2, dtype=torch.long),
+        interaction_time=torch.zeros(*inter.shape, 2),
+        interaction_mask=inter,
+    )
+    assert not prepare_prompts(b, Stage.STAGE1, 0.5, 1.0, 0, seed=0, step=0).interaction_mask.any()
+    assert not prepare_prompts(b, Stage.LM_PRETRAIN, 0.5, 1.0, 2, seed=0, step=0).interaction_mask.any()
+    s2 = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=1)
+    assert 0.2 < s2.interaction_mask.float().mean() < 0.8
+    assert torch.equal(
+        s2.interaction_mask, prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=1).interaction_mask
+    )
+    # the other prompts' masks do not depend on whether interactions are present
+    plain = prepare_prompts(prompted_batch.batch, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=1)
+    assert torch.equal(plain.goal_mask, s2.goal_mask) and torch.equal(plain.action_mask, s2.action_mask)
+
+
 def test_short_closed_loop_run_loss_falls_with_bptt(prompted_batch) -> None:
     """BPTT through the full 8 x 10-step rollout on two scenes: the imitation loss falls (40 Adam steps);
     the encoder gets gradients through the re-plans."""

@@ -113,8 +113,9 @@ def prepare_prompts(
     """A copy of ``batch`` with the stage's prompts.
 
     Stage 1: every prompt mask False, no text. LM pretraining: text only (kept for every scene, a random
-    subset of ``text_sentences`` sentences). Stage 2: each goal / sketch / action of each agent and each
-    scene's text dropped with probability ``ratio``; text kept with probability ``text_prob`` first.
+    subset of ``text_sentences`` sentences). Stage 2: each goal / sketch / action of each agent, each
+    interaction prompt and each scene's text dropped with probability ``ratio``; text kept with probability
+    ``text_prob`` first.
     Deterministic in ``(seed, step, rank)``.
     """
     import dataclasses
@@ -122,10 +123,13 @@ def prepare_prompts(
     g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(step) * 97 + int(rank))
     rng = np.random.default_rng([int(seed), int(step), int(rank)])
     upd: dict[str, Any] = {}
+    inter = getattr(batch, "interaction_mask", None)
     if stage is Stage.STAGE1 or stage is Stage.LM_PRETRAIN:
         upd["goal_mask"] = torch.zeros_like(batch.goal_mask)
         upd["sketch_mask"] = torch.zeros_like(batch.sketch_mask)
         upd["action_mask"] = torch.zeros_like(batch.action_mask)
+        if inter is not None:
+            upd["interaction_mask"] = torch.zeros_like(inter)
     if stage is Stage.STAGE1:
         upd["text"] = [None] * len(batch.text)
         return dataclasses.replace(batch, **upd)
@@ -146,6 +150,8 @@ def prepare_prompts(
         upd["goal_mask"] = batch.goal_mask & keep(ba)
         upd["sketch_mask"] = batch.sketch_mask & keep(ba).unsqueeze(-1)
         upd["action_mask"] = batch.action_mask & keep(batch.action_mask.shape)
+        if inter is not None:  # drawn after the others, so their masks do not depend on it
+            upd["interaction_mask"] = inter & keep(inter.shape)
     return dataclasses.replace(batch, **upd)
 
 
