@@ -88,8 +88,9 @@ def test_a_goal_following_policy_passes_the_scorer_on_each_triggered_goal(path, 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the shipped checkpoint does not follow the triggered prompts (measured: goals missed by "
-    "4-17 m, action-tag agreement 0); remove this marker when a prompt-following model ships",
+    reason="the shipped checkpoint does not follow prompts given mid-rollout (measured with the Gaussian-head "
+    "model: goals missed by 5-23 m, action-tag agreement 0; it never trained with prompt changes); remove this "
+    "marker when a model that does ships",
 )
 @pytest.mark.parametrize("path", SCENARIOS, ids=NAMES)
 def test_the_shipped_model_passes_the_scorer_on_each_triggered_agent(path):
