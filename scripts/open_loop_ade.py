@@ -26,6 +26,7 @@ import torch
 from prosim.batch import BatchConfig
 from prosim.io.registry import open_source
 from prosim.model import ProSimModel
+from prosim.model.policy import select_mode
 from prosim.train.data import Collator
 from prosim.train.module import teacher_forced_windows
 
@@ -59,8 +60,7 @@ def main(model_path: str, data: str, n_scenes: int) -> dict[str, float]:
             out = model.policy_step(ctx, state)
             mean = out.mean
             if out.mode_logits is not None:  # the most likely mode
-                sel = out.mode_logits.argmax(-1)[..., None, None, None]
-                mean = torch.take_along_dim(mean, sel.expand(*sel.shape[:3], *mean.shape[-2:]), 2)[:, :, 0]
+                mean = select_mode(mean, out.mode_logits.argmax(-1))
             valid = target["valid"][0, :, :t_future].float()
             plan = torch.cumsum(mean, -2)[0, :, :t_future, :2]
             add("open", plan, target["xy"][0, :, :t_future], valid)

@@ -66,6 +66,12 @@ class PolicyOutput:
     mode: torch.Tensor | None = None
 
 
+def select_mode(values: torch.Tensor, mode: torch.Tensor) -> torch.Tensor:
+    """``values [B, A, M, H, C]`` of every mode -> ``[B, A, H, C]`` of mode ``mode [B, A]`` (long)."""
+    sel = mode[..., None, None, None].expand(*mode.shape, 1, *values.shape[-2:])
+    return torch.take_along_dim(values, sel, dim=2)[:, :, 0]
+
+
 def finite_difference_velocity(position: torch.Tensor, dt: float) -> torch.Tensor:
     """``[..., W, 2]`` -> ``[..., W, 2]`` m/s (backward differences; the first step copies the second)."""
     if position.shape[-2] < 2:
@@ -211,9 +217,7 @@ class Policy(nn.Module):
                 mode = (mode_logits.detach() / temperature + gumbel).argmax(-1)
             else:
                 mode = mode_logits.detach().argmax(-1)
-            sel = mode[..., None, None, None].expand(b, a, 1, k, 3)
-            mu = torch.take_along_dim(mean, sel, dim=2)[:, :, 0]
-            ls = torch.take_along_dim(log_std, sel, dim=2)[:, :, 0]
+            mu, ls = select_mode(mean, mode), select_mode(log_std, mode)
         else:
             mu, ls = mean, log_std
         if temperature > 0 and (self.modes == 1 or cfg.within_mode_noise):

@@ -35,6 +35,7 @@ from prosim.geometry import (
     pairwise_box_signed_distance,
     signed_distance_to_polylines,
 )
+from prosim.model.policy import select_mode
 from prosim.scene.scene import Scene
 from prosim.scene.types import MapFeatureKind
 
@@ -156,9 +157,8 @@ def window_loss(
     dist = torch.linalg.vector_norm(plan[..., :2] - target_xy.unsqueeze(2), dim=-1)  # [N, A, M, k]
     mode_ade = (dist * m.unsqueeze(2)).sum(-1) / steps.unsqueeze(-1)  # [N, A, M]
     best = mode_ade.detach().argmin(-1)  # [N, A]
-    sel = best[..., None, None, None].expand(*best.shape, 1, *plan.shape[-2:])
-    best_plan = torch.take_along_dim(plan, sel, dim=2)[:, :, 0]  # [N, A, k, 3]
-    best_ls = torch.take_along_dim(log_std, sel, dim=2)[:, :, 0]
+    best_plan = select_mode(plan, best)  # [N, A, k, 3]
+    best_ls = select_mode(log_std, best)
     err = best_plan[..., :2] - target_xy
     # the plan is fitted scale-free (Huber); the Laplace scale is fitted to the detached error, so that
     # near-exact agents (parked: error ~0, scale at its floor) do not swamp the gradient of the plan

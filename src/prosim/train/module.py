@@ -30,7 +30,7 @@ from torch import nn
 
 from prosim.errors import FormatError
 from prosim.model import ProSimModel
-from prosim.model.policy import PolicyState, finite_difference_velocity
+from prosim.model.policy import PolicyState, finite_difference_velocity, select_mode
 from prosim.scene import frames
 from prosim.scene.types import AgentType
 from prosim.train.config import RolloutMode, Stage, TrainConfig, config_dict
@@ -313,11 +313,7 @@ def _lightning_module() -> type:
             gt_valid = batch.agent_valid[:, :, hist : hist + cfg.future_steps].bool()
             il = imitation_loss(pos, gt, valid & gt_valid, self.config.loss.huber_delta)
             col = collision_loss(pos, head, batch.agent_size, valid, self.config.loss.collision_cutoff)
-            off_mask = valid
-            if self.config.loss.offroad_vehicles_only:
-                off_mask = off_mask & (batch.agent_type == int(AgentType.VEHICLE)).unsqueeze(-1)
-            if self.config.loss.offroad_gt_onroad_only:
-                off_mask = off_mask & gt_onroad(batch, tb.edges, hist - 1).unsqueeze(-1)
+            off_mask = valid & self._offroad_agents(batch, tb.edges, hist).unsqueeze(-1)
             k = max(1, self.config.loss.offroad_stride)
             off = offroad_loss(
                 pos[:, :, k - 1 :: k],
@@ -327,6 +323,16 @@ def _lightning_module() -> type:
                 tb.edges,
             )
             return total_loss(il, col, off, self.weights)
+
+        def _offroad_agents(self, batch: Any, edges: list[Any], hist: int) -> torch.Tensor:
+            """``[B, A]`` agents the offroad loss applies to: vehicles only and / or agents whose logged box is
+            on the road at the current step, as ``loss.offroad_vehicles_only`` / ``offroad_gt_onroad_only``."""
+            keep = batch.agent_mask.bool()
+            if self.config.loss.offroad_vehicles_only:
+                keep = keep & (batch.agent_type == int(AgentType.VEHICLE))
+            if self.config.loss.offroad_gt_onroad_only:
+                keep = keep & gt_onroad(batch, edges, hist - 1)
+            return keep
 
         def teacher_forced_losses(self, batch: Any, edges: list[Any] | None = None) -> WindowLoss:
             """Every re-plan window of ``batch`` from its logged history (:func:`teacher_forced_windows`).
@@ -373,8 +379,7 @@ def _lightning_module() -> type:
             k = cfg.replan_every
             mean = out.mean[..., :k, :]
             if out.mode_logits is not None:  # the mode the closed loop takes at temperature 0
-                sel = out.mode_logits.detach().argmax(-1)[..., None, None, None]
-                mean = torch.take_along_dim(mean, sel.expand(*sel.shape[:3], k, 3), dim=2)[:, :, 0]
+                mean = select_mode(mean, out.mode_logits.detach().argmax(-1))
             local = torch.cumsum(mean, dim=-2)  # [N, A, k, 3] in each window's start frame
             p0, h0 = state.position[:, :, -1], state.heading[:, :, -1]
             xy = frames.to_global(local[..., :2], p0.unsqueeze(-2), h0.unsqueeze(-1))
@@ -388,10 +393,7 @@ def _lightning_module() -> type:
                 total = total + c.window_collision * col
             if c.window_offroad and edges is not None:
                 hist = batch.agent_pos.shape[2] - cfg.future_steps
-                mask = (
-                    ok & (batch.agent_type == int(AgentType.VEHICLE)).repeat_interleave(n_win, 0)[..., None]
-                )
-                mask = mask & gt_onroad(batch, edges, hist - 1).repeat_interleave(n_win, 0)[..., None]
+                mask = ok & self._offroad_agents(batch, edges, hist).repeat_interleave(n_win, 0)[..., None]
                 row_edges = [e for e in edges for _ in range(n_win)]
                 off = offroad_loss(xy[:, :, -1:], heading[:, :, -1:], size, mask[:, :, -1:], row_edges)
                 total = total + c.window_offroad * off
