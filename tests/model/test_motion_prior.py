@@ -125,3 +125,50 @@ def test_plan_noise_is_one_smooth_draw_scaled_by_the_cumulative_std() -> None:
     with torch.no_grad():
         noisy = step.rollout(b, 1, temperature=1.0, generator=torch.Generator().manual_seed(3))
     assert float((noisy.heading - mean.heading).abs().max()) > 0.5
+
+
+def _gate(m: ProSimModel, bias: float) -> ProSimModel:
+    with torch.no_grad():
+        last = m.policy.stop_head[-1]
+        last.weight.zero_()
+        last.bias.fill_(bias)
+    return m.eval()
+
+
+def test_stop_gate_holds_slow_agents_exactly_and_never_a_moving_one() -> None:
+    """A positive gate logit holds every driven agent slower than stop_speed at its pose (no creep from
+    the residual head); faster agents keep their plans; a negative logit changes nothing."""
+    torch.manual_seed(0)
+    cfg = ModelConfig(**SMALL, stop_gate=True, stop_speed=0.5)
+    b = synthetic_batch(1, 4, 20, segment_points=6, seed=3)
+    b.agent_vel[:, 1] = 0.0  # slow agent: logged still, but an untrained residual head would move it
+    b.agent_pos[:, 1, :11] = b.agent_pos[:, 1, 10:11]
+    b.agent_vel[:, 2] = torch.tensor([3.0, 0.0])  # moving agent
+    b.agent_pos[:, 2, :11] = b.agent_pos[:, 2, 10:11] + torch.arange(-10, 1)[:, None] * torch.tensor(
+        [0.3, 0.0]
+    )
+    m = ProSimModel(cfg)
+    with torch.no_grad():
+        m.policy.head[-1].bias.fill_(0.03)  # a residual of 3 cm per step: creep without the gate
+        free = _gate(m, -5.0).rollout(b, 1, temperature=0.0)
+        held = _gate(m, 5.0).rollout(b, 1, temperature=0.0)
+        sampled = _gate(m, 5.0).rollout(b, 2, temperature=1.0, generator=torch.Generator().manual_seed(1))
+    p_still = b.agent_pos[0, 1, 10]
+    assert float((free.position[0, 0, 1] - p_still).norm(dim=-1).max()) > 0.5
+    for ro, r in ((held, 0), (sampled, 0), (sampled, 1)):
+        assert float((ro.position[0, r, 1] - p_still).norm(dim=-1).max()) == 0.0
+        assert float((ro.heading[0, r, 1] - b.agent_heading[0, 1, 10]).abs().max()) == 0.0
+    # the moving agent is not slow: the gate never applies to it (its first plan is the same; later ones
+    # differ only through what it observes of the held agent)
+    assert torch.allclose(held.position[0, 0, 2, :10], free.position[0, 0, 2, :10])
+    assert float((held.position[0, 0, 2, -1] - b.agent_pos[0, 2, 10]).norm()) > 5.0
+
+
+def test_stop_gate_is_validated_and_absent_by_default() -> None:
+    import pytest
+
+    from prosim.errors import ConfigError
+
+    assert ProSimModel(ModelConfig(**SMALL)).policy.stop_head is None
+    with pytest.raises(ConfigError, match="stop_speed"):
+        ModelConfig(**SMALL, stop_gate=True, stop_speed=-1.0)

@@ -200,3 +200,51 @@ def test_ddp_two_cpu_processes_gloo(tmp_path: Path) -> None:
     assert result["global_step"] == 2
     assert "world_size: 2" in proc.stderr or "Initializing distributed: GLOBAL_RANK: 1" in proc.stderr
     assert (out / "model.safetensors").is_file()
+
+
+def test_prepare_prompts_keeps_one_type_per_scene_at_single_type_prob(prompted_batch) -> None:
+    b = prompted_batch.batch
+
+    def types(s2, i: int) -> set[str]:
+        got = {n for n in ("goal", "sketch", "action") if bool(getattr(s2, f"{n}_mask")[i].any())}
+        return got | ({"text"} if s2.text[i] else set())
+
+    seen: set[str] = set()
+    for step in range(30):
+        base = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=step)
+        one = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=step, single_type_prob=1.0)
+        for i in range(len(b.text)):
+            assert types(one, i) <= types(base, i) and len(types(one, i)) <= 1
+            seen |= types(one, i)
+        # a kept type's masks are those of the ordinary draw (the choice has its own random stream)
+        for name in ("goal_mask", "sketch_mask", "action_mask"):
+            assert (getattr(one, name) <= getattr(base, name)).all()
+    assert seen == {"goal", "sketch", "action", "text"}
+    # probability 0 is the ordinary draw
+    zero = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=4, single_type_prob=0.0)
+    ref = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=4)
+    assert torch.equal(zero.goal_mask, ref.goal_mask) and zero.text == ref.text
+
+
+def test_text_stage_trains_only_the_text_module_on_text_alone(prompted_batch) -> None:
+    """optim.train_only freezes everything but the named parameters; data.prompt_types keeps text alone;
+    the mention-pool text module then gets the whole gradient of a teacher-forced step."""
+    from prosim.errors import FormatError
+    from prosim.train.module import ProSimLightningModule
+
+    text_cfg = "model.text={lm_path: 'builtin:tiny', fusion: mention_pool}"
+    overrides = ["stage=stage2", "trainer.rollout=teacher_forced", text_cfg, "optim.train_only=[generator.text.]"]
+    cfg = load_train_config("smoke", [*overrides, "data.prompt_types=[text]", "data.prompt_mask_ratio=0"])
+    module = ProSimLightningModule(cfg)
+    trainable = {n for n, p in module.model.named_parameters() if p.requires_grad}
+    assert trainable and all(n.startswith("generator.text.") for n in trainable)
+    b = module._prompted(prompted_batch.batch)
+    assert not b.goal_mask.any() and not b.sketch_mask.any() and not b.action_mask.any()
+    assert any(b.text)
+    module.teacher_forced_losses(b).total.backward()
+    grads = {n for n, p in module.model.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
+    assert grads and grads <= trainable and any("mention_proj" in n for n in grads)
+    with pytest.raises(FormatError, match="matches no trainable parameter"):
+        ProSimLightningModule(load_train_config("smoke", [*overrides[:3], "optim.train_only=[text.]"]))
+    with pytest.raises(Exception, match="prompt types"):
+        load_train_config("smoke", ["data.prompt_types=[words]"])

@@ -132,3 +132,30 @@ def test_window_collision_and_offroad_losses_penalise_the_executed_plan() -> Non
     wl.total.backward()
     grad = m_safe.model.policy.head[-1].weight.grad
     assert grad is not None and float(grad.abs().sum()) > 0.0
+
+
+def test_stop_gate_target_is_the_logs_own_motion_and_its_loss_trains_the_gate() -> None:
+    from prosim.train.losses import stop_gate_loss
+
+    torch.manual_seed(0)
+    m = ProSimModel(ModelConfig(**{**CFG, "head": HeadKind.GAUSSIAN}, stop_gate=True))
+    b = synthetic_batch(1, 3, 10, segment_points=6, future_steps=30, seed=5)
+    b.agent_pos[:, 0] = b.agent_pos[:, 0, :1]  # parked for the whole log
+    b.agent_pos[:, 1, 21:] = b.agent_pos[:, 1, 20:21]  # moves, then stops for good after step 20
+    _, _, tg = teacher_forced_windows(m, b, 11)
+    motion = tg["log_motion"].view(3, 3)  # [window, agent]
+    assert bool(tg["log_motion_valid"].all())
+    assert float(motion[:, 0].max()) == 0.0
+    assert float(motion[0, 1]) > 0.1 and float(motion[2, 1]) == 0.0  # window 2 covers steps 30..40
+    # the BCE pulls the logits of the masked agents to their targets, and ignores the others
+    logit = torch.zeros(2, 2, requires_grad=True)
+    still = torch.tensor([[True, False], [True, True]])
+    mask = torch.tensor([[True, True], [False, False]])
+    opt = torch.optim.SGD([logit], lr=1.0)
+    for _ in range(50):
+        opt.zero_grad()
+        stop_gate_loss(logit, still, mask).backward()
+        opt.step()
+    assert float(logit[0, 0]) > 2.0 and float(logit[0, 1]) < -2.0
+    assert float(logit[1].abs().max()) == 0.0
+    assert float(stop_gate_loss(logit, still, torch.zeros_like(mask))) == 0.0

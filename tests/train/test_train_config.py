@@ -7,7 +7,19 @@ import pytest
 from prosim.errors import ConfigError
 from prosim.train.config import Precision, Stage, TrainConfig, load_train_config
 
-PACKAGED = ["base", "stage1", "lm_pretrain", "stage2", "smoke", "default_model", "womd_multigpu"]
+PACKAGED = [
+    "base",
+    "stage1",
+    "lm_pretrain",
+    "stage2",
+    "smoke",
+    "default_model",
+    "default_model_self_forced",
+    "default_model_text",
+    "official_capacity",
+    "paper_gpu",
+    "womd_multigpu",
+]
 
 
 @pytest.mark.parametrize("name", PACKAGED)
@@ -105,3 +117,21 @@ def test_the_batch_window_must_match_the_model_window() -> None:
     assert "data.batch.history_steps" in msg and "history_steps 11" in msg and "has 5" in msg
     cfg = load_train_config("smoke", ["model.history_steps=5", "data.batch.history_steps=5"])
     assert cfg.model.window.history_steps == cfg.data.batch.history_steps == 5
+
+
+def test_the_stop_gate_needs_its_loss_and_a_window_rollout() -> None:
+    with pytest.raises(ConfigError, match="needs model.stop_gate") as err:
+        load_train_config("default_model", ["loss.stop_gate=1.0"])
+    assert err.value.field == "loss.stop_gate"
+    with pytest.raises(ConfigError, match="without being trained"):
+        load_train_config("default_model", ["model.stop_gate=true"])
+    with pytest.raises(ConfigError, match="needs model.stop_gate"):
+        load_train_config("smoke", ["model.stop_gate=true", "loss.stop_gate=1.0"])  # closed-loop rollout
+    with pytest.raises(ConfigError, match="stop_radius"):
+        load_train_config(
+            "default_model", ["model.stop_gate=true", "loss.stop_gate=1.0", "loss.stop_radius=0"]
+        )
+    cfg = load_train_config("default_model", ["model.stop_gate=true", "loss.stop_gate=1.0"])
+    assert cfg.model.stop_gate and cfg.loss.stop_gate == 1.0
+    with pytest.raises(ConfigError, match="single_type_prob"):
+        load_train_config("default_model", ["data.single_type_prob=1.5"])

@@ -117,6 +117,12 @@ class ModelConfig:
             (:mod:`prosim.model.interaction_encoder`) into both agents' prompt sets (off by default: the
             shipped checkpoint was trained without them; the batch's interactions are then ignored).
         num_interaction_types: size of the interaction-tag embedding (``prosim.batch.INTERACTION_TAGS``).
+        stop_gate: a learned "stays stopped" gate: the Policy also predicts, for every agent slower than
+            ``stop_speed``, the logit that it stays where it is over the next ``replan_every`` steps (trained
+            by ``loss.stop_gate``); where the logit is positive the agent holds its pose for that re-plan
+            instead of following its plan. A residual head on a velocity prior never outputs exactly zero,
+            so without it a parked car creeps by the plan's jitter at every re-plan.
+        stop_speed: m/s; only agents slower than this can be held (a moving agent is never stopped dead).
         min_log_std: lower clamp of predicted log standard deviations.
         kinematic: project vehicle plans onto a kinematic bicycle model (off, as in the paper).
         max_steer: radians, steering limit of the bicycle projection.
@@ -155,6 +161,8 @@ class ModelConfig:
     replan_prompts: bool = True
     interaction_prompts: bool = False
     num_interaction_types: int = 8
+    stop_gate: bool = False
+    stop_speed: float = 0.5
     min_log_std: float = -7.0
     kinematic: bool = False
     max_steer: float = 0.6
@@ -211,6 +219,8 @@ class ModelConfig:
             )
         if self.dt <= 0 or self.temperature < 0:
             raise ConfigError("dt must be > 0 and temperature >= 0", field="dt/temperature")
+        if not self.stop_speed >= 0:
+            raise ConfigError(f"expected a speed >= 0 m/s, got {self.stop_speed!r}", field="stop_speed")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (enums as their string values)."""

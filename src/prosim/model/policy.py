@@ -56,6 +56,11 @@ class PolicyOutput:
             over the whole plan horizon H (``ModelConfig.horizon``) in the agent's frame, the motion prior
             included.
         mode_logits: ``[B', A, modes]`` (mixture) or None; mode: ``[B', A]`` chosen mode or None.
+        stop_logit: ``[B', A]`` logit that the agent stays where it is over the next ``replan_every`` steps
+            (``ModelConfig.stop_gate``), or None.
+        stopped: ``[B', A]`` bool, agents held at their pose by the stop gate this re-plan, or None.
+        stop_eligible: ``[B', A]`` bool, driven agents slower than ``stop_speed`` (those the gate can hold),
+            or None.
     """
 
     trajectory: torch.Tensor
@@ -64,6 +69,9 @@ class PolicyOutput:
     log_std: torch.Tensor
     mode_logits: torch.Tensor | None = None
     mode: torch.Tensor | None = None
+    stop_logit: torch.Tensor | None = None
+    stopped: torch.Tensor | None = None
+    stop_eligible: torch.Tensor | None = None
 
 
 def select_mode(values: torch.Tensor, mode: torch.Tensor) -> torch.Tensor:
@@ -139,6 +147,11 @@ class Policy(nn.Module):
             last = cast(nn.Linear, self.head[-1])
             last.weight.mul_(0.1)
             last.bias.zero_()
+        self.stop_head = (
+            nn.Sequential(nn.LayerNorm(d), nn.Linear(d, d), nn.ReLU(), nn.Linear(d, 1))
+            if cfg.stop_gate
+            else None
+        )
 
     def map_kv(self, map_feat: torch.Tensor) -> list[torch.Tensor]:
         """Per-layer keys/values of the (static) map tokens, computed once per rollout."""
@@ -233,6 +246,12 @@ class Policy(nn.Module):
         else:
             delta = mu
         delta = delta[..., : cfg.replan_every, :] * driven[..., None, None]
+        stop_logit = stopped = eligible = None
+        if self.stop_head is not None:
+            stop_logit = self.stop_head(x)[..., 0]
+            eligible = (torch.linalg.vector_norm(velocity, dim=-1) < cfg.stop_speed) & driven.bool()
+            stopped = (stop_logit.detach() > 0) & eligible
+            delta = delta * (~stopped)[..., None, None]
         # accumulate per-step deltas in the frame of the re-plan pose
         local = torch.cumsum(delta, dim=-2)
         xy = frames.to_global(local[..., :2], pos.unsqueeze(-2), heading.unsqueeze(-1))
@@ -247,4 +266,4 @@ class Policy(nn.Module):
                 cfg.max_steer,
                 cfg.wheelbase_ratio,
             )
-        return PolicyOutput(traj, delta, mean, log_std, mode_logits, mode)
+        return PolicyOutput(traj, delta, mean, log_std, mode_logits, mode, stop_logit, stopped, eligible)

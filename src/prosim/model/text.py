@@ -65,6 +65,7 @@ log = logging.getLogger(__name__)
 
 _REF = re.compile(r"<A_?(\d+)>")
 EGO_TOKEN = "<ego>"
+_MENTION = re.compile(r"<A_?(\d+)>|<ego>")
 #: the one tokenizer token every ``<Ai>`` reference is replaced by (its slot is kept aside)
 AGENT_REF_TOKEN = "<|prosim_agent|>"
 #: slot code of ``<ego>`` in :meth:`TextConditioner.encode` (resolved to the SDC slot in ``forward``)
@@ -160,6 +161,15 @@ class TextConditioner(nn.Module):
         width = config.adaptor_hidden or hidden
         self.adaptor_in = _mlp(config.policy_dim, width, hidden)
         self.adaptor_out = _mlp(hidden, width, config.policy_dim)
+        if config.fusion is TextFusion.MENTION_POOL:
+            check_llama_like(self._decoder)
+            # an agent's reading of a sentence: [last-token state, mean state] (2H) -> H, added to t_a
+            self.mention_proj = nn.Linear(2 * hidden, hidden)
+            self.prefix_cache = PrefixCache(int(config.prefix_cache_mb) * 2**20)
+            weight = self._embed.weight.detach()
+            base = [weight.double().sum().item()]
+            base += [float(ly.self_attn.k_proj.weight.detach().double().sum()) for ly in self._decoder.layers]
+            self._lm_id = (str(config.lm_path), len(self._decoder.layers), hash(tuple(base)))
         if config.fusion is TextFusion.CACHED_PREFIX:
             check_llama_like(self._decoder)
             self.slot_proj = nn.Linear(hidden, hidden, bias=False)  # the learned slot embedding W_slot c_i
@@ -272,6 +282,8 @@ class TextConditioner(nn.Module):
         )
         if self.config.fusion is TextFusion.CACHED_PREFIX:
             return self._forward_prefix(q_rho, agent_mask, texts, sdc, rows, q_l)
+        if self.config.fusion is TextFusion.MENTION_POOL:
+            return self._forward_mentions(q_rho, agent_mask, texts, sdc, rows, q_l)
         toks: list[list[int]] = []
         refs: list[list[int]] = []
         for i in rows:
@@ -502,11 +514,140 @@ class TextConditioner(nn.Module):
         out = q_rho.new_zeros(n, a, q_rho.shape[-1]).scatter(1, order[..., None].expand_as(out_k), out_k)
         return q_l.index_copy(0, row_idx, out.to(q_l.dtype))
 
+    # ------------------------------------------------------------------ mention pool
+    @staticmethod
+    def mentions(sentence: str) -> tuple[list[int], list[str]]:
+        """The agents ``sentence`` names, in order (slot ``i`` of ``<Ai>``, :data:`EGO_SLOT` for ``<ego>``),
+        and, for each, the sentence as ``MENTION_POOL`` reads it for that agent: that reference written as
+        "the agent", every other one as "another agent"."""
+        found = list(_MENTION.finditer(sentence))
+        slots = [EGO_SLOT if m.group(0) == EGO_TOKEN else int(m.group(1)) for m in found]
+        readings = []
+        for k in range(len(found)):
+            parts, last = [], 0
+            for j, m in enumerate(found):
+                parts += [sentence[last : m.start()], "the agent" if j == k else "another agent"]
+                last = m.end()
+            readings.append("".join(parts) + sentence[last:])
+        return slots, readings
+
+    def _reading_key(self, reading: str) -> tuple[Any, ...]:
+        p = self._embed.weight
+        return (
+            reading,
+            self._lm_id,
+            str(p.dtype),
+            str(p.device),
+            "mention",
+            int(self.config.max_sentence_tokens),
+        )
+
+    def _readings(self, readings: Sequence[str]) -> Tensor:
+        """``[n, 2H]`` float32: per reading, the frozen LM's last-token and mean final hidden states (from the
+        cache; the missing ones built in one padded batch, no gradient, and stored)."""
+        keys = [self._reading_key(r) for r in readings]
+        found: dict[tuple[Any, ...], Tensor] = {}
+        missing: dict[tuple[Any, ...], int] = {}  # each distinct reading once
+        for j, key in enumerate(keys):
+            if key in found or key in missing:
+                continue
+            hit = self.prefix_cache.get(key)
+            if hit is None:
+                missing[key] = j
+            else:
+                found[key] = hit
+        if missing:
+            built = self._build_readings([readings[j] for j in missing.values()])
+            for key, feat in zip(missing, built):
+                found[key] = feat
+                self.prefix_cache.put(key, feat, feat.nbytes)
+        return torch.stack([found[k] for k in keys])
+
+    def _build_readings(self, readings: Sequence[str]) -> list[Tensor]:
+        limit = int(self.config.max_sentence_tokens)
+        ids: list[list[int]] = []
+        for r in readings:
+            row = list(self.tokenizer(r, add_special_tokens=True)["input_ids"])
+            if len(row) > limit:
+                warn_counted(
+                    log,
+                    "text.sentence_truncated",
+                    "%d sentences were truncated to max_sentence_tokens (see the first warning)",
+                    "a text sentence has %d tokens; truncated to max_sentence_tokens=%d: %.60r",
+                    len(row),
+                    limit,
+                    r,
+                )
+                row = row[:limit]
+            ids.append(row)
+        dev = self._embed.weight.device
+        lengths = torch.tensor([len(r) for r in ids], device=dev)
+        block = torch.full((len(ids), int(lengths.max())), self._pad_id, dtype=torch.long, device=dev)
+        for k, row in enumerate(ids):
+            block[k, : len(row)] = torch.tensor(row, dtype=torch.long)
+        pos = torch.arange(block.shape[1], device=dev)[None].expand_as(block)
+        valid = pos < lengths[:, None]
+        with torch.no_grad():  # the frozen LM, LoRA bypassed; right padding is never attended causally
+            h, _ = run_layers(self._decoder, self._embed(block), pos, causal=True, base_only=True)
+            assert h is not None
+            h = h.float()
+            last = h[torch.arange(len(ids), device=dev), lengths - 1]
+            mean = (h * valid[..., None]).sum(1) / lengths[:, None]
+        feats = torch.cat([last, mean], -1)
+        return [f.clone() for f in feats]
+
+    def _forward_mentions(
+        self,
+        q_rho: Tensor,
+        agent_mask: Tensor,
+        texts: Sequence[str | None],
+        sdc: Tensor,
+        rows: list[int],
+        q_l: Tensor,
+    ) -> Tensor:
+        """``MENTION_POOL`` forward (see :class:`TextFusion`); arguments as in :meth:`forward`."""
+        b, a, _ = q_rho.shape
+        flat: list[int] = []  # scene * A + slot of each reading
+        readings: list[str] = []
+        limit = int(self.config.max_prefix_tokens)
+        for i in rows:
+            self._check_refs(texts[i], i, agent_mask)  # type: ignore[arg-type]
+            total = 0
+            for sentence in self.sentences(texts[i]):  # type: ignore[arg-type]
+                total += min(len(self.tokenize(sentence)), int(self.config.max_sentence_tokens))
+                if total > limit:
+                    warn_counted(
+                        log,
+                        "text.prefix_truncated",
+                        "%d scene texts were cut to max_prefix_tokens (see the first warning)",
+                        "a scene's text has more than max_prefix_tokens=%d tokens; the sentences after are dropped",
+                        limit,
+                    )
+                    break
+                slots, reads = self.mentions(sentence)
+                for slot, r in zip(slots, reads):
+                    flat.append(i * a + (int(sdc[i]) if slot == EGO_SLOT else slot))
+                    readings.append(r)
+        if not readings:
+            return q_l
+        feats = self._readings(readings).to(q_rho.device)  # [n, 2H]
+        idx = torch.tensor(flat, device=q_rho.device)
+        t_a = self.adaptor_in(q_rho.reshape(b * a, -1)[idx].float())  # [n, H]
+        z = F.gelu(self.mention_proj(feats) + t_a)
+        pooled = z.new_zeros(b * a, z.shape[-1]).scatter_reduce(
+            0, idx[:, None].expand_as(z), z, "amax", include_self=False
+        )
+        named = torch.zeros(b * a, dtype=torch.bool, device=q_rho.device)
+        named[idx] = True
+        named &= agent_mask.reshape(-1).to(q_rho.device)
+        out = self.adaptor_out(pooled) * named[:, None]
+        return out.view(b, a, -1).to(q_l.dtype)
+
     def tokens_read(self, text: str) -> tuple[int, int]:
         """``(tokens, read)``: the tokens of ``text`` as the module counts them (agent references one token
         each; with ``CACHED_PREFIX`` each sentence has its own begin token) and how many it reads after
         its limits (``max_text_tokens``; ``max_sentence_tokens`` and ``max_prefix_tokens``)."""
-        if self.config.fusion is TextFusion.CACHED_PREFIX:
+        if self.config.fusion in (TextFusion.CACHED_PREFIX, TextFusion.MENTION_POOL):
             lengths = [len(self.tokenize(s)) for s in self.sentences(text)]
             read = sum(min(n, int(self.config.max_sentence_tokens)) for n in lengths)
             return sum(lengths), min(read, int(self.config.max_prefix_tokens))
@@ -516,7 +657,7 @@ class TextConditioner(nn.Module):
     @property
     def token_limit(self) -> int:
         """The most text tokens a scene is read to (``max_text_tokens``, or ``max_prefix_tokens``)."""
-        if self.config.fusion is TextFusion.CACHED_PREFIX:
+        if self.config.fusion in (TextFusion.CACHED_PREFIX, TextFusion.MENTION_POOL):
             return int(self.config.max_prefix_tokens)
         return int(self.config.max_text_tokens)
 

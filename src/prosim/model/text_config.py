@@ -29,10 +29,18 @@ class TextFusion(str, Enum):
       a scene's prefix is the concatenation of its sentences' caches. Only the agent tokens
       (``t_a`` plus a learned slot embedding) run through the LoRA-adapted LM, attending to the prefix
       and to themselves.
+    * ``MENTION_POOL``: each sentence is read once per agent it names, by the frozen LM (no LoRA), with
+      that agent written as "the agent" and every other reference as "another agent"; the sentence's
+      last-token and mean hidden states are that agent's reading of it (cached, as it depends on the
+      sentence alone). An agent's ``q_L`` is an MLP of the max over its readings, each projected and
+      added to its ``t_a``. Which agent a sentence is about is then given, not learned (the other
+      fusions must learn to match an agent token to its references), and only the projection and the
+      adaptors train.
     """
 
     IN_SEQUENCE = "in_sequence"
     CACHED_PREFIX = "cached_prefix"
+    MENTION_POOL = "mention_pool"
 
 
 class TextAgents(str, Enum):
@@ -84,15 +92,16 @@ class TextConfig:
             CPU-sized text module (the shipped default model uses the first layers of SmolLM2-135M).
         fusion: :class:`TextFusion` (default ``IN_SEQUENCE``, the paper's design; checkpoints written
             before this option are ``IN_SEQUENCE``). ``max_text_tokens`` applies to ``IN_SEQUENCE`` only.
-        max_sentence_tokens: ``CACHED_PREFIX`` only: a sentence (one line of the text) longer than this
+        max_sentence_tokens: ``CACHED_PREFIX`` and ``MENTION_POOL``: a sentence (one line of the text) longer than this
             many tokens is truncated (logged once per run with a count). Agent tokens sit at this
             position, after every sentence's tokens.
-        max_prefix_tokens: ``CACHED_PREFIX`` only: at most this many text tokens per scene (the
+        max_prefix_tokens: ``CACHED_PREFIX`` and ``MENTION_POOL``: at most this many text tokens per scene (the
             sentences after the limit are dropped, logged once per run with a count). A labelled scene's
             ~20 sentences are ~430 tokens, so the default leaves room for four times that.
         agent_tokens: ``CACHED_PREFIX`` only: :class:`TextAgents`, which agents get an agent token.
-        prefix_cache_mb: ``CACHED_PREFIX`` only: bound of the in-memory LRU of sentence key/value caches,
-            in MiB (a SmolLM2 sentence of 20 tokens is about 30 KiB per layer in float32).
+        prefix_cache_mb: ``CACHED_PREFIX`` and ``MENTION_POOL``: bound of the in-memory LRU of sentence
+            key/value caches (a SmolLM2 sentence of 20 tokens is about 30 KiB per layer in float32) or of
+            the mention readings (4.5 KiB each), in MiB.
     """
 
     lm_path: str | None = None

@@ -71,6 +71,10 @@ class PromptSource(str, Enum):
     ON_THE_FLY = "on_the_fly"
 
 
+#: the prompt types of ``data.prompt_types``
+PROMPT_TYPES = ("goal", "sketch", "action", "text", "interaction")
+
+
 @dataclass(frozen=True)
 class DataConfig:
     """Data settings.
@@ -89,6 +93,12 @@ class DataConfig:
         text_prob: probability that a scene of a batch keeps its text (before masking); text makes a step
             much costlier (the LM runs), so on CPUs this can be lowered.
         text_sentences: sentences of a scene's text kept per sample (a random subset; 0 = all).
+        single_type_prob: stage 2: probability that a scene keeps only one of its prompt types (uniform
+            among goal, sketch, action, text and interaction), after the per-prompt masking. Prompts
+            otherwise nearly always come together, and a model then leans on the strongest type (goal)
+            and learns little from text alone, the condition in which text is evaluated.
+        prompt_types: stage 2: the prompt types kept (``goal``, ``sketch``, ``action``, ``text``,
+            ``interaction``; empty = all), e.g. ``[text]`` for a stage that trains the text module alone.
         batch: :class:`prosim.batch.BatchConfig` fields (agents, map segments, window).
     """
 
@@ -103,14 +113,23 @@ class DataConfig:
     prompt_mask_ratio: float = 0.5
     text_prob: float = 1.0
     text_sentences: int = 0
+    single_type_prob: float = 0.0
+    prompt_types: tuple[str, ...] = ()
     batch: BatchConfig = field(default_factory=lambda: BatchConfig(max_agents=32, max_segments=512))
 
     def __post_init__(self) -> None:
-        for name in ("prompt_mask_ratio", "text_prob"):
+        for name in ("prompt_mask_ratio", "text_prob", "single_type_prob"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"expected a probability in [0, 1], got {v!r}", field=f"data.{name}")
         check_ints(self, ("holdout", "limit", "num_workers", "text_sentences"), minimum=0, prefix="data")
+        object.__setattr__(self, "prompt_types", tuple(self.prompt_types))
+        bad = [t for t in self.prompt_types if t not in PROMPT_TYPES]
+        if bad:
+            raise ConfigError(
+                f"unknown prompt types {bad}; expected some of {list(PROMPT_TYPES)}",
+                field="data.prompt_types",
+            )
         check_ints(self, ("batch_size",), prefix="data")
 
 
@@ -136,6 +155,10 @@ class LossConfig:
             offroad losses of every window's plan (the mean, or the most likely mode): collision over its
             executed ``replan_every`` steps, offroad at the last of them, all agents of a window planned
             from the same state. 0 = off. The closed-loop rollout uses ``collision`` / ``offroad``.
+        stop_gate: teacher- / self-forced only: weight of the binary cross-entropy of the model's stop gate
+            (``model.stop_gate``; required with it), over the windows' agents slower than
+            ``model.stop_speed``. stop_radius: metres; its target: the logged agent stays within this of
+            its position at the window start over the window's executed steps.
     """
 
     collision: float = 50.0
@@ -152,6 +175,8 @@ class LossConfig:
     self_forced_max_drift: float = 5.0
     window_collision: float = 0.0
     window_offroad: float = 0.0
+    stop_gate: float = 0.0
+    stop_radius: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -163,6 +188,8 @@ class OptimConfig:
         lr: peak learning rate. weight_decay: AdamW decay. warmup_steps: linear warm-up from
         ``warmup_start_factor * lr``. min_lr_factor: the cosine ends at ``min_lr_factor * lr`` after
         ``trainer.max_steps``. betas: AdamW betas. grad_clip: gradient-norm clipping (0 = off).
+        train_only: names (prefixes) of the model parameters that train, e.g. ``[generator.text.]``; the
+            others are frozen. Empty = all.
     """
 
     lr: float = 1e-3
@@ -172,6 +199,10 @@ class OptimConfig:
     min_lr_factor: float = 0.01
     betas: tuple[float, float] = (0.9, 0.999)
     grad_clip: float = 1.0
+    train_only: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "train_only", tuple(self.train_only))
 
 
 @dataclass(frozen=True)
@@ -231,6 +262,29 @@ class TrainConfig:
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
     def __post_init__(self) -> None:
+        windows = self.trainer.rollout in (RolloutMode.TEACHER_FORCED, RolloutMode.SELF_FORCED)
+        if self.loss.stop_gate < 0 or self.loss.stop_radius <= 0:
+            raise ConfigError(
+                f"expected stop_gate >= 0 and stop_radius > 0 m, got {self.loss.stop_gate!r} / "
+                f"{self.loss.stop_radius!r}",
+                field="loss.stop_gate",
+            )
+        if self.loss.stop_gate and not (self.model.stop_gate and windows):
+            raise ConfigError(
+                "loss.stop_gate trains the stop gate: it needs model.stop_gate and a teacher_forced or "
+                "self_forced trainer.rollout",
+                field="loss.stop_gate",
+            )
+        if (
+            self.model.stop_gate
+            and windows
+            and self.stage is not Stage.LM_PRETRAIN
+            and not self.loss.stop_gate
+        ):
+            raise ConfigError(
+                "model.stop_gate is on but loss.stop_gate is 0: the gate would hold agents without being trained",
+                field="loss.stop_gate",
+            )
         # fail fast: the batches must be cut with the model's window (the trainer checks each batch too)
         try:
             self.data.batch.window(self.model.dt).check_against(

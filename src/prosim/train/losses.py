@@ -105,7 +105,8 @@ def imitation_loss(
 @dataclass
 class WindowLoss:
     """Teacher-forced losses of a batch of re-plan windows (scalars). ``total`` is optimised.
-    ``collision`` / ``offroad``: the window plans' safety losses (detached, 0 when not computed)."""
+    ``collision`` / ``offroad``: the window plans' safety losses (detached, 0 when not computed).
+    ``stop_bce``: the stop gate's binary cross-entropy (detached, 0 when not computed)."""
 
     total: torch.Tensor
     position_nll: torch.Tensor
@@ -114,11 +115,13 @@ class WindowLoss:
     ade: torch.Tensor
     collision: torch.Tensor | None = None
     offroad: torch.Tensor | None = None
+    stop_bce: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         zero = self.total.new_zeros(())
         self.collision = zero if self.collision is None else self.collision
         self.offroad = zero if self.offroad is None else self.offroad
+        self.stop_bce = zero if self.stop_bce is None else self.stop_bce
 
 
 def window_loss(
@@ -183,6 +186,21 @@ def window_loss(
     ).sum() / agent_ok.sum().clamp_min(1.0)
     total = position_nll + heading_weight * heading + mode_weight * mode_ce
     return WindowLoss(total, position_nll, heading, mode_ce, ade.detach())
+
+
+def stop_gate_loss(stop_logit: torch.Tensor, stationary: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy of the stop gate (``ModelConfig.stop_gate``).
+
+    Args:
+        stop_logit: ``[N, A]`` logits that each agent stays where it is over the window.
+        stationary: ``[N, A]`` bool, the log stays within ``loss.stop_radius`` of its window-start position.
+        mask: ``[N, A]`` bool, the agents scored (slow enough for the gate, target known).
+    Returns:
+        The mean over ``mask`` (0 when it is empty).
+    """
+    m = mask.to(stop_logit.dtype)
+    bce = F.binary_cross_entropy_with_logits(stop_logit, stationary.to(stop_logit.dtype), reduction="none")
+    return (bce * m).sum() / m.sum().clamp_min(1.0)
 
 
 def collision_loss(

@@ -43,6 +43,7 @@ from prosim.train.losses import (
     corner_road_distance,
     imitation_loss,
     offroad_loss,
+    stop_gate_loss,
     total_loss,
     window_loss,
 )
@@ -68,14 +69,26 @@ class GoalHead(nn.Module):
         return self.net(pi)
 
 
+#: Modules that a later stage may add to a model, or drop from it (a config switch: the text fusion's own
+#: projection, the stop gate ``model.stop_gate``, the interaction-prompt encoder). When none of a module's
+#: keys is in the file, it starts from its initialisation; when the model has no such module, the file's
+#: weights of it are left out. Both are logged.
+FRESH_MODULES = (
+    "generator.text.slot_proj.",
+    "generator.text.mention_proj.",
+    "policy.stop_head.",
+    "generator.interactions.",
+)
+
+
 def load_model_weights(model: ProSimModel, path: str) -> None:
     """Load exported weights (safetensors, see :func:`prosim.train.export.export_model`) into ``model``.
 
     Frozen LM weights may be absent from the file (they come from the LM package), and so may the whole
     text module when the file has none (stage-1 weights loaded into a text-enabled model: the text
-    module starts fresh), and the ``CACHED_PREFIX`` text parameters (``slot_proj``) when the file is of an
-    ``IN_SEQUENCE`` model (they start from their initialisation); any other missing or unexpected key
-    raises :class:`FormatError`.
+    module starts fresh), and any module of :data:`FRESH_MODULES` the file has no key of (it starts from
+    its initialisation; logged), and the file's weights of a module of :data:`FRESH_MODULES` the model does
+    not have are left out (logged); any other missing or unexpected key raises :class:`FormatError`.
     """
     from safetensors.torch import load_file
 
@@ -85,9 +98,20 @@ def load_model_weights(model: ProSimModel, path: str) -> None:
         raise FormatError(f"cannot read safetensors weights: {err}", path=path) from None
     missing, unexpected = model.load_state_dict(tensors, strict=False)
     fresh_text = not any(k.startswith("generator.text.") for k in tensors)  # e.g. stage-1 weights
-    fresh = [k for k in missing if k.startswith("generator.text.slot_proj.")]  # IN_SEQUENCE -> CACHED_PREFIX
+    new_modules = [m for m in FRESH_MODULES if not any(k.startswith(m) for k in tensors)]
+    fresh = [k for k in missing if k.startswith(tuple(new_modules))]
     if fresh:
-        log.info("%s has no cached-prefix text parameters; %s start from their initialisation", path, fresh)
+        log.info(
+            "%s has no weights of %s; they start from their initialisation",
+            path,
+            sorted({m.rstrip(".") for m in new_modules if any(k.startswith(m) for k in fresh)}),
+        )
+    own = model.state_dict().keys()
+    dropped = sorted({m.rstrip(".") for m in FRESH_MODULES for k in unexpected if k.startswith(m)})
+    dropped = [m for m in dropped if not any(k.startswith(m + ".") for k in own)]
+    if dropped:
+        log.info("%s has weights of %s, which this model does not have; they are left out", path, dropped)
+        unexpected = [k for k in unexpected if not k.startswith(tuple(m + "." for m in dropped))]
     missing = [
         k
         for k in missing
@@ -109,14 +133,20 @@ def prepare_prompts(
     seed: int,
     step: int,
     rank: int = 0,
+    single_type_prob: float = 0.0,
+    prompt_types: tuple[str, ...] = (),
 ) -> Any:
     """A copy of ``batch`` with the stage's prompts.
 
     Stage 1: every prompt mask False, no text. LM pretraining: text only (kept for every scene, a random
     subset of ``text_sentences`` sentences). Stage 2: each goal / sketch / action of each agent, each
     interaction prompt and each scene's text dropped with probability ``ratio``; text kept with probability
-    ``text_prob`` first.
-    Deterministic in ``(seed, step, rank)``.
+    ``text_prob`` first. Then, with probability ``single_type_prob`` per scene, only one prompt type of the
+    scene is kept (drawn uniformly among goal, sketch, action, text and, when the batch has interaction
+    prompts, interaction), as the per-type evaluation conditions prompt a model.
+    ``prompt_types`` (stage 2; empty = all): only these types are kept (``goal``, ``sketch``, ``action``,
+    ``text``, ``interaction``), the others dropped.
+    Deterministic in ``(seed, step, rank)``; ``single_type_prob = 0`` draws nothing more.
     """
     import dataclasses
 
@@ -152,7 +182,39 @@ def prepare_prompts(
         upd["action_mask"] = batch.action_mask & keep(batch.action_mask.shape)
         if inter is not None:  # drawn after the others, so their masks do not depend on it
             upd["interaction_mask"] = inter & keep(inter.shape)
+        if single_type_prob > 0:
+            _keep_one_type(upd, inter is not None, single_type_prob, seed, step, rank)
+        if prompt_types:
+            for name in ("goal", "sketch", "action", "interaction"):
+                if name not in prompt_types and f"{name}_mask" in upd:
+                    upd[f"{name}_mask"] = torch.zeros_like(upd[f"{name}_mask"])
+            if "text" not in prompt_types:
+                upd["text"] = [None] * len(upd["text"])
     return dataclasses.replace(batch, **upd)
+
+
+def _keep_one_type(
+    upd: dict[str, Any], has_interactions: bool, prob: float, seed: int, step: int, rank: int
+) -> None:
+    """In place on :func:`prepare_prompts`' stage-2 masks: each scene, with probability ``prob``, keeps only
+    one prompt type (its own random stream, so the other draws are those of ``single_type_prob = 0``)."""
+    rng = np.random.default_rng([int(seed), int(step), int(rank), 1])
+    types = ["goal_mask", "sketch_mask", "action_mask", "text"] + (
+        ["interaction_mask"] if has_interactions else []
+    )
+    for b in range(len(upd["text"])):
+        if rng.random() >= prob:
+            continue
+        chosen = types[int(rng.integers(len(types)))]
+        for name in types:
+            if name == chosen:
+                continue
+            if name == "text":
+                upd["text"] = [None if i == b else t for i, t in enumerate(upd["text"])]
+            else:
+                mask = upd[name].clone()
+                mask[b] = False
+                upd[name] = mask
 
 
 def _subsample(text: str | None, k: int, rng: np.random.Generator) -> str | None:
@@ -185,8 +247,10 @@ def teacher_forced_windows(
 
     Returns:
         ``(ctx, state, target)``: ``target`` holds ``xy [B*J, A, H, 2]`` and ``heading [B*J, A, H]`` in the
-        frame of each window's start pose and ``valid [B*J, A, k]`` (log valid at the step and at the window
-        start, agent driven).
+        frame of each window's start pose, ``valid [B*J, A, k]`` (log valid at the step and at the window
+        start, agent driven), ``log_motion [B*J, A]`` (metres: the farthest the *logged* agent gets over the
+        window's k executed steps from its logged position at the step before, the stop gate's target) and
+        ``log_motion_valid [B*J, A]`` (the log valid over those steps and the window start kept).
     """
     cfg = model.config
     k, w, t_future, horizon = cfg.replan_every, cfg.history_steps, cfg.future_steps, cfg.horizon
@@ -238,10 +302,19 @@ def teacher_forced_windows(
         logged = rows(batch.agent_pos, hist_idx[:, -1:])[:, :, 0]
         logged_ok = rows(batch.agent_valid.bool(), hist_idx[:, -1:])[:, :, 0]
         start_ok = start_ok & ~(logged_ok & ((p0 - logged).norm(dim=-1) > max_drift))
+    # the log's own motion over the executed steps of each window, from its position just before the start
+    still_idx = starts[:, None] - 1 + torch.arange(k + 1, device=dev)[None]  # [J, k + 1], in the log
+    still_xy = rows(batch.agent_pos, still_idx.clamp_max(last))
+    still_ok = rows(batch.agent_valid.bool(), still_idx.clamp_max(last)).all(-1) & bool(
+        int(still_idx.max()) <= last  # always true for T = J * k future steps; guards a shorter batch
+    )
+    still_move = (still_xy - still_xy[:, :, :1]).norm(dim=-1).amax(-1)  # [B*J, A] metres
     target = {
         "xy": frames.to_local(gt_xy, p0.unsqueeze(-2), h0.unsqueeze(-1)),
         "heading": frames.wrap(gt_head - h0.unsqueeze(-1)),
         "valid": gt_valid & start_ok.unsqueeze(-1),
+        "log_motion": still_move,
+        "log_motion_valid": still_ok & start_ok,
     }
     return ctx, state, target
 
@@ -287,6 +360,18 @@ def _lightning_module() -> type:
                     p.requires_grad_(False)
                 for p in text_params:
                     p.requires_grad_(True)
+            if config.optim.train_only:
+                prefixes = tuple(config.optim.train_only)
+                names = [n for n, p in self.model.named_parameters() if p.requires_grad]
+                if not any(n.startswith(prefixes) for n in names):
+                    raise FormatError(
+                        f"optim.train_only {list(prefixes)} matches no trainable parameter of the model "
+                        f"(names look like {names[:2]})",
+                        field="optim.train_only",
+                    )
+                for n, p in self.model.named_parameters():
+                    if not n.startswith(prefixes):
+                        p.requires_grad_(False)
 
         # ------------------------------------------------------------------ steps
         def _prompted(self, batch: Any) -> Any:
@@ -300,6 +385,8 @@ def _lightning_module() -> type:
                 c.trainer.seed,
                 int(self.global_step),
                 int(self.global_rank),
+                c.data.single_type_prob,
+                tuple(c.data.prompt_types),
             )
 
         def rollout_losses(self, tb: TrainBatch, batch: Any) -> LossTerms:
@@ -367,6 +454,13 @@ def _lightning_module() -> type:
             )
             if c.window_collision or c.window_offroad:
                 wl = self._window_safety(wl, batch, edges, ctx, state, out)
+            if c.stop_gate and out.stop_logit is not None:
+                import dataclasses
+
+                assert out.stop_eligible is not None
+                still = target["log_motion"] < c.stop_radius
+                bce = stop_gate_loss(out.stop_logit, still, out.stop_eligible & target["log_motion_valid"])
+                wl = dataclasses.replace(wl, total=wl.total + c.stop_gate * bce, stop_bce=bce.detach())
             return wl
 
         def _window_safety(
@@ -430,6 +524,8 @@ def _lightning_module() -> type:
                 self.log("train/heading", wl.heading.detach(), batch_size=bs)
                 self.log("train/mode_ce", wl.mode_ce.detach(), batch_size=bs)
                 self.log("train/window_ade", wl.ade, prog_bar=True, batch_size=bs)
+                if self.config.loss.stop_gate:
+                    self.log("train/stop_bce", wl.stop_bce, batch_size=bs)
                 if self.config.loss.window_collision or self.config.loss.window_offroad:
                     self.log("train/collision", wl.collision, batch_size=bs)
                     self.log("train/offroad", wl.offroad, batch_size=bs)
