@@ -25,10 +25,10 @@ prosim train --config default_model "${common[@]}" trainer.out_dir="$W/tf" \
 prosim train --config default_model_self_forced "${common[@]}" trainer.init_from="$W/tf/model.safetensors" \
     trainer.out_dir="$W/sf" trainer.max_steps="${SF_STEPS:-1200}" trainer.max_time=00:00:30:00
 M="$W/sf/model.safetensors"
-prosim eval --model "$M",const-velocity,idm --data "$W/sumo_heldout" --conditions table1 --rollouts 32 \
+prosim eval --model "$M",const-velocity,idm --data "$W/sumo_heldout" --conditions table1 --interactions --rollouts 32 \
     --label "held-out SUMO (seed 1001, 48 scenes)" --out "$W/eval_sumo"
 prosim eval --model "$M",const-velocity,idm --data "$W/womd_heldout" "$DATA/womd" "$DATA/womd_json" "$DATA/gpudrive_json" \
-    --conditions table1 --rollouts 32 --label "held-out real WOMD" --out "$W/eval_womd"
+    --conditions table1 --interactions --rollouts 32 --label "held-out real WOMD" --out "$W/eval_womd"
 if [ "${SHIP:-0}" = 1 ]; then   # ship it: the checkpoint prosim demo / simulate use by default
     mkdir -p src/prosim/assets/models/default
     cp "$M" "$W/sf/model_config.json" src/prosim/assets/models/default/

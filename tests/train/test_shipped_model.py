@@ -30,6 +30,8 @@ def test_shipped_model_is_small_safetensors_with_its_config() -> None:
         and meta["motion_prior"] == "const_velocity"
     )
     assert 0.0 < meta["temperature"] <= 1.0
+    # slow agents the log keeps still hold their pose (the stop gate); interaction prompts are read
+    assert meta["stop_gate"] and meta["interaction_prompts"]
     # the text module reads every sentence through the cached, frozen sentence prefix (docs/TEXT.md)
     assert meta["text"]["fusion"] == "cached_prefix"
     assert any("lora_" in k for k in keys) and any("adaptor_in" in k for k in keys)
@@ -74,3 +76,38 @@ def test_shipped_model_goal_prompt_pulls_agent_towards_goal() -> None:
     d0 = (r0.position[:, 0].gather(2, idx)[:, :, 0] - full.goal[..., :2]).norm(dim=-1)[m]
     d1 = (r1.position[:, 0].gather(2, idx)[:, :, 0] - full.goal[..., :2]).norm(dim=-1)[m]
     assert m.sum() > 10 and d1.mean() < d0.mean()
+
+
+@pytest.mark.slow
+def test_shipped_model_keeps_parked_agents_parked() -> None:
+    """Agents the log keeps still (within 0.1 m over the 8 s) stay within 0.2 m under the shipped model,
+    sampled at its temperature: its stop gate holds them (issue 16's parked-agent target)."""
+    import numpy as np
+    import torch
+
+    from prosim.batch import AgentCap, BatchConfig
+    from prosim.model import ProSimModel
+    from prosim.sim import SimConfig, Simulator
+    from prosim.synth.embedded import embedded_scenes
+
+    model = ProSimModel.load(MODEL_DIR / "model.safetensors").eval()
+    assert model.config.stop_gate
+    ds = embedded_scenes()
+    drifts = []
+    for i in range(6):
+        scene = ds.load(i)
+        sim = Simulator(model, SimConfig(batch=BatchConfig(agent_cap=AgentCap.CONTEXT)))
+        with torch.no_grad():
+            ro = sim.rollout([scene], None, num_rollouts=2, seed=0)
+        c = scene.current_index
+        for j, a in enumerate(ro.agent_index[0]):
+            if a < 0 or not scene.agents.valid[a, c:].all():
+                continue
+            p = scene.agents.position[a, :, :2]
+            if np.linalg.norm(p[c:] - p[c], axis=-1).max() > 0.1 or not ro.valid[0, :, j].any():
+                continue
+            for r in range(2):
+                ok = ro.valid[0, r, j]
+                drifts.append(float(np.linalg.norm(ro.position[0, r, j][ok] - p[c], axis=-1).max()))
+    assert len(drifts) >= 10, len(drifts)
+    assert max(drifts) < 0.2, sorted(drifts)[-5:]

@@ -1,4 +1,5 @@
-# Text stage of the default model (docs/TEXT.md), after its self-forced stage: the driving model is frozen
+# An experimental text stage for the default model (docs/TEXT.md, "Tried"; not part of the shipped recipe:
+# measured, it made the all-types condition worse), after its self-forced stage: the driving model is frozen
 # (optim.train_only) and only the text module trains, on scenes prompted with text alone, so that the
 # text has to carry what the other prompt types would. The fusion is the mention pool: every sentence is
 # read once per agent it names by the frozen LM (cached), so a training step costs little more than a
