@@ -99,26 +99,16 @@ def test_batch_of_scenes_equals_each_scene_alone_and_the_limits_hold(caplog) -> 
         tc(q[:1], mask[:1], ["let <A9> stop"])
 
 
-def test_model_with_mention_pool_text_loads_weights_of_another_fusion(tmp_path) -> None:
+def test_model_with_mention_pool_text_loads_weights_of_another_fusion(tmp_path, text_model_config) -> None:
     """A text stage switching the fusion starts from the earlier stage's weights: mention_proj starts fresh
     and the earlier fusion's slot projection is left out."""
     from safetensors.torch import save_file
 
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
     from prosim.model.synthetic import synthetic_batch
     from prosim.train.module import load_model_weights
 
-    def config(fusion: str) -> ModelConfig:
-        return ModelConfig(
-            hidden_dim=32,
-            heads=4,
-            encoder_layers=1,
-            generator_layers=1,
-            policy_layers=1,
-            knn=8,
-            text={"lm_path": "builtin:tiny", "fusion": fusion},
-        )
-
+    config = text_model_config
     torch.manual_seed(0)
     old = ProSimModel(config("cached_prefix"))
     new = ProSimModel(config("mention_pool"))

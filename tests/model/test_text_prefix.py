@@ -240,26 +240,18 @@ def test_prefix_limit_and_tokens_read():
     assert old.tokens_read(TEXT) == (len(old.tokenize(TEXT)), 5) and old.token_limit == 5
 
 
-def test_model_with_cached_prefix_runs_once_per_scene_and_trains_from_in_sequence_weights(tmp_path):
+def test_model_with_cached_prefix_runs_once_per_scene_and_trains_from_in_sequence_weights(
+    tmp_path, text_model_config
+):
     """ProSimModel with fusion=cached_prefix: generate runs the text once per scene (prepare), and weights of
     a model without the cached-prefix parameters load into it with those starting fresh."""
     from safetensors.torch import save_file
 
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
     from prosim.model.synthetic import synthetic_batch
     from prosim.train.module import load_model_weights
 
-    def config(fusion: str) -> ModelConfig:
-        return ModelConfig(
-            hidden_dim=32,
-            heads=4,
-            encoder_layers=1,
-            generator_layers=1,
-            policy_layers=1,
-            knn=8,
-            text={"lm_path": "builtin:tiny", "fusion": fusion},
-        )
-
+    config = text_model_config
     torch.manual_seed(0)
     old = ProSimModel(config("in_sequence"))
     new = ProSimModel(config("cached_prefix"))

@@ -98,6 +98,28 @@ def _truncate_layers(model: Any, n: int) -> None:
         model.config.layer_types = list(model.config.layer_types)[:n]
 
 
+def _warn_sentence_truncated(tokens: int, limit: int, sentence: str) -> None:
+    warn_counted(
+        log,
+        "text.sentence_truncated",
+        "%d sentences were truncated to max_sentence_tokens (see the first warning)",
+        "a text sentence has %d tokens; truncated to max_sentence_tokens=%d: %.60r",
+        tokens,
+        limit,
+        sentence,
+    )
+
+
+def _warn_prefix_truncated(limit: int) -> None:
+    warn_counted(
+        log,
+        "text.prefix_truncated",
+        "%d scene texts were cut to max_prefix_tokens (see the first warning)",
+        "a scene's text has more than max_prefix_tokens=%d tokens; the sentences after are dropped",
+        limit,
+    )
+
+
 def agent_token(i: int) -> str:
     """How a text names batch slot ``i``: ``<Ai>``."""
     return f"<A{i}>"
@@ -161,27 +183,22 @@ class TextConditioner(nn.Module):
         width = config.adaptor_hidden or hidden
         self.adaptor_in = _mlp(config.policy_dim, width, hidden)
         self.adaptor_out = _mlp(hidden, width, config.policy_dim)
-        if config.fusion is TextFusion.MENTION_POOL:
+        if config.fusion in (TextFusion.CACHED_PREFIX, TextFusion.MENTION_POOL):
             check_llama_like(self._decoder)
-            # an agent's reading of a sentence: [last-token state, mean state] (2H) -> H, added to t_a
-            self.mention_proj = nn.Linear(2 * hidden, hidden)
-            self.prefix_cache = PrefixCache(int(config.prefix_cache_mb) * 2**20)
-            weight = self._embed.weight.detach()
-            base = [weight.double().sum().item()]
-            base += [float(ly.self_attn.k_proj.weight.detach().double().sum()) for ly in self._decoder.layers]
-            self._lm_id = (str(config.lm_path), len(self._decoder.layers), hash(tuple(base)))
-        if config.fusion is TextFusion.CACHED_PREFIX:
-            check_llama_like(self._decoder)
-            self.slot_proj = nn.Linear(hidden, hidden, bias=False)  # the learned slot embedding W_slot c_i
-            with torch.no_grad():
-                self.slot_proj.weight.copy_(torch.eye(hidden))
-            #: per-sentence key/value caches (see the module doc)
+            #: per-sentence key/value caches (CACHED_PREFIX) or per-mention readings (MENTION_POOL)
             self.prefix_cache = PrefixCache(int(config.prefix_cache_mb) * 2**20)
             weight = self._embed.weight.detach()
             self._code_scale = 1.0
             base = [weight.double().sum().item()]
             base += [float(ly.self_attn.k_proj.weight.detach().double().sum()) for ly in self._decoder.layers]
             self._lm_id = (str(config.lm_path), len(self._decoder.layers), hash(tuple(base)))
+        if config.fusion is TextFusion.CACHED_PREFIX:
+            self.slot_proj = nn.Linear(hidden, hidden, bias=False)  # the learned slot embedding W_slot c_i
+            with torch.no_grad():
+                self.slot_proj.weight.copy_(torch.eye(hidden))
+        if config.fusion is TextFusion.MENTION_POOL:
+            # an agent's reading of a sentence: [last-token state, mean state] (2H) -> H, added to t_a
+            self.mention_proj = nn.Linear(2 * hidden, hidden)
         self._frozen = frozenset(
             k
             for k, v in self.state_dict(keep_vars=True).items()
@@ -394,15 +411,7 @@ class TextConditioner(nn.Module):
         for sentence in sentences:
             ids, slots = self.encode(sentence)
             if len(ids) > limit:
-                warn_counted(
-                    log,
-                    "text.sentence_truncated",
-                    "%d sentences were truncated to max_sentence_tokens (see the first warning)",
-                    "a text sentence has %d tokens; truncated to max_sentence_tokens=%d: %.60r",
-                    len(ids),
-                    limit,
-                    sentence,
-                )
+                _warn_sentence_truncated(len(ids), limit, sentence)
                 ids, slots = ids[:limit], slots[:limit]
             ids_t = torch.tensor(ids, dtype=torch.long, device=emb_w.device)
             slot_t = torch.tensor(slots, dtype=torch.long, device=emb_w.device)
@@ -437,13 +446,7 @@ class TextConditioner(nn.Module):
         for entry in kv:
             n = int(entry[0][0].shape[1])
             if total + n > limit:
-                warn_counted(
-                    log,
-                    "text.prefix_truncated",
-                    "%d scene texts were cut to max_prefix_tokens (see the first warning)",
-                    "a scene's text has more than max_prefix_tokens=%d tokens; the sentences after are dropped",
-                    limit,
-                )
+                _warn_prefix_truncated(limit)
                 if limit > total:
                     out.append([(k[:, : limit - total], v[:, : limit - total]) for k, v in entry])
                 break
@@ -569,15 +572,7 @@ class TextConditioner(nn.Module):
         for r in readings:
             row = list(self.tokenizer(r, add_special_tokens=True)["input_ids"])
             if len(row) > limit:
-                warn_counted(
-                    log,
-                    "text.sentence_truncated",
-                    "%d sentences were truncated to max_sentence_tokens (see the first warning)",
-                    "a text sentence has %d tokens; truncated to max_sentence_tokens=%d: %.60r",
-                    len(row),
-                    limit,
-                    r,
-                )
+                _warn_sentence_truncated(len(row), limit, r)
                 row = row[:limit]
             ids.append(row)
         dev = self._embed.weight.device
@@ -616,13 +611,7 @@ class TextConditioner(nn.Module):
             for sentence in self.sentences(texts[i]):  # type: ignore[arg-type]
                 total += min(len(self.tokenize(sentence)), int(self.config.max_sentence_tokens))
                 if total > limit:
-                    warn_counted(
-                        log,
-                        "text.prefix_truncated",
-                        "%d scene texts were cut to max_prefix_tokens (see the first warning)",
-                        "a scene's text has more than max_prefix_tokens=%d tokens; the sentences after are dropped",
-                        limit,
-                    )
+                    _warn_prefix_truncated(limit)
                     break
                 slots, reads = self.mentions(sentence)
                 for slot, r in zip(slots, reads):
