@@ -233,7 +233,12 @@ def test_text_stage_trains_only_the_text_module_on_text_alone(prompted_batch) ->
     from prosim.train.module import ProSimLightningModule
 
     text_cfg = "model.text={lm_path: 'builtin:tiny', fusion: mention_pool}"
-    overrides = ["stage=stage2", "trainer.rollout=teacher_forced", text_cfg, "optim.train_only=[generator.text.]"]
+    overrides = [
+        "stage=stage2",
+        "trainer.rollout=teacher_forced",
+        text_cfg,
+        "optim.train_only=[generator.text.]",
+    ]
     cfg = load_train_config("smoke", [*overrides, "data.prompt_types=[text]", "data.prompt_mask_ratio=0"])
     module = ProSimLightningModule(cfg)
     trainable = {n for n, p in module.model.named_parameters() if p.requires_grad}
