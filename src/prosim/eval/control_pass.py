@@ -89,6 +89,55 @@ def _finish_scores(acc: Mapping[str, FollowTally]) -> dict[str, dict[str, float]
     return out
 
 
+#: metres: an agent is *parked* when its logged positions over the whole future stay within this of its
+#: position at the current step (and it is valid at every step)
+PARKED_LOG_RADIUS_M = 0.1
+#: metres: a parked agent *drifts* when a rollout moves it farther than this from that position
+PARKED_DRIFT_LIMIT_M = 0.2
+
+
+@dataclass
+class ParkedTally:
+    """Parked agents of some rollouts: how many, how many drifted past :data:`PARKED_DRIFT_LIMIT_M` (in any
+    rollout), and the largest drift (metres; exact to merge, being a max)."""
+
+    n: int = 0
+    drifted: int = 0
+    max_drift: float = 0.0
+
+    def merge(self, other: ParkedTally) -> None:
+        self.n += other.n
+        self.drifted += other.drifted
+        self.max_drift = max(self.max_drift, other.max_drift)
+
+    def add(self, scene: Scene, index: np.ndarray, pred: np.ndarray, valid: np.ndarray) -> None:
+        """Score the parked agents among slots ``index`` (-1 = padding) of one scene's rollouts ``pred``
+        ``[M, A, T, 2]`` (scene frame, metres) / ``valid [M, A, T]``."""
+        ci, t = scene.current_index, pred.shape[2]
+        if ci + t >= scene.num_steps:  # the log must cover the whole rollout
+            return
+        ok = index >= 0
+        rows = np.where(ok, index, 0)
+        log = scene.agents.position[rows][:, ci : ci + t + 1, :2].astype(np.float64)  # [A, T + 1, 2]
+        logged_still = np.linalg.norm(log - log[:, :1], axis=-1).max(-1) <= PARKED_LOG_RADIUS_M
+        parked = ok & scene.agents.valid[rows][:, ci : ci + t + 1].all(-1) & logged_still & valid.any((0, 2))
+        if not parked.any():
+            return
+        d = np.linalg.norm(pred[:, parked] - log[parked][None, :, :1], axis=-1)  # [M, P, T]
+        drift = np.where(valid[:, parked], d, 0.0).max(axis=(0, 2))  # [P]
+        self.n += int(parked.sum())
+        self.drifted += int((drift > PARKED_DRIFT_LIMIT_M).sum())
+        self.max_drift = max(self.max_drift, float(drift.max()))
+
+    def result(self) -> dict[str, float]:
+        return {
+            "n": self.n,
+            "max_drift_m": self.max_drift,
+            "share_drifted": self.drifted / self.n if self.n else float("nan"),
+            "drift_limit_m": PARKED_DRIFT_LIMIT_M,
+        }
+
+
 @dataclass
 class ControlStats:
     """The raw, mergeable statistics of the controllability rollouts of some chunks of scenes.
@@ -101,6 +150,7 @@ class ControlStats:
         ade_by_ratio: prompt ratio -> pooled ADE sums of the prompt-quantity conditions there.
         follow: rollout condition -> prompt kind -> prompt-following tally.
         prompt_counts: prompt type -> candidate prompts kept at the main ratio, summed over the scenes.
+        parked: rollout condition (unconditional, all types) -> the drift of the agents the log keeps parked.
         scenes: scenes rolled out.
     """
 
@@ -108,6 +158,7 @@ class ControlStats:
     ade_by_ratio: dict[float, ADEAccumulator] = field(default_factory=dict)
     follow: dict[str, dict[str, FollowTally]] = field(default_factory=dict)
     prompt_counts: dict[str, int] = field(default_factory=dict)
+    parked: dict[str, ParkedTally] = field(default_factory=dict)
     scenes: int = 0
 
     def merge(self, other: ControlStats) -> None:
@@ -121,6 +172,8 @@ class ControlStats:
                 mine.setdefault(k, FollowTally()).merge(tally)
         for k, n in other.prompt_counts.items():
             self.prompt_counts[k] = self.prompt_counts.get(k, 0) + n
+        for c, tally in other.parked.items():
+            self.parked.setdefault(c, ParkedTally()).merge(tally)
         self.scenes += other.scenes
 
 
@@ -229,6 +282,10 @@ def collect_controllability(
                     if r == main:
                         acc_main.add(c, pred, gt[None], gv[None], pv)
                     acc_ratio[r].add(c, pred, gt[None], gv[None], pv)
+                if r is None or (r == main and c == all_key):
+                    stats.parked.setdefault(c, ParkedTally()).add(
+                        scene, np.asarray(ro.agent_index[b]), pred, pv
+                    )
                 if (r is None or r == main) and c in follow_keys:
                     target = pools[i].sample(uncond_target if r is None else c, main)
                     _pool_scores(
@@ -291,6 +348,7 @@ def controllability_report(
         ):
             notes.append("the model reads no interaction prompts (ModelConfig.interaction_prompts is off)")
     report["prompt_following"] = {k: _finish_scores(v) for k, v in stats.follow.items()}
+    report["parked"] = {k: v.result() for k, v in stats.parked.items()}
     return report
 
 

@@ -39,6 +39,7 @@ from prosim.eval.config import EvalConfig, config_dict
 from prosim.eval.control_pass import (
     ControlStats,
     FollowTally,
+    ParkedTally,
     collect_controllability,
     control_jobs,
     controllability_report,
@@ -283,6 +284,7 @@ def _stats_to_json(s: ControlStats) -> dict[str, Any]:
             for c, kinds in s.follow.items()
         },
         "prompt_counts": s.prompt_counts,
+        "parked": {c: [t.n, t.drifted, t.max_drift] for c, t in s.parked.items()},
         "scenes": s.scenes,
     }
 
@@ -299,6 +301,7 @@ def _stats_from_json(d: Mapping[str, Any]) -> ControlStats:
             for c, kinds in d["follow"].items()
         },
         prompt_counts={k: int(v) for k, v in d["prompt_counts"].items()},
+        parked={c: ParkedTally(int(n), int(k), float(m)) for c, (n, k, m) in d.get("parked", {}).items()},
         scenes=int(d["scenes"]),
     )
 

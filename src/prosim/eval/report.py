@@ -196,6 +196,8 @@ def controllability_markdown(name: str, ctrl: Mapping[str, Any], data: str) -> s
         )
     if ctrl.get("prompt_following"):
         parts.append(following_markdown(ctrl["prompt_following"], f"Prompt following: pass rates ({label})"))
+    if ctrl.get("parked"):
+        parts.append(parked_markdown(ctrl["parked"], f"Parked agents ({label})"))
     counts = ctrl.get("prompts_per_scene") or {}
     if counts:
         parts.append(
@@ -204,6 +206,34 @@ def controllability_markdown(name: str, ctrl: Mapping[str, Any], data: str) -> s
             + "\n"
         )
     return "\n".join(parts)
+
+
+def parked_line(parked: Mapping[str, Any]) -> str:
+    """One line per condition: ``none: 12 parked, max drift 0.000 m, 0.0 % beyond 0.2 m``."""
+    parts = []
+    for cond, p in parked.items():
+        if not p["n"]:
+            parts.append(f"{cond}: no parked agents")
+            continue
+        parts.append(
+            f"{cond}: {p['n']} parked, max drift {p['max_drift_m']:.3f} m, "
+            f"{100 * p['share_drifted']:.1f} % beyond {p['drift_limit_m']:g} m"
+        )
+    return "; ".join(parts)
+
+
+def parked_markdown(parked: Mapping[str, Any], title: str) -> str:
+    """The parked-agent table: agents the log keeps within 0.1 m of their current position over the whole
+    future, and how far the rollouts of each condition move them (the largest over rollouts and steps)."""
+    lines = [
+        f"**{title}** (logged within 0.1 m of the current position over the whole future)\n",
+        "| Rollout condition | parked agents | largest drift (m) | beyond the limit |",
+        "|---|---:|---:|---:|",
+    ]
+    for cond, p in parked.items():
+        share = "–" if not p["n"] else f"{100 * p['share_drifted']:.1f} % (> {p['drift_limit_m']:g} m)"
+        lines.append(f"| {cond} | {p['n']} | {p['max_drift_m']:.3f} | {share} |")
+    return "\n".join(lines) + "\n"
 
 
 def summary_markdown(summary: Mapping[str, Any]) -> str:

@@ -408,6 +408,10 @@ def run(args: argparse.Namespace) -> int:
                 sys.stdout.write(
                     f"{name}: ADE uncond {ctrl['ade'].get('none', float('nan')):.3f} m; % Gain {shown}\n"
                 )
+                if ctrl.get("parked"):
+                    from prosim.eval.report import parked_line
+
+                    sys.stdout.write(f"{name}: parked agents: {parked_line(ctrl['parked'])}\n")
                 if ctrl.get("text_tokens"):
                     from prosim.eval.text_tokens import token_line
 
