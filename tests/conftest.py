@@ -117,22 +117,11 @@ def make_many_agents_scene():
 def _tiny_model(seed: int = 0, zero_residual: bool = True, replan_every: int = 10):
     import torch
 
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
 
     torch.manual_seed(seed)
-    model = ProSimModel(
-        ModelConfig(
-            hidden_dim=32,
-            heads=4,
-            encoder_layers=1,
-            generator_layers=1,
-            policy_layers=1,
-            knn=8,
-            pe_dim=16,
-            pe_frequencies=4,
-            replan_every=replan_every,
-        )
-    ).eval()
+    model = ProSimModel(tiny_model_config(replan_every=replan_every)).eval()
     if not zero_residual:
         return model
     with torch.no_grad():  # zero residual: the plan mean is the constant-velocity prior

@@ -18,19 +18,11 @@ from prosim.errors import ConfigError
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
     """A tiny checkpoint inside a run directory (``run/model.safetensors``)."""
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
 
     torch.manual_seed(0)
-    cfg = ModelConfig(
-        hidden_dim=32,
-        heads=4,
-        encoder_layers=1,
-        generator_layers=1,
-        policy_layers=1,
-        knn=8,
-        pe_dim=16,
-        pe_frequencies=4,
-    )
+    cfg = tiny_model_config()
     run = tmp_path_factory.mktemp("policies") / "run"
     run.mkdir()
     ProSimModel(cfg).save(run / "model.safetensors")

@@ -37,20 +37,11 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     pytest.importorskip("peft")
     import torch
 
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
 
     torch.manual_seed(0)
-    cfg = ModelConfig(
-        hidden_dim=32,
-        heads=4,
-        encoder_layers=1,
-        generator_layers=1,
-        policy_layers=1,
-        knn=8,
-        pe_dim=16,
-        pe_frequencies=4,
-        text={"lm_path": "builtin:tiny", "max_agents": 64, "max_text_tokens": 24},
-    )
+    cfg = tiny_model_config(text={"lm_path": "builtin:tiny", "max_agents": 64, "max_text_tokens": 24})
     path = tmp_path_factory.mktemp("model") / "tiny.safetensors"
     ProSimModel(cfg).save(path)
     return path

@@ -314,19 +314,11 @@ def test_baseline_controllability_is_zero_gain_and_runtime_is_reported(scenes, p
 
 
 def _small_model(tmp_path: Path) -> Path:
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
 
     torch.manual_seed(0)
-    cfg = ModelConfig(
-        hidden_dim=32,
-        heads=4,
-        encoder_layers=1,
-        generator_layers=1,
-        policy_layers=1,
-        knn=8,
-        pe_dim=16,
-        pe_frequencies=4,
-    )
+    cfg = tiny_model_config()
     path = tmp_path / "tiny.safetensors"
     ProSimModel(cfg).save(path)
     return path
@@ -385,7 +377,8 @@ def test_a_stochastic_baseline_is_reproducible_for_a_fixed_seed(scenes) -> None:
 def test_the_interaction_condition_is_evaluated_against_the_unconditional_rollout(
     scenes, pools, tmp_path: Path
 ) -> None:
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
 
     assert sum(len(p.full.interactions) for p in pools) > 0  # the road scenes have labelled interactions
     # a sample of the interaction condition holds interactions and nothing else; others hold none
@@ -394,17 +387,7 @@ def test_the_interaction_condition_is_evaluated_against_the_unconditional_rollou
     assert all(a.goal is None and a.sketch is None and not a.actions for a in s.agents)
     assert pools[0].sample("goal+sketch+action+text", 1.0).interactions == ()
     torch.manual_seed(0)
-    cfg_m = ModelConfig(
-        hidden_dim=32,
-        heads=4,
-        encoder_layers=1,
-        generator_layers=1,
-        policy_layers=1,
-        knn=8,
-        pe_dim=16,
-        pe_frequencies=4,
-        interaction_prompts=True,
-    )
+    cfg_m = tiny_model_config(interaction_prompts=True)
     ProSimModel(cfg_m).save(tmp_path / "inter.safetensors")
     cfg = EvalConfig(
         rollouts=1,

@@ -110,19 +110,11 @@ def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _small_model(tmp_path: Path) -> Path:
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
 
     torch.manual_seed(0)
-    cfg = ModelConfig(
-        hidden_dim=32,
-        heads=4,
-        encoder_layers=1,
-        generator_layers=1,
-        policy_layers=1,
-        knn=8,
-        pe_dim=16,
-        pe_frequencies=4,
-    )
+    cfg = tiny_model_config()
     path = tmp_path / "tiny.safetensors"
     ProSimModel(cfg).save(path)
     return path

@@ -318,19 +318,12 @@ def test_text_model_reads_free_and_template_text(entries, single_torch_thread) -
     pytest.importorskip("peft")
     import torch
 
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
 
     torch.manual_seed(0)
     model = ProSimModel(
-        ModelConfig(
-            hidden_dim=32,
-            encoder_layers=1,
-            generator_layers=1,
-            policy_layers=1,
-            heads=4,
-            knn=8,
-            text={"lm_path": "builtin:tiny", "max_agents": 64, "max_text_tokens": 24},
-        )
+        tiny_model_config(text={"lm_path": "builtin:tiny", "max_agents": 64, "max_text_tokens": 24})
     ).eval()
     sub = _small(entries, 3)
     rep = evaluate_text_set(model, sub, ".", TextSetConfig(batch_size=4))

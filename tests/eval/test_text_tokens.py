@@ -12,22 +12,15 @@ from prosim.synth.embedded import embedded_scenes
 @pytest.mark.slow
 def test_token_counts_and_truncation_per_ratio(single_torch_thread) -> None:
     pytest.importorskip("peft")
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
     from prosim.sim import IDM
 
     scenes = [embedded_scenes().load(i) for i in (0, 2)]
     pools = build_prompt_pools(scenes, seed=0)
     assert text_token_stats(IDM(), pools, (0.5,)) is None  # no text module: nothing to report
     model = ProSimModel(
-        ModelConfig(
-            hidden_dim=32,
-            heads=4,
-            encoder_layers=1,
-            generator_layers=1,
-            policy_layers=1,
-            knn=8,
-            text={"lm_path": "builtin:tiny", "max_agents": 64, "max_text_tokens": 64},
-        )
+        tiny_model_config(text={"lm_path": "builtin:tiny", "max_agents": 64, "max_text_tokens": 64})
     )
     stats = text_token_stats(model, pools, (0.25, 0.5, 1.0))
     assert stats["max_text_tokens"] == 64
@@ -49,15 +42,15 @@ def test_token_counts_with_cached_prefix(single_torch_thread) -> None:
     """With fusion=cached_prefix the report counts tokens per sentence (each with its begin token) and what is
     read after max_sentence_tokens / max_prefix_tokens; 100 % of the labelled text is read in full."""
     pytest.importorskip("peft")
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
 
     scenes = [embedded_scenes().load(i) for i in (0, 2)]
     pools = build_prompt_pools(scenes, seed=0)
 
     def model(**text):
-        cfg = dict(hidden_dim=32, heads=4, encoder_layers=1, generator_layers=1, policy_layers=1, knn=8)
         return ProSimModel(
-            ModelConfig(**cfg, text={"lm_path": "builtin:tiny", "fusion": "cached_prefix", **text})
+            tiny_model_config(text={"lm_path": "builtin:tiny", "fusion": "cached_prefix", **text})
         )
 
     stats = text_token_stats(model(), pools, (0.5, 1.0))

@@ -10,19 +10,12 @@ def _single_thread(single_torch_thread):
 
 @pytest.fixture
 def text_model_config():
-    """``fusion -> ModelConfig``: a tiny model (D = 32, one layer each) with the tiny test Llama as its text
-    module, in that text fusion."""
+    """``fusion -> ModelConfig``: :func:`prosim.model.synthetic.tiny_model_config` with the tiny test Llama as
+    its text module, in that text fusion."""
     from prosim.model import ModelConfig
+    from prosim.model.synthetic import tiny_model_config
 
     def make(fusion: str) -> ModelConfig:
-        return ModelConfig(
-            hidden_dim=32,
-            heads=4,
-            encoder_layers=1,
-            generator_layers=1,
-            policy_layers=1,
-            knn=8,
-            text={"lm_path": "builtin:tiny", "fusion": fusion},
-        )
+        return tiny_model_config(text={"lm_path": "builtin:tiny", "fusion": fusion})
 
     return make

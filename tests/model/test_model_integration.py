@@ -5,20 +5,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from prosim.model import ModelConfig, ProSimModel
-from prosim.model.synthetic import synthetic_batch
+from prosim.model import ProSimModel
+from prosim.model.synthetic import synthetic_batch, tiny_model_config
 
-SMALL = dict(
-    hidden_dim=32,
-    heads=4,
-    encoder_layers=1,
-    generator_layers=1,
-    policy_layers=1,
-    knn=8,
+SMALL = dict(  # on top of tiny_model_config
     future_steps=20,
     replan_every=10,
-    pe_dim=16,
-    pe_frequencies=4,
 )
 
 
@@ -30,7 +22,7 @@ def test_rollout_on_demo_scene(demo_cache_dir) -> None:
     scene = load_scene(f"{demo_cache_dir}#3")
     batch = collate([scene])
     torch.manual_seed(0)
-    m = ProSimModel(ModelConfig(**SMALL)).eval()
+    m = ProSimModel(tiny_model_config(**SMALL)).eval()
     with torch.no_grad():
         r = m.rollout(batch, 2, torch.Generator().manual_seed(0))
     a = batch.agent_pos.shape[1]
@@ -47,7 +39,7 @@ def test_rollout_on_demo_scene(demo_cache_dir) -> None:
 def test_gradients_reach_lora_through_rollout() -> None:
     pytest.importorskip("peft")
     torch.manual_seed(0)
-    cfg = ModelConfig(**SMALL, text={"lm_path": "builtin:tiny", "max_agents": 8})
+    cfg = tiny_model_config(**SMALL, text={"lm_path": "builtin:tiny", "max_agents": 8})
     m = ProSimModel(cfg).train()
     b = synthetic_batch(1, 4, 20, segment_points=6, prompt_fraction=1.0, text=True)
     r = m.rollout(b, 1, torch.Generator().manual_seed(0))

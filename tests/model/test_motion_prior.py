@@ -4,21 +4,13 @@ from __future__ import annotations
 
 import torch
 
-from prosim.model import ModelConfig, ProSimModel
+from prosim.model import ProSimModel
 from prosim.model.config import HeadKind, MotionPrior
-from prosim.model.synthetic import synthetic_batch
+from prosim.model.synthetic import synthetic_batch, tiny_model_config
 
-SMALL = dict(
-    hidden_dim=32,
-    heads=4,
-    encoder_layers=1,
-    generator_layers=1,
-    policy_layers=1,
-    knn=8,
+SMALL = dict(  # on top of tiny_model_config
     future_steps=30,
     replan_every=10,
-    pe_dim=16,
-    pe_frequencies=4,
 )
 
 
@@ -33,7 +25,7 @@ def test_untrained_head_drives_at_constant_velocity() -> None:
     """With a zero residual, every driven agent continues at its current velocity and heading."""
     for head in (HeadKind.GAUSSIAN, HeadKind.MIXTURE):
         torch.manual_seed(0)
-        m = _zero_head(ProSimModel(ModelConfig(**SMALL, head=head, plan_horizon=30)))
+        m = _zero_head(ProSimModel(tiny_model_config(**SMALL, head=head, plan_horizon=30)))
         b = synthetic_batch(2, 5, 20, segment_points=6, prompt_fraction=0.5, seed=2)
         with torch.no_grad():
             ro = m.rollout(b, 1, temperature=0.0)
@@ -48,13 +40,13 @@ def test_untrained_head_drives_at_constant_velocity() -> None:
 
 def test_no_prior_stands_still_and_a_parked_agent_stays_put() -> None:
     torch.manual_seed(0)
-    m = _zero_head(ProSimModel(ModelConfig(**SMALL, motion_prior=MotionPrior.NONE)))
+    m = _zero_head(ProSimModel(tiny_model_config(**SMALL, motion_prior=MotionPrior.NONE)))
     b = synthetic_batch(1, 4, 20, segment_points=6, seed=3)
     with torch.no_grad():
         still = m.rollout(b, 1, temperature=0.0).position[:, 0]
     assert torch.allclose(still, b.agent_pos[:, :, 10:11].expand_as(still), atol=1e-5)
     torch.manual_seed(0)
-    cv = _zero_head(ProSimModel(ModelConfig(**SMALL)))
+    cv = _zero_head(ProSimModel(tiny_model_config(**SMALL)))
     b.agent_vel[:, 1] = 0.0  # a parked agent: zero logged velocity, constant logged position
     b.agent_pos[:, 1, :11] = b.agent_pos[:, 1, 10:11]
     with torch.no_grad():
@@ -65,14 +57,14 @@ def test_no_prior_stands_still_and_a_parked_agent_stays_put() -> None:
 def test_replan_prompts_reach_the_policy_after_the_first_plan() -> None:
     """Re-encoding the prompts at each re-plan changes the later plans, not the first one's inputs."""
     torch.manual_seed(0)
-    m = ProSimModel(ModelConfig(**SMALL, replan_prompts=True)).eval()
+    m = ProSimModel(tiny_model_config(**SMALL, replan_prompts=True)).eval()
     b = synthetic_batch(1, 4, 20, segment_points=6, prompt_fraction=1.0, seed=4)
     with torch.no_grad():
         with_prompts = m.rollout(b, 1, temperature=0.0).position
         m.policy.replan_prompts = None
         without = m.rollout(b, 1, temperature=0.0).position
     assert not torch.allclose(with_prompts, without)
-    assert ModelConfig(**SMALL, replan_prompts=False).replan_prompts is False
+    assert tiny_model_config(**SMALL, replan_prompts=False).replan_prompts is False
 
 
 def test_plan_horizon_is_validated_and_only_k_steps_execute() -> None:
@@ -81,9 +73,9 @@ def test_plan_horizon_is_validated_and_only_k_steps_execute() -> None:
     from prosim.errors import ConfigError
 
     with pytest.raises(ConfigError, match="plan_horizon"):
-        ModelConfig(**SMALL, plan_horizon=5)
+        tiny_model_config(**SMALL, plan_horizon=5)
     torch.manual_seed(0)
-    m = ProSimModel(ModelConfig(**SMALL, head=HeadKind.MIXTURE, plan_horizon=30)).eval()
+    m = ProSimModel(tiny_model_config(**SMALL, head=HeadKind.MIXTURE, plan_horizon=30)).eval()
     b = synthetic_batch(1, 3, 10, segment_points=6, seed=5)
     with torch.no_grad():
         ro = m.rollout(b, 2, torch.Generator().manual_seed(0))
@@ -98,7 +90,7 @@ def test_plan_noise_is_one_smooth_draw_scaled_by_the_cumulative_std() -> None:
     from prosim.model.config import PlanNoise
 
     torch.manual_seed(0)
-    cfg = ModelConfig(**SMALL, plan_noise=PlanNoise.PLAN, plan_horizon=30)
+    cfg = tiny_model_config(**SMALL, plan_noise=PlanNoise.PLAN, plan_horizon=30)
     m = _zero_head(ProSimModel(cfg))
     with torch.no_grad():  # std of the cumulative position: 0.1 m at the first step, 1.0 m at the tenth
         stds = torch.linspace(0.1, 1.0, 10)
@@ -120,7 +112,7 @@ def test_plan_noise_is_one_smooth_draw_scaled_by_the_cumulative_std() -> None:
     assert float(ratio[:, 0].min()) > 0.0
     assert torch.allclose(s1.heading, mean.heading, atol=1e-5)
     torch.manual_seed(0)
-    step = _zero_head(ProSimModel(ModelConfig(**SMALL, plan_horizon=30)))
+    step = _zero_head(ProSimModel(tiny_model_config(**SMALL, plan_horizon=30)))
     step.load_state_dict(m.state_dict())
     with torch.no_grad():
         noisy = step.rollout(b, 1, temperature=1.0, generator=torch.Generator().manual_seed(3))
@@ -139,7 +131,7 @@ def test_stop_gate_holds_slow_agents_exactly_and_never_a_moving_one() -> None:
     """A positive gate logit holds every driven agent slower than stop_speed at its pose (no creep from
     the residual head); faster agents keep their plans; a negative logit changes nothing."""
     torch.manual_seed(0)
-    cfg = ModelConfig(**SMALL, stop_gate=True, stop_speed=0.5)
+    cfg = tiny_model_config(**SMALL, stop_gate=True, stop_speed=0.5)
     b = synthetic_batch(1, 4, 20, segment_points=6, seed=3)
     b.agent_vel[:, 1] = 0.0  # slow agent: logged still, but an untrained residual head would move it
     b.agent_pos[:, 1, :11] = b.agent_pos[:, 1, 10:11]
@@ -169,6 +161,6 @@ def test_stop_gate_is_validated_and_absent_by_default() -> None:
 
     from prosim.errors import ConfigError
 
-    assert ProSimModel(ModelConfig(**SMALL)).policy.stop_head is None
+    assert ProSimModel(tiny_model_config(**SMALL)).policy.stop_head is None
     with pytest.raises(ConfigError, match="stop_speed"):
-        ModelConfig(**SMALL, stop_gate=True, stop_speed=-1.0)
+        tiny_model_config(**SMALL, stop_gate=True, stop_speed=-1.0)

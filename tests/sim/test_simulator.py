@@ -234,21 +234,11 @@ def test_simulate_keeps_autograd_graph(make_straight):
 
 def test_a_time_window_that_disagrees_with_the_policy_is_a_config_error(make_straight):
     from prosim.batch import BatchConfig, collate
-    from prosim.model import ModelConfig, ProSimModel
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
 
     torch.manual_seed(0)
-    model = ProSimModel(
-        ModelConfig(
-            hidden_dim=32,
-            heads=4,
-            encoder_layers=1,
-            generator_layers=1,
-            policy_layers=1,
-            knn=8,
-            pe_dim=16,
-            pe_frequencies=4,
-        )
-    ).eval()
+    model = ProSimModel(tiny_model_config()).eval()
     assert model.window.history_steps == H and model.window.replan_every == 10
     # a simulator whose history is 5 steps would hand the model a future step as "now"
     with pytest.raises(ConfigError) as err:

@@ -4,24 +4,16 @@ from __future__ import annotations
 
 import torch
 
-from prosim.model import ModelConfig, ProSimModel
+from prosim.model import ProSimModel
 from prosim.model.config import HeadKind
-from prosim.model.synthetic import synthetic_batch
+from prosim.model.synthetic import synthetic_batch, tiny_model_config
 from prosim.scene import frames
 from prosim.train.losses import window_loss
 from prosim.train.module import teacher_forced_windows
 
-CFG = dict(
-    hidden_dim=32,
-    heads=4,
-    encoder_layers=1,
-    generator_layers=1,
-    policy_layers=1,
-    knn=8,
+CFG = dict(  # on top of tiny_model_config
     future_steps=30,
     replan_every=10,
-    pe_dim=16,
-    pe_frequencies=4,
     head=HeadKind.MIXTURE,
     mixture_modes=3,
     plan_horizon=20,
@@ -30,7 +22,7 @@ CFG = dict(
 
 def test_windows_hold_the_logged_history_and_future_in_the_start_frame() -> None:
     torch.manual_seed(0)
-    m = ProSimModel(ModelConfig(**CFG))
+    m = ProSimModel(tiny_model_config(**CFG))
     b = synthetic_batch(2, 4, 10, segment_points=6, future_steps=30, seed=1)
     ctx, st, tg = teacher_forced_windows(m, b, 11)
     assert st.position.shape == (2 * 3, 4, 11, 2) and tg["xy"].shape == (6, 4, 20, 2)
@@ -52,7 +44,7 @@ def test_windows_hold_the_logged_history_and_future_in_the_start_frame() -> None
 
 def test_self_forced_windows_start_from_the_rollout() -> None:
     torch.manual_seed(0)
-    m = ProSimModel(ModelConfig(**CFG)).eval()
+    m = ProSimModel(tiny_model_config(**CFG)).eval()
     b = synthetic_batch(1, 3, 10, segment_points=6, future_steps=30, seed=2)
     with torch.no_grad():
         ro = m.rollout(b, 1, temperature=0.0)
@@ -138,7 +130,7 @@ def test_stop_gate_target_is_the_logs_own_motion_and_its_loss_trains_the_gate() 
     from prosim.train.losses import stop_gate_loss
 
     torch.manual_seed(0)
-    m = ProSimModel(ModelConfig(**{**CFG, "head": HeadKind.GAUSSIAN}, stop_gate=True))
+    m = ProSimModel(tiny_model_config(**{**CFG, "head": HeadKind.GAUSSIAN}, stop_gate=True))
     b = synthetic_batch(1, 3, 10, segment_points=6, future_steps=30, seed=5)
     b.agent_pos[:, 0] = b.agent_pos[:, 0, :1]  # parked for the whole log
     b.agent_pos[:, 1, 21:] = b.agent_pos[:, 1, 20:21]  # moves, then stops for good after step 20

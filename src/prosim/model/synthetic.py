@@ -1,4 +1,5 @@
-"""Synthetic tensor scenes with realistic sizes, as real (validated) :class:`prosim.batch.SceneBatch` es.
+"""Synthetic tensor scenes with realistic sizes, as real (validated) :class:`prosim.batch.SceneBatch` es, and
+:func:`tiny_model_config`, the smallest sensible :class:`prosim.model.ModelConfig`.
 
 For tests and ``prosim bench`` (no data needed). Roads are a grid of straight lanes; agents drive
 along them at plausible speeds; prompts (goals, sketches, action tags) are drawn for a chosen
@@ -8,11 +9,30 @@ fraction of the agents. Deterministic for a seed.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 
 from prosim.batch import SceneBatch, TimeWindow
+from prosim.model.config import ModelConfig
 from prosim.scene.types import AgentType
+
+
+def tiny_model_config(**overrides: Any) -> ModelConfig:
+    """A tiny :class:`ModelConfig` for tests: D = 32, 4 heads, one Encoder / Generator / Policy layer, K = 8
+    neighbours, a 16-wide pose encoding of 4 frequencies; ``overrides`` replace any field (e.g.
+    ``text={"lm_path": "builtin:tiny"}``)."""
+    fields: dict[str, Any] = dict(
+        hidden_dim=32,
+        heads=4,
+        encoder_layers=1,
+        generator_layers=1,
+        policy_layers=1,
+        knn=8,
+        pe_dim=16,
+        pe_frequencies=4,
+    )
+    return ModelConfig(**{**fields, **overrides})
 
 
 def synthetic_batch(
