@@ -249,6 +249,20 @@ def test_text_stage_trains_only_the_text_module_on_text_alone(prompted_batch) ->
     module.teacher_forced_losses(b).total.backward()
     grads = {n for n, p in module.model.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
     assert grads and grads <= trainable and any("mention_proj" in n for n in grads)
+    # a batch without text reaches no trainable parameter: the step is skipped, not a backward error
+    import dataclasses
+
+    from prosim.train.data import TrainBatch
+
+    no_text = dataclasses.replace(prompted_batch, batch=dataclasses.replace(b, text=[None] * len(b.text)))
+    assert isinstance(no_text, TrainBatch)
+    from types import SimpleNamespace
+
+    module._prompted = lambda batch: batch  # keep the batch as given
+    module.log = lambda *args, **kwargs: None  # no Trainer attached
+    module._trainer = SimpleNamespace(optimizers=[SimpleNamespace(param_groups=[{"lr": 1e-3}])])
+    assert module.training_step(no_text, 0) is None
+    assert module.training_step(dataclasses.replace(prompted_batch, batch=b), 0).requires_grad
     with pytest.raises(FormatError, match="matches no trainable parameter"):
         ProSimLightningModule(load_train_config("smoke", [*overrides[:3], "optim.train_only=[text.]"]))
     with pytest.raises(Exception, match="prompt types"):

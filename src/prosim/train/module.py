@@ -47,6 +47,7 @@ from prosim.train.losses import (
     total_loss,
     window_loss,
 )
+from prosim.utils.logonce import warn_counted
 
 log = logging.getLogger(__name__)
 
@@ -508,7 +509,23 @@ def _lightning_module() -> type:
             err = ((self.goal_head(pi) - target) ** 2).sum(-1)
             return (err * m).sum() / m.sum().clamp_min(1.0)
 
-        def training_step(self, tb: TrainBatch, batch_idx: int) -> torch.Tensor:
+        def training_step(self, tb: TrainBatch, batch_idx: int) -> torch.Tensor | None:
+            """The step's loss, or None (the step is skipped, counted in the log) when it reaches no trainable
+            parameter: with ``optim.train_only: [generator.text.]`` a batch whose scenes kept no text."""
+            loss = self._training_loss(tb)
+            if loss.requires_grad:
+                return loss
+            warn_counted(
+                log,
+                "train.no_trainable_path",
+                "%d training steps were skipped: their loss reached no trainable parameter",
+                "a training step's loss reaches no trainable parameter (optim.train_only %s and a batch "
+                "without those prompts?); the step is skipped",
+                list(self.config.optim.train_only),
+            )
+            return None
+
+        def _training_loss(self, tb: TrainBatch) -> torch.Tensor:
             raw = tb.batch
             batch = self._prompted(raw)
             bs = raw.batch_size
