@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from prosim.eval.control_pass import PARKED_LOG_RADIUS_M, ParkedTally
+from prosim.eval.control_pass import PARKED_LOG_RADIUS_M, ParkedTally, _gt_future
 from prosim.synth.embedded import embedded_scenes
 
 
@@ -26,19 +26,20 @@ def test_parked_agents_are_found_in_the_log_and_their_drift_is_measured() -> Non
     pred = np.repeat(log[None], 2, axis=0).astype(np.float64)
     valid = np.ones(pred.shape[:3], dtype=bool)
     valid[:, -1] = False
+    gt, gv = _gt_future(scene, index, 80)
     tally = ParkedTally()
-    tally.add(scene, index, pred, valid)
+    tally.add(scene, index, gt, gv, pred, valid)
     assert tally.n == 2 and tally.drifted == 0 and tally.max_drift <= PARKED_LOG_RADIUS_M
     # one rollout moves the first parked agent by 0.5 m at one step: it drifted; the moving agents never count
     pred[1, 0, 40] += [0.3, 0.4]
     pred[:, 2:4] += 50.0
     again = ParkedTally()
-    again.add(scene, index, pred, valid)
+    again.add(scene, index, gt, gv, pred, valid)
     assert again.n == 2 and again.drifted == 1 and abs(again.max_drift - 0.5) < PARKED_LOG_RADIUS_M
     # an invalid step does not count
     valid[1, 0, 40] = False
     masked = ParkedTally()
-    masked.add(scene, index, pred, valid)
+    masked.add(scene, index, gt, gv, pred, valid)
     assert masked.drifted == 0
     # merging is exact: counts add, the max is the max
     tally.merge(again)

@@ -12,24 +12,13 @@ from hypothesis import strategies as st
 
 from prosim.errors import ConfigError, FormatError, PromptValidationError
 from prosim.model import HeadKind, ModelConfig, PolicyState, PromptAggregation, ProSimModel
-from prosim.model.synthetic import synthetic_batch
+from prosim.model.synthetic import synthetic_batch, tiny_model_config
 
-SMALL = dict(
-    hidden_dim=32,
-    heads=4,
-    encoder_layers=2,
-    generator_layers=1,
-    policy_layers=1,
-    knn=8,
-    future_steps=20,
-    replan_every=10,
-    pe_dim=16,
-    pe_frequencies=4,
-)
+SMALL = dict(encoder_layers=2, future_steps=20, replan_every=10)  # on top of tiny_model_config
 
 
 def small(**kw) -> ModelConfig:
-    return ModelConfig(**{**SMALL, **kw})
+    return tiny_model_config(**{**SMALL, **kw})
 
 
 def model(seed: int = 0, **kw) -> ProSimModel:

@@ -110,20 +110,27 @@ class ParkedTally:
         self.drifted += other.drifted
         self.max_drift = max(self.max_drift, other.max_drift)
 
-    def add(self, scene: Scene, index: np.ndarray, pred: np.ndarray, valid: np.ndarray) -> None:
+    def add(
+        self,
+        scene: Scene,
+        index: np.ndarray,
+        gt: np.ndarray,
+        gt_valid: np.ndarray,
+        pred: np.ndarray,
+        valid: np.ndarray,
+    ) -> None:
         """Score the parked agents among slots ``index`` (-1 = padding) of one scene's rollouts ``pred``
-        ``[M, A, T, 2]`` (scene frame, metres) / ``valid [M, A, T]``."""
-        ci, t = scene.current_index, pred.shape[2]
-        if ci + t >= scene.num_steps:  # the log must cover the whole rollout
-            return
+        ``[M, A, T, 2]`` (scene frame, metres) / ``valid [M, A, T]``, against their logged future ``gt``
+        ``[A, T, 2]`` / ``gt_valid [A, T]`` (:func:`_gt_future`)."""
         ok = index >= 0
         rows = np.where(ok, index, 0)
-        log = scene.agents.position[rows][:, ci : ci + t + 1, :2].astype(np.float64)  # [A, T + 1, 2]
-        logged_still = np.linalg.norm(log - log[:, :1], axis=-1).max(-1) <= PARKED_LOG_RADIUS_M
-        parked = ok & scene.agents.valid[rows][:, ci : ci + t + 1].all(-1) & logged_still & valid.any((0, 2))
+        now = scene.agents.position[rows, scene.current_index, :2].astype(np.float64)[:, None]  # [A, 1, 2]
+        logged_still = np.linalg.norm(gt - now, axis=-1).max(-1) <= PARKED_LOG_RADIUS_M
+        now_ok = scene.agents.valid[rows, scene.current_index]
+        parked = ok & now_ok & gt_valid.all(-1) & logged_still & valid.any((0, 2))
         if not parked.any():
             return
-        d = np.linalg.norm(pred[:, parked] - log[parked][None, :, :1], axis=-1)  # [M, P, T]
+        d = np.linalg.norm(pred[:, parked] - now[parked][None], axis=-1)  # [M, P, T]
         drift = np.where(valid[:, parked], d, 0.0).max(axis=(0, 2))  # [P]
         self.n += int(parked.sum())
         self.drifted += int((drift > PARKED_DRIFT_LIMIT_M).sum())
@@ -284,7 +291,7 @@ def collect_controllability(
                     acc_ratio[r].add(c, pred, gt[None], gv[None], pv)
                 if r is None or (r == main and c == all_key):
                     stats.parked.setdefault(c, ParkedTally()).add(
-                        scene, np.asarray(ro.agent_index[b]), pred, pv
+                        scene, np.asarray(ro.agent_index[b]), gt, gv, pred, pv
                     )
                 if (r is None or r == main) and c in follow_keys:
                     target = pools[i].sample(uncond_target if r is None else c, main)

@@ -58,7 +58,6 @@ class PolicyOutput:
         mode_logits: ``[B', A, modes]`` (mixture) or None; mode: ``[B', A]`` chosen mode or None.
         stop_logit: ``[B', A]`` logit that the agent stays where it is over the next ``replan_every`` steps
             (``ModelConfig.stop_gate``), or None.
-        stopped: ``[B', A]`` bool, agents held at their pose by the stop gate this re-plan, or None.
         stop_eligible: ``[B', A]`` bool, driven agents slower than ``stop_speed`` (those the gate can hold),
             or None.
     """
@@ -70,7 +69,6 @@ class PolicyOutput:
     mode_logits: torch.Tensor | None = None
     mode: torch.Tensor | None = None
     stop_logit: torch.Tensor | None = None
-    stopped: torch.Tensor | None = None
     stop_eligible: torch.Tensor | None = None
 
 
@@ -246,7 +244,7 @@ class Policy(nn.Module):
         else:
             delta = mu
         delta = delta[..., : cfg.replan_every, :] * driven[..., None, None]
-        stop_logit = stopped = eligible = None
+        stop_logit = eligible = None
         if self.stop_head is not None:
             stop_logit = self.stop_head(x)[..., 0]
             eligible = (torch.linalg.vector_norm(velocity, dim=-1) < cfg.stop_speed) & driven.bool()
@@ -266,4 +264,4 @@ class Policy(nn.Module):
                 cfg.max_steer,
                 cfg.wheelbase_ratio,
             )
-        return PolicyOutput(traj, delta, mean, log_std, mode_logits, mode, stop_logit, stopped, eligible)
+        return PolicyOutput(traj, delta, mean, log_std, mode_logits, mode, stop_logit, eligible)

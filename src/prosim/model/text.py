@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -65,7 +65,7 @@ log = logging.getLogger(__name__)
 
 _REF = re.compile(r"<A_?(\d+)>")
 EGO_TOKEN = "<ego>"
-_MENTION = re.compile(r"<A_?(\d+)>|<ego>")
+_MENTION = re.compile(f"{_REF.pattern}|{re.escape(EGO_TOKEN)}")  # an agent reference or <ego>
 #: the one tokenizer token every ``<Ai>`` reference is replaced by (its slot is kept aside)
 AGENT_REF_TOKEN = "<|prosim_agent|>"
 #: slot code of ``<ego>`` in :meth:`TextConditioner.encode` (resolved to the SDC slot in ``forward``)
@@ -188,11 +188,11 @@ class TextConditioner(nn.Module):
             #: per-sentence key/value caches (CACHED_PREFIX) or per-mention readings (MENTION_POOL)
             self.prefix_cache = PrefixCache(int(config.prefix_cache_mb) * 2**20)
             weight = self._embed.weight.detach()
-            self._code_scale = 1.0
             base = [weight.double().sum().item()]
             base += [float(ly.self_attn.k_proj.weight.detach().double().sum()) for ly in self._decoder.layers]
             self._lm_id = (str(config.lm_path), len(self._decoder.layers), hash(tuple(base)))
         if config.fusion is TextFusion.CACHED_PREFIX:
+            self._code_scale = 1.0
             self.slot_proj = nn.Linear(hidden, hidden, bias=False)  # the learned slot embedding W_slot c_i
             with torch.no_grad():
                 self.slot_proj.weight.copy_(torch.eye(hidden))
@@ -387,21 +387,36 @@ class TextConditioner(nn.Module):
     def _sentence_kv(self, sentences: Sequence[str]) -> list[list[tuple[Tensor, Tensor]]]:
         """Per sentence, per layer ``(k [g, L, d], v [g, L, d])``: from the cache, the missing ones built in
         one batch by the frozen LM (LoRA off, no gradient) and stored."""
-        keys = [self._sentence_key(s) for s in sentences]
-        found: dict[tuple[Any, ...], list[tuple[Tensor, Tensor]]] = {}
-        missing: list[int] = []
-        first = {key: j for j, key in reversed(list(enumerate(keys)))}  # each distinct sentence once
-        for key, j in sorted(first.items(), key=lambda kv: kv[1]):
+        return self._through_cache(
+            [self._sentence_key(s) for s in sentences],
+            sentences,
+            self._build_sentences,
+            lambda kv: sum(k.nbytes + v.nbytes for k, v in kv),
+        )
+
+    def _through_cache(
+        self,
+        keys: Sequence[tuple[Any, ...]],
+        items: Sequence[str],
+        build: Callable[[list[str]], list[Any]],
+        nbytes: Callable[[Any], int],
+    ) -> list[Any]:
+        """The entries of ``keys`` from :attr:`prefix_cache`; the missing ones built from their ``items`` in
+        one ``build`` call (each distinct key once, in order of first occurrence) and stored."""
+        found: dict[tuple[Any, ...], Any] = {}
+        missing: dict[tuple[Any, ...], int] = {}
+        for j, key in enumerate(keys):
+            if key in found or key in missing:
+                continue
             hit = self.prefix_cache.get(key)
             if hit is None:
-                missing.append(j)
+                missing[key] = j
             else:
                 found[key] = hit
         if missing:
-            built = self._build_sentences([sentences[j] for j in missing])
-            for j, kv in zip(missing, built):
-                found[keys[j]] = kv
-                self.prefix_cache.put(keys[j], kv, sum(k.nbytes + v.nbytes for k, v in kv))
+            for key, value in zip(missing, build([items[j] for j in missing.values()])):
+                found[key] = value
+                self.prefix_cache.put(key, value, nbytes(value))
         return [found[k] for k in keys]
 
     def _build_sentences(self, sentences: Sequence[str]) -> list[list[tuple[Tensor, Tensor]]]:
@@ -549,22 +564,7 @@ class TextConditioner(nn.Module):
         """``[n, 2H]`` float32: per reading, the frozen LM's last-token and mean final hidden states (from the
         cache; the missing ones built in one padded batch, no gradient, and stored)."""
         keys = [self._reading_key(r) for r in readings]
-        found: dict[tuple[Any, ...], Tensor] = {}
-        missing: dict[tuple[Any, ...], int] = {}  # each distinct reading once
-        for j, key in enumerate(keys):
-            if key in found or key in missing:
-                continue
-            hit = self.prefix_cache.get(key)
-            if hit is None:
-                missing[key] = j
-            else:
-                found[key] = hit
-        if missing:
-            built = self._build_readings([readings[j] for j in missing.values()])
-            for key, feat in zip(missing, built):
-                found[key] = feat
-                self.prefix_cache.put(key, feat, feat.nbytes)
-        return torch.stack([found[k] for k in keys])
+        return torch.stack(self._through_cache(keys, readings, self._build_readings, lambda f: f.nbytes))
 
     def _build_readings(self, readings: Sequence[str]) -> list[Tensor]:
         limit = int(self.config.max_sentence_tokens)

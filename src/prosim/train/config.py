@@ -178,6 +178,12 @@ class LossConfig:
     stop_gate: float = 0.0
     stop_radius: float = 0.1
 
+    def __post_init__(self) -> None:
+        if not self.stop_gate >= 0:
+            raise ConfigError(f"expected a weight >= 0, got {self.stop_gate!r}", field="loss.stop_gate")
+        if not self.stop_radius > 0:
+            raise ConfigError(f"expected a radius > 0 m, got {self.stop_radius!r}", field="loss.stop_radius")
+
 
 @dataclass(frozen=True)
 class OptimConfig:
@@ -263,12 +269,6 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         windows = self.trainer.rollout in (RolloutMode.TEACHER_FORCED, RolloutMode.SELF_FORCED)
-        if self.loss.stop_gate < 0 or self.loss.stop_radius <= 0:
-            raise ConfigError(
-                f"expected stop_gate >= 0 and stop_radius > 0 m, got {self.loss.stop_gate!r} / "
-                f"{self.loss.stop_radius!r}",
-                field="loss.stop_gate",
-            )
         if self.loss.stop_gate and not (self.model.stop_gate and windows):
             raise ConfigError(
                 "loss.stop_gate trains the stop gate: it needs model.stop_gate and a teacher_forced or "

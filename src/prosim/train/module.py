@@ -203,19 +203,19 @@ def _keep_one_type(
     types = ["goal_mask", "sketch_mask", "action_mask", "text"] + (
         ["interaction_mask"] if has_interactions else []
     )
+    drop: dict[str, list[int]] = {name: [] for name in types}  # the scenes each type is dropped from
     for b in range(len(upd["text"])):
-        if rng.random() >= prob:
-            continue
-        chosen = types[int(rng.integers(len(types)))]
-        for name in types:
-            if name == chosen:
-                continue
-            if name == "text":
-                upd["text"] = [None if i == b else t for i, t in enumerate(upd["text"])]
-            else:
-                mask = upd[name].clone()
-                mask[b] = False
-                upd[name] = mask
+        if rng.random() < prob:
+            chosen = types[int(rng.integers(len(types)))]
+            for name in types:
+                if name != chosen:
+                    drop[name].append(b)
+    for name, scenes in drop.items():
+        if name == "text":
+            upd["text"] = [None if i in scenes else t for i, t in enumerate(upd["text"])]
+        elif scenes:
+            upd[name] = upd[name].clone()
+            upd[name][scenes] = False
 
 
 def _subsample(text: str | None, k: int, rng: np.random.Generator) -> str | None:
@@ -306,9 +306,8 @@ def teacher_forced_windows(
     # the log's own motion over the executed steps of each window, from its position just before the start
     still_idx = starts[:, None] - 1 + torch.arange(k + 1, device=dev)[None]  # [J, k + 1], in the log
     still_xy = rows(batch.agent_pos, still_idx.clamp_max(last))
-    still_ok = rows(batch.agent_valid.bool(), still_idx.clamp_max(last)).all(-1) & bool(
-        int(still_idx.max()) <= last  # always true for T = J * k future steps; guards a shorter batch
-    )
+    still_in = (still_idx <= last).all(-1).repeat(b)[:, None]  # [B*J, 1]: the window inside the log
+    still_ok = rows(batch.agent_valid.bool(), still_idx.clamp_max(last)).all(-1) & still_in
     still_move = (still_xy - still_xy[:, :, :1]).norm(dim=-1).amax(-1)  # [B*J, A] metres
     target = {
         "xy": frames.to_local(gt_xy, p0.unsqueeze(-2), h0.unsqueeze(-1)),
