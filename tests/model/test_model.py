@@ -116,7 +116,9 @@ def _transform(batch, theta: float, tx: float, ty: float):
     seed=st.integers(0, 3),
 )
 def test_rollout_invariant_to_rigid_transform(theta: float, tx: float, ty: float, seed: int) -> None:
-    m = model(seed=seed, kinematic=bool(seed % 2)).double()
+    m = model(
+        seed=seed, kinematic=bool(seed % 2), knn_agents=3 * (seed // 2), heading_from_motion=seed in (1, 2)
+    ).double()
     b = synthetic_batch(1, 5, 24, segment_points=6, prompt_fraction=0.7, seed=seed, dtype=torch.float64)
     tb, rot, shift = _transform(b, theta, tx, ty)
     with torch.no_grad():
@@ -254,6 +256,8 @@ def test_config_validation() -> None:
         ModelConfig(aggregation="median")
     with pytest.raises(ConfigError, match="unknown"):
         ModelConfig.from_dict({"hidden": 3})
+    with pytest.raises(ConfigError, match="knn_agents"):
+        ModelConfig(knn_agents=-1)
     cfg = ModelConfig(aggregation="mean", head="mixture")
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
     assert cfg.aggregation is PromptAggregation.MEAN

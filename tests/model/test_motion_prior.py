@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
+from prosim.errors import ConfigError
 from prosim.model import ProSimModel
 from prosim.model.config import HeadKind, MotionPrior
 from prosim.model.synthetic import synthetic_batch, tiny_model_config
@@ -164,3 +166,42 @@ def test_stop_gate_is_validated_and_absent_by_default() -> None:
     assert ProSimModel(tiny_model_config(**SMALL)).policy.stop_head is None
     with pytest.raises(ConfigError, match="stop_speed"):
         tiny_model_config(**SMALL, stop_gate=True, stop_speed=-1.0)
+
+
+def test_motion_heading_points_along_the_plan_and_keeps_reversing_and_slow_agents() -> None:
+    from prosim.model.policy import motion_heading
+
+    k = 5
+    t = torch.arange(1, k + 1, dtype=torch.float32)
+    xy = torch.stack(
+        [
+            torch.stack([t, 0.5 * t], -1),  # forwards, at atan(0.5), planned heading 0.1 rad
+            torch.stack([-t, torch.zeros(k)], -1),  # reversing along -x, planned heading 0
+            torch.stack([0.01 * t, torch.zeros(k)], -1),  # 0.1 m/s: too slow to set the heading
+            torch.stack([t, t], -1),  # a pedestrian-like agent that is not applied
+        ]
+    )[None]
+    plan = torch.tensor([0.1, 0.0, 0.3, -1.0])[None, :, None].expand(1, 4, k)
+    apply = torch.tensor([[True, True, True, False]])
+    out = motion_heading(torch.zeros(1, 4, 2), xy, plan, apply, min_step=0.1)
+    assert torch.allclose(out[0, 0], torch.full((k,), float(torch.atan(torch.tensor(0.5)))))
+    assert float(out[0, 1].abs().max()) < 1e-6  # reversing: still facing +x
+    assert torch.equal(out[0, 2], plan[0, 2]) and torch.equal(out[0, 3], plan[0, 3])
+
+
+def test_heading_from_motion_aligns_every_driven_vehicle_with_its_motion() -> None:
+    torch.manual_seed(0)
+    m = ProSimModel(tiny_model_config(**SMALL, heading_from_motion=True, plan_horizon=30)).eval()
+    b = synthetic_batch(2, 5, 20, segment_points=6, prompt_fraction=0.5, seed=2)
+    with torch.no_grad():
+        ro = m.rollout(b, 1, temperature=0.0)
+    pos, head, valid = ro.position[:, 0], ro.heading[:, 0], ro.valid[:, 0]
+    step = torch.diff(pos, dim=-2)
+    fast = (torch.linalg.vector_norm(step, dim=-1) >= 0.1) & valid[..., 1:] & valid[..., :-1]
+    fast &= (b.agent_type != 2)[..., None]  # pedestrians keep the plan's heading
+    along = torch.atan2(step[..., 1], step[..., 0])
+    err = torch.remainder(along - head[..., 1:] + torch.pi, 2 * torch.pi) - torch.pi
+    err = torch.minimum(err.abs(), torch.pi - err.abs())  # reversing agents face the other way
+    assert bool(fast.any()) and float(err[fast].max()) < 1e-4
+    with pytest.raises(ConfigError, match="heading_motion_speed"):
+        tiny_model_config(heading_motion_speed=0.0)

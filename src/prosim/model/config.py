@@ -78,7 +78,12 @@ class ModelConfig:
         generator_layers: MHSA'/MHCA' layer pairs of the policy-token Generator.
         policy_layers: position-aware cross-attention layers of the Policy.
         heads: attention heads (``hidden_dim`` must be divisible by it).
-        knn: K, neighbours each token / query attends to (clipped to the number of tokens).
+        knn: K, neighbours each token / query attends to (clipped to the number of tokens): the K nearest
+            of all map and agent tokens, or, with ``knn_agents``, the K nearest map tokens.
+        knn_agents: 0 (as in the paper) or the number of nearest *agent* tokens every Encoder token,
+            Generator query and Policy query attends to besides its ``knn`` nearest map tokens. Map tokens
+            are dense: with one shared K = 16 an agent saw 1.8 of the 5.4 agents within 30 m on average,
+            and 13 % of agents did not see their nearest neighbour.
         ffn_mult: feed-forward width as a multiple of D.
         pe_frequencies: Fourier frequencies per axis of the relative-pose encoding.
         pe_dim: width of the relative-pose encoding's hidden layer (the PE MLP's output layer is
@@ -124,6 +129,12 @@ class ModelConfig:
             so without it a parked car creeps by the plan's jitter at every re-plan.
         stop_speed: m/s; only agents slower than this can be held (a moving agent is never stopped dead).
         min_log_std: lower clamp of predicted log standard deviations.
+        heading_from_motion: the heading of every driven vehicle and cyclist follows its planned motion:
+            at each step where it moves at least ``heading_motion_speed`` it points along that step's
+            displacement (:func:`prosim.model.policy.motion_heading`). The plan's own heading channel drifts
+            from the direction of motion in closed loop (1.2 deg after 0.6 s, 3.0 deg after 7.6 s on held-out
+            SUMO; the log: 0), so cars slid sideways and every later re-plan frame was rotated.
+        heading_motion_speed: m/s, the slowest motion whose direction sets the heading.
         kinematic: project vehicle plans onto a kinematic bicycle model (off, as in the paper).
         max_steer: radians, steering limit of the bicycle projection.
         wheelbase_ratio: wheelbase as a fraction of the vehicle length.
@@ -138,6 +149,7 @@ class ModelConfig:
     policy_layers: int = 2
     heads: int = 8
     knn: int = 32
+    knn_agents: int = 0
     ffn_mult: int = 2
     pe_frequencies: int = 8
     pe_dim: int = 64
@@ -164,6 +176,8 @@ class ModelConfig:
     stop_gate: bool = False
     stop_speed: float = 0.5
     min_log_std: float = -7.0
+    heading_from_motion: bool = False
+    heading_motion_speed: float = 1.0
     kinematic: bool = False
     max_steer: float = 0.6
     wheelbase_ratio: float = 0.6
@@ -196,7 +210,7 @@ class ModelConfig:
         )
         check_ints(
             self,
-            ("encoder_layers", "generator_layers", "policy_layers", "prior_velocity_steps"),
+            ("encoder_layers", "generator_layers", "policy_layers", "prior_velocity_steps", "knn_agents"),
             minimum=0,
             prefix="",
         )
@@ -219,6 +233,10 @@ class ModelConfig:
             )
         if self.dt <= 0 or self.temperature < 0:
             raise ConfigError("dt must be > 0 and temperature >= 0", field="dt/temperature")
+        if not self.heading_motion_speed > 0:
+            raise ConfigError(
+                f"expected a speed > 0 m/s, got {self.heading_motion_speed!r}", field="heading_motion_speed"
+            )
         if not self.stop_speed >= 0:
             raise ConfigError(f"expected a speed >= 0 m/s, got {self.stop_speed!r}", field="stop_speed")
 

@@ -15,7 +15,7 @@ from torch import nn
 
 from prosim.model.attention import PositionAwareBlock, RelPoseEncoder, relative_pose
 from prosim.model.config import ModelConfig
-from prosim.model.knn import knn
+from prosim.model.knn import knn_map_agents
 from prosim.scene import frames
 
 #: metres; local coordinates are divided by this before the point MLPs
@@ -221,7 +221,7 @@ class SceneEncoder(nn.Module):
             agent_static,
         )
         b = map_points.shape[0]
-        pairs = (map_points.shape[1] + agent_pos.shape[1]) * self.cfg.knn
+        pairs = (map_points.shape[1] + agent_pos.shape[1]) * (self.cfg.knn + self.cfg.knn_agents)
         chunk = max(1, CPU_CHUNK_PAIRS // max(1, pairs))
         if map_points.device.type != "cpu" or b <= chunk:
             return self._forward(*args)
@@ -252,7 +252,7 @@ class SceneEncoder(nn.Module):
         head = torch.cat([mhead, ahead], 1)
         mask = torch.cat([mmask, amask], 1)
         if self.layers:
-            idx, nvalid = knn(pos, pos, mask, self.cfg.knn)
+            idx, nvalid = knn_map_agents(pos, mpos, mmask, apos, amask, self.cfg.knn, self.cfg.knn_agents)
             pe = self.pe(relative_pose(pos, head, pos, head, idx))  # once, shared by all layers
             for layer in self.layers:
                 feat = layer(feat, idx, nvalid, pe)

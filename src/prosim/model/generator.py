@@ -22,7 +22,7 @@ from prosim.errors import ConfigError
 from prosim.model.attention import PositionAwareBlock, RelPoseEncoder, relative_pose
 from prosim.model.config import ModelConfig
 from prosim.model.encoder import SceneTokens
-from prosim.model.knn import knn
+from prosim.model.knn import knn, knn_map_agents
 from prosim.model.prompt_encoders import PromptEncoder
 
 
@@ -72,9 +72,10 @@ class PolicyTokenGenerator(nn.Module):
         pe_s = self.pe(relative_pose(pos, heading, pos, heading, idx_s))
         tpos = torch.cat([tokens.map_pos, tokens.agent_pos], 1)
         thead = torch.cat([tokens.map_heading, tokens.agent_heading], 1)
-        tmask = torch.cat([tokens.map_mask, tokens.agent_mask], 1)
         tfeat = torch.cat([tokens.map_feat, tokens.agent_feat], 1)
-        idx_c, val_c = knn(pos, tpos, tmask, k)
+        idx_c, val_c = knn_map_agents(
+            pos, tokens.map_pos, tokens.map_mask, tokens.agent_pos, tokens.agent_mask, k, self.cfg.knn_agents
+        )
         pe_c = self.pe(relative_pose(pos, heading, tpos, thead, idx_c))
         for sa, ca in zip(self.self_layers, self.cross_layers):
             q = sa(q, idx_s, val_s, pe_s)

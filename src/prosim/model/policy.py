@@ -18,7 +18,7 @@ from torch import nn
 
 from prosim.model.attention import PositionAwareBlock, RelPoseEncoder, relative_pose
 from prosim.model.config import HeadKind, ModelConfig, MotionPrior, PlanNoise
-from prosim.model.knn import knn
+from prosim.model.knn import knn_map_agents
 from prosim.model.prompt_encoders import PromptTensors, ReplanPromptEncoder, fourier
 from prosim.scene import frames
 from prosim.scene.types import AgentType
@@ -123,6 +123,30 @@ def bicycle_projection(
     return torch.where(apply[..., None, None], proj, traj)
 
 
+def motion_heading(
+    p0: torch.Tensor, xy: torch.Tensor, heading: torch.Tensor, apply: torch.Tensor, min_step: float
+) -> torch.Tensor:
+    """Headings along the planned motion: a vehicle points where it moves.
+
+    At every step where an ``apply`` agent moves at least ``min_step`` metres, the heading becomes the
+    direction of that step's displacement (flipped by pi when the plan's own heading points backwards,
+    i.e. reversing); elsewhere the plan's heading is kept.
+
+    Args:
+        p0: ``[B, A, 2]`` start positions; xy ``[B, A, k, 2]`` planned positions; heading ``[B, A, k]``
+            the plan's headings (radians); apply ``[B, A]`` bool; min_step: metres per step.
+    Returns:
+        ``[B, A, k]`` radians, scene frame.
+    """
+    step = xy - torch.cat([p0.unsqueeze(-2), xy[..., :-1, :]], -2)
+    moving = (torch.linalg.vector_norm(step, dim=-1) >= min_step) & apply.unsqueeze(-1)
+    safe = torch.where(moving.unsqueeze(-1), step, torch.ones_like(step))  # no atan2(0, 0) gradient
+    along = torch.atan2(safe[..., 1], safe[..., 0])
+    backwards = frames.wrap(along - heading).abs() > 0.5 * torch.pi
+    along = frames.wrap(along + backwards.to(along.dtype) * torch.pi)
+    return torch.where(moving, along, heading)
+
+
 class Policy(nn.Module):
     """Cross-attention layers + stochastic head. The agent-token encoder is passed in (shared)."""
 
@@ -200,8 +224,7 @@ class Policy(nn.Module):
         if self.layers:
             tpos = torch.cat([map_pos, agent_pos], 1)
             thead = torch.cat([map_heading, agent_heading], 1)
-            tmask = torch.cat([map_mask, agent_ok], 1)
-            idx, valid = knn(pos, tpos, tmask, cfg.knn)
+            idx, valid = knn_map_agents(pos, map_pos, map_mask, agent_pos, agent_ok, cfg.knn, cfg.knn_agents)
             pe = self.pe(relative_pose(pos, heading, tpos, thead, idx))
             for layer, mkv in zip(self.layers, map_kv):
                 x = layer(
@@ -253,7 +276,16 @@ class Policy(nn.Module):
         # accumulate per-step deltas in the frame of the re-plan pose
         local = torch.cumsum(delta, dim=-2)
         xy = frames.to_global(local[..., :2], pos.unsqueeze(-2), heading.unsqueeze(-1))
-        traj = torch.cat([xy, frames.wrap(heading.unsqueeze(-1) + local[..., 2]).unsqueeze(-1)], -1)
+        plan_heading = frames.wrap(heading.unsqueeze(-1) + local[..., 2])
+        if cfg.heading_from_motion:
+            plan_heading = motion_heading(
+                pos,
+                xy,
+                plan_heading,
+                driven & (agent_type != int(AgentType.PEDESTRIAN)),
+                cfg.heading_motion_speed * cfg.dt,
+            )
+        traj = torch.cat([xy, plan_heading.unsqueeze(-1)], -1)
         if cfg.kinematic:
             traj = bicycle_projection(
                 pos,
