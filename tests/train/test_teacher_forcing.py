@@ -84,6 +84,31 @@ def test_window_loss_picks_the_best_mode_and_learns() -> None:
     assert float(window_loss(mean, torch.zeros_like(mean), None, bad, torch.zeros(n, a, k), valid).ade) < 1e-5
 
 
+def test_window_loss_weighs_lateral_error_and_executed_steps() -> None:
+    n, a, k = 1, 1, 8
+    target = torch.zeros(n, a, k, 2)
+    heading, valid = torch.zeros(n, a, k), torch.ones(n, a, k, dtype=torch.bool)
+
+    def fit(dx: float, dy: float, first: bool, **weights: float) -> float:
+        mean = torch.zeros(n, a, k, 3)
+        mean[..., 0 if first else 4, 0], mean[..., 0 if first else 4, 1] = (
+            dx,
+            dy,
+        )  # an offset from that step on
+        ls = torch.zeros_like(mean)
+        return float(window_loss(mean, ls, None, target, heading, valid, **weights).position_nll)
+
+    huber = 0.5 * 0.3**2  # per step and axis (|error| 0.3 m < huber_delta); the mean is over k steps
+    base = fit(0.0, 0.0, True)
+    assert abs(fit(0.3, 0.0, True) - fit(0.0, 0.3, True)) < 1e-6  # isotropic by default
+    assert abs(fit(0.0, 0.3, True, lateral_weight=4.0) - fit(0.0, 0.3, True) - 3 * huber) < 1e-5
+    assert abs(fit(0.3, 0.0, True, lateral_weight=4.0) - fit(0.3, 0.0, True)) < 1e-6
+    # an error from step 4 on: steps 4 and 5 are executed (executed_steps=6) and weigh 3, steps 6 and 7 weigh 1
+    extra = fit(0.3, 0.0, False, executed_steps=6, executed_weight=3.0) - fit(0.3, 0.0, False)
+    assert abs(extra - 2 * (3.0 - 1.0) * huber / k) < 1e-5
+    assert fit(0.0, 0.0, True, lateral_weight=4.0, executed_steps=6, executed_weight=3.0) == base
+
+
 def test_window_collision_and_offroad_losses_penalise_the_executed_plan() -> None:
     """``loss.window_collision`` adds the collision loss of the window plans to the optimised total, with a
     gradient into the Policy; with both weights 0 nothing is added."""

@@ -135,3 +135,12 @@ def test_the_stop_gate_needs_its_loss_and_a_window_rollout() -> None:
     assert cfg.model.stop_gate and cfg.loss.stop_gate == 1.0
     with pytest.raises(ConfigError, match="single_type_prob"):
         load_train_config("default_model", ["data.single_type_prob=1.5"])
+
+
+def test_window_fit_weights_must_be_positive() -> None:
+    for name in ("lateral_weight", "executed_weight"):
+        with pytest.raises(ConfigError) as err:
+            load_train_config("default_model", [f"loss.{name}=0"])
+        assert err.value.field == f"loss.{name}"
+    cfg = load_train_config("default_model", ["loss.lateral_weight=4", "loss.executed_weight=20"])
+    assert (cfg.loss.lateral_weight, cfg.loss.executed_weight) == (4.0, 20.0)

@@ -155,6 +155,10 @@ class LossConfig:
             offroad losses of every window's plan (the mean, or the most likely mode): collision over its
             executed ``replan_every`` steps, offroad at the last of them, all agents of a window planned
             from the same state. 0 = off. The closed-loop rollout uses ``collision`` / ``offroad``.
+        lateral_weight: teacher- / self-forced only: weight of the lateral component (across the heading at
+            the window start) of each window's plan fit; the longitudinal component has weight 1.
+        executed_weight: teacher- / self-forced only: weight of the plan fit at the steps the closed loop
+            executes before it re-plans (the first ``model.replan_every`` of each window); later steps 1.
         stop_gate: teacher- / self-forced only: weight of the binary cross-entropy of the model's stop gate
             (``model.stop_gate``; required with it), over the windows' agents slower than
             ``model.stop_speed``. stop_radius: metres; its target: the logged agent stays within this of
@@ -177,8 +181,14 @@ class LossConfig:
     window_offroad: float = 0.0
     stop_gate: float = 0.0
     stop_radius: float = 0.1
+    lateral_weight: float = 1.0
+    executed_weight: float = 1.0
 
     def __post_init__(self) -> None:
+        for name in ("lateral_weight", "executed_weight"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0):
+                raise ConfigError(f"expected a weight > 0, got {value!r}", field=f"loss.{name}")
         if not self.stop_gate >= 0:
             raise ConfigError(f"expected a weight >= 0, got {self.stop_gate!r}", field="loss.stop_gate")
         if not self.stop_radius > 0:

@@ -135,6 +135,9 @@ def window_loss(
     mode_weight: float = 1.0,
     min_scale: float = 0.05,
     huber_delta: float = 1.0,
+    lateral_weight: float = 1.0,
+    executed_steps: int = 0,
+    executed_weight: float = 1.0,
 ) -> WindowLoss:
     """Winner-takes-all likelihood of k-step plans against logged windows, in the re-plan frame.
 
@@ -146,6 +149,10 @@ def window_loss(
             logged heading minus the start heading (radians, wrapped).
         valid: ``[N, A, k]`` bool, the log valid at the step and the agent driven from a valid start.
         min_scale: metres, floor of the Laplace scale ``exp(log_std)`` (a parked agent's error is ~0).
+        lateral_weight: weight of the plan fit's lateral (y, across the re-plan heading) component; the
+            longitudinal one has weight 1.
+        executed_steps, executed_weight: the first ``executed_steps`` steps of each window (those the
+            closed loop executes before it re-plans) weigh ``executed_weight`` in the plan fit, the rest 1.
     Returns:
         :class:`WindowLoss`: a Huber loss on the best mode's cumulative positions (best = smallest mean
         displacement over the valid steps) plus the Laplace negative log-likelihood of its (detached) error
@@ -165,7 +172,12 @@ def window_loss(
     err = best_plan[..., :2] - target_xy
     # the plan is fitted scale-free (Huber); the Laplace scale is fitted to the detached error, so that
     # near-exact agents (parked: error ~0, scale at its floor) do not swamp the gradient of the plan
-    fit = F.huber_loss(err, torch.zeros_like(err), reduction="none", delta=huber_delta).sum(-1)
+    fit_xy = F.huber_loss(err, torch.zeros_like(err), reduction="none", delta=huber_delta)
+    fit = fit_xy[..., 0] + lateral_weight * fit_xy[..., 1]
+    if executed_steps > 0 and executed_weight != 1.0:
+        step_weight = torch.ones(err.shape[-2], dtype=err.dtype, device=err.device)
+        step_weight[:executed_steps] = executed_weight
+        fit = fit * step_weight
     scale = torch.exp(best_ls[..., :2]).clamp_min(min_scale)
     nll = fit + (err.detach().abs() / scale + torch.log(scale)).sum(-1)  # [N, A, k]
     dh = torch.atan2(

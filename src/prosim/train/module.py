@@ -451,6 +451,9 @@ def _lightning_module() -> type:
                 c.mode_weight,
                 c.min_scale,
                 c.huber_delta,
+                c.lateral_weight,
+                self.model.config.replan_every,
+                c.executed_weight,
             )
             if c.window_collision or c.window_offroad:
                 wl = self._window_safety(wl, batch, edges, ctx, state, out)
