@@ -67,8 +67,8 @@ def test_gym_make(scene):
     assert info["step"] == 0 and not info["collision"]
 
 
-def _episode(scene, accel: float, seed: int = 0, steps: int = 80):
-    env = ProsimAVEnv(scene, config=EnvConfig(episode_steps=steps))
+def _episode(scene, accel: float, seed: int = 0, steps: int = 80, policy: str = "idm"):
+    env = ProsimAVEnv(scene, config=EnvConfig(policy=policy, episode_steps=steps))
     obs, info = env.reset(seed=seed)
     infos, rewards, done = [info], [], False
     while not done:
@@ -85,9 +85,9 @@ def _travel(rollout, slot: int) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=-1).sum())
 
 
-def test_follower_reacts_to_braking_ego(scene, follower):
-    normal, info_n, _ = _episode(scene, 0.0)
-    braking, info_b, _ = _episode(scene, -8.0)
+def _check_follower_reacts_to_braking_ego(scene, follower, policy: str) -> None:
+    normal, info_n, _ = _episode(scene, 0.0, policy=policy)
+    braking, info_b, _ = _episode(scene, -8.0, policy=policy)
     ids = list(normal.agent_ids[0])
     f, sdc = ids.index(follower), int(normal.sdc_slot[0])
     assert _travel(braking, sdc) < 0.2 * _travel(normal, sdc)  # the ego really stopped
@@ -97,6 +97,20 @@ def test_follower_reacts_to_braking_ego(scene, follower):
     # agents far from the ego are not affected by its braking within the episode's first step
     assert np.allclose(normal.position[0, 0, :, 0], braking.position[0, 0, :, 0], atol=1e-4)
     assert info_n[-1]["goal_progress"] > info_b[-1]["goal_progress"]
+
+
+def test_follower_reacts_to_braking_ego(scene, follower):
+    """The env feeds the ego's state to the other agents at every re-plan (IDM as the reactive reference)."""
+    _check_follower_reacts_to_braking_ego(scene, follower, "idm")
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the shipped checkpoint's follower does not slow down for a braking ego (measured: it travels "
+    "109 m against 103 m behind a cruising ego); remove this marker when a model that does ships",
+)
+def test_the_shipped_model_follower_reacts_to_braking_ego(scene, follower):
+    _check_follower_reacts_to_braking_ego(scene, follower, "default")
 
 
 def test_reset_is_deterministic(scene):
@@ -130,7 +144,7 @@ def test_observation_is_ego_frame(scene, follower):
 
 
 def test_collision_and_offroad_reported(scene, follower):
-    env = ProsimAVEnv(scene, config=EnvConfig(action=ActionMode.POSE, episode_steps=40))
+    env = ProsimAVEnv(scene, config=EnvConfig(policy="idm", action=ActionMode.POSE, episode_steps=40))
     env.reset(seed=0)
     collided, offroad = False, False
     for _ in range(40):  # drive backwards into the follower

@@ -22,7 +22,10 @@ from prosim.sim.prompt_changes import applied_prompts
 
 SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenarios").glob("*.json"))
 NAMES = [p.stem for p in SCENARIOS]
-CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))
+CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
+#: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts (measured:
+#: cut-in goal missed by 3.1 m, hard-brake lead by 12.7 m, pedestrian by 4.8 m; the unprotected left passes)
+SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "pedestrian_crossing"}
 
 
 def _episode(env: ProsimAVEnv, steps: int = 80) -> dict:
@@ -67,6 +70,7 @@ def test_four_scenarios_are_shipped_and_name_their_scenes():
 @pytest.mark.parametrize("path", SCENARIOS, ids=NAMES)
 def test_each_scenario_fires_its_trigger_once_with_the_shipped_model(path):
     env = ProsimAVEnv.from_scenario(path, CONFIG)  # the shipped checkpoint drives everyone but the ego
+    assert env.policy_info is not None and env.policy_info.kind == "checkpoint"
     info = _episode(env)
     events = info["prompt_events"]
     names = [t.name for t in env.prompts[0].triggers]
@@ -86,13 +90,23 @@ def test_a_goal_following_policy_passes_the_scorer_on_each_triggered_goal(path, 
     assert goals and all(s.passed for s in goals), [(s.agents, s.value) for s in goals]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the shipped checkpoint does not follow prompts given mid-rollout (measured with the Gaussian-head "
-    "model: goals missed by 5-23 m, action-tag agreement 0; it never trained with prompt changes); remove this "
-    "marker when a model that does ships",
+@pytest.mark.parametrize(
+    "path",
+    [
+        pytest.param(
+            p,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="the shipped checkpoint misses this triggered prompt (it never trained with prompts "
+                "given mid-rollout); remove the name from SHIPPED_MISSES when a model that follows it ships",
+            )
+            if p.stem in SHIPPED_MISSES
+            else (),
+        )
+        for p in SCENARIOS
+    ],
+    ids=NAMES,
 )
-@pytest.mark.parametrize("path", SCENARIOS, ids=NAMES)
 def test_the_shipped_model_passes_the_scorer_on_each_triggered_agent(path):
     env = ProsimAVEnv.from_scenario(path, CONFIG)
     _episode(env)

@@ -88,7 +88,8 @@ class EnvConfig:
     Attributes:
         policy: who drives the other agents: any spec of the policy registry (:mod:`prosim.policies`): a
             checkpoint path or run directory, ``"default"`` / ``"prosim"``, ``"untrained"``, or a baseline
-            name (``"idm"``, ``"const-velocity"``, ``"log-replay"``).
+            name (``"idm"``, ``"const-velocity"``, ``"log-replay"``). Default: the shipped checkpoint, so
+            that a scenario's prompts and triggers are followed (the baselines ignore prompts).
             Ignored when a policy object is passed to the env.
         action: :class:`ActionMode`.
         episode_steps: steps per episode (at most 80 at 10 Hz with the default SimConfig).
@@ -105,7 +106,7 @@ class EnvConfig:
         device: torch device of the simulation.
     """
 
-    policy: str = "idm"
+    policy: str = "default"
     action: ActionMode = ActionMode.BICYCLE
     episode_steps: int = 80
     replan_every: int = 5
