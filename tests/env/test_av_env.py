@@ -106,8 +106,8 @@ def test_follower_reacts_to_braking_ego(scene, follower):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the shipped checkpoint's follower does not slow down for a braking ego (measured: it travels "
-    "109 m against 103 m behind a cruising ego); remove this marker when a model that does ships",
+    reason="the shipped checkpoint's follower does not slow down for a braking ego by the 3 m this asks "
+    "(it never trained against an ego that departs from its log); remove this marker when a model that does ships",
 )
 def test_the_shipped_model_follower_reacts_to_braking_ego(scene, follower):
     _check_follower_reacts_to_braking_ego(scene, follower, "default")

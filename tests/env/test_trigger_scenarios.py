@@ -24,7 +24,7 @@ SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenario
 NAMES = [p.stem for p in SCENARIOS]
 CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
 #: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts (measured:
-#: cut-in goal missed by 3.1 m, hard-brake lead by 12.7 m, pedestrian by 4.8 m; the unprotected left passes)
+#: cut-in goal missed by 2.9 m, hard-brake lead by 14.1 m, pedestrian by 3.5 m; the unprotected left passes)
 SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "pedestrian_crossing"}
 
 
