@@ -186,7 +186,9 @@ def test_prompts_reach_the_policy(scene, follower):
     )
     out = []
     for prompts in (None, p):
-        env = ProsimAVEnv(scene, prompts=prompts, config=EnvConfig(episode_steps=10), policy=model)
+        env = ProsimAVEnv(
+            scene, prompts=prompts, config=EnvConfig(episode_steps=10, replan_every=5), policy=model
+        )
         env.reset(seed=0)
         for _ in range(10):
             env.step(np.array([0.0, 0.0], np.float32))

@@ -93,7 +93,10 @@ class EnvConfig:
             Ignored when a policy object is passed to the env.
         action: :class:`ActionMode`.
         episode_steps: steps per episode (at most 80 at 10 Hz with the default SimConfig).
-        replan_every: prosim agents re-plan every this many steps (reaction time = up to this x dt).
+        replan_every: prosim agents re-plan every this many steps (reaction time = up to this x dt). The
+            default is the shipped checkpoint's own interval (10 steps, 1 s). At 5, an interval it never
+            trained at, the car behind the ego of embedded#13 drove 29.7 m in 8 s, against 19.7 m at 10
+            (IDM: 19.9 m).
         max_agents: ``N`` observed agents (nearest to the SDC).
         max_map_segments: ``S`` observed map segments (nearest to the SDC).
         obs_radius: metres; agents and map beyond it are not observed.
@@ -109,7 +112,7 @@ class EnvConfig:
     policy: str = "default"
     action: ActionMode = ActionMode.BICYCLE
     episode_steps: int = 80
-    replan_every: int = 5
+    replan_every: int = 10
     max_agents: int = 32
     max_map_segments: int = 64
     obs_radius: float = 80.0
