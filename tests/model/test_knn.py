@@ -23,7 +23,7 @@ def test_split_neighbours_without_agents_is_plain_knn() -> None:
     q, m, a = _points(6, 10, 0), _points(40, 10, 1), _points(7, 10, 2)
     mm, am = torch.rand(1, 40) > 0.2, torch.rand(1, 7) > 0.3
     i0, v0 = knn(q, torch.cat([m, a], 1), torch.cat([mm, am], 1), 8)
-    i1, v1 = knn_map_agents(q, m, mm, a, am, 8, 0)
+    i1, v1 = knn_map_agents(q, torch.cat([m, a], 1), torch.cat([mm, am], 1), 40, 8, 0)
     assert torch.equal(i0, i1) and torch.equal(v0, v1)
 
 
@@ -33,8 +33,9 @@ def test_split_neighbours_see_agents_behind_a_dense_map() -> None:
     a = torch.tensor([[[10.0, 0.0], [0.0, 20.0], [40.0, 0.0]]])
     q = torch.zeros(1, 1, 2)
     ones_m, ones_a = torch.ones(1, 30, dtype=torch.bool), torch.ones(1, 3, dtype=torch.bool)
-    idx, valid = knn_map_agents(q, m, ones_m, a, ones_a, 16, 0)
+    keys, ones = torch.cat([m, a], 1), torch.cat([ones_m, ones_a], 1)
+    idx, valid = knn_map_agents(q, keys, ones, 30, 16, 0)
     assert not (idx >= 30).any()
-    idx, valid = knn_map_agents(q, m, ones_m, a, ones_a, 16, 2)
+    idx, valid = knn_map_agents(q, keys, ones, 30, 16, 2)
     assert idx.shape[-1] == 18 and bool(valid.all())
     assert (idx[0, 0, :16] < 30).all() and idx[0, 0, 16:].tolist() == [30, 31]

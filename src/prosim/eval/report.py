@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from prosim.eval.control_pass import PARKED_LOG_RADIUS_M
 from prosim.eval.controllability import (
     TableRow,
     quantity_markdown,
@@ -223,10 +224,11 @@ def parked_line(parked: Mapping[str, Any]) -> str:
 
 
 def parked_markdown(parked: Mapping[str, Any], title: str) -> str:
-    """The parked-agent table: agents the log keeps within 0.1 m of their current position over the whole
-    future, and how far the rollouts of each condition move them (the largest over rollouts and steps)."""
+    """The parked-agent table: agents the log keeps within :data:`PARKED_LOG_RADIUS_M` of their current
+    position over the whole future, and how far the rollouts of each condition move them (the largest over
+    rollouts and steps)."""
     lines = [
-        f"**{title}** (logged within 0.1 m of the current position over the whole future)\n",
+        f"**{title}** (logged within {PARKED_LOG_RADIUS_M:g} m of the current position over the whole future)\n",
         "| Rollout condition | parked agents | largest drift (m) | beyond the limit |",
         "|---|---:|---:|---:|",
     ]

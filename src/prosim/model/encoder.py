@@ -252,7 +252,7 @@ class SceneEncoder(nn.Module):
         head = torch.cat([mhead, ahead], 1)
         mask = torch.cat([mmask, amask], 1)
         if self.layers:
-            idx, nvalid = knn_map_agents(pos, mpos, mmask, apos, amask, self.cfg.knn, self.cfg.knn_agents)
+            idx, nvalid = knn_map_agents(pos, pos, mask, s, self.cfg.knn, self.cfg.knn_agents)
             pe = self.pe(relative_pose(pos, head, pos, head, idx))  # once, shared by all layers
             for layer in self.layers:
                 feat = layer(feat, idx, nvalid, pe)

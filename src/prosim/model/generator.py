@@ -72,10 +72,9 @@ class PolicyTokenGenerator(nn.Module):
         pe_s = self.pe(relative_pose(pos, heading, pos, heading, idx_s))
         tpos = torch.cat([tokens.map_pos, tokens.agent_pos], 1)
         thead = torch.cat([tokens.map_heading, tokens.agent_heading], 1)
+        tmask = torch.cat([tokens.map_mask, tokens.agent_mask], 1)
         tfeat = torch.cat([tokens.map_feat, tokens.agent_feat], 1)
-        idx_c, val_c = knn_map_agents(
-            pos, tokens.map_pos, tokens.map_mask, tokens.agent_pos, tokens.agent_mask, k, self.cfg.knn_agents
-        )
+        idx_c, val_c = knn_map_agents(pos, tpos, tmask, tokens.map_pos.shape[1], k, self.cfg.knn_agents)
         pe_c = self.pe(relative_pose(pos, heading, tpos, thead, idx_c))
         for sa, ca in zip(self.self_layers, self.cross_layers):
             q = sa(q, idx_s, val_s, pe_s)

@@ -50,31 +50,30 @@ def knn(
 
 def knn_map_agents(
     query_pos: torch.Tensor,
-    map_pos: torch.Tensor,
-    map_mask: torch.Tensor,
-    agent_pos: torch.Tensor,
-    agent_mask: torch.Tensor,
+    key_pos: torch.Tensor,
+    key_mask: torch.Tensor,
+    num_map: int,
     k: int,
     k_agents: int,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Neighbours among the tokens ``[map (S), agents (A)]`` of every query.
 
-    With ``k_agents == 0``: the ``k`` nearest of all tokens (:func:`knn` on the concatenation). With
-    ``k_agents > 0``: the ``k`` nearest map tokens plus the ``k_agents`` nearest agent tokens, so that
-    nearby agents are seen however dense the map is around the query.
+    With ``k_agents == 0``: the ``k`` nearest of all tokens (:func:`knn`). With ``k_agents > 0``: the ``k``
+    nearest map tokens plus the ``k_agents`` nearest agent tokens, so that nearby agents are seen however
+    dense the map is around the query.
 
     Args:
-        query_pos: ``[B, Q, 2]`` metres. map_pos ``[B, S, 2]``, map_mask ``[B, S]``; agent_pos
-            ``[B, A, 2]``, agent_mask ``[B, A]``: the tokens, same frame.
+        query_pos: ``[B, Q, 2]`` metres. key_pos ``[B, S + A, 2]``, key_mask ``[B, S + A]``: the map tokens
+            then the agent tokens, same frame. num_map: ``S``.
 
     Returns:
-        ``idx [B, Q, K']`` into the concatenation (agent ``j`` is ``S + j``) and ``valid [B, Q, K']``.
+        ``idx [B, Q, K']`` into the tokens (agent ``j`` is ``S + j``) and ``valid [B, Q, K']``.
     """
     if k_agents <= 0:
-        return knn(query_pos, torch.cat([map_pos, agent_pos], 1), torch.cat([map_mask, agent_mask], 1), k)
-    idx_m, val_m = knn(query_pos, map_pos, map_mask, k)
-    idx_a, val_a = knn(query_pos, agent_pos, agent_mask, k_agents)
-    return torch.cat([idx_m, idx_a + map_pos.shape[1]], -1), torch.cat([val_m, val_a], -1)
+        return knn(query_pos, key_pos, key_mask, k)
+    idx_m, val_m = knn(query_pos, key_pos[:, :num_map], key_mask[:, :num_map], k)
+    idx_a, val_a = knn(query_pos, key_pos[:, num_map:], key_mask[:, num_map:], k_agents)
+    return torch.cat([idx_m, idx_a + num_map], -1), torch.cat([val_m, val_a], -1)
 
 
 def gather_tokens(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

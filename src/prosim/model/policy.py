@@ -224,7 +224,8 @@ class Policy(nn.Module):
         if self.layers:
             tpos = torch.cat([map_pos, agent_pos], 1)
             thead = torch.cat([map_heading, agent_heading], 1)
-            idx, valid = knn_map_agents(pos, map_pos, map_mask, agent_pos, agent_ok, cfg.knn, cfg.knn_agents)
+            tmask = torch.cat([map_mask, agent_ok], 1)
+            idx, valid = knn_map_agents(pos, tpos, tmask, map_pos.shape[1], cfg.knn, cfg.knn_agents)
             pe = self.pe(relative_pose(pos, heading, tpos, thead, idx))
             for layer, mkv in zip(self.layers, map_kv):
                 x = layer(
