@@ -4,7 +4,7 @@
 #   -> evaluation on held-out SUMO (another seed) and held-out real WOMD -> (SHIP=1) copy into the package.
 # Usage: scripts/train_default.sh [WORK_DIR]   (default: runs/default_model). Every step resumes if rerun:
 # synth, convert and label skip finished shards, and each train stage continues from its last.ckpt.
-# About 100 minutes of wall time on 2 idle cores (synthesis 25, training 50 + 20, labelling) plus evaluation.
+# About 115 minutes of wall time on 2 idle cores (synthesis 25, training 60 + 25, labelling) plus evaluation.
 set -euo pipefail
 W="${1:-runs/default_model}"
 DATA="${PROSIM_TEST_DATA:-../shared/data}"
@@ -23,7 +23,7 @@ common=(data.cache="$W/train_mix" data.labels="$W/labels")
 prosim train --config default_model "${common[@]}" trainer.out_dir="$W/tf" \
     trainer.max_steps="${TF_STEPS:-3500}" trainer.max_time=00:01:10:00
 prosim train --config default_model_self_forced "${common[@]}" trainer.init_from="$W/tf/model.safetensors" \
-    trainer.out_dir="$W/sf" trainer.max_steps="${SF_STEPS:-1200}" trainer.max_time=00:00:30:00
+    trainer.out_dir="$W/sf" trainer.max_steps="${SF_STEPS:-2400}" trainer.max_time=00:00:50:00
 M="$W/sf/model.safetensors"
 prosim eval --model "$M",const-velocity,idm --data "$W/sumo_heldout" --conditions table1 --interactions --rollouts 32 \
     --label "held-out SUMO (seed 1001, 48 scenes)" --out "$W/eval_sumo"

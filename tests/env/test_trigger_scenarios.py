@@ -24,7 +24,8 @@ SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenario
 NAMES = [p.stem for p in SCENARIOS]
 CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
 #: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts (measured:
-#: cut-in goal missed by 5.6 m, hard-brake lead by 5.1 m; the pedestrian and the unprotected left pass)
+#: the cut-in misses its goal by 3.1 m and never changes lane, the hard-brake lead never stops; the pedestrian
+#: and the unprotected left pass)
 SHIPPED_MISSES = {"cut_in", "hard_brake_lead"}
 
 

@@ -18,4 +18,4 @@ data: {batch_size: 4, text_sentences: 10}
 optim: {lr: 3.0e-4, warmup_steps: 10}
 trainer:
   rollout: self_forced
-  max_steps: 1200
+  max_steps: 2400
