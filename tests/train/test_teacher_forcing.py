@@ -90,11 +90,10 @@ def test_window_loss_weighs_lateral_error_and_executed_steps() -> None:
     heading, valid = torch.zeros(n, a, k), torch.ones(n, a, k, dtype=torch.bool)
 
     def fit(dx: float, dy: float, first: bool, **weights: float) -> float:
-        mean = torch.zeros(n, a, k, 3)
-        mean[..., 0 if first else 4, 0], mean[..., 0 if first else 4, 1] = (
-            dx,
-            dy,
-        )  # an offset from that step on
+        mean = torch.zeros(n, a, k, 3)  # per-step deltas: one step offsets the plan from then on
+        start = 0 if first else 4
+        mean[..., start, 0] = dx
+        mean[..., start, 1] = dy
         ls = torch.zeros_like(mean)
         return float(window_loss(mean, ls, None, target, heading, valid, **weights).position_nll)
 
