@@ -12,10 +12,9 @@ womd_json and gpudrive_json are never trained on either (they are evaluation dat
 from __future__ import annotations
 
 import hashlib
+import json
 import sys
 from pathlib import Path
-
-from prosim.io.registry import open_source
 
 HELD_OUT = 40
 LIST = Path(__file__).resolve().parents[1] / "docs" / "splits" / "womd_json_corpus_heldout.txt"
@@ -24,9 +23,11 @@ LIST = Path(__file__).resolve().parents[1] / "docs" / "splits" / "womd_json_corp
 def main(corpus: str, side: str) -> int:
     ids: dict[str, list[Path]] = {}
     for path in sorted(Path(corpus).rglob("*.json")):
-        sid = open_source(path).load(0).scenario_id
-        if sid and sid != "None":
-            ids.setdefault(sid, []).append(path)
+        # the file's own scenario_id field: the loader falls back to the file name for Nocturne-era
+        # files, which is not an id that could be checked against other sources
+        sid = json.loads(path.read_text()).get("scenario_id")
+        if sid not in (None, "", "None"):
+            ids.setdefault(str(sid), []).append(path)
     unique = {sid: paths[0] for sid, paths in ids.items() if len(paths) == 1}
     ranked = sorted(unique, key=lambda s: hashlib.sha1(s.encode()).hexdigest())
     held = ranked[:HELD_OUT]

@@ -72,6 +72,22 @@ def test_selection_order_by_distance_and_tracks_to_predict_kept_at_cap(synth) ->
         collate([scene], config=BatchConfig(max_agents=2, agent_cap="all"))
 
 
+def test_training_collator_keeps_the_nearest_tracks_to_predict_when_they_exceed_the_cap(synth) -> None:
+    """GPUDrive files without metadata mark every valid vehicle for prediction: training keeps the SDC
+    and the nearest of them instead of rejecting the scene (simulation keeps them all)."""
+    from prosim.train.data import Collator, fit_tracks_to_predict
+
+    scene = synth(num_agents=30, sdc_index=10, tracks_to_predict=tuple(range(0, 30, 2)))  # 14 besides the SDC
+    with pytest.raises(ConfigError, match="max_agents"):
+        collate([scene], config=BatchConfig(max_agents=5, agent_cap="all"))
+    batch = Collator(BatchConfig(max_agents=5))([(scene, None)]).batch
+    idx = batch.agent_index[0].tolist()
+    assert idx[0] == 10 and sorted(idx[1:]) == [6, 8, 12, 14]  # the SDC, then tracks 10 m and 20 m away
+    assert batch.agent_predict[0].tolist() == [False, True, True, True, True]
+    assert fit_tracks_to_predict(scene, 15) is scene  # 14 fit beside the SDC: unchanged
+    assert len(collate([scene]).agent_index[0]) == 30
+
+
 def test_agents_without_valid_window_steps_are_dropped(synth) -> None:
     scene = synth(num_agents=6, sdc_index=0, tracks_to_predict=())
     valid = np.array(scene.agents.valid)

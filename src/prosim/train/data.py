@@ -9,7 +9,9 @@ Agent selection: the batch keeps the ``data.batch.max_agents`` agents that
 the prompts are restricted to those agents (prompts of dropped agents, interactions with a dropped
 agent and text sentences naming a dropped agent are removed), so prompting never changes which agents a
 scene contributes. Training subsamples: the cap applies to every slot (``BatchConfig.agent_cap`` is forced
-to ``AgentCap.ALL``), unlike simulation, which keeps every agent valid at the current step.
+to ``AgentCap.ALL``), unlike simulation, which keeps every agent valid at the current step. A scene that
+marks more agents for prediction than the cap holds (GPUDrive files without metadata mark every valid
+vehicle) keeps the SDC and the ``tracks_to_predict`` nearest to it (logged once per scene and process).
 
 The split: the last ``data.holdout`` scenes of the source are held out; training uses the others
 (at most ``data.limit`` of them).
@@ -158,6 +160,34 @@ class TrainBatch:
         return self.batch.batch_size
 
 
+_TRIMMED: set[str | None] = set()
+
+
+def fit_tracks_to_predict(scene: Scene, max_agents: int) -> Scene:
+    """``scene`` with at most ``max_agents - 1`` ``tracks_to_predict`` besides the SDC: the ones nearest to
+    the SDC at the current step (the training cap, ``AgentCap.ALL``, would otherwise reject the scene).
+    The scene itself when they fit."""
+    ttp = np.asarray(scene.tracks_to_predict, np.int64)
+    others = ttp[ttp != scene.sdc_index]
+    if len(others) < max_agents:
+        return scene
+    t, ag = scene.current_index, scene.agents
+    dist = np.linalg.norm(ag.position[others, t, :2] - ag.position[scene.sdc_index, t, :2], axis=-1)
+    dist = np.where(ag.valid[others, t], dist, np.inf)
+    kept = np.sort(others[np.argsort(dist, kind="stable")[: max_agents - 1]])
+    if scene.scenario_id not in _TRIMMED:
+        _TRIMMED.add(scene.scenario_id)
+        log.info(
+            "scene %r marks %d agents for prediction; training keeps the SDC and the %d nearest of them "
+            "(data.batch.max_agents = %d)",
+            scene.scenario_id,
+            len(others),
+            len(kept),
+            max_agents,
+        )
+    return dataclasses.replace(scene, tracks_to_predict=kept.astype(np.int32))
+
+
 class Collator:
     """DataLoader ``collate_fn``: select agents, restrict prompts, :func:`prosim.batch.collate`."""
 
@@ -167,6 +197,7 @@ class Collator:
         )  # training subsamples (see the module doc)
 
     def __call__(self, items: Sequence[tuple[Scene, ScenePrompts | None]]) -> TrainBatch:
+        items = [(fit_tracks_to_predict(s, self.config.max_agents), p) for s, p in items]
         scenes = [s for s, _ in items]
         prompts = [restrict_prompts(s, p, select_agents(s, self.config)) for s, p in items]
         has = any(p is not None for p in prompts)
