@@ -158,6 +158,23 @@ def test_stop_gate_holds_slow_agents_exactly_and_never_a_moving_one() -> None:
     assert float((held.position[0, 0, 2, -1] - b.agent_pos[0, 2, 10]).norm()) > 5.0
 
 
+def test_stop_threshold_decides_which_gate_logits_hold() -> None:
+    """A logit of -1 releases the slow agent at the default threshold (0) and holds it at -2."""
+    b = synthetic_batch(1, 4, 20, segment_points=6, seed=3)
+    b.agent_vel[:, 1] = 0.0
+    b.agent_pos[:, 1, :11] = b.agent_pos[:, 1, 10:11]
+    p_still = b.agent_pos[0, 1, 10]
+    moved = {}
+    for thr in (0.0, -2.0):
+        torch.manual_seed(0)
+        m = ProSimModel(tiny_model_config(**SMALL, stop_gate=True, stop_threshold=thr))
+        with torch.no_grad():
+            m.policy.head[-1].bias.fill_(0.03)
+            ro = _gate(m, -1.0).rollout(b, 1, temperature=0.0)
+        moved[thr] = float((ro.position[0, 0, 1] - p_still).norm(dim=-1).max())
+    assert moved[0.0] > 0.5 and moved[-2.0] == 0.0
+
+
 def test_stop_gate_is_validated_and_absent_by_default() -> None:
     import pytest
 
@@ -166,6 +183,8 @@ def test_stop_gate_is_validated_and_absent_by_default() -> None:
     assert ProSimModel(tiny_model_config(**SMALL)).policy.stop_head is None
     with pytest.raises(ConfigError, match="stop_speed"):
         tiny_model_config(**SMALL, stop_gate=True, stop_speed=-1.0)
+    with pytest.raises(ConfigError, match="stop_threshold"):
+        tiny_model_config(**SMALL, stop_gate=True, stop_threshold=float("nan"))
 
 
 def test_motion_heading_points_along_the_plan_and_keeps_reversing_and_slow_agents() -> None:

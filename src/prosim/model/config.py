@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
@@ -124,10 +125,22 @@ class ModelConfig:
         num_interaction_types: size of the interaction-tag embedding (``prosim.batch.INTERACTION_TAGS``).
         stop_gate: a learned "stays stopped" gate: the Policy also predicts, for every agent slower than
             ``stop_speed``, the logit that it stays where it is over the next ``replan_every`` steps (trained
-            by ``loss.stop_gate``); where the logit is positive the agent holds its pose for that re-plan
+            by ``loss.stop_gate``); where the logit is above ``stop_threshold`` the agent holds its pose for that re-plan
             instead of following its plan. A residual head on a velocity prior never outputs exactly zero,
             so without it a parked car creeps by the plan's jitter at every re-plan.
         stop_speed: m/s; only agents slower than this can be held (a moving agent is never stopped dead).
+        stop_threshold: the gate's decision threshold on its logit (0 = probability 0.5). The two errors
+            cost differently: a hold is decided again at the next re-plan (an agent held too long starts
+            ``replan_every`` steps late), while a release is final (the agent is then faster than
+            ``stop_speed`` and drives its plan for the rest of the rollout), so a negative threshold holds
+            the agents the gate is unsure about.
+        signal_input: the Policy reads the traffic signals at every re-plan: each lane token's keys and
+            values in the Policy's cross-attention get a learned per-layer embedding of its lane's
+            :class:`prosim.scene.SignalState` at the re-plan's current step (the batch's ``map_signal``,
+            replayed from the log as IDM reads it; UNKNOWN where the source has none or past its end). The
+            map tokens are encoded once, at the current step, so without it the Policy cannot know that a
+            light turned green: on held-out SUMO, of the stopped vehicles facing a red light, those whose
+            light turns green in the next 8 s start (37 of 38) and those whose light stays red stay (59 of 67).
         min_log_std: lower clamp of predicted log standard deviations.
         heading_from_motion: the heading of every driven vehicle and cyclist follows its planned motion:
             at each step where it moves at least ``heading_motion_speed`` it points along that step's
@@ -175,6 +188,8 @@ class ModelConfig:
     num_interaction_types: int = 8
     stop_gate: bool = False
     stop_speed: float = 0.5
+    stop_threshold: float = 0.0
+    signal_input: bool = False
     min_log_std: float = -7.0
     heading_from_motion: bool = False
     heading_motion_speed: float = 1.0
@@ -239,6 +254,8 @@ class ModelConfig:
             )
         if not self.stop_speed >= 0:
             raise ConfigError(f"expected a speed >= 0 m/s, got {self.stop_speed!r}", field="stop_speed")
+        if not math.isfinite(self.stop_threshold):
+            raise ConfigError(f"expected a finite logit, got {self.stop_threshold!r}", field="stop_threshold")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (enums as their string values)."""

@@ -21,7 +21,7 @@ from prosim.model.config import HeadKind, ModelConfig, MotionPrior, PlanNoise
 from prosim.model.knn import knn_map_agents
 from prosim.model.prompt_encoders import PromptTensors, ReplanPromptEncoder, fourier
 from prosim.scene import frames
-from prosim.scene.types import AgentType
+from prosim.scene.types import AgentType, SignalState
 
 
 @dataclass
@@ -174,10 +174,25 @@ class Policy(nn.Module):
             if cfg.stop_gate
             else None
         )
+        # [layers, signal states, 2D]: added to a lane token's cached keys/values by its signal state now
+        self.signal_kv = (
+            nn.Parameter(torch.zeros(cfg.policy_layers, len(SignalState), 2 * d))
+            if cfg.signal_input
+            else None
+        )
 
     def map_kv(self, map_feat: torch.Tensor) -> list[torch.Tensor]:
         """Per-layer keys/values of the (static) map tokens, computed once per rollout."""
         return [cast(PositionAwareBlock, layer).kv(map_feat) for layer in self.layers]
+
+    def signal_map_kv(self, map_kv: list[torch.Tensor], signal: torch.Tensor) -> list[torch.Tensor]:
+        """``map_kv`` (``[B', S, 2D]`` per layer) plus each lane token's embedding of its signal state now
+        (``signal [B', S]`` int, :class:`prosim.scene.SignalState`); ``map_kv`` itself without
+        ``ModelConfig.signal_input``."""
+        if self.signal_kv is None:
+            return map_kv
+        sig = signal.long().clamp(0, self.signal_kv.shape[1] - 1)
+        return [kv + self.signal_kv[i][sig] for i, kv in enumerate(map_kv)]
 
     def forward(
         self,
@@ -272,7 +287,7 @@ class Policy(nn.Module):
         if self.stop_head is not None:
             stop_logit = self.stop_head(x)[..., 0]
             eligible = (torch.linalg.vector_norm(velocity, dim=-1) < cfg.stop_speed) & driven.bool()
-            stopped = (stop_logit.detach() > 0) & eligible
+            stopped = (stop_logit.detach() > cfg.stop_threshold) & eligible
             delta = delta * (~stopped)[..., None, None]
         # accumulate per-step deltas in the frame of the re-plan pose
         local = torch.cumsum(delta, dim=-2)

@@ -43,7 +43,9 @@ class RolloutContext:
         agent_type ``[B*M, A]``, agent_size ``[B*M, A, 3]``. map_kv: cached per-layer map keys/values.
         generator: the sampling generator (None = torch's default). temperature: sampling temperature.
         batch_size, num_rollouts: B and M. prompts: the scene-frame prompt tensors (rows ``b*M + m``) the
-        Policy re-encodes at every re-plan.
+        Policy re-encodes at every re-plan. map_signal: ``[B*M, S, T]`` int8 signal state of each map
+        token's lane at each step of the batch's window (``ModelConfig.signal_input``; else None), and
+        signal_now: the window index of the current step (re-plan step 0).
     """
 
     tokens: SceneTokens
@@ -60,6 +62,8 @@ class RolloutContext:
     initial: PolicyState | None = field(default=None, repr=False)
     prompts: PromptTensors | None = field(default=None, repr=False)
     text_term: torch.Tensor | None = field(default=None, repr=False)  # [B*M, A, D] q_L (None: no text)
+    map_signal: torch.Tensor | None = field(default=None, repr=False)
+    signal_now: int = 0
 
 
 @dataclass
@@ -216,6 +220,8 @@ class ProSimModel(nn.Module):
             initial=initial,
             prompts=prompts,
             text_term=rep(q_l) if batch.text and any(t for t in batch.text) else None,
+            map_signal=rep(batch.map_signal) if self.config.signal_input else None,
+            signal_now=history_steps_of(batch, self.config.window) - 1,
         )
 
     @staticmethod
@@ -252,6 +258,9 @@ class ProSimModel(nn.Module):
         tk = ctx.tokens
         step = getattr(state, "step", 0)
         step = step if isinstance(step, torch.Tensor) else int(step)
+        map_kv = ctx.map_kv
+        if ctx.map_signal is not None:
+            map_kv = self.policy.signal_map_kv(map_kv, self._signal_now(ctx, step))
         return self.policy(
             ctx.pi,
             step,
@@ -266,13 +275,25 @@ class ProSimModel(nn.Module):
             tk.map_pos,
             tk.map_heading,
             tk.map_mask,
-            ctx.map_kv,
+            map_kv,
             ctx.agent_type,
             ctx.agent_size[..., 0],
             ctx.temperature,
             ctx.generator,
             ctx.prompts,
         )
+
+    @staticmethod
+    def _signal_now(ctx: RolloutContext, step: int | torch.Tensor) -> torch.Tensor:
+        """``[B', S]`` signal state of each map token's lane at the current step of each row (``step``
+        future steps simulated so far; UNKNOWN past the end of the batch's window)."""
+        sig = ctx.map_signal
+        assert sig is not None
+        b, _, t = sig.shape
+        now = ctx.signal_now + torch.as_tensor(step, device=sig.device).expand(b)  # [B']
+        inside = now < t
+        at = torch.take_along_dim(sig, now.clamp_max(t - 1).view(b, 1, 1), dim=2)[..., 0]
+        return at * inside.view(b, 1).to(at.dtype)
 
     def _prior_velocity(self, pos: torch.Tensor, vel: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """``[B', A, 2]`` m/s for the motion prior: the mean velocity over the last

@@ -71,14 +71,16 @@ class GoalHead(nn.Module):
 
 
 #: Modules that a later stage may add to a model, or drop from it (a config switch: the text fusion's own
-#: projection, the stop gate ``model.stop_gate``, the interaction-prompt encoder). When none of a module's
-#: keys is in the file, it starts from its initialisation; when the model has no such module, the file's
-#: weights of it are left out. Both are logged.
+#: projection, the stop gate ``model.stop_gate``, the interaction-prompt encoder, the signal input
+#: ``model.signal_input``). When none of a module's keys is in the file, it starts from its
+#: initialisation; when the model has no such module, the file's weights of it are left out. Both are
+#: logged.
 FRESH_MODULES = (
     "generator.text.slot_proj.",
     "generator.text.mention_proj.",
     "policy.stop_head.",
     "generator.interactions.",
+    "policy.signal_kv",
 )
 
 
