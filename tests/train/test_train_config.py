@@ -15,6 +15,7 @@ PACKAGED = [
     "smoke",
     "default_model",
     "default_model_self_forced",
+    "default_model_signals",
     "default_model_text",
     "official_capacity",
     "paper_gpu",
@@ -144,3 +145,22 @@ def test_window_fit_weights_must_be_positive() -> None:
         assert err.value.field == f"loss.{name}"
     cfg = load_train_config("default_model", ["loss.lateral_weight=4", "loss.executed_weight=20"])
     assert (cfg.loss.lateral_weight, cfg.loss.executed_weight) == (4.0, 20.0)
+
+
+def test_signal_stage_is_the_self_forced_stage_plus_its_three_overrides() -> None:
+    """The third stage of scripts/train_default.sh differs from the self-forced one only where it says."""
+    sig = load_train_config("default_model_signals")
+    sf = load_train_config(
+        "default_model_self_forced",
+        [
+            "model.signal_input=true",
+            "model.stop_threshold=-2.0",
+            "data.single_type_prob=0.25",
+            "trainer.max_steps=1200",
+        ],
+    )
+    assert sig == sf
+    assert (
+        sig.model_config().signal_input
+        and not load_train_config("default_model_self_forced").model.signal_input
+    )
