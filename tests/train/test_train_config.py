@@ -147,8 +147,8 @@ def test_window_fit_weights_must_be_positive() -> None:
     assert (cfg.loss.lateral_weight, cfg.loss.executed_weight) == (4.0, 20.0)
 
 
-def test_signal_stage_is_the_self_forced_stage_plus_its_three_overrides() -> None:
-    """The third stage of scripts/train_default.sh differs from the self-forced one only where it says."""
+def test_signal_stage_is_the_self_forced_stage_plus_its_four_overrides() -> None:
+    """The experimental signal stage differs from the self-forced stage only where its file says."""
     sig = load_train_config("default_model_signals")
     sf = load_train_config(
         "default_model_self_forced",

@@ -187,10 +187,8 @@ class Policy(nn.Module):
 
     def signal_map_kv(self, map_kv: list[torch.Tensor], signal: torch.Tensor) -> list[torch.Tensor]:
         """``map_kv`` (``[B', S, 2D]`` per layer) plus each lane token's embedding of its signal state now
-        (``signal [B', S]`` int, :class:`prosim.scene.SignalState`); ``map_kv`` itself without
-        ``ModelConfig.signal_input``."""
-        if self.signal_kv is None:
-            return map_kv
+        (``signal [B', S]`` int, :class:`prosim.scene.SignalState`); needs ``ModelConfig.signal_input``."""
+        assert self.signal_kv is not None
         sig = signal.long().clamp(0, self.signal_kv.shape[1] - 1)
         return [kv + self.signal_kv[i][sig] for i, kv in enumerate(map_kv)]
 
