@@ -297,6 +297,17 @@ def test_baseline_controllability_is_zero_gain_and_runtime_is_reported(scenes, p
     assert follow["goal"]["goal"]["n"] == sum(p.count("goal", 0.5) for p in pools)
     assert 0.0 <= follow["none"]["all"]["pass_rate"] <= 1.0
     assert any("ignores prompts" in n for n in ev.notes)
+    # the split of each condition's ADE pools back to it; the baseline's prompted agents drive as unprompted
+    split = c["prompted_split"]
+    assert set(split) == {"goal", "sketch", "action", "goal+sketch+action"}  # text is not attributed
+    for cond, v in split.items():
+        w = v["prompted_share"]
+        assert 0.0 < w <= 1.0
+        unprompted = v["ade_unprompted"] if w < 1.0 else 0.0  # NaN where every agent is prompted
+        assert w * v["ade_prompted"] + (1 - w) * unprompted == pytest.approx(c["ade"][cond])
+        assert v["ade_prompted"] == pytest.approx(v["uncond_ade_prompted"])
+        assert 0.0 < v["gain_ceiling_percent"] <= 100.0
+    assert split["goal"]["prompted_share"] < 1.0  # half of the goals
     rt = ev.runtime
     for part in ("realism", "controllability", "total"):
         assert rt[part]["seconds"] > 0 and rt[part]["agent_steps_per_s"] > 0 and rt[part]["scenes_per_s"] > 0

@@ -145,6 +145,101 @@ class ParkedTally:
         }
 
 
+#: the parts of :class:`PromptedSplit`: a condition's rollout over the agents it prompts and over the others,
+#: and the unconditional rollout over the same two groups
+SPLIT_PARTS = ("prompted", "unprompted", "uncond_prompted", "uncond_unprompted")
+
+
+def prompted_slots(prompts: Any, agent_ids: Sequence[str], condition: str) -> np.ndarray | None:
+    """``[A]`` bool: the slots (ids ``agent_ids``, ``""`` = padding) that ``prompts`` (a ScenePrompts) gives a
+    prompt of ``condition``'s types; None for a condition with text, whose sentences cannot be attributed
+    to agents exactly."""
+    types = {PromptType(t) for t in condition.split("+")}
+    if PromptType.TEXT in types:
+        return None
+    named: set[str] = set()
+    for ap in prompts.agents:
+        if (
+            (PromptType.GOAL in types and ap.goal is not None)
+            or (PromptType.SKETCH in types and ap.sketch is not None)
+            or (PromptType.ACTION in types and ap.actions)
+        ):
+            named.add(str(ap.agent))
+    if PromptType.INTERACTION in types:
+        named.update(str(a) for tag in prompts.interactions for a in tag.agents)
+    return np.asarray([str(a) in named for a in agent_ids], bool)
+
+
+@dataclass
+class PromptedSplit:
+    """The ADE of each condition split into the agents it prompts and the others (beyond the paper).
+
+    % Gain pools every valid agent, so at a prompt ratio below 1 the unprompted agents' error stays in
+    both ADEs: if the unprompted agents drove as in the unconditional rollout, the gain could not exceed
+    the prompted agents' share of the unconditional error (``gain_ceiling_percent``, reached when every
+    prompted agent follows its log exactly). Agents named only by text are not attributed (no split
+    for conditions with text).
+
+    Attributes:
+        parts: :data:`SPLIT_PARTS` -> pooled ADE sums per condition key (main ratio).
+    """
+
+    parts: dict[str, ADEAccumulator] = field(
+        default_factory=lambda: {p: ADEAccumulator() for p in SPLIT_PARTS}
+    )
+
+    def add(
+        self,
+        condition: str,
+        prompted: np.ndarray,
+        pred: np.ndarray,
+        pred_valid: np.ndarray,
+        uncond: np.ndarray,
+        uncond_valid: np.ndarray,
+        gt: np.ndarray,
+        gt_valid: np.ndarray,
+    ) -> None:
+        """One scene: ``prompted [A]`` bool; ``pred`` / ``uncond`` ``[M, A, T, 2]`` (scene frame, metres) with
+        validity ``[M, A, T]``; the log ``gt [A, T, 2]`` / ``gt_valid [A, T]``."""
+        for mask, tag in ((prompted, "prompted"), (~prompted, "unprompted")):
+            self.parts[tag].add(
+                condition, pred[:, mask], gt[None, mask], gt_valid[None, mask], pred_valid[:, mask]
+            )
+            self.parts[f"uncond_{tag}"].add(
+                condition, uncond[:, mask], gt[None, mask], gt_valid[None, mask], uncond_valid[:, mask]
+            )
+
+    def merge(self, other: PromptedSplit) -> None:
+        for p in SPLIT_PARTS:
+            self.parts[p].merge(other.parts[p])
+
+    def result(self) -> dict[str, dict[str, float]]:
+        """Condition key -> share of the agent-steps that are prompted, the four ADEs (metres) and the gain
+        ceiling (percent; NaN where nothing is valid)."""
+        out = {}
+        for key in self.parts["prompted"].result():
+            n_p, n_u = self.parts["uncond_prompted"].count(key), self.parts["uncond_unprompted"].count(key)
+            e_p = self.parts["uncond_prompted"].ade(key) * n_p if n_p else 0.0
+            e_u = self.parts["uncond_unprompted"].ade(key) * n_u if n_u else 0.0
+            total = e_p + e_u
+            out[key] = {
+                "prompted_share": n_p / (n_p + n_u) if n_p + n_u else float("nan"),
+                "ade_prompted": self.parts["prompted"].ade(key),
+                "ade_unprompted": self.parts["unprompted"].ade(key),
+                "uncond_ade_prompted": self.parts["uncond_prompted"].ade(key),
+                "uncond_ade_unprompted": self.parts["uncond_unprompted"].ade(key),
+                "gain_ceiling_percent": 100.0 * e_p / total if total > 0 else float("nan"),
+            }
+        return out
+
+    def state(self) -> dict[str, Any]:
+        return {p: a.state() for p, a in self.parts.items()}
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any]) -> PromptedSplit:
+        return cls({p: ADEAccumulator.from_state(state.get(p, {})) for p in SPLIT_PARTS})
+
+
 @dataclass
 class ControlStats:
     """The raw, mergeable statistics of the controllability rollouts of some chunks of scenes.
@@ -158,6 +253,7 @@ class ControlStats:
         follow: rollout condition -> prompt kind -> prompt-following tally.
         prompt_counts: prompt type -> candidate prompts kept at the main ratio, summed over the scenes.
         parked: rollout condition (unconditional, all types) -> the drift of the agents the log keeps parked.
+        split: the main-ratio ADEs split into prompted and unprompted agents (:class:`PromptedSplit`).
         scenes: scenes rolled out.
     """
 
@@ -166,6 +262,7 @@ class ControlStats:
     follow: dict[str, dict[str, FollowTally]] = field(default_factory=dict)
     prompt_counts: dict[str, int] = field(default_factory=dict)
     parked: dict[str, ParkedTally] = field(default_factory=dict)
+    split: PromptedSplit = field(default_factory=PromptedSplit)
     scenes: int = 0
 
     def merge(self, other: ControlStats) -> None:
@@ -181,6 +278,7 @@ class ControlStats:
             self.prompt_counts[k] = self.prompt_counts.get(k, 0) + n
         for c, tally in other.parked.items():
             self.parked.setdefault(c, ParkedTally()).merge(tally)
+        self.split.merge(other.split)
         self.scenes += other.scenes
 
 
@@ -272,6 +370,9 @@ def collect_controllability(
             continue
         batch = [scenes[i] for i in chunk]
         sim = make_simulator(spec.policy, batch, config, temperature=config.control_temperature)
+        uncond: dict[
+            int, tuple[np.ndarray, np.ndarray, list[str]]
+        ] = {}  # b -> prediction, validity, slot ids
         for r, c in jobs:
             prompts = [pools[i].sample((), main) if r is None else pools[i].sample(c, r) for i in chunk]
             t0 = time.perf_counter()
@@ -285,9 +386,14 @@ def collect_controllability(
                 if r is None:
                     for a in (acc_main, *acc_ratio.values()):
                         a.add(UNCONDITIONAL, pred, gt[None], gv[None], pv)
+                    uncond[b] = (pred, pv, [str(x) for x in ro.agent_ids[b]])
                 else:
                     if r == main:
                         acc_main.add(c, pred, gt[None], gv[None], pv)
+                        slot_ids = [str(x) for x in ro.agent_ids[b]]
+                        mask = prompted_slots(prompts[b], slot_ids, c)
+                        if mask is not None and b in uncond and uncond[b][2] == slot_ids:
+                            stats.split.add(c, mask, pred, pv, uncond[b][0], uncond[b][1], gt, gv)
                     acc_ratio[r].add(c, pred, gt[None], gv[None], pv)
                 if r is None or (r == main and c == all_key):
                     stats.parked.setdefault(c, ParkedTally()).add(
@@ -356,6 +462,7 @@ def controllability_report(
             notes.append("the model reads no interaction prompts (ModelConfig.interaction_prompts is off)")
     report["prompt_following"] = {k: _finish_scores(v) for k, v in stats.follow.items()}
     report["parked"] = {k: v.result() for k, v in stats.parked.items()}
+    report["prompted_split"] = stats.split.result()
     return report
 
 

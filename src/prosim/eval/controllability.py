@@ -209,6 +209,10 @@ class ADEAccumulator:
             acc._count[key] = int(count)
         return acc
 
+    def count(self, condition: str | Iterable[PromptType | str]) -> int:
+        """Valid (rollout, agent, step) samples pooled for ``condition`` (0 if none)."""
+        return self._count.get(condition_key(condition), 0)
+
     def ade(self, condition: str | Iterable[PromptType | str]) -> float:
         key = condition_key(condition)
         n = self._count.get(key, 0)

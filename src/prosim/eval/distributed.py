@@ -40,6 +40,7 @@ from prosim.eval.control_pass import (
     ControlStats,
     FollowTally,
     ParkedTally,
+    PromptedSplit,
     collect_controllability,
     control_jobs,
     controllability_report,
@@ -285,6 +286,7 @@ def _stats_to_json(s: ControlStats) -> dict[str, Any]:
         },
         "prompt_counts": s.prompt_counts,
         "parked": {c: [t.n, t.drifted, t.max_drift] for c, t in s.parked.items()},
+        "split": s.split.state(),
         "scenes": s.scenes,
     }
 
@@ -302,6 +304,7 @@ def _stats_from_json(d: Mapping[str, Any]) -> ControlStats:
         },
         prompt_counts={k: int(v) for k, v in d["prompt_counts"].items()},
         parked={c: ParkedTally(int(n), int(k), float(m)) for c, (n, k, m) in d.get("parked", {}).items()},
+        split=PromptedSplit.from_state(d.get("split", {})),
         scenes=int(d["scenes"]),
     )
 

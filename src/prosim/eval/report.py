@@ -199,6 +199,8 @@ def controllability_markdown(name: str, ctrl: Mapping[str, Any], data: str) -> s
         parts.append(following_markdown(ctrl["prompt_following"], f"Prompt following: pass rates ({label})"))
     if ctrl.get("parked"):
         parts.append(parked_markdown(ctrl["parked"], f"Parked agents ({label})"))
+    if ctrl.get("prompted_split"):
+        parts.append(split_markdown(ctrl["prompted_split"], f"Prompted and unprompted agents ({label})"))
     counts = ctrl.get("prompts_per_scene") or {}
     if counts:
         parts.append(
@@ -221,6 +223,25 @@ def parked_line(parked: Mapping[str, Any]) -> str:
             f"{100 * p['share_drifted']:.1f} % beyond {p['drift_limit_m']:g} m"
         )
     return "; ".join(parts)
+
+
+def split_markdown(split: Mapping[str, Mapping[str, float]], title: str) -> str:
+    """ADE of the agents each condition prompts and of the others, in its rollout and in the unconditional one
+    (:class:`prosim.eval.control_pass.PromptedSplit`), and the % Gain ceiling that the unprompted agents'
+    error leaves."""
+    lines = [
+        f"**{title}** (ADE in metres, unconditional -> prompted rollout; the ceiling is the % Gain if every "
+        "prompted agent followed its log exactly and the others drove as unprompted)\n",
+        "| Condition | prompted agent-steps | prompted agents | unprompted agents | % Gain ceiling |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for cond, v in split.items():
+        lines.append(
+            f"| {cond} | {100 * v['prompted_share']:.1f} % | {_f(v['uncond_ade_prompted'])} -> "
+            f"{_f(v['ade_prompted'])} | {_f(v['uncond_ade_unprompted'])} -> {_f(v['ade_unprompted'])} | "
+            f"{_f(v['gain_ceiling_percent'], 1)} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def parked_markdown(parked: Mapping[str, Any], title: str) -> str:
