@@ -878,3 +878,80 @@ def parse_text(text: str, scene: Scene, horizon: float = 8.0) -> list[tuple[str,
     return [
         (line, parse_sentence(line, scene, horizon)) for line in text.splitlines() if clean_sentence(line)
     ]
+
+
+# ------------------------------------------------------------------------------------------ interpretation
+@dataclass(frozen=True)
+class TextReading:
+    """What :func:`interpret_text` read from one scene's text: its sentences (lines), those the grammar
+    parsed into tags, and the tags it added to the structured prompts (duplicates and tags beyond an
+    agent's ``max_actions`` are not added)."""
+
+    sentences: int = 0
+    parsed: int = 0
+    tags_added: int = 0
+
+
+def interpret_text(
+    prompts: ScenePrompts, scene: Scene, horizon: float = 8.0, max_actions: int = 16
+) -> tuple[ScenePrompts, TextReading]:
+    """``prompts`` with the action and interaction tags its text states (:func:`parse_sentence`) added to
+    its structured prompts; the text itself is kept. Sentences the grammar does not cover and scene
+    sentences add nothing. Times are clipped to ``[0, horizon]`` s.
+
+    The model reads such sentences through its action and interaction encoders (trained on exactly these
+    tags) besides its text module; :class:`prosim.model.text_config.TextInterpretation`.
+    """
+    from prosim.prompts import ActionTag, AgentPrompts, InteractionTag
+
+    if not prompts.text:
+        return prompts, TextReading()
+    lines = parse_text(prompts.text, scene, horizon)
+    actions: dict[str, list[Any]] = {str(ap.agent): list(ap.actions) for ap in prompts.agents}
+    order = [str(ap.agent) for ap in prompts.agents]
+    interactions = list(prompts.interactions)
+
+    def _span(t: ParsedTag) -> tuple[float, float]:
+        t0 = min(max(float(t.t_start), 0.0), horizon)
+        return t0, min(max(float(t.t_end), t0), horizon)
+
+    parsed = added = 0
+    for _line, sentence in lines:
+        if sentence is None or sentence.kind == "scene" or not sentence.tags:
+            continue
+        parsed += 1
+        for t in sentence.tags:
+            t0, t1 = _span(t)
+            if sentence.kind == "interaction":
+                key = (InteractionType(t.tag), tuple(t.agents))
+                if any(
+                    (it.tag, tuple(it.agents)) == key
+                    and abs(it.t_start - t0) < 0.05
+                    and abs(it.t_end - t1) < 0.05
+                    for it in interactions
+                ):
+                    continue
+                interactions.append(InteractionTag(tag=key[0], agents=key[1], t_start=t0, t_end=t1))
+                added += 1
+                continue
+            agent, tag = str(t.agents[0]), ActionType(t.tag)
+            have = actions.setdefault(agent, [])
+            if agent not in order:
+                order.append(agent)
+            if len(have) >= max_actions or any(
+                a.tag == tag and abs(a.t_start - t0) < 0.05 and abs(a.t_end - t1) < 0.05 for a in have
+            ):
+                continue
+            have.append(ActionTag(tag=tag, t_start=t0, t_end=t1))
+            added += 1
+    if not added:
+        return prompts, TextReading(len(lines), parsed, 0)
+    old = {str(ap.agent): ap for ap in prompts.agents}
+    agents = tuple(
+        old[a].model_copy(update={"actions": tuple(actions[a])})
+        if a in old
+        else AgentPrompts(agent=a, actions=tuple(actions[a]))
+        for a in order
+    )
+    out = prompts.model_copy(update={"agents": agents, "interactions": tuple(interactions)})
+    return out, TextReading(len(lines), parsed, added)

@@ -38,6 +38,7 @@ _TEXT_KEYS = frozenset(
         "max_prefix_tokens",
         "prefix_cache_mb",
         "agent_tokens",
+        "interpret",
     }
 )
 

@@ -28,6 +28,7 @@ from prosim.model.encoder import SceneEncoder, SceneTokens
 from prosim.model.generator import PolicyTokenGenerator
 from prosim.model.policy import Policy, PolicyOutput, PolicyState, finite_difference_velocity
 from prosim.model.prompt_encoders import PromptTensors
+from prosim.model.text_config import TextInterpretation
 from prosim.utils.atomic import atomic_write_bytes
 
 log = logging.getLogger(__name__)
@@ -105,6 +106,13 @@ class ProSimModel(nn.Module):
     def window(self) -> TimeWindow:
         """The time window the model was built for (:attr:`ModelConfig.window`); the Simulator checks it."""
         return self.config.window
+
+    @property
+    def text_interpretation(self) -> TextInterpretation:
+        """How the Simulator hands this model its text besides the text module (``text.interpret``; the
+        Simulator applies :func:`prosim.labels.text.interpret_text` for ``GRAMMAR`` before collating)."""
+        text_cfg = self.config.text
+        return TextInterpretation.NONE if text_cfg is None else text_cfg.interpret
 
     def _history(self, batch: SceneBatch) -> tuple[torch.Tensor, ...]:
         h = history_steps_of(batch, self.config.window)

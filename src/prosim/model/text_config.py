@@ -55,6 +55,20 @@ class TextAgents(str, Enum):
     NAMED = "named"
 
 
+class TextInterpretation(str, Enum):
+    """Whether the model also reads its text through the sentence grammar (docs/TEXT.md).
+
+    * ``NONE``: the text reaches the agents through the text module only (the paper's design).
+    * ``GRAMMAR``: before the rollout, every sentence that :func:`prosim.labels.text.parse_sentence`
+      covers (the labeler's template families) adds the action and interaction tags it states to the
+      structured prompts, which the trained action and interaction encoders read; the text module still
+      reads every sentence, so wording the grammar does not cover reaches the model as before.
+    """
+
+    NONE = "none"
+    GRAMMAR = "grammar"
+
+
 @dataclass(frozen=True)
 class TextConfig:
     """Settings of the text module.
@@ -102,6 +116,8 @@ class TextConfig:
         prefix_cache_mb: ``CACHED_PREFIX`` and ``MENTION_POOL``: bound of the in-memory LRU of sentence
             key/value caches (a SmolLM2 sentence of 20 tokens is about 30 KiB per layer in float32) or of
             the mention readings (4.5 KiB each), in MiB.
+        interpret: :class:`TextInterpretation` (default ``NONE``, the paper's design): ``GRAMMAR`` also
+            turns the sentences the sentence grammar parses into action / interaction tags.
     """
 
     lm_path: str | None = None
@@ -123,6 +139,7 @@ class TextConfig:
     max_prefix_tokens: int = 2048
     prefix_cache_mb: int = 512
     agent_tokens: TextAgents = TextAgents.ALL
+    interpret: TextInterpretation = TextInterpretation.NONE
 
     def __post_init__(self) -> None:
         check_ints(
@@ -147,6 +164,13 @@ class TextConfig:
         except ValueError:
             raise ConfigError(
                 f"expected one of {[e.value for e in TextFusion]}, got {self.fusion!r}", field="fusion"
+            ) from None
+        try:
+            object.__setattr__(self, "interpret", TextInterpretation(self.interpret))
+        except ValueError:
+            raise ConfigError(
+                f"expected one of {[e.value for e in TextInterpretation]}, got {self.interpret!r}",
+                field="interpret",
             ) from None
         try:
             object.__setattr__(self, "agent_tokens", TextAgents(self.agent_tokens))

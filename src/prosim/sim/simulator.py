@@ -62,6 +62,10 @@ class RolloutPolicy(Protocol):
     def plan(self, ctx: Any, state: SimState) -> Tensor | tuple[Tensor, Tensor]: ...
 
 
+def _enum_value(value: Any) -> Any:
+    return getattr(value, "value", value)
+
+
 def _forward_fill(pose: Tensor, valid: Tensor, start: int) -> Tensor:
     """Hold the last valid pose over gaps from window step ``start`` on: ``[R, A, W, 3]``."""
     w = pose.shape[2]
@@ -102,7 +106,11 @@ class Simulator:
 
     # ------------------------------------------------------------------ setup
     def collate(self, scenes: Sequence[Scene], prompts: Sequence[Any] | None = None) -> SceneBatch:
-        """Collate ``scenes`` (and prompts) with this simulator's batch config, on its device."""
+        """Collate ``scenes`` (and prompts) with this simulator's batch config, on its device.
+
+        A policy whose ``text_interpretation`` is ``grammar`` (a model with ``text.interpret: grammar``) gets
+        the tags its prompts' text states added to the structured prompts first
+        (:func:`prosim.labels.text.interpret_text`)."""
         for i, scene in enumerate(scenes):
             if abs(scene.dt - self.config.dt) > 1e-6:
                 raise SceneValidationError(
@@ -110,7 +118,18 @@ class Simulator:
                     f"runs at dt {self.config.dt} s",
                     field="dt",
                 )
-        return collate(list(scenes), prompts, self.config.batch_config()).to(self.config.device)
+        bcfg = self.config.batch_config()
+        grammar = _enum_value(getattr(self.policy, "text_interpretation", None)) == "grammar"
+        if grammar and prompts is not None and len(prompts) == len(scenes):  # else collate names the mismatch
+            from prosim.labels.text import interpret_text
+            from prosim.prompts import ScenePrompts
+
+            horizon = bcfg.future_steps * self.config.dt
+            prompts = [
+                interpret_text(p, s, horizon, bcfg.max_actions)[0] if isinstance(p, ScenePrompts) else p
+                for s, p in zip(scenes, prompts)
+            ]
+        return collate(list(scenes), prompts, bcfg).to(self.config.device)
 
     def _controllers(
         self, batch: SceneBatch, scenes: Sequence[Scene] | None, spec: ControllerSpec, m: int
