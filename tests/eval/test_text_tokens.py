@@ -64,3 +64,23 @@ def test_token_counts_with_cached_prefix(single_torch_thread) -> None:
     read = [sum(min(len(text.tokenize(s)), 6) for s in ss) for ss in sentences]
     assert stats["100"]["read_mean"] == pytest.approx(sum(read) / 2) and stats["100"]["truncated_scenes"] == 2
     assert "read" in token_line("m", stats)
+
+
+@pytest.mark.slow
+def test_a_grammar_reading_model_reports_the_sentences_read_as_tags(single_torch_thread) -> None:
+    pytest.importorskip("peft")
+    from prosim.labels.text import interpret_text
+    from prosim.model import ProSimModel
+    from prosim.model.synthetic import tiny_model_config
+
+    scenes = [embedded_scenes().load(i) for i in (0, 2)]
+    pools = build_prompt_pools(scenes, seed=0)
+    text = {"lm_path": "builtin:tiny", "fusion": "cached_prefix"}
+    plain = text_token_stats(ProSimModel(tiny_model_config(text=text)), pools, (1.0,), scenes)
+    assert "parsed_mean" not in plain["100"]  # the paper's design: nothing is parsed
+    model = ProSimModel(tiny_model_config(text={**text, "interpret": "grammar"}))
+    assert "parsed_mean" not in text_token_stats(model, pools, (1.0,))["100"]  # no scenes, no parse
+    stats = text_token_stats(model, pools, (1.0,), scenes)
+    want = [interpret_text(p.sample(("text",), 1.0), s)[1].parsed for p, s in zip(pools, scenes)]
+    assert stats["100"]["parsed_mean"] == pytest.approx(sum(want) / 2) and sum(want) > 0
+    assert "read as tags by the grammar" in token_line("m", stats)

@@ -145,7 +145,10 @@ def evaluate_sharded(
                     spec, scenes, config, first_seed, t_ctrl, progress, pools, jobs, {j}
                 )
                 tokens[j] = text_token_counts(
-                    spec.policy, [pools[i] for i in ranges[j]], config.prompt_ratios
+                    spec.policy,
+                    [pools[i] for i in ranges[j]],
+                    config.prompt_ratios,
+                    [scenes[i] for i in ranges[j]],
                 )
     finally:
         progress.close()

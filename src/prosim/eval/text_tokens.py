@@ -16,21 +16,27 @@ import numpy as np
 _META = ("max_text_tokens", "fusion")
 
 
-def text_token_stats(policy: Any, pools: Sequence[Any], ratios: Sequence[float]) -> dict[str, Any] | None:
+def text_token_stats(
+    policy: Any, pools: Sequence[Any], ratios: Sequence[float], scenes: Sequence[Any] | None = None
+) -> dict[str, Any] | None:
     """Per ratio (key: percent, e.g. ``"50"``): ``scenes`` with text, ``sentences_mean``, ``tokens_mean`` /
     ``tokens_max`` (the whole sampled text), ``read_mean`` (tokens actually read, after truncation to
     the module's limits: ``max_text_tokens``, or ``max_sentence_tokens`` / ``max_prefix_tokens`` with
     ``CACHED_PREFIX``), ``truncated_scenes``; plus ``max_text_tokens`` (the per-scene limit, ``max_prefix_tokens``
-    with ``CACHED_PREFIX``) and ``fusion``. None when the policy has no text
-    module."""
-    counts = text_token_counts(policy, pools, ratios)
+    with ``CACHED_PREFIX``) and ``fusion``; with ``scenes`` (one per pool) and a policy that reads its text
+    through the sentence grammar (``text.interpret: grammar``) also ``parsed_mean``, the sentences per scene
+    the grammar turned into tags. None when the policy has no text module."""
+    counts = text_token_counts(policy, pools, ratios, scenes)
     return None if counts is None else token_stats_from_counts(counts)
 
 
-def text_token_counts(policy: Any, pools: Sequence[Any], ratios: Sequence[float]) -> dict[str, Any] | None:
+def text_token_counts(
+    policy: Any, pools: Sequence[Any], ratios: Sequence[float], scenes: Sequence[Any] | None = None
+) -> dict[str, Any] | None:
     """The raw, mergeable counts behind :func:`text_token_stats`: ``max_text_tokens`` and, per ratio key,
-    ``[tokens, tokens read, sentences]`` of each scene with text (in pool order; concatenate to merge). None when the
-    policy has no text module."""
+    ``[tokens, tokens read, sentences]`` of each scene with text (in pool order; concatenate to merge), plus
+    the sentences the grammar parsed into tags where ``scenes`` are given and the policy reads its text
+    through the grammar. None when the policy has no text module."""
     module = getattr(getattr(policy, "generator", None), "text", None)
     if module is None:
         return None
@@ -40,13 +46,23 @@ def text_token_counts(policy: Any, pools: Sequence[Any], ratios: Sequence[float]
         "max_text_tokens": int(module.token_limit),
         "fusion": str(module.config.fusion.value),
     }
+    grammar = (
+        scenes is not None
+        and str(getattr(getattr(policy, "text_interpretation", None), "value", "")) == "grammar"
+    )
     for r in ratios:
         per_scene = []
-        for pool in pools:
-            text = pool.sample((PromptType.TEXT,), float(r)).text
+        for i, pool in enumerate(pools):
+            prompts = pool.sample((PromptType.TEXT,), float(r))
+            text = prompts.text
             if text:
                 n, k = module.tokens_read(text)
-                per_scene.append([n, k, len(text.splitlines())])
+                entry = [n, k, len(text.splitlines())]
+                if grammar:
+                    from prosim.labels.text import interpret_text
+
+                    entry.append(interpret_text(prompts, scenes[i])[1].parsed)  # type: ignore[index]
+                per_scene.append(entry)
         out[f"{100 * float(r):g}"] = per_scene
     return out
 
@@ -60,16 +76,18 @@ def token_stats_from_counts(counts: dict[str, Any]) -> dict[str, Any]:
         if not per_scene:
             out[key] = {"scenes": 0}
             continue
-        arr = np.asarray([t for t, _, _ in per_scene])
-        read = np.asarray([k for _, k, _ in per_scene])
+        arr = np.asarray([e[0] for e in per_scene])
+        read = np.asarray([e[1] for e in per_scene])
         out[key] = {
             "scenes": len(per_scene),
-            "sentences_mean": float(np.mean([n for _, _, n in per_scene])),
+            "sentences_mean": float(np.mean([e[2] for e in per_scene])),
             "tokens_mean": float(arr.mean()),
             "tokens_max": int(arr.max()),
             "read_mean": float(np.mean(read)),
             "truncated_scenes": int((read < arr).sum()),
         }
+        if all(len(e) > 3 for e in per_scene):
+            out[key]["parsed_mean"] = float(np.mean([e[3] for e in per_scene]))
     return out
 
 
@@ -83,6 +101,11 @@ def token_line(name: str, stats: dict[str, Any]) -> str:
             f"{key} %: {v['tokens_mean']:.0f} tokens/scene (max {v['tokens_max']}, "
             f"{v['read_mean']:.0f} read), "
             f"{v['truncated_scenes']}/{v['scenes']} truncated"
+            + (
+                f", {v['parsed_mean']:.1f} of {v['sentences_mean']:.1f} sentences read as tags by the grammar"
+                if "parsed_mean" in v
+                else ""
+            )
         )
     return f"{name}: text tokens per scene (limit {stats['max_text_tokens']}): " + "; ".join(parts)
 

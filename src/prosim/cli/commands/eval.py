@@ -367,7 +367,7 @@ def run(args: argparse.Namespace) -> int:
         from prosim.eval.text_tokens import text_token_stats, token_line
 
         for spec in specs:
-            stats = text_token_stats(spec.policy, pools, config.prompt_ratios)
+            stats = text_token_stats(spec.policy, pools, config.prompt_ratios, scenes)
             if stats is not None and evals[spec.name].get("controllability"):
                 evals[spec.name]["controllability"]["text_tokens"] = stats
                 log.info("%s", token_line(spec.name, stats))
