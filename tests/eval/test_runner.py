@@ -423,3 +423,24 @@ def test_the_interaction_condition_is_evaluated_against_the_unconditional_rollou
     ev0 = evaluate(resolve_policy(str(ckpt)), scenes, cfg, "synthetic", pools)
     assert ev0.controllability["ade"]["interaction"] == ev0.controllability["ade"]["none"]
     assert any("no interaction prompts" in note for note in ev0.notes)
+
+
+def test_an_agent_with_more_tags_than_the_batch_default_is_evaluated_at_100_percent(scenes, pools) -> None:
+    """The labeler can give one agent more action tags than ``BatchConfig.max_actions`` (8): the evaluation
+    sizes its batches to the prompts instead of failing at the 100 % ratio."""
+    from prosim.batch import BatchConfig
+    from prosim.eval.sampling import PromptPool
+    from prosim.prompts import ActionTag
+
+    n = BatchConfig().max_actions + 2
+    full = pools[0].full
+    first = full.agents[0]
+    many = tuple(ActionTag(tag="KeepLane", t_start=0.5 * j, t_end=0.5 * j + 0.4) for j in range(n))
+    crowded = full.model_copy(
+        update={"agents": (first.model_copy(update={"actions": many}), *full.agents[1:])}
+    )
+    pool = PromptPool.build(crowded, np.random.default_rng(0), pools[0].listed)
+    cfg = EvalConfig(prompt_ratios=(1.0,), conditions="table1", progress=False, realism=False, batch_size=1)
+    c = evaluate(resolve_policy("const-velocity"), scenes[:1], cfg, "synthetic", [pool]).controllability
+    assert c["prompts_per_scene"]["action"] >= n and np.isfinite(c["ade"]["action"])
+    assert c["prompt_following"]["action"]["action"]["n"] >= n

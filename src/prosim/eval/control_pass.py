@@ -369,7 +369,11 @@ def collect_controllability(
         if chunk_ids is not None and ci not in chunk_ids:
             continue
         batch = [scenes[i] for i in chunk]
-        sim = make_simulator(spec.policy, batch, config, temperature=config.control_temperature)
+        # every labelled tag of an agent fits (at 100 % of the prompts it gets all of them)
+        most_tags = max((len(a.actions) for i in chunk for a in pools[i].full.agents), default=0)
+        sim = make_simulator(
+            spec.policy, batch, config, temperature=config.control_temperature, max_actions=most_tags
+        )
         uncond: dict[
             int, tuple[np.ndarray, np.ndarray, list[str]]
         ] = {}  # b -> prediction, validity, slot ids

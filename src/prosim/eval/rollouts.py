@@ -47,13 +47,20 @@ class Throughput:
 
 
 def make_simulator(
-    policy: Any, scenes: Sequence[Scene], config: EvalConfig, temperature: float | None = None
+    policy: Any,
+    scenes: Sequence[Scene],
+    config: EvalConfig,
+    temperature: float | None = None,
+    max_actions: int | None = None,
 ) -> Any:
     """A Simulator whose batches keep every simulated agent (see :func:`prosim.eval.screen.eval_simulator`);
-    ``temperature`` is handed to the policy (None = its default)."""
+    ``temperature`` is handed to the policy (None = its default); ``max_actions``: the most action tags one
+    agent of these scenes' prompts has (None = the batch default)."""
     from prosim.eval.screen import eval_simulator
 
-    return eval_simulator(policy, config.device, config.max_agents, config.max_sim_agents, temperature)
+    return eval_simulator(
+        policy, config.device, config.max_agents, config.max_sim_agents, temperature, max_actions
+    )
 
 
 def chunks(n: int, size: int) -> Iterator[range]:

@@ -20,6 +20,7 @@ batch, the text module's ``<A_i>`` references and the Generator / Policy scale w
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from collections.abc import Sequence
@@ -188,6 +189,7 @@ def eval_simulator(
     max_agents: int = 128,
     max_sim_agents: int | None = None,
     temperature: float | None = None,
+    max_actions: int | None = None,
 ) -> Any:
     """The evaluation's Simulator: every agent valid at the current step is simulated.
 
@@ -199,9 +201,13 @@ def eval_simulator(
         max_sim_agents: the memory guard (None = no limit); a scene over it raises
             :class:`~prosim.errors.ConfigError` at collation (screening skips such scenes first).
         temperature: the policy's sampling temperature (None = its default), see ``SimConfig.temperature``.
+        max_actions: action-tag slots per agent, at least the batch default (None = the default): the
+            labeler can give an agent more tags than the default holds.
     """
     from prosim.batch import AgentCap, BatchConfig
     from prosim.sim import SimConfig, Simulator
 
     batch = BatchConfig(max_agents=max_agents, agent_cap=AgentCap.CONTEXT, max_sim_agents=max_sim_agents)
+    if max_actions is not None and max_actions > batch.max_actions:
+        batch = dataclasses.replace(batch, max_actions=int(max_actions))
     return Simulator(policy, SimConfig(device=device, batch=batch, temperature=temperature))

@@ -893,7 +893,7 @@ class TextReading:
 
 
 def interpret_text(
-    prompts: ScenePrompts, scene: Scene, horizon: float = 8.0, max_actions: int = 16
+    prompts: ScenePrompts, scene: Scene, horizon: float = 8.0, max_actions: int = 8
 ) -> tuple[ScenePrompts, TextReading]:
     """``prompts`` with the action and interaction tags its text states (:func:`parse_sentence`) added to
     its structured prompts; the text itself is kept. Sentences the grammar does not cover and scene
