@@ -444,3 +444,29 @@ def test_an_agent_with_more_tags_than_the_batch_default_is_evaluated_at_100_perc
     c = evaluate(resolve_policy("const-velocity"), scenes[:1], cfg, "synthetic", [pool]).controllability
     assert c["prompts_per_scene"]["action"] >= n and np.isfinite(c["ade"]["action"])
     assert c["prompt_following"]["action"]["action"]["n"] >= n
+
+
+def test_controllability_numbers_do_not_depend_on_whether_realism_ran() -> None:
+    """The controllability chunks' seeds come after the realism chunks' also with realism off, so a
+    stochastic policy (IDM picks lane successors at random) gives the same controllability numbers."""
+    from prosim.synth.embedded import embedded_scenes
+
+    data = embedded_scenes()
+    scenes = [data.load(i) for i in range(4)]
+    pools = build_prompt_pools(scenes, 0)
+
+    def ctrl(realism: bool, seed: int = 0) -> dict:
+        cfg = EvalConfig(
+            rollouts=2,
+            conditions="table1",
+            progress=False,
+            batch_size=2,
+            realism=realism,
+            seed=seed,
+            control_temperature=None,
+        )
+        return evaluate(resolve_policy("idm"), scenes, cfg, "embedded", pools).controllability["ade"]
+
+    with_realism = ctrl(True)
+    assert ctrl(False) == with_realism
+    assert ctrl(False, seed=1) != with_realism  # the seeds matter: this policy is stochastic here

@@ -139,7 +139,7 @@ def evaluate_sharded(
         if config.controllability:
             if pools is None:
                 pools = shard_prompt_pools(scenes, config, shard)
-            first_seed = config.seed + (len(ranges) if config.realism else 0)
+            first_seed = config.seed + len(ranges)  # as evaluate(): realism's chunks come first, run or not
             for j in mine:
                 control[j] = collect_controllability(
                     spec, scenes, config, first_seed, t_ctrl, progress, pools, jobs, {j}

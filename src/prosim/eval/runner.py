@@ -112,6 +112,9 @@ def evaluate(
         if config.controllability:
             if pools is None:
                 pools = build_prompt_pools(scenes, config.seed)
+            # the controllability chunks' seeds follow the realism chunks' whether or not realism ran, so a
+            # stochastic policy's controllability numbers do not depend on --no-realism
+            counter[0] = math.ceil(len(scenes) / config.batch_size)
             ev.controllability = run_controllability(
                 spec, scenes, config, counter, t_ctrl, progress, notes, pools
             )
