@@ -187,3 +187,21 @@ def test_simulate_runs_a_shipped_scenario_file_as_it_is(tmp_path, capsys):
     assert "p.json" in err and "field scene" in err and err.count("\n") == 0
     assert main(["simulate", "--out", str(out)]) == 2
     assert "field scene" in capsys.readouterr().err
+
+
+def test_simulate_says_which_sentences_the_grammar_read(tmp_path, capsys, scene):
+    """The shipped model reads text through the sentence grammar too; simulate names the sentences it did not
+    read as tags (they reach the model through its text module only)."""
+    i = pick_agents(scene)[0]
+    template = f"<A{i}> keeps its lane during the whole scene."
+    free = f"please make <A{i}> do a little dance"
+    prompts = ps.prompts(scene, text=f"{template}\n{free}")
+    save_prompts(prompts, tmp_path / "p.json")
+    args = ["simulate", "--scene", "embedded#13", "--prompts", str(tmp_path / "p.json"), "--steps", "20"]
+    assert main([*args, "--out", str(tmp_path / "r.npz")]) == 0
+    out = capsys.readouterr().out
+    assert "text: 1 of 2 sentence(s) read as tags by the sentence grammar" in out and repr(free) in out
+    from prosim.cli.commands.simulate import _text_reading_line
+
+    # a model that reads text through its text module alone (the paper's design)
+    assert "read by the model's text module only" in _text_reading_line(object(), scene, prompts, 2.0)

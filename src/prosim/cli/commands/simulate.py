@@ -11,6 +11,7 @@ import argparse
 import logging
 import time
 from pathlib import Path
+from typing import Any
 
 from prosim.errors import ConfigError
 
@@ -57,6 +58,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def _text_reading_line(policy: Any, scene: Any, prompts: Any, horizon: float) -> str:
+    """How the model reads the prompts' text: with ``text.interpret: grammar``, which sentences the sentence
+    grammar turned into tags and which reach the model through its text module only."""
+    from prosim.labels.text import parse_text
+
+    lines = parse_text(prompts.text, scene, horizon)
+    if str(getattr(getattr(policy, "text_interpretation", None), "value", "")) != "grammar":
+        return f"text: {len(lines)} sentence(s), read by the model's text module only"
+    read = [ln for ln, s in lines if s is not None and s.kind != "scene" and s.tags]
+    unread = [ln for ln, s in lines if s is None]
+    out = f"text: {len(read)} of {len(lines)} sentence(s) read as tags by the sentence grammar"
+    if unread:
+        quoted = "; ".join(repr(ln.strip()[:80]) for ln in unread[:3]) + (" ..." if len(unread) > 3 else "")
+        out += f"; through the text module only: {quoted}"
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     import prosim.api as ps
     from prosim.prompts import load_prompts
@@ -97,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     rollout.save(args.out)
+    if prompts is not None and prompts.text and info.follows_prompts and info.supports_text:
+        print(_text_reading_line(policy, scene, prompts, args.steps * scene.dt))
     for event in sim.last_prompt_events:
         what = f"trigger {event.name!r}" if event.name else event.source
         print(f"prompts: {what} took effect at {event.step * scene.dt:g} s (rollout {event.row})")
