@@ -218,3 +218,18 @@ def test_serve_binds_to_localhost_by_default():
 
     args = build_parser().parse_args(["serve"])
     assert args.host == "127.0.0.1" and args.port == 8000 and args.data is None
+
+
+def test_rollout_reports_which_sentences_the_grammar_read(client):
+    """The shipped model reads text through the sentence grammar as well: the rollout says, per sentence,
+    which tags it read (None: the sentence reaches the model through its text module only)."""
+    s = client.get("/api/scenes/13").json()
+    i = s["agents"]["ids"].index(AGENT)
+    template, free = f"<A{i}> keeps its lane during the whole scene.", f"please make <A{i}> dance"
+    r = client.post("/api/scenes/13/rollout", json={"prompts": {"text": f"{template}\n{free}"}})
+    assert r.status_code == 200, r.text
+    reading = r.json()["text_reading"]
+    assert [x["sentence"] for x in reading] == [template, free]
+    assert reading[0]["tags"] == [{"tag": "KeepLane", "agents": [AGENT], "t_start": 0.0, "t_end": 8.0}]
+    assert reading[1]["tags"] is None
+    assert client.post("/api/scenes/13/rollout", json={}).json()["text_reading"] is None  # no text

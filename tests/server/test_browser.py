@@ -192,7 +192,10 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     d_free = _unprompted_distance_to(goal, i, ci)
     assert d_goal < d0, (d0, d_goal)  # moved toward its goal
     assert d_goal < d_free - 1.0, (d_goal, d_free)  # closer than without prompts
-    assert "rollout ready" in page.inner_text("#status")
+    status = page.inner_text("#status")
+    assert "rollout ready" in status
+    # the sentence has no time phrase, which the sentence grammar does not read: the status says so
+    assert "text: 0 of 1 sentence(s) read as tags; text module only" in status, status
     # scrub the timeline to +4 s and check the drawn step
     page.evaluate(
         "(v) => { const t = document.getElementById('timeline'); t.value = v;"

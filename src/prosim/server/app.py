@@ -428,7 +428,29 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
             "valid": rollout.valid[0].tolist(),
             "video_url": f"/api/rollouts/{rid}/video.mp4",
             "prompts_url": f"/api/rollouts/{rid}/prompts.json",
+            "text_reading": text_reading(scene, prompts),
         }
+
+    def text_reading(scene: Scene, prompts: Any) -> list[dict[str, Any]] | None:
+        """Per sentence of the prompts' text, the tags the sentence grammar read from it (None = not read
+        as tags: it reaches the model through its text module only); None when the model does not read
+        text through the grammar (``text.interpret``) or there is no text."""
+        grammar = str(getattr(getattr(policy, "text_interpretation", None), "value", "")) == "grammar"
+        if prompts is None or not prompts.text or not grammar or not info.supports_text:
+            return None
+        from prosim.labels.text import parse_text
+
+        horizon = sim.config.future_steps * sim.config.dt
+        out = []
+        for line, parsed in parse_text(prompts.text, scene, horizon):
+            tags = None
+            if parsed is not None and parsed.kind != "scene" and parsed.tags:
+                tags = [
+                    {"tag": t.tag, "agents": list(t.agents), "t_start": t.t_start, "t_end": t.t_end}
+                    for t in parsed.tags
+                ]
+            out.append({"sentence": line.strip(), "tags": tags})
+        return out
 
     def rollout_of(rid: str) -> tuple[int, Any, Any]:
         if rid not in rollouts:

@@ -328,7 +328,7 @@ async function runRollout(startStep) {
     $("play").disabled = false; $("pause-edit").disabled = false;
     const link = $("export-video");
     link.href = r.video_url; link.classList.remove("disabled");
-    setStatus(`rollout ready in ${r.seconds.toFixed(1)} s (${r.policy})`);
+    setStatus(`rollout ready in ${r.seconds.toFixed(1)} s (${r.policy})` + textReadingNote(r.text_reading));
     document.body.dataset.rollout = r.rollout_id;
     redraw();
   } catch (err) {
@@ -407,3 +407,13 @@ async function init() {
 
 window.prosimEditor = { state, view, buildPrompts, selectAgent, loadScene, runRollout };
 init().catch((err) => setStatus(err.message, true));
+
+// which text sentences the model read as tags through the sentence grammar (the others reach it through its
+// text module only); empty when the model does not read text that way
+function textReadingNote(reading) {
+  if (!reading || !reading.length) return "";
+  const read = reading.filter((x) => x.tags).length;
+  const unread = reading.filter((x) => !x.tags).map((x) => `"${x.sentence}"`);
+  return ` · text: ${read} of ${reading.length} sentence(s) read as tags` +
+    (unread.length ? `; text module only: ${unread.slice(0, 2).join(", ")}${unread.length > 2 ? " ..." : ""}` : "");
+}
