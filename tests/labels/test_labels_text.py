@@ -91,6 +91,22 @@ def test_grammar_examples() -> None:
     assert q is not None and dict(q.properties) == {"vehicles": 5, "pedestrians": 1, "cyclists": 1}
 
 
+def test_a_sentence_without_a_time_states_its_tags_over_the_whole_horizon() -> None:
+    sc = _scene()
+    cases = {
+        "<A1> keeps its lane.": [("KeepLane", ("101",), 0.0, 8.0)],
+        "Have <A1> and <A2> stay parked.": [("Parked", ("101",), 0.0, 8.0), ("Parked", ("102",), 0.0, 8.0)],
+        "<A1> follows <ego>.": [("Following", ("101", "100"), 0.0, 8.0)],
+    }
+    for text, want in cases.items():
+        q = parse_sentence(text, sc)
+        assert q is not None and sorted(t.key() for t in q.tags) == sorted(want), text
+    assert parse_sentence("<A1> keeps its lane.", sc, horizon=5.0).tags[0].t_end == 5.0
+    # a transition needs its times; a sentence the grammar does not cover stays unread
+    assert parse_sentence("Let <A1> turn left and then stop.", sc) is None
+    assert parse_sentence("Please make <A1> dance.", sc) is None
+
+
 class _FakeLLM(BaseHTTPRequestHandler):
     reply = ""
     seen: ClassVar[list[dict]] = []

@@ -194,8 +194,8 @@ def test_editor_goal_sketch_run_and_qa(server, browser, tmp_path):
     assert d_goal < d_free - 1.0, (d_goal, d_free)  # closer than without prompts
     status = page.inner_text("#status")
     assert "rollout ready" in status
-    # the sentence has no time phrase, which the sentence grammar does not read: the status says so
-    assert "text: 0 of 1 sentence(s) read as tags; text module only" in status, status
+    # the sentence grammar reads the sentence (no time phrase: the whole scene) as a KeepLane tag
+    assert "text: 1 of 1 sentence(s) read as tags" in status, status
     # scrub the timeline to +4 s and check the drawn step
     page.evaluate(
         "(v) => { const t = document.getElementById('timeline'); t.value = v;"

@@ -817,13 +817,31 @@ def _parse_interaction(body: str, interval: tuple[float, float], text: str, scen
     return None
 
 
+def _parse_timeless(s: str, text: str, scene: Scene, horizon: float) -> Sentence | None:
+    """A one-clause sentence without any time phrase ("<A3> keeps its lane"): its tags over the whole
+    horizon, as the labeler words a whole-scene tag ("during the whole scene"). Transitions need times."""
+    if _TRANSITION_SPLIT.search(s):
+        return None
+    whole = (0.0, float(horizon))
+    inter = _parse_interaction(s, whole, text, scene)
+    if inter is not None:
+        return inter
+    m = _SUBJECT.match(s)
+    refs = _resolve_refs(m.group(2), scene) if m else None
+    acts = _match_vp(m.group(3)) if m else None
+    if not refs or acts is None:
+        return None
+    return Sentence(text, "action", tuple(ParsedTag(a.value, (r,), *whole) for r in refs for a in acts))
+
+
 def parse_sentence(text: str, scene: Scene, horizon: float = 8.0) -> Sentence | None:
     """The tags (or scene properties) a sentence states, or None if the grammar does not cover it.
 
     Agents are resolved against ``scene`` (``<A{i}>`` = ``scene.agents.ids[i]``, ``<ego>`` = SDC).
     Covers every template of :func:`generate_text`: the time behind each verb phrase or once in
     front of the sentence, transitions ("X TIME, then Y TIME"), combined tags ("X and Y TIME") and
-    several agents sharing a tag.
+    several agents sharing a tag; a one-clause sentence without a time phrase ("<A3> keeps its lane")
+    states its tags over the whole horizon.
     """
     s = clean_sentence(text).rstrip(".").strip()
     if not s:
@@ -847,7 +865,7 @@ def parse_sentence(text: str, scene: Scene, horizon: float = 8.0) -> Sentence | 
         )
     split = _split_time(s, horizon)
     if split is None:
-        return None
+        return _parse_timeless(s, text, scene, horizon)
     body, interval = split
     inter = _parse_interaction(body, interval, text, scene)
     if inter is not None:
