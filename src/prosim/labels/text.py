@@ -817,21 +817,18 @@ def _parse_interaction(body: str, interval: tuple[float, float], text: str, scen
     return None
 
 
-def _parse_timeless(s: str, text: str, scene: Scene, horizon: float) -> Sentence | None:
-    """A one-clause sentence without any time phrase ("<A3> keeps its lane"): its tags over the whole
-    horizon, as the labeler words a whole-scene tag ("during the whole scene"). Transitions need times."""
-    if _TRANSITION_SPLIT.search(s):
-        return None
-    whole = (0.0, float(horizon))
-    inter = _parse_interaction(s, whole, text, scene)
+def _parse_clause(body: str, interval: tuple[float, float], text: str, scene: Scene) -> Sentence | None:
+    """One clause with no time phrase of its own (an interaction, or agents and a verb phrase), its tags
+    over ``interval``."""
+    inter = _parse_interaction(body, interval, text, scene)
     if inter is not None:
         return inter
-    m = _SUBJECT.match(s)
+    m = _SUBJECT.match(body)
     refs = _resolve_refs(m.group(2), scene) if m else None
     acts = _match_vp(m.group(3)) if m else None
     if not refs or acts is None:
         return None
-    return Sentence(text, "action", tuple(ParsedTag(a.value, (r,), *whole) for r in refs for a in acts))
+    return Sentence(text, "action", tuple(ParsedTag(a.value, (r,), *interval) for r in refs for a in acts))
 
 
 def parse_sentence(text: str, scene: Scene, horizon: float = 8.0) -> Sentence | None:
@@ -851,21 +848,10 @@ def parse_sentence(text: str, scene: Scene, horizon: float = 8.0) -> Sentence | 
         return Sentence(text, "scene", properties=scene_s.properties)
     lead = _lead_time(s, horizon)
     if lead is not None:  # "TIME, <a> ...": one clause, no time behind it
-        body, interval = lead
-        inter = _parse_interaction(body, interval, text, scene)
-        if inter is not None:
-            return inter
-        m = _SUBJECT.match(body)
-        refs = _resolve_refs(m.group(2), scene) if m else None
-        acts = _match_vp(m.group(3)) if m else None
-        if not refs or acts is None:
-            return None
-        return Sentence(
-            text, "action", tuple(ParsedTag(a.value, (r,), *interval) for r in refs for a in acts)
-        )
+        return _parse_clause(*lead, text, scene)
     split = _split_time(s, horizon)
-    if split is None:
-        return _parse_timeless(s, text, scene, horizon)
+    if split is None:  # no time at all: one clause over the whole horizon (transitions need their times)
+        return None if _TRANSITION_SPLIT.search(s) else _parse_clause(s, (0.0, float(horizon)), text, scene)
     body, interval = split
     inter = _parse_interaction(body, interval, text, scene)
     if inter is not None:

@@ -152,34 +152,20 @@ class TextConfig:
         for name in ("adaptor_hidden", "lm_layers", "max_agents"):  # max_agents: legacy key, see above
             if getattr(self, name) is not None:
                 check_ints(self, (name,), prefix="")
-        try:
-            object.__setattr__(self, "padding_side", PaddingSide(self.padding_side))
-        except ValueError:
-            raise ConfigError(
-                f"expected one of {[e.value for e in PaddingSide]}, got {self.padding_side!r}",
-                field="padding_side",
-            ) from None
-        try:
-            object.__setattr__(self, "fusion", TextFusion(self.fusion))
-        except ValueError:
-            raise ConfigError(
-                f"expected one of {[e.value for e in TextFusion]}, got {self.fusion!r}", field="fusion"
-            ) from None
-        try:
-            object.__setattr__(self, "interpret", TextInterpretation(self.interpret))
-        except ValueError:
-            raise ConfigError(
-                f"expected one of {[e.value for e in TextInterpretation]}, got {self.interpret!r}",
-                field="interpret",
-            ) from None
-        try:
-            object.__setattr__(self, "agent_tokens", TextAgents(self.agent_tokens))
-        except ValueError:
-            raise ConfigError(
-                f"expected one of {[e.value for e in TextAgents]}, got {self.agent_tokens!r}",
-                field="agent_tokens",
-            ) from None
+        for name, enum in (
+            ("padding_side", PaddingSide),
+            ("fusion", TextFusion),
+            ("interpret", TextInterpretation),
+            ("agent_tokens", TextAgents),
+        ):
+            value = getattr(self, name)
+            try:
+                object.__setattr__(self, name, enum(value))
+            except ValueError:
+                raise ConfigError(
+                    f"expected one of {[e.value for e in enum]}, got {value!r}", field=name
+                ) from None
         object.__setattr__(self, "lora_targets", tuple(self.lora_targets))
 
 
-__all__ = ["PaddingSide", "TextAgents", "TextConfig", "TextFusion"]
+__all__ = ["PaddingSide", "TextAgents", "TextConfig", "TextFusion", "TextInterpretation"]
