@@ -374,9 +374,8 @@ def collect_controllability(
         sim = make_simulator(
             spec.policy, batch, config, temperature=config.control_temperature, max_actions=most_tags
         )
-        uncond: dict[
-            int, tuple[np.ndarray, np.ndarray, list[str]]
-        ] = {}  # b -> prediction, validity, slot ids
+        # scene b of the chunk -> its unconditional prediction, validity and slot ids (for the split)
+        uncond: dict[int, tuple[np.ndarray, np.ndarray, list[str]]] = {}
         for r, c in jobs:
             prompts = [pools[i].sample((), main) if r is None else pools[i].sample(c, r) for i in chunk]
             t0 = time.perf_counter()
