@@ -101,3 +101,16 @@ def test_the_model_config_option_reaches_the_policy_attribute() -> None:
         ProSimModel(ModelConfig(hidden_dim=32, encoder_layers=1)).text_interpretation
         is TextInterpretation.NONE
     )
+
+
+def test_tags_the_simulation_cannot_take_are_not_added() -> None:
+    """An agent not valid at the current step is not simulated, and an agent cannot interact with itself:
+    their sentences stay for the text module, and the rollout runs."""
+    scene = embedded_scenes().load(13)
+    gone = int(np.flatnonzero(~scene.agents.valid[:, scene.current_index])[0])
+    text = f"<A{gone}> keeps its lane during the whole scene.\n<A1> follows <A1> during the whole scene."
+    prompts = ScenePrompts(scenario_id=scene.scenario_id, text=text)
+    out, reading = interpret_text(prompts, scene)
+    assert out is prompts and reading.parsed == 2 and reading.tags_added == 0
+    batch = Simulator(_GrammarReader()).collate([scene], [prompts])
+    assert not batch.action_mask.any()

@@ -901,7 +901,8 @@ def interpret_text(
 ) -> tuple[ScenePrompts, TextReading]:
     """``prompts`` with the action and interaction tags its text states (:func:`parse_sentence`) added to
     its structured prompts; the text itself is kept. Sentences the grammar does not cover and scene
-    sentences add nothing. Times are clipped to ``[0, horizon]`` s.
+    sentences add nothing, nor do tags of agents that are not valid at the current step (they are not
+    simulated) or an interaction of an agent with itself. Times are clipped to ``[0, horizon]`` s.
 
     The model reads such sentences through its action and interaction encoders (trained on exactly these
     tags) besides its text module; :class:`prosim.model.text_config.TextInterpretation`.
@@ -911,6 +912,8 @@ def interpret_text(
     if not prompts.text:
         return prompts, TextReading()
     lines = parse_text(prompts.text, scene, horizon)
+    # only agents valid at the current step are simulated, so only they can take a structured prompt
+    now = {str(a) for a, ok in zip(scene.agents.ids, scene.agents.valid[:, scene.current_index]) if ok}
     actions: dict[str, list[Any]] = {str(ap.agent): list(ap.actions) for ap in prompts.agents}
     order = [str(ap.agent) for ap in prompts.agents]
     interactions = list(prompts.interactions)
@@ -928,6 +931,8 @@ def interpret_text(
             t0, t1 = _span(t)
             if sentence.kind == "interaction":
                 key = (InteractionType(t.tag), tuple(t.agents))
+                if len(set(key[1])) != 2 or not set(key[1]) <= now:  # e.g. "<A1> follows <A1>"
+                    continue
                 if any(
                     (it.tag, tuple(it.agents)) == key
                     and abs(it.t_start - t0) < 0.05
@@ -939,6 +944,8 @@ def interpret_text(
                 added += 1
                 continue
             agent, tag = str(t.agents[0]), ActionType(t.tag)
+            if agent not in now:
+                continue
             have = actions.setdefault(agent, [])
             if agent not in order:
                 order.append(agent)
