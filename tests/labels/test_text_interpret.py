@@ -114,3 +114,7 @@ def test_tags_the_simulation_cannot_take_are_not_added() -> None:
     assert out is prompts and reading.parsed == 2 and reading.tags_added == 0
     batch = Simulator(_GrammarReader()).collate([scene], [prompts])
     assert not batch.action_mask.any()
+    # a tag entirely past the horizon is not added either (here: a 3 s horizon)
+    late = ScenePrompts(scenario_id=scene.scenario_id, text="Let <A1> accelerate from 5.0 s to 7.0 s.")
+    assert interpret_text(late, scene, horizon=8.0)[1].tags_added == 1
+    assert interpret_text(late, scene, horizon=3.0)[1].tags_added == 0

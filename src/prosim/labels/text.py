@@ -929,6 +929,8 @@ def interpret_text(
         parsed += 1
         for t in sentence.tags:
             t0, t1 = _span(t)
+            if t1 <= t0:  # entirely past the horizon
+                continue
             if sentence.kind == "interaction":
                 key = (InteractionType(t.tag), tuple(t.agents))
                 if len(set(key[1])) != 2 or not set(key[1]) <= now:  # e.g. "<A1> follows <A1>"
