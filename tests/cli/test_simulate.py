@@ -204,4 +204,4 @@ def test_simulate_says_which_sentences_the_grammar_read(tmp_path, capsys, scene)
     from prosim.cli.commands.simulate import _text_reading_line
 
     # a model that reads text through its text module alone (the paper's design)
-    assert "read by the model's text module only" in _text_reading_line(object(), scene, prompts, 2.0)
+    assert "read by the model's text module only" in _text_reading_line(None)

@@ -80,9 +80,12 @@ class _GrammarReader(ConstantVelocity):
 def test_the_simulator_hands_a_grammar_reading_policy_the_stated_tags(labelled) -> None:
     scene, full = labelled
     text_only = [ScenePrompts(scenario_id=full.scenario_id, text=full.text)]
-    plain = Simulator(ConstantVelocity()).collate([scene], text_only)
-    read = Simulator(_GrammarReader()).collate([scene], text_only)
-    assert not plain.action_mask.any()
+    plain_sim, reader = Simulator(ConstantVelocity()), Simulator(_GrammarReader())
+    plain, read = plain_sim.collate([scene], text_only), reader.collate([scene], text_only)
+    assert not plain.action_mask.any() and plain_sim.last_text_readings == []
+    # the simulator keeps what the grammar read, sentence by sentence, for the callers that report it
+    assert reader.last_text_readings == [interpret_text(text_only[0], scene)[1]]
+    assert reader.last_text_readings[0].sentences == len(parse_text(full.text, scene))
     n_actions = sum(len(a.actions) for a in interpret_text(text_only[0], scene)[0].agents)
     assert int(read.action_mask.sum()) == n_actions > 0
     assert np.array_equal(np.asarray(read.text), np.asarray(plain.text))

@@ -46,10 +46,9 @@ def text_token_counts(
         "max_text_tokens": int(module.token_limit),
         "fusion": str(module.config.fusion.value),
     }
-    grammar = (
-        scenes is not None
-        and str(getattr(getattr(policy, "text_interpretation", None), "value", "")) == "grammar"
-    )
+    from prosim.sim import reads_text_by_grammar
+
+    grammar = scenes is not None and reads_text_by_grammar(policy)
     for r in ratios:
         per_scene = []
         for i, pool in enumerate(pools):

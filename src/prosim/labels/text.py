@@ -887,13 +887,26 @@ def parse_text(text: str, scene: Scene, horizon: float = 8.0) -> list[tuple[str,
 # ------------------------------------------------------------------------------------------ interpretation
 @dataclass(frozen=True)
 class TextReading:
-    """What :func:`interpret_text` read from one scene's text: its sentences (lines), those the grammar
-    parsed into tags, and the tags it added to the structured prompts (duplicates and tags beyond an
-    agent's ``max_actions`` are not added)."""
+    """What :func:`interpret_text` read from one scene's text.
 
-    sentences: int = 0
-    parsed: int = 0
+    Attributes:
+        lines: per sentence (line) of the text, the line and the tags the grammar read from it, or None
+            where it read none (a wording it does not cover, or a scene sentence).
+        tags_added: the tags added to the structured prompts (duplicates, tags beyond an agent's
+            ``max_actions`` and tags the simulation cannot take are not).
+    """
+
+    lines: tuple[tuple[str, tuple[ParsedTag, ...] | None], ...] = ()
     tags_added: int = 0
+
+    @property
+    def sentences(self) -> int:
+        return len(self.lines)
+
+    @property
+    def parsed(self) -> int:
+        """Sentences read as tags."""
+        return sum(tags is not None for _, tags in self.lines)
 
 
 def interpret_text(
@@ -911,7 +924,10 @@ def interpret_text(
 
     if not prompts.text:
         return prompts, TextReading()
-    lines = parse_text(prompts.text, scene, horizon)
+    parsed_lines = parse_text(prompts.text, scene, horizon)
+    reading = tuple(
+        (line, s.tags if s is not None and s.kind != "scene" and s.tags else None) for line, s in parsed_lines
+    )
     # only agents valid at the current step are simulated, so only they can take a structured prompt
     now = {str(a) for a, ok in zip(scene.agents.ids, scene.agents.valid[:, scene.current_index]) if ok}
     actions: dict[str, list[Any]] = {str(ap.agent): list(ap.actions) for ap in prompts.agents}
@@ -922,12 +938,11 @@ def interpret_text(
         t0 = min(max(float(t.t_start), 0.0), horizon)
         return t0, min(max(float(t.t_end), t0), horizon)
 
-    parsed = added = 0
-    for _line, sentence in lines:
-        if sentence is None or sentence.kind == "scene" or not sentence.tags:
+    added = 0
+    for (_, sentence), (_, tags) in zip(parsed_lines, reading):
+        if sentence is None or tags is None:
             continue
-        parsed += 1
-        for t in sentence.tags:
+        for t in tags:
             t0, t1 = _span(t)
             if t1 <= t0:  # entirely past the horizon
                 continue
@@ -958,7 +973,7 @@ def interpret_text(
             have.append(ActionTag(tag=tag, t_start=t0, t_end=t1))
             added += 1
     if not added:
-        return prompts, TextReading(len(lines), parsed, 0)
+        return prompts, TextReading(reading, 0)
     old = {str(ap.agent): ap for ap in prompts.agents}
     agents = tuple(
         old[a].model_copy(update={"actions": tuple(actions[a])})
@@ -967,4 +982,4 @@ def interpret_text(
         for a in order
     )
     out = prompts.model_copy(update={"agents": agents, "interactions": tuple(interactions)})
-    return out, TextReading(len(lines), parsed, added)
+    return out, TextReading(reading, added)

@@ -404,14 +404,15 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
 
         def _run() -> Any:
             with sim_lock:  # one rollout at a time; off the event loop so pages stay responsive
-                return sim.rollout(
+                ro = sim.rollout(
                     [scene],
                     None if prompts is None else [ps.usable_prompts(prompts, info)],
                     num_rollouts=m,
                     seed=seed,
                 )
+                return ro, (sim.last_text_readings or [None])[0]
 
-        rollout = await run_in_threadpool(_run)
+        rollout, reading = await run_in_threadpool(_run)
         took = time.perf_counter() - t0
         rid = uuid.uuid4().hex[:12]
         rollouts[rid] = (index, prompts, rollout)
@@ -428,29 +429,28 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
             "valid": rollout.valid[0].tolist(),
             "video_url": f"/api/rollouts/{rid}/video.mp4",
             "prompts_url": f"/api/rollouts/{rid}/prompts.json",
-            "text_reading": text_reading(scene, prompts),
+            "text_reading": text_reading(reading),
         }
 
-    def text_reading(scene: Scene, prompts: Any) -> list[dict[str, Any]] | None:
-        """Per sentence of the prompts' text, the tags the sentence grammar read from it (None = not read
-        as tags: it reaches the model through its text module only); None when the model does not read
-        text through the grammar (``text.interpret``) or there is no text."""
-        grammar = str(getattr(getattr(policy, "text_interpretation", None), "value", "")) == "grammar"
-        if prompts is None or not prompts.text or not grammar or not info.supports_text:
+    def text_reading(reading: Any) -> list[dict[str, Any]] | None:
+        """Per sentence of the text, the tags the sentence grammar read from it (None = not read as tags: it
+        reaches the model through its text module only), from the Simulator's ``last_text_readings``;
+        None when the model does not read text through the grammar (``text.interpret``) or there is no
+        text."""
+        if reading is None:
             return None
-        from prosim.labels.text import parse_text
-
-        horizon = sim.config.future_steps * sim.config.dt
-        out = []
-        for line, parsed in parse_text(prompts.text, scene, horizon):
-            tags = None
-            if parsed is not None and parsed.kind != "scene" and parsed.tags:
-                tags = [
+        return [
+            {
+                "sentence": line.strip(),
+                "tags": None
+                if tags is None
+                else [
                     {"tag": t.tag, "agents": list(t.agents), "t_start": t.t_start, "t_end": t.t_end}
-                    for t in parsed.tags
-                ]
-            out.append({"sentence": line.strip(), "tags": tags})
-        return out
+                    for t in tags
+                ],
+            }
+            for line, tags in reading.lines
+        ]
 
     def rollout_of(rid: str) -> tuple[int, Any, Any]:
         if rid not in rollouts:

@@ -62,8 +62,11 @@ class RolloutPolicy(Protocol):
     def plan(self, ctx: Any, state: SimState) -> Tensor | tuple[Tensor, Tensor]: ...
 
 
-def _enum_value(value: Any) -> Any:
-    return getattr(value, "value", value)
+def reads_text_by_grammar(policy: Any) -> bool:
+    """Whether ``policy`` asks for its text also as the tags the sentence grammar reads from it (a model with
+    ``text.interpret: grammar``: its ``text_interpretation``), which :meth:`Simulator.collate` then adds."""
+    mode = getattr(policy, "text_interpretation", None)
+    return str(getattr(mode, "value", mode)) == "grammar"  # the enum or its value
 
 
 def _forward_fill(pose: Tensor, valid: Tensor, start: int) -> Tensor:
@@ -98,6 +101,10 @@ class Simulator:
         #: :class:`~prosim.sim.prompt_changes.PromptEvent` (step, row, source, name); a state from
         #: :meth:`reset` keeps its own in ``SimState.prompt_events``
         self.last_prompt_events: list[Any] = []
+        #: per scene of the last :meth:`collate`, what the sentence grammar read from its text
+        #: (:class:`~prosim.labels.text.TextReading`; None for a scene without text); empty unless the
+        #: policy :func:`reads_text_by_grammar` and prompts were given
+        self.last_text_readings: list[Any] = []
         window = getattr(policy, "window", None)  # a policy with a time window of its own (the model)
         if isinstance(window, TimeWindow):
             self.config.window.check_against(
@@ -119,16 +126,21 @@ class Simulator:
                     field="dt",
                 )
         bcfg = self.config.batch_config()
-        grammar = _enum_value(getattr(self.policy, "text_interpretation", None)) == "grammar"
+        self.last_text_readings = []
+        grammar = reads_text_by_grammar(self.policy)
         if grammar and prompts is not None and len(prompts) == len(scenes):  # else collate names the mismatch
             from prosim.labels.text import interpret_text
             from prosim.prompts import ScenePrompts
 
             horizon = bcfg.future_steps * self.config.dt
-            prompts = [
-                interpret_text(p, s, horizon, bcfg.max_actions)[0] if isinstance(p, ScenePrompts) else p
+            read = [
+                interpret_text(p, s, horizon, bcfg.max_actions)
+                if isinstance(p, ScenePrompts) and p.text
+                else (p, None)
                 for s, p in zip(scenes, prompts)
             ]
+            prompts = [p for p, _ in read]
+            self.last_text_readings = [r for _, r in read]
         return collate(list(scenes), prompts, bcfg).to(self.config.device)
 
     def _controllers(

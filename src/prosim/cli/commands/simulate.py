@@ -58,17 +58,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _text_reading_line(policy: Any, scene: Any, prompts: Any, horizon: float) -> str:
-    """How the model reads the prompts' text: with ``text.interpret: grammar``, which sentences the sentence
-    grammar turned into tags and which reach the model through its text module only."""
-    from prosim.labels.text import parse_text
-
-    lines = parse_text(prompts.text, scene, horizon)
-    if str(getattr(getattr(policy, "text_interpretation", None), "value", "")) != "grammar":
-        return f"text: {len(lines)} sentence(s), read by the model's text module only"
-    read = [ln for ln, s in lines if s is not None and s.kind != "scene" and s.tags]
-    unread = [ln for ln, s in lines if s is None]
-    out = f"text: {len(read)} of {len(lines)} sentence(s) read as tags by the sentence grammar"
+def _text_reading_line(reading: Any) -> str:
+    """How the model read the prompts' text: for a model with ``text.interpret: grammar`` (``reading``, a
+    :class:`~prosim.labels.text.TextReading`), which sentences the sentence grammar turned into tags and
+    which reach the model through its text module only; None = through the text module alone."""
+    if reading is None:
+        return "text: read by the model's text module only"
+    unread = [ln for ln, tags in reading.lines if tags is None]
+    out = f"text: {reading.parsed} of {reading.sentences} sentence(s) read as tags by the sentence grammar"
     if unread:
         quoted = "; ".join(repr(ln.strip()[:80]) for ln in unread[:3]) + (" ..." if len(unread) > 3 else "")
         out += f"; through the text module only: {quoted}"
@@ -116,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     )
     rollout.save(args.out)
     if prompts is not None and prompts.text and info.follows_prompts and info.supports_text:
-        print(_text_reading_line(policy, scene, prompts, args.steps * scene.dt))
+        print(_text_reading_line(sim.last_text_readings[0] if sim.last_text_readings else None))
     for event in sim.last_prompt_events:
         what = f"trigger {event.name!r}" if event.name else event.source
         print(f"prompts: {what} took effect at {event.step * scene.dt:g} s (rollout {event.row})")
