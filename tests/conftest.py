@@ -140,8 +140,8 @@ def _goal_seeking(model):
 
     inner = model.policy.forward
 
-    def forward(pi, step, pos, heading, velocity, *rest):
-        out = inner(pi, step, pos, heading, velocity, *rest)
+    def forward(pi, step, pos, heading, velocity, *rest, **options):
+        out = inner(pi, step, pos, heading, velocity, *rest, **options)
         prompts = rest[-1]
         k = out.trajectory.shape[2]
         j = torch.arange(1, k + 1, dtype=pos.dtype).view(1, 1, k, 1)

@@ -23,10 +23,11 @@ from prosim.sim.prompt_changes import applied_prompts
 SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenarios").glob("*.json"))
 NAMES = [p.stem for p in SCENARIOS]
 CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
-#: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts (measured:
-#: the cut-in misses its goal by 3.1 m and never changes lane, the hard-brake lead never stops; the pedestrian
-#: and the unprotected left pass)
-SHIPPED_MISSES = {"cut_in", "hard_brake_lead"}
+#: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts at seed 0
+#: (measured: the cut-in misses its goal by 3.1 m and never changes lane, the hard-brake lead never stops; the
+#: oncoming car of the unprotected left misses its Stopping tag, 11 of 16 steps: over seeds 0-5 it passes 3 of
+#: 6 with the collision guard and 3 of 6 without, seed 0 flipped; the pedestrian passes)
+SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "unprotected_left_yield"}
 
 
 def _episode(env: ProsimAVEnv, steps: int = 80) -> dict:

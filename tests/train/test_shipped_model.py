@@ -114,3 +114,46 @@ def test_shipped_model_keeps_parked_agents_parked() -> None:
                 drifts.append(float(np.linalg.norm(ro.position[0, r, j][ok] - p[c], axis=-1).max()))
     assert len(drifts) >= 10, len(drifts)
     assert max(drifts) < 0.2, sorted(drifts)[-5:]
+
+
+@pytest.mark.slow
+def test_shipped_model_rollouts_do_not_run_into_each_other() -> None:
+    """The shipped config turns on the collision guard (prosim.model.guard); without it the same sampled
+    rollouts of the embedded scenes overlap another agent's box in about a third of the agent rollouts."""
+    import torch
+
+    from prosim.geometry import pairwise_box_signed_distance
+    from prosim.model import ProSimModel
+    from prosim.sim import SimConfig, Simulator
+    from prosim.synth.embedded import embedded_scenes
+
+    meta = json.loads((MODEL_DIR / "model_config.json").read_text())
+    assert meta["collision_guard"]
+    model = ProSimModel.load(MODEL_DIR / "model.safetensors").eval()
+    ds = embedded_scenes()
+    scenes = [ds[i] for i in range(6)]
+
+    def colliding(guard: bool) -> tuple[int, int]:
+        with torch.no_grad():
+            ro = Simulator(model, SimConfig(collision_guard=guard)).rollout(scenes, num_rollouts=2, seed=0)
+        hits = 0
+        for b in range(ro.num_scenes):
+            for m in range(ro.num_rollouts):
+                size = torch.as_tensor(ro.agent_size[b])
+                t = ro.num_steps
+                d = pairwise_box_signed_distance(
+                    torch.as_tensor(ro.position[b, m]).transpose(0, 1),
+                    torch.as_tensor(ro.heading[b, m]).T,
+                    size[:, 0].expand(t, -1),
+                    size[:, 1].expand(t, -1),
+                    torch.as_tensor(ro.valid[b, m]).T,
+                    cutoff=1.0,
+                )  # [T, A, A]
+                overlap = (d < 0) & ~torch.eye(ro.num_agents, dtype=torch.bool)
+                hits += int(overlap.any(0).any(-1).sum())
+        return hits, int(ro.simulated.sum()) * ro.num_rollouts
+
+    off, total = colliding(False)
+    on, _ = colliding(True)
+    assert off > 0.15 * total  # the learned plans alone do collide here ...
+    assert on < 0.25 * off and on < 0.05 * total  # ... and the guard keeps nearly all of them apart

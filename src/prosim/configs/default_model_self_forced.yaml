@@ -9,8 +9,12 @@
 # the interaction-prompt encoder (model.interaction_prompts, the fifth prompt type of issue 14). The plan
 # fit weighs the 10 steps each window executes before the next re-plan 100 times more than the rest
 # (loss.executed_weight): small errors there are what compounds into closed-loop drift (docs/MODEL_CARD.md).
+# Rollouts re-time each unprompted agent's plan so that it does not run into the agent it yields to
+# (model.collision_guard, prosim.model.guard: a rule on top of the learned plan, rollouts only; training is
+# unchanged).
 base: default_model.yaml
 model:
+  collision_guard: true
   stop_gate: true
   interaction_prompts: true
   text: {fusion: cached_prefix, max_sentence_tokens: 128, max_prefix_tokens: 2048, prefix_cache_mb: 2048, interpret: grammar}

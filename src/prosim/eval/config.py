@@ -76,6 +76,8 @@ class EvalConfig:
         interactions: also roll out the ``interaction`` condition (the labelled interaction prompts alone,
             beyond the paper's tables) and score the interaction prompts of the unconditional rollout, so
             its ADE, % Gain and prompt-following pass rate compare with the unconditional ones.
+        collision_guard: turn each policy's collision guard on or off for every rollout (None = each
+            policy's own setting; see ``SimConfig.collision_guard``).
     """
 
     rollouts: int = 32
@@ -94,6 +96,7 @@ class EvalConfig:
     workers: int = 0
     control_temperature: float | None = 0.0
     interactions: bool = False
+    collision_guard: bool | None = None
 
     def __post_init__(self) -> None:
         check_ints(self, ("rollouts", "control_rollouts", "batch_size", "max_agents"))

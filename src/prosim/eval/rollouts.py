@@ -59,7 +59,13 @@ def make_simulator(
     from prosim.eval.screen import eval_simulator
 
     return eval_simulator(
-        policy, config.device, config.max_agents, config.max_sim_agents, temperature, max_actions
+        policy,
+        config.device,
+        config.max_agents,
+        config.max_sim_agents,
+        temperature,
+        max_actions,
+        config.collision_guard,
     )
 
 

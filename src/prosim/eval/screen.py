@@ -190,6 +190,7 @@ def eval_simulator(
     max_sim_agents: int | None = None,
     temperature: float | None = None,
     max_actions: int | None = None,
+    collision_guard: bool | None = None,
 ) -> Any:
     """The evaluation's Simulator: every agent valid at the current step is simulated.
 
@@ -203,6 +204,8 @@ def eval_simulator(
         temperature: the policy's sampling temperature (None = its default), see ``SimConfig.temperature``.
         max_actions: action-tag slots per agent, at least the batch default (None = the default): the
             labeler can give an agent more tags than the default holds.
+        collision_guard: the policy's collision guard on / off (None = its own setting), see
+            ``SimConfig.collision_guard``.
     """
     from prosim.batch import AgentCap, BatchConfig
     from prosim.sim import SimConfig, Simulator
@@ -210,4 +213,7 @@ def eval_simulator(
     batch = BatchConfig(max_agents=max_agents, agent_cap=AgentCap.CONTEXT, max_sim_agents=max_sim_agents)
     if max_actions is not None and max_actions > batch.max_actions:
         batch = dataclasses.replace(batch, max_actions=int(max_actions))
-    return Simulator(policy, SimConfig(device=device, batch=batch, temperature=temperature))
+    return Simulator(
+        policy,
+        SimConfig(device=device, batch=batch, temperature=temperature, collision_guard=collision_guard),
+    )

@@ -17,6 +17,7 @@ from typing import Any
 from prosim.batch.window import TimeWindow
 from prosim.config import check_ints, from_dict, to_dict
 from prosim.errors import ConfigError
+from prosim.model.guard import GuardParams
 from prosim.model.text_config import TextConfig
 
 
@@ -151,6 +152,13 @@ class ModelConfig:
         kinematic: project vehicle plans onto a kinematic bicycle model (off, as in the paper).
         max_steer: radians, steering limit of the bicycle projection.
         wheelbase_ratio: wheelbase as a fraction of the vehicle length.
+        collision_guard: in rollouts (:meth:`prosim.model.ProSimModel.plan`, what the Simulator calls; not
+            in training), re-time each driven agent's plan along its own path so that it does not run into
+            an agent it yields to (:mod:`prosim.model.guard`): a rule on top of the learned plan, which
+            changes only the speed profile. Off by default (the paper has none).
+        guard: the collision guard's :class:`prosim.model.guard.GuardParams` (checked horizon, decelerations,
+            margin, neighbours, headway, whether prompted agents are re-timed); a mapping of its fields is
+            accepted and checked like a config file (``model.guard.margin=0.1``).
         text: the text module's :class:`prosim.model.text_config.TextConfig` (a mapping of its fields is
             accepted and checked like a config file; its ``policy_dim`` is this ``hidden_dim``); None builds
             no text module (a batch with text then raises :class:`ConfigError`).
@@ -196,6 +204,8 @@ class ModelConfig:
     kinematic: bool = False
     max_steer: float = 0.6
     wheelbase_ratio: float = 0.6
+    collision_guard: bool = False
+    guard: GuardParams = field(default_factory=GuardParams)
     text: TextConfig | None = field(default=None)
 
     def __post_init__(self) -> None:
@@ -252,6 +262,13 @@ class ModelConfig:
             raise ConfigError(
                 f"expected a speed > 0 m/s, got {self.heading_motion_speed!r}", field="heading_motion_speed"
             )
+        if not isinstance(self.guard, GuardParams):
+            if not isinstance(self.guard, Mapping):
+                raise ConfigError(
+                    f"expected a mapping of GuardParams fields, got {type(self.guard).__name__}",
+                    field="guard",
+                )
+            object.__setattr__(self, "guard", from_dict(GuardParams, self.guard, prefix="guard"))
         if not self.stop_speed >= 0:
             raise ConfigError(f"expected a speed >= 0 m/s, got {self.stop_speed!r}", field="stop_speed")
         if not math.isfinite(self.stop_threshold):

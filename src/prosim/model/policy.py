@@ -60,6 +60,8 @@ class PolicyOutput:
             (``ModelConfig.stop_gate``), or None.
         stop_eligible: ``[B', A]`` bool, driven agents slower than ``stop_speed`` (those the gate can hold),
             or None.
+        plan: ``[B', A, P, 3]`` the first P (``plan_steps``) steps of the sampled plan as scene-frame
+            (x, y, heading), of which ``trajectory`` is the first k; None unless asked for.
     """
 
     trajectory: torch.Tensor
@@ -70,6 +72,7 @@ class PolicyOutput:
     mode: torch.Tensor | None = None
     stop_logit: torch.Tensor | None = None
     stop_eligible: torch.Tensor | None = None
+    plan: torch.Tensor | None = None
 
 
 def select_mode(values: torch.Tensor, mode: torch.Tensor) -> torch.Tensor:
@@ -213,6 +216,7 @@ class Policy(nn.Module):
         temperature: float,
         generator: torch.Generator | None,
         prompts: PromptTensors | None = None,
+        plan_steps: int | None = None,
     ) -> PolicyOutput:
         """One re-plan for all agents of all rows at once.
 
@@ -226,6 +230,8 @@ class Policy(nn.Module):
             map_pos/map_heading/map_mask: ``[B', S, ...]`` map token poses; map_kv from :meth:`map_kv`.
             agent_type ``[B', A]``, agent_length ``[B', A]`` m: for the kinematic projection.
             prompts: scene-frame prompt tensors (rows aligned with ``pi``) for the re-plan prompt encoding.
+            plan_steps: also return the first ``plan_steps`` steps of the sampled plan as scene-frame poses
+                (``PolicyOutput.plan``; at most ``ModelConfig.horizon``), e.g. for the collision guard.
         """
         cfg = self.cfg
         b, a, d = pi.shape
@@ -280,7 +286,8 @@ class Policy(nn.Module):
                 delta = mu + temperature * torch.exp(ls) * eps
         else:
             delta = mu
-        delta = delta[..., : cfg.replan_every, :] * driven[..., None, None]
+        steps = cfg.replan_every if plan_steps is None else max(cfg.replan_every, min(int(plan_steps), k))
+        delta = delta[..., :steps, :] * driven[..., None, None]
         stop_logit = eligible = None
         if self.stop_head is not None:
             stop_logit = self.stop_head(x)[..., 0]
@@ -310,4 +317,19 @@ class Policy(nn.Module):
                 cfg.max_steer,
                 cfg.wheelbase_ratio,
             )
-        return PolicyOutput(traj, delta, mean, log_std, mode_logits, mode, stop_logit, eligible)
+        plan = None
+        if steps > cfg.replan_every:  # the executed part only (not a view otherwise: training reads delta.grad)
+            plan, traj, delta = traj, traj[..., : cfg.replan_every, :], delta[..., : cfg.replan_every, :]
+        elif plan_steps is not None:
+            plan = traj
+        return PolicyOutput(
+            traj,
+            delta,
+            mean,
+            log_std,
+            mode_logits,
+            mode,
+            stop_logit,
+            eligible,
+            plan,
+        )

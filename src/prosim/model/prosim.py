@@ -26,6 +26,7 @@ from prosim.model.checkpoint_meta import checkpoint_config
 from prosim.model.config import ModelConfig
 from prosim.model.encoder import SceneEncoder, SceneTokens
 from prosim.model.generator import PolicyTokenGenerator
+from prosim.model.guard import brake_to_avoid
 from prosim.model.policy import Policy, PolicyOutput, PolicyState, finite_difference_velocity
 from prosim.model.prompt_encoders import PromptTensors
 from prosim.model.text_config import TextInterpretation
@@ -46,7 +47,9 @@ class RolloutContext:
         batch_size, num_rollouts: B and M. prompts: the scene-frame prompt tensors (rows ``b*M + m``) the
         Policy re-encodes at every re-plan. map_signal: ``[B*M, S, T]`` int8 signal state of each map
         token's lane at each step of the batch's window (``ModelConfig.signal_input``; else None), and
-        signal_now: the window index of the current step (re-plan step 0).
+        signal_now: the window index of the current step (re-plan step 0). collision_guard: whether
+        :meth:`ProSimModel.plan` re-times plans with the collision guard (:mod:`prosim.model.guard`).
+        interacting: ``[B*M, A]`` bool, agents named in an interaction prompt (None: no interaction prompts).
     """
 
     tokens: SceneTokens
@@ -65,6 +68,8 @@ class RolloutContext:
     text_term: torch.Tensor | None = field(default=None, repr=False)  # [B*M, A, D] q_L (None: no text)
     map_signal: torch.Tensor | None = field(default=None, repr=False)
     signal_now: int = 0
+    collision_guard: bool = False
+    interacting: torch.Tensor | None = field(default=None, repr=False)  # [B*M, A] in an interaction prompt
 
 
 @dataclass
@@ -76,6 +81,35 @@ class ModelRollout:
     heading: torch.Tensor
     valid: torch.Tensor
     outputs: list[PolicyOutput] = field(default_factory=list, repr=False)
+
+
+def interacting_agents(batch: SceneBatch) -> torch.Tensor:
+    """``[B, A]`` bool: agents named in one of the batch's interaction prompts (``Tag(a, b)``)."""
+    count = torch.zeros(batch.agent_mask.shape, dtype=torch.long, device=batch.agent_mask.device)
+    if batch.interaction_mask is None or batch.interaction_slots is None:
+        return count > 0
+    slots = batch.interaction_slots.long().clamp_min(0)  # [B, Ni, 2]
+    on = batch.interaction_mask.long()[..., None].expand_as(slots)
+    return count.scatter_add_(1, slots.flatten(1), on.flatten(1)) > 0
+
+
+def prompted_agents(
+    prompts: PromptTensors | None, interacting: torch.Tensor | None, like: torch.Tensor
+) -> torch.Tensor:
+    """``[B', A]`` bool: agents with a goal, sketch or action prompt in ``prompts`` or named in an interaction
+    prompt (``interacting``); ``like`` gives the shape and device (all False without prompts)."""
+    out = torch.zeros_like(like, dtype=torch.bool)
+    if interacting is not None:
+        out = out | interacting
+    if prompts is None:
+        return out
+    if prompts.goal_mask is not None:
+        out = out | prompts.goal_mask
+    if prompts.sketch_mask is not None:
+        out = out | prompts.sketch_mask.any(-1)
+    if prompts.action_mask is not None:
+        out = out | prompts.action_mask.any(-1)
+    return out
 
 
 def history_steps_of(batch: SceneBatch, window: TimeWindow) -> int:
@@ -202,8 +236,12 @@ class ProSimModel(nn.Module):
         num_rollouts: int = 1,
         generator: torch.Generator | None = None,
         temperature: float | None = None,
+        collision_guard: bool | None = None,
     ) -> RolloutContext:
-        """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``)."""
+        """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``).
+
+        ``temperature`` and ``collision_guard``: None = the config's (``ModelConfig.temperature`` /
+        ``collision_guard``)."""
         m = int(num_rollouts)
         tokens = self.encode(batch)
         q_rho, q_l = self._generate(batch, tokens)
@@ -230,6 +268,8 @@ class ProSimModel(nn.Module):
             text_term=rep(q_l) if batch.text and any(t for t in batch.text) else None,
             map_signal=rep(batch.map_signal) if self.config.signal_input else None,
             signal_now=history_steps_of(batch, self.config.window) - 1,
+            collision_guard=self.config.collision_guard if collision_guard is None else bool(collision_guard),
+            interacting=rep(interacting_agents(batch)) if batch.interaction_mask is not None else None,
         )
 
     @staticmethod
@@ -255,8 +295,9 @@ class ProSimModel(nn.Module):
 
         reprompt(self, ctx, state, mask, prompts, mode)
 
-    def policy_step(self, ctx: RolloutContext, state: Any) -> PolicyOutput:
-        """One re-plan: dynamic observation update + next-k prediction for all rows and agents."""
+    def policy_step(self, ctx: RolloutContext, state: Any, plan_steps: int | None = None) -> PolicyOutput:
+        """One re-plan: dynamic observation update + next-k prediction for all rows and agents
+        (``plan_steps``: also the first that many steps of the sampled plan, ``PolicyOutput.plan``)."""
         w = self.config.history_steps
         pos, head, valid = state.position[:, :, -w:], state.heading[:, :, -w:], state.valid[:, :, -w:].bool()
         vel = state.velocity
@@ -289,6 +330,7 @@ class ProSimModel(nn.Module):
             ctx.temperature,
             ctx.generator,
             ctx.prompts,
+            plan_steps=plan_steps,
         )
 
     @staticmethod
@@ -316,8 +358,41 @@ class ProSimModel(nn.Module):
         return torch.where(both, mean_vel, vel[:, :, -1] * now_ok)
 
     def plan(self, ctx: RolloutContext, state: Any) -> torch.Tensor:
-        """Next k (x, y, heading) ``[B*M, A, k, 3]`` in the scene frame."""
-        return self.policy_step(ctx, state).trajectory
+        """Next k (x, y, heading) ``[B*M, A, k, 3]`` in the scene frame.
+
+        With the collision guard on (``ctx.collision_guard``: ``ModelConfig.collision_guard`` unless
+        ``prepare`` was told otherwise) the sampled plan is re-timed by
+        :func:`prosim.model.guard.brake_to_avoid` first. The agents it re-times are those the model drives
+        and the state says the policy controls (``state.policy_controlled``, a
+        :class:`~prosim.sim.SimState`; all driven agents for a plain :class:`PolicyState`), except agents
+        with a goal, sketch, action or interaction prompt (unless ``ModelConfig.guard.prompted``): they
+        follow their prompts and the others yield to them. Every present agent that is not driven is
+        predicted at constant velocity.
+        """
+        cfg = self.config
+        if not ctx.collision_guard:
+            return self.policy_step(ctx, state).trajectory
+        out = self.policy_step(ctx, state, plan_steps=cfg.guard.horizon)
+        assert out.plan is not None
+        driven = ctx.controlled.bool()
+        policy_controlled = getattr(state, "policy_controlled", None)
+        if policy_controlled is not None:
+            driven = driven & policy_controlled
+        if not cfg.guard.prompted:  # prompted agents follow their prompts; the others yield to them
+            driven = driven & ~prompted_agents(ctx.prompts, ctx.interacting, driven)
+        pos, head, valid = state.position[:, :, -1], state.heading[:, :, -1], state.valid[:, :, -1].bool()
+        vel = state.velocity
+        vel = (
+            finite_difference_velocity(state.position[:, :, -2:], cfg.dt)[:, :, -1]
+            if vel is None
+            else vel[:, :, -1]
+        )
+        pose = torch.cat([pos, head.unsqueeze(-1)], -1)
+        present = valid & ctx.tokens.agent_mask.bool()
+        guarded = brake_to_avoid(
+            out.plan, pose, vel, ctx.agent_size[..., :2], present, driven & present, cfg.dt, cfg.guard
+        )
+        return guarded[:, :, : cfg.replan_every]
 
     def rollout(
         self,

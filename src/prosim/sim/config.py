@@ -75,6 +75,9 @@ class SimConfig:
             ``history_steps``, ``future_steps`` and ``replan_every`` are replaced by the fields above.
         temperature: sampling temperature handed to the policy's ``prepare`` (None = the policy's own
             default; 0 = its most likely rollout, deterministic). Policies without a temperature ignore it.
+        collision_guard: turn the policy's collision guard on or off (``ModelConfig.collision_guard``,
+            :mod:`prosim.model.guard`; None = the policy's own setting, which for the shipped model is on).
+            Handed to the policy's ``prepare``; policies without a guard ignore it.
     """
 
     future_steps: int = 80
@@ -85,8 +88,14 @@ class SimConfig:
     log_gap: LogGap = LogGap.INVALID
     batch: BatchConfig = field(default_factory=BatchConfig)
     temperature: float | None = None
+    collision_guard: bool | None = None
 
     def __post_init__(self) -> None:
+        if self.collision_guard is not None and not isinstance(self.collision_guard, bool):
+            raise ConfigError(
+                f"expected None, true or false, got {self.collision_guard!r}",
+                field="SimConfig.collision_guard",
+            )
         check_ints(self, ("future_steps", "replan_every", "history_steps"))
         if self.temperature is not None and not (
             isinstance(self.temperature, (int, float)) and 0 <= float(self.temperature) < float("inf")

@@ -241,8 +241,11 @@ class Simulator:
         log_valid = rep(batch.agent_valid)
         ctrl = self._controllers(batch, scenes, controllers, m)
         extra: dict[str, Any] = {}
-        if cfg.temperature is not None and "temperature" in inspect.signature(self.policy.prepare).parameters:
+        prepare_params = inspect.signature(self.policy.prepare).parameters
+        if cfg.temperature is not None and "temperature" in prepare_params:
             extra["temperature"] = float(cfg.temperature)
+        if cfg.collision_guard is not None and "collision_guard" in prepare_params:
+            extra["collision_guard"] = bool(cfg.collision_guard)
         if getattr(self.policy, "requires_scenes", False):
             if scenes is None:
                 raise ConfigError(

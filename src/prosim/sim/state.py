@@ -10,6 +10,7 @@ from torch import Tensor
 
 from prosim.batch import SceneBatch
 from prosim.scene import Scene
+from prosim.sim.config import Controller
 
 
 @dataclass(eq=False)
@@ -177,6 +178,11 @@ class SimState:
         """``[B*M, A, H + step, 2]`` m/s: logged velocity over the history, backward finite differences
         ``(p[t] - p[t-1]) / dt`` over the simulated steps (0 where either step is invalid)."""
         return self._series("vel")
+
+    @property
+    def policy_controlled(self) -> Tensor:
+        """``[B*M, A]`` bool: simulated agents the rollout policy drives (controller POLICY)."""
+        return self.alive & (self.controller == int(Controller.POLICY))
 
     def current_pose(self) -> Tensor:
         """``[B*M, A, 3]`` the latest (x, y, heading)."""

@@ -114,6 +114,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also evaluate the interaction prompts (Tag(a, b), beyond the paper): their ADE, %% Gain and "
         "prompt-following pass rate against the unconditional rollout",
     )
+    parser.add_argument(
+        "--collision-guard",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="turn each model's collision guard on or off in every rollout (default: each model's own "
+        "setting; the shipped model's is on)",
+    )
     parser.add_argument("--max-scenes", type=int, default=None, metavar="N", help="only the first N scenes")
     parser.add_argument(
         "--held-out",
@@ -318,6 +325,7 @@ def run(args: argparse.Namespace) -> int:
         max_sim_agents=args.max_sim_agents,
         control_temperature=args.control_temperature,
         interactions=args.interactions,
+        collision_guard=args.collision_guard,
     )
     specs = [resolve_policy(m, args.device) for m in models]  # fail fast on a bad --model
     names = [s.name for s in specs]

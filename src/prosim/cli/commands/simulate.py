@@ -51,6 +51,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, help="rollout seed (default 0)")
     parser.add_argument("--steps", type=int, default=80, help="future steps to simulate (default 80 = 8 s)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    parser.add_argument(
+        "--collision-guard",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="turn the model's collision guard on or off (default: the model's own setting; the shipped "
+        "model's is on)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output rollout file (.npz)")
     parser.add_argument(
         "--video", type=Path, default=None, help="also write rollout 0 as a video (.mp4 or .gif)"
@@ -104,7 +111,10 @@ def run(args: argparse.Namespace) -> int:
     policy, info = ps.load_policy(args.model, device=args.device, seed=args.seed)
     if prompts is not None and not info.follows_prompts:
         log.warning("%s: the prompts are validated but not used", info.label)
-    sim = Simulator(policy, SimConfig(device=args.device, future_steps=args.steps))
+    sim = Simulator(
+        policy,
+        SimConfig(device=args.device, future_steps=args.steps, collision_guard=args.collision_guard),
+    )
     rollout = sim.rollout(
         [scene],
         None if prompts is None else [ps.usable_prompts(prompts, info)],

@@ -1,0 +1,287 @@
+"""The collision guard: slow a plan down along its own path so that it does not run into an agent ahead.
+
+At every re-plan (:meth:`prosim.model.ProSimModel.plan`, rollouts only; training is unchanged) each driven
+agent's plan over the next ``horizon`` steps is checked against the predicted boxes of its ``neighbours``
+nearest agents: the other driven agents' own plans, and the constant-velocity extrapolation of every agent
+the model does not drive (log replay, the AV under test). Where the agent's box would overlap the box of an
+agent it **yields to**, the agent keeps its path but brakes: its progress along the plan is re-timed with
+the smallest constant deceleration of ``levels`` evenly spaced ones up to ``max_decel`` that keeps it clear,
+or, where none does, it holds its current pose for the re-plan. The executed steps are the first
+``replan_every`` of the re-timed plan, so the lateral motion and the heading are the model's; only the
+speed profile changes. It also stays out of where those agents were ``headway`` steps earlier.
+
+Who yields (decided once per re-plan, from the current poses): agent ``i`` yields to agent ``j`` when ``j`` is
+further ahead of ``i`` along ``i``'s direction of travel than ``i`` is of ``j``, by more than ``tie`` metres;
+within ``tie`` the lower slot goes first. So a follower yields to its leader, an agent that reverses to the
+one behind it, and an agent approaching a crossing to the one nearer to it. Two agents meeting head-on
+both brake. ``i`` yields to every agent the model does not drive unless that agent is behind it (it
+cannot react). Pairs that already overlap now are left out (the log has some; braking cannot undo them).
+Braking only gets harder from one pass to the next.
+
+Agents with a goal, sketch, action or interaction prompt are not re-timed (unless
+``GuardParams.prompted``): they do what their prompts say, and the others yield to them.
+
+Why: the learned Policy reacts to the other agents only through attention over their current states, and a
+small CPU-trained model rear-ends its leader in closed loop (docs/MODEL_CARD.md). The guard is a rule on
+top of the learned plan and is off by default (``ModelConfig.collision_guard``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from prosim.config import check_ints
+from prosim.errors import ConfigError
+from prosim.scene import frames
+
+
+@dataclass(frozen=True)
+class GuardParams:
+    """The guard's settings (``ModelConfig.guard``; used where ``ModelConfig.collision_guard`` is on).
+
+    Attributes:
+        horizon: planned steps checked (at most the plan's length).
+        max_decel: m/s^2, the hardest braking tried.
+        levels: decelerations tried besides "as planned" (``max_decel * (1..levels) / levels``); after them
+            the agent holds its current pose.
+        margin: metres added to the length and width of the yielding agent's box.
+        neighbours: nearest agents (by current centre distance) checked per agent.
+        tie: metres within which "who is further ahead" is a tie (then the lower slot goes first).
+        passes: the check is repeated with the other driven agents' re-timed plans this many times.
+        headway: steps; the agent must also stay clear of where the agents it yields to were this many steps
+            earlier (a gap of about its speed times ``headway * dt``, so that a leader that brakes harder at
+            its next re-plan than it planned now is not run into, and a crossing agent is not followed
+            through the conflict point too closely).
+        hold: where no deceleration keeps the agent clear, hold its current pose (else brake hardest).
+        prompted: also re-time agents that have a goal, sketch, action or interaction prompt. Off: a prompted
+            agent does what its prompts say and the others yield to it.
+    """
+
+    horizon: int = 30
+    max_decel: float = 8.0
+    levels: int = 6
+    margin: float = 0.2
+    neighbours: int = 16
+    tie: float = 1.0
+    passes: int = 2
+    headway: int = 5
+    hold: bool = True
+    prompted: bool = False
+
+    def __post_init__(self) -> None:
+        check_ints(self, ("horizon", "levels", "neighbours", "passes"), prefix="guard")
+        check_ints(self, ("headway",), minimum=0, prefix="guard")
+        for name, low in (("max_decel", 0.0), ("tie", 0.0), ("margin", None)):
+            value = getattr(self, name)
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if not ok or (value <= low if low is not None else value < 0):
+                want = "a positive number" if low is not None else "metres >= 0"
+                raise ConfigError(f"expected {want}, got {value!r}", field=f"guard.{name}")
+
+
+def boxes_overlap(
+    center_a: Tensor,
+    heading_a: Tensor,
+    size_a: Tensor,
+    center_b: Tensor,
+    heading_b: Tensor,
+    size_b: Tensor,
+) -> Tensor:
+    """Whether oriented boxes overlap (separating-axis test on the four box axes), broadcast.
+
+    Args:
+        center_a, center_b: ``[..., 2]`` metres. heading_a, heading_b: ``[...]`` radians.
+        size_a, size_b: ``[..., 2]`` (length, width) metres.
+    Returns:
+        ``[...]`` bool; touching boxes count as overlapping.
+    """
+    d = center_b - center_a
+    ca, sa = torch.cos(heading_a), torch.sin(heading_a)
+    cb, sb = torch.cos(heading_b), torch.sin(heading_b)
+    c = (ca * cb + sa * sb).abs()  # |cos(h_b - h_a)|
+    s = (ca * sb - sa * cb).abs()  # |sin(h_b - h_a)|
+    la, wa = 0.5 * size_a[..., 0], 0.5 * size_a[..., 1]
+    lb, wb = 0.5 * size_b[..., 0], 0.5 * size_b[..., 1]
+    # |d| projected on a's axes, then on b's axes
+    da_l = (d[..., 0] * ca + d[..., 1] * sa).abs()
+    da_w = (-d[..., 0] * sa + d[..., 1] * ca).abs()
+    db_l = (d[..., 0] * cb + d[..., 1] * sb).abs()
+    db_w = (-d[..., 0] * sb + d[..., 1] * cb).abs()
+    return (
+        (da_l <= la + lb * c + wb * s)
+        & (da_w <= wa + lb * s + wb * c)
+        & (db_l <= lb + la * c + wa * s)
+        & (db_w <= wb + la * s + wa * c)
+    )
+
+
+def _retime(full: Tensor, tau: Tensor) -> Tensor:
+    """Poses of ``full [R, A, G+1, 3]`` (step 0 = now) at fractional steps ``tau [C, R, A, G]`` (0..G)
+    -> ``[C, R, A, G, 3]``, positions and headings interpolated linearly."""
+    g = full.shape[2] - 1
+    lo = tau.floor().clamp(0, g - 1).long()
+    frac = (tau - lo.to(tau.dtype)).clamp(0, 1).unsqueeze(-1)
+    src = full.unsqueeze(0).expand(tau.shape[0], -1, -1, -1, -1)
+    p0 = torch.take_along_dim(src, lo.unsqueeze(-1), dim=3)
+    p1 = torch.take_along_dim(src, (lo + 1).unsqueeze(-1), dim=3)
+    xy = p0[..., :2] + frac * (p1[..., :2] - p0[..., :2])
+    head = frames.wrap(p0[..., 2:] + frac * frames.wrap(p1[..., 2:] - p0[..., 2:]))
+    return torch.cat([xy, head], -1)
+
+
+def brake_to_avoid(
+    plan: Tensor,
+    pose: Tensor,
+    velocity: Tensor,
+    size: Tensor,
+    present: Tensor,
+    driven: Tensor,
+    dt: float,
+    params: GuardParams,
+) -> Tensor:
+    """Re-time the driven agents' plans so that they do not run into the agents they yield to.
+
+    Args:
+        plan: ``[R, A, G, 3]`` planned (x, y, heading) of steps 1..G, scene frame (rows ``b*M + m``).
+        pose: ``[R, A, 3]`` current (x, y, heading). velocity: ``[R, A, 2]`` m/s now (the constant-velocity
+            prediction of the agents that are not driven).
+        size: ``[R, A, 2]`` (length, width) metres. present: ``[R, A]`` bool, agents that exist now.
+        driven: ``[R, A]`` bool, agents whose plans may be re-timed (the others keep ``plan`` unread).
+        dt: seconds per step.
+    Returns:
+        ``[R, A, G, 3]``: ``plan`` with the driven agents' progress re-timed (the others unchanged).
+    """
+    r, a, g_full, _ = plan.shape
+    g = min(params.horizon, g_full)
+    n = min(params.neighbours, a - 1)
+    if n < 1 or g < 1 or not bool(driven.any()):
+        return plan
+    dev, dtype = plan.device, plan.dtype
+    steps = torch.arange(1, g + 1, device=dev, dtype=dtype)
+    with torch.no_grad():
+        # predicted poses of everyone over the checked steps; non-driven agents: constant velocity
+        cv_xy = pose[:, :, None, :2] + velocity[:, :, None, :] * (steps * dt)[None, None, :, None]
+        cv = torch.cat([cv_xy, pose[:, :, None, 2:].expand(-1, -1, g, -1)], -1)
+        plan_g = plan[:, :, :g].detach()
+        predicted = torch.where(driven[:, :, None, None], plan_g, cv)
+
+        # nearest present neighbours now
+        xy = pose[..., :2]
+        dist = torch.cdist(xy, xy)
+        eye = torch.eye(a, dtype=torch.bool, device=dev)
+        dist = dist.masked_fill(~(present[:, :, None] & present[:, None, :]) | eye, float("inf"))
+        near_d, nbr = dist.topk(n, dim=-1, largest=False)  # [R, A, N]
+        nbr_ok = torch.isfinite(near_d) & driven[:, :, None]
+
+        def gather(x: Tensor) -> Tensor:  # [R, A, ...] -> [R, A, N, ...] (the neighbours' values)
+            idx = nbr.view(r, a * n, *([1] * (x.dim() - 2)))
+            out = torch.take_along_dim(x, idx.expand(-1, -1, *x.shape[2:]), dim=1)
+            return out.view(r, a, n, *x.shape[2:])
+
+        # who yields: i to j when j is further ahead of i than i is of j (ties: the lower slot goes first);
+        # "ahead" is along the direction of travel, so an agent that reverses yields to those behind it
+        k = min(10, g)
+        along = (predicted[:, :, k - 1, :2] - xy) * torch.stack(
+            [torch.cos(pose[..., 2]), torch.sin(pose[..., 2])], -1
+        )
+        reversing = along.sum(-1) < -0.2
+        hi = frames.wrap(pose[..., 2] + torch.pi * reversing.to(dtype))
+        pj, hj = gather(pose[..., :2]), gather(hi)
+        rel = pj - xy[:, :, None]
+        ahead_ij = rel[..., 0] * torch.cos(hi)[..., None] + rel[..., 1] * torch.sin(hi)[..., None]
+        ahead_ji = -(rel[..., 0] * torch.cos(hj) + rel[..., 1] * torch.sin(hj))
+        slot = torch.arange(a, device=dev)
+        lower = nbr < slot.view(1, a, 1)
+        # head-on (headings more than 150 degrees apart, each ahead of the other): both brake
+        head_on = (torch.cos(hj - hi[..., None]) < -0.866) & (ahead_ij > 0) & (ahead_ji > 0)
+        yield_driven = (
+            (ahead_ij > ahead_ji + params.tie)
+            | (((ahead_ij - ahead_ji).abs() <= params.tie) & lower)
+            | head_on
+        )
+        yield_other = ahead_ij > -params.tie
+        nbr_driven = gather(driven)
+        yields = nbr_ok & torch.where(nbr_driven, yield_driven, yield_other)
+        size_j = gather(size)
+        heading_now = pose[..., 2]
+        overlapping_now = boxes_overlap(
+            xy[:, :, None], heading_now[..., None], size[:, :, None], pj, gather(heading_now), size_j
+        )
+        yields = yields & ~overlapping_now
+
+        # the pairs (row, agent, neighbour) to check: yielding ones whose paths can come within reach
+        pr, pi_, pn = torch.nonzero(yields, as_tuple=True)
+        pj_slot = nbr[pr, pi_, pn]
+        full = torch.cat([pose[:, :, None], plan_g], 2)  # [R, A, G+1, 3] step 0 = now
+        others_full = torch.cat([pose[:, :, None], predicted], 2)
+        size_mine = size[pr, pi_] + params.margin  # [P, 2]
+        size_other = size[pr, pj_slot]
+        reach = 0.5 * (
+            torch.linalg.vector_norm(size_mine, dim=-1) + torch.linalg.vector_norm(size_other, dim=-1)
+        )
+        # every re-timed position lies on the planned path: a pair whose path and the other's predicted
+        # positions never come within reach cannot collide under any candidate
+        path_gap = torch.cdist(full[pr, pi_, :, :2], others_full[pr, pj_slot, :, :2]).flatten(1).amin(1)
+        near = path_gap <= reach
+        pr, pi_, pj_slot = pr[near], pi_[near], pj_slot[near]
+        size_mine, size_other = size_mine[near], size_other[near]
+        if pr.numel() == 0:
+            return plan
+        agent_of_pair = pr * a + pi_  # [P] flat index of the yielding agent
+
+        # candidate re-timings: constant deceleration a_c from the plan's initial speed
+        v0 = torch.linalg.vector_norm(plan_g[:, :, 0, :2] - xy, dim=-1) / dt
+        v_ref = v0.clamp_min(0.5)  # [R, A]
+        decel = torch.arange(params.levels + 1, device=dev, dtype=dtype) * (params.max_decel / params.levels)
+        factor = (1 - decel[:, None, None, None] * (steps * dt) / v_ref[None, :, :, None]).clamp(0, 1)
+        tau = torch.cumsum(factor, dim=-1)  # [C, R, A, G] fractional plan steps reached
+        # the last resort: hold the current pose (a plan that starts faster than the agent drives now cannot
+        # always be braked in time)
+        if params.hold:
+            tau = torch.cat([tau, torch.zeros_like(tau[:1])], 0)
+        mine = _retime(full[pr, pi_][None], tau[:, pr, pi_][:, None])[:, 0]  # [C, P, G, 3]
+        # each checked step t is compared with the other's pose at t and, for the headway, at t - lag
+        lag = min(params.headway, g)
+        t_idx = torch.arange(1, g + 1, device=dev)
+        idx = torch.cat([t_idx, (t_idx - lag).clamp_min(0)]) if lag > 0 else t_idx
+        mine_rep = mine.repeat(1, 1, 2, 1) if lag > 0 else mine  # [C, P, G', 3] aligned with idx
+
+        c_count = tau.shape[0]
+        choice = torch.zeros(r * a, dtype=torch.long, device=dev)
+        for _ in range(max(1, params.passes)):
+            other = others_full[pr, pj_slot][:, idx]  # [P, G', 3]
+            hit = boxes_overlap(
+                mine_rep[..., :2],
+                mine_rep[..., 2],
+                size_mine[None, :, None],
+                other[None, ..., :2],
+                other[None, ..., 2],
+                size_other[None, :, None],
+            ).any(-1)  # [C, P]
+            collide = torch.zeros(c_count, r * a, device=dev, dtype=dtype)
+            collide.index_add_(1, agent_of_pair, hit.to(dtype))
+            # braking only gets harder from pass to pass (so two agents meeting head-on do not both let
+            # go because each saw the other brake)
+            allowed = torch.arange(c_count, device=dev)[:, None] >= choice[None]
+            clear = (collide == 0) & allowed
+            choice = torch.where(clear.any(0), clear.to(torch.int8).argmax(0), c_count - 1).view(r, a)
+            chosen_tau = torch.take_along_dim(tau, choice[None, :, :, None], dim=0)[0]
+            chosen = _retime(full, chosen_tau[None])[0]
+            others_full = torch.cat([pose[:, :, None], torch.where(driven[:, :, None, None], chosen, cv)], 2)
+            choice = choice.view(-1)
+        choice = choice.view(r, a)
+        retimed_steps = torch.take_along_dim(tau, choice[None, :, :, None], dim=0)[0]  # [R, A, G]
+    # the re-timed plan, differentiable in ``plan`` (the timing itself is a discrete choice)
+    full_grad = torch.cat([pose[:, :, None], plan[:, :, :g]], 2)
+    retimed = _retime(full_grad, retimed_steps.unsqueeze(0))[0]
+    changed = (choice > 0)[:, :, None, None]
+    head = torch.where(changed, retimed, plan[:, :, :g])
+    if g == g_full:
+        return head
+    # past the checked horizon a re-timed plan holds its last re-timed pose (only the first k are executed)
+    tail = torch.where(changed, head[:, :, -1:].expand(-1, -1, g_full - g, -1), plan[:, :, g:])
+    return torch.cat([head, tail], 2)
