@@ -106,8 +106,10 @@ def test_follower_reacts_to_braking_ego(scene, follower):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the shipped checkpoint's follower does not slow down for a braking ego by the 3 m this asks "
-    "(it never trained against an ego that departs from its log); remove this marker when a model that does ships",
+    reason="the shipped checkpoint's follower brakes behind the slow 10.5 m vehicle ahead of it (the collision "
+    "guard) and then stays stopped whether the ego brakes or not (3.7 m either way; without the guard it drives "
+    "27 m either way), so it cannot travel 3 m less behind a braking ego; remove this marker when a model whose "
+    "follower keeps driving behind a cruising ego ships",
 )
 def test_the_shipped_model_follower_reacts_to_braking_ego(scene, follower):
     _check_follower_reacts_to_braking_ego(scene, follower, "default")

@@ -318,7 +318,9 @@ class Policy(nn.Module):
                 cfg.wheelbase_ratio,
             )
         plan = None
-        if steps > cfg.replan_every:  # the executed part only (not a view otherwise: training reads delta.grad)
+        # slice to the executed part only when the plan is longer (training reads delta.grad, which a view
+        # of it would not get)
+        if steps > cfg.replan_every:
             plan, traj, delta = traj, traj[..., : cfg.replan_every, :], delta[..., : cfg.replan_every, :]
         elif plan_steps is not None:
             plan = traj
