@@ -38,6 +38,8 @@ from prosim.config import check_ints
 from prosim.errors import ConfigError
 from prosim.scene import frames
 
+_PAIR_CHUNK = 8192  # agent pairs per path-distance block (8192 x 31 x 31 floats = 31 MB)
+
 
 @dataclass(frozen=True)
 class GuardParams:
@@ -225,8 +227,18 @@ def brake_to_avoid(
         )
         # every re-timed position lies on the planned path: a pair whose path and the other's predicted
         # positions never come within reach cannot collide under any candidate
-        path_gap = torch.cdist(full[pr, pi_, :, :2], others_full[pr, pj_slot, :, :2]).flatten(1).amin(1)
-        near = path_gap <= reach
+        # (in chunks of pairs: a scene of 200 agents x 32 rollouts has ~10^5 yielding pairs)
+        near = torch.cat(
+            [
+                torch.cdist(full[r_, i_, :, :2], others_full[r_, j_, :, :2]).flatten(1).amin(1) <= d_
+                for r_, i_, j_, d_ in zip(
+                    pr.split(_PAIR_CHUNK),
+                    pi_.split(_PAIR_CHUNK),
+                    pj_slot.split(_PAIR_CHUNK),
+                    reach.split(_PAIR_CHUNK),
+                )
+            ]
+        )
         pr, pi_, pj_slot = pr[near], pi_[near], pj_slot[near]
         size_mine, size_other = size_mine[near], size_other[near]
         if pr.numel() == 0:
