@@ -215,3 +215,24 @@ def test_prompted_agents_are_those_with_a_goal_sketch_action_or_interaction() ->
     got = prompted_agents(prompts, interacting, like)
     assert got.tolist() == [[True, True, False, True, True], [False, False, True, False, False]]
     assert not prompted_agents(None, None, like).any()
+
+
+def test_eval_and_simulate_hand_the_switch_to_the_simulator() -> None:
+    import argparse
+
+    from prosim.cli.commands import eval as eval_cmd
+    from prosim.cli.commands import simulate as simulate_cmd
+    from prosim.eval.config import EvalConfig
+    from prosim.eval.rollouts import make_simulator
+    from prosim.sim import ConstantVelocity
+
+    for setting in (None, True, False):
+        sim = make_simulator(ConstantVelocity(), [], EvalConfig(collision_guard=setting))
+        assert sim.config.collision_guard is setting
+    for module in (eval_cmd, simulate_cmd):
+        root = argparse.ArgumentParser()
+        module.register(root.add_subparsers(dest="command"))
+        name = "eval" if module is eval_cmd else "simulate"
+        base = [name, "--out", "x.npz"] if module is simulate_cmd else [name, "--out", "x"]
+        for flag, expected in (([], None), (["--collision-guard"], True), (["--no-collision-guard"], False)):
+            assert root.parse_args(base + flag).collision_guard is expected
