@@ -263,8 +263,13 @@ def brake_to_avoid(
         mine_rep = mine.repeat(1, 1, 2, 1) if lag > 0 else mine  # [C, P, G', 3] aligned with idx
 
         c_count = tau.shape[0]
-        choice = torch.zeros(r * a, dtype=torch.long, device=dev)
-        for _ in range(max(1, params.passes)):
+        choice = torch.zeros(r * a, dtype=torch.long, device=dev)  # candidate per agent (0 = as planned)
+        for pass_index in range(max(1, params.passes)):
+            if pass_index:  # the other driven agents as the pass before re-timed them
+                chosen = _retime(full, torch.take_along_dim(tau, choice.view(1, r, a, 1), dim=0))[0]
+                others_full = torch.cat(
+                    [pose[:, :, None], torch.where(driven[:, :, None, None], chosen, cv)], 2
+                )
             other = others_full[pr, pj_slot][:, idx]  # [P, G', 3]
             hit = boxes_overlap(
                 mine_rep[..., :2],
@@ -280,11 +285,7 @@ def brake_to_avoid(
             # go because each saw the other brake)
             allowed = torch.arange(c_count, device=dev)[:, None] >= choice[None]
             clear = (collide == 0) & allowed
-            choice = torch.where(clear.any(0), clear.to(torch.int8).argmax(0), c_count - 1).view(r, a)
-            chosen_tau = torch.take_along_dim(tau, choice[None, :, :, None], dim=0)[0]
-            chosen = _retime(full, chosen_tau[None])[0]
-            others_full = torch.cat([pose[:, :, None], torch.where(driven[:, :, None, None], chosen, cv)], 2)
-            choice = choice.view(-1)
+            choice = torch.where(clear.any(0), clear.to(torch.int8).argmax(0), c_count - 1)
         choice = choice.view(r, a)
         retimed_steps = torch.take_along_dim(tau, choice[None, :, :, None], dim=0)[0]  # [R, A, G]
     # the re-timed plan, differentiable in ``plan`` (the timing itself is a discrete choice)
