@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -12,6 +14,7 @@ from prosim.geometry import (
     RoadEdgeSegments,
     box_corners,
     box_signed_distance,
+    boxes_overlap,
     pairwise_box_signed_distance,
     rounded_box_signed_distance,
     rounding_radius,
@@ -206,3 +209,41 @@ def test_road_edges_without_segments_are_far() -> None:
     seg = RoadEdgeSegments.from_polylines([np.zeros((1, 3))])  # a single point is dropped
     assert seg.num_segments == 0
     assert signed_distance_to_polylines(torch.zeros(4, 3), seg).eq(FAR_DISTANCE).all()
+
+
+def test_boxes_overlap_axis_aligned_and_rotated() -> None:
+    size = torch.tensor([4.0, 2.0])
+    zero = torch.zeros(2)
+    cases = [
+        ((3.9, 0.0), 0.0, True),  # bumper to bumper, 0.1 m of overlap
+        ((4.1, 0.0), 0.0, False),
+        ((0.0, 1.9), 0.0, True),
+        ((0.0, 2.1), 0.0, False),
+        ((2.9, 0.0), math.pi / 2, True),  # b across a's nose: half-length 2 + half-width 1 = 3
+        ((3.1, 0.0), math.pi / 2, False),
+        ((2.9, 2.9), math.pi / 4, True),  # a's corner (2, 1) is 0.02 m inside b's rear edge
+        ((3.0, 3.0), math.pi / 4, False),
+    ]
+    for (x, y), heading_b, expected in cases:
+        got = boxes_overlap(
+            zero, torch.tensor(0.0), size, torch.tensor([x, y]), torch.tensor(heading_b), size
+        )
+        assert bool(got) is expected, ((x, y), heading_b)
+        # symmetric
+        back = boxes_overlap(
+            torch.tensor([x, y]), torch.tensor(heading_b), size, zero, torch.tensor(0.0), size
+        )
+        assert bool(back) is expected
+
+
+def test_boxes_overlap_agrees_with_the_signed_distance() -> None:
+    g = torch.Generator().manual_seed(7)
+    n = 4000
+    ca, cb = torch.rand(n, 2, generator=g) * 8, torch.rand(n, 2, generator=g) * 8
+    ha, hb = torch.rand(n, generator=g) * 6.3, torch.rand(n, generator=g) * 6.3
+    sa, sb = 0.5 + torch.rand(n, 2, generator=g) * 4, 0.5 + torch.rand(n, 2, generator=g) * 4
+    sd = box_signed_distance(box_corners(ca, ha, sa[:, 0], sa[:, 1]), box_corners(cb, hb, sb[:, 0], sb[:, 1]))
+    got = boxes_overlap(ca, ha, sa, cb, hb, sb)
+    clear = sd.abs() > 1e-4  # away from touching, where rounding decides
+    assert bool(got[clear].eq(sd[clear] < 0).all())
+    assert 0.1 < float(got.float().mean()) < 0.9

@@ -1,7 +1,7 @@
 """Shared differentiable 2-D geometry: oriented boxes, box-box signed distance, road-edge signed distance.
 
-Used by the WOSAC-style realism metric (:mod:`prosim.eval.realism`) and by the training losses
-(collision / offroad). Everything is torch, batched over leading dimensions and differentiable almost
+Used by the WOSAC-style realism metric (:mod:`prosim.eval.realism`), the training losses (collision /
+offroad), the collision guard (:mod:`prosim.model.guard`) and the AV env's collision flag. Everything is torch, batched over leading dimensions and differentiable almost
 everywhere (the arg-min selections are piecewise constant; the distances carry gradients).
 
 Conventions
@@ -15,6 +15,8 @@ Conventions
   gap), negative = they overlap (minus the penetration depth: the length of the shortest translation that
   separates them), zero = touching. It is the signed distance from the origin to the Minkowski
   difference ``A + (-B)`` (the set of ``a - b``), which contains the origin iff the boxes intersect.
+* **Box overlap** (:func:`boxes_overlap`): a boolean separating-axis test on (centre, heading, size), much
+  cheaper than the signed distance where only "do they touch" matters; touching counts as overlapping.
 * **Road-edge signed distance** (:func:`signed_distance_to_polylines`): road edges are oriented with the
   road on their left (port) side (the WOMD convention). By default the sign follows WOSAC: **positive =
   off-road** (right of the nearest edge), negative = on the road. Pass ``inside_positive=True`` to get
@@ -86,6 +88,42 @@ def box_corners(
     x = center[..., 0:1] + c * lx - s * ly
     y = center[..., 1:2] + s * lx + c * ly
     return torch.stack([x, y], dim=-1)
+
+
+def boxes_overlap(
+    center_a: torch.Tensor,
+    heading_a: torch.Tensor,
+    size_a: torch.Tensor,
+    center_b: torch.Tensor,
+    heading_b: torch.Tensor,
+    size_b: torch.Tensor,
+) -> torch.Tensor:
+    """Whether oriented boxes overlap (separating-axis test on the four box axes), broadcast.
+
+    Args:
+        center_a, center_b: ``[..., 2]`` metres. heading_a, heading_b: ``[...]`` radians.
+        size_a, size_b: ``[..., 2]`` (length, width) metres.
+    Returns:
+        ``[...]`` bool; touching boxes count as overlapping.
+    """
+    d = center_b - center_a
+    ca, sa = torch.cos(heading_a), torch.sin(heading_a)
+    cb, sb = torch.cos(heading_b), torch.sin(heading_b)
+    c = (ca * cb + sa * sb).abs()  # |cos(h_b - h_a)|
+    s = (ca * sb - sa * cb).abs()  # |sin(h_b - h_a)|
+    la, wa = 0.5 * size_a[..., 0], 0.5 * size_a[..., 1]
+    lb, wb = 0.5 * size_b[..., 0], 0.5 * size_b[..., 1]
+    # |d| projected on a's axes, then on b's axes
+    da_l = (d[..., 0] * ca + d[..., 1] * sa).abs()
+    da_w = (-d[..., 0] * sa + d[..., 1] * ca).abs()
+    db_l = (d[..., 0] * cb + d[..., 1] * sb).abs()
+    db_w = (-d[..., 0] * sb + d[..., 1] * cb).abs()
+    return (
+        (da_l <= la + lb * c + wb * s)
+        & (da_w <= wa + lb * s + wb * c)
+        & (db_l <= lb + la * c + wa * s)
+        & (db_w <= wb + la * s + wa * c)
+    )
 
 
 def _point_segment_distance(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

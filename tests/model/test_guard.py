@@ -7,7 +7,8 @@ import math
 import pytest
 import torch
 
-from prosim.model.guard import GuardParams, boxes_overlap, brake_to_avoid
+from prosim.geometry import boxes_overlap
+from prosim.model.guard import GuardParams, brake_to_avoid
 
 DT = 0.1
 CAR = (4.5, 2.0)
@@ -34,31 +35,6 @@ def scene(agents: list[tuple[float, float, float, float]], steps: int = 30) -> d
 def any_overlap(traj_a: torch.Tensor, traj_b: torch.Tensor) -> bool:
     size = torch.tensor(CAR)
     return bool(boxes_overlap(traj_a[:, :2], traj_a[:, 2], size, traj_b[:, :2], traj_b[:, 2], size).any())
-
-
-def test_boxes_overlap_axis_aligned_and_rotated() -> None:
-    size = torch.tensor([4.0, 2.0])
-    zero = torch.zeros(2)
-    cases = [
-        ((3.9, 0.0), 0.0, True),  # bumper to bumper, 0.1 m of overlap
-        ((4.1, 0.0), 0.0, False),
-        ((0.0, 1.9), 0.0, True),
-        ((0.0, 2.1), 0.0, False),
-        ((2.9, 0.0), math.pi / 2, True),  # b across a's nose: half-length 2 + half-width 1 = 3
-        ((3.1, 0.0), math.pi / 2, False),
-        ((2.9, 2.9), math.pi / 4, True),  # a's corner (2, 1) is 0.02 m inside b's rear edge
-        ((3.0, 3.0), math.pi / 4, False),
-    ]
-    for (x, y), heading_b, expected in cases:
-        got = boxes_overlap(
-            zero, torch.tensor(0.0), size, torch.tensor([x, y]), torch.tensor(heading_b), size
-        )
-        assert bool(got) is expected, ((x, y), heading_b)
-        # symmetric
-        back = boxes_overlap(
-            torch.tensor([x, y]), torch.tensor(heading_b), size, zero, torch.tensor(0.0), size
-        )
-        assert bool(back) is expected
 
 
 def test_follower_brakes_behind_a_stopped_leader_and_the_leader_is_unchanged() -> None:

@@ -66,6 +66,7 @@ from gymnasium import spaces
 from prosim.batch import BatchConfig
 from prosim.config import check_ints
 from prosim.errors import ConfigError
+from prosim.geometry import boxes_overlap
 from prosim.scene import MapFeatureKind, Scene
 from prosim.sim import Controller, SimConfig, Simulator
 from prosim.sim.kinematics import BicycleLimits, bicycle_step
@@ -146,31 +147,6 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     ab = b - a
     t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-9), 0.0, 1.0)
     return np.linalg.norm(a + t[:, None] * ab - p, axis=-1)
-
-
-def _box_corners(xy: np.ndarray, h: np.ndarray, lw: np.ndarray) -> np.ndarray:
-    """``[K, 4, 2]`` corners of boxes."""
-    half = lw[:, None, :] / 2 * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], np.float64)
-    c, s = np.cos(h)[:, None], np.sin(h)[:, None]
-    return (
-        np.stack([half[..., 0] * c - half[..., 1] * s, half[..., 0] * s + half[..., 1] * c], -1) + xy[:, None]
-    )
-
-
-def _overlap(ego: np.ndarray, others: np.ndarray) -> np.ndarray:
-    """Separating-axis test of one box ``[4, 2]`` against boxes ``[K, 4, 2]``: ``[K]`` bool."""
-    if len(others) == 0:
-        return np.zeros(0, bool)
-    e = np.broadcast_to(ego, others.shape)
-    hit = np.ones(len(others), bool)
-    for poly in (e, others):  # 2 edge normals per rectangle, 4 axes in all
-        for k in range(2):
-            edge = poly[:, k + 1] - poly[:, k]
-            axis = np.stack([-edge[:, 1], edge[:, 0]], -1)
-            pe = (e * axis[:, None]).sum(-1)
-            po = (others * axis[:, None]).sum(-1)
-            hit &= ~((pe.max(1) < po.min(1)) | (po.max(1) < pe.min(1)))
-    return hit
 
 
 class ProsimAVEnv(gym.Env):
@@ -347,10 +323,14 @@ class ProsimAVEnv(gym.Env):
         }
         others = np.flatnonzero(valid & (dist < 15.0))
         others = others[others != sdc]
-        hits = _overlap(
-            _box_corners(ego[None, :2], ego[None, 2], size[None, sdc, :2])[0],
-            _box_corners(pose[others, :2], pose[others, 2], size[others, :2]),
+        pose_t, size_t = (
+            torch.as_tensor(pose, dtype=torch.float64),
+            torch.as_tensor(size, dtype=torch.float64),
         )
+        idx = torch.as_tensor(others)
+        hits = boxes_overlap(
+            pose_t[sdc, :2], pose_t[sdc, 2], size_t[sdc, :2], pose_t[idx, :2], pose_t[idx, 2], size_t[idx, :2]
+        ).numpy()
         ids = [self.scene.agents.ids[int(self._agent_index[i])] for i in others[hits]]
         lane_d = (
             float(_segment_distance(ego[:2], self._lane_a, self._lane_b).min()) if len(self._lane_a) else 0.0

@@ -36,6 +36,7 @@ from torch import Tensor
 
 from prosim.config import check_ints
 from prosim.errors import ConfigError
+from prosim.geometry import boxes_overlap
 from prosim.scene import frames
 
 _PAIR_CHUNK = 8192  # agent pairs per path-distance block (8192 x 31 x 31 floats = 31 MB)
@@ -83,42 +84,6 @@ class GuardParams:
             if not ok or (value <= low if low is not None else value < 0):
                 want = "a positive number" if low is not None else "metres >= 0"
                 raise ConfigError(f"expected {want}, got {value!r}", field=f"guard.{name}")
-
-
-def boxes_overlap(
-    center_a: Tensor,
-    heading_a: Tensor,
-    size_a: Tensor,
-    center_b: Tensor,
-    heading_b: Tensor,
-    size_b: Tensor,
-) -> Tensor:
-    """Whether oriented boxes overlap (separating-axis test on the four box axes), broadcast.
-
-    Args:
-        center_a, center_b: ``[..., 2]`` metres. heading_a, heading_b: ``[...]`` radians.
-        size_a, size_b: ``[..., 2]`` (length, width) metres.
-    Returns:
-        ``[...]`` bool; touching boxes count as overlapping.
-    """
-    d = center_b - center_a
-    ca, sa = torch.cos(heading_a), torch.sin(heading_a)
-    cb, sb = torch.cos(heading_b), torch.sin(heading_b)
-    c = (ca * cb + sa * sb).abs()  # |cos(h_b - h_a)|
-    s = (ca * sb - sa * cb).abs()  # |sin(h_b - h_a)|
-    la, wa = 0.5 * size_a[..., 0], 0.5 * size_a[..., 1]
-    lb, wb = 0.5 * size_b[..., 0], 0.5 * size_b[..., 1]
-    # |d| projected on a's axes, then on b's axes
-    da_l = (d[..., 0] * ca + d[..., 1] * sa).abs()
-    da_w = (-d[..., 0] * sa + d[..., 1] * ca).abs()
-    db_l = (d[..., 0] * cb + d[..., 1] * sb).abs()
-    db_w = (-d[..., 0] * sb + d[..., 1] * cb).abs()
-    return (
-        (da_l <= la + lb * c + wb * s)
-        & (da_w <= wa + lb * s + wb * c)
-        & (db_l <= lb + la * c + wa * s)
-        & (db_w <= wb + la * s + wa * c)
-    )
 
 
 def _retime(full: Tensor, tau: Tensor) -> Tensor:
