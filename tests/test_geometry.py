@@ -18,6 +18,7 @@ from prosim.geometry import (
     pairwise_box_signed_distance,
     rounded_box_signed_distance,
     rounding_radius,
+    signed_distance_field,
     signed_distance_to_polylines,
 )
 
@@ -182,6 +183,35 @@ def test_road_edge_distance_random_polylines_pruning_is_exact() -> None:
     ml = MultiLineString([p[:, :2] for p in pls])
     ref = np.array([ml.distance(Point(x)) for x in q[:300, :2].numpy()])
     np.testing.assert_allclose(pruned[:300].abs().numpy(), ref, atol=1e-9)
+
+
+@pytest.mark.parametrize("cell", [1.0, 0.7])
+def test_signed_distance_field_is_exact_within_the_band_and_keeps_the_sign_beyond(cell: float) -> None:
+    rng = np.random.default_rng(3)
+    # random walks (segments of 0.3-6 m, so some are cut into pieces) and one long straight edge
+    pls = [
+        np.cumsum(rng.normal(0, 2, (int(rng.integers(2, 60)), 2)), 0) + rng.uniform(-40, 40, 2)
+        for _ in range(12)
+    ] + [np.array([[-45.0, -30.0], [45.0, -30.0]])]
+    seg = RoadEdgeSegments.from_polylines(pls)
+    lo, shape = (-50.0, -40.0), (int(80 / cell), int(100 / cell))
+    field = signed_distance_field(seg, lo, shape, cell, band=3.0)
+    assert field.shape == shape and field.dtype == torch.float32
+    ys, xs = torch.meshgrid(torch.arange(shape[0]), torch.arange(shape[1]), indexing="ij")
+    pts = torch.stack([lo[0] + cell * xs, lo[1] + cell * ys], -1).to(torch.float32)
+    ref = signed_distance_to_polylines(pts, seg)
+    near = (ref.abs() <= 3.0 - 1e-3) & (ref != 0)  # WOSAC's sign is 0 in line with an open end's segment
+    assert int(near.sum()) > 2000
+    torch.testing.assert_close(field[near].abs(), ref[near].abs(), atol=1e-4, rtol=0)
+    # the sign too, except where two segments are equally near and the WOSAC sign rule disagrees between
+    # them (a vertex where a random walk crosses itself): there the two searches' rounding picks either
+    same = (field[near] - ref[near]).abs() <= 1e-4
+    assert float(same.float().mean()) > 0.995
+    beyond = (ref.abs() > 3.0 + 1e-3) & (ref != 0)
+    assert bool((field[beyond].abs() >= 3.0 - 1e-3).all())
+    assert float((torch.sign(field[beyond]) == torch.sign(ref[beyond])).float().mean()) > 0.95
+    empty = signed_distance_field(RoadEdgeSegments.from_polylines([]), lo, (4, 5), cell, band=3.0)
+    assert torch.equal(empty, torch.full((4, 5), -3.0))
 
 
 def test_road_edge_sign_open_edge_and_z_stretch_overpass() -> None:

@@ -554,3 +554,81 @@ def signed_distance_to_polylines(
     if order is not None:
         out = torch.empty_like(out).index_put((order,), out)
     return (-out if inside_positive else out).reshape(shape)
+
+
+def signed_distance_field(
+    segments: RoadEdgeSegments,
+    lo: tuple[float, float],
+    shape: tuple[int, int],
+    cell: float,
+    band: float,
+    piece: float = 2.0,
+) -> torch.Tensor:
+    """Signed 2-D distance to the road edges (WOSAC sign: > 0 off-road) at the centres of a grid.
+
+    Cell ``(i, j)`` is the point ``lo + (j, i) * cell``. Within ``band`` metres of an edge the value is
+    :func:`signed_distance_to_polylines`' (2-D), computed only for the (cell, segment) pairs near each
+    segment: every segment is cut into pieces of at most ``piece`` metres and each piece is compared with the
+    cells of its bounding box grown by ``band``, so the nearest segment of every cell within ``band`` is
+    found exactly. A cell farther away takes the sign of the nearest in-band cell (no edge lies between them)
+    and the magnitude ``band`` plus its grid distance to that cell (an upper bound; the true value is at
+    least ``band``), or ``-band`` when no cell is within the band.
+
+    Args:
+        segments: road edges (2-D or 3-D; only x, y are used). lo: scene-frame (x, y) of cell (0, 0), metres.
+        shape: ``(rows ny, columns nx)``. cell: metres per cell. band: metres of exact values.
+    Returns:
+        ``[ny, nx]`` float32 metres.
+    """
+    from scipy import ndimage
+
+    ny, nx = int(shape[0]), int(shape[1])
+    dtype = torch.float32
+    lo_t = torch.tensor(lo, dtype=dtype)
+    far = torch.full((ny * nx,), -float(band), dtype=dtype)
+    if segments.num_segments == 0 or nx * ny == 0:
+        return far.reshape(ny, nx)
+    a = segments.start[:, :2].to(dtype)
+    b = segments.end[:, :2].to(dtype)
+    length = torch.linalg.vector_norm(b - a, dim=-1)
+    n_piece = torch.clamp(torch.ceil(length / piece), min=1).long()
+    seg_of = torch.repeat_interleave(torch.arange(a.shape[0]), n_piece)
+    first = torch.cumsum(n_piece, 0) - n_piece
+    k = torch.arange(seg_of.shape[0]) - first[seg_of]
+    mid = a[seg_of] + (b - a)[seg_of] * ((k + 0.5) / n_piece[seg_of]).unsqueeze(-1)
+    longest = float((length / n_piece).max())
+    half = int(math.ceil((0.5 * longest + band) / cell + 0.5))  # the piece's centre is rounded to a cell
+    off = torch.arange(-half, half + 1)
+    centre = torch.round((mid - lo_t) / cell).long()  # [P, 2] (column, row)
+    col = (centre[:, 0, None, None] + off[None, None, :]).expand(-1, off.shape[0], -1).reshape(-1)
+    row = (centre[:, 1, None, None] + off[None, :, None]).expand(-1, -1, off.shape[0]).reshape(-1)
+    pair_seg = seg_of.repeat_interleave(off.shape[0] ** 2)
+    inside = (col >= 0) & (col < nx) & (row >= 0) & (row < ny)
+    col, row, pair_seg = col[inside], row[inside], pair_seg[inside]
+    p = lo_t + cell * torch.stack([col, row], -1).to(dtype)
+    dist = _point_segment_distance(p, a[pair_seg], b[pair_seg])
+    near = dist <= band
+    col, row, pair_seg, dist = col[near], row[near], pair_seg[near], dist[near]
+    flat = row * nx + col
+    best_d = torch.full((ny * nx,), math.inf, dtype=dtype).scatter_reduce(0, flat, dist, "amin")
+    is_min = dist <= best_d[flat]
+    none = segments.num_segments
+    best = torch.full((ny * nx,), none, dtype=torch.long)
+    best = best.scatter_reduce(0, flat[is_min], pair_seg[is_min], "amin")  # ties: the lowest segment id
+    in_band = best < none
+    if not bool(in_band.any()):
+        return far.reshape(ny, nx)
+    cells = torch.nonzero(in_band)[:, 0]
+    pts = lo_t + cell * torch.stack([cells % nx, cells // nx], -1).to(dtype)
+    seg32 = segments.to(dtype=dtype)
+    value = far.clone()
+    value[cells] = _signed_distance_to(torch.cat([pts, torch.zeros_like(pts[:, :1])], -1), seg32, best[cells])
+    band_mask = in_band.reshape(ny, nx).numpy()
+    if not band_mask.all():
+        grid_dist, (ri, ci) = ndimage.distance_transform_edt(~band_mask, return_indices=True)
+        nearest = torch.as_tensor(ri * nx + ci).reshape(-1)
+        out_band = ~in_band
+        sign = torch.sign(value[nearest[out_band]])
+        sign = torch.where(sign == 0, torch.ones_like(sign), sign)
+        value[out_band] = sign * (band + cell * torch.as_tensor(grid_dist, dtype=dtype).reshape(-1)[out_band])
+    return value.reshape(ny, nx)

@@ -22,7 +22,13 @@ from prosim.batch.build import (
 )
 from prosim.batch.config import AgentCap, BatchConfig
 from prosim.batch.mapseg import MapSegments, nearest_segments, segment_map
-from prosim.batch.tokens import NUM_MAP_TOKEN_TYPES, MapTokenType, is_lane_token, map_token_types
+from prosim.batch.tokens import (
+    NUM_MAP_TOKEN_TYPES,
+    MapTokenType,
+    is_lane_token,
+    is_road_edge_token,
+    map_token_types,
+)
 from prosim.batch.window import TimeWindow
 from prosim.scene.frames import polyline_pose, relative_pose, rotate, to_global, to_local, wrap
 
@@ -38,6 +44,7 @@ __all__ = [
     "TimeWindow",
     "collate",
     "is_lane_token",
+    "is_road_edge_token",
     "map_token_types",
     "nearest_segments",
     "polyline_pose",

@@ -73,3 +73,9 @@ def is_lane_token(token: np.ndarray) -> np.ndarray:
     """True where ``token`` is one of the ``LANE_*`` ids."""
     t = np.asarray(token)
     return (t >= MapTokenType.LANE_UNDEFINED) & (t <= MapTokenType.LANE_BIKE)
+
+
+def is_road_edge_token(token: np.ndarray) -> np.ndarray:
+    """True where ``token`` is one of the ``ROAD_EDGE_*`` ids."""
+    t = np.asarray(token)
+    return (t >= MapTokenType.ROAD_EDGE_UNKNOWN) & (t <= MapTokenType.ROAD_EDGE_MEDIAN)

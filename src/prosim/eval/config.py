@@ -78,6 +78,7 @@ class EvalConfig:
             its ADE, % Gain and prompt-following pass rate compare with the unconditional ones.
         collision_guard: turn each policy's collision guard on or off for every rollout (None = each
             policy's own setting; see ``SimConfig.collision_guard``).
+        road_guard: likewise for each policy's road guard (``SimConfig.road_guard``).
     """
 
     rollouts: int = 32
@@ -97,6 +98,7 @@ class EvalConfig:
     control_temperature: float | None = 0.0
     interactions: bool = False
     collision_guard: bool | None = None
+    road_guard: bool | None = None
 
     def __post_init__(self) -> None:
         check_ints(self, ("rollouts", "control_rollouts", "batch_size", "max_agents"))

@@ -257,8 +257,7 @@ def prepare_tracks(scene: Scene) -> SceneTracks:
 
 def road_edge_segments(scene: Scene, device: str | torch.device = "cpu") -> RoadEdgeSegments:
     """All road edges (boundary and median) of ``scene`` as segments (float32, scene frame)."""
-    idx = scene.map.indices_of(MapFeatureKind.ROAD_EDGE)
-    return RoadEdgeSegments.from_polylines([scene.map.polyline(int(i)) for i in idx]).to(device)
+    return RoadEdgeSegments.from_polylines(scene.map.polylines_of(MapFeatureKind.ROAD_EDGE)).to(device)
 
 
 def check_simulated(

@@ -66,6 +66,7 @@ def make_simulator(
         temperature,
         max_actions,
         config.collision_guard,
+        config.road_guard,
     )
 
 

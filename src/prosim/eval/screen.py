@@ -191,6 +191,7 @@ def eval_simulator(
     temperature: float | None = None,
     max_actions: int | None = None,
     collision_guard: bool | None = None,
+    road_guard: bool | None = None,
 ) -> Any:
     """The evaluation's Simulator: every agent valid at the current step is simulated.
 
@@ -205,7 +206,7 @@ def eval_simulator(
         max_actions: action-tag slots per agent, at least the batch default (None = the default): the
             labeler can give an agent more tags than the default holds.
         collision_guard: the policy's collision guard on / off (None = its own setting), see
-            ``SimConfig.collision_guard``.
+            ``SimConfig.collision_guard``. road_guard: likewise (``SimConfig.road_guard``).
     """
     from prosim.batch import AgentCap, BatchConfig
     from prosim.sim import SimConfig, Simulator
@@ -215,5 +216,11 @@ def eval_simulator(
         batch = dataclasses.replace(batch, max_actions=int(max_actions))
     return Simulator(
         policy,
-        SimConfig(device=device, batch=batch, temperature=temperature, collision_guard=collision_guard),
+        SimConfig(
+            device=device,
+            batch=batch,
+            temperature=temperature,
+            collision_guard=collision_guard,
+            road_guard=road_guard,
+        ),
     )

@@ -18,6 +18,7 @@ from prosim.batch.window import TimeWindow
 from prosim.config import check_ints, from_dict, to_dict
 from prosim.errors import ConfigError
 from prosim.model.guard import GuardParams
+from prosim.model.road_guard import RoadGuardParams
 from prosim.model.text_config import TextConfig
 
 
@@ -159,6 +160,13 @@ class ModelConfig:
         guard: the collision guard's :class:`prosim.model.guard.GuardParams` (checked horizon, decelerations,
             margin, neighbours, headway, whether prompted agents are re-timed); a mapping of its fields is
             accepted and checked like a config file (``model.guard.margin=0.1``).
+        road_guard: in rollouts (like ``collision_guard``), steer each driven vehicle's and cyclist's plan
+            sideways where its box would leave the road (:mod:`prosim.model.road_guard`): a rule on top of
+            the learned plan that shifts the path and keeps the speed profile. Applied before the collision
+            guard. Off by default (the paper has none).
+        road: the road guard's :class:`prosim.model.road_guard.RoadGuardParams` (checked horizon, sideways
+            offsets, margin, grid cell); a mapping of its fields is accepted like ``guard``
+            (``model.road.margin=0.3``).
         text: the text module's :class:`prosim.model.text_config.TextConfig` (a mapping of its fields is
             accepted and checked like a config file; its ``policy_dim`` is this ``hidden_dim``); None builds
             no text module (a batch with text then raises :class:`ConfigError`).
@@ -206,6 +214,8 @@ class ModelConfig:
     wheelbase_ratio: float = 0.6
     collision_guard: bool = False
     guard: GuardParams = field(default_factory=GuardParams)
+    road_guard: bool = False
+    road: RoadGuardParams = field(default_factory=RoadGuardParams)
     text: TextConfig | None = field(default=None)
 
     def __post_init__(self) -> None:
@@ -269,6 +279,13 @@ class ModelConfig:
                     field="guard",
                 )
             object.__setattr__(self, "guard", from_dict(GuardParams, self.guard, prefix="guard"))
+        if not isinstance(self.road, RoadGuardParams):
+            if not isinstance(self.road, Mapping):
+                raise ConfigError(
+                    f"expected a mapping of RoadGuardParams fields, got {type(self.road).__name__}",
+                    field="road",
+                )
+            object.__setattr__(self, "road", from_dict(RoadGuardParams, self.road, prefix="road"))
         if not self.stop_speed >= 0:
             raise ConfigError(f"expected a speed >= 0 m/s, got {self.stop_speed!r}", field="stop_speed")
         if not math.isfinite(self.stop_threshold):

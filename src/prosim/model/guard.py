@@ -86,7 +86,7 @@ class GuardParams:
                 raise ConfigError(f"expected {want}, got {value!r}", field=f"guard.{name}")
 
 
-def _retime(full: Tensor, tau: Tensor) -> Tensor:
+def retime(full: Tensor, tau: Tensor) -> Tensor:
     """Poses of ``full [R, A, G+1, 3]`` (step 0 = now) at fractional steps ``tau [C, R, A, G]`` (0..G)
     -> ``[C, R, A, G, 3]``, positions and headings interpolated linearly."""
     g = full.shape[2] - 1
@@ -98,6 +98,19 @@ def _retime(full: Tensor, tau: Tensor) -> Tensor:
     xy = p0[..., :2] + frac * (p1[..., :2] - p0[..., :2])
     head = frames.wrap(p0[..., 2:] + frac * frames.wrap(p1[..., 2:] - p0[..., 2:]))
     return torch.cat([xy, head], -1)
+
+
+def braking_steps(plan: Tensor, xy: Tensor, dt: float, max_decel: float, levels: int) -> Tensor:
+    """Fractional plan steps ``[levels + 1, R, A, G]`` reached at steps 1..G when braking along ``plan``
+    ``[R, A, G, 3]`` (from positions ``xy [R, A, 2]``) with constant decelerations ``max_decel * c / levels``
+    (c = 0: as planned), from the plan's initial speed; for :func:`retime`."""
+    g = plan.shape[2]
+    dev, dtype = plan.device, plan.dtype
+    steps = torch.arange(1, g + 1, device=dev, dtype=dtype)
+    v_ref = (torch.linalg.vector_norm(plan[:, :, 0, :2] - xy, dim=-1) / dt).clamp_min(0.5)  # [R, A]
+    decel = torch.arange(levels + 1, device=dev, dtype=dtype) * (max_decel / levels)
+    factor = (1 - decel[:, None, None, None] * (steps * dt) / v_ref[None, :, :, None]).clamp(0, 1)
+    return torch.cumsum(factor, dim=-1)
 
 
 def brake_to_avoid(
@@ -210,17 +223,12 @@ def brake_to_avoid(
             return plan
         agent_of_pair = pr * a + pi_  # [P] flat index of the yielding agent
 
-        # candidate re-timings: constant deceleration a_c from the plan's initial speed
-        v0 = torch.linalg.vector_norm(plan_g[:, :, 0, :2] - xy, dim=-1) / dt
-        v_ref = v0.clamp_min(0.5)  # [R, A]
-        decel = torch.arange(params.levels + 1, device=dev, dtype=dtype) * (params.max_decel / params.levels)
-        factor = (1 - decel[:, None, None, None] * (steps * dt) / v_ref[None, :, :, None]).clamp(0, 1)
-        tau = torch.cumsum(factor, dim=-1)  # [C, R, A, G] fractional plan steps reached
+        tau = braking_steps(plan_g, xy, dt, params.max_decel, params.levels)  # [C, R, A, G]
         # the last resort: hold the current pose (a plan that starts faster than the agent drives now cannot
         # always be braked in time)
         if params.hold:
             tau = torch.cat([tau, torch.zeros_like(tau[:1])], 0)
-        mine = _retime(full[pr, pi_][None], tau[:, pr, pi_][:, None])[:, 0]  # [C, P, G, 3]
+        mine = retime(full[pr, pi_][None], tau[:, pr, pi_][:, None])[:, 0]  # [C, P, G, 3]
         # each checked step t is compared with the other's pose at t and, for the headway, at t - lag
         lag = min(params.headway, g)
         t_idx = torch.arange(1, g + 1, device=dev)
@@ -231,7 +239,7 @@ def brake_to_avoid(
         choice = torch.zeros(r * a, dtype=torch.long, device=dev)  # candidate per agent (0 = as planned)
         for pass_index in range(max(1, params.passes)):
             if pass_index:  # the other driven agents as the pass before re-timed them
-                chosen = _retime(full, torch.take_along_dim(tau, choice.view(1, r, a, 1), dim=0))[0]
+                chosen = retime(full, torch.take_along_dim(tau, choice.view(1, r, a, 1), dim=0))[0]
                 others_full = torch.cat(
                     [pose[:, :, None], torch.where(driven[:, :, None, None], chosen, cv)], 2
                 )
@@ -255,7 +263,7 @@ def brake_to_avoid(
         retimed_steps = torch.take_along_dim(tau, choice[None, :, :, None], dim=0)[0]  # [R, A, G]
     # the re-timed plan, differentiable in ``plan`` (the timing itself is a discrete choice)
     full_grad = torch.cat([pose[:, :, None], plan[:, :, :g]], 2)
-    retimed = _retime(full_grad, retimed_steps.unsqueeze(0))[0]
+    retimed = retime(full_grad, retimed_steps.unsqueeze(0))[0]
     changed = (choice > 0)[:, :, None, None]
     head = torch.where(changed, retimed, plan[:, :, :g])
     if g == g_full:

@@ -13,6 +13,7 @@ prompt on such an agent raises :class:`prosim.errors.PromptValidationError` (pro
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ import torch
 from torch import nn
 
 from prosim.batch import SceneBatch, TimeWindow
-from prosim.errors import FormatError, PromptValidationError
+from prosim.errors import ConfigError, FormatError, PromptValidationError
 from prosim.model.checkpoint_meta import checkpoint_config
 from prosim.model.config import ModelConfig
 from prosim.model.encoder import SceneEncoder, SceneTokens
@@ -29,7 +30,9 @@ from prosim.model.generator import PolicyTokenGenerator
 from prosim.model.guard import brake_to_avoid
 from prosim.model.policy import Policy, PolicyOutput, PolicyState, finite_difference_velocity
 from prosim.model.prompt_encoders import PromptTensors
+from prosim.model.road_guard import RoadField, batch_road_edges, road_edge_polylines, steer_onto_road
 from prosim.model.text_config import TextInterpretation
+from prosim.scene import AgentType, Scene
 from prosim.utils.atomic import atomic_write_bytes
 
 log = logging.getLogger(__name__)
@@ -50,6 +53,8 @@ class RolloutContext:
         signal_now: the window index of the current step (re-plan step 0). collision_guard: whether
         :meth:`ProSimModel.plan` re-times plans with the collision guard (:mod:`prosim.model.guard`).
         interacting: ``[B*M, A]`` bool, agents named in an interaction prompt (None: no interaction prompts).
+        road_field: the batch's road-edge distance field (:class:`prosim.model.road_guard.RoadField`, ``B``
+            scenes) where the road guard is on, else None.
     """
 
     tokens: SceneTokens
@@ -70,6 +75,7 @@ class RolloutContext:
     signal_now: int = 0
     collision_guard: bool = False
     interacting: torch.Tensor | None = field(default=None, repr=False)  # [B*M, A] in an interaction prompt
+    road_field: RoadField | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -237,12 +243,17 @@ class ProSimModel(nn.Module):
         generator: torch.Generator | None = None,
         temperature: float | None = None,
         collision_guard: bool | None = None,
+        road_guard: bool | None = None,
+        scenes: Sequence[Scene] | None = None,
     ) -> RolloutContext:
         """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``).
 
-        ``temperature`` and ``collision_guard``: None = the config's (``ModelConfig.temperature`` /
-        ``collision_guard``)."""
+        ``temperature``, ``collision_guard`` and ``road_guard``: None = the config's
+        (``ModelConfig.temperature`` / ``collision_guard`` / ``road_guard``). ``scenes``: the ``B`` source
+        scenes (the Simulator passes them); the road guard reads their road edges, or, without them, the
+        batch's road-edge map tokens (the nearest ``max_segments`` map segments only)."""
         m = int(num_rollouts)
+        use_road = self.config.road_guard if road_guard is None else bool(road_guard)
         tokens = self.encode(batch)
         q_rho, q_l = self._generate(batch, tokens)
         pi = (q_rho + q_l) * self.controlled_mask(batch).unsqueeze(-1)
@@ -270,7 +281,23 @@ class ProSimModel(nn.Module):
             signal_now=history_steps_of(batch, self.config.window) - 1,
             collision_guard=self.config.collision_guard if collision_guard is None else bool(collision_guard),
             interacting=rep(interacting_agents(batch)) if batch.interaction_mask is not None else None,
+            road_field=self._road_field(batch, scenes) if use_road else None,
         )
+
+    def _road_field(self, batch: SceneBatch, scenes: Sequence[Scene] | None) -> RoadField:
+        """The road-edge distance field of ``batch``'s scenes (from ``scenes`` where given)."""
+        params = self.config.road
+        h = history_steps_of(batch, self.config.window)
+        now_ok = (batch.agent_mask & batch.agent_valid[:, :, h - 1]).cpu().numpy()
+        now_xy = batch.agent_pos[:, :, h - 1].detach().cpu().numpy()
+        centres = [now_xy[b][now_ok[b]] for b in range(now_xy.shape[0])]
+        if scenes is not None:
+            if len(scenes) != len(centres):
+                raise ConfigError(f"got {len(scenes)} scenes for a batch of {len(centres)}", field="scenes")
+            edges = [road_edge_polylines(scene) for scene in scenes]
+        else:
+            edges = batch_road_edges(batch)
+        return RoadField.build(edges, centres, params.reach, params.cell, params.band, batch.agent_pos.device)
 
     @staticmethod
     def prompt_tensors(batch: SceneBatch) -> PromptTensors:
@@ -360,26 +387,30 @@ class ProSimModel(nn.Module):
     def plan(self, ctx: RolloutContext, state: Any) -> torch.Tensor:
         """Next k (x, y, heading) ``[B*M, A, k, 3]`` in the scene frame.
 
-        With the collision guard on (``ctx.collision_guard``: ``ModelConfig.collision_guard`` unless
-        ``prepare`` was told otherwise) the sampled plan is re-timed by
-        :func:`prosim.model.guard.brake_to_avoid` first. The agents it re-times are those the model drives
-        and the state says the policy controls (``state.policy_controlled``, a
-        :class:`~prosim.sim.SimState`; all driven agents for a plain :class:`PolicyState`), except agents
-        with a goal, sketch, action or interaction prompt (unless ``ModelConfig.guard.prompted``): they
-        follow their prompts and the others yield to them. Every present agent that is not driven is
-        predicted at constant velocity.
+        With the road guard on (``ctx.road_field`` set: ``ModelConfig.road_guard`` unless ``prepare`` was
+        told otherwise) the sampled plan is first steered back onto the road where it would leave it
+        (:func:`prosim.model.road_guard.steer_onto_road`); with the collision guard on
+        (``ctx.collision_guard``) it is then re-timed by :func:`prosim.model.guard.brake_to_avoid`. The
+        agents they change are those the model drives and the state says the policy controls
+        (``state.policy_controlled``, a :class:`~prosim.sim.SimState`; all driven agents for a plain
+        :class:`PolicyState`), except agents with a goal, sketch, action or interaction prompt (unless the
+        guard's ``prompted``): they follow their prompts and the others yield to them. The road guard
+        leaves pedestrians and agents slower than ``road.min_speed`` alone. The collision guard predicts
+        every present agent that is not driven at constant velocity.
         """
         cfg = self.config
-        if not ctx.collision_guard:
+        road = ctx.road_field
+        if not ctx.collision_guard and road is None:
             return self.policy_step(ctx, state).trajectory
-        out = self.policy_step(ctx, state, plan_steps=cfg.guard.horizon)
+        horizon = max(cfg.guard.horizon if ctx.collision_guard else 0, cfg.road.horizon if road else 0)
+        out = self.policy_step(ctx, state, plan_steps=horizon)
         assert out.plan is not None
+        plan = out.plan
         driven = ctx.controlled.bool()
         policy_controlled = getattr(state, "policy_controlled", None)
         if policy_controlled is not None:
             driven = driven & policy_controlled
-        if not cfg.guard.prompted:  # prompted agents follow their prompts; the others yield to them
-            driven = driven & ~prompted_agents(ctx.prompts, ctx.interacting, driven)
+        prompted = prompted_agents(ctx.prompts, ctx.interacting, driven)
         pos, head, valid = state.position[:, :, -1], state.heading[:, :, -1], state.valid[:, :, -1].bool()
         vel = state.velocity
         vel = (
@@ -389,10 +420,17 @@ class ProSimModel(nn.Module):
         )
         pose = torch.cat([pos, head.unsqueeze(-1)], -1)
         present = valid & ctx.tokens.agent_mask.bool()
-        guarded = brake_to_avoid(
-            out.plan, pose, vel, ctx.agent_size[..., :2], present, driven & present, cfg.dt, cfg.guard
-        )
-        return guarded[:, :, : cfg.replan_every]
+        size = ctx.agent_size[..., :2]
+        if road is not None:
+            steer = driven & present & (ctx.agent_type != int(AgentType.PEDESTRIAN))
+            steer = steer & (torch.linalg.vector_norm(vel, dim=-1) >= cfg.road.min_speed)
+            if not cfg.road.prompted:
+                steer = steer & ~prompted
+            plan = steer_onto_road(plan, pose, size, steer, road, ctx.num_rollouts, cfg.dt, cfg.road)
+        if ctx.collision_guard:
+            retime = driven & present & (~prompted if not cfg.guard.prompted else torch.ones_like(driven))
+            plan = brake_to_avoid(plan, pose, vel, size, present, retime, cfg.dt, cfg.guard)
+        return plan[:, :, : cfg.replan_every]
 
     def rollout(
         self,

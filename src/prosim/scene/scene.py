@@ -230,6 +230,10 @@ class RoadMap:
         """``[n]`` indices of the features of ``kind``."""
         return np.flatnonzero(self.kinds == int(kind))
 
+    def polylines_of(self, kind: MapFeatureKind) -> list[np.ndarray]:
+        """The ``[n, 3]`` points of every feature of ``kind`` (read-only views), in feature order."""
+        return [self.polyline(int(i)) for i in self.indices_of(kind)]
+
     def neighbors(self, index: int, relation: MapRelation) -> np.ndarray:
         """Feature indices ``dst`` with an edge ``(index, dst)`` of ``relation``."""
         sel = (self.edges[:, 0] == index) & (self.edge_relations == int(relation))

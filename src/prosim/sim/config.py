@@ -78,6 +78,9 @@ class SimConfig:
         collision_guard: turn the policy's collision guard on or off (``ModelConfig.collision_guard``,
             :mod:`prosim.model.guard`; None = the policy's own setting, which for the shipped model is on).
             Handed to the policy's ``prepare``; policies without a guard ignore it.
+        road_guard: turn the policy's road guard on or off (``ModelConfig.road_guard``,
+            :mod:`prosim.model.road_guard`; None = the policy's own setting). Handed to ``prepare`` like
+            ``collision_guard``.
     """
 
     future_steps: int = 80
@@ -89,13 +92,13 @@ class SimConfig:
     batch: BatchConfig = field(default_factory=BatchConfig)
     temperature: float | None = None
     collision_guard: bool | None = None
+    road_guard: bool | None = None
 
     def __post_init__(self) -> None:
-        if self.collision_guard is not None and not isinstance(self.collision_guard, bool):
-            raise ConfigError(
-                f"expected None, true or false, got {self.collision_guard!r}",
-                field="SimConfig.collision_guard",
-            )
+        for name in ("collision_guard", "road_guard"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, bool):
+                raise ConfigError(f"expected None, true or false, got {value!r}", field=f"SimConfig.{name}")
         check_ints(self, ("future_steps", "replan_every", "history_steps"))
         if self.temperature is not None and not (
             isinstance(self.temperature, (int, float)) and 0 <= float(self.temperature) < float("inf")

@@ -244,13 +244,17 @@ class Simulator:
         prepare_params = inspect.signature(self.policy.prepare).parameters
         if cfg.temperature is not None and "temperature" in prepare_params:
             extra["temperature"] = float(cfg.temperature)
-        if cfg.collision_guard is not None and "collision_guard" in prepare_params:
-            extra["collision_guard"] = bool(cfg.collision_guard)
+        for name in ("collision_guard", "road_guard"):
+            value = getattr(cfg, name)
+            if value is not None and name in prepare_params:
+                extra[name] = bool(value)
         if getattr(self.policy, "requires_scenes", False):
             if scenes is None:
                 raise ConfigError(
                     f"{type(self.policy).__name__} needs the scenes, not only a batch", field="scenes"
                 )
+            extra["scenes"] = list(scenes)
+        elif scenes is not None and "scenes" in prepare_params:  # optional (the model's road guard)
             extra["scenes"] = list(scenes)
         ctx = self.policy.prepare(batch, m, generator, **extra)
         state = SimState(

@@ -58,6 +58,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="turn the model's collision guard on or off (default: the model's own setting; the shipped "
         "model's is on)",
     )
+    parser.add_argument(
+        "--road-guard",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="turn the model's road guard (steer plans back onto the road) on or off (default: the model's "
+        "own setting)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output rollout file (.npz)")
     parser.add_argument(
         "--video", type=Path, default=None, help="also write rollout 0 as a video (.mp4 or .gif)"
@@ -113,7 +120,12 @@ def run(args: argparse.Namespace) -> int:
         log.warning("%s: the prompts are validated but not used", info.label)
     sim = Simulator(
         policy,
-        SimConfig(device=args.device, future_steps=args.steps, collision_guard=args.collision_guard),
+        SimConfig(
+            device=args.device,
+            future_steps=args.steps,
+            collision_guard=args.collision_guard,
+            road_guard=args.road_guard,
+        ),
     )
     rollout = sim.rollout(
         [scene],
