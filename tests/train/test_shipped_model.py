@@ -157,3 +157,58 @@ def test_shipped_model_rollouts_do_not_run_into_each_other() -> None:
     on, _ = colliding(True)
     assert off > 0.15 * total  # the learned plans alone do collide here ...
     assert on < 0.25 * off and on < 0.05 * total  # ... and the guard keeps nearly all of them apart
+
+
+@pytest.mark.slow
+def test_shipped_model_rollouts_stay_on_the_road() -> None:
+    """The shipped config turns on the road guard (prosim.model.road_guard): of the moving vehicles that stay
+    on the road in the log, far fewer sampled rollouts of the embedded scenes leave it than without it."""
+    import numpy as np
+    import torch
+
+    from prosim.eval.realism import distance_to_road_edge, road_edge_segments
+    from prosim.model import ProSimModel
+    from prosim.scene import AgentType
+    from prosim.sim import SimConfig, Simulator
+    from prosim.synth.embedded import embedded_scenes
+
+    meta = json.loads((MODEL_DIR / "model_config.json").read_text())
+    assert meta["road_guard"]
+    model = ProSimModel.load(MODEL_DIR / "model.safetensors").eval()
+    ds = embedded_scenes()
+    scenes = [ds[i] for i in range(6)]
+
+    def leaving(guard: bool) -> tuple[int, int]:
+        with torch.no_grad():
+            ro = Simulator(model, SimConfig(road_guard=guard)).rollout(scenes, num_rollouts=2, seed=0)
+        off = total = 0
+        for b, scene in enumerate(scenes):
+            seg = road_edge_segments(scene)
+            c = scene.current_index
+            for j, a in enumerate(ro.agent_index[b]):
+                if a < 0 or int(scene.agents.types[a]) != int(AgentType.VEHICLE) or not ro.simulated[b, j]:
+                    continue
+                if float(np.linalg.norm(scene.agents.velocity[a, c])) < 1.0:
+                    continue
+                log_ok = scene.agents.valid[a, c:]
+                log_pos = torch.tensor(scene.agents.position[a, c:])
+                log_head = torch.tensor(scene.agents.heading[a, c:])
+                size = torch.tensor(scene.agents.size[a, c]).expand(log_pos.shape[0], -1)
+                log_sd = distance_to_road_edge(log_pos, log_head, size, seg, 3.0).numpy()
+                if (log_sd[log_ok] > 0).any():
+                    continue
+                for m in range(ro.num_rollouts):
+                    ok = ro.valid[b, m, j]
+                    pos = torch.as_tensor(np.concatenate([ro.position[b, m, j], ro.z[b, m, j, :, None]], -1))
+                    sd = distance_to_road_edge(
+                        pos, torch.as_tensor(ro.heading[b, m, j]), size[:1].expand(len(pos), -1), seg, 3.0
+                    )
+                    off += int((sd.numpy()[ok] > 0).any())
+                    total += 1
+        return off, total
+
+    off_without, total = leaving(False)
+    off_with, _ = leaving(True)
+    assert total >= 40, total
+    assert off_without >= 5, (off_without, total)  # the learned plans alone leave the road here ...
+    assert off_with <= 0.5 * off_without, (off_with, off_without, total)  # ... and the guard keeps most on it

@@ -11,10 +11,12 @@
 # (loss.executed_weight): small errors there are what compounds into closed-loop drift (docs/MODEL_CARD.md).
 # Rollouts re-time each unprompted agent's plan so that it does not run into the agent it yields to
 # (model.collision_guard, prosim.model.guard: a rule on top of the learned plan, rollouts only; training is
-# unchanged).
+# unchanged), and first steer each unprompted vehicle's plan back onto the road where it would leave it
+# (model.road_guard, prosim.model.road_guard; the same kind of rule).
 base: default_model.yaml
 model:
   collision_guard: true
+  road_guard: true
   stop_gate: true
   interaction_prompts: true
   text: {fusion: cached_prefix, max_sentence_tokens: 128, max_prefix_tokens: 2048, prefix_cache_mb: 2048, interpret: grammar}
