@@ -193,7 +193,9 @@ def test_prompted_agents_are_those_with_a_goal_sketch_action_or_interaction() ->
     assert not prompted_agents(None, None, like).any()
 
 
-def test_eval_and_simulate_hand_the_switch_to_the_simulator() -> None:
+@pytest.mark.parametrize("name", ["collision_guard", "road_guard"])
+def test_eval_and_simulate_hand_the_switch_to_the_simulator(name: str) -> None:
+    """Both guards' switches (the collision guard and :mod:`prosim.model.road_guard`) travel the same way."""
     import argparse
 
     from prosim.cli.commands import eval as eval_cmd
@@ -202,13 +204,15 @@ def test_eval_and_simulate_hand_the_switch_to_the_simulator() -> None:
     from prosim.eval.rollouts import make_simulator
     from prosim.sim import ConstantVelocity
 
+    flag_name = "--" + name.replace("_", "-")
     for setting in (None, True, False):
-        sim = make_simulator(ConstantVelocity(), [], EvalConfig(collision_guard=setting))
-        assert sim.config.collision_guard is setting
+        sim = make_simulator(ConstantVelocity(), [], EvalConfig(**{name: setting}))
+        assert getattr(sim.config, name) is setting
     for module in (eval_cmd, simulate_cmd):
         root = argparse.ArgumentParser()
         module.register(root.add_subparsers(dest="command"))
-        name = "eval" if module is eval_cmd else "simulate"
-        base = [name, "--out", "x.npz"] if module is simulate_cmd else [name, "--out", "x"]
-        for flag, expected in (([], None), (["--collision-guard"], True), (["--no-collision-guard"], False)):
-            assert root.parse_args(base + flag).collision_guard is expected
+        cmd = "eval" if module is eval_cmd else "simulate"
+        base = [cmd, "--out", "x.npz"] if module is simulate_cmd else [cmd, "--out", "x"]
+        no_flag = "--no-" + flag_name[2:]
+        for flag, expected in (([], None), ([flag_name], True), ([no_flag], False)):
+            assert getattr(root.parse_args(base + flag), name) is expected

@@ -229,24 +229,3 @@ def test_the_simulator_hands_the_switch_and_the_scenes_to_the_model() -> None:
         assert batch_only.ctx.road_field is not None and bool(batch_only.ctx.road_field.has_edges[0])
     with pytest.raises(ConfigError, match="road_guard"):
         SimConfig(road_guard="yes")  # type: ignore[arg-type]
-
-
-def test_eval_and_simulate_hand_the_road_switch_to_the_simulator() -> None:
-    import argparse
-
-    from prosim.cli.commands import eval as eval_cmd
-    from prosim.cli.commands import simulate as simulate_cmd
-    from prosim.eval.config import EvalConfig
-    from prosim.eval.rollouts import make_simulator
-    from prosim.sim import ConstantVelocity
-
-    for setting in (None, True, False):
-        sim = make_simulator(ConstantVelocity(), [], EvalConfig(road_guard=setting))
-        assert sim.config.road_guard is setting
-    for module in (eval_cmd, simulate_cmd):
-        root = argparse.ArgumentParser()
-        module.register(root.add_subparsers(dest="command"))
-        name = "eval" if module is eval_cmd else "simulate"
-        base = [name, "--out", "x.npz"] if module is simulate_cmd else [name, "--out", "x"]
-        for flag, expected in (([], None), (["--road-guard"], True), (["--no-road-guard"], False)):
-            assert root.parse_args(base + flag).road_guard is expected

@@ -272,20 +272,19 @@ class ModelConfig:
             raise ConfigError(
                 f"expected a speed > 0 m/s, got {self.heading_motion_speed!r}", field="heading_motion_speed"
             )
-        if not isinstance(self.guard, GuardParams):
-            if not isinstance(self.guard, Mapping):
+        nested: tuple[tuple[str, type[GuardParams] | type[RoadGuardParams]], ...] = (
+            ("guard", GuardParams),
+            ("road", RoadGuardParams),
+        )
+        for name, params in nested:  # nested configs given as mappings (a config file, a checkpoint)
+            value = getattr(self, name)
+            if isinstance(value, params):
+                continue
+            if not isinstance(value, Mapping):
                 raise ConfigError(
-                    f"expected a mapping of GuardParams fields, got {type(self.guard).__name__}",
-                    field="guard",
+                    f"expected a mapping of {params.__name__} fields, got {type(value).__name__}", field=name
                 )
-            object.__setattr__(self, "guard", from_dict(GuardParams, self.guard, prefix="guard"))
-        if not isinstance(self.road, RoadGuardParams):
-            if not isinstance(self.road, Mapping):
-                raise ConfigError(
-                    f"expected a mapping of RoadGuardParams fields, got {type(self.road).__name__}",
-                    field="road",
-                )
-            object.__setattr__(self, "road", from_dict(RoadGuardParams, self.road, prefix="road"))
+            object.__setattr__(self, name, from_dict(params, value, prefix=name))
         if not self.stop_speed >= 0:
             raise ConfigError(f"expected a speed >= 0 m/s, got {self.stop_speed!r}", field="stop_speed")
         if not math.isfinite(self.stop_threshold):
