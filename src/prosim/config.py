@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 import os
 import types
 import typing
@@ -165,6 +166,30 @@ def check_ints(config: Any, names: Iterable[str], minimum: int = 1, prefix: str 
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
             want = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
             raise ConfigError(f"expected {want}, got {value!r}", field=f"{owner}.{name}" if owner else name)
+
+
+def is_finite_number(value: Any) -> bool:
+    """True for an ``int`` or ``float`` (not a bool) that is finite."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_numbers(
+    config: Any, positive: Iterable[str] = (), non_negative: Iterable[str] = (), prefix: str | None = None
+) -> None:
+    """The float counterpart of :func:`check_ints`: each field in ``positive`` must be a finite number > 0,
+    each in ``non_negative`` one >= 0, else :class:`ConfigError` naming ``prefix.name`` (as in
+    :func:`check_ints`)."""
+    owner = type(config).__name__ if prefix is None else prefix
+    for names, ok, want in (
+        (positive, lambda v: v > 0, "a positive number"),
+        (non_negative, lambda v: v >= 0, "a number >= 0"),
+    ):
+        for name in names:
+            value = getattr(config, name)
+            if not (is_finite_number(value) and ok(value)):
+                raise ConfigError(
+                    f"expected {want}, got {value!r}", field=f"{owner}.{name}" if owner else name
+                )
 
 
 def to_dict(config: Any) -> dict[str, Any]:

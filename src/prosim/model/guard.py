@@ -28,14 +28,12 @@ top of the learned plan and is off by default (``ModelConfig.collision_guard``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-from prosim.config import check_ints
-from prosim.errors import ConfigError
+from prosim.config import check_ints, check_numbers
 from prosim.geometry import boxes_overlap
 from prosim.scene import frames
 
@@ -78,12 +76,7 @@ class GuardParams:
     def __post_init__(self) -> None:
         check_ints(self, ("horizon", "levels", "neighbours", "passes"), prefix="guard")
         check_ints(self, ("headway",), minimum=0, prefix="guard")
-        for name, low in (("max_decel", 0.0), ("tie", 0.0), ("margin", None)):
-            value = getattr(self, name)
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            if not ok or (value <= low if low is not None else value < 0):
-                want = "a positive number" if low is not None else "metres >= 0"
-                raise ConfigError(f"expected {want}, got {value!r}", field=f"guard.{name}")
+        check_numbers(self, positive=("max_decel", "tie"), non_negative=("margin",), prefix="guard")
 
 
 def retime(full: Tensor, tau: Tensor) -> Tensor:

@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from prosim.batch import SceneBatch, is_road_edge_token
-from prosim.config import check_ints
+from prosim.config import check_ints, check_numbers, is_finite_number
 from prosim.errors import ConfigError
 from prosim.geometry import RoadEdgeSegments, box_corners, signed_distance_field
 from prosim.model.guard import braking_steps, retime
@@ -95,31 +95,14 @@ class RoadGuardParams:
         for name in ("offsets", "bends"):
             raw = getattr(self, name)
             values = tuple(raw) if isinstance(raw, (list, tuple)) else None
-            if values is None or not all(_positive_number(o) for o in values):
+            if values is None or not all(is_finite_number(o) and o > 0 for o in values):
                 raise ConfigError(f"expected a list of positive metres, got {raw!r}", field=f"road.{name}")
             object.__setattr__(self, name, tuple(float(o) for o in sorted(values)))
         if not self.offsets and not self.bends:
             raise ConfigError("expected at least one offset or bend", field="road.offsets")
-        for name, low in (
-            ("cell", 0.0),
-            ("reach", 0.0),
-            ("band", 0.0),
-            ("margin", None),
-            ("min_speed", None),
-        ):
-            value = getattr(self, name)
-            ok = _number(value) and (value > low if low is not None else value >= 0)
-            if not ok:
-                want = "a positive number" if low is not None else "a number >= 0"
-                raise ConfigError(f"expected {want}, got {value!r}", field=f"road.{name}")
-
-
-def _number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _positive_number(value: object) -> bool:
-    return _number(value) and float(value) > 0  # type: ignore[arg-type]
+        check_numbers(
+            self, positive=("cell", "reach", "band"), non_negative=("margin", "min_speed"), prefix="road"
+        )
 
 
 _GRID_CACHE: OrderedDict[bytes, np.ndarray] = OrderedDict()
