@@ -187,6 +187,8 @@ def test_bad_parameters_are_config_errors() -> None:
         RoadGuardParams(offsets=(), bends=())
     with pytest.raises(ConfigError, match="road.cell"):
         RoadGuardParams(cell=0.0)
+    with pytest.raises(ConfigError, match="road.max_decel"):
+        RoadGuardParams(max_decel=-1.0)
     with pytest.raises(ConfigError, match="road.margn"):
         tiny_model_config(road={"margn": 0.1})
     from prosim.model import ModelConfig

@@ -101,7 +101,10 @@ class RoadGuardParams:
         if not self.offsets and not self.bends:
             raise ConfigError("expected at least one offset or bend", field="road.offsets")
         check_numbers(
-            self, positive=("cell", "reach", "band"), non_negative=("margin", "min_speed"), prefix="road"
+            self,
+            positive=("cell", "reach", "band", "max_decel"),
+            non_negative=("margin", "min_speed"),
+            prefix="road",
         )
 
 
