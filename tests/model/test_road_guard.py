@@ -11,6 +11,7 @@ import torch
 from prosim.errors import ConfigError
 from prosim.geometry import box_corners
 from prosim.model.road_guard import RoadField, RoadGuardParams, shift_profiles, steer_onto_road
+from prosim.scene import MapFeatureKind
 
 DT = 0.1
 CAR = (4.5, 2.0)
@@ -212,10 +213,8 @@ def test_the_simulator_hands_the_switch_and_the_scenes_to_the_model() -> None:
             state = Simulator(model, SimConfig(road_guard=setting)).reset([scene], seed=0)
             assert (state.ctx.road_field is not None) is expected
         state = Simulator(model).reset([scene], seed=0)
-        from prosim.model.road_guard import road_edge_polylines
-
         expected_field = RoadField.build(
-            [road_edge_polylines(scene)],
+            [scene.map.polylines_of(MapFeatureKind.ROAD_EDGE)],
             [
                 state.batch.agent_pos[
                     0, state.batch.agent_mask[0] & state.batch.agent_valid[0, :, 10], 10

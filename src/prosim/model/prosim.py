@@ -30,9 +30,9 @@ from prosim.model.generator import PolicyTokenGenerator
 from prosim.model.guard import brake_to_avoid
 from prosim.model.policy import Policy, PolicyOutput, PolicyState, finite_difference_velocity
 from prosim.model.prompt_encoders import PromptTensors
-from prosim.model.road_guard import RoadField, batch_road_edges, road_edge_polylines, steer_onto_road
+from prosim.model.road_guard import RoadField, batch_road_edges, steer_onto_road
 from prosim.model.text_config import TextInterpretation
-from prosim.scene import AgentType, Scene
+from prosim.scene import AgentType, MapFeatureKind, Scene
 from prosim.utils.atomic import atomic_write_bytes
 
 log = logging.getLogger(__name__)
@@ -294,7 +294,7 @@ class ProSimModel(nn.Module):
         if scenes is not None:
             if len(scenes) != len(centres):
                 raise ConfigError(f"got {len(scenes)} scenes for a batch of {len(centres)}", field="scenes")
-            edges = [road_edge_polylines(scene) for scene in scenes]
+            edges = [scene.map.polylines_of(MapFeatureKind.ROAD_EDGE) for scene in scenes]
         else:
             edges = batch_road_edges(batch)
         return RoadField.build(edges, centres, params.reach, params.cell, params.band, batch.agent_pos.device)
@@ -428,7 +428,9 @@ class ProSimModel(nn.Module):
                 steer = steer & ~prompted
             plan = steer_onto_road(plan, pose, size, steer, road, ctx.num_rollouts, cfg.dt, cfg.road)
         if ctx.collision_guard:
-            retime = driven & present & (~prompted if not cfg.guard.prompted else torch.ones_like(driven))
+            retime = driven & present
+            if not cfg.guard.prompted:
+                retime = retime & ~prompted
             plan = brake_to_avoid(plan, pose, vel, size, present, retime, cfg.dt, cfg.guard)
         return plan[:, :, : cfg.replan_every]
 

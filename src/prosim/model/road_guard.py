@@ -44,7 +44,7 @@ from prosim.config import check_ints, check_numbers, is_finite_number
 from prosim.errors import ConfigError
 from prosim.geometry import RoadEdgeSegments, box_corners, signed_distance_field
 from prosim.model.guard import braking_steps, retime
-from prosim.scene import MapFeatureKind, Scene, frames
+from prosim.scene import frames
 
 _FAR = 1.0e3  # metres: the field's value where a scene has no road edges (always on the road)
 
@@ -259,11 +259,6 @@ def shift_profiles(params: RoadGuardParams, steps: int, dtype: torch.dtype, devi
     for size, form, _ in shapes:
         rows += [size * form, -size * form]
     return torch.stack(rows)
-
-
-def road_edge_polylines(scene: Scene) -> list[np.ndarray]:
-    """``scene``'s road-edge polylines ``[n, 3]`` (scene frame, road on the left)."""
-    return scene.map.polylines_of(MapFeatureKind.ROAD_EDGE)
 
 
 def batch_road_edges(batch: SceneBatch) -> list[list[np.ndarray]]:
