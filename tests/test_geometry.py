@@ -210,6 +210,15 @@ def test_signed_distance_field_is_exact_within_the_band_and_keeps_the_sign_beyon
     beyond = (ref.abs() > 3.0 + 1e-3) & (ref != 0)
     assert bool((field[beyond].abs() >= 3.0 - 1e-3).all())
     assert float((torch.sign(field[beyond]) == torch.sign(ref[beyond])).float().mean()) > 0.95
+    # a grid that covers only part of the edges (the road guard's: around the agents) is exact in its band too
+    part = signed_distance_field(seg, (-10.0, -12.0), (int(30 / cell), int(25 / cell)), cell, band=3.0)
+    ys, xs = torch.meshgrid(torch.arange(part.shape[0]), torch.arange(part.shape[1]), indexing="ij")
+    ref_part = signed_distance_to_polylines(
+        torch.stack([-10.0 + cell * xs, -12.0 + cell * ys], -1).float(), seg
+    )
+    near_part = (ref_part.abs() <= 3.0 - 1e-3) & (ref_part != 0)
+    assert int(near_part.sum()) > 100
+    torch.testing.assert_close(part[near_part].abs(), ref_part[near_part].abs(), atol=1e-4, rtol=0)
     empty = signed_distance_field(RoadEdgeSegments.from_polylines([]), lo, (4, 5), cell, band=3.0)
     assert torch.equal(empty, torch.full((4, 5), -3.0))
 

@@ -569,8 +569,8 @@ def signed_distance_field(
     Cell ``(i, j)`` is the point ``lo + (j, i) * cell``. Within ``band`` metres of an edge the value is
     :func:`signed_distance_to_polylines`' (2-D), computed only for the (cell, segment) pairs near each
     segment: every segment is cut into pieces of at most ``piece`` metres and each piece is compared with the
-    cells of its bounding box grown by ``band``, so the nearest segment of every cell within ``band`` is
-    found exactly. A cell farther away takes the sign of the nearest in-band cell (no edge lies between them)
+    cells that can lie within ``band`` of it (a disc around its middle), so the nearest segment of every cell
+    within ``band`` is found exactly. A cell farther away takes the sign of the nearest in-band cell (no edge lies between them)
     and the magnitude ``band`` plus its grid distance to that cell (an upper bound; the true value is at
     least ``band``), or ``-band`` when no cell is within the band.
 
@@ -597,24 +597,41 @@ def signed_distance_field(
     k = torch.arange(seg_of.shape[0]) - first[seg_of]
     mid = a[seg_of] + (b - a)[seg_of] * ((k + 0.5) / n_piece[seg_of]).unsqueeze(-1)
     longest = float((length / n_piece).max())
-    half = int(math.ceil((0.5 * longest + band) / cell + 0.5))  # the piece's centre is rounded to a cell
+    # the cells whose centres can lie within ``band`` of a piece: a disc around the cell nearest its middle
+    # (that cell's centre is at most half a cell diagonal from the middle)
+    radius = (0.5 * longest + band) / cell + 0.5 * math.sqrt(2.0)
+    half = int(math.ceil(radius))
     off = torch.arange(-half, half + 1)
-    centre = torch.round((mid - lo_t) / cell).long()  # [P, 2] (column, row)
-    col = (centre[:, 0, None, None] + off[None, None, :]).expand(-1, off.shape[0], -1).reshape(-1)
-    row = (centre[:, 1, None, None] + off[None, :, None]).expand(-1, -1, off.shape[0]).reshape(-1)
-    pair_seg = seg_of.repeat_interleave(off.shape[0] ** 2)
-    inside = (col >= 0) & (col < nx) & (row >= 0) & (row < ny)
-    col, row, pair_seg = col[inside], row[inside], pair_seg[inside]
-    p = lo_t + cell * torch.stack([col, row], -1).to(dtype)
-    dist = _point_segment_distance(p, a[pair_seg], b[pair_seg])
-    near = dist <= band
-    col, row, pair_seg, dist = col[near], row[near], pair_seg[near], dist[near]
-    flat = row * nx + col
-    best_d = torch.full((ny * nx,), math.inf, dtype=dtype).scatter_reduce(0, flat, dist, "amin")
-    is_min = dist <= best_d[flat]
+    off_grid = torch.stack(torch.meshgrid(off, off, indexing="xy"), -1).reshape(-1, 2)  # (column, row)
+    off_grid = off_grid[off_grid.square().sum(-1) <= radius * radius]  # [O, 2]
+    # on a grid padded by ``half`` cells every window lies inside it (no bounds checks); cropped below
+    pad_nx = nx + 2 * half
+    # (a piece off the grid is moved onto its border: the grid cells near it are no farther from there)
+    centre = torch.round((mid - lo_t) / cell).long().clamp_min(0)  # [P, 2] (column, row)
+    centre = torch.minimum(centre, torch.tensor([nx - 1, ny - 1]))
+    # every (piece, cell) pair at once, in the piece's segment's terms: p - a = base + off * cell
+    a_p, ab_p = a[seg_of], (b - a)[seg_of]  # [P, 2]
+    base = lo_t + cell * centre.to(dtype) - a_p  # [P, 2]
+    off_m = cell * off_grid.to(dtype)  # [O, 2]
+    den = torch.clamp_min(_dot2(ab_p, ab_p), _EPS)  # [P]
+    t = ((_dot2(base, ab_p)[:, None] + ab_p @ off_m.T) / den[:, None]).clamp(0.0, 1.0)  # [P, O]
+    rx = base[:, None, 0] + off_m[None, :, 0] - t * ab_p[:, None, 0]
+    ry = base[:, None, 1] + off_m[None, :, 1] - t * ab_p[:, None, 1]
+    dist2 = rx.square() + ry.square()  # [P, O]
+    near = dist2 <= band * band
+    flat_pad = (centre[:, 1, None] + half + off_grid[None, :, 1]) * pad_nx + (
+        centre[:, 0, None] + half + off_grid[None, :, 0]
+    )
+    flat_pad = flat_pad[near]
+    dist = dist2[near].sqrt()
+    pair_seg = seg_of[:, None].expand_as(near)[near]
+    size_pad = (ny + 2 * half) * pad_nx
+    best_d = torch.full((size_pad,), math.inf, dtype=dtype).scatter_reduce(0, flat_pad, dist, "amin")
+    is_min = dist <= best_d[flat_pad]
     none = segments.num_segments
-    best = torch.full((ny * nx,), none, dtype=torch.long)
-    best = best.scatter_reduce(0, flat[is_min], pair_seg[is_min], "amin")  # ties: the lowest segment id
+    best = torch.full((size_pad,), none, dtype=torch.long)
+    best = best.scatter_reduce(0, flat_pad[is_min], pair_seg[is_min], "amin")  # ties: the lowest segment id
+    best = best.view(ny + 2 * half, pad_nx)[half : half + ny, half : half + nx].reshape(-1)
     in_band = best < none
     if not bool(in_band.any()):
         return far.reshape(ny, nx)

@@ -71,6 +71,37 @@ def test_the_agent_nearer_the_crossing_goes_first() -> None:
     torch.testing.assert_close(out[0, 1], s["plan"][0, 1])  # 6 m from it against 20 m: it goes first
 
 
+def test_an_agent_with_the_right_of_way_brakes_for_a_stopped_one_in_its_path() -> None:
+    # slot 1 waits beside slot 0's lane, facing it, its nose 0.25 m into slot 0's path; it is about as far
+    # ahead of slot 0 as slot 0 is of it (a tie: slot 1 yields), but a stopped agent cannot give way
+    s = scene([(0.0, 0.0, 0.0, 5.0), (3.8, 3.0, -math.pi / 2, 0.0)])
+    assert any_overlap(s["plan"][0, 0], s["plan"][0, 1])
+    out = brake_to_avoid(**s, dt=DT, params=GuardParams(horizon=30))
+    assert not any_overlap(out[0, 0], out[0, 1])
+    torch.testing.assert_close(out[0, 1], s["plan"][0, 1])
+    # without the rule only the yield order counts: slot 0 keeps its plan and runs into it
+    old = brake_to_avoid(**s, dt=DT, params=GuardParams(horizon=30, still=0.0))
+    torch.testing.assert_close(old[0, 0], s["plan"][0, 0])
+
+
+def test_an_agent_held_short_of_the_path_is_not_braked_for() -> None:
+    # slot 1 waits 0.25 m short of slot 0's lane and plans to drive into it: it yields and holds, slot 0 goes
+    s = scene([(0.0, 0.0, 0.0, 5.0), (3.8, 3.5, -math.pi / 2, 3.0)])
+    out = brake_to_avoid(**s, dt=DT, params=GuardParams(horizon=30))
+    torch.testing.assert_close(out[0, 0], s["plan"][0, 0])
+    assert torch.allclose(out[0, 1], s["pose"][0, 1].expand(30, -1))
+
+
+def test_an_agent_held_in_the_path_is_braked_for_in_the_next_pass() -> None:
+    # as above with its nose already 0.25 m into the lane: it holds (pass 1), so slot 0 brakes (pass 2)
+    s = scene([(0.0, 0.0, 0.0, 5.0), (3.8, 3.0, -math.pi / 2, 3.0)])
+    one = brake_to_avoid(**s, dt=DT, params=GuardParams(horizon=30, passes=1))
+    assert torch.allclose(one[0, 1], s["pose"][0, 1].expand(30, -1))
+    torch.testing.assert_close(one[0, 0], s["plan"][0, 0])
+    two = brake_to_avoid(**s, dt=DT, params=GuardParams(horizon=30, passes=2))
+    assert not any_overlap(two[0, 0], two[0, 1])
+
+
 def test_head_on_both_brake() -> None:
     s = scene([(0.0, 0.0, 0.0, 8.0), (30.0, 0.0, math.pi, 8.0)])
     out = brake_to_avoid(**s, dt=DT, params=GuardParams(horizon=30))

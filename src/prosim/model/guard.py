@@ -15,8 +15,10 @@ further ahead of ``i`` along ``i``'s direction of travel than ``i`` is of ``j``,
 within ``tie`` the lower slot goes first. So a follower yields to its leader, an agent that reverses to the
 one behind it, and an agent approaching a crossing to the one nearer to it. Two agents meeting head-on
 both brake. ``i`` yields to every agent the model does not drive unless that agent is behind it (it
-cannot react). Pairs that already overlap now are left out (the log has some; braking cannot undo them).
-Braking only gets harder from one pass to the next.
+cannot react). A stopped agent cannot give way: where a driven agent that would yield to ``i`` is predicted
+to stay within ``still`` metres of its pose over the checked steps (its plan, or its re-timing by the pass
+before: a held agent), ``i`` yields to it too. Pairs that already overlap now are left out (the log has some;
+braking cannot undo them). Braking only gets harder from one pass to the next.
 
 Agents with a goal, sketch, action or interaction prompt are not re-timed (unless
 ``GuardParams.prompted``): they do what their prompts say, and the others yield to them.
@@ -58,6 +60,8 @@ class GuardParams:
             its next re-plan than it planned now is not run into, and a crossing agent is not followed
             through the conflict point too closely).
         hold: where no deceleration keeps the agent clear, hold its current pose (else brake hardest).
+        still: metres; a driven agent predicted to move less than this over the checked steps is stopped,
+            and every agent yields to it (it cannot give way). 0: only the yield order above counts.
         prompted: also re-time agents that have a goal, sketch, action or interaction prompt. Off: a prompted
             agent does what its prompts say and the others yield to it.
     """
@@ -71,12 +75,13 @@ class GuardParams:
     passes: int = 2
     headway: int = 5
     hold: bool = True
+    still: float = 0.5
     prompted: bool = False
 
     def __post_init__(self) -> None:
         check_ints(self, ("horizon", "levels", "neighbours", "passes"), prefix="guard")
         check_ints(self, ("headway",), minimum=0, prefix="guard")
-        check_numbers(self, positive=("max_decel", "tie"), non_negative=("margin",), prefix="guard")
+        check_numbers(self, positive=("max_decel", "tie"), non_negative=("margin", "still"), prefix="guard")
 
 
 def retime(full: Tensor, tau: Tensor) -> Tensor:
@@ -185,10 +190,14 @@ def brake_to_avoid(
             xy[:, :, None], heading_now[..., None], size[:, :, None], pj, gather(heading_now), size_j
         )
         yields = yields & ~overlapping_now
+        # the pairs where the neighbour would yield: checked only while the neighbour is stopped
+        if_still = nbr_ok & nbr_driven & ~yields & ~overlapping_now if params.still > 0 else None
 
         # the pairs (row, agent, neighbour) to check: yielding ones whose paths can come within reach
-        pr, pi_, pn = torch.nonzero(yields, as_tuple=True)
+        checked = yields if if_still is None else yields | if_still
+        pr, pi_, pn = torch.nonzero(checked, as_tuple=True)
         pj_slot = nbr[pr, pi_, pn]
+        conditional = None if if_still is None else if_still[pr, pi_, pn]
         full = torch.cat([pose[:, :, None], plan_g], 2)  # [R, A, G+1, 3] step 0 = now
         others_full = torch.cat([pose[:, :, None], predicted], 2)
         size_mine = size[pr, pi_] + params.margin  # [P, 2]
@@ -197,8 +206,19 @@ def brake_to_avoid(
             torch.linalg.vector_norm(size_mine, dim=-1) + torch.linalg.vector_norm(size_other, dim=-1)
         )
         # every re-timed position lies on the planned path: a pair whose path and the other's predicted
-        # positions never come within reach cannot collide under any candidate
+        # positions never come within reach cannot collide under any candidate. First the paths' bounding
+        # boxes (1 mm slack: a necessary condition), then the exact closest points for the pairs left
         # (in chunks of pairs: a scene of 200 agents x 32 rollouts has ~10^5 yielding pairs)
+        lo_mine, hi_mine = full[..., :2].amin(2), full[..., :2].amax(2)  # [R, A, 2]
+        lo_other, hi_other = others_full[..., :2].amin(2), others_full[..., :2].amax(2)
+        gap = torch.maximum(
+            lo_other[pr, pj_slot] - hi_mine[pr, pi_], lo_mine[pr, pi_] - hi_other[pr, pj_slot]
+        )
+        boxes_near = gap.clamp_min(0).square().sum(-1) <= (reach + 1e-3).square()
+        pr, pi_, pj_slot, reach = pr[boxes_near], pi_[boxes_near], pj_slot[boxes_near], reach[boxes_near]
+        size_mine, size_other = size_mine[boxes_near], size_other[boxes_near]
+        if conditional is not None:
+            conditional = conditional[boxes_near]
         near = torch.cat(
             [
                 torch.cdist(full[r_, i_, :, :2], others_full[r_, j_, :, :2]).flatten(1).amin(1) <= d_
@@ -212,6 +232,8 @@ def brake_to_avoid(
         )
         pr, pi_, pj_slot = pr[near], pi_[near], pj_slot[near]
         size_mine, size_other = size_mine[near], size_other[near]
+        if conditional is not None:
+            conditional = conditional[near]
         if pr.numel() == 0:
             return plan
         agent_of_pair = pr * a + pi_  # [P] flat index of the yielding agent
@@ -236,7 +258,8 @@ def brake_to_avoid(
                 others_full = torch.cat(
                     [pose[:, :, None], torch.where(driven[:, :, None, None], chosen, cv)], 2
                 )
-            other = others_full[pr, pj_slot][:, idx]  # [P, G', 3]
+            other_path = others_full[pr, pj_slot]  # [P, G+1, 3]
+            other = other_path[:, idx]  # [P, G', 3]
             hit = boxes_overlap(
                 mine_rep[..., :2],
                 mine_rep[..., 2],
@@ -245,6 +268,9 @@ def brake_to_avoid(
                 other[None, ..., 2],
                 size_other[None, :, None],
             ).any(-1)  # [C, P]
+            if conditional is not None:
+                moved = torch.linalg.vector_norm(other_path[:, 1:, :2] - other_path[:, :1, :2], dim=-1)
+                hit = hit & (~conditional | (moved.amax(-1) < params.still))[None]
             collide = torch.zeros(c_count, r * a, device=dev, dtype=dtype)
             collide.index_add_(1, agent_of_pair, hit.to(dtype))
             # braking only gets harder from pass to pass (so two agents meeting head-on do not both let
