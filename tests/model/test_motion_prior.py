@@ -175,6 +175,33 @@ def test_stop_threshold_decides_which_gate_logits_hold() -> None:
     assert moved[0.0] > 0.5 and moved[-2.0] == 0.0
 
 
+@pytest.mark.parametrize("collision_guard", [False, True])
+def test_unprompted_stop_threshold_holds_only_agents_without_prompts_in_rollouts(
+    collision_guard: bool,
+) -> None:
+    """``stop_threshold_unprompted`` -2 holds a slow agent whose gate logit (-1) the default threshold releases,
+    in ``plan`` (the Simulator's path) and only while it has no prompt; ``rollout`` (training) is unchanged."""
+    moved = {}
+    for thr in (None, -2.0):
+        for fraction in (0.0, 1.0):  # no agent prompted / every agent prompted
+            b = synthetic_batch(1, 4, 20, segment_points=6, seed=3, prompt_fraction=fraction)
+            b.agent_vel[:, 1] = 0.0
+            b.agent_pos[:, 1, :11] = b.agent_pos[:, 1, 10:11]
+            torch.manual_seed(0)
+            m = ProSimModel(tiny_model_config(**SMALL, stop_gate=True, stop_threshold_unprompted=thr))
+            with torch.no_grad():
+                m.policy.head[-1].bias.fill_(0.03)
+                _gate(m, -1.0)
+                ctx = m.prepare(b, 1, temperature=0.0, collision_guard=collision_guard)
+                assert ctx.initial is not None
+                plan = m.plan(ctx, ctx.initial)
+                ro = m.rollout(b, 1, temperature=0.0)
+            moved[thr, fraction] = float((plan[0, 1, :, :2] - b.agent_pos[0, 1, 10]).norm(dim=-1).max())
+            assert float((ro.position[0, 0, 1] - b.agent_pos[0, 1, 10]).norm(dim=-1).max()) > 0.1
+    assert moved[None, 0.0] > 0.1 and moved[None, 1.0] > 0.1
+    assert moved[-2.0, 0.0] == 0.0 and moved[-2.0, 1.0] > 0.1
+
+
 def test_stop_gate_is_validated_and_absent_by_default() -> None:
     import pytest
 
@@ -185,6 +212,10 @@ def test_stop_gate_is_validated_and_absent_by_default() -> None:
         tiny_model_config(**SMALL, stop_gate=True, stop_speed=-1.0)
     with pytest.raises(ConfigError, match="stop_threshold"):
         tiny_model_config(**SMALL, stop_gate=True, stop_threshold=float("nan"))
+    for bad in (0.5, float("-inf")):  # above stop_threshold (0) cannot release more than the gate does
+        with pytest.raises(ConfigError) as err:
+            tiny_model_config(**SMALL, stop_gate=True, stop_threshold_unprompted=bad)
+        assert err.value.field == "stop_threshold_unprompted"
 
 
 def test_motion_heading_points_along_the_plan_and_keeps_reversing_and_slow_agents() -> None:

@@ -12,12 +12,15 @@
 # Rollouts re-time each unprompted agent's plan so that it does not run into the agent it yields to
 # (model.collision_guard, prosim.model.guard: a rule on top of the learned plan, rollouts only; training is
 # unchanged), and first steer each unprompted vehicle's plan back onto the road where it would leave it
-# (model.road_guard, prosim.model.road_guard; the same kind of rule).
+# (model.road_guard, prosim.model.road_guard; the same kind of rule). In rollouts the stop gate also holds
+# the unprompted agents it is unsure about (model.stop_threshold_unprompted: a logit above -1 instead of 0;
+# nothing asks them to move, and a parked car released by mistake drives off for good).
 base: default_model.yaml
 model:
   collision_guard: true
   road_guard: true
   stop_gate: true
+  stop_threshold_unprompted: -1.0
   interaction_prompts: true
   text: {fusion: cached_prefix, max_sentence_tokens: 128, max_prefix_tokens: 2048, prefix_cache_mb: 2048, interpret: grammar}
 loss: {stop_gate: 1.0, executed_weight: 100.0}

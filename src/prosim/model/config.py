@@ -136,6 +136,11 @@ class ModelConfig:
             ``replan_every`` steps late), while a release is final (the agent is then faster than
             ``stop_speed`` and drives its plan for the rest of the rollout), so a negative threshold holds
             the agents the gate is unsure about.
+        stop_threshold_unprompted: in rollouts (:meth:`prosim.model.ProSimModel.plan`, which the Simulator
+            calls; training is unchanged), the threshold for the agents without a goal, sketch, action or
+            interaction prompt, at most ``stop_threshold`` (None: ``stop_threshold`` for every agent). The
+            gate also holds an unprompted agent whose logit is above it: nothing asks such an agent to move,
+            so releasing a parked car by mistake costs more there than a prompted agent's delayed start.
         signal_input: the Policy reads the traffic signals at every re-plan: each lane token's keys and
             values in the Policy's cross-attention get a learned per-layer embedding of its lane's
             :class:`prosim.scene.SignalState` at the re-plan's current step (the batch's ``map_signal``,
@@ -205,6 +210,7 @@ class ModelConfig:
     stop_gate: bool = False
     stop_speed: float = 0.5
     stop_threshold: float = 0.0
+    stop_threshold_unprompted: float | None = None
     signal_input: bool = False
     min_log_std: float = -7.0
     heading_from_motion: bool = False
@@ -289,6 +295,12 @@ class ModelConfig:
             raise ConfigError(f"expected a speed >= 0 m/s, got {self.stop_speed!r}", field="stop_speed")
         if not math.isfinite(self.stop_threshold):
             raise ConfigError(f"expected a finite logit, got {self.stop_threshold!r}", field="stop_threshold")
+        unprompted = self.stop_threshold_unprompted
+        if unprompted is not None and not (math.isfinite(unprompted) and unprompted <= self.stop_threshold):
+            raise ConfigError(
+                f"expected a finite logit <= stop_threshold ({self.stop_threshold}), got {unprompted!r}",
+                field="stop_threshold_unprompted",
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (enums as their string values)."""

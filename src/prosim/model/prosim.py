@@ -396,22 +396,35 @@ class ProSimModel(nn.Module):
         :class:`PolicyState`), except agents with a goal, sketch, action or interaction prompt (unless the
         guard's ``prompted``): they follow their prompts and the others yield to them. The road guard
         leaves pedestrians and agents slower than ``road.min_speed`` alone. The collision guard predicts
-        every present agent that is not driven at constant velocity.
+        every present agent that is not driven at constant velocity. Before both, with
+        ``ModelConfig.stop_threshold_unprompted`` set, the stop gate also holds the unprompted agents whose
+        logit is above that threshold (the same agents the guards may change).
         """
         cfg = self.config
         road = ctx.road_field
-        if not ctx.collision_guard and road is None:
+        guarded = ctx.collision_guard or road is not None
+        hold_unprompted = cfg.stop_gate and cfg.stop_threshold_unprompted is not None
+        if not guarded and not hold_unprompted:
             return self.policy_step(ctx, state).trajectory
         horizon = max(cfg.guard.horizon if ctx.collision_guard else 0, cfg.road.horizon if road else 0)
-        out = self.policy_step(ctx, state, plan_steps=horizon)
-        assert out.plan is not None
-        plan = out.plan
+        out = self.policy_step(ctx, state, plan_steps=horizon if guarded else None)
+        plan = out.plan if guarded else out.trajectory
+        assert plan is not None
         driven = ctx.controlled.bool()
         policy_controlled = getattr(state, "policy_controlled", None)
         if policy_controlled is not None:
             driven = driven & policy_controlled
         prompted = prompted_agents(ctx.prompts, ctx.interacting, driven)
         pos, head, valid = state.position[:, :, -1], state.heading[:, :, -1], state.valid[:, :, -1].bool()
+        if hold_unprompted and out.stop_logit is not None and out.stop_eligible is not None:
+            hold = out.stop_eligible & driven & ~prompted
+            threshold = cfg.stop_threshold_unprompted
+            assert threshold is not None
+            hold = hold & (out.stop_logit.detach() > threshold)
+            now = torch.cat([pos, head.unsqueeze(-1)], -1)[:, :, None, :]
+            plan = torch.where(hold[:, :, None, None], now.expand_as(plan), plan)
+        if not guarded:
+            return plan
         vel = state.velocity
         vel = (
             finite_difference_velocity(state.position[:, :, -2:], cfg.dt)[:, :, -1]
