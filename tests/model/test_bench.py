@@ -48,3 +48,37 @@ def test_bench_table_selection_is_checked() -> None:
     with pytest.raises(ConfigError, match="unknown bench table 'agents'"):
         BenchSettings(tables=("agents",))
     assert BenchSettings(tables=["num_agents"]).tables == ("num_agents",)
+
+
+def test_model_latency_times_the_shipped_model_through_the_simulator(monkeypatch: pytest.MonkeyPatch) -> None:
+    import prosim.model.road_guard as road_guard
+    from prosim.eval.bench import MODEL_LATENCY_SETTINGS, run_model_latency
+
+    builds = []
+    real = road_guard.signed_distance_field
+    monkeypatch.setattr(
+        road_guard, "signed_distance_field", lambda *a, **k: builds.append(1) or real(*a, **k)
+    )
+    road_guard.clear_road_field_cache()
+    result = run_model_latency("default", "embedded#3", repeats=2, warmup=1, threads=1)
+    assert tuple(result["settings"]) == MODEL_LATENCY_SETTINGS and result["agents"] > 20
+    for name, cell in result["settings"].items():
+        assert cell["latency_s"] > 0 and len(cell["runs_s"]) == 2, name
+    assert result["ratios"]["no guards"] == 1.0 and result["target_ratio"] == 2.0
+    # the shipped config guards the road: built once for "as configured" (then cached), and again before
+    # every run of "first rollout" (3 rounds); "no guards" and "collision guard" never build it
+    assert len(builds) == 1 + 3
+    with pytest.raises(ConfigError, match="repeats"):
+        run_model_latency("default", repeats=0)
+
+
+def test_bench_model_cli_prints_one_json_object(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from prosim.cli import main
+
+    monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")  # no re-exec: run in this process
+    assert main(["bench", "--model", "default", "--json", "--repeats", "1", "--warmup", "0"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["scene"] == "embedded#3" and result["threads"] == 1
+    assert set(result["ratios"]) == {"no guards", "collision guard", "as configured", "first rollout"}

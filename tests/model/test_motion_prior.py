@@ -180,9 +180,10 @@ def test_unprompted_stop_threshold_holds_only_agents_without_prompts_in_rollouts
     collision_guard: bool,
 ) -> None:
     """``stop_threshold_unprompted`` -2 holds a slow agent whose gate logit (-1) the default threshold releases,
-    in ``plan`` (the Simulator's path) and only while it has no prompt; ``rollout`` (training) is unchanged."""
+    in ``plan`` (the Simulator's path) and only while it has no prompt; ``rollout`` (training) is unchanged.
+    One above ``stop_threshold`` (0) changes nothing."""
     moved = {}
-    for thr in (None, -2.0):
+    for thr in (None, -2.0, 1.0):
         for fraction in (0.0, 1.0):  # no agent prompted / every agent prompted
             b = synthetic_batch(1, 4, 20, segment_points=6, seed=3, prompt_fraction=fraction)
             b.agent_vel[:, 1] = 0.0
@@ -200,6 +201,7 @@ def test_unprompted_stop_threshold_holds_only_agents_without_prompts_in_rollouts
             assert float((ro.position[0, 0, 1] - b.agent_pos[0, 1, 10]).norm(dim=-1).max()) > 0.1
     assert moved[None, 0.0] > 0.1 and moved[None, 1.0] > 0.1
     assert moved[-2.0, 0.0] == 0.0 and moved[-2.0, 1.0] > 0.1
+    assert moved[1.0, 0.0] == moved[None, 0.0]
 
 
 def test_stop_gate_is_validated_and_absent_by_default() -> None:
@@ -212,7 +214,7 @@ def test_stop_gate_is_validated_and_absent_by_default() -> None:
         tiny_model_config(**SMALL, stop_gate=True, stop_speed=-1.0)
     with pytest.raises(ConfigError, match="stop_threshold"):
         tiny_model_config(**SMALL, stop_gate=True, stop_threshold=float("nan"))
-    for bad in (0.5, float("-inf")):  # above stop_threshold (0) cannot release more than the gate does
+    for bad in (float("nan"), float("-inf")):
         with pytest.raises(ConfigError) as err:
             tiny_model_config(**SMALL, stop_gate=True, stop_threshold_unprompted=bad)
         assert err.value.field == "stop_threshold_unprompted"

@@ -324,3 +324,81 @@ def _device_name(device: torch.device) -> str:
     if device.type == "cuda":
         return torch.cuda.get_device_name(device)
     return f"cpu ({platform.processor() or platform.machine()})"
+
+
+#: the Simulator settings timed by :func:`run_model_latency` (interleaved, in this order)
+MODEL_LATENCY_SETTINGS: tuple[str, ...] = ("no guards", "collision guard", "as configured", "first rollout")
+#: issue 16: a rollout of the shipped model within this factor of the guard-free rollout
+MODEL_LATENCY_RATIO = 2.0
+
+
+def run_model_latency(
+    model: str = "default",
+    scene: str = "embedded#3",
+    repeats: int = 10,
+    warmup: int = 2,
+    threads: int = 1,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Latency of one unconditional 8 s ``Simulator.rollout`` of a policy on one scene, the way users run it.
+
+    Unlike the grid of :func:`run_benchmark` (the untrained paper-sized model through ``model.rollout``),
+    this times the checkpoint ``model`` (a :func:`prosim.policies.resolve` spec) through the Simulator, so
+    the rules its config turns on in ``ProSimModel.plan`` are included. Settings, interleaved round by round
+    so that a change of machine load hits all of them alike: ``no guards`` (collision and road guard off),
+    ``collision guard`` (on, road guard off), ``as configured`` (the checkpoint's own settings, its road
+    field cached after the warm-up) and ``first rollout`` (the same, with the road-field cache emptied before
+    each run: what a scene's first rollout costs). Each: ``warmup`` untimed rounds, then the median of
+    ``repeats``.
+
+    Returns:
+        ``{"model", "scene", "agents", "threads", "device", "settings": {name: {"latency_s", "runs_s"}},
+        "ratios": {name: latency / no-guards latency}, "target_ratio"}``.
+    """
+    from prosim.api import load_scene
+    from prosim.model.road_guard import clear_road_field_cache
+    from prosim.policies import load_policy
+    from prosim.sim import SimConfig, Simulator
+
+    if repeats < 1 or warmup < 0:
+        raise ConfigError(
+            f"expected repeats >= 1 and warmup >= 0, got {repeats} / {warmup}", field="--repeats"
+        )
+    torch.set_num_threads(threads)
+    policy, info = load_policy(model, seed=seed)
+    the_scene = load_scene(scene)
+    own = SimConfig()
+    sims = {
+        "no guards": Simulator(policy, SimConfig(collision_guard=False, road_guard=False)),
+        "collision guard": Simulator(policy, SimConfig(collision_guard=True, road_guard=False)),
+        "as configured": Simulator(policy, own),
+        "first rollout": Simulator(policy, own),
+    }
+    runs: dict[str, list[float]] = {name: [] for name in MODEL_LATENCY_SETTINGS}
+    agents = 0
+    with torch.inference_mode():
+        for round_ in range(warmup + repeats):
+            for name in MODEL_LATENCY_SETTINGS:
+                if name == "first rollout":
+                    clear_road_field_cache()
+                t0 = time.perf_counter()
+                out = sims[name].rollout([the_scene], num_rollouts=1, seed=seed)
+                elapsed = time.perf_counter() - t0
+                if round_ >= warmup:
+                    runs[name].append(elapsed)
+                agents = int(out.simulated[0].sum()) if out.simulated is not None else agents
+    medians = {name: statistics.median(times) for name, times in runs.items()}
+    base = medians["no guards"]
+    return {
+        "model": info.label,
+        "scene": scene,
+        "agents": agents,
+        "threads": threads,
+        "device": _device_name(torch.device("cpu")),
+        "settings": {
+            name: {"latency_s": round(medians[name], 5), "runs_s": [round(t, 5) for t in runs[name]]}
+            for name in MODEL_LATENCY_SETTINGS
+        },
+        "ratios": {name: round(medians[name] / base, 3) for name in MODEL_LATENCY_SETTINGS},
+        "target_ratio": MODEL_LATENCY_RATIO,
+    }

@@ -138,9 +138,10 @@ class ModelConfig:
             the agents the gate is unsure about.
         stop_threshold_unprompted: in rollouts (:meth:`prosim.model.ProSimModel.plan`, which the Simulator
             calls; training is unchanged), the threshold for the agents without a goal, sketch, action or
-            interaction prompt, at most ``stop_threshold`` (None: ``stop_threshold`` for every agent). The
-            gate also holds an unprompted agent whose logit is above it: nothing asks such an agent to move,
-            so releasing a parked car by mistake costs more there than a prompted agent's delayed start.
+            interaction prompt where it is below ``stop_threshold`` (None, or a value at or above it:
+            ``stop_threshold`` for every agent). The gate also holds an unprompted agent whose logit is
+            above it: nothing asks such an agent to move, so releasing a parked car by mistake costs more
+            there than a prompted agent's delayed start.
         signal_input: the Policy reads the traffic signals at every re-plan: each lane token's keys and
             values in the Policy's cross-attention get a learned per-layer embedding of its lane's
             :class:`prosim.scene.SignalState` at the re-plan's current step (the batch's ``map_signal``,
@@ -296,10 +297,9 @@ class ModelConfig:
         if not math.isfinite(self.stop_threshold):
             raise ConfigError(f"expected a finite logit, got {self.stop_threshold!r}", field="stop_threshold")
         unprompted = self.stop_threshold_unprompted
-        if unprompted is not None and not (math.isfinite(unprompted) and unprompted <= self.stop_threshold):
+        if unprompted is not None and not math.isfinite(unprompted):
             raise ConfigError(
-                f"expected a finite logit <= stop_threshold ({self.stop_threshold}), got {unprompted!r}",
-                field="stop_threshold_unprompted",
+                f"expected a finite logit, got {unprompted!r}", field="stop_threshold_unprompted"
             )
 
     def to_dict(self) -> dict[str, Any]:

@@ -112,6 +112,11 @@ _GRID_CACHE: OrderedDict[bytes, np.ndarray] = OrderedDict()
 _GRID_CACHE_SIZE = 32  # grids (a 400 m x 400 m scene at 1 m: 0.6 MB each)
 
 
+def clear_road_field_cache() -> None:
+    """Forget every cached distance-field grid (the next rollout of each scene builds its field again)."""
+    _GRID_CACHE.clear()
+
+
 def _cached_grid(
     polylines: list[np.ndarray], lo: np.ndarray, shape: tuple[int, int], cell: float, band: float
 ) -> np.ndarray:

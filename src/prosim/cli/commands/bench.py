@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 
+from prosim.errors import ConfigError
 from prosim.utils.atomic import atomic_write_text
 
 
@@ -22,7 +23,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "size 1/4/8/16 x agents 16/32/64/128/192/256 x {unconditional, prompts, prompts+text} x prompt "
             "quantity 25-100%, plus a target row (batch 1, unconditional, ~60 agents and ~1500 map "
             "segments, or the real scene given with --data). Each cell: one warm-up run, then the median "
-            "of --repeats runs. Also reports parameter counts, FLOPs per rollout and peak memory."
+            "of --repeats runs. Also reports parameter counts, FLOPs per rollout and peak memory. With "
+            "--model: instead, the latency of that checkpoint's unconditional Simulator.rollout on --data "
+            "(default embedded#3) with its guards as configured, without them, with the collision guard "
+            "only, and a scene's first rollout (which builds its road field), interleaved."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -37,9 +41,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--out", default=None, metavar="FILE", help="also write the JSON to FILE (atomically)"
     )
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs per cell (>= 5; median reported)")
-    parser.add_argument("--warmup", type=int, default=1, help="untimed runs per cell before timing")
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument(
+        "--repeats", type=int, default=None, help="timed runs per cell (>= 5; median reported; default 5)"
+    )
+    parser.add_argument(
+        "--warmup", type=int, default=None, help="untimed runs per cell before timing (default 1; --model: 2)"
+    )
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 2)")
     parser.add_argument("--segments", type=int, default=1536, help="map segments of the synthetic scenes")
     parser.add_argument(
         "--data",
@@ -53,6 +61,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="PATH",
         help="LM of the text module (TextConfig.lm_path; default SmolLM2-135M, --quick: builtin:tiny)",
+    )
+    parser.add_argument(
+        "--model",
+        default=None,
+        metavar="CKPT|NAME",
+        help="time this policy's Simulator.rollout instead of the paper-sized grid: 'default' (the shipped "
+        "checkpoint) or a checkpoint path; --data is the scene (default embedded#3), --threads defaults to "
+        "1, --repeats to 10 and --warmup to 2 here",
     )
     parser.add_argument("--no-text", action="store_true", help="skip the prompts+text condition")
     parser.add_argument("--no-flops", action="store_true", help="skip FLOP counting")
@@ -78,12 +94,6 @@ def _forward_argv(args: argparse.Namespace) -> list[str]:
         "bench",
         "--device",
         args.device,
-        "--repeats",
-        str(args.repeats),
-        "--warmup",
-        str(args.warmup),
-        "--threads",
-        str(args.threads),
         "--segments",
         str(args.segments),
         "--seed",
@@ -99,6 +109,10 @@ def _forward_argv(args: argparse.Namespace) -> list[str]:
         if on:
             out.append(flag)
     for flag, value in (
+        ("--repeats", None if args.repeats is None else str(args.repeats)),
+        ("--warmup", None if args.warmup is None else str(args.warmup)),
+        ("--threads", None if args.threads is None else str(args.threads)),
+        ("--model", args.model),
         ("--out", args.out),
         ("--data", args.data),
         ("--lm", args.lm),
@@ -115,15 +129,33 @@ def run(args: argparse.Namespace) -> int:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
         return subprocess.run([sys.executable, "-m", "prosim", *_forward_argv(args)], env=env).returncode
 
-    from prosim.eval.bench import BenchSettings, run_benchmark
+    from prosim.eval.bench import BenchSettings, run_benchmark, run_model_latency
 
+    if args.model is not None:
+        if args.device != "cpu":
+            raise ConfigError(
+                "the model latency runs on the CPU (the issue's laptop budget)", field="--device"
+            )
+        latency = run_model_latency(
+            args.model,
+            args.data or "embedded#3",
+            repeats=10 if args.repeats is None else args.repeats,
+            warmup=2 if args.warmup is None else args.warmup,
+            threads=1 if args.threads is None else args.threads,
+            seed=args.seed,
+        )
+        text = json.dumps(latency, indent=None if args.json else 2)
+        if args.out:
+            atomic_write_text(args.out, text + "\n")
+        sys.stdout.write(text + "\n" if args.json else _latency_table(latency))
+        return 0
     logging.getLogger("prosim.eval.bench").setLevel(logging.INFO if not args.json else logging.WARNING)
     settings = BenchSettings(
         device=args.device,
         quick=args.quick,
-        repeats=args.repeats,
-        warmup=args.warmup,
-        threads=args.threads,
+        repeats=5 if args.repeats is None else args.repeats,
+        warmup=1 if args.warmup is None else args.warmup,
+        threads=2 if args.threads is None else args.threads,
         segments=args.segments,
         data=args.data,
         lm_path=args.lm,
@@ -143,6 +175,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         sys.stdout.write(_table(result))
     return 0
+
+
+def _latency_table(result: dict) -> str:
+    lines = [
+        f"{result['model']} on {result['scene']}: {result['agents']} agents, unconditional 8 s rollout, "
+        f"{result['threads']} thread(s), {result['device']}",
+        "  setting            median_ms  x no guards",
+    ]
+    for name, cell in result["settings"].items():
+        lines.append(f"  {name:<18} {1000 * cell['latency_s']:>9.1f}  {result['ratios'][name]:>10.2f}")
+    lines.append(f"target: within {result['target_ratio']:g} x the rollout without guards")
+    return "\n".join(lines) + "\n"
 
 
 def _table(result: dict) -> str:
