@@ -360,10 +360,10 @@ def run_model_latency(
     from prosim.policies import load_policy
     from prosim.sim import SimConfig, Simulator
 
-    if repeats < 1 or warmup < 0:
-        raise ConfigError(
-            f"expected repeats >= 1 and warmup >= 0, got {repeats} / {warmup}", field="--repeats"
-        )
+    if repeats < 1:
+        raise ConfigError(f"expected repeats >= 1, got {repeats}", field="--repeats")
+    if warmup < 0:
+        raise ConfigError(f"expected warmup >= 0, got {warmup}", field="--warmup")
     torch.set_num_threads(threads)
     policy, info = load_policy(model, seed=seed)
     the_scene = load_scene(scene)

@@ -191,13 +191,12 @@ def brake_to_avoid(
         )
         yields = yields & ~overlapping_now
         # the pairs where the neighbour would yield: checked only while the neighbour is stopped
-        if_still = nbr_ok & nbr_driven & ~yields & ~overlapping_now if params.still > 0 else None
+        if_still = nbr_ok & nbr_driven & ~yields & ~overlapping_now & (params.still > 0)
 
         # the pairs (row, agent, neighbour) to check: yielding ones whose paths can come within reach
-        checked = yields if if_still is None else yields | if_still
-        pr, pi_, pn = torch.nonzero(checked, as_tuple=True)
+        pr, pi_, pn = torch.nonzero(yields | if_still, as_tuple=True)
         pj_slot = nbr[pr, pi_, pn]
-        conditional = None if if_still is None else if_still[pr, pi_, pn]
+        conditional = if_still[pr, pi_, pn]
         full = torch.cat([pose[:, :, None], plan_g], 2)  # [R, A, G+1, 3] step 0 = now
         others_full = torch.cat([pose[:, :, None], predicted], 2)
         size_mine = size[pr, pi_] + params.margin  # [P, 2]
@@ -216,9 +215,11 @@ def brake_to_avoid(
         )
         boxes_near = gap.clamp_min(0).square().sum(-1) <= (reach + 1e-3).square()
         pr, pi_, pj_slot, reach = pr[boxes_near], pi_[boxes_near], pj_slot[boxes_near], reach[boxes_near]
-        size_mine, size_other = size_mine[boxes_near], size_other[boxes_near]
-        if conditional is not None:
-            conditional = conditional[boxes_near]
+        size_mine, size_other, conditional = (
+            size_mine[boxes_near],
+            size_other[boxes_near],
+            conditional[boxes_near],
+        )
         near = torch.cat(
             [
                 torch.cdist(full[r_, i_, :, :2], others_full[r_, j_, :, :2]).flatten(1).amin(1) <= d_
@@ -231,9 +232,7 @@ def brake_to_avoid(
             ]
         )
         pr, pi_, pj_slot = pr[near], pi_[near], pj_slot[near]
-        size_mine, size_other = size_mine[near], size_other[near]
-        if conditional is not None:
-            conditional = conditional[near]
+        size_mine, size_other, conditional = size_mine[near], size_other[near], conditional[near]
         if pr.numel() == 0:
             return plan
         agent_of_pair = pr * a + pi_  # [P] flat index of the yielding agent
@@ -268,7 +267,7 @@ def brake_to_avoid(
                 other[None, ..., 2],
                 size_other[None, :, None],
             ).any(-1)  # [C, P]
-            if conditional is not None:
+            if bool(conditional.any()):
                 moved = torch.linalg.vector_norm(other_path[:, 1:, :2] - other_path[:, :1, :2], dim=-1)
                 hit = hit & (~conditional | (moved.amax(-1) < params.still))[None]
             collide = torch.zeros(c_count, r * a, device=dev, dtype=dtype)

@@ -403,8 +403,8 @@ class ProSimModel(nn.Module):
         cfg = self.config
         road = ctx.road_field
         guarded = ctx.collision_guard or road is not None
-        hold_unprompted = cfg.stop_gate and cfg.stop_threshold_unprompted is not None
-        if not guarded and not hold_unprompted:
+        unprompted_threshold = cfg.stop_threshold_unprompted if cfg.stop_gate else None
+        if not guarded and unprompted_threshold is None:
             return self.policy_step(ctx, state).trajectory
         horizon = max(cfg.guard.horizon if ctx.collision_guard else 0, cfg.road.horizon if road else 0)
         out = self.policy_step(ctx, state, plan_steps=horizon if guarded else None)
@@ -416,13 +416,10 @@ class ProSimModel(nn.Module):
             driven = driven & policy_controlled
         prompted = prompted_agents(ctx.prompts, ctx.interacting, driven)
         pos, head, valid = state.position[:, :, -1], state.heading[:, :, -1], state.valid[:, :, -1].bool()
-        if hold_unprompted and out.stop_logit is not None and out.stop_eligible is not None:
-            hold = out.stop_eligible & driven & ~prompted
-            threshold = cfg.stop_threshold_unprompted
-            assert threshold is not None
-            hold = hold & (out.stop_logit.detach() > threshold)
-            now = torch.cat([pos, head.unsqueeze(-1)], -1)[:, :, None, :]
-            plan = torch.where(hold[:, :, None, None], now.expand_as(plan), plan)
+        pose = torch.cat([pos, head.unsqueeze(-1)], -1)
+        if unprompted_threshold is not None and out.stop_logit is not None and out.stop_eligible is not None:
+            hold = out.stop_eligible & driven & ~prompted & (out.stop_logit.detach() > unprompted_threshold)
+            plan = torch.where(hold[:, :, None, None], pose[:, :, None, :].expand_as(plan), plan)
         if not guarded:
             return plan
         vel = state.velocity
@@ -431,7 +428,6 @@ class ProSimModel(nn.Module):
             if vel is None
             else vel[:, :, -1]
         )
-        pose = torch.cat([pos, head.unsqueeze(-1)], -1)
         present = valid & ctx.tokens.agent_mask.bool()
         size = ctx.agent_size[..., :2]
         if road is not None:
