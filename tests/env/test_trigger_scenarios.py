@@ -24,9 +24,9 @@ SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenario
 NAMES = [p.stem for p in SCENARIOS]
 CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
 #: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts at seed 0
-#: (measured: the cut-in misses its goal by 3.1 m and never changes lane, the hard-brake lead never stops; the
-#: oncoming car of the unprotected left misses its Stopping tag, 11 of 16 steps: over seeds 0-5 it passes 3 of
-#: 6 with the collision guard and 3 of 6 without, seed 0 flipped; the pedestrian passes)
+#: (measured with plan_noise: smooth: the cut-in reaches its goal, 1.4 m, but never changes lane; the
+#: hard-brake lead stops 2.0 m from its goal, later than its Stopping tag asks (1 of 11 steps); the oncoming
+#: car of the unprotected left stops but is still for 62 % of its Stopping tag's steps; the pedestrian passes)
 SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "unprotected_left_yield"}
 
 

@@ -121,6 +121,46 @@ def test_plan_noise_is_one_smooth_draw_scaled_by_the_cumulative_std() -> None:
     assert float((noisy.heading - mean.heading).abs().max()) > 0.5
 
 
+def test_smooth_plan_noise_starts_each_plan_at_the_current_pose_and_velocity() -> None:
+    """``plan_noise: smooth`` takes ``plan``'s draw (same seed, same ``eps``) but brings it in with a
+    smoothstep over the executed window: the deviation from the mean is ``std_t * eps * s(t / 10)``, so it
+    is near zero and flat at the first step of every re-plan (no jump of the position, as ``plan`` makes
+    with a large one-step std), and equal to ``plan``'s from the window's last executed step on."""
+    from prosim.model.config import PlanNoise
+
+    def model(noise: PlanNoise) -> ProSimModel:
+        torch.manual_seed(0)
+        m = _zero_head(ProSimModel(tiny_model_config(**SMALL, plan_noise=noise, plan_horizon=30)))
+        with torch.no_grad():  # a large std already after one step, as the shipped head predicts
+            bias = m.policy.head[-1].bias.view(30, 6)
+            bias[:, 3] = bias[:, 4] = torch.log(torch.linspace(0.5, 1.5, 30))
+        return m
+
+    b = synthetic_batch(1, 6, 20, segment_points=6, seed=4)
+    plan, smooth = model(PlanNoise.PLAN), model(PlanNoise.SMOOTH)
+    driven = plan.controlled_mask(b)[0]
+    with torch.no_grad():
+        mean = plan.rollout(b, 1, temperature=0.0).position[0, 0, driven]
+        out = {}
+        for name, m in (("plan", plan), ("smooth", smooth)):
+            ro = m.rollout(b, 1, temperature=1.0, generator=torch.Generator().manual_seed(3))
+            out[name] = ro.position[0, 0, driven]
+            again = m.rollout(b, 1, temperature=1.0, generator=torch.Generator().manual_seed(3))
+            assert torch.equal(ro.position, again.position)
+    # the first plan (steps 1..10 from the logged current pose): smoothstep of plan's deviation
+    u = torch.arange(1, 11, dtype=mean.dtype) / 10
+    ramp = u * u * (3 - 2 * u)
+    dev_plan, dev_smooth = out["plan"][:, :10] - mean[:, :10], out["smooth"][:, :10] - mean[:, :10]
+    assert torch.allclose(dev_smooth, dev_plan * ramp[None, :, None], atol=1e-4)
+    assert float(dev_plan[:, 0].norm(dim=-1).max()) > 0.1  # plan jumps at its first step
+    assert float(dev_smooth[:, 0].norm(dim=-1).max()) < 0.03 * float(dev_plan[:, 0].norm(dim=-1).max()) + 1e-6
+
+    def worst_accel(p: torch.Tensor) -> float:  # m/s^2 over the rollout, from second differences
+        return float((p[:, 2:] - 2 * p[:, 1:-1] + p[:, :-2]).norm(dim=-1).max()) / 0.01
+
+    assert worst_accel(out["smooth"]) < 0.25 * worst_accel(out["plan"])
+
+
 def _gate(m: ProSimModel, bias: float) -> ProSimModel:
     with torch.no_grad():
         last = m.policy.stop_head[-1]

@@ -226,6 +226,29 @@ def test_prepare_prompts_keeps_one_type_per_scene_at_single_type_prob(prompted_b
     assert torch.equal(zero.goal_mask, ref.goal_mask) and zero.text == ref.text
 
 
+def test_prepare_prompts_drops_every_prompt_of_a_scene_at_unprompted_prob(prompted_batch) -> None:
+    """``unprompted_prob``: each scene keeps all of its ordinary draw or none of it, with about that
+    probability; at 0 the draw is the ordinary one."""
+    b = prompted_batch.batch
+    names = ("goal_mask", "sketch_mask", "action_mask")
+    kept = dropped = 0
+    for step in range(40):
+        base = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=step)
+        some = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=step, unprompted_prob=0.5)
+        for i in range(len(b.text)):
+            none = not any(bool(getattr(some, n)[i].any()) for n in names) and some.text[i] is None
+            same = all(torch.equal(getattr(some, n)[i], getattr(base, n)[i]) for n in names)
+            assert none or (same and some.text[i] == base.text[i])
+            if none and (base.text[i] or any(bool(getattr(base, n)[i].any()) for n in names)):
+                dropped += 1
+            elif same:
+                kept += 1
+    assert dropped > 10 and kept > 10
+    zero = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=4, unprompted_prob=0.0)
+    ref = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=4)
+    assert all(torch.equal(getattr(zero, n), getattr(ref, n)) for n in names) and zero.text == ref.text
+
+
 def test_text_stage_trains_only_the_text_module_on_text_alone(prompted_batch) -> None:
     """optim.train_only freezes everything but the named parameters; data.prompt_types keeps text alone;
     the mention-pool text module then gets the whole gradient of a teacher-forced step."""

@@ -23,10 +23,11 @@ def test_shipped_model_is_small_safetensors_with_its_config() -> None:
     assert meta == json.loads((MODEL_DIR / "model_config.json").read_text())
     assert meta["hidden_dim"] <= 64 and meta["text"]["lora_r"] == 16 and meta["future_steps"] == 80
     # a trained Gaussian plan head on the constant-velocity prior: rollouts sample one smooth deviation per
-    # plan at the model's temperature (WOSAC needs variety); temperature 0 gives the mean rollout
+    # plan at the model's temperature (WOSAC needs variety), starting at the current pose and velocity of
+    # each re-plan; temperature 0 gives the mean rollout
     assert (
         meta["head"] == "gaussian"
-        and meta["plan_noise"] == "plan"
+        and meta["plan_noise"] == "smooth"
         and meta["motion_prior"] == "const_velocity"
     )
     assert 0.0 < meta["temperature"] <= 1.0
@@ -212,3 +213,35 @@ def test_shipped_model_rollouts_stay_on_the_road() -> None:
     assert total >= 40, total
     assert off_without >= 5, (off_without, total)  # the learned plans alone leave the road here ...
     assert off_with <= 0.5 * off_without, (off_with, off_without, total)  # ... and the guard keeps most on it
+
+
+@pytest.mark.slow
+def test_shipped_model_sampled_rollouts_do_not_jump_at_a_replan() -> None:
+    """Sampled at the model's temperature, an agent accelerates at the first steps of a re-plan about as
+    it does within one: each plan's sampled deviation starts at the current pose and velocity
+    (``plan_noise: smooth``). With ``plan`` the same weights move every agent by ``temperature * std_1`` at
+    each re-plan, 5-10x the acceleration of the steps between."""
+    import dataclasses
+
+    import numpy as np
+
+    import prosim.api as ps
+    from prosim.model.config import PlanNoise
+    from prosim.sim import SimConfig, Simulator
+
+    model, _ = ps.load_policy("default")
+    scenes = [ps.load_scene(f"embedded#{i}") for i in (2, 13)]
+
+    def accel_ratio(noise: PlanNoise) -> float:
+        model.config = model.policy.cfg = dataclasses.replace(shipped, plan_noise=noise)
+        ro = Simulator(model, SimConfig()).rollout(scenes, None, num_rollouts=2, seed=0)
+        pos, ok = np.asarray(ro.position), np.asarray(ro.valid)  # [B, M, A, T, 2]
+        acc = np.linalg.norm(pos[..., 2:, :] - 2 * pos[..., 1:-1, :] + pos[..., :-2, :], axis=-1) / 0.01
+        ok = ok[..., 2:] & ok[..., 1:-1] & ok[..., :-2]
+        at_replan = (np.arange(1, acc.shape[-1] + 1) % 10 == 0)[None, None, None]  # steps 10, 20, ...
+        return float(acc[ok & at_replan].mean() / acc[ok & ~at_replan].mean())
+
+    shipped = model.config
+    assert shipped.plan_noise is PlanNoise.SMOOTH and shipped.temperature > 0
+    smooth, plan = accel_ratio(PlanNoise.SMOOTH), accel_ratio(PlanNoise.PLAN)
+    assert smooth < 2.0 and plan > 3.0, (smooth, plan)

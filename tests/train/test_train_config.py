@@ -17,6 +17,7 @@ PACKAGED = [
     "default_model_self_forced",
     "default_model_signals",
     "default_model_text",
+    "default_model_unprompted",
     "official_capacity",
     "paper_gpu",
     "womd_multigpu",
@@ -136,6 +137,8 @@ def test_the_stop_gate_needs_its_loss_and_a_window_rollout() -> None:
     assert cfg.model.stop_gate and cfg.loss.stop_gate == 1.0
     with pytest.raises(ConfigError, match="single_type_prob"):
         load_train_config("default_model", ["data.single_type_prob=1.5"])
+    with pytest.raises(ConfigError, match="unprompted_prob"):
+        load_train_config("default_model", ["data.unprompted_prob=-0.1"])
 
 
 def test_window_fit_weights_must_be_positive() -> None:
@@ -145,6 +148,15 @@ def test_window_fit_weights_must_be_positive() -> None:
         assert err.value.field == f"loss.{name}"
     cfg = load_train_config("default_model", ["loss.lateral_weight=4", "loss.executed_weight=20"])
     assert (cfg.loss.lateral_weight, cfg.loss.executed_weight) == (4.0, 20.0)
+
+
+def test_unprompted_stage_is_the_self_forced_stage_plus_its_two_overrides() -> None:
+    """The shipped third stage differs from the self-forced stage only in its unprompted scenes and steps."""
+    up = load_train_config("default_model_unprompted")
+    sf = load_train_config(
+        "default_model_self_forced", ["data.unprompted_prob=0.15", "trainer.max_steps=1200"]
+    )
+    assert up == sf and load_train_config("default_model_self_forced").data.unprompted_prob == 0.0
 
 
 def test_signal_stage_is_the_self_forced_stage_plus_its_four_overrides() -> None:

@@ -3,7 +3,7 @@
 base: base.yaml
 stage: stage2
 model: {hidden_dim: 64, encoder_layers: 2, generator_layers: 1, policy_layers: 2, heads: 4, knn: 16,
-        pe_dim: 32, pe_frequencies: 6, head: gaussian, plan_noise: plan, temperature: 0.5,
+        pe_dim: 32, pe_frequencies: 6, head: gaussian, plan_noise: smooth, temperature: 0.5,
         motion_prior: const_velocity, prior_velocity_steps: 2, replan_prompts: true, plan_horizon: 80,
         text: {lora_r: 16, lora_alpha: 16.0, max_agents: 128, max_text_tokens: 96, lm_layers: 4}}
 loss: {offroad_stride: 5}

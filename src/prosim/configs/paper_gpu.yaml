@@ -3,7 +3,7 @@
 base: base.yaml
 stage: stage2
 model: {hidden_dim: 128, encoder_layers: 6, generator_layers: 2, policy_layers: 2, heads: 8, knn: 32,
-        head: gaussian, plan_noise: plan, prior_velocity_steps: 2, temperature: 1.0,
+        head: gaussian, plan_noise: smooth, prior_velocity_steps: 2, temperature: 1.0,
         motion_prior: const_velocity, replan_prompts: true, plan_horizon: 80,
         text: {lora_r: 16, lora_alpha: 16.0, max_agents: 128, max_text_tokens: 128, lm_layers: 8}}
 data:

@@ -53,10 +53,17 @@ class PlanNoise(str, Enum):
     deviation of the *cumulative* position at each step (what the teacher-forced likelihood of
     :func:`prosim.train.losses.window_loss` trains): a smooth, whole-plan deviation that grows with the
     model's uncertainty; the heading follows the mean.
+    ``SMOOTH``: ``PLAN``'s draw, brought in over the executed window so that a sampled plan starts at the
+    agent's current pose *and* velocity: the deviation at step ``t`` is ``temperature * std_t * eps *
+    s(min(1, t / replan_every))`` with the smoothstep ``s(u) = 3u^2 - 2u^3``, equal to ``PLAN``'s from the
+    window's last executed step on. ``PLAN`` moves every agent by ``temperature * std_1 * eps`` in the first
+    0.1 s of each re-plan (``std_1`` is the head's std after one step, about 0.5 m for the shipped model), a
+    jump of the position at every re-plan of a sampled rollout; ``SMOOTH`` has none.
     """
 
     STEP = "step"
     PLAN = "plan"
+    SMOOTH = "smooth"
 
 
 class HeadKind(str, Enum):

@@ -275,10 +275,16 @@ class Policy(nn.Module):
         else:
             mu, ls = mean, log_std
         if temperature > 0 and (self.modes == 1 or cfg.within_mode_noise):
-            if cfg.plan_noise is PlanNoise.PLAN:
+            if cfg.plan_noise in (PlanNoise.PLAN, PlanNoise.SMOOTH):
                 # one draw per agent and axis; exp(ls) is the std of the cumulative position at each step
                 eps = torch.randn((b, a, 1, 2), generator=generator, device=pi.device, dtype=pi.dtype)
                 offset = temperature * torch.exp(ls[..., :2]) * eps  # [B', A, H, 2] metres
+                if cfg.plan_noise is PlanNoise.SMOOTH:  # zero deviation of pose and velocity at the re-plan
+                    h = offset.shape[-2]
+                    u = (torch.arange(1, h + 1, device=pi.device, dtype=pi.dtype) / cfg.replan_every).clamp(
+                        max=1
+                    )
+                    offset = offset * (u * u * (3 - 2 * u)).unsqueeze(-1)
                 step_offset = torch.diff(offset, dim=-2, prepend=torch.zeros_like(offset[..., :1, :]))
                 delta = mu + torch.cat([step_offset, torch.zeros_like(mu[..., 2:])], -1)
             else:

@@ -97,6 +97,9 @@ class DataConfig:
             among goal, sketch, action, text and interaction), after the per-prompt masking. Prompts
             otherwise nearly always come together, and a model then leans on the strongest type (goal)
             and learns little from text alone, the condition in which text is evaluated.
+        unprompted_prob: stage 2: probability that a scene keeps none of its prompts (drawn after
+            ``single_type_prob``): the unconditional condition, in which every agent drives from the scene
+            alone, trained as such.
         prompt_types: stage 2: the prompt types kept (``goal``, ``sketch``, ``action``, ``text``,
             ``interaction``; empty = all), e.g. ``[text]`` for a stage that trains the text module alone.
         batch: :class:`prosim.batch.BatchConfig` fields (agents, map segments, window).
@@ -114,11 +117,12 @@ class DataConfig:
     text_prob: float = 1.0
     text_sentences: int = 0
     single_type_prob: float = 0.0
+    unprompted_prob: float = 0.0
     prompt_types: tuple[str, ...] = ()
     batch: BatchConfig = field(default_factory=lambda: BatchConfig(max_agents=32, max_segments=512))
 
     def __post_init__(self) -> None:
-        for name in ("prompt_mask_ratio", "text_prob", "single_type_prob"):
+        for name in ("prompt_mask_ratio", "text_prob", "single_type_prob", "unprompted_prob"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"expected a probability in [0, 1], got {v!r}", field=f"data.{name}")

@@ -138,6 +138,7 @@ def prepare_prompts(
     rank: int = 0,
     single_type_prob: float = 0.0,
     prompt_types: tuple[str, ...] = (),
+    unprompted_prob: float = 0.0,
 ) -> Any:
     """A copy of ``batch`` with the stage's prompts.
 
@@ -147,9 +148,11 @@ def prepare_prompts(
     ``text_prob`` first. Then, with probability ``single_type_prob`` per scene, only one prompt type of the
     scene is kept (drawn uniformly among goal, sketch, action, text and, when the batch has interaction
     prompts, interaction), as the per-type evaluation conditions prompt a model.
+    Then, with probability ``unprompted_prob`` per scene, every prompt of the scene is dropped.
     ``prompt_types`` (stage 2; empty = all): only these types are kept (``goal``, ``sketch``, ``action``,
     ``text``, ``interaction``), the others dropped.
-    Deterministic in ``(seed, step, rank)``; ``single_type_prob = 0`` draws nothing more.
+    Deterministic in ``(seed, step, rank)``; ``single_type_prob = 0`` and ``unprompted_prob = 0`` draw
+    nothing more.
     """
     import dataclasses
 
@@ -187,6 +190,8 @@ def prepare_prompts(
             upd["interaction_mask"] = inter & keep(inter.shape)
         if single_type_prob > 0:
             _keep_one_type(upd, inter is not None, single_type_prob, seed, step, rank)
+        if unprompted_prob > 0:
+            _drop_all(upd, unprompted_prob, seed, step, rank)
         if prompt_types:
             for name in ("goal", "sketch", "action", "interaction"):
                 if name not in prompt_types and f"{name}_mask" in upd:
@@ -216,6 +221,20 @@ def _keep_one_type(
         if name == "text":
             upd["text"] = [None if i in scenes else t for i, t in enumerate(upd["text"])]
         elif scenes:
+            upd[name] = upd[name].clone()
+            upd[name][scenes] = False
+
+
+def _drop_all(upd: dict[str, Any], prob: float, seed: int, step: int, rank: int) -> None:
+    """In place on :func:`prepare_prompts`' stage-2 masks: each scene, with probability ``prob``, keeps no
+    prompt (its own random stream, so the other draws are those of ``unprompted_prob = 0``)."""
+    rng = np.random.default_rng([int(seed), int(step), int(rank), 2])
+    scenes = [b for b in range(len(upd["text"])) if rng.random() < prob]
+    if not scenes:
+        return
+    upd["text"] = [None if i in scenes else t for i, t in enumerate(upd["text"])]
+    for name in ("goal_mask", "sketch_mask", "action_mask", "interaction_mask"):
+        if name in upd:
             upd[name] = upd[name].clone()
             upd[name][scenes] = False
 
@@ -389,6 +408,7 @@ def _lightning_module() -> type:
                 int(self.global_rank),
                 c.data.single_type_prob,
                 tuple(c.data.prompt_types),
+                c.data.unprompted_prob,
             )
 
         def rollout_losses(self, tb: TrainBatch, batch: Any) -> LossTerms:
