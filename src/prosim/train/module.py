@@ -218,11 +218,16 @@ def _keep_one_type(
                 if name != chosen:
                     drop[name].append(b)
     for name, scenes in drop.items():
-        if name == "text":
-            upd["text"] = [None if i in scenes else t for i, t in enumerate(upd["text"])]
-        elif scenes:
-            upd[name] = upd[name].clone()
-            upd[name][scenes] = False
+        _drop_from_scenes(upd, name, scenes)
+
+
+def _drop_from_scenes(upd: dict[str, Any], name: str, scenes: list[int]) -> None:
+    """In place: prompt type ``name`` (a mask of ``upd``, or ``"text"``) dropped from the batch rows ``scenes``."""
+    if name == "text":
+        upd["text"] = [None if i in scenes else t for i, t in enumerate(upd["text"])]
+    elif scenes and name in upd:
+        upd[name] = upd[name].clone()
+        upd[name][scenes] = False
 
 
 def _drop_all(upd: dict[str, Any], prob: float, seed: int, step: int, rank: int) -> None:
@@ -230,13 +235,8 @@ def _drop_all(upd: dict[str, Any], prob: float, seed: int, step: int, rank: int)
     prompt (its own random stream, so the other draws are those of ``unprompted_prob = 0``)."""
     rng = np.random.default_rng([int(seed), int(step), int(rank), 2])
     scenes = [b for b in range(len(upd["text"])) if rng.random() < prob]
-    if not scenes:
-        return
-    upd["text"] = [None if i in scenes else t for i, t in enumerate(upd["text"])]
-    for name in ("goal_mask", "sketch_mask", "action_mask", "interaction_mask"):
-        if name in upd:
-            upd[name] = upd[name].clone()
-            upd[name][scenes] = False
+    for name in ("goal_mask", "sketch_mask", "action_mask", "interaction_mask", "text"):
+        _drop_from_scenes(upd, name, scenes)
 
 
 def _subsample(text: str | None, k: int, rng: np.random.Generator) -> str | None:
