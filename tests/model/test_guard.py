@@ -191,6 +191,36 @@ def test_sim_config_turns_the_models_guard_on_and_off() -> None:
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg  # the checkpoint round trip
 
 
+def test_only_the_retimed_types_are_braked_and_the_others_are_still_yielded_to() -> None:
+    from prosim.errors import ConfigError
+    from prosim.model.guard import retimed_agents
+    from prosim.scene import AgentType
+
+    # a pedestrian (slot 0) walking into a stopped car (slot 1): braked by default, not with vehicles only
+    s = scene([(0.0, 0.0, 0.0, 1.5), (5.0, 0.0, 0.0, 0.0)])
+    types = torch.tensor([[int(AgentType.PEDESTRIAN), int(AgentType.VEHICLE)]])
+    for params, braked in ((GuardParams(), True), (GuardParams(retimed_types=("vehicle",)), False)):
+        driven = retimed_agents(s["driven"], types, params)
+        out = brake_to_avoid(**{**s, "driven": driven}, dt=DT, params=params)
+        assert (not torch.equal(out[0, 0], s["plan"][0, 0])) is braked
+        torch.testing.assert_close(out[0, 1], s["plan"][0, 1])
+    # a car (slot 0) driving at a pedestrian that stands in its lane: the car still brakes for it
+    s = scene([(0.0, 0.0, 0.0, 10.0), (20.0, 0.0, 0.0, 0.0)])
+    types = torch.tensor([[int(AgentType.VEHICLE), int(AgentType.PEDESTRIAN)]])
+    params = GuardParams(retimed_types=("vehicle",))
+    out = brake_to_avoid(**{**s, "driven": retimed_agents(s["driven"], types, params)}, dt=DT, params=params)
+    assert not any_overlap(out[0, 0], out[0, 1])
+    with pytest.raises(ConfigError, match="car") as err:
+        GuardParams(retimed_types=("car",))
+    assert err.value.field == "guard.retimed_types"
+    from prosim.model import ModelConfig
+    from prosim.model.synthetic import tiny_model_config
+
+    cfg = tiny_model_config(collision_guard=True, guard={"retimed_types": ["Vehicle", "cyclist"]})
+    assert cfg.guard.retimed_types == ("vehicle", "cyclist")
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+
+
 def test_prompted_agents_are_those_with_a_goal_sketch_action_or_interaction() -> None:
     from types import SimpleNamespace
 

@@ -249,6 +249,47 @@ def test_prepare_prompts_drops_every_prompt_of_a_scene_at_unprompted_prob(prompt
     assert all(torch.equal(getattr(zero, n), getattr(ref, n)) for n in names) and zero.text == ref.text
 
 
+def test_unprompted_draw_spares_the_scenes_it_is_not_eligible_for(prompted_batch) -> None:
+    """``unprompted_eligible``: a scene it does not mark always keeps its ordinary draw; a marked scene is
+    dropped exactly when it is without the flags (its draw does not depend on the other scenes)."""
+    b = prompted_batch.batch
+    n = len(b.text)
+    assert n >= 2
+    names = ("goal_mask", "sketch_mask", "action_mask")
+    eligible = [i % 2 == 0 for i in range(n)]
+    dropped_marked = 0
+    for step in range(40):
+        base = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=step)
+        every = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=step, unprompted_prob=0.5)
+        some = prepare_prompts(
+            b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=step, unprompted_prob=0.5, unprompted_eligible=eligible
+        )
+        for i in range(n):
+            ref = every if eligible[i] else base
+            assert all(torch.equal(getattr(some, k)[i], getattr(ref, k)[i]) for k in names)
+            assert some.text[i] == ref.text[i]
+            if eligible[i] and not any(bool(getattr(some, k)[i].any()) for k in names):
+                dropped_marked += 1
+    assert dropped_marked > 5
+    with pytest.raises(ValueError, match=f"{n + 2} flags"):
+        prepare_prompts(
+            b,
+            Stage.STAGE2,
+            0.5,
+            1.0,
+            0,
+            seed=0,
+            step=0,
+            unprompted_prob=0.5,
+            unprompted_eligible=[True] * (n + 2),
+        )
+
+
+def test_collator_records_each_scenes_source_format(prompted_batch) -> None:
+    assert len(prompted_batch.source_formats) == prompted_batch.batch.batch_size
+    assert all(isinstance(f, str) and f for f in prompted_batch.source_formats)
+
+
 def test_text_stage_trains_only_the_text_module_on_text_alone(prompted_batch) -> None:
     """optim.train_only freezes everything but the named parameters; data.prompt_types keeps text alone;
     the mention-pool text module then gets the whole gradient of a teacher-forced step."""
@@ -266,7 +307,7 @@ def test_text_stage_trains_only_the_text_module_on_text_alone(prompted_batch) ->
     module = ProSimLightningModule(cfg)
     trainable = {n for n, p in module.model.named_parameters() if p.requires_grad}
     assert trainable and all(n.startswith("generator.text.") for n in trainable)
-    b = module._prompted(prompted_batch.batch)
+    b = module._prompted(prompted_batch)
     assert not b.goal_mask.any() and not b.sketch_mask.any() and not b.action_mask.any()
     assert any(b.text)
     module.teacher_forced_losses(b).total.backward()
@@ -281,7 +322,7 @@ def test_text_stage_trains_only_the_text_module_on_text_alone(prompted_batch) ->
     assert isinstance(no_text, TrainBatch)
     from types import SimpleNamespace
 
-    module._prompted = lambda batch: batch  # keep the batch as given
+    module._prompted = lambda tb: tb.batch  # keep the batch as given
     module.log = lambda *args, **kwargs: None  # no Trainer attached
     module._trainer = SimpleNamespace(optimizers=[SimpleNamespace(param_groups=[{"lr": 1e-3}])])
     assert module.training_step(no_text, 0) is None

@@ -139,6 +139,11 @@ def test_the_stop_gate_needs_its_loss_and_a_window_rollout() -> None:
         load_train_config("default_model", ["data.single_type_prob=1.5"])
     with pytest.raises(ConfigError, match="unprompted_prob"):
         load_train_config("default_model", ["data.unprompted_prob=-0.1"])
+    with pytest.raises(ConfigError, match="smuo") as err:
+        load_train_config("default_model", ["data.unprompted_formats=[smuo]"])
+    assert err.value.field == "data.unprompted_formats"
+    cfg = load_train_config("default_model", ["data.unprompted_formats=[sumo, gpudrive]"])
+    assert cfg.data.unprompted_formats == ("sumo", "gpudrive")
 
 
 def test_window_fit_weights_must_be_positive() -> None:

@@ -36,8 +36,9 @@ import torch
 from torch import Tensor
 
 from prosim.config import check_ints, check_numbers
+from prosim.errors import ConfigError
 from prosim.geometry import boxes_overlap
-from prosim.scene import frames
+from prosim.scene import AgentType, frames
 
 _PAIR_CHUNK = 8192  # agent pairs per path-distance block (8192 x 31 x 31 floats = 31 MB)
 
@@ -64,6 +65,10 @@ class GuardParams:
             and every agent yields to it (it cannot give way). 0: only the yield order above counts.
         prompted: also re-time agents that have a goal, sketch, action or interaction prompt. Off: a prompted
             agent does what its prompts say and the others yield to it.
+        retimed_types: the agent types (:class:`prosim.scene.AgentType` names, lower case) whose plans may
+            be re-timed; the others keep their plans and the re-timed agents still yield to them. Pedestrians
+            walking side by side in a group count as "running into" each other within the margin, and the
+            guard held them where the log has them walk on (docs/MODEL_CARD.md).
     """
 
     horizon: int = 30
@@ -77,11 +82,23 @@ class GuardParams:
     hold: bool = True
     still: float = 0.5
     prompted: bool = False
+    retimed_types: tuple[str, ...] = ("vehicle", "pedestrian", "cyclist", "other")
 
     def __post_init__(self) -> None:
         check_ints(self, ("horizon", "levels", "neighbours", "passes"), prefix="guard")
         check_ints(self, ("headway",), minimum=0, prefix="guard")
         check_numbers(self, positive=("max_decel", "tie"), non_negative=("margin", "still"), prefix="guard")
+        object.__setattr__(self, "retimed_types", tuple(str(t).lower() for t in self.retimed_types))
+        known = [t.name.lower() for t in AgentType]
+        bad = [t for t in self.retimed_types if t not in known]
+        if bad:
+            raise ConfigError(
+                f"unknown agent types {bad}; expected some of {known}", field="guard.retimed_types"
+            )
+
+    def retimed_type_ids(self) -> tuple[int, ...]:
+        """The :class:`prosim.scene.AgentType` values of ``retimed_types``."""
+        return tuple(int(AgentType[t.upper()]) for t in self.retimed_types)
 
 
 def retime(full: Tensor, tau: Tensor) -> Tensor:
@@ -109,6 +126,15 @@ def braking_steps(plan: Tensor, xy: Tensor, dt: float, max_decel: float, levels:
     decel = torch.arange(levels + 1, device=dev, dtype=dtype) * (max_decel / levels)
     factor = (1 - decel[:, None, None, None] * (steps * dt) / v_ref[None, :, :, None]).clamp(0, 1)
     return torch.cumsum(factor, dim=-1)
+
+
+def retimed_agents(candidates: Tensor, agent_type: Tensor, params: GuardParams) -> Tensor:
+    """``[R, A]`` bool: the ``candidates`` (driven, present, and unprompted unless ``params.prompted``) whose
+    type ``agent_type`` (``[R, A]`` :class:`prosim.scene.AgentType` values) is one of ``params.retimed_types``."""
+    types = params.retimed_type_ids()
+    if len(types) == len(AgentType):
+        return candidates
+    return candidates & torch.isin(agent_type, torch.tensor(types, device=agent_type.device))
 
 
 def brake_to_avoid(

@@ -27,7 +27,7 @@ from prosim.model.checkpoint_meta import checkpoint_config
 from prosim.model.config import ModelConfig
 from prosim.model.encoder import SceneEncoder, SceneTokens
 from prosim.model.generator import PolicyTokenGenerator
-from prosim.model.guard import brake_to_avoid
+from prosim.model.guard import brake_to_avoid, retimed_agents
 from prosim.model.policy import Policy, PolicyOutput, PolicyState, finite_difference_velocity
 from prosim.model.prompt_encoders import PromptTensors
 from prosim.model.road_guard import RoadField, batch_road_edges, steer_onto_road
@@ -440,6 +440,7 @@ class ProSimModel(nn.Module):
             retime = driven & present
             if not cfg.guard.prompted:
                 retime = retime & ~prompted
+            retime = retimed_agents(retime, ctx.agent_type, cfg.guard)
             plan = brake_to_avoid(plan, pose, vel, size, present, retime, cfg.dt, cfg.guard)
         return plan[:, :, : cfg.replan_every]
 

@@ -4,6 +4,7 @@ and coordinate frames (:mod:`prosim.scene.frames`). Depends on nothing else in p
 from prosim.scene.build import MapBuilder, make_scene
 from prosim.scene.scene import (
     DEFAULT_DT,
+    SYNTHETIC_FORMAT,
     WOMD_CURRENT_INDEX,
     Agents,
     RoadMap,
@@ -31,6 +32,7 @@ __all__ = [
     "Scene",
     "SceneFrame",
     "SceneSource",
+    "SYNTHETIC_FORMAT",
     "SignalStates",
     "wrap_angle",
     "MapBuilder",

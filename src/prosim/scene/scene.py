@@ -294,6 +294,11 @@ class SignalStates:
         return int((self.states != SignalState.UNKNOWN).any(axis=1).sum()) if self.states.size else 0
 
 
+#: ``SceneSource.format`` of the scenes :mod:`prosim.synth` simulates with SUMO (no reader of its own: they
+#: are written to a native cache)
+SYNTHETIC_FORMAT = "sumo"
+
+
 @dataclass(frozen=True)
 class SceneSource:
     """Where a scene came from.

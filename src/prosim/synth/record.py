@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prosim.errors import ProsimError
-from prosim.scene import AgentType, Scene, SceneSource, make_scene
+from prosim.scene import SYNTHETIC_FORMAT, AgentType, Scene, SceneSource, make_scene
 from prosim.synth.demand import Demand
 from prosim.synth.mapconv import SumoMap, signal_state_table
 from prosim.synth.networks import PARKING_VCLASS, Network
@@ -381,7 +381,7 @@ def cut_scenes(
                 valid=v,
                 current_index=cur,
                 sdc_index=0,
-                source=SceneSource("sumo", source_path, w),
+                source=SceneSource(SYNTHETIC_FORMAT, source_path, w),
                 frame_name="sumo_network",
                 map_builder=mb,
                 signal_lane_ids=sig_ids,

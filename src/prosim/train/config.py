@@ -100,6 +100,10 @@ class DataConfig:
         unprompted_prob: stage 2: probability that a scene keeps none of its prompts (drawn after
             ``single_type_prob``): the unconditional condition, in which every agent drives from the scene
             alone, trained as such.
+        unprompted_formats: the source formats (``SceneSource.format``: ``sumo`` for :mod:`prosim.synth`'s
+            scenes, ``gpudrive``, ``womd``, ...) whose scenes ``unprompted_prob`` applies to; empty = every
+            scene. E.g. ``[sumo]`` trains the unconditional condition on the plentiful synthetic scenes
+            only, and every real scene keeps its prompts.
         prompt_types: stage 2: the prompt types kept (``goal``, ``sketch``, ``action``, ``text``,
             ``interaction``; empty = all), e.g. ``[text]`` for a stage that trains the text module alone.
         batch: :class:`prosim.batch.BatchConfig` fields (agents, map segments, window).
@@ -118,6 +122,7 @@ class DataConfig:
     text_sentences: int = 0
     single_type_prob: float = 0.0
     unprompted_prob: float = 0.0
+    unprompted_formats: tuple[str, ...] = ()
     prompt_types: tuple[str, ...] = ()
     batch: BatchConfig = field(default_factory=lambda: BatchConfig(max_agents=32, max_segments=512))
 
@@ -135,6 +140,17 @@ class DataConfig:
                 field="data.prompt_types",
             )
         check_ints(self, ("batch_size",), prefix="data")
+        object.__setattr__(self, "unprompted_formats", tuple(self.unprompted_formats))
+        if self.unprompted_formats:
+            from prosim.io.registry import adapters
+            from prosim.scene import SYNTHETIC_FORMAT
+
+            known = sorted({*adapters(), SYNTHETIC_FORMAT})
+            bad = [f for f in self.unprompted_formats if f not in known]
+            if bad:
+                raise ConfigError(
+                    f"unknown source formats {bad}; expected some of {known}", field="data.unprompted_formats"
+                )
 
 
 @dataclass(frozen=True)

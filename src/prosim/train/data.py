@@ -148,13 +148,16 @@ class TrainBatch:
     Attributes:
         batch: :class:`prosim.batch.SceneBatch` (scene frame; prompts restricted to its agents).
         edges: per scene the road edges (:class:`prosim.geometry.RoadEdgeSegments`, scene frame).
+        source_formats: per scene its ``SceneSource.format`` (``sumo``, ``gpudrive``, ...); empty when
+            unknown.
     """
 
     batch: SceneBatch
     edges: list[RoadEdgeSegments]
+    source_formats: list[str] = dataclasses.field(default_factory=list)
 
     def to(self, device: torch.device | str) -> TrainBatch:
-        return TrainBatch(self.batch.to(device), [e.to(device) for e in self.edges])
+        return TrainBatch(self.batch.to(device), [e.to(device) for e in self.edges], self.source_formats)
 
     def __len__(self) -> int:
         return self.batch.batch_size
@@ -202,7 +205,7 @@ class Collator:
         prompts = [restrict_prompts(s, p, select_agents(s, self.config)) for s, p in items]
         has = any(p is not None for p in prompts)
         batch = collate(scenes, prompts if has else None, self.config)
-        return TrainBatch(batch, [road_edges_of_scene(s) for s in scenes])
+        return TrainBatch(batch, [road_edges_of_scene(s) for s in scenes], [s.source.format for s in scenes])
 
 
 def make_dataset(data: DataConfig, stage: Stage, held_out: bool = False) -> SceneDataset:

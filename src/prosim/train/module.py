@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -139,6 +140,7 @@ def prepare_prompts(
     single_type_prob: float = 0.0,
     prompt_types: tuple[str, ...] = (),
     unprompted_prob: float = 0.0,
+    unprompted_eligible: Sequence[bool] | None = None,
 ) -> Any:
     """A copy of ``batch`` with the stage's prompts.
 
@@ -148,7 +150,8 @@ def prepare_prompts(
     ``text_prob`` first. Then, with probability ``single_type_prob`` per scene, only one prompt type of the
     scene is kept (drawn uniformly among goal, sketch, action, text and, when the batch has interaction
     prompts, interaction), as the per-type evaluation conditions prompt a model.
-    Then, with probability ``unprompted_prob`` per scene, every prompt of the scene is dropped.
+    Then, with probability ``unprompted_prob`` per scene, every prompt of the scene is dropped
+    (only of the scenes ``unprompted_eligible`` marks, when given: one flag per batch row).
     ``prompt_types`` (stage 2; empty = all): only these types are kept (``goal``, ``sketch``, ``action``,
     ``text``, ``interaction``), the others dropped.
     Deterministic in ``(seed, step, rank)``; ``single_type_prob = 0`` and ``unprompted_prob = 0`` draw
@@ -191,7 +194,7 @@ def prepare_prompts(
         if single_type_prob > 0:
             _keep_one_type(upd, inter is not None, single_type_prob, seed, step, rank)
         if unprompted_prob > 0:
-            _drop_all(upd, unprompted_prob, seed, step, rank)
+            _drop_all(upd, unprompted_prob, seed, step, rank, unprompted_eligible)
         if prompt_types:
             for name in ("goal", "sketch", "action", "interaction"):
                 if name not in prompt_types and f"{name}_mask" in upd:
@@ -230,11 +233,23 @@ def _drop_from_scenes(upd: dict[str, Any], name: str, scenes: list[int]) -> None
         upd[name][scenes] = False
 
 
-def _drop_all(upd: dict[str, Any], prob: float, seed: int, step: int, rank: int) -> None:
-    """In place on :func:`prepare_prompts`' stage-2 masks: each scene, with probability ``prob``, keeps no
-    prompt (its own random stream, so the other draws are those of ``unprompted_prob = 0``)."""
+def _drop_all(
+    upd: dict[str, Any],
+    prob: float,
+    seed: int,
+    step: int,
+    rank: int,
+    eligible: Sequence[bool] | None = None,
+) -> None:
+    """In place on :func:`prepare_prompts`' stage-2 masks: each scene (of those ``eligible`` marks, when
+    given), with probability ``prob``, keeps no prompt (its own random stream, so the other draws are those
+    of ``unprompted_prob = 0``; every scene draws, so an eligible scene's draw does not depend on the others')."""
+    n = len(upd["text"])
+    if eligible is not None and len(eligible) != n:
+        raise ValueError(f"unprompted_eligible has {len(eligible)} flags for a batch of {n} scenes")
     rng = np.random.default_rng([int(seed), int(step), int(rank), 2])
-    scenes = [b for b in range(len(upd["text"])) if rng.random() < prob]
+    draws = rng.random(n)
+    scenes = [b for b in range(n) if draws[b] < prob and (eligible is None or eligible[b])]
     for name in ("goal_mask", "sketch_mask", "action_mask", "interaction_mask", "text"):
         _drop_from_scenes(upd, name, scenes)
 
@@ -395,10 +410,20 @@ def _lightning_module() -> type:
                         p.requires_grad_(False)
 
         # ------------------------------------------------------------------ steps
-        def _prompted(self, batch: Any) -> Any:
+        def _prompted(self, tb: TrainBatch) -> Any:
             c = self.config
+            formats = c.data.unprompted_formats
+            eligible = None
+            if formats and c.data.unprompted_prob > 0:
+                if len(tb.source_formats) != tb.batch.batch_size:
+                    raise FormatError(
+                        "data.unprompted_formats needs each training scene's source format, and this batch "
+                        "does not carry them",
+                        field="data.unprompted_formats",
+                    )
+                eligible = [f in formats for f in tb.source_formats]
             return prepare_prompts(
-                batch,
+                tb.batch,
                 c.stage,
                 c.data.prompt_mask_ratio,
                 c.data.text_prob,
@@ -409,6 +434,7 @@ def _lightning_module() -> type:
                 c.data.single_type_prob,
                 tuple(c.data.prompt_types),
                 c.data.unprompted_prob,
+                eligible,
             )
 
         def rollout_losses(self, tb: TrainBatch, batch: Any) -> LossTerms:
@@ -551,7 +577,7 @@ def _lightning_module() -> type:
 
         def _training_loss(self, tb: TrainBatch) -> torch.Tensor:
             raw = tb.batch
-            batch = self._prompted(raw)
+            batch = self._prompted(tb)
             bs = raw.batch_size
             if self.config.stage is Stage.LM_PRETRAIN:  # targets: the full goal labels of the log
                 loss = self.config.loss.goal_head_weight * self.goal_loss(batch, raw.goal, raw.goal_mask)
