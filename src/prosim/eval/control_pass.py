@@ -240,6 +240,98 @@ class PromptedSplit:
         return cls({p: ADEAccumulator.from_state(state.get(p, {})) for p in SPLIT_PARTS})
 
 
+#: speed classes of :class:`AgentClassADE`: (name, upper bound in m/s of the speed at the current step)
+SPEED_CLASSES: tuple[tuple[str, float], ...] = (("still", 0.5), ("slow", 5.0), ("fast", math.inf))
+
+
+def agent_classes(scene: Scene, index: np.ndarray) -> list[str]:
+    """``"<type>/<speed class>"`` of each slot (``index`` ``[A]``, -1 = padding -> ``""``): the agent's
+    :class:`prosim.scene.AgentType` name in lower case and its :data:`SPEED_CLASSES` name at the current step."""
+    from prosim.scene import AgentType
+
+    ag, ci = scene.agents, scene.current_index
+    out = []
+    for i in np.asarray(index, np.int64):
+        if i < 0:
+            out.append("")
+            continue
+        speed = float(np.linalg.norm(ag.velocity[i, ci, :2]))
+        speed_class = next(name for name, top in SPEED_CLASSES if speed < top)
+        out.append(f"{AgentType(int(ag.types[i])).name.lower()}/{speed_class}")
+    return out
+
+
+@dataclass
+class AgentClassADE:
+    """The ADE of the unconditional and the all-types rollout split by agent class (:func:`agent_classes`:
+    type and speed at the current step; beyond the paper). The pooled ADE hides which agents carry the
+    error: on WOMD most agents are parked, and nearly all the error is in the moving vehicles.
+
+    Attributes:
+        sums: ``"<condition>|<class>"`` -> exact sum of the displacements (metres).
+        counts: the same keys -> valid (rollout, agent, step) samples.
+    """
+
+    sums: dict[str, ExactSum] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def add(
+        self,
+        condition: str,
+        classes: Sequence[str],
+        pred: np.ndarray,
+        pred_valid: np.ndarray,
+        gt: np.ndarray,
+        gt_valid: np.ndarray,
+    ) -> None:
+        """One scene: ``classes`` per slot; ``pred`` ``[M, A, T, 2]`` (scene frame, metres), ``pred_valid``
+        ``[M, A, T]``; the log ``gt`` ``[A, T, 2]``, ``gt_valid`` ``[A, T]``."""
+        from prosim.eval.controllability import displacement_sums
+
+        names = np.asarray(classes, dtype=object)
+        for cls in sorted({c for c in classes if c}):
+            m = names == cls
+            total, n = displacement_sums(pred[:, m], gt[None, m], gt_valid[None, m], pred_valid[:, m])
+            key = f"{condition}|{cls}"
+            self.sums.setdefault(key, ExactSum()).add(total)
+            self.counts[key] = self.counts.get(key, 0) + n
+
+    def merge(self, other: AgentClassADE) -> None:
+        for key, v in other.sums.items():
+            self.sums.setdefault(key, ExactSum()).merge(v)
+            self.counts[key] = self.counts.get(key, 0) + other.counts[key]
+
+    def result(self) -> dict[str, dict[str, dict[str, float]]]:
+        """Condition key -> class -> ``ade`` (metres), ``share`` (of the condition's valid agent-steps) and
+        ``contribution_m`` (ade x share: the class's part of the pooled ADE, metres)."""
+        out: dict[str, dict[str, dict[str, float]]] = {}
+        totals: dict[str, int] = {}
+        for key, n in self.counts.items():
+            cond = key.split("|", 1)[0]
+            totals[cond] = totals.get(cond, 0) + n
+        for key in sorted(self.sums):
+            cond, cls = key.split("|", 1)
+            n, total = self.counts[key], self.sums[key].value()
+            share = n / totals[cond] if totals[cond] else float("nan")
+            out.setdefault(cond, {})[cls] = {
+                "ade": total / n if n else float("nan"),
+                "share": share,
+                "contribution_m": total / totals[cond] if totals[cond] else float("nan"),
+            }
+        return out
+
+    def state(self) -> dict[str, Any]:
+        return {k: (v.partials(), self.counts[k]) for k, v in self.sums.items()}
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Sequence[Any]]) -> AgentClassADE:
+        out = cls()
+        for key, (partials, count) in state.items():
+            out.sums[key] = ExactSum(float(x) for x in partials)
+            out.counts[key] = int(count)
+        return out
+
+
 @dataclass
 class ControlStats:
     """The raw, mergeable statistics of the controllability rollouts of some chunks of scenes.
@@ -254,6 +346,7 @@ class ControlStats:
         prompt_counts: prompt type -> candidate prompts kept at the main ratio, summed over the scenes.
         parked: rollout condition (unconditional, all types) -> the drift of the agents the log keeps parked.
         split: the main-ratio ADEs split into prompted and unprompted agents (:class:`PromptedSplit`).
+        by_class: the unconditional and all-types ADEs split by agent class (:class:`AgentClassADE`).
         scenes: scenes rolled out.
     """
 
@@ -263,6 +356,7 @@ class ControlStats:
     prompt_counts: dict[str, int] = field(default_factory=dict)
     parked: dict[str, ParkedTally] = field(default_factory=dict)
     split: PromptedSplit = field(default_factory=PromptedSplit)
+    by_class: AgentClassADE = field(default_factory=AgentClassADE)
     scenes: int = 0
 
     def merge(self, other: ControlStats) -> None:
@@ -279,6 +373,7 @@ class ControlStats:
         for c, tally in other.parked.items():
             self.parked.setdefault(c, ParkedTally()).merge(tally)
         self.split.merge(other.split)
+        self.by_class.merge(other.by_class)
         self.scenes += other.scenes
 
 
@@ -402,6 +497,8 @@ def collect_controllability(
                     stats.parked.setdefault(c, ParkedTally()).add(
                         scene, np.asarray(ro.agent_index[b]), gt, gv, pred, pv
                     )
+                    classes = agent_classes(scene, np.asarray(ro.agent_index[b]))
+                    stats.by_class.add(c, classes, pred, pv, gt, gv)
                 if (r is None or r == main) and c in follow_keys:
                     target = pools[i].sample(uncond_target if r is None else c, main)
                     _pool_scores(
@@ -466,6 +563,7 @@ def controllability_report(
     report["prompt_following"] = {k: _finish_scores(v) for k, v in stats.follow.items()}
     report["parked"] = {k: v.result() for k, v in stats.parked.items()}
     report["prompted_split"] = stats.split.result()
+    report["by_agent_class"] = stats.by_class.result()
     return report
 
 

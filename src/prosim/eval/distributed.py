@@ -37,6 +37,7 @@ from typing import Any
 from prosim.errors import ConfigError, FormatError
 from prosim.eval.config import EvalConfig, config_dict
 from prosim.eval.control_pass import (
+    AgentClassADE,
     ControlStats,
     FollowTally,
     ParkedTally,
@@ -290,6 +291,7 @@ def _stats_to_json(s: ControlStats) -> dict[str, Any]:
         "prompt_counts": s.prompt_counts,
         "parked": {c: [t.n, t.drifted, t.max_drift] for c, t in s.parked.items()},
         "split": s.split.state(),
+        "by_class": s.by_class.state(),
         "scenes": s.scenes,
     }
 
@@ -308,6 +310,7 @@ def _stats_from_json(d: Mapping[str, Any]) -> ControlStats:
         prompt_counts={k: int(v) for k, v in d["prompt_counts"].items()},
         parked={c: ParkedTally(int(n), int(k), float(m)) for c, (n, k, m) in d.get("parked", {}).items()},
         split=PromptedSplit.from_state(d.get("split", {})),
+        by_class=AgentClassADE.from_state(d.get("by_class", {})),
         scenes=int(d["scenes"]),
     )
 

@@ -201,6 +201,8 @@ def controllability_markdown(name: str, ctrl: Mapping[str, Any], data: str) -> s
         parts.append(parked_markdown(ctrl["parked"], f"Parked agents ({label})"))
     if ctrl.get("prompted_split"):
         parts.append(split_markdown(ctrl["prompted_split"], f"Prompted and unprompted agents ({label})"))
+    if ctrl.get("by_agent_class"):
+        parts.append(class_markdown(ctrl["by_agent_class"], f"ADE by agent class ({label})"))
     counts = ctrl.get("prompts_per_scene") or {}
     if counts:
         parts.append(
@@ -241,6 +243,29 @@ def split_markdown(split: Mapping[str, Mapping[str, float]], title: str) -> str:
             f"{_f(v['ade_prompted'])} | {_f(v['uncond_ade_unprompted'])} -> {_f(v['ade_unprompted'])} | "
             f"{_f(v['gain_ceiling_percent'], 1)} |"
         )
+    return "\n".join(lines) + "\n"
+
+
+def class_markdown(by_class: Mapping[str, Mapping[str, Mapping[str, float]]], title: str) -> str:
+    """The unconditional and all-types ADE by agent class (type / speed at the current step,
+    :class:`prosim.eval.control_pass.AgentClassADE`): each class's ADE, its share of the agent-steps and its
+    part of the pooled ADE (which the parts sum to)."""
+    conds = list(by_class)
+    classes = sorted({c for v in by_class.values() for c in v})
+    head = " | ".join(f"{c}: ADE / share / part of pooled" for c in conds)
+    lines = [
+        f"**{title}** (metres; speed class at the current step: still < 0.5 m/s, slow < 5 m/s, fast)\n",
+        f"| class | {head} |",
+        "|---|" + "---:|" * len(conds),
+    ]
+    for cls in classes:
+        cells = []
+        for c in conds:
+            v = by_class[c].get(cls)
+            cells.append(
+                "–" if v is None else f"{_f(v['ade'])} / {100 * v['share']:.1f} % / {_f(v['contribution_m'])}"
+            )
+        lines.append(f"| {cls} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
