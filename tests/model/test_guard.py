@@ -221,6 +221,24 @@ def test_only_the_retimed_types_are_braked_and_the_others_are_still_yielded_to()
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
 
 
+def test_people_walking_side_by_side_are_held_only_with_a_margin() -> None:
+    """Two pedestrians (0.8 m boxes) walking abreast 0.9 m apart: the 0.2 m margin makes the second "run
+    into" the first and the guard brakes it; without the margin both keep their plans."""
+    plan = torch.stack([straight(0.0, 0.0, 0.0, 1.4, 30), straight(0.0, 0.9, 0.0, 1.4, 30)])[None]
+    s = {
+        "plan": plan,
+        "pose": torch.tensor([[[0.0, 0.0, 0.0], [0.0, 0.9, 0.0]]]),
+        "velocity": torch.tensor([[[1.4, 0.0], [1.4, 0.0]]]),
+        "size": torch.tensor([[[0.8, 0.8], [0.8, 0.8]]]),
+        "present": torch.ones(1, 2, dtype=torch.bool),
+        "driven": torch.ones(1, 2, dtype=torch.bool),
+    }
+    held = brake_to_avoid(**s, dt=DT, params=GuardParams(margin=0.2, headway=5))
+    assert not torch.equal(held, plan)
+    free = brake_to_avoid(**s, dt=DT, params=GuardParams(margin=0.0, headway=0))
+    torch.testing.assert_close(free, plan)
+
+
 def test_prompted_agents_are_those_with_a_goal_sketch_action_or_interaction() -> None:
     from types import SimpleNamespace
 

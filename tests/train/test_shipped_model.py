@@ -160,6 +160,36 @@ def test_shipped_model_rollouts_do_not_run_into_each_other() -> None:
     assert on < 0.25 * off and on < 0.05 * total  # ... and the guard keeps nearly all of them apart
 
 
+def test_shipped_guard_lets_people_walk_abreast() -> None:
+    """The shipped guard adds no margin to the boxes: two pedestrians walking side by side 0.9 m apart keep
+    their plans (with the earlier 0.2 m margin and 5-step headway one of them was held; on real WOMD that
+    froze walking pedestrians, docs/MODEL_CARD.md)."""
+    import math
+
+    import torch
+
+    from prosim.model import ModelConfig
+    from prosim.model.guard import brake_to_avoid
+
+    cfg = ModelConfig.from_dict(json.loads((MODEL_DIR / "model_config.json").read_text()))
+    t = torch.arange(1, 31, dtype=torch.float32) * 0.1 * 1.4
+    plan = torch.stack(
+        [torch.stack([t, torch.full_like(t, y), torch.zeros_like(t)], -1) for y in (0.0, 0.9)]
+    )[None]
+    out = brake_to_avoid(
+        plan,
+        torch.tensor([[[0.0, 0.0, 0.0], [0.0, 0.9, 0.0]]]),
+        torch.tensor([[[1.4, 0.0], [1.4, 0.0]]]),
+        torch.tensor([[[0.8, 0.8], [0.8, 0.8]]]),
+        torch.ones(1, 2, dtype=torch.bool),
+        torch.ones(1, 2, dtype=torch.bool),
+        cfg.dt,
+        cfg.guard,
+    )
+    torch.testing.assert_close(out, plan)
+    assert math.isclose(cfg.guard.margin, 0.0) and cfg.guard.headway == 0
+
+
 @pytest.mark.slow
 def test_shipped_model_rollouts_stay_on_the_road() -> None:
     """The shipped config turns on the road guard (prosim.model.road_guard): of the moving vehicles that stay
