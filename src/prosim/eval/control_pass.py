@@ -268,12 +268,10 @@ class AgentClassADE:
     error: on WOMD most agents are parked, and nearly all the error is in the moving vehicles.
 
     Attributes:
-        sums: ``"<condition>|<class>"`` -> exact sum of the displacements (metres).
-        counts: the same keys -> valid (rollout, agent, step) samples.
+        by_class: class -> pooled ADE sums per condition key (:class:`ADEAccumulator`, exact).
     """
 
-    sums: dict[str, ExactSum] = field(default_factory=dict)
-    counts: dict[str, int] = field(default_factory=dict)
+    by_class: dict[str, ADEAccumulator] = field(default_factory=dict)
 
     def add(
         self,
@@ -286,50 +284,43 @@ class AgentClassADE:
     ) -> None:
         """One scene: ``classes`` per slot; ``pred`` ``[M, A, T, 2]`` (scene frame, metres), ``pred_valid``
         ``[M, A, T]``; the log ``gt`` ``[A, T, 2]``, ``gt_valid`` ``[A, T]``."""
-        from prosim.eval.controllability import displacement_sums
-
         names = np.asarray(classes, dtype=object)
         for cls in sorted({c for c in classes if c}):
             m = names == cls
-            total, n = displacement_sums(pred[:, m], gt[None, m], gt_valid[None, m], pred_valid[:, m])
-            key = f"{condition}|{cls}"
-            self.sums.setdefault(key, ExactSum()).add(total)
-            self.counts[key] = self.counts.get(key, 0) + n
+            acc = self.by_class.setdefault(cls, ADEAccumulator())
+            acc.add(condition, pred[:, m], gt[None, m], gt_valid[None, m], pred_valid[:, m])
 
     def merge(self, other: AgentClassADE) -> None:
-        for key, v in other.sums.items():
-            self.sums.setdefault(key, ExactSum()).merge(v)
-            self.counts[key] = self.counts.get(key, 0) + other.counts[key]
+        for cls, acc in other.by_class.items():
+            self.by_class.setdefault(cls, ADEAccumulator()).merge(acc)
 
     def result(self) -> dict[str, dict[str, dict[str, float]]]:
         """Condition key -> class -> ``ade`` (metres), ``share`` (of the condition's valid agent-steps) and
         ``contribution_m`` (ade x share: the class's part of the pooled ADE, metres)."""
+        conds = {c for acc in self.by_class.values() for c in acc.result()}
         out: dict[str, dict[str, dict[str, float]]] = {}
-        totals: dict[str, int] = {}
-        for key, n in self.counts.items():
-            cond = key.split("|", 1)[0]
-            totals[cond] = totals.get(cond, 0) + n
-        for key in sorted(self.sums):
-            cond, cls = key.split("|", 1)
-            n, total = self.counts[key], self.sums[key].value()
-            share = n / totals[cond] if totals[cond] else float("nan")
-            out.setdefault(cond, {})[cls] = {
-                "ade": total / n if n else float("nan"),
-                "share": share,
-                "contribution_m": total / totals[cond] if totals[cond] else float("nan"),
-            }
+        for cond in [c for c in (UNCONDITIONAL, *sorted(conds)) if c in conds and c not in out]:
+            total = sum(acc.count(cond) for acc in self.by_class.values())
+            for cls in sorted(self.by_class):
+                acc = self.by_class[cls]
+                n = acc.count(cond)
+                if not n:
+                    continue
+                share = n / total
+                ade_m = acc.ade(cond)
+                out.setdefault(cond, {})[cls] = {
+                    "ade": ade_m,
+                    "share": share,
+                    "contribution_m": ade_m * share,
+                }
         return out
 
     def state(self) -> dict[str, Any]:
-        return {k: (v.partials(), self.counts[k]) for k, v in self.sums.items()}
+        return {cls: acc.state() for cls, acc in self.by_class.items()}
 
     @classmethod
-    def from_state(cls, state: Mapping[str, Sequence[Any]]) -> AgentClassADE:
-        out = cls()
-        for key, (partials, count) in state.items():
-            out.sums[key] = ExactSum(float(x) for x in partials)
-            out.counts[key] = int(count)
-        return out
+    def from_state(cls, state: Mapping[str, Any]) -> AgentClassADE:
+        return cls({k: ADEAccumulator.from_state(v) for k, v in state.items()})
 
 
 @dataclass
