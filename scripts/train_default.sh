@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # Reproduce the shipped default model (docs/MODEL_CARD.md) on a 2-core CPU machine:
 #   SUMO corpus + real WOMD training split -> labels -> teacher-forced stage -> self-forced stage
-#   -> evaluation on held-out SUMO (another seed) and held-out real WOMD -> (SHIP=1) copy into the package.
+#   -> unprompted rounds (3 x 1,200 self-forced steps with 15 % of the scenes unprompted) -> a final round
+#   (1,200 steps, every scene prompted, a quarter with one prompt type) -> evaluation on held-out SUMO
+#   (another seed) and held-out real WOMD -> (SHIP=1) copy into the package.
 # Usage: scripts/train_default.sh [WORK_DIR]   (default: runs/default_model). Every step resumes if rerun:
 # synth, convert and label skip finished shards, and each train stage continues from its last.ckpt.
-# About 115 minutes of wall time on 2 idle cores (synthesis 25, training 60 + 25, labelling) plus evaluation.
+# About 160 minutes of wall time on 2 idle cores (synthesis 12-25, training 60 + 25 + 4 x 10, labelling)
+# plus evaluation; each stage resumes from its own last.ckpt, so a 3-hour session finishes or resumes it.
 set -euo pipefail
 W="${1:-runs/default_model}"
 DATA="${PROSIM_TEST_DATA:-../shared/data}"
@@ -24,12 +27,20 @@ prosim train --config default_model "${common[@]}" trainer.out_dir="$W/tf" \
     trainer.max_steps="${TF_STEPS:-3500}" trainer.max_time=00:01:10:00
 prosim train --config default_model_self_forced "${common[@]}" trainer.init_from="$W/tf/model.safetensors" \
     trainer.out_dir="$W/sf" trainer.max_steps="${SF_STEPS:-2400}" trainer.max_time=00:00:50:00
-M="$W/sf/model.safetensors"
+prev="$W/sf/model.safetensors"
+for round in $(seq 1 "${UP_ROUNDS:-3}"); do   # each round: a fresh cosine schedule, its own prompt draws
+    prosim train --config default_model_unprompted "${common[@]}" trainer.init_from="$prev" \
+        trainer.out_dir="$W/up$round" trainer.seed="$((round - 1))" trainer.max_time=00:00:40:00
+    prev="$W/up$round/model.safetensors"
+done
+prosim train --config default_model_final_round "${common[@]}" trainer.init_from="$prev" \
+    trainer.out_dir="$W/final" trainer.seed="${UP_ROUNDS:-3}" trainer.max_time=00:00:40:00
+M="$W/final/model.safetensors"
 prosim eval --model "$M",const-velocity,idm --data "$W/sumo_heldout" --conditions table1 --interactions --rollouts 32 \
     --label "held-out SUMO (seed 1001, 48 scenes)" --out "$W/eval_sumo"
 prosim eval --model "$M",const-velocity,idm --data "$W/womd_heldout" "$DATA/womd" "$DATA/womd_json" "$DATA/gpudrive_json" \
     --conditions table1 --interactions --rollouts 32 --label "held-out real WOMD" --out "$W/eval_womd"
 if [ "${SHIP:-0}" = 1 ]; then   # ship it: the checkpoint prosim demo / simulate use by default
     mkdir -p src/prosim/assets/models/default
-    cp "$M" "$W/sf/model_config.json" src/prosim/assets/models/default/
+    cp "$M" "$W/final/model_config.json" src/prosim/assets/models/default/
 fi

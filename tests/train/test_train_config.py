@@ -18,6 +18,7 @@ PACKAGED = [
     "default_model_signals",
     "default_model_text",
     "default_model_unprompted",
+    "default_model_final_round",
     "official_capacity",
     "paper_gpu",
     "womd_multigpu",
