@@ -104,14 +104,9 @@ def test_follower_reacts_to_braking_ego(scene, follower):
     _check_follower_reacts_to_braking_ego(scene, follower, "idm")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the shipped checkpoint's follower brakes behind the slow 10.5 m vehicle ahead of it (the collision "
-    "guard) and then stays stopped whether the ego brakes or not (3.7 m either way; without the guard it drives "
-    "27 m either way), so it cannot travel 3 m less behind a braking ego; remove this marker when a model whose "
-    "follower keeps driving behind a cruising ego ships",
-)
 def test_the_shipped_model_follower_reacts_to_braking_ego(scene, follower):
+    """The shipped model's follower keeps driving behind a cruising ego and slows down behind a braking one
+    (the weights before the unprompted rounds stayed stopped behind the slow vehicle ahead either way)."""
     _check_follower_reacts_to_braking_ego(scene, follower, "default")
 
 
