@@ -210,6 +210,11 @@ def test_only_the_retimed_types_are_braked_and_the_others_are_still_yielded_to()
     params = GuardParams(retimed_types=("vehicle",))
     out = brake_to_avoid(**{**s, "driven": retimed_agents(s["driven"], types, params)}, dt=DT, params=params)
     assert not any_overlap(out[0, 0], out[0, 1])
+    # four names, one repeated: "other" is still left out (the set of types counts, not the list's length)
+    four = GuardParams(retimed_types=("vehicle", "vehicle", "pedestrian", "cyclist"))
+    all_types = torch.tensor([[int(t) for t in AgentType]])
+    got = retimed_agents(torch.ones_like(all_types, dtype=torch.bool), all_types, four)
+    assert got.tolist() == [[t is not AgentType.OTHER for t in AgentType]]
     with pytest.raises(ConfigError, match="car") as err:
         GuardParams(retimed_types=("car",))
     assert err.value.field == "guard.retimed_types"

@@ -131,10 +131,10 @@ def braking_steps(plan: Tensor, xy: Tensor, dt: float, max_decel: float, levels:
 def retimed_agents(candidates: Tensor, agent_type: Tensor, params: GuardParams) -> Tensor:
     """``[R, A]`` bool: the ``candidates`` (driven, present, and unprompted unless ``params.prompted``) whose
     type ``agent_type`` (``[R, A]`` :class:`prosim.scene.AgentType` values) is one of ``params.retimed_types``."""
-    types = params.retimed_type_ids()
-    if len(types) == len(AgentType):
+    types = set(params.retimed_type_ids())
+    if types == {int(t) for t in AgentType}:
         return candidates
-    return candidates & torch.isin(agent_type, torch.tensor(types, device=agent_type.device))
+    return candidates & torch.isin(agent_type, torch.tensor(sorted(types), device=agent_type.device))
 
 
 def brake_to_avoid(
