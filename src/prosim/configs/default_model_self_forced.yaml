@@ -12,10 +12,11 @@
 # Rollouts re-time each unprompted agent's plan so that it does not run into the agent it yields to
 # (model.collision_guard, prosim.model.guard: a rule on top of the learned plan, rollouts only; training is
 # unchanged; no margin or headway beyond the boxes themselves, chosen on the validation sets: with them people
-# walking abreast were held, docs/MODEL_CARD.md), and first steer each unprompted vehicle's plan back onto the road where it would leave it
-# (model.road_guard, prosim.model.road_guard; the same kind of rule). In rollouts the stop gate also holds
-# the unprompted agents it is unsure about (model.stop_threshold_unprompted: a logit above -1 instead of 0;
-# nothing asks them to move, and a parked car released by mistake drives off for good).
+# walking abreast were held, docs/MODEL_CARD.md), and first steer each unprompted vehicle's plan back onto
+# the road where it would leave it (model.road_guard, prosim.model.road_guard; the same kind of rule). In
+# rollouts the stop gate also holds the unprompted agents it is unsure about (model.stop_threshold_unprompted:
+# a logit above -1 instead of 0; nothing asks them to move, and a parked car released by mistake drives off
+# for good).
 base: default_model.yaml
 model:
   collision_guard: true

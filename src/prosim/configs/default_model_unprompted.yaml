@@ -1,5 +1,5 @@
-# An experimental third stage of the default model (measured in docs/MODEL_CARD.md, not shipped: held-out
-# SUMO's unconditional ADE falls below 0.8 x IDM, but real WOMD's rises to constant velocity's): the
+# The third stage of the default model (docs/MODEL_CARD.md; scripts/train_default.sh runs three rounds, then
+# default_model_final_round, without which real WOMD's unconditional ADE and text alone get worse): the
 # self-forced model fine-tuned with a share of the training scenes given no prompt at all
 # (data.unprompted_prob: the unconditional condition, in which every agent drives from the scene alone,
 # trained as such; otherwise an agent is left without any prompt only when all of its prompts are dropped,
