@@ -15,7 +15,7 @@ import torch
 from prosim.synth.embedded import embedded_scenes_dir
 from prosim.train.config import PromptSource, Stage, load_train_config
 from prosim.train.data import Collator, SceneDataset
-from prosim.train.module import lr_factor, prepare_prompts
+from prosim.train.module import lr_factor, prepare_prompts, retime_goals
 
 EMBEDDED = str(embedded_scenes_dir())
 TINY_TEXT = "model.text={lm_path: 'builtin:tiny', max_agents: 12}"
@@ -331,3 +331,32 @@ def test_text_stage_trains_only_the_text_module_on_text_alone(prompted_batch) ->
         ProSimLightningModule(load_train_config("smoke", [*overrides[:3], "optim.train_only=[text.]"]))
     with pytest.raises(Exception, match="prompt types"):
         load_train_config("smoke", ["data.prompt_types=[words]"])
+
+
+def test_retimed_goals_are_logged_positions_at_their_times(prompted_batch) -> None:
+    """``goal_retime_prob``: a moved goal is the agent's logged position at a valid future step at least
+    ``goal_retime_min_s`` ahead, its time that step's; the others keep the labelled goal; the same
+    arguments give the same goals; 0 changes nothing; masks are the ordinary draw's."""
+    b = prompted_batch.batch
+    hist = b.window.history_steps
+    dt = float(b.dt[0])
+    has = b.goal_mask.bool()
+    moved_times: list[float] = []
+    for step in range(10):
+        g = retime_goals(b, 0.5, 2.0, seed=0, step=step, rank=0)
+        assert torch.equal(g, retime_goals(b, 0.5, 2.0, seed=0, step=step, rank=0))
+        moved = (g != b.goal).any(-1)
+        assert not (moved & ~has).any()  # agents without a goal get none
+        for bi, ai in moved.nonzero().tolist():
+            j = round(float(g[bi, ai, 2]) / dt) - 1
+            assert float(g[bi, ai, 2]) >= 2.0 - 1e-5 and bool(b.agent_valid[bi, ai, hist + j])
+            assert torch.allclose(g[bi, ai, :2], b.agent_pos[bi, ai, hist + j].to(g.dtype))
+            moved_times.append(float(g[bi, ai, 2]))
+    n_goals = int(has.sum())
+    assert len(moved_times) > 0.3 * 10 * n_goals  # about half of them, per draw
+    assert min(moved_times) < 5.0  # due well before the labelled goals (the horizon)
+    assert torch.equal(retime_goals(b, 0.0, 1.0, seed=0, step=3, rank=0), b.goal)
+    ref = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=4)
+    out = prepare_prompts(b, Stage.STAGE2, 0.5, 1.0, 0, seed=0, step=4, goal_retime_prob=1.0)
+    assert torch.equal(out.goal_mask, ref.goal_mask) and torch.equal(out.sketch_mask, ref.sketch_mask)
+    assert not torch.equal(out.goal, ref.goal) and torch.equal(ref.goal, b.goal)

@@ -275,3 +275,56 @@ def test_shipped_model_sampled_rollouts_do_not_jump_at_a_replan() -> None:
     assert shipped.plan_noise is PlanNoise.SMOOTH and shipped.temperature > 0
     smooth, plan = accel_ratio(PlanNoise.SMOOTH), accel_ratio(PlanNoise.PLAN)
     assert smooth < 2.0 and plan > 3.0, (smooth, plan)
+
+
+@pytest.mark.slow
+def test_shipped_model_treats_an_early_goal_as_a_destination() -> None:
+    """A goal is where the agent ends up (the paper's goal point): due before the 8 s horizon at the point
+    where the log comes to a stop, the shipped model arrives there (within the scorer's goal radius on
+    average) and stays, far closer to the log after the goal time than without the goal. Weights fine-tuned
+    with `data.goal_retime_prob` read such a goal as a waypoint to pass and miss both (docs/MODEL_CARD.md)."""
+    import numpy as np
+
+    import prosim.api as ps
+    from prosim.io.registry import open_source
+    from prosim.labels.scoring import DEFAULT_SCORE_CONFIG
+    from prosim.sim import SimConfig, Simulator
+    from prosim.synth.embedded import embedded_scenes_dir
+
+    reader = open_source(str(embedded_scenes_dir()))
+    scenes, goals = [], []
+    for i in range(len(reader)):
+        sc = reader.load(i)
+        ci = sc.current_index
+        speed = np.linalg.norm(sc.agents.velocity[:, ci : ci + 81, :2], axis=-1)  # [N, 81] m/s
+        ok = sc.agents.valid[:, ci : ci + 81].all(axis=1) & (speed[:, 0] >= 3.0)
+        # the first step from which the agent stays below 0.5 m/s to the end of the horizon
+        still_after = np.flip(np.cumprod(np.flip(speed < 0.5, axis=1), axis=1), axis=1).astype(bool)
+        stop = np.where(still_after[:, 15:61].any(axis=1), 15 + still_after[:, 15:61].argmax(axis=1), -1)
+        agents = np.flatnonzero(ok & (stop > 0))
+        if len(agents):
+            scenes.append(sc)
+            goals.append(
+                {int(a): (int(stop[a]), *map(float, sc.agents.position[a, ci + stop[a], :2])) for a in agents}
+            )
+    assert sum(map(len, goals)) >= 10
+    policy, _ = ps.load_policy("default")
+    sim = Simulator(policy, SimConfig(temperature=0.0))
+    prompts = [
+        ps.prompts(sc, goals={a: (x, y, k * sc.dt) for a, (k, x, y) in g.items()})
+        for sc, g in zip(scenes, goals)
+    ]
+    with_goal = sim.rollout(scenes, prompts, seed=0)
+    without = sim.rollout(scenes, None, seed=0)
+    dist, after, after_free = [], [], []
+    for b, sc in enumerate(scenes):
+        ci = sc.current_index
+        for a, (k, x, y) in goals[b].items():
+            gt = sc.agents.position[a, ci + 1 : ci + 81, :2]
+            p = with_goal.position[b, 0, int(np.flatnonzero(with_goal.agent_index[b] == a)[0]), :80]
+            pu = without.position[b, 0, int(np.flatnonzero(without.agent_index[b] == a)[0]), :80]
+            dist.append(float(np.hypot(*(p[k - 1] - (x, y)))))
+            after.append(float(np.linalg.norm(p[k:] - gt[k:], axis=-1).mean()))
+            after_free.append(float(np.linalg.norm(pu[k:] - gt[k:], axis=-1).mean()))
+    assert np.mean(dist) <= DEFAULT_SCORE_CONFIG.goal_radius_m, np.mean(dist)
+    assert np.mean(after) < 0.5 * np.mean(after_free), (np.mean(after), np.mean(after_free))

@@ -140,6 +140,12 @@ def test_the_stop_gate_needs_its_loss_and_a_window_rollout() -> None:
         load_train_config("default_model", ["data.single_type_prob=1.5"])
     with pytest.raises(ConfigError, match="unprompted_prob"):
         load_train_config("default_model", ["data.unprompted_prob=-0.1"])
+    with pytest.raises(ConfigError, match="goal_retime_prob"):
+        load_train_config("default_model", ["data.goal_retime_prob=2"])
+    with pytest.raises(ConfigError) as err:
+        load_train_config("default_model", ["data.goal_retime_min_s=-1"])
+    assert err.value.field == "data.goal_retime_min_s"
+    assert load_train_config("default_model", ["data.goal_retime_prob=0.3"]).data.goal_retime_prob == 0.3
     with pytest.raises(ConfigError, match="smuo") as err:
         load_train_config("default_model", ["data.unprompted_formats=[smuo]"])
     assert err.value.field == "data.unprompted_formats"

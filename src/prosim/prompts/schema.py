@@ -209,7 +209,11 @@ def _finite(value: float, what: str) -> float:
 
 
 class GoalPoint(_Model):
-    """Reach ``(x, y)`` (metres, scene frame) at ``t`` seconds after the current step, ``t > 0``."""
+    """Reach ``(x, y)`` (metres, scene frame) at ``t`` seconds after the current step, ``t > 0``.
+
+    A destination (the paper's goal point, labelled at the last valid position): models trained on labelled
+    goals arrive at it and stay, also when ``t`` is before the horizon; a point to pass through is a route
+    sketch's."""
 
     x: float
     y: float

@@ -104,6 +104,10 @@ class DataConfig:
             scenes, ``gpudrive``, ``womd``, ...) whose scenes ``unprompted_prob`` applies to; empty = every
             scene. E.g. ``[sumo]`` trains the unconditional condition on the plentiful synthetic scenes
             only, and every real scene keeps its prompts.
+        goal_retime_prob: stage 2: probability that an agent's goal is moved to its logged position at a
+            random valid future step (at least ``goal_retime_min_s`` s ahead) instead of the labelled last
+            one, so that the model learns goals due before the horizon (editor goals, triggered prompts)
+            and what to do after them. ``goal_retime_min_s``: seconds.
         prompt_types: stage 2: the prompt types kept (``goal``, ``sketch``, ``action``, ``text``,
             ``interaction``; empty = all), e.g. ``[text]`` for a stage that trains the text module alone.
         batch: :class:`prosim.batch.BatchConfig` fields (agents, map segments, window).
@@ -123,15 +127,27 @@ class DataConfig:
     single_type_prob: float = 0.0
     unprompted_prob: float = 0.0
     unprompted_formats: tuple[str, ...] = ()
+    goal_retime_prob: float = 0.0
+    goal_retime_min_s: float = 1.0
     prompt_types: tuple[str, ...] = ()
     batch: BatchConfig = field(default_factory=lambda: BatchConfig(max_agents=32, max_segments=512))
 
     def __post_init__(self) -> None:
-        for name in ("prompt_mask_ratio", "text_prob", "single_type_prob", "unprompted_prob"):
+        for name in (
+            "prompt_mask_ratio",
+            "text_prob",
+            "single_type_prob",
+            "unprompted_prob",
+            "goal_retime_prob",
+        ):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"expected a probability in [0, 1], got {v!r}", field=f"data.{name}")
         check_ints(self, ("holdout", "limit", "num_workers", "text_sentences"), minimum=0, prefix="data")
+        if not (isinstance(self.goal_retime_min_s, int | float) and 0.0 <= self.goal_retime_min_s < 1e6):
+            raise ConfigError(
+                f"expected seconds >= 0, got {self.goal_retime_min_s!r}", field="data.goal_retime_min_s"
+            )
         object.__setattr__(self, "prompt_types", tuple(self.prompt_types))
         bad = [t for t in self.prompt_types if t not in PROMPT_TYPES]
         if bad:

@@ -141,6 +141,8 @@ def prepare_prompts(
     prompt_types: tuple[str, ...] = (),
     unprompted_prob: float = 0.0,
     unprompted_eligible: Sequence[bool] | None = None,
+    goal_retime_prob: float = 0.0,
+    goal_retime_min_s: float = 1.0,
 ) -> Any:
     """A copy of ``batch`` with the stage's prompts.
 
@@ -154,8 +156,11 @@ def prepare_prompts(
     (only of the scenes ``unprompted_eligible`` marks, when given: one flag per batch row).
     ``prompt_types`` (stage 2; empty = all): only these types are kept (``goal``, ``sketch``, ``action``,
     ``text``, ``interaction``), the others dropped.
-    Deterministic in ``(seed, step, rank)``; ``single_type_prob = 0`` and ``unprompted_prob = 0`` draw
-    nothing more.
+    Stage 2, before the masking: with probability ``goal_retime_prob`` per agent with a goal, the goal is
+    moved to the logged position at a random valid future step at least ``goal_retime_min_s`` ahead (see
+    :func:`retime_goals`).
+    Deterministic in ``(seed, step, rank)``; ``single_type_prob = 0``, ``unprompted_prob = 0`` and
+    ``goal_retime_prob = 0`` draw nothing more.
     """
     import dataclasses
 
@@ -186,6 +191,8 @@ def prepare_prompts(
             return (torch.rand(shape, generator=g) >= ratio).to(dev)
 
         ba = batch.goal_mask.shape
+        if goal_retime_prob > 0:
+            upd["goal"] = retime_goals(batch, goal_retime_prob, goal_retime_min_s, seed, step, rank)
         upd["goal_mask"] = batch.goal_mask & keep(ba)
         upd["sketch_mask"] = batch.sketch_mask & keep(ba).unsqueeze(-1)
         upd["action_mask"] = batch.action_mask & keep(batch.action_mask.shape)
@@ -202,6 +209,33 @@ def prepare_prompts(
             if "text" not in prompt_types:
                 upd["text"] = [None] * len(upd["text"])
     return dataclasses.replace(batch, **upd)
+
+
+def retime_goals(batch: Any, prob: float, min_s: float, seed: int, step: int, rank: int) -> torch.Tensor:
+    """The goals ``[B, A, 3]`` (x m, y m, t s; scene frame) of ``batch`` with, per agent that has a goal and
+    with probability ``prob``, the goal moved to the agent's logged position at a future step drawn
+    uniformly among its valid ones at least ``min_s`` seconds ahead (``t`` = that step's time).
+
+    Labelled goals are the last valid future position, nearly always at the horizon, so a model trained on
+    them alone never sees a goal due earlier, the goals a user sets in the editor or a trigger gives
+    mid-rollout; after such a goal's time it then drives off-distribution. Its own random stream, so the
+    other draws of :func:`prepare_prompts` do not depend on it. Agents without an eligible step keep theirs.
+    """
+    rng = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(step) * 97 + int(rank) + 7_919)
+    hist = batch.window.history_steps
+    fut_valid = batch.agent_valid[:, :, hist:].bool()  # [B, A, F]; future step j is (j + 1) * dt ahead
+    f = fut_valid.shape[-1]
+    dt = batch.dt.view(-1, 1, 1).to(batch.goal.dtype)  # [B, 1, 1]
+    ahead = (torch.arange(f, device=fut_valid.device, dtype=batch.goal.dtype) + 1).view(1, 1, f) * dt
+    eligible = fut_valid & (ahead >= min_s - 1e-6)
+    draw = torch.rand(fut_valid.shape, generator=rng).to(fut_valid.device).masked_fill(~eligible, -1.0)
+    j = draw.argmax(-1)  # uniform among the eligible steps
+    chosen = (torch.rand(batch.goal_mask.shape, generator=rng).to(j.device) < prob) & batch.goal_mask.bool()
+    chosen &= eligible.any(-1)
+    xy = batch.agent_pos[:, :, hist:].gather(2, j[..., None, None].expand(*j.shape, 1, 2)).squeeze(2)
+    t = (j + 1).to(batch.goal.dtype) * dt.squeeze(-1)
+    new = torch.cat([xy.to(batch.goal.dtype), t.unsqueeze(-1)], -1)
+    return torch.where(chosen.unsqueeze(-1), new, batch.goal)
 
 
 def _keep_one_type(
@@ -435,6 +469,8 @@ def _lightning_module() -> type:
                 tuple(c.data.prompt_types),
                 c.data.unprompted_prob,
                 eligible,
+                c.data.goal_retime_prob,
+                c.data.goal_retime_min_s,
             )
 
         def rollout_losses(self, tb: TrainBatch, batch: Any) -> LossTerms:
