@@ -2,11 +2,12 @@
 # Reproduce the shipped default model (docs/MODEL_CARD.md) on a 2-core CPU machine:
 #   SUMO corpus + real WOMD training split -> labels -> teacher-forced stage -> self-forced stage
 #   -> unprompted rounds (3 x 1,200 self-forced steps with 15 % of the scenes unprompted) -> a final round
-#   (1,200 steps, every scene prompted, a quarter with one prompt type) -> evaluation on held-out SUMO
+#   (1,200 steps, every scene prompted, a quarter with one prompt type) -> ST_ROUNDS single-type rounds
+#   (1,200 steps each, half of the scenes with one prompt type) -> evaluation on held-out SUMO
 #   (another seed) and held-out real WOMD -> (SHIP=1) copy into the package.
 # Usage: scripts/train_default.sh [WORK_DIR]   (default: runs/default_model). Every step resumes if rerun:
 # synth, convert and label skip finished shards, and each train stage continues from its last.ckpt.
-# About 160 minutes of wall time on 2 idle cores (synthesis 12-25, training 60 + 25 + 4 x 10, labelling)
+# About 185 minutes of wall time on 2 idle cores (synthesis 12-25, training 60 + 25 + 6 x 10, labelling)
 # plus evaluation; each stage resumes from its own last.ckpt, so a 3-hour session finishes or resumes it.
 set -euo pipefail
 W="${1:-runs/default_model}"
@@ -35,12 +36,18 @@ for round in $(seq 1 "${UP_ROUNDS:-3}"); do   # each round: a fresh cosine sched
 done
 prosim train --config default_model_final_round "${common[@]}" trainer.init_from="$prev" \
     trainer.out_dir="$W/final" trainer.seed="${UP_ROUNDS:-3}" trainer.max_time=00:00:40:00
-M="$W/final/model.safetensors"
+prev="$W/final/model.safetensors"
+for round in $(seq 1 "${ST_ROUNDS:-2}"); do   # half of the scenes with a single prompt type
+    prosim train --config default_model_single_types "${common[@]}" trainer.init_from="$prev" \
+        trainer.out_dir="$W/single$round" trainer.seed="$((${UP_ROUNDS:-3} + round))" trainer.max_time=00:00:40:00
+    prev="$W/single$round/model.safetensors"
+done
+M="$prev"
 prosim eval --model "$M",const-velocity,idm --data "$W/sumo_heldout" --conditions table1 --interactions --rollouts 32 \
     --label "held-out SUMO (seed 1001, 48 scenes)" --out "$W/eval_sumo"
 prosim eval --model "$M",const-velocity,idm --data "$W/womd_heldout" "$DATA/womd" "$DATA/womd_json" "$DATA/gpudrive_json" \
     --conditions table1 --interactions --rollouts 32 --label "held-out real WOMD" --out "$W/eval_womd"
 if [ "${SHIP:-0}" = 1 ]; then   # ship it: the checkpoint prosim demo / simulate use by default
     mkdir -p src/prosim/assets/models/default
-    cp "$M" "$W/final/model_config.json" src/prosim/assets/models/default/
+    cp "$M" "$(dirname "$M")/model_config.json" src/prosim/assets/models/default/
 fi

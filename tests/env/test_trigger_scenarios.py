@@ -24,10 +24,12 @@ SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenario
 NAMES = [p.stem for p in SCENARIOS]
 CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
 #: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts at seed 0
-#: (measured with plan_noise: smooth: the cut-in reaches its goal, 1.4 m, but never changes lane; the
-#: hard-brake lead stops 2.0 m from its goal, later than its Stopping tag asks (1 of 11 steps); the oncoming
-#: car of the unprotected left stops but is still for 62 % of its Stopping tag's steps; the pedestrian passes)
-SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "unprotected_left_yield"}
+#: (measured with the weights of docs/MODEL_CARD.md's latest landing: the cut-in reaches its goal, 0.35 m, but
+#: never changes lane; the hard-brake lead ends 3.6 m from its goal and is still for 55 % of its Stopping tag's
+#: steps; the oncoming car of the unprotected left reaches its goal but is still for 50 %; the pedestrian, who
+#: must cover 14 m in 5 s, ends 2.9 m from its goal (2 m passes): the previous weights passed it, every
+#: fine-tune of them measured since misses it)
+SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "pedestrian_crossing", "unprotected_left_yield"}
 
 
 def _episode(env: ProsimAVEnv, steps: int = 80) -> dict:

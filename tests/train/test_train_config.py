@@ -19,6 +19,7 @@ PACKAGED = [
     "default_model_text",
     "default_model_unprompted",
     "default_model_final_round",
+    "default_model_single_types",
     "official_capacity",
     "paper_gpu",
     "womd_multigpu",
