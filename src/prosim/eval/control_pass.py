@@ -299,7 +299,7 @@ class AgentClassADE:
         ``contribution_m`` (ade x share: the class's part of the pooled ADE, metres)."""
         conds = {c for acc in self.by_class.values() for c in acc.result()}
         out: dict[str, dict[str, dict[str, float]]] = {}
-        for cond in [c for c in (UNCONDITIONAL, *sorted(conds)) if c in conds and c not in out]:
+        for cond in sorted(conds, key=lambda c: (c != UNCONDITIONAL, c)):  # the unconditional row first
             total = sum(acc.count(cond) for acc in self.by_class.values())
             for cls in sorted(self.by_class):
                 acc = self.by_class[cls]

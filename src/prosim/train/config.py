@@ -16,7 +16,7 @@ from enum import Enum
 from typing import Any
 
 from prosim.batch.config import BatchConfig
-from prosim.config import check_ints, load_config
+from prosim.config import check_ints, check_numbers, load_config
 from prosim.errors import ConfigError
 from prosim.model.config import ModelConfig
 
@@ -144,10 +144,7 @@ class DataConfig:
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"expected a probability in [0, 1], got {v!r}", field=f"data.{name}")
         check_ints(self, ("holdout", "limit", "num_workers", "text_sentences"), minimum=0, prefix="data")
-        if not (isinstance(self.goal_retime_min_s, int | float) and 0.0 <= self.goal_retime_min_s < 1e6):
-            raise ConfigError(
-                f"expected seconds >= 0, got {self.goal_retime_min_s!r}", field="data.goal_retime_min_s"
-            )
+        check_numbers(self, non_negative=("goal_retime_min_s",), prefix="data")
         object.__setattr__(self, "prompt_types", tuple(self.prompt_types))
         bad = [t for t in self.prompt_types if t not in PROMPT_TYPES]
         if bad:
