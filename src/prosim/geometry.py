@@ -467,7 +467,11 @@ def _nearest_segments(
 
 def _signed_distance_to(p: torch.Tensor, seg: RoadEdgeSegments, best: torch.Tensor) -> torch.Tensor:
     """WOSAC signed 2-D distance ``[K]`` of points ``p`` ``[K, 3]`` to their chosen segments ``best``."""
-    a, b = seg.start[best, :2], seg.end[best, :2]
+
+    def pick(x: torch.Tensor) -> torch.Tensor:  # x[best]; index_select is several times faster on CPU
+        return x.index_select(0, best)
+
+    a, b = pick(seg.start)[:, :2], pick(seg.end)[:, :2]
     p2 = p[:, :2]
     ap, ab = p2 - a, b - a
     den = _dot2(ab, ab)
@@ -476,14 +480,14 @@ def _signed_distance_to(p: torch.Tensor, seg: RoadEdgeSegments, best: torch.Tens
     )
     n = torch.sign(_cross2(ap, ab))
     d2 = _safe_norm(ap - ab * torch.clamp(t, 0.0, 1.0)[..., None])
-    ps, pe = seg.prev_start[best], seg.prev_end[best]
-    ns, ne = seg.next_start[best], seg.next_end[best]
+    ps, pe = pick(seg.prev_start), pick(seg.prev_end)
+    ns, ne = pick(seg.next_start), pick(seg.next_end)
     n_prev = torch.sign(_cross2(p2 - ps, pe - ps))
     n_next = torch.sign(_cross2(p2 - ns, ne - ns))
-    before = torch.where(seg.convex_prev[best], torch.maximum(n, n_prev), torch.minimum(n, n_prev))
-    after = torch.where(seg.convex_next[best], torch.maximum(n, n_next), torch.minimum(n, n_next))
+    before = torch.where(pick(seg.convex_prev), torch.maximum(n, n_prev), torch.minimum(n, n_prev))
+    after = torch.where(pick(seg.convex_next), torch.maximum(n, n_next), torch.minimum(n, n_next))
     sign = torch.where(
-        (t < 0) & seg.has_prev[best], before, torch.where((t > 1) & seg.has_next[best], after, n)
+        (t < 0) & pick(seg.has_prev), before, torch.where((t > 1) & pick(seg.has_next), after, n)
     )
     return sign * d2
 
@@ -618,19 +622,22 @@ def signed_distance_field(
     rx = base[:, None, 0] + off_m[None, :, 0] - t * ab_p[:, None, 0]
     ry = base[:, None, 1] + off_m[None, :, 1] - t * ab_p[:, None, 1]
     dist2 = rx.square() + ry.square()  # [P, O]
+    # the nearest segment of every padded cell, by scatter-min over all (piece, cell) pairs: pairs beyond
+    # ``band`` take the sentinels inf / ``none`` (no boolean indexing: on a large map its nonzero calls
+    # cost more than the arithmetic)
     near = dist2 <= band * band
-    flat_pad = (centre[:, 1, None] + half + off_grid[None, :, 1]) * pad_nx + (
-        centre[:, 0, None] + half + off_grid[None, :, 0]
-    )
-    flat_pad = flat_pad[near]
-    dist = dist2[near].sqrt()
-    pair_seg = seg_of[:, None].expand_as(near)[near]
+    flat_centre = (centre[:, 1] + half) * pad_nx + centre[:, 0] + half  # [P]
+    flat_pad = (flat_centre[:, None] + (off_grid[:, 1] * pad_nx + off_grid[:, 0])[None, :]).reshape(-1)
+    dist = torch.where(near, dist2.sqrt(), torch.full_like(dist2, math.inf)).reshape(-1)
     size_pad = (ny + 2 * half) * pad_nx
     best_d = torch.full((size_pad,), math.inf, dtype=dtype).scatter_reduce(0, flat_pad, dist, "amin")
-    is_min = dist <= best_d[flat_pad]
     none = segments.num_segments
+    is_min = near.reshape(-1) & (dist <= best_d.index_select(0, flat_pad))  # (faster than [flat_pad])
+    pair_seg = torch.where(
+        is_min.view_as(near), seg_of[:, None], torch.full_like(flat_pad.view_as(near), none)
+    )
     best = torch.full((size_pad,), none, dtype=torch.long)
-    best = best.scatter_reduce(0, flat_pad[is_min], pair_seg[is_min], "amin")  # ties: the lowest segment id
+    best = best.scatter_reduce(0, flat_pad, pair_seg.reshape(-1), "amin")  # ties: the lowest segment id
     best = best.view(ny + 2 * half, pad_nx)[half : half + ny, half : half + nx].reshape(-1)
     in_band = best < none
     if not bool(in_band.any()):
@@ -639,13 +646,15 @@ def signed_distance_field(
     pts = lo_t + cell * torch.stack([cells % nx, cells // nx], -1).to(dtype)
     seg32 = segments.to(dtype=dtype)
     value = far.clone()
-    value[cells] = _signed_distance_to(torch.cat([pts, torch.zeros_like(pts[:, :1])], -1), seg32, best[cells])
+    value[cells] = _signed_distance_to(
+        torch.cat([pts, torch.zeros_like(pts[:, :1])], -1), seg32, best.index_select(0, cells)
+    )
     band_mask = in_band.reshape(ny, nx).numpy()
     if not band_mask.all():
         grid_dist, (ri, ci) = ndimage.distance_transform_edt(~band_mask, return_indices=True)
         nearest = torch.as_tensor(ri * nx + ci).reshape(-1)
-        out_band = ~in_band
-        sign = torch.sign(value[nearest[out_band]])
+        sign = torch.sign(value.index_select(0, nearest))
         sign = torch.where(sign == 0, torch.ones_like(sign), sign)
-        value[out_band] = sign * (band + cell * torch.as_tensor(grid_dist, dtype=dtype).reshape(-1)[out_band])
+        far_value = sign * (band + cell * torch.as_tensor(grid_dist, dtype=dtype).reshape(-1))
+        value = torch.where(in_band, value, far_value)
     return value.reshape(ny, nx)
