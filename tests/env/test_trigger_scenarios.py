@@ -24,11 +24,14 @@ SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenario
 NAMES = [p.stem for p in SCENARIOS]
 CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
 #: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts at seed 0
-#: (measured with the weights of docs/MODEL_CARD.md's latest landing: the cut-in reaches its goal, 0.35 m, but
-#: never changes lane; the hard-brake lead ends 3.6 m from its goal and is still for 55 % of its Stopping tag's
-#: steps; the oncoming car of the unprotected left reaches its goal but is still for 50 %; the pedestrian, who
-#: must cover 14 m in 5 s, ends 2.9 m from its goal (2 m passes): the previous weights passed it, every
-#: fine-tune of them measured since misses it)
+#: (measured with the weights of docs/MODEL_CARD.md's latest landing: the cut-in reaches its goal, 1.4 m, but
+#: its lateral move starts late and is not labelled a lane change; the hard-brake lead brakes at about
+#: 4.7 m/s^2 where its goal asks for 7, ends 3.6 m past it and is still for 55 % of its Stopping tag's steps;
+#: the oncoming car of the unprotected left reaches its goal but creeps on and is still for 50 %; the
+#: pedestrian, who must cover 14 m in 5 s, ends 2.9 m from its goal (2 m passes). The same prompts given at the
+#: start of a scene cut from the rollout at the firing step are followed no better (goal 5.1 / 0.2 / 3.6 /
+#: 6.6 m, the tags 46 / 13 / 0 %), so what is missing is behaviour the training logs rarely show, not
+#: training with prompts that arrive mid-rollout)
 SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "pedestrian_crossing", "unprotected_left_yield"}
 
 
@@ -101,8 +104,8 @@ def test_a_goal_following_policy_passes_the_scorer_on_each_triggered_goal(path, 
             p,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="the shipped checkpoint misses this triggered prompt (it never trained with prompts "
-                "given mid-rollout); remove the name from SHIPPED_MISSES when a model that follows it ships",
+                reason="the shipped checkpoint misses this triggered prompt (given at the start of a scene it misses "
+                "it too; see SHIPPED_MISSES); remove the name from SHIPPED_MISSES when a model that follows it ships",
             )
             if p.stem in SHIPPED_MISSES
             else (),
@@ -116,6 +119,28 @@ def test_the_shipped_model_passes_the_scorer_on_each_triggered_agent(path):
     _episode(env)
     scores = _score(env)
     assert scores and all(s.passed for s in scores), [(s.kind.value, s.tag, s.value) for s in scores]
+
+
+def test_triggered_vehicle_goals_lie_on_a_lane_centreline():
+    """A goal between two lanes cannot be followed together with its lane tags (the cut-in's goal once lay
+    1.2 m off the target lane's centre: an agent reaching it exactly moved 1.5 m sideways, less than the 2 m
+    the labeller needs for a lane change)."""
+    from prosim.labels.lanes import LaneIndex
+    from prosim.labels.thresholds import DEFAULT_THRESHOLDS
+    from prosim.scene import AgentType
+
+    import prosim.api as ps
+
+    for path in SCENARIOS:
+        scene, prompts = ps.load_scenario(path)
+        lanes = LaneIndex.build(scene.map, DEFAULT_THRESHOLDS)
+        for trigger in prompts.triggers:
+            for agent in trigger.agents:
+                row = scene.agents.index_of(agent.agent)
+                if agent.goal is None or scene.agents.types[row] != AgentType.VEHICLE:
+                    continue
+                gap = np.linalg.norm(lanes.points - np.array([agent.goal.x, agent.goal.y]), axis=1).min()
+                assert gap < 0.5, (path.stem, agent.agent, gap)
 
 
 def test_bad_triggers_name_the_field(tmp_path):
