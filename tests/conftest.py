@@ -114,14 +114,14 @@ def make_many_agents_scene():
 
 
 # ----------------------------------------------------------------- tiny models for the prompt-change tests
-def _tiny_model(seed: int = 0, zero_residual: bool = True, replan_every: int = 10):
+def _tiny_model(seed: int = 0, zero_residual: bool = True, replan_every: int = 10, **config):
     import torch
 
     from prosim.model import ProSimModel
     from prosim.model.synthetic import tiny_model_config
 
     torch.manual_seed(seed)
-    model = ProSimModel(tiny_model_config(replan_every=replan_every)).eval()
+    model = ProSimModel(tiny_model_config(replan_every=replan_every, **config)).eval()
     if not zero_residual:
         return model
     with torch.no_grad():  # zero residual: the plan mean is the constant-velocity prior
@@ -165,13 +165,20 @@ def _goal_seeking(model):
 
 @pytest.fixture
 def tiny_prompt_model():
-    """Factory ``(goal_seeking=False, zero_residual=True, seed=0, replan_every=10) -> ProSimModel``: a
+    """Factory ``(goal_seeking=False, zero_residual=True, seed=0, replan_every=10, **config) -> ProSimModel``: a
     tiny untrained model whose head residual is zero (the plan mean is the constant-velocity prior, the
     plan noise small); with ``goal_seeking`` its Policy also steers every agent with a goal in the
-    re-plan prompts straight at it (a scripted stand-in for a model that follows goals)."""
+    re-plan prompts straight at it (a scripted stand-in for a model that follows goals). ``config``: more
+    :class:`prosim.model.ModelConfig` fields."""
 
-    def make(goal_seeking: bool = False, zero_residual: bool = True, seed: int = 0, replan_every: int = 10):
-        model = _tiny_model(seed, zero_residual, replan_every)
+    def make(
+        goal_seeking: bool = False,
+        zero_residual: bool = True,
+        seed: int = 0,
+        replan_every: int = 10,
+        **config,
+    ):
+        model = _tiny_model(seed, zero_residual, replan_every, **config)
         return _goal_seeking(model) if goal_seeking else model
 
     return make

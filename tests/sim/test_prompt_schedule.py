@@ -18,6 +18,7 @@ from prosim.prompts import (
     ActionTag,
     AgentPrompts,
     GoalPoint,
+    InteractionTag,
     ScenePrompts,
     ScheduledPrompts,
     ScheduleMode,
@@ -133,6 +134,31 @@ def test_only_the_changed_agents_policy_tokens_change(tiny_prompt_model, make_st
     # the agent prompted at the start keeps its tag (add mode touches only the entry's agents)
     b = int((state.batch.agent_index[0] == scene.agents.index_of("11")).nonzero()[0])
     assert tags.action_mask[:, b].sum(-1).tolist() == [1, 1]
+
+
+@pytest.mark.parametrize("mode", [ScheduleMode.ADD, ScheduleMode.REPLACE])
+def test_a_reprompted_agent_keeps_its_interaction_prompt(tiny_prompt_model, make_straight, mode):
+    """Interaction prompts are scene-level (like the text): a change of an agent's goal keeps the
+    interaction it takes part in in its policy token. The zero-residual model drives both rollouts alike
+    up to the change, so the tokens differ only by the interaction."""
+    scene = make_straight(CARS)
+    model = tiny_prompt_model(interaction_prompts=True)
+    sim = Simulator(model, SimConfig(replan_every=K))
+    change = ScheduledPrompts(
+        at=2.0, agents=[AgentPrompts(agent=AGENT, goal=GoalPoint(x=90, y=0, t=3))], mode=mode
+    )
+    follow = InteractionTag(tag="Following", agents=("11", AGENT), t_start=0.0, t_end=8.0)
+    tokens = {}
+    for name, interactions in (("with", [follow]), ("without", [])):
+        p = ScenePrompts(interactions=interactions, schedule=[change])
+        with torch.no_grad():
+            state = sim.reset([scene], [p], num_rollouts=2, seed=3)
+            while state.step <= 20:
+                sim.step(state)
+        a = int((state.batch.agent_index[0] == scene.agents.index_of(AGENT)).nonzero()[0])
+        tokens[name] = (state.ctx.pi[:, a].clone(), state.position.clone())
+    np.testing.assert_array_equal(tokens["with"][1].numpy(), tokens["without"][1].numpy())
+    assert (tokens["with"][0] - tokens["without"][0]).abs().amax() > 1e-4
 
 
 def test_bad_schedules_are_refused_with_the_field(tiny_prompt_model, make_straight):

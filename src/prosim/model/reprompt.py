@@ -3,7 +3,9 @@
 At a re-plan the Generator re-runs for the changed agents in their *then-current* frame: the agent
 queries ``q_a`` are recomputed from the agents' current poses against the scene tokens of the start,
 the agents' new prompt set (scene frame, times seconds after now) is encoded relative to their current
-pose, and ``pi = q_a + phi'(prompts) + q_L`` (the scene text term ``q_L`` of the start is kept). Only
+pose, and ``pi = q_a + phi'(prompts) + q_L`` (the scene text term ``q_L`` of the start is kept; the
+interaction prompts an agent takes part in, scene-level like the text, stay in its prompt set, encoded
+from the then-current poses). Only
 the changed rows of ``ctx.pi`` are replaced; every other agent keeps its policy token bit for bit.
 
 ``ctx.prompts`` (what the Policy re-encodes at every re-plan, times seconds since the start) is
@@ -138,6 +140,24 @@ def reprompt(
     driven = ctx.controlled
     q_a = gen.queries(ctx.agent_static, ctx.tokens, pos, head, driven)
     rel = _shift(merged, -elapsed)  # the Generator reads times after "now"
+    extra = None
+    if gen.interactions is not None and batch.interaction_mask is not None:
+        # the interaction prompts stay (they are scene-level, like the text), re-encoded from the
+        # then-current poses with their intervals after "now"
+        m = r // batch.agent_pos.shape[0]
+
+        def rep(x: torch.Tensor) -> torch.Tensor:
+            return x.repeat_interleave(m, 0) if m > 1 else x
+
+        entries, entry_mask = gen.interactions(
+            pos,
+            head,
+            rep(batch.interaction),
+            rep(batch.interaction_slots),
+            rep(batch.interaction_time).to(pos.dtype) - elapsed,
+            rep(batch.interaction_mask.bool()),
+        )
+        extra = (entries, entry_mask & driven.unsqueeze(-1))
     prompt, _ = gen.prompts(
         pos,
         head,
@@ -148,6 +168,7 @@ def reprompt(
         action=rel["action"],
         action_time=rel["action_time"],
         action_mask=rel["action_mask"],
+        extra=extra,
     )
     pi = q_a + prompt * driven.unsqueeze(-1)
     if ctx.text_term is not None:

@@ -343,7 +343,8 @@ class ScheduleMode(str, Enum):
       entry with no prompts clears them).
     * ``add``: the entry's goal / sketch replace the agent's where given; its action tags are added.
 
-    The scene text is scene-level and stays as it is in both modes.
+    The scene text and the interaction prompts are scene-level and stay as they are in both modes (an
+    agent whose goal changes keeps the interactions it takes part in).
     """
 
     REPLACE = "replace"
