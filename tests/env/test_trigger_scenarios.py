@@ -125,11 +125,10 @@ def test_triggered_vehicle_goals_lie_on_a_lane_centreline():
     """A goal between two lanes cannot be followed together with its lane tags (the cut-in's goal once lay
     1.2 m off the target lane's centre: an agent reaching it exactly moved 1.5 m sideways, less than the 2 m
     the labeller needs for a lane change)."""
+    import prosim.api as ps
     from prosim.labels.lanes import LaneIndex
     from prosim.labels.thresholds import DEFAULT_THRESHOLDS
     from prosim.scene import AgentType
-
-    import prosim.api as ps
 
     for path in SCENARIOS:
         scene, prompts = ps.load_scenario(path)
