@@ -217,6 +217,8 @@ class RoadField:
         """:meth:`lookup` of ``points [N, P, 2]``, row ``n`` in scene ``scene[n]`` (long ``[N]``) -> ``[N, P]``."""
         n, p = points.shape[:2]
         b = self.sdf.shape[0]
+        if b == 1:  # one scene (a single rollout, the editor, the env): no grouping needed
+            return self.lookup(points.reshape(1, n * p, 2)).reshape(n, p)
         counts = torch.bincount(scene, minlength=b)
         first = torch.cumsum(counts, 0) - counts
         order = torch.argsort(scene, stable=True)
