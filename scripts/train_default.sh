@@ -9,6 +9,8 @@
 # synth, convert and label skip finished shards, and each train stage continues from its last.ckpt.
 # About 185 minutes of wall time on 2 idle cores (synthesis 12-25, training 60 + 25 + 6 x 10, labelling)
 # plus evaluation; each stage resumes from its own last.ckpt, so a 3-hour session finishes or resumes it.
+# Every stage ends at its step count, never at a wall-clock limit: on a busy or slower machine it takes longer
+# but trains the same model (a time limit would silently hand the next stage a model trained for fewer steps).
 set -euo pipefail
 W="${1:-runs/default_model}"
 DATA="${PROSIM_TEST_DATA:-../shared/data}"
@@ -25,21 +27,21 @@ python scripts/womd_split.py "$W/womd_json_corpus" heldout > "$W/womd_heldout_fi
 prosim label "$W/train_mix" --out "$W/labels" --workers 2 --seed 0 --no-progress
 common=(data.cache="$W/train_mix" data.labels="$W/labels")
 prosim train --config default_model "${common[@]}" trainer.out_dir="$W/tf" \
-    trainer.max_steps="${TF_STEPS:-3500}" trainer.max_time=00:01:10:00
+    trainer.max_steps="${TF_STEPS:-3500}"
 prosim train --config default_model_self_forced "${common[@]}" trainer.init_from="$W/tf/model.safetensors" \
-    trainer.out_dir="$W/sf" trainer.max_steps="${SF_STEPS:-2400}" trainer.max_time=00:00:50:00
+    trainer.out_dir="$W/sf" trainer.max_steps="${SF_STEPS:-2400}"
 prev="$W/sf/model.safetensors"
 for round in $(seq 1 "${UP_ROUNDS:-3}"); do   # each round: a fresh cosine schedule, its own prompt draws
     prosim train --config default_model_unprompted "${common[@]}" trainer.init_from="$prev" \
-        trainer.out_dir="$W/up$round" trainer.seed="$((round - 1))" trainer.max_time=00:00:40:00
+        trainer.out_dir="$W/up$round" trainer.seed="$((round - 1))"
     prev="$W/up$round/model.safetensors"
 done
 prosim train --config default_model_final_round "${common[@]}" trainer.init_from="$prev" \
-    trainer.out_dir="$W/final" trainer.seed="${UP_ROUNDS:-3}" trainer.max_time=00:00:40:00
+    trainer.out_dir="$W/final" trainer.seed="${UP_ROUNDS:-3}"
 prev="$W/final/model.safetensors"
 for round in $(seq 1 "${ST_ROUNDS:-2}"); do   # half of the scenes with a single prompt type
     prosim train --config default_model_single_types "${common[@]}" trainer.init_from="$prev" \
-        trainer.out_dir="$W/single$round" trainer.seed="$((${UP_ROUNDS:-3} + round))" trainer.max_time=00:00:40:00
+        trainer.out_dir="$W/single$round" trainer.seed="$((${UP_ROUNDS:-3} + round))"
     prev="$W/single$round/model.safetensors"
 done
 M="$prev"
