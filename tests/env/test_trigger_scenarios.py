@@ -16,9 +16,9 @@ import pytest
 from prosim.env import EnvConfig, ProsimAVEnv
 from prosim.env.av_env import ActionMode
 from prosim.errors import PromptValidationError
-from prosim.labels.scoring import PromptKind, score_rollout
+from prosim.eval.scenarios import run_episode, triggered_scores
+from prosim.labels.scoring import PromptKind
 from prosim.prompts import load_prompts, prompts_from_dict
-from prosim.sim.prompt_changes import applied_prompts
 
 SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenarios").glob("*.json"))
 NAMES = [p.stem for p in SCENARIOS]
@@ -35,38 +35,6 @@ CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # th
 SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "pedestrian_crossing", "unprotected_left_yield"}
 
 
-def _episode(env: ProsimAVEnv, steps: int = 80) -> dict:
-    """Drive the ego along its log (pose deltas in the ego frame); return the last info."""
-    _, info = env.reset(seed=0)
-    sc = env.scene
-    e, ci = sc.sdc_index, sc.current_index
-    for k in range(steps):
-        p0 = env.state.current_pose()[0, int(env.state.batch.sdc_slot[0])].numpy().astype(np.float64)
-        p1 = np.r_[sc.agents.position[e, ci + k + 1, :2], sc.agents.heading[e, ci + k + 1]].astype(np.float64)
-        d = p1[:2] - p0[:2]
-        c, s = np.cos(p0[2]), np.sin(p0[2])
-        dh = (p1[2] - p0[2] + np.pi) % (2 * np.pi) - np.pi
-        _, _, _, _, info = env.step(np.array([d[0] * c + d[1] * s, -d[0] * s + d[1] * c, dh], np.float32))
-    return info
-
-
-def _score(env: ProsimAVEnv):
-    r = env.rollout()
-    prompts = applied_prompts(env.prompts[0], env.state.prompt_events, 0, env.scene.dt)
-    ids = [str(a) for a in r.agent_ids[0]]
-    keep = [j for j, a in enumerate(ids) if a]
-    report = score_rollout(
-        env.scene,
-        prompts,
-        r.position[0, 0][keep],
-        r.heading[0, 0][keep],
-        r.valid[0, 0][keep],
-        agent_ids=[ids[j] for j in keep],
-    )
-    triggered = {a.agent for t in env.prompts[0].triggers for a in t.agents}
-    return [s for s in report.scores if set(s.agents) & triggered]
-
-
 def test_four_scenarios_are_shipped_and_name_their_scenes():
     assert set(NAMES) == {"cut_in", "hard_brake_lead", "pedestrian_crossing", "unprotected_left_yield"}
     for path in SCENARIOS:
@@ -78,12 +46,12 @@ def test_four_scenarios_are_shipped_and_name_their_scenes():
 def test_each_scenario_fires_its_trigger_once_with_the_shipped_model(path):
     env = ProsimAVEnv.from_scenario(path, CONFIG)  # the shipped checkpoint drives everyone but the ego
     assert env.policy_info is not None and env.policy_info.kind == "checkpoint"
-    info = _episode(env)
+    info = run_episode(env, seed=0)
     events = info["prompt_events"]
     names = [t.name for t in env.prompts[0].triggers]
     assert [e["name"] for e in events] == names  # each trigger fired, once
     assert all(0 <= e["step"] < 80 and e["step"] % CONFIG.replan_every == 0 for e in events)
-    scores = _score(env)
+    scores = triggered_scores(env)
     assert scores and all(s.kind in (PromptKind.GOAL, PromptKind.ACTION) for s in scores)
 
 
@@ -91,9 +59,9 @@ def test_each_scenario_fires_its_trigger_once_with_the_shipped_model(path):
 def test_a_goal_following_policy_passes_the_scorer_on_each_triggered_goal(path, tiny_prompt_model):
     """The trigger -> re-prompt -> policy -> scorer path with a scripted policy that follows goals."""
     env = ProsimAVEnv.from_scenario(path, CONFIG, policy=tiny_prompt_model(goal_seeking=True))
-    info = _episode(env)
+    info = run_episode(env, seed=0)
     assert [e["name"] for e in info["prompt_events"]] == [t.name for t in env.prompts[0].triggers]
-    goals = [s for s in _score(env) if s.kind is PromptKind.GOAL]
+    goals = [s for s in triggered_scores(env) if s.kind is PromptKind.GOAL]
     assert goals and all(s.passed for s in goals), [(s.agents, s.value) for s in goals]
 
 
@@ -116,8 +84,8 @@ def test_a_goal_following_policy_passes_the_scorer_on_each_triggered_goal(path, 
 )
 def test_the_shipped_model_passes_the_scorer_on_each_triggered_agent(path):
     env = ProsimAVEnv.from_scenario(path, CONFIG)
-    _episode(env)
-    scores = _score(env)
+    run_episode(env, seed=0)
+    scores = triggered_scores(env)
     assert scores and all(s.passed for s in scores), [(s.kind.value, s.tag, s.value) for s in scores]
 
 

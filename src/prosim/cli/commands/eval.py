@@ -37,6 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "  prosim eval --model ckpt.safetensors --data cache/ --prompts 25,50,75,100 --out runs/model --json\n"
             "  prosim eval --rollout-file rollouts.npz --data cache/ --out runs/file\n"
             "  prosim eval --model prosim --text-set tests/data/free_wording.yaml --out runs/text\n"
+            "  prosim eval --model prosim --scenarios examples/scenarios/*.json --out runs/scenarios\n"
             "  srun --ntasks-per-node=8 --gpus-per-node=8 prosim eval --model prosim --data womd/validation/ \\\n"
             "      --out runs/val --devices 8 --accelerator gpu   (Lightning DDP: each rank its share, rank 0 merges)"
         ),
@@ -59,7 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=[],
         metavar="DATASET",
         help="scene sources (native cache dir, WOMD tfrecord, trajdata cache, ...; a directory no "
-        "reader recognises is expanded to its readable files); needed unless --text-set",
+        "reader recognises is expanded to its readable files); needed unless --text-set or --scenarios",
     )
     parser.add_argument(
         "--text-set",
@@ -68,6 +69,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also score text following on a wording-robustness set (e.g. tests/data/free_wording.yaml): "
         "each free sentence, the template wording of the same prompt, and no text; writes "
         "text_set.json / text_set.md",
+    )
+    parser.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=[],
+        metavar="FILE",
+        help="also run the triggered-scenario benchmark (e.g. examples/scenarios/*.json): per scenario, "
+        "--scenario-seeds episodes with the ego replaying its log; how often each trigger fired and each "
+        "triggered prompt passed; writes scenarios.json / scenarios.md",
+    )
+    parser.add_argument(
+        "--scenario-seeds",
+        type=int,
+        default=8,
+        metavar="N",
+        help="episodes per scenario for --scenarios (seeds 0..N-1; default 8)",
     )
     parser.add_argument(
         "--text-data",
@@ -296,12 +313,13 @@ def run(args: argparse.Namespace) -> int:
     )
 
     models = _models(args.model)
-    if not args.data and not args.text_set:
+    if not args.data and not args.text_set and not args.scenarios:
         raise ConfigError(
-            "nothing to evaluate on: pass --data DATASET and/or --text-set YAML", field="--data"
+            "nothing to evaluate on: pass --data DATASET, --text-set YAML and/or --scenarios FILE",
+            field="--data",
         )
     if not args.data:
-        return _text_set_only(args, models)
+        return _without_data(args, models)
     if not models and not args.rollout_file and not args.submission:
         raise ConfigError(
             "nothing to evaluate: pass --model (a checkpoint, prosim, log-replay, const-velocity or "
@@ -388,6 +406,7 @@ def run(args: argparse.Namespace) -> int:
                 evals[spec.name]["controllability"]["text_tokens"] = stats
                 log.info("%s", token_line(spec.name, stats))
     text_set = _text_set(args, specs, out_dir) if args.text_set else None
+    scenarios = _scenarios(args, specs, out_dir) if args.scenarios else None
 
     for ev in evals.values():
         ev["notes"] = list(ev.get("notes") or []) + skip_notes(skipped)
@@ -404,10 +423,16 @@ def run(args: argparse.Namespace) -> int:
     }
     if text_set is not None:
         summary["text_set"] = text_set
+    if scenarios is not None:
+        summary["scenarios"] = scenarios
     paths = write_outputs(out_dir, summary, per_scene)
     paths.update(write_plots(out_dir, summary))
     if text_set is not None:
         paths.update(text_set_json=str(out_dir / "text_set.json"), text_set_md=str(out_dir / "text_set.md"))
+    if scenarios is not None:
+        paths.update(
+            scenarios_json=str(out_dir / "scenarios.json"), scenarios_md=str(out_dir / "scenarios.md")
+        )
     if args.json:
         text = Path(paths["summary_json"]).read_text()
         sys.stdout.write(json.dumps(json.loads(text), separators=(",", ":")) + "\n")
@@ -434,6 +459,8 @@ def run(args: argparse.Namespace) -> int:
                     sys.stdout.write(token_line(name, ctrl["text_tokens"]) + "\n")
         if text_set is not None:
             sys.stdout.write(_text_set_lines(text_set))
+        if scenarios is not None:
+            sys.stdout.write(_scenario_lines(scenarios))
         sys.stdout.write(f"wrote {len(paths)} files to {out_dir}\n")
     return 0
 
@@ -458,6 +485,46 @@ def _text_set(args: argparse.Namespace, specs: list[Any], out_dir: Path) -> dict
     return {name: {k: v for k, v in r.items() if k != "entries"} for name, r in reports.items()}
 
 
+def _scenarios(args: argparse.Namespace, specs: list[Any], out_dir: Path) -> dict[str, Any]:
+    """Run the triggered-scenario benchmark of every policy; write scenarios.json / scenarios.md; return the
+    per-policy summaries (without the episodes)."""
+    from prosim.eval.scenarios import ScenarioBenchConfig, evaluate_scenarios, scenarios_markdown
+    from prosim.utils.atomic import atomic_write_text
+
+    if args.scenario_seeds < 1:
+        raise ConfigError(
+            f"expected --scenario-seeds >= 1, got {args.scenario_seeds}", field="--scenario-seeds"
+        )
+    cfg = ScenarioBenchConfig(seeds=args.scenario_seeds, device=args.device or "cpu")
+    reports = {}
+    for spec in specs:
+        log.info("scenarios: %d files, %d episodes each, with %s", len(args.scenarios), cfg.seeds, spec.name)
+        reports[spec.name] = evaluate_scenarios(args.scenarios, spec.policy, cfg, name=spec.name)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(
+        out_dir / "scenarios.json", json.dumps({"models": reports}, indent=1, default=float) + "\n"
+    )
+    atomic_write_text(out_dir / "scenarios.md", "\n".join(scenarios_markdown(r) for r in reports.values()))
+    return {
+        name: {
+            "seeds": r["seeds"],
+            "scenarios": [{k: v for k, v in sc.items() if k != "episodes"} for sc in r["scenarios"]],
+        }
+        for name, r in reports.items()
+    }
+
+
+def _scenario_lines(summaries: dict[str, Any]) -> str:
+    lines = []
+    for name, r in summaries.items():
+        for sc in r["scenarios"]:
+            lines.append(
+                f"{name}: scenario {sc['name']}: triggers fired {100 * sc['fired']:.0f} %, every triggered "
+                f"prompt passed {100 * sc['all_passed']:.0f} % of {r['seeds']} episodes"
+            )
+    return "".join(x + "\n" for x in lines)
+
+
 def _text_set_lines(summaries: dict[str, Any]) -> str:
     lines = []
     for name, r in summaries.items():
@@ -468,14 +535,16 @@ def _text_set_lines(summaries: dict[str, Any]) -> str:
     return "".join(x + "\n" for x in lines)
 
 
-def _text_set_only(args: argparse.Namespace, models: list[str]) -> int:
+def _without_data(args: argparse.Namespace, models: list[str]) -> int:
+    """``--text-set`` and / or ``--scenarios`` without ``--data``: only those, in one process."""
     from prosim.eval.runner import resolve_policy
 
+    what = " and ".join(f for f, v in (("--text-set", args.text_set), ("--scenarios", args.scenarios)) if v)
     if not models:
-        raise ConfigError("--text-set needs a --model to roll out", field="--model")
+        raise ConfigError(f"{what} needs a --model to roll out", field="--model")
     if scale_out.is_distributed(args):
         raise ConfigError(
-            "--devices/--num-nodes share the scenes of --data; --text-set alone runs in one process",
+            f"--devices/--num-nodes share the scenes of --data; {what} alone runs in one process",
             field="--devices",
         )
     args.device = args.device or "cpu"
@@ -485,11 +554,18 @@ def _text_set_only(args: argparse.Namespace, models: list[str]) -> int:
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("exists and is not a directory", path=out_dir, field="--out")
     specs = [resolve_policy(m, args.device) for m in models]
-    summaries = _text_set(args, specs, out_dir)
+    doc: dict[str, Any] = {"prosim_eval": 1}
+    text = ""
+    if args.text_set:
+        doc["text_set"] = _text_set(args, specs, out_dir)
+        text += _text_set_lines(doc["text_set"])
+    if args.scenarios:
+        doc["scenarios"] = _scenarios(args, specs, out_dir)
+        text += _scenario_lines(doc["scenarios"])
     if args.json:
-        sys.stdout.write(
-            json.dumps({"prosim_eval": 1, "text_set": summaries}, separators=(",", ":"), default=float) + "\n"
-        )
+        sys.stdout.write(json.dumps(doc, separators=(",", ":"), default=float) + "\n")
     else:
-        sys.stdout.write(_text_set_lines(summaries) + f"wrote text_set.json and text_set.md to {out_dir}\n")
+        written = [f for f, v in (("text_set", args.text_set), ("scenarios", args.scenarios)) if v]
+        files = " and ".join(f"{w}.json / {w}.md" for w in written)
+        sys.stdout.write(text + f"wrote {files} to {out_dir}\n")
     return 0
