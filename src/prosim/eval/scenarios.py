@@ -28,6 +28,7 @@ import numpy as np
 
 from prosim.config import check_ints
 from prosim.errors import ConfigError
+from prosim.scene import frames
 
 log = logging.getLogger(__name__)
 
@@ -67,11 +68,9 @@ def log_replay_action(env: Any) -> np.ndarray:
     if step >= scene.num_steps or not bool(scene.agents.valid[e, step]):
         return np.zeros(3, np.float32)
     p0 = env.state.current_pose()[0, int(env.state.batch.sdc_slot[0])].cpu().numpy().astype(np.float64)
-    p1 = np.r_[scene.agents.position[e, step, :2], scene.agents.heading[e, step]].astype(np.float64)
-    d = p1[:2] - p0[:2]
-    c, s = np.cos(p0[2]), np.sin(p0[2])
-    dh = (p1[2] - p0[2] + np.pi) % (2 * np.pi) - np.pi
-    return np.array([d[0] * c + d[1] * s, -d[0] * s + d[1] * c, dh], np.float32)
+    p1 = scene.agents.position[e, step, :2].astype(np.float64)
+    h1 = float(scene.agents.heading[e, step])
+    return frames.relative_pose(p0[:2], p0[2], p1, h1).astype(np.float32)
 
 
 def run_episode(env: Any, seed: int, steps: int = 80) -> dict[str, Any]:
