@@ -194,23 +194,48 @@ class ProSimModel(nn.Module):
         q_rho, q_l = self._generate(batch, scene_tokens)
         return (q_rho + q_l) * self.controlled_mask(batch).unsqueeze(-1)
 
+    def interaction_entries(
+        self,
+        batch: SceneBatch,
+        pos: torch.Tensor,
+        head: torch.Tensor,
+        driven: torch.Tensor,
+        elapsed: float = 0.0,
+    ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The interaction prompts of ``batch`` as prompt-set entries (``Generator.prompts``' ``extra``),
+        encoded from the poses ``pos [R, A, 2]`` / ``head [R, A]`` with their intervals ``elapsed`` seconds
+        later than the batch's; ``R`` is ``B`` or ``B * M`` (rows ``b*M + m``). An agent that is not
+        ``driven`` gets none. None without interaction prompts (or without the encoder)."""
+        gen = self.generator
+        if gen.interactions is None or batch.interaction_mask is None:
+            return None
+        tags, slots, times = batch.interaction, batch.interaction_slots, batch.interaction_time
+        assert (
+            tags is not None and slots is not None and times is not None
+        )  # SceneBatch.validate: all or none
+        m = pos.shape[0] // batch.agent_pos.shape[0]
+
+        def rep(x: torch.Tensor) -> torch.Tensor:
+            return x.repeat_interleave(m, 0) if m > 1 else x
+
+        interval = rep(times)
+        entries, entry_mask = gen.interactions(
+            pos,
+            head,
+            rep(tags),
+            rep(slots),
+            interval - elapsed if elapsed else interval,
+            rep(batch.interaction_mask.bool()),
+        )
+        return entries, entry_mask & driven.unsqueeze(-1)
+
     def _generate(self, batch: SceneBatch, scene_tokens: SceneTokens) -> tuple[torch.Tensor, torch.Tensor]:
         """``(q_rho, q_L)`` ``[B, A, D]``: the prompted queries and the text term of :meth:`generate`."""
         driven = self.controlled_mask(batch)
         pos, head = scene_tokens.agent_pos, scene_tokens.agent_heading
         gen = self.generator
         q_a = gen.queries(self._static(batch), scene_tokens, pos, head, driven)
-        extra = None
-        if gen.interactions is not None and batch.interaction_mask is not None:
-            entries, entry_mask = gen.interactions(
-                pos,
-                head,
-                batch.interaction,
-                batch.interaction_slots,
-                batch.interaction_time,
-                batch.interaction_mask.bool(),
-            )
-            extra = (entries, entry_mask & driven.unsqueeze(-1))  # an agent that is not driven: ignored
+        extra = self.interaction_entries(batch, pos, head, driven)
         prompt, has_prompt = gen.prompts(
             pos,
             head,

@@ -140,24 +140,8 @@ def reprompt(
     driven = ctx.controlled
     q_a = gen.queries(ctx.agent_static, ctx.tokens, pos, head, driven)
     rel = _shift(merged, -elapsed)  # the Generator reads times after "now"
-    extra = None
-    if gen.interactions is not None and batch.interaction_mask is not None:
-        # the interaction prompts stay (they are scene-level, like the text), re-encoded from the
-        # then-current poses with their intervals after "now"
-        m = r // batch.agent_pos.shape[0]
-
-        def rep(x: torch.Tensor) -> torch.Tensor:
-            return x.repeat_interleave(m, 0) if m > 1 else x
-
-        entries, entry_mask = gen.interactions(
-            pos,
-            head,
-            rep(batch.interaction),
-            rep(batch.interaction_slots),
-            rep(batch.interaction_time).to(pos.dtype) - elapsed,
-            rep(batch.interaction_mask.bool()),
-        )
-        extra = (entries, entry_mask & driven.unsqueeze(-1))
+    # the interaction prompts stay (scene-level, like the text), from the then-current poses
+    extra = model.interaction_entries(batch, pos, head, driven, elapsed)
     prompt, _ = gen.prompts(
         pos,
         head,
