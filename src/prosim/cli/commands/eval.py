@@ -539,7 +539,8 @@ def _without_data(args: argparse.Namespace, models: list[str]) -> int:
     """``--text-set`` and / or ``--scenarios`` without ``--data``: only those, in one process."""
     from prosim.eval.runner import resolve_policy
 
-    what = " and ".join(f for f, v in (("--text-set", args.text_set), ("--scenarios", args.scenarios)) if v)
+    chosen = [n for n, v in (("text_set", args.text_set), ("scenarios", args.scenarios)) if v]
+    what = " and ".join("--" + n.replace("_", "-") for n in chosen)
     if not models:
         raise ConfigError(f"{what} needs a --model to roll out", field="--model")
     if scale_out.is_distributed(args):
@@ -565,7 +566,6 @@ def _without_data(args: argparse.Namespace, models: list[str]) -> int:
     if args.json:
         sys.stdout.write(json.dumps(doc, separators=(",", ":"), default=float) + "\n")
     else:
-        written = [f for f, v in (("text_set", args.text_set), ("scenarios", args.scenarios)) if v]
-        files = " and ".join(f"{w}.json / {w}.md" for w in written)
+        files = " and ".join(f"{n}.json / {n}.md" for n in chosen)
         sys.stdout.write(text + f"wrote {files} to {out_dir}\n")
     return 0
