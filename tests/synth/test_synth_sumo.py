@@ -65,6 +65,25 @@ def test_resume_gives_the_same_corpus(tmp_path: Path) -> None:
     assert _files(part) == _files(tmp_path / "full")
 
 
+def test_a_finished_corpus_is_not_regenerated_and_another_seed_is_refused(tmp_path: Path) -> None:
+    from prosim.errors import ProsimError
+    from prosim.synth.generate import SynthConfig, synthesize_to_cache
+
+    out = tmp_path / "c"
+    config = SynthConfig(seed=5)
+    first = synthesize_to_cache(3, out, config, shard_size=2)  # 3 scenes: the last shard is partial
+    assert (first.scenes, first.resumed) == (3, 0) and first.jobs >= 1
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    again = synthesize_to_cache(3, out, config, shard_size=2)
+    assert (again.scenes, again.jobs, again.resumed) == (3, 0, 3)
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == before
+    for other in (SynthConfig(seed=6), SynthConfig(seed=5, kinds=("merge",))):
+        with pytest.raises(ProsimError, match="resume with the arguments that wrote it"):
+            synthesize_to_cache(3, out, other, shard_size=2)
+        with pytest.raises(ProsimError, match="resume with the arguments that wrote it"):
+            synthesize_to_cache(5, out, other, shard_size=2)  # a longer corpus resumes from its shards
+
+
 def test_scenes_cover_templates_and_features(mixed) -> None:  # type: ignore[no-untyped-def]
     kinds = {s.scenario_id.split("-")[3] for s in mixed}
     assert kinds == {"intersection", "tjunction", "merge", "grid", "spider", "random"}

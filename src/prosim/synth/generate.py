@@ -196,8 +196,13 @@ def synthesize_to_cache(
     from prosim.io.cache import CacheWriter
 
     t0 = time.monotonic()
+    finished = _finished_ids(Path(out_dir), shard_size)
+    if finished is not None and len(finished) == n:  # a complete corpus (its last shard may be partial)
+        _check_resumable(finished, config, out_dir)
+        return SynthReport(n, 0, time.monotonic() - t0, n)
     writer = CacheWriter(out_dir, shard_size=shard_size)
-    stored_ids = list(writer._stored_ids)  # noqa: SLF001 - the writer exposes num_stored only
+    stored_ids = writer.stored_scenario_ids
+    _check_resumable(stored_ids, config, out_dir)
     resumed = len(stored_ids)
     first_job = 0
     if resumed:
@@ -231,6 +236,35 @@ def synthesize_to_cache(
         if bar is not None:
             bar.close()
     return SynthReport(len(writer), jobs, time.monotonic() - t0, resumed)
+
+
+def _finished_ids(out_dir: Path, shard_size: int) -> list[str | None] | None:
+    """Scenario ids of a closed cache at ``out_dir`` (manifest and index written), else None."""
+    from prosim.io.cache import MANIFEST, NativeDataset
+
+    if not (out_dir / MANIFEST).exists():
+        return None
+    try:
+        ds = NativeDataset(out_dir)
+    except ProsimError:
+        return None  # unreadable: the writer reports what is wrong with it
+    if ds.manifest.get("shard_size") != shard_size:
+        return None
+    return list(ds.scenario_ids)
+
+
+def _check_resumable(stored_ids: Sequence[str | None], config: SynthConfig, out_dir: object) -> None:
+    """Raise unless every stored scene is the one ``config`` makes at its job (same seed and kinds)."""
+    for sid in stored_ids:
+        job = _job_of(sid)
+        want = f"sumo-s{config.seed}-j{job:06d}-{config.kinds[job % len(config.kinds)].value}-w"
+        if not str(sid).startswith(want):
+            raise ProsimError(
+                f"{out_dir} holds scene {sid!r}, but --seed {config.seed} with kinds "
+                f"{[k.value for k in config.kinds]} makes '{want}N' at job {job}; resume with the "
+                "arguments that wrote it, or write to a new directory",
+                path=out_dir,
+            )
 
 
 def parse_kinds(values: Sequence[str] | None) -> tuple[NetworkKind, ...]:
