@@ -297,6 +297,11 @@ def test_a_policy_without_text_scores_the_same_in_every_condition(entries, singl
         assert r["free"]["mean_score"] == pytest.approx(r["unconditional"]["mean_score"])
         assert r["free"]["tokens"] is None and r["template"]["grammar_reads"]
     assert any("no text module" in n for n in rep["notes"])
+    for r in rep["entries"]:  # the free-wording reader only adds to what the grammar reads
+        assert r["grammar_reads_free"] <= r["reader_reads_free"] <= r["reader_reads_free_tags"]
+    keys = ("grammar_reads_free", "reader_reads_free", "reader_reads_free_tags")
+    for key in keys:
+        assert rep[key] == pytest.approx(np.mean([r[key] for r in rep["entries"]]))
     for c in CONDITIONS:
         s = rep["summary"][c]
         assert s["pass_rate"] == pytest.approx(np.mean([r[c]["passed"] for r in rep["entries"]]))

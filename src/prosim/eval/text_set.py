@@ -264,15 +264,24 @@ def template_text(entry: TextSetEntry, scene: Scene, seed: int, horizon: float) 
     return "\n".join(s.text for s in describe_prompts(scene, entry.prompt, rng, horizon=horizon))
 
 
-def _same_tags(text: str, entry: TextSetEntry, scene: Scene, horizon: float) -> bool:
+def _read_tags(text: str, scene: Scene, horizon: float, free: bool) -> list[tuple[Any, ...]] | None:
+    """The tag keys the sentence grammar (and with ``free`` the free-wording reader, for the sentences the
+    grammar does not cover) reads from every line, or None when a line reads as nothing."""
     from prosim.labels import parse_sentence
+    from prosim.labels.free_text import read_free_sentence
 
     got = []
     for line in text.splitlines():
         parsed = parse_sentence(line, scene, horizon)
+        if parsed is None and free:
+            parsed = read_free_sentence(line, scene, horizon)
         if parsed is None:
-            return False
+            return None
         got += [t.key() for t in parsed.tags]
+    return got
+
+
+def _entry_tags(entry: TextSetEntry) -> list[tuple[Any, ...]]:
     want = [
         (t.tag.value, (a.agent,), round(t.t_start, 1), round(t.t_end, 1))
         for a in entry.prompt.agents
@@ -282,7 +291,19 @@ def _same_tags(text: str, entry: TextSetEntry, scene: Scene, horizon: float) -> 
         (it.tag.value, tuple(it.agents), round(it.t_start, 1), round(it.t_end, 1))
         for it in entry.prompt.interactions
     ]
-    return sorted(got) == sorted(want)
+    return want
+
+
+def _same_tags(text: str, entry: TextSetEntry, scene: Scene, horizon: float, free: bool = False) -> bool:
+    """Whether ``text`` reads back to exactly the entry's tags (agents and times to 0.1 s)."""
+    got = _read_tags(text, scene, horizon, free)
+    return got is not None and sorted(got) == sorted(_entry_tags(entry))
+
+
+def _same_tag_agents(text: str, entry: TextSetEntry, scene: Scene, horizon: float, free: bool) -> bool:
+    """Whether ``text`` reads back to the entry's tags and agents, whatever their times."""
+    got = _read_tags(text, scene, horizon, free)
+    return got is not None and sorted(g[:2] for g in got) == sorted(w[:2] for w in _entry_tags(entry))
 
 
 def _text_module(policy: Any) -> Any:
@@ -416,6 +437,8 @@ def evaluate_text_set(
                     per[e.id][cond] = res
             for e in chunk:
                 per[e.id]["grammar_reads_free"] = _same_tags(e.text, e, scene, horizon)
+                per[e.id]["reader_reads_free"] = _same_tags(e.text, e, scene, horizon, free=True)
+                per[e.id]["reader_reads_free_tags"] = _same_tag_agents(e.text, e, scene, horizon, free=True)
                 results.append(per[e.id])
     if missing:
         notes.append(
@@ -439,9 +462,10 @@ def evaluate_text_set(
         "summary": _summarise(results),
         "by_feature": _by_feature(results),
         "tokens": _tokens(results),
-        "grammar_reads_free": float(np.mean([r["grammar_reads_free"] for r in results]))
-        if results
-        else math.nan,
+        **{
+            key: float(np.mean([r[key] for r in results])) if results else math.nan
+            for key in ("grammar_reads_free", "reader_reads_free", "reader_reads_free_tags")
+        },
         "entries": results,
         "runtime_s": {"rollouts": t_roll, "total": time.perf_counter() - t0},
         "notes": notes,
@@ -511,7 +535,9 @@ def text_set_markdown(report: Mapping[str, Any]) -> str:
         ]
     lines.append(
         f"The sentence grammar reads {100 * report['grammar_reads_free']:.1f} % of the free sentences back "
-        "to their tags."
+        "to their tags; with the free-wording reader (`text.interpret: free`) "
+        f"{100 * report.get('reader_reads_free', math.nan):.1f} % (the same tags and agents whatever their "
+        f"times: {100 * report.get('reader_reads_free_tags', math.nan):.1f} %)."
     )
     for n in report.get("notes", []):
         lines.append(f"Note: {n}")

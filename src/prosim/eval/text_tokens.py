@@ -46,9 +46,9 @@ def text_token_counts(
         "max_text_tokens": int(module.token_limit),
         "fusion": str(module.config.fusion.value),
     }
-    from prosim.sim import reads_text_by_grammar
+    from prosim.sim import text_interpretation_of
 
-    grammar = scenes is not None and reads_text_by_grammar(policy)
+    mode = text_interpretation_of(policy) if scenes is not None else "none"
     for r in ratios:
         per_scene = []
         for i, pool in enumerate(pools):
@@ -57,10 +57,11 @@ def text_token_counts(
             if text:
                 n, k = module.tokens_read(text)
                 entry = [n, k, len(text.splitlines())]
-                if grammar:
+                if mode != "none":
                     from prosim.labels.text import interpret_text
 
-                    entry.append(interpret_text(prompts, scenes[i])[1].parsed)  # type: ignore[index]
+                    reading = interpret_text(prompts, scenes[i], free=mode == "free")[1]  # type: ignore[index]
+                    entry.append(reading.parsed)
                 per_scene.append(entry)
         out[f"{100 * float(r):g}"] = per_scene
     return out

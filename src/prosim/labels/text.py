@@ -894,10 +894,17 @@ class TextReading:
             where it read none (a wording it does not cover, or a scene sentence).
         tags_added: the tags added to the structured prompts (duplicates, tags beyond an agent's
             ``max_actions`` and tags the simulation cannot take are not).
+        free: the free-wording reader read the sentences the grammar does not cover (``interpret_text(free=True)``).
     """
 
     lines: tuple[tuple[str, tuple[ParsedTag, ...] | None], ...] = ()
     tags_added: int = 0
+    free: bool = False
+
+    @property
+    def reader(self) -> str:
+        """Who read the sentences as tags, in words."""
+        return "the sentence grammar" + (" and the free-wording reader" if self.free else "")
 
     @property
     def sentences(self) -> int:
@@ -910,12 +917,14 @@ class TextReading:
 
 
 def interpret_text(
-    prompts: ScenePrompts, scene: Scene, horizon: float = 8.0, max_actions: int = 8
+    prompts: ScenePrompts, scene: Scene, horizon: float = 8.0, max_actions: int = 8, free: bool = False
 ) -> tuple[ScenePrompts, TextReading]:
     """``prompts`` with the action and interaction tags its text states (:func:`parse_sentence`) added to
-    its structured prompts; the text itself is kept. Sentences the grammar does not cover and scene
-    sentences add nothing, nor do tags of agents that are not valid at the current step (they are not
-    simulated) or an interaction of an agent with itself. Times are clipped to ``[0, horizon]`` s.
+    its structured prompts; the text itself is kept. With ``free``, a sentence the grammar does not cover
+    is read by :func:`prosim.labels.free_text.read_free_sentence` (free wording). Sentences neither
+    reads and scene sentences add nothing, nor do tags of agents that are not valid at the current step
+    (they are not simulated) or an interaction of an agent with itself. Times are clipped to
+    ``[0, horizon]`` s.
 
     The model reads such sentences through its action and interaction encoders (trained on exactly these
     tags) besides its text module; :class:`prosim.model.text_config.TextInterpretation`.
@@ -923,8 +932,15 @@ def interpret_text(
     from prosim.prompts import ActionTag, AgentPrompts, InteractionTag
 
     if not prompts.text:
-        return prompts, TextReading()
+        return prompts, TextReading(free=free)
     parsed_lines = parse_text(prompts.text, scene, horizon)
+    if free:
+        from prosim.labels.free_text import read_free_sentence
+
+        parsed_lines = [
+            (line, s if s is not None else read_free_sentence(clean_sentence(line), scene, horizon))
+            for line, s in parsed_lines
+        ]
     reading = tuple(
         (line, s.tags if s is not None and s.kind != "scene" and s.tags else None) for line, s in parsed_lines
     )
@@ -946,7 +962,7 @@ def interpret_text(
             t0, t1 = _span(t)
             if t1 <= t0:  # entirely past the horizon
                 continue
-            if sentence.kind == "interaction":
+            if len(t.agents) == 2:  # an interaction (a free-wording sentence may mix both kinds)
                 key = (InteractionType(t.tag), tuple(t.agents))
                 if len(set(key[1])) != 2 or not set(key[1]) <= now:  # e.g. "<A1> follows <A1>"
                     continue
@@ -973,7 +989,7 @@ def interpret_text(
             have.append(ActionTag(tag=tag, t_start=t0, t_end=t1))
             added += 1
     if not added:
-        return prompts, TextReading(reading, 0)
+        return prompts, TextReading(reading, 0, free)
     old = {str(ap.agent): ap for ap in prompts.agents}
     agents = tuple(
         old[a].model_copy(update={"actions": tuple(actions[a])})
@@ -982,4 +998,4 @@ def interpret_text(
         for a in order
     )
     out = prompts.model_copy(update={"agents": agents, "interactions": tuple(interactions)})
-    return out, TextReading(reading, added)
+    return out, TextReading(reading, added, free)

@@ -63,10 +63,14 @@ class TextInterpretation(str, Enum):
       covers (the labeler's template families) adds the action and interaction tags it states to the
       structured prompts, which the trained action and interaction encoders read; the text module still
       reads every sentence, so wording the grammar does not cover reaches the model as before.
+    * ``FREE``: as ``GRAMMAR``, and a sentence the grammar does not cover is read by the free-wording reader
+      (:func:`prosim.labels.free_text.read_free_sentence`: tag synonyms, word orders, relative times,
+      several agents), whose tags are added the same way.
     """
 
     NONE = "none"
     GRAMMAR = "grammar"
+    FREE = "free"
 
 
 @dataclass(frozen=True)
@@ -117,7 +121,8 @@ class TextConfig:
             key/value caches (a SmolLM2 sentence of 20 tokens is about 30 KiB per layer in float32) or of
             the mention readings (4.5 KiB each), in MiB.
         interpret: :class:`TextInterpretation` (default ``NONE``, the paper's design): ``GRAMMAR`` also
-            turns the sentences the sentence grammar parses into action / interaction tags.
+            turns the sentences the sentence grammar parses into action / interaction tags; ``FREE`` also
+            reads the other sentences with the free-wording reader.
     """
 
     lm_path: str | None = None

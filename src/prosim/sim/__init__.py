@@ -14,7 +14,7 @@ from prosim.sim.baselines import ConstantVelocity, LogReplay
 from prosim.sim.config import Controller, LogGap, SimConfig
 from prosim.sim.idm import IDM, IDMConfig, RouteChoice
 from prosim.sim.rollout import FORMAT_VERSION, Rollout
-from prosim.sim.simulator import RolloutPolicy, Simulator, reads_text_by_grammar
+from prosim.sim.simulator import RolloutPolicy, Simulator, text_interpretation_of
 from prosim.sim.state import SimState
 
 __all__ = [
@@ -31,5 +31,5 @@ __all__ = [
     "SimConfig",
     "SimState",
     "Simulator",
-    "reads_text_by_grammar",
+    "text_interpretation_of",
 ]

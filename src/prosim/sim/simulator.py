@@ -62,11 +62,13 @@ class RolloutPolicy(Protocol):
     def plan(self, ctx: Any, state: SimState) -> Tensor | tuple[Tensor, Tensor]: ...
 
 
-def reads_text_by_grammar(policy: Any) -> bool:
-    """Whether ``policy`` asks for its text also as the tags the sentence grammar reads from it (a model with
-    ``text.interpret: grammar``: its ``text_interpretation``), which :meth:`Simulator.collate` then adds."""
+def text_interpretation_of(policy: Any) -> str:
+    """How ``policy`` asks for its text besides its text module: ``"none"``, ``"grammar"`` (the tags the
+    sentence grammar reads) or ``"free"`` (those, and the free-wording reader's for the other sentences);
+    a model's ``text_interpretation`` (``text.interpret``), which :meth:`Simulator.collate` then adds."""
     mode = getattr(policy, "text_interpretation", None)
-    return str(getattr(mode, "value", mode)) == "grammar"  # the enum or its value
+    value = str(getattr(mode, "value", mode))  # the enum or its value
+    return value if value in ("grammar", "free") else "none"
 
 
 def _forward_fill(pose: Tensor, valid: Tensor, start: int) -> Tensor:
@@ -103,7 +105,7 @@ class Simulator:
         self.last_prompt_events: list[Any] = []
         #: per scene of the last :meth:`collate`, what the sentence grammar read from its text
         #: (:class:`~prosim.labels.text.TextReading`; None for a scene without text); empty unless the
-        #: policy :func:`reads_text_by_grammar` and prompts were given
+        #: policy reads its text by :func:`text_interpretation_of` and prompts were given
         self.last_text_readings: list[Any] = []
         window = getattr(policy, "window", None)  # a policy with a time window of its own (the model)
         if isinstance(window, TimeWindow):
@@ -115,8 +117,8 @@ class Simulator:
     def collate(self, scenes: Sequence[Scene], prompts: Sequence[Any] | None = None) -> SceneBatch:
         """Collate ``scenes`` (and prompts) with this simulator's batch config, on its device.
 
-        A policy whose ``text_interpretation`` is ``grammar`` (a model with ``text.interpret: grammar``) gets
-        the tags its prompts' text states added to the structured prompts first
+        A policy whose ``text_interpretation`` is ``grammar`` or ``free`` (a model with ``text.interpret``
+        set) gets the tags its prompts' text states added to the structured prompts first
         (:func:`prosim.labels.text.interpret_text`)."""
         for i, scene in enumerate(scenes):
             if abs(scene.dt - self.config.dt) > 1e-6:
@@ -127,14 +129,16 @@ class Simulator:
                 )
         bcfg = self.config.batch_config()
         self.last_text_readings = []
-        grammar = reads_text_by_grammar(self.policy)
-        if grammar and prompts is not None and len(prompts) == len(scenes):  # else collate names the mismatch
+        mode = text_interpretation_of(self.policy)
+        if (
+            mode != "none" and prompts is not None and len(prompts) == len(scenes)
+        ):  # else collate names the mismatch
             from prosim.labels.text import interpret_text
             from prosim.prompts import ScenePrompts
 
             horizon = bcfg.future_steps * self.config.dt
             read = [
-                interpret_text(p, s, horizon, bcfg.max_actions)
+                interpret_text(p, s, horizon, bcfg.max_actions, free=mode == "free")
                 if isinstance(p, ScenePrompts) and p.text
                 else (p, None)
                 for s, p in zip(scenes, prompts)

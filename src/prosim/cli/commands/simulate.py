@@ -73,13 +73,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _text_reading_line(reading: Any) -> str:
-    """How the model read the prompts' text: for a model with ``text.interpret: grammar`` (``reading``, a
-    :class:`~prosim.labels.text.TextReading`), which sentences the sentence grammar turned into tags and
+    """How the model read the prompts' text: for a model with ``text.interpret`` set (``reading``, a
+    :class:`~prosim.labels.text.TextReading`), which sentences the grammar (and the free-wording reader) turned into tags and
     which reach the model through its text module only; None = through the text module alone."""
     if reading is None:
         return "text: read by the model's text module only"
     unread = [ln for ln, tags in reading.lines if tags is None]
-    out = f"text: {reading.parsed} of {reading.sentences} sentence(s) read as tags by the sentence grammar"
+    out = f"text: {reading.parsed} of {reading.sentences} sentence(s) read as tags by {reading.reader}"
     if unread:
         quoted = "; ".join(repr(ln.strip()[:80]) for ln in unread[:3]) + (" ..." if len(unread) > 3 else "")
         out += f"; through the text module only: {quoted}"
