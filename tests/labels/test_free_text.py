@@ -157,3 +157,20 @@ def test_a_sentence_with_actions_and_interactions_adds_both(scene) -> None:  # t
         ("Decelerate", 4.0)
     ]
     assert [(t.tag.value, t.agents) for t in out.interactions] == [("Following", (ids[1], ids[2]))]
+
+
+def test_word_salad_reads_safely_within_the_horizon(scene) -> None:  # type: ignore[no-untyped-def]
+    import random
+
+    words = (
+        "then and <A1> <A2> <ego> <A_3> <A999> R1 r0 it while after before slow stop turn left right lane "
+        "change follow behind pass overtake yield a couple of seconds for the first 3 s until second 4 , ; "
+        "half two 2.5 in the last between from to OVERTAKES_FULLY"
+    ).split()
+    rng = random.Random(0)
+    for _ in range(300):
+        got = read_free_sentence(" ".join(rng.choice(words) for _ in range(rng.randint(0, 30))), scene)
+        for t in got.tags if got is not None else ():
+            assert 0.0 <= t.t_start < t.t_end <= 8.0
+            assert all(a in scene.agents.ids for a in t.agents)
+    assert _read("<A1> follows R1", scene) is None  # a literal R1 is not an agent

@@ -367,6 +367,7 @@ _OVERTAKE_FULLY = re.compile(
 def _placeholders(text: str, scene: Scene) -> tuple[str, list[str]] | None:
     """``text`` with each agent reference replaced by ``R{k}`` and the scene ids ``[k]``; None if one names
     an agent the scene does not have."""
+    text = re.sub(r"(?i)\b(r)(\d+)\b", r"\1-\2", text)  # a literal "R1" is no placeholder
     ids: list[str] = []
     out: list[str] = []
     last = 0
