@@ -24,14 +24,14 @@ SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "examples" / "scenario
 NAMES = [p.stem for p in SCENARIOS]
 CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
 #: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts at seed 0
-#: (measured with the weights of docs/MODEL_CARD.md's latest landing: the cut-in reaches its goal, 1.4 m, but
-#: its lateral move starts late and is not labelled a lane change; the hard-brake lead brakes at about
-#: 4.7 m/s^2 where its goal asks for 7, ends 3.6 m past it and is still for 55 % of its Stopping tag's steps;
-#: the oncoming car of the unprotected left reaches its goal but creeps on and is still for 50 %; the
-#: pedestrian, who must cover 14 m in 5 s, ends 2.9 m from its goal (2 m passes). The same prompts given at the
-#: start of a scene cut from the rollout at the firing step are followed no better (goal 5.1 / 0.2 / 3.6 /
-#: 6.6 m, the tags 46 / 13 / 0 %), so what is missing is behaviour the training logs rarely show, not
-#: training with prompts that arrive mid-rollout)
+#: (the weights of docs/MODEL_CARD.md's latest landing, seed 0: the cut-in reaches its goal, 1.7 m, but its
+#: lateral move is not labelled a lane change; the hard-brake lead ends 5.3 m from its goal and is never still
+#: in its Stopping tag; the pedestrian ends 3.1 m from its goal (2 m passes; it must cover 14 m in 5 s); the
+#: oncoming car of the unprotected left reaches its goal, 1.0 m, but is still for 69 % of its Stopping tag,
+#: under the 70 % that passes. Over 8 episodes every triggered prompt passes in 0 / 0 / 0 / 88 % of them,
+#: ``prosim eval --scenarios``. With the previous weights the same prompts given at the start of a scene cut
+#: from the rollout at the firing step were followed no better (goal 5.1 / 0.2 / 3.6 / 6.6 m), so what is
+#: missing is behaviour the training logs rarely show, not training with prompts that arrive mid-rollout)
 SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "pedestrian_crossing", "unprotected_left_yield"}
 
 

@@ -4,7 +4,8 @@
 # cached, frozen sentence prefix here (docs/TEXT.md): every sentence of a scene can be read, so each
 # training scene keeps up to 10 of its sentences (the LoRA and adaptors trained in the teacher-forced
 # stage carry over; the slot projection starts fresh). Rollouts also read the text through the sentence
-# grammar (text.interpret: grammar; the training batches are unchanged, see docs/TEXT.md). Two modules start
+# grammar and, for sentences it does not cover, the free-wording reader (text.interpret: free; the training
+# batches are unchanged, see docs/TEXT.md). Two modules start
 # fresh here too: the stop gate (model.stop_gate, trained by loss.stop_gate: slow agents that the log keeps still hold their pose) and
 # the interaction-prompt encoder (model.interaction_prompts, the fifth prompt type of issue 14). The plan
 # fit weighs the 10 steps each window executes before the next re-plan 100 times more than the rest
@@ -25,7 +26,7 @@ model:
   stop_gate: true
   stop_threshold_unprompted: -1.0
   interaction_prompts: true
-  text: {fusion: cached_prefix, max_sentence_tokens: 128, max_prefix_tokens: 2048, prefix_cache_mb: 2048, interpret: grammar}
+  text: {fusion: cached_prefix, max_sentence_tokens: 128, max_prefix_tokens: 2048, prefix_cache_mb: 2048, interpret: free}
 loss: {stop_gate: 1.0, executed_weight: 100.0}
 data: {batch_size: 4, text_sentences: 10}
 optim: {lr: 3.0e-4, warmup_steps: 10}
