@@ -25,6 +25,7 @@ recognised action reads as nothing (None), never as a guess.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from prosim.labels.text import ParsedTag, Sentence
@@ -61,7 +62,7 @@ _NUMBER_WORDS = {
 _NUM = (
     r"(half an?|"
     + "|".join(sorted((re.escape(w) for w in _NUMBER_WORDS), key=len, reverse=True))
-    + r"|\d+(?:\.\d+)?)(?:\s+and\s+a\s+half|\.5)?"
+    + r"|\d+(?:\.\d+)?)(?:\s+and\s+a\s+half)?"
 )
 _SEC = r"\s*(?:seconds?|secs?|s)\b"
 _APPROX = r"(?:(?:about|around|roughly|approximately|some|just\s+over|just\s+under|maybe)\s+)?"
@@ -72,16 +73,11 @@ _NUM_BARE = (
 
 
 def _number(text: str) -> float:
+    """Seconds of a number phrase: digits or words ("a couple of" = 2, "half a" = 0.5)."""
     t = " ".join(text.lower().split())
-    half = 0.0
-    for suffix in (" and a half",):
-        if t.endswith(suffix):
-            t, half = t[: -len(suffix)], 0.5
     if t.startswith("half a"):
         return 0.5
-    if t in _NUMBER_WORDS:
-        return _NUMBER_WORDS[t] + half
-    return float(t) + half
+    return _NUMBER_WORDS[t] if t in _NUMBER_WORDS else float(t)
 
 
 def _n(m: re.Match[str], group: int) -> float:
@@ -103,12 +99,15 @@ class _When:
     relative: bool = False
 
 
-def _time_rules(h: float) -> list[tuple[re.Pattern[str], object]]:
+_Rule = tuple[re.Pattern[str], Callable[[re.Match[str]], "_When"]]
+
+
+def _time_rules(h: float) -> list[_Rule]:
     """(pattern, maker(match) -> _When) in order; longer phrases first."""
     sec = _SEC
     num = _APPROX + _NUM
     bare = _APPROX + _NUM_BARE
-    rules: list[tuple[str, object]] = [
+    rules: list[tuple[str, Callable[[re.Match[str]], _When]]] = [
         (
             rf"\b(?:from|between)\s+(?:second\s+|t\s*=\s*)?{bare}(?:{sec})?\s+(?:to|and|until|till|through)\s+"
             rf"(?:second\s+|t\s*=\s*)?{bare}(?:{sec})?",
@@ -187,7 +186,7 @@ def _time_rules(h: float) -> list[tuple[re.Pattern[str], object]]:
     return [(re.compile(p, re.IGNORECASE), f) for p, f in rules]
 
 
-_RULES_CACHE: dict[float, list[tuple[re.Pattern[str], object]]] = {}
+_RULES_CACHE: dict[float, list[_Rule]] = {}
 
 
 def _find_time(clause: str, horizon: float) -> tuple[str, _When | None]:
@@ -199,7 +198,7 @@ def _find_time(clause: str, horizon: float) -> tuple[str, _When | None]:
         if m is None:
             continue
         if when is None:
-            when = make(m)  # type: ignore[operator]
+            when = make(m)
         clause = clause[: m.start()] + " " + clause[m.end() :]
     return " ".join(clause.split()), when
 
