@@ -433,10 +433,10 @@ def create_app(config: ServerConfig = ServerConfig()) -> Any:
         }
 
     def text_reading(reading: Any) -> list[dict[str, Any]] | None:
-        """Per sentence of the text, the tags the sentence grammar read from it (None = not read as tags: it
-        reaches the model through its text module only), from the Simulator's ``last_text_readings``;
-        None when the model does not read text through the grammar (``text.interpret``) or there is no
-        text."""
+        """Per sentence of the text, the tags the sentence grammar (or, with ``text.interpret: free``, the
+        free-wording reader) read from it (None = not read as tags: it reaches the model through its text
+        module only), from the Simulator's ``last_text_readings``; None when the model does not read text as
+        tags (``text.interpret: none``) or there is no text."""
         if reading is None:
             return None
         return [

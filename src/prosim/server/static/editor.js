@@ -408,7 +408,7 @@ async function init() {
 window.prosimEditor = { state, view, buildPrompts, selectAgent, loadScene, runRollout };
 init().catch((err) => setStatus(err.message, true));
 
-// which text sentences the model read as tags through the sentence grammar (the others reach it through its
+// which text sentences the model read as tags through the sentence grammar or the free-wording reader (the others reach it through its
 // text module only); empty when the model does not read text that way
 function textReadingNote(reading) {
   if (!reading || !reading.length) return "";
