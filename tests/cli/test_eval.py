@@ -206,6 +206,25 @@ def test_bad_arguments_are_one_line_errors(tmp_path: Path, capsys: pytest.Captur
     assert "fake.safetensors" in err
 
 
+def test_threads_sets_the_torch_threads_before_anything_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import torch
+
+    err = _err(
+        capsys,
+        ["eval", "--threads", "0", "--model", "idm", "--data", str(tmp_path), "--out", str(tmp_path / "o")],
+    )
+    assert "--threads" in err and ">= 1" in err
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        err = _err(capsys, ["eval", "--threads", "1", "--data", str(tmp_path), "--out", str(tmp_path / "o")])
+        assert "nothing to evaluate" in err and torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_help_lists_the_options(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as ex:
         main(["eval", "--help"])

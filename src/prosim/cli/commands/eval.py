@@ -173,6 +173,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="processes scoring realism in parallel with the rollouts (default 0: in-process)",
     )
     parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="torch CPU threads of this process (default: torch's, one per core); with several evaluations "
+        "on one machine give each its share, or they slow each other down many times over",
+    )
+    parser.add_argument(
         "--seed", type=int, default=0, help="seed of labels, prompt sampling and rollouts (default 0)"
     )
     parser.add_argument(
@@ -312,6 +320,12 @@ def run(args: argparse.Namespace) -> int:
         resolve_policy,
     )
 
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ConfigError(f"--threads must be >= 1, got {args.threads}", field="--threads")
+        import torch
+
+        torch.set_num_threads(int(args.threads))
     models = _models(args.model)
     if not args.data and not args.text_set and not args.scenarios:
         raise ConfigError(
