@@ -63,6 +63,11 @@ class SynthConfig:
         object.__setattr__(self, "kinds", tuple(NetworkKind(k) for k in self.kinds))
 
 
+def scenario_prefix(config: SynthConfig, job: int) -> str:
+    """``sumo-s{seed}-j{job:06d}-{kind}``: the scenario ids of job ``job`` are this plus ``-w{window}``."""
+    return f"sumo-s{config.seed}-j{job:06d}-{config.kinds[job % len(config.kinds)].value}"
+
+
 def job_scenes(config: SynthConfig, job: int) -> list[Scene]:
     """The scenes of job ``job`` (runs SUMO; deterministic in ``(config.seed, job)``)."""
     from prosim.synth.networks import build_network
@@ -108,7 +113,7 @@ def _run(
     lc_duration = float(rng.uniform(2.5, 4.5))
     recording = simulate(net, demand, sim_seed, config.record, lc_duration)
     smap = read_network(net.net_file, net.freeway)
-    prefix = f"sumo-s{config.seed}-j{job:06d}-{kind.value}"
+    prefix = scenario_prefix(config, job)
     source = f"sumo:{kind.value}/{net.variant}/seed={sim_seed}"
     return cut_scenes(recording, smap, net, config.record, rng, prefix, source)
 
@@ -257,7 +262,7 @@ def _check_resumable(stored_ids: Sequence[str | None], config: SynthConfig, out_
     """Raise unless every stored scene is the one ``config`` makes at its job (same seed and kinds)."""
     for sid in stored_ids:
         job = _job_of(sid)
-        want = f"sumo-s{config.seed}-j{job:06d}-{config.kinds[job % len(config.kinds)].value}-w"
+        want = scenario_prefix(config, job) + "-w"
         if not str(sid).startswith(want):
             raise ProsimError(
                 f"{out_dir} holds scene {sid!r}, but --seed {config.seed} with kinds "
