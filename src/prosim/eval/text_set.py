@@ -267,14 +267,11 @@ def template_text(entry: TextSetEntry, scene: Scene, seed: int, horizon: float) 
 def _read_tags(text: str, scene: Scene, horizon: float, free: bool) -> list[tuple[Any, ...]] | None:
     """The tag keys the sentence grammar (and with ``free`` the free-wording reader, for the sentences the
     grammar does not cover) reads from every line, or None when a line reads as nothing."""
-    from prosim.labels import parse_sentence
-    from prosim.labels.free_text import read_free_sentence
+    from prosim.labels.text import read_sentence
 
     got = []
     for line in text.splitlines():
-        parsed = parse_sentence(line, scene, horizon)
-        if parsed is None and free:
-            parsed = read_free_sentence(line, scene, horizon)
+        parsed = read_sentence(line, scene, horizon, free)
         if parsed is None:
             return None
         got += [t.key() for t in parsed.tags]

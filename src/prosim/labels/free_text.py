@@ -28,7 +28,7 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from prosim.labels.text import ParsedTag, Sentence
+from prosim.labels.text import ParsedTag, Sentence, ref_agent_id
 from prosim.prompts import AGENT_REF_PATTERN, ActionType, InteractionType
 from prosim.scene import Scene
 
@@ -206,6 +206,28 @@ def _find_time(clause: str, horizon: float) -> tuple[str, _When | None]:
 # ------------------------------------------------------------------------------------------ actions
 _NEG = r"(?<!\bnot\s)(?<!n't\s)(?<!\bnever\s)(?<!\bno\s)"
 
+
+def _lane_change(side: str) -> str:
+    """The pattern of a lane change to ``side`` ("left" / "right")."""
+    return (
+        r"\b(?:chang\w*|switch\w*|mov\w*|shift\w*|merg\w*|get|gets|go|goes|pull\w*|slid\w*|hop\w*|"
+        r"cross\w*|swerv\w*|steer\w*|drift\w*|ease\w*|nudg\w*)\s+(?:over\s+)?(?:in)?(?:to|into)?\s*(?:the\s+|a\s+)?"
+        rf"(?:lane\s+(?:on|to)\s+(?:its|their|the)\s+{side}|{side}(?:-hand)?\s+lane|lane\s+to\s+the\s+{side})"
+        rf"|\b{side}\s+lane\s+change\b|\blane\s+change\s+(?:to\s+the\s+)?{side}\b"
+        rf"|\bchang\w*\s+lanes?\s+(?:to\s+the\s+|to\s+its\s+|to\s+their\s+)?{side}\b"
+        rf"|\bmov\w*\s+(?:over\s+)?(?:one\s+lane\s+)?(?:to\s+the\s+)?{side}\b(?!\s+turn)"
+    )
+
+
+def _turn(side: str) -> str:
+    """The pattern of a turn to ``side`` ("left" / "right"); "<side> lane" is a lane change's."""
+    return (
+        r"\b(?:turn\w*|hang\w*|tak\w*|took|mak\w*|made|go\w*|went|swing\w*|head\w*|bear\w*|veer\w*|do\w*)\s+"
+        rf"(?:a\s+|the\s+)?(?:next\s+|first\s+|second\s+)?(?:sharp\s+|hard\s+|wide\s+)?{side}\b(?!\s*-?\s*lane)"
+        rf"|\b{side}(?:-hand)?\s+turn\b|\bturn\w*\s+(?:to\s+)?(?:the\s+)?{side}\b"
+    )
+
+
 # (tag, pattern), most specific first; a span matched by one tag is not read again by a later one
 _ACTION_RULES: tuple[tuple[ActionType, str], ...] = (
     (
@@ -216,36 +238,10 @@ _ACTION_RULES: tuple[tuple[ActionType, str], ...] = (
         r"|(?:\bnot|n't|\bnever|\bwithout|\bno)\s+(?:\w+\s+){0,2}(?:chang\w*|switch\w*|leav\w*)\s+(?:its\s+|their\s+|the\s+)?lanes?\b"
         r"|\bno\s+lane\s+changes?\b|\blane[- ]keeping\b",
     ),
-    (
-        _A.LEFT_LANE_CHANGE,
-        r"\b(?:chang\w*|switch\w*|mov\w*|shift\w*|merg\w*|get|gets|go|goes|pull\w*|slid\w*|hop\w*|"
-        r"cross\w*|swerv\w*|steer\w*|drift\w*|ease\w*|nudg\w*)\s+(?:over\s+)?(?:in)?(?:to|into)?\s*(?:the\s+|a\s+)?"
-        r"(?:lane\s+(?:on|to)\s+(?:its|their|the)\s+left|left(?:-hand)?\s+lane|lane\s+to\s+the\s+left)"
-        r"|\bleft\s+lane\s+change\b|\blane\s+change\s+(?:to\s+the\s+)?left\b"
-        r"|\bchang\w*\s+lanes?\s+(?:to\s+the\s+|to\s+its\s+|to\s+their\s+)?left\b"
-        r"|\bmov\w*\s+(?:over\s+)?(?:one\s+lane\s+)?(?:to\s+the\s+)?left\b(?!\s+turn)",
-    ),
-    (
-        _A.RIGHT_LANE_CHANGE,
-        r"\b(?:chang\w*|switch\w*|mov\w*|shift\w*|merg\w*|get|gets|go|goes|pull\w*|slid\w*|hop\w*|"
-        r"cross\w*|swerv\w*|steer\w*|drift\w*|ease\w*|nudg\w*)\s+(?:over\s+)?(?:in)?(?:to|into)?\s*(?:the\s+|a\s+)?"
-        r"(?:lane\s+(?:on|to)\s+(?:its|their|the)\s+right|right(?:-hand)?\s+lane|lane\s+to\s+the\s+right)"
-        r"|\bright\s+lane\s+change\b|\blane\s+change\s+(?:to\s+the\s+)?right\b"
-        r"|\bchang\w*\s+lanes?\s+(?:to\s+the\s+|to\s+its\s+|to\s+their\s+)?right\b"
-        r"|\bmov\w*\s+(?:over\s+)?(?:one\s+lane\s+)?(?:to\s+the\s+)?right\b(?!\s+turn)",
-    ),
-    (
-        _A.LEFT_TURN,
-        r"\b(?:turn\w*|hang\w*|tak\w*|took|mak\w*|made|go\w*|went|swing\w*|head\w*|bear\w*|veer\w*|do\w*)\s+"
-        r"(?:a\s+|the\s+)?(?:next\s+|first\s+|second\s+)?(?:sharp\s+|hard\s+|wide\s+)?left\b(?!\s*-?\s*lane)"
-        r"|\bleft(?:-hand)?\s+turn\b|\bturn\w*\s+(?:to\s+)?(?:the\s+)?left\b",
-    ),
-    (
-        _A.RIGHT_TURN,
-        r"\b(?:turn\w*|hang\w*|tak\w*|took|mak\w*|made|go\w*|went|swing\w*|head\w*|bear\w*|veer\w*|do\w*)\s+"
-        r"(?:a\s+|the\s+)?(?:next\s+|first\s+|second\s+)?(?:sharp\s+|hard\s+|wide\s+)?right\b(?!\s*-?\s*lane)"
-        r"|\bright(?:-hand)?\s+turn\b|\bturn\w*\s+(?:to\s+)?(?:the\s+)?right\b",
-    ),
+    (_A.LEFT_LANE_CHANGE, _lane_change("left")),
+    (_A.RIGHT_LANE_CHANGE, _lane_change("right")),
+    (_A.LEFT_TURN, _turn("left")),
+    (_A.RIGHT_TURN, _turn("right")),
     (_A.STRAIGHT, rf"{_NEG}\b(?:straight|without\s+turning|not\s+turn\w*|no\s+turns?)\b"),
     (
         _A.PARKED,
@@ -332,6 +328,7 @@ _PASSIVE_TAG = {
     "tailed": _I.FOLLOWING,
     "overtaken": _I.BYPASSING,
     "passed": _I.BYPASSING,
+    "yielded to": _I.YIELDING,
 }
 
 # ------------------------------------------------------------------------------------------ clauses
@@ -350,6 +347,7 @@ _NEW_SUBJECT = re.compile(
 _BEFORE_GERUND = re.compile(r"\s+before\s+(?=\w+ing\b)", re.IGNORECASE)
 _AFTER_GERUND = re.compile(r"^(.*?)\s+after\s+(\w+ing\b.*)$", re.IGNORECASE)
 _LEADING_AFTER = re.compile(r"^\s*after\s+(\w+ing\b.*?),\s*(.*)$", re.IGNORECASE)
+_AGENT_PLACEHOLDER = re.compile(r"\bR\d+\b")
 _ONLY_REFS = re.compile(r"^\s*(?:(?:both\s+|the\s+\w+\s+)?R\d+\s*,?\s*)+$", re.IGNORECASE)
 
 
@@ -371,16 +369,12 @@ def _placeholders(text: str, scene: Scene) -> tuple[str, list[str]] | None:
     out: list[str] = []
     last = 0
     for m in AGENT_REF_PATTERN.finditer(text):
-        if m.group(2):
-            aid = scene.sdc_id
-        else:
-            i = int(m.group(1))
-            if i >= scene.num_agents:
-                return None
-            aid = scene.agents.ids[i]
+        aid = ref_agent_id(m, scene)
+        if aid is None:
+            return None
         out.append(text[last : m.start()])
         out.append(f" R{len(ids)} ")
-        ids.append(str(aid))
+        ids.append(aid)
         last = m.end()
     out.append(text[last:])
     return " ".join("".join(out).split()), ids
@@ -396,7 +390,7 @@ def _clauses(text: str) -> list[str]:
     for p in parts:
         for q in _BEFORE_GERUND.split(p):  # "slow down before turning left": in that order
             am = _AFTER_GERUND.match(q)  # "turn left after slowing down": the other order
-            if am and not re.search(r"\bR\d+\b", am.group(2)):
+            if am and not _AGENT_PLACEHOLDER.search(am.group(2)):
                 out.extend([am.group(2), am.group(1)])
             else:
                 segs = [s for s in _NEW_SUBJECT.split(q) if s and s.strip(" ,;")]
@@ -412,17 +406,14 @@ def _clauses(text: str) -> list[str]:
 def _comma_list(clause: str) -> list[str]:
     """ "slows a little, waits, and sets off" -> its parts, where every part states an action."""
     parts = [p for p in re.split(r"\s*,\s*(?:and\s+)?", clause) if p.strip()]
-    if (
-        len(parts) > 1
-        and all(_actions(re.sub(r"\bR\d+\b", " ", p)) for p in parts[1:])
-        and _actions(parts[0])
-    ):
+    if len(parts) > 1 and all(_actions(p) for p in parts):
         return parts
     return [clause]
 
 
 def _actions(clause: str) -> list[tuple[int, ActionType]]:
     """``(position, tag)`` of the actions a clause states, in order of position; each span read once."""
+    clause = _AGENT_PLACEHOLDER.sub(lambda m: " " * len(m.group()), clause)  # agents state no action
     taken: list[tuple[int, int]] = []
     found: list[tuple[int, ActionType]] = []
     for tag, pat in _ACTION_RES:
@@ -449,8 +440,7 @@ def _interactions(clause: str) -> list[tuple[int, InteractionType, int, bool]]:
     out: list[tuple[int, InteractionType, int, bool]] = []
     taken: list[tuple[int, int]] = []
     for m in _PASSIVE.finditer(clause):
-        word = m.group(1).lower()
-        tag = _I.YIELDING if word.startswith("yielded") else _PASSIVE_TAG[word]
+        tag = _PASSIVE_TAG[" ".join(m.group(1).lower().split())]
         out.append((m.start(), tag, int(m.group(2)[1:]), True))
         taken.append(m.span())
     for tag, pat in _INTERACTION_RES:
@@ -479,10 +469,10 @@ def _read_clauses(s: str, h: float) -> list[_Clause]:
     for clause in _clauses(s):
         rest, when = _find_time(clause, h)
         inter = _interactions(rest)
-        acts = [t for _, t in _actions(re.sub(r"\bR\d+\b", " ", rest))]
+        acts = [t for _, t in _actions(rest)]
         first_verb = min([p for p, *_ in inter] + [len(rest)])
         objects = {o for _, _, o, passive in inter if not passive}
-        lead = [int(x[1:]) for x in re.findall(r"\bR\d+\b", rest[:first_verb])]
+        lead = [int(x[1:]) for x in _AGENT_PLACEHOLDER.findall(rest[:first_verb])]
         lead = [r for r in dict.fromkeys(lead) if r not in objects]
         if not inter and not acts:
             if when is not None and pending is None:

@@ -405,16 +405,22 @@ _SUBJECT = re.compile(
 _TRANSITION_SPLIT = re.compile(r",\s*then\s+|\s+and then\s+|,\s*after which it\s+|,\s*and after that\s+")
 
 
+def ref_agent_id(ref: re.Match[str], scene: Scene) -> str | None:
+    """The scene agent id an :data:`~prosim.prompts.AGENT_REF_PATTERN` match names (``<A{i}>`` =
+    ``scene.agents.ids[i]``, ``<ego>`` = the SDC), or None for an index the scene does not have."""
+    if ref.group(2):
+        return str(scene.sdc_id)
+    i = int(ref.group(1))
+    return str(scene.agents.ids[i]) if i < scene.num_agents else None
+
+
 def _resolve_refs(text: str, scene: Scene) -> list[str] | None:
     out = []
     for m in AGENT_REF_PATTERN.finditer(text):
-        if m.group(2):
-            out.append(scene.sdc_id)
-        else:
-            i = int(m.group(1))
-            if i >= scene.num_agents:
-                return None
-            out.append(scene.agents.ids[i])
+        aid = ref_agent_id(m, scene)
+        if aid is None:
+            return None
+        out.append(aid)
     return out
 
 
@@ -877,10 +883,25 @@ def parse_sentence(text: str, scene: Scene, horizon: float = 8.0) -> Sentence | 
     return Sentence(text, "action", tuple(tags))
 
 
-def parse_text(text: str, scene: Scene, horizon: float = 8.0) -> list[tuple[str, Sentence | None]]:
-    """Parse every line of ``text``: ``(line, parsed or None)``."""
+def read_sentence(text: str, scene: Scene, horizon: float = 8.0, free: bool = False) -> Sentence | None:
+    """:func:`parse_sentence`, and with ``free`` :func:`prosim.labels.free_text.read_free_sentence` for a
+    sentence the grammar does not cover."""
+    parsed = parse_sentence(text, scene, horizon)
+    if parsed is None and free:
+        from prosim.labels.free_text import read_free_sentence
+
+        parsed = read_free_sentence(clean_sentence(text), scene, horizon)
+    return parsed
+
+
+def parse_text(
+    text: str, scene: Scene, horizon: float = 8.0, free: bool = False
+) -> list[tuple[str, Sentence | None]]:
+    """Read every line of ``text`` (:func:`read_sentence`): ``(line, read or None)``."""
     return [
-        (line, parse_sentence(line, scene, horizon)) for line in text.splitlines() if clean_sentence(line)
+        (line, read_sentence(line, scene, horizon, free))
+        for line in text.splitlines()
+        if clean_sentence(line)
     ]
 
 
@@ -933,14 +954,7 @@ def interpret_text(
 
     if not prompts.text:
         return prompts, TextReading(free=free)
-    parsed_lines = parse_text(prompts.text, scene, horizon)
-    if free:
-        from prosim.labels.free_text import read_free_sentence
-
-        parsed_lines = [
-            (line, s if s is not None else read_free_sentence(clean_sentence(line), scene, horizon))
-            for line, s in parsed_lines
-        ]
+    parsed_lines = parse_text(prompts.text, scene, horizon, free)
     reading = tuple(
         (line, s.tags if s is not None and s.kind != "scene" and s.tags else None) for line, s in parsed_lines
     )
