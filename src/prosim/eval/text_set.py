@@ -291,16 +291,18 @@ def _entry_tags(entry: TextSetEntry) -> list[tuple[Any, ...]]:
     return want
 
 
-def _same_tags(text: str, entry: TextSetEntry, scene: Scene, horizon: float, free: bool = False) -> bool:
-    """Whether ``text`` reads back to exactly the entry's tags (agents and times to 0.1 s)."""
-    got = _read_tags(text, scene, horizon, free)
-    return got is not None and sorted(got) == sorted(_entry_tags(entry))
+def _same_tags(text: str, entry: TextSetEntry, scene: Scene, horizon: float) -> bool:
+    """Whether the sentence grammar reads ``text`` back to exactly the entry's tags (agents and times to 0.1 s)."""
+    return _read_back(text, entry, scene, horizon, free=False)[0]
 
 
-def _same_tag_agents(text: str, entry: TextSetEntry, scene: Scene, horizon: float, free: bool) -> bool:
-    """Whether ``text`` reads back to the entry's tags and agents, whatever their times."""
-    got = _read_tags(text, scene, horizon, free)
-    return got is not None and sorted(g[:2] for g in got) == sorted(w[:2] for w in _entry_tags(entry))
+def _read_back(text: str, entry: TextSetEntry, scene: Scene, horizon: float, free: bool) -> tuple[bool, bool]:
+    """Whether ``text`` reads back to exactly the entry's tags, and to its tags and agents whatever their
+    times."""
+    got, want = _read_tags(text, scene, horizon, free), _entry_tags(entry)
+    if got is None:
+        return False, False
+    return sorted(got) == sorted(want), sorted(g[:2] for g in got) == sorted(w[:2] for w in want)
 
 
 def _text_module(policy: Any) -> Any:
@@ -434,8 +436,8 @@ def evaluate_text_set(
                     per[e.id][cond] = res
             for e in chunk:
                 per[e.id]["grammar_reads_free"] = _same_tags(e.text, e, scene, horizon)
-                per[e.id]["reader_reads_free"] = _same_tags(e.text, e, scene, horizon, free=True)
-                per[e.id]["reader_reads_free_tags"] = _same_tag_agents(e.text, e, scene, horizon, free=True)
+                exact, tags = _read_back(e.text, e, scene, horizon, free=True)
+                per[e.id]["reader_reads_free"], per[e.id]["reader_reads_free_tags"] = exact, tags
                 results.append(per[e.id])
     if missing:
         notes.append(
