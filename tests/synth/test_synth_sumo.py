@@ -136,3 +136,55 @@ def test_map_conversion_of_a_signalised_intersection(tmp_path: Path) -> None:
     edge = max((f[2] for f in smap.features if f[1] == MapFeatureKind.ROAD_EDGE), key=len)
     x, y = edge[:, 0], edge[:, 1]
     assert 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)) > 0
+
+
+def _manoeuvres(scenes) -> tuple[int, int]:  # type: ignore[no-untyped-def]
+    """Among the tracks to predict (the agents training supervises and prompts): (vehicles that lose
+    > 4.5 m/s within 1 s of the future, pedestrians whose median future speed is > 2 m/s)."""
+    hard, jog = 0, 0
+    for s in scenes:
+        a, cur = s.agents, s.current_index
+        speed = np.linalg.norm(a.velocity, axis=-1)
+        for k in s.tracks_to_predict:
+            sp = speed[k, cur:][a.valid[k, cur:]]
+            if sp.size < 30:
+                continue
+            if a.types[k] == AgentType.VEHICLE and (sp[:-10] - sp[10:]).max() > 4.5:
+                hard += 1
+            elif a.types[k] == AgentType.PEDESTRIAN and np.median(sp) > 2.0:
+                jog += 1
+    return hard, jog
+
+
+def test_events_add_hard_stops_and_joggers_and_keep_the_plain_corpus(tmp_path: Path) -> None:
+    from prosim.errors import ProsimError
+    from prosim.io.cache import NativeDataset
+    from prosim.synth.generate import SynthConfig, synthesize
+    from prosim.synth.record import EventConfig
+
+    _synth(tmp_path / "ev", "--n", "12", "--seed", "21", "--events", "--workers", "2")
+    _synth(tmp_path / "plain", "--n", "12", "--seed", "21", "--workers", "2")
+    ev, plain = NativeDataset(tmp_path / "ev"), NativeDataset(tmp_path / "plain")
+    assert all(str(i).endswith(f"-events-w{str(i)[-1]}") for i in ev.scenario_ids)
+    ev_scenes = [ev.load(i) for i in range(len(ev))]
+    plain_scenes = [plain.load(i) for i in range(len(plain))]
+    (hard_ev, jog_ev), (hard_plain, jog_plain) = _manoeuvres(ev_scenes), _manoeuvres(plain_scenes)
+    assert hard_ev >= 3 * max(hard_plain, 1) and jog_ev >= 3 and jog_plain == 0, (
+        hard_ev,
+        hard_plain,
+        jog_ev,
+        jog_plain,
+    )
+    # no vehicle is stopped dead (SUMO's emergency stop after a scripted hard stop ends the track instead)
+    from prosim.synth.record import MAX_VEHICLE_DECEL
+    from prosim.synth.stats import corpus_stats
+
+    assert corpus_stats(ev_scenes).accel_range[0] >= -MAX_VEHICLE_DECEL
+    # the plain corpus stays deterministic (events draw from a random stream of their own)
+    again = synthesize(4, SynthConfig(seed=21))
+    assert [s.scenario_id for s in again] == plain.scenario_ids[:4]
+    assert np.array_equal(again[0].agents.position, plain_scenes[0].agents.position)
+    with pytest.raises(ProsimError, match="events.brake_decel"):
+        EventConfig(brake_decel=(8.0, 4.0))
+    with pytest.raises(ProsimError, match="events.joggers"):
+        EventConfig(joggers=-1)

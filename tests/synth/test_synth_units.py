@@ -131,3 +131,24 @@ def test_importing_synth_does_not_import_sumo() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_a_vehicle_stopped_dead_in_one_step_ends_its_track_there():
+    from prosim.synth.record import end_at_impossible_stops
+
+    dt = 0.1
+    speed = np.array(
+        [
+            [9.0, 8.1, 7.2, 0.0, 0.0, 0.0],  # 72 m/s^2 in one step: SUMO's emergency stop
+            [9.0, 8.1, 7.2, 6.3, 5.4, 4.5],  # 9 m/s^2: SUMO's emergency deceleration, kept
+            [2.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # a pedestrian stopping: kept
+            [9.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # absent when the speed "drops": kept
+        ]
+    )
+    present = np.ones_like(speed, bool)
+    present[3, 1] = False
+    types = np.array([AgentType.VEHICLE, AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.VEHICLE], np.int8)
+    out = end_at_impossible_stops(types, speed, present, dt)
+    assert out[0].tolist() == [True, True, True, False, False, False]
+    assert np.array_equal(out[1:], present[1:])
+    assert end_at_impossible_stops(types, speed[1:2].repeat(4, 0), present, dt) is present

@@ -26,7 +26,7 @@ import numpy as np
 from prosim.errors import ProsimError
 from prosim.scene import Scene
 from prosim.synth.networks import Network, NetworkKind
-from prosim.synth.record import RecordConfig
+from prosim.synth.record import EventConfig, RecordConfig
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +45,10 @@ class SynthConfig:
             moving car passes a network centre).
         tmp_dir: parent of the per-job temporary directories (default: the system's).
         keep_files: keep each job's SUMO files (for debugging).
+        events: scripted manoeuvres (hard stops, brisk lane changes, joggers) injected into each
+            simulation (:class:`EventConfig`); None: plain SUMO driving. Event corpora have their own
+            scenario ids (``...-{kind}-events-w{window}``) and draw the events from their own random
+            stream, so the plain corpus of a seed is unchanged.
     """
 
     seed: int = 0
@@ -53,6 +57,7 @@ class SynthConfig:
     attempts: int = 3
     tmp_dir: str | None = None
     keep_files: bool = False
+    events: EventConfig | None = None
 
     def __post_init__(self) -> None:
         if not self.kinds:
@@ -64,8 +69,9 @@ class SynthConfig:
 
 
 def scenario_prefix(config: SynthConfig, job: int) -> str:
-    """``sumo-s{seed}-j{job:06d}-{kind}``: the scenario ids of job ``job`` are this plus ``-w{window}``."""
-    return f"sumo-s{config.seed}-j{job:06d}-{config.kinds[job % len(config.kinds)].value}"
+    """``sumo-s{seed}-j{job:06d}-{kind}`` (``-events`` added with events): job ``job``'s ids are this plus ``-w{window}``."""
+    events = "-events" if config.events is not None else ""
+    return f"sumo-s{config.seed}-j{job:06d}-{config.kinds[job % len(config.kinds)].value}{events}"
 
 
 def job_scenes(config: SynthConfig, job: int) -> list[Scene]:
@@ -111,7 +117,11 @@ def _run(
 
     demand = build_demand(net, rng, work, sim_seed, config.record.end_s)
     lc_duration = float(rng.uniform(2.5, 4.5))
-    recording = simulate(net, demand, sim_seed, config.record, lc_duration)
+    event_rng = None
+    if config.events is not None:  # a stream of its own: the draws of the plain corpus stay as they are
+        event_rng = np.random.default_rng([sim_seed, 0xE7E7])
+        lc_duration = float(event_rng.uniform(*config.events.lc_duration))
+    recording = simulate(net, demand, sim_seed, config.record, lc_duration, config.events, event_rng)
     smap = read_network(net.net_file, net.freeway)
     prefix = scenario_prefix(config, job)
     source = f"sumo:{kind.value}/{net.variant}/seed={sim_seed}"
@@ -266,7 +276,8 @@ def _check_resumable(stored_ids: Sequence[str | None], config: SynthConfig, out_
         if not str(sid).startswith(want):
             raise ProsimError(
                 f"{out_dir} holds scene {sid!r}, but --seed {config.seed} with kinds "
-                f"{[k.value for k in config.kinds]} makes '{want}N' at job {job}; resume with the "
+                f"{[k.value for k in config.kinds]}{' and --events' if config.events else ''} makes "
+                f"'{want}N' at job {job}; resume with the "
                 "arguments that wrote it, or write to a new directory",
                 path=out_dir,
             )

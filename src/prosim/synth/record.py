@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 
@@ -97,6 +99,219 @@ class RecordConfig:
         return self.warmup_s + self.record_steps * self.dt + 1.0
 
 
+@dataclass(frozen=True)
+class EventConfig:
+    """Scripted manoeuvres injected into a SUMO simulation (``prosim synth --events``).
+
+    SUMO's drivers brake gently, change lanes over the whole ``--lanechange.duration`` and walk at about
+    1.3 m/s, so a corpus of plain SUMO logs holds almost no hard stop, brisk lane change or jogging
+    pedestrian; the behaviour a triggered prompt of an AV test asks for (``examples/scenarios``). With
+    events, each recorded window gets, at random steps of its future part, these manoeuvres by agents
+    near the window's network centre (the recording's SDC is chosen there):
+
+    Attributes:
+        brakes: hard stops per window: a vehicle faster than ``brake_min_speed`` brakes to a stand at a
+            deceleration drawn from ``brake_decel`` (m/s^2), holds still for ``hold_s`` seconds and drives
+            on (most holds outlast the window: the log then ends at the stop, so its labelled goal is the
+            stop point, as a triggered "brake to a stop here" prompt asks). Its followers see the raised
+            deceleration (SUMO's car-following model accounts for it).
+        brake_decel: (low, high) m/s^2. brake_min_speed: m/s. hold_s: (low, high) seconds.
+        lane_changes: lane changes per window requested of a vehicle on a multi-lane road (to a
+            neighbouring lane; SUMO performs it when the gap is safe).
+        lc_duration: (low, high) seconds: the simulation's lane-change duration is drawn from this range
+            instead of the plain corpus's 2.5-4.5 s (sublane models: the vehicle's lateral speed is raised
+            so that a 3.2 m lane takes as long).
+        joggers: pedestrians per window whose walking speed is raised to one drawn from ``jog_speed``.
+        jog_speed: (low, high) m/s.
+        radius: metres from the window's centre within which agents are picked (the SDC is chosen within
+            45 m of it, and an agent of a manoeuvre in the window's future is made a track to predict, ahead
+            of the others, when it is within the usual 60 m of the SDC).
+        first_step, last_step: the steps after the window's current step between which events start.
+    """
+
+    brakes: int = 3
+    brake_decel: tuple[float, float] = (4.5, 8.0)
+    brake_min_speed: float = 5.0
+    hold_s: tuple[float, float] = (2.0, 10.0)
+    lane_changes: int = 2
+    lc_duration: tuple[float, float] = (1.2, 2.5)
+    joggers: int = 2
+    jog_speed: tuple[float, float] = (2.0, 3.5)
+    radius: float = 40.0
+    first_step: int = 5
+    last_step: int = 45
+
+    def __post_init__(self) -> None:
+        for name in ("brake_decel", "hold_s", "lc_duration", "jog_speed"):
+            lo, hi = getattr(self, name)
+            if not 0.0 < lo <= hi:
+                raise ProsimError(
+                    f"events.{name} must be (low, high) with 0 < low <= high, got ({lo}, {hi})",
+                    field=f"events.{name}",
+                )
+        for name in ("brakes", "lane_changes", "joggers"):
+            if getattr(self, name) < 0:
+                raise ProsimError(
+                    f"events.{name} (manoeuvres per window) must be >= 0, got {getattr(self, name)}",
+                    field=f"events.{name}",
+                )
+        if not self.radius > 0.0 or not self.brake_min_speed >= 0.0:
+            raise ProsimError(
+                f"events: expected radius > 0 and brake_min_speed >= 0, got {self.radius}, {self.brake_min_speed}",
+                field="events.radius" if not self.radius > 0.0 else "events.brake_min_speed",
+            )
+        if not 0 <= self.first_step <= self.last_step:
+            raise ProsimError(
+                f"events: expected 0 <= first_step <= last_step, got {self.first_step}, {self.last_step}",
+                field="events.first_step",
+            )
+
+
+@dataclass
+class _Event:
+    step: int  # recording step at which it starts
+    kind: Literal["brake", "lane", "jog"]
+    centre: np.ndarray
+    value: float  # deceleration m/s^2 | lane-change direction draw | walking speed m/s
+    hold_steps: int = 0
+
+
+class _EventDriver:
+    """Applies :class:`EventConfig` manoeuvres during :func:`simulate`'s recording loop (libsumo calls)."""
+
+    def __init__(
+        self,
+        events: EventConfig,
+        config: RecordConfig,
+        centres: np.ndarray,
+        rng: np.random.Generator,
+        sublane: bool,
+        lc_duration: float,
+    ):
+        self.cfg = events
+        self.sublane, self.lc_duration = sublane, lc_duration
+        self.rng = rng
+        self.dt = config.dt
+        self.pending: list[_Event] = []
+        cur = config.history_steps - 1
+        for w in range(config.windows):
+            centre = np.asarray(centres[w % len(centres)], dtype=np.float64)
+            base = w * config.stride_steps + cur
+            kinds: tuple[tuple[Literal["brake", "lane", "jog"], int], ...] = (
+                ("brake", events.brakes),
+                ("lane", events.lane_changes),
+                ("jog", events.joggers),
+            )
+            for kind, count in kinds:
+                for _ in range(count):
+                    step = base + int(rng.integers(events.first_step, events.last_step + 1))
+                    if kind == "brake":
+                        value = float(rng.uniform(*events.brake_decel))
+                        hold = int(round(rng.uniform(*events.hold_s) / config.dt))
+                    elif kind == "jog":
+                        value, hold = float(rng.uniform(*events.jog_speed)), 0
+                    else:
+                        value, hold = float(rng.uniform()), 0
+                    self.pending.append(_Event(step, kind, centre, value, hold))
+        self.pending.sort(key=lambda e: e.step)
+        self.releases: list[tuple[int, str, float]] = []  # (step, vehicle, decel to restore)
+        self.busy: set[str] = set()
+        self.applied: list[tuple[str, int]] = []  # (agent id as recorded, step)
+        self.position_var = 0
+
+    def _pick(
+        self,
+        results: dict[str, dict[int, Any]],
+        centre: np.ndarray,
+        ok: Callable[[str, dict[int, Any]], bool],
+    ) -> str | None:
+        """A random agent of ``results`` (subscription results) within ``radius`` of ``centre`` passing ``ok``."""
+        cand = []
+        for sid, r in results.items():
+            if sid in self.busy:
+                continue
+            x, y = r[self.position_var]
+            if math.hypot(x - centre[0], y - centre[1]) <= self.cfg.radius and ok(sid, r):
+                cand.append(sid)
+        if not cand:
+            return None
+        return sorted(cand)[int(self.rng.integers(0, len(cand)))]
+
+    def step(
+        self, ls: Any, step: int, vehicles: dict[str, dict[int, Any]], persons: dict[str, dict[int, Any]]
+    ) -> None:
+        """Release the brakes that are due and start the events due at recording step ``step``."""
+        tc = ls.constants
+        self.position_var = tc.VAR_POSITION
+        while self.releases and self.releases[0][0] <= step:
+            _, vid, decel = self.releases.pop(0)
+            try:
+                ls.vehicle.setSpeed(vid, -1.0)
+                ls.vehicle.setDecel(vid, decel)
+            except Exception:  # the vehicle left the network meanwhile
+                pass
+        while self.pending and self.pending[0].step <= step:
+            ev = self.pending.pop(0)
+            try:
+                self._apply(ls, tc, ev, step, vehicles, persons)
+            except Exception as err:  # libsumo's TraCIException: a refused request is not an error here
+                log.debug("event %s at step %d not applied: %s", ev.kind, step, err)
+
+    def _apply(
+        self,
+        ls: Any,
+        tc: Any,
+        ev: _Event,
+        step: int,
+        vehicles: dict[str, dict[int, Any]],
+        persons: dict[str, dict[int, Any]],
+    ) -> None:
+        if ev.kind == "jog":
+            pid = self._pick(persons, ev.centre, lambda sid, r: True)
+            if pid is not None:
+                ls.person.setSpeed(pid, ev.value)
+                self.busy.add(pid)
+                self.applied.append(("p:" + pid, step))
+            return
+        if ev.kind == "brake":
+            vid = self._pick(
+                vehicles,
+                ev.centre,
+                lambda sid, r: (
+                    r[tc.VAR_SPEED] >= self.cfg.brake_min_speed
+                    and not ls.vehicle.getRoadID(sid).startswith(":")
+                ),
+            )
+            if vid is None:
+                return
+            decel = float(ls.vehicle.getDecel(vid))
+            ls.vehicle.setDecel(vid, max(decel, ev.value))
+            ls.vehicle.setEmergencyDecel(vid, max(float(ls.vehicle.getEmergencyDecel(vid)), ev.value + 1.0))
+            ls.vehicle.setSpeed(vid, 0.0)
+            stop_steps = int(math.ceil(vehicles[vid][tc.VAR_SPEED] / ev.value / self.dt))
+            self.releases.append((step + stop_steps + ev.hold_steps, vid, decel))
+            self.releases.sort()
+            self.busy.add(vid)
+            self.applied.append((vid, step))
+            return
+
+        def multi_lane(sid: str, r: dict[int, Any]) -> bool:
+            road = ls.vehicle.getRoadID(sid)
+            return r[tc.VAR_SPEED] >= 3.0 and not road.startswith(":") and ls.edge.getLaneNumber(road) > 1
+
+        vid = self._pick(vehicles, ev.centre, multi_lane)
+        if vid is None:
+            return
+        lanes = ls.edge.getLaneNumber(ls.vehicle.getRoadID(vid))
+        idx = ls.vehicle.getLaneIndex(vid)
+        target = idx + (1 if (ev.value < 0.5 and idx + 1 < lanes) or idx == 0 else -1)
+        if self.sublane:
+            ls.vehicle.setMaxSpeedLat(vid, 3.2 / self.lc_duration)
+        ls.vehicle.changeLane(vid, target, 3.0)
+        self.busy.add(vid)
+        self.applied.append((vid, step))
+
+
 @dataclass
 class Recording:
     """Raw tracks of a simulation, network frame.
@@ -107,6 +322,7 @@ class Recording:
         speed: ``[N, S]`` m/s. lat_speed: ``[N, S]`` m/s to the left (sublane; diagnostics only).
         size: ``[N, 3]`` (length, width, height) metres.
         present: ``[N, S]`` bool. tls: id -> ``[S, links]`` uint8 SUMO state characters.
+        events: ``(agent id, recording step)`` of each scripted manoeuvre applied (:class:`EventConfig`).
     """
 
     ids: list[str]
@@ -119,6 +335,7 @@ class Recording:
     size: np.ndarray
     present: np.ndarray
     tls: dict[str, np.ndarray]
+    events: tuple[tuple[str, int], ...] = ()
 
 
 def _sumo_args(net: Network, demand: Demand, seed: int, end: float, lc_duration: float) -> list[str]:
@@ -168,8 +385,20 @@ def _sumo_args(net: Network, demand: Demand, seed: int, end: float, lc_duration:
     return args
 
 
-def simulate(net: Network, demand: Demand, seed: int, config: RecordConfig, lc_duration: float) -> Recording:
-    """Run SUMO for ``config.end_s`` seconds and record the last ``config.record_steps`` steps."""
+def simulate(
+    net: Network,
+    demand: Demand,
+    seed: int,
+    config: RecordConfig,
+    lc_duration: float,
+    events: EventConfig | None = None,
+    event_rng: np.random.Generator | None = None,
+) -> Recording:
+    """Run SUMO for ``config.end_s`` seconds and record the last ``config.record_steps`` steps.
+
+    ``events`` (with its own ``event_rng``) injects scripted manoeuvres during the recording
+    (:class:`EventConfig`).
+    """
     ls = libsumo()
     tc = ls.constants
     vvars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SPEED_LAT, tc.VAR_TYPE]
@@ -183,6 +412,11 @@ def simulate(net: Network, demand: Demand, seed: int, config: RecordConfig, lc_d
     rec: list[tuple[int, int, float, float, float, float, float]] = []
     tls_ids = list(ls.trafficlight.getIDList())
     tls_states: dict[str, list[str]] = {t: [] for t in tls_ids}
+    driver = None
+    if events is not None:
+        driver = _EventDriver(
+            events, config, net.centres, event_rng or np.random.default_rng(seed), demand.sublane, lc_duration
+        )
     try:
         ls.simulationStep(config.warmup_s)
         for vid in ls.vehicle.getIDList():
@@ -211,6 +445,10 @@ def simulate(net: Network, demand: Demand, seed: int, config: RecordConfig, lc_d
                     )
             for t in tls_ids:
                 tls_states[t].append(ls.trafficlight.getRedYellowGreenState(t))
+            if driver is not None:
+                driver.step(
+                    ls, step, ls.vehicle.getAllSubscriptionResults(), ls.person.getAllSubscriptionResults()
+                )
         type_info = {}
         for tid in sorted(set(vtype_of)):
             type_info[tid] = (
@@ -260,7 +498,29 @@ def simulate(net: Network, demand: Demand, seed: int, config: RecordConfig, lc_d
         tls[t] = np.frombuffer(
             "".join(x.ljust(width, "O") for x in states).encode("ascii"), dtype=np.uint8
         ).reshape(len(states), width)
-    return Recording(ids, types, vclass, front, angle, speed, lat, size, present, tls)
+    applied = tuple(driver.applied) if driver is not None else ()
+    present = end_at_impossible_stops(types, speed, present, config.dt)
+    return Recording(ids, types, vclass, front, angle, speed, lat, size, present, tls, applied)
+
+
+#: m/s^2: a vehicle whose speed drops faster than this within one step has been stopped dead by SUMO (its
+#: emergency stop when even ``emergencyDecel``, 9 m/s^2 here, cannot avoid a conflict; seen after scripted
+#: hard stops: 7 -> 0 m/s in 0.1 s), which no real vehicle does.
+MAX_VEHICLE_DECEL = 12.0
+
+
+def end_at_impossible_stops(
+    types: np.ndarray, speed: np.ndarray, present: np.ndarray, dt: float, limit: float = MAX_VEHICLE_DECEL
+) -> np.ndarray:
+    """``present [N, S]`` with each vehicle's track ended at its first step whose speed drop from the step
+    before exceeds ``limit`` m/s^2 (``speed [N, S]`` m/s, ``types [N]`` :class:`AgentType`); the track up to
+    there is kept, as a log whose agent leaves the sensor range."""
+    both = present[:, 1:] & present[:, :-1]
+    jump = both & ((speed[:, :-1] - speed[:, 1:]) > limit * dt) & (types == AgentType.VEHICLE)[:, None]
+    if not jump.any():
+        return present
+    first = np.where(jump.any(axis=1), jump.argmax(axis=1) + 1, present.shape[1])
+    return present & (np.arange(present.shape[1])[None, :] < first[:, None])
 
 
 def _keep_segment(
@@ -351,7 +611,13 @@ def cut_scenes(
         future_ok = v[:, cur] & (v[:, cur + 1 :].mean(axis=1) >= 0.8)
         ok = moving & future_ok & (d[idx, cur] <= 60.0)
         ok[0] = True
-        ttp = np.flatnonzero(ok)[: config.max_tracks_to_predict]
+        ttp = np.flatnonzero(ok)
+        if rec.events:  # agents of a scripted manoeuvre in this window's future come first (after the SDC)
+            in_window = {a for a, step in rec.events if t0 + cur < step < t0 + config.window_steps}
+            scripted = np.array([rec.ids[i] in in_window for i in idx[ttp]], bool)
+            scripted[0] = False
+            ttp = np.concatenate([ttp[:1], ttp[scripted], ttp[1:][~scripted[1:]]])
+        ttp = ttp[: config.max_tracks_to_predict]
         mb, kept = smap.builder(origin, config.map_radius)
         sig_ids, sig_states, sig_stops = None, None, None
         sel = [k for k, link in enumerate(links) if link[2] in kept and link[0] in rec.tls]
@@ -442,8 +708,10 @@ def box_centre(front: np.ndarray, heading: np.ndarray, length: np.ndarray) -> np
 
 __all__ = [
     "RecordConfig",
+    "EventConfig",
     "Recording",
     "simulate",
+    "end_at_impossible_stops",
     "cut_scenes",
     "heading_from_sumo",
     "box_centre",

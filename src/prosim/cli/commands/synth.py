@@ -25,6 +25,7 @@ with the same arguments resumes it (complete shards are kept).
 
   prosim synth --n 200 --out synth_cache --seed 1 --workers 2
   prosim synth --n 50 --out merges --kinds merge,tjunction
+  prosim synth --n 400 --out events --seed 21 --events   # hard stops, brisk lane changes, joggers
   prosim synth --stats synth_cache
 """
 
@@ -55,6 +56,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--radius", type=float, default=120.0, help="record agents within this many metres of the SDC"
     )
+    p.add_argument(
+        "--events",
+        action="store_true",
+        help="inject scripted manoeuvres into each simulation: hard stops (4.5-8 m/s^2), brisk lane changes "
+        "(1.2-2.5 s) and jogging pedestrians (2-3.5 m/s) near each window's SDC, the behaviour triggered AV-test "
+        "prompts ask for and plain SUMO driving rarely shows (scene ids get '-events')",
+    )
     p.add_argument("--shard-size", type=int, default=64, help="scenes per cache shard (default 64)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -69,14 +77,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--check",
         action="store_true",
         help="with --stats: exit 1 unless every behaviour is present, fewer than 1%% of vehicle "
-        "agent-steps overlap another vehicle by > 0.5 m^2, and no vehicle heading changes by "
-        "more than 0.35 rad in one step",
+        "agent-steps overlap another vehicle by > 0.5 m^2, no vehicle heading changes by "
+        "more than 0.35 rad in one step and no vehicle decelerates harder than 12 m/s^2 between two steps",
     )
     p.set_defaults(func=run)
 
 
 def _stats(args: argparse.Namespace) -> int:
     from prosim.io import open_source
+    from prosim.synth.record import MAX_VEHICLE_DECEL
     from prosim.synth.stats import corpus_stats, format_stats
 
     reader = open_source(args.stats)
@@ -89,6 +98,10 @@ def _stats(args: argparse.Namespace) -> int:
             problems.append(f"overlap rate {100 * stats.overlap_rate:.2f}% >= 1%")
         if stats.max_vehicle_heading_step > 0.35:
             problems.append(f"vehicle heading step {stats.max_vehicle_heading_step:.3f} rad > 0.35")
+        if stats.accel_range[0] < -MAX_VEHICLE_DECEL:
+            problems.append(
+                f"vehicle deceleration {-stats.accel_range[0]:.1f} m/s^2 > {MAX_VEHICLE_DECEL:g} (stopped dead)"
+            )
         if problems:
             log.error("corpus check failed: %s", "; ".join(problems))
             print("check failed: " + "; ".join(problems))
@@ -109,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 0:
         raise ProsimError(f"--workers must be >= 0, got {args.workers}", field="--workers")
     from prosim.synth.generate import SynthConfig, parse_kinds, synthesize_to_cache
-    from prosim.synth.record import RecordConfig
+    from prosim.synth.record import EventConfig, RecordConfig
     from prosim.synth.sumo_env import sumo_home
 
     sumo_home()  # a clear error when SUMO is missing
@@ -118,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         kinds=parse_kinds(args.kinds),
         record=RecordConfig(warmup_s=args.warmup, windows=args.windows, radius=args.radius),
+        events=EventConfig() if args.events else None,
     )
     report = synthesize_to_cache(
         args.n, args.out, config, workers=workers, shard_size=args.shard_size, progress=not args.no_progress
