@@ -25,8 +25,8 @@ NAMES = [p.stem for p in SCENARIOS]
 CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
 #: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts at seed 0
 #: (the weights of docs/MODEL_CARD.md's latest landing, seed 0: the cut-in reaches its goal, 1.7 m, but its
-#: lateral move is not labelled a lane change; the hard-brake lead ends 5.3 m from its goal and is never still
-#: in its Stopping tag; the pedestrian ends 3.1 m from its goal (2 m passes; it must cover 14 m in 5 s); the
+#: lateral move is not labelled a lane change; the hard-brake lead, braking at about 4 m/s^2 for 1.6 s where 6 are needed,
+#: ends 4.4 m from its goal and creeps on at 1-2 m/s through its Stopping tag; the pedestrian ends 3.1 m from its goal (2 m passes; it must cover 14 m in 5 s); the
 #: oncoming car of the unprotected left reaches its goal, 1.0 m, but is still for 69 % of its Stopping tag,
 #: under the 70 % that passes. Over 8 episodes every triggered prompt passes in 0 / 0 / 0 / 88 % of them,
 #: ``prosim eval --scenarios``. With the previous weights the same prompts given at the start of a scene cut
@@ -108,6 +108,36 @@ def test_triggered_vehicle_goals_lie_on_a_lane_centreline():
                     continue
                 gap = np.linalg.norm(lanes.points - np.array([agent.goal.x, agent.goal.y]), axis=1).min()
                 assert gap < 0.5, (path.stem, agent.agent, gap)
+
+
+def test_triggered_stops_ask_for_a_braking_a_car_can_do():
+    """A triggered stop (goal + Stopping) fired with every agent on its log asks for at most an ordinary hard
+    braking, v^2 / 2d <= 7 m/s^2 from the firing pose, and the hard-brake lead's for a hard one (>= 4.5 m/s^2):
+    its goal once lay
+    8 m on from 11 m/s (7.4 m/s^2 on its log, 8-12 m/s^2 from where the model had driven it by then, more than
+    a car's brakes give), so no policy that drives like a car could pass it."""
+    from prosim.labels.actions import ActionType
+    from prosim.policies import load_policy
+
+    policy, _ = load_policy("log-replay")
+    needed = {}
+    for path in SCENARIOS:
+        env = ProsimAVEnv.from_scenario(path, CONFIG, policy=policy)
+        info = run_episode(env, seed=0, steps=40)
+        fired = {e["name"]: e["step"] for e in info["prompt_events"]}
+        scene = env.scene
+        for trigger in env.prompts[0].triggers:
+            for agent in trigger.agents:
+                if agent.goal is None or not any(a.tag == ActionType.STOPPING for a in agent.actions):
+                    continue
+                row = scene.agents.index_of(agent.agent)
+                step = scene.current_index + fired[trigger.name]
+                speed = float(np.linalg.norm(scene.agents.velocity[row, step]))
+                gap = float(np.hypot(*(scene.agents.position[row, step, :2] - [agent.goal.x, agent.goal.y])))
+                needed[path.stem] = speed**2 / (2 * gap)
+    assert set(needed) == {"hard_brake_lead", "unprotected_left_yield"}
+    assert all(decel <= 7.0 for decel in needed.values()), needed
+    assert needed["hard_brake_lead"] >= 4.5, needed
 
 
 def test_bad_triggers_name_the_field(tmp_path):
