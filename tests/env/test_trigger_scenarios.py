@@ -27,11 +27,12 @@ CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # th
 #: (the weights of docs/MODEL_CARD.md's latest landing, seed 0: the cut-in reaches its goal, 1.7 m, but its
 #: lateral move is not labelled a lane change; the hard-brake lead, braking at about 4 m/s^2 for 1.6 s where
 #: 6 are needed, ends 4.4 m from its goal and creeps on at 1-2 m/s through its Stopping tag; the pedestrian
-#: ends 3.1 m from its goal (2 m passes; it must cover 14 m in 5 s); the oncoming car of the unprotected left reaches its goal, 1.0 m, but is still for 69 % of its Stopping tag,
-#: under the 70 % that passes. Over 8 episodes every triggered prompt passes in 0 / 0 / 0 / 88 % of them,
-#: ``prosim eval --scenarios``. With the previous weights the same prompts given at the start of a scene cut
-#: from the rollout at the firing step were followed no better (goal 5.1 / 0.2 / 3.6 / 6.6 m), so what is
-#: missing is behaviour the training logs rarely show, not training with prompts that arrive mid-rollout)
+#: ends 3.1 m from its goal (2 m passes; it must cover 14 m in 5 s); the oncoming car of the unprotected left
+#: reaches its goal, 1.0 m, but is still for 69 % of its Stopping tag, under the 70 % that passes. Over 8
+#: episodes every triggered prompt passes in 0 / 0 / 0 / 88 % of them, ``prosim eval --scenarios``. With the
+#: previous weights the same prompts given at the start of a scene cut from the rollout at the firing step
+#: were followed no better (goal 5.1 / 0.2 / 3.6 / 6.6 m), so what is missing is behaviour the training logs
+#: rarely show, not training with prompts that arrive mid-rollout)
 SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "pedestrian_crossing", "unprotected_left_yield"}
 
 
@@ -113,9 +114,8 @@ def test_triggered_vehicle_goals_lie_on_a_lane_centreline():
 def test_triggered_stops_ask_for_a_braking_a_car_can_do():
     """A triggered stop (goal + Stopping) fired with every agent on its log asks for at most an ordinary hard
     braking, v^2 / 2d <= 7 m/s^2 from the firing pose, and the hard-brake lead's for a hard one (>= 4.5 m/s^2):
-    its goal once lay
-    8 m on from 11 m/s (7.4 m/s^2 on its log, 8-12 m/s^2 from where the model had driven it by then, more than
-    a car's brakes give), so no policy that drives like a car could pass it."""
+    its goal once lay 8 m on from 11 m/s (7.4 m/s^2 on its log, 8-12 m/s^2 from where the model had driven it
+    by then, more than a car's brakes give), so no policy that drives like a car could pass it."""
     from prosim.labels.actions import ActionType
     from prosim.policies import load_policy
 

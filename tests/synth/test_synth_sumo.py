@@ -160,7 +160,8 @@ def test_events_add_hard_stops_and_joggers_and_keep_the_plain_corpus(tmp_path: P
     from prosim.errors import ProsimError
     from prosim.io.cache import NativeDataset
     from prosim.synth.generate import SynthConfig, synthesize
-    from prosim.synth.record import EventConfig
+    from prosim.synth.record import MAX_VEHICLE_DECEL, EventConfig
+    from prosim.synth.stats import corpus_stats
 
     _synth(tmp_path / "ev", "--n", "12", "--seed", "21", "--events", "--workers", "2")
     _synth(tmp_path / "plain", "--n", "12", "--seed", "21", "--workers", "2")
@@ -176,9 +177,6 @@ def test_events_add_hard_stops_and_joggers_and_keep_the_plain_corpus(tmp_path: P
         jog_plain,
     )
     # no vehicle is stopped dead (SUMO's emergency stop after a scripted hard stop ends the track instead)
-    from prosim.synth.record import MAX_VEHICLE_DECEL
-    from prosim.synth.stats import corpus_stats
-
     assert corpus_stats(ev_scenes).accel_range[0] >= -MAX_VEHICLE_DECEL
     # the plain corpus stays deterministic (events draw from a random stream of their own)
     again = synthesize(4, SynthConfig(seed=21))

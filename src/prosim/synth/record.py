@@ -28,6 +28,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from prosim.config import check_ints, check_numbers
 from prosim.errors import ProsimError
 from prosim.scene import SYNTHETIC_FORMAT, AgentType, Scene, SceneSource, make_scene
 from prosim.synth.demand import Demand
@@ -149,20 +150,13 @@ class EventConfig:
                     f"events.{name} must be (low, high) with 0 < low <= high, got ({lo}, {hi})",
                     field=f"events.{name}",
                 )
-        for name in ("brakes", "lane_changes", "joggers"):
-            if getattr(self, name) < 0:
-                raise ProsimError(
-                    f"events.{name} (manoeuvres per window) must be >= 0, got {getattr(self, name)}",
-                    field=f"events.{name}",
-                )
-        if not self.radius > 0.0 or not self.brake_min_speed >= 0.0:
+        check_ints(
+            self, ("brakes", "lane_changes", "joggers", "first_step", "last_step"), minimum=0, prefix="events"
+        )
+        check_numbers(self, positive=("radius",), non_negative=("brake_min_speed",), prefix="events")
+        if not self.first_step <= self.last_step:
             raise ProsimError(
-                f"events: expected radius > 0 and brake_min_speed >= 0, got {self.radius}, {self.brake_min_speed}",
-                field="events.radius" if not self.radius > 0.0 else "events.brake_min_speed",
-            )
-        if not 0 <= self.first_step <= self.last_step:
-            raise ProsimError(
-                f"events: expected 0 <= first_step <= last_step, got {self.first_step}, {self.last_step}",
+                f"events: expected first_step <= last_step, got {self.first_step}, {self.last_step}",
                 field="events.first_step",
             )
 
@@ -181,6 +175,7 @@ class _EventDriver:
 
     def __init__(
         self,
+        ls: Any,
         events: EventConfig,
         config: RecordConfig,
         centres: np.ndarray,
@@ -188,6 +183,7 @@ class _EventDriver:
         sublane: bool,
         lc_duration: float,
     ):
+        self.ls, self.tc = ls, ls.constants  # the libsumo module of the running simulation
         self.cfg = events
         self.sublane, self.lc_duration = sublane, lc_duration
         self.rng = rng
@@ -217,7 +213,6 @@ class _EventDriver:
         self.releases: list[tuple[int, str, float]] = []  # (step, vehicle, decel to restore)
         self.busy: set[str] = set()
         self.applied: list[tuple[str, int]] = []  # (agent id as recorded, step)
-        self.position_var = 0
 
     def _pick(
         self,
@@ -230,7 +225,7 @@ class _EventDriver:
         for sid, r in results.items():
             if sid in self.busy:
                 continue
-            x, y = r[self.position_var]
+            x, y = r[self.tc.VAR_POSITION]
             if math.hypot(x - centre[0], y - centre[1]) <= self.cfg.radius and ok(sid, r):
                 cand.append(sid)
         if not cand:
@@ -238,11 +233,11 @@ class _EventDriver:
         return sorted(cand)[int(self.rng.integers(0, len(cand)))]
 
     def step(
-        self, ls: Any, step: int, vehicles: dict[str, dict[int, Any]], persons: dict[str, dict[int, Any]]
+        self, step: int, vehicles: dict[str, dict[int, Any]], persons: dict[str, dict[int, Any]]
     ) -> None:
-        """Release the brakes that are due and start the events due at recording step ``step``."""
-        tc = ls.constants
-        self.position_var = tc.VAR_POSITION
+        """Release the brakes that are due and start the events due at recording step ``step`` (``vehicles``,
+        ``persons``: this step's subscription results)."""
+        ls = self.ls
         while self.releases and self.releases[0][0] <= step:
             _, vid, decel = self.releases.pop(0)
             try:
@@ -253,19 +248,14 @@ class _EventDriver:
         while self.pending and self.pending[0].step <= step:
             ev = self.pending.pop(0)
             try:
-                self._apply(ls, tc, ev, step, vehicles, persons)
+                self._apply(ev, step, vehicles, persons)
             except Exception as err:  # libsumo's TraCIException: a refused request is not an error here
                 log.debug("event %s at step %d not applied: %s", ev.kind, step, err)
 
     def _apply(
-        self,
-        ls: Any,
-        tc: Any,
-        ev: _Event,
-        step: int,
-        vehicles: dict[str, dict[int, Any]],
-        persons: dict[str, dict[int, Any]],
+        self, ev: _Event, step: int, vehicles: dict[str, dict[int, Any]], persons: dict[str, dict[int, Any]]
     ) -> None:
+        ls, tc = self.ls, self.tc
         if ev.kind == "jog":
             pid = self._pick(persons, ev.centre, lambda sid, r: True)
             if pid is not None:
@@ -415,7 +405,13 @@ def simulate(
     driver = None
     if events is not None:
         driver = _EventDriver(
-            events, config, net.centres, event_rng or np.random.default_rng(seed), demand.sublane, lc_duration
+            ls,
+            events,
+            config,
+            net.centres,
+            event_rng or np.random.default_rng(seed),
+            demand.sublane,
+            lc_duration,
         )
     try:
         ls.simulationStep(config.warmup_s)
@@ -429,10 +425,8 @@ def simulate(
                 ls.vehicle.subscribe(vid, vvars)
             for pid in ls.simulation.getDepartedPersonIDList():
                 ls.person.subscribe(pid, pvars)
-            for prefix, results in (
-                ("", ls.vehicle.getAllSubscriptionResults()),
-                ("p:", ls.person.getAllSubscriptionResults()),
-            ):
+            vehicles, persons = ls.vehicle.getAllSubscriptionResults(), ls.person.getAllSubscriptionResults()
+            for prefix, results in (("", vehicles), ("p:", persons)):
                 for sid, r in results.items():
                     key = prefix + sid
                     row = rows.get(key)
@@ -446,9 +440,7 @@ def simulate(
             for t in tls_ids:
                 tls_states[t].append(ls.trafficlight.getRedYellowGreenState(t))
             if driver is not None:
-                driver.step(
-                    ls, step, ls.vehicle.getAllSubscriptionResults(), ls.person.getAllSubscriptionResults()
-                )
+                driver.step(step, vehicles, persons)
         type_info = {}
         for tid in sorted(set(vtype_of)):
             type_info[tid] = (
