@@ -97,3 +97,67 @@ def test_the_pair_encoding_is_frame_invariant_and_knows_the_roles():
     # "a overtakes b" is not "b overtakes a"
     e3, m3 = enc(pos, head, tag, slots.flip(-1), time, mask)
     assert not torch.allclose(e3[0, 0, 1], e[0, 0, 0])
+
+
+def test_replan_interactions_need_the_pair_encoder():
+    from prosim.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="interaction_prompts") as err:
+        ModelConfig(**TINY, replan_interactions=True)
+    assert err.value.field == "replan_interactions"
+
+
+def test_replan_interactions_start_as_the_checkpoint_they_are_loaded_from(scene, tmp_path):
+    """A stage that adds the re-plan encoding loads weights without it (the module starts fresh) and, its
+    output layer starting at zero, rolls out exactly as those weights do until it trains."""
+    from safetensors.torch import save_file
+
+    from prosim.train.module import load_model_weights
+
+    torch.manual_seed(0)
+    old = ProSimModel(ModelConfig(**TINY, interaction_prompts=True)).eval()
+    torch.manual_seed(1)
+    new = ProSimModel(ModelConfig(**TINY, interaction_prompts=True, replan_interactions=True)).eval()
+    path = tmp_path / "old.safetensors"
+    save_file({k: v.contiguous() for k, v in old.state_dict().items()}, str(path))
+    load_model_weights(new, str(path))
+    batch = collate([scene], [_prompts(scene, InteractionType.FOLLOWING)])
+    with torch.no_grad():
+        r_old = old.rollout(batch, num_rollouts=2, generator=torch.Generator().manual_seed(3))
+        r_new = new.rollout(batch, num_rollouts=2, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(r_old.position, r_new.position)
+
+
+def test_the_replan_interaction_term_reads_the_pair_as_it_is_now():
+    from prosim.model.interaction_encoder import InteractionTensors, ReplanInteractionEncoder
+
+    torch.manual_seed(0)
+    enc = ReplanInteractionEncoder(ModelConfig(**TINY, interaction_prompts=True)).eval()
+    pos = torch.tensor([[[0.0, 0.0], [12.0, 3.0], [-5.0, 8.0]]])
+    head = torch.tensor([[0.1, -0.4, 2.0]])
+    inter = InteractionTensors(
+        torch.tensor([[int(INTERACTION_TAGS.index("Following"))]]),
+        torch.tensor([[[0, 1]]]),
+        torch.tensor([[[0.0, 4.0]]]),
+        torch.ones(1, 1, dtype=torch.bool),
+    )
+    now = torch.zeros(1)
+    assert torch.equal(enc(pos, head, now, inter), torch.zeros(1, 3, 32))  # starts at zero
+    with torch.no_grad():
+        torch.nn.init.normal_(enc.proj.weight)
+        torch.nn.init.normal_(enc.proj.bias)
+    out = enc(pos, head, now, inter)
+    assert out[0, 2].abs().sum() == 0 and out[0, :2].abs().sum(-1).gt(0).all()  # only the pair's agents
+    # the leader 5 m further on changes the follower's term; so does time passing (the time left)
+    moved = pos.clone()
+    moved[0, 1] += torch.tensor([5.0 * math.cos(-0.4), 5.0 * math.sin(-0.4)])
+    assert not torch.allclose(enc(moved, head, now, inter)[0, 0], out[0, 0])
+    assert not torch.allclose(enc(pos, head, torch.full((1,), 2.0), inter)[0, 0], out[0, 0])
+    # a rigid motion of the whole scene changes nothing
+    c, s = math.cos(0.7), math.sin(0.7)
+    rot = torch.tensor([[c, -s], [s, c]])
+    out2 = enc(pos @ rot.T + torch.tensor([100.0, -40.0]), head + 0.7, now, inter)
+    torch.testing.assert_close(out2, out, atol=1e-4, rtol=1e-4)
+    # no interaction: no term, whatever the bias
+    empty = InteractionTensors(inter.tag, inter.slots, inter.interval, torch.zeros(1, 1, dtype=torch.bool))
+    assert torch.equal(enc(pos, head, now, empty), torch.zeros(1, 3, 32))

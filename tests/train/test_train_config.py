@@ -20,6 +20,7 @@ PACKAGED = [
     "default_model_unprompted",
     "default_model_final_round",
     "default_model_single_types",
+    "default_model_replan_interactions",
     "official_capacity",
     "paper_gpu",
     "womd_multigpu",
@@ -31,6 +32,20 @@ def test_packaged_configs_load(name: str) -> None:
     cfg = load_train_config(name)
     assert isinstance(cfg, TrainConfig)
     cfg.model_config()
+
+
+def test_the_replan_interaction_stage_trains_only_the_interaction_modules() -> None:
+    """The shipped recipe's last stage leaves every rollout without interaction prompts as it was."""
+    from prosim.model import ProSimModel
+
+    cfg = load_train_config("default_model_replan_interactions")
+    mc = cfg.model_config()
+    assert mc.interaction_prompts and mc.replan_interactions
+    assert cfg.data.prompt_types == ("interaction",)
+    names = [n for n, _ in ProSimModel(mc).named_parameters() if not n.startswith("generator.text.lm.")]
+    trained = [n for n in names if n.startswith(tuple(cfg.optim.train_only))]
+    assert trained and all(".interactions." in n or ".replan_interactions." in n for n in trained)
+    assert any(n.startswith("policy.replan_interactions.") for n in trained)
 
 
 def test_schedule_values_follow_the_paper() -> None:

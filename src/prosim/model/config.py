@@ -131,6 +131,12 @@ class ModelConfig:
         interaction_prompts: encode interaction prompts ``Tag(a, b)`` with the pair encoder
             (:mod:`prosim.model.interaction_encoder`) into both agents' prompt sets (off by default: the
             shipped checkpoint was trained without them; the batch's interactions are then ignored).
+        replan_interactions: also re-encode the interaction prompts at every re-plan, from both agents'
+            then-current poses and the time left of each interval (:class:`prosim.model.interaction_encoder.
+            ReplanInteractionEncoder`, its own weights; needs ``interaction_prompts``). The policy token carries
+            the pair as it stood at the current step only; a follower, an overtaker or a yielder needs where
+            the other agent is now. Its output layer starts at zero, so a checkpoint fine-tuned with it
+            starts from the rollouts of the checkpoint it came from.
         num_interaction_types: size of the interaction-tag embedding (``prosim.batch.INTERACTION_TAGS``).
         stop_gate: a learned "stays stopped" gate: the Policy also predicts, for every agent slower than
             ``stop_speed``, the logit that it stays where it is over the next ``replan_every`` steps (trained
@@ -214,6 +220,7 @@ class ModelConfig:
     prior_velocity_steps: int = 5
     replan_prompts: bool = True
     interaction_prompts: bool = False
+    replan_interactions: bool = False
     num_interaction_types: int = 8
     stop_gate: bool = False
     stop_speed: float = 0.5
@@ -299,6 +306,11 @@ class ModelConfig:
                     f"expected a mapping of {params.__name__} fields, got {type(value).__name__}", field=name
                 )
             object.__setattr__(self, name, from_dict(params, value, prefix=name))
+        if self.replan_interactions and not self.interaction_prompts:
+            raise ConfigError(
+                "replan_interactions re-encodes the interaction prompts; it needs interaction_prompts: true",
+                field="replan_interactions",
+            )
         if not self.stop_speed >= 0:
             raise ConfigError(f"expected a speed >= 0 m/s, got {self.stop_speed!r}", field="stop_speed")
         if not math.isfinite(self.stop_threshold):

@@ -12,9 +12,15 @@ of its agents, from that agent's point of view:
 Both embeddings ``[D]`` join their agent's prompt set (with the goal, sketch and action embeddings) before
 the aggregation ``phi'``, so an agent with an interaction prompt gets it in its policy token. Built only
 when :attr:`prosim.model.ModelConfig.interaction_prompts` is set.
+
+With :attr:`prosim.model.ModelConfig.replan_interactions` the Policy also re-encodes them at every re-plan
+(:class:`ReplanInteractionEncoder`): the same encoding from both agents' poses *then* and the time left.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -23,6 +29,27 @@ from prosim.model.config import ModelConfig
 from prosim.model.encoder import POS_SCALE
 from prosim.model.prompt_encoders import fourier
 from prosim.scene import frames
+
+
+@dataclass(frozen=True)
+class InteractionTensors:
+    """The interaction prompts of a rollout, rows ``b*M + m`` (see :class:`prosim.batch.SceneBatch`).
+
+    Attributes:
+        tag: ``[R, Ni]`` long, ``prosim.batch.INTERACTION_TAGS`` ids.
+        slots: ``[R, Ni, 2]`` long agent slots ``(a, b)``.
+        interval: ``[R, Ni, 2]`` seconds (t_start, t_end) after the current step of the rollout.
+        mask: ``[R, Ni]`` bool, the interactions that exist.
+    """
+
+    tag: torch.Tensor
+    slots: torch.Tensor
+    interval: torch.Tensor
+    mask: torch.Tensor
+
+    def map(self, fn: Any) -> InteractionTensors:
+        """A copy with ``fn`` applied to every tensor (e.g. repeat per rollout)."""
+        return InteractionTensors(fn(self.tag), fn(self.slots), fn(self.interval), fn(self.mask))
 
 
 def _mlp(in_dim: int, dim: int) -> nn.Sequential:
@@ -87,3 +114,33 @@ class InteractionEncoder(nn.Module):
         ]  # [B, A, Ni, 2]
         entries = e[:, None].expand(b, a, ni, 2, d).reshape(b, a, 2 * ni, d)
         return entries, member.reshape(b, a, 2 * ni)
+
+
+class ReplanInteractionEncoder(nn.Module):
+    """The interaction prompts at a re-plan: :class:`InteractionEncoder` (its own weights) applied to both
+    agents' *current* poses and the time left of each interval, pooled per agent (mean over the
+    interactions it takes part in) and projected by a linear layer that starts at zero."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.hidden_dim
+        self.encode = InteractionEncoder(cfg)
+        self.proj = nn.Linear(d, d)
+        with torch.no_grad():  # starts as "no term": a fine-tuned checkpoint starts from its own rollouts
+            self.proj.weight.zero_()
+            self.proj.bias.zero_()
+
+    def forward(
+        self, pos: torch.Tensor, heading: torch.Tensor, elapsed: torch.Tensor, inter: InteractionTensors
+    ) -> torch.Tensor:
+        """Args: pos ``[R, A, 2]`` m and heading ``[R, A]`` rad, every agent's pose now (scene frame);
+        elapsed ``[R]`` seconds since the current step. Returns ``[R, A, D]``, zero for agents in no
+        interaction."""
+        interval = inter.interval - elapsed.view(-1, 1, 1).to(inter.interval.dtype)
+        entries, member = self.encode(pos, heading, inter.tag, inter.slots, interval, inter.mask)
+        if entries.shape[-2] == 0:
+            return pos.new_zeros(*pos.shape[:-1], self.proj.out_features)
+        w = member.to(entries.dtype).unsqueeze(-1)
+        count = w.sum(-2)
+        pooled = (entries * w).sum(-2) / count.clamp_min(1.0)
+        return self.proj(pooled) * (count > 0).to(entries.dtype)

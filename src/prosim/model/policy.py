@@ -18,6 +18,7 @@ from torch import nn
 
 from prosim.model.attention import PositionAwareBlock, RelPoseEncoder, relative_pose
 from prosim.model.config import HeadKind, ModelConfig, MotionPrior, PlanNoise
+from prosim.model.interaction_encoder import InteractionTensors, ReplanInteractionEncoder
 from prosim.model.knn import knn_map_agents
 from prosim.model.prompt_encoders import PromptTensors, ReplanPromptEncoder, fourier
 from prosim.scene import frames
@@ -160,6 +161,7 @@ class Policy(nn.Module):
         self.pe = RelPoseEncoder(cfg.pe_dim, cfg.pe_frequencies, cfg.pe_scale)
         self.time_mlp = nn.Sequential(nn.Linear(9, d), nn.ReLU(), nn.Linear(d, d))
         self.replan_prompts = ReplanPromptEncoder(cfg) if cfg.replan_prompts else None
+        self.replan_interactions = ReplanInteractionEncoder(cfg) if cfg.replan_interactions else None
         self.layers = nn.ModuleList(
             PositionAwareBlock(d, cfg.heads, cfg.ffn_mult, cross=True, pe_dim=cfg.pe_dim)
             for _ in range(cfg.policy_layers)
@@ -217,6 +219,7 @@ class Policy(nn.Module):
         generator: torch.Generator | None,
         prompts: PromptTensors | None = None,
         plan_steps: int | None = None,
+        interactions: InteractionTensors | None = None,
     ) -> PolicyOutput:
         """One re-plan for all agents of all rows at once.
 
@@ -232,6 +235,8 @@ class Policy(nn.Module):
             prompts: scene-frame prompt tensors (rows aligned with ``pi``) for the re-plan prompt encoding.
             plan_steps: also return the first ``plan_steps`` steps of the sampled plan as scene-frame poses
                 (``PolicyOutput.plan``; at most ``ModelConfig.horizon``), e.g. for the collision guard.
+            interactions: the rollout's interaction prompts (rows aligned with ``pi``), re-encoded from the
+                poses ``pos`` / ``heading`` with ``ModelConfig.replan_interactions``.
         """
         cfg = self.cfg
         b, a, d = pi.shape
@@ -240,6 +245,8 @@ class Policy(nn.Module):
         x = pi + self.time_mlp(fourier((elapsed / 8.0).view(b, 1, 1), 4, 2.0))
         if self.replan_prompts is not None and prompts is not None and not prompts.empty:
             x = x + self.replan_prompts.replan(pos, heading, elapsed, prompts) * driven.unsqueeze(-1)
+        if self.replan_interactions is not None and interactions is not None:
+            x = x + self.replan_interactions(pos, heading, elapsed, interactions) * driven.unsqueeze(-1)
         if self.layers:
             tpos = torch.cat([map_pos, agent_pos], 1)
             thead = torch.cat([map_heading, agent_heading], 1)

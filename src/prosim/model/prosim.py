@@ -28,6 +28,7 @@ from prosim.model.config import ModelConfig
 from prosim.model.encoder import SceneEncoder, SceneTokens
 from prosim.model.generator import PolicyTokenGenerator
 from prosim.model.guard import brake_to_avoid, retimed_agents
+from prosim.model.interaction_encoder import InteractionTensors
 from prosim.model.policy import Policy, PolicyOutput, PolicyState, finite_difference_velocity
 from prosim.model.prompt_encoders import PromptTensors
 from prosim.model.road_guard import RoadField, batch_road_edges, steer_onto_road
@@ -53,6 +54,8 @@ class RolloutContext:
         signal_now: the window index of the current step (re-plan step 0). collision_guard: whether
         :meth:`ProSimModel.plan` re-times plans with the collision guard (:mod:`prosim.model.guard`).
         interacting: ``[B*M, A]`` bool, agents named in an interaction prompt (None: no interaction prompts).
+        interactions: the interaction prompts the Policy re-encodes at every re-plan
+            (``ModelConfig.replan_interactions``; else None).
         road_field: the batch's road-edge distance field (:class:`prosim.model.road_guard.RoadField`, ``B``
             scenes) where the road guard is on, else None.
     """
@@ -75,6 +78,7 @@ class RolloutContext:
     signal_now: int = 0
     collision_guard: bool = False
     interacting: torch.Tensor | None = field(default=None, repr=False)  # [B*M, A] in an interaction prompt
+    interactions: InteractionTensors | None = field(default=None, repr=False)
     road_field: RoadField | None = field(default=None, repr=False)
 
 
@@ -209,25 +213,25 @@ class ProSimModel(nn.Module):
         gen = self.generator
         if gen.interactions is None or batch.interaction_mask is None:
             return None
+        inter = self.interaction_tensors(batch)
+        assert inter is not None
+        m = pos.shape[0] // batch.agent_pos.shape[0]
+        if m > 1:
+            inter = inter.map(lambda x: x.repeat_interleave(m, 0))
+        interval = inter.interval - elapsed if elapsed else inter.interval
+        entries, entry_mask = gen.interactions(pos, head, inter.tag, inter.slots, interval, inter.mask)
+        return entries, entry_mask & driven.unsqueeze(-1)
+
+    @staticmethod
+    def interaction_tensors(batch: SceneBatch) -> InteractionTensors | None:
+        """The batch's interaction prompts (``[B, Ni, ...]``), or None where it has none."""
+        if batch.interaction_mask is None:
+            return None
         tags, slots, times = batch.interaction, batch.interaction_slots, batch.interaction_time
         assert (
             tags is not None and slots is not None and times is not None
         )  # SceneBatch.validate: all or none
-        m = pos.shape[0] // batch.agent_pos.shape[0]
-
-        def rep(x: torch.Tensor) -> torch.Tensor:
-            return x.repeat_interleave(m, 0) if m > 1 else x
-
-        interval = rep(times)
-        entries, entry_mask = gen.interactions(
-            pos,
-            head,
-            rep(tags),
-            rep(slots),
-            interval - elapsed if elapsed else interval,
-            rep(batch.interaction_mask.bool()),
-        )
-        return entries, entry_mask & driven.unsqueeze(-1)
+        return InteractionTensors(tags, slots, times, batch.interaction_mask.bool())
 
     def _generate(self, batch: SceneBatch, scene_tokens: SceneTokens) -> tuple[torch.Tensor, torch.Tensor]:
         """``(q_rho, q_L)`` ``[B, A, D]``: the prompted queries and the text term of :meth:`generate`."""
@@ -287,6 +291,7 @@ class ProSimModel(nn.Module):
         pos, head, vel, valid = self._history(batch)
         initial = PolicyState(rep(pos), rep(head), rep(valid), rep(vel), 0)
         prompts = self.prompt_tensors(batch).map(rep)
+        inter = self.interaction_tensors(batch)
         return RolloutContext(
             tokens=tokens_m,
             pi=rep(pi),
@@ -306,6 +311,7 @@ class ProSimModel(nn.Module):
             signal_now=history_steps_of(batch, self.config.window) - 1,
             collision_guard=self.config.collision_guard if collision_guard is None else bool(collision_guard),
             interacting=rep(interacting_agents(batch)) if batch.interaction_mask is not None else None,
+            interactions=inter.map(rep) if inter is not None and self.config.replan_interactions else None,
             road_field=self._road_field(batch, scenes) if use_road else None,
         )
 
@@ -383,6 +389,7 @@ class ProSimModel(nn.Module):
             ctx.generator,
             ctx.prompts,
             plan_steps=plan_steps,
+            interactions=ctx.interactions,
         )
 
     @staticmethod

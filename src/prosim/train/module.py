@@ -72,8 +72,8 @@ class GoalHead(nn.Module):
 
 
 #: Modules that a later stage may add to a model, or drop from it (a config switch: the text fusion's own
-#: projection, the stop gate ``model.stop_gate``, the interaction-prompt encoder, the signal input
-#: ``model.signal_input``). When none of a module's keys is in the file, it starts from its
+#: projection, the stop gate ``model.stop_gate``, the interaction-prompt encoder and its re-plan encoding
+#: ``model.replan_interactions``, the signal input ``model.signal_input``). When none of a module's keys is in the file, it starts from its
 #: initialisation; when the model has no such module, the file's weights of it are left out. Both are
 #: logged.
 FRESH_MODULES = (
@@ -81,6 +81,7 @@ FRESH_MODULES = (
     "generator.text.mention_proj.",
     "policy.stop_head.",
     "generator.interactions.",
+    "policy.replan_interactions.",
     "policy.signal_kv",
 )
 
