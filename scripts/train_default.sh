@@ -3,12 +3,12 @@
 #   SUMO corpus + real WOMD training split -> labels -> teacher-forced stage -> self-forced stage
 #   -> unprompted rounds (3 x 1,200 self-forced steps with 15 % of the scenes unprompted) -> a final round
 #   (1,200 steps, every scene prompted, a quarter with one prompt type) -> ST_ROUNDS single-type rounds
-#   (1,200 steps each, half of the scenes with one prompt type) -> the re-plan interaction stage (3,000
+#   (1,200 steps each, half of the scenes with one prompt type) -> the re-plan interaction stage (5,000
 #   steps: only the interaction-prompt modules train, on interaction prompts alone) -> evaluation on held-out SUMO
 #   (another seed) and held-out real WOMD -> (SHIP=1) copy into the package.
 # Usage: scripts/train_default.sh [WORK_DIR]   (default: runs/default_model). Every step resumes if rerun:
 # synth, convert and label skip finished shards, and each train stage continues from its last.ckpt.
-# About 200 minutes of wall time on 2 idle cores (synthesis 12-25, training 60 + 25 + 6 x 10 + 12, labelling)
+# About 210 minutes of wall time on 2 idle cores (synthesis 12-25, training 60 + 25 + 6 x 10 + 20, labelling)
 # plus evaluation; each stage resumes from its own last.ckpt, so a 3-hour session finishes or resumes it.
 # Every stage ends at its step count, never at a wall-clock limit: on a busy or slower machine it takes longer
 # but trains the same model (a time limit would silently hand the next stage a model trained for fewer steps).
