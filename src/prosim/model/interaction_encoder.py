@@ -25,9 +25,9 @@ from typing import Any
 import torch
 from torch import nn
 
-from prosim.model.config import ModelConfig
+from prosim.model.config import ModelConfig, PromptAggregation
 from prosim.model.encoder import POS_SCALE
-from prosim.model.prompt_encoders import fourier
+from prosim.model.prompt_encoders import PromptAggregator, fourier
 from prosim.scene import frames
 
 
@@ -125,6 +125,7 @@ class ReplanInteractionEncoder(nn.Module):
         super().__init__()
         d = cfg.hidden_dim
         self.encode = InteractionEncoder(cfg)
+        self.pool = PromptAggregator(d, PromptAggregation.MEAN)  # no weights of its own
         self.proj = nn.Linear(d, d)
         with torch.no_grad():  # starts as "no term": a fine-tuned checkpoint starts from its own rollouts
             self.proj.weight.zero_()
@@ -140,7 +141,5 @@ class ReplanInteractionEncoder(nn.Module):
         entries, member = self.encode(pos, heading, inter.tag, inter.slots, interval, inter.mask)
         if entries.shape[-2] == 0:
             return pos.new_zeros(*pos.shape[:-1], self.proj.out_features)
-        w = member.to(entries.dtype).unsqueeze(-1)
-        count = w.sum(-2)
-        pooled = (entries * w).sum(-2) / count.clamp_min(1.0)
-        return self.proj(pooled) * (count > 0).to(entries.dtype)
+        inside = member.any(-1, keepdim=True).to(entries.dtype)
+        return self.proj(self.pool(entries, member)) * inside

@@ -73,9 +73,9 @@ class GoalHead(nn.Module):
 
 #: Modules that a later stage may add to a model, or drop from it (a config switch: the text fusion's own
 #: projection, the stop gate ``model.stop_gate``, the interaction-prompt encoder and its re-plan encoding
-#: ``model.replan_interactions``, the signal input ``model.signal_input``). When none of a module's keys is in the file, it starts from its
-#: initialisation; when the model has no such module, the file's weights of it are left out. Both are
-#: logged.
+#: ``model.replan_interactions``, the signal input ``model.signal_input``). When none of a module's keys is
+#: in the file, it starts from its initialisation; when the model has no such module, the file's weights of
+#: it are left out. Both are logged.
 FRESH_MODULES = (
     "generator.text.slot_proj.",
     "generator.text.mention_proj.",
