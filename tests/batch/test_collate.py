@@ -88,6 +88,25 @@ def test_training_collator_keeps_the_nearest_tracks_to_predict_when_they_exceed_
     assert len(collate([scene]).agent_index[0]) == 30
 
 
+def test_trimmed_tracks_to_predict_are_logged_once_per_run(synth, caplog, monkeypatch) -> None:
+    """A Nocturne-layout corpus marks every vehicle of most scenes: one INFO line, not one per scene."""
+    import logging
+
+    import prosim.train.data as train_data
+
+    monkeypatch.setattr(train_data, "_TRIMMED", set())
+    scenes = [
+        synth(num_agents=30, sdc_index=10, tracks_to_predict=tuple(range(0, 30, 2)), scenario_id=f"s{i}")
+        for i in range(3)
+    ]
+    with caplog.at_level(logging.DEBUG, logger="prosim.train.data"):
+        for scene in scenes + scenes:
+            assert len(train_data.fit_tracks_to_predict(scene, 5).tracks_to_predict) == 4
+    lines = [r for r in caplog.records if "marks 14 agents for prediction" in r.getMessage()]
+    assert [r.levelno for r in lines] == [logging.INFO, logging.DEBUG, logging.DEBUG]  # each scene once
+    assert "'s0'" in lines[0].getMessage() and "further scenes" in lines[0].getMessage()
+
+
 def test_agents_without_valid_window_steps_are_dropped(synth) -> None:
     scene = synth(num_agents=6, sdc_index=0, tracks_to_predict=())
     valid = np.array(scene.agents.valid)

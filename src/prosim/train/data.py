@@ -179,14 +179,19 @@ def fit_tracks_to_predict(scene: Scene, max_agents: int) -> Scene:
     dist = np.where(ag.valid[others, t], dist, np.inf)
     kept = np.sort(others[np.argsort(dist, kind="stable")[: max_agents - 1]])
     if scene.scenario_id not in _TRIMMED:
+        # one INFO line per run (a Nocturne-layout corpus marks every vehicle of most scenes): the first
+        # scene, then each further one at DEBUG
+        level = logging.INFO if not _TRIMMED else logging.DEBUG
         _TRIMMED.add(scene.scenario_id)
-        log.info(
+        log.log(
+            level,
             "scene %r marks %d agents for prediction; training keeps the SDC and the %d nearest of them "
-            "(data.batch.max_agents = %d)",
+            "(data.batch.max_agents = %d)%s",
             scene.scenario_id,
             len(others),
             len(kept),
             max_agents,
+            "; further scenes trimmed like it are logged at DEBUG" if level == logging.INFO else "",
         )
     return dataclasses.replace(scene, tracks_to_predict=kept.astype(np.int32))
 
