@@ -297,3 +297,61 @@ def test_heading_from_motion_aligns_every_driven_vehicle_with_its_motion() -> No
     assert bool(fast.any()) and float(err[fast].max()) < 1e-4
     with pytest.raises(ConfigError, match="heading_motion_speed"):
         tiny_model_config(heading_motion_speed=0.0)
+
+
+def test_hold_instead_of_reversing_stands_still_through_backward_steps_only() -> None:
+    from prosim.model.policy import hold_instead_of_reversing
+
+    pose = torch.tensor([[[10.0, 5.0, 0.0], [0.0, 0.0, torch.pi / 2], [0.0, 0.0, 0.0]]])  # [1, 3, 3]
+    forward_x = torch.tensor([1.0, 2.0, 1.5, 1.0, 2.0])  # agent 0: on, back 0.5 m, back 0.5 m, on 1 m
+    plan = torch.zeros(1, 3, 5, 3)
+    plan[0, 0, :, 0] = 10.0 + forward_x
+    plan[0, 0, :, 1] = 5.0
+    plan[0, 0, :, 2] = torch.tensor([0.0, 0.1, 0.2, 0.3, 0.4])
+    plan[0, 1, :, 1] = -torch.arange(1.0, 6.0)  # agent 1 faces +y and drives along -y: every step back
+    plan[0, 1, :, 2] = torch.pi / 2
+    plan[0, 2, :, 0] = -torch.arange(1.0, 6.0)  # agent 2 reverses too but is not applied
+    out = hold_instead_of_reversing(plan, pose, torch.tensor([[True, True, False]]))
+    # agent 0: steps +1, +1, (hold), (hold), +1 from where it stood
+    assert torch.allclose(out[0, 0, :, 0], torch.tensor([11.0, 12.0, 12.0, 12.0, 13.0]))
+    assert torch.allclose(out[0, 0, :, 1], torch.full((5,), 5.0))
+    assert torch.allclose(out[0, 0, :, 2], torch.tensor([0.0, 0.1, 0.1, 0.1, 0.4]))  # heading holds too
+    assert torch.allclose(out[0, 1, :, :2], torch.zeros(5, 2))  # never moves, still facing +y
+    assert torch.allclose(out[0, 1, :, 2], torch.full((5,), torch.pi / 2))
+    assert torch.equal(out[0, 2], plan[0, 2])
+    forward = torch.tensor([0.0, 1.0, 2.0])[None, None, :, None] * torch.tensor([1.0, 0.0, 0.0])
+    moving_on = pose[:, :1, None, :] + forward[..., :3]
+    assert hold_instead_of_reversing(moving_on, pose[:, :1], torch.tensor([[True]])) is moving_on
+
+
+def test_forward_only_stops_vehicles_that_would_reverse_in_rollouts_not_in_training() -> None:
+    """``forward_only``: ``plan`` (the Simulator's path) never moves a vehicle backwards; a pedestrian and
+    ``rollout`` (training) are unchanged."""
+    b = synthetic_batch(1, 4, 20, segment_points=6, seed=3)
+    b.agent_type[0, :] = 1  # vehicles
+    b.agent_type[0, 3] = 2  # a pedestrian
+    plans = {}
+    for forward_only in (False, True):
+        torch.manual_seed(0)
+        m = ProSimModel(tiny_model_config(**SMALL, forward_only=forward_only))
+        with torch.no_grad():
+            m.policy.head[-1].bias.zero_()
+            m.policy.head[-1].bias.view(-1, 6)[:, 0] = -0.5  # every step 0.5 m/step slower: reverses
+            ctx = m.prepare(b, 1, temperature=0.0)
+            assert ctx.initial is not None
+            plans[forward_only] = m.plan(ctx, ctx.initial)
+            ro = m.rollout(b, 1, temperature=0.0)
+        plans[forward_only, "rollout"] = ro.position
+    pos = b.agent_pos[0, :, 10]
+    head = b.agent_heading[0, :, 10]
+    start = torch.cat([pos[:, None], plans[True][0, :, :-1, :2]], 1)
+    step = plans[True][0, :, :, :2] - start
+    along = step[..., 0] * torch.cos(head)[:, None] + step[..., 1] * torch.sin(head)[:, None]
+    before = plans[False][0, :, :, :2] - torch.cat([pos[:, None], plans[False][0, :, :-1, :2]], 1)
+    along_before = before[..., 0] * torch.cos(head)[:, None] + before[..., 1] * torch.sin(head)[:, None]
+    vehicles = b.agent_vel[0, :, 10, 0] * torch.cos(head) + b.agent_vel[0, :, 10, 1] * torch.sin(head) > -0.5
+    vehicles &= b.agent_type[0] == 1
+    assert bool((along_before[vehicles] < -1e-3).any())  # the plan does reverse without the rule
+    assert float(along[vehicles].min()) >= -1e-5
+    assert torch.equal(plans[True][0, 3], plans[False][0, 3])  # the pedestrian
+    assert torch.equal(plans[True, "rollout"], plans[False, "rollout"])

@@ -17,7 +17,9 @@
 # the road where it would leave it (model.road_guard, prosim.model.road_guard; the same kind of rule). In
 # rollouts the stop gate also holds the unprompted agents it is unsure about (model.stop_threshold_unprompted:
 # a logit above -1 instead of 0; nothing asks them to move, and a parked car released by mistake drives off
-# for good).
+# for good). No vehicle that is not already reversing drives backwards in rollouts (model.forward_only: a
+# backward step of its plan becomes standing still; the learned plans reversed 31 of 799 vehicles on a
+# validation SUMO set, up to 15 m, where the logs reverse none).
 base: default_model.yaml
 model:
   collision_guard: true
@@ -25,6 +27,7 @@ model:
   road_guard: true
   stop_gate: true
   stop_threshold_unprompted: -1.0
+  forward_only: true
   interaction_prompts: true
   text: {fusion: cached_prefix, max_sentence_tokens: 128, max_prefix_tokens: 2048, prefix_cache_mb: 2048, interpret: free}
 loss: {stop_gate: 1.0, executed_weight: 100.0}

@@ -170,6 +170,11 @@ class ModelConfig:
             SUMO; the log: 0), so cars slid sideways and every later re-plan frame was rotated.
         heading_motion_speed: m/s, the slowest motion whose direction sets the heading.
         kinematic: project vehicle plans onto a kinematic bicycle model (off, as in the paper).
+        forward_only: in rollouts (:meth:`prosim.model.ProSimModel.plan`; not in training), a vehicle that is
+            not already reversing never drives backwards: each planned step that points backwards along its
+            heading becomes standing still (:func:`prosim.model.policy.hold_instead_of_reversing`). The
+            learned plans reverse where the logs almost never do (a car that overshoots its goal backs up to
+            it; a slow car rolls back): 31 of 799 vehicles on a validation SUMO set, none in the logs.
         max_steer: radians, steering limit of the bicycle projection.
         wheelbase_ratio: wheelbase as a fraction of the vehicle length.
         collision_guard: in rollouts (:meth:`prosim.model.ProSimModel.plan`, what the Simulator calls; not
@@ -231,6 +236,7 @@ class ModelConfig:
     heading_from_motion: bool = False
     heading_motion_speed: float = 1.0
     kinematic: bool = False
+    forward_only: bool = False
     max_steer: float = 0.6
     wheelbase_ratio: float = 0.6
     collision_guard: bool = False

@@ -151,6 +151,37 @@ def motion_heading(
     return torch.where(moving, along, heading)
 
 
+def hold_instead_of_reversing(plan: torch.Tensor, pose: torch.Tensor, apply: torch.Tensor) -> torch.Tensor:
+    """The plans of the ``apply`` agents with every backward step replaced by standing still.
+
+    A step whose displacement points backwards (a negative component along the heading it starts from)
+    becomes zero, and the heading holds; the later steps keep their own displacements, so the plan goes
+    on from where the agent stood. A car that overshoots a goal stops past it instead of reversing to it.
+
+    Args:
+        plan: ``[R, A, k, 3]`` planned (x, y, heading) of steps 1..k, scene frame.
+        pose: ``[R, A, 3]`` current (x, y, heading). apply: ``[R, A]`` bool.
+    Returns:
+        ``[R, A, k, 3]``; the other agents' plans unchanged.
+    """
+    xy, head = plan[..., :2], plan[..., 2]
+    full_xy = torch.cat([pose[:, :, None, :2], xy], 2)  # [R, A, k+1, 2], step 0 = now
+    full_head = torch.cat([pose[:, :, None, 2], head], 2)
+    step = full_xy[:, :, 1:] - full_xy[:, :, :-1]
+    start = full_head[:, :, :-1]
+    forward = step[..., 0] * torch.cos(start) + step[..., 1] * torch.sin(start)
+    back = (forward < 0) & apply[:, :, None]  # [R, A, k]
+    if not bool(back.any()):
+        return plan
+    kept = torch.where(back[..., None], torch.zeros_like(step), step)
+    new_xy = pose[:, :, None, :2] + torch.cumsum(kept, 2)
+    # the heading of the last step that moved (0 = the current one) holds through each backward step
+    steps = torch.arange(1, plan.shape[2] + 1, device=plan.device).expand_as(back)
+    last_moved = torch.cummax(torch.where(back, torch.zeros_like(steps), steps), 2).values
+    new_head = torch.take_along_dim(full_head, last_moved, dim=2)
+    return torch.cat([new_xy, new_head.unsqueeze(-1)], -1)
+
+
 class Policy(nn.Module):
     """Cross-attention layers + stochastic head. The agent-token encoder is passed in (shared)."""
 

@@ -29,7 +29,13 @@ from prosim.model.encoder import SceneEncoder, SceneTokens
 from prosim.model.generator import PolicyTokenGenerator
 from prosim.model.guard import brake_to_avoid, retimed_agents
 from prosim.model.interaction_encoder import InteractionTensors
-from prosim.model.policy import Policy, PolicyOutput, PolicyState, finite_difference_velocity
+from prosim.model.policy import (
+    Policy,
+    PolicyOutput,
+    PolicyState,
+    finite_difference_velocity,
+    hold_instead_of_reversing,
+)
 from prosim.model.prompt_encoders import PromptTensors
 from prosim.model.road_guard import RoadField, batch_road_edges, steer_onto_road
 from prosim.model.text_config import TextInterpretation
@@ -432,6 +438,31 @@ class ProSimModel(nn.Module):
         ``ModelConfig.stop_threshold_unprompted`` set, the stop gate also holds the unprompted agents whose
         logit is above that threshold (the same agents the guards may change).
         """
+        plan = self._guarded_plan(ctx, state)
+        if self.config.forward_only:
+            plan = self._forward_only(ctx, state, plan)
+        return plan
+
+    def _forward_only(self, ctx: RolloutContext, state: Any, plan: torch.Tensor) -> torch.Tensor:
+        """``ModelConfig.forward_only``: the driven vehicles' ``plan [B*M, A, k, 3]`` without backward
+        steps, except for a vehicle already reversing (backwards faster than 0.5 m/s along its heading)."""
+        driven = ctx.controlled.bool()
+        policy_controlled = getattr(state, "policy_controlled", None)
+        if policy_controlled is not None:
+            driven = driven & policy_controlled
+        pos, head = state.position[:, :, -1], state.heading[:, :, -1]
+        vel = state.velocity
+        vel = (
+            finite_difference_velocity(state.position[:, :, -2:], self.config.dt)[:, :, -1]
+            if vel is None
+            else vel[:, :, -1]
+        )
+        along = vel[..., 0] * torch.cos(head) + vel[..., 1] * torch.sin(head)
+        apply = driven & (ctx.agent_type == int(AgentType.VEHICLE)) & (along > -0.5)
+        return hold_instead_of_reversing(plan, torch.cat([pos, head.unsqueeze(-1)], -1), apply)
+
+    def _guarded_plan(self, ctx: RolloutContext, state: Any) -> torch.Tensor:
+        """:meth:`plan` before ``forward_only``: the policy's plan, the stop gate and the guards."""
         cfg = self.config
         road = ctx.road_field
         guarded = ctx.collision_guard or road is not None
