@@ -4,11 +4,12 @@
 #   -> unprompted rounds (3 x 1,200 self-forced steps with 15 % of the scenes unprompted) -> a final round
 #   (1,200 steps, every scene prompted, a quarter with one prompt type) -> ST_ROUNDS single-type rounds
 #   (1,200 steps each, half of the scenes with one prompt type) -> the re-plan interaction stage (5,000
-#   steps: only the interaction-prompt modules train, on interaction prompts alone) -> evaluation on held-out SUMO
+#   steps: only the interaction-prompt modules train, on interaction prompts alone) -> SK_ROUNDS sketch rounds (5,000
+#   steps each: only the two route-sketch encoders train, on sketches alone) -> evaluation on held-out SUMO
 #   (another seed) and held-out real WOMD -> (SHIP=1) copy into the package.
 # Usage: scripts/train_default.sh [WORK_DIR]   (default: runs/default_model). Every step resumes if rerun:
 # synth, convert and label skip finished shards, and each train stage continues from its last.ckpt.
-# About 210 minutes of wall time on 2 idle cores (synthesis 12-25, training 60 + 25 + 6 x 10 + 20, labelling)
+# About 250 minutes of wall time on 2 idle cores (synthesis 12-25, training 60 + 25 + 6 x 10 + 20 + 2 x 20, labelling)
 # plus evaluation; each stage resumes from its own last.ckpt, so a 3-hour session finishes or resumes it.
 # Every stage ends at its step count, never at a wall-clock limit: on a busy or slower machine it takes longer
 # but trains the same model (a time limit would silently hand the next stage a model trained for fewer steps).
@@ -47,7 +48,13 @@ for round in $(seq 1 "${ST_ROUNDS:-2}"); do   # half of the scenes with a single
 done
 prosim train --config default_model_replan_interactions "${common[@]}" trainer.init_from="$prev" \
     trainer.out_dir="$W/replan_interactions" trainer.seed=10
-M="$W/replan_interactions/model.safetensors"
+prev="$W/replan_interactions/model.safetensors"
+for round in $(seq 1 "${SK_ROUNDS:-2}"); do   # each round: a fresh cosine schedule, its own prompt draws
+    prosim train --config default_model_sketch_encoders "${common[@]}" trainer.init_from="$prev" \
+        trainer.out_dir="$W/sketch$round" trainer.seed="$((10 + round))"
+    prev="$W/sketch$round/model.safetensors"
+done
+M="$prev"
 prosim eval --model "$M",const-velocity,idm --data "$W/sumo_heldout" --conditions table1 --interactions --rollouts 32 \
     --label "held-out SUMO (seed 1001, 48 scenes)" --out "$W/eval_sumo"
 prosim eval --model "$M",const-velocity,idm --data "$W/womd_heldout" "$DATA/womd" "$DATA/womd_json" "$DATA/gpudrive_json" \

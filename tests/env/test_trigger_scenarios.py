@@ -25,14 +25,15 @@ NAMES = [p.stem for p in SCENARIOS]
 CONFIG = EnvConfig(action=ActionMode.POSE, max_pose_delta=(5.0, 3.0, 0.6))  # the shipped checkpoint drives
 #: the scenarios whose triggered agent the shipped checkpoint does not yet bring to its prompts at seed 0
 #: (the weights of docs/MODEL_CARD.md's latest landing, seed 0: the cut-in reaches its goal, 1.7 m, but its
-#: lateral move is not labelled a lane change; the hard-brake lead, braking at about 4 m/s^2 for 1.6 s where
-#: 6 are needed, ends 4.4 m from its goal and creeps on at 1-2 m/s through its Stopping tag; the pedestrian
-#: ends 3.1 m from its goal (2 m passes; it must cover 14 m in 5 s); the oncoming car of the unprotected left
-#: reaches its goal, 1.0 m, but is still for 69 % of its Stopping tag, under the 70 % that passes. Over 8
-#: episodes every triggered prompt passes in 0 / 0 / 0 / 88 % of them, ``prosim eval --scenarios``. With the
-#: previous weights the same prompts given at the start of a scene cut from the rollout at the firing step
-#: were followed no better (goal 5.1 / 0.2 / 3.6 / 6.6 m), so what is missing is behaviour the training logs
-#: rarely show, not training with prompts that arrive mid-rollout)
+#: lateral move is not labelled a lane change; the hard-brake lead, braking at about 4-5 m/s^2 where 6 are
+#: needed, overshoots its goal and stops 4.7 m past it (it used to back up to it; ``forward_only`` now keeps a
+#: car from reversing), still moving when its Stopping tag starts; the pedestrian ends 3.1 m from its goal
+#: (2 m passes; it must cover 14 m in 5 s); the oncoming car of the unprotected left reaches its goal, 1.0 m,
+#: but is still for 69 % of its Stopping tag, under the 70 % that passes. Over 8 episodes every triggered
+#: prompt passes in 0 / 0 / 0 / 88 % of them, ``prosim eval --scenarios``. With earlier weights the same
+#: prompts given at the start of a scene cut from the rollout at the firing step were followed no better
+#: (goal 5.1 / 0.2 / 3.6 / 6.6 m), so what is missing is behaviour the training logs rarely show, not
+#: training with prompts that arrive mid-rollout)
 SHIPPED_MISSES = {"cut_in", "hard_brake_lead", "pedestrian_crossing", "unprotected_left_yield"}
 
 

@@ -21,6 +21,7 @@ PACKAGED = [
     "default_model_final_round",
     "default_model_single_types",
     "default_model_replan_interactions",
+    "default_model_sketch_encoders",
     "official_capacity",
     "paper_gpu",
     "womd_multigpu",
@@ -46,6 +47,20 @@ def test_the_replan_interaction_stage_trains_only_the_interaction_modules() -> N
     trained = [n for n in names if n.startswith(tuple(cfg.optim.train_only))]
     assert trained and all(".interactions." in n or ".replan_interactions." in n for n in trained)
     assert any(n.startswith("policy.replan_interactions.") for n in trained)
+
+
+def test_the_sketch_stage_trains_only_the_two_sketch_encoders() -> None:
+    """The recipe's sketch stage leaves every rollout without a route sketch as it was."""
+    from prosim.model import ProSimModel
+
+    cfg = load_train_config("default_model_sketch_encoders")
+    mc = cfg.model_config()
+    assert mc.replan_interactions and mc.replan_prompts and mc.forward_only
+    assert cfg.data.prompt_types == ("sketch",)
+    names = [n for n, _ in ProSimModel(mc).named_parameters() if not n.startswith("generator.text.lm.")]
+    trained = [n for n in names if n.startswith(tuple(cfg.optim.train_only))]
+    assert {n.split(".sketch.")[0] for n in trained} == {"generator.prompts", "policy.replan_prompts"}
+    assert all(".sketch." in n for n in trained)
 
 
 def test_schedule_values_follow_the_paper() -> None:
