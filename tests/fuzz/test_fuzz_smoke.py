@@ -10,11 +10,11 @@ from pathlib import Path
 from fuzz_corpus import TARGETS, generate
 from run_fuzz import run, table
 
-from prosim.utils.data import test_data_root
+from prosim.utils.data import test_data_root as shared_data_root  # not collected as a test
 
 
 def test_fuzz_smoke(tmp_path: Path) -> None:
-    root = test_data_root()
+    root = shared_data_root()
     data = root if root.is_dir() else None  # real seeds where the data is (synthetic seeds always)
     rows = run(200, seed=int(os.environ.get("PROSIM_FUZZ_SEED", "13")), out=tmp_path, data_root=data, jobs=2)
     assert {r["target"] for r in rows} == set(TARGETS)
