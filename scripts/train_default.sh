@@ -28,32 +28,30 @@ python scripts/womd_split.py "$W/womd_json_corpus" heldout > "$W/womd_heldout_fi
     --out "$W/womd_heldout" --workers 2 --no-progress
 prosim label "$W/train_mix" --out "$W/labels" --workers 2 --seed 0 --no-progress
 common=(data.cache="$W/train_mix" data.labels="$W/labels")
+# rounds CONFIG COUNT NAME FIRST_SEED: COUNT rounds of CONFIG, each from the one before ($prev) with a fresh
+# cosine schedule and its own prompt draws (seeds FIRST_SEED, FIRST_SEED + 1, ...), into $W/NAME1, NAME2, ...
+rounds() {
+    local config=$1 count=$2 name=$3 seed=$4 round
+    for round in $(seq 1 "$count"); do
+        prosim train --config "$config" "${common[@]}" trainer.init_from="$prev" \
+            trainer.out_dir="$W/$name$round" trainer.seed="$((seed + round - 1))"
+        prev="$W/$name$round/model.safetensors"
+    done
+}
 prosim train --config default_model "${common[@]}" trainer.out_dir="$W/tf" \
     trainer.max_steps="${TF_STEPS:-3500}"
 prosim train --config default_model_self_forced "${common[@]}" trainer.init_from="$W/tf/model.safetensors" \
     trainer.out_dir="$W/sf" trainer.max_steps="${SF_STEPS:-2400}"
 prev="$W/sf/model.safetensors"
-for round in $(seq 1 "${UP_ROUNDS:-3}"); do   # each round: a fresh cosine schedule, its own prompt draws
-    prosim train --config default_model_unprompted "${common[@]}" trainer.init_from="$prev" \
-        trainer.out_dir="$W/up$round" trainer.seed="$((round - 1))"
-    prev="$W/up$round/model.safetensors"
-done
+rounds default_model_unprompted "${UP_ROUNDS:-3}" up 0
 prosim train --config default_model_final_round "${common[@]}" trainer.init_from="$prev" \
     trainer.out_dir="$W/final" trainer.seed="${UP_ROUNDS:-3}"
 prev="$W/final/model.safetensors"
-for round in $(seq 1 "${ST_ROUNDS:-2}"); do   # half of the scenes with a single prompt type
-    prosim train --config default_model_single_types "${common[@]}" trainer.init_from="$prev" \
-        trainer.out_dir="$W/single$round" trainer.seed="$((${UP_ROUNDS:-3} + round))"
-    prev="$W/single$round/model.safetensors"
-done
+rounds default_model_single_types "${ST_ROUNDS:-2}" single "$((${UP_ROUNDS:-3} + 1))"  # half single-type scenes
 prosim train --config default_model_replan_interactions "${common[@]}" trainer.init_from="$prev" \
     trainer.out_dir="$W/replan_interactions" trainer.seed=10
 prev="$W/replan_interactions/model.safetensors"
-for round in $(seq 1 "${SK_ROUNDS:-2}"); do   # each round: a fresh cosine schedule, its own prompt draws
-    prosim train --config default_model_sketch_encoders "${common[@]}" trainer.init_from="$prev" \
-        trainer.out_dir="$W/sketch$round" trainer.seed="$((10 + round))"
-    prev="$W/sketch$round/model.safetensors"
-done
+rounds default_model_sketch_encoders "${SK_ROUNDS:-2}" sketch 11
 M="$prev"
 prosim eval --model "$M",const-velocity,idm --data "$W/sumo_heldout" --conditions table1 --interactions --rollouts 32 \
     --label "held-out SUMO (seed 1001, 48 scenes)" --out "$W/eval_sumo"
