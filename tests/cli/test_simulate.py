@@ -205,3 +205,31 @@ def test_simulate_says_which_sentences_the_grammar_read(tmp_path, capsys, scene)
 
     # a model that reads text through its text module alone (the paper's design)
     assert "read by the model's text module only" in _text_reading_line(None)
+
+
+@pytest.mark.parametrize(
+    ("flags", "expected"), [([], None), (["--no-forward-only"], False), (["--forward-only"], True)]
+)
+def test_simulate_hands_the_rule_flags_to_the_simulator(tmp_path, monkeypatch, flags, expected):
+    """``--[no-]forward-only`` (like the guard flags) overrides the model's own setting; absent, it is left to it."""
+    import prosim.sim
+
+    seen = {}
+    real = prosim.sim.Simulator
+
+    def spy(policy, config):
+        seen["config"] = config
+        return real(policy, config)
+
+    monkeypatch.setattr(prosim.sim, "Simulator", spy)  # ``run`` imports it from prosim.sim when called
+    argv = [
+        "simulate",
+        "--scene",
+        "embedded#13",
+        "--model",
+        "const-velocity",
+        "--out",
+        str(tmp_path / "r.npz"),
+    ]
+    assert main(argv + flags + ["--no-collision-guard"]) == 0
+    assert seen["config"].forward_only is expected and seen["config"].collision_guard is False

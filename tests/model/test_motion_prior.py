@@ -355,3 +355,30 @@ def test_forward_only_stops_vehicles_that_would_reverse_in_rollouts_not_in_train
     assert float(along[vehicles].min()) >= -1e-5
     assert torch.equal(plans[True][0, 3], plans[False][0, 3])  # the pedestrian
     assert torch.equal(plans[True, "rollout"], plans[False, "rollout"])
+
+
+def test_forward_only_is_overridden_per_rollout_like_the_guards() -> None:
+    """``prepare(forward_only=)`` / ``SimConfig.forward_only`` override the checkpoint's setting either way."""
+    from prosim.sim import SimConfig
+
+    b = synthetic_batch(1, 4, 20, segment_points=6, seed=3)
+    b.agent_type[0, :] = 1
+    plans = {}
+    for config_value in (False, True):
+        torch.manual_seed(0)
+        m = ProSimModel(tiny_model_config(**SMALL, forward_only=config_value))
+        with torch.no_grad():
+            m.policy.head[-1].bias.zero_()
+            m.policy.head[-1].bias.view(-1, 6)[:, 0] = -0.5
+            for override in (None, not config_value):
+                ctx = m.prepare(b, 1, temperature=0.0, forward_only=override)
+                assert ctx.initial is not None and ctx.forward_only == (
+                    config_value if override is None else override
+                )
+                plans[config_value, override] = m.plan(ctx, ctx.initial)
+    assert torch.equal(plans[False, True], plans[True, None])
+    assert torch.equal(plans[True, False], plans[False, None])
+    assert not torch.equal(plans[True, None], plans[False, None])
+    with pytest.raises(ConfigError) as err:
+        SimConfig(forward_only="yes")  # type: ignore[arg-type]
+    assert err.value.field == "SimConfig.forward_only"

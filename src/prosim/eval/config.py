@@ -79,6 +79,7 @@ class EvalConfig:
         collision_guard: turn each policy's collision guard on or off for every rollout (None = each
             policy's own setting; see ``SimConfig.collision_guard``).
         road_guard: likewise for each policy's road guard (``SimConfig.road_guard``).
+        forward_only: likewise for keeping each policy's vehicles from reversing (``SimConfig.forward_only``).
     """
 
     rollouts: int = 32
@@ -99,6 +100,7 @@ class EvalConfig:
     interactions: bool = False
     collision_guard: bool | None = None
     road_guard: bool | None = None
+    forward_only: bool | None = None
 
     def __post_init__(self) -> None:
         check_ints(self, ("rollouts", "control_rollouts", "batch_size", "max_agents"))

@@ -67,6 +67,7 @@ def make_simulator(
         max_actions,
         config.collision_guard,
         config.road_guard,
+        config.forward_only,
     )
 
 

@@ -192,6 +192,7 @@ def eval_simulator(
     max_actions: int | None = None,
     collision_guard: bool | None = None,
     road_guard: bool | None = None,
+    forward_only: bool | None = None,
 ) -> Any:
     """The evaluation's Simulator: every agent valid at the current step is simulated.
 
@@ -206,7 +207,8 @@ def eval_simulator(
         max_actions: action-tag slots per agent, at least the batch default (None = the default): the
             labeler can give an agent more tags than the default holds.
         collision_guard: the policy's collision guard on / off (None = its own setting), see
-            ``SimConfig.collision_guard``. road_guard: likewise (``SimConfig.road_guard``).
+            ``SimConfig.collision_guard``. road_guard, forward_only: likewise (``SimConfig.road_guard``,
+            ``SimConfig.forward_only``).
     """
     from prosim.batch import AgentCap, BatchConfig
     from prosim.sim import SimConfig, Simulator
@@ -222,5 +224,6 @@ def eval_simulator(
             temperature=temperature,
             collision_guard=collision_guard,
             road_guard=road_guard,
+            forward_only=forward_only,
         ),
     )

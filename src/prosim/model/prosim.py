@@ -64,6 +64,8 @@ class RolloutContext:
             (``ModelConfig.replan_interactions``; else None).
         road_field: the batch's road-edge distance field (:class:`prosim.model.road_guard.RoadField`, ``B``
             scenes) where the road guard is on, else None.
+        forward_only: whether :meth:`ProSimModel.plan` keeps vehicles from reversing
+            (``ModelConfig.forward_only``).
     """
 
     tokens: SceneTokens
@@ -86,6 +88,7 @@ class RolloutContext:
     interacting: torch.Tensor | None = field(default=None, repr=False)  # [B*M, A] in an interaction prompt
     interactions: InteractionTensors | None = field(default=None, repr=False)
     road_field: RoadField | None = field(default=None, repr=False)
+    forward_only: bool = False
 
 
 @dataclass
@@ -280,11 +283,12 @@ class ProSimModel(nn.Module):
         collision_guard: bool | None = None,
         road_guard: bool | None = None,
         scenes: Sequence[Scene] | None = None,
+        forward_only: bool | None = None,
     ) -> RolloutContext:
         """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``).
 
-        ``temperature``, ``collision_guard`` and ``road_guard``: None = the config's
-        (``ModelConfig.temperature`` / ``collision_guard`` / ``road_guard``). ``scenes``: the ``B`` source
+        ``temperature``, ``collision_guard``, ``road_guard`` and ``forward_only``: None = the config's
+        (``ModelConfig.temperature`` / ``collision_guard`` / ``road_guard`` / ``forward_only``). ``scenes``: the ``B`` source
         scenes (the Simulator passes them); the road guard reads their road edges, or, without them, the
         batch's road-edge map tokens (the nearest ``max_segments`` map segments only)."""
         m = int(num_rollouts)
@@ -319,6 +323,7 @@ class ProSimModel(nn.Module):
             interacting=rep(interacting_agents(batch)) if batch.interaction_mask is not None else None,
             interactions=inter.map(rep) if inter is not None and self.config.replan_interactions else None,
             road_field=self._road_field(batch, scenes) if use_road else None,
+            forward_only=self.config.forward_only if forward_only is None else bool(forward_only),
         )
 
     def _road_field(self, batch: SceneBatch, scenes: Sequence[Scene] | None) -> RoadField:
@@ -439,7 +444,7 @@ class ProSimModel(nn.Module):
         logit is above that threshold (the same agents the guards may change).
         """
         plan = self._guarded_plan(ctx, state)
-        if self.config.forward_only:
+        if ctx.forward_only:
             plan = self._forward_only(ctx, state, plan)
         return plan
 

@@ -57,6 +57,11 @@ class LogGap(str, Enum):
     HOLD = "hold"
 
 
+#: the policy rules a :class:`SimConfig` can turn on or off (None = the policy's own setting), each handed to
+#: the policy's ``prepare`` under its own name
+POLICY_RULES: tuple[str, ...] = ("collision_guard", "road_guard", "forward_only")
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """Settings of :class:`prosim.sim.Simulator`.
@@ -81,6 +86,9 @@ class SimConfig:
         road_guard: turn the policy's road guard on or off (``ModelConfig.road_guard``,
             :mod:`prosim.model.road_guard`; None = the policy's own setting). Handed to ``prepare`` like
             ``collision_guard``.
+        forward_only: keep the policy's vehicles from starting to reverse, or let them
+            (``ModelConfig.forward_only``; None = the policy's own setting, which for the shipped model is
+            on). Handed to ``prepare`` like ``collision_guard``.
     """
 
     future_steps: int = 80
@@ -93,9 +101,10 @@ class SimConfig:
     temperature: float | None = None
     collision_guard: bool | None = None
     road_guard: bool | None = None
+    forward_only: bool | None = None
 
     def __post_init__(self) -> None:
-        for name in ("collision_guard", "road_guard"):
+        for name in POLICY_RULES:
             value = getattr(self, name)
             if value is not None and not isinstance(value, bool):
                 raise ConfigError(f"expected None, true or false, got {value!r}", field=f"SimConfig.{name}")

@@ -31,7 +31,7 @@ from prosim.batch import SceneBatch, TimeWindow, collate
 from prosim.errors import ConfigError, SceneValidationError
 from prosim.scene import Scene
 from prosim.scene.frames import wrap
-from prosim.sim.config import Controller, LogGap, SimConfig
+from prosim.sim.config import POLICY_RULES, Controller, LogGap, SimConfig
 from prosim.sim.prompt_changes import apply_prompt_changes, resolve_prompt_changes
 from prosim.sim.rollout import Rollout, finite_difference_velocity
 from prosim.sim.state import SimState
@@ -248,7 +248,7 @@ class Simulator:
         prepare_params = inspect.signature(self.policy.prepare).parameters
         if cfg.temperature is not None and "temperature" in prepare_params:
             extra["temperature"] = float(cfg.temperature)
-        for name in ("collision_guard", "road_guard"):
+        for name in POLICY_RULES:
             value = getattr(cfg, name)
             if value is not None and name in prepare_params:
                 extra[name] = bool(value)

@@ -145,6 +145,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="turn each model's road guard (steer plans back onto the road) on or off in every rollout "
         "(default: each model's own setting)",
     )
+    parser.add_argument(
+        "--forward-only",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="keep each model's vehicles from starting to reverse, or let them (default: each model's own "
+        "setting; the shipped model's is on)",
+    )
     parser.add_argument("--max-scenes", type=int, default=None, metavar="N", help="only the first N scenes")
     parser.add_argument(
         "--held-out",
@@ -366,6 +373,7 @@ def run(args: argparse.Namespace) -> int:
         interactions=args.interactions,
         collision_guard=args.collision_guard,
         road_guard=args.road_guard,
+        forward_only=args.forward_only,
     )
     specs = [resolve_policy(m, args.device) for m in models]  # fail fast on a bad --model
     names = [s.name for s in specs]

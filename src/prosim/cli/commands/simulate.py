@@ -65,6 +65,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="turn the model's road guard (steer plans back onto the road) on or off (default: the model's "
         "own setting)",
     )
+    parser.add_argument(
+        "--forward-only",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="keep the model's vehicles from starting to reverse, or let them (default: the model's own "
+        "setting; the shipped model's is on)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output rollout file (.npz)")
     parser.add_argument(
         "--video", type=Path, default=None, help="also write rollout 0 as a video (.mp4 or .gif)"
@@ -125,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
             future_steps=args.steps,
             collision_guard=args.collision_guard,
             road_guard=args.road_guard,
+            forward_only=args.forward_only,
         ),
     )
     rollout = sim.rollout(
