@@ -324,6 +324,16 @@ def test_hold_instead_of_reversing_stands_still_through_backward_steps_only() ->
     assert hold_instead_of_reversing(moving_on, pose[:, :1], torch.tensor([[True]])) is moving_on
 
 
+def _reversing_model(forward_only: bool) -> ProSimModel:
+    """A tiny model whose every planned step is 0.5 m slower than constant velocity: slow agents reverse."""
+    torch.manual_seed(0)
+    m = ProSimModel(tiny_model_config(**SMALL, forward_only=forward_only))
+    with torch.no_grad():
+        m.policy.head[-1].bias.zero_()
+        m.policy.head[-1].bias.view(-1, 6)[:, 0] = -0.5
+    return m
+
+
 def test_forward_only_stops_vehicles_that_would_reverse_in_rollouts_not_in_training() -> None:
     """``forward_only``: ``plan`` (the Simulator's path) never moves a vehicle backwards; a pedestrian and
     ``rollout`` (training) are unchanged."""
@@ -332,11 +342,8 @@ def test_forward_only_stops_vehicles_that_would_reverse_in_rollouts_not_in_train
     b.agent_type[0, 3] = 2  # a pedestrian
     plans = {}
     for forward_only in (False, True):
-        torch.manual_seed(0)
-        m = ProSimModel(tiny_model_config(**SMALL, forward_only=forward_only))
+        m = _reversing_model(forward_only)
         with torch.no_grad():
-            m.policy.head[-1].bias.zero_()
-            m.policy.head[-1].bias.view(-1, 6)[:, 0] = -0.5  # every step 0.5 m/step slower: reverses
             ctx = m.prepare(b, 1, temperature=0.0)
             assert ctx.initial is not None
             plans[forward_only] = m.plan(ctx, ctx.initial)
@@ -365,11 +372,8 @@ def test_forward_only_is_overridden_per_rollout_like_the_guards() -> None:
     b.agent_type[0, :] = 1
     plans = {}
     for config_value in (False, True):
-        torch.manual_seed(0)
-        m = ProSimModel(tiny_model_config(**SMALL, forward_only=config_value))
+        m = _reversing_model(config_value)
         with torch.no_grad():
-            m.policy.head[-1].bias.zero_()
-            m.policy.head[-1].bias.view(-1, 6)[:, 0] = -0.5
             for override in (None, not config_value):
                 ctx = m.prepare(b, 1, temperature=0.0, forward_only=override)
                 assert ctx.initial is not None and ctx.forward_only == (
