@@ -319,9 +319,17 @@ def test_hold_instead_of_reversing_stands_still_through_backward_steps_only() ->
     assert torch.allclose(out[0, 1, :, :2], torch.zeros(5, 2))  # never moves, still facing +y
     assert torch.allclose(out[0, 1, :, 2], torch.full((5,), torch.pi / 2))
     assert torch.equal(out[0, 2], plan[0, 2])
+    # an applied agent that only moves forwards keeps its plan to the last bit beside one that reverses
+    far = torch.tensor([[[1234.567, -987.654, 0.3], [0.0, 0.0, 0.0]]])
+    on = far[:, :1, None, :] + torch.cumsum(torch.tensor([0.3137, 0.0123, 0.001]).expand(1, 1, 6, 3), 2)
+    back_plan = torch.zeros(1, 1, 6, 3) - torch.arange(1.0, 7.0)[None, None, :, None] * torch.tensor(
+        [1.0, 0, 0]
+    )
+    both = hold_instead_of_reversing(torch.cat([on, back_plan], 1), far, torch.tensor([[True, True]]))
+    assert torch.equal(both[0, 0], on[0, 0]) and torch.allclose(both[0, 1], torch.zeros(6, 3))
     forward = torch.tensor([0.0, 1.0, 2.0])[None, None, :, None] * torch.tensor([1.0, 0.0, 0.0])
     moving_on = pose[:, :1, None, :] + forward[..., :3]
-    assert hold_instead_of_reversing(moving_on, pose[:, :1], torch.tensor([[True]])) is moving_on
+    assert torch.equal(hold_instead_of_reversing(moving_on, pose[:, :1], torch.tensor([[True]])), moving_on)
 
 
 def _reversing_model(forward_only: bool) -> ProSimModel:

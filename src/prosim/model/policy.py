@@ -170,16 +170,16 @@ def hold_instead_of_reversing(plan: torch.Tensor, pose: torch.Tensor, apply: tor
     step = full_xy[:, :, 1:] - full_xy[:, :, :-1]
     start = full_head[:, :, :-1]
     forward = step[..., 0] * torch.cos(start) + step[..., 1] * torch.sin(start)
-    back = (forward < 0) & apply[:, :, None]  # [R, A, k]
-    if not bool(back.any()):
-        return plan
+    back = (forward < 0) & apply[:, :, None]  # [R, A, k]; no early return: plan does not sync with the host
     kept = torch.where(back[..., None], torch.zeros_like(step), step)
     new_xy = pose[:, :, None, :2] + torch.cumsum(kept, 2)
     # the heading of the last step that moved (0 = the current one) holds through each backward step
     steps = torch.arange(1, plan.shape[2] + 1, device=plan.device).expand_as(back)
     last_moved = torch.cummax(torch.where(back, torch.zeros_like(steps), steps), 2).values
     new_head = torch.take_along_dim(full_head, last_moved, dim=2)
-    return torch.cat([new_xy, new_head.unsqueeze(-1)], -1)
+    # only the plans with a backward step are rebuilt (a rebuilt plan differs from its own in the last bit)
+    changed = back.any(-1)[:, :, None, None]
+    return torch.where(changed, torch.cat([new_xy, new_head.unsqueeze(-1)], -1), plan)
 
 
 class Policy(nn.Module):
