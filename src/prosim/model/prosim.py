@@ -288,8 +288,8 @@ class ProSimModel(nn.Module):
         """Encode + generate once per scene and cache static per-rollout data (rows ``b*M + m``).
 
         ``temperature``, ``collision_guard``, ``road_guard`` and ``forward_only``: None = the config's
-        (``ModelConfig.temperature`` / ``collision_guard`` / ``road_guard`` / ``forward_only``). ``scenes``: the ``B`` source
-        scenes (the Simulator passes them); the road guard reads their road edges, or, without them, the
+        (``ModelConfig.temperature`` / ``collision_guard`` / ``road_guard`` / ``forward_only``). ``scenes``:
+        the ``B`` source scenes (the Simulator passes them); the road guard reads their road edges, or, without them, the
         batch's road-edge map tokens (the nearest ``max_segments`` map segments only)."""
         m = int(num_rollouts)
         use_road = self.config.road_guard if road_guard is None else bool(road_guard)
@@ -441,7 +441,8 @@ class ProSimModel(nn.Module):
         leaves pedestrians and agents slower than ``road.min_speed`` alone. The collision guard predicts
         every present agent that is not driven at constant velocity. Before both, with
         ``ModelConfig.stop_threshold_unprompted`` set, the stop gate also holds the unprompted agents whose
-        logit is above that threshold (the same agents the guards may change).
+        logit is above that threshold (the same agents the guards may change). Last, with ``ctx.forward_only``,
+        no driven vehicle takes a step backwards unless it already reverses (:meth:`_forward_only`).
         """
         plan = self._guarded_plan(ctx, state)
         if ctx.forward_only:
@@ -451,20 +452,24 @@ class ProSimModel(nn.Module):
     def _forward_only(self, ctx: RolloutContext, state: Any, plan: torch.Tensor) -> torch.Tensor:
         """``ModelConfig.forward_only``: the driven vehicles' ``plan [B*M, A, k, 3]`` without backward
         steps, except for a vehicle already reversing (backwards faster than 0.5 m/s along its heading)."""
+        pos, head = state.position[:, :, -1], state.heading[:, :, -1]
+        vel = self._velocity_now(state)
+        along = vel[..., 0] * torch.cos(head) + vel[..., 1] * torch.sin(head)
+        apply = self._policy_driven(ctx, state) & (ctx.agent_type == int(AgentType.VEHICLE)) & (along > -0.5)
+        return hold_instead_of_reversing(plan, torch.cat([pos, head.unsqueeze(-1)], -1), apply)
+
+    @staticmethod
+    def _policy_driven(ctx: RolloutContext, state: Any) -> torch.Tensor:
+        """``[B*M, A]`` bool: the agents the model drives that ``state`` says the policy controls."""
         driven = ctx.controlled.bool()
         policy_controlled = getattr(state, "policy_controlled", None)
-        if policy_controlled is not None:
-            driven = driven & policy_controlled
-        pos, head = state.position[:, :, -1], state.heading[:, :, -1]
-        vel = state.velocity
-        vel = (
-            finite_difference_velocity(state.position[:, :, -2:], self.config.dt)[:, :, -1]
-            if vel is None
-            else vel[:, :, -1]
-        )
-        along = vel[..., 0] * torch.cos(head) + vel[..., 1] * torch.sin(head)
-        apply = driven & (ctx.agent_type == int(AgentType.VEHICLE)) & (along > -0.5)
-        return hold_instead_of_reversing(plan, torch.cat([pos, head.unsqueeze(-1)], -1), apply)
+        return driven if policy_controlled is None else driven & policy_controlled
+
+    def _velocity_now(self, state: Any) -> torch.Tensor:
+        """``[B*M, A, 2]`` m/s at the last state step (finite differences where the state has none)."""
+        if state.velocity is None:
+            return finite_difference_velocity(state.position[:, :, -2:], self.config.dt)[:, :, -1]
+        return state.velocity[:, :, -1]
 
     def _guarded_plan(self, ctx: RolloutContext, state: Any) -> torch.Tensor:
         """:meth:`plan` before ``forward_only``: the policy's plan, the stop gate and the guards."""
@@ -478,10 +483,7 @@ class ProSimModel(nn.Module):
         out = self.policy_step(ctx, state, plan_steps=horizon if guarded else None)
         plan = out.plan if guarded else out.trajectory
         assert plan is not None
-        driven = ctx.controlled.bool()
-        policy_controlled = getattr(state, "policy_controlled", None)
-        if policy_controlled is not None:
-            driven = driven & policy_controlled
+        driven = self._policy_driven(ctx, state)
         prompted = prompted_agents(ctx.prompts, ctx.interacting, driven)
         pos, head, valid = state.position[:, :, -1], state.heading[:, :, -1], state.valid[:, :, -1].bool()
         pose = torch.cat([pos, head.unsqueeze(-1)], -1)
@@ -490,12 +492,7 @@ class ProSimModel(nn.Module):
             plan = torch.where(hold[:, :, None, None], pose[:, :, None, :].expand_as(plan), plan)
         if not guarded:
             return plan
-        vel = state.velocity
-        vel = (
-            finite_difference_velocity(state.position[:, :, -2:], cfg.dt)[:, :, -1]
-            if vel is None
-            else vel[:, :, -1]
-        )
+        vel = self._velocity_now(state)
         present = valid & ctx.tokens.agent_mask.bool()
         size = ctx.agent_size[..., :2]
         if road is not None:
