@@ -14,6 +14,7 @@ import torch
 from prosim.errors import ConfigError, FormatError
 from prosim.eval import realism as R
 from prosim.eval.realism import RolloutMismatchError
+from prosim.eval.report import controllability_markdown
 from prosim.eval.runner import (
     ConditionSet,
     EvalConfig,
@@ -296,6 +297,15 @@ def test_baseline_controllability_is_zero_gain_and_runtime_is_reported(scenes, p
     assert {"none", "goal", "sketch", "action", "text", "goal+sketch+action+text"} <= set(follow)
     assert follow["goal"]["goal"]["n"] == sum(p.count("goal", 0.5) for p in pools)
     assert 0.0 <= follow["none"]["all"]["pass_rate"] <= 1.0
+    # the per-tag tallies split each condition's action prompts exactly
+    by_tag = c["prompt_following_by_tag"]
+    for cond in ("none", "action", "goal+sketch+action+text"):
+        tags = {k: v for k, v in by_tag[cond].items() if k.startswith("action:")}
+        assert tags and sum(v["n"] for v in tags.values()) == follow[cond]["action"]["n"]
+        passed = sum(v["pass_rate"] * v["n"] for v in tags.values())
+        assert passed == pytest.approx(follow[cond]["action"]["pass_rate"] * follow[cond]["action"]["n"])
+    assert "goal" not in by_tag["goal"] and not by_tag["goal"]  # goals have no tag
+    assert "Prompt following by tag" in controllability_markdown("cv", c, "synthetic")
     assert any("ignores prompts" in n for n in ev.notes)
     # the split of each condition's ADE pools back to it; the baseline's prompted agents drive as unprompted
     split = c["prompted_split"]
@@ -418,6 +428,10 @@ def test_the_interaction_condition_is_evaluated_against_the_unconditional_rollou
     n = sum(p.count("interaction", 0.5) for p in pools)
     assert follow["interaction"]["interaction"]["n"] == n
     assert follow["none"]["interaction"]["n"] == n  # the unconditional rollout is scored on the same prompts
+    inter_tags = {
+        k: v for k, v in c["prompt_following_by_tag"]["interaction"].items() if k.startswith("interaction:")
+    }
+    assert sum(v["n"] for v in inter_tags.values()) == n
     # a model built without the pair encoder reads none of them, which the notes say
     ckpt = _small_model(tmp_path)
     ev0 = evaluate(resolve_policy(str(ckpt)), scenes, cfg, "synthetic", pools)

@@ -13,12 +13,14 @@ from shapely.geometry import Polygon
 from prosim.geometry import RoadEdgeSegments, box_corners
 from prosim.scene.types import AgentType
 from prosim.train.losses import (
+    action_tag_window_weights,
     box_signed_distance,
     collision_loss,
     corner_road_distance,
     imitation_loss,
     offroad_loss,
     road_edges_of_scene,
+    window_loss,
 )
 
 
@@ -212,3 +214,42 @@ def test_collision_and_offroad_zero_on_ground_truth_logs(which: str, request) ->
         )
         if (d_far < 0).any():
             assert off.item() > 0.0
+
+
+def test_action_tag_window_weights_pick_the_largest_listed_kept_tag_overlapping_each_window() -> None:
+    from prosim.batch import ACTION_TAGS
+
+    tag = {name: ACTION_TAGS.index(name) for name in ("LeftLaneChange", "Stopping", "Straight")}
+    # one scene, three agents, two tag slots each; windows cover 0-1 s, 1-2 s and 2-3 s
+    action = torch.tensor(
+        [[[tag["LeftLaneChange"], tag["Stopping"]], [tag["Straight"], 0], [tag["Stopping"], 0]]]
+    )
+    times = torch.tensor([[[[0.5, 1.5], [2.2, 3.0]], [[0.0, 3.0], [0.0, 0.0]], [[0.0, 3.0], [0.0, 0.0]]]])
+    mask = torch.tensor([[[True, True], [True, False], [False, False]]])  # agent 2's Stopping was masked out
+    start = torch.tensor([0.0, 1.0, 2.0])
+    w = action_tag_window_weights(
+        action, times, mask, {"LeftLaneChange": 8.0, "Stopping": 3.0}, start, start + 1
+    )
+    assert w.shape == (3, 3)
+    assert w[:, 0].tolist() == [8.0, 8.0, 3.0]  # the lane change (0.5-1.5 s) over windows 0, 1; Stopping in 2
+    assert w[:, 1].tolist() == [1.0, 1.0, 1.0]  # an unlisted tag weighs 1
+    assert w[:, 2].tolist() == [1.0, 1.0, 1.0]  # a masked tag weighs 1
+
+
+def test_window_loss_agent_weights_are_a_weighted_mean_and_all_ones_changes_nothing() -> None:
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(2, 3, 4, 3, generator=g) * 0.3
+    log_std = torch.zeros(2, 3, 4, 3)
+    target = torch.randn(2, 3, 4, 2, generator=g)
+    heading = torch.zeros(2, 3, 4)
+    valid = torch.ones(2, 3, 4, dtype=torch.bool)
+    plain = window_loss(mean, log_std, None, target, heading, valid)
+    ones = window_loss(mean, log_std, None, target, heading, valid, agent_weight=torch.ones(2, 3))
+    assert torch.allclose(plain.total, ones.total)
+    # all the weight on one (window, agent): the loss becomes that agent's own
+    only = torch.zeros(2, 3)
+    only[1, 2] = 5.0
+    one = window_loss(mean, log_std, None, target, heading, valid, agent_weight=only)
+    alone = window_loss(mean[1:, 2:], log_std[1:, 2:], None, target[1:, 2:], heading[1:, 2:], valid[1:, 2:])
+    assert torch.allclose(one.total, alone.total)
+    assert torch.allclose(one.ade, plain.ade)  # the metric stays unweighted

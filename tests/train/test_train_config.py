@@ -219,3 +219,16 @@ def test_signal_stage_is_the_self_forced_stage_plus_its_four_overrides() -> None
         sig.model_config().signal_input
         and not load_train_config("default_model_self_forced").model.signal_input
     )
+
+
+def test_action_tag_weights_name_a_bad_tag_or_weight() -> None:
+    from prosim.train.config import LossConfig
+
+    assert LossConfig(action_tag_weights={"Stopping": 4}).action_tag_weights == {"Stopping": 4.0}
+    with pytest.raises(ConfigError) as err:
+        LossConfig(action_tag_weights={"LaneChange": 2.0})
+    assert err.value.field == "loss.action_tag_weights.LaneChange" and "LeftLaneChange" in str(err.value)
+    for bad in (0.0, -1.0, float("inf"), "x", True):
+        with pytest.raises(ConfigError) as err:
+            LossConfig(action_tag_weights={"Stopping": bad})
+        assert err.value.field == "loss.action_tag_weights.Stopping"

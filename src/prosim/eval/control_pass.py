@@ -60,14 +60,33 @@ class FollowTally:
         self.score.merge(other.score)
 
 
-def _pool_scores(reports: Sequence[Sequence[Any]], into: dict[str, FollowTally]) -> None:
+def _pool_scores(
+    reports: Sequence[Sequence[Any]],
+    into: dict[str, FollowTally],
+    by_tag: dict[str, FollowTally] | None = None,
+) -> None:
+    """Adds each score to its kind's tally in ``into`` and, where it has a tag (action and interaction
+    prompts), to the tally ``"kind:Tag"`` of ``by_tag``."""
     for per_scene in reports:
         for rep in per_scene:
             for s in rep.scores:
-                acc = into.setdefault(s.kind.value, FollowTally())
-                acc.n += 1
-                acc.passed += int(bool(s.passed))
-                acc.score.add(float(s.score))
+                keys = [(into, s.kind.value)]
+                if by_tag is not None and s.tag is not None:
+                    keys.append((by_tag, f"{s.kind.value}:{s.tag}"))
+                for pool, key in keys:
+                    acc = pool.setdefault(key, FollowTally())
+                    acc.n += 1
+                    acc.passed += int(bool(s.passed))
+                    acc.score.add(float(s.score))
+
+
+def _finish_tags(acc: Mapping[str, FollowTally]) -> dict[str, dict[str, float]]:
+    """Per tag key: ``n``, ``pass_rate``, ``mean_score``, the keys sorted (kind, then tag)."""
+    return {
+        k: {"n": v.n, "pass_rate": v.passed / v.n, "mean_score": v.score.value() / v.n}
+        for k, v in sorted(acc.items())
+        if v.n
+    }
 
 
 def _finish_scores(acc: Mapping[str, FollowTally]) -> dict[str, dict[str, float]]:
@@ -334,6 +353,7 @@ class ControlStats:
         ade: pooled ADE sums per condition at the main ratio (the unconditional rollout included).
         ade_by_ratio: prompt ratio -> pooled ADE sums of the prompt-quantity conditions there.
         follow: rollout condition -> prompt kind -> prompt-following tally.
+        follow_by_tag: rollout condition -> ``"action:Tag"`` / ``"interaction:Tag"`` -> the same tally per tag.
         prompt_counts: prompt type -> candidate prompts kept at the main ratio, summed over the scenes.
         parked: rollout condition (unconditional, all types) -> the drift of the agents the log keeps parked.
         split: the main-ratio ADEs split into prompted and unprompted agents (:class:`PromptedSplit`).
@@ -344,6 +364,7 @@ class ControlStats:
     ade: ADEAccumulator = field(default_factory=ADEAccumulator)
     ade_by_ratio: dict[float, ADEAccumulator] = field(default_factory=dict)
     follow: dict[str, dict[str, FollowTally]] = field(default_factory=dict)
+    follow_by_tag: dict[str, dict[str, FollowTally]] = field(default_factory=dict)
     prompt_counts: dict[str, int] = field(default_factory=dict)
     parked: dict[str, ParkedTally] = field(default_factory=dict)
     split: PromptedSplit = field(default_factory=PromptedSplit)
@@ -359,6 +380,10 @@ class ControlStats:
             mine = self.follow.setdefault(c, {})
             for k, tally in kinds.items():
                 mine.setdefault(k, FollowTally()).merge(tally)
+        for c, tags in other.follow_by_tag.items():
+            per_tag = self.follow_by_tag.setdefault(c, {})
+            for k, tally in tags.items():
+                per_tag.setdefault(k, FollowTally()).merge(tally)
         for k, n in other.prompt_counts.items():
             self.prompt_counts[k] = self.prompt_counts.get(k, 0) + n
         for c, tally in other.parked.items():
@@ -493,7 +518,9 @@ def collect_controllability(
                 if (r is None or r == main) and c in follow_keys:
                     target = pools[i].sample(uncond_target if r is None else c, main)
                     _pool_scores(
-                        score_rollouts(_slice_rollout(ro, b), [scene], [target]), follow.setdefault(c, {})
+                        score_rollouts(_slice_rollout(ro, b), [scene], [target]),
+                        follow.setdefault(c, {}),
+                        stats.follow_by_tag.setdefault(c, {}),
                     )
             progress.update()
         for i in chunk:
@@ -552,6 +579,7 @@ def controllability_report(
         ):
             notes.append("the model reads no interaction prompts (ModelConfig.interaction_prompts is off)")
     report["prompt_following"] = {k: _finish_scores(v) for k, v in stats.follow.items()}
+    report["prompt_following_by_tag"] = {k: _finish_tags(v) for k, v in stats.follow_by_tag.items()}
     report["parked"] = {k: v.result() for k, v in stats.parked.items()}
     report["prompted_split"] = stats.split.result()
     report["by_agent_class"] = stats.by_class.result()

@@ -288,6 +288,10 @@ def _stats_to_json(s: ControlStats) -> dict[str, Any]:
             c: {k: [t.n, t.passed, t.score.partials()] for k, t in kinds.items()}
             for c, kinds in s.follow.items()
         },
+        "follow_by_tag": {
+            c: {k: [t.n, t.passed, t.score.partials()] for k, t in tags.items()}
+            for c, tags in s.follow_by_tag.items()
+        },
         "prompt_counts": s.prompt_counts,
         "parked": {c: [t.n, t.drifted, t.max_drift] for c, t in s.parked.items()},
         "split": s.split.state(),
@@ -306,6 +310,13 @@ def _stats_from_json(d: Mapping[str, Any]) -> ControlStats:
                 for k, (n, p, sc) in kinds.items()
             }
             for c, kinds in d["follow"].items()
+        },
+        follow_by_tag={
+            c: {
+                k: FollowTally(int(n), int(p), ExactSum(float(x) for x in sc))
+                for k, (n, p, sc) in tags.items()
+            }
+            for c, tags in d.get("follow_by_tag", {}).items()
         },
         prompt_counts={k: int(v) for k, v in d["prompt_counts"].items()},
         parked={c: ParkedTally(int(n), int(k), float(m)) for c, (n, k, m) in d.get("parked", {}).items()},

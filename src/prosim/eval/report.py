@@ -151,6 +151,29 @@ def following_markdown(follow: Mapping[str, Mapping[str, Mapping[str, float]]], 
     return "\n".join(lines) + "\n"
 
 
+def following_by_tag_markdown(by_tag: Mapping[str, Mapping[str, Mapping[str, float]]], title: str) -> str:
+    """Pass rates per action / interaction tag: one row per tag, one column per rollout condition."""
+    conds = [c for c, per in by_tag.items() if per]
+    tags = sorted({t for c in conds for t in by_tag[c]})
+    if not tags:
+        return ""
+    lines = [
+        f"**{title}**",
+        "",
+        "| Tag | "
+        + " | ".join("none (scored against all types)" if c == "none" else c for c in conds)
+        + " |",
+        "|---|" + "---:|" * len(conds),
+    ]
+    for tag in tags:
+        cells = [
+            f"{by_tag[c][tag]['pass_rate'] * 100:.1f}% (n={by_tag[c][tag]['n']})" if tag in by_tag[c] else "–"
+            for c in conds
+        ]
+        lines.append(f"| {tag} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def runtime_markdown(models: Mapping[str, Mapping[str, Any]]) -> str:
     lines = [
         "**Rollout throughput (Simulator.rollout wall time only)**",
@@ -197,6 +220,12 @@ def controllability_markdown(name: str, ctrl: Mapping[str, Any], data: str) -> s
         )
     if ctrl.get("prompt_following"):
         parts.append(following_markdown(ctrl["prompt_following"], f"Prompt following: pass rates ({label})"))
+    if ctrl.get("prompt_following_by_tag"):
+        table = following_by_tag_markdown(
+            ctrl["prompt_following_by_tag"], f"Prompt following by tag: pass rates ({label})"
+        )
+        if table:
+            parts.append(table)
     if ctrl.get("parked"):
         parts.append(parked_markdown(ctrl["parked"], f"Parked agents ({label})"))
     if ctrl.get("prompted_split"):

@@ -196,6 +196,12 @@ class LossConfig:
             (``model.stop_gate``; required with it), over the windows' agents slower than
             ``model.stop_speed``. stop_radius: metres; its target: the logged agent stays within this of
             its position at the window start over the window's executed steps.
+        action_tag_weights: teacher- / self-forced only: action tag name (:data:`prosim.batch.ACTION_TAGS`,
+            e.g. ``LeftLaneChange``) -> weight > 0 of the window fit of an agent that is prompted with that
+            tag (after the masking) over an interval overlapping the window; an agent with several such tags
+            takes the largest, the others weigh 1 (the window loss is the weighted mean). Rare tags (lane
+            changes are 1 % of the labelled tags, Stopping 2 %) otherwise hardly move the action encoders.
+            Empty = every agent weighs 1.
     """
 
     collision: float = 50.0
@@ -216,8 +222,28 @@ class LossConfig:
     stop_radius: float = 0.1
     lateral_weight: float = 1.0
     executed_weight: float = 1.0
+    action_tag_weights: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        from prosim.batch import ACTION_TAGS
+
+        weights = self.action_tag_weights
+        if not isinstance(weights, dict):
+            raise ConfigError(
+                f"expected a mapping of action tag -> weight, got {weights!r}",
+                field="loss.action_tag_weights",
+            )
+        for tag, w in weights.items():
+            if tag not in ACTION_TAGS:
+                raise ConfigError(
+                    f"unknown action tag {tag!r}; expected one of {list(ACTION_TAGS)}",
+                    field=f"loss.action_tag_weights.{tag}",
+                )
+            if isinstance(w, bool) or not isinstance(w, (int, float)) or not w > 0 or w == float("inf"):
+                raise ConfigError(
+                    f"expected a finite weight > 0, got {w!r}", field=f"loss.action_tag_weights.{tag}"
+                )
+        object.__setattr__(self, "action_tag_weights", {str(t): float(w) for t, w in weights.items()})
         for name in ("lateral_weight", "executed_weight"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0):

@@ -20,6 +20,7 @@ future steps; positions are metres in the scene frame, headings radians.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -138,6 +139,7 @@ def window_loss(
     lateral_weight: float = 1.0,
     executed_steps: int = 0,
     executed_weight: float = 1.0,
+    agent_weight: torch.Tensor | None = None,
 ) -> WindowLoss:
     """Winner-takes-all likelihood of k-step plans against logged windows, in the re-plan frame.
 
@@ -153,6 +155,9 @@ def window_loss(
             longitudinal one has weight 1.
         executed_steps, executed_weight: the first ``executed_steps`` steps of each window (those the
             closed loop executes before it re-plans) weigh ``executed_weight`` in the plan fit, the rest 1.
+        agent_weight: ``[N, A]`` weights > 0 of each (window, agent) in the position, heading and mode
+            terms (their means become weighted means; :func:`action_tag_window_weights`); None = all 1.
+            The ADE metric stays unweighted.
     Returns:
         :class:`WindowLoss`: a Huber loss on the best mode's cumulative positions (best = smallest mean
         displacement over the valid steps) plus the Laplace negative log-likelihood of its (detached) error
@@ -184,13 +189,23 @@ def window_loss(
         torch.sin(best_plan[..., 2] - target_heading), torch.cos(best_plan[..., 2] - target_heading)
     )
     head = F.huber_loss(dh, torch.zeros_like(dh), reduction="none", delta=huber_delta)
-    denom = m.sum().clamp_min(1.0)
-    position_nll = (nll * m).sum() / denom
-    heading = (head * m).sum() / denom
     agent_ok = (m.sum(-1) > 0).to(mean.dtype)
+    if agent_weight is None:
+        mw, ow = m, agent_ok
+    else:
+        if agent_weight.shape != agent_ok.shape:
+            raise ValueError(
+                f"agent_weight has shape {tuple(agent_weight.shape)}, expected {tuple(agent_ok.shape)}"
+            )
+        mw, ow = m * agent_weight.to(m.dtype).unsqueeze(-1), agent_ok * agent_weight.to(m.dtype)
+    denom = mw.sum().clamp_min(1.0) if agent_weight is None else mw.sum().clamp_min(1e-6)
+    position_nll = (nll * mw).sum() / denom
+    heading = (head * mw).sum() / denom
     if mode_logits is not None and mode_logits.shape[-1] > 1:
         ce = F.cross_entropy(mode_logits.flatten(0, 1), best.flatten(), reduction="none").view(best.shape)
-        mode_ce = (ce * agent_ok).sum() / agent_ok.sum().clamp_min(1.0)
+        mode_ce = (ce * ow).sum() / (
+            ow.sum().clamp_min(1.0) if agent_weight is None else ow.sum().clamp_min(1e-6)
+        )
     else:
         mode_ce = mean.new_zeros(())
     ade = (
@@ -198,6 +213,51 @@ def window_loss(
     ).sum() / agent_ok.sum().clamp_min(1.0)
     total = position_nll + heading_weight * heading + mode_weight * mode_ce
     return WindowLoss(total, position_nll, heading, mode_ce, ade.detach())
+
+
+def action_tag_window_weights(
+    action: torch.Tensor,
+    action_time: torch.Tensor,
+    action_mask: torch.Tensor,
+    tag_weights: dict[str, float],
+    window_start_s: torch.Tensor,
+    window_end_s: torch.Tensor,
+) -> torch.Tensor:
+    """Per (window, agent) weight of the window fit from the agents' action prompts.
+
+    Args:
+        action, action_time, action_mask: the batch's action prompts ``[B, A, Na]`` (index into
+            :data:`prosim.batch.ACTION_TAGS`), ``[B, A, Na, 2]`` (t_start, t_end; seconds after the current
+            step) and ``[B, A, Na]`` (the prompts kept after the masking).
+        tag_weights: tag name -> weight (``LossConfig.action_tag_weights``).
+        window_start_s, window_end_s: ``[J]`` seconds after the current step that each re-plan window's
+            target covers (rows of the result are ``b * J + j``, :func:`prosim.train.module.teacher_forced_windows`).
+    Returns:
+        ``[B * J, A]``: the largest weight among an agent's kept tags listed in ``tag_weights`` whose interval
+        overlaps the window, 1 where it has none.
+    """
+    from prosim.batch import ACTION_TAGS
+
+    table = torch.ones(len(ACTION_TAGS), dtype=torch.float32, device=action.device)
+    listed = torch.zeros(len(ACTION_TAGS), dtype=torch.bool, device=action.device)
+    for tag, w in tag_weights.items():
+        i = ACTION_TAGS.index(tag)
+        table[i], listed[i] = float(w), True
+    idx = action.clamp(0, len(ACTION_TAGS) - 1)
+    w_tag = table[idx]  # [B, A, Na]
+    t0, t1 = action_time[..., 0], action_time[..., 1]
+    overlap = (t0[:, None] < window_end_s.view(1, -1, 1, 1)) & (
+        t1[:, None] > window_start_s.view(1, -1, 1, 1)
+    )
+    use = (action_mask.bool() & listed[idx])[:, None] & overlap  # [B, J, A, Na]
+    if use.shape[-1] == 0:  # no action slots in the batch
+        return torch.ones(use.shape[0] * use.shape[1], use.shape[2], device=action.device)
+    w_use = torch.where(
+        use, w_tag[:, None].expand(use.shape), torch.full(use.shape, -math.inf, device=action.device)
+    )
+    best = w_use.amax(-1)
+    out = torch.where(torch.isfinite(best), best, torch.ones_like(best))  # [B, J, A]
+    return out.reshape(-1, out.shape[-1])
 
 
 def stop_gate_loss(stop_logit: torch.Tensor, stationary: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

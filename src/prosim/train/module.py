@@ -40,6 +40,7 @@ from prosim.train.losses import (
     LossTerms,
     LossWeights,
     WindowLoss,
+    action_tag_window_weights,
     collision_loss,
     corner_road_distance,
     imitation_loss,
@@ -525,6 +526,18 @@ def _lightning_module() -> type:
             )
             out = self.model.policy_step(ctx, state)
             c = self.config.loss
+            agent_weight = None
+            if c.action_tag_weights:
+                k, n_win = cfg.replan_every, cfg.future_steps // cfg.replan_every
+                first = k * torch.arange(n_win, device=batch.agent_pos.device, dtype=torch.float32)
+                agent_weight = action_tag_window_weights(
+                    batch.action,
+                    batch.action_time,
+                    batch.action_mask,
+                    c.action_tag_weights,
+                    first * cfg.dt,
+                    (first + cfg.horizon) * cfg.dt,
+                )
             wl = window_loss(
                 out.mean,
                 out.log_std,
@@ -539,6 +552,7 @@ def _lightning_module() -> type:
                 c.lateral_weight,
                 self.model.config.replan_every,
                 c.executed_weight,
+                agent_weight,
             )
             if c.window_collision or c.window_offroad:
                 wl = self._window_safety(wl, batch, edges, ctx, state, out)
