@@ -63,6 +63,35 @@ def test_the_sketch_stage_trains_only_the_two_sketch_encoders() -> None:
     assert all(".sketch." in n for n in trained)
 
 
+def test_the_policy_round_trains_the_policy_and_action_encoders_on_every_type_but_text() -> None:
+    """The Policy round (tried, docs/MODEL_CARD.md) keeps goals, sketches and unprompted scenes in its batches (on
+    action-only scenes the same round forgot goals and sketches) and leaves the Encoder, the goal / sketch /
+    interaction encoders, the stop gate and the text module as they were."""
+    from prosim.model import ProSimModel
+
+    cfg = load_train_config("default_model_policy_round")
+    assert set(cfg.data.prompt_types) == {"goal", "sketch", "action", "interaction"}
+    assert cfg.data.single_type_prob > 0 and cfg.data.unprompted_prob > 0
+    names = [n for n, _ in ProSimModel(cfg.model_config()).named_parameters()]
+    trained = {n for n in names if n.startswith(tuple(cfg.optim.train_only))}
+    assert any(n.startswith("policy.layers.") for n in trained) and any(
+        n.startswith("policy.head.") for n in trained
+    )
+    frozen = (
+        "encoder.",
+        "generator.prompts.goal",
+        "generator.prompts.sketch",
+        "generator.interactions",
+        "generator.text",
+        "policy.replan_prompts.goal",
+        "policy.replan_prompts.sketch",
+        "policy.stop_head",
+        "policy.replan_interactions",
+    )
+    assert not [n for n in trained if n.startswith(frozen)]
+    assert {"LeftLaneChange", "RightLaneChange", "Stopping"} <= set(cfg.loss.action_tag_weights)
+
+
 def test_schedule_values_follow_the_paper() -> None:
     base = load_train_config("base")
     assert base.loss.collision == 50.0 and base.loss.offroad == 5.0
