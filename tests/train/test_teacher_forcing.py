@@ -27,6 +27,7 @@ def test_windows_hold_the_logged_history_and_future_in_the_start_frame() -> None
     ctx, st, tg = teacher_forced_windows(m, b, 11)
     assert st.position.shape == (2 * 3, 4, 11, 2) and tg["xy"].shape == (6, 4, 20, 2)
     assert st.step.tolist() == [0, 10, 20, 0, 10, 20]
+    assert torch.allclose(tg["window_start_s"], torch.tensor([0.0, 10.0, 20.0]) * m.config.dt)
     for bi in range(2):
         for j in range(3):
             row = bi * 3 + j

@@ -80,21 +80,32 @@ def _pool_scores(
                     acc.score.add(float(s.score))
 
 
-def _finish_tags(acc: Mapping[str, FollowTally]) -> dict[str, dict[str, float]]:
-    """Per tag key: ``n``, ``pass_rate``, ``mean_score``, the keys sorted (kind, then tag)."""
+def _merge_tallies(
+    into: dict[str, dict[str, FollowTally]], other: Mapping[str, Mapping[str, FollowTally]]
+) -> None:
+    """In place: ``other``'s tallies (condition -> key -> tally) added to ``into``'s, keys in first-seen order."""
+    for c, tallies in other.items():
+        mine = into.setdefault(c, {})
+        for k, tally in tallies.items():
+            mine.setdefault(k, FollowTally()).merge(tally)
+
+
+def _rates(acc: Mapping[str, FollowTally]) -> dict[str, dict[str, float]]:
+    """Per key with prompts: ``n``, ``pass_rate`` and ``mean_score``."""
     return {
-        k: {"n": v.n, "pass_rate": v.passed / v.n, "mean_score": v.score.value() / v.n}
-        for k, v in sorted(acc.items())
-        if v.n
-    }
-
-
-def _finish_scores(acc: Mapping[str, FollowTally]) -> dict[str, dict[str, float]]:
-    out = {
         k: {"n": v.n, "pass_rate": v.passed / v.n, "mean_score": v.score.value() / v.n}
         for k, v in acc.items()
         if v.n
     }
+
+
+def _finish_tags(acc: Mapping[str, FollowTally]) -> dict[str, dict[str, float]]:
+    """:func:`_rates` per tag key, the keys sorted (kind, then tag)."""
+    return _rates(dict(sorted(acc.items())))
+
+
+def _finish_scores(acc: Mapping[str, FollowTally]) -> dict[str, dict[str, float]]:
+    out = _rates(acc)
     n = sum(v.n for v in acc.values())
     if n:
         total = ExactSum()
@@ -376,14 +387,8 @@ class ControlStats:
         self.ade.merge(other.ade)
         for r, acc in other.ade_by_ratio.items():
             self.ade_by_ratio.setdefault(r, ADEAccumulator()).merge(acc)
-        for c, kinds in other.follow.items():
-            mine = self.follow.setdefault(c, {})
-            for k, tally in kinds.items():
-                mine.setdefault(k, FollowTally()).merge(tally)
-        for c, tags in other.follow_by_tag.items():
-            per_tag = self.follow_by_tag.setdefault(c, {})
-            for k, tally in tags.items():
-                per_tag.setdefault(k, FollowTally()).merge(tally)
+        _merge_tallies(self.follow, other.follow)
+        _merge_tallies(self.follow_by_tag, other.follow_by_tag)
         for k, n in other.prompt_counts.items():
             self.prompt_counts[k] = self.prompt_counts.get(k, 0) + n
         for c, tally in other.parked.items():

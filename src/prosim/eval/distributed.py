@@ -280,18 +280,23 @@ def _realism_from_json(d: Mapping[str, Any]) -> SceneRealism:
     return SceneRealism(int(d["index"]), str(d["name"]), res)
 
 
+def _tallies_to_json(tallies: Mapping[str, Mapping[str, FollowTally]]) -> dict[str, Any]:
+    return {c: {k: [t.n, t.passed, t.score.partials()] for k, t in per.items()} for c, per in tallies.items()}
+
+
+def _tallies_from_json(d: Mapping[str, Any]) -> dict[str, dict[str, FollowTally]]:
+    return {
+        c: {k: FollowTally(int(n), int(p), ExactSum(float(x) for x in sc)) for k, (n, p, sc) in per.items()}
+        for c, per in d.items()
+    }
+
+
 def _stats_to_json(s: ControlStats) -> dict[str, Any]:
     return {
         "ade": s.ade.state(),
         "ade_by_ratio": [[r, a.state()] for r, a in s.ade_by_ratio.items()],
-        "follow": {
-            c: {k: [t.n, t.passed, t.score.partials()] for k, t in kinds.items()}
-            for c, kinds in s.follow.items()
-        },
-        "follow_by_tag": {
-            c: {k: [t.n, t.passed, t.score.partials()] for k, t in tags.items()}
-            for c, tags in s.follow_by_tag.items()
-        },
+        "follow": _tallies_to_json(s.follow),
+        "follow_by_tag": _tallies_to_json(s.follow_by_tag),
         "prompt_counts": s.prompt_counts,
         "parked": {c: [t.n, t.drifted, t.max_drift] for c, t in s.parked.items()},
         "split": s.split.state(),
@@ -304,20 +309,8 @@ def _stats_from_json(d: Mapping[str, Any]) -> ControlStats:
     return ControlStats(
         ade=ADEAccumulator.from_state(d["ade"]),
         ade_by_ratio={float(r): ADEAccumulator.from_state(a) for r, a in d["ade_by_ratio"]},
-        follow={
-            c: {
-                k: FollowTally(int(n), int(p), ExactSum(float(x) for x in sc))
-                for k, (n, p, sc) in kinds.items()
-            }
-            for c, kinds in d["follow"].items()
-        },
-        follow_by_tag={
-            c: {
-                k: FollowTally(int(n), int(p), ExactSum(float(x) for x in sc))
-                for k, (n, p, sc) in tags.items()
-            }
-            for c, tags in d.get("follow_by_tag", {}).items()
-        },
+        follow=_tallies_from_json(d["follow"]),
+        follow_by_tag=_tallies_from_json(d.get("follow_by_tag", {})),
         prompt_counts={k: int(v) for k, v in d["prompt_counts"].items()},
         parked={c: ParkedTally(int(n), int(k), float(m)) for c, (n, k, m) in d.get("parked", {}).items()},
         split=PromptedSplit.from_state(d.get("split", {})),

@@ -135,6 +135,11 @@ def realism_markdown(
     return "\n".join(lines) + "\n"
 
 
+def _condition_label(cond: str) -> str:
+    """A prompt-following row / column label: the unconditional rollout is scored against all types."""
+    return "none (scored against all types)" if cond == "none" else cond
+
+
 def following_markdown(follow: Mapping[str, Mapping[str, Mapping[str, float]]], title: str) -> str:
     """Prompt-following pass rates: one row per rollout condition, one column per prompt kind (``n``)."""
     kinds = [k for k in ("goal", "sketch", "action", "text", "all") if any(k in v for v in follow.values())]
@@ -145,7 +150,7 @@ def following_markdown(follow: Mapping[str, Mapping[str, Mapping[str, float]]], 
         "|---|" + "---:|" * len(kinds),
     ]
     for cond, per in follow.items():
-        label = "none (scored against all types)" if cond == "none" else cond
+        label = _condition_label(cond)
         cells = [f"{per[k]['pass_rate'] * 100:.1f}% (n={per[k]['n']})" if k in per else "–" for k in kinds]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -160,9 +165,7 @@ def following_by_tag_markdown(by_tag: Mapping[str, Mapping[str, Mapping[str, flo
     lines = [
         f"**{title}**",
         "",
-        "| Tag | "
-        + " | ".join("none (scored against all types)" if c == "none" else c for c in conds)
-        + " |",
+        "| Tag | " + " | ".join(_condition_label(c) for c in conds) + " |",
         "|---|" + "---:|" * len(conds),
     ]
     for tag in tags:

@@ -16,7 +16,7 @@ from enum import Enum
 from typing import Any
 
 from prosim.batch.config import BatchConfig
-from prosim.config import check_ints, check_numbers, load_config
+from prosim.config import check_ints, check_numbers, is_finite_number, load_config
 from prosim.errors import ConfigError
 from prosim.model.config import ModelConfig
 
@@ -239,7 +239,7 @@ class LossConfig:
                     f"unknown action tag {tag!r}; expected one of {list(ACTION_TAGS)}",
                     field=f"loss.action_tag_weights.{tag}",
                 )
-            if isinstance(w, bool) or not isinstance(w, (int, float)) or not w > 0 or w == float("inf"):
+            if not (is_finite_number(w) and w > 0):
                 raise ConfigError(
                     f"expected a finite weight > 0, got {w!r}", field=f"loss.action_tag_weights.{tag}"
                 )

@@ -198,14 +198,13 @@ def window_loss(
                 f"agent_weight has shape {tuple(agent_weight.shape)}, expected {tuple(agent_ok.shape)}"
             )
         mw, ow = m * agent_weight.to(m.dtype).unsqueeze(-1), agent_ok * agent_weight.to(m.dtype)
-    denom = mw.sum().clamp_min(1.0) if agent_weight is None else mw.sum().clamp_min(1e-6)
+    # the valid mask counts whole entries, so without weights this is the plain mean (0 where none is valid)
+    denom = mw.sum().clamp_min(1e-6)
     position_nll = (nll * mw).sum() / denom
     heading = (head * mw).sum() / denom
     if mode_logits is not None and mode_logits.shape[-1] > 1:
         ce = F.cross_entropy(mode_logits.flatten(0, 1), best.flatten(), reduction="none").view(best.shape)
-        mode_ce = (ce * ow).sum() / (
-            ow.sum().clamp_min(1.0) if agent_weight is None else ow.sum().clamp_min(1e-6)
-        )
+        mode_ce = (ce * ow).sum() / ow.sum().clamp_min(1e-6)
     else:
         mode_ce = mean.new_zeros(())
     ade = (

@@ -323,7 +323,9 @@ def teacher_forced_windows(
         frame of each window's start pose, ``valid [B*J, A, k]`` (log valid at the step and at the window
         start, agent driven), ``log_motion [B*J, A]`` (metres: the farthest the *logged* agent gets over the
         window's k executed steps from its logged position at the step before, the stop gate's target) and
-        ``log_motion_valid [B*J, A]`` (the log valid over those steps and the window start kept).
+        ``log_motion_valid [B*J, A]`` (the log valid over those steps and the window start kept) and
+        ``window_start_s [J]`` (seconds after the current step at which window ``j`` starts; its target
+        covers the next H steps).
     """
     cfg = model.config
     k, w, t_future, horizon = cfg.replan_every, cfg.history_steps, cfg.future_steps, cfg.horizon
@@ -387,6 +389,7 @@ def teacher_forced_windows(
         "valid": gt_valid & start_ok.unsqueeze(-1),
         "log_motion": still_move,
         "log_motion_valid": still_ok & start_ok,
+        "window_start_s": (starts - history_steps).to(torch.float32) * cfg.dt,
     }
     return ctx, state, target
 
@@ -528,15 +531,14 @@ def _lightning_module() -> type:
             c = self.config.loss
             agent_weight = None
             if c.action_tag_weights:
-                k, n_win = cfg.replan_every, cfg.future_steps // cfg.replan_every
-                first = k * torch.arange(n_win, device=batch.agent_pos.device, dtype=torch.float32)
+                start_s = target["window_start_s"]
                 agent_weight = action_tag_window_weights(
                     batch.action,
                     batch.action_time,
                     batch.action_mask,
                     c.action_tag_weights,
-                    first * cfg.dt,
-                    (first + cfg.horizon) * cfg.dt,
+                    start_s,
+                    start_s + cfg.horizon * cfg.dt,
                 )
             wl = window_loss(
                 out.mean,
